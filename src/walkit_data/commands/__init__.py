@@ -1,0 +1,24 @@
+"""Command registration: one module per stage keeps `cli.py` thin."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import typer
+
+
+def register_all(app: typer.Typer) -> None:
+    """Attach every stage's commands to the app."""
+    from walkit_data.commands import (
+        acquisition,
+        dataset,
+        decoder,
+        demo,
+        labelling,
+        protocol,
+        sync,
+    )
+
+    for module in (protocol, acquisition, sync, labelling, dataset, decoder, demo):
+        module.register(app)

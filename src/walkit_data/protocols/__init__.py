@@ -1,0 +1,32 @@
+"""Acquisition protocols: the shipped WALKit protocol, a validating loader, per-subject schedules."""
+
+from __future__ import annotations
+
+from walkit_data.protocols.loader import (
+    CameraSpec,
+    Circuit,
+    Phases,
+    Protocol,
+    WalkerSpec,
+    XsensSpec,
+    default_protocol_path,
+    load_protocol,
+    parse_protocol,
+)
+from walkit_data.protocols.schedule import TrialSpec, read_schedule, schedule_for_subject, write_schedule
+
+__all__ = [
+    "CameraSpec",
+    "Circuit",
+    "Phases",
+    "Protocol",
+    "TrialSpec",
+    "WalkerSpec",
+    "XsensSpec",
+    "default_protocol_path",
+    "load_protocol",
+    "parse_protocol",
+    "read_schedule",
+    "schedule_for_subject",
+    "write_schedule",
+]
