@@ -1,4 +1,4 @@
-"""Run one function over many trials, in parallel, with a progress bar; a failure costs one trial."""
+"""Run one function over many trials in parallel, with a progress bar; a failure costs one."""
 
 from __future__ import annotations
 

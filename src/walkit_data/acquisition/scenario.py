@@ -104,7 +104,7 @@ class TrialScenario:
     vel_events: list[VelEvent]
     trigger_start_ns: int
     trigger_stop_ns: int | None
-    # the Xsens clock: frame k is recorded at xsens_start_ns + k / (rate (1 + ppm 1e-6)) on the walker clock
+    # Xsens frame k is at xsens_start_ns + k / (rate (1 + ppm 1e-6)) s on the walker clock
     xsens_start_ns: int
     xsens_clock_ppm: float
     # camera conditions

@@ -17,8 +17,9 @@ def register_all(app: typer.Typer) -> None:
         demo,
         labelling,
         protocol,
+        simulate,
         sync,
     )
 
-    for module in (protocol, acquisition, sync, labelling, dataset, decoder, demo):
+    for module in (protocol, acquisition, simulate, sync, labelling, dataset, decoder, demo):
         module.register(app)

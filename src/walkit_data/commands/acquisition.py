@@ -1,4 +1,4 @@
-"""Commands of the acquisition stage."""
+"""Commands of the acquisition stage: plan."""
 
 from __future__ import annotations
 

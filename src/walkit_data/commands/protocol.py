@@ -24,8 +24,10 @@ def show(protocol_file: Path | None = ProtocolOption) -> None:
         table.add_row(circuit.name, circuit.direction, f"{circuit.radius_m:g}")
     _console.print(table)
     speeds = ", ".join(f"{speed:g}" for speed in protocol.speeds_mps)
-    _console.print(f"speeds (m/s): {speeds}; repetitions: {protocol.repetitions}; "
-                   f"trials per subject: {protocol.trials_per_subject}")
+    _console.print(
+        f"speeds (m/s): {speeds}; repetitions: {protocol.repetitions}; "
+        f"trials per subject: {protocol.trials_per_subject}"
+    )
     phases = protocol.phases
     _console.print(
         f"phases: stand {phases.standing_before_s:g} s, walk {phases.walk_before_m:g} m, "
@@ -53,7 +55,9 @@ def schedule(
 ) -> None:
     """Print a subject's randomised trial order."""
     protocol = load_protocol(protocol_file)
-    table = Table("trial", "circuit", "direction", "radius_m", "speed_mps", "repetition", "lighting")
+    table = Table(
+        "trial", "circuit", "direction", "radius_m", "speed_mps", "repetition", "lighting"
+    )
     for spec in schedule_for_subject(protocol, subject, seed):
         table.add_row(
             spec.trial,
@@ -69,7 +73,9 @@ def schedule(
 
 def register(app: typer.Typer) -> None:
     """Attach `protocol show` and `protocol schedule`."""
-    group = typer.Typer(help="Inspect a protocol and its per-subject schedules.", no_args_is_help=True)
+    group = typer.Typer(
+        help="Inspect a protocol and its per-subject schedules.", no_args_is_help=True
+    )
     group.command("show")(show)
     group.command("schedule")(schedule)
     app.add_typer(group, name="protocol")

@@ -1,4 +1,4 @@
-"""Acquisition protocols: the shipped WALKit protocol, a validating loader, per-subject schedules."""
+"""Acquisition protocols: the shipped WALKit protocol, a validating loader, schedules."""
 
 from __future__ import annotations
 
@@ -13,7 +13,12 @@ from walkit_data.protocols.loader import (
     load_protocol,
     parse_protocol,
 )
-from walkit_data.protocols.schedule import TrialSpec, read_schedule, schedule_for_subject, write_schedule
+from walkit_data.protocols.schedule import (
+    TrialSpec,
+    read_schedule,
+    schedule_for_subject,
+    write_schedule,
+)
 
 __all__ = [
     "CameraSpec",

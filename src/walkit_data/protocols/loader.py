@@ -197,8 +197,10 @@ def parse_protocol(document: dict[str, Any], *, source: str = "<protocol>") -> P
         speeds.append(float(value))
 
     lighting = root.table.get("lighting", ["default"])
-    if not isinstance(lighting, list) or not lighting or not all(
-        isinstance(item, str) and item for item in lighting
+    if (
+        not isinstance(lighting, list)
+        or not lighting
+        or not all(isinstance(item, str) and item for item in lighting)
     ):
         raise ProtocolError("field 'lighting' must be a non-empty list of names", path=source)
 
@@ -219,9 +221,7 @@ def parse_protocol(document: dict[str, Any], *, source: str = "<protocol>") -> P
         max_angular_velocity_rad_s=walker_table.number("max_angular_velocity_rad_s"),
         max_linear_acceleration_mps2=walker_table.number("max_linear_acceleration_mps2"),
         max_angular_acceleration_rad_s2=walker_table.number("max_angular_acceleration_rad_s2"),
-        velocity_time_constant_s=walker_table.number(
-            "velocity_time_constant_s", allow_zero=True
-        ),
+        velocity_time_constant_s=walker_table.number("velocity_time_constant_s", allow_zero=True),
     )
     for circuit_index, circuit in enumerate(circuits):
         if circuit.radius_m <= walker.wheel_separation_m / 2:

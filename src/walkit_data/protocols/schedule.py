@@ -35,7 +35,9 @@ SCHEDULE_COLUMNS = tuple(field.name for field in fields(TrialSpec))
 def schedule_for_subject(protocol: Protocol, subject: int, seed: int = 0) -> list[TrialSpec]:
     """Every circuit x speed x repetition once, in an order drawn from (seed, subject)."""
     combinations = list(
-        itertools.product(protocol.circuits, protocol.speeds_mps, range(1, protocol.repetitions + 1))
+        itertools.product(
+            protocol.circuits, protocol.speeds_mps, range(1, protocol.repetitions + 1)
+        )
     )
     rng = np.random.default_rng([seed, subject])
     order = rng.permutation(len(combinations))
