@@ -8,7 +8,9 @@ from pathlib import Path
 class WalkitError(Exception):
     """An error a user can act on; its message is one line."""
 
-    def __init__(self, reason: str, *, path: Path | str | None = None, trial: str | None = None) -> None:
+    def __init__(
+        self, reason: str, *, path: Path | str | None = None, trial: str | None = None
+    ) -> None:
         self.reason = reason
         self.path = Path(path) if path is not None else None
         self.trial = trial
