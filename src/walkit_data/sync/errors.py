@@ -1,0 +1,33 @@
+"""Errors of the sync stage: each names the file, the trial and the reason."""
+
+from __future__ import annotations
+
+from walkit_data.errors import WalkitError
+
+
+class SyncError(WalkitError):
+    """A raw acquisition could not be read or synchronised."""
+
+
+class BagError(SyncError):
+    """A ROS bag is missing, unreadable, unindexed or lacks a needed topic."""
+
+
+class MvnxError(SyncError):
+    """An Xsens MVNX file is malformed, truncated or lacks what was asked for."""
+
+
+class MvnxTruncatedError(MvnxError):
+    """An MVNX file ends before its closing tags (the recorder died)."""
+
+
+class ContactsMissingError(MvnxError):
+    """Foot contacts were required but the export carries none."""
+
+
+class ExportError(SyncError):
+    """A WALKit folder export (folder or zip) is incomplete or malformed."""
+
+
+class ClockError(SyncError):
+    """The Xsens clock could not be aligned to the walker clock."""
