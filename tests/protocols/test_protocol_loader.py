@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import tomllib
@@ -65,7 +66,7 @@ _DELETE = object()
 )
 def test_bad_field_is_named(dotted: str, value: object, field: str) -> None:
     document = _break(_document(), dotted, value)
-    with pytest.raises(ProtocolError, match=rf"'{__import__('re').escape(field)}'"):
+    with pytest.raises(ProtocolError, match=f"'{re.escape(field)}'"):
         parse_protocol(document, source="bad.toml")
 
 
@@ -79,14 +80,14 @@ def test_non_positive_or_mistyped_speed_is_named(speed: object) -> None:
 
 def test_unknown_circuit_lists_the_known_ones() -> None:
     protocol = load_protocol()
-    with pytest.raises(ProtocolError, match="unknown circuit 'zigzag'.*right-wide"):
+    with pytest.raises(ProtocolError, match=r"unknown circuit 'zigzag'.*right-wide"):
         protocol.circuit("zigzag")
 
 
 def test_not_toml_names_the_file(tmp_path: Path) -> None:
     path = tmp_path / "broken.toml"
     path.write_text("name = \n", encoding="utf-8")
-    with pytest.raises(ProtocolError, match="broken.toml.*not valid TOML"):
+    with pytest.raises(ProtocolError, match=r"broken\.toml.*not valid TOML"):
         load_protocol(path)
 
 
