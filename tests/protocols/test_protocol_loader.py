@@ -111,3 +111,28 @@ def test_cli_bad_protocol_is_one_line_without_traceback(tmp_path: Path) -> None:
     )
     assert verbose.returncode == 1
     assert "Traceback" in verbose.stderr
+
+
+def test_demo_protocol_extends_walkit() -> None:
+    from walkit_data.protocols import shipped_protocol_path
+
+    walkit = load_protocol()
+    demo = load_protocol(shipped_protocol_path("demo"))
+    assert demo.name == "walkit-demo"
+    assert demo.trials_per_subject == 4
+    assert demo.phases.standing_before_s == 6.0
+    assert demo.phases.walk_before_m == walkit.phases.walk_before_m
+    assert demo.walker == walkit.walker
+    assert demo.circuits == walkit.circuits
+
+
+def test_extends_a_file_beside_it_and_refuses_cycles(tmp_path: Path) -> None:
+    (tmp_path / "lab.toml").write_text(
+        'extends = "walkit"\nname = "lab"\n[walker]\nwheel_separation_m = 0.6\n'
+    )
+    (tmp_path / "mine.toml").write_text('extends = "lab.toml"\nname = "mine"\n')
+    mine = load_protocol(tmp_path / "mine.toml")
+    assert mine.name == "mine" and mine.walker.wheel_separation_m == 0.6
+    (tmp_path / "loop.toml").write_text('extends = "loop.toml"\nname = "loop"\n')
+    with pytest.raises(ProtocolError, match="extends itself"):
+        load_protocol(tmp_path / "loop.toml")

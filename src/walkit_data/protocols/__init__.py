@@ -12,6 +12,7 @@ from walkit_data.protocols.loader import (
     default_protocol_path,
     load_protocol,
     parse_protocol,
+    shipped_protocol_path,
 )
 from walkit_data.protocols.schedule import (
     TrialSpec,
@@ -33,5 +34,6 @@ __all__ = [
     "parse_protocol",
     "read_schedule",
     "schedule_for_subject",
+    "shipped_protocol_path",
     "write_schedule",
 ]

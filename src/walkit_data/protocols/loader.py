@@ -92,7 +92,12 @@ class Protocol:
 
 def default_protocol_path() -> Path:
     """The WALKit protocol shipped with the package."""
-    return Path(str(resources.files("walkit_data.protocols").joinpath("walkit.toml")))
+    return shipped_protocol_path("walkit")
+
+
+def shipped_protocol_path(name: str) -> Path:
+    """A protocol shipped with the package, by name ("walkit", "demo")."""
+    return Path(str(resources.files("walkit_data.protocols").joinpath(f"{name}.toml")))
 
 
 def load_protocol(path: Path | None = None) -> Protocol:
@@ -102,6 +107,11 @@ def load_protocol(path: Path | None = None) -> Protocol:
         ProtocolError: the file is missing, is not TOML, or a field is missing, mistyped or invalid.
     """
     path = path or default_protocol_path()
+    return parse_protocol(_read_document(path, seen=()), source=str(path))
+
+
+def _read_document(path: Path, seen: tuple[Path, ...]) -> dict[str, Any]:
+    """Read a TOML protocol; `extends = "name-or-path"` starts from another protocol."""
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
@@ -110,7 +120,30 @@ def load_protocol(path: Path | None = None) -> Protocol:
         document = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ProtocolError(f"not valid TOML: {exc}", path=path) from exc
-    return parse_protocol(document, source=str(path))
+    base_name = document.pop("extends", None)
+    if base_name is None:
+        return document
+    if not isinstance(base_name, str) or not base_name:
+        raise ProtocolError("field 'extends' must name a protocol", path=path)
+    base_path = path.parent / base_name
+    if not base_path.is_file():
+        base_path = shipped_protocol_path(base_name)
+    if not base_path.is_file():
+        raise ProtocolError(f"field 'extends': no protocol {base_name!r}", path=path)
+    if base_path.resolve() in seen:
+        raise ProtocolError(f"field 'extends': {base_name!r} extends itself", path=path)
+    base = _read_document(base_path, seen=(*seen, path.resolve()))
+    return _merge(base, document)
+
+
+def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
 
 
 class _Fields:
