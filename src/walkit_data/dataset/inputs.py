@@ -72,7 +72,8 @@ def dif_input(window: npt.NDArray[np.uint8]) -> FloatImage:
         ValueError: the window has fewer than 2 frames or the wrong number of axes.
     """
     _check_window(window)
-    return window[-1].astype(np.float32) - window[0].astype(np.float32)
+    dif: FloatImage = window[-1].astype(np.float32) - window[0].astype(np.float32)
+    return dif
 
 
 def add_input(window: npt.NDArray[np.uint8]) -> FloatImage:
@@ -89,7 +90,8 @@ def add_input(window: npt.NDArray[np.uint8]) -> FloatImage:
     """
     _check_window(window)
     # float32 holds the exact sum of up to 65 793 uint8 values, far beyond any window.
-    return window.sum(axis=0, dtype=np.float32)
+    total: FloatImage = window.sum(axis=0, dtype=np.float32)
+    return total
 
 
 class RunningAdd:
