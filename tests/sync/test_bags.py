@@ -1,0 +1,136 @@
+"""Bag reading on real files written in the test, including the traps real recorders leave."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import bag_factory as f
+import pytest
+from rosbags.highlevel import AnyReader
+
+from walkit_data.sync.bags import BagFormat, BagReader, count_messages, detect_format, find_bag
+from walkit_data.sync.errors import BagError
+
+
+def _counts(recording: f.WalkerRecording) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for m in recording.messages:
+        counts[m.topic] = counts.get(m.topic, 0) + 1
+    return counts
+
+
+@pytest.mark.parametrize(
+    ("ros2", "storage", "fmt"),
+    [
+        (False, "", BagFormat.ROS1),
+        (True, "mcap", BagFormat.ROS2_DIR),
+        (True, "sqlite3", BagFormat.ROS2_DIR),
+    ],
+)
+def test_round_trip_every_format(tmp_path: Path, ros2: bool, storage: str, fmt: BagFormat) -> None:
+    rec = f.walker_recording(ros2=ros2, n_frames=12)
+    path = (
+        f.write_ros2(tmp_path / "walker", rec.messages, storage=storage)
+        if ros2
+        else f.write_ros1(tmp_path / "walker.bag", rec.messages)
+    )
+    assert detect_format(path) is fmt
+    assert find_bag(tmp_path) == path
+    with BagReader(path) as bag:
+        assert {t: s.count for t, s in bag.topics.items()} == _counts(rec)
+        rx = [m.rx_ns for m in bag.messages()]
+        assert rx == sorted(m.rx_ns for m in rec.messages)
+        odom = [bag.deserialize(m) for m in bag.messages({"/walker/odom"})]
+        written = [m.msg for m in rec.messages if m.topic == "/walker/odom"]
+        assert [o.twist.twist.linear.x for o in odom] == [o.twist.twist.linear.x for o in written]
+        stamps = [bag.stamp_ns(m) for m in bag.messages({f.contracts.TOPIC_DEPTH})]
+        assert stamps == rec.camera_stamps
+        assert bag.start_ns == rec.messages[0].rx_ns
+        assert bag.warnings == []
+
+
+def test_single_storage_files_are_read(tmp_path: Path) -> None:
+    rec = f.walker_recording(ros2=True, n_frames=5)
+    for storage in ("mcap", "sqlite3"):
+        single = f.storage_file(f.write_ros2(tmp_path / storage, rec.messages, storage=storage))
+        assert count_messages(single) == _counts(rec)
+
+
+def test_format_is_told_by_content_not_suffix(tmp_path: Path) -> None:
+    rec = f.walker_recording(n_frames=5)
+    ros1 = f.write_ros1(tmp_path / "walker.bag.active", rec.messages)
+    rec2 = f.walker_recording(ros2=True, n_frames=5)
+    mcap = f.storage_file(f.write_ros2(tmp_path / "d", rec2.messages))
+    misnamed = shutil.copy(mcap, tmp_path / "walker.bag")
+    for path, fmt, expected in ((ros1, BagFormat.ROS1, rec), (misnamed, BagFormat.MCAP, rec2)):
+        with BagReader(path) as bag:
+            assert bag.format is fmt
+            assert sum(1 for _ in bag.messages()) == len(expected.messages)
+            assert "read by content" in bag.warnings[0]
+    with pytest.raises(Exception, match=r"utf-8|magic"):  # AnyReader alone
+        AnyReader([Path(misnamed)]).open()
+
+
+def test_metadata_qos_mismatch_falls_back_to_storage(tmp_path: Path) -> None:
+    rec = f.walker_recording(ros2=True, n_frames=8)
+    bag_dir = f.write_ros2(tmp_path / "walker", rec.messages)
+    f.break_metadata_qos(bag_dir)
+    with AnyReader([bag_dir]) as plain:
+        assert sum(1 for _ in plain.messages()) == 0  # the rosbags behaviour being worked around
+    with BagReader(bag_dir) as bag:
+        assert sum(1 for _ in bag.messages()) == len(rec.messages)
+        assert "QoS" in bag.warnings[0]
+
+
+def test_old_rosbag2_without_type_definitions_uses_default_typestore(tmp_path: Path) -> None:
+    rec = f.walker_recording(ros2=True, n_frames=4)
+    bag_dir = f.write_ros2(tmp_path / "walker", rec.messages, storage="sqlite3")
+    f.make_pre_v8(bag_dir)
+    with pytest.raises(Exception, match="no type definitions"):
+        AnyReader([bag_dir]).open()
+    with BagReader(bag_dir) as bag:
+        joy = [bag.deserialize(m) for m in bag.messages({"/joy"})]
+    assert [int(j.buttons[0]) for j in joy] == [1, 0]
+
+
+def test_unindexed_ros1_bag_is_refused_with_reindex_hint(tmp_path: Path) -> None:
+    rec = f.walker_recording(n_frames=30)
+    path = f.write_ros1_killed(tmp_path / "walker.bag", rec.messages)
+    with pytest.raises(BagError, match=r"not indexed.*rosbag reindex walker.bag") as info:
+        BagReader(path, trial="S01/T01").open()
+    assert str(path) in str(info.value) and "S01/T01" in str(info.value)
+
+
+@pytest.mark.parametrize("kind", ["ros1", "mcap"])
+def test_truncated_recordings_are_refused(tmp_path: Path, kind: str) -> None:
+    if kind == "ros1":
+        path = f.write_ros1(tmp_path / "walker.bag", f.walker_recording(n_frames=30).messages)
+    else:
+        bag_dir = f.write_ros2(tmp_path / "w", f.walker_recording(ros2=True, n_frames=30).messages)
+        path = f.storage_file(bag_dir)
+    f.truncate(path)
+    with pytest.raises(BagError, match="truncated") as info, BagReader(path) as bag:
+        list(bag.messages())
+    assert str(path) in str(info.value)
+
+
+def test_empty_bag_has_no_start_or_end(tmp_path: Path) -> None:
+    path = f.write_ros1(tmp_path / "walker.bag", [])
+    with BagReader(path) as bag:
+        assert bag.reader.start_time == 2**63 - 1 and bag.reader.end_time == 0
+        assert bag.start_ns is None and bag.end_ns is None
+        assert bag.message_count == 0
+        with pytest.raises(BagError, match=r"no messages on /walker/odom"):
+            bag.require_topics(["/walker/odom"])
+
+
+def test_missing_and_non_bag_files(tmp_path: Path) -> None:
+    with pytest.raises(BagError, match="no walker recording"):
+        find_bag(tmp_path)
+    (tmp_path / "x.bag").write_bytes(b"")
+    with pytest.raises(BagError, match="empty"):
+        detect_format(tmp_path / "x.bag")
+    (tmp_path / "y.bag").write_text("hello, not a bag")
+    with pytest.raises(BagError, match="magic"):
+        detect_format(tmp_path / "y.bag")
