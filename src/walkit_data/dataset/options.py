@@ -1,0 +1,96 @@
+"""The options of `build-balanced`: every choice that shapes the dataset, recorded in info.json."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from walkit_data.contracts import (
+    DATASET_RATE_HZ,
+    DEFAULT_TEST_SUBJECTS,
+    DEFAULT_VAL_SUBJECTS,
+    SEQUENCE_LENGTH,
+    WINDOW_LENGTH,
+)
+
+
+@dataclass(frozen=True)
+class MaskOptions:
+    """Human masks from depth (dissertation 3.4.3).
+
+    Attributes:
+        floor_tolerance: initial floor depth tolerance (FDT), relative to the floor depth.
+        tolerance_step: FDT increase while the foreground is too large.
+        max_tolerance: the FDT is never raised beyond this.
+        max_foreground: foreground fraction of the whole image that triggers a higher FDT.
+        roi: region kept by the correction (row0, row1, col0, col1) for 480×480 frames, scaled
+            to the frame size; None keeps the whole frame.
+        sun_invalid_fraction: a depth frame with more zero/saturated pixels than this inside the
+            ROI is sun-corrupted: its mask is flagged, never silently kept.
+        saturation_mm: depth at or above this is saturated (no real return).
+        background_frames: depth frames of a trial sampled for its background (floor) image.
+    """
+
+    floor_tolerance: float = 0.05
+    tolerance_step: float = 0.05
+    max_tolerance: float = 0.5
+    max_foreground: float = 0.15
+    roi: tuple[int, int, int, int] | None = (60, 450, 85, 365)
+    sun_invalid_fraction: float = 0.05
+    saturation_mm: int = 65_000
+    background_frames: int = 48
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    """How the balanced dataset is built.
+
+    Attributes:
+        seed: seeds the draw of STOP and WALK sequences.
+        fps: rate of the balanced set (frames are picked by time from the 30 Hz stream).
+        sequence_length: consecutive frames per sequence.
+        window: frames per decoder input (windows never cross sequences).
+        margin_frames: preferred distance, in dataset frames, of a sequence from its class
+            boundaries (class start = the later of JOY and VEL, and the final label must agree).
+        min_margin_frames: the margin is reduced down to this when a class is short.
+        test_subjects, val_subjects: subject numbers of the subject-wise splits; the rest train.
+        untrimmed: write the test subjects' whole trials at 30 Hz under untrimmed/.
+        png_compression: PNG compression level 0-9 (1 is fast and still lossless).
+        masks: human mask options.
+        time_tolerance_ms: how far a 30 Hz frame may be from a 15 Hz grid time to be picked.
+    """
+
+    seed: int = 0
+    fps: float = DATASET_RATE_HZ
+    sequence_length: int = SEQUENCE_LENGTH
+    window: int = WINDOW_LENGTH
+    margin_frames: int = 8
+    min_margin_frames: int = 2
+    test_subjects: tuple[int, ...] = DEFAULT_TEST_SUBJECTS
+    val_subjects: tuple[int, ...] = DEFAULT_VAL_SUBJECTS
+    untrimmed: bool = True
+    png_compression: int = 1
+    masks: MaskOptions = field(default_factory=MaskOptions)
+    time_tolerance_ms: float = 1000.0 / 60.0
+
+    def __post_init__(self) -> None:
+        if self.sequence_length < self.window or self.window < 2:
+            raise ValueError("sequence_length must be at least window, and window at least 2")
+        if not 0 <= self.png_compression <= 9:
+            raise ValueError(f"png_compression must be 0-9, got {self.png_compression}")
+        if self.min_margin_frames < 0 or self.margin_frames < self.min_margin_frames:
+            raise ValueError("need 0 <= min_margin_frames <= margin_frames")
+        if set(self.test_subjects) & set(self.val_subjects):
+            raise ValueError("a subject cannot be in both the test and validation splits")
+
+    def split_of(self, subject: int) -> str:
+        """The split ("train", "val" or "test") of a subject number."""
+        if subject in self.test_subjects:
+            return "test"
+        if subject in self.val_subjects:
+            return "val"
+        return "train"
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready form, as recorded in info.json."""
+        return asdict(self)
