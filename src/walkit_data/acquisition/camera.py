@@ -1,0 +1,445 @@
+"""The walker's lower RGB-D camera: renders legs, feet and the striped floor of a TrialScenario.
+
+Geometry (walker frame: x forward, y left, z up, origin on the floor under the wheel axle): the
+camera sits at the back of the walker, `CAMERA_POSITION_M`, looks backwards at the user's legs and
+is pitched down by `CAMERA_PITCH_DEG`. The floor pattern is fixed in the world and projected
+through the walker's pose, so the stripes move in the image whenever the walker moves (the
+background motion the reference study found its model leaning on). Everything that does not
+change from frame to frame (pixel rays, floor coordinates and depth, texture, lighting maps,
+noise banks) is computed once per trial, so a frame costs well under a millisecond.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from walkit_data.acquisition.body import BodyDimensions, body_pose
+from walkit_data.acquisition.scenario import FloatArray, TrialScenario
+from walkit_data.errors import WalkitError
+
+U8Array = npt.NDArray[np.uint8]
+U16Array = npt.NDArray[np.uint16]
+BoolArray = npt.NDArray[np.bool_]
+
+CAMERA_POSITION_M = (-0.05, 0.0, 0.40)
+CAMERA_PITCH_DEG = 45.0
+CAMERA_HFOV_DEG = 75.0
+DEPTH_SATURATED_MM = 65535
+TEXTURE_METRES = 4.0
+TEXTURE_PIXELS = 1000  # 4 mm per texel
+STRIPE_PERIOD_M = 0.4
+_SUBPIXEL_SHIFT = 4
+_SUBPIXEL = 1 << _SUBPIXEL_SHIFT
+
+
+class CameraError(WalkitError):
+    """The camera model cannot render a trial (e.g. an unknown lighting name)."""
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """How a lighting condition shows in the RGB image."""
+
+    gain: float  # overall brightness
+    cast: tuple[float, float, float]  # RGB multipliers (colour temperature)
+    noise_sd: float  # sensor noise, 8-bit levels
+    gradient: float  # brightness change across the image (window light from one side)
+    flicker: float  # relative brightness wobble between frames (mains lighting)
+
+
+LIGHTING: dict[str, Lighting] = {
+    "daylight": Lighting(1.05, (1.0, 1.0, 1.03), 2.0, 0.15, 0.0),
+    "artificial": Lighting(0.95, (1.08, 1.0, 0.86), 3.0, 0.05, 0.03),
+    "dim": Lighting(0.55, (1.0, 0.97, 0.92), 6.0, 0.05, 0.01),
+    "window-backlit": Lighting(0.8, (0.97, 1.0, 1.06), 3.5, 0.6, 0.0),
+    "default": Lighting(1.0, (1.0, 1.0, 1.0), 2.5, 0.1, 0.0),
+}
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One rendered frame: RGB (H, W, 3) uint8 in RGB order, depth (H, W) uint16 mm, mask bool."""
+
+    rgb: U8Array
+    depth: U16Array
+    mask: BoolArray
+
+
+@functools.lru_cache(maxsize=2)
+def floor_texture(seed: int = 7) -> U8Array:
+    """The lab floor: grey speckled tiles with light stripes every STRIPE_PERIOD_M (periodic)."""
+    rng = np.random.default_rng(seed)
+    n = TEXTURE_PIXELS
+    texel = TEXTURE_METRES / n
+    coarse = rng.normal(0.0, 1.0, (n // 20, n // 20)).astype(np.float32)
+    grain = cv2.resize(coarse, (n, n), interpolation=cv2.INTER_CUBIC)
+    fine = rng.normal(0.0, 1.0, (n, n)).astype(np.float32)
+    fine = _blur_periodic(fine, 1.2)
+    base = 118.0 + 10.0 * grain + 9.0 * fine
+    x = (np.arange(n) * texel) % STRIPE_PERIOD_M
+    stripe_x = (x < 0.05).astype(np.float32)  # 5 cm stripes across the walking direction
+    y = (np.arange(n) * texel) % (2 * STRIPE_PERIOD_M)
+    stripe_y = (y < 0.02).astype(np.float32)  # thin lines along it
+    lines = np.maximum(stripe_x[None, :], 0.6 * stripe_y[:, None])
+    value = base + 85.0 * lines
+    texture = np.stack([value * 0.98, value * 1.0, value * 0.94], axis=-1)
+    texture = _blur_periodic(texture.astype(np.float32), 1.0)
+    return np.clip(texture, 0, 255).astype(np.uint8)
+
+
+def _blur_periodic(image: npt.NDArray[np.float32], sigma: float) -> npt.NDArray[np.float32]:
+    # cv2 blurs do not wrap; pad periodically so the tiled texture has no seams.
+    pad = int(4 * sigma) + 1
+    widths = ((pad, pad), (pad, pad)) + ((0, 0),) * (image.ndim - 2)
+    padded = np.pad(image, widths, mode="wrap")
+    blurred = cv2.GaussianBlur(padded, (0, 0), sigma)
+    return np.asarray(blurred[pad:-pad, pad:-pad], dtype=np.float32)
+
+
+def _camera_rotation(pitch_deg: float) -> FloatArray:
+    """Rows: the camera's x (image right), y (image down), z (optical axis) in the walker frame."""
+    pitch = math.radians(pitch_deg)
+    optical = np.array([-math.cos(pitch), 0.0, -math.sin(pitch)])
+    right = np.array([0.0, 1.0, 0.0])
+    down = np.cross(optical, right)
+    return np.stack([right, down, optical])
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """Projected body points of a batch of frames: 2 x (8 foot corners + 4 shank axis points)."""
+
+    image: FloatArray  # (n, 24, 2) fixed-point pixel coordinates
+    depth_mm: FloatArray  # (n, 24)
+    shank_radius_px: FloatArray  # (n, 2, 4) fixed-point
+    walker_x: FloatArray
+    walker_y: FloatArray
+    heading: FloatArray
+
+
+class CameraModel:
+    """Renders the lower camera for one trial; `render(t_ns)` gives RGB, depth and the true mask.
+
+    Args:
+        scenario: the trial's truth (walker pose, person's body).
+        width: image width (protocol [camera].width).
+        height: image height.
+        seed: seeds the trial's appearance (floor placement, clothes, noise, depth corruption).
+
+    Raises:
+        CameraError: the scenario's lighting name is unknown.
+    """
+
+    def __init__(self, scenario: TrialScenario, *, width: int, height: int, seed: int) -> None:
+        if scenario.lighting not in LIGHTING:
+            known = ", ".join(sorted(LIGHTING))
+            raise CameraError(
+                f"unknown lighting {scenario.lighting!r} (known: {known})",
+                trial=scenario.spec.trial,
+            )
+        self.scenario = scenario
+        self.width = width
+        self.height = height
+        rng = np.random.default_rng(seed)
+        self._dims = BodyDimensions(scenario.subject.height_cm / 100.0)
+        self._focal = (width / 2) / math.tan(math.radians(CAMERA_HFOV_DEG / 2))
+        self._centre = np.array([(width - 1) / 2, (height - 1) / 2])
+        self._rotation = _camera_rotation(CAMERA_PITCH_DEG)
+        self._position = np.array(CAMERA_POSITION_M)
+        self._precompute_floor(rng)
+        self._precompute_appearance(rng)
+        self._precompute_lighting(rng)
+        self._precompute_depth_noise(rng)
+        self._corruption = (
+            _DepthCorruption(scenario, width, height, rng) if (scenario.depth_corrupted) else None
+        )
+
+    # -- precomputation -------------------------------------------------------------------
+    def _precompute_floor(self, rng: np.random.Generator) -> None:
+        cols, rows = np.meshgrid(np.arange(self.width), np.arange(self.height))
+        rays_cam = np.stack(
+            [
+                (cols - self._centre[0]) / self._focal,
+                (rows - self._centre[1]) / self._focal,
+                np.ones_like(cols, dtype=np.float64),
+            ],
+            axis=-1,
+        )
+        rays = rays_cam @ self._rotation  # camera -> walker frame (rotation is orthonormal)
+        down = np.minimum(rays[..., 2], -1e-3)  # rays above the horizon meet a far floor
+        scale = -self._position[2] / down
+        scale = np.minimum(scale, 8.0)
+        self._floor_xy = np.stack(
+            [self._position[0] + scale * rays[..., 0], self._position[1] + scale * rays[..., 1]],
+            axis=-1,
+        ).astype(np.float32)
+        self._floor_depth_mm = np.round(scale * 1000.0).astype(np.float32)  # z-depth: ray z=1
+        # The walker is put down at a slightly different place on the floor for every trial.
+        self._floor_offset = rng.uniform(0.0, TEXTURE_METRES, 2)
+        self._floor_angle = math.radians(rng.normal(0.0, 2.0))
+        self._texture = floor_texture()
+
+    def _precompute_appearance(self, rng: np.random.Generator) -> None:
+        # Clothes are the subject's: the same in every trial of that subject.
+        subject_rng = np.random.default_rng(
+            [int("".join(ch for ch in self.scenario.subject.subject if ch.isdigit()) or 0), 99]
+        )
+        trousers = [
+            (40, 48, 70),
+            (30, 30, 34),
+            (95, 90, 82),
+            (70, 45, 40),
+            (55, 75, 60),
+            (150, 150, 155),
+        ]
+        shoes = [(225, 225, 230), (35, 35, 40), (180, 60, 50), (60, 90, 170), (200, 190, 160)]
+        self._trouser_colour = trousers[int(subject_rng.integers(len(trousers)))]
+        self._shoe_colour = shoes[int(subject_rng.integers(len(shoes)))]
+        sock = int(subject_rng.integers(3))
+        self._sock_colour = [(230, 230, 230), (40, 40, 45), (190, 150, 120)][sock]
+        self._shank_radius = 0.045 * self._dims.height_m / 1.7
+        del rng
+
+    def _precompute_lighting(self, rng: np.random.Generator) -> None:
+        light = LIGHTING[self.scenario.lighting]
+        gain = light.gain * rng.uniform(0.92, 1.08)
+        cast = np.array(light.cast) * rng.uniform(0.97, 1.03, 3)
+        side = rng.choice([-1.0, 1.0])
+        ramp = np.linspace(-1.0, 1.0, self.width) * side
+        spatial = 1.0 + light.gradient * 0.5 * ramp[None, :] * np.ones((self.height, 1))
+        vignette_r = np.hypot(
+            *np.meshgrid(
+                np.linspace(-1, 1, self.width), np.linspace(-1, 1, self.height), indexing="xy"
+            )
+        )
+        spatial = spatial * (1.0 - 0.18 * vignette_r**2)
+        self._gain_map = (gain * spatial[..., None] * cast[None, None, :]).astype(np.float32)
+        self._flicker = light.flicker
+        bank = rng.normal(0.0, light.noise_sd, (8, self.height, self.width, 1))
+        self._noise_bank = bank.astype(np.float32)
+
+    def _precompute_depth_noise(self, rng: np.random.Generator) -> None:
+        self._depth_noise = rng.normal(0.0, 1.0, (8, self.height, self.width)).astype(np.float32)
+        speckle = rng.random((8, self.height, self.width)) < 0.002
+        self._depth_speckle = speckle
+
+    # -- rendering ------------------------------------------------------------------------
+    def render(self, t_ns: int) -> CameraFrame:
+        """The frame the camera captures at walker time `t_ns`."""
+        return next(self.frames([t_ns]))
+
+    def frames(self, times_ns: Sequence[int] | npt.NDArray[np.int64]) -> Iterator[CameraFrame]:
+        """Render frames at the given capture times, lazily (one frame in memory at a time).
+
+        The body geometry of all requested times is computed at once (vectorised); the images
+        are drawn one by one as the iterator is consumed.
+        """
+        times = np.asarray(times_ns, dtype=np.int64)
+        if len(times) == 0:
+            return
+        geometry = self._geometry(times)
+        for index in range(len(times)):
+            yield self._render_one(geometry, index, int(times[index]))
+
+    def _geometry(self, times: npt.NDArray[np.int64]) -> _Geometry:
+        source_t = self.scenario.t_ns.astype(np.float64)
+        t_float = times.astype(np.float64)
+        pose = body_pose(self.scenario, t_float)
+        walker_x = np.interp(t_float, source_t, self.scenario.walker_xy[:, 0])
+        walker_y = np.interp(t_float, source_t, self.scenario.walker_xy[:, 1])
+        heading = np.interp(t_float, source_t, self.scenario.walker_heading)
+        n = len(times)
+        dims = self._dims
+        scale = dims.height_m / 1.7
+        length = dims.foot_length_m
+        heel, toe = -0.22 * length, 0.78 * length
+        half_width = 0.05 * scale
+        sole = -dims.ankle_height_m
+        corners = np.array(
+            [
+                [x, y, z]
+                for x in (heel, toe)
+                for y in (-half_width, half_width)
+                for z in (sole, sole + (0.085 if x == heel else 0.045) * scale)
+            ]
+        )  # (8, 3) in the foot frame, origin at the ankle
+        axis = np.linspace(0.0, 1.0, 4)
+        world_points = []
+        for side in (0, 1):
+            pitch = pose.foot_pitch[side][:, None]
+            cp, sp = np.cos(pitch), np.sin(pitch)
+            px = cp * corners[None, :, 0] - sp * corners[None, :, 2]
+            pz = sp * corners[None, :, 0] + cp * corners[None, :, 2]
+            py = np.broadcast_to(corners[None, :, 1], px.shape)
+            yaw = pose.foot_yaw[side][:, None]
+            cy, sy = np.cos(yaw), np.sin(yaw)
+            ankle = pose.ankles[side]
+            foot = np.stack(
+                [
+                    ankle[:, 0:1] + cy * px - sy * py,
+                    ankle[:, 1:2] + sy * px + cy * py,
+                    ankle[:, 2:3] + pz,
+                ],
+                axis=-1,
+            )  # (n, 8, 3)
+            knee = pose.knees[side]
+            shank = ankle[:, None, :] + axis[None, :, None] * (knee - ankle)[:, None, :]
+            world_points.append(np.concatenate([foot, shank], axis=1))  # (n, 12, 3)
+        points = np.concatenate(world_points, axis=1)  # (n, 24, 3)
+        cos, sin = np.cos(heading)[:, None], np.sin(heading)[:, None]
+        dx = points[..., 0] - walker_x[:, None]
+        dy = points[..., 1] - walker_y[:, None]
+        local = np.stack([cos * dx + sin * dy, -sin * dx + cos * dy, points[..., 2]], axis=-1)
+        cam = (local - self._position) @ self._rotation.T
+        z = np.maximum(cam[..., 2], 0.05)
+        image = cam[..., :2] / z[..., None] * self._focal + self._centre
+        radii = self._shank_radius * (0.8 + 0.35 * axis)
+        return _Geometry(
+            image=image * _SUBPIXEL,
+            depth_mm=z * 1000.0,
+            shank_radius_px=(radii[None, None, :] * self._focal / z.reshape(n, 2, 12)[:, :, 8:])
+            * _SUBPIXEL,
+            walker_x=walker_x,
+            walker_y=walker_y,
+            heading=heading,
+        )
+
+    def _render_one(self, geometry: _Geometry, index: int, t_ns: int) -> CameraFrame:
+        rgb = self._floor(
+            float(geometry.walker_x[index]),
+            float(geometry.walker_y[index]),
+            float(geometry.heading[index]),
+        )
+        depth = self._floor_depth_mm.copy()
+        mask = np.zeros((self.height, self.width), dtype=np.uint8)
+        for polygon, depth_mm, colour in sorted(
+            self._parts(geometry, index), key=lambda part: -part[1]
+        ):
+            cv2.fillConvexPoly(rgb, polygon, colour, cv2.LINE_8, _SUBPIXEL_SHIFT)
+            cv2.fillConvexPoly(depth, polygon, depth_mm, cv2.LINE_8, _SUBPIXEL_SHIFT)
+            cv2.fillConvexPoly(mask, polygon, 255, cv2.LINE_8, _SUBPIXEL_SHIFT)
+        return CameraFrame(
+            rgb=self._light(rgb, t_ns), depth=self._depth(depth, t_ns), mask=mask > 0
+        )
+
+    def _floor(self, walker_x: float, walker_y: float, heading: float) -> U8Array:
+        angle = heading + self._floor_angle
+        cos, sin = math.cos(angle), math.sin(angle)
+        texel = TEXTURE_PIXELS / TEXTURE_METRES
+        ox = ((walker_x + self._floor_offset[0]) * texel) % TEXTURE_PIXELS
+        oy = ((walker_y + self._floor_offset[1]) * texel) % TEXTURE_PIXELS
+        affine = np.array(
+            [[cos * texel, -sin * texel, ox], [sin * texel, cos * texel, oy]], dtype=np.float32
+        )
+        coords = cv2.transform(self._floor_xy, affine)
+        # BORDER_WRAP tiles the periodic texture; coordinates far outside it only cost speed.
+        floor = cv2.remap(self._texture, coords, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        return np.ascontiguousarray(floor)
+
+    def _parts(
+        self, geometry: _Geometry, index: int
+    ) -> list[tuple[npt.NDArray[np.int32], float, tuple[int, int, int]]]:
+        parts: list[tuple[npt.NDArray[np.int32], float, tuple[int, int, int]]] = []
+        image = geometry.image[index]
+        depth = geometry.depth_mm[index]
+        for side in (0, 1):
+            base = 12 * side
+            foot = image[base : base + 8]
+            hull = cv2.convexHull(foot.astype(np.int32))
+            parts.append((hull, float(depth[base : base + 8].mean()), self._shoe_colour))
+            axis = image[base + 8 : base + 12]
+            radii = geometry.shank_radius_px[index, side]
+            direction = axis[-1] - axis[0]
+            norm = math.hypot(float(direction[0]), float(direction[1])) or 1.0
+            normal = np.array([-direction[1], direction[0]]) / norm
+            offsets = normal[None, :] * radii[:, None]
+            left = axis + offsets
+            right = axis - offsets
+            axis_depth = depth[base + 8 : base + 12]
+            for k in range(3):
+                quad = np.stack([left[k], left[k + 1], right[k + 1], right[k]]).astype(np.int32)
+                colour = self._sock_colour if k == 0 else self._trouser_colour
+                shade = 1.0 - 0.06 * k
+                parts.append(
+                    (
+                        quad,
+                        float(axis_depth[k] + axis_depth[k + 1]) / 2,
+                        (int(colour[0] * shade), int(colour[1] * shade), int(colour[2] * shade)),
+                    )
+                )
+        return parts
+
+    def _light(self, rgb: U8Array, t_ns: int) -> U8Array:
+        gain = self._gain_map
+        if self._flicker:
+            gain = gain * (1.0 + self._flicker * math.sin(t_ns * 6.3e-8))
+        noise = self._noise_bank[_noise_index(t_ns, len(self._noise_bank))]
+        lit = rgb.astype(np.float32) * gain + noise
+        return np.asarray(np.clip(lit, 0, 255), dtype=np.uint8)
+
+    def _depth(self, depth_mm: npt.NDArray[np.float32], t_ns: int) -> U16Array:
+        k = _noise_index(t_ns + 1, len(self._depth_noise))
+        sigma = 0.5 + 1.5e-6 * depth_mm * depth_mm
+        noisy = depth_mm + sigma * self._depth_noise[k]
+        noisy[self._depth_speckle[k]] = 0.0
+        out = np.asarray(np.clip(noisy, 0, DEPTH_SATURATED_MM - 1), dtype=np.uint16)
+        if self._corruption is not None:
+            holes, saturated = self._corruption.regions(t_ns)
+            out[holes] = 0
+            out[saturated] = DEPTH_SATURATED_MM
+        return out
+
+
+def _noise_index(t_ns: int, count: int) -> int:
+    # Noise depends on the capture time only, so render(t) is a pure function of t.
+    return int(((t_ns // 1_000_000) * 2_654_435_761) % 4_294_967_296) % count
+
+
+class _DepthCorruption:
+    """Sun-corrupted depth: large zero (holes) and saturated regions drifting slowly."""
+
+    def __init__(
+        self, scenario: TrialScenario, width: int, height: int, rng: np.random.Generator
+    ) -> None:
+        self.width = width
+        self.height = height
+        self.start_ns = scenario.start_ns
+        self.step_ns = 700_000_000
+        count = int((scenario.end_ns - scenario.start_ns) // self.step_ns) + 2
+        self.keys = rng.normal(0.0, 1.0, (count, 5, 5)).astype(np.float32)
+        # Sunlight enters from one side: bias that side towards corruption.
+        bias = np.linspace(-0.8, 0.8, 5) * rng.choice([-1.0, 1.0])
+        self.keys += bias[None, None, :].astype(np.float32)
+        self.hole_level = float(np.quantile(self.keys, 0.68))
+        self.saturated_level = float(np.quantile(self.keys, 0.1))
+
+    def regions(self, t_ns: int) -> tuple[BoolArray, BoolArray]:
+        position = (t_ns - self.start_ns) / self.step_ns
+        k = int(np.clip(math.floor(position), 0, len(self.keys) - 2))
+        frac = float(np.clip(position - k, 0.0, 1.0))
+        field = (1 - frac) * self.keys[k] + frac * self.keys[k + 1]
+        full = cv2.resize(field, (self.width, self.height), interpolation=cv2.INTER_CUBIC)
+        return full > self.hole_level, full < self.saturated_level
+
+
+def encode_jpeg(rgb: U8Array, quality: int = 90) -> bytes:
+    """JPEG bytes of an RGB image (cv2 expects BGR)."""
+    ok, buffer = cv2.imencode(".jpg", rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise CameraError("JPEG encoding failed")
+    return bytes(buffer)
+
+
+def encode_png16(depth: U16Array, compression: int = 1) -> bytes:
+    """PNG bytes of a 16-bit depth image."""
+    ok, buffer = cv2.imencode(".png", depth, [cv2.IMWRITE_PNG_COMPRESSION, compression])
+    if not ok:
+        raise CameraError("PNG encoding failed")
+    return bytes(buffer)
