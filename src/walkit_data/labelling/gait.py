@@ -1,0 +1,385 @@
+"""Gait events from Xsens foot contacts: heel strikes, toe offs, dropouts, and their evaluation.
+
+Everything here is a pure function over numpy arrays on the walker clock (int64 ns), at the
+Xsens rate. Contacts are int8 columns lh, lt, rh, rt: 1 contact, 0 none, -1 no sample.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from walkit_data.contracts import NS_PER_S
+
+IntArray = npt.NDArray[np.int64]
+Int8Array = npt.NDArray[np.int8]
+BoolArray = npt.NDArray[np.bool_]
+FloatArray = npt.NDArray[np.float64]
+
+FEET: tuple[str, str] = ("L", "R")
+EVENT_COLUMNS: tuple[str, ...] = ("foot", "event", "t_ns", "sample")
+DROPOUT_COLUMNS: tuple[str, ...] = ("kind", "start_ns", "end_ns", "start_sample", "end_sample")
+
+
+@dataclass(frozen=True)
+class GaitParameters:
+    """Parameters of event detection; visible in reports.
+
+    Attributes:
+        debounce_s: contact runs (of 1 or of 0) shorter than this are noise and are merged away.
+        dropout_min_s: all-zero runs at least this long are dropouts (walking never has a
+            flight phase, so a long all-zero run is the suit, not the person).
+        frozen_min_s: all-one runs at least this long while the walker moves are frozen contacts.
+        stride_min_s: shortest plausible stride (same foot HS to HS).
+        stride_max_s: longest plausible stride while walking.
+        edge_guard_s: events this close to a dropout edge are artefacts of the dropout.
+    """
+
+    debounce_s: float = 0.05
+    dropout_min_s: float = 0.1
+    frozen_min_s: float = 1.5
+    stride_min_s: float = 0.25
+    stride_max_s: float = 2.25
+    edge_guard_s: float = 0.04
+
+
+def runs(values: npt.NDArray[np.generic]) -> tuple[IntArray, IntArray, npt.NDArray[np.generic]]:
+    """Run-length encoding of a 1-D array.
+
+    Args:
+        values: any 1-D array.
+
+    Returns:
+        (starts, ends, run values), `ends` exclusive.
+    """
+    n = len(values)
+    if n == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, values[:0]
+    change = np.flatnonzero(values[1:] != values[:-1]) + 1
+    starts = np.concatenate(([0], change)).astype(np.int64)
+    ends = np.concatenate((change, [n])).astype(np.int64)
+    return starts, ends, values[starts]
+
+
+def debounce(contact: Int8Array, min_samples: int) -> Int8Array:
+    """Remove contact flicker: 0/1 runs shorter than `min_samples` take their neighbours' value.
+
+    Runs of -1 (no sample) are kept as they are and never absorb or spread.
+
+    Args:
+        contact: one contact channel (1, 0, -1).
+        min_samples: shortest run that is kept.
+
+    Returns:
+        The debounced channel (a new array).
+    """
+    out = contact.astype(np.int8, copy=True)
+    if min_samples <= 1 or len(out) == 0:
+        return out
+    starts, ends, values = runs(out)
+    for i in range(len(starts)):
+        if values[i] < 0 or ends[i] - starts[i] >= min_samples:
+            continue
+        # A short run between two runs of the same valid value is flicker; at the ends of the
+        # recording or next to missing samples it is kept, because nothing says what it hides.
+        if 0 < i < len(starts) - 1 and values[i - 1] == values[i + 1] and values[i - 1] >= 0:
+            out[starts[i] : ends[i]] = values[i - 1]
+    return out
+
+
+def _onsets(channel: Int8Array) -> IntArray:
+    return (np.flatnonzero((channel[1:] == 1) & (channel[:-1] == 0)) + 1).astype(np.int64)
+
+
+def _offsets(channel: Int8Array) -> IntArray:
+    # The event time is the first sample without contact.
+    return (np.flatnonzero((channel[1:] == 0) & (channel[:-1] == 1)) + 1).astype(np.int64)
+
+
+def find_dropouts(
+    t_ns: IntArray,
+    contacts: Int8Array,
+    moving: BoolArray | None = None,
+    params: GaitParameters | None = None,
+) -> pd.DataFrame:
+    """Find where the foot contacts cannot be trusted.
+
+    Args:
+        t_ns: sample times (walker clock).
+        contacts: (n, 4) lh, lt, rh, rt.
+        moving: per sample, whether the person or walker is in motion (frozen `1 1 1 1` is only
+            implausible then); None disables the frozen check.
+        params: detection parameters.
+
+    Returns:
+        DataFrame with columns kind ("zeros" | "frozen" | "missing"), start_ns, end_ns,
+        start_sample, end_sample (exclusive), sorted by start.
+    """
+    p = params or GaitParameters()
+    rate = _rate_hz(t_ns)
+    rows: list[tuple[str, int, int]] = []
+    if len(t_ns) == 0:
+        return _dropout_frame(rows, t_ns)
+    missing: BoolArray = np.asarray((contacts < 0).any(axis=1), dtype=bool)
+    zeros: BoolArray = np.asarray((contacts == 0).all(axis=1), dtype=bool)
+    ones: BoolArray = np.asarray((contacts == 1).all(axis=1), dtype=bool)
+    checks: list[tuple[str, BoolArray, float]] = [
+        ("missing", missing, 0.0),
+        ("zeros", zeros, p.dropout_min_s),
+    ]
+    for kind, mask, min_s in checks:
+        starts, ends, values = runs(mask)
+        min_samples = max(1, round(min_s * rate))
+        for s, e, v in zip(starts, ends, values, strict=True):
+            if v and e - s >= min_samples:
+                rows.append((kind, int(s), int(e)))
+    if moving is not None:
+        rows += _frozen_runs(ones, moving, p, rate)
+    return _dropout_frame(rows, t_ns)
+
+
+def _frozen_runs(
+    ones: BoolArray, moving: BoolArray, p: GaitParameters, rate: float
+) -> list[tuple[str, int, int]]:
+    # An all-one run is frozen when it lasts long AND a good part of it happens while moving:
+    # standing still before and after the walk is legitimately 1 1 1 1.
+    out: list[tuple[str, int, int]] = []
+    starts, ends, values = runs(ones)
+    min_samples = max(1, round(p.frozen_min_s * rate))
+    for s, e, v in zip(starts, ends, values, strict=True):
+        if not v:
+            continue
+        moving_samples = int(moving[s:e].sum())
+        if moving_samples >= min_samples:
+            # Report the part that overlaps motion (the standing part is fine).
+            idx = np.flatnonzero(moving[s:e])
+            out.append(("frozen", int(s + idx[0]), int(s + idx[-1] + 1)))
+    return out
+
+
+def _dropout_frame(rows: list[tuple[str, int, int]], t_ns: IntArray) -> pd.DataFrame:
+    rows = sorted(rows, key=lambda r: r[1])
+    n = len(t_ns)
+    period = int(np.median(np.diff(t_ns))) if n > 1 else 0
+    return pd.DataFrame(
+        {
+            "kind": pd.Series([r[0] for r in rows], dtype="string"),
+            "start_ns": np.array([t_ns[r[1]] for r in rows], dtype=np.int64),
+            "end_ns": np.array(
+                [t_ns[r[2]] if r[2] < n else t_ns[-1] + period for r in rows], dtype=np.int64
+            ),
+            "start_sample": np.array([r[1] for r in rows], dtype=np.int64),
+            "end_sample": np.array([r[2] for r in rows], dtype=np.int64),
+        }
+    )
+
+
+def _rate_hz(t_ns: IntArray) -> float:
+    if len(t_ns) < 2:
+        return 60.0
+    return float(NS_PER_S / np.median(np.diff(t_ns)))
+
+
+def detect_events(
+    t_ns: IntArray,
+    contacts: Int8Array,
+    dropouts: pd.DataFrame | None = None,
+    params: GaitParameters | None = None,
+) -> pd.DataFrame:
+    """Heel strikes (heel contact onsets) and toe offs (toe contact offsets) per foot.
+
+    Contacts are debounced first; events inside a dropout, or within `edge_guard_s` of one, are
+    discarded (a dropout's edges make false onsets and offsets).
+
+    Args:
+        t_ns: sample times (walker clock), increasing.
+        contacts: (n, 4) lh, lt, rh, rt.
+        dropouts: from `find_dropouts`; None finds the all-zero and missing runs itself.
+        params: detection parameters.
+
+    Returns:
+        DataFrame foot ("L"|"R"), event ("HS"|"TO"), t_ns, sample; sorted by time.
+    """
+    p = params or GaitParameters()
+    rate = _rate_hz(t_ns)
+    if dropouts is None:
+        dropouts = find_dropouts(t_ns, contacts, None, p)
+    min_samples = max(1, round(p.debounce_s * rate))
+    bad = np.zeros(len(t_ns), dtype=bool)
+    guard = max(1, round(p.edge_guard_s * rate))
+    for s, e in zip(dropouts["start_sample"], dropouts["end_sample"], strict=True):
+        bad[max(0, int(s) - guard) : min(len(t_ns), int(e) + guard)] = True
+    feet: list[str] = []
+    kinds: list[str] = []
+    samples: list[IntArray] = []
+    for foot, heel_col, toe_col in (("L", 0, 1), ("R", 2, 3)):
+        heel = debounce(contacts[:, heel_col], min_samples)
+        toe = debounce(contacts[:, toe_col], min_samples)
+        for kind, idx in (("HS", _onsets(heel)), ("TO", _offsets(toe))):
+            idx = idx[~bad[idx]]
+            samples.append(idx)
+            feet.extend([foot] * len(idx))
+            kinds.extend([kind] * len(idx))
+    sample = np.concatenate(samples) if samples else np.zeros(0, dtype=np.int64)
+    frame = pd.DataFrame(
+        {
+            "foot": pd.Series(feet, dtype="string"),
+            "event": pd.Series(kinds, dtype="string"),
+            "t_ns": t_ns[sample].astype(np.int64),
+            "sample": sample.astype(np.int64),
+        }
+    )
+    return frame.sort_values(["t_ns", "foot", "event"], kind="stable").reset_index(drop=True)
+
+
+def heel_offs(
+    t_ns: IntArray, contacts: Int8Array, bad: BoolArray, params: GaitParameters | None = None
+) -> IntArray:
+    """Times of heel contact offsets (either foot), debounced, outside `bad` samples.
+
+    Args:
+        t_ns: sample times.
+        contacts: (n, 4) lh, lt, rh, rt.
+        bad: samples to ignore (dropouts and their guard).
+        params: detection parameters.
+
+    Returns:
+        Sorted int64 times.
+    """
+    p = params or GaitParameters()
+    min_samples = max(1, round(p.debounce_s * _rate_hz(t_ns)))
+    out = []
+    for col in (0, 2):
+        idx = _offsets(debounce(contacts[:, col], min_samples))
+        out.append(idx[~bad[idx]])
+    idx = np.sort(np.concatenate(out)) if out else np.zeros(0, dtype=np.int64)
+    return t_ns[idx].astype(np.int64)
+
+
+def stride_anomalies(
+    events: pd.DataFrame, walking: tuple[int, int] | None, params: GaitParameters | None = None
+) -> pd.DataFrame:
+    """Strides (HS to next HS of the same foot) outside the plausible range while walking.
+
+    Args:
+        events: from `detect_events`.
+        walking: (start_ns, end_ns) of the walking part; strides outside it are not judged.
+        params: detection parameters.
+
+    Returns:
+        DataFrame foot, start_ns, end_ns, stride_s of the implausible strides.
+    """
+    p = params or GaitParameters()
+    rows: list[tuple[str, int, int, float]] = []
+    for foot in FEET:
+        hs = np.sort(events.loc[(events["foot"] == foot) & (events["event"] == "HS"), "t_ns"])
+        hs = np.asarray(hs, dtype=np.int64)
+        for a, b in itertools.pairwise(hs):
+            if walking is not None and (a < walking[0] or b > walking[1]):
+                continue
+            stride = (b - a) / NS_PER_S
+            if stride < p.stride_min_s or stride > p.stride_max_s:
+                rows.append((foot, int(a), int(b), float(stride)))
+    return pd.DataFrame(
+        {
+            "foot": pd.Series([r[0] for r in rows], dtype="string"),
+            "start_ns": np.array([r[1] for r in rows], dtype=np.int64),
+            "end_ns": np.array([r[2] for r in rows], dtype=np.int64),
+            "stride_s": np.array([r[3] for r in rows], dtype=np.float64),
+        }
+    )
+
+
+@dataclass(frozen=True)
+class EventMatch:
+    """Result of matching detected events against true ones (gaitmap style)."""
+
+    tp: int
+    fp: int
+    fn: int
+    errors_ns: IntArray  # detected - true, for each true positive
+
+    @property
+    def precision(self) -> float:
+        return self.tp / (self.tp + self.fp) if self.tp + self.fp else 1.0
+
+    @property
+    def recall(self) -> float:
+        return self.tp / (self.tp + self.fn) if self.tp + self.fn else 1.0
+
+    @property
+    def f1(self) -> float:
+        p, r = self.precision, self.recall
+        return 2 * p * r / (p + r) if p + r else 0.0
+
+
+def match_times(truth_ns: IntArray, detected_ns: IntArray, tolerance_ns: int) -> EventMatch:
+    """One-to-one matching of detected to true times within a tolerance.
+
+    Pairs are taken greedily in order of increasing distance, each true and each detected event
+    used at most once: the same result as an optimal assignment for 1-D events when the
+    tolerance is below half the spacing of events, and never worse than nearest-neighbour.
+
+    Args:
+        truth_ns: true event times.
+        detected_ns: detected event times.
+        tolerance_ns: largest |detected - true| that still matches.
+
+    Returns:
+        EventMatch with tp, fp, fn and the signed errors of the matches.
+    """
+    truth = np.sort(np.asarray(truth_ns, dtype=np.int64))
+    det = np.sort(np.asarray(detected_ns, dtype=np.int64))
+    if len(truth) == 0 or len(det) == 0:
+        return EventMatch(0, len(det), len(truth), np.zeros(0, dtype=np.int64))
+    # Candidate pairs: each detection against its neighbours in truth (searchsorted, no O(n²)).
+    pos = np.searchsorted(truth, det)
+    pairs: list[tuple[int, int, int]] = []
+    for j, p in enumerate(pos):
+        lo, hi = max(0, p - 2), min(len(truth), p + 2)
+        for i in range(lo, hi):
+            d = abs(int(det[j]) - int(truth[i]))
+            if d <= tolerance_ns:
+                pairs.append((d, i, j))
+    pairs.sort()
+    used_t: set[int] = set()
+    used_d: set[int] = set()
+    errors: list[int] = []
+    for _, i, j in pairs:
+        if i in used_t or j in used_d:
+            continue
+        used_t.add(i)
+        used_d.add(j)
+        errors.append(int(det[j]) - int(truth[i]))
+    tp = len(used_t)
+    return EventMatch(tp, len(det) - tp, len(truth) - tp, np.array(errors, dtype=np.int64))
+
+
+def evaluate_events(truth: pd.DataFrame, detected: pd.DataFrame, tolerance_ns: int) -> EventMatch:
+    """Match detected gait events to true ones per foot and event type, and pool the counts.
+
+    Args:
+        truth: columns foot, event, t_ns (truth.json "gait_events").
+        detected: columns foot, event, t_ns (from `detect_events`).
+        tolerance_ns: matching tolerance (e.g. one camera frame, 33 ms).
+
+    Returns:
+        The pooled EventMatch over both feet and both event types.
+    """
+    tp = fp = fn = 0
+    errors: list[IntArray] = []
+    for foot in FEET:
+        for kind in ("HS", "TO"):
+            t = truth.loc[(truth["foot"] == foot) & (truth["event"] == kind), "t_ns"]
+            d = detected.loc[(detected["foot"] == foot) & (detected["event"] == kind), "t_ns"]
+            m = match_times(
+                np.asarray(t, dtype=np.int64), np.asarray(d, dtype=np.int64), tolerance_ns
+            )
+            tp, fp, fn = tp + m.tp, fp + m.fp, fn + m.fn
+            errors.append(m.errors_ns)
+    return EventMatch(tp, fp, fn, np.concatenate(errors))

@@ -1,0 +1,802 @@
+"""JOY, VEL and Xsens labels of a synced trial, the final label and its transitions.
+
+The rules (DESIGN.md 4, dissertation 3.2.7):
+
+- VEL: the walker's reference: v = 0 STOP; v > 0 and |w| small WALK; w < 0 TR; w > 0 TL.
+- JOY: the operator's presses, debounced, aligned to the expected sequence
+  STOP -> WALK -> TR|TL -> WALK -> STOP by a small dynamic programme that may skip an expected
+  transition (missed press) or a press (extra press); VEL transitions anchor the expectation.
+- Xsens, reference rule (the study's baseline): WALK at the trial's first heel-off, the last STOP
+  at its last heel strike, the turn and the WALK after it at the heel strike immediately before
+  their JOY press.
+- Xsens, improved rule (`label_xsens`): the turn start and end come from the pelvis yaw rate
+  (where it departs from straight walking and where it returns), snapped to the nearest heel
+  strike; the JOY press and the VEL reference only bound the search.
+- Fallback where the contacts are unusable around a transition: the yaw-rate time itself when
+  the kinematics show the turn ("kinematics"), else a fusion of JOY and VEL shifted by their
+  typical offsets to the motion ("fusion"), or either alone ("joy" / "vel").
+- `label`: Xsens where valid, else the fallback; each final transition records its origin.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from walkit_data.atomic import write_parquet
+from walkit_data.contracts import (
+    CONTACT_COLUMNS,
+    LABELS_COLUMNS,
+    LABELS_FILE,
+    NO_LABEL,
+    NS_PER_S,
+    TRANSITIONS_COLUMNS,
+    TRANSITIONS_FILE,
+    Action,
+    expected_actions,
+)
+from walkit_data.labelling import gait, kinematics
+from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
+
+IntArray = npt.NDArray[np.int64]
+FloatArray = npt.NDArray[np.float64]
+
+STREAMS: tuple[str, ...] = ("joy", "vel", "xsens", "final")
+
+
+@dataclass(frozen=True)
+class LabelParameters:
+    """Parameters of the labelling rules (defaults documented in the README of the stage).
+
+    Attributes:
+        vel_v_eps: |v| at or below this is standing (m/s).
+        vel_w_eps: |w| at or below this is straight (rad/s).
+        joy_debounce_s: presses closer than this to the previous one are one press (double press).
+        joy_delay_s: typical operator delay after the motion (fallback fusion; DESIGN.md 5).
+        joy_delay_sd_s: its spread (weights of the fusion).
+        joy_expected_after_vel_s: where a press is expected after its VEL transition (matching).
+        joy_match_scale_s: tolerance scale of the matching cost.
+        joy_early_s: a press less than this after its VEL transition is an early press (made at
+            the circuit mark, not on the person's motion).
+        vel_lag_s: typical delay of the person's motion after the VEL transition, per transition
+            (walk start, turn start, turn end, stop).
+        vel_lag_sd_s: its spread.
+        search_before_vel_s: how far before the VEL transition the motion may change.
+        search_after_s: how far after the bound (press or VEL) a turn change is searched.
+        contact_guard_s: a dropout this close to a transition's search window makes it unusable.
+        moving_speed: walker speed above which `1 1 1 1` contacts are implausible (m/s).
+        default_stride_s: gait cycle assumed when the contacts do not give one.
+        kinematics_lead_s: without contacts, the turn starts this long before the yaw rate's
+            half-height rise (and ends this long after its fall): half a typical rise time.
+    """
+
+    vel_v_eps: float = 1e-3
+    vel_w_eps: float = 1e-3
+    joy_debounce_s: float = 0.4
+    joy_delay_s: float = 0.30
+    joy_delay_sd_s: float = 0.10
+    joy_expected_after_vel_s: float = 0.9
+    joy_match_scale_s: float = 1.0
+    joy_early_s: float = 0.15
+    vel_lag_s: tuple[float, float, float, float] = (0.5, 0.8, 0.8, 0.6)
+    vel_lag_sd_s: float = 0.25
+    search_before_vel_s: float = 0.2
+    search_after_s: float = 2.5
+    contact_guard_s: float = 0.3
+    moving_speed: float = 0.05
+    default_stride_s: float = 1.1
+    kinematics_lead_s: float = 0.2
+    gait: gait.GaitParameters = field(default_factory=gait.GaitParameters)
+
+    @property
+    def kinematics_lead_ns(self) -> int:
+        return int(self.kinematics_lead_s * NS_PER_S)
+
+
+@dataclass(frozen=True)
+class PressMatch:
+    """The JOY presses aligned to the expected transitions."""
+
+    presses_ns: IntArray  # debounced presses
+    raw_presses_ns: IntArray
+    assigned: list[int | None]  # per expected transition: index into presses_ns, or None
+    extra: list[int]  # indices of presses matched to nothing
+    early: list[bool]  # per expected transition: the press came before the motion could
+    doubles: int  # presses merged by the debounce
+
+    def press_ns(self, k: int) -> int | None:
+        i = self.assigned[k]
+        return None if i is None else int(self.presses_ns[i])
+
+    @property
+    def missing(self) -> list[int]:
+        return [k for k, i in enumerate(self.assigned) if i is None]
+
+
+@dataclass(frozen=True)
+class TransitionEstimate:
+    """One expected transition and what every source says about it."""
+
+    index: int
+    from_label: int
+    to_label: int
+    joy_ns: int | None
+    vel_ns: int | None
+    rule_ns: int | None  # reference rule (study baseline)
+    xsens_ns: int | None  # improved rule, None when contacts are unusable
+    final_ns: int
+    origin: str  # of the final time
+    window: tuple[int, int]  # search window (where the motion may change)
+    flags: list[str]
+
+
+@dataclass
+class TrialLabels:
+    """Labels of one trial: labels.parquet and transitions.parquet, plus what QC needs."""
+
+    labels: pd.DataFrame
+    transitions: pd.DataFrame
+    estimates: list[TransitionEstimate] = field(default_factory=list)
+    events: pd.DataFrame = field(default_factory=pd.DataFrame)
+    dropouts: pd.DataFrame = field(default_factory=pd.DataFrame)
+    strides: pd.DataFrame = field(default_factory=pd.DataFrame)
+    presses: PressMatch | None = None
+    vel: pd.DataFrame = field(default_factory=pd.DataFrame)
+    direction: str | None = None
+    yaw_rate: FloatArray | None = None
+
+
+# ---------------------------------------------------------------------------------------- VEL
+
+
+def vel_state(events: pd.DataFrame, frames: pd.DataFrame | None = None) -> pd.DataFrame:
+    """The velocity reference over time, one row per cmd_vel message (t_ns, v, w).
+
+    Args:
+        events: events.parquet rows; source "vel", kinds "v" and "w".
+        frames: frames.parquet, used (v_ref, w_ref) only when events carry no VEL rows.
+
+    Returns:
+        DataFrame t_ns, v, w sorted by time, values held from the previous message.
+    """
+    vel = events.loc[events["source"] == "vel", ["kind", "t_ns", "value"]]
+    if len(vel) == 0 and frames is not None:
+        return pd.DataFrame(
+            {
+                "t_ns": frames["t_ns"].to_numpy(np.int64),
+                "v": frames["v_ref"].to_numpy(np.float64),
+                "w": frames["w_ref"].to_numpy(np.float64),
+            }
+        )
+    wide = vel.pivot_table(index="t_ns", columns="kind", values="value", aggfunc="last")
+    for column in ("v", "w"):
+        if column not in wide.columns:
+            wide[column] = np.nan
+    wide = wide[["v", "w"]].sort_index().ffill().fillna(0.0)
+    return pd.DataFrame(
+        {
+            "t_ns": wide.index.to_numpy(np.int64),
+            "v": wide["v"].to_numpy(np.float64),
+            "w": wide["w"].to_numpy(np.float64),
+        }
+    )
+
+
+def vel_classify(v: FloatArray, w: FloatArray, v_eps: float, w_eps: float) -> IntArray:
+    """VEL class of each (v, w): STOP, WALK, TR (w < 0) or TL (w > 0).
+
+    Args:
+        v: linear reference (m/s).
+        w: angular reference (rad/s, right turns negative).
+        v_eps: standing threshold.
+        w_eps: straight threshold.
+
+    Returns:
+        int64 class ids.
+    """
+    out = np.full(len(v), int(Action.WALK), dtype=np.int64)
+    out[np.abs(v) <= v_eps] = int(Action.STOP)
+    out[w < -w_eps] = int(Action.TR)
+    out[w > w_eps] = int(Action.TL)
+    return out
+
+
+def label_changes(t_ns: IntArray, labels: IntArray) -> pd.DataFrame:
+    """Where a label sequence changes: t_ns, from_label, to_label.
+
+    Args:
+        t_ns: times of the samples.
+        labels: class per sample.
+
+    Returns:
+        One row per change, at the time of the first sample with the new label.
+    """
+    idx = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+    return pd.DataFrame(
+        {
+            "t_ns": t_ns[idx].astype(np.int64),
+            "from_label": labels[idx - 1].astype(np.int64),
+            "to_label": labels[idx].astype(np.int64),
+        }
+    )
+
+
+def align_vel(changes: pd.DataFrame, expected: tuple[Action, ...]) -> list[int | None]:
+    """Pick, for each expected transition, the VEL change that realises it (in order).
+
+    Args:
+        changes: from `label_changes` on the VEL classes.
+        expected: the expected actions, e.g. STOP, WALK, TR, WALK, STOP.
+
+    Returns:
+        Per expected transition, the VEL time or None.
+    """
+    out: list[int | None] = []
+    pos = 0
+    rows = list(zip(changes["t_ns"], changes["from_label"], changes["to_label"], strict=True))
+    for k in range(len(expected) - 1):
+        a, b = int(expected[k]), int(expected[k + 1])
+        found = None
+        for j in range(pos, len(rows)):
+            if rows[j][1] == a and rows[j][2] == b:
+                found = j
+                break
+        if found is None:
+            out.append(None)
+        else:
+            out.append(int(rows[found][0]))
+            pos = found + 1
+    return out
+
+
+# ---------------------------------------------------------------------------------------- JOY
+
+
+def debounce_presses(presses_ns: IntArray, min_gap_s: float) -> IntArray:
+    """Merge presses closer than `min_gap_s` to the last kept press (double presses).
+
+    Args:
+        presses_ns: press times, sorted.
+        min_gap_s: shortest gap between two real marks.
+
+    Returns:
+        The kept press times.
+    """
+    kept: list[int] = []
+    for t in np.sort(np.asarray(presses_ns, dtype=np.int64)):
+        if not kept or (int(t) - kept[-1]) >= min_gap_s * NS_PER_S:
+            kept.append(int(t))
+    return np.array(kept, dtype=np.int64)
+
+
+def match_presses(
+    presses_ns: IntArray,
+    expected_ns: list[int | None],
+    *,
+    scale_s: float,
+    skip_cost: float = 2.0,
+) -> tuple[list[int | None], list[int]]:
+    """Align presses (in order) to expected transitions (in order), allowing gaps on both sides.
+
+    Cost of a pair: (|press - expected| / scale)², capped; a skipped expected transition or an
+    unmatched press costs `skip_cost`. An expected time of None matches any press at a flat cost
+    (the order alone then decides).
+
+    Args:
+        presses_ns: debounced press times.
+        expected_ns: where each transition's press is expected (None if unknown).
+        scale_s: tolerance scale.
+        skip_cost: cost of a missing or an extra press.
+
+    Returns:
+        (per expected transition the press index or None, indices of extra presses)
+    """
+    n, m = len(presses_ns), len(expected_ns)
+    inf = math.inf
+    cost = np.full((n + 1, m + 1), inf)
+    back = np.zeros((n + 1, m + 1), dtype=np.int64)  # 0 diag, 1 extra press, 2 missing
+    cost[0, 0] = 0.0
+    for i in range(n + 1):
+        for k in range(m + 1):
+            if i == 0 and k == 0:
+                continue
+            best, how = inf, 0
+            if i > 0 and k > 0:
+                e = expected_ns[k - 1]
+                pair = 1.0 if e is None else ((presses_ns[i - 1] - e) / (scale_s * NS_PER_S)) ** 2
+                if pair < 2 * skip_cost:
+                    best, how = cost[i - 1, k - 1] + pair, 0
+            if i > 0 and cost[i - 1, k] + skip_cost < best:
+                best, how = cost[i - 1, k] + skip_cost, 1
+            if k > 0 and cost[i, k - 1] + skip_cost < best:
+                best, how = cost[i, k - 1] + skip_cost, 2
+            cost[i, k], back[i, k] = best, how
+    assigned: list[int | None] = [None] * m
+    extra: list[int] = []
+    i, k = n, m
+    while i > 0 or k > 0:
+        how = back[i, k]
+        if how == 0 and i > 0 and k > 0:
+            assigned[k - 1] = i - 1
+            i, k = i - 1, k - 1
+        elif how == 1:
+            extra.append(i - 1)
+            i -= 1
+        else:
+            k -= 1
+    return assigned, sorted(extra)
+
+
+# ---------------------------------------------------------------------------------------- Xsens
+
+
+@dataclass(frozen=True)
+class _Contacts:
+    t_ns: IntArray
+    contacts: npt.NDArray[np.int8]
+    events: pd.DataFrame
+    dropouts: pd.DataFrame
+    bad: npt.NDArray[np.bool_]
+    heel_offs: IntArray
+    heel_strikes: IntArray
+
+
+def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Contacts | None:
+    xs = trial.xsens
+    if xs is None or len(xs) < 2:
+        return None
+    t = xs["t_ns"].to_numpy(np.int64)
+    contacts = xs[list(CONTACT_COLUMNS)].to_numpy(np.int8)
+    if (contacts < 0).all():
+        return None
+    # The walker moving is known without Xsens; frozen `1 1 1 1` is only implausible then.
+    idx = np.clip(np.searchsorted(vel["t_ns"].to_numpy(np.int64), t, side="right") - 1, 0, None)
+    moving = vel["v"].to_numpy(np.float64)[idx] > p.moving_speed
+    if len(vel):
+        moving &= t >= int(vel["t_ns"].iloc[0])
+    dropouts = gait.find_dropouts(t, contacts, moving, p.gait)
+    events = gait.detect_events(t, contacts, dropouts, p.gait)
+    bad = np.zeros(len(t), dtype=bool)
+    for s, e in zip(dropouts["start_sample"], dropouts["end_sample"], strict=True):
+        bad[int(s) : int(e)] = True
+    guard = max(1, round(p.gait.edge_guard_s * 60))
+    bad_guarded = bad.copy()
+    for s, e in zip(dropouts["start_sample"], dropouts["end_sample"], strict=True):
+        bad_guarded[max(0, int(s) - guard) : int(e) + guard] = True
+    offs = gait.heel_offs(t, contacts, bad_guarded, p.gait)
+    hs = np.sort(events.loc[events["event"] == "HS", "t_ns"].to_numpy(np.int64))
+    return _Contacts(t, contacts, events, dropouts, bad, offs, hs)
+
+
+def _window_clean(c: _Contacts, window: tuple[int, int], guard_s: float) -> bool:
+    """True when no contact dropout touches the window (widened by the guard)."""
+    lo = window[0] - int(guard_s * NS_PER_S)
+    hi = window[1] + int(guard_s * NS_PER_S)
+    if lo < c.t_ns[0] or hi > c.t_ns[-1]:
+        return False
+    d = c.dropouts
+    return not bool(((d["start_ns"] < hi) & (d["end_ns"] > lo)).any())
+
+
+def _last_before(times: IntArray, t: int) -> int | None:
+    i = int(np.searchsorted(times, t, side="right")) - 1
+    return int(times[i]) if i >= 0 else None
+
+
+def _nearest(times: IntArray, t: float, lo: int, hi: int) -> int | None:
+    sel = times[(times >= lo) & (times <= hi)]
+    if len(sel) == 0:
+        return None
+    return int(sel[np.argmin(np.abs(sel.astype(np.float64) - t))])
+
+
+def label_synced(trial: SyncedTrial, params: LabelParameters | None = None) -> TrialLabels:
+    """Label one trial (already read): JOY, VEL, Xsens and final labels and transitions.
+
+    Args:
+        trial: the synced trial.
+        params: rule parameters.
+
+    Returns:
+        TrialLabels with labels.parquet and transitions.parquet frames and the evidence.
+    """
+    p = params or LabelParameters()
+    frames_t = trial.frames["t_ns"].to_numpy(np.int64)
+
+    vel = vel_state(trial.events, trial.frames)
+    vel_classes = vel_classify(
+        vel["v"].to_numpy(np.float64), vel["w"].to_numpy(np.float64), p.vel_v_eps, p.vel_w_eps
+    )
+    vel_changes = label_changes(vel["t_ns"].to_numpy(np.int64), vel_classes)
+    direction = trial.direction
+    if direction is None:
+        turning = vel_classes[vel_classes >= int(Action.TR)]
+        direction = "right" if len(turning) and turning[0] == int(Action.TR) else "left"
+    expected = expected_actions(direction)
+    vel_at = align_vel(vel_changes, expected)
+
+    raw_presses = trial.events.loc[
+        (trial.events["source"] == "joy") & (trial.events["kind"] == "press"), "t_ns"
+    ].to_numpy(np.int64)
+    presses = debounce_presses(raw_presses, p.joy_debounce_s)
+    expected_press = [
+        None if v is None else int(v + p.joy_expected_after_vel_s * NS_PER_S) for v in vel_at
+    ]
+    assigned, extra = match_presses(presses, expected_press, scale_s=p.joy_match_scale_s)
+    early = [
+        _is_early(None if a is None else int(presses[a]), vel_at[k], p.joy_early_s)
+        for k, a in enumerate(assigned)
+    ]
+    match = PressMatch(
+        presses, np.sort(raw_presses), assigned, extra, early, len(raw_presses) - len(presses)
+    )
+
+    contacts = _contacts(trial, vel, p)
+    yaw_rate = (
+        kinematics.pelvis_yaw_rate(trial.xsens)
+        if trial.xsens is not None and len(trial.xsens) > 2
+        else None
+    )
+    estimates = _estimate_transitions(expected, vel_at, match, contacts, yaw_rate, trial, p)
+
+    labels = _frame_labels(frames_t, trial, expected, estimates, match, vel, vel_classes, contacts)
+    transitions = _transition_table(estimates, match, expected, vel_changes)
+    strides = (
+        gait.stride_anomalies(
+            contacts.events,
+            (estimates[0].final_ns, estimates[-1].final_ns) if estimates else None,
+            p.gait,
+        )
+        if contacts is not None
+        else pd.DataFrame(columns=["foot", "start_ns", "end_ns", "stride_s"])
+    )
+    return TrialLabels(
+        labels=labels,
+        transitions=transitions,
+        estimates=estimates,
+        events=contacts.events if contacts is not None else pd.DataFrame(),
+        dropouts=contacts.dropouts if contacts is not None else pd.DataFrame(),
+        strides=strides,
+        presses=match,
+        vel=vel,
+        direction=direction,
+        yaw_rate=yaw_rate,
+    )
+
+
+def _estimate_transitions(
+    expected: tuple[Action, ...],
+    vel_at: list[int | None],
+    match: PressMatch,
+    contacts: _Contacts | None,
+    yaw_rate: FloatArray | None,
+    trial: SyncedTrial,
+    p: LabelParameters,
+) -> list[TransitionEstimate]:
+    n = len(expected) - 1
+    sign = -1.0 if expected[2] == Action.TR else 1.0
+    ns = NS_PER_S
+    joy = [match.press_ns(k) for k in range(n)]
+    # Bounds of the search: the motion changes after the VEL change (minus a little) and before
+    # the press (the operator reacts to what they see); an early or missing press says nothing.
+    windows: list[tuple[int, int]] = []
+    for k in range(n):
+        v = vel_at[k]
+        j = joy[k] if not match.early[k] else None
+        if v is None and j is None:
+            prev = windows[-1][1] if windows else int(trial.frames["t_ns"].iloc[0])
+            windows.append((prev, prev + int(p.search_after_s * ns)))
+            continue
+        lo = int(v - p.search_before_vel_s * ns) if v is not None else int(j - 3 * ns)  # type: ignore[operator]
+        hi = j if j is not None else int(v + p.search_after_s * ns)  # type: ignore[operator]
+        windows.append((lo, max(hi, lo + int(0.2 * ns))))
+
+    # The turn as the pelvis shows it: searched from the VEL turn start to well past its end.
+    turn = None
+    if yaw_rate is not None and trial.xsens is not None:
+        t_x = trial.xsens["t_ns"].to_numpy(np.int64)
+        lo = windows[1][0] - int(1.0 * ns)
+        hi = windows[2][1] + int(p.search_after_s * ns)
+        turn = kinematics.turn_from_yaw_rate(
+            t_x, yaw_rate, (lo, hi), sign, stride_s=_stride_s(contacts, p)
+        )
+
+    rule: list[int | None] = [None] * n
+    xsens_t: list[int | None] = [None] * n
+    if contacts is not None:
+        offs, hs = contacts.heel_offs, contacts.heel_strikes
+        after = windows[0][0]
+        rule[0] = int(offs[0]) if len(offs) else None
+        sel = offs[offs >= after]
+        xsens_t[0] = int(sel[0]) if len(sel) else None
+        rule[3] = int(hs[-1]) if len(hs) else None
+        xsens_t[3] = rule[3] if rule[3] is not None and rule[3] >= windows[3][0] else None
+        for k in (1, 2):
+            if joy[k] is not None:
+                rule[k] = _last_before(hs, joy[k])  # type: ignore[arg-type]
+            if turn is not None:
+                # The press bounds the search from above unless it was early or is missing.
+                bound = joy[k] if joy[k] is not None and not match.early[k] else None
+                xsens_t[k] = _turn_heel_strike(hs, turn, k, windows[k][0], bound)
+            else:
+                xsens_t[k] = rule[k]
+        # Contacts must be usable where the transition can be (the window, plus the candidate).
+        for k in range(n):
+            cand = xsens_t[k]
+            if cand is None:
+                continue
+            span = (min(windows[k][0], cand), max(windows[k][1], cand))
+            if not _window_clean(contacts, span, p.contact_guard_s):
+                xsens_t[k] = None
+
+    # Typical offsets, from this trial's own valid transitions where there are some.
+    joy_delays = [
+        joy[k] - xsens_t[k]  # type: ignore[operator]
+        for k in range(n)
+        if joy[k] is not None and xsens_t[k] is not None and not match.early[k]
+    ]
+    joy_delay = float(np.median(joy_delays)) if joy_delays else p.joy_delay_s * ns
+
+    estimates: list[TransitionEstimate] = []
+    for k in range(n):
+        flags: list[str] = []
+        if joy[k] is None:
+            flags.append("joy-missing")
+        elif match.early[k]:
+            flags.append("joy-early")
+        if vel_at[k] is None:
+            flags.append("vel-missing")
+        final, origin = xsens_t[k], "xsens"
+        if final is not None and turn is None and k in (1, 2):
+            origin = "xsens-rule"
+        if final is None:
+            flags.append("contacts-unusable")
+            if turn is not None and k in (1, 2):
+                final = (
+                    turn.rise_ns - p.kinematics_lead_ns
+                    if k == 1
+                    else turn.fall_ns + p.kinematics_lead_ns
+                )
+                origin = "kinematics"
+            else:
+                final, origin = _fuse(
+                    joy[k] if not match.early[k] else None, vel_at[k], joy_delay, k, p
+                )
+        if final is None:
+            # Nothing at all: keep the order with the window's middle, and say so.
+            final, origin = (windows[k][0] + windows[k][1]) // 2, "none"
+            flags.append("no-source")
+        estimates.append(
+            TransitionEstimate(
+                index=k,
+                from_label=int(expected[k]),
+                to_label=int(expected[k + 1]),
+                joy_ns=joy[k],
+                vel_ns=vel_at[k],
+                rule_ns=rule[k],
+                xsens_ns=xsens_t[k],
+                final_ns=int(final),
+                origin=origin,
+                window=windows[k],
+                flags=flags,
+            )
+        )
+    # Keep the final transitions in order even when a fallback overshoots a neighbour.
+    for k in range(1, n):
+        if estimates[k].final_ns <= estimates[k - 1].final_ns:
+            e = estimates[k]
+            estimates[k] = TransitionEstimate(
+                **{
+                    **e.__dict__,
+                    "final_ns": estimates[k - 1].final_ns + 1,
+                    "flags": [*e.flags, "reordered"],
+                }
+            )
+    return estimates
+
+
+def _stride_s(contacts: _Contacts | None, p: LabelParameters) -> float:
+    """Median same-foot heel-strike interval of the trial (the gait cycle), within bounds."""
+    if contacts is None:
+        return p.default_stride_s
+    ev = contacts.events
+    strides: list[float] = []
+    for foot in gait.FEET:
+        hs = np.sort(ev.loc[(ev["foot"] == foot) & (ev["event"] == "HS"), "t_ns"].to_numpy())
+        d = np.diff(hs) / NS_PER_S
+        strides.extend(d[(d >= p.gait.stride_min_s) & (d <= p.gait.stride_max_s)].tolist())
+    return float(np.median(strides)) if strides else p.default_stride_s
+
+
+def _turn_heel_strike(
+    hs: IntArray, turn: kinematics.TurnKinematics, k: int, lo: int, bound: int | None
+) -> int | None:
+    """The heel strike where the yaw rate says the turn starts (k = 1) or ends (k = 2)."""
+    cand = hs[hs >= lo]
+    if bound is not None:
+        cand = cand[cand <= bound]
+    if len(cand) == 0:
+        return None
+    if k == 1:
+        before = cand[cand <= turn.rise_ns]
+        return int(before[-1]) if len(before) else int(cand[0])
+    after = cand[cand >= turn.fall_ns]
+    return int(after[0]) if len(after) else int(cand[-1])
+
+
+def _is_early(press: int | None, vel: int | None, early_s: float) -> bool:
+    """A press before the person could have moved: made at the circuit mark (the VEL change)."""
+    return press is not None and vel is not None and press < vel + early_s * NS_PER_S
+
+
+def _fuse(
+    joy: int | None, vel: int | None, joy_delay_ns: float, k: int, p: LabelParameters
+) -> tuple[int | None, str]:
+    """JOY/VEL fusion: each shifted by its typical offset, weighted by the inverse variance."""
+    ns = NS_PER_S
+    est_j = None if joy is None else joy - joy_delay_ns
+    est_v = None if vel is None else vel + p.vel_lag_s[k] * ns
+    if est_j is not None and est_v is not None:
+        wj, wv = 1 / p.joy_delay_sd_s**2, 1 / p.vel_lag_sd_s**2
+        return round((wj * est_j + wv * est_v) / (wj + wv)), "fusion"
+    if est_j is not None:
+        return round(est_j), "joy"
+    if est_v is not None:
+        return round(est_v), "vel"
+    return None, "none"
+
+
+def labels_at(t_ns: IntArray, change_ns: IntArray, to_labels: IntArray, initial: int) -> IntArray:
+    """Label of each time from a list of transitions (in force at or before it).
+
+    Args:
+        t_ns: query times.
+        change_ns: transition times, sorted.
+        to_labels: the label each transition starts.
+        initial: the label before the first transition.
+
+    Returns:
+        int64 labels.
+    """
+    idx = np.searchsorted(np.asarray(change_ns, dtype=np.int64), t_ns, side="right") - 1
+    lab = np.concatenate(([initial], np.asarray(to_labels, dtype=np.int64)))
+    return lab[idx + 1].astype(np.int64)
+
+
+def _frame_labels(
+    t: IntArray,
+    trial: SyncedTrial,
+    expected: tuple[Action, ...],
+    estimates: list[TransitionEstimate],
+    match: PressMatch,
+    vel: pd.DataFrame,
+    vel_classes: IntArray,
+    contacts: _Contacts | None,
+) -> pd.DataFrame:
+    initial = int(expected[0])
+    to = np.array([e.to_label for e in estimates], dtype=np.int64)
+    final = labels_at(t, np.array([e.final_ns for e in estimates], dtype=np.int64), to, initial)
+
+    # VEL: the class of the reference in force at each frame.
+    vi = np.searchsorted(vel["t_ns"].to_numpy(np.int64), t, side="right") - 1
+    label_vel = np.where(vi >= 0, vel_classes[np.clip(vi, 0, None)], initial).astype(np.int64)
+
+    # JOY: from the matched presses; across a missed press the label is unknown (-1).
+    label_joy = _with_gaps(t, [e.joy_ns for e in estimates], to, initial)
+    label_xsens = _with_gaps(t, [e.xsens_ns for e in estimates], to, initial)
+    if contacts is None:
+        label_xsens[:] = NO_LABEL
+    else:
+        outside = (t < contacts.t_ns[0]) | (t > contacts.t_ns[-1])
+        label_xsens[outside] = NO_LABEL
+    return pd.DataFrame(
+        {
+            "frame_index": trial.frames["frame_index"].to_numpy(np.int64),
+            "t_ns": t,
+            "label_joy": label_joy.astype(np.int8),
+            "label_vel": label_vel.astype(np.int8),
+            "label_xsens": label_xsens.astype(np.int8),
+            "label": final.astype(np.int8),
+        }
+    )[list(LABELS_COLUMNS)]
+
+
+def _with_gaps(t: IntArray, times: list[int | None], to: IntArray, initial: int) -> IntArray:
+    known = [(tt, int(lab)) for tt, lab in zip(times, to, strict=True) if tt is not None]
+    out = labels_at(
+        t,
+        np.array([k[0] for k in known], dtype=np.int64),
+        np.array([k[1] for k in known], dtype=np.int64),
+        initial,
+    )
+    # A missing transition k: between the known transitions around it, the label is unknown.
+    for k, tt in enumerate(times):
+        if tt is not None:
+            continue
+        before = [x for x in times[:k] if x is not None]
+        after = [x for x in times[k + 1 :] if x is not None]
+        lo = before[-1] if before else int(t[0])
+        hi = after[0] if after else int(t[-1]) + 1
+        out[(t >= lo) & (t < hi)] = NO_LABEL
+    return out
+
+
+def _transition_table(
+    estimates: list[TransitionEstimate],
+    match: PressMatch,
+    expected: tuple[Action, ...],
+    vel_changes: pd.DataFrame,
+) -> pd.DataFrame:
+    rows: list[tuple[str, int, int, int, int, str]] = []
+    index = 0
+    for e in estimates:
+        if e.joy_ns is not None:
+            rows.append(
+                (
+                    "joy",
+                    index,
+                    e.from_label,
+                    e.to_label,
+                    e.joy_ns,
+                    "joy-early" if "joy-early" in e.flags else "joy",
+                )
+            )
+            index += 1
+    # VEL: every change of the reference class, in order (not only the expected ones).
+    for index, (tt, a, b) in enumerate(
+        zip(vel_changes["t_ns"], vel_changes["from_label"], vel_changes["to_label"], strict=True)
+    ):
+        rows.append(("vel", index, int(a), int(b), int(tt), "vel"))
+    index = 0
+    for e in estimates:
+        if e.xsens_ns is not None:
+            origin = "xsens-rule" if e.origin == "xsens-rule" else "xsens"
+            rows.append(("xsens", index, e.from_label, e.to_label, e.xsens_ns, origin))
+            index += 1
+    for e in estimates:
+        rows.append(("final", e.index, e.from_label, e.to_label, e.final_ns, e.origin))
+    frame = pd.DataFrame(rows, columns=list(TRANSITIONS_COLUMNS))
+    return frame.astype(
+        {
+            "stream": "string",
+            "index": np.int64,
+            "from_label": np.int64,
+            "to_label": np.int64,
+            "t_ns": np.int64,
+            "origin": "string",
+        }
+    )
+
+
+def label_trial(synced_trial_dir: Path, params: LabelParameters | None = None) -> TrialLabels:
+    """Label one synced trial folder.
+
+    Args:
+        synced_trial_dir: e.g. synced/S01/T01.
+        params: rule parameters (defaults when None).
+
+    Returns:
+        TrialLabels; `.labels` and `.transitions` are the labels.parquet and
+        transitions.parquet contents.
+
+    Raises:
+        LabellingError: an input file is missing, unreadable or lacks a column.
+    """
+    return label_synced(read_synced_trial(Path(synced_trial_dir)), params)
+
+
+def write_labels(trial_dir: Path, labels: TrialLabels) -> None:
+    """Write labels.parquet and transitions.parquet into a synced trial folder (atomically).
+
+    Args:
+        trial_dir: the synced trial folder.
+        labels: from `label_trial`.
+    """
+    trial_dir = Path(trial_dir)
+    write_parquet(trial_dir / LABELS_FILE, labels.labels)
+    write_parquet(trial_dir / TRANSITIONS_FILE, labels.transitions)
