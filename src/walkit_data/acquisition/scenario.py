@@ -33,6 +33,12 @@ class SubjectProfile:
     step_length_scale: float  # between-subject variability of step length
     cadence_scale: float  # between-subject variability of cadence
     reaction_s: float  # mean response to the walker starting / turning (0.2-0.8 s)
+    # Added by acquisition.gait (defaults keep older constructors valid):
+    step_width_m: float = 0.10  # lateral distance between the feet's centres
+    swing_height_m: float = 0.07  # peak height of the swing foot's centre (5-10 cm)
+    step_time_cv: float = 0.025  # step-to-step variability (coefficient of variation)
+    toe_out_deg: float = 6.0  # each foot's yaw outwards from the walking direction
+    handle_distance_m: float = 0.50  # pelvis behind the walker's wheel axle, standing
 
 
 @dataclass(frozen=True)
@@ -60,6 +66,7 @@ class JoyPress:
     t_ns: int
     button: int
     kind: str  # "normal" | "early" | "double"
+    transition: int = -1  # which of the 4 transitions (0..3) the operator meant; -1 unknown
 
 
 @dataclass(frozen=True)

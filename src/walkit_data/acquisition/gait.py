@@ -1,0 +1,527 @@
+"""Human gait model: subjects, steps, heel strikes, toe offs, feet and pelvis behind the walker.
+
+Geometry. The person holds the walker's handles: the pelvis is `handle_distance_m` behind the
+walker's wheel axle, on its centre line, and moves with the walker's actual pose at a small lag
+(the arms stretch when the walker starts and the person catches up within about a second). The
+person's own heading (pelvis yaw, the feet's yaw) turns between two heel strikes: the turn starts
+at the first heel strike after the walker's actual turning onset plus the person's response time
+(0.2-0.8 s, DESIGN.md 5) and ends at the first heel strike after the walker straightens plus a
+response. Walking starts with the first heel-off, the response time after the walker's actual
+motion onset; it stops with the last heel strike, the first one after the pelvis has come to rest.
+
+Steps. Step length is 0.41 x height x (speed / 1.3 m/s)^0.7 x the subject's and the trial's scale
+(0.41 x height is the usual step length at a self-selected 1.3 m/s; the exponent makes slow steps
+shorter and a little slower, giving 0.5-0.65 s steps at 1 m/s and ~0.75 s at 0.5 m/s); step time
+is step length over the pelvis speed, with step-to-step noise. Within a stride (two steps, from
+a foot's heel strike, HS): the toe lands (foot flat) at ~7 %, the heel rises at ~39 %, the foot
+toes off (TO) at 60 %; each double support is 10 % of the stride (20 % in all). A foot lands under
+the pelvis's position at its mid-stance, half the step width to its side, yawed with the person's
+heading plus a toe-out; the swing foot's centre lifts `swing_height_m` (5-10 cm).
+
+Times are plan seconds (acquisition.planner), sampled on the plan's grid.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from walkit_data.acquisition.planner import TrajectoryPlan
+from walkit_data.acquisition.scenario import SubjectProfile
+from walkit_data.contracts import Action, subject_id
+from walkit_data.errors import WalkitError
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+SELF_SELECTED_SPEED_MPS = 1.3
+STEP_LENGTH_PER_HEIGHT = 0.41
+STEP_LENGTH_SPEED_EXPONENT = 0.7
+STEP_TIME_RANGE_S = (0.42, 1.15)
+SPEED_FLOOR_MPS = 0.15  # steps at start and stop are timed as if at least this fast
+
+# Event timing as fractions of the step (HS to the other foot's HS), see the module docstring.
+DOUBLE_SUPPORT = 0.20  # of a step = 10 % of the stride
+FOOT_FLAT = 0.14
+HEEL_OFF_BEFORE_HS = 0.22  # heel rises this much of a step before the other foot's HS
+FIRST_TOE_OFF = 0.25  # gait initiation: heel-off to toe-off of the first swing foot
+
+HEEL_LIFT_AT_TOE_OFF_M = 0.03  # height of the foot's centre as it rolls over the toe
+HEEL_STRIKE_HEIGHT_M = 0.015  # height of the foot's centre at heel strike (toe still up)
+PELVIS_HEIGHT_PER_HEIGHT = 0.53
+PELVIS_BOB_M = 0.012
+PELVIS_SWAY_M = 0.02
+PELVIS_YAW_SWING_RAD = math.radians(3.0)
+
+FOLLOW_LAG_S = 0.10  # steady lag of the pelvis behind the walker's motion (arm compliance)
+
+
+class GaitError(WalkitError):
+    """The gait model cannot walk the planned trajectory."""
+
+
+@dataclass(frozen=True)
+class TrialGait:
+    """Per-trial draws of the gait model (trial-to-trial variability)."""
+
+    first_foot: str  # "L" | "R": the foot that steps first
+    response_start_s: float  # walker motion onset -> first heel-off
+    response_turn_s: float  # walker turning onset -> earliest turn heel strike
+    response_turn_end_s: float  # walker straightening onset -> earliest end heel strike
+    step_length_scale: float  # subject scale x trial scale
+    step_time_cv: float
+    swing_height_m: float
+    step_width_m: float
+    toe_out_rad: float
+    handle_distance_m: float
+    catch_up_s: float  # time constant in which the pelvis closes the gap after starting
+
+
+@dataclass(frozen=True)
+class GaitTrajectory:
+    """The person's motion over one trial on the plan's grid (plan seconds).
+
+    `left_foot`/`right_foot` are (N, 4): x, y, z, yaw of the foot's centre on the sole;
+    `contacts` is (N, 4): lh, lt, rh, rt. `events` are (foot, "HS"|"TO", t_s) in time order.
+    """
+
+    times: FloatArray
+    pelvis_xyz: FloatArray
+    pelvis_yaw: FloatArray
+    left_foot: FloatArray
+    right_foot: FloatArray
+    contacts: BoolArray
+    events: tuple[tuple[str, str, float], ...]
+    heel_strikes: FloatArray  # HS_1..HS_K of the walk
+    strike_feet: tuple[str, ...]  # foot of each heel strike
+    first_heel_off_s: float
+    turn_start_s: float  # the heel strike that starts the turn
+    turn_end_s: float  # the heel strike that ends it
+    last_heel_strike_s: float
+
+    def transitions_s(self) -> tuple[float, float, float, float]:
+        """The four true transition times: walk, turn, walk, stop."""
+        return (
+            self.first_heel_off_s,
+            self.turn_start_s,
+            self.turn_end_s,
+            self.last_heel_strike_s,
+        )
+
+
+def step_length_m(
+    speed_mps: FloatArray | float, height_cm: float, scale: float = 1.0
+) -> FloatArray:
+    """Step length for a walking speed and body height.
+
+    Args:
+        speed_mps: walking speed(s), m/s.
+        height_cm: body height.
+        scale: the subject's (and trial's) step-length scale.
+
+    Returns:
+        Step length(s) in m.
+    """
+    speed = np.maximum(np.asarray(speed_mps, dtype=np.float64), 1e-6)
+    return (
+        STEP_LENGTH_PER_HEIGHT
+        * height_cm
+        / 100.0
+        * scale
+        * (speed / SELF_SELECTED_SPEED_MPS) ** STEP_LENGTH_SPEED_EXPONENT
+    )
+
+
+def step_time_s(speed_mps: FloatArray | float, height_cm: float, scale: float = 1.0) -> FloatArray:
+    """Step time (HS to the other foot's HS) = step length / speed, within a human range.
+
+    Args:
+        speed_mps: walking speed(s), m/s.
+        height_cm: body height.
+        scale: the step-length scale.
+
+    Returns:
+        Step time(s) in s.
+    """
+    speed = np.maximum(np.asarray(speed_mps, dtype=np.float64), 1e-6)
+    return np.clip(step_length_m(speed, height_cm, scale) / speed, *STEP_TIME_RANGE_S)
+
+
+def draw_subjects(n: int, seed: int) -> list[SubjectProfile]:
+    """Draw `n` healthy adult participants; subject i is the same whatever `n` is.
+
+    Args:
+        n: number of subjects (S01..Snn).
+        seed: the acquisition seed.
+
+    Returns:
+        The profiles, in subject order.
+
+    Raises:
+        GaitError: n is not positive.
+    """
+    if n <= 0:
+        raise GaitError(f"number of subjects must be positive, got {n}")
+    subjects = []
+    for number in range(1, n + 1):
+        rng = np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(1, number)))
+        gender = "F" if rng.random() < 0.5 else "M"
+        mean_height, sd_height = (164.0, 6.5) if gender == "F" else (177.0, 7.0)
+        height = float(np.clip(rng.normal(mean_height, sd_height), 150.0, 200.0))
+        bmi = float(np.clip(rng.normal(23.0, 2.5), 18.5, 30.0))
+        step_scale = float(np.clip(rng.normal(1.0, 0.05), 0.88, 1.12))
+        subjects.append(
+            SubjectProfile(
+                subject=subject_id(number),
+                gender=gender,
+                age=int(rng.integers(20, 36)),
+                height_cm=round(height, 1),
+                mass_kg=round(bmi * (height / 100.0) ** 2, 1),
+                step_length_scale=step_scale,
+                # The walker imposes the speed, so cadence follows step length.
+                cadence_scale=1.0 / step_scale,
+                reaction_s=float(rng.uniform(0.3, 0.7)),
+                step_width_m=float(rng.uniform(0.08, 0.14)),
+                swing_height_m=float(rng.uniform(0.05, 0.09)),
+                step_time_cv=float(rng.uniform(0.015, 0.035)),
+                toe_out_deg=float(rng.uniform(3.0, 10.0)),
+                handle_distance_m=float(np.clip(0.29 * height / 100.0, 0.44, 0.58)),
+            )
+        )
+    return subjects
+
+
+def draw_trial_gait(subject: SubjectProfile, rng: np.random.Generator) -> TrialGait:
+    """Draw one trial's gait parameters around the subject's.
+
+    Args:
+        subject: the participant.
+        rng: the trial's gait stream.
+
+    Returns:
+        The trial's parameters (responses within 0.2-0.8 s).
+    """
+
+    def response() -> float:
+        return float(np.clip(subject.reaction_s + rng.normal(0.0, 0.1), 0.2, 0.8))
+
+    return TrialGait(
+        first_foot="L" if rng.random() < 0.5 else "R",
+        response_start_s=response(),
+        response_turn_s=response(),
+        response_turn_end_s=response(),
+        step_length_scale=subject.step_length_scale
+        * float(np.clip(rng.normal(1.0, 0.03), 0.92, 1.08)),
+        step_time_cv=subject.step_time_cv,
+        swing_height_m=float(np.clip(subject.swing_height_m * rng.normal(1.0, 0.08), 0.05, 0.10)),
+        step_width_m=float(np.clip(subject.step_width_m * rng.normal(1.0, 0.08), 0.06, 0.18)),
+        toe_out_rad=math.radians(subject.toe_out_deg + rng.normal(0.0, 1.0)),
+        handle_distance_m=subject.handle_distance_m + float(rng.normal(0.0, 0.01)),
+        catch_up_s=float(rng.uniform(0.5, 0.9)),
+    )
+
+
+def _first_time(times: FloatArray, mask: BoolArray, what: str) -> float:
+    index = np.flatnonzero(mask)
+    if index.size == 0:
+        raise GaitError(f"the walker's motion has no {what}")
+    return float(times[index[0]])
+
+
+def simulate_gait(
+    plan: TrajectoryPlan,
+    subject: SubjectProfile,
+    trial: TrialGait,
+    rng: np.random.Generator,
+) -> GaitTrajectory:
+    """Walk one trial behind the walker.
+
+    Args:
+        plan: the walker's trajectory (its actual pose drives the pelvis).
+        subject: the participant.
+        trial: this trial's gait draws.
+        rng: the trial's gait stream (step-to-step noise).
+
+    Returns:
+        Pelvis, feet, contacts and gait events on the plan's grid.
+
+    Raises:
+        GaitError: the plan has no motion, turn or stop to follow.
+    """
+    times = plan.times
+    rate = plan.rate_hz
+    turn = plan.phase("turn")
+    v_walk = plan.speed_mps
+
+    # --- pelvis path: the walker's actual pose behind the axle, through a time warp --------
+    t_move = plan.vel_changes[0][0]
+    onset_move = _first_time(times, plan.v_act >= 0.02, "start")
+    t_heel_off = onset_move + trial.response_start_s
+    lag_at_start = t_heel_off - t_move
+    delay = np.where(
+        times <= t_heel_off,
+        lag_at_start,
+        FOLLOW_LAG_S
+        + (lag_at_start - FOLLOW_LAG_S)
+        * np.exp(-np.maximum(times - t_heel_off, 0.0) / trial.catch_up_s),
+    )
+    warped = times - delay
+    walker_x = np.interp(warped, times, plan.pose[:, 0])
+    walker_y = np.interp(warped, times, plan.pose[:, 1])
+    walker_h = np.interp(warped, times, plan.pose[:, 2])
+    pelvis_xy = np.column_stack(
+        [
+            walker_x - trial.handle_distance_m * np.cos(walker_h),
+            walker_y - trial.handle_distance_m * np.sin(walker_h),
+        ]
+    )
+    speed = np.hypot(*np.gradient(pelvis_xy, 1.0 / rate, axis=0).T)
+
+    moving = np.flatnonzero(speed >= 0.02)
+    if moving.size == 0:
+        raise GaitError("the pelvis never moves")
+    t_rest = float(times[min(moving[-1] + 1, len(times) - 1)])
+
+    # --- heel strike times -------------------------------------------------------------------
+    height = subject.height_cm
+    scale = trial.step_length_scale
+    strikes: list[float] = []
+    t_prev = t_heel_off
+    last_step = float(step_time_s(v_walk, height, scale))
+    while True:
+        u = max(float(np.interp(t_prev + 0.5 * last_step, times, speed)), SPEED_FLOOR_MPS)
+        step = float(step_time_s(u, height, scale)) * (1.0 + trial.step_time_cv * rng.normal())
+        step = float(np.clip(step, *STEP_TIME_RANGE_S))
+        t_prev += step
+        strikes.append(t_prev)
+        last_step = step
+        if t_prev >= t_rest:
+            break
+        if len(strikes) > 400:
+            raise GaitError("the walk does not come to rest")
+    heel_strikes = np.asarray(strikes)
+    count = len(strikes)
+    if count < 6 or heel_strikes[-1] >= times[-1]:
+        raise GaitError("the trial is too short for the walk")
+
+    onset_turn = _first_time(
+        times,
+        (times >= turn.start_s) & (np.abs(plan.w_act) >= 0.1 * abs(plan.turn_rate_rad_s)),
+        "turn",
+    )
+    onset_straight = _first_time(
+        times,
+        (times >= turn.end_s) & (np.abs(plan.w_act) <= 0.9 * abs(plan.turn_rate_rad_s)),
+        "turn end",
+    )
+    turn_index = int(np.searchsorted(heel_strikes, onset_turn + trial.response_turn_s))
+    end_index = int(np.searchsorted(heel_strikes, onset_straight + trial.response_turn_end_s))
+    end_index = max(end_index, turn_index + 2)
+    if turn_index < 1 or end_index > count - 2:
+        raise GaitError("the turn does not fit between the walk's heel strikes")
+    t_turn_start = float(heel_strikes[turn_index])
+    t_turn_end = float(heel_strikes[end_index])
+
+    # --- the person's heading: turns between the two heel strikes ---------------------------
+    total_turn = float(plan.pose[-1, 2])
+    progress = np.clip((times - t_turn_start) / (t_turn_end - t_turn_start), 0.0, 1.0)
+    person_heading = total_turn * _smootherstep(progress)
+
+    # --- feet: placements and event times ----------------------------------------------------
+    other = "R" if trial.first_foot == "L" else "L"
+    feet = tuple(trial.first_foot if k % 2 == 0 else other for k in range(count))
+    side = np.array([1.0 if foot == "L" else -1.0 for foot in feet])
+    step_times = np.diff(np.concatenate([[t_heel_off], heel_strikes]))  # T_1..T_K
+    mid = np.empty(count)
+    mid[:-1] = 0.5 * (heel_strikes[:-1] + heel_strikes[1:])
+    mid[-1] = heel_strikes[-1]
+    mid_xy = np.column_stack(
+        [np.interp(mid, times, pelvis_xy[:, 0]), np.interp(mid, times, pelvis_xy[:, 1])]
+    )
+    mid_heading = np.interp(mid, times, person_heading)
+    normal = np.column_stack([-np.sin(mid_heading), np.cos(mid_heading)])
+    place_xy = mid_xy + (side * trial.step_width_m / 2.0)[:, None] * normal
+    place_yaw = mid_heading + side * trial.toe_out_rad + rng.normal(0.0, math.radians(1.5), count)
+    # The last step closes the feet: beside the previous foot, parallel to it.
+    place_xy[-1] = place_xy[-2] + side[-1] * trial.step_width_m * normal[-2]
+    place_yaw[-1] = mid_heading[-2] + side[-1] * trial.toe_out_rad
+
+    toe_offs = np.empty(count)
+    heel_offs = np.empty(count)
+    toe_offs[0] = t_heel_off + FIRST_TOE_OFF * step_times[0]
+    heel_offs[0] = t_heel_off
+    toe_offs[1:] = heel_strikes[:-1] + DOUBLE_SUPPORT * step_times[1:]
+    heel_offs[1:] = heel_strikes[:-1] - HEEL_OFF_BEFORE_HS * step_times[:-1]
+    foot_flats = heel_strikes + FOOT_FLAT * np.concatenate([step_times[1:], step_times[-1:]])
+
+    pelvis0 = pelvis_xy[0]
+    tracks: dict[str, FloatArray] = {}
+    contact_columns: dict[str, tuple[BoolArray, BoolArray]] = {}
+    for foot, sign in (("L", 1.0), ("R", -1.0)):
+        mine = np.flatnonzero(np.array(feet) == foot)
+        start_xy = pelvis0 + sign * trial.step_width_m / 2.0 * np.array([0.0, 1.0])
+        positions = np.vstack([start_xy, place_xy[mine]])
+        yaws = np.concatenate([[sign * trial.toe_out_rad], place_yaw[mine]])
+        tracks[foot] = _foot_track(
+            times,
+            positions,
+            yaws,
+            toe_offs[mine],
+            heel_strikes[mine],
+            heel_offs[mine],
+            foot_flats[mine],
+            trial.swing_height_m,
+        )
+        contact_columns[foot] = _contacts(
+            times, heel_strikes[mine], heel_offs[mine], foot_flats[mine], toe_offs[mine]
+        )
+
+    # --- pelvis: height, bob, sway and yaw swing during the walk ----------------------------
+    step_phase = np.interp(
+        times,
+        np.concatenate([[t_heel_off], heel_strikes]),
+        np.arange(count + 1, dtype=np.float64),
+        left=0.0,
+        right=float(count),
+    )
+    amplitude = np.clip(speed / 0.5, 0.0, 1.0)
+    heading_normal = np.column_stack([-np.sin(person_heading), np.cos(person_heading)])
+    # The pelvis sways over the stance foot: toward the foot that struck last.
+    first_side = 1.0 if trial.first_foot == "L" else -1.0
+    sway = PELVIS_SWAY_M * amplitude * first_side * -np.cos(math.pi * (step_phase - 0.5))
+    pelvis_xyz = np.column_stack(
+        [
+            pelvis_xy + sway[:, None] * heading_normal,
+            PELVIS_HEIGHT_PER_HEIGHT * height / 100.0
+            - PELVIS_BOB_M * amplitude * np.cos(2 * math.pi * step_phase),
+        ]
+    )
+    pelvis_yaw = person_heading + PELVIS_YAW_SWING_RAD * amplitude * np.sin(math.pi * step_phase)
+
+    contacts = np.column_stack(
+        [
+            contact_columns["L"][0],
+            contact_columns["L"][1],
+            contact_columns["R"][0],
+            contact_columns["R"][1],
+        ]
+    )
+    events = sorted(
+        [(feet[k], "HS", float(heel_strikes[k])) for k in range(count)]
+        + [(feet[k], "TO", float(toe_offs[k])) for k in range(count)],
+        key=lambda event: event[2],
+    )
+    return GaitTrajectory(
+        times=times,
+        pelvis_xyz=pelvis_xyz,
+        pelvis_yaw=pelvis_yaw,
+        left_foot=tracks["L"],
+        right_foot=tracks["R"],
+        contacts=contacts,
+        events=tuple(events),
+        heel_strikes=heel_strikes,
+        strike_feet=feet,
+        first_heel_off_s=t_heel_off,
+        turn_start_s=t_turn_start,
+        turn_end_s=t_turn_end,
+        last_heel_strike_s=float(heel_strikes[-1]),
+    )
+
+
+def _smootherstep(x: FloatArray) -> FloatArray:
+    return np.asarray(x**3 * (x * (6 * x - 15) + 10), dtype=np.float64)
+
+
+def _foot_track(
+    times: FloatArray,
+    positions: FloatArray,
+    yaws: FloatArray,
+    toe_offs: FloatArray,
+    heel_strikes: FloatArray,
+    heel_offs: FloatArray,
+    foot_flats: FloatArray,
+    swing_height: float,
+) -> FloatArray:
+    """x, y, z, yaw of one foot: planted between swings, minimum-jerk swings from TO to HS."""
+    # swings[j] goes from positions[j] (left at toe_offs[j]) to positions[j + 1] (heel_strikes[j])
+    swing = np.searchsorted(toe_offs, times, side="right") - 1  # last swing started, -1 none
+    started = swing >= 0
+    j = np.clip(swing, 0, len(toe_offs) - 1)
+    in_swing = started & (times < heel_strikes[j])
+    # The planted placement: before the first swing 0, during/after swing j it is j + 1.
+    planted = np.where(started & ~in_swing, j + 1, np.where(started, j, 0))
+    xy = positions[planted].copy()
+    yaw = yaws[planted].copy()
+    z = np.zeros(len(times))
+
+    s = np.clip((times - toe_offs[j]) / (heel_strikes[j] - toe_offs[j]), 0.0, 1.0)
+    blend = _smootherstep(s)
+    sw = in_swing
+    xy[sw] = positions[j[sw]] + (positions[j[sw] + 1] - positions[j[sw]]) * blend[sw, None]
+    yaw[sw] = yaws[j[sw]] + (yaws[j[sw] + 1] - yaws[j[sw]]) * blend[sw]
+    z[sw] = (
+        HEEL_LIFT_AT_TOE_OFF_M * (1.0 - s[sw])
+        + HEEL_STRIKE_HEIGHT_M * s[sw]
+        + (swing_height - 0.5 * (HEEL_LIFT_AT_TOE_OFF_M + HEEL_STRIKE_HEIGHT_M))
+        * np.sin(math.pi * s[sw])
+    )
+
+    # Heel rise before each toe off: the foot's centre rolls up over the toe.
+    upcoming = np.clip(swing + 1, 0, len(toe_offs) - 1)
+    rising = (
+        (swing + 1 < len(toe_offs)) & (times >= heel_offs[upcoming]) & (times < toe_offs[upcoming])
+    )
+    span = toe_offs[upcoming] - heel_offs[upcoming]
+    z[rising] = HEEL_LIFT_AT_TOE_OFF_M * (
+        (times[rising] - heel_offs[upcoming][rising]) / span[rising]
+    )
+    # After a heel strike the forefoot comes down to flat.
+    landing = started & ~in_swing & (times < foot_flats[j])
+    span = foot_flats[j] - heel_strikes[j]
+    z[landing] = HEEL_STRIKE_HEIGHT_M * (
+        1.0 - (times[landing] - heel_strikes[j][landing]) / span[landing]
+    )
+    return np.column_stack([xy, z, yaw])
+
+
+def _contacts(
+    times: FloatArray,
+    heel_strikes: FloatArray,
+    heel_offs: FloatArray,
+    foot_flats: FloatArray,
+    toe_offs: FloatArray,
+) -> tuple[BoolArray, BoolArray]:
+    """Heel and toe contact of one foot: standing at the start, then its own events."""
+    heel = (
+        1
+        + np.searchsorted(heel_strikes, times, side="right")
+        - np.searchsorted(heel_offs, times, side="right")
+    )
+    toe = (
+        1
+        + np.searchsorted(foot_flats, times, side="right")
+        - np.searchsorted(toe_offs, times, side="right")
+    )
+    return heel > 0, toe > 0
+
+
+def true_intervals_s(gait: GaitTrajectory, direction: str) -> list[tuple[int, float, float]]:
+    """The true action intervals, defined by the person's motion (what Xsens labels aim at).
+
+    STOP until the first heel-off; WALK until the heel strike that starts the turn; TR or TL
+    until the heel strike that ends it; WALK until the last heel strike; STOP to the end.
+
+    Args:
+        gait: the person's motion.
+        direction: "right" or "left".
+
+    Returns:
+        Five contiguous (label, start_s, end_s), covering the gait's sampled time span.
+    """
+    turn = Action.TR if direction == "right" else Action.TL
+    bounds = [float(gait.times[0]), *gait.transitions_s(), float(gait.times[-1])]
+    labels = (Action.STOP, Action.WALK, turn, Action.WALK, Action.STOP)
+    return [(int(label), bounds[i], bounds[i + 1]) for i, label in enumerate(labels)]
