@@ -1,0 +1,189 @@
+"""A tiny dataset/ in the DESIGN.md 3.3 format, with class-dependent synthetic frames.
+
+Two "legs" (bars) sit in the middle of the frame. STOP: they stand still; WALK: they move
+vertically in antiphase; TR: they lean one way and drift right; TL: they lean the other way and
+drift left. Both ADD and DIF inputs carry the class, so a tiny model can learn it in seconds.
+Masks are the bars' true pixels; a few are flagged invalid.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+SIDE = 48
+FPS_DATASET = 15.0
+FPS_CAMERA = 30.0
+
+
+def render(label: int, t_s: float, rng: np.random.Generator, phase: float) -> tuple:
+    """One RGB frame and its human mask for class `label` at time t_s."""
+    image = np.full((SIDE, SIDE, 3), 40, dtype=np.uint8)
+    # floor stripes moving with time, present in every class (background clutter)
+    stripe = int(t_s * 20 + phase * 10) % 12
+    image[:, :, 1] = 40 + 15 * (((np.arange(SIDE) + stripe) // 6) % 2)[:, None]
+    mask = np.zeros((SIDE, SIDE), dtype=np.uint8)
+    lean = {0: 0.0, 1: 0.0, 2: 0.45, 3: -0.45}[label]
+    drift = {0: 0.0, 1: 0.0, 2: 1.0, 3: -1.0}[label]
+    for leg, x0 in enumerate((19, 28)):
+        if label == 1:
+            dy = 5.0 * np.sin(2 * np.pi * 1.2 * t_s + phase + np.pi * leg)
+        elif label == 0:
+            dy = 0.0
+        else:
+            dy = 2.0 * np.sin(2 * np.pi * 1.0 * t_s + phase + np.pi * leg)
+        dx = drift * 3.0 * np.sin(2 * np.pi * 0.8 * t_s + phase) + drift * 1.5
+        for row in range(14, 40):
+            y = round(row + dy)
+            if not 0 <= y < SIDE:
+                continue
+            x = round(x0 + dx + lean * (row - 27))
+            cols = slice(max(x - 2, 0), min(x + 2, SIDE))
+            image[y, cols] = (200, 170, 150)
+            mask[y, cols] = 255
+    noise = rng.integers(-8, 9, size=image.shape)
+    image = np.clip(image.astype(np.int16) + noise, 0, 255).astype(np.uint8)
+    return image, mask
+
+
+@dataclass(frozen=True)
+class TinyDataset:
+    """Where the factory wrote things."""
+
+    root: Path
+    n_sequences: int
+    sequence_length: int
+
+
+def _write_png(path: Path, image: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    assert cv2.imwrite(str(path), image)
+
+
+def make_dataset(
+    root: Path,
+    *,
+    subjects: dict[str, tuple[str, ...]] | None = None,
+    sequences_per_class: int = 2,
+    sequence_length: int = 10,
+    untrimmed: bool = True,
+    seed: int = 0,
+) -> TinyDataset:
+    """Write a tiny dataset/ (meta, data/frames.parquet, PNG images and masks, untrimmed trials).
+
+    Args:
+        root: the dataset/ folder to create.
+        subjects: split name -> subject ids.
+        sequences_per_class: sequences per class and subject.
+        sequence_length: 15 Hz frames per sequence.
+        untrimmed: also write one untrimmed 30 Hz test trial per test subject.
+        seed: seeds the noise and phases.
+
+    Returns:
+        Counts of what was written.
+    """
+    subjects = subjects or {"train": ("S01", "S02"), "val": ("S05",), "test": ("S08",)}
+    rng = np.random.default_rng(seed)
+    rows: list[dict] = []
+    seqs: list[dict] = []
+    seq_id = 0
+    for split, ids in subjects.items():
+        for subject in ids:
+            for label in range(4):
+                for rep in range(sequences_per_class):
+                    trial = f"T{label * sequences_per_class + rep + 1:02d}"
+                    phase = float(rng.uniform(0, 2 * np.pi))
+                    start = int(rng.integers(0, 200))
+                    for k in range(sequence_length):
+                        frame_index = start + 2 * k
+                        t_s = frame_index / FPS_CAMERA
+                        image, mask = render(label, t_s, rng, phase)
+                        stem = f"{subject}/{trial}/{frame_index:06d}"
+                        _write_png(root / "images" / f"{stem}_rgb.png", image)
+                        _write_png(root / "images" / f"{stem}_mask.png", mask)
+                        rows.append(
+                            {
+                                "split": split,
+                                "subject": subject,
+                                "trial": trial,
+                                "sequence_id": seq_id,
+                                "frame_index": frame_index,
+                                "t_ns": int(t_s * 1e9),
+                                "label": label,
+                                "rgb_path": f"images/{stem}_rgb.png",
+                                "depth_path": None,
+                                "mask_path": f"images/{stem}_mask.png",
+                                "mask_valid": bool(k != 3),
+                            }
+                        )
+                    seqs.append(
+                        {
+                            "sequence_id": seq_id,
+                            "split": split,
+                            "subject": subject,
+                            "trial": trial,
+                            "label": label,
+                            "first_frame_index": start,
+                            "last_frame_index": start + 2 * (sequence_length - 1),
+                        }
+                    )
+                    seq_id += 1
+    (root / "meta").mkdir(parents=True, exist_ok=True)
+    (root / "data").mkdir(parents=True, exist_ok=True)
+    pd.DataFrame(rows).to_parquet(root / "data" / "frames.parquet", index=False)
+    pd.DataFrame(seqs).to_parquet(root / "meta" / "sequences.parquet", index=False)
+    info = {
+        "schema_version": 1,
+        "fps": FPS_DATASET,
+        "classes": ["STOP", "WALK", "TR", "TL"],
+        "sequence_length": sequence_length,
+        "window": 4,
+        "splits": {},
+    }
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    if untrimmed:
+        for subject in subjects.get("test", ()):
+            write_untrimmed(root, subject, "T01", rng)
+    return TinyDataset(root, seq_id, sequence_length)
+
+
+UNTRIMMED_PLAN = ((0, 3.0), (1, 3.0), (2, 3.0), (1, 3.0), (0, 3.0))
+
+
+def write_untrimmed(root: Path, subject: str, trial: str, rng: np.random.Generator) -> Path:
+    """One whole 30 Hz trial (STOP, WALK, TR, WALK, STOP; 3 s each) under untrimmed/."""
+    rows = []
+    frame_index = 0
+    phase = float(rng.uniform(0, 2 * np.pi))
+    for label, seconds in UNTRIMMED_PLAN:
+        for _ in range(int(seconds * FPS_CAMERA)):
+            t_s = frame_index / FPS_CAMERA
+            image, _ = render(label, t_s, rng, phase)
+            rel = f"untrimmed/{subject}/{trial}/images/{frame_index:06d}_rgb.png"
+            _write_png(root / rel, image)
+            rows.append(
+                {
+                    "split": "test",
+                    "subject": subject,
+                    "trial": trial,
+                    "sequence_id": -1,
+                    "frame_index": frame_index,
+                    "t_ns": round(t_s * 1e9) + 1_000_000_000,
+                    "label": label,
+                    "rgb_path": rel,
+                    "depth_path": None,
+                    "mask_path": None,
+                    "speed_mps": 1.0,
+                }
+            )
+            frame_index += 1
+    target = root / "untrimmed" / subject / trial / "frames.parquet"
+    pd.DataFrame(rows).to_parquet(target, index=False)
+    return target
