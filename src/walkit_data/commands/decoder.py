@@ -1,12 +1,192 @@
-"""Commands of the decoder stage."""
+"""Commands of the decoder stage: `walkit-data decoder train|evaluate|online|bench`.
+
+torch is imported only when a command runs, so `walkit-data --help` works without the
+`[decoder]` extra; without it the commands fail with one line naming the extra.
+"""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import json
+from pathlib import Path
+from typing import Any
 
-if TYPE_CHECKING:
-    import typer
+import typer
+from rich.console import Console
+
+_console = Console()
+
+decoder_app = typer.Typer(
+    name="decoder",
+    help="Train, evaluate (offline and online) and time the motion decoder on dataset/.",
+    no_args_is_help=True,
+)
+
+_DATASET = typer.Argument(Path("dataset"), help="The dataset folder (walkit-data build-balanced).")
+_OUT = typer.Option(Path("results"), "--out", "-o", help="Results folder (metrics.json, plots).")
+_CHECKPOINT = typer.Option(
+    None, "--checkpoint", help="Checkpoint to use (default: OUT/checkpoints/best.pt)."
+)
+_THREADS = typer.Option(2, "--threads", help="torch CPU threads.")
+_BENCH_CHECKPOINT = typer.Option(
+    None,
+    "--checkpoint",
+    help="Trained decoder to time (default: OUT/checkpoints/best.pt, else a fresh fast model).",
+)
+
+
+def _show(title: str, payload: Any) -> None:
+    _console.print(f"[bold]{title}[/]")
+    _console.print_json(json.dumps(payload, default=str))
+
+
+@decoder_app.command("train")
+def train_command(
+    dataset: Path = _DATASET,
+    out: Path = _OUT,
+    model: str = typer.Option("fast", "--model", help="fast (default) or resnet50."),
+    input_kind: str = typer.Option("add", "--input", help="add (default) or dif."),
+    crop: bool = typer.Option(True, "--crop/--no-crop", help="Crop to the reference ROI."),
+    size: int = typer.Option(64, "--size", help="Input side in pixels (224 in the study)."),
+    width: int = typer.Option(32, "--width", help="Channels of the fast model's first stage."),
+    max_epochs: int = typer.Option(60, "--max-epochs", help="Stop after this many epochs."),
+    max_minutes: float | None = typer.Option(
+        None, "--max-minutes", help="Stop this run after about this many minutes."
+    ),
+    batch_size: int = typer.Option(64, "--batch-size"),
+    lr: float = typer.Option(2e-3, "--lr", help="Initial learning rate."),
+    optimizer: str = typer.Option("adamw", "--optimizer", help="adamw or sgd (Nesterov)."),
+    patience: int = typer.Option(12, "--patience", help="Early stopping patience (epochs)."),
+    no_augment: bool = typer.Option(False, "--no-augment", help="Train without augmentation."),
+    seed: int = typer.Option(0, "--seed"),
+    threads: int = _THREADS,
+    restart: bool = typer.Option(False, "--restart", help="Ignore an existing checkpoint."),
+) -> None:
+    """Train on the train split; checkpoint and early-stop on validation macro-F1; resumable."""
+    from walkit_data.decoder.errors import require_torch
+
+    require_torch()
+    from walkit_data.decoder.data import InputSpec
+    from walkit_data.decoder.train import TrainOptions, train
+
+    options = TrainOptions(
+        model=model,
+        width=width,
+        input=InputSpec(kind=input_kind, crop=crop, size=size),  # type: ignore[arg-type]
+        max_epochs=max_epochs,
+        max_minutes=max_minutes,
+        batch_size=batch_size,
+        lr=lr,
+        optimizer=optimizer,
+        patience=patience,
+        augment=not no_augment,
+        seed=seed,
+        threads=threads,
+    )
+    summary = train(dataset, out, options, restart=restart)
+    _console.print(
+        f"trained {summary.epochs} epochs ({summary.stop_reason}) in {summary.train_seconds:.0f} s;"
+        f" best validation macro-F1 {summary.best_val_f1:.4f} at epoch {summary.best_epoch};"
+        f" checkpoint {out / 'checkpoints' / 'best.pt'}"
+    )
+
+
+@decoder_app.command("evaluate")
+def evaluate_command(
+    dataset: Path = _DATASET,
+    out: Path = _OUT,
+    checkpoint: Path | None = _CHECKPOINT,
+    gradcam_max: int = typer.Option(
+        2000, "--gradcam-max", help="At most this many windows per split for grad-CAM (0: all)."
+    ),
+    threads: int = _THREADS,
+) -> None:
+    """Macro accuracy/precision/recall/F1 and confusion matrices per split; grad-CAM focus."""
+    from walkit_data.decoder.errors import require_torch
+
+    require_torch()
+    from walkit_data.decoder.evaluate import evaluate
+
+    result = evaluate(
+        dataset, out, checkpoint=checkpoint, gradcam_max=gradcam_max or None, threads=threads
+    )
+    table = {
+        split: {k: round(m[k], 4) for k in ("accuracy", "precision", "recall", "f1")}
+        for split, m in result["offline"].items()
+    }
+    focus = {s: {k: f[k] for k in ("mean_dice", "mean_iou")} for s, f in result["focus"].items()}
+    _show("offline (macro)", table)
+    _show("grad-CAM focus", focus)
+    _console.print(f"written {out / 'metrics.json'}")
+
+
+@decoder_app.command("online")
+def online_command(
+    dataset: Path = _DATASET,
+    out: Path = _OUT,
+    checkpoint: Path | None = _CHECKPOINT,
+    stride: int = typer.Option(2, "--stride", help="Camera frames per prediction."),
+    min_action: float = typer.Option(2.0, "--min-action", help="Minimum action duration (s)."),
+    max_trials: int | None = typer.Option(None, "--max-trials", help="Only the first trials."),
+    threads: int = _THREADS,
+) -> None:
+    """Decode the untrimmed test trials as a 30 Hz stream; IA, wIA, IP, cIP and delays."""
+    from walkit_data.decoder.errors import require_torch
+
+    require_torch()
+    from walkit_data.decoder.online import online
+
+    section = online(
+        dataset,
+        out,
+        checkpoint=checkpoint,
+        stride=stride,
+        min_action_s=min_action,
+        max_trials=max_trials,
+        threads=threads,
+    )
+    _show("online average over trials", section["average"])
+    _show("transition delays (s)", section["delay_summary"])
+    for trial in section["trials"]:
+        if "error" in trial:
+            _console.print(f"[red]failed[/] {trial['subject']}/{trial['trial']}: {trial['error']}")
+    _console.print(f"written {out / 'metrics.json'} and {out / 'online'}/")
+
+
+@decoder_app.command("bench")
+def bench_command(
+    out: Path = _OUT,
+    checkpoint: Path | None = _BENCH_CHECKPOINT,
+    iterations: int = typer.Option(500, "--iterations", help="Timed predictions."),
+    resnet_iterations: int = typer.Option(30, "--resnet-iterations"),
+    frame_side: int = typer.Option(480, "--frame-side", help="Camera frame side in pixels."),
+    threads: int = _THREADS,
+) -> None:
+    """Latency p50/p95 of the whole per-prediction path beside a ResNet-50 forward at 224²."""
+    from walkit_data.decoder.errors import require_torch
+
+    require_torch()
+    from walkit_data.decoder.latency import bench_latency
+
+    if checkpoint is None and (out / "checkpoints" / "best.pt").is_file():
+        checkpoint = out / "checkpoints" / "best.pt"
+    result = bench_latency(
+        checkpoint=checkpoint,
+        frame_shape=(frame_side, frame_side, 3),
+        iterations=iterations,
+        resnet_iterations=resnet_iterations,
+        threads=threads,
+        out=out,
+    )
+    path, resnet = result["path"], result["resnet50_forward"]
+    _console.print(
+        f"whole path ({path['model']}, {path['input']['size']}²): p50 {path['p50_ms']:.2f} ms,"
+        f" p95 {path['p95_ms']:.2f} ms"
+        f" (goal ≤ 15 ms: {'met' if result['meets_goal'] else 'MISSED'})"
+        f"; ResNet-50 forward 224²: p50 {resnet['p50_ms']:.1f} ms;"
+        f" ratio {result['speedup_p50']:.1f}×"
+    )
 
 
 def register(app: typer.Typer) -> None:
     """Attach this stage's commands to the app."""
+    app.add_typer(decoder_app, name="decoder")

@@ -1,0 +1,117 @@
+"""Windows, inputs and masks read from a dataset/ in the contract format."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from walkit_data.dataset.inputs import RunningAdd, add_input
+from walkit_data.decoder.data import (
+    InputSpec,
+    load_inputs,
+    load_masks,
+    read_frames,
+    read_rgb,
+    untrimmed_trials,
+    window_index,
+    window_input,
+)
+from walkit_data.decoder.errors import DecoderError
+
+from .conftest import TINY_SPEC
+
+
+def test_windows_stay_inside_sequences():
+    frames = pd.DataFrame(
+        {
+            "split": ["train"] * 9,
+            "subject": ["S01"] * 9,
+            "trial": ["T01"] * 9,
+            "sequence_id": [0] * 5 + [1] * 4,
+            "frame_index": [0, 2, 4, 6, 8, 100, 102, 104, 106],
+            "label": [1] * 5 + [2] * 4,
+        }
+    )
+    index = window_index(frames, 4)
+    assert index.rows.tolist() == [[0, 1, 2, 3], [1, 2, 3, 4], [5, 6, 7, 8]]
+    assert index.labels.tolist() == [1, 1, 2]
+    seq = frames["sequence_id"].to_numpy()[index.rows]
+    assert (seq == seq[:, :1]).all()
+
+
+def test_window_count_per_sequence(tiny_dataset):
+    frames = read_frames(tiny_dataset.root)
+    index = window_index(frames, 4)
+    assert len(index.rows) == tiny_dataset.n_sequences * (tiny_dataset.sequence_length - 3)
+
+
+def test_running_add_equals_add_input_over_each_window():
+    rng = np.random.default_rng(3)
+    frames = rng.integers(0, 256, size=(12, 20, 24, 3), dtype=np.uint8)
+    running = RunningAdd(4)
+    for i, frame in enumerate(frames):
+        out = running.push(frame)
+        if i < 3:
+            assert out is None
+        else:
+            np.testing.assert_array_equal(out, add_input(frames[i - 3 : i + 1]))
+
+
+def test_inputs_are_the_dataset_stage_preprocessing(tiny_dataset):
+    frames = read_frames(tiny_dataset.root)
+    index = window_index(frames, 4).split("val")
+    inputs = load_inputs(tiny_dataset.root, index, TINY_SPEC, show_progress=False)
+    assert inputs.shape == (len(index.rows), 3, 32, 32) and inputs.dtype == np.uint8
+    k = 5
+    window = np.stack([read_rgb(tiny_dataset.root / frames["rgb_path"][r]) for r in index.rows[k]])
+    expected = np.rint(window_input(window, TINY_SPEC) * 255).astype(np.uint8).transpose(2, 0, 1)
+    np.testing.assert_array_equal(inputs[k], expected)
+
+
+def test_input_cache_is_reused(tiny_dataset, tmp_path):
+    index = window_index(read_frames(tiny_dataset.root), 4).split("test")
+    first = load_inputs(
+        tiny_dataset.root, index, TINY_SPEC, cache_dir=tmp_path, show_progress=False
+    )
+    assert len(list(tmp_path.glob("inputs-*.npy"))) == 1
+    again = load_inputs(
+        tiny_dataset.root, index, TINY_SPEC, cache_dir=tmp_path, show_progress=False
+    )
+    np.testing.assert_array_equal(first, again)
+
+
+def test_masks_exclude_invalid_frames(tiny_dataset):
+    index = window_index(read_frames(tiny_dataset.root), 4).split("val")
+    masks, valid = load_masks(tiny_dataset.root, index, TINY_SPEC, show_progress=False)
+    # the factory flags the 4th frame of every sequence: windows starting at 0..3 hold it
+    per_sequence = tiny_dataset.sequence_length - 3
+    assert valid.sum() == len(index.rows) // per_sequence * (per_sequence - 4)
+    assert masks[valid].any(axis=(1, 2)).all() and not masks[~valid].any()
+    dif = load_masks(tiny_dataset.root, index, InputSpec(kind="dif", size=32), show_progress=False)
+    # DIF uses only the first and last frames: only windows starting at 0 and 3 hold frame 3
+    assert dif[1].sum() == len(index.rows) // per_sequence * (per_sequence - 2)
+
+
+def test_missing_dataset_names_the_command(tmp_path):
+    with pytest.raises(DecoderError, match="build-balanced"):
+        read_frames(tmp_path)
+
+
+def test_broken_image_is_named(tiny_dataset, tmp_path):
+    import shutil
+
+    root = tmp_path / "dataset"
+    shutil.copytree(tiny_dataset.root, root)
+    frames = read_frames(root)
+    victim = root / frames["rgb_path"][0]
+    victim.write_bytes(b"not a png")
+    index = window_index(frames, 4)
+    with pytest.raises(DecoderError, match=victim.name):
+        load_inputs(root, index, TINY_SPEC, show_progress=False)
+
+
+def test_untrimmed_trials_are_found(tiny_dataset):
+    (trial,) = untrimmed_trials(tiny_dataset.root)
+    assert trial.name == "S08/T01" and trial.speed_mps == 1.0
+    assert trial.frames["t_ns"].is_monotonic_increasing
