@@ -17,7 +17,7 @@ from walkit_data.sync.errors import (
     MvnxTruncatedError,
     SyncError,
 )
-from walkit_data.sync.mvnx import SYNC_CHANNELS, MvnxRecording, read_mvnx
+from walkit_data.sync.mvnx import SYNC_CHANNELS, SYNC_SEGMENTS, MvnxRecording, read_mvnx
 
 
 def _write(tmp_path: Path, name: str = "x.mvnx", **kwargs: object) -> tuple[Path, mf.MvnxTruth]:
@@ -325,3 +325,33 @@ def test_truncated_stream_is_detected(tmp_path: Path) -> None:
     path, _ = _write(tmp_path, n_frames=30, truncate_after_frame=9)
     with pytest.raises(MvnxTruncatedError, match="last complete frame index 9"):
         read_mvnx(io.BytesIO(path.read_bytes()), name="mem.mvnx")
+
+
+def test_segment_subset_keeps_only_those_columns(tmp_path: Path) -> None:
+    path, truth = _write(tmp_path, n_frames=2100)  # more than one conversion chunk
+    rec = read_mvnx(path, channels=SYNC_CHANNELS, segments=SYNC_SEGMENTS)
+    assert rec.segments == ("Pelvis", "RightFoot", "LeftFoot")  # file order
+    assert rec.available_segments == mf.FULL_BODY_SEGMENTS
+    assert rec.channel("orientation").shape == (2100, 3, 4)
+    for segment in SYNC_SEGMENTS:
+        at = mf.FULL_BODY_SEGMENTS.index(segment)
+        for name, k in (("position", 3), ("velocity", 3), ("orientation", 4)):
+            np.testing.assert_array_equal(
+                rec.segment_channel(segment, name), truth.channels[name][:, k * at : k * at + k]
+            )
+    assert rec.foot_contacts is not None
+    np.testing.assert_array_equal(rec.foot_contacts.to_numpy(), truth.contacts)
+
+
+def test_segment_subset_still_checks_the_value_count(tmp_path: Path) -> None:
+    path, _ = _write(tmp_path, n_frames=40, bad_frame=17)
+    with pytest.raises(MvnxError, match="frame index 17: channel position has 70 values"):
+        read_mvnx(path, channels=("position",), segments=SYNC_SEGMENTS)
+
+
+def test_segment_subset_of_an_upper_body_export_lacks_the_feet(tmp_path: Path) -> None:
+    path, _ = _write(tmp_path, n_frames=20, configuration="UpperBody")
+    rec = read_mvnx(path, channels=SYNC_CHANNELS, segments=SYNC_SEGMENTS)
+    assert rec.segments == ("Pelvis",)
+    with pytest.raises(MvnxError, match="no segment 'LeftFoot' in this UpperBody export"):
+        rec.segment_channel("LeftFoot", "position")

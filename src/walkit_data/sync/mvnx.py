@@ -49,12 +49,13 @@ if TYPE_CHECKING:
 __all__ = [
     "CONTACTS_CHANNEL",
     "SYNC_CHANNELS",
+    "SYNC_SEGMENTS",
     "MvnxRecording",
     "read_mvnx",
 ]
 
 CONTACTS_CHANNEL: Final = "footContacts"
-# What sync needs: contacts plus pelvis and feet kinematics (selected per segment by the caller).
+# What sync needs: contacts plus pelvis and feet kinematics.
 SYNC_CHANNELS: Final[tuple[str, ...]] = (
     CONTACTS_CHANNEL,
     "position",
@@ -62,6 +63,7 @@ SYNC_CHANNELS: Final[tuple[str, ...]] = (
     "orientation",
     "angularVelocity",
 )
+SYNC_SEGMENTS: Final[tuple[str, ...]] = ("Pelvis", "LeftFoot", "RightFoot")
 SEGMENT_CHANNELS: Final = frozenset(
     {
         "orientation",
@@ -105,6 +107,7 @@ class MvnxRecording:
     configuration: str | None
     frame_rate: float
     segments: tuple[str, ...]
+    available_segments: tuple[str, ...]
     sensors: tuple[str, ...]
     joints: tuple[str, ...]
     index: NDArray[np.int64]
@@ -322,23 +325,26 @@ def _is_calibration(frame_type: str | None, index_text: str | None) -> bool:
     return index_text.strip().startswith("-")
 
 
-_CSV_OPTIONS: dict[int, tuple[pacsv.ReadOptions, pacsv.ParseOptions, pacsv.ConvertOptions]] = {}
+_CsvOptions = tuple[Any, Any, Any]
+_CSV_OPTIONS: dict[tuple[int, tuple[int, ...] | None], _CsvOptions] = {}
 
 
-def _csv_options(width: int) -> tuple[pacsv.ReadOptions, pacsv.ParseOptions, pacsv.ConvertOptions]:
-    options = _CSV_OPTIONS.get(width)
+def _csv_options(width: int, columns: tuple[int, ...] | None) -> _CsvOptions:
+    options = _CSV_OPTIONS.get((width, columns))
     if options is None:
         names = [f"c{i}" for i in range(width)]
+        kept = names if columns is None else [names[i] for i in columns]
         options = (
             pacsv.ReadOptions(column_names=names, use_threads=False, block_size=1 << 24),
             pacsv.ParseOptions(delimiter=" ", quote_char=False, double_quote=False),
             pacsv.ConvertOptions(
-                column_types=dict.fromkeys(names, pa.float64()),
+                column_types=dict.fromkeys(kept, pa.float64()),
+                include_columns=kept,
                 null_values=[],
                 strings_can_be_null=False,
             ),
         )
-        _CSV_OPTIONS[width] = options
+        _CSV_OPTIONS[(width, columns)] = options
     return options
 
 
@@ -349,7 +355,9 @@ class _BadChannelTextError(Exception):
         self.reason = reason
 
 
-def _parse_slow(texts: list[str | None], width: int) -> NDArray[np.float64]:
+def _parse_slow(
+    texts: list[str | None], width: int, columns: tuple[int, ...] | None
+) -> NDArray[np.float64]:
     out = np.empty((len(texts), width), dtype=np.float64)
     for row, text in enumerate(texts):
         values = (text or "").split()
@@ -359,16 +367,22 @@ def _parse_slow(texts: list[str | None], width: int) -> NDArray[np.float64]:
             out[row] = np.array(values, dtype=np.float64)
         except ValueError as exc:
             raise _BadChannelTextError(row, f"not a number ({exc})") from None
-    return out
+    return out if columns is None else out[:, list(columns)]
 
 
-def _parse_block(texts: list[str | None], width: int) -> NDArray[np.float64]:
-    """Parse the texts of one channel (one per frame) into a (len(texts), width) array."""
+def _parse_block(
+    texts: list[str | None], width: int, columns: tuple[int, ...] | None
+) -> NDArray[np.float64]:
+    """Parse one channel's texts (one per frame) into a (len(texts), width) array.
+
+    With `columns`, every row must still hold `width` values, but only those columns are
+    converted and returned.
+    """
     if width == 0 or not texts:
-        return _parse_slow(texts, width)
+        return _parse_slow(texts, width, columns)
     try:
         payload = "\n".join(texts).encode("ascii")  # type: ignore[arg-type]
-        read_options, parse_options, convert_options = _csv_options(width)
+        read_options, parse_options, convert_options = _csv_options(width, columns)
         table = pacsv.read_csv(
             pa.BufferReader(payload),
             read_options=read_options,
@@ -377,22 +391,24 @@ def _parse_block(texts: list[str | None], width: int) -> NDArray[np.float64]:
         )
         if table.num_rows != len(texts):
             raise ValueError("row count")  # empty lines are skipped by the CSV reader
-        return np.column_stack([column.to_numpy() for column in table.columns]).astype(
-            np.float64, copy=False
-        )
+        out = np.empty((table.num_rows, table.num_columns), dtype=np.float64)
+        for position, column in enumerate(table.columns):
+            out[:, position] = column.to_numpy()
+        return out
     except (pa.ArrowInvalid, ValueError, TypeError, UnicodeEncodeError):
         # Ragged rows, stray whitespace, odd tokens: the per-frame path says which frame.
-        return _parse_slow(texts, width)
+        return _parse_slow(texts, width, columns)
 
 
 class _ChannelBuffer:
     """Collects one channel's texts and converts them a chunk at a time."""
 
-    __slots__ = ("blocks", "first_row", "name", "texts", "width")
+    __slots__ = ("blocks", "columns", "first_row", "name", "texts", "width")
 
-    def __init__(self, name: str, width: int) -> None:
+    def __init__(self, name: str, width: int, columns: tuple[int, ...] | None = None) -> None:
         self.name = name
         self.width = width
+        self.columns = columns
         self.texts: list[str | None] = []
         self.blocks: list[NDArray[np.float64]] = []
         self.first_row = 0
@@ -400,7 +416,7 @@ class _ChannelBuffer:
     def flush(self) -> None:
         if self.texts:
             try:
-                self.blocks.append(_parse_block(self.texts, self.width))
+                self.blocks.append(_parse_block(self.texts, self.width, self.columns))
             except _BadChannelTextError as bad:
                 raise _BadChannelTextError(self.first_row + bad.row, bad.reason) from None
             self.first_row += len(self.texts)
@@ -409,7 +425,8 @@ class _ChannelBuffer:
     def result(self) -> NDArray[np.float64]:
         self.flush()
         if not self.blocks:
-            return np.empty((0, self.width), dtype=np.float64)
+            kept = self.width if self.columns is None else len(self.columns)
+            return np.empty((0, kept), dtype=np.float64)
         return self.blocks[0] if len(self.blocks) == 1 else np.concatenate(self.blocks)
 
 
@@ -449,6 +466,7 @@ def read_mvnx(
     *,
     channels: Iterable[str] | None = None,
     contacts_required: bool = False,
+    segments: Iterable[str] | None = None,
     allow_truncated: bool = False,
     name: str | None = None,
     trial: str | None = None,
@@ -461,6 +479,10 @@ def read_mvnx(
             `footContacts` is always read when present. Requested channels the file lacks are
             not an error: they are missing from `channels` and `raw_channel` says so.
         contacts_required: Raise `ContactsMissingError` when the file has no foot contacts.
+        segments: Keep only these segments in the segment channels (e.g. `("Pelvis",
+            "LeftFoot", "RightFoot")`): the other values are checked for count but not
+            converted. `segments` of the result lists those kept, in file order; a segment the
+            file lacks is simply absent. None keeps all.
         allow_truncated: Return the complete frames of a truncated file instead of raising.
         name: How to name a file object in messages (defaults to its `name`).
         trial: Trial id for error messages.
@@ -492,6 +514,7 @@ def read_mvnx(
             label=label,
             trial=trial,
             channels=None if channels is None else frozenset(channels) | {CONTACTS_CHANNEL},
+            segments=None if segments is None else frozenset(segments),
             contacts_required=contacts_required,
             allow_truncated=allow_truncated,
             read_tail=read_tail,
@@ -504,10 +527,18 @@ def read_mvnx(
 class _Collector:
     """Per-frame state of one pass: header, anchors and channel buffers."""
 
-    def __init__(self, label: str, trial: str | None, channels: frozenset[str] | None) -> None:
+    def __init__(
+        self,
+        label: str,
+        trial: str | None,
+        channels: frozenset[str] | None,
+        segments: frozenset[str] | None,
+    ) -> None:
         self.label = label
         self.trial = trial
         self.channels = channels
+        self.segments = segments
+        self.wanted_tags: tuple[str, ...] = ()
         self.header: _Header | None = None
         self.buffers: dict[str, _ChannelBuffer] = {}
         self.available: list[str] = []
@@ -554,10 +585,13 @@ class _Collector:
                 self.tc_texts.append(frame.get("tc"))
                 if len(indices) == 1:
                     self.expected_children = _open_buffers(
-                        frame, self.channels, buffers, self.available
+                        frame, self.header, self.channels, self.segments, buffers, self.available
                     )
+                    if self.channels is not None:
+                        # Let lxml skip the other channels in C: no proxies, no text copies.
+                        self.wanted_tags = tuple(f"{{*}}{name}" for name in buffers)
                 matched = 0
-                for child in frame:
+                for child in frame.iterchildren(*self.wanted_tags):
                     child_tag = child.tag
                     child_local = local_names.get(child_tag)
                     if child_local is None:
@@ -586,11 +620,12 @@ def _read(
     label: str,
     trial: str | None,
     channels: frozenset[str] | None,
+    segments: frozenset[str] | None,
     contacts_required: bool,
     allow_truncated: bool,
     read_tail: Callable[[], bytes] | None,
 ) -> MvnxRecording:
-    state = _Collector(label, trial, channels)
+    state = _Collector(label, trial, channels, segments)
     parser = etree.XMLPullParser(events=("end",), tag=("{*}frame", "{*}frames"), huge_tree=True)
     error: etree.XMLSyntaxError | None = None
     root: etree._Element | None = None
@@ -676,12 +711,15 @@ def _read(
         warnings=warnings,
         truncated=truncated,
         contacts_required=contacts_required,
+        segments=segments,
     )
 
 
 def _open_buffers(
     frame: etree._Element,
+    header: _Header,
     channels: frozenset[str] | None,
+    segments: frozenset[str] | None,
     buffers: dict[str, _ChannelBuffer],
     available: list[str],
 ) -> int:
@@ -694,7 +732,23 @@ def _open_buffers(
             continue
         available.append(name)
         if channels is None or name in channels:
-            buffers[name] = _ChannelBuffer(name, len((child.text or "").split()))
+            width = len((child.text or "").split())
+            columns: tuple[int, ...] | None = None
+            n_segments = len(header.segments)
+            if (
+                segments is not None
+                and name in SEGMENT_CHANNELS
+                and n_segments
+                and width % n_segments == 0
+            ):
+                per = width // n_segments
+                columns = tuple(
+                    position * per + j
+                    for position, segment in enumerate(header.segments)
+                    if segment in segments
+                    for j in range(per)
+                )
+            buffers[name] = _ChannelBuffer(name, width, columns)
     return len(buffers)
 
 
@@ -751,7 +805,13 @@ def _assemble(
     warnings: list[str],
     truncated: bool,
     contacts_required: bool,
+    segments: frozenset[str] | None,
 ) -> MvnxRecording:
+    kept = (
+        header.segments
+        if segments is None
+        else tuple(segment for segment in header.segments if segment in segments)
+    )
     index = np.asarray(indices, dtype=np.int64)
     steps = np.diff(index)
     if steps.size and np.any(steps <= 0):
@@ -765,13 +825,13 @@ def _assemble(
     if missing:
         warnings.append(f"{missing} frame index(es) missing between normal frames")
     data = {name: buffer.result() for name, buffer in buffers.items()}
-    for name, values in data.items():
+    for name in data:
         if name in SEGMENT_CHANNELS and (
-            not header.segments or values.shape[1] % len(header.segments) != 0
+            not header.segments or buffers[name].width % len(header.segments) != 0
         ):
             raise MvnxError(
-                f"channel {name} has {values.shape[1]} values per frame, not a multiple of the "
-                f"{len(header.segments)} segments",
+                f"channel {name} has {buffers[name].width} values per frame, not a multiple of "
+                f"the {len(header.segments)} segments",
                 path=label,
                 trial=trial,
             )
@@ -785,7 +845,8 @@ def _assemble(
         mvn_version=header.mvn_version,
         configuration=header.configuration,
         frame_rate=header.frame_rate,
-        segments=header.segments,
+        segments=kept,
+        available_segments=header.segments,
         sensors=header.sensors,
         joints=header.joints,
         index=index,
