@@ -138,21 +138,26 @@ def vel_labels(v_ref: FloatArray, w_ref: FloatArray) -> IntArray:
     return labels
 
 
-def record_vel(times: FloatArray, v_ref: FloatArray, w_ref: FloatArray) -> list[tuple[float, int]]:
+def record_vel(times: FloatArray, v_ref: FloatArray, w_ref: FloatArray) -> list[tuple[int, int]]:
     """The VEL label changes of a sampled reference stream.
 
     Args:
-        times: sample times (s).
+        times: sample times (s), one per reference sample.
         v_ref: reference linear velocity per sample.
         w_ref: reference angular velocity per sample.
 
     Returns:
-        (time of the first sample with the new label, new label), in order; the initial label
+        (index of the first sample with the new label, new label), in order; the initial label
         is not a change.
+
+    Raises:
+        ValueError: the arrays differ in length.
     """
+    if not len(times) == len(v_ref) == len(w_ref):
+        raise ValueError("times, v_ref and w_ref must have one value per sample")
     labels = vel_labels(v_ref, w_ref)
     changes = np.flatnonzero(np.diff(labels)) + 1
-    return [(float(times[index]), int(labels[index])) for index in changes]
+    return [(int(index), int(labels[index])) for index in changes]
 
 
 def trigger_edges(recording_start_s: float, trajectory_end_s: float) -> tuple[float, float]:

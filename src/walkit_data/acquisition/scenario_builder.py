@@ -25,7 +25,7 @@ import numpy as np
 
 from walkit_data.acquisition.gait import draw_trial_gait, simulate_gait, true_intervals_s
 from walkit_data.acquisition.planner import plan_trajectory
-from walkit_data.acquisition.recorders import JoyModel, record_joy, trigger_edges
+from walkit_data.acquisition.recorders import JoyModel, record_joy, record_vel, trigger_edges
 from walkit_data.acquisition.scenario import (
     SCENARIO_RATE_HZ,
     GaitEvent,
@@ -133,8 +133,17 @@ def build_scenario(
 
     t_ns = start_ns + np.round((plan.times + lead_s) * NS_PER_S).astype(np.int64)
 
-    vel_events = [VelEvent(t_ns=to_ns(t), label=label) for t, label in plan.vel_changes]
-    presses = record_joy(gait.transitions_s(), [t for t, _ in plan.vel_changes], joy_rng, setup.joy)
+    # VEL events are what a recorder of the sampled reference sees: the first sample carrying
+    # the new label, so that the reference arrays and the events agree at every event time.
+    vel_changes = record_vel(plan.times, plan.v_ref, plan.w_ref)
+    if [label for _, label in vel_changes] != [label for _, label in plan.vel_changes]:
+        raise WalkitError(
+            f"VEL labels of the reference are {vel_changes}, expected {plan.vel_changes}",
+            trial=f"{subject.subject}/{spec.trial}",
+        )
+    vel_events = [VelEvent(t_ns=int(t_ns[index]), label=label) for index, label in vel_changes]
+    marks_s = [float(plan.times[index]) for index, _ in vel_changes]
+    presses = record_joy(gait.transitions_s(), marks_s, joy_rng, setup.joy)
     joy_presses = [
         JoyPress(
             t_ns=to_ns(press.t_s),
