@@ -147,15 +147,14 @@ def build_synced_trial(root: Path, subject: str, trial: str, spec: FactorySpec) 
         a = turn_start + spec.frozen[0]
         contacts[(tx >= a) & (tx < a + spec.frozen[1])] = 1
 
-    ramp_h = 0.4
-    plateau = (math.pi / 2) / (turn_end - turn_start - ramp_h)
-    yaw_rate = sign * _trapezoid(tx, turn_start, turn_end, ramp_h, plateau)
+    # heading: a minimum-jerk change of 90 degrees between the turn's two heel strikes, plus
+    # the pelvis's yaw swing with the stride while walking
+    x = np.clip((tx - turn_start) / (turn_end - turn_start), 0, 1)
+    heading = sign * (math.pi / 2) * x**3 * (10 - 15 * x + 6 * x**2)
     sway_amp = math.radians(spec.sway_deg)
     walking = (tx > t_start) & (tx < last_hs)
-    yaw_rate = yaw_rate + walking * sway_amp * (2 * math.pi / stride) * np.cos(
-        2 * math.pi * (tx - h1) / stride
-    )
-    yaw = np.cumsum(yaw_rate) / x_rate
+    yaw = heading + walking * sway_amp * np.sin(2 * math.pi * (tx - h1) / stride)
+    yaw_rate = np.gradient(yaw, tx)
     quat = np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], 1)
     noisy_rate = yaw_rate + rng.normal(0, 0.02, len(tx))
     x_ns = T0_NS + np.round(tx * NS).astype(np.int64)

@@ -9,17 +9,19 @@ The rules (DESIGN.md 4, dissertation 3.2.7):
 - Xsens, reference rule (the study's baseline): WALK at the trial's first heel-off, the last STOP
   at its last heel strike, the turn and the WALK after it at the heel strike immediately before
   their JOY press.
-- Xsens, improved rule (`label_xsens`): the turn start and end come from the pelvis yaw rate
-  (where it departs from straight walking and where it returns), snapped to the nearest heel
-  strike; the JOY press and the VEL reference only bound the search.
-- Fallback where the contacts are unusable around a transition: the yaw-rate time itself when
-  the kinematics show the turn ("kinematics"), else a fusion of JOY and VEL shifted by their
-  typical offsets to the motion ("fusion"), or either alone ("joy" / "vel").
+- Xsens, improved rule (`label_xsens`): the turn start and end are the pair of heel strikes
+  between which a minimum-jerk change of heading best fits the pelvis heading (its swing with
+  each step averaged out); the JOY press and the VEL reference only bound the candidates.
+  Without pelvis orientation or yaw rate, the reference rule stands ("xsens-rule").
+- Fallback where the contacts are unusable around a transition: for the turn, the same fit over
+  a time grid instead of heel strikes ("kinematics"); otherwise a fusion of JOY and VEL shifted
+  by their typical offsets to the motion ("fusion"), or either alone ("joy" / "vel").
 - `label`: Xsens where valid, else the fallback; each final transition records its origin.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -71,8 +73,9 @@ class LabelParameters:
         contact_guard_s: a dropout this close to a transition's search window makes it unusable.
         moving_speed: walker speed above which `1 1 1 1` contacts are implausible (m/s).
         default_stride_s: gait cycle assumed when the contacts do not give one.
-        kinematics_lead_s: without contacts, the turn starts this long before the yaw rate's
-            half-height rise (and ends this long after its fall): half a typical rise time.
+        turn_end_before_vel_s: how far before the VEL straightening the turn may end.
+        min_action_s: shortest action between two transitions' windows.
+        grid_step_s: time grid of the turn fit where the contacts are unusable.
     """
 
     vel_v_eps: float = 1e-3
@@ -90,12 +93,10 @@ class LabelParameters:
     contact_guard_s: float = 0.3
     moving_speed: float = 0.05
     default_stride_s: float = 1.1
-    kinematics_lead_s: float = 0.2
+    turn_end_before_vel_s: float = 2.0
+    min_action_s: float = 1.0
+    grid_step_s: float = 0.02
     gait: gait.GaitParameters = field(default_factory=gait.GaitParameters)
-
-    @property
-    def kinematics_lead_ns(self) -> int:
-        return int(self.kinematics_lead_s * NS_PER_S)
 
 
 @dataclass(frozen=True)
@@ -148,7 +149,8 @@ class TrialLabels:
     presses: PressMatch | None = None
     vel: pd.DataFrame = field(default_factory=pd.DataFrame)
     direction: str | None = None
-    yaw_rate: FloatArray | None = None
+    heading: FloatArray | None = None  # pelvis heading at the xsens.parquet samples
+    turn_fit: kinematics.TurnFit | None = None
 
 
 # ---------------------------------------------------------------------------------------- VEL
@@ -437,12 +439,8 @@ def label_synced(trial: SyncedTrial, params: LabelParameters | None = None) -> T
     )
 
     contacts = _contacts(trial, vel, p)
-    yaw_rate = (
-        kinematics.pelvis_yaw_rate(trial.xsens)
-        if trial.xsens is not None and len(trial.xsens) > 2
-        else None
-    )
-    estimates = _estimate_transitions(expected, vel_at, match, contacts, yaw_rate, trial, p)
+    heading = kinematics.pelvis_heading(trial.xsens) if trial.xsens is not None else None
+    estimates, fit = _estimate_transitions(expected, vel_at, match, contacts, heading, trial, p)
 
     labels = _frame_labels(frames_t, trial, expected, estimates, match, vel, vel_classes, contacts)
     transitions = _transition_table(estimates, match, expected, vel_changes)
@@ -465,7 +463,8 @@ def label_synced(trial: SyncedTrial, params: LabelParameters | None = None) -> T
         presses=match,
         vel=vel,
         direction=direction,
-        yaw_rate=yaw_rate,
+        heading=heading,
+        turn_fit=fit,
     )
 
 
@@ -474,73 +473,70 @@ def _estimate_transitions(
     vel_at: list[int | None],
     match: PressMatch,
     contacts: _Contacts | None,
-    yaw_rate: FloatArray | None,
+    heading: FloatArray | None,
     trial: SyncedTrial,
     p: LabelParameters,
-) -> list[TransitionEstimate]:
+) -> tuple[list[TransitionEstimate], kinematics.TurnFit | None]:
     n = len(expected) - 1
     sign = -1.0 if expected[2] == Action.TR else 1.0
     ns = NS_PER_S
     joy = [match.press_ns(k) for k in range(n)]
-    # Bounds of the search: the motion changes after the VEL change (minus a little) and before
-    # the press (the operator reacts to what they see); an early or missing press says nothing.
-    windows: list[tuple[int, int]] = []
-    for k in range(n):
-        v = vel_at[k]
-        j = joy[k] if not match.early[k] else None
-        if v is None and j is None:
-            prev = windows[-1][1] if windows else int(trial.frames["t_ns"].iloc[0])
-            windows.append((prev, prev + int(p.search_after_s * ns)))
-            continue
-        lo = int(v - p.search_before_vel_s * ns) if v is not None else int(j - 3 * ns)  # type: ignore[operator]
-        hi = j if j is not None else int(v + p.search_after_s * ns)  # type: ignore[operator]
-        windows.append((lo, max(hi, lo + int(0.2 * ns))))
-
-    # The turn as the pelvis shows it: searched from the VEL turn start to well past its end.
-    turn = None
-    if yaw_rate is not None and trial.xsens is not None:
-        t_x = trial.xsens["t_ns"].to_numpy(np.int64)
-        lo = windows[1][0] - int(1.0 * ns)
-        hi = windows[2][1] + int(p.search_after_s * ns)
-        turn = kinematics.turn_from_yaw_rate(
-            t_x, yaw_rate, (lo, hi), sign, stride_s=_stride_s(contacts, p)
-        )
+    usable_joy = [None if match.early[k] else joy[k] for k in range(n)]
+    windows = _windows(vel_at, usable_joy, trial, p)
 
     rule: list[int | None] = [None] * n
     xsens_t: list[int | None] = [None] * n
+    clean = [False] * n
+    hs = np.zeros(0, dtype=np.int64)
     if contacts is not None:
         offs, hs = contacts.heel_offs, contacts.heel_strikes
-        after = windows[0][0]
+        clean = [_window_clean(contacts, w, p.contact_guard_s) for w in windows]
+        # The reference rule, as the study applied it.
         rule[0] = int(offs[0]) if len(offs) else None
-        sel = offs[offs >= after]
-        xsens_t[0] = int(sel[0]) if len(sel) else None
         rule[3] = int(hs[-1]) if len(hs) else None
-        xsens_t[3] = rule[3] if rule[3] is not None and rule[3] >= windows[3][0] else None
         for k in (1, 2):
-            if joy[k] is not None:
-                rule[k] = _last_before(hs, joy[k])  # type: ignore[arg-type]
-            if turn is not None:
-                # The press bounds the search from above unless it was early or is missing.
-                bound = joy[k] if joy[k] is not None and not match.early[k] else None
-                xsens_t[k] = _turn_heel_strike(hs, turn, k, windows[k][0], bound)
-            else:
-                xsens_t[k] = rule[k]
-        # Contacts must be usable where the transition can be (the window, plus the candidate).
-        for k in range(n):
-            cand = xsens_t[k]
-            if cand is None:
-                continue
-            span = (min(windows[k][0], cand), max(windows[k][1], cand))
-            if not _window_clean(contacts, span, p.contact_guard_s):
-                xsens_t[k] = None
+            press = joy[k]
+            rule[k] = None if press is None else _last_before(hs, press)
+        # Walk start and stop: the rule's events, searched where the walk can start or end.
+        sel = offs[(offs >= windows[0][0]) & (offs <= windows[0][1])]
+        xsens_t[0] = int(sel[0]) if len(sel) else None
+        sel = hs[(hs >= windows[3][0]) & (hs <= windows[3][1])]
+        xsens_t[3] = int(sel[-1]) if len(sel) else None
 
-    # Typical offsets, from this trial's own valid transitions where there are some.
-    joy_delays = [
-        joy[k] - xsens_t[k]  # type: ignore[operator]
-        for k in range(n)
-        if joy[k] is not None and xsens_t[k] is not None and not match.early[k]
+    # The turn: the pair of heel strikes (or, where contacts fail, of grid times) whose
+    # minimum-jerk heading change fits the pelvis best.
+    fit: kinematics.TurnFit | None = None
+    grid_used = [False] * n
+    if heading is not None and trial.xsens is not None:
+        t_x = trial.xsens["t_ns"].to_numpy(np.int64)
+        cands = []
+        for k in (1, 2):
+            lo, hi = windows[k]
+            if clean[k]:
+                c = hs[(hs >= lo) & (hs <= hi)]
+            else:
+                c = np.arange(lo, hi + 1, int(p.grid_step_s * ns), dtype=np.int64)
+                grid_used[k] = True
+            cands.append(c)
+        fit = kinematics.fit_turn(
+            t_x, heading, cands[0], cands[1], sign, stride_s=_stride_s(contacts, p)
+        )
+    for k in (1, 2):
+        if fit is not None:
+            xsens_t[k] = None if grid_used[k] else (fit.start_ns if k == 1 else fit.end_ns)
+        elif contacts is not None and clean[k]:
+            xsens_t[k] = rule[k]  # no kinematics: the reference rule is the best Xsens can do
+    for k in range(n):
+        if not clean[k]:
+            xsens_t[k] = None
+
+    # Typical JOY delay, from this trial's own valid transitions where there are some.
+    delays = [
+        uj - xt
+        for uj, xt in zip(usable_joy, xsens_t, strict=True)
+        if uj is not None and xt is not None
     ]
-    joy_delay = float(np.median(joy_delays)) if joy_delays else p.joy_delay_s * ns
+    joy_delay = float(np.median(delays)) if delays else p.joy_delay_s * ns
 
     estimates: list[TransitionEstimate] = []
     for k in range(n):
@@ -551,22 +547,14 @@ def _estimate_transitions(
             flags.append("joy-early")
         if vel_at[k] is None:
             flags.append("vel-missing")
-        final, origin = xsens_t[k], "xsens"
-        if final is not None and turn is None and k in (1, 2):
-            origin = "xsens-rule"
+        final: int | None = xsens_t[k]
+        origin = "xsens" if (fit is not None or k in (0, 3)) else "xsens-rule"
         if final is None:
             flags.append("contacts-unusable")
-            if turn is not None and k in (1, 2):
-                final = (
-                    turn.rise_ns - p.kinematics_lead_ns
-                    if k == 1
-                    else turn.fall_ns + p.kinematics_lead_ns
-                )
-                origin = "kinematics"
+            if fit is not None and k in (1, 2):
+                final, origin = (fit.start_ns if k == 1 else fit.end_ns), "kinematics"
             else:
-                final, origin = _fuse(
-                    joy[k] if not match.early[k] else None, vel_at[k], joy_delay, k, p
-                )
+                final, origin = _fuse(usable_joy[k], vel_at[k], joy_delay, k, p)
         if final is None:
             # Nothing at all: keep the order with the window's middle, and say so.
             final, origin = (windows[k][0] + windows[k][1]) // 2, "none"
@@ -590,14 +578,40 @@ def _estimate_transitions(
     for k in range(1, n):
         if estimates[k].final_ns <= estimates[k - 1].final_ns:
             e = estimates[k]
-            estimates[k] = TransitionEstimate(
-                **{
-                    **e.__dict__,
-                    "final_ns": estimates[k - 1].final_ns + 1,
-                    "flags": [*e.flags, "reordered"],
-                }
+            estimates[k] = dataclasses.replace(
+                e, final_ns=estimates[k - 1].final_ns + 1, flags=[*e.flags, "reordered"]
             )
-    return estimates
+    return estimates, fit
+
+
+def _windows(
+    vel_at: list[int | None], joy: list[int | None], trial: SyncedTrial, p: LabelParameters
+) -> list[tuple[int, int]]:
+    """Where each transition's motion change can lie.
+
+    The person moves after the walker (VEL) and before the operator's press (who reacts to
+    what they see); an early or missing press bounds nothing, and VEL plus a generous delay
+    takes its place. The turn may end before the walker's reference straightens fully.
+    """
+    ns = NS_PER_S
+    out: list[tuple[int, int]] = []
+    before = (p.search_before_vel_s, p.search_before_vel_s, p.turn_end_before_vel_s, 1.0)
+    first = int(trial.frames["t_ns"].iloc[0])
+    for k in range(len(vel_at)):
+        v, j = vel_at[k], joy[k]
+        prev_lo = out[-1][0] if out else first
+        if v is not None:
+            lo = int(v - before[k] * ns)
+            hi = j if j is not None else int(v + p.search_after_s * ns)
+        elif j is not None:
+            lo, hi = int(j - 3 * ns), j
+        else:
+            lo = prev_lo + int(p.min_action_s * ns)
+            hi = lo + int(p.search_after_s * ns)
+        if out:
+            lo = max(lo, prev_lo + int(p.min_action_s * ns))
+        out.append((lo, max(hi, lo + int(0.2 * ns))))
+    return out
 
 
 def _stride_s(contacts: _Contacts | None, p: LabelParameters) -> float:
@@ -611,22 +625,6 @@ def _stride_s(contacts: _Contacts | None, p: LabelParameters) -> float:
         d = np.diff(hs) / NS_PER_S
         strides.extend(d[(d >= p.gait.stride_min_s) & (d <= p.gait.stride_max_s)].tolist())
     return float(np.median(strides)) if strides else p.default_stride_s
-
-
-def _turn_heel_strike(
-    hs: IntArray, turn: kinematics.TurnKinematics, k: int, lo: int, bound: int | None
-) -> int | None:
-    """The heel strike where the yaw rate says the turn starts (k = 1) or ends (k = 2)."""
-    cand = hs[hs >= lo]
-    if bound is not None:
-        cand = cand[cand <= bound]
-    if len(cand) == 0:
-        return None
-    if k == 1:
-        before = cand[cand <= turn.rise_ns]
-        return int(before[-1]) if len(before) else int(cand[0])
-    after = cand[cand >= turn.fall_ns]
-    return int(after[0]) if len(after) else int(cand[-1])
 
 
 def _is_early(press: int | None, vel: int | None, early_s: float) -> bool:
