@@ -6,6 +6,7 @@ import sys
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from walkit_data import commands
 from walkit_data.errors import WalkitError
@@ -39,7 +40,9 @@ def main() -> None:
     except WalkitError as exc:
         if _state["verbose"]:
             _stderr.print_exception()
-        _stderr.print(f"[bold red]error:[/] {exc.one_line()}", highlight=False, soft_wrap=True)
+        _stderr.print(
+            f"[bold red]error:[/] {escape(exc.one_line())}", highlight=False, soft_wrap=True
+        )
         sys.exit(1)
     except KeyboardInterrupt:
         _stderr.print("[bold red]interrupted[/]")
