@@ -33,7 +33,7 @@ CAMERA_PITCH_DEG = 45.0
 CAMERA_HFOV_DEG = 75.0
 DEPTH_SATURATED_MM = 65535
 TEXTURE_METRES = 4.0
-TEXTURE_PIXELS = 1000  # 4 mm per texel
+TEXTURE_PIXELS = 500  # 8 mm per texel: small enough to stay in cache while remapping
 STRIPE_PERIOD_M = 0.4
 _SUBPIXEL_SHIFT = 4
 _SUBPIXEL = 1 << _SUBPIXEL_SHIFT
@@ -78,10 +78,10 @@ def floor_texture(seed: int = 7) -> U8Array:
     rng = np.random.default_rng(seed)
     n = TEXTURE_PIXELS
     texel = TEXTURE_METRES / n
-    coarse = rng.normal(0.0, 1.0, (n // 20, n // 20)).astype(np.float32)
+    coarse = rng.normal(0.0, 1.0, (n // 10, n // 10)).astype(np.float32)
     grain = cv2.resize(coarse, (n, n), interpolation=cv2.INTER_CUBIC)
     fine = rng.normal(0.0, 1.0, (n, n)).astype(np.float32)
-    fine = _blur_periodic(fine, 1.2)
+    fine = _blur_periodic(fine, 0.8)
     base = 118.0 + 10.0 * grain + 9.0 * fine
     x = (np.arange(n) * texel) % STRIPE_PERIOD_M
     stripe_x = (x < 0.05).astype(np.float32)  # 5 cm stripes across the walking direction
@@ -90,7 +90,7 @@ def floor_texture(seed: int = 7) -> U8Array:
     lines = np.maximum(stripe_x[None, :], 0.6 * stripe_y[:, None])
     value = base + 85.0 * lines
     texture = np.stack([value * 0.98, value * 1.0, value * 0.94], axis=-1)
-    texture = _blur_periodic(texture.astype(np.float32), 1.0)
+    texture = _blur_periodic(texture.astype(np.float32), 0.6)
     return np.clip(texture, 0, 255).astype(np.uint8)
 
 
@@ -223,10 +223,13 @@ class CameraModel:
         self._gain_map = (gain * spatial[..., None] * cast[None, None, :]).astype(np.float32)
         self._flicker = light.flicker
         bank = rng.normal(0.0, light.noise_sd, (8, self.height, self.width, 1))
-        self._noise_bank = bank.astype(np.float32)
+        self._noise_bank = np.ascontiguousarray(np.repeat(bank.astype(np.float32), 3, axis=-1))
 
     def _precompute_depth_noise(self, rng: np.random.Generator) -> None:
-        self._depth_noise = rng.normal(0.0, 1.0, (8, self.height, self.width)).astype(np.float32)
+        # Stereo depth noise is blotchy (spatially correlated), which also keeps PNGs small.
+        white = rng.normal(0.0, 1.0, (8, self.height, self.width)).astype(np.float32)
+        smooth = np.stack([cv2.GaussianBlur(plane, (0, 0), 1.5) for plane in white])
+        self._depth_noise = (smooth / max(float(smooth.std()), 1e-6)).astype(np.float32)
         speckle = rng.random((8, self.height, self.width)) < 0.002
         self._depth_speckle = speckle
 
@@ -241,12 +244,14 @@ class CameraModel:
         The body geometry of all requested times is computed at once (vectorised); the images
         are drawn one by one as the iterator is consumed.
         """
+        batch = self.prepare(times_ns)
+        for index in range(len(batch)):
+            yield batch.render(index)
+
+    def prepare(self, times_ns: Sequence[int] | npt.NDArray[np.int64]) -> FrameBatch:
+        """Precompute the body geometry of many capture times; render any of them on demand."""
         times = np.asarray(times_ns, dtype=np.int64)
-        if len(times) == 0:
-            return
-        geometry = self._geometry(times)
-        for index in range(len(times)):
-            yield self._render_one(geometry, index, int(times[index]))
+        return FrameBatch(self, self._geometry(times) if len(times) else None, times)
 
     def _geometry(self, times: npt.NDArray[np.int64]) -> _Geometry:
         source_t = self.scenario.t_ns.astype(np.float64)
@@ -381,8 +386,8 @@ class CameraModel:
         if self._flicker:
             gain = gain * (1.0 + self._flicker * math.sin(t_ns * 6.3e-8))
         noise = self._noise_bank[_noise_index(t_ns, len(self._noise_bank))]
-        lit = rgb.astype(np.float32) * gain + noise
-        return np.asarray(np.clip(lit, 0, 255), dtype=np.uint8)
+        lit = cv2.add(cv2.multiply(rgb, gain, dtype=cv2.CV_32F), noise)
+        return np.asarray(cv2.convertScaleAbs(lit), dtype=np.uint8)
 
     def _depth(self, depth_mm: npt.NDArray[np.float32], t_ns: int) -> U16Array:
         k = _noise_index(t_ns + 1, len(self._depth_noise))
@@ -395,6 +400,26 @@ class CameraModel:
             out[holes] = 0
             out[saturated] = DEPTH_SATURATED_MM
         return out
+
+
+class FrameBatch:
+    """Capture times whose geometry is precomputed; `render(i)` draws frame i."""
+
+    def __init__(
+        self, model: CameraModel, geometry: _Geometry | None, times: npt.NDArray[np.int64]
+    ) -> None:
+        self._model = model
+        self._geometry = geometry
+        self.times_ns = times
+
+    def __len__(self) -> int:
+        return len(self.times_ns)
+
+    def render(self, index: int) -> CameraFrame:
+        """The frame captured at `times_ns[index]`."""
+        if self._geometry is None:
+            raise IndexError(index)
+        return self._model._render_one(self._geometry, index, int(self.times_ns[index]))
 
 
 def _noise_index(t_ns: int, count: int) -> int:
@@ -439,7 +464,13 @@ def encode_jpeg(rgb: U8Array, quality: int = 90) -> bytes:
 
 def encode_png16(depth: U16Array, compression: int = 1) -> bytes:
     """PNG bytes of a 16-bit depth image."""
-    ok, buffer = cv2.imencode(".png", depth, [cv2.IMWRITE_PNG_COMPRESSION, compression])
+    params = [
+        cv2.IMWRITE_PNG_COMPRESSION,
+        compression,
+        cv2.IMWRITE_PNG_STRATEGY,
+        cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,  # fastest here, and no larger on noisy depth
+    ]
+    ok, buffer = cv2.imencode(".png", depth, params)
     if not ok:
         raise CameraError("PNG encoding failed")
     return bytes(buffer)

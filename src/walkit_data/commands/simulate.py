@@ -1,12 +1,84 @@
-"""Commands of the simulate stage."""
+"""Commands of the simulate stage: `walkit-data simulate`."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
 
-if TYPE_CHECKING:
-    import typer
+import typer
+
+
+class _Format(StrEnum):
+    rosbag1 = "rosbag1"
+    mcap = "mcap"
+
+
+class _Rgb(StrEnum):
+    jpeg = "jpeg"
+    raw = "raw"
+
+
+class _Depth(StrEnum):
+    compressed = "compressedDepth"
+    raw = "16UC1"
 
 
 def register(app: typer.Typer) -> None:
     """Attach this stage's commands to the app."""
+
+    @app.command("simulate")
+    def simulate_command(
+        subjects: Annotated[int, typer.Option(help="Number of participants (S01..).")] = 15,
+        out: Annotated[Path, typer.Option(help="The raw/ folder to write.")] = Path("raw"),
+        seed: Annotated[int, typer.Option(help="Acquisition seed.")] = 0,
+        jobs: Annotated[int, typer.Option("--jobs", "-j", help="Worker processes.")] = 1,
+        fmt: Annotated[
+            _Format, typer.Option("--format", help="ROS 1 bag, or ROS 2 bag with MCAP storage.")
+        ] = _Format.rosbag1,
+        rgb: Annotated[_Rgb, typer.Option(help="JPEG CompressedImage or raw rgb8 Image.")] = (
+            _Rgb.jpeg
+        ),
+        depth: Annotated[
+            _Depth, typer.Option(help="compressedDepth (PNG) or raw 16UC1 Image.")
+        ] = _Depth.compressed,
+        faults: Annotated[bool, typer.Option("--faults", help="Inject recording faults.")] = False,
+        protocol: Annotated[Path | None, typer.Option(help="Protocol TOML file.")] = None,
+        trials: Annotated[
+            int | None, typer.Option(help="Only the first K trials of each subject (quick runs).")
+        ] = None,
+    ) -> None:
+        """Simulate an acquisition: walker bags, Xsens MVNX exports and truth, as raw/."""
+        from rich.console import Console
+
+        from walkit_data.acquisition.simulate import SimulateOptions, simulate
+
+        options = SimulateOptions(
+            format="mcap" if fmt is _Format.mcap else "rosbag1",
+            rgb="jpeg" if rgb is _Rgb.jpeg else "rgb8",
+            depth="16UC1" if depth is _Depth.raw else "compressedDepth",
+            faults=faults,
+        )
+        summary = simulate(
+            out,
+            subjects=subjects,
+            seed=seed,
+            jobs=jobs,
+            protocol_path=protocol,
+            options=options,
+            trials=trials,
+        )
+        console = Console()
+        megabytes = summary.bytes_written / 1e6
+        per_trial = megabytes / len(summary.written) if summary.written else 0.0
+        console.print(
+            f"simulate: {len(summary.written)} trials written, {len(summary.skipped)} already "
+            f"complete, {len(summary.failed)} failed, in {summary.seconds:.1f} s "
+            f"({megabytes:.1f} MB, {per_trial:.1f} MB per trial) -> {summary.out}",
+            highlight=False,
+        )
+        err = Console(stderr=True)
+        for label, reason in summary.failed:
+            err.print(f"[bold red]failed:[/] {label}: {reason}", highlight=False, soft_wrap=True)
+        if summary.failed:
+            raise typer.Exit(1)
