@@ -65,10 +65,13 @@ def synthetic_trial(
     start_ns: int = 1_700_000_000 * NS_PER_S,
     dropped: tuple[int, ...] = (),
     turn_s: float | None = None,
+    standing_s: float | None = None,
 ) -> SyntheticTrial:
     """Frames and labels of one trial, with the truth they were drawn from."""
     rng = np.random.default_rng(seed)
     durations = _durations(meta)
+    if standing_s is not None:
+        durations[0] = durations[-1] = standing_s
     if turn_s is not None:
         durations[2] = turn_s
     actions = [int(a) for a in expected_actions(meta.direction)]
@@ -147,9 +150,9 @@ def render_frame(
         foot_row = h * (0.72 + 0.08 * np.sin(phase + offset))
         leg = np.zeros(shape, dtype=np.uint8)
         cv2.rectangle(
-            leg, (int(cx - w * 0.05), int(h * 0.15)), (int(cx + w * 0.05), int(foot_row)), 1, -1
+            leg, (int(cx - w * 0.04), int(h * 0.15)), (int(cx + w * 0.04), int(foot_row)), 1, -1
         )
-        cv2.ellipse(leg, (int(cx), int(foot_row)), (int(w * 0.07), int(h * 0.05)), 0, 0, 360, 1, -1)
+        cv2.ellipse(leg, (int(cx), int(foot_row)), (int(w * 0.06), int(h * 0.05)), 0, 0, 360, 1, -1)
         region = leg.astype(bool)
         mask |= region
         depth[region] = np.minimum(depth[region], 0.55 * floor[region])

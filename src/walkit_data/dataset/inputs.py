@@ -179,7 +179,7 @@ def preprocess(
     Args:
         image: a DIF or ADD input, float32 H×W×C (or H×W).
         kind: "dif" (scaled as (x + 255) / 510) or "add" (scaled as x / (255 T)).
-        window_length: T, the frames summed by ADD.
+        window_length: T, the frames summed by ADD (1 scales a single frame by 1/255).
         roi: (row0, row1, col0, col1) in the image's pixels, end-exclusive; None keeps all. For
             the reference crop use `scale_roi(REFERENCE_ROI_480, image.shape)`.
         size: the side of the square output.
@@ -192,8 +192,8 @@ def preprocess(
     """
     if kind not in INPUT_KINDS:
         raise ValueError(f"kind must be one of {INPUT_KINDS}, got {kind!r}")
-    if window_length < 2:
-        raise ValueError(f"window_length must be at least 2, got {window_length}")
+    if window_length < 1:
+        raise ValueError(f"window_length must be positive, got {window_length}")
     if size < 1:
         raise ValueError(f"size must be positive, got {size}")
     if image.ndim not in (2, 3):

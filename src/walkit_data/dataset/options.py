@@ -24,7 +24,9 @@ class MaskOptions:
         max_tolerance: the FDT is never raised beyond this.
         max_foreground: foreground fraction of the whole image that triggers a higher FDT.
         roi: region kept by the correction (row0, row1, col0, col1) for 480×480 frames, scaled
-            to the frame size; None keeps the whole frame.
+            to the frame size; None keeps the whole frame (the default: the simulated camera
+            sees no walker parts, and the study's crop (60, 450, 85, 365) would cut the thighs
+            off the mask).
         sun_invalid_fraction: a depth frame with more zero/saturated pixels than this inside the
             ROI is sun-corrupted: its mask is flagged, never silently kept.
         saturation_mm: depth at or above this is saturated (no real return).
@@ -35,8 +37,8 @@ class MaskOptions:
     tolerance_step: float = 0.05
     max_tolerance: float = 0.5
     max_foreground: float = 0.15
-    roi: tuple[int, int, int, int] | None = (60, 450, 85, 365)
-    sun_invalid_fraction: float = 0.05
+    roi: tuple[int, int, int, int] | None = None
+    sun_invalid_fraction: float = 0.01
     saturation_mm: int = 65_000
     background_frames: int = 48
 

@@ -1,0 +1,750 @@
+"""`build-balanced`: synced/ trials to the balanced frame dataset and the untrimmed test trials.
+
+Phases: prepare (read each trial's frames and labels, find its candidate sequences; labels are
+computed with `walkit_data.labelling.label_trial` when labels.parquet is absent), plan (the pure
+selection of `selection.plan_balanced`), images (one worker per trial, `images.write_trial`),
+metadata (frames.parquet, sequences.parquet, info.json, the dataset card, manifest.json last).
+A trial whose images fail is skipped with its reason and the plan is redrawn without it, so the
+classes stay balanced. Every file is written atomically; a rerun reuses the trials whose record
+still matches, and removes files a previous build left that this one does not produce.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from walkit_data import __version__
+from walkit_data.atomic import write_json, write_parquet
+from walkit_data.contracts import (
+    CLASS_NAMES,
+    FRAMES_FILE,
+    INDEX_FILE,
+    LABELS_FILE,
+    NO_LABEL,
+    SCHEMA_VERSION,
+    SYNC_FILE,
+    Action,
+)
+from walkit_data.dataset.errors import DatasetError
+from walkit_data.dataset.images import (
+    RECORD_DIR,
+    FrameJob,
+    TrialJob,
+    TrialRecord,
+    sha256_file,
+    write_trial,
+)
+from walkit_data.dataset.manifest import (
+    FRAMES_FILE as DATA_FRAMES_FILE,
+)
+from walkit_data.dataset.manifest import (
+    INFO_FILE,
+    MANIFEST_FILE,
+    SEQUENCES_FILE,
+    write_manifest,
+)
+from walkit_data.dataset.options import BuildOptions
+from walkit_data.dataset.selection import (
+    Plan,
+    Skipped,
+    TrialCandidates,
+    TrialMeta,
+    plan_balanced,
+    trial_candidates,
+)
+from walkit_data.errors import InputMissingError
+from walkit_data.parallel import run_all
+
+SPLITS = ("train", "val", "test")
+FRAME_COLUMNS = (
+    "split",
+    "subject",
+    "trial",
+    "sequence_id",
+    "position",
+    "frame_index",
+    "t_ns",
+    "label",
+    "rgb_path",
+    "depth_path",
+    "mask_path",
+    "mask_valid",
+    "mask_reason",
+)
+
+
+@dataclass(frozen=True)
+class TrialSource:
+    """One synced trial as listed by synced/index.parquet (or found on disk)."""
+
+    path: str
+    meta: TrialMeta
+    status: str = "ok"
+    reasons: str = ""
+
+    @property
+    def subject_id(self) -> str:
+        return f"S{self.meta.subject:02d}"
+
+    @property
+    def trial_id(self) -> str:
+        return f"T{self.meta.trial:02d}"
+
+
+@dataclass
+class Prepared:
+    """A trial read and analysed: its candidates, frames and labels, and the inputs' hashes."""
+
+    source: TrialSource
+    candidates: TrialCandidates
+    frames: pd.DataFrame  # frame_index, t_ns, rgb_ref, depth_ref, label
+    hashes: dict[str, str]
+    labels_computed: bool
+
+
+@dataclass
+class BuildSummary:
+    """What a build produced (also recorded in info.json)."""
+
+    out: Path
+    sequences: int
+    frames: int
+    per_class: dict[str, int]
+    splits: dict[str, dict[str, Any]]
+    skipped: list[dict[str, Any]]
+    dropped_for_balance: list[dict[str, Any]]
+    trials_written: int = 0
+    trials_reused: int = 0
+    untrimmed_trials: int = 0
+    untrimmed_frames: int = 0
+    masks: dict[str, Any] = field(default_factory=dict)
+    elapsed_s: float = 0.0
+    planned_only: bool = False
+
+    @property
+    def windows(self) -> dict[str, int]:
+        return {split: int(entry["windows"]) for split, entry in self.splits.items()}
+
+
+def _number(text: Any) -> int:
+    digits = "".join(ch for ch in str(text) if ch.isdigit())
+    if not digits:
+        raise ValueError(f"no number in {text!r}")
+    return int(digits)
+
+
+def discover_trials(synced: Path) -> list[TrialSource]:
+    """The trials of a synced/ folder, from index.parquet, or from the folders when it is absent.
+
+    Raises:
+        InputMissingError: synced/ is missing or holds no trial.
+        DatasetError: index.parquet or a sync.json is unreadable.
+    """
+    if not synced.is_dir():
+        raise InputMissingError(
+            "synced folder not found: run `walkit-data sync` first", path=synced
+        )
+    index_path = synced / INDEX_FILE
+    sources: list[TrialSource] = []
+    if index_path.is_file():
+        try:
+            index = pd.read_parquet(index_path)
+        except Exception as exc:
+            raise DatasetError(f"cannot read index: {exc}", path=index_path) from exc
+        for row in index.to_dict("records"):
+            meta = TrialMeta(
+                _number(row["subject"]),
+                _number(row["trial"]),
+                str(row.get("circuit", "")),
+                str(row.get("direction", "")),
+                float(row.get("speed_mps", 0.0)),
+            )
+            path = synced / f"S{meta.subject:02d}" / f"T{meta.trial:02d}"
+            sources.append(
+                TrialSource(
+                    str(path), meta, str(row.get("status", "ok")), str(row.get("reasons") or "")
+                )
+            )
+    else:
+        for frames in sorted(synced.glob(f"S*/T*/{FRAMES_FILE}")):
+            trial_dir = frames.parent
+            sync_path = trial_dir / SYNC_FILE
+            try:
+                schedule = json.loads(sync_path.read_text(encoding="utf-8")).get("schedule", {})
+            except (OSError, ValueError) as exc:
+                raise DatasetError(f"cannot read sync.json: {exc}", path=sync_path) from exc
+            meta = TrialMeta(
+                _number(trial_dir.parent.name),
+                _number(trial_dir.name),
+                str(schedule.get("circuit", "")),
+                str(schedule.get("direction", "")),
+                float(schedule.get("speed_mps", 0.0)),
+            )
+            sources.append(TrialSource(str(trial_dir), meta))
+    if not sources:
+        raise InputMissingError(
+            "synced folder holds no trial: run `walkit-data sync` first", path=synced
+        )
+    return sorted(sources, key=lambda s: (s.meta.subject, s.meta.trial))
+
+
+def _prepare(item: tuple[TrialSource, BuildOptions]) -> Prepared:
+    source, options = item
+    trial_dir = Path(source.path)
+    name = f"{source.subject_id}/{source.trial_id}"
+    frames_path = trial_dir / FRAMES_FILE
+    if not frames_path.is_file():
+        raise DatasetError("frames.parquet missing", path=frames_path, trial=name)
+    try:
+        frames = pd.read_parquet(frames_path)
+    except Exception as exc:
+        raise DatasetError(f"cannot read frames: {exc}", path=frames_path, trial=name) from exc
+    missing = {"frame_index", "t_ns"} - set(frames.columns)
+    if missing:
+        raise DatasetError(f"frames lack columns {sorted(missing)}", path=frames_path, trial=name)
+    for column in ("rgb_ref", "depth_ref"):
+        if column not in frames:
+            frames[column] = None
+    if source.meta.direction not in ("right", "left"):
+        raise DatasetError(
+            f"unknown direction {source.meta.direction!r} in the schedule", trial=name
+        )
+    labels_path = trial_dir / LABELS_FILE
+    hashes = {"frames": sha256_file(frames_path)}
+    sync_path = trial_dir / SYNC_FILE
+    if sync_path.is_file():
+        hashes["sync"] = sha256_file(sync_path)
+    if labels_path.is_file():
+        labels = pd.read_parquet(labels_path)
+        hashes["labels"] = sha256_file(labels_path)
+        computed = False
+    else:
+        from walkit_data.labelling import label_trial
+
+        labels = label_trial(trial_dir).labels
+        digest = hashlib.sha256(
+            pd.util.hash_pandas_object(labels, index=False).to_numpy().tobytes()
+        ).hexdigest()
+        hashes["labels"] = f"computed:{digest}"
+        computed = True
+    missing = {"frame_index", "label_joy", "label_vel", "label"} - set(labels.columns)
+    if missing:
+        raise DatasetError(f"labels lack columns {sorted(missing)}", path=labels_path, trial=name)
+    candidates = trial_candidates(source.meta, frames, labels, options)
+    slim = frames[["frame_index", "t_ns", "rgb_ref", "depth_ref"]].merge(
+        labels[["frame_index", "label"]], on="frame_index", how="left"
+    )
+    slim["label"] = slim["label"].fillna(NO_LABEL).astype(np.int64)
+    return Prepared(source, candidates, slim.sort_values("t_ns", kind="stable"), hashes, computed)
+
+
+def _frame_refs(frames: pd.DataFrame) -> list[tuple[int, str | None, str | None]]:
+    """(frame_index, rgb_ref, depth_ref) per row; a missing reference is None."""
+
+    def text(value: object) -> str | None:
+        return value if isinstance(value, str) and value else None
+
+    return [
+        (int(index), text(rgb), text(depth))
+        for index, rgb, depth in zip(
+            frames["frame_index"].to_numpy(np.int64),
+            frames["rgb_ref"].tolist(),
+            frames["depth_ref"].tolist(),
+            strict=True,
+        )
+    ]
+
+
+def _skip(source: TrialSource, reason: str) -> TrialCandidates:
+    return TrialCandidates(source.meta, skip_reason=reason)
+
+
+def _jobs_for(
+    plan: Plan, prepared: dict[tuple[int, int], Prepared], out: Path, options: BuildOptions
+) -> list[TrialJob]:
+    selected: dict[tuple[int, int], set[int]] = {}
+    for item in plan.sequences:
+        key = (item.candidate.subject, item.candidate.trial)
+        selected.setdefault(key, set()).update(item.candidate.frame_indices)
+    jobs = []
+    for key, prep in sorted(prepared.items()):
+        if prep.candidates.skip_reason is not None:
+            continue
+        sid, tid = prep.source.subject_id, prep.source.trial_id
+        balanced = selected.get(key, set())
+        untrimmed = options.untrimmed and options.split_of(key[0]) == "test"
+        if not balanced and not untrimmed:
+            continue
+        frame_jobs = []
+        for index, rgb_ref, depth_ref in _frame_refs(prep.frames):
+            targets = []
+            if index in balanced:
+                targets.append(f"images/{sid}/{tid}")
+            if untrimmed and rgb_ref is not None and depth_ref is not None:
+                targets.append(f"untrimmed/{sid}/{tid}")
+            if targets:
+                frame_jobs.append(FrameJob(index, str(rgb_ref), str(depth_ref), tuple(targets)))
+        source_key = hashlib.sha256(json.dumps(prep.hashes, sort_keys=True).encode()).hexdigest()
+        jobs.append(
+            TrialJob(
+                prep.source.path,
+                str(out),
+                sid,
+                tid,
+                tuple(frame_jobs),
+                options.png_compression,
+                options.masks,
+                source_key,
+            )
+        )
+    return jobs
+
+
+def build_balanced(
+    synced: Path,
+    out: Path,
+    *,
+    options: BuildOptions | None = None,
+    jobs: int = 2,
+    show_progress: bool = True,
+    plan_only: bool = False,
+) -> BuildSummary:
+    """Build the balanced dataset (and the untrimmed test trials) from a synced/ folder.
+
+    Args:
+        synced: the synced/ folder (sync's output, with labels.parquet or not).
+        out: the dataset folder to write.
+        options: build options (defaults of the reference study).
+        jobs: worker processes for reading trials and writing images.
+        show_progress: draw progress bars.
+        plan_only: select the sequences and return the counts without writing anything.
+
+    Returns:
+        The summary of what was built (or planned).
+
+    Raises:
+        InputMissingError: synced/ is missing or empty.
+        DatasetError: no trial could give a sequence.
+    """
+    started = time.perf_counter()
+    options = options or BuildOptions()
+    synced = Path(synced)
+    out = Path(out)
+    sources = discover_trials(synced)
+
+    candidates: dict[tuple[int, int], TrialCandidates] = {}
+    prepared: dict[tuple[int, int], Prepared] = {}
+    to_prepare = []
+    for source in sources:
+        key = (source.meta.subject, source.meta.trial)
+        if source.status != "ok":
+            reason = f"sync status {source.status}" + (
+                f": {source.reasons}" if source.reasons else ""
+            )
+            candidates[key] = _skip(source, reason)
+        else:
+            to_prepare.append((source, options))
+    outcomes = run_all(
+        _prepare,
+        to_prepare,
+        jobs=jobs,
+        description="reading trials",
+        label=lambda item: f"{item[0].subject_id}/{item[0].trial_id}",
+        show_progress=show_progress,
+    )
+    for outcome in outcomes:
+        source = outcome.item[0]
+        key = (source.meta.subject, source.meta.trial)
+        if outcome.value is None:
+            candidates[key] = _skip(source, f"cannot read: {outcome.error}")
+        else:
+            prepared[key] = outcome.value
+            candidates[key] = outcome.value.candidates
+
+    records: dict[tuple[int, int], TrialRecord] = {}
+    written = reused = 0
+    for _ in range(4):
+        plan = plan_balanced([candidates[k] for k in sorted(candidates)], options)
+        if plan_only:
+            break
+        if not plan.sequences:
+            raise DatasetError("no trial gives a sequence; nothing to build", path=synced)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / MANIFEST_FILE).unlink(missing_ok=True)  # incomplete until rewritten
+        trial_jobs = [
+            job
+            for job in _jobs_for(plan, prepared, out, options)
+            if (_number(job.subject), _number(job.trial)) not in records
+            or records[_number(job.subject), _number(job.trial)].key != job.key()
+        ]
+        results = run_all(
+            write_trial,
+            trial_jobs,
+            jobs=jobs,
+            description="writing images",
+            label=lambda job: job.name,
+            show_progress=show_progress,
+        )
+        failed = False
+        for result in results:
+            key = (_number(result.item.subject), _number(result.item.trial))
+            if result.value is None:
+                prep = prepared.pop(key)
+                candidates[key] = _skip(prep.source, f"images: {result.error}")
+                records.pop(key, None)
+                failed = True
+            else:
+                records[key] = result.value
+                if result.value.reused:
+                    reused += 1
+                else:
+                    written += 1
+        if not failed:
+            break
+    else:
+        plan = plan_balanced([candidates[k] for k in sorted(candidates)], options)
+
+    if plan_only:
+        return _summary(
+            out, plan, options, {}, {}, planned_only=True, elapsed=time.perf_counter() - started
+        )
+
+    current = {k: r for k, r in records.items() if k in prepared}
+    return _write_metadata(
+        synced,
+        out,
+        plan,
+        prepared,
+        current,
+        options,
+        written,
+        reused,
+        time.perf_counter() - started,
+    )
+
+
+def _frame_rows(
+    plan: Plan,
+    prepared: dict[tuple[int, int], Prepared],
+    records: dict[tuple[int, int], TrialRecord],
+) -> pd.DataFrame:
+    rows: list[dict[str, Any]] = []
+    for item in plan.sequences:
+        c = item.candidate
+        prep = prepared[c.subject, c.trial]
+        record = records[c.subject, c.trial]
+        times = prep.frames.set_index("frame_index")["t_ns"]
+        sid, tid = prep.source.subject_id, prep.source.trial_id
+        for position, index in enumerate(c.frame_indices):
+            verdict = record.frames.get(str(index), {})
+            folder = f"images/{sid}/{tid}"
+            rows.append(
+                {
+                    "split": item.split,
+                    "subject": sid,
+                    "trial": tid,
+                    "sequence_id": item.sequence_id,
+                    "position": position,
+                    "frame_index": index,
+                    "t_ns": int(times.loc[index]),
+                    "label": c.label,
+                    "rgb_path": f"{folder}/rgb/{index:06d}.png",
+                    "depth_path": f"{folder}/depth/{index:06d}.png",
+                    "mask_path": f"{folder}/mask/{index:06d}.png",
+                    "mask_valid": bool(verdict.get("mask_valid", False)),
+                    "mask_reason": str(verdict.get("mask_reason", "")),
+                }
+            )
+    return _typed(pd.DataFrame(rows, columns=list(FRAME_COLUMNS)))
+
+
+def _typed(frame: pd.DataFrame) -> pd.DataFrame:
+    return frame.astype(
+        {
+            "split": "string",
+            "subject": "string",
+            "trial": "string",
+            "sequence_id": "int64",
+            "position": "int32",
+            "frame_index": "int64",
+            "t_ns": "int64",
+            "label": "int64",
+            "rgb_path": "string",
+            "depth_path": "string",
+            "mask_path": "string",
+            "mask_valid": "bool",
+            "mask_reason": "string",
+        }
+    )
+
+
+def _untrimmed_rows(prep: Prepared, record: TrialRecord) -> pd.DataFrame:
+    sid, tid = prep.source.subject_id, prep.source.trial_id
+    folder = f"untrimmed/{sid}/{tid}"
+    rows = []
+    times = prep.frames["t_ns"].to_numpy(np.int64)
+    labels = prep.frames["label"].to_numpy(np.int64)
+    for row, (index, rgb_ref, depth_ref) in enumerate(_frame_refs(prep.frames)):
+        verdict = record.frames.get(str(index))
+        has = verdict is not None and rgb_ref is not None and depth_ref is not None
+        rows.append(
+            {
+                "split": "test",
+                "subject": sid,
+                "trial": tid,
+                "sequence_id": -1,
+                "position": -1,
+                "frame_index": index,
+                "t_ns": int(times[row]),
+                "label": int(labels[row]),
+                "rgb_path": f"{folder}/rgb/{index:06d}.png" if has else None,
+                "depth_path": f"{folder}/depth/{index:06d}.png" if has else None,
+                "mask_path": f"{folder}/mask/{index:06d}.png" if has else None,
+                "mask_valid": bool(verdict.get("mask_valid", False)) if verdict else False,
+                "mask_reason": str(verdict.get("mask_reason", "")) if verdict else "no image",
+            }
+        )
+    return _typed(pd.DataFrame(rows, columns=list(FRAME_COLUMNS)))
+
+
+def _skipped_dicts(items: list[Skipped]) -> list[dict[str, Any]]:
+    return [
+        {
+            "subject": f"S{s.subject:02d}",
+            "trial": f"T{s.trial:02d}",
+            "class": CLASS_NAMES[s.label] if s.label is not None else None,
+            "reason": s.reason,
+        }
+        for s in items
+    ]
+
+
+def _summary(
+    out: Path,
+    plan: Plan,
+    options: BuildOptions,
+    masks: dict[str, Any],
+    untrimmed: dict[str, int],
+    *,
+    planned_only: bool = False,
+    elapsed: float = 0.0,
+    written: int = 0,
+    reused: int = 0,
+) -> BuildSummary:
+    length = options.sequence_length
+    per_window = length - options.window + 1
+    splits: dict[str, dict[str, Any]] = {}
+    for split in SPLITS:
+        chosen = [s for s in plan.sequences if s.split == split]
+        subjects = sorted({s.candidate.subject for s in chosen})
+        splits[split] = {
+            "subjects": [f"S{n:02d}" for n in subjects],
+            "sequences": len(chosen),
+            "frames": len(chosen) * length,
+            "windows": len(chosen) * per_window,
+            "per_class": {
+                name: sum(1 for s in chosen if s.candidate.label == int(action))
+                for name, action in zip(CLASS_NAMES, Action, strict=True)
+            },
+        }
+    return BuildSummary(
+        out=out,
+        sequences=len(plan.sequences),
+        frames=len(plan.sequences) * length,
+        per_class={
+            name: plan.count(label=int(action)) * length
+            for name, action in zip(CLASS_NAMES, Action, strict=True)
+        },
+        splits=splits,
+        skipped=_skipped_dicts(plan.skipped),
+        dropped_for_balance=_skipped_dicts(plan.dropped_for_balance),
+        trials_written=written,
+        trials_reused=reused,
+        untrimmed_trials=untrimmed.get("trials", 0),
+        untrimmed_frames=untrimmed.get("frames", 0),
+        masks=masks,
+        elapsed_s=round(elapsed, 3),
+        planned_only=planned_only,
+    )
+
+
+def _image_specs(records: dict[tuple[int, int], TrialRecord]) -> dict[str, Any]:
+    shapes: dict[str, set[tuple[int, ...]]] = {"rgb": set(), "depth": set()}
+    for record in records.values():
+        for verdict in record.frames.values():
+            for kind in shapes:
+                if f"{kind}_shape" in verdict:
+                    shapes[kind].add(tuple(verdict[f"{kind}_shape"]))
+    specs: dict[str, Any] = {}
+    for kind, dtype, note in (
+        ("rgb", "uint8", "8-bit RGB PNG"),
+        ("depth", "uint16", "16-bit PNG, millimetres, 0 = no return"),
+    ):
+        found = sorted(shapes[kind])
+        specs[kind] = {
+            "shape": list(found[0]) if len(found) == 1 else None,
+            "dtype": dtype,
+            "format": note,
+        }
+    depth_shape = specs["depth"]["shape"]
+    specs["mask"] = {
+        "shape": depth_shape,
+        "dtype": "uint8",
+        "format": "8-bit PNG, 255 = person, 0 = background",
+    }
+    return specs
+
+
+def _mask_stats(frames: pd.DataFrame) -> dict[str, Any]:
+    flagged = frames[~frames["mask_valid"]]
+    reasons: dict[str, int] = {}
+    for reason in flagged["mask_reason"]:
+        head = str(reason).split(":")[0] or "unknown"
+        reasons[head] = reasons.get(head, 0) + 1
+    return {
+        "frames": len(frames),
+        "flagged": len(flagged),
+        "reasons": dict(sorted(reasons.items())),
+    }
+
+
+def _write_metadata(
+    synced: Path,
+    out: Path,
+    plan: Plan,
+    prepared: dict[tuple[int, int], Prepared],
+    records: dict[tuple[int, int], TrialRecord],
+    options: BuildOptions,
+    written: int,
+    reused: int,
+    elapsed: float,
+) -> BuildSummary:
+    frames = _frame_rows(plan, prepared, records)
+    sequences = pd.DataFrame(
+        [
+            {
+                "sequence_id": item.sequence_id,
+                "split": item.split,
+                "subject": f"S{item.candidate.subject:02d}",
+                "trial": f"T{item.candidate.trial:02d}",
+                "label": item.candidate.label,
+                "label_name": CLASS_NAMES[item.candidate.label],
+                "first_frame_index": item.candidate.frame_indices[0],
+                "last_frame_index": item.candidate.frame_indices[-1],
+                "segment": item.candidate.segment,
+                "margin_frames": item.candidate.margin,
+            }
+            for item in plan.sequences
+        ]
+    )
+
+    untrimmed_frames: list[pd.DataFrame] = []
+    expected: set[str] = set()
+    known: dict[str, str] = {}
+    for key, record in sorted(records.items()):
+        known.update(record.files)
+        expected.update(record.files)
+        prep = prepared[key]
+        expected.add(f"{RECORD_DIR}/{prep.source.subject_id}_{prep.source.trial_id}.json")
+        if options.untrimmed and options.split_of(key[0]) == "test":
+            table = _untrimmed_rows(prep, record)
+            target = f"untrimmed/{prep.source.subject_id}/{prep.source.trial_id}/frames.parquet"
+            write_parquet(out / target, table)
+            expected.add(target)
+            untrimmed_frames.append(table)
+    untrimmed_all = (
+        pd.concat(untrimmed_frames, ignore_index=True)
+        if untrimmed_frames
+        else _typed(pd.DataFrame(columns=list(FRAME_COLUMNS)))
+    )
+    masks = {
+        "balanced": _mask_stats(frames),
+        "untrimmed": _mask_stats(untrimmed_all[untrimmed_all["rgb_path"].notna()]),
+    }
+    untrimmed = {"trials": len(untrimmed_frames), "frames": len(untrimmed_all)}
+    summary = _summary(
+        out, plan, options, masks, untrimmed, elapsed=elapsed, written=written, reused=reused
+    )
+
+    info = {
+        "schema_version": SCHEMA_VERSION,
+        "name": "walkit-data balanced frame dataset",
+        "fps": options.fps,
+        "classes": {str(int(action)): action.name for action in Action},
+        "sequence_length": options.sequence_length,
+        "window": options.window,
+        "splits": summary.splits,
+        "total_sequences": summary.sequences,
+        "total_frames": summary.frames,
+        "per_class_frames": summary.per_class,
+        "images": _image_specs(records),
+        "masks": masks,
+        "untrimmed": {
+            **untrimmed,
+            "fps": 30.0,
+            "labels": "final (Xsens-corrected) label; -1 = no label",
+            "trials_list": sorted(
+                f"{prepared[k].source.subject_id}/{prepared[k].source.trial_id}"
+                for k in records
+                if options.untrimmed and options.split_of(k[0]) == "test"
+            ),
+        },
+        "skipped": summary.skipped,
+        "dropped_for_balance": summary.dropped_for_balance,
+        "source": {
+            "synced": synced.name,
+            "index_sha256": sha256_file(synced / INDEX_FILE)
+            if (synced / INDEX_FILE).is_file()
+            else None,
+            "trials": {
+                f"{p.source.subject_id}/{p.source.trial_id}": p.hashes
+                for _, p in sorted(prepared.items())
+            },
+            "labels_computed": sorted(
+                f"{p.source.subject_id}/{p.source.trial_id}"
+                for p in prepared.values()
+                if p.labels_computed
+            ),
+            "tool": f"walkit-data {__version__}",
+            "options": options.as_dict(),
+        },
+    }
+    write_parquet(out / DATA_FRAMES_FILE, frames)
+    write_parquet(out / SEQUENCES_FILE, sequences)
+    write_json(out / INFO_FILE, info)
+    from walkit_data.dataset.card import write_card, write_counts_plot
+
+    write_counts_plot(out / "meta/counts.png", summary)
+    write_card(out / "README.md", info, summary)
+    expected.update({DATA_FRAMES_FILE, SEQUENCES_FILE, INFO_FILE, "meta/counts.png", "README.md"})
+    _remove_stale(out, expected)
+    write_manifest(out, known)
+    return summary
+
+
+def _remove_stale(out: Path, expected: set[str]) -> None:
+    """Delete what an earlier build (or an interrupted one) left that this build does not make."""
+    for folder in ("images", "untrimmed", RECORD_DIR, "data", "meta"):
+        base = out / folder
+        if not base.exists():
+            continue
+        for path in sorted(base.rglob("*"), reverse=True):
+            relative = path.relative_to(out).as_posix()
+            if path.is_file() and relative not in expected:
+                path.unlink()
+            elif path.is_dir() and not any(path.iterdir()):
+                path.rmdir()
+    for path in out.glob(".*.tmp"):
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink()

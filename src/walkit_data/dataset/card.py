@@ -1,0 +1,164 @@
+"""The dataset card (dataset/README.md) and its counts plot."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from walkit_data.atomic import write_bytes, write_text
+from walkit_data.contracts import CLASS_NAMES
+
+if TYPE_CHECKING:
+    from walkit_data.dataset.build import BuildSummary
+
+
+def write_counts_plot(target: Path, summary: BuildSummary) -> None:
+    """A bar chart of sequences per split and class (PNG, deterministic bytes)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    splits = list(summary.splits)
+    figure, axis = plt.subplots(figsize=(6.0, 3.2), dpi=100)
+    width = 0.2
+    for offset, name in enumerate(CLASS_NAMES):
+        values = [summary.splits[split]["per_class"][name] for split in splits]
+        positions = [i + (offset - 1.5) * width for i in range(len(splits))]
+        bars = axis.bar(positions, values, width, label=name)
+        axis.bar_label(bars, fontsize=7)
+    axis.set_xticks(range(len(splits)), splits)
+    axis.set_ylabel("sequences")
+    axis.set_title(f"{summary.sequences} sequences, {summary.frames} frames")
+    axis.legend(fontsize=8, ncols=4, loc="upper right")
+    figure.tight_layout()
+    buffer = io.BytesIO()
+    # No metadata: the same counts give the same bytes, so the manifest stays reproducible.
+    figure.savefig(buffer, format="png", metadata={"Software": None})
+    plt.close(figure)
+    write_bytes(target, buffer.getvalue())
+
+
+def _table(summary: BuildSummary) -> str:
+    head = "| split | subjects | sequences | frames | windows | " + " | ".join(CLASS_NAMES) + " |"
+    rule = "|---" * (5 + len(CLASS_NAMES)) + "|"
+    lines = [head, rule]
+    for split, entry in summary.splits.items():
+        classes = " | ".join(str(entry["per_class"][name]) for name in CLASS_NAMES)
+        subjects = ", ".join(entry["subjects"]) or "-"
+        lines.append(
+            f"| {split} | {subjects} | {entry['sequences']} | {entry['frames']} | "
+            f"{entry['windows']} | {classes} |"
+        )
+    return "\n".join(lines)
+
+
+def write_card(target: Path, info: dict[str, Any], summary: BuildSummary) -> None:
+    """Write the dataset card: what the dataset is, how it was built, counts, options, limits."""
+    options = info["source"]["options"]
+    masks = info["masks"]
+    skipped = info["skipped"]
+    dropped = info["dropped_for_balance"]
+    skipped_lines = (
+        "\n".join(
+            f"- {s['subject']}/{s['trial']}{' ' + s['class'] if s['class'] else ''}: {s['reason']}"
+            for s in skipped
+        )
+        or "- none"
+    )
+    dropped_lines = (
+        "\n".join(f"- {s['subject']}/{s['trial']} {s['class']}: {s['reason']}" for s in dropped)
+        or "- none"
+    )
+    images = info["images"]
+    text = f"""# WALKit balanced frame dataset
+
+Frames of the smart walker's lower RGB-D camera (the user's legs and feet), labelled with the
+user's motion: STOP (0), WALK (1), turn right TR (2), turn left TL (3). Built by
+`{info["source"]["tool"]}` (`walkit-data build-balanced`) from `{info["source"]["synced"]}/`.
+
+![sequences per split and class](meta/counts.png)
+
+## Counts
+
+{summary.sequences} sequences of {info["sequence_length"]} consecutive frames at {info["fps"]:g} Hz,
+{summary.frames} frames; decoder inputs are sliding windows of {info["window"]} frames, stride 1,
+inside a sequence ({info["sequence_length"] - info["window"] + 1} per sequence).
+
+{_table(summary)}
+
+Untrimmed test trials: {info["untrimmed"]["trials"]} whole trials at 30 Hz,
+{info["untrimmed"]["frames"]} frames, under `untrimmed/SXX/TYY/`.
+
+## How it was built
+
+- Every trial's 30 Hz frames are picked by time onto a {info["fps"]:g} Hz grid (nearest frame
+  within {options["time_tolerance_ms"]:.1f} ms; a dropped, duplicated or unreadable frame
+  leaves a hole no sequence may span).
+- A frame counts for a class only where the JOY, VEL and final (Xsens-corrected) labels all give
+  it: the class starts at the later of JOY and VEL and ends at the earlier. A sequence starts
+  {options["margin_frames"]} frames after its class starts (reduced down to
+  {options["min_margin_frames"]} when the class is short) and ends at least as far from its end.
+- Every turn trial gives its TR or TL sequence; STOP and WALK are drawn to the same count per
+  subject (seed {options["seed"]}), stratified by circuit and speed. When a trial cannot give
+  its turn, the subject's other classes are reduced to keep every class at the same count.
+- Splits are subject-wise: test {", ".join(summary.splits["test"]["subjects"]) or "-"},
+  validation {", ".join(summary.splits["val"]["subjects"]) or "-"}, train the rest.
+- Images are decoded from the recordings through `walkit_data.sync.FrameReader`, only for the
+  selected frames, and written as PNG (compression level {options["png_compression"]}):
+  RGB {images["rgb"]["dtype"]} {images["rgb"]["shape"]}, depth {images["depth"]["dtype"]}
+  {images["depth"]["shape"]} in mm, masks {images["mask"]["dtype"]} (255 = person).
+- Human masks follow the reference study: a floor plane fitted to each trial's background depth
+  image; foreground nearer than the floor by more than the floor depth tolerance
+  ({options["masks"]["floor_tolerance"]}, raised in steps of
+  {options["masks"]["tolerance_step"]} while the foreground exceeds
+  {100 * options["masks"]["max_foreground"]:.0f} % of the image); corrected by ROI, opening,
+  closing, hole filling and opening. A mask of depth with more than
+  {100 * options["masks"]["sun_invalid_fraction"]:.1f} % zero/saturated pixels (sunlight) is
+  flagged: `mask_valid` is false and `mask_reason` says why. Balanced set:
+  {masks["balanced"]["flagged"]} of {masks["balanced"]["frames"]} masks flagged; untrimmed:
+  {masks["untrimmed"]["flagged"]} of {masks["untrimmed"]["frames"]}.
+
+## Files
+
+- `data/frames.parquet`: one row per frame: split, subject, trial, sequence_id, position (0..
+  {info["sequence_length"] - 1} in the sequence), frame_index (30 Hz index in the trial), t_ns
+  (walker clock), label, rgb_path, depth_path, mask_path (relative to this folder), mask_valid,
+  mask_reason.
+- `meta/sequences.parquet`: one row per sequence (first/last frame_index, label, split).
+- `meta/info.json`: counts, options, skipped trials with reasons, sha256 of the synced inputs.
+- `meta/trials/SXX_TYY.json`: per trial, the floor plane and each frame's mask verdict.
+- `untrimmed/SXX/TYY/frames.parquet` and its images: the test subjects' whole trials, 30 Hz,
+  same columns (sequence_id -1).
+- `manifest.json`: sha256 of every file; `walkit-data dataset verify .` rechecks it.
+
+## Loading
+
+```python
+from walkit_data.dataset.loaders import WalkitFrames, load_hf
+
+train = WalkitFrames("dataset/", split="train", unit="window", kind="add")  # torch-style
+x, y = train[0]            # float32 224×224×3 ADD input in [0, 1], class id
+frames = load_hf("dataset/")  # Hugging Face datasets.Dataset of data/frames.parquet
+```
+
+or directly `datasets.load_dataset("parquet", data_files="dataset/data/frames.parquet")`.
+
+## Skipped trials
+
+{skipped_lines}
+
+Dropped to keep the classes balanced:
+
+{dropped_lines}
+
+## Limits
+
+- Labels come from the JOY, VEL and Xsens streams, not from a human annotator; sequences keep
+  away from class boundaries, so the dataset holds no transition frames (use `untrimmed/`).
+- Depth corrupted by sunlight gives flagged masks; the RGB frames are kept.
+- The floor plane assumes a flat floor; masks lose the lowest part of the feet (closer to the
+  floor than the tolerance).
+"""
+    write_text(target, text)

@@ -1,0 +1,292 @@
+"""Per-trial image writing: decode the selected frames through sync's FrameReader, write PNGs.
+
+One call handles one trial in one worker process: a first pass reads a sample of depth frames for
+the trial's background (floor) image, a second pass streams every requested frame once and writes
+its RGB, 16-bit depth and mask PNGs (each atomically). A record of what was written (with the
+sha256 of every file) is stored last; a rerun whose record matches skips the trial.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+from collections.abc import Iterator, Sequence
+from contextlib import AbstractContextManager
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from walkit_data.atomic import write_bytes, write_json
+from walkit_data.contracts import SCHEMA_VERSION
+from walkit_data.dataset.errors import DatasetError
+from walkit_data.dataset.masks import background_image, fit_floor, human_mask
+from walkit_data.dataset.options import MaskOptions
+
+RECORD_DIR = "meta/trials"
+
+
+class _Reader(Protocol):
+    def read(self, refs: Sequence[str]) -> Iterator[tuple[str, npt.NDArray[Any]]]: ...
+
+
+@dataclass(frozen=True)
+class FrameJob:
+    """One frame to write: its references and where its files go (relative to dataset/)."""
+
+    frame_index: int
+    rgb_ref: str
+    depth_ref: str
+    targets: tuple[str, ...]  # folders, e.g. "images/S01/T01" and "untrimmed/S08/T01"
+
+
+@dataclass(frozen=True)
+class TrialJob:
+    """What one worker writes for one trial."""
+
+    synced_trial: str  # path of the synced trial folder
+    out: str  # the dataset folder
+    subject: str
+    trial: str
+    frames: tuple[FrameJob, ...]
+    png_compression: int
+    masks: MaskOptions
+    source_key: str  # hash of the synced inputs this trial is built from
+
+    @property
+    def name(self) -> str:
+        return f"{self.subject}/{self.trial}"
+
+    def key(self) -> str:
+        """Hash of everything that decides the trial's files: a rerun with the same key skips."""
+        payload = {
+            "source": self.source_key,
+            "frames": [asdict(frame) for frame in self.frames],
+            "png_compression": self.png_compression,
+            "masks": asdict(self.masks),
+            "version": 1,
+        }
+        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+    def record_path(self) -> Path:
+        return Path(self.out) / RECORD_DIR / f"{self.subject}_{self.trial}.json"
+
+
+@dataclass
+class TrialRecord:
+    """What was written for one trial (stored as meta/trials/SXX_TYY.json)."""
+
+    key: str
+    files: dict[str, str]  # relative path -> sha256
+    frames: dict[str, dict[str, Any]]  # frame_index -> mask verdict and image shapes
+    floor: dict[str, Any]
+    reused: bool = field(default=False)
+
+    def payload(self) -> dict[str, Any]:
+        return {
+            "schema_version": SCHEMA_VERSION,
+            "key": self.key,
+            "floor": self.floor,
+            "frames": self.frames,
+            "files": dict(sorted(self.files.items())),
+        }
+
+
+def sha256_file(path: Path) -> str:
+    """The sha256 hex digest of a file, read in blocks."""
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def encode_png(image: npt.NDArray[Any], compression: int) -> bytes:
+    """PNG bytes of an RGB (H×W×3, RGB order), 16-bit or 8-bit single-channel image."""
+    data = image[:, :, ::-1] if image.ndim == 3 else image  # cv2 writes BGR
+    ok, buffer = cv2.imencode(
+        ".png", np.ascontiguousarray(data), [cv2.IMWRITE_PNG_COMPRESSION, compression]
+    )
+    if not ok:
+        raise DatasetError("PNG encoding failed")
+    return bytes(buffer)
+
+
+def _open_reader(synced_trial: Path) -> AbstractContextManager[_Reader]:
+    try:
+        module = importlib.import_module("walkit_data.sync.frames")
+    except ImportError:  # sync's FrameReader not landed yet: png: references only
+        return _PngReader(synced_trial)
+    reader: AbstractContextManager[_Reader] = module.FrameReader(synced_trial)
+    return reader
+
+
+class _PngReader:
+    """Stand-in for sync's FrameReader while it is missing: resolves `png:` references only."""
+
+    def __init__(self, synced_trial: Path) -> None:
+        sync = json.loads((synced_trial / "sync.json").read_text(encoding="utf-8"))
+        self.raw = (synced_trial / sync.get("raw_trial", ".")).resolve()
+
+    def __enter__(self) -> _PngReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def read(self, refs: Sequence[str]) -> Iterator[tuple[str, npt.NDArray[Any]]]:
+        for ref in refs:
+            kind, _, path = ref.partition(":")
+            if kind != "png":
+                raise DatasetError(f"cannot resolve {ref} without walkit_data.sync.FrameReader")
+            image = cv2.imread(str(self.raw / path), cv2.IMREAD_UNCHANGED)
+            if image is None:
+                raise DatasetError("cannot decode image", path=self.raw / path)
+            yield ref, (image[:, :, ::-1].copy() if image.ndim == 3 else image)
+
+
+def load_record(job: TrialJob) -> TrialRecord | None:
+    """The trial's record when it matches the job and every file it lists is intact."""
+    path = job.record_path()
+    try:
+        payload = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if payload.get("key") != job.key():
+        return None
+    out = Path(job.out)
+    files: dict[str, str] = payload.get("files", {})
+    for relative, digest in files.items():
+        target = out / relative
+        if not target.is_file() or sha256_file(target) != digest:
+            return None
+    return TrialRecord(payload["key"], files, payload["frames"], payload["floor"], reused=True)
+
+
+def _sample(frames: Sequence[FrameJob], count: int) -> list[FrameJob]:
+    if len(frames) <= count:
+        return list(frames)
+    picks = np.linspace(0, len(frames) - 1, count).round().astype(int)
+    return [frames[i] for i in sorted(set(picks.tolist()))]
+
+
+def write_trial(job: TrialJob) -> TrialRecord:
+    """Write one trial's PNGs (or reuse them) and its record.
+
+    Args:
+        job: the trial, its frames and the options.
+
+    Returns:
+        The record, `reused` when nothing had to be written.
+
+    Raises:
+        DatasetError: a frame cannot be decoded, a reference is missing, or no floor can be fitted.
+    """
+    existing = load_record(job)
+    if existing is not None:
+        return existing
+    synced_trial = Path(job.synced_trial)
+    out = Path(job.out)
+    options = job.masks
+    if not job.frames:
+        raise DatasetError("no frames to write", trial=job.name)
+
+    wanted_depth = {frame.depth_ref for frame in _sample(job.frames, options.background_frames)}
+    depths: list[npt.NDArray[np.uint16]] = []
+    with _open_reader(synced_trial) as reader:
+        for _, image in reader.read(sorted(wanted_depth)):
+            depths.append(_as_depth(image, job.name))
+    if not depths:
+        raise DatasetError("no depth frame could be read for the background", trial=job.name)
+    try:
+        floor = fit_floor(background_image(depths, saturation_mm=options.saturation_mm))
+    except ValueError as exc:
+        raise DatasetError(f"floor plane: {exc}", trial=job.name) from exc
+    floor_depth = floor.depth()
+
+    by_ref: dict[str, list[tuple[FrameJob, str]]] = {}
+    for frame in job.frames:
+        by_ref.setdefault(frame.rgb_ref, []).append((frame, "rgb"))
+        by_ref.setdefault(frame.depth_ref, []).append((frame, "depth"))
+    files: dict[str, str] = {}
+    verdicts: dict[str, dict[str, Any]] = {}
+    seen: set[str] = set()
+
+    def emit(frame: FrameJob, kind: str, data: bytes) -> None:
+        digest = hashlib.sha256(data).hexdigest()
+        for folder in frame.targets:
+            relative = f"{folder}/{kind}/{frame.frame_index:06d}.png"
+            target = out / relative
+            if not (target.is_file() and sha256_file(target) == digest):
+                write_bytes(target, data)
+            files[relative] = digest
+
+    with _open_reader(synced_trial) as reader:
+        for ref, image in reader.read(list(by_ref)):
+            seen.add(ref)
+            for frame, kind in by_ref.get(ref, []):
+                entry = verdicts.setdefault(str(frame.frame_index), {})
+                if kind == "rgb":
+                    rgb = _as_rgb(image, job.name, ref)
+                    entry["rgb_shape"] = list(rgb.shape)
+                    emit(frame, "rgb", encode_png(rgb, job.png_compression))
+                    continue
+                depth = _as_depth(image, job.name, ref)
+                if depth.shape != floor_depth.shape:
+                    raise DatasetError(
+                        f"depth frame {ref} is {depth.shape}, the trial's background "
+                        f"{floor_depth.shape}",
+                        trial=job.name,
+                    )
+                entry["depth_shape"] = list(depth.shape)
+                emit(frame, "depth", encode_png(depth, job.png_compression))
+                result = human_mask(depth, floor_depth, options)
+                entry.update(
+                    mask_valid=result.valid,
+                    mask_reason=result.reason,
+                    mask_tolerance=result.tolerance,
+                    foreground=round(result.foreground, 6),
+                    invalid_fraction=round(result.invalid_fraction, 6),
+                )
+                mask = result.mask.astype(np.uint8) * np.uint8(255)
+                emit(frame, "mask", encode_png(mask, job.png_compression))
+    missing = [ref for ref in by_ref if ref not in seen]
+    if missing:
+        raise DatasetError(
+            f"{len(missing)} frame reference(s) not found, first {missing[0]}", trial=job.name
+        )
+    record = TrialRecord(
+        job.key(),
+        files,
+        dict(sorted(verdicts.items(), key=lambda item: int(item[0]))),
+        {
+            "a": floor.a,
+            "b": floor.b,
+            "c": floor.c,
+            "inlier_fraction": round(floor.inlier_fraction, 6),
+            "background_frames": len(depths),
+        },
+    )
+    write_json(job.record_path(), record.payload())
+    return record
+
+
+def _as_rgb(image: npt.NDArray[Any], trial: str, ref: str) -> npt.NDArray[np.uint8]:
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise DatasetError(
+            f"RGB frame {ref} decodes to {image.dtype} {image.shape}, not H×W×3 uint8", trial=trial
+        )
+    return image
+
+
+def _as_depth(image: npt.NDArray[Any], trial: str, ref: str = "") -> npt.NDArray[np.uint16]:
+    if image.dtype != np.uint16 or image.ndim != 2:
+        raise DatasetError(
+            f"depth frame {ref} decodes to {image.dtype} {image.shape}, not H×W uint16",
+            trial=trial,
+        )
+    return image

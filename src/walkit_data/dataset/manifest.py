@@ -1,0 +1,165 @@
+"""manifest.json (sha256 of every file of a dataset) and `dataset verify`."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from walkit_data.atomic import write_json
+from walkit_data.contracts import SCHEMA_VERSION
+from walkit_data.dataset.errors import VerifyError
+from walkit_data.dataset.images import sha256_file
+
+MANIFEST_FILE = "manifest.json"
+INFO_FILE = "meta/info.json"
+FRAMES_FILE = "data/frames.parquet"
+SEQUENCES_FILE = "meta/sequences.parquet"
+
+
+def dataset_files(root: Path) -> list[str]:
+    """Every file of the dataset, relative, sorted; the manifest itself and temp files excluded."""
+    names = []
+    for path in root.rglob("*"):
+        if not path.is_file():
+            continue
+        relative = path.relative_to(root).as_posix()
+        if relative == MANIFEST_FILE or any(part.startswith(".") for part in Path(relative).parts):
+            continue
+        names.append(relative)
+    return sorted(names)
+
+
+def write_manifest(root: Path, known: dict[str, str] | None = None) -> dict[str, Any]:
+    """Write manifest.json listing the sha256 and size of every file under `root`.
+
+    Args:
+        root: the dataset folder.
+        known: sha256 already computed while writing (relative path -> digest), to skip rereads.
+
+    Returns:
+        The manifest payload.
+    """
+    known = known or {}
+    files = {}
+    for relative in dataset_files(root):
+        path = root / relative
+        digest = known.get(relative) or sha256_file(path)
+        files[relative] = {"sha256": digest, "bytes": path.stat().st_size}
+    payload = {"schema_version": SCHEMA_VERSION, "algorithm": "sha256", "files": files}
+    write_json(root / MANIFEST_FILE, payload)
+    return payload
+
+
+@dataclass
+class VerifyReport:
+    """What `dataset verify` checked."""
+
+    files: int = 0
+    images_decoded: int = 0
+    problems: list[str] = field(default_factory=list)
+
+
+def _png_spec(kind: str, info: dict[str, Any]) -> tuple[tuple[int, ...], str] | None:
+    spec = info.get("images", {}).get(kind)
+    if not spec:
+        return None
+    return tuple(spec["shape"]), str(spec["dtype"])
+
+
+def verify_dataset(root: Path, *, decode: bool = True) -> VerifyReport:
+    """Recheck a dataset: manifest hashes, no extra or missing file, counts, PNG shapes/dtypes.
+
+    Args:
+        root: the dataset folder.
+        decode: also decode every PNG and compare its shape and dtype with info.json.
+
+    Returns:
+        The report (no problems when it passes).
+
+    Raises:
+        VerifyError: the first problem found, naming the file.
+    """
+    manifest_path = root / MANIFEST_FILE
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        raise VerifyError(
+            "no manifest: the build did not finish (rerun `walkit-data build-balanced`)",
+            path=manifest_path,
+        ) from exc
+    except ValueError as exc:
+        raise VerifyError(f"manifest is not JSON: {exc}", path=manifest_path) from exc
+    report = VerifyReport()
+    listed: dict[str, dict[str, Any]] = manifest.get("files", {})
+    present = set(dataset_files(root))
+    for relative in sorted(present - set(listed)):
+        raise VerifyError("file not in the manifest", path=root / relative)
+    for relative, entry in listed.items():
+        path = root / relative
+        if relative not in present:
+            raise VerifyError("file listed in the manifest is missing", path=path)
+        if path.stat().st_size != entry["bytes"] or sha256_file(path) != entry["sha256"]:
+            raise VerifyError("sha256 differs from the manifest (file changed)", path=path)
+        report.files += 1
+
+    info_path = root / INFO_FILE
+    info = json.loads(info_path.read_text(encoding="utf-8"))
+    frames = pd.read_parquet(root / FRAMES_FILE)
+    sequences = pd.read_parquet(root / SEQUENCES_FILE)
+    _check_counts(info, frames, sequences, info_path)
+
+    if decode:
+        untrimmed = sorted(p for p in present if p.startswith("untrimmed/") and p.endswith(".png"))
+        images = sorted(p for p in present if p.startswith("images/") and p.endswith(".png"))
+        for relative in [*images, *untrimmed]:
+            kind = Path(relative).parent.name
+            spec = _png_spec(kind, info)
+            image = cv2.imread(str(root / relative), cv2.IMREAD_UNCHANGED)
+            if image is None:
+                raise VerifyError("PNG does not decode", path=root / relative)
+            if spec is not None and (image.shape != spec[0] or str(image.dtype) != spec[1]):
+                raise VerifyError(
+                    f"PNG decodes to {image.dtype} {image.shape}, info.json records "
+                    f"{spec[1]} {spec[0]}",
+                    path=root / relative,
+                )
+            report.images_decoded += 1
+    return report
+
+
+def _check_counts(
+    info: dict[str, Any], frames: pd.DataFrame, sequences: pd.DataFrame, info_path: Path
+) -> None:
+    window = int(info["window"])
+    length = int(info["sequence_length"])
+    if int(info["total_frames"]) != len(frames):
+        raise VerifyError(
+            f"total_frames {info['total_frames']} but frames.parquet has {len(frames)} rows",
+            path=info_path,
+        )
+    sizes = frames.groupby("sequence_id").size()
+    if len(sizes) and (sizes != length).any():
+        bad = int(sizes[sizes != length].index[0])
+        raise VerifyError(f"sequence {bad} does not have {length} frames", path=info_path)
+    for split, entry in info["splits"].items():
+        part = sequences[sequences["split"] == split]
+        counts = {
+            "sequences": len(part),
+            "frames": int((frames["split"] == split).sum()),
+            "windows": len(part) * (length - window + 1),
+        }
+        for name, value in counts.items():
+            if int(entry[name]) != value:
+                raise VerifyError(
+                    f"splits.{split}.{name} is {entry[name]}, the data give {value}",
+                    path=info_path,
+                )
+    per_class = frames.groupby("label").size()
+    if len(per_class) and np.unique(per_class.to_numpy()).size > 1:
+        raise VerifyError(f"classes are not balanced: {per_class.to_dict()}", path=info_path)

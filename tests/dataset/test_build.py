@@ -1,0 +1,186 @@
+"""build-balanced end to end on small synthetic synced trials: files, counts, masks, verify."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from walkit_data.dataset.build import build_balanced
+from walkit_data.dataset.errors import VerifyError
+from walkit_data.dataset.manifest import verify_dataset
+from walkit_data.dataset.masks import dice
+from walkit_data.errors import InputMissingError
+
+from .conftest import SMALL, SUN_TRIAL
+from .synced_factory import truth_labels
+
+
+@pytest.fixture(scope="session")
+def built(small_synced: Path, tmp_path_factory: pytest.TempPathFactory):
+    out = tmp_path_factory.mktemp("built") / "dataset"
+    summary = build_balanced(small_synced, out, options=SMALL, jobs=2, show_progress=False)
+    return small_synced, out, summary
+
+
+def test_counts_in_info_match_the_files(built):
+    _, out, summary = built
+    info = json.loads((out / "meta/info.json").read_text())
+    frames = pd.read_parquet(out / "data/frames.parquet")
+    sequences = pd.read_parquet(out / "meta/sequences.parquet")
+    assert info["schema_version"] == 1 and info["fps"] == 15.0
+    assert info["sequence_length"] == 40 and info["window"] == 4
+    assert info["total_frames"] == len(frames) == 8 * 40 == summary.frames
+    assert info["splits"]["train"]["windows"] == 4 * 37
+    assert info["splits"]["test"]["subjects"] == ["S02"]
+    assert frames.groupby("label").size().tolist() == [80, 80, 80, 80]
+    assert len(sequences) == 8 and set(sequences["label"]) == {0, 1, 2, 3}
+    assert info["skipped"] == [] and info["source"]["tool"].startswith("walkit-data")
+    assert set(info["source"]["trials"]) == {"S01/T01", "S01/T13", "S02/T01", "S02/T13"}
+    for column in (
+        "split",
+        "subject",
+        "trial",
+        "sequence_id",
+        "frame_index",
+        "t_ns",
+        "label",
+        "rgb_path",
+        "depth_path",
+        "mask_path",
+    ):
+        assert column in frames
+
+
+def test_no_frame_is_mislabelled_against_the_truth(built):
+    synced, out, _ = built
+    frames = pd.read_parquet(out / "data/frames.parquet")
+    wrong = 0
+    for (subject, trial), group in frames.groupby(["subject", "trial"]):
+        truth = json.loads((synced.parent / "raw" / subject / trial / "truth.json").read_text())
+        intervals = [(i["label"], i["start_ns"], i["end_ns"]) for i in truth["intervals"]]
+        wrong += int(np.sum(truth_labels(intervals, group["t_ns"].to_numpy()) != group["label"]))
+        labels = pd.read_parquet(synced / subject / trial / "labels.parquet").set_index(
+            "frame_index"
+        )
+        assert (labels.loc[group["frame_index"], "label"].to_numpy() == group["label"]).all()
+    assert wrong == 0
+
+
+def test_every_png_decodes_to_the_recorded_shape_and_depth_stays_16_bit(built):
+    synced, out, _ = built
+    info = json.loads((out / "meta/info.json").read_text())
+    frames = pd.read_parquet(out / "data/frames.parquet")
+    assert info["images"]["depth"]["dtype"] == "uint16"
+    for kind in ("rgb", "depth", "mask"):
+        spec = info["images"][kind]
+        for relative in frames[f"{kind}_path"]:
+            image = cv2.imread(str(out / relative), cv2.IMREAD_UNCHANGED)
+            assert image.shape == tuple(spec["shape"]) and str(image.dtype) == spec["dtype"]
+    # Lossless: the depth PNG equals the recording's depth, values well above 8 bits.
+    row = frames.iloc[0]
+    written = cv2.imread(str(out / row["depth_path"]), cv2.IMREAD_UNCHANGED)
+    source = cv2.imread(
+        str(
+            synced.parent
+            / "raw"
+            / row["subject"]
+            / row["trial"]
+            / "depth"
+            / f"{row['frame_index']:06d}.png"
+        ),
+        cv2.IMREAD_UNCHANGED,
+    )
+    np.testing.assert_array_equal(written, source)
+    assert written.max() > 1000
+
+
+def test_sun_corrupted_masks_are_flagged_and_others_match_the_truth(built):
+    synced, out, _ = built
+    frames = pd.read_parquet(out / "data/frames.parquet")
+    sun = (frames["subject"] == f"S{SUN_TRIAL[0]:02d}") & (
+        frames["trial"] == f"T{SUN_TRIAL[1]:02d}"
+    )
+    assert sun.any()
+    assert not frames.loc[sun, "mask_valid"].any()
+    assert frames.loc[sun, "mask_reason"].str.contains("sun-corrupted").all()
+    assert frames.loc[~sun, "mask_valid"].all()
+    info = json.loads((out / "meta/info.json").read_text())
+    assert info["masks"]["balanced"]["flagged"] == int(sun.sum())
+    scores = []
+    for row in frames[~sun].itertuples():
+        truth = np.load(synced.parent / "raw" / row.subject / row.trial / "true_masks.npz")
+        mask = cv2.imread(str(out / row.mask_path), cv2.IMREAD_UNCHANGED) > 0
+        scores.append(dice(mask, truth[str(row.frame_index)])[0])
+    assert np.mean(scores) >= 0.9
+
+
+def test_untrimmed_holds_the_test_trials_at_30_hz(built):
+    synced, out, summary = built
+    assert sorted(p.parent.name for p in (out / "untrimmed").glob("*/*/frames.parquet")) == [
+        "T01",
+        "T13",
+    ]
+    assert not (out / "untrimmed" / "S01").exists()
+    table = pd.read_parquet(out / "untrimmed/S02/T01/frames.parquet")
+    labels = pd.read_parquet(synced / "S02/T01/labels.parquet")
+    assert len(table) == len(labels)
+    np.testing.assert_array_equal(table["label"].to_numpy(), labels["label"].to_numpy())
+    steps = np.diff(table["t_ns"].to_numpy()) / 1e6
+    assert np.median(steps) == pytest.approx(1000 / 30, abs=2)
+    assert (out / table["rgb_path"].iloc[-1]).is_file()
+    assert summary.untrimmed_trials == 2
+
+
+def test_card_and_plot_are_written(built):
+    _, out, _ = built
+    card = (out / "README.md").read_text()
+    assert "| train | S01 | 4 | 160 | 148 | 1 | 1 | 1 | 1 |" in card
+    assert "load_dataset" in card and "WalkitFrames" in card
+    assert cv2.imread(str(out / "meta/counts.png")) is not None
+
+
+def test_verify_passes_then_names_the_changed_image(built, tmp_path):
+    _, out, _ = built
+    report = verify_dataset(out)
+    assert report.files > 0 and report.images_decoded > 0
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    frames = pd.read_parquet(copy / "data/frames.parquet")
+    victim = copy / frames["rgb_path"].iloc[5]
+    data = bytearray(victim.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    victim.write_bytes(bytes(data))
+    with pytest.raises(VerifyError) as error:
+        verify_dataset(copy)
+    assert frames["rgb_path"].iloc[5] in str(error.value)
+
+
+def test_verify_finds_an_extra_file_and_a_missing_manifest(built, tmp_path):
+    _, out, _ = built
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    (copy / "images" / "stray.png").write_bytes(b"x")
+    with pytest.raises(VerifyError, match=r"stray\.png"):
+        verify_dataset(copy, decode=False)
+    (copy / "manifest.json").unlink()
+    with pytest.raises(VerifyError, match="no manifest"):
+        verify_dataset(copy, decode=False)
+
+
+def test_rerun_reuses_every_trial_and_changes_nothing(built):
+    synced, out, _ = built
+    before = (out / "manifest.json").read_bytes()
+    again = build_balanced(synced, out, options=SMALL, jobs=1, show_progress=False)
+    assert again.trials_written == 0 and again.trials_reused == 4
+    assert (out / "manifest.json").read_bytes() == before
+
+
+def test_missing_synced_says_which_command_makes_it(tmp_path):
+    with pytest.raises(InputMissingError, match="walkit-data sync"):
+        build_balanced(tmp_path / "synced", tmp_path / "dataset", show_progress=False)
