@@ -56,6 +56,8 @@ PELVIS_BOB_M = 0.012
 PELVIS_SWAY_M = 0.02
 PELVIS_YAW_SWING_RAD = math.radians(3.0)
 
+TURN_RAMP_FRACTION = 0.5  # the person's yaw rate builds up in half a step
+
 FOLLOW_LAG_S = 0.10  # steady lag of the pelvis behind the walker's motion (arm compliance)
 
 
@@ -327,8 +329,9 @@ def simulate_gait(
 
     # --- the person's heading: turns between the two heel strikes ---------------------------
     total_turn = float(plan.pose[-1, 2])
-    progress = np.clip((times - t_turn_start) / (t_turn_end - t_turn_start), 0.0, 1.0)
-    person_heading = total_turn * _smootherstep(progress)
+    person_heading = total_turn * _turn_progress(
+        times, t_turn_start, t_turn_end, TURN_RAMP_FRACTION * float(np.median(np.diff(strikes)))
+    )
 
     # --- feet: placements and event times ----------------------------------------------------
     other = "R" if trial.first_foot == "L" else "L"
@@ -429,6 +432,17 @@ def simulate_gait(
         turn_end_s=t_turn_end,
         last_heel_strike_s=float(heel_strikes[-1]),
     )
+
+
+def _turn_progress(times: FloatArray, start: float, end: float, ramp: float) -> FloatArray:
+    """0 -> 1 between `start` and `end`: a yaw rate that rises in `ramp` s (raised cosine),
+    holds, and falls in `ramp` s, so the turn shows from its first heel strike on."""
+    ramp = min(ramp, 0.5 * (end - start))
+    rise = np.clip((times - start) / ramp, 0.0, 1.0)
+    fall = np.clip((end - times) / ramp, 0.0, 1.0)
+    rate = 0.5 * (1 - np.cos(np.pi * rise)) * 0.5 * (1 - np.cos(np.pi * fall))
+    progress = np.cumsum(rate)
+    return np.asarray(progress / progress[-1], dtype=np.float64)
 
 
 def _smootherstep(x: FloatArray) -> FloatArray:
