@@ -1,12 +1,64 @@
-"""Commands of the labelling stage."""
+"""Commands of the labelling stage: `walkit-data label-qc`."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from pathlib import Path
 
-if TYPE_CHECKING:
-    import typer
+import typer
+
+_SYNCED = typer.Argument(Path("synced"), help="Synced trials (from `walkit-data sync`).")
+_OUT = typer.Option(Path("reports"), "--out", "-o", help="Report folder.")
+_JOBS = typer.Option(2, "--jobs", "-j", min=1, help="Worker processes.")
+_FAIL_ON = typer.Option("fail", "--fail-on", help="Exit 1 when a trial is at least: warn | fail.")
+_THRESHOLDS = typer.Option(
+    None, "--thresholds", help="TOML file overriding the shipped QC thresholds."
+)
+_THUMBNAILS = typer.Option(
+    True, "--thumbnails/--no-thumbnails", help="Decode camera frames at the transitions."
+)
+_FORCE = typer.Option(False, "--force", help="Redo trials whose inputs did not change.")
+
+
+def label_qc_command(
+    synced: Path = _SYNCED,
+    out: Path = _OUT,
+    jobs: int = _JOBS,
+    fail_on: str = _FAIL_ON,
+    thresholds: Path | None = _THRESHOLDS,
+    thumbnails: bool = _THUMBNAILS,
+    force: bool = _FORCE,
+) -> None:
+    """Label every synced trial (JOY, VEL, Xsens, final) and write the QC report."""
+    from rich.console import Console
+
+    from walkit_data.labelling.pipeline import label_qc
+
+    if fail_on not in ("warn", "fail"):
+        raise typer.BadParameter("must be warn or fail", param_hint="--fail-on")
+    summary = label_qc(
+        synced,
+        out,
+        jobs=jobs,
+        fail_on=fail_on,
+        thresholds=thresholds,
+        thumbnails=thumbnails,
+        force=force,
+    )
+    console = Console()
+    counts = ", ".join(
+        f"[{c}]{v} {summary.verdicts.get(v, 0)}[/]"
+        for v, c in (("PASS", "green"), ("WARN", "yellow"), ("FAIL", "red"))
+    )
+    console.print(
+        f"label-qc: {summary.trials} trials ({summary.reused} unchanged) in "
+        f"{summary.seconds:.1f} s: {counts}"
+    )
+    for error in summary.errors:
+        console.print(f"[red]failed:[/] {error}", highlight=False, soft_wrap=True)
+    console.print(f"report: {summary.index_html}  (qc.json, summary.md beside it)")
+    raise typer.Exit(summary.exit_code(fail_on))
 
 
 def register(app: typer.Typer) -> None:
     """Attach this stage's commands to the app."""
+    app.command("label-qc")(label_qc_command)

@@ -163,13 +163,17 @@ def _ms(x: int | None) -> float | None:
     return None if x is None else x / NS_PER_MS
 
 
-def check_trial(trial: SyncedTrial, labels: TrialLabels, th: Thresholds) -> list[Finding]:
+def check_trial(
+    trial: SyncedTrial, labels: TrialLabels, th: Thresholds, depth_pct: float | None = None
+) -> list[Finding]:
     """Run every QC check on one labelled trial.
 
     Args:
         trial: the synced trial.
         labels: its labels (from `label_synced`).
         th: thresholds.
+        depth_pct: % of invalid depth pixels measured on decoded frames (None: not measured;
+            statistics in sync.json or frames.parquet take precedence).
 
     Returns:
         One finding per check, in a fixed order.
@@ -394,7 +398,7 @@ def check_trial(trial: SyncedTrial, labels: TrialLabels, th: Thresholds) -> list
         )
     )
 
-    out.extend(_sync_findings(trial, th))
+    out.extend(_sync_findings(trial, th, depth_pct))
     out.append(_balance_finding(labels, th))
     return out
 
@@ -422,7 +426,7 @@ def _find_numbers(obj: Any, words: tuple[str, ...], path: str = "") -> dict[str,
     return found
 
 
-def _sync_findings(trial: SyncedTrial, th: Thresholds) -> list[Finding]:
+def _sync_findings(trial: SyncedTrial, th: Thresholds, depth_pct: float | None) -> list[Finding]:
     lim = th.limits
     sync = trial.sync
     out: list[Finding] = []
@@ -525,14 +529,17 @@ def _sync_findings(trial: SyncedTrial, th: Thresholds) -> list[Finding]:
 
     # Depth corruption: sync.json or frames.parquet may carry it; else it was not measured.
     depth = _depth_fraction(trial)
+    measured = depth is None and depth_pct is not None
+    depth = depth if depth is not None else depth_pct
     out.append(
         Finding(
             "depth_corruption",
             judge(depth, lim["depth_corrupt_pct"]),
             "not measured (synced/ carries no depth statistics)"
             if depth is None
-            else f"{depth:.1f} % of depth pixels invalid",
-            {"corrupt_pct": depth},
+            else f"{depth:.1f} % of depth pixels invalid"
+            + (" (sampled frames)" if measured else ""),
+            {"corrupt_pct": depth, "from_sampled_frames": measured},
         )
     )
     return out
@@ -550,8 +557,7 @@ def _depth_fraction(trial: SyncedTrial) -> float | None:
     for column in ("depth_invalid_frac", "depth_corrupt_frac", "depth_invalid_fraction"):
         if column in trial.frames.columns:
             return 100.0 * float(np.nanmean(trial.frames[column].to_numpy(np.float64)))
-    depth = trial.sync.get("_measured_depth_pct")
-    return float(depth) if isinstance(depth, int | float) else None
+    return None
 
 
 def _balance_finding(labels: TrialLabels, th: Thresholds) -> Finding:

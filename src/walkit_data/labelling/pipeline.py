@@ -1,0 +1,394 @@
+"""`label-qc`: label every synced trial, check it, and write the report (parallel, resumable)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from walkit_data.atomic import atomic_path, write_bytes, write_json, write_text
+from walkit_data.contracts import (
+    EVENTS_FILE,
+    FRAMES_FILE,
+    INDEX_FILE,
+    LABELS_FILE,
+    NS_PER_MS,
+    NS_PER_S,
+    SCHEMA_VERSION,
+    SYNC_FILE,
+    TRANSITIONS_FILE,
+    XSENS_FILE,
+)
+from walkit_data.errors import InputMissingError, WalkitError
+from walkit_data.labelling import qc, report
+from walkit_data.labelling.labels import LabelParameters, TrialLabels, label_synced, write_labels
+from walkit_data.labelling.qc import TRANSITION_NAMES, Finding, Thresholds, load_thresholds
+from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
+from walkit_data.parallel import run_all
+
+REPORT_VERSION = 1  # bump when the records or pages change, so reruns redo them
+FAIL_ON = ("warn", "fail")
+DEPTH_SAMPLES = 8  # depth frames decoded per trial to measure corruption
+DEPTH_SATURATED_MM = 65000
+
+
+@dataclass(frozen=True)
+class QcSummary:
+    """What `label_qc` did."""
+
+    out: Path
+    trials: int
+    verdicts: dict[str, int]
+    reused: int
+    errors: list[str]
+    seconds: float
+    index_html: Path
+    qc_json: Path
+    summary_md: Path
+    records: list[dict[str, Any]] = field(default_factory=list, repr=False)
+
+    def exit_code(self, fail_on: str) -> int:
+        """1 when a trial's verdict reaches `fail_on` ("warn" or "fail"), else 0."""
+        bad = ("WARN", "FAIL") if fail_on == "warn" else ("FAIL",)
+        return 1 if any(self.verdicts.get(v, 0) for v in bad) else 0
+
+
+@dataclass(frozen=True)
+class _Task:
+    trial_dir: Path
+    out: Path
+    thresholds: Thresholds
+    params: LabelParameters
+    thumbnails: bool
+    force: bool
+
+
+def find_trials(synced: Path) -> list[Path]:
+    """Synced trial folders (S*/T* holding sync.json), sorted.
+
+    Args:
+        synced: the synced/ folder.
+
+    Returns:
+        The trial folders.
+    """
+    return sorted(p.parent for p in synced.glob(f"*/*/{SYNC_FILE}") if p.parent.is_dir())
+
+
+def _page_name(subject: str, trial: str) -> str:
+    return f"{subject}_{trial}"
+
+
+def _stamp(task: _Task) -> str:
+    h = hashlib.sha256()
+    for name in (FRAMES_FILE, EVENTS_FILE, XSENS_FILE, SYNC_FILE):
+        path = task.trial_dir / name
+        st = path.stat() if path.exists() else None
+        h.update(f"{name}:{st.st_size if st else -1}:{st.st_mtime_ns if st else -1};".encode())
+    h.update(json.dumps(task.thresholds.as_dict(), sort_keys=True, default=str).encode())
+    h.update(repr(task.params).encode())
+    h.update(f"report{REPORT_VERSION}:thumbs{task.thumbnails}".encode())
+    return h.hexdigest()
+
+
+def _process(task: _Task) -> dict[str, Any]:
+    """Label, check and draw one trial; reuse the previous result when nothing changed."""
+    trials_dir = task.out / "trials"
+    subject, trial_name = task.trial_dir.parent.name, task.trial_dir.name
+    name = _page_name(subject, trial_name)
+    cache = trials_dir / f"{name}.json"
+    stamp = _stamp(task)
+    if not task.force and cache.is_file():
+        try:
+            cached = json.loads(cache.read_text(encoding="utf-8"))
+        except ValueError:
+            cached = {}
+        outputs = [
+            task.trial_dir / LABELS_FILE,
+            task.trial_dir / TRANSITIONS_FILE,
+            trials_dir / f"{name}.html",
+            trials_dir / f"{name}.png",
+        ]
+        if cached.get("stamp") == stamp and all(p.is_file() for p in outputs):
+            record: dict[str, Any] = cached["record"]
+            record["reused"] = True
+            return record
+
+    trial = read_synced_trial(task.trial_dir)
+    labels = label_synced(trial, task.params)
+    write_labels(task.trial_dir, labels)
+
+    thumbs: list[dict[str, str]] = []
+    note = None
+    depth_pct = None
+    if task.thumbnails:
+        thumbs, depth_pct, note = _camera(trial, labels, trials_dir, name)
+    findings = qc.check_trial(trial, labels, task.thresholds, depth_pct)
+
+    from walkit_data.labelling.plots import plot_timeline  # matplotlib only when drawing
+
+    png = trials_dir / f"{name}.png"
+    with atomic_path(png) as tmp:
+        plot_timeline(trial, labels, tmp)
+    record = _record(trial, labels, findings, task)
+    record["timeline"] = png.name
+    record["thumbnails"] = thumbs
+    record["thumbnail_note"] = note
+    write_text(trials_dir / f"{name}.html", report.trial_page(record))
+    write_json(cache, {"schema_version": SCHEMA_VERSION, "stamp": stamp, "record": record})
+    record["reused"] = False
+    return record
+
+
+def _camera(
+    trial: SyncedTrial, labels: TrialLabels, trials_dir: Path, name: str
+) -> tuple[list[dict[str, str]], float | None, str | None]:
+    """Thumbnails at each final transition and the depth corruption of a few sampled frames."""
+    frames = trial.frames
+    if "rgb_ref" not in frames.columns or frames["rgb_ref"].isna().all():
+        return [], None, "the synced frames carry no image references"
+    t = frames["t_ns"].to_numpy(np.int64)
+    wanted: dict[str, str] = {}
+    for est in labels.estimates:
+        i = min(int(np.searchsorted(t, est.final_ns)), len(t) - 1)
+        ref = frames["rgb_ref"].iloc[i]
+        if isinstance(ref, str):
+            wanted[ref] = (
+                f"{TRANSITION_NAMES[est.index]} (frame {int(frames['frame_index'].iloc[i])}, "
+                f"{est.origin})"
+            )
+    depth_refs: list[str] = []
+    if "depth_ref" in frames.columns:
+        valid = frames["depth_ref"].dropna()
+        if len(valid):
+            pick = np.linspace(0, len(valid) - 1, min(DEPTH_SAMPLES, len(valid))).astype(int)
+            depth_refs = [str(valid.iloc[i]) for i in pick]
+    try:
+        from walkit_data.sync import FrameReader
+    except (ImportError, AttributeError) as exc:
+        return [], None, f"thumbnails need walkit_data.sync.FrameReader ({exc})"
+    import cv2
+
+    thumbs: list[dict[str, str]] = []
+    invalid: list[float] = []
+    try:
+        with FrameReader(trial.path) as reader:
+            for ref, image in reader.read([*wanted, *depth_refs]):
+                if ref in wanted and image.ndim == 3:
+                    k = len(thumbs)
+                    ok, buf = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+                    if ok:
+                        file = f"{name}_t{k}.png"
+                        write_bytes(trials_dir / file, buf.tobytes())
+                        thumbs.append({"src": file, "caption": wanted[ref]})
+                if ref in depth_refs and image.ndim == 2:
+                    bad = (image == 0) | (image >= DEPTH_SATURATED_MM)
+                    invalid.append(float(bad.mean()))
+    except (WalkitError, OSError, ValueError) as exc:
+        return thumbs, None, f"camera frames unreadable: {exc}"
+    depth = 100.0 * float(np.mean(invalid)) if invalid else None
+    return thumbs, depth, None
+
+
+def _record(
+    trial: SyncedTrial, labels: TrialLabels, findings: list[Finding], task: _Task
+) -> dict[str, Any]:
+    by = {f.check: f for f in findings}
+    schedule = trial.sync.get("schedule") or {}
+    t0 = int(trial.frames["t_ns"].iloc[0])
+
+    def rel(x: int | None, ref: int) -> float | None:
+        return None if x is None else (x - ref) / NS_PER_MS
+
+    transitions = [
+        {
+            "index": e.index,
+            "name": TRANSITION_NAMES[e.index],
+            "from_label": e.from_label,
+            "to_label": e.to_label,
+            "final_ns": e.final_ns,
+            "final_s": round((e.final_ns - t0) / NS_PER_S, 3),
+            "joy_ms": rel(e.joy_ns, e.final_ns),
+            "vel_ms": rel(e.vel_ns, e.final_ns),
+            "rule_ms": rel(e.rule_ns, e.final_ns),
+            "xsens_ms": rel(e.xsens_ns, e.final_ns),
+            "origin": e.origin,
+            "flags": ", ".join(e.flags),
+        }
+        for e in labels.estimates
+    ]
+    m = {k: f.measurements for k, f in by.items()}
+    seqs = m.get("class_balance", {}).get("sequences_per_class", {})
+    turn = "TR" if labels.direction == "right" else "TL"
+    row = {
+        "trial_id": f"{trial.subject}/{trial.trial}",
+        "subject": trial.subject,
+        "trial": trial.trial,
+        "circuit": schedule.get("circuit"),
+        "direction": schedule.get("direction") or labels.direction,
+        "speed_mps": schedule.get("speed_mps"),
+        "verdict": qc.trial_verdict(findings),
+        "flags": ", ".join(f.check for f in findings if f.verdict != qc.PASS),
+        "joy_xsens_ms": m.get("joy_xsens_ms", {}).get("worst_abs_ms"),
+        "vel_xsens_ms": m.get("vel_xsens_ms", {}).get("worst_abs_ms"),
+        "dropout_s": m.get("xsens_dropouts", {}).get("total_s"),
+        "fallbacks": sum(1 for e in labels.estimates if e.origin not in ("xsens", "xsens-rule")),
+        "missing_presses": len(m.get("joy_presses", {}).get("missing", [])),
+        "extra_presses": m.get("joy_presses", {}).get("extra"),
+        "dropped_frames": m.get("camera_frames", {}).get("dropped"),
+        "turn_sequences": seqs.get(turn),
+        "page": f"trials/{_page_name(trial.subject, trial.trial)}.html",
+    }
+    return {
+        "row": row,
+        "findings": [f.as_dict() for f in findings],
+        "transitions": transitions,
+        "synced_dir": str(task.trial_dir),
+    }
+
+
+def _failed_record(subject: str, trial: str, check: str, reason: str) -> dict[str, Any]:
+    finding = Finding(check, qc.FAIL, reason, {"reason": reason})
+    return {
+        "row": {
+            "trial_id": f"{subject}/{trial}",
+            "subject": subject,
+            "trial": trial,
+            "circuit": None,
+            "direction": None,
+            "speed_mps": None,
+            "verdict": qc.FAIL,
+            "flags": check,
+            "page": None,
+        },
+        "findings": [finding.as_dict()],
+        "transitions": [],
+    }
+
+
+def _sync_failures(synced: Path, present: set[tuple[str, str]]) -> list[dict[str, Any]]:
+    """Trials that synced/index.parquet lists as not synced: each a FAIL finding."""
+    path = synced / INDEX_FILE
+    if not path.is_file():
+        return []
+    try:
+        index = pd.read_parquet(path)
+    except (OSError, ValueError):
+        return []
+    out = []
+    for row in index.to_dict("records"):
+        key = (str(row.get("subject")), str(row.get("trial")))
+        status = str(row.get("status"))
+        if status == "ok" or key in present:
+            continue
+        reasons = str(row.get("reasons") or status)
+        record = _failed_record(key[0], key[1], "sync_failed", f"sync {status}: {reasons}")
+        record["row"].update(
+            circuit=row.get("circuit"),
+            direction=row.get("direction"),
+            speed_mps=row.get("speed_mps"),
+        )
+        out.append(record)
+    return out
+
+
+def label_qc(
+    synced: Path,
+    out: Path,
+    *,
+    jobs: int = 1,
+    fail_on: str = "fail",
+    thresholds: Path | None = None,
+    params: LabelParameters | None = None,
+    thumbnails: bool = True,
+    force: bool = False,
+    show_progress: bool = True,
+) -> QcSummary:
+    """Label every synced trial (labels.parquet, transitions.parquet) and write the QC report.
+
+    Args:
+        synced: the synced/ folder (written by `walkit-data sync`).
+        out: the report folder (index.html, trials/, qc.json, summary.md).
+        jobs: worker processes.
+        fail_on: "warn" or "fail": which verdict makes `QcSummary.exit_code` 1.
+        thresholds: a TOML file overriding the shipped thresholds.
+        params: labelling rule parameters.
+        thumbnails: decode camera frames for thumbnails and depth statistics.
+        force: redo trials whose inputs did not change.
+        show_progress: draw the progress bar.
+
+    Returns:
+        The QcSummary.
+
+    Raises:
+        InputMissingError: synced/ is missing or holds no trial.
+        ThresholdsError: the thresholds file is invalid.
+        WalkitError: `fail_on` is not warn or fail.
+    """
+    started = time.perf_counter()
+    synced, out = Path(synced), Path(out)
+    if fail_on not in FAIL_ON:
+        raise WalkitError(f"--fail-on must be warn or fail, not {fail_on!r}")
+    if not synced.is_dir():
+        raise InputMissingError(
+            "synced trials not found: run `walkit-data sync` first", path=synced
+        )
+    th = load_thresholds(thresholds)
+    trial_dirs = find_trials(synced)
+    failures = _sync_failures(synced, {(p.parent.name, p.name) for p in trial_dirs})
+    if not trial_dirs and not failures:
+        raise InputMissingError("holds no synced trial: run `walkit-data sync` first", path=synced)
+    p = params or LabelParameters()
+    tasks = [_Task(d, out, th, p, thumbnails, force) for d in trial_dirs]
+    outcomes = run_all(
+        _process,
+        tasks,
+        jobs=jobs,
+        description="label-qc",
+        label=lambda t: f"{t.trial_dir.parent.name}/{t.trial_dir.name}",
+        show_progress=show_progress,
+    )
+    records: list[dict[str, Any]] = []
+    errors: list[str] = []
+    for outcome in outcomes:
+        if outcome.ok and outcome.value is not None:
+            records.append(outcome.value)
+        else:
+            d = outcome.item.trial_dir
+            errors.append(outcome.error or "failed")
+            records.append(
+                _failed_record(d.parent.name, d.name, "labelling_failed", outcome.error or "failed")
+            )
+    records.extend(failures)
+    records.sort(key=lambda r: (str(r["row"]["subject"]), str(r["row"]["trial"])))
+    meta = {
+        "synced": str(synced),
+        "thresholds": th.source,
+        "threshold_values": th.as_dict(),
+        "parameters": asdict(p),
+        "options": {"fail_on": fail_on, "thumbnails": thumbnails},
+    }
+    index_html = report.write_index(out, records, meta)
+    qc_json = report.write_qc_json(out, records, meta)
+    summary_md = out / "summary.md"
+    write_text(summary_md, report.summary_markdown(records, meta))
+    verdicts = dict(Counter(str(r["row"]["verdict"]) for r in records))
+    return QcSummary(
+        out=out,
+        trials=len(records),
+        verdicts=verdicts,
+        reused=sum(1 for r in records if r.get("reused")),
+        errors=errors,
+        seconds=time.perf_counter() - started,
+        index_html=index_html,
+        qc_json=qc_json,
+        summary_md=summary_md,
+        records=records,
+    )

@@ -1,0 +1,177 @@
+"""The per-trial timeline figure: labels as coloured bands, foot contacts, v and w, transitions."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+from matplotlib.ticker import FixedLocator, MaxNLocator
+
+from walkit_data.contracts import CLASS_NAMES, CONTACT_COLUMNS, NS_PER_S
+from walkit_data.labelling.labels import TrialLabels
+from walkit_data.labelling.trial import SyncedTrial
+
+CLASS_COLOURS: dict[int, str] = {
+    -1: "#d0d0d0",
+    0: "#4c72b0",
+    1: "#55a868",
+    2: "#dd8452",
+    3: "#c44e52",
+}
+ORIGIN_COLOURS: dict[str, str] = {
+    "xsens": "#222222",
+    "xsens-rule": "#555555",
+    "kinematics": "#8172b2",
+    "fusion": "#c44e52",
+    "joy": "#c44e52",
+    "vel": "#c44e52",
+    "none": "#ff0000",
+}
+
+
+def _runs(values: npt.NDArray[np.int64]) -> list[tuple[int, int, int]]:
+    change = np.flatnonzero(values[1:] != values[:-1]) + 1
+    starts = np.concatenate(([0], change))
+    ends = np.concatenate((change, [len(values)]))
+    return [(int(s), int(e), int(values[s])) for s, e in zip(starts, ends, strict=True)]
+
+
+def plot_timeline(trial: SyncedTrial, labels: TrialLabels, path: Path) -> None:
+    """Draw the trial's timeline into a PNG file.
+
+    Args:
+        trial: the synced trial (frames, Xsens samples).
+        labels: its labels.
+        path: the PNG to write (the caller makes it atomic).
+    """
+    lab = labels.labels
+    t = lab["t_ns"].to_numpy(np.int64)
+    t0 = int(t[0])
+
+    def sec(x: npt.NDArray[np.int64] | int) -> npt.NDArray[np.float64]:
+        return np.asarray((np.asarray(x, dtype=np.int64) - t0) / NS_PER_S, dtype=np.float64)
+
+    ts = sec(t)
+    dt = float(np.median(np.diff(ts))) if len(ts) > 1 else 1 / 30
+    # A fixed layout and fixed tick locators: tight_layout and automatic ticks were most of the
+    # drawing time, and the report draws one figure per trial.
+    fig = Figure(figsize=(11, 6.4), dpi=72)
+    FigureCanvasAgg(fig)
+    heights = [1.6, 1.1, 1.0, 1.0]
+    left, right, bottom, top, gap = 0.08, 0.985, 0.08, 0.93, 0.02
+    unit = (top - bottom - gap * 3) / sum(heights)
+    axes = []
+    y = top
+    for h in heights:
+        y -= h * unit
+        axes.append(fig.add_axes((left, y, right - left, h * unit)))
+        y -= gap
+    span = float(ts[-1] - ts[0]) if len(ts) > 1 else 1.0
+    step = 5.0 if span <= 60 else 10.0 * max(1, round(span / 120))
+    ticks = FixedLocator(np.arange(0.0, ts[-1] + step, step).tolist())
+    for a in axes:
+        a.set_xlim(float(ts[0]), float(ts[-1]) + dt)
+        a.xaxis.set_major_locator(ticks)
+        if a is not axes[-1]:
+            a.tick_params(labelbottom=False)
+    ax = axes[0]
+    streams = [
+        ("label", "final"),
+        ("label_xsens", "Xsens"),
+        ("label_vel", "VEL"),
+        ("label_joy", "JOY"),
+    ]
+    for row, (column, _) in enumerate(streams):
+        values = lab[column].to_numpy(np.int64)
+        bars: dict[int, list[tuple[float, float]]] = {}
+        for s, e, v in _runs(values):
+            end = ts[e - 1] + dt
+            bars.setdefault(v, []).append((float(ts[s]), float(end - ts[s])))
+        for v, spans in bars.items():
+            ax.broken_barh(spans, (row + 0.1, 0.8), facecolors=CLASS_COLOURS.get(v, "#999999"))
+    ax.set_yticks([i + 0.5 for i in range(len(streams))], [n for _, n in streams])
+    ax.set_ylim(0, len(streams))
+    handles = [Rectangle((0, 0), 1, 1, color=CLASS_COLOURS[c]) for c in (0, 1, 2, 3, -1)]
+    ax.legend(
+        handles,
+        [*CLASS_NAMES, "none"],
+        ncol=5,
+        loc="lower right",
+        bbox_to_anchor=(1.0, 1.0),
+        fontsize=8,
+        frameon=False,
+    )
+
+    # Foot contacts at the Xsens rate, dropouts shaded.
+    ax = axes[1]
+    xs = trial.xsens
+    if xs is not None and len(xs):
+        tx = sec(xs["t_ns"].to_numpy(np.int64))
+        dx = float(np.median(np.diff(tx))) if len(tx) > 1 else 1 / 60
+        for row, column in enumerate(CONTACT_COLUMNS):
+            values = xs[column].to_numpy(np.int64)
+            spans = [
+                (float(tx[s]), float(tx[e - 1] + dx - tx[s])) for s, e, v in _runs(values) if v == 1
+            ]
+            ax.broken_barh(spans, (3 - row + 0.15, 0.7), facecolors="#333333")
+        d = labels.dropouts
+        for a, b in zip(d.get("start_ns", []), d.get("end_ns", []), strict=True):
+            ax.axvspan(float(sec(int(a))), float(sec(int(b))), color="#ff4d4d", alpha=0.35, lw=0)
+    else:
+        ax.text(0.5, 0.5, "no Xsens recording", transform=ax.transAxes, ha="center")
+    ax.set_yticks([3.5, 2.5, 1.5, 0.5], list(CONTACT_COLUMNS))
+    ax.set_ylim(0, 4)
+
+    ax = axes[2]
+    frames = trial.frames
+    ax.plot(ts, frames["v_ref"].to_numpy(np.float64), color="#4c72b0", lw=1.2, label="v ref")
+    if "v_odom" in frames:
+        ax.plot(
+            ts,
+            frames["v_odom"].to_numpy(np.float64),
+            color="#4c72b0",
+            lw=0.8,
+            ls="--",
+            label="v odom",
+        )
+    ax.set_ylabel("v (m/s)")
+    ax.legend(fontsize=7, loc="upper right", frameon=False)
+
+    ax = axes[3]
+    ax.plot(ts, frames["w_ref"].to_numpy(np.float64), color="#dd8452", lw=1.2, label="w ref")
+    if "w_odom" in frames:
+        ax.plot(
+            ts,
+            frames["w_odom"].to_numpy(np.float64),
+            color="#dd8452",
+            lw=0.8,
+            ls="--",
+            label="w odom",
+        )
+    if labels.heading is not None and xs is not None and len(xs) > 2:
+        tx = sec(xs["t_ns"].to_numpy(np.int64))
+        rate = np.gradient(labels.heading, tx)
+        k = max(1, round(0.25 / max(float(np.median(np.diff(tx))), 1e-3)))
+        rate = np.convolve(rate, np.ones(k) / k, mode="same")
+        ax.plot(tx, rate, color="#8172b2", lw=0.8, label="pelvis yaw rate")
+    ax.set_ylabel("w (rad/s)")
+    ax.set_xlabel("time since the first frame (s)")
+    ax.legend(fontsize=7, loc="upper right", frameon=False)
+
+    for est in labels.estimates:
+        x = float(sec(est.final_ns))
+        for a in axes:
+            a.axvline(x, color=ORIGIN_COLOURS.get(est.origin, "#000000"), lw=0.9, ls="-")
+        axes[0].text(
+            x, len(streams) + 0.05, est.origin, fontsize=7, ha="center", va="bottom", rotation=0
+        )
+        if est.joy_ns is not None:
+            axes[0].plot([float(sec(est.joy_ns))], [3.5], marker="v", color="black", ms=5)
+    for a in axes[2:]:
+        a.yaxis.set_major_locator(MaxNLocator(4))
+    axes[0].set_title(f"{trial.name}", loc="left", fontsize=10)
+    fig.savefig(path, format="png", dpi=72)

@@ -1,0 +1,349 @@
+"""The QC report: static HTML (index + a page per trial), qc.json and a Markdown summary.
+
+Everything is a local file: no external URL, vanilla JavaScript inline, images beside the pages.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from walkit_data.atomic import write_json, write_text
+from walkit_data.contracts import SCHEMA_VERSION
+
+VERDICT_COLOURS = {"PASS": "#2e7d32", "WARN": "#ef8f00", "FAIL": "#c62828"}
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:1.5em;color:#222}
+h1{font-size:1.4em} h2{font-size:1.15em;margin-top:1.4em}
+table{border-collapse:collapse;font-size:.86em}
+th,td{border:1px solid #ddd;padding:.25em .5em;text-align:left;vertical-align:top}
+th{background:#f3f3f3;cursor:pointer;user-select:none;white-space:nowrap}
+th.sorted-asc::after{content:" \\25B2"} th.sorted-desc::after{content:" \\25BC"}
+tr:nth-child(even) td{background:#fafafa}
+.v{font-weight:bold;color:#fff;border-radius:3px;padding:0 .4em}
+.PASS{background:#2e7d32} .WARN{background:#ef8f00} .FAIL{background:#c62828}
+.num{text-align:right;font-variant-numeric:tabular-nums}
+.filters label{margin-right:1em} .muted{color:#777}
+.thumbs figure{display:inline-block;margin:0 .8em .8em 0;text-align:center;font-size:.8em}
+.thumbs img{border:1px solid #ccc;image-rendering:pixelated;width:160px}
+pre{margin:0;font-size:.85em;white-space:pre-wrap}
+"""
+
+_INDEX_JS = """
+(function () {
+  var table = document.getElementById('trials');
+  var body = table.tBodies[0];
+  var rows = Array.prototype.slice.call(body.rows);
+  var selects = document.querySelectorAll('select[data-filter]');
+  function fill(select) {
+    var key = select.getAttribute('data-filter');
+    var seen = {};
+    rows.forEach(function (r) { seen[r.getAttribute('data-' + key)] = true; });
+    Object.keys(seen).sort().forEach(function (v) {
+      var o = document.createElement('option'); o.value = v; o.textContent = v;
+      select.appendChild(o);
+    });
+    select.addEventListener('change', apply);
+  }
+  function apply() {
+    var shown = 0;
+    rows.forEach(function (r) {
+      var ok = true;
+      selects.forEach(function (s) {
+        var key = s.getAttribute('data-filter');
+        if (s.value && r.getAttribute('data-' + key) !== s.value) { ok = false; }
+      });
+      r.style.display = ok ? '' : 'none';
+      if (ok) { shown += 1; }
+    });
+    document.getElementById('shown').textContent = shown + ' of ' + rows.length + ' trials';
+  }
+  selects.forEach(fill);
+  var heads = table.tHead.rows[0].cells;
+  Array.prototype.forEach.call(heads, function (th, col) {
+    th.addEventListener('click', function () {
+      var asc = !th.classList.contains('sorted-asc');
+      Array.prototype.forEach.call(heads, function (h) {
+        h.classList.remove('sorted-asc', 'sorted-desc');
+      });
+      th.classList.add(asc ? 'sorted-asc' : 'sorted-desc');
+      var numeric = th.getAttribute('data-type') === 'num';
+      rows.sort(function (a, b) {
+        var x = a.cells[col].getAttribute('data-sort') || a.cells[col].textContent;
+        var y = b.cells[col].getAttribute('data-sort') || b.cells[col].textContent;
+        var c;
+        if (numeric) {
+          var fx = parseFloat(x), fy = parseFloat(y);
+          if (isNaN(fx)) { fx = -Infinity; } if (isNaN(fy)) { fy = -Infinity; }
+          c = fx - fy;
+        } else { c = x < y ? -1 : (x > y ? 1 : 0); }
+        return asc ? c : -c;
+      });
+      rows.forEach(function (r) { body.appendChild(r); });
+    });
+  });
+  apply();
+})();
+"""
+
+INDEX_COLUMNS: list[tuple[str, str, str]] = [
+    # (key in the record's `row`, header, type)
+    ("trial_id", "trial", "text"),
+    ("subject", "subject", "text"),
+    ("circuit", "circuit", "text"),
+    ("speed_mps", "speed (m/s)", "num"),
+    ("verdict", "verdict", "verdict"),
+    ("flags", "flags", "text"),
+    ("joy_xsens_ms", "|JOY−Xsens| max (ms)", "num"),
+    ("vel_xsens_ms", "|VEL−Xsens| max (ms)", "num"),
+    ("dropout_s", "dropouts (s)", "num"),
+    ("fallbacks", "fallback transitions", "num"),
+    ("missing_presses", "missing presses", "num"),
+    ("extra_presses", "extra presses", "num"),
+    ("dropped_frames", "dropped frames", "num"),
+    ("turn_sequences", "turn sequences", "num"),
+]
+
+_RANK = {"PASS": 0, "WARN": 1, "FAIL": 2}
+
+
+def _e(x: object) -> str:
+    return html.escape("" if x is None else str(x))
+
+
+def _verdict(v: str) -> str:
+    return f'<span class="v {_e(v)}">{_e(v)}</span>'
+
+
+def _cell(key: str, kind: str, row: dict[str, Any]) -> str:
+    value = row.get(key)
+    if key == "trial_id":
+        page = row.get("page")
+        link = f'<a href="{_e(page)}">{_e(value)}</a>' if page else _e(value)
+        return f"<td>{link}</td>"
+    if kind == "verdict":
+        return f'<td data-sort="{_RANK.get(str(value), 3)}">{_verdict(str(value))}</td>'
+    if kind == "num":
+        text = "" if value is None else (f"{value:.0f}" if isinstance(value, float) else str(value))
+        sort = "" if value is None else str(value)
+        return f'<td class="num" data-sort="{_e(sort)}">{_e(text)}</td>'
+    return f"<td>{_e(value)}</td>"
+
+
+def write_index(out: Path, records: list[dict[str, Any]], meta: dict[str, Any]) -> Path:
+    """Write reports/index.html: one row per trial, sortable, filterable, a link per trial.
+
+    Args:
+        out: the report folder.
+        records: one record per trial (from the pipeline).
+        meta: run information shown in the header.
+
+    Returns:
+        The path written.
+    """
+    counts = Counter(r["row"]["verdict"] for r in records)
+    head = "".join(
+        f'<th data-type="{"num" if kind in ("num", "verdict") else "text"}">{_e(title)}</th>'
+        for _, title, kind in INDEX_COLUMNS
+    )
+    rows = []
+    for r in records:
+        row = r["row"]
+        attrs = " ".join(
+            f'data-{k}="{_e(row.get(k))}"' for k in ("subject", "circuit", "speed_mps", "verdict")
+        )
+        cells = "".join(_cell(key, kind, row) for key, _, kind in INDEX_COLUMNS)
+        rows.append(f"<tr {attrs}>{cells}</tr>")
+    filters = "".join(
+        f'<label>{name} <select data-filter="{key}"><option value="">all</option></select></label>'
+        for key, name in (
+            ("subject", "subject"),
+            ("circuit", "circuit"),
+            ("speed_mps", "speed"),
+            ("verdict", "verdict"),
+        )
+    )
+    summary = ", ".join(f"{_verdict(v)} {counts.get(v, 0)}" for v in ("PASS", "WARN", "FAIL"))
+    doc = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>walkit-data label QC</title><style>{_CSS}</style></head>
+<body>
+<h1>Label QC — {_e(meta.get("synced"))}</h1>
+<p>{len(records)} trials: {summary}. Thresholds: {_e(meta.get("thresholds"))}.
+Machine-readable: <a href="qc.json">qc.json</a>, summary: <a href="summary.md">summary.md</a>.</p>
+<div class="filters">{filters}<span id="shown" class="muted"></span></div>
+<p class="muted">Click a column header to sort.</p>
+<table id="trials"><thead><tr>{head}</tr></thead>
+<tbody>
+{chr(10).join(rows)}
+</tbody></table>
+<script>{_INDEX_JS}</script>
+</body></html>
+"""
+    path = out / "index.html"
+    write_text(path, doc)
+    return path
+
+
+def _fmt_ms(x: float | None) -> str:
+    return "" if x is None else f"{x:+.0f}"
+
+
+def trial_page(record: dict[str, Any]) -> str:
+    """The HTML of one trial's page (paths relative to the page's folder).
+
+    Args:
+        record: the trial's record (row, findings, transitions, images).
+
+    Returns:
+        The document.
+    """
+    row = record["row"]
+    findings = record.get("findings", [])
+    frows = "".join(
+        f"<tr><td>{_e(f['check'])}</td><td>{_verdict(f['verdict'])}</td><td>{_e(f['message'])}</td>"
+        f"<td><details><summary>measurements</summary><pre>"
+        f"{_e(json.dumps(f.get('measurements', {}), indent=1, default=str))}"
+        "</pre></details></td></tr>"
+        for f in findings
+    )
+    trows = "".join(
+        "<tr>"
+        + "".join(
+            f"<td>{_e(t.get(k))}</td>"
+            if k in ("name", "origin", "flags")
+            else f'<td class="num">{_e(_fmt_ms(t.get(k)))}</td>'
+            for k in (
+                "name",
+                "final_s",
+                "joy_ms",
+                "vel_ms",
+                "rule_ms",
+                "xsens_ms",
+                "origin",
+                "flags",
+            )
+        )
+        + "</tr>"
+        for t in record.get("transitions", [])
+    )
+    timeline = record.get("timeline")
+    img = (
+        f'<img src="{_e(timeline)}" alt="timeline of {_e(row["trial_id"])}" width="792">'
+        if timeline
+        else "<p>no timeline</p>"
+    )
+    thumbs = record.get("thumbnails") or []
+    thumbs_html = (
+        "".join(
+            f'<figure><img src="{_e(t["src"])}" alt="{_e(t["caption"])}">'
+            f"<figcaption>{_e(t['caption'])}</figcaption></figure>"
+            for t in thumbs
+        )
+        if thumbs
+        else f'<p class="muted">{_e(record.get("thumbnail_note") or "no camera thumbnails")}</p>'
+    )
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<title>{_e(row["trial_id"])} — label QC</title><style>{_CSS}</style></head>
+<body>
+<p><a href="../index.html">&larr; all trials</a></p>
+<h1>{_e(row["trial_id"])} {_verdict(row["verdict"])}</h1>
+<p>circuit {_e(row.get("circuit"))}, {_e(row.get("direction"))}, {_e(row.get("speed_mps"))} m/s;
+synced folder <code>{_e(record.get("synced_dir"))}</code></p>
+<h2>Timeline</h2>
+{img}
+<p class="muted">Bands: final, Xsens, VEL, JOY labels (STOP blue, WALK green, TR orange, TL red,
+grey = no label). Raster: foot contacts lh lt rh rt at 60 Hz, dropouts shaded red. Vertical lines:
+final transitions, labelled with their origin; triangles: JOY presses.</p>
+<h2>Transitions</h2>
+<p class="muted">final_s: seconds from the first frame; other columns: ms relative to the final
+transition.</p>
+<table><thead><tr><th>transition</th><th>final (s)</th><th>JOY (ms)</th><th>VEL (ms)</th>
+<th>reference rule (ms)</th><th>Xsens (ms)</th><th>origin</th><th>flags</th></tr></thead>
+<tbody>{trows}</tbody></table>
+<h2>Camera at each transition</h2>
+<div class="thumbs">{thumbs_html}</div>
+<h2>Findings</h2>
+<table><thead><tr><th>check</th><th>verdict</th><th>message</th><th>measurements</th></tr></thead>
+<tbody>{frows}</tbody></table>
+</body></html>
+"""
+
+
+def write_qc_json(out: Path, records: list[dict[str, Any]], meta: dict[str, Any]) -> Path:
+    """Write reports/qc.json: schema_version, run information and per-trial findings.
+
+    Args:
+        out: the report folder.
+        records: trial records.
+        meta: run information (thresholds, options).
+
+    Returns:
+        The path written.
+    """
+    payload = {
+        "schema_version": SCHEMA_VERSION,
+        **meta,
+        "verdicts": dict(Counter(r["row"]["verdict"] for r in records)),
+        "trials": [
+            {
+                "subject": r["row"]["subject"],
+                "trial": r["row"]["trial"],
+                "circuit": r["row"].get("circuit"),
+                "direction": r["row"].get("direction"),
+                "speed_mps": r["row"].get("speed_mps"),
+                "verdict": r["row"]["verdict"],
+                "page": r["row"].get("page"),
+                "transitions": r.get("transitions", []),
+                "findings": r.get("findings", []),
+            }
+            for r in records
+        ],
+    }
+    path = out / "qc.json"
+    write_json(path, payload)
+    return path
+
+
+def summary_markdown(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
+    """The Markdown summary: verdict counts, the non-passing findings, origin counts.
+
+    Args:
+        records: trial records.
+        meta: run information.
+
+    Returns:
+        Markdown text.
+    """
+    counts = Counter(r["row"]["verdict"] for r in records)
+    origins: Counter[str] = Counter()
+    for r in records:
+        for t in r.get("transitions", []):
+            origins[str(t.get("origin"))] += 1
+    lines = [
+        f"# Label QC: {meta.get('synced')}",
+        "",
+        f"{len(records)} trials — PASS {counts.get('PASS', 0)}, WARN {counts.get('WARN', 0)}, "
+        f"FAIL {counts.get('FAIL', 0)}. Thresholds: {meta.get('thresholds')}.",
+        "",
+        "Final transitions by origin: "
+        + (", ".join(f"{k} {v}" for k, v in sorted(origins.items())) or "none"),
+        "",
+        "| trial | verdict | check | message |",
+        "|---|---|---|---|",
+    ]
+    for r in records:
+        for f in r.get("findings", []):
+            if f["verdict"] != "PASS":
+                msg = str(f["message"]).replace("|", "\\|")
+                lines.append(f"| {r['row']['trial_id']} | {f['verdict']} | {f['check']} | {msg} |")
+    if lines[-1] == "|---|---|---|---|":
+        lines.append("| — | PASS | — | every check passed |")
+    lines.append("")
+    return "\n".join(lines)
