@@ -1,12 +1,93 @@
-"""Commands of the sync stage."""
+"""Commands of the sync stage: `walkit-data sync [raw/] --out synced/`."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
 
 if TYPE_CHECKING:
-    import typer
+    from walkit_data.sync.pipeline import SyncSummary
+
+
+def _print_summary(summary: SyncSummary) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(stderr=True)
+    actions: dict[str, int] = {}
+    for result in summary.results:
+        actions[result.action] = actions.get(result.action, 0) + 1
+    parts = ", ".join(f"{count} {action}" for action, count in sorted(actions.items()))
+    colour = "green" if summary.all_ok else "yellow"
+    console.print(
+        f"[bold {colour}]sync:[/] {summary.ok} ok, {summary.failed} failed, "
+        f"{summary.skipped} skipped ({parts}) -> {summary.out}",
+        highlight=False,
+    )
+    if summary.pooled and summary.pooled.get("latency_ms") is not None:
+        console.print(
+            f"Xsens start latency after the trigger: {summary.pooled['latency_ms']:.2f} ms "
+            f"({summary.pooled['latency_source']})",
+            highlight=False,
+        )
+    failed = [r for r in summary.results if r.status == "failed"]
+    if failed:
+        table = Table(title="failed trials", show_lines=False)
+        table.add_column("trial", style="bold")
+        table.add_column("reason", style="red", overflow="fold")
+        for result in failed:
+            table.add_row(f"{result.subject}/{result.trial}", "; ".join(result.reasons))
+        console.print(table)
 
 
 def register(app: typer.Typer) -> None:
     """Attach this stage's commands to the app."""
+
+    @app.command("sync")
+    def sync(
+        raw: Annotated[
+            Path, typer.Argument(help="The raw acquisition folder (bag layout or WALKit export).")
+        ] = Path("raw"),
+        out: Annotated[Path, typer.Option("--out", "-o", help="The synced/ folder.")] = Path(
+            "synced"
+        ),
+        jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes.")] = 1,
+        force: Annotated[bool, typer.Option("--force", help="Redo up-to-date trials.")] = False,
+        follow_lag_ms: Annotated[
+            float,
+            typer.Option(
+                "--follow-lag-ms",
+                help="Pelvis lag behind the walker assumed when no recDate anchor fixes the "
+                "Xsens latency.",
+            ),
+        ] = 100.0,
+        quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    ) -> None:
+        """Align the clocks and resample every trial onto its camera frames, as synced/.
+
+        Exit status: 0 when every trial synced, 1 when some failed, 2 on usage errors.
+        """
+        from rich.console import Console
+
+        from walkit_data.errors import InputMissingError
+        from walkit_data.sync.pipeline import sync_acquisition
+
+        try:
+            summary = sync_acquisition(
+                raw,
+                out,
+                jobs=jobs,
+                force=force,
+                show_progress=not quiet,
+                follow_lag_s=follow_lag_ms / 1e3,
+            )
+        except InputMissingError as exc:
+            Console(stderr=True).print(
+                f"[bold red]error:[/] {exc.one_line()}", highlight=False, soft_wrap=True
+            )
+            raise typer.Exit(2) from exc
+        _print_summary(summary)
+        if not summary.all_ok:
+            raise typer.Exit(1)

@@ -1,0 +1,538 @@
+"""The Xsens clock on the walker clock: start time and drift, from every piece of evidence.
+
+Model. Xsens normal frame k (own time s = k / rate) is recorded at walker time
+`t(s) = xsens_start_ns + s / (1 + ppm 1e-6)`. The suit starts on the walker's hardware trigger
+after a latency that is a constant of the setup plus a per-trial jitter (DESIGN.md 5), and its
+clock drifts by tens of ppm.
+
+Evidence, per trial:
+
+- the start trigger edge (walker clock): `xsens_start = trigger + L + jitter`, L unknown;
+- the MVNX `recDateMSecsSinceEpoch` anchor: the recording's start in whole milliseconds on the
+  clock of the PC that ran MVN. It is trusted only when, pooled over the acquisition, it falls a
+  plausible latency after the trigger with a spread no larger than a few milliseconds (the MVN PC
+  then shares the walker's clock, e.g. through NTP); it then fixes each trial's start to +-0.5 ms;
+- the motion: the pelvis is pulled by the walker's handles, so the pelvis velocity measured by the
+  suit is the walker's velocity (odometry) delayed by the person's follow lag f. A least-squares
+  fit of that delay (complex velocity model, sub-sample) over the final stop, where the follow
+  lag is steady (at the start it carries the person's reaction, in the turn their own turning),
+  gives `t(s_w) - f` at the fit's information centre s_w. Its precision is a few milliseconds:
+  enough to pool, not to resolve the 1 ms jitter of one trial.
+
+Solving, per acquisition: the latency L from the anchors (or, without anchors, from the motion
+with an assumed follow lag); the follow lag per subject from the motion against the trigger-based
+start; then per trial the start, and the drift from the motion at s_w against the start (shrunk
+towards 0 by the drift prior, bounded by the stop trigger when there is one).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from scipy.optimize import minimize_scalar
+
+from walkit_data.contracts import NS_PER_MS, NS_PER_S
+from walkit_data.sync.errors import ClockError
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+# Method parameters (written to sync.json with every estimate).
+JITTER_SD_NS = 1.0 * NS_PER_MS  # per-trial start jitter of the suit after the trigger
+PPM_PRIOR_SD = 50.0 / math.sqrt(3.0)  # drift prior: uniform within the suit's +-50 ppm spec
+DEFAULT_FOLLOW_LAG_S = 0.10  # pelvis behind the walker (arm compliance), when nothing measures it
+ANCHOR_LATENCY_RANGE_NS = (-50 * NS_PER_MS, 250 * NS_PER_MS)  # recDate - trigger, plausible
+ANCHOR_SPREAD_NS = 5 * NS_PER_MS  # anchors this far from their pooled latency are rejected
+MOTION_SPEED_MPS = 0.05  # the walker is moving above this speed
+STOP_BEFORE_S = 3.0  # the fine fit spans the final deceleration: from this long before the
+STOP_AFTER_S = 1.5  # walker's last motion to this long after it
+COARSE_RANGE_S = (-1.0, 2.0)  # search of the motion lag around the prior start
+COARSE_STEP_S = 0.01
+FINE_HALF_RANGE_S = 0.3
+MOTION_SIGMA_INFLATION = 1.0  # residuals are coloured (gait sway) yet mostly orthogonal to the fit
+
+
+@dataclass(frozen=True)
+class ClockModel:
+    """Where the Xsens frames sit on the walker clock."""
+
+    xsens_start_ns: int
+    xsens_clock_ppm: float
+
+    def walker_ns(self, time_s: FloatArray) -> IntArray:
+        """Walker-clock time of Xsens own times (seconds from frame 0)."""
+        scale = NS_PER_S / (1.0 + self.xsens_clock_ppm * 1e-6)
+        return (self.xsens_start_ns + np.rint(np.asarray(time_s) * scale)).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class MotionFit:
+    """The motion evidence of one trial: walker time `t_ref_ns` matches Xsens time `s_ref`.
+
+    With follow lag f and drift ppm: `start + s_ref / (1 + ppm 1e-6) - f = t_ref_ns`.
+    """
+
+    t_ref_ns: float
+    s_ref: float
+    sigma_ns: float
+    fit_quality: float  # 1 - residual / signal energy in the fine window
+    coarse_correlation: float  # speed correlation at the coarse peak
+    window_s: tuple[float, float]  # Xsens own-time window of the fine fit
+    samples: int
+
+
+@dataclass
+class TrialEvidence:
+    """Everything one trial offers for clock alignment (walker-clock ns unless named)."""
+
+    key: str  # "S01/T01"
+    subject: str
+    trigger_start_ns: int | None
+    trigger_stop_ns: int | None
+    rec_date_ms: int | None
+    n_frames: int
+    rate_hz: float
+    duration_s: float  # Xsens own time of the last frame
+    bag_start_ns: int | None
+    motion: MotionFit | None
+    mvnx_truncated: bool = False
+    notes: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-safe dict (what the trial cache stores)."""
+        data = asdict(self)
+        return data
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> TrialEvidence:
+        """Inverse of `to_json`."""
+        motion = data.get("motion")
+        fields = dict(data)
+        fields["motion"] = (
+            None
+            if motion is None
+            else MotionFit(**{**motion, "window_s": tuple(motion["window_s"])})
+        )
+        fields["notes"] = list(data.get("notes", []))
+        return cls(**fields)
+
+
+@dataclass
+class ClockSolution:
+    """The clock of one trial, how it was found and what supports it."""
+
+    model: ClockModel
+    method: str
+    start_sd_ms: float
+    ppm_sd: float
+    evidence: dict[str, Any]
+    warnings: list[str]
+
+
+# -- motion fit --------------------------------------------------------------------------------
+
+
+def _heading(odom_t: IntArray, odom_w: FloatArray) -> FloatArray:
+    dt = np.diff(odom_t).astype(np.float64) / NS_PER_S
+    steps = 0.5 * (odom_w[1:] + odom_w[:-1]) * dt
+    return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def _interp(x: FloatArray, xp: FloatArray, fp: FloatArray) -> FloatArray:
+    return np.asarray(np.interp(x, xp, fp), dtype=np.float64)
+
+
+def fit_motion(
+    time_s: FloatArray,
+    pelvis_vx: FloatArray,
+    pelvis_vy: FloatArray,
+    odom_t: IntArray,
+    odom_v: FloatArray,
+    odom_w: FloatArray,
+    prior_start_ns: int,
+) -> MotionFit | None:
+    """Fit the delay between the suit's pelvis velocity and the walker's odometry.
+
+    The pelvis velocity in the suit's world frame, turned into the walker's frame by the walker's
+    heading (integrated odometry), is modelled as `a v + b w` (complex a, b: an unknown rotation
+    between the two worlds, and the handle distance); the delay minimising the residual is found
+    on a grid, then refined continuously.
+
+    Args:
+        time_s: Xsens own time of each frame.
+        pelvis_vx: pelvis velocity x (suit world), m/s.
+        pelvis_vy: pelvis velocity y.
+        odom_t: odometry stamps (walker clock).
+        odom_v: odometry linear velocity.
+        odom_w: odometry angular velocity.
+        prior_start_ns: a first guess of the walker time of Xsens frame 0 (trigger or bag start).
+
+    Returns:
+        The fit, or None when the walker does not move or the streams do not overlap.
+    """
+    finite = np.isfinite(pelvis_vx) & np.isfinite(pelvis_vy)
+    if odom_t.size < 10 or finite.sum() < 60:
+        return None
+    s = np.asarray(time_s[finite], dtype=np.float64)
+    z = np.asarray(pelvis_vx[finite] + 1j * pelvis_vy[finite], dtype=np.complex128)
+    base = int(prior_start_ns)
+    ot = (odom_t - base).astype(np.float64) / NS_PER_S
+    heading = _heading(odom_t, odom_w)
+    moving = np.flatnonzero(np.abs(odom_v) >= MOTION_SPEED_MPS)
+    if moving.size < 10:
+        return None
+    t_on, t_off = float(ot[moving[0]]), float(ot[moving[-1]])
+
+    # Coarse: correlation of speeds over the whole trial (robust to the start-up transient).
+    speed = np.abs(z)
+    grid = np.arange(COARSE_RANGE_S[0], COARSE_RANGE_S[1] + 1e-9, COARSE_STEP_S)
+    best, best_corr = 0.0, -np.inf
+    zs = (speed - speed.mean()) / (speed.std() + 1e-12)
+    for tau in grid:
+        ref = np.abs(_interp(tau + s, ot, odom_v))
+        inside = (tau + s >= ot[0]) & (tau + s <= ot[-1])
+        if inside.sum() < 60:
+            continue
+        ref_sd = ref[inside].std()
+        if ref_sd <= 1e-9:
+            continue
+        corr = float(np.mean(zs[inside] * (ref[inside] - ref[inside].mean()) / ref_sd))
+        if corr > best_corr:
+            best, best_corr = float(tau), corr
+    if not np.isfinite(best_corr):
+        return None
+
+    # Fine: the final stop, where the person's follow lag is steady (the start carries the
+    # person's reaction, the turn their own turning), complex model around the coarse peak.
+    w_start = max(t_off - STOP_BEFORE_S, t_on + 0.5 * (t_off - t_on))
+    w_end = t_off + STOP_AFTER_S
+    window = (s + best >= w_start) & (s + best <= w_end)
+    if window.sum() < 60:
+        return None
+    sw, zw = s[window], z[window]
+
+    def residual(tau: float) -> float:
+        t = tau + sw
+        v = _interp(t, ot, odom_v)
+        w = _interp(t, ot, odom_w)
+        q = zw * np.exp(-1j * _interp(t, ot, heading))
+        design = np.column_stack([v, w]).astype(np.complex128)
+        coef, *_ = np.linalg.lstsq(design, q, rcond=None)
+        return float(np.sum(np.abs(q - design @ coef) ** 2))
+
+    fine = np.arange(best - FINE_HALF_RANGE_S, best + FINE_HALF_RANGE_S + 1e-9, 0.002)
+    values = np.array([residual(float(tau)) for tau in fine])
+    k = int(np.argmin(values))
+    lo = float(fine[max(k - 1, 0)])
+    hi = float(fine[min(k + 1, fine.size - 1)])
+    result = minimize_scalar(residual, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6})
+    tau = float(result.x)
+    energy = float(np.sum(np.abs(zw) ** 2))
+
+    # Fisher information of the delay, from the model's derivative.
+    t = tau + sw
+    v = _interp(t, ot, odom_v)
+    w = _interp(t, ot, odom_w)
+    q = zw * np.exp(-1j * _interp(t, ot, heading))
+    design = np.column_stack([v, w]).astype(np.complex128)
+    coef, *_ = np.linalg.lstsq(design, q, rcond=None)
+    eps = 1e-3
+    plus = np.column_stack([_interp(t + eps, ot, odom_v), _interp(t + eps, ot, odom_w)]).astype(
+        np.complex128
+    )
+    minus = np.column_stack([_interp(t - eps, ot, odom_v), _interp(t - eps, ot, odom_w)]).astype(
+        np.complex128
+    )
+    derivative = (plus - minus) @ coef / (2 * eps)
+    information = np.abs(derivative) ** 2
+    res_var = float(result.fun) / max(sw.size - 4, 1)
+    total_info = float(information.sum())
+    if total_info <= 0:
+        return None
+    sigma_s = MOTION_SIGMA_INFLATION * math.sqrt(res_var / total_info)
+    s_ref = float(np.sum(information * sw) / total_info)
+    return MotionFit(
+        t_ref_ns=float(base + (tau + s_ref) * NS_PER_S),
+        s_ref=s_ref,
+        sigma_ns=max(sigma_s * NS_PER_S, 0.05 * NS_PER_MS),
+        fit_quality=1.0 - float(result.fun) / energy if energy > 0 else 0.0,
+        coarse_correlation=best_corr,
+        window_s=(float(sw[0]), float(sw[-1])),
+        samples=int(sw.size),
+    )
+
+
+# -- pooling and per-trial solution ------------------------------------------------------------
+
+
+def _median(values: list[float]) -> float:
+    return float(np.median(np.asarray(values, dtype=np.float64)))
+
+
+def _mad_sd(values: list[float]) -> float:
+    if len(values) < 2:
+        return float("nan")
+    array = np.asarray(values, dtype=np.float64)
+    return float(1.4826 * np.median(np.abs(array - np.median(array))))
+
+
+@dataclass
+class PooledClock:
+    """Acquisition-level constants estimated from all trials."""
+
+    latency_ns: float | None
+    latency_source: str
+    latency_sd_ns: float
+    anchors_trusted: bool
+    anchor_latencies_ms: dict[str, float]
+    follow_lag_s: dict[str, float]  # subject -> pooled follow lag
+    follow_lag_default_s: float
+    notes: list[str]
+
+    def to_json(self) -> dict[str, Any]:
+        """For sync.json."""
+        return {
+            "latency_ms": None if self.latency_ns is None else self.latency_ns / NS_PER_MS,
+            "latency_source": self.latency_source,
+            "latency_sd_ms": self.latency_sd_ns / NS_PER_MS,
+            "anchors_trusted": self.anchors_trusted,
+            "follow_lag_ms": {k: v * 1e3 for k, v in sorted(self.follow_lag_s.items())},
+            "follow_lag_default_ms": self.follow_lag_default_s * 1e3,
+            "notes": self.notes,
+        }
+
+
+def _anchor_ns(evidence: TrialEvidence) -> float | None:
+    # recDate is floored to the millisecond: its centre is half a millisecond later.
+    if evidence.rec_date_ms is None:
+        return None
+    return float(evidence.rec_date_ms) * NS_PER_MS + 0.5 * NS_PER_MS
+
+
+def pool_evidence(
+    evidences: list[TrialEvidence], *, follow_lag_s: float = DEFAULT_FOLLOW_LAG_S
+) -> PooledClock:
+    """Estimate the acquisition's constants: trigger latency, anchor trust, follow lags.
+
+    Args:
+        evidences: one per trial of the acquisition.
+        follow_lag_s: the follow lag assumed when nothing else fixes the absolute latency.
+
+    Returns:
+        The pooled constants.
+    """
+    notes: list[str] = []
+    anchor_lat = {
+        e.key: (anchor - e.trigger_start_ns) / NS_PER_MS
+        for e in evidences
+        if (anchor := _anchor_ns(e)) is not None and e.trigger_start_ns is not None
+    }
+    trusted = False
+    latency: float | None = None
+    latency_sd = float("nan")
+    source = "none"
+    if anchor_lat:
+        median_ms = _median(list(anchor_lat.values()))
+        lo, hi = (x / NS_PER_MS for x in ANCHOR_LATENCY_RANGE_NS)
+        close = [
+            v for v in anchor_lat.values() if abs(v - median_ms) <= ANCHOR_SPREAD_NS / NS_PER_MS
+        ]
+        if lo <= median_ms <= hi and len(close) >= max(1, math.ceil(0.8 * len(anchor_lat))):
+            trusted = True
+            latency = median_ms * NS_PER_MS
+            spread = _mad_sd(close)
+            latency_sd = (
+                (spread if math.isfinite(spread) else 1.0) * NS_PER_MS / math.sqrt(len(close))
+            )
+            source = "recDate anchors"
+        else:
+            notes.append(
+                f"recDate anchors not trusted: median {median_ms:.1f} ms after the trigger, "
+                f"{len(close)}/{len(anchor_lat)} within {ANCHOR_SPREAD_NS / NS_PER_MS:.0f} ms "
+                "(the MVN PC's clock is not the walker's)"
+            )
+    # Start estimates from the trigger (and anchors), to measure the follow lag against.
+    starts: dict[str, float] = {}
+    for e in evidences:
+        anchor = _anchor_ns(e)
+        if (
+            trusted
+            and anchor is not None
+            and e.key in anchor_lat
+            and abs(anchor_lat[e.key] * NS_PER_MS - (latency or 0.0)) <= ANCHOR_SPREAD_NS
+        ):
+            starts[e.key] = anchor
+            continue
+        if latency is not None and e.trigger_start_ns is not None:
+            starts[e.key] = e.trigger_start_ns + latency
+    lags: dict[str, list[float]] = {}
+    for e in evidences:
+        if e.motion is not None and e.key in starts:
+            lag = (starts[e.key] + e.motion.s_ref * NS_PER_S - e.motion.t_ref_ns) / NS_PER_S
+            lags.setdefault(e.subject, []).append(lag)
+    follow = {subject: _median(values) for subject, values in lags.items() if len(values) >= 3}
+    if latency is None:
+        # No anchor: the motion fixes L + f; take f as assumed.
+        raw = [
+            (e.motion.t_ref_ns - e.motion.s_ref * NS_PER_S - e.trigger_start_ns) / NS_PER_S
+            for e in evidences
+            if e.motion is not None and e.trigger_start_ns is not None
+        ]
+        if raw:
+            latency = (_median(raw) + follow_lag_s) * NS_PER_S
+            spread = _mad_sd(raw)
+            latency_sd = (
+                (spread if math.isfinite(spread) else 0.005) * NS_PER_S / math.sqrt(len(raw))
+            )
+            source = f"motion with an assumed follow lag of {follow_lag_s * 1e3:.0f} ms"
+            notes.append(
+                "no trusted recDate anchor: the absolute latency rests on the assumed follow lag "
+                f"of the pelvis behind the walker ({follow_lag_s * 1e3:.0f} ms)"
+            )
+            follow = {}
+    return PooledClock(
+        latency_ns=latency,
+        latency_source=source,
+        latency_sd_ns=latency_sd if math.isfinite(latency_sd) else 0.0,
+        anchors_trusted=trusted,
+        anchor_latencies_ms=anchor_lat,
+        follow_lag_s=follow,
+        follow_lag_default_s=follow_lag_s,
+        notes=notes,
+    )
+
+
+def _combine(values: list[tuple[float, float]]) -> tuple[float, float]:
+    weights = [1.0 / (sd * sd) for _, sd in values]
+    total = sum(weights)
+    mean = sum(w * v for w, (v, _) in zip(weights, values, strict=True)) / total
+    return mean, math.sqrt(1.0 / total)
+
+
+def solve_trial(evidence: TrialEvidence, pooled: PooledClock) -> ClockSolution:
+    """The clock of one trial from its evidence and the acquisition's pooled constants.
+
+    Args:
+        evidence: the trial's evidence.
+        pooled: from `pool_evidence` over the acquisition.
+
+    Returns:
+        The clock model with its method, uncertainty and evidence.
+
+    Raises:
+        ClockError: neither trigger, trusted anchor nor walking motion is available.
+    """
+    warnings: list[str] = []
+    motion = evidence.motion
+    follow = pooled.follow_lag_s.get(evidence.subject, pooled.follow_lag_default_s)
+    anchor = _anchor_ns(evidence)
+    anchor_ok = (
+        pooled.anchors_trusted
+        and anchor is not None
+        and evidence.key in pooled.anchor_latencies_ms
+        and pooled.latency_ns is not None
+        and abs(pooled.anchor_latencies_ms[evidence.key] * NS_PER_MS - pooled.latency_ns)
+        <= ANCHOR_SPREAD_NS
+    )
+    if pooled.anchors_trusted and anchor is not None and not anchor_ok:
+        warnings.append("recDate anchor disagrees with the pooled trigger latency; not used")
+    trigger_start: float | None = None
+    if evidence.trigger_start_ns is not None and pooled.latency_ns is not None:
+        trigger_start = evidence.trigger_start_ns + pooled.latency_ns
+    trigger_sd = math.hypot(JITTER_SD_NS, pooled.latency_sd_ns)
+    motion_start: float | None = None
+    motion_sd = float("inf")
+    if motion is not None:
+        motion_start = motion.t_ref_ns + follow * NS_PER_S - motion.s_ref * NS_PER_S
+        motion_sd = math.hypot(motion.sigma_ns, PPM_PRIOR_SD * 1e-6 * motion.s_ref * NS_PER_S)
+
+    if anchor_ok and anchor is not None:
+        start, start_sd, method = anchor, NS_PER_MS / math.sqrt(12.0), "recdate-anchor"
+    elif trigger_start is not None:
+        parts = [(trigger_start, trigger_sd)]
+        method = "trigger+pooled-latency"
+        if motion_start is not None:
+            if abs(motion_start - trigger_start) <= 3 * math.hypot(trigger_sd, motion_sd) + 2e6:
+                parts.append((motion_start, motion_sd))
+                method = "trigger+pooled-latency+motion"
+            else:
+                warnings.append(
+                    f"motion fit {(motion_start - trigger_start) / NS_PER_MS:+.1f} ms from the "
+                    "trigger-based start; not used"
+                )
+        start, start_sd = _combine(parts)
+    elif motion_start is not None:
+        start, start_sd, method = motion_start, motion_sd, "motion-only"
+        warnings.append("no start trigger: the Xsens start comes from the motion alone")
+    else:
+        raise ClockError(
+            "cannot align the Xsens clock: no start trigger, no trusted recDate anchor and no "
+            "walking motion to correlate"
+        )
+    if evidence.trigger_start_ns is None and method != "motion-only":
+        warnings.append("no start trigger in the bag")
+
+    # Drift: the motion at s_ref against the start, shrunk to the prior, bounded by the stop.
+    ppm, ppm_sd = 0.0, PPM_PRIOR_SD
+    ppm_motion: float | None = None
+    if motion is not None and method != "motion-only" and motion.s_ref > 5.0:
+        measured = start + motion.s_ref * NS_PER_S - follow * NS_PER_S - motion.t_ref_ns
+        ppm_motion = measured / (motion.s_ref * NS_PER_S) * 1e6
+        ppm_motion_sd = math.hypot(motion.sigma_ns, start_sd) / (motion.s_ref * NS_PER_S) * 1e6
+        ppm, ppm_sd = _combine([(0.0, PPM_PRIOR_SD), (ppm_motion, ppm_motion_sd)])
+    stop_bounds: tuple[float, float] | None = None
+    if (
+        evidence.trigger_stop_ns is not None
+        and evidence.n_frames > 1
+        and not evidence.mvnx_truncated
+    ):
+        # The suit records until the stop edge: the last frame is within one period before it.
+        span = (evidence.trigger_stop_ns - start) / NS_PER_S
+        if span > 0:
+            n = evidence.n_frames
+            own = (n - 1) / evidence.rate_hz
+            # own/(1+e) <= span < (own + 1/rate)/(1+e)
+            lo = (own / span - 1.0) * 1e6
+            hi = ((own + 1.0 / evidence.rate_hz) / span - 1.0) * 1e6
+            stop_bounds = (lo, hi)
+            if lo <= hi:
+                ppm = float(np.clip(ppm, lo, hi))
+    model = ClockModel(xsens_start_ns=round(start), xsens_clock_ppm=float(ppm))
+    evidence_json: dict[str, Any] = {
+        "trigger_start_ns": evidence.trigger_start_ns,
+        "trigger_stop_ns": evidence.trigger_stop_ns,
+        "rec_date_ms": evidence.rec_date_ms,
+        "anchor_used": bool(anchor_ok),
+        "trigger_based_start_ns": None if trigger_start is None else round(trigger_start),
+        "motion_based_start_ns": None if motion_start is None else round(motion_start),
+        "motion": None if motion is None else asdict(motion),
+        "follow_lag_ms": follow * 1e3,
+        "residuals_ms": {
+            "anchor_minus_trigger_based": (
+                None
+                if anchor is None or trigger_start is None
+                else (anchor - trigger_start) / NS_PER_MS
+            ),
+            "motion_minus_start": (
+                None if motion_start is None else (motion_start - start) / NS_PER_MS
+            ),
+        },
+        "ppm_from_motion": ppm_motion,
+        "ppm_stop_bounds": stop_bounds,
+        "start_sd_ms": start_sd / NS_PER_MS,
+        "ppm_sd": ppm_sd,
+        "pooled": pooled.to_json(),
+        "notes": list(evidence.notes),
+    }
+    return ClockSolution(
+        model=model,
+        method=method,
+        start_sd_ms=start_sd / NS_PER_MS,
+        ppm_sd=ppm_sd,
+        evidence=evidence_json,
+        warnings=warnings + list(pooled.notes),
+    )

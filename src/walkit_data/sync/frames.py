@@ -1,0 +1,203 @@
+"""`FrameReader`: resolve the image references of a synced trial, streaming each raw file once.
+
+References (docs/internals.md) are `"<kind>:<relative path>:<locator>"`, relative to the raw
+trial folder named in sync.json: `bag:walker.bag:<topic>#<n>` (the n-th message on the topic,
+in bag order), `avi:<file.avi>#<n>` (the n-th video frame) and `png:<file.png>`. Colour comes out
+as uint8 H x W x 3 in RGB order, depth as uint16 H x W (mm).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from walkit_data.contracts import SYNC_FILE
+from walkit_data.sync.bags import BagReader
+from walkit_data.sync.errors import SyncError
+from walkit_data.sync.images import as_rgb, decode_message
+
+Image = npt.NDArray[Any]
+
+
+@dataclass(frozen=True)
+class FrameRef:
+    """A parsed frame reference."""
+
+    text: str
+    kind: str  # bag | avi | png
+    path: str
+    topic: str | None
+    number: int | None
+
+
+def parse_ref(text: str) -> FrameRef:
+    """Parse one reference string.
+
+    Raises:
+        SyncError: the string is not a frame reference.
+    """
+    kind, _, rest = text.partition(":")
+    try:
+        if kind == "bag":
+            path, _, locator = rest.partition(":")
+            topic, _, number = locator.rpartition("#")
+            if not path or not topic:
+                raise ValueError(text)
+            return FrameRef(text, kind, path, topic, int(number))
+        if kind == "avi":
+            path, _, number = rest.rpartition("#")
+            if not path:
+                raise ValueError(text)
+            return FrameRef(text, kind, path, None, int(number))
+        if kind == "png" and rest:
+            return FrameRef(text, kind, rest, None, None)
+    except ValueError as exc:
+        raise SyncError(f"malformed frame reference {text!r}") from exc
+    raise SyncError(f"unknown frame reference {text!r} (expected bag:, avi: or png:)")
+
+
+def _frame_image(image: Image) -> Image:
+    # Colour topics may carry mono8; depth stays 16-bit.
+    if image.ndim == 2 and image.dtype == np.uint8:
+        return as_rgb(image)
+    return image
+
+
+class FrameReader:
+    """Decode the frames of one synced trial, in raw file order.
+
+    Use as a context manager::
+
+        with FrameReader(Path("synced/S01/T01")) as frames:
+            for ref, image in frames.read(table["rgb_ref"].dropna()):
+                ...
+
+    Attributes:
+        raw_trial: the raw trial folder the references are relative to.
+    """
+
+    def __init__(self, synced_trial: Path | str, *, raw_trial: Path | str | None = None) -> None:
+        self.synced_trial = Path(synced_trial)
+        self.trial = f"{self.synced_trial.parent.name}/{self.synced_trial.name}"
+        if raw_trial is None:
+            sync_path = self.synced_trial / SYNC_FILE
+            try:
+                sync = json.loads(sync_path.read_text(encoding="utf-8"))
+                raw_trial = self.synced_trial / str(sync["raw_trial"])
+            except (OSError, ValueError, KeyError) as exc:
+                raise SyncError(
+                    "cannot find the raw trial: sync.json missing or without raw_trial",
+                    path=sync_path,
+                    trial=self.trial,
+                ) from exc
+        self.raw_trial = Path(raw_trial)
+        self._open = False
+
+    def __enter__(self) -> FrameReader:
+        if not self.raw_trial.is_dir():
+            raise SyncError("raw trial folder not found", path=self.raw_trial, trial=self.trial)
+        self._open = True
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc_val: BaseException | None,
+        exc_tb: TracebackType | None,
+    ) -> None:
+        self._open = False
+
+    def read(self, refs: Sequence[str]) -> Iterator[tuple[str, Image]]:
+        """Yield (reference, image) for every distinct reference, streaming each file once.
+
+        Images come in the order of the raw files (each bag in bag order), not of `refs`.
+
+        Args:
+            refs: reference strings from frames.parquet (rgb_ref / depth_ref).
+
+        Yields:
+            The reference and its decoded image.
+
+        Raises:
+            SyncError: a malformed reference, a missing file or a reference past the end.
+        """
+        parsed = [parse_ref(ref) for ref in dict.fromkeys(refs)]
+        groups: dict[tuple[str, str], list[FrameRef]] = defaultdict(list)
+        for ref in parsed:
+            groups[(ref.kind, ref.path)].append(ref)
+        for (kind, path), members in sorted(groups.items()):
+            if kind == "bag":
+                yield from self._read_bag(self.raw_trial / path, members)
+            elif kind == "avi":
+                yield from self._read_avi(self.raw_trial / path, members)
+            else:
+                for ref in members:
+                    yield ref.text, self._read_png(self.raw_trial / ref.path)
+
+    def _read_bag(self, path: Path, refs: list[FrameRef]) -> Iterator[tuple[str, Image]]:
+        wanted: dict[str, dict[int, str]] = defaultdict(dict)
+        for ref in refs:
+            assert ref.topic is not None and ref.number is not None
+            wanted[ref.topic][ref.number] = ref.text
+        remaining = {topic: len(numbers) for topic, numbers in wanted.items()}
+        with BagReader(path, trial=self.trial) as bag:
+            for message in bag.messages(set(wanted)):
+                text = wanted[message.topic].get(message.index)
+                if text is None:
+                    continue
+                yield text, _frame_image(decode_message(message.msgtype, bag.deserialize(message)))
+                remaining[message.topic] -= 1
+                if not any(remaining.values()):
+                    return
+        missing = [
+            text
+            for topic, numbers in wanted.items()
+            for number, text in numbers.items()
+            if remaining[topic] > 0 and number >= 0
+        ]
+        if missing:
+            raise SyncError(
+                f"{sum(remaining.values())} referenced frames not in the bag (first: {missing[0]})",
+                path=path,
+                trial=self.trial,
+            )
+
+    def _read_avi(self, path: Path, refs: list[FrameRef]) -> Iterator[tuple[str, Image]]:
+        if not path.exists():
+            raise SyncError("video file not found", path=path, trial=self.trial)
+        wanted = {ref.number: ref.text for ref in refs if ref.number is not None}
+        last = max(wanted)
+        capture = cv2.VideoCapture(str(path))
+        try:
+            number = 0
+            while number <= last:
+                ok, frame = capture.read()
+                if not ok:
+                    raise SyncError(
+                        f"video ends after {number} frames; frame {last} referenced",
+                        path=path,
+                        trial=self.trial,
+                    )
+                if number in wanted:
+                    yield wanted[number], np.asarray(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
+                number += 1
+        finally:
+            capture.release()
+
+    def _read_png(self, path: Path) -> Image:
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            raise SyncError("cannot read PNG", path=path, trial=self.trial)
+        if image.ndim == 3:
+            code = cv2.COLOR_BGRA2RGB if image.shape[2] == 4 else cv2.COLOR_BGR2RGB
+            return np.asarray(cv2.cvtColor(image, code))
+        return np.asarray(image)

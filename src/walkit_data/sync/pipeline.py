@@ -1,0 +1,708 @@
+"""The sync stage: raw/ acquisitions to synced/ trials, parallel, resumable and atomic.
+
+Two passes, because the clock constants are shared by every trial of an acquisition:
+
+1. read (parallel, one streaming pass over each trial's raw files): walker streams resampled to
+   the camera frames, native events, the Xsens frames on their own clock and the trial's clock
+   evidence go to `synced/.cache/S01/T01/` (atomically; reused while inputs and options match);
+2. finish (parallel, no raw file read): the evidence of all trials is pooled (trigger latency,
+   anchor trust, follow lags), each trial's clock is solved and its final folder
+   `synced/S01/T01/` is written atomically; a trial whose inputs and pooled constants did not
+   change is left as it is.
+
+A failing trial is recorded in `synced/index.parquet` with its reason; the others go on.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from walkit_data import contracts
+from walkit_data.atomic import atomic_dir, write_parquet
+from walkit_data.contracts import NS_PER_S, SCHEMA_VERSION
+from walkit_data.errors import InputMissingError, WalkitError
+from walkit_data.parallel import Outcome, run_all
+from walkit_data.protocols import TrialSpec, read_schedule
+from walkit_data.sync import resample
+from walkit_data.sync.bags import find_bag
+from walkit_data.sync.camera import CameraTiming, analyse_camera, match_nearest
+from walkit_data.sync.clock import (
+    DEFAULT_FOLLOW_LAG_S,
+    PooledClock,
+    TrialEvidence,
+    fit_motion,
+    pool_evidence,
+    solve_trial,
+)
+from walkit_data.sync.errors import SyncError
+from walkit_data.sync.trial import (
+    AcquisitionConfig,
+    WalkerStreams,
+    XsensStreams,
+    read_walker,
+    read_xsens,
+)
+
+SYNC_VERSION = "sync-1"
+CACHE_DIR = ".cache"
+_EVIDENCE = "evidence.json"
+_BASE_FRAMES = "frames_base.parquet"
+_BASE_EVENTS = "events_base.parquet"
+_XSENS_OWN = "xsens_own.parquet"
+_HASHED_MAX_BYTES = 1 << 20  # small inputs are hashed, large ones stamped by size + mtime
+
+
+@dataclass(frozen=True)
+class TrialJob:
+    """One trial to sync (picklable: it travels to worker processes)."""
+
+    raw: str
+    out: str
+    subject: str
+    trial: str
+    spec: dict[str, Any] | None
+    force: bool
+    options: dict[str, Any]
+
+    @property
+    def key(self) -> str:
+        return f"{self.subject}/{self.trial}"
+
+    @property
+    def raw_trial(self) -> Path:
+        return Path(self.raw) / self.subject / self.trial
+
+    @property
+    def final_dir(self) -> Path:
+        return Path(self.out) / self.subject / self.trial
+
+    @property
+    def cache_dir(self) -> Path:
+        return Path(self.out) / CACHE_DIR / self.subject / self.trial
+
+
+@dataclass
+class TrialResult:
+    """What became of one trial."""
+
+    subject: str
+    trial: str
+    spec: dict[str, Any] | None
+    status: str  # ok | failed | skipped
+    action: str  # synced | up-to-date | failed | no raw data
+    reasons: list[str] = field(default_factory=list)
+
+
+@dataclass
+class SyncSummary:
+    """The outcome of `sync_acquisition`."""
+
+    raw: Path
+    out: Path
+    results: list[TrialResult]
+    pooled: dict[str, Any] | None
+
+    @property
+    def ok(self) -> int:
+        return sum(r.status == "ok" for r in self.results)
+
+    @property
+    def failed(self) -> int:
+        return sum(r.status == "failed" for r in self.results)
+
+    @property
+    def skipped(self) -> int:
+        return sum(r.status == "skipped" for r in self.results)
+
+    @property
+    def all_ok(self) -> bool:
+        """No trial failed."""
+        return self.failed == 0
+
+    @property
+    def index_path(self) -> Path:
+        return self.out / contracts.INDEX_FILE
+
+
+# -- inputs and discovery ----------------------------------------------------------------------
+
+
+def _file_stamp(path: Path) -> dict[str, Any]:
+    stat = path.stat()
+    if stat.st_size <= _HASHED_MAX_BYTES:
+        return {"sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "size": stat.st_size}
+    return {"size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
+
+
+def _input_files(job: TrialJob) -> list[Path]:
+    raw_trial = job.raw_trial
+    files: list[Path] = []
+    bag = find_bag(raw_trial)
+    if bag.is_dir():
+        files.extend(sorted(p for p in bag.iterdir() if p.is_file()))
+    else:
+        files.append(bag)
+    mvnx = raw_trial / contracts.MVNX_FILE
+    if not mvnx.exists():
+        raise SyncError("no Xsens export (xsens.mvnx)", path=raw_trial, trial=job.key)
+    files.append(mvnx)
+    for shared in (
+        Path(job.raw) / contracts.ACQUISITION_FILE,
+        Path(job.raw) / job.subject / contracts.SCHEDULE_FILE,
+    ):
+        if shared.exists():
+            files.append(shared)
+    return files
+
+
+def input_stamp(job: TrialJob) -> dict[str, Any]:
+    """What a rerun compares: the version, the options and a stamp of every input file."""
+    root = Path(job.raw)
+    files = {os.path.relpath(path, root): _file_stamp(path) for path in _input_files(job)}
+    return {"version": SYNC_VERSION, "options": job.options, "files": files}
+
+
+def discover(raw: Path) -> list[tuple[str, str, dict[str, Any] | None]]:
+    """The trials of an acquisition: per subject, the schedule's rows (or the T?? folders).
+
+    Returns:
+        (subject, trial, schedule row or None) in subject and trial order.
+
+    Raises:
+        InputMissingError: raw/ is missing or has no subject folder.
+    """
+    if not raw.is_dir():
+        raise InputMissingError(
+            "raw acquisition folder not found: run `walkit-data simulate --out raw/` or point "
+            "to your acquisition",
+            path=raw,
+        )
+    subjects = sorted(p for p in raw.iterdir() if p.is_dir() and _is_id(p.name, "S"))
+    if not subjects:
+        raise InputMissingError(
+            "no subject folders (S01, S02, ...) in the raw acquisition: run "
+            "`walkit-data simulate --out raw/` or point to your acquisition",
+            path=raw,
+        )
+    found: list[tuple[str, str, dict[str, Any] | None]] = []
+    for subject in subjects:
+        schedule = subject / contracts.SCHEDULE_FILE
+        if schedule.exists():
+            specs = read_schedule(schedule)
+            rows = {spec.trial: asdict(spec) for spec in specs}
+            folders = {p.name for p in subject.iterdir() if p.is_dir() and _is_id(p.name, "T")}
+            for name in sorted(set(rows) | folders):
+                found.append((subject.name, name, rows.get(name)))
+        else:
+            for folder in sorted(
+                p for p in subject.iterdir() if p.is_dir() and _is_id(p.name, "T")
+            ):
+                found.append((subject.name, folder.name, None))
+    return found
+
+
+def _is_id(name: str, prefix: str) -> bool:
+    return len(name) >= 2 and name[0] == prefix and name[1:].isdigit()
+
+
+# -- pass 1: read ------------------------------------------------------------------------------
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _camera_refs(bag_ref: str, topic: str, index: np.ndarray) -> list[str]:
+    return [f"bag:{bag_ref}:{topic}#{int(n)}" for n in index]
+
+
+def build_frames(
+    walker: WalkerStreams, config: AcquisitionConfig, bag_ref: str
+) -> tuple[pd.DataFrame, dict[str, CameraTiming]]:
+    """frames.parquet without the Xsens columns: camera rows, references, walker signals.
+
+    Args:
+        walker: the bag's streams.
+        config: rates.
+        bag_ref: the bag's path relative to the raw trial folder.
+
+    Returns:
+        The frame table and the timing analysis of each camera stream.
+
+    Raises:
+        SyncError: no camera frames at all.
+    """
+    timings = {
+        key: analyse_camera(stream, config.camera_rate_hz)
+        for key, stream in walker.cameras.items()
+        if len(stream)
+    }
+    primary = "rgb" if "rgb" in timings else "depth" if "depth" in timings else None
+    if primary is None:
+        raise SyncError("no camera frames in the bag")
+    table = timings[primary].table
+    t = table["t_ns"].to_numpy(dtype=np.int64)
+    refs: dict[str, list[str | None]] = {}
+    for key in ("rgb", "depth"):
+        if key not in timings:
+            refs[key] = [None] * len(t)
+            continue
+        other = timings[key].table
+        topic = walker.cameras[key].topic
+        if key == primary:
+            refs[key] = list(_camera_refs(bag_ref, topic, other["index"].to_numpy()))
+            continue
+        tolerance = int(0.5 * NS_PER_S / config.camera_rate_hz)
+        match = match_nearest(t, other["t_ns"].to_numpy(dtype=np.int64), tolerance)
+        index = other["index"].to_numpy()
+        refs[key] = [f"bag:{bag_ref}:{topic}#{int(index[m])}" if m >= 0 else None for m in match]
+    frames = pd.DataFrame(
+        {
+            "frame_index": np.arange(len(t), dtype=np.int64),
+            "t_ns": t,
+            "rx_ns": table["rx_ns"].to_numpy(dtype=np.int64),
+            "rgb_ref": pd.Series(refs["rgb"], dtype=object),
+            "depth_ref": pd.Series(refs["depth"], dtype=object),
+            "gap_before": table["gap_before"].to_numpy(dtype=np.int32),
+            "duplicate": table["duplicate"].to_numpy(dtype=bool),
+            "v_ref": resample.hold(walker.cmd_t, walker.cmd_v, t),
+            "w_ref": resample.hold(walker.cmd_t, walker.cmd_w, t),
+            "v_odom": resample.interpolate(walker.odom_t, walker.odom_v, t),
+            "w_odom": resample.interpolate(walker.odom_t, walker.odom_w, t),
+        }
+    )
+    return frames, timings
+
+
+def _base_events(walker: WalkerStreams) -> pd.DataFrame:
+    return resample.merge_events(
+        resample.press_events(walker.joy_t, walker.joy_buttons),
+        resample.reference_events(walker.cmd_t, walker.cmd_v, walker.cmd_w),
+        resample.trigger_events(walker.trigger_t, walker.trigger_edges),
+    )
+
+
+def _triggers(walker: WalkerStreams, warnings: list[str]) -> tuple[int | None, int | None]:
+    starts = [
+        int(t) for t, e in zip(walker.trigger_t, walker.trigger_edges, strict=True) if e == "start"
+    ]
+    stops = [
+        int(t) for t, e in zip(walker.trigger_t, walker.trigger_edges, strict=True) if e == "stop"
+    ]
+    others = sorted({e for e in walker.trigger_edges if e not in ("start", "stop")})
+    if others:
+        warnings.append(f"trigger edges with unknown frame_id ignored: {', '.join(others)}")
+    if len(starts) > 1:
+        warnings.append(f"{len(starts)} start triggers: the first is used")
+    if len(stops) > 1:
+        warnings.append(f"{len(stops)} stop triggers: the last is used")
+    start = min(starts) if starts else None
+    stop = max(stops) if stops else None
+    if start is None:
+        warnings.append("no start trigger in the bag")
+    if stop is None:
+        warnings.append("no stop trigger in the bag: drift from the motion and its prior only")
+    if start is not None and stop is not None and stop <= start:
+        warnings.append("stop trigger not after the start trigger: ignored")
+        stop = None
+    return start, stop
+
+
+def _pelvis_velocity(xsens: XsensStreams) -> tuple[np.ndarray, np.ndarray] | None:
+    ch = xsens.channels
+    if "Pelvis_velocity_x" in ch and "Pelvis_velocity_y" in ch:
+        return ch["Pelvis_velocity_x"], ch["Pelvis_velocity_y"]
+    if "Pelvis_position_x" in ch and xsens.n_frames > 2:
+        s = xsens.time_s
+        return np.gradient(ch["Pelvis_position_x"], s), np.gradient(ch["Pelvis_position_y"], s)
+    return None
+
+
+def stage_trial(job: TrialJob) -> str:
+    """Pass 1 for one trial: read its raw files once into the trial cache.
+
+    Returns:
+        "reused" when the cache matched the inputs, else "read".
+
+    Raises:
+        WalkitError: unreadable or incomplete raw trial (the message names file and trial).
+    """
+    stamp = input_stamp(job)
+    cache = job.cache_dir
+    cached = _read_json(cache / _EVIDENCE)
+    if (
+        not job.force
+        and cached is not None
+        and cached.get("inputs") == stamp
+        and all((cache / name).exists() for name in (_BASE_FRAMES, _BASE_EVENTS, _XSENS_OWN))
+    ):
+        return "reused"
+    config = AcquisitionConfig.load(Path(job.raw))
+    raw_trial = job.raw_trial
+    bag_path = find_bag(raw_trial)
+    walker = read_walker(bag_path, config, trial=job.key)
+    xsens = read_xsens(raw_trial / contracts.MVNX_FILE, trial=job.key)
+    warnings = list(walker.warnings) + [f"xsens: {w}" for w in xsens.warnings]
+    bag_ref = os.path.relpath(bag_path, raw_trial)
+    frames, timings = build_frames(walker, config, bag_ref)
+    for timing in timings.values():
+        warnings.extend(timing.warnings)
+    events = _base_events(walker)
+    start, stop = _triggers(walker, warnings)
+    velocity = _pelvis_velocity(xsens)
+    motion = None
+    prior = start if start is not None else int(walker.odom_t[0])
+    if velocity is not None:
+        motion = fit_motion(
+            xsens.time_s,
+            velocity[0],
+            velocity[1],
+            walker.odom_t,
+            walker.odom_v,
+            walker.odom_w,
+            prior,
+        )
+    if motion is None:
+        warnings.append("no motion evidence for the clock (no pelvis velocity or no walking)")
+    evidence = TrialEvidence(
+        key=job.key,
+        subject=job.subject,
+        trigger_start_ns=start,
+        trigger_stop_ns=stop,
+        rec_date_ms=xsens.rec_date_ms,
+        n_frames=xsens.n_frames,
+        rate_hz=xsens.frame_rate,
+        duration_s=float(xsens.time_s[-1]) if xsens.n_frames else 0.0,
+        bag_start_ns=int(walker.odom_t[0]) if walker.odom_t.size else None,
+        motion=motion,
+        mvnx_truncated=xsens.truncated,
+    )
+    own = xsens.table(np.zeros(xsens.n_frames, dtype=np.int64)).drop(columns=["t_ns"])
+    camera = {key: timing.report() for key, timing in timings.items()}
+    payload = {
+        "schema_version": SCHEMA_VERSION,
+        "inputs": stamp,
+        "evidence": evidence.to_json(),
+        "camera": camera,
+        "camera_topics": {key: stream.topic for key, stream in walker.cameras.items()},
+        "camera_msgtypes": walker.camera_msgtypes,
+        "message_counts": walker.counts,
+        "bag": {"path": bag_ref, "format": walker.bag_format},
+        "xsens": {
+            "frames": xsens.n_frames,
+            "rate_hz": xsens.frame_rate,
+            "truncated": xsens.truncated,
+        },
+        "xsens_contacts": xsens.contacts is not None,
+        "warnings": warnings,
+    }
+    with atomic_dir(cache) as tmp:
+        frames.to_parquet(tmp / _BASE_FRAMES, index=False)
+        events.to_parquet(tmp / _BASE_EVENTS, index=False)
+        own.to_parquet(tmp / _XSENS_OWN, index=False)
+        (tmp / _EVIDENCE).write_text(json.dumps(payload, indent=2, default=_json_default) + "\n")
+    return "read"
+
+
+def _json_default(value: Any) -> Any:
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+# -- pass 2: finish ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FinishJob:
+    """Pass 2 of one trial: its job and the acquisition's pooled clock constants."""
+
+    job: TrialJob
+    pooled: dict[str, Any]
+    pooled_digest: str
+
+
+def _pooled_from_json(data: dict[str, Any]) -> PooledClock:
+    return PooledClock(**data)
+
+
+def _contact_warnings(xsens: pd.DataFrame, rate_hz: float) -> list[str]:
+    # A stretch with no foot on the ground while walking is a detection dropout, not a jump.
+    columns = list(contracts.CONTACT_COLUMNS)
+    if xsens.empty or (xsens[columns] < 0).all().all():
+        return []
+    none = (xsens[columns] == 0).all(axis=1).to_numpy()
+    warnings = []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], none.astype(np.int8), [0]])))
+    for first, end in zip(edges[::2], edges[1::2], strict=True):
+        length_s = (end - first) / rate_hz
+        if length_s >= 0.4:
+            t0 = float(xsens["time_s"].iloc[first])
+            warnings.append(
+                f"xsens: no foot contact for {length_s:.2f} s from Xsens time {t0:.2f} s "
+                "(contact detection dropout)"
+            )
+    return warnings
+
+
+def finish_trial(item: FinishJob) -> str:
+    """Pass 2 for one trial: solve its clock, write its final folder atomically.
+
+    Returns:
+        "up-to-date" when the final folder already matched, else "synced".
+
+    Raises:
+        WalkitError: the cache is missing or the clock cannot be solved.
+    """
+    job = item.job
+    cache = job.cache_dir
+    payload = _read_json(cache / _EVIDENCE)
+    if payload is None:
+        raise SyncError("trial cache missing; rerun sync", path=cache, trial=job.key)
+    final = job.final_dir
+    existing = _read_json(final / contracts.SYNC_FILE)
+    if (
+        not job.force
+        and existing is not None
+        and existing.get("inputs") == payload["inputs"]
+        and existing.get("pooled_digest") == item.pooled_digest
+        and all(
+            (final / name).exists()
+            for name in (contracts.FRAMES_FILE, contracts.EVENTS_FILE, contracts.XSENS_FILE)
+        )
+    ):
+        return "up-to-date"
+    evidence = TrialEvidence.from_json(payload["evidence"])
+    solution = solve_trial(evidence, _pooled_from_json(item.pooled))
+    model = solution.model
+    frames = pd.read_parquet(cache / _BASE_FRAMES)
+    base_events = pd.read_parquet(cache / _BASE_EVENTS)
+    own = pd.read_parquet(cache / _XSENS_OWN)
+    t_x = model.walker_ns(own["time_s"].to_numpy(dtype=np.float64))
+    xsens = own.copy()
+    xsens.insert(1, "t_ns", t_x)
+    rate = float(payload["xsens"]["rate_hz"])
+    period = NS_PER_S / rate
+    t_frames = frames["t_ns"].to_numpy(dtype=np.int64)
+    contacts = {}
+    for column in contracts.CONTACT_COLUMNS:
+        states = xsens[column].to_numpy(dtype=np.int8)
+        frames[column] = resample.state_at(t_x, states, t_frames, period)
+        contacts[column] = states
+    gait = resample.contact_events(t_x, contacts) if payload["xsens_contacts"] else None
+    events = resample.merge_events(base_events, *([gait] if gait is not None else []))
+    warnings = list(payload["warnings"]) + solution.warnings + _contact_warnings(xsens, rate)
+    if not payload["xsens_contacts"]:
+        warnings.append("xsens: the export has no foot contacts (lh lt rh rt are -1)")
+    camera = payload["camera"]
+    primary = camera.get("rgb") or camera.get("depth") or {}
+    sync = {
+        "schema_version": SCHEMA_VERSION,
+        "subject": job.subject,
+        "trial": job.trial,
+        "raw_trial": os.path.relpath(job.raw_trial, final),
+        "inputs": payload["inputs"],
+        "pooled_digest": item.pooled_digest,
+        "xsens_start_ns": model.xsens_start_ns,
+        "xsens_clock_ppm": model.xsens_clock_ppm,
+        "method": solution.method,
+        "uncertainty": {"start_sd_ms": solution.start_sd_ms, "ppm_sd": solution.ppm_sd},
+        "evidence": solution.evidence,
+        "camera": {
+            "nominal_rate_hz": primary.get("nominal_rate_hz"),
+            "effective_rate_hz": primary.get("effective_rate_hz"),
+            "dropped_frames": primary.get("dropped_frames", []),
+            "duplicated_frames": primary.get("duplicated_frames", {}),
+            "non_monotonic": primary.get("non_monotonic", []),
+            "streams": camera,
+            "topics": payload["camera_topics"],
+            "msgtypes": payload["camera_msgtypes"],
+        },
+        "xsens": payload["xsens"],
+        "bag": payload["bag"],
+        "message_counts": payload["message_counts"],
+        "warnings": warnings,
+        "schedule": job.spec,
+    }
+    frame_columns = [
+        "frame_index", "t_ns", "rx_ns", "rgb_ref", "depth_ref", "gap_before", "duplicate",
+        "v_ref", "w_ref", "v_odom", "w_odom", *contracts.CONTACT_COLUMNS,
+    ]  # fmt: skip
+    with atomic_dir(final) as tmp:
+        frames[frame_columns].to_parquet(tmp / contracts.FRAMES_FILE, index=False)
+        events.to_parquet(tmp / contracts.EVENTS_FILE, index=False)
+        xsens.to_parquet(tmp / contracts.XSENS_FILE, index=False)
+        text = json.dumps(sync, indent=2, default=_json_default) + "\n"
+        (tmp / contracts.SYNC_FILE).write_text(text, encoding="utf-8")
+    return "synced"
+
+
+# -- the stage ---------------------------------------------------------------------------------
+
+
+def _remove_outputs(job: TrialJob) -> None:
+    # A trial that fails now must not leave an older run's outputs looking valid.
+    for folder in (job.final_dir, job.cache_dir):
+        if folder.exists():
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def _digest(data: dict[str, Any]) -> str:
+    text = json.dumps(data, sort_keys=True, default=_json_default)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def _label(job: TrialJob) -> str:
+    return job.key
+
+
+def _finish_label(item: FinishJob) -> str:
+    return item.job.key
+
+
+def _reason(outcome: Outcome[Any, Any]) -> str:
+    return outcome.error or "unknown error"
+
+
+def sync_acquisition(
+    raw: Path,
+    out: Path,
+    *,
+    jobs: int = 1,
+    force: bool = False,
+    show_progress: bool = True,
+    follow_lag_s: float = DEFAULT_FOLLOW_LAG_S,
+) -> SyncSummary:
+    """Sync every trial of a raw acquisition into `out`.
+
+    Args:
+        raw: the raw acquisition folder (DESIGN.md 3.1).
+        out: the synced folder to write (DESIGN.md 3.2).
+        jobs: worker processes.
+        force: redo every trial even when its outputs are up to date.
+        show_progress: draw progress bars.
+        follow_lag_s: the pelvis's lag behind the walker assumed when no recDate anchor fixes
+            the absolute Xsens latency.
+
+    Returns:
+        The per-trial outcome; `out/index.parquet` lists it too.
+
+    Raises:
+        InputMissingError: raw/ is missing or holds no subject.
+    """
+    raw = Path(raw)
+    out = Path(out)
+    found = discover(raw)
+    options = {"follow_lag_s": follow_lag_s}
+    results: dict[str, TrialResult] = {}
+    todo: list[TrialJob] = []
+    for subject, trial, spec in found:
+        job = TrialJob(str(raw), str(out), subject, trial, spec, force, options)
+        if not job.raw_trial.is_dir():
+            results[job.key] = TrialResult(
+                subject, trial, spec, "skipped", "no raw data", ["no raw trial folder"]
+            )
+            _remove_outputs(job)
+            continue
+        results[job.key] = TrialResult(subject, trial, spec, "ok", "synced")
+        todo.append(job)
+    staged = run_all(
+        stage_trial, todo, jobs=jobs, description="sync: read", label=_label,
+        show_progress=show_progress,
+    )  # fmt: skip
+    good: list[TrialJob] = []
+    for outcome in staged:
+        job = outcome.item
+        if outcome.ok:
+            good.append(job)
+        else:
+            _fail(results[job.key], _reason(outcome))
+            _remove_outputs(job)
+    evidences = []
+    for job in good:
+        payload = _read_json(job.cache_dir / _EVIDENCE)
+        if payload is None:
+            _fail(results[job.key], f"{job.key}: trial cache unreadable")
+            continue
+        evidences.append(TrialEvidence.from_json(payload["evidence"]))
+    pooled = pool_evidence(evidences, follow_lag_s=follow_lag_s)
+    pooled_json = asdict(pooled)
+    digest = _digest(pooled_json)
+    finish_items = [
+        FinishJob(job, pooled_json, digest) for job in good if results[job.key].status == "ok"
+    ]
+    finished = run_all(
+        finish_trial, finish_items, jobs=jobs, description="sync: write",
+        label=_finish_label, show_progress=show_progress,
+    )  # fmt: skip
+    for done in finished:
+        job = done.item.job
+        if done.ok:
+            results[job.key].action = str(done.value)
+        else:
+            _fail(results[job.key], _reason(done))
+            _remove_outputs(job)
+    ordered = [results[f"{s}/{t}"] for s, t, _ in found]
+    write_index(out, ordered)
+    return SyncSummary(raw=raw, out=out, results=ordered, pooled=pooled.to_json())
+
+
+def _fail(result: TrialResult, reason: str) -> None:
+    result.status = "failed"
+    result.action = "failed"
+    result.reasons.append(reason)
+
+
+def write_index(out: Path, results: Sequence[TrialResult]) -> None:
+    """synced/index.parquet: one row per trial with its schedule, status and reasons."""
+    rows = []
+    for r in results:
+        spec = r.spec or {}
+        rows.append(
+            {
+                "subject": r.subject,
+                "trial": r.trial,
+                "circuit": spec.get("circuit"),
+                "direction": spec.get("direction"),
+                "speed_mps": float(spec["speed_mps"]) if "speed_mps" in spec else np.nan,
+                "status": r.status,
+                "reasons": "; ".join(r.reasons),
+            }
+        )
+    frame = pd.DataFrame(
+        rows, columns=["subject", "trial", "circuit", "direction", "speed_mps", "status", "reasons"]
+    )
+    frame["speed_mps"] = frame["speed_mps"].astype(np.float64)
+    write_parquet(out / contracts.INDEX_FILE, frame)
+
+
+def trial_spec(spec: dict[str, Any] | None) -> TrialSpec | None:
+    """The schedule row of a synced trial as a TrialSpec (None when it had none)."""
+    return None if spec is None else TrialSpec(**spec)
+
+
+__all__ = [
+    "SyncSummary",
+    "TrialResult",
+    "WalkitError",
+    "discover",
+    "finish_trial",
+    "input_stamp",
+    "stage_trial",
+    "sync_acquisition",
+    "write_index",
+]
