@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -184,3 +187,30 @@ def test_rerun_reuses_every_trial_and_changes_nothing(built):
 def test_missing_synced_says_which_command_makes_it(tmp_path):
     with pytest.raises(InputMissingError, match="walkit-data sync"):
         build_balanced(tmp_path / "synced", tmp_path / "dataset", show_progress=False)
+
+
+def test_killing_the_build_midway_then_rerunning_gives_the_same_dataset(built, tmp_path):
+    synced, reference, _ = built
+    out = tmp_path / "dataset"
+    script = (
+        "from pathlib import Path\n"
+        "from walkit_data.dataset.build import build_balanced\n"
+        "from walkit_data.dataset.options import BuildOptions\n"
+        f"build_balanced(Path({str(synced)!r}), Path({str(out)!r}), "
+        "options=BuildOptions(test_subjects=(2,), val_subjects=()), jobs=1, show_progress=False)\n"
+    )
+    process = subprocess.Popen([sys.executable, "-c", script])
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline and not list((out / "meta/trials").glob("*.json")):
+            time.sleep(0.02)
+        assert process.poll() is None, "the build ended before it could be killed"
+        process.kill()
+    finally:
+        process.wait()
+    assert not (out / "manifest.json").exists()
+    assert len(list((out / "meta/trials").glob("*.json"))) < 4
+    resumed = build_balanced(synced, out, options=SMALL, jobs=1, show_progress=False)
+    assert resumed.trials_reused >= 1 and resumed.trials_written >= 1
+    assert (out / "manifest.json").read_bytes() == (reference / "manifest.json").read_bytes()
+    assert not list(out.rglob("*.tmp"))

@@ -177,7 +177,11 @@ class WalkitFrames:
 
 
 def load_hf(
-    root: Path | str, *, split: str | None = None, images: bool = False
+    root: Path | str,
+    *,
+    split: str | None = None,
+    images: bool = False,
+    cache_dir: Path | str | None = None,
 ) -> datasets.Dataset:
     """data/frames.parquet as a Hugging Face `datasets.Dataset`.
 
@@ -185,6 +189,7 @@ def load_hf(
         root: the dataset folder.
         split: keep one split only.
         images: add `rgb`, `depth` and `mask` columns of `datasets.Image` (absolute paths).
+        cache_dir: where `datasets` keeps its Arrow cache (its default when None).
 
     Returns:
         The dataset (one row per frame, the frames.parquet columns).
@@ -195,7 +200,9 @@ def load_hf(
     path = root / FRAMES_FILE
     if not path.is_file():
         raise DatasetError("frames.parquet not found", path=path)
-    table = datasets.Dataset.from_parquet(str(path))
+    table = datasets.Dataset.from_parquet(
+        str(path), cache_dir=str(cache_dir) if cache_dir is not None else None
+    )
     if split is not None:
         table = table.filter(lambda row: row["split"] == split)
     if images:
