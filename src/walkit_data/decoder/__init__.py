@@ -11,18 +11,28 @@ from typing import TYPE_CHECKING, Any
 from walkit_data.decoder.errors import DecoderError, TorchMissingError
 
 if TYPE_CHECKING:
+    from walkit_data.decoder.demo import run_demo
     from walkit_data.decoder.evaluate import evaluate
     from walkit_data.decoder.latency import bench_latency
     from walkit_data.decoder.online import online
     from walkit_data.decoder.train import train
 
-__all__ = ["DecoderError", "TorchMissingError", "bench_latency", "evaluate", "online", "train"]
+__all__ = [
+    "DecoderError",
+    "TorchMissingError",
+    "bench_latency",
+    "evaluate",
+    "online",
+    "run_demo",
+    "train",
+]
 
 _LAZY = {
     "train": "walkit_data.decoder.train",
     "evaluate": "walkit_data.decoder.evaluate",
     "online": "walkit_data.decoder.online",
     "bench_latency": "walkit_data.decoder.latency",
+    "run_demo": "walkit_data.decoder.demo",
 }
 
 

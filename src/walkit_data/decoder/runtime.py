@@ -37,6 +37,8 @@ def machine() -> dict[str, Any]:
         "cpu_count": os.cpu_count(),
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
+        # Other work on the machine skews timings: record how busy it was.
+        "load_average_1_5_15min": list(os.getloadavg()),
     }
 
 
