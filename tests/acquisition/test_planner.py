@@ -21,7 +21,7 @@ from walkit_data.acquisition.planner import (
 from walkit_data.acquisition.recorders import record_vel
 from walkit_data.cli import app
 from walkit_data.contracts import Action
-from walkit_data.protocols import Protocol, TrialSpec, load_protocol
+from walkit_data.protocols import Protocol, TrialSpec, default_protocol_path, load_protocol
 
 RATE = 240.0
 
@@ -245,3 +245,23 @@ def test_plan_command_error_is_one_line_without_traceback(tmp_path) -> None:
     lines = completed.stderr.strip().splitlines()
     assert len(lines) == 1 and "--circuit" in lines[0] and "nowhere" in lines[0]
     assert "Traceback" not in completed.stderr
+
+
+def test_plan_command_uses_the_given_protocol(tmp_path) -> None:
+    text = default_protocol_path().read_text(encoding="utf-8")
+    limit = "max_angular_velocity_rad_s = "
+    start = text.index(limit)
+    end = text.index("\n", start)
+    custom = tmp_path / "slow.toml"
+    custom.write_text(text[:start] + limit + "0.2" + text[end:], encoding="utf-8")
+    out = tmp_path / "plan"
+    result = CliRunner().invoke(
+        app,
+        ["plan", "-c", "left-wide", "--speed", "1.0", "--protocol", str(custom), "-o", str(out)],
+    )
+    assert result.exit_code == 0, result.output
+    frame = pd.read_csv(out / "plan.csv")
+    assert frame["w_ref"].max() == pytest.approx(0.2)
+    assert frame["w_ref"].min() == 0.0  # a left turn: w > 0 only
+    turning = frame["w_ref"] > 0
+    assert np.allclose(frame.loc[turning, "v_ref"], 0.3)
