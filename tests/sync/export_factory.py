@@ -1,0 +1,174 @@
+"""Test-side builder of WALKit folder exports (folder or per-participant zip) with known truth."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import mvnx_factory as mf
+import numpy as np
+
+from walkit_data.contracts import NS_PER_S
+
+SHEET_COMPONENTS = {
+    "Segment Orientation - Quat": ("orientation", ("q0", "q1", "q2", "q3")),
+    "Segment Position": ("position", ("x", "y", "z")),
+    "Segment Velocity": ("velocity", ("x", "y", "z")),
+    "Segment Angular Velocity": ("angularVelocity", ("x", "y", "z")),
+}
+
+
+def display_name(segment: str) -> str:
+    """MVN Excel column label of a segment: RightUpperLeg -> 'Right Upper Leg'."""
+    return re.sub(r"(?<=[a-z])(?=[A-Z])", " ", segment)
+
+
+@dataclass
+class TrialTruth:
+    """What one written trial holds."""
+
+    trial_id: str
+    start_ns: int
+    rgb_stamps_ns: np.ndarray  # stamps of the frames that have both a stamp and a frame
+    rgb_frames: list[np.ndarray]  # RGB, as written
+    depth_stamps_ns: np.ndarray
+    depth_frames: list[np.ndarray]
+    depth_files: list[str]  # relative to the trial folder
+    xsens_kind: str | None
+    mvnx: mf.MvnxTruth | None = None
+    xlsx: dict[str, np.ndarray] = field(default_factory=dict)  # channel -> (n, width)
+    xlsx_frames: np.ndarray | None = None
+
+
+def _stamp_text(stamp_ns: int, style: str) -> str:
+    if style == "ns":
+        return str(stamp_ns)
+    sec, nsec = divmod(stamp_ns, NS_PER_S)
+    return f"{sec}.{nsec:09d}"
+
+
+def write_xlsx(
+    path: Path, n_frames: int, *, rate: int = 60, seed: int = 0
+) -> dict[str, np.ndarray]:
+    """Write an MVN Excel export (General Information + segment sheets); return the values."""
+    import openpyxl
+
+    rng = np.random.default_rng(seed)
+    segments = mf.FULL_BODY_SEGMENTS
+    workbook = openpyxl.Workbook(write_only=True)
+    info = workbook.create_sheet("General Information")
+    info.append(["Label", "walkit"])
+    info.append(["Frame Rate", rate])
+    info.append(["Configuration", "FullBody"])
+    values: dict[str, np.ndarray] = {}
+    for sheet_name, (channel, components) in SHEET_COMPONENTS.items():
+        sheet = workbook.create_sheet(sheet_name)
+        sheet.append(["Frame", *[f"{display_name(s)} {c}" for s in segments for c in components]])
+        data = rng.integers(-3_000_000, 3_000_000, size=(n_frames, len(segments) * len(components)))
+        data = data.astype(np.float64) / 1e6
+        for frame in range(n_frames):
+            sheet.append([frame, *data[frame].tolist()])
+        values[channel] = data
+    workbook.create_sheet("Markers").append(["Frame", "Marker"])
+    workbook.save(path)
+    return values
+
+
+def write_export(
+    root: Path,
+    *,
+    participant: str = "S01",
+    trials: tuple[str, ...] = ("T01",),
+    n_frames: int = 10,
+    size: tuple[int, int] = (32, 24),
+    codec: str = "FFV1",
+    xsens: Literal["mvnx", "xlsx"] | None = "mvnx",
+    as_zip: bool = False,
+    extra_stamps: int = 0,
+    missing_stamps: int = 0,
+    stamp_style: Literal["seconds", "ns"] = "seconds",
+    depth_index: bool = True,
+    mvnx_spec: mf.MvnxSpec | None = None,
+    seed: int = 0,
+) -> tuple[Path, dict[str, TrialTruth]]:
+    """Write one participant's export under `root`; return its path (folder or zip) and truth."""
+    rng = np.random.default_rng(seed)
+    folder = root / participant
+    truths: dict[str, TrialTruth] = {}
+    width, height = size
+    for number, trial in enumerate(trials):
+        trial_dir = folder / trial
+        depth_dir = trial_dir / "gait_depth_registered"
+        depth_dir.mkdir(parents=True)
+        start_ns = 1_614_163_462_000_000_000 + number * 120 * NS_PER_S + int(rng.integers(0, 10**9))
+        (trial_dir / f"sync_{start_ns // NS_PER_S}_{start_ns % NS_PER_S:09d}.stamp").write_text("")
+        period = NS_PER_S / 30.0
+        stamps = (
+            start_ns
+            + 25_000_000
+            + np.round(np.arange(n_frames) * period + rng.normal(0, 2e6, n_frames)).astype(np.int64)
+        )
+        written_stamps = list(stamps[: n_frames - missing_stamps])
+        written_stamps += [int(stamps[-1]) + (k + 1) * int(period) for k in range(extra_stamps)]
+        (trial_dir / "gait_rgb_time_stamps.txt").write_text(
+            "\n".join(_stamp_text(int(s), stamp_style) for s in written_stamps) + "\n"
+        )
+        writer = cv2.VideoWriter(
+            str(trial_dir / "gait_rgb.avi"), cv2.VideoWriter_fourcc(*codec), 30.0, (width, height)
+        )
+        assert writer.isOpened(), codec
+        frames = []
+        for _ in range(n_frames):
+            frame = rng.integers(0, 256, size=(height, width, 3), dtype=np.uint8)
+            writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+            frames.append(frame)
+        writer.release()
+        depth_frames, depth_files, depth_stamps = [], [], []
+        for k in range(n_frames):
+            stamp = int(stamps[k]) + int(rng.integers(1_000_000, 3_000_000))
+            image = rng.integers(0, 8000, size=(height, width), dtype=np.uint16)
+            index = f"{k:05d}_" if depth_index else ""
+            name = (
+                f"gait_depth_registered_{index}{stamp // NS_PER_S:010d}_{stamp % NS_PER_S:09d}.png"
+            )
+            assert cv2.imwrite(str(depth_dir / name), image)
+            depth_frames.append(image)
+            depth_files.append(f"gait_depth_registered/{name}")
+            depth_stamps.append(stamp)
+        # The upper camera and calibration files are part of real exports; readers ignore them.
+        (trial_dir / "posture_rgb_time_stamps.txt").write_text("1.0\n")
+        (trial_dir / "camera_info" / "gait_rgb").mkdir(parents=True)
+        (trial_dir / "camera_info" / "gait_rgb" / "camera_info.xml").write_text("<opencv_storage/>")
+        n_valid = min(n_frames, len(written_stamps))
+        truth = TrialTruth(
+            trial_id=trial,
+            start_ns=start_ns,
+            rgb_stamps_ns=np.asarray(written_stamps[:n_valid], dtype=np.int64),
+            rgb_frames=frames[:n_valid],
+            depth_stamps_ns=np.asarray(depth_stamps, dtype=np.int64),
+            depth_frames=depth_frames,
+            depth_files=depth_files,
+            xsens_kind=xsens,
+        )
+        if xsens == "mvnx":
+            truth.mvnx = mf.write_mvnx(
+                trial_dir / f"{participant}-{trial}.mvnx", mvnx_spec or mf.MvnxSpec(n_frames=90)
+            )
+        elif xsens == "xlsx":
+            truth.xlsx = write_xlsx(trial_dir / f"{participant}-{trial}.xlsx", 40, seed=seed)
+            truth.xlsx_frames = np.arange(40)
+        truths[trial] = truth
+    if not as_zip:
+        return folder, truths
+    archive = root / f"{participant}.zip"
+    with zipfile.ZipFile(archive, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for path in sorted(folder.rglob("*")):
+            if path.is_file():
+                zf.write(path, path.relative_to(root).as_posix())
+    shutil.rmtree(folder)
+    return archive, truths
