@@ -292,8 +292,10 @@ def plan_trajectory(
     if rng is None:
         v_meas, w_meas = v_act.copy(), w_act.copy()
     else:
-        v_meas = v_act + rng.normal(0.0, ENCODER_NOISE_V_MPS, count)
-        w_meas = w_act + rng.normal(0.0, ENCODER_NOISE_W_RAD_S, count)
+        # A wheel at rest gives no encoder ticks: the noise only shows while the walker moves.
+        rolling = (np.abs(v_act) > 1e-3) | (np.abs(w_act) > 1e-3)
+        v_meas = v_act + rolling * rng.normal(0.0, ENCODER_NOISE_V_MPS, count)
+        w_meas = w_act + rolling * rng.normal(0.0, ENCODER_NOISE_W_RAD_S, count)
 
     pose_ref = integrate_pose(v_ref, w_ref, rate_hz)
     pose = integrate_pose(v_act, w_act, rate_hz)
