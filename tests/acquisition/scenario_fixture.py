@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from walkit_data.acquisition.scenario import (
@@ -143,3 +145,25 @@ def synthetic_scenario(
         lighting=lighting,
         depth_corrupted=depth_corrupted,
     )
+
+
+SHORT_PROTOCOL = """\
+# A quick protocol for tests: the WALKit circuits with short standing and walking phases.
+extends = "walkit"
+name = "walkit-test-short"
+repetitions = 1
+speeds_mps = [1.0]
+
+[phases]
+standing_before_s = 2.0
+walk_before_m = 1.5
+walk_after_m = 1.5
+standing_after_s = 2.0
+"""
+
+
+def write_short_protocol(folder: Path) -> Path:
+    """A protocol file whose trials last about 15 s (4 trials per subject)."""
+    path = folder / "short.toml"
+    path.write_text(SHORT_PROTOCOL, encoding="utf-8")
+    return path

@@ -112,12 +112,19 @@ def _camera_rotation(pitch_deg: float) -> FloatArray:
     return np.stack([right, down, optical])
 
 
+# polygon (fixed point), sort depth (mm), colour, visible plane (normal, d) or None (constant)
+_PartSpec = tuple[
+    npt.NDArray[np.int32], float, tuple[int, int, int], tuple[FloatArray, float] | None
+]
+
+
 @dataclass(frozen=True)
 class _Geometry:
     """Projected body points of a batch of frames: 2 x (8 foot corners + 4 shank axis points)."""
 
     image: FloatArray  # (n, 24, 2) fixed-point pixel coordinates
     depth_mm: FloatArray  # (n, 24)
+    camera_xyz: FloatArray  # (n, 24, 3) metres, camera frame
     shank_radius_px: FloatArray  # (n, 2, 4) fixed-point
     walker_x: FloatArray
     walker_y: FloatArray
@@ -176,6 +183,8 @@ class CameraModel:
         down = np.minimum(rays[..., 2], -1e-3)  # rays above the horizon meet a far floor
         scale = -self._position[2] / down
         scale = np.minimum(scale, 8.0)
+        self._ray_x = rays_cam[..., 0].astype(np.float32)
+        self._ray_y = rays_cam[..., 1].astype(np.float32)
         self._floor_xy = np.stack(
             [self._position[0] + scale * rays[..., 0], self._position[1] + scale * rays[..., 1]],
             axis=-1,
@@ -309,6 +318,7 @@ class CameraModel:
         return _Geometry(
             image=image * _SUBPIXEL,
             depth_mm=z * 1000.0,
+            camera_xyz=cam,
             shank_radius_px=(radii[None, None, :] * self._focal / z.reshape(n, 2, 12)[:, :, 8:])
             * _SUBPIXEL,
             walker_x=walker_x,
@@ -324,15 +334,46 @@ class CameraModel:
         )
         depth = self._floor_depth_mm.copy()
         mask = np.zeros((self.height, self.width), dtype=np.uint8)
-        for polygon, depth_mm, colour in sorted(
+        for polygon, depth_mm, colour, plane in sorted(
             self._parts(geometry, index), key=lambda part: -part[1]
         ):
             cv2.fillConvexPoly(rgb, polygon, colour, cv2.LINE_8, _SUBPIXEL_SHIFT)
-            cv2.fillConvexPoly(depth, polygon, depth_mm, cv2.LINE_8, _SUBPIXEL_SHIFT)
             cv2.fillConvexPoly(mask, polygon, 255, cv2.LINE_8, _SUBPIXEL_SHIFT)
+            if plane is None:
+                cv2.fillConvexPoly(depth, polygon, depth_mm, cv2.LINE_8, _SUBPIXEL_SHIFT)
+            else:
+                self._fill_plane_depth(depth, polygon, plane)
         return CameraFrame(
             rgb=self._light(rgb, t_ns), depth=self._depth(depth, t_ns), mask=mask > 0
         )
+
+    def _fill_plane_depth(
+        self,
+        depth: npt.NDArray[np.float32],
+        polygon: npt.NDArray[np.int32],
+        plane: tuple[FloatArray, float],
+    ) -> None:
+        """Per-pixel depth of a planar surface (n . X = d, camera frame) inside a polygon."""
+        points = polygon.reshape(-1, 2) >> _SUBPIXEL_SHIFT
+        x0 = int(np.clip(points[:, 0].min(), 0, self.width - 1))
+        x1 = int(np.clip(points[:, 0].max() + 2, 1, self.width))
+        y0 = int(np.clip(points[:, 1].min(), 0, self.height - 1))
+        y1 = int(np.clip(points[:, 1].max() + 2, 1, self.height))
+        if x1 <= x0 or y1 <= y0:
+            return
+        local = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
+        offset = np.array([x0, y0], dtype=np.int32) * _SUBPIXEL
+        shifted = (polygon.reshape(-1, 2) - offset).astype(np.int32)
+        cv2.fillConvexPoly(local, shifted, 1, cv2.LINE_8, _SUBPIXEL_SHIFT)
+        normal, distance = plane
+        along = (
+            normal[0] * self._ray_x[y0:y1, x0:x1]
+            + normal[1] * self._ray_y[y0:y1, x0:x1]
+            + normal[2]
+        )
+        z_mm = 1000.0 * distance / np.where(np.abs(along) < 1e-6, 1e-6, along)
+        z_mm = np.clip(z_mm, 100.0, 10_000.0).astype(np.float32)
+        np.copyto(depth[y0:y1, x0:x1], z_mm, where=local > 0)
 
     def _floor(self, walker_x: float, walker_y: float, heading: float) -> U8Array:
         angle = heading + self._floor_angle
@@ -348,17 +389,19 @@ class CameraModel:
         floor = cv2.remap(self._texture, coords, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         return np.ascontiguousarray(floor)
 
-    def _parts(
-        self, geometry: _Geometry, index: int
-    ) -> list[tuple[npt.NDArray[np.int32], float, tuple[int, int, int]]]:
-        parts: list[tuple[npt.NDArray[np.int32], float, tuple[int, int, int]]] = []
+    def _parts(self, geometry: _Geometry, index: int) -> list[_PartSpec]:
+        parts: list[_PartSpec] = []
         image = geometry.image[index]
         depth = geometry.depth_mm[index]
         for side in (0, 1):
             base = 12 * side
             foot = image[base : base + 8]
             hull = cv2.convexHull(foot.astype(np.int32))
-            parts.append((hull, float(depth[base : base + 8].mean()), self._shoe_colour))
+            # The foot's visible surface: the plane of its top face (corners 1, 3, 5).
+            xyz = geometry.camera_xyz[index, base : base + 8]
+            normal = np.cross(xyz[5] - xyz[1], xyz[3] - xyz[1])
+            plane = (normal, float(normal @ xyz[1]))
+            parts.append((hull, float(depth[base : base + 8].mean()), self._shoe_colour, plane))
             axis = image[base + 8 : base + 12]
             radii = geometry.shank_radius_px[index, side]
             direction = axis[-1] - axis[0]
@@ -372,11 +415,14 @@ class CameraModel:
                 quad = np.stack([left[k], left[k + 1], right[k + 1], right[k]]).astype(np.int32)
                 colour = self._sock_colour if k == 0 else self._trouser_colour
                 shade = 1.0 - 0.06 * k
+                # The shank's front surface is a radius nearer than its axis.
+                front = float(axis_depth[k] + axis_depth[k + 1]) / 2 - 1000.0 * self._shank_radius
                 parts.append(
                     (
                         quad,
-                        float(axis_depth[k] + axis_depth[k + 1]) / 2,
+                        front,
                         (int(colour[0] * shade), int(colour[1] * shade), int(colour[2] * shade)),
+                        None,
                     )
                 )
         return parts
