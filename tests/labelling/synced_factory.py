@@ -147,10 +147,14 @@ def build_synced_trial(root: Path, subject: str, trial: str, spec: FactorySpec) 
         a = turn_start + spec.frozen[0]
         contacts[(tx >= a) & (tx < a + spec.frozen[1])] = 1
 
-    # heading: a minimum-jerk change of 90 degrees between the turn's two heel strikes, plus
-    # the pelvis's yaw swing with the stride while walking
-    x = np.clip((tx - turn_start) / (turn_end - turn_start), 0, 1)
-    heading = sign * (math.pi / 2) * x**3 * (10 - 15 * x + 6 * x**2)
+    # heading: 90 degrees between the turn's two heel strikes, the yaw rate rising and falling
+    # in a third of a step (raised cosine), plus the pelvis's yaw swing with the stride
+    ramp = step / 3
+    rise = np.clip((tx - turn_start) / ramp, 0, 1)
+    fall = np.clip((turn_end - tx) / ramp, 0, 1)
+    rate_shape = 0.25 * (1 - np.cos(np.pi * rise)) * (1 - np.cos(np.pi * fall))
+    progress = np.cumsum(rate_shape)
+    heading = sign * (math.pi / 2) * progress / progress[-1]
     sway_amp = math.radians(spec.sway_deg)
     walking = (tx > t_start) & (tx < last_hs)
     yaw = heading + walking * sway_amp * np.sin(2 * math.pi * (tx - h1) / stride)

@@ -1,8 +1,8 @@
 """Xsens kinematics for label correction: pelvis yaw rate and where a turn starts and ends.
 
 Pure functions over numpy arrays; the channel names are those of xsens.parquet
-(docs/internals.md): `Pelvis_angularVelocity_z` when present, else the yaw of
-`Pelvis_orientation_q0..q3` (q0 the scalar part, MVN's order) differentiated.
+(docs/internals.md): the heading is the yaw of `Pelvis_orientation_q0..q3` (q0 the scalar
+part, MVN's order), else the integral of `Pelvis_angularVelocity_z`.
 """
 
 from __future__ import annotations
@@ -53,35 +53,6 @@ def smooth(values: FloatArray, samples: int) -> FloatArray:
     return np.asarray(num / den, np.float64)
 
 
-def pelvis_yaw_rate(xsens: pd.DataFrame, smooth_s: float = 0.15) -> FloatArray | None:
-    """Pelvis yaw rate (rad/s, CCW positive, right turns negative), smoothed.
-
-    Args:
-        xsens: xsens.parquet rows (t_ns plus channels).
-        smooth_s: moving-average window.
-
-    Returns:
-        (n,) yaw rate, or None when the recording has neither the angular velocity nor the
-        orientation of the pelvis.
-    """
-    t = xsens["t_ns"].to_numpy(np.int64)
-    if len(t) < 3:
-        return None
-    rate_hz = NS_PER_S / float(np.median(np.diff(t)))
-    window = max(1, round(smooth_s * rate_hz)) | 1
-    if YAW_RATE_COLUMN in xsens.columns:
-        raw = xsens[YAW_RATE_COLUMN].to_numpy(np.float64)
-    elif all(c in xsens.columns for c in QUATERNION_COLUMNS):
-        yaw = np.unwrap(quaternion_yaw(xsens[list(QUATERNION_COLUMNS)].to_numpy(np.float64)))
-        raw = np.gradient(yaw, t.astype(np.float64) / NS_PER_S)
-    else:
-        return None
-    if not np.isfinite(raw).any():
-        return None
-    raw = np.where(np.isfinite(raw), raw, 0.0)
-    return smooth(raw, window)
-
-
 def pelvis_heading(xsens: pd.DataFrame) -> FloatArray | None:
     """The pelvis heading (unwrapped yaw, rad, CCW positive) over the recording.
 
@@ -106,106 +77,141 @@ def pelvis_heading(xsens: pd.DataFrame) -> FloatArray | None:
     return None
 
 
-def min_jerk(x: FloatArray) -> FloatArray:
-    """The minimum-jerk profile 10x³ - 15x⁴ + 6x⁵ on [0, 1], 0 before and 1 after."""
-    x = np.clip(x, 0.0, 1.0)
-    return np.asarray(x * x * x * (10.0 + x * (-15.0 + 6.0 * x)), np.float64)
-
-
-def _box(values: FloatArray, width: int) -> FloatArray:
-    """Moving average of `width` samples along the last axis ('valid' part only)."""
-    c = np.cumsum(values, axis=-1)
-    c = np.concatenate([np.zeros((*values.shape[:-1], 1)), c], axis=-1)
-    return np.asarray((c[..., width:] - c[..., :-width]) / width, np.float64)
+def values_at(t_ns: IntArray, values: FloatArray, at_ns: IntArray) -> FloatArray:
+    """Linear interpolation of a sampled signal at some times (clamped at the ends)."""
+    return np.asarray(
+        np.interp(at_ns.astype(np.float64), t_ns.astype(np.float64), values), np.float64
+    )
 
 
 @dataclass(frozen=True)
-class TurnFit:
-    """The turn the pelvis heading shows: a minimum-jerk change from `start_ns` to `end_ns`."""
+class StepTurn:
+    """The turn as the heading at each heel strike shows it."""
 
-    start_ns: int
-    end_ns: int
-    angle_rad: float
-    rms_rad: float
+    start_ns: int | None  # heel strike starting the first turning step
+    end_ns: int | None  # heel strike ending the last turning step
+    angle_rad: float  # heading after minus heading before
+    threshold_rad: float  # per-step change that counts as turning
+    step_change_rad: FloatArray  # per-step heading change (sign-corrected), one per HS pair
 
 
-def fit_turn(
+def step_turn(
+    hs_ns: IntArray,
+    hs_feet: list[str],
+    heading_hs: FloatArray,
+    sign: float,
+    before_ns: int,
+    after_ns: int,
+    start_window: tuple[int, int],
+    end_window: tuple[int, int],
+    *,
+    threshold_share: float = 0.15,
+    min_threshold_rad: float = 0.03,
+    min_angle_rad: float = 0.5,
+) -> StepTurn | None:
+    """Find the turn's first and last turning steps from the heading at each heel strike.
+
+    A heel strike is a fixed phase of the gait cycle, so the heading sampled there carries the
+    pelvis's swing with the gait as a constant offset per foot; that offset is measured on the
+    straight walk before the turn and removed. A step (heel strike to the next) is turning when
+    its heading change exceeds `threshold_share` of the largest steps' change: the turn starts
+    at the heel strike that begins the first turning step and ends at the one that closes the
+    last. The windows (from VEL and JOY) only bound where those heel strikes may be.
+
+    Args:
+        hs_ns: heel-strike times (both feet), sorted.
+        hs_feet: the foot of each ("L"/"R").
+        heading_hs: the pelvis heading at each heel strike (rad, unwrapped).
+        sign: -1 right turn, +1 left turn.
+        before_ns: heel strikes before this are on the straight walk before the turn.
+        after_ns: heel strikes after this are on the straight walk after it.
+        start_window: where the turn's first heel strike may be.
+        end_window: where its last may be.
+        threshold_share: share of the typical turning step's change that counts as turning.
+        min_threshold_rad: smallest per-step change that counts as turning.
+        min_angle_rad: a smaller heading change is no turn.
+
+    Returns:
+        StepTurn, or None when there are too few heel strikes or no turn shows.
+    """
+    if len(hs_ns) < 4:
+        return None
+    feet = np.array(hs_feet)
+    theta = heading_hs.astype(np.float64, copy=True)
+    pre = hs_ns < before_ns
+    post = hs_ns > after_ns
+    if pre.sum() < 2 or post.sum() < 2:
+        return None
+    # The swing offset of each foot, from the straight walk before the turn.
+    base = float(np.median(theta[pre]))
+    for foot in ("L", "R"):
+        mine = pre & (feet == foot)
+        if mine.sum() and (feet == foot).sum():
+            theta[feet == foot] -= float(np.median(theta[mine])) - base
+    angle = float(np.median(theta[post]) - np.median(theta[pre]))
+    if sign * angle < min_angle_rad:
+        return None
+    change = sign * np.diff(theta)
+    top = np.sort(change)[-3:]
+    threshold = max(min_threshold_rad, threshold_share * float(np.median(top)))
+    turning = np.flatnonzero(change >= threshold)
+    start_ns: int | None = None
+    end_ns: int | None = None
+    in_start = turning[(hs_ns[turning] >= start_window[0]) & (hs_ns[turning] <= start_window[1])]
+    if len(in_start):
+        start_ns = int(hs_ns[in_start[0]])
+    closes = turning + 1
+    in_end = closes[(hs_ns[closes] >= end_window[0]) & (hs_ns[closes] <= end_window[1])]
+    if len(in_end):
+        end_ns = int(hs_ns[in_end[-1]])
+    return StepTurn(start_ns, end_ns, angle, threshold, change)
+
+
+def rate_turn(
     t_ns: IntArray,
     heading: FloatArray,
-    starts_ns: IntArray,
-    ends_ns: IntArray,
+    window: tuple[int, int],
     sign: float,
     *,
     stride_s: float = 1.1,
-    margin_s: float = 1.5,
-    min_turn_s: float = 1.0,
-    angle_range_rad: tuple[float, float] = (0.6, 2.6),
-) -> TurnFit | None:
-    """Pick the turn start and end (from candidates) whose minimum-jerk heading fits best.
+    min_rate: float = 0.08,
+) -> tuple[int, int] | None:
+    """Where the heading's rate rises and falls through half its turning plateau (no contacts).
 
-    A person's heading changes smoothly through a turn; minimum jerk is the classic model of
-    such a voluntary movement, and it starts and ends with zero rate, so a threshold on the
-    yaw rate finds it late. Fitting the whole profile instead uses all of the turn: a start one
-    step early or late distorts the middle of the turn by several degrees. The pelvis's
-    swing with each step is averaged out by a one-stride moving average, applied to the data
-    and the model alike, so the comparison is fair.
+    The rate is averaged over one stride (removing the pelvis's swing); a symmetric average
+    keeps the half-height points of a ramp in place, at the middle of the rise and of the fall.
 
     Args:
-        t_ns: sample times of `heading`.
-        heading: pelvis heading (rad), unwrapped.
-        starts_ns: candidate start times (heel strikes, or a grid where contacts are unusable).
-        ends_ns: candidate end times.
-        sign: -1 right turn, +1 left turn; fits turning the other way are refused.
-        stride_s: the gait cycle (moving-average width).
-        margin_s: straight walking kept on each side of the candidates.
-        min_turn_s: shortest turn considered.
-        angle_range_rad: plausible |turn angle|.
+        t_ns: sample times.
+        heading: pelvis heading (rad).
+        window: (start_ns, end_ns) holding the whole turn and some straight walking.
+        sign: -1 right turn, +1 left turn.
+        stride_s: the gait cycle.
+        min_rate: a plateau below this (rad/s) is no turn.
 
     Returns:
-        The best TurnFit, or None when no candidate pair gives a plausible turn.
+        (rise_ns, fall_ns), or None when no turn stands out.
     """
-    if len(starts_ns) == 0 or len(ends_ns) == 0 or len(t_ns) < 10:
+    if len(t_ns) < 10:
         return None
-    rate_hz = NS_PER_S / float(np.median(np.diff(t_ns)))
-    width = max(1, round(stride_s * rate_hz))
-    half = width // 2
-    margin = int(margin_s * NS_PER_S)
-    lo = int(np.searchsorted(t_ns, int(starts_ns.min()) - margin)) - half
-    hi = int(np.searchsorted(t_ns, int(ends_ns.max()) + margin)) + (width - half - 1)
-    lo, hi = max(lo, 0), min(hi, len(t_ns))
-    if hi - lo <= width + 10:
+    ts = t_ns.astype(np.float64) / NS_PER_S
+    rate_hz = 1.0 / float(np.median(np.diff(ts)))
+    rate = smooth(sign * np.gradient(heading, ts), max(1, round(stride_s * rate_hz)))
+    lo, hi = np.searchsorted(t_ns, window[0]), np.searchsorted(t_ns, window[1])
+    if hi - lo < 10:
         return None
-    t = (t_ns[lo:hi] - t_ns[lo]).astype(np.float64) / NS_PER_S
-    y = _box(heading[lo:hi][None, :], width)[0]
-    a_all = (starts_ns.astype(np.float64) - t_ns[lo]) / NS_PER_S
-    b_all = (ends_ns.astype(np.float64) - t_ns[lo]) / NS_PER_S
-    ai, bi = np.meshgrid(np.arange(len(a_all)), np.arange(len(b_all)), indexing="ij")
-    ok = (b_all[bi] - a_all[ai]) >= min_turn_s
-    if not ok.any():
+    r, t = rate[lo:hi], ts[lo:hi]
+    plateau = float(np.percentile(r, 90))
+    if plateau < min_rate:
         return None
-    pa, pb = a_all[ai[ok]], b_all[bi[ok]]
-    best: TurnFit | None = None
-    best_rss = np.inf
-    chunk = max(1, 2_000_000 // len(t))
-    for c0 in range(0, len(pa), chunk):
-        a, b = pa[c0 : c0 + chunk, None], pb[c0 : c0 + chunk, None]
-        m = _box(min_jerk((t[None, :] - a) / (b - a)), width)
-        m_mean = m.mean(axis=1, keepdims=True)
-        y_mean = y.mean()
-        dm = m - m_mean
-        var = (dm * dm).sum(axis=1)
-        delta = (dm * (y - y_mean)).sum(axis=1) / np.where(var > 0, var, np.inf)
-        resid = (y - y_mean) - delta[:, None] * dm
-        rss = (resid * resid).sum(axis=1)
-        plausible = (sign * delta >= angle_range_rad[0]) & (sign * delta <= angle_range_rad[1])
-        rss = np.where(plausible, rss, np.inf)
-        j = int(np.argmin(rss))
-        if rss[j] < best_rss:
-            best_rss = float(rss[j])
-            best = TurnFit(
-                start_ns=int(t_ns[lo] + round(float(a[j, 0]) * NS_PER_S)),
-                end_ns=int(t_ns[lo] + round(float(b[j, 0]) * NS_PER_S)),
-                angle_rad=float(delta[j]),
-                rms_rad=float(np.sqrt(rss[j] / len(y))),
-            )
-    return best
+    above = np.flatnonzero(r >= 0.5 * plateau)
+    first, last = int(above[0]), int(above[-1])
+    if first == 0 or last == len(r) - 1:
+        return None
+
+    def crossing(i: int) -> float:
+        a, b = r[i - 1], r[i]
+        frac = 0.0 if b == a else (0.5 * plateau - a) / (b - a)
+        return float(t[i - 1] + np.clip(frac, 0.0, 1.0) * (t[i] - t[i - 1]))
+
+    return round(crossing(first) * NS_PER_S), round(crossing(last + 1) * NS_PER_S)

@@ -9,13 +9,14 @@ The rules (DESIGN.md 4, dissertation 3.2.7):
 - Xsens, reference rule (the study's baseline): WALK at the trial's first heel-off, the last STOP
   at its last heel strike, the turn and the WALK after it at the heel strike immediately before
   their JOY press.
-- Xsens, improved rule (`label_xsens`): the turn start and end are the pair of heel strikes
-  between which a minimum-jerk change of heading best fits the pelvis heading (its swing with
-  each step averaged out); the JOY press and the VEL reference only bound the candidates.
-  Without pelvis orientation or yaw rate, the reference rule stands ("xsens-rule").
-- Fallback where the contacts are unusable around a transition: for the turn, the same fit over
-  a time grid instead of heel strikes ("kinematics"); otherwise a fusion of JOY and VEL shifted
-  by their typical offsets to the motion ("fusion"), or either alone ("joy" / "vel").
+- Xsens, improved rule (`label_xsens`): the turn starts at the heel strike that opens the first
+  step whose pelvis heading change (heel strike to heel strike, the per-foot swing offset
+  removed) says "turning", and ends at the heel strike that closes the last such step; the JOY
+  press and the VEL reference only bound where these heel strikes may be. Without pelvis
+  orientation or yaw rate, the reference rule stands ("xsens-rule").
+- Fallback where the contacts are unusable around a transition: for the turn, the half-height
+  rise and fall of the stride-averaged heading rate ("kinematics"); otherwise a fusion of JOY
+  and VEL shifted by their typical offsets to the motion ("fusion"), or either alone.
 - `label`: Xsens where valid, else the fallback; each final transition records its origin.
 """
 
@@ -75,7 +76,8 @@ class LabelParameters:
         default_stride_s: gait cycle assumed when the contacts do not give one.
         turn_end_before_vel_s: how far before the VEL straightening the turn may end.
         min_action_s: shortest action between two transitions' windows.
-        grid_step_s: time grid of the turn fit where the contacts are unusable.
+        kinematics_lead_s: without contacts, the turn starts this long before the heading
+            rate's half-height rise and ends this long after its fall (half a typical ramp).
     """
 
     vel_v_eps: float = 1e-3
@@ -95,7 +97,7 @@ class LabelParameters:
     default_stride_s: float = 1.1
     turn_end_before_vel_s: float = 2.0
     min_action_s: float = 1.0
-    grid_step_s: float = 0.02
+    kinematics_lead_s: float = 0.1
     gait: gait.GaitParameters = field(default_factory=gait.GaitParameters)
 
 
@@ -150,7 +152,7 @@ class TrialLabels:
     vel: pd.DataFrame = field(default_factory=pd.DataFrame)
     direction: str | None = None
     heading: FloatArray | None = None  # pelvis heading at the xsens.parquet samples
-    turn_fit: kinematics.TurnFit | None = None
+    turn: kinematics.StepTurn | None = None
 
 
 # ---------------------------------------------------------------------------------------- VEL
@@ -464,7 +466,7 @@ def label_synced(trial: SyncedTrial, params: LabelParameters | None = None) -> T
         vel=vel,
         direction=direction,
         heading=heading,
-        turn_fit=fit,
+        turn=fit,
     )
 
 
@@ -476,7 +478,7 @@ def _estimate_transitions(
     heading: FloatArray | None,
     trial: SyncedTrial,
     p: LabelParameters,
-) -> tuple[list[TransitionEstimate], kinematics.TurnFit | None]:
+) -> tuple[list[TransitionEstimate], kinematics.StepTurn | None]:
     n = len(expected) - 1
     sign = -1.0 if expected[2] == Action.TR else 1.0
     ns = NS_PER_S
@@ -503,28 +505,36 @@ def _estimate_transitions(
         sel = hs[(hs >= windows[3][0]) & (hs <= windows[3][1])]
         xsens_t[3] = int(sel[-1]) if len(sel) else None
 
-    # The turn: the pair of heel strikes (or, where contacts fail, of grid times) whose
-    # minimum-jerk heading change fits the pelvis best.
-    fit: kinematics.TurnFit | None = None
-    grid_used = [False] * n
+    # The turn: the heel strikes that open its first and close its last turning step, from the
+    # pelvis heading at each heel strike; where contacts fail, the heading's rate alone.
+    turn: kinematics.StepTurn | None = None
+    rate_times: tuple[int, int] | None = None
     if heading is not None and trial.xsens is not None:
         t_x = trial.xsens["t_ns"].to_numpy(np.int64)
-        cands = []
-        for k in (1, 2):
-            lo, hi = windows[k]
-            if clean[k]:
-                c = hs[(hs >= lo) & (hs <= hi)]
-            else:
-                c = np.arange(lo, hi + 1, int(p.grid_step_s * ns), dtype=np.int64)
-                grid_used[k] = True
-            cands.append(c)
-        fit = kinematics.fit_turn(
-            t_x, heading, cands[0], cands[1], sign, stride_s=_stride_s(contacts, p)
+        if contacts is not None and len(hs) >= 4:
+            ev = contacts.events
+            hs_ev = ev[ev["event"] == "HS"].sort_values("t_ns")
+            hs_t = hs_ev["t_ns"].to_numpy(np.int64)
+            turn = kinematics.step_turn(
+                hs_t,
+                hs_ev["foot"].astype(str).tolist(),
+                kinematics.values_at(t_x, heading, hs_t),
+                sign,
+                windows[1][0],
+                windows[2][1],
+                windows[1],
+                windows[2],
+            )
+        lo = windows[1][0] - int(1.0 * ns)
+        hi = windows[2][1] + int(p.search_after_s * ns)
+        rate_times = kinematics.rate_turn(
+            t_x, heading, (lo, hi), sign, stride_s=_stride_s(contacts, p)
         )
+    kin_ok = turn is not None
     for k in (1, 2):
-        if fit is not None:
-            xsens_t[k] = None if grid_used[k] else (fit.start_ns if k == 1 else fit.end_ns)
-        elif contacts is not None and clean[k]:
+        if turn is not None:
+            xsens_t[k] = turn.start_ns if k == 1 else turn.end_ns
+        elif heading is None and contacts is not None and clean[k]:
             xsens_t[k] = rule[k]  # no kinematics: the reference rule is the best Xsens can do
     for k in range(n):
         if not clean[k]:
@@ -548,11 +558,13 @@ def _estimate_transitions(
         if vel_at[k] is None:
             flags.append("vel-missing")
         final: int | None = xsens_t[k]
-        origin = "xsens" if (fit is not None or k in (0, 3)) else "xsens-rule"
+        origin = "xsens" if (kin_ok or k in (0, 3)) else "xsens-rule"
         if final is None:
-            flags.append("contacts-unusable")
-            if fit is not None and k in (1, 2):
-                final, origin = (fit.start_ns if k == 1 else fit.end_ns), "kinematics"
+            flags.append("contacts-unusable" if not clean[k] else "no-turning-step")
+            if rate_times is not None and k in (1, 2):
+                lead = int(p.kinematics_lead_s * ns)
+                final = rate_times[0] - lead if k == 1 else rate_times[1] + lead
+                origin = "kinematics"
             else:
                 final, origin = _fuse(usable_joy[k], vel_at[k], joy_delay, k, p)
         if final is None:
@@ -581,7 +593,7 @@ def _estimate_transitions(
             estimates[k] = dataclasses.replace(
                 e, final_ns=estimates[k - 1].final_ns + 1, flags=[*e.flags, "reordered"]
             )
-    return estimates, fit
+    return estimates, turn
 
 
 def _windows(

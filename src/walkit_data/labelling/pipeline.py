@@ -286,7 +286,7 @@ def _sync_failures(synced: Path, present: set[tuple[str, str]]) -> list[dict[str
     for row in index.to_dict("records"):
         key = (str(row.get("subject")), str(row.get("trial")))
         status = str(row.get("status"))
-        if status == "ok" or key in present:
+        if status != "failed" or key in present:  # "skipped": nothing was recorded
             continue
         reasons = str(row.get("reasons") or status)
         record = _failed_record(key[0], key[1], "sync_failed", f"sync {status}: {reasons}")

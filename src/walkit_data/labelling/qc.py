@@ -431,33 +431,44 @@ def _sync_findings(trial: SyncedTrial, th: Thresholds, depth_pct: float | None) 
     sync = trial.sync
     out: list[Finding] = []
     evidence = sync.get("evidence") or {}
-    residuals = _find_numbers(evidence, ("residual", "rms", "error"))
-    residual_ms = {k: v for k, v in residuals.items() if k.lower().endswith("ms")} or residuals
-    worst_res = max((abs(v) for v in residual_ms.values()), default=None)
-    fallbacks = evidence.get("fallbacks") if isinstance(evidence, dict) else None
-    fallbacks = fallbacks if isinstance(fallbacks, list) else ([fallbacks] if fallbacks else [])
+    evidence = evidence if isinstance(evidence, dict) else {}
+    # The clock fit's own uncertainty of the Xsens start is the verdict's measure; residuals
+    # between the independent estimates are shown beside it.
+    sd = _find_numbers({"u": sync.get("uncertainty") or {}, "e": evidence}, ("start_sd_ms",))
+    start_sd = max(sd.values()) if sd else None
+    residuals = _find_numbers(evidence, ("residual",))
+    quality = _find_numbers(evidence, ("fit_quality", "correlation"))
+    fallbacks = evidence.get("fallbacks") or []
+    fallbacks = fallbacks if isinstance(fallbacks, list) else [fallbacks]
+    notes = [str(n) for n in (evidence.get("notes") or [])]
     out.append(
         Finding(
             "clock_fit",
             worst(
                 [
-                    judge(worst_res, lim["clock_residual_ms"]),
+                    judge(start_sd, lim["clock_start_sd_ms"]),
                     judge(len(fallbacks), lim["clock_fallbacks"]),
                 ]
             ),
             f"method {sync.get('method', '?')}"
-            + (f", residual {worst_res:.2f} ms" if worst_res is not None else "")
+            + (f", Xsens start ±{start_sd:.2f} ms" if start_sd is not None else "")
             + (f", fallbacks: {'; '.join(map(str, fallbacks))}" if fallbacks else ""),
             {
                 "method": sync.get("method"),
                 "xsens_start_ns": sync.get("xsens_start_ns"),
                 "xsens_clock_ppm": sync.get("xsens_clock_ppm"),
-                "residuals": residual_ms,
+                "start_sd_ms": start_sd,
+                "residuals": residuals,
+                "fit_quality": quality,
                 "fallbacks": [str(f) for f in fallbacks],
+                "notes": notes,
             },
         )
     )
     warnings = [str(w) for w in (sync.get("warnings") or [])]
+    xs_info = sync.get("xsens") or {}
+    if isinstance(xs_info, dict) and xs_info.get("truncated"):
+        warnings.append("the Xsens export is truncated")
     triggers = trial.events.loc[trial.events["source"] == "trigger", "kind"].astype(str).tolist()
     if "stop" not in triggers:
         warnings.append("no stop trigger in the walker recording")

@@ -1,0 +1,79 @@
+"""Scoring labels against the simulator's truth.json (tests and bench only; never labelling)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from walkit_data.labelling import TrialLabels, evaluate_events
+from walkit_data.labelling.gait import EventMatch
+
+FRAME_NS = 33_333_333
+
+
+@dataclass
+class Scores:
+    """Transition errors (ms, signed: estimate - truth) per source, and pooled gait events."""
+
+    errors_ms: dict[str, list[float]] = field(
+        default_factory=lambda: {"final": [], "rule": [], "joy": [], "vel": []}
+    )
+    events: list[EventMatch] = field(default_factory=list)
+    per_trial: list[dict[str, object]] = field(default_factory=list)
+
+    def add(self, name: str, truth: dict[str, object], labels: TrialLabels) -> None:
+        intervals = truth["intervals"]
+        assert isinstance(intervals, list)
+        true_t = [int(iv["start_ns"]) for iv in intervals[1:]]
+        for e, t in zip(labels.estimates, true_t, strict=True):
+            for key, value in (
+                ("final", e.final_ns),
+                ("rule", e.rule_ns),
+                ("joy", e.joy_ns),
+                ("vel", e.vel_ns),
+            ):
+                self.errors_ms[key].append(np.nan if value is None else (value - t) / 1e6)
+            self.per_trial.append(
+                {"trial": name, "k": e.index, "origin": e.origin, "err_ms": (e.final_ns - t) / 1e6}
+            )
+        g = pd.DataFrame(truth["gait_events"])
+        self.events.append(evaluate_events(g, labels.events, FRAME_NS))
+
+    def within(self, key: str, tol_ms: float = FRAME_NS / 1e6) -> float:
+        """Share of transitions within the tolerance (a missing estimate counts as a miss)."""
+        a = np.abs(np.array(self.errors_ms[key], dtype=np.float64))
+        return float(np.mean(np.nan_to_num(a, nan=np.inf) <= tol_ms))
+
+    def pooled_events(self) -> EventMatch:
+        tp = sum(m.tp for m in self.events)
+        fp = sum(m.fp for m in self.events)
+        fn = sum(m.fn for m in self.events)
+        return EventMatch(tp, fp, fn, np.concatenate([m.errors_ns for m in self.events]))
+
+    def table(self) -> str:
+        lines = ["source  n  within±33ms  |err| p50  p95  max (ms)"]
+        for key, values in self.errors_ms.items():
+            a = np.abs(np.array(values, dtype=np.float64))
+            ok = a[np.isfinite(a)]
+            lines.append(
+                f"{key:6s} {len(a):4d}  {100 * self.within(key):6.1f} %  "
+                f"{np.percentile(ok, 50):8.1f} {np.percentile(ok, 95):6.1f} {ok.max():7.1f}"
+                + (f"  ({len(a) - len(ok)} missing)" if len(ok) < len(a) else "")
+            )
+        m = self.pooled_events()
+        lines.append(
+            f"HS/TO events: F1 {m.f1:.4f} (P {m.precision:.4f}, R {m.recall:.4f}; "
+            f"tp {m.tp} fp {m.fp} fn {m.fn}) at ±1 camera frame"
+        )
+        return "\n".join(lines)
+
+
+def read_truth(raw_trial: Path) -> dict[str, object]:
+    """truth.json of a simulated trial."""
+    data = json.loads((raw_trial / "truth.json").read_text(encoding="utf-8"))
+    assert isinstance(data, dict)
+    return data
