@@ -355,3 +355,15 @@ def test_segment_subset_of_an_upper_body_export_lacks_the_feet(tmp_path: Path) -
     assert rec.segments == ("Pelvis",)
     with pytest.raises(MvnxError, match="no segment 'LeftFoot' in this UpperBody export"):
         rec.segment_channel("LeftFoot", "position")
+
+
+def test_recording_is_read_only_and_errors_name_the_trial(tmp_path: Path) -> None:
+    path, _ = _write(tmp_path, n_frames=10)
+    rec = read_mvnx(path, channels=("position",), segments=("Pelvis",), trial="S02/T07")
+    with pytest.raises(ValueError, match="read-only"):
+        rec.raw_channel("position")[0, 0] = 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        rec.index[0] = 5
+    with pytest.raises(MvnxError, match="segment 'LeftFoot' was not requested") as info:
+        rec.segment_channel("LeftFoot", "position")
+    assert str(info.value).startswith(f"S02/T07: {path}: ")

@@ -837,4 +837,5 @@ def read_mvn_xlsx(
         truncated=False,
         warnings=(*warnings, "MVN Excel export: no foot contacts"),
         _data=data,
+        trial=trial,
     )

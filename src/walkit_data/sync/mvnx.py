@@ -126,6 +126,16 @@ class MvnxRecording:
     truncated: bool
     warnings: tuple[str, ...]
     _data: Mapping[str, NDArray[np.float64]] = field(repr=False)
+    trial: str | None = None
+
+    def __post_init__(self) -> None:
+        # Frozen means frozen: the arrays are shared with every caller, so make them read-only.
+        for array in (self.index, self.time_s, self.ms, self.time_ms, *self._data.values()):
+            if array is not None:
+                array.flags.writeable = False
+
+    def _error(self, reason: str) -> MvnxError:
+        return MvnxError(reason, path=self.source, trial=self.trial)
 
     def __len__(self) -> int:
         return int(self.index.shape[0])
@@ -150,7 +160,7 @@ class MvnxRecording:
         except KeyError:
             present = ", ".join(self.channels) or "none"
             why = "was not requested" if name in self.available_channels else "is not exported"
-            raise MvnxError(f"channel {name!r} {why} (read: {present})", path=self.source) from None
+            raise self._error(f"channel {name!r} {why} (read: {present})") from None
 
     def channel(self, name: str) -> NDArray[np.float64]:
         """Channel `name` shaped by what it is per: segment, sensor or joint.
@@ -175,14 +185,17 @@ class MvnxRecording:
             MvnxError: Unknown segment, or a channel that is not per segment or not read.
         """
         if name not in SEGMENT_CHANNELS:
-            raise MvnxError(f"{name!r} is not a segment channel", path=self.source)
+            raise self._error(f"{name!r} is not a segment channel")
         try:
             position = self.segments.index(segment)
         except ValueError:
-            raise MvnxError(
+            if segment in self.available_segments:
+                raise self._error(
+                    f"segment {segment!r} was not requested (read: {', '.join(self.segments)})"
+                ) from None
+            raise self._error(
                 f"no segment {segment!r} in this {self.configuration or 'MVNX'} export "
-                f"(segments: {', '.join(self.segments)})",
-                path=self.source,
+                f"(segments: {', '.join(self.available_segments)})"
             ) from None
         return self.channel(name)[:, position, :]
 
@@ -865,6 +878,7 @@ def _assemble(
         truncated=truncated,
         warnings=tuple(warnings),
         _data=data,
+        trial=trial,
     )
 
 
