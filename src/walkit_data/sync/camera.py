@@ -13,6 +13,7 @@ import pandas as pd
 from walkit_data.contracts import NS_PER_S
 
 IntArray = npt.NDArray[np.int64]
+FloatArray = npt.NDArray[np.float64]
 
 GAP_FACTOR = 1.5  # a stamp step above 1.5 nominal periods means frames were dropped
 
@@ -136,11 +137,10 @@ def analyse_camera(stream: CameraStream, nominal_rate_hz: float) -> CameraTiming
     t, rx, index = t[keep], rx[keep], index[keep]
     flagged = (same_t | same_d)[keep]
 
-    nominal_k, period_ns = assign_nominal_frames(t, flagged, nominal_rate_hz)
+    nominal_k, period_ns = assign_nominal_frames(t, same_t[keep], nominal_rate_hz)
     gap = np.zeros(t.size, dtype=np.int32)
     if t.size > 1:
         gap[1:] = np.maximum(np.diff(nominal_k) - 1, 0).astype(np.int32)
-        gap[1:][flagged[1:]] = 0
     table = pd.DataFrame(
         {
             "t_ns": t.astype(np.int64),
@@ -179,14 +179,16 @@ def assign_nominal_frames(
 ) -> tuple[IntArray, float]:
     """The camera's own frame number of each stamp: dropped frames are the numbers missing.
 
-    The camera free-runs at a steady rate, so stamps sit on a line `a + k P` plus jitter. A robust
-    line fit gives a and P; a Viterbi pass then picks, for every stamp, k among the three nearest
-    numbers, strictly increasing, minimising the squared residuals plus a price per dropped
-    frame. Jittery stretches (stamps off by more than half a period) thus do not pass for drops.
+    The camera free-runs at a steady rate, so stamps sit on a line `a + k P` plus jitter. A
+    Viterbi pass picks, for every stamp, k among the three numbers nearest the line, strictly
+    increasing, minimising the squared residuals plus a price per dropped frame; the line is
+    refitted to the numbers found over a window that doubles until it spans the trial (so a
+    camera a little off its nominal rate does not drift out of the candidates). Jittery stretches
+    (stamps off by more than half a period) thus do not pass for drops.
 
     Args:
         t_ns: sorted stamps (exact duplicates removed).
-        repeat: stamps that repeat the previous frame (they share its number).
+        repeat: stamps equal to the previous one (they share its number).
         nominal_rate_hz: the configured rate.
 
     Returns:
@@ -197,49 +199,84 @@ def assign_nominal_frames(
     if n < 2:
         return np.zeros(n, dtype=np.int64), period
     rel = (t_ns - t_ns[0]).astype(np.float64)
-    naive = np.concatenate([[0], np.cumsum(np.maximum(np.rint(np.diff(rel) / period), 0))])
-    keep = ~repeat
-    for _ in range(2):
-        design = np.column_stack([np.ones(int(keep.sum())), naive[keep]])
-        coef, *_ = np.linalg.lstsq(design, rel[keep], rcond=None)
-        resid = rel - (coef[0] + coef[1] * naive)
-        mad = float(np.median(np.abs(resid[keep] - np.median(resid[keep])))) + 1.0
-        keep = ~repeat & (np.abs(resid) <= max(5.0 * 1.4826 * mad, 0.2 * period))
-        if keep.sum() < 2:
-            keep = ~repeat
+    steps = np.diff(rel)
+    single = steps[(steps > 0.5 * period) & (steps < 1.5 * period)]
+    if single.size >= 10:
+        period = float(np.median(single))
+    naive = np.concatenate([[0.0], np.cumsum(np.maximum(np.rint(steps / period), 0.0))])
+    end = min(n, 200)
+    phase, period, sigma = _fit_line(rel[:end], naive[:end], repeat[:end], period)
+    while True:
+        end = min(n, 2 * end)
+        k = _viterbi(rel[:end], repeat[:end], phase, period, sigma)
+        phase, period, sigma = _fit_line(rel[:end], k.astype(np.float64), repeat[:end], period)
+        if end == n:
+            k = _viterbi(rel, repeat, phase, period, sigma)
             break
-    if 0.9 * period < coef[1] < 1.1 * period:
-        period = float(coef[1])
-    phase = float(coef[0]) if np.isfinite(coef[0]) else 0.0
+    return (k - k[0]).astype(np.int64), period
+
+
+def _fit_line(
+    rel: FloatArray, k: FloatArray, repeat: npt.NDArray[np.bool_], period: float
+) -> tuple[float, float, float]:
+    keep = ~repeat
+    coef = np.array([0.0, period])
+    mad = 0.1 * period
+    for _ in range(3):
+        if keep.sum() < 2:
+            break
+        design = np.column_stack([np.ones(int(keep.sum())), k[keep]])
+        coef, *_ = np.linalg.lstsq(design, rel[keep], rcond=None)
+        resid = rel - (coef[0] + coef[1] * k)
+        centre = float(np.median(resid[~repeat]))
+        mad = float(np.median(np.abs(resid[~repeat] - centre))) + 1.0
+        keep = ~repeat & (np.abs(resid - centre) <= max(5.0 * 1.4826 * mad, 0.15 * period))
+    fitted = float(coef[1]) if 0.9 * period < coef[1] < 1.1 * period else period
     sigma = max(2.0 * 1.4826 * mad, 1.0e6)
+    return float(coef[0]), fitted, sigma
+
+
+def _viterbi(
+    rel: FloatArray, repeat: npt.NDArray[np.bool_], phase: float, period: float, sigma: float
+) -> IntArray:
+    # Three candidates per stamp; plain Python floats beat numpy on 3-element steps.
+    n = rel.size
     price = math.log(200.0)  # drops are rare: about 1 in 200 frames
     centre = np.rint((rel - phase) / period).astype(np.int64)
-    offsets = np.array([-1, 0, 1], dtype=np.int64)
-    candidates = centre[:, None] + offsets[None, :]
-    cost = ((rel[:, None] - phase - period * candidates) / sigma) ** 2 / 2.0
-    total = cost[0].copy()
-    back = np.zeros((n, 3), dtype=np.int64)
+    cand = (centre[:, None] + np.array([-1, 0, 1], dtype=np.int64)[None, :]).tolist()
+    costs = (((rel[:, None] - phase - period * np.asarray(cand)) / sigma) ** 2 / 2.0).tolist()
+    flags = repeat.tolist()
+    inf = math.inf
+    total = list(costs[0])
+    back = [[0, 0, 0] for _ in range(n)]
     for i in range(1, n):
-        step = candidates[i][:, None] - candidates[i - 1][None, :]  # (now, before)
-        if repeat[i]:
-            allowed = step == 0
-            penalty = np.where(allowed, 0.0, np.inf)
-            here = np.zeros(3)
-        else:
-            allowed = step >= 1
-            penalty = np.where(allowed, price * (step - 1), np.inf)
-            here = cost[i]
-        options = total[None, :] + penalty
-        back[i] = np.argmin(options, axis=1)
-        total = options[np.arange(3), back[i]] + here
-        if not np.isfinite(total).any():  # cannot happen with sane stamps; restart the chain
-            total = cost[i].copy()
-    choice = np.empty(n, dtype=np.int64)
+        now, before, here = cand[i], cand[i - 1], costs[i]
+        new_total = [inf, inf, inf]
+        links = back[i]
+        for a in range(3):
+            best, arg = inf, 0
+            for b in range(3):
+                step = now[a] - before[b]
+                if flags[i]:
+                    if step != 0:
+                        continue
+                    value = total[b]
+                elif step >= 1:
+                    value = total[b] + price * (step - 1)
+                else:
+                    continue
+                if value < best:
+                    best, arg = value, b
+            links[a] = arg
+            new_total[a] = best + (0.0 if flags[i] else here[a])
+        if min(new_total) == inf:  # a stamp far off the line: restart the chain here
+            new_total = list(here)
+        total = new_total
+    choice = [0] * n
     choice[-1] = int(np.argmin(total))
     for i in range(n - 1, 0, -1):
-        choice[i - 1] = back[i, choice[i]]
-    k = candidates[np.arange(n), choice]
-    return (k - k[0]).astype(np.int64), period
+        choice[i - 1] = back[i][choice[i]]
+    return np.asarray([cand[i][choice[i]] for i in range(n)], dtype=np.int64)
 
 
 def match_nearest(t_ns: IntArray, other_ns: IntArray, tolerance_ns: int) -> npt.NDArray[np.int64]:

@@ -66,7 +66,8 @@ class ClockModel:
     def walker_ns(self, time_s: FloatArray) -> IntArray:
         """Walker-clock time of Xsens own times (seconds from frame 0)."""
         scale = NS_PER_S / (1.0 + self.xsens_clock_ppm * 1e-6)
-        return (self.xsens_start_ns + np.rint(np.asarray(time_s) * scale)).astype(np.int64)
+        offsets = np.rint(np.asarray(time_s, dtype=np.float64) * scale).astype(np.int64)
+        return np.int64(self.xsens_start_ns) + offsets  # int64 sum: float64 loses ~256 ns here
 
 
 @dataclass(frozen=True)
