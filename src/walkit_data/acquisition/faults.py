@@ -96,9 +96,10 @@ def draw_faults(
         return FaultPlan()
     lost = max(1, round(rates.dropped_frame_rate * n_frames))
     dropped: set[int] = set()
-    in_bursts = round(lost * rates.burst_share)
+    in_bursts = max(2, round(lost * rates.burst_share)) if lost >= 2 else 0
     while len(dropped) < in_bursts:
-        length = int(rng.integers(2, 7))
+        # Bursts of 2-6 frames, never many more than the trial's share of lost frames.
+        length = min(int(rng.integers(2, 7)), max(2, in_bursts - len(dropped)))
         first = int(rng.integers(1, n_frames - length - 1))
         dropped.update(range(first, first + length))
     while len(dropped) < lost:
