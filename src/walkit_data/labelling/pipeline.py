@@ -242,7 +242,7 @@ def _record(
         "fallbacks": sum(1 for e in labels.estimates if e.origin not in ("xsens", "xsens-rule")),
         "missing_presses": len(m.get("joy_presses", {}).get("missing", [])),
         "extra_presses": m.get("joy_presses", {}).get("extra"),
-        "dropped_frames": m.get("camera_frames", {}).get("dropped"),
+        "dropped_frames": m.get("dropped_frames", {}).get("dropped"),
         "turn_sequences": seqs.get(turn),
         "page": f"trials/{_page_name(trial.subject, trial.trial)}.html",
     }

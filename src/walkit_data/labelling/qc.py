@@ -466,20 +466,47 @@ def _sync_findings(trial: SyncedTrial, th: Thresholds, depth_pct: float | None) 
         )
     )
     warnings = [str(w) for w in (sync.get("warnings") or [])]
-    xs_info = sync.get("xsens") or {}
-    if isinstance(xs_info, dict) and xs_info.get("truncated"):
-        warnings.append("the Xsens export is truncated")
-    triggers = trial.events.loc[trial.events["source"] == "trigger", "kind"].astype(str).tolist()
-    if "stop" not in triggers:
-        warnings.append("no stop trigger in the walker recording")
-    if "start" not in triggers:
-        warnings.append("no start trigger in the walker recording")
     out.append(
         Finding(
             "sync_warnings",
             judge(len(warnings), lim["sync_warnings"]),
-            "; ".join(warnings) or "none",
-            {"warnings": warnings, "triggers": triggers},
+            f"{len(warnings)} warning(s) from sync" if warnings else "none",
+            {"warnings": warnings},
+        )
+    )
+
+    # Truncated inputs: the recorder died; sync kept what was complete.
+    truncated = []
+    xs_info = sync.get("xsens") or {}
+    if isinstance(xs_info, dict) and xs_info.get("truncated"):
+        truncated.append("xsens")
+    bag_info = sync.get("bag") or {}
+    if isinstance(bag_info, dict) and bag_info.get("truncated"):
+        truncated.append("bag")
+    truncated += [w for w in warnings if "truncat" in w.lower() and not w.startswith("xsens:")]
+    out.append(
+        Finding(
+            "truncated_inputs",
+            judge(len(truncated), lim["truncated_inputs"]),
+            "; ".join(truncated) or "inputs complete",
+            {
+                "truncated": truncated,
+                "xsens_frames": xs_info.get("frames") if isinstance(xs_info, dict) else None,
+            },
+        )
+    )
+
+    # Hardware trigger edges in the walker recording.
+    triggers = trial.events.loc[trial.events["source"] == "trigger", "kind"].astype(str).tolist()
+    missing_edges = [edge for edge in ("start", "stop") if edge not in triggers]
+    out.append(
+        Finding(
+            "triggers",
+            judge(len(missing_edges), lim["missing_triggers"]),
+            f"no {' or '.join(missing_edges)} trigger in the walker recording"
+            if missing_edges
+            else "start and stop triggers present",
+            {"triggers": triggers, "missing": missing_edges},
         )
     )
 
@@ -487,23 +514,49 @@ def _sync_findings(trial: SyncedTrial, th: Thresholds, depth_pct: float | None) 
     frames = trial.frames
     camera = sync.get("camera") or {}
     rate = float(camera.get("nominal_rate_hz") or 30.0)
-    gaps = frames["gap_before"].to_numpy(np.int64) if "gap_before" in frames else None
-    if gaps is not None:
+    if "gap_before" in frames:
+        gaps = frames["gap_before"].to_numpy(np.int64)
         dropped = int(gaps[gaps > 0].sum())
+        bursts = [int(g) for g in gaps[gaps > 0]]
     else:
-        dropped = int(
-            sum(
-                int(d.get("count", 1))
-                for d in camera.get("dropped_frames") or []
-                if isinstance(d, dict)
-            )
-        )
+        listed = [d for d in camera.get("dropped_frames") or [] if isinstance(d, dict)]
+        bursts = [int(d.get("missing") or d.get("count") or 1) for d in listed]
+        dropped = sum(bursts)
     n = len(frames)
     pct = 100.0 * dropped / max(1, n + dropped)
-    dup = (
-        int(frames["duplicate"].sum())
-        if "duplicate" in frames
-        else len(camera.get("duplicated_frames") or [])
+    out.append(
+        Finding(
+            "dropped_frames",
+            judge(pct, lim["dropped_frames_pct"]),
+            f"{dropped} camera frame(s) dropped ({pct:.2f} %), longest gap {max(bursts, default=0)}"
+            if dropped
+            else "no camera frame dropped",
+            {
+                "frames": n,
+                "dropped": dropped,
+                "dropped_pct": round(pct, 3),
+                "gaps": len(bursts),
+                "longest_gap": max(bursts, default=0),
+                "effective_rate_hz": camera.get("effective_rate_hz"),
+            },
+        )
+    )
+    flagged = int(frames["duplicate"].sum()) if "duplicate" in frames else 0
+    dup_info = camera.get("duplicated_frames")
+    removed = 0
+    if isinstance(dup_info, dict):  # exact duplicates are removed from frames.parquet
+        removed = len(dup_info.get("exact_removed") or [])
+    elif isinstance(dup_info, list):
+        removed = len(dup_info)
+    out.append(
+        Finding(
+            "duplicated_frames",
+            judge(flagged + removed, lim["duplicated_frames"]),
+            f"{removed} exact duplicate(s) removed by sync, {flagged} flagged"
+            if flagged + removed
+            else "no duplicated frame",
+            {"removed": removed, "flagged": flagged},
+        )
     )
     t = frames["t_ns"].to_numpy(np.int64)
     period = NS_PER_S / rate
@@ -511,29 +564,20 @@ def _sync_findings(trial: SyncedTrial, th: Thresholds, depth_pct: float | None) 
     steps = np.maximum(1, np.round(dt / period))
     jitter = np.abs(dt - steps * period) / NS_PER_MS
     worst_jit = float(jitter.max()) if len(jitter) else 0.0
-    bursts = _bursts(gaps) if gaps is not None else []
+    where = int(np.argmax(jitter)) + 1 if len(jitter) else 0
     out.append(
         Finding(
-            "camera_frames",
-            worst(
-                [
-                    judge(pct, lim["dropped_frames_pct"]),
-                    judge(dup, lim["duplicated_frames"]),
-                    judge(worst_jit, lim["frame_jitter_ms"]),
-                ]
-            ),
-            f"{dropped} dropped ({pct:.2f} %), {dup} duplicated, "
-            f"worst stamp jitter {worst_jit:.1f} ms",
+            "stamp_jitter",
+            judge(worst_jit, lim["frame_jitter_ms"]),
+            f"worst |stamp interval - period| {worst_jit:.1f} ms at frame {where}",
             {
-                "frames": n,
-                "dropped": dropped,
-                "dropped_pct": round(pct, 3),
-                "longest_burst": max(bursts, default=0),
-                "duplicated": dup,
-                "non_monotonic": camera.get("non_monotonic"),
-                "effective_rate_hz": camera.get("effective_rate_hz"),
-                "worst_jitter_ms": round(worst_jit, 2),
-                "jitter_p95_ms": round(float(np.percentile(jitter, 95)), 2) if len(jitter) else 0.0,
+                "worst_ms": round(worst_jit, 2),
+                "worst_frame_index": where,
+                "p95_ms": round(float(np.percentile(jitter, 95)), 2) if len(jitter) else 0.0,
+                "over_threshold": int((jitter > lim["frame_jitter_ms"][0]).sum()),
+                "non_monotonic": len(camera.get("non_monotonic") or [])
+                if isinstance(camera.get("non_monotonic"), list)
+                else camera.get("non_monotonic"),
             },
         )
     )
@@ -554,10 +598,6 @@ def _sync_findings(trial: SyncedTrial, th: Thresholds, depth_pct: float | None) 
         )
     )
     return out
-
-
-def _bursts(gaps: np.ndarray) -> list[int]:
-    return [int(g) for g in gaps[gaps > 0]]
 
 
 def _depth_fraction(trial: SyncedTrial) -> float | None:
