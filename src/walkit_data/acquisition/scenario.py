@@ -105,10 +105,10 @@ class TrialScenario:
     right_foot: FloatArray  # (N, 4)
     contacts: BoolArray  # (N, 4): lh, lt, rh, rt (true contact state)
     # events
-    intervals: list[Interval]
-    gait_events: list[GaitEvent]
-    joy_presses: list[JoyPress]
-    vel_events: list[VelEvent]
+    intervals: list[Interval]  # STOP, WALK, TR|TL, WALK, STOP: contiguous, start_ns..end_ns
+    gait_events: list[GaitEvent]  # every HS and TO, in time order
+    joy_presses: list[JoyPress]  # in time order; a missed transition has none, a double two
+    vel_events: list[VelEvent]  # the 4 reference label changes, at the first new-label sample
     trigger_start_ns: int
     trigger_stop_ns: int | None
     # Xsens frame k is at xsens_start_ns + k / (rate (1 + ppm 1e-6)) s on the walker clock
