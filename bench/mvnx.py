@@ -9,7 +9,9 @@ For each file (FullBody, MVNX 4, 60 Hz, every channel, namespace on the root as 
 - `read_mvnx(path, channels=SYNC_CHANNELS, segments=SYNC_SEGMENTS)`: what sync reads
   (footContacts + position, velocity, orientation, angularVelocity of Pelvis, LeftFoot,
   RightFoot) (goal: >= 10x faster);
-- the floor: one bare lxml iterparse pass clearing each frame, no number conversion.
+- the floor: one bare lxml iterparse pass clearing each frame, no number conversion;
+- three ways to convert a channel's texts to floats (per-frame np.fromstring, one joined
+  np.fromstring, the pyarrow CSV parser read_mvnx uses).
 Then the peak RSS of a fresh process reading a 1-minute and a 5-minute file (flat memory: the
 sync read should not grow with the file beyond its float arrays).
 """
@@ -54,15 +56,55 @@ def make_file(directory: Path, minutes: float, rate: int = 60) -> Path:
     return path
 
 
-def best_of(fn: Callable[[], object], repeat: int) -> float:
-    times = []
+def interleaved_best(fns: dict[str, Callable[[], object]], repeat: int) -> dict[str, float]:
+    """Best wall time of each function, the functions taking turns in every round.
+
+    Taking turns (rather than timing one function `repeat` times, then the next) spreads the
+    load of a shared machine over all of them, so the ratios stay fair when it is busy.
+    """
+    best = dict.fromkeys(fns, float("inf"))
     for _ in range(repeat):
-        gc.collect()
-        start = time.perf_counter()
-        result = fn()
-        times.append(time.perf_counter() - start)
-        del result
-    return min(times)
+        for name, fn in fns.items():
+            gc.collect()
+            start = time.perf_counter()
+            result = fn()
+            best[name] = min(best[name], time.perf_counter() - start)
+            del result
+    return best
+
+
+def conversion_methods(path: Path, repeat: int) -> dict[str, float]:
+    """Seconds to turn the `position` texts of every frame into floats, three ways."""
+    import numpy as np
+    from lxml import etree
+
+    from walkit_data.sync.mvnx import _parse_block
+
+    texts: list[str] = []
+    for _event, element in etree.iterparse(str(path), events=("end",), tag="{*}position"):
+        parent = element.getparent()
+        if parent is not None and parent.get("type") == "normal":
+            texts.append(element.text or "")
+    width = len(texts[0].split())
+
+    def per_frame() -> object:
+        return np.stack([np.fromstring(t, sep=" ") for t in texts])
+
+    def joined() -> object:
+        return np.fromstring(" ".join(texts), sep=" ").reshape(len(texts), width)
+
+    def arrow() -> object:
+        return np.concatenate(
+            [_parse_block(texts[i : i + 2048], width, None) for i in range(0, len(texts), 2048)]
+        )
+
+    reference = per_frame()
+    for fn in (joined, arrow):
+        assert np.array_equal(fn(), reference)  # type: ignore[arg-type]
+    return interleaved_best(
+        {"np.fromstring per frame": per_frame, "join + np.fromstring": joined, "arrow CSV": arrow},
+        repeat,
+    )
 
 
 def bare_iterparse(path: Path) -> int:
@@ -147,17 +189,29 @@ def main() -> None:
             if minutes == args.minutes[0]:
                 check_same_numbers(path)
             repeat = args.repeat if minutes <= 2 else max(1, args.repeat - 1)
-            t_pkg = best_of(lambda p=path: mvnx.MVNX(str(p)), repeat)
-            t_all = best_of(lambda p=path: read_mvnx(p), repeat)
-            t_sync = best_of(
-                lambda p=path: read_mvnx(p, channels=SYNC_CHANNELS, segments=SYNC_SEGMENTS), repeat
+            best = interleaved_best(
+                {
+                    "pkg": lambda p=path: mvnx.MVNX(str(p)),
+                    "all": lambda p=path: read_mvnx(p),
+                    "sync": lambda p=path: read_mvnx(
+                        p, channels=SYNC_CHANNELS, segments=SYNC_SEGMENTS
+                    ),
+                    "floor": lambda p=path: bare_iterparse(p),
+                },
+                repeat,
             )
-            t_floor = best_of(lambda p=path: bare_iterparse(p), repeat)
+            t_pkg, t_all, t_sync, t_floor = best["pkg"], best["all"], best["sync"], best["floor"]
             print(
                 f"{path.name:<26} {size_mb:6.0f} {t_pkg:8.2f}s {t_all:7.2f}s {t_sync:8.2f}s "
                 f"{t_floor:6.2f}s {t_pkg / t_all:5.1f}x {t_pkg / t_sync:6.1f}x "
                 f"{t_sync / t_floor:9.2f}x"
             )
+        path = make_file(directory, args.minutes[0])
+        methods = conversion_methods(path, args.repeat)
+        print(f"\nnumber conversion of the position channel of {path.name}:")
+        slowest = max(methods.values())
+        for method, seconds in methods.items():
+            print(f"  {method:<26} {seconds:6.3f}s  {slowest / seconds:5.1f}x")
         print()
         print(
             f"{'peak RSS (MiB)':<26} {'imports':>8} {'sync ch.':>9} {'all ch.':>8} {'mvnx pkg':>9}"
