@@ -66,3 +66,17 @@ def test_run_all_isolates_failures_and_keeps_order(jobs: int) -> None:
     assert outcomes[2].error == "S01/T03: raw/S01/T03/walker.bag: broken input"
     assert outcomes[3].error is not None and outcomes[3].error.startswith("KeyError")
     assert outcomes[3].traceback is not None and "surprise" in outcomes[3].traceback
+
+
+def test_atomic_outputs_get_umask_permissions(tmp_path: Path) -> None:
+    import os
+
+    old = os.umask(0o022)
+    try:
+        write_json(tmp_path / "a.json", {"schema_version": 1})
+        with atomic_dir(tmp_path / "d") as tmp:
+            (tmp / "x").write_text("1")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "d").stat().st_mode & 0o777 == 0o755
