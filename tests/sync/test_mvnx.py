@@ -367,3 +367,23 @@ def test_recording_is_read_only_and_errors_name_the_trial(tmp_path: Path) -> Non
     with pytest.raises(MvnxError, match="segment 'LeftFoot' was not requested") as info:
         rec.segment_channel("LeftFoot", "position")
     assert str(info.value).startswith(f"S02/T07: {path}: ")
+
+
+def test_odd_but_valid_number_texts(tmp_path: Path) -> None:
+    path, truth = _write(tmp_path, n_frames=12, namespace=False)
+    text = path.read_text()
+    # Pretty-printed values (newlines, tabs, double spaces), scientific notation, NaN, and
+    # contacts written as floats: all valid XML text that a careful reader must accept.
+    text = text.replace("<position>", "<position>\n\t  ", 3).replace("</position>", "\n</position>")
+    first_velocity = text.index("<velocity>") + len("<velocity>")
+    value_end = text.index(" ", first_velocity)
+    text = text[:first_velocity] + "nan" + text[value_end:]
+    text = text.replace("<footContacts>1 ", "<footContacts>1.000000e+00 ")
+    path.write_text(text)
+    rec = read_mvnx(path)
+    np.testing.assert_array_equal(rec.raw_channel("position"), truth.channels["position"])
+    velocity = rec.raw_channel("velocity")
+    assert np.isnan(velocity[0, 0])
+    np.testing.assert_array_equal(velocity[1:], truth.channels["velocity"][1:])
+    assert rec.foot_contacts is not None
+    np.testing.assert_array_equal(rec.foot_contacts.to_numpy(), truth.contacts)
