@@ -35,6 +35,10 @@ DEPTH_SATURATED_MM = 65535
 TEXTURE_METRES = 4.0
 TEXTURE_PIXELS = 500  # 8 mm per texel: small enough to stay in cache while remapping
 STRIPE_PERIOD_M = 0.4
+FLOOR_FAR_M = 4.5  # rays meeting the floor further away see it at this distance
+# The periodic texture is stored padded by more than the farthest floor point on every side, so
+# remapping never leaves the array (cv2's out-of-range path is three times slower).
+_TEXTURE_PAD = math.ceil((FLOOR_FAR_M + 0.3) * TEXTURE_PIXELS / TEXTURE_METRES)
 _SUBPIXEL_SHIFT = 4
 _SUBPIXEL = 1 << _SUBPIXEL_SHIFT
 
@@ -94,6 +98,14 @@ def floor_texture(seed: int = 7) -> U8Array:
     return np.clip(texture, 0, 255).astype(np.uint8)
 
 
+@functools.lru_cache(maxsize=2)
+def padded_floor_texture(seed: int = 7) -> U8Array:
+    """floor_texture() tiled by _TEXTURE_PAD texels on every side (see _TEXTURE_PAD)."""
+    texture = floor_texture(seed)
+    pad = _TEXTURE_PAD
+    return np.ascontiguousarray(np.pad(texture, ((pad, pad), (pad, pad), (0, 0)), mode="wrap"))
+
+
 def _blur_periodic(image: npt.NDArray[np.float32], sigma: float) -> npt.NDArray[np.float32]:
     # cv2 blurs do not wrap; pad periodically so the tiled texture has no seams.
     pad = int(4 * sigma) + 1
@@ -124,7 +136,8 @@ class _Geometry:
 
     image: FloatArray  # (n, 24, 2) fixed-point pixel coordinates
     depth_mm: FloatArray  # (n, 24)
-    camera_xyz: FloatArray  # (n, 24, 3) metres, camera frame
+    foot_plane_normal: FloatArray  # (n, 2, 3) camera frame
+    foot_plane_offset: FloatArray  # (n, 2): normal . X = offset on the foot's top face
     shank_radius_px: FloatArray  # (n, 2, 4) fixed-point
     walker_x: FloatArray
     walker_y: FloatArray
@@ -182,7 +195,8 @@ class CameraModel:
         rays = rays_cam @ self._rotation  # camera -> walker frame (rotation is orthonormal)
         down = np.minimum(rays[..., 2], -1e-3)  # rays above the horizon meet a far floor
         scale = -self._position[2] / down
-        scale = np.minimum(scale, 8.0)
+        horizontal = np.maximum(np.hypot(rays[..., 0], rays[..., 1]), 1e-6)
+        scale = np.minimum(scale, FLOOR_FAR_M / horizontal)
         self._ray_x = rays_cam[..., 0].astype(np.float32)
         self._ray_y = rays_cam[..., 1].astype(np.float32)
         self._floor_xy = np.stack(
@@ -193,7 +207,7 @@ class CameraModel:
         # The walker is put down at a slightly different place on the floor for every trial.
         self._floor_offset = rng.uniform(0.0, TEXTURE_METRES, 2)
         self._floor_angle = math.radians(rng.normal(0.0, 2.0))
-        self._texture = floor_texture()
+        self._texture = padded_floor_texture()
 
     def _precompute_appearance(self, rng: np.random.Generator) -> None:
         # Clothes are the subject's: the same in every trial of that subject.
@@ -315,10 +329,15 @@ class CameraModel:
         z = np.maximum(cam[..., 2], 0.05)
         image = cam[..., :2] / z[..., None] * self._focal + self._centre
         radii = self._shank_radius * (0.8 + 0.35 * axis)
+        # Each foot's visible surface: the plane of its top face (corners 1, 3, 5).
+        feet = cam.reshape(n, 2, 12, 3)[:, :, :8]
+        normals = np.cross(feet[:, :, 5] - feet[:, :, 1], feet[:, :, 3] - feet[:, :, 1])
+        offsets = np.sum(normals * feet[:, :, 1], axis=-1)
         return _Geometry(
+            foot_plane_normal=normals,
+            foot_plane_offset=offsets,
             image=image * _SUBPIXEL,
             depth_mm=z * 1000.0,
-            camera_xyz=cam,
             shank_radius_px=(radii[None, None, :] * self._focal / z.reshape(n, 2, 12)[:, :, 8:])
             * _SUBPIXEL,
             walker_x=walker_x,
@@ -384,9 +403,11 @@ class CameraModel:
         affine = np.array(
             [[cos * texel, -sin * texel, ox], [sin * texel, cos * texel, oy]], dtype=np.float32
         )
+        affine[:, 2] += _TEXTURE_PAD
         coords = cv2.transform(self._floor_xy, affine)
-        # BORDER_WRAP tiles the periodic texture; coordinates far outside it only cost speed.
-        floor = cv2.remap(self._texture, coords, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        floor = cv2.remap(
+            self._texture, coords, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
+        )
         return np.ascontiguousarray(floor)
 
     def _parts(self, geometry: _Geometry, index: int) -> list[_PartSpec]:
@@ -397,10 +418,10 @@ class CameraModel:
             base = 12 * side
             foot = image[base : base + 8]
             hull = cv2.convexHull(foot.astype(np.int32))
-            # The foot's visible surface: the plane of its top face (corners 1, 3, 5).
-            xyz = geometry.camera_xyz[index, base : base + 8]
-            normal = np.cross(xyz[5] - xyz[1], xyz[3] - xyz[1])
-            plane = (normal, float(normal @ xyz[1]))
+            plane = (
+                geometry.foot_plane_normal[index, side],
+                float(geometry.foot_plane_offset[index, side]),
+            )
             parts.append((hull, float(depth[base : base + 8].mean()), self._shoe_colour, plane))
             axis = image[base + 8 : base + 12]
             radii = geometry.shank_radius_px[index, side]
