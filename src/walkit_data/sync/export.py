@@ -342,9 +342,13 @@ class ExportTrial:
 
     @property
     def xsens_file(self) -> str | None:
-        """The Xsens export (relative path): the .mvnx if there is one, else the .xlsx."""
+        """The Xsens export (relative path, any depth): the .mvnx if there is one, else the .xlsx.
+
+        Raises:
+            ExportError: Several files of the chosen kind.
+        """
         for suffix in (".mvnx", ".xlsx"):
-            found = [rel for rel in self.files if rel.lower().endswith(suffix) and "/" not in rel]
+            found = [rel for rel in self.files if rel.lower().endswith(suffix)]
             if len(found) > 1:
                 raise self._error(f"several {suffix} files: {', '.join(found)}")
             if found:
