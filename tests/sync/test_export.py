@@ -284,3 +284,16 @@ def test_find_exports(tmp_path: Path) -> None:
     assert [p.name for p in find_exports(tmp_path)] == ["S01", "S02.zip"]
     with zipfile.ZipFile(tmp_path / "S02.zip") as zf:
         assert all(name.startswith("S02/T01/") for name in zf.namelist())
+
+
+def test_nested_trial_folders_keep_their_own_files(tmp_path: Path) -> None:
+    folder, _ = ef.write_export(tmp_path, trials=("T01",), xsens=None, n_frames=3)
+    # A stray copy of a trial inside another trial: its files must not leak into T01.
+    ef.write_export(folder / "T01", participant="old", trials=("T09",), xsens="xlsx", n_frames=3)
+    with WalkitExport(folder) as export:
+        assert [t.id for t in export.trials] == ["T01", "T01/old/T09"]
+        outer, inner = export.trials
+        assert not any(rel.startswith("old/") for rel in outer.files)
+        assert outer.xsens_file is None
+        assert inner.xsens_file == "old-T09.xlsx"
+        assert len(inner.camera()) == 3

@@ -544,6 +544,15 @@ class WalkitExport:
             tops = {name.split("/", 1)[0] for name in names}
             if len(tops) == 1 and all("/" in name for name in names):
                 base = f"{tops.pop()}/"
+        # Each file belongs to the deepest trial folder above it (one pass, however many trials).
+        owned: dict[str, list[str]] = {}
+        for name in names:
+            parts = name.split("/")
+            for depth in range(len(parts) - 1, -1, -1):
+                parent = "/".join(parts[:depth])
+                if parent in by_folder:
+                    owned.setdefault(parent, []).append(name)
+                    break
         for folder in sorted(by_folder):
             stamps = by_folder[folder]
             relative = folder[len(base) :] if base and folder.startswith(base) else folder
@@ -556,16 +565,7 @@ class WalkitExport:
                 )
             start = sync_name_stamp(stamps[0], self.layout)
             assert start is not None
-            prefix = f"{folder}/" if folder else ""
-            # A nested trial folder's files belong to it, not to the enclosing one.
-            inner = [
-                f"{other}/" for other in by_folder if other != folder and other.startswith(prefix)
-            ]
-            files = tuple(
-                name
-                for name in names
-                if name.startswith(prefix) and not any(name.startswith(i) for i in inner)
-            )
+            files = tuple(owned.get(folder, ()))
             if self._storage.is_zip:
                 location = f"{self.path}{ZIP_SEPARATOR}{folder}"
             else:
