@@ -44,6 +44,9 @@ def register(app: typer.Typer) -> None:
         mask_roi: str = typer.Option(
             "full", help="ROI of the mask correction: 'full' frame or the study's 'reference'."
         ),
+        max_foreground: float = typer.Option(
+            0.25, help="Foreground share that raises the floor tolerance (the study: 0.15)."
+        ),
         plan_only: bool = typer.Option(False, help="Only select and count; write nothing."),
         progress: bool = typer.Option(True, help="Show progress bars."),
     ) -> None:
@@ -53,7 +56,7 @@ def register(app: typer.Typer) -> None:
 
         if mask_roi not in ("full", "reference"):
             raise typer.BadParameter("--mask-roi is 'full' or 'reference'")
-        masks = MaskOptions()
+        masks = MaskOptions(max_foreground=max_foreground)
         if mask_roi == "reference":
             masks = replace(masks, roi=(60, 450, 85, 365))
         try:

@@ -22,7 +22,11 @@ class MaskOptions:
         floor_tolerance: initial floor depth tolerance (FDT), relative to the floor depth.
         tolerance_step: FDT increase while the foreground is too large.
         max_tolerance: the FDT is never raised beyond this.
-        max_foreground: foreground fraction of the whole image that triggers a higher FDT.
+        max_foreground: foreground fraction of the whole image that triggers a higher FDT. The
+            study used 15 % of its 480×480 frames; the simulated lower camera (HFOV 75°, 0.40 m
+            high, pitched 45°) sees the legs over 15–20 % of the frame, so 15 % raises the FDT on
+            clean frames and cuts the feet off (mean Dice 0.91 against the true masks, 0.996 at
+            25 %). 25 % keeps the rule's purpose: floor noise makes the foreground far larger.
         roi: region kept by the correction (row0, row1, col0, col1) for 480×480 frames, scaled
             to the frame size; None keeps the whole frame (the default: the simulated camera
             sees no walker parts, and the study's crop (60, 450, 85, 365) would cut the thighs
@@ -36,7 +40,7 @@ class MaskOptions:
     floor_tolerance: float = 0.05
     tolerance_step: float = 0.05
     max_tolerance: float = 0.5
-    max_foreground: float = 0.15
+    max_foreground: float = 0.25
     roi: tuple[int, int, int, int] | None = None
     sun_invalid_fraction: float = 0.01
     saturation_mm: int = 65_000
