@@ -1,8 +1,14 @@
 """Streaming reader of Xsens MVNX exports (v3 and v4), tolerant of the variants real files show.
 
-`read_mvnx(path)` walks the file once with `lxml.etree.iterparse`, clearing every frame as soon as
-it is read, so memory holds the header, the requested channels as float arrays and nothing of the
-XML tree. What it copes with, each covered by a test that writes such a file:
+`read_mvnx(path)` walks the file once with lxml's incremental parser (`XMLPullParser`, fed 64 KiB
+at a time, the engine of `iterparse`), clearing every frame and its predecessors as soon as it is
+read, so memory holds the header, the requested channels as float arrays and nothing of the XML
+tree. Feeding by hand matters for broken files: `iterparse` drops the frames it parsed from the
+block in which an error occurs, and at the end of a truncated file lxml closes the open elements
+itself, which would pass a half-written frame off as complete; here every frame reported by
+`feed()` is complete and nothing reported by a failing `close()` is used. Channels are chosen by
+tag name, and the others are skipped in C (`iterchildren(*tags)`); `segments=` further keeps
+only some segments' columns. What it copes with, each covered by a test that writes such a file:
 
 - MVNX 3 (segment points as `pos_s`, no `footContacts`) and MVNX 4 (`pos_b`, `footContacts`);
 - calibration frames (`identity`, `tpose`, `tpose-isb`, `npose`): recognised by `type`, or, when a
