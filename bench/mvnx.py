@@ -11,7 +11,8 @@ For each file (FullBody, MVNX 4, 60 Hz, every channel, namespace on the root as 
   RightFoot) (goal: >= 10x faster);
 - the floor: one bare lxml iterparse pass clearing each frame, no number conversion;
 - three ways to convert a channel's texts to floats (per-frame np.fromstring, one joined
-  np.fromstring, the pyarrow CSV parser read_mvnx uses).
+  np.fromstring, the pyarrow CSV parser read_mvnx uses);
+- which real-world variants each reader gets right (position and foot contacts as written).
 Then the peak RSS of a fresh process reading a 1-minute and a 5-minute file (flat memory: the
 sync read should not grow with the file beyond its float arrays).
 """
@@ -132,6 +133,65 @@ def check_same_numbers(path: Path) -> None:
         np.testing.assert_array_equal(ours.raw_channel(name), getattr(theirs, name), err_msg=name)
 
 
+VARIANTS: dict[str, dict[str, object]] = {
+    "FullBody v4 (plain)": {},
+    "MVNX 3": {"version": 3},
+    "no namespace, CRLF": {"namespace": False, "crlf": True},
+    "ms=0 on every frame": {"ms_zero": True, "rec_date_ms": False},
+    "4 calibration frames (npose)": {"calibration": ("identity", "tpose", "tpose-isb", "npose")},
+    "no type attribute": {"type_attribute": False, "calibration_index": "missing"},
+    "LowerBody (no sensors)": {"configuration": "LowerBody"},
+    "UpperBody": {"configuration": "UpperBody"},
+    "contacts in another order": {"contact_order": (3, 0, 2, 1)},
+    "velocity not exported": {
+        "channels": ("orientation", "position", "acceleration", "footContacts", "centerOfMass")
+    },
+    "truncated": {"truncate_after_frame": 100},
+}
+
+
+def variant_survey(directory: Path) -> list[tuple[str, str, str]]:
+    """Which variants each reader gets right: position and contacts equal to what was written."""
+    import numpy as np
+
+    from walkit_data.sync.mvnx import read_mvnx
+
+    mf = _factory()
+    pkg = mvnx_package()
+    rows = []
+    for name, switches in VARIANTS.items():
+        path = directory / f"variant_{len(rows)}.mvnx"
+        truth = mf.write_mvnx(path, mf.MvnxSpec(n_frames=240, **switches))  # type: ignore[arg-type]
+        verdicts = []
+        for reader in ("ours", "pkg"):
+            try:
+                if reader == "ours":
+                    rec = read_mvnx(path, allow_truncated=True)
+                    position = rec.raw_channel("position")
+                    contacts = None if rec.foot_contacts is None else rec.foot_contacts.to_numpy()
+                else:
+                    theirs = pkg.MVNX(str(path))
+                    position = np.asarray(theirs.position, dtype=float)
+                    raw = np.asarray(theirs.footContacts, dtype=float)
+                    contacts = raw > 0.5 if raw.size else None
+                expected_contacts = (
+                    None if truth.spec.configuration == "UpperBody" else truth.contacts
+                )
+                ok = np.array_equal(position, truth.channels["position"]) and (
+                    (contacts is None and expected_contacts is None)
+                    or (
+                        contacts is not None
+                        and expected_contacts is not None
+                        and np.array_equal(contacts, expected_contacts)
+                    )
+                )
+                verdicts.append("ok" if ok else "WRONG DATA")
+            except Exception as exc:
+                verdicts.append(f"fails ({type(exc).__name__})")
+        rows.append((name, verdicts[0], verdicts[1]))
+    return rows
+
+
 def child_rss(path: Path, mode: str) -> float:
     """Peak RSS (MiB) of a fresh interpreter that reads `path` in `mode`."""
     out = subprocess.run(
@@ -212,6 +272,9 @@ def main() -> None:
         slowest = max(methods.values())
         for method, seconds in methods.items():
             print(f"  {method:<26} {seconds:6.3f}s  {slowest / seconds:5.1f}x")
+        print(f"\n{'variant (240 frames)':<30} {'read_mvnx':<12} mvnx package")
+        for name, ours, theirs in variant_survey(directory):
+            print(f"{name:<30} {ours:<12} {theirs}")
         print()
         print(
             f"{'peak RSS (MiB)':<26} {'imports':>8} {'sync ch.':>9} {'all ch.':>8} {'mvnx pkg':>9}"
