@@ -379,12 +379,13 @@ def _control_stream(
 ) -> Iterator[_Item]:
     times = control_times(scenario)
     index = scenario.sample_index(times)
-    delays = rng.integers(0, NS_PER_MS, len(times))
+    # Receive times stay in order even where a reference change falls just after a 50 Hz tick.
+    received = np.maximum.accumulate(times + rng.integers(0, NS_PER_MS, len(times)))
     dim = [messages.MultiArrayDimension(label="wheels", size=2, stride=2)]
     layout = messages.MultiArrayLayout(dim=dim, data_offset=0)
     for k in range(len(times)):
         i = int(index[k])
-        rx = int(times[k] + delays[k])
+        rx = int(received[k])
         twist = messages.Twist(
             linear=messages.Vector3(x=float(scenario.v_ref[i]), y=0.0, z=0.0),
             angular=messages.Vector3(x=0.0, y=0.0, z=float(scenario.w_ref[i])),
@@ -412,7 +413,7 @@ def _odom_stream(
     heading = np.interp(t, source, scenario.walker_heading)
     v = np.interp(t, source, scenario.v_meas)
     w = np.interp(t, source, scenario.w_meas)
-    delays = rng.integers(0, NS_PER_MS, count)
+    received = np.maximum.accumulate(times + rng.integers(0, NS_PER_MS, count))
     covariance = np.zeros(36, dtype=np.float64)
     for k in range(count):
         pose = messages.Pose(
@@ -431,7 +432,7 @@ def _odom_stream(
             pose=messages.PoseWithCovariance(pose=pose, covariance=covariance),
             twist=messages.TwistWithCovariance(twist=twist, covariance=covariance),
         )
-        yield int(times[k] + delays[k]), k, "odom", messages.serialize(odom)
+        yield int(received[k]), k, "odom", messages.serialize(odom)
 
 
 def joy_messages(scenario: TrialScenario, rng: np.random.Generator) -> list[tuple[int, list[int]]]:
@@ -454,13 +455,15 @@ def joy_messages(scenario: TrialScenario, rng: np.random.Generator) -> list[tupl
 def _joy_stream(
     scenario: TrialScenario, messages: _Messages, rng: np.random.Generator
 ) -> Iterator[_Item]:
+    last_rx = 0
     for k, (t_ns, buttons) in enumerate(joy_messages(scenario, rng)):
+        last_rx = max(last_rx, t_ns + int(rng.integers(0, NS_PER_MS)))
         joy = messages.Joy(
             header=messages.header(t_ns, "joy", "joy"),
             axes=np.zeros(2, dtype=np.float32),
             buttons=np.array(buttons, dtype=np.int32),
         )
-        yield t_ns + int(rng.integers(0, NS_PER_MS)), k, "joy", messages.serialize(joy)
+        yield last_rx, k, "joy", messages.serialize(joy)
 
 
 def _trigger_stream(
