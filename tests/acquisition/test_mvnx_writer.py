@@ -189,3 +189,18 @@ def test_truncation_cuts_inside_a_frame(tmp_path: Path) -> None:
     assert text.count('type="normal"') == info.truncated_in_frame + 1
     with pytest.raises(etree.XMLSyntaxError):
         etree.parse(str(path))
+
+
+def test_one_trial_in_ten_has_a_contact_dropout_by_default() -> None:
+    scenario = synthetic_scenario()
+    draws = 300
+    with_dropout = sum(
+        bool(
+            plan_recording(
+                scenario, np.random.default_rng(seed), rate_hz=60.0, end_ns=scenario.end_ns
+            ).dropouts
+        )
+        for seed in range(draws)
+    )
+    expected = 0.1 * draws
+    assert abs(with_dropout - expected) < 4 * np.sqrt(draws * 0.1 * 0.9)  # binomial, 4 sd
