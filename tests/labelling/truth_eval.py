@@ -52,13 +52,17 @@ class Scores:
         tp = sum(m.tp for m in self.events)
         fp = sum(m.fp for m in self.events)
         fn = sum(m.fn for m in self.events)
-        return EventMatch(tp, fp, fn, np.concatenate([m.errors_ns for m in self.events]))
+        errors = [m.errors_ns for m in self.events] or [np.zeros(0, dtype=np.int64)]
+        return EventMatch(tp, fp, fn, np.concatenate(errors))
 
     def table(self) -> str:
         lines = ["source  n  within±33ms  |err| p50  p95  max (ms)"]
         for key, values in self.errors_ms.items():
             a = np.abs(np.array(values, dtype=np.float64))
             ok = a[np.isfinite(a)]
+            if len(ok) == 0:
+                lines.append(f"{key:6s} {len(a):4d}  no estimate")
+                continue
             lines.append(
                 f"{key:6s} {len(a):4d}  {100 * self.within(key):6.1f} %  "
                 f"{np.percentile(ok, 50):8.1f} {np.percentile(ok, 95):6.1f} {ok.max():7.1f}"

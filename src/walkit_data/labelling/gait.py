@@ -383,3 +383,116 @@ def evaluate_events(truth: pd.DataFrame, detected: pd.DataFrame, tolerance_ns: i
             tp, fp, fn = tp + m.tp, fp + m.fp, fn + m.fn
             errors.append(m.errors_ns)
     return EventMatch(tp, fp, fn, np.concatenate(errors))
+
+
+FOOT_SEGMENTS: tuple[tuple[str, str], ...] = (("L", "LeftFoot"), ("R", "RightFoot"))
+
+
+@dataclass(frozen=True)
+class FootMotionParameters:
+    """Event detection from foot kinematics (where the contacts drop out).
+
+    Attributes:
+        still_speed: horizontal foot speed (m/s) below which the foot is planted.
+        lift_m: rise of the foot above its planted height that marks the heel coming off.
+        min_still_s: shortest planted phase.
+    """
+
+    still_speed: float = 0.05
+    lift_m: float = 0.004
+    min_still_s: float = 0.08
+
+
+def _swing_edge(speed: FloatArray, index: int, direction: int, low: float) -> int:
+    """The sample where a swing starts (direction +1) or ends (-1), extrapolated to zero speed.
+
+    A foot's swing is close to a minimum-jerk movement, whose speed grows as the square of the
+    time from its start: the crossings of `low` and `4 low` are one and two units of sqrt(speed)
+    from the start, so the start lies as far before the first crossing as the second lies after.
+    """
+    n = len(speed)
+    first = index
+    second = index
+    while 0 <= second < n and speed[second] < 4 * low:
+        second += direction
+        if abs(second - first) > 30:
+            return first
+    if not 0 <= second < n:
+        return first
+    edge = first - (second - first)
+    # the edge cannot cross into the planted phase further than the threshold crossing allows
+    return int(np.clip(edge, 0, n - 1))
+
+
+def foot_channels(columns: list[str]) -> bool:
+    """Whether xsens.parquet holds the foot positions that motion-based detection needs."""
+    return all(f"{seg}_position_{c}" in columns for _, seg in FOOT_SEGMENTS for c in "xyz")
+
+
+def motion_events(
+    t_ns: IntArray,
+    positions: dict[str, FloatArray],
+    spans: list[tuple[int, int]],
+    params: FootMotionParameters | None = None,
+) -> pd.DataFrame:
+    """Heel strikes, toe offs and heel-offs from foot motion, inside the given sample spans.
+
+    Zero-velocity detection, as inertial gait analysis does it: a foot is planted while its
+    horizontal speed stays near zero; it toes off when it starts moving and strikes when it
+    stops; its heel comes off when the planted foot starts rising (rolling over the toe).
+
+    Args:
+        t_ns: sample times.
+        positions: per foot ("L", "R") the (n, 3) foot segment position (m).
+        spans: (start_sample, end_sample) ranges to detect in (the contact dropouts).
+        params: thresholds.
+
+    Returns:
+        DataFrame foot, event ("HS" | "TO" | "HO"), t_ns, sample, sorted by time.
+    """
+    p = params or FootMotionParameters()
+    rate = _rate_hz(t_ns)
+    ts = t_ns.astype(np.float64) / NS_PER_S
+    rows: list[tuple[str, str, int]] = []
+    min_still = max(1, round(p.min_still_s * rate))
+    for foot, xyz in positions.items():
+        if len(xyz) < 3:
+            continue
+        vx = np.gradient(xyz[:, 0], ts)
+        vy = np.gradient(xyz[:, 1], ts)
+        still = (np.hypot(vx, vy) < p.still_speed).astype(np.int8)
+        still = debounce(still, min_still)
+        starts, ends, values = runs(still)
+        speed = np.hypot(vx, vy)
+        for s, e, v in zip(starts, ends, values, strict=True):
+            if not v:
+                continue
+            # A planted phase: HS where the swing before it ended, TO where the next began.
+            if s > 0:
+                # the swing's end lands within a sample of the speed threshold: no extrapolation
+                rows.append((foot, "HS", int(s)))
+            if e < len(still):
+                rows.append((foot, "TO", _swing_edge(speed, int(e), +1, p.still_speed)))
+                z = xyz[s:e, 2]
+                flat = float(np.median(z[: max(1, (e - s) // 2)]))
+                up = np.flatnonzero(z > flat + p.lift_m)
+                # the heel-off is where the rise, in the stance's later part, began
+                up = up[up >= (e - s) // 3]
+                if len(up):
+                    first = int(up[0])
+                    below = np.flatnonzero(z[:first] <= flat + p.lift_m / 4)
+                    rows.append((foot, "HO", int(s + (below[-1] + 1 if len(below) else first))))
+    keep = np.zeros(len(t_ns), dtype=bool)
+    for a, b in spans:
+        keep[max(0, a) : min(len(t_ns), b)] = True
+    rows = [r for r in rows if keep[r[2]]]
+    sample = np.array([r[2] for r in rows], dtype=np.int64)
+    frame = pd.DataFrame(
+        {
+            "foot": pd.Series([r[0] for r in rows], dtype="string"),
+            "event": pd.Series([r[1] for r in rows], dtype="string"),
+            "t_ns": t_ns[sample].astype(np.int64) if len(sample) else np.zeros(0, np.int64),
+            "sample": sample,
+        }
+    )
+    return frame.sort_values(["t_ns", "foot", "event"], kind="stable").reset_index(drop=True)

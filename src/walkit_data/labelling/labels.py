@@ -348,6 +348,7 @@ class _Contacts:
     bad: npt.NDArray[np.bool_]
     heel_offs: IntArray
     heel_strikes: IntArray
+    motion: bool  # foot positions fill in the events inside dropouts
 
 
 def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Contacts | None:
@@ -365,16 +366,37 @@ def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Con
         moving &= t >= int(vel["t_ns"].iloc[0])
     dropouts = gait.find_dropouts(t, contacts, moving, p.gait)
     events = gait.detect_events(t, contacts, dropouts, p.gait)
+    events["source"] = pd.Series(["contacts"] * len(events), dtype="string")
     bad = np.zeros(len(t), dtype=bool)
     for s, e in zip(dropouts["start_sample"], dropouts["end_sample"], strict=True):
         bad[int(s) : int(e)] = True
     guard = max(1, round(p.gait.edge_guard_s * 60))
     bad_guarded = bad.copy()
+    spans = []
     for s, e in zip(dropouts["start_sample"], dropouts["end_sample"], strict=True):
         bad_guarded[max(0, int(s) - guard) : int(e) + guard] = True
+        spans.append((int(s) - guard, int(e) + guard))
     offs = gait.heel_offs(t, contacts, bad_guarded, p.gait)
+    # Inside contact dropouts, the feet's motion still shows the events (zero-velocity detection).
+    motion = gait.foot_channels(list(xs.columns))
+    if motion and spans:
+        positions = {
+            foot: xs[[f"{seg}_position_{c}" for c in "xyz"]].to_numpy(np.float64)
+            for foot, seg in gait.FOOT_SEGMENTS
+        }
+        found = gait.motion_events(t, positions, spans)
+        found["source"] = pd.Series(["motion"] * len(found), dtype="string")
+        hs_to = found[found["event"].isin(["HS", "TO"])]
+        events = (
+            pd.concat([events, hs_to], ignore_index=True)
+            .sort_values(["t_ns", "foot", "event"], kind="stable")
+            .reset_index(drop=True)
+        )
+        offs = np.sort(
+            np.concatenate([offs, found.loc[found["event"] == "HO", "t_ns"].to_numpy(np.int64)])
+        )
     hs = np.sort(events.loc[events["event"] == "HS", "t_ns"].to_numpy(np.int64))
-    return _Contacts(t, contacts, events, dropouts, bad, offs, hs)
+    return _Contacts(t, contacts, events, dropouts, bad, offs, hs, motion)
 
 
 def _window_clean(c: _Contacts, window: tuple[int, int], guard_s: float) -> bool:
@@ -385,6 +407,12 @@ def _window_clean(c: _Contacts, window: tuple[int, int], guard_s: float) -> bool
         return False
     d = c.dropouts
     return not bool(((d["start_ns"] < hi) & (d["end_ns"] > lo)).any())
+
+
+def _window_covered(c: _Contacts, window: tuple[int, int], guard_s: float) -> bool:
+    """True when the Xsens recording covers the window (widened by the guard)."""
+    guard = int(guard_s * NS_PER_S)
+    return bool(window[0] - guard >= c.t_ns[0] and window[1] + guard <= c.t_ns[-1])
 
 
 def _last_before(times: IntArray, t: int) -> int | None:
@@ -536,8 +564,16 @@ def _estimate_transitions(
             xsens_t[k] = turn.start_ns if k == 1 else turn.end_ns
         elif heading is None and contacts is not None and clean[k]:
             xsens_t[k] = rule[k]  # no kinematics: the reference rule is the best Xsens can do
+    # Where a dropout touches the window, only foot motion can stand in for the contacts.
+    by_motion = [
+        not clean[k]
+        and contacts is not None
+        and contacts.motion
+        and _window_covered(contacts, windows[k], p.contact_guard_s)
+        for k in range(n)
+    ]
     for k in range(n):
-        if not clean[k]:
+        if not clean[k] and not by_motion[k]:
             xsens_t[k] = None
 
     # Typical JOY delay, from this trial's own valid transitions where there are some.
@@ -559,6 +595,9 @@ def _estimate_transitions(
             flags.append("vel-missing")
         final: int | None = xsens_t[k]
         origin = "xsens" if (kin_ok or k in (0, 3)) else "xsens-rule"
+        if final is not None and by_motion[k]:
+            origin = "kinematics"
+            flags.append("contacts-unusable")
         if final is None:
             flags.append("contacts-unusable" if not clean[k] else "no-turning-step")
             if rate_times is not None and k in (1, 2):
