@@ -1,0 +1,77 @@
+"""Benchmark: labelling + QC (report included) of 48 simulated trials, and label accuracy.
+
+Run: .venv/bin/python bench/label_qc.py [--synced DIR --raw DIR] [--jobs 2]
+
+Without --synced it simulates 2 subjects (48 trials) with `walkit-data simulate` and syncs them
+into bench/out/ (kept, so a rerun starts at the timing). It then times `label_qc` from scratch
+(--force) against the goal of 20 s, and, from truth.json, scores the final transitions beside
+the reference rule (the study's baseline), raw JOY and raw VEL, and the HS/TO events.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+GOAL_S = 20.0
+
+
+def _prepare(out: Path, jobs: int, faults: bool) -> tuple[Path, Path]:
+    from walkit_data.acquisition.simulate import SimulateOptions, simulate
+    from walkit_data.sync import sync_acquisition
+
+    raw, synced = out / "raw", out / "synced"
+    simulate(raw, subjects=2, seed=11, jobs=jobs, options=SimulateOptions(faults=faults))
+    sync_acquisition(raw, synced, jobs=jobs)
+    return raw, synced
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--synced", type=Path, default=None)
+    parser.add_argument("--raw", type=Path, default=None)
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "out")
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--faults", action="store_true", help="simulate with --faults")
+    args = parser.parse_args()
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from labelling.truth_eval import Scores, read_truth
+    from walkit_data.labelling import label_trial
+    from walkit_data.labelling.pipeline import find_trials, label_qc
+
+    if args.synced is None:
+        raw, synced = _prepare(args.out, args.jobs, args.faults)
+    else:
+        synced = args.synced
+        raw = args.raw if args.raw is not None else synced.parent / "raw"
+    trials = find_trials(synced)
+    reports = args.out / "reports"
+
+    started = time.perf_counter()
+    summary = label_qc(synced, reports, jobs=args.jobs, force=True, show_progress=False)
+    seconds = time.perf_counter() - started
+    print(f"label-qc of {len(trials)} trials, --jobs {args.jobs}, report included: {seconds:.1f} s")
+    verdict = "met" if seconds <= GOAL_S else "MISSED"
+    print(f"goal {GOAL_S:.0f} s: ratio {seconds / GOAL_S:.2f} ({verdict})")
+    print(f"per trial: {seconds / max(1, len(trials)) * args.jobs:.2f} s of one core")
+    print(f"verdicts: {summary.verdicts}; report {summary.index_html}")
+
+    scores = Scores()
+    for trial_dir in trials:
+        truth_dir = raw / trial_dir.parent.name / trial_dir.name
+        if (truth_dir / "truth.json").is_file():
+            scores.add(trial_dir.name, read_truth(truth_dir), label_trial(trial_dir))
+    if scores.errors_ms["final"]:
+        print("\ntransition error against truth.json (final = Xsens-corrected label):")
+        print(scores.table())
+        gain = 100 * (scores.within("final") - scores.within("rule"))
+        print(
+            f"gain of the improved rule over the reference rule: {gain:+.1f} points within ±33 ms"
+        )
+
+
+if __name__ == "__main__":
+    main()
