@@ -164,19 +164,19 @@ def test_fallbacks_without_trigger_and_failure_without_evidence() -> None:
         solve_trial(empty, pool_evidence([empty]))
 
 
-def test_stop_trigger_bounds_the_drift() -> None:
+@pytest.mark.parametrize(("latency_ms", "ppm"), [(5.0, 300.0), (40.0, -300.0), (22.0, 0.0)])
+def test_stop_trigger_bounds_the_drift(latency_ms: float, ppm: float) -> None:
     trigger = T0_WALKER
-    start = trigger + 10 * MS
-    ppm = 300.0  # far outside the prior: only the stop edge can pull the estimate there
-    duration = 40 * NS
-    stop = trigger + duration
+    start = trigger + int(latency_ms * MS)
+    stop = trigger + 40 * NS
     # the suit stops one latency after the stop edge: its last frame is within a period before
-    n = int(np.floor((stop + 10 * MS - start) * 60 * (1 + ppm * 1e-6) / NS)) + 1
+    n = int(np.floor((stop + latency_ms * MS - start) * 60 * (1 + ppm * 1e-6) / NS)) + 1
     e = _evidence("S01/T01", "S01", trigger, start, stop=stop, n=n)
     solution = solve_trial(e, pool_evidence([e]))
     lo, hi = solution.evidence["ppm_stop_bounds"]
     assert lo <= ppm <= hi
-    assert solution.model.xsens_clock_ppm >= lo
+    assert hi - lo < 600  # one 60 Hz period over 40 s, plus the jitter slack
+    assert lo <= solution.model.xsens_clock_ppm <= hi
 
 
 # -- camera timing -----------------------------------------------------------------------------

@@ -47,6 +47,7 @@ PPM_PRIOR_SD = 50.0 / math.sqrt(3.0)  # drift prior: uniform within the suit's +
 DEFAULT_FOLLOW_LAG_S = 0.10  # pelvis behind the walker (arm compliance), when nothing measures it
 ANCHOR_LATENCY_RANGE_NS = (-50 * NS_PER_MS, 250 * NS_PER_MS)  # recDate - trigger, plausible
 ANCHOR_SPREAD_NS = 5 * NS_PER_MS  # anchors this far from their pooled latency are rejected
+STOP_JITTER_S = 0.003  # the stop latency may differ from the start's by the jitter (3 sigma)
 MOTION_SPEED_MPS = 0.05  # the walker is moving above this speed
 STOP_BEFORE_S = 3.0  # the fine fit spans the final deceleration: from this long before the
 STOP_AFTER_S = 1.5  # walker's last motion to this long after it
@@ -488,20 +489,20 @@ def solve_trial(evidence: TrialEvidence, pooled: PooledClock) -> ClockSolution:
     stop_bounds: tuple[float, float] | None = None
     if (
         evidence.trigger_stop_ns is not None
+        and evidence.trigger_start_ns is not None
         and evidence.n_frames > 1
         and not evidence.mvnx_truncated
     ):
-        # The suit records until the stop edge: the last frame is within one period before it.
-        span = (evidence.trigger_stop_ns - start) / NS_PER_S
-        if span > 0:
-            n = evidence.n_frames
-            own = (n - 1) / evidence.rate_hz
-            # own/(1+e) <= span < (own + 1/rate)/(1+e)
-            lo = (own / span - 1.0) * 1e6
-            hi = ((own + 1.0 / evidence.rate_hz) / span - 1.0) * 1e6
+        # The suit stops on the stop edge after the same latency as it started (jitter apart),
+        # so its last frame lies within one period before stop - start trigger, in own time.
+        span = (evidence.trigger_stop_ns - evidence.trigger_start_ns) / NS_PER_S
+        if span > 1.0:
+            own = (evidence.n_frames - 1) / evidence.rate_hz
+            slack = STOP_JITTER_S
+            lo = (own / (span + slack) - 1.0) * 1e6
+            hi = ((own + 1.0 / evidence.rate_hz) / (span - slack) - 1.0) * 1e6
             stop_bounds = (lo, hi)
-            if lo <= hi:
-                ppm = float(np.clip(ppm, lo, hi))
+            ppm = float(np.clip(ppm, lo, hi))
     model = ClockModel(xsens_start_ns=round(start), xsens_clock_ppm=float(ppm))
     evidence_json: dict[str, Any] = {
         "trigger_start_ns": evidence.trigger_start_ns,
