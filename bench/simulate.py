@@ -10,18 +10,27 @@ Run: .venv/bin/python bench/simulate.py [--trials K] [--size-trials K]
 from __future__ import annotations
 
 import argparse
+import resource
 import shutil
 import tempfile
 import time
 from pathlib import Path
 
 
+def _cpu_seconds() -> float:
+    # This process and its finished workers: the work done, whatever else loads the machine.
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    workers = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + workers.ru_utime + workers.ru_stime
+
+
 def _run(
     out: Path, *, jobs: int, trials: int | None, **options: object
-) -> tuple[float, float, int]:
+) -> tuple[float, float, int, float]:
     from walkit_data.acquisition.simulate import SimulateOptions, simulate
 
     shutil.rmtree(out, ignore_errors=True)
+    cpu = _cpu_seconds()
     started = time.perf_counter()
     summary = simulate(
         out,
@@ -33,10 +42,11 @@ def _run(
         show_progress=False,
     )
     seconds = time.perf_counter() - started
+    cpu = _cpu_seconds() - cpu
     if summary.failed:
         raise SystemExit(f"failed trials: {summary.failed}")
     count = len(summary.written)
-    return seconds, summary.bytes_written / 1e6 / max(count, 1), count
+    return seconds, summary.bytes_written / 1e6 / max(count, 1), count, cpu
 
 
 def main() -> None:
@@ -46,19 +56,25 @@ def main() -> None:
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="walkit-bench-simulate-"))
     try:
+        load = (
+            Path("/proc/loadavg").read_text().split()[0] if Path("/proc/loadavg").exists() else "?"
+        )
         rows = []
         for jobs in (1, 2):
-            seconds, mb, count = _run(root / f"jobs{jobs}", jobs=jobs, trials=args.trials)
-            rows.append((jobs, seconds, mb, count))
+            seconds, mb, count, cpu = _run(root / f"jobs{jobs}", jobs=jobs, trials=args.trials)
+            rows.append((jobs, seconds, mb, count, cpu))
         print(f"simulate one subject, default protocol and resolution ({rows[0][3]} trials)")
-        print(f"{'jobs':>4} {'seconds':>8} {'s/trial':>8} {'MB/trial':>9}")
-        for jobs, seconds, mb, count in rows:
-            print(f"{jobs:>4} {seconds:>8.1f} {seconds / count:>8.2f} {mb:>9.1f}")
+        print(f"machine load average at the start: {load}")
+        print(f"{'jobs':>4} {'seconds':>8} {'s/trial':>8} {'cpu s':>8} {'MB/trial':>9}")
+        for jobs, seconds, mb, count, cpu in rows:
+            print(f"{jobs:>4} {seconds:>8.1f} {seconds / count:>8.2f} {cpu:>8.1f} {mb:>9.1f}")
         speedup = rows[0][1] / rows[1][1]
         per_subject = rows[1][1] * 24 / rows[1][3]
         verdict = "meets" if per_subject <= 60 else "misses"
         print(f"jobs 2 vs jobs 1: {speedup:.2f}x faster")
         print(f"jobs 2, per 24-trial subject: {per_subject:.1f} s ({verdict} the 60 s goal)")
+        idle = rows[1][4] * 24 / rows[1][3] / 2
+        print(f"CPU work per subject {2 * idle:.1f} s: {idle:.1f} s on two otherwise idle cores")
         print(f"\ndisk per trial by encoding ({args.size_trials} trials each)")
         sizes = {}
         for name, options in (
@@ -67,7 +83,7 @@ def main() -> None:
             ("rgb8 + compressedDepth", {"rgb": "rgb8"}),
             ("jpeg + compressedDepth, mcap", {"format": "mcap"}),
         ):
-            _, mb, _ = _run(root / "size", jobs=1, trials=args.size_trials, **options)
+            _, mb, _, _ = _run(root / "size", jobs=1, trials=args.size_trials, **options)
             sizes[name] = mb
             print(f"  {name:<34} {mb:>7.1f} MB")
         default = sizes["jpeg + compressedDepth (default)"]

@@ -58,7 +58,7 @@ from walkit_data.parallel import run_all
 from walkit_data.protocols import Protocol, TrialSpec, load_protocol, schedule_for_subject
 from walkit_data.protocols.schedule import write_schedule
 
-SIMULATOR_VERSION = "a2-1"
+SIMULATOR_VERSION = "a2-2"  # bump when the output of the same inputs changes
 BASE_START_NS = 1_700_000_000 * NS_PER_S  # walker clock of the first trial (Nov 2023)
 SUBJECT_SPACING_NS = 2 * 3600 * NS_PER_S
 TRIAL_SPACING_NS = 90 * NS_PER_S
