@@ -238,3 +238,35 @@ def test_ros2_mcap_acquisition(tmp_path: Path) -> None:
     with FrameReader(out / "S01" / "T01") as reader:
         ((ref, image),) = list(reader.read([frames["rgb_ref"].iloc[5]]))
     assert image.shape[2] == 3 and ref.startswith("bag:walker:")
+
+
+@pytest.mark.parametrize("as_zip", [False, True])
+def test_walkit_folder_export_layout(tmp_path: Path, as_zip: bool) -> None:
+    import export_factory
+
+    raw_dir = tmp_path / "raw"
+    raw_dir.mkdir()
+    _, truths = export_factory.write_export(raw_dir, trials=("T01", "T02"), n_frames=30,
+                                            as_zip=as_zip)  # fmt: skip
+    out = tmp_path / "synced"
+    summary = sync_acquisition(raw_dir, out, show_progress=False)
+    assert summary.ok == 2, [r.reasons for r in summary.results]
+    truth = truths["T02"]
+    folder = out / "S01" / "T02"
+    frames = pd.read_parquet(folder / contracts.FRAMES_FILE)
+    assert frames["t_ns"].tolist() == truth.rgb_stamps_ns.tolist()
+    assert frames["depth_ref"].notna().all()
+    sync = _sync(out, "S01", "T02")
+    assert sync["method"] == "trigger-only"  # no anchor on the walker clock, no odometry
+    assert sync["xsens_start_ns"] == truth.start_ns
+    picks = [3, 17]
+    refs = [*frames["rgb_ref"].iloc[picks], *frames["depth_ref"].iloc[picks]]
+    with FrameReader(folder) as reader:
+        images = dict(reader.read(refs))
+    np.testing.assert_array_equal(images[refs[1]], truth.rgb_frames[17])
+    depth_file = frames["depth_ref"].iloc[3].removeprefix("png:")
+    np.testing.assert_array_equal(
+        images[refs[2]], truth.depth_frames[truth.depth_files.index(depth_file)]
+    )
+    rerun = sync_acquisition(raw_dir, out, show_progress=False)
+    assert {r.action for r in rerun.results} == {"up-to-date"}

@@ -452,9 +452,11 @@ def solve_trial(evidence: TrialEvidence, pooled: PooledClock) -> ClockSolution:
         motion_start = motion.t_ref_ns + follow * NS_PER_S - motion.s_ref * NS_PER_S
         motion_sd = math.hypot(motion.sigma_ns, PPM_PRIOR_SD * 1e-6 * motion.s_ref * NS_PER_S)
 
-    if anchor_ok and anchor is not None:
+    exact: int | None = None  # the start as an exact integer when one source gives it alone
+    if anchor_ok and anchor is not None and evidence.rec_date_ms is not None:
         start, start_sd, method = anchor, NS_PER_MS / math.sqrt(12.0), "recdate-anchor"
-    elif trigger_start is not None:
+        exact = evidence.rec_date_ms * NS_PER_MS + NS_PER_MS // 2
+    elif trigger_start is not None and evidence.trigger_start_ns is not None:
         parts = [(trigger_start, trigger_sd)]
         method = "trigger+pooled-latency"
         if motion_start is not None:
@@ -466,7 +468,18 @@ def solve_trial(evidence: TrialEvidence, pooled: PooledClock) -> ClockSolution:
                     f"motion fit {(motion_start - trigger_start) / NS_PER_MS:+.1f} ms from the "
                     "trigger-based start; not used"
                 )
-        start, start_sd = _combine(parts)
+        base = evidence.trigger_start_ns
+        offset, start_sd = _combine([(value - base, sd) for value, sd in parts])
+        exact = base + round(offset)
+        start = float(exact)
+    elif evidence.trigger_start_ns is not None and motion_start is None:
+        # Nothing measures the latency (e.g. a folder export without anchors): the trigger alone.
+        start, start_sd, method = float(evidence.trigger_start_ns), 40.0 * NS_PER_MS, "trigger-only"
+        exact = evidence.trigger_start_ns
+        warnings.append(
+            "the Xsens start latency after the trigger is unknown (no recDate anchor, no motion): "
+            "assumed 0 ms"
+        )
     elif motion_start is not None:
         start, start_sd, method = motion_start, motion_sd, "motion-only"
         warnings.append("no start trigger: the Xsens start comes from the motion alone")
@@ -503,7 +516,9 @@ def solve_trial(evidence: TrialEvidence, pooled: PooledClock) -> ClockSolution:
             hi = ((own + 1.0 / evidence.rate_hz) / (span - slack) - 1.0) * 1e6
             stop_bounds = (lo, hi)
             ppm = float(np.clip(ppm, lo, hi))
-    model = ClockModel(xsens_start_ns=round(start), xsens_clock_ppm=float(ppm))
+    model = ClockModel(
+        xsens_start_ns=exact if exact is not None else round(start), xsens_clock_ppm=float(ppm)
+    )
     evidence_json: dict[str, Any] = {
         "trigger_start_ns": evidence.trigger_start_ns,
         "trigger_stop_ns": evidence.trigger_stop_ns,

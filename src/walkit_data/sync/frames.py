@@ -16,13 +16,13 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
 from walkit_data.contracts import SYNC_FILE
 from walkit_data.sync.bags import BagReader
 from walkit_data.sync.errors import SyncError
+from walkit_data.sync.export import ZIP_SEPARATOR, read_export_frames
 from walkit_data.sync.images import as_rgb, decode_message
 
 Image = npt.NDArray[Any]
@@ -92,19 +92,26 @@ class FrameReader:
             sync_path = self.synced_trial / SYNC_FILE
             try:
                 sync = json.loads(sync_path.read_text(encoding="utf-8"))
-                raw_trial = self.synced_trial / str(sync["raw_trial"])
+                raw_trial = str(sync["raw_trial"])
             except (OSError, ValueError, KeyError) as exc:
                 raise SyncError(
                     "cannot find the raw trial: sync.json missing or without raw_trial",
                     path=sync_path,
                     trial=self.trial,
                 ) from exc
-        self.raw_trial = Path(raw_trial)
+        text = str(raw_trial)
+        archive, sep, inner = text.partition(ZIP_SEPARATOR)
+        base = Path(archive)
+        if not base.is_absolute():
+            base = self.synced_trial / base
+        # a trial inside a zip export is `archive.zip!/folder`
+        self.location = f"{base}{sep}{inner}" if sep else str(base)
+        self.raw_trial = base
         self._open = False
 
     def __enter__(self) -> FrameReader:
-        if not self.raw_trial.is_dir():
-            raise SyncError("raw trial folder not found", path=self.raw_trial, trial=self.trial)
+        if not self.raw_trial.exists():
+            raise SyncError("raw trial not found", path=self.raw_trial, trial=self.trial)
         self._open = True
         return self
 
@@ -134,14 +141,15 @@ class FrameReader:
         groups: dict[tuple[str, str], list[FrameRef]] = defaultdict(list)
         for ref in parsed:
             groups[(ref.kind, ref.path)].append(ref)
+        exported: list[str] = []
         for (kind, path), members in sorted(groups.items()):
             if kind == "bag":
                 yield from self._read_bag(self.raw_trial / path, members)
-            elif kind == "avi":
-                yield from self._read_avi(self.raw_trial / path, members)
             else:
-                for ref in members:
-                    yield ref.text, self._read_png(self.raw_trial / ref.path)
+                exported.extend(ref.text for ref in members)
+        if exported:
+            # WALKit folder exports (folder or zip): the export reader decodes them in file order.
+            yield from read_export_frames(self.location, exported)
 
     def _read_bag(self, path: Path, refs: list[FrameRef]) -> Iterator[tuple[str, Image]]:
         wanted: dict[str, dict[int, str]] = defaultdict(dict)
@@ -170,34 +178,3 @@ class FrameReader:
                 path=path,
                 trial=self.trial,
             )
-
-    def _read_avi(self, path: Path, refs: list[FrameRef]) -> Iterator[tuple[str, Image]]:
-        if not path.exists():
-            raise SyncError("video file not found", path=path, trial=self.trial)
-        wanted = {ref.number: ref.text for ref in refs if ref.number is not None}
-        last = max(wanted)
-        capture = cv2.VideoCapture(str(path))
-        try:
-            number = 0
-            while number <= last:
-                ok, frame = capture.read()
-                if not ok:
-                    raise SyncError(
-                        f"video ends after {number} frames; frame {last} referenced",
-                        path=path,
-                        trial=self.trial,
-                    )
-                if number in wanted:
-                    yield wanted[number], np.asarray(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
-                number += 1
-        finally:
-            capture.release()
-
-    def _read_png(self, path: Path) -> Image:
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if image is None:
-            raise SyncError("cannot read PNG", path=path, trial=self.trial)
-        if image.ndim == 3:
-            code = cv2.COLOR_BGRA2RGB if image.shape[2] == 4 else cv2.COLOR_BGR2RGB
-            return np.asarray(cv2.cvtColor(image, code))
-        return np.asarray(image)

@@ -35,7 +35,7 @@ from walkit_data.parallel import Outcome, run_all
 from walkit_data.protocols import TrialSpec, read_schedule
 from walkit_data.sync import resample
 from walkit_data.sync.bags import find_bag
-from walkit_data.sync.camera import CameraTiming, analyse_camera, match_nearest
+from walkit_data.sync.camera import CameraStream, CameraTiming, analyse_camera, match_nearest
 from walkit_data.sync.clock import (
     DEFAULT_FOLLOW_LAG_S,
     PooledClock,
@@ -45,12 +45,16 @@ from walkit_data.sync.clock import (
     solve_trial,
 )
 from walkit_data.sync.errors import SyncError
+from walkit_data.sync.export import ZIP_SEPARATOR, WalkitExport, find_exports
 from walkit_data.sync.trial import (
+    XSENS_CHANNELS,
+    XSENS_OPTIONAL,
     AcquisitionConfig,
     WalkerStreams,
     XsensStreams,
     read_walker,
     read_xsens,
+    xsens_from_recording,
 )
 
 SYNC_VERSION = "sync-1"
@@ -73,14 +77,30 @@ class TrialJob:
     spec: dict[str, Any] | None
     force: bool
     options: dict[str, Any]
+    export_path: str | None = None  # WALKit folder export (folder or zip) holding the trial
+    export_trial: str | None = None  # the trial's id inside that export
+    export_location: str | None = None  # its folder, or `archive.zip!/folder`
 
     @property
     def key(self) -> str:
         return f"{self.subject}/{self.trial}"
 
     @property
+    def is_export(self) -> bool:
+        return self.export_path is not None
+
+    @property
     def raw_trial(self) -> Path:
+        if self.export_location is not None and ZIP_SEPARATOR not in self.export_location:
+            return Path(self.export_location)
         return Path(self.raw) / self.subject / self.trial
+
+    def raw_trial_ref(self) -> str:
+        """The raw trial as sync.json names it: relative to the synced trial folder."""
+        if self.export_location is not None and ZIP_SEPARATOR in self.export_location:
+            archive, inner = self.export_location.split(ZIP_SEPARATOR, 1)
+            return f"{os.path.relpath(archive, self.final_dir)}{ZIP_SEPARATOR}{inner}"
+        return os.path.relpath(self.raw_trial, self.final_dir)
 
     @property
     def final_dir(self) -> Path:
@@ -147,6 +167,14 @@ def _file_stamp(path: Path) -> dict[str, Any]:
 def _input_files(job: TrialJob) -> list[Path]:
     raw_trial = job.raw_trial
     files: list[Path] = []
+    if job.export_path is not None:
+        export = Path(job.export_path)
+        if export.is_file():
+            files.append(export)
+        else:
+            files.extend(sorted(p for p in raw_trial.rglob("*") if p.is_file()))
+        acquisition = Path(job.raw) / contracts.ACQUISITION_FILE
+        return files + ([acquisition] if acquisition.exists() else [])
     bag = find_bag(raw_trial)
     if bag.is_dir():
         files.extend(sorted(p for p in bag.iterdir() if p.is_file()))
@@ -172,42 +200,66 @@ def input_stamp(job: TrialJob) -> dict[str, Any]:
     return {"version": SYNC_VERSION, "options": job.options, "files": files}
 
 
-def discover(raw: Path) -> list[tuple[str, str, dict[str, Any] | None]]:
-    """The trials of an acquisition: per subject, the schedule's rows (or the T?? folders).
+@dataclass(frozen=True)
+class FoundTrial:
+    """A trial found in raw/: its ids, schedule row and, for a WALKit export, where it is."""
 
-    Returns:
-        (subject, trial, schedule row or None) in subject and trial order.
+    subject: str
+    trial: str
+    spec: dict[str, Any] | None
+    export_path: str | None = None
+    export_trial: str | None = None
+    export_location: str | None = None
+
+
+def discover(raw: Path) -> list[FoundTrial]:
+    """The trials of an acquisition, in subject and trial order.
+
+    Bag layout: per subject folder, the schedule's rows (or the T?? folders). WALKit folder
+    exports (`S01.zip` or a folder holding `sync_*.stamp` files): their trials.
 
     Raises:
-        InputMissingError: raw/ is missing or has no subject folder.
+        InputMissingError: raw/ is missing or has no subject.
+        ExportError: an export cannot be listed.
     """
+    hint = "run `walkit-data simulate --out raw/` or point to your acquisition"
     if not raw.is_dir():
+        raise InputMissingError(f"raw acquisition folder not found: {hint}", path=raw)
+    exports = find_exports(raw)
+    export_names = {path.name for path in exports}
+    subjects = sorted(
+        p
+        for p in raw.iterdir()
+        if p.is_dir() and _is_id(p.name, "S") and p.name not in export_names
+    )
+    if not subjects and not exports:
         raise InputMissingError(
-            "raw acquisition folder not found: run `walkit-data simulate --out raw/` or point "
-            "to your acquisition",
-            path=raw,
+            f"no subject folders (S01, ...) or WALKit exports in the acquisition: {hint}", path=raw
         )
-    subjects = sorted(p for p in raw.iterdir() if p.is_dir() and _is_id(p.name, "S"))
-    if not subjects:
-        raise InputMissingError(
-            "no subject folders (S01, S02, ...) in the raw acquisition: run "
-            "`walkit-data simulate --out raw/` or point to your acquisition",
-            path=raw,
-        )
-    found: list[tuple[str, str, dict[str, Any] | None]] = []
+    found: list[FoundTrial] = []
     for subject in subjects:
         schedule = subject / contracts.SCHEDULE_FILE
+        folders = {p.name for p in subject.iterdir() if p.is_dir() and _is_id(p.name, "T")}
+        rows: dict[str, dict[str, Any]] = {}
         if schedule.exists():
-            specs = read_schedule(schedule)
-            rows = {spec.trial: asdict(spec) for spec in specs}
-            folders = {p.name for p in subject.iterdir() if p.is_dir() and _is_id(p.name, "T")}
-            for name in sorted(set(rows) | folders):
-                found.append((subject.name, name, rows.get(name)))
-        else:
-            for folder in sorted(
-                p for p in subject.iterdir() if p.is_dir() and _is_id(p.name, "T")
-            ):
-                found.append((subject.name, folder.name, None))
+            rows = {spec.trial: asdict(spec) for spec in read_schedule(schedule)}
+        for name in sorted(set(rows) | folders):
+            found.append(FoundTrial(subject.name, name, rows.get(name)))
+    for export in exports:
+        participant = export.stem if export.is_file() else export.name
+        schedule = raw / participant / contracts.SCHEDULE_FILE
+        rows = {}
+        if schedule.exists():
+            rows = {spec.trial: asdict(spec) for spec in read_schedule(schedule)}
+        with WalkitExport(export) as opened:
+            for item in opened.trials:
+                name = item.id.rsplit("/", 1)[-1]
+                found.append(
+                    FoundTrial(
+                        participant, name, rows.get(name), str(export), item.id, item.location
+                    )
+                )
+    found.sort(key=lambda f: (f.subject, f.trial))
     return found
 
 
@@ -263,13 +315,19 @@ def build_frames(
             continue
         other = timings[key].table
         topic = walker.cameras[key].topic
+        index = other["index"].to_numpy()
+        given = None if walker.camera_refs is None else walker.camera_refs[key]
+        names = (
+            [given[int(n)] for n in index]
+            if given is not None
+            else _camera_refs(bag_ref, topic, index)
+        )
         if key == primary:
-            refs[key] = list(_camera_refs(bag_ref, topic, other["index"].to_numpy()))
+            refs[key] = list(names)
             continue
         tolerance = int(0.5 * NS_PER_S / config.camera_rate_hz)
         match = match_nearest(t, other["t_ns"].to_numpy(dtype=np.int64), tolerance)
-        index = other["index"].to_numpy()
-        refs[key] = [f"bag:{bag_ref}:{topic}#{int(index[m])}" if m >= 0 else None for m in match]
+        refs[key] = [names[m] if m >= 0 else None for m in match]
     frames = pd.DataFrame(
         {
             "frame_index": np.arange(len(t), dtype=np.int64),
@@ -352,12 +410,8 @@ def stage_trial(job: TrialJob) -> str:
     ):
         return "reused"
     config = AcquisitionConfig.load(Path(job.raw))
-    raw_trial = job.raw_trial
-    bag_path = find_bag(raw_trial)
-    walker = read_walker(bag_path, config, trial=job.key)
-    xsens = read_xsens(raw_trial / contracts.MVNX_FILE, trial=job.key)
+    walker, xsens, bag_ref = _read_raw(job, config)
     warnings = list(walker.warnings) + [f"xsens: {w}" for w in xsens.warnings]
-    bag_ref = os.path.relpath(bag_path, raw_trial)
     frames, timings = build_frames(walker, config, bag_ref)
     for timing in timings.values():
         warnings.extend(timing.warnings)
@@ -365,8 +419,8 @@ def stage_trial(job: TrialJob) -> str:
     start, stop = _triggers(walker, warnings)
     velocity = _pelvis_velocity(xsens)
     motion = None
-    prior = start if start is not None else int(walker.odom_t[0])
-    if velocity is not None:
+    prior = start if start is not None else int(walker.odom_t[0]) if walker.odom_t.size else 0
+    if velocity is not None and walker.odom_t.size:
         motion = fit_motion(
             xsens.time_s,
             velocity[0],
@@ -402,6 +456,7 @@ def stage_trial(job: TrialJob) -> str:
         "camera_msgtypes": walker.camera_msgtypes,
         "message_counts": walker.counts,
         "bag": {"path": bag_ref, "format": walker.bag_format},
+        "raw_trial": job.raw_trial_ref(),
         "xsens": {
             "frames": xsens.n_frames,
             "rate_hz": xsens.frame_rate,
@@ -416,6 +471,42 @@ def stage_trial(job: TrialJob) -> str:
         own.to_parquet(tmp / _XSENS_OWN, index=False)
         (tmp / _EVIDENCE).write_text(json.dumps(payload, indent=2, default=_json_default) + "\n")
     return "read"
+
+
+def _read_raw(job: TrialJob, config: AcquisitionConfig) -> tuple[WalkerStreams, XsensStreams, str]:
+    if job.export_path is None:
+        raw_trial = job.raw_trial
+        bag_path = find_bag(raw_trial)
+        walker = read_walker(bag_path, config, trial=job.key)
+        xsens = read_xsens(raw_trial / contracts.MVNX_FILE, trial=job.key)
+        return walker, xsens, os.path.relpath(bag_path, raw_trial)
+    assert job.export_trial is not None
+    with WalkitExport(Path(job.export_path)) as export:
+        trial = export.trial(job.export_trial)
+        camera = trial.camera()
+        depth = trial.depth()
+        recording = trial.read_xsens(
+            channels=(*XSENS_CHANNELS, *XSENS_OPTIONAL, "footContacts"), allow_truncated=True
+        )
+        location = trial.location
+    cameras: dict[str, CameraStream] = {}
+    refs: dict[str, list[str]] = {}
+    for key, stamps, names in (
+        ("rgb", camera.stamps_ns, camera.refs),
+        ("depth", depth.stamps_ns, depth.refs),
+    ):
+        if len(names):
+            n = list(range(len(names)))
+            # no receive time and no bytes in an export: stamps and positions stand in
+            cameras[key] = CameraStream.from_lists(
+                key, list(map(int, stamps)), list(map(int, stamps)), n, n
+            )
+            refs[key] = list(names)
+    walker = WalkerStreams.camera_only(
+        Path(location), cameras, refs, trial.start_ns, list(camera.warnings)
+    )
+    walker.warnings.append("WALKit folder export: no walker topics (velocity, joystick, odometry)")
+    return walker, xsens_from_recording(recording, Path(location)), ""
 
 
 def _json_default(value: Any) -> Any:
@@ -514,7 +605,7 @@ def finish_trial(item: FinishJob) -> str:
         "schema_version": SCHEMA_VERSION,
         "subject": job.subject,
         "trial": job.trial,
-        "raw_trial": os.path.relpath(job.raw_trial, final),
+        "raw_trial": payload.get("raw_trial", os.path.relpath(job.raw_trial, final)),
         "inputs": payload["inputs"],
         "pooled_digest": item.pooled_digest,
         "xsens_start_ns": model.xsens_start_ns,
@@ -610,15 +701,19 @@ def sync_acquisition(
     options = {"follow_lag_s": follow_lag_s}
     results: dict[str, TrialResult] = {}
     todo: list[TrialJob] = []
-    for subject, trial, spec in found:
-        job = TrialJob(str(raw), str(out), subject, trial, spec, force, options)
-        if not job.raw_trial.is_dir():
+    for item in found:
+        job = TrialJob(
+            str(raw), str(out), item.subject, item.trial, item.spec, force, options,
+            item.export_path, item.export_trial, item.export_location,
+        )  # fmt: skip
+        if not job.is_export and not job.raw_trial.is_dir():
             results[job.key] = TrialResult(
-                subject, trial, spec, "skipped", "no raw data", ["no raw trial folder"]
-            )
+                item.subject, item.trial, item.spec, "skipped", "no raw data",
+                ["no raw trial folder"],
+            )  # fmt: skip
             _remove_outputs(job)
             continue
-        results[job.key] = TrialResult(subject, trial, spec, "ok", "synced")
+        results[job.key] = TrialResult(item.subject, item.trial, item.spec, "ok", "synced")
         todo.append(job)
     staged = run_all(
         stage_trial, todo, jobs=jobs, description="sync: read", label=_label,
@@ -656,7 +751,7 @@ def sync_acquisition(
         else:
             _fail(results[job.key], _reason(done))
             _remove_outputs(job)
-    ordered = [results[f"{s}/{t}"] for s, t, _ in found]
+    ordered = [results[f"{item.subject}/{item.trial}"] for item in found]
     write_index(out, ordered)
     return SyncSummary(raw=raw, out=out, results=ordered, pooled=pooled.to_json())
 

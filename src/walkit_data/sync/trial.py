@@ -91,6 +91,39 @@ class WalkerStreams:
     trigger_edges: list[str]
     counts: dict[str, int]
     warnings: list[str]
+    camera_refs: dict[str, list[str]] | None = None  # per message; None: bag references
+
+    @classmethod
+    def camera_only(
+        cls,
+        source: Path,
+        cameras: dict[str, CameraStream],
+        refs: dict[str, list[str]],
+        start_ns: int,
+        warnings: list[str],
+    ) -> WalkerStreams:
+        """Streams of a recording without walker topics (a WALKit folder export)."""
+        empty_i = np.empty(0, dtype=np.int64)
+        empty_f = np.empty(0, dtype=np.float64)
+        return cls(
+            bag_path=source,
+            bag_format="walkit-export",
+            cameras=cameras,
+            camera_msgtypes={key: "export" for key in cameras},
+            joy_t=empty_i,
+            joy_buttons=[],
+            cmd_t=empty_i,
+            cmd_v=empty_f,
+            cmd_w=empty_f,
+            odom_t=empty_i,
+            odom_v=empty_f,
+            odom_w=empty_f,
+            trigger_t=np.asarray([start_ns], dtype=np.int64),
+            trigger_edges=["start"],
+            counts={key: len(stream) for key, stream in cameras.items()},
+            warnings=warnings,
+            camera_refs=refs,
+        )
 
 
 def _camera_topic(
