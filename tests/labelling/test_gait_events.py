@@ -38,9 +38,9 @@ def test_heel_strike_at_heel_onset_toe_off_at_toe_offset() -> None:
     events = detect_events(_times(n), c)
     got = sorted(zip(events["foot"], events["event"], events["sample"], strict=True))
     assert got == [("L", "HS", 20), ("L", "TO", 12)]
-    # event time: the first sample in the new state, at Xsens resolution
+    # event time: midway between the last sample before and the first sample after the change
     hs = events.loc[events["event"] == "HS", "t_ns"].iloc[0]
-    assert hs == 20 * PERIOD
+    assert hs == 19 * PERIOD + PERIOD // 2
 
 
 def test_dropout_found_and_its_edge_events_discarded() -> None:

@@ -123,10 +123,23 @@ def test_every_injected_fault_is_a_finding_on_its_trial(faulty: tuple[Path, QcSu
         assert key in by_trial, f"{key} missing from qc.json"
         flagged = {f["check"] for f in by_trial[key]["findings"] if f["verdict"] != "PASS"}
         for fault in truth["faults"]:
-            checks = FAULT_CHECKS[fault["kind"]]
-            assert flagged & set(checks), f"{key}: {fault['kind']} not flagged ({flagged})"
+            # a trial sync could not read is one FAIL finding: nothing else can be measured
+            checks = {*FAULT_CHECKS[fault["kind"]], "sync_failed"}
+            assert flagged & checks, f"{key}: {fault['kind']} not flagged ({flagged})"
             seen += 1
+        if truth.get("depth_corrupted") and "sync_failed" not in flagged:
+            assert "depth_corruption" in flagged, f"{key}: sun-corrupted depth not flagged"
     assert seen >= 4
+
+
+def test_depth_corruption_measured_on_sampled_frames(clean: tuple[Path, QcSummary]) -> None:
+    root, _ = clean
+    qc = json.loads((root / "reports" / "qc.json").read_text())
+    for t in qc["trials"]:
+        truth = read_truth(root / "raw" / t["subject"] / t["trial"])
+        depth = next(f for f in t["findings"] if f["check"] == "depth_corruption")
+        assert depth["measurements"]["from_sampled_frames"] is True
+        assert (depth["verdict"] != "PASS") == bool(truth["depth_corrupted"]), depth
 
 
 def test_simulated_report_loads_with_thumbnails(clean: tuple[Path, QcSummary]) -> None:

@@ -92,6 +92,24 @@ def debounce(contact: Int8Array, min_samples: int) -> Int8Array:
     return out
 
 
+def change_time(t_ns: IntArray, sample: IntArray) -> IntArray:
+    """When a contact changed: midway between the last sample before and the first after it.
+
+    The change happened somewhere between the two samples; the midpoint is the unbiased
+    estimate (the first new sample alone would be half a sample late on average).
+
+    Args:
+        t_ns: sample times.
+        sample: indices of the first sample in the new state (>= 1).
+
+    Returns:
+        int64 times.
+    """
+    sample = np.asarray(sample, dtype=np.int64)
+    before = t_ns[np.clip(sample - 1, 0, None)]
+    return np.asarray(before + (t_ns[sample] - before) // 2, dtype=np.int64)
+
+
 def _onsets(channel: Int8Array) -> IntArray:
     return (np.flatnonzero((channel[1:] == 1) & (channel[:-1] == 0)) + 1).astype(np.int64)
 
@@ -230,7 +248,7 @@ def detect_events(
         {
             "foot": pd.Series(feet, dtype="string"),
             "event": pd.Series(kinds, dtype="string"),
-            "t_ns": t_ns[sample].astype(np.int64),
+            "t_ns": change_time(t_ns, sample),
             "sample": sample.astype(np.int64),
         }
     )
@@ -249,7 +267,7 @@ def heel_offs(
         params: detection parameters.
 
     Returns:
-        Sorted int64 times.
+        Sorted int64 times (midway between the samples around each change).
     """
     p = params or GaitParameters()
     min_samples = max(1, round(p.debounce_s * _rate_hz(t_ns)))
@@ -258,7 +276,7 @@ def heel_offs(
         idx = _offsets(debounce(contacts[:, col], min_samples))
         out.append(idx[~bad[idx]])
     idx = np.sort(np.concatenate(out)) if out else np.zeros(0, dtype=np.int64)
-    return t_ns[idx].astype(np.int64)
+    return change_time(t_ns, idx)
 
 
 def stride_anomalies(
@@ -398,30 +416,44 @@ class FootMotionParameters:
         min_still_s: shortest planted phase.
     """
 
-    still_speed: float = 0.05
+    still_speed: float = 0.04
     lift_m: float = 0.004
     min_still_s: float = 0.08
 
 
-def _swing_edge(speed: FloatArray, index: int, direction: int, low: float) -> int:
-    """The sample where a swing starts (direction +1) or ends (-1), extrapolated to zero speed.
+def _swing_edge(ts: FloatArray, speed: FloatArray, index: int, direction: int, low: float) -> float:
+    """The time a swing starts (direction +1) or ends (-1), extrapolated to zero speed (s).
 
     A foot's swing is close to a minimum-jerk movement, whose speed grows as the square of the
-    time from its start: the crossings of `low` and `4 low` are one and two units of sqrt(speed)
-    from the start, so the start lies as far before the first crossing as the second lies after.
+    time from its start (or to its end): the crossings of `low` and `4 low` lie one and two units
+    of sqrt(speed) from it, so it lies as far beyond the first crossing as the second lies
+    inside. Crossings are interpolated between samples; a slow swing (a short closing step)
+    needs this most.
     """
     n = len(speed)
-    first = index
-    second = index
-    while 0 <= second < n and speed[second] < 4 * low:
-        second += direction
-        if abs(second - first) > 30:
-            return first
-    if not 0 <= second < n:
-        return first
-    edge = first - (second - first)
-    # the edge cannot cross into the planted phase further than the threshold crossing allows
-    return int(np.clip(edge, 0, n - 1))
+
+    def crossing(level: float) -> float | None:
+        i = index
+        # walk into the swing from the planted phase until the speed reaches `level`
+        while 0 <= i < n and speed[i] < level:
+            i += direction
+            if abs(i - index) > 40:
+                return None
+        if not 0 <= i < n:
+            return None
+        j = i - direction  # the last sample below `level`
+        if not 0 <= j < n:
+            return float(ts[i])
+        a, b = speed[j], speed[i]
+        frac = 0.0 if b == a else (level - a) / (b - a)
+        return float(ts[j] + frac * (ts[i] - ts[j]))
+
+    t_low, t_high = crossing(low), crossing(4 * low)
+    if t_low is None:
+        return float(ts[index])
+    if t_high is None:
+        return t_low
+    return t_low - (t_high - t_low)
 
 
 def foot_channels(columns: list[str]) -> bool:
@@ -453,7 +485,7 @@ def motion_events(
     p = params or FootMotionParameters()
     rate = _rate_hz(t_ns)
     ts = t_ns.astype(np.float64) / NS_PER_S
-    rows: list[tuple[str, str, int]] = []
+    rows: list[tuple[str, str, float]] = []
     min_still = max(1, round(p.min_still_s * rate))
     for foot, xyz in positions.items():
         if len(xyz) < 3:
@@ -464,15 +496,15 @@ def motion_events(
         still = debounce(still, min_still)
         starts, ends, values = runs(still)
         speed = np.hypot(vx, vy)
+        low = p.still_speed / 4
         for s, e, v in zip(starts, ends, values, strict=True):
             if not v:
                 continue
             # A planted phase: HS where the swing before it ended, TO where the next began.
             if s > 0:
-                # the swing's end lands within a sample of the speed threshold: no extrapolation
-                rows.append((foot, "HS", int(s)))
+                rows.append((foot, "HS", _swing_edge(ts, speed, int(s), -1, low)))
             if e < len(still):
-                rows.append((foot, "TO", _swing_edge(speed, int(e), +1, p.still_speed)))
+                rows.append((foot, "TO", _swing_edge(ts, speed, int(e) - 1, +1, low)))
                 z = xyz[s:e, 2]
                 flat = float(np.median(z[: max(1, (e - s) // 2)]))
                 up = np.flatnonzero(z > flat + p.lift_m)
@@ -481,18 +513,21 @@ def motion_events(
                 if len(up):
                     first = int(up[0])
                     below = np.flatnonzero(z[:first] <= flat + p.lift_m / 4)
-                    rows.append((foot, "HO", int(s + (below[-1] + 1 if len(below) else first))))
+                    ho = int(s + (below[-1] + 1 if len(below) else first))
+                    rows.append((foot, "HO", float(ts[ho])))
     keep = np.zeros(len(t_ns), dtype=bool)
     for a, b in spans:
         keep[max(0, a) : min(len(t_ns), b)] = True
-    rows = [r for r in rows if keep[r[2]]]
-    sample = np.array([r[2] for r in rows], dtype=np.int64)
+    times = np.array([r[2] for r in rows], dtype=np.float64)
+    sample = np.clip(np.searchsorted(ts, times), 0, max(0, len(ts) - 1)).astype(np.int64)
+    inside = keep[sample] if len(rows) else np.zeros(0, dtype=bool)
+    sel = [r for r, k in zip(rows, inside, strict=True) if k]
     frame = pd.DataFrame(
         {
-            "foot": pd.Series([r[0] for r in rows], dtype="string"),
-            "event": pd.Series([r[1] for r in rows], dtype="string"),
-            "t_ns": t_ns[sample].astype(np.int64) if len(sample) else np.zeros(0, np.int64),
-            "sample": sample,
+            "foot": pd.Series([r[0] for r in sel], dtype="string"),
+            "event": pd.Series([r[1] for r in sel], dtype="string"),
+            "t_ns": np.round(times[inside] * NS_PER_S).astype(np.int64),
+            "sample": sample[inside],
         }
     )
     return frame.sort_values(["t_ns", "foot", "event"], kind="stable").reset_index(drop=True)
