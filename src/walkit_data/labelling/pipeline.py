@@ -33,7 +33,7 @@ from walkit_data.labelling.qc import TRANSITION_NAMES, Finding, Thresholds, load
 from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
 from walkit_data.parallel import run_all
 
-REPORT_VERSION = 1  # bump when the records or pages change, so reruns redo them
+REPORT_VERSION = 2  # bump when the records or pages change, so reruns redo them
 FAIL_ON = ("warn", "fail")
 DEPTH_SAMPLES = 8  # depth frames decoded per trial to measure corruption
 DEPTH_SATURATED_MM = 65000
@@ -236,6 +236,7 @@ def _record(
         "speed_mps": schedule.get("speed_mps"),
         "verdict": qc.trial_verdict(findings),
         "flags": ", ".join(f.check for f in findings if f.verdict != qc.PASS),
+        "flag_items": [(f.check, f.verdict) for f in findings if f.verdict != qc.PASS],
         "joy_xsens_ms": m.get("joy_xsens_ms", {}).get("worst_abs_ms"),
         "vel_xsens_ms": m.get("vel_xsens_ms", {}).get("worst_abs_ms"),
         "dropout_s": m.get("xsens_dropouts", {}).get("total_s"),
@@ -266,6 +267,7 @@ def _failed_record(subject: str, trial: str, check: str, reason: str) -> dict[st
             "speed_mps": None,
             "verdict": qc.FAIL,
             "flags": check,
+            "flag_items": [(check, qc.FAIL)],
             "page": None,
         },
         "findings": [finding.as_dict()],

@@ -24,7 +24,7 @@ th,td{border:1px solid #ddd;padding:.25em .5em;text-align:left;vertical-align:to
 th{background:#f3f3f3;cursor:pointer;user-select:none;white-space:nowrap}
 th.sorted-asc::after{content:" \\25B2"} th.sorted-desc::after{content:" \\25BC"}
 tr:nth-child(even) td{background:#fafafa}
-.v{font-weight:bold;color:#fff;border-radius:3px;padding:0 .4em}
+.v{font-weight:bold;color:#fff;border-radius:3px;padding:0 .4em;margin:1px;display:inline-block}
 .PASS{background:#2e7d32} .WARN{background:#ef8f00} .FAIL{background:#c62828}
 .num{text-align:right;font-variant-numeric:tabular-nums}
 .filters label{margin-right:1em} .muted{color:#777}
@@ -125,10 +125,21 @@ def _cell(key: str, kind: str, row: dict[str, Any]) -> str:
         page = row.get("page")
         link = f'<a href="{_e(page)}">{_e(value)}</a>' if page else _e(value)
         return f"<td>{link}</td>"
+    if key == "flags":
+        items = row.get("flag_items") or []
+        badges = " ".join(
+            f'<span class="v {_e(v)}" title="{_e(v)}">{_e(c)}</span>' for c, v in items
+        )
+        return f'<td data-sort="{_e(value)}">{badges}</td>'
     if kind == "verdict":
         return f'<td data-sort="{_RANK.get(str(value), 3)}">{_verdict(str(value))}</td>'
     if kind == "num":
-        text = "" if value is None else (f"{value:.0f}" if isinstance(value, float) else str(value))
+        if value is None:
+            text = ""
+        elif isinstance(value, float):
+            text = f"{value:.0f}" if abs(value) >= 10 else f"{value:.3g}"
+        else:
+            text = str(value)
         sort = "" if value is None else str(value)
         return f'<td class="num" data-sort="{_e(sort)}">{_e(text)}</td>'
     return f"<td>{_e(value)}</td>"
@@ -194,6 +205,14 @@ def _fmt_ms(x: float | None) -> str:
     return "" if x is None else f"{x:+.0f}"
 
 
+def _transition_cell(key: str, value: Any) -> str:
+    if key in ("name", "origin", "flags"):
+        return f"<td>{_e(value)}</td>"
+    if key == "final_s":
+        return f'<td class="num">{_e("" if value is None else f"{value:.3f}")}</td>'
+    return f'<td class="num">{_e(_fmt_ms(value))}</td>'
+
+
 def trial_page(record: dict[str, Any]) -> str:
     """The HTML of one trial's page (paths relative to the page's folder).
 
@@ -215,9 +234,7 @@ def trial_page(record: dict[str, Any]) -> str:
     trows = "".join(
         "<tr>"
         + "".join(
-            f"<td>{_e(t.get(k))}</td>"
-            if k in ("name", "origin", "flags")
-            else f'<td class="num">{_e(_fmt_ms(t.get(k)))}</td>'
+            _transition_cell(k, t.get(k))
             for k in (
                 "name",
                 "final_s",
