@@ -157,7 +157,9 @@ def make_dataset(
 UNTRIMMED_PLAN = ((0, 3.0), (1, 3.0), (2, 3.0), (1, 3.0), (0, 3.0))
 
 
-def write_untrimmed(root: Path, subject: str, trial: str, rng: np.random.Generator) -> Path:
+def write_untrimmed(
+    root: Path, subject: str, trial: str, rng: np.random.Generator, speed: float | None = 1.0
+) -> Path:
     """One whole 30 Hz trial (STOP, WALK, TR, WALK, STOP; 3 s each) under untrimmed/."""
     rows = []
     frame_index = 0
@@ -180,10 +182,12 @@ def write_untrimmed(root: Path, subject: str, trial: str, rng: np.random.Generat
                     "rgb_path": rel,
                     "depth_path": None,
                     "mask_path": None,
-                    "speed_mps": 1.0,
                 }
             )
             frame_index += 1
     target = root / "untrimmed" / subject / trial / "frames.parquet"
-    pd.DataFrame(rows).to_parquet(target, index=False)
+    table = pd.DataFrame(rows)
+    if speed is not None:
+        table["speed_mps"] = speed
+    table.to_parquet(target, index=False)
     return target

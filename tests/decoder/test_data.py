@@ -13,6 +13,7 @@ from walkit_data.decoder.data import (
     load_masks,
     read_frames,
     read_rgb,
+    speeds_from_index,
     untrimmed_trials,
     window_index,
     window_input,
@@ -115,3 +116,19 @@ def test_untrimmed_trials_are_found(tiny_dataset):
     (trial,) = untrimmed_trials(tiny_dataset.root)
     assert trial.name == "S08/T01" and trial.speed_mps == 1.0
     assert trial.frames["t_ns"].is_monotonic_increasing
+
+
+def test_trial_speeds_come_from_the_synced_index(tmp_path):
+    from .dataset_factory import make_dataset, write_untrimmed
+
+    ds = make_dataset(tmp_path / "dataset", untrimmed=False)
+    write_untrimmed(ds.root, "S08", "T03", np.random.default_rng(0), speed=None)
+    (trial,) = untrimmed_trials(ds.root)
+    assert trial.speed_mps is None
+    synced = tmp_path / "synced"
+    synced.mkdir()
+    pd.DataFrame(
+        {"subject": ["S08", "S08"], "trial": ["T03", "T04"], "speed_mps": [0.7, 1.0]}
+    ).to_parquet(synced / "index.parquet")
+    (trial,) = untrimmed_trials(ds.root, speeds_from_index(synced))
+    assert trial.speed_mps == 0.7

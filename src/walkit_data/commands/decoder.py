@@ -27,6 +27,11 @@ _CHECKPOINT = typer.Option(
     None, "--checkpoint", help="Checkpoint to use (default: OUT/checkpoints/best.pt)."
 )
 _THREADS = typer.Option(2, "--threads", help="torch CPU threads.")
+_SYNCED = typer.Option(
+    None,
+    "--synced",
+    help="synced/ folder whose index.parquet gives trial speeds (default: beside the dataset).",
+)
 _BENCH_CHECKPOINT = typer.Option(
     None,
     "--checkpoint",
@@ -127,6 +132,7 @@ def online_command(
     stride: int = typer.Option(2, "--stride", help="Camera frames per prediction."),
     min_action: float = typer.Option(2.0, "--min-action", help="Minimum action duration (s)."),
     max_trials: int | None = typer.Option(None, "--max-trials", help="Only the first trials."),
+    synced: Path | None = _SYNCED,
     threads: int = _THREADS,
 ) -> None:
     """Decode the untrimmed test trials as a 30 Hz stream; IA, wIA, IP, cIP and delays."""
@@ -142,6 +148,7 @@ def online_command(
         stride=stride,
         min_action_s=min_action,
         max_trials=max_trials,
+        synced=synced,
         threads=threads,
     )
     _show("online average over trials", section["average"])

@@ -429,8 +429,31 @@ def _speeds(dataset: Path) -> dict[tuple[str, str], float]:
     }
 
 
-def untrimmed_trials(dataset: Path) -> list[UntrimmedTrial]:
+def speeds_from_index(synced: Path) -> dict[tuple[str, str], float]:
+    """Gait speed of every trial from synced/index.parquet (subject, trial, speed_mps).
+
+    dataset/ does not record speeds; the synced/ index does. Missing or unreadable: empty.
+    """
+    path = synced / "index.parquet"
+    try:
+        table = pd.read_parquet(path, columns=["subject", "trial", "speed_mps"])
+    except Exception:
+        return {}
+    return {
+        (str(s), str(t)): float(v)
+        for s, t, v in table.itertuples(index=False)
+        if v is not None and np.isfinite(v)
+    }
+
+
+def untrimmed_trials(
+    dataset: Path, speeds: dict[tuple[str, str], float] | None = None
+) -> list[UntrimmedTrial]:
     """Every untrimmed test trial under dataset/untrimmed/ (any Parquet file there).
+
+    Args:
+        dataset: the dataset/ folder.
+        speeds: (subject, trial) → gait speed, where the dataset itself does not say.
 
     Returns:
         The trials sorted by subject and trial.
@@ -445,7 +468,7 @@ def untrimmed_trials(dataset: Path) -> list[UntrimmedTrial]:
             "no untrimmed test trial: build the dataset with `walkit-data build-balanced`",
             path=root,
         )
-    speeds = _speeds(dataset)
+    speeds = {**(speeds or {}), **_speeds(dataset)}
     trials: list[UntrimmedTrial] = []
     for file in files:
         table = _read_parquet(file, UNTRIMMED_COLUMNS, "an untrimmed trial table")

@@ -24,6 +24,7 @@ from walkit_data.decoder.data import (
     finish_input,
     quantise,
     read_rgb,
+    speeds_from_index,
     untrimmed_trials,
 )
 from walkit_data.decoder.errors import DecoderError
@@ -187,6 +188,7 @@ def online(
     min_action_s: float = MIN_ACTION_S,
     threads: int = 2,
     max_trials: int | None = None,
+    synced: Path | None = None,
     plots: bool = True,
     show_progress: bool = True,
 ) -> dict[str, Any]:
@@ -204,6 +206,8 @@ def online(
         min_action_s: post-processing minimum action duration.
         threads: torch CPU threads.
         max_trials: decode only the first trials (a quick look).
+        synced: the synced/ folder whose index.parquet gives each trial's gait speed (for the
+            1 m/s delay goal); default: a `synced` folder beside the dataset, when present.
         plots: write the per-trial plots.
         show_progress: draw a progress bar.
 
@@ -215,7 +219,8 @@ def online(
     """
     configure(threads)
     model, spec, _ = model_from_checkpoint(checkpoint or out / CHECKPOINT_DIR / BEST_FILE)
-    trials = untrimmed_trials(dataset)[:max_trials]
+    synced = synced if synced is not None else dataset.parent / "synced"
+    trials = untrimmed_trials(dataset, speeds_from_index(synced))[:max_trials]
     decoder = OnlineDecoder(model, spec, stride=stride, min_action_s=min_action_s)
     per_trial: list[dict[str, Any]] = []
     with progress_bar(disable=not show_progress) as progress:
