@@ -75,9 +75,10 @@ def plot_timeline(trial: SyncedTrial, labels: TrialLabels, path: Path) -> None:
     ticks = FixedLocator(np.arange(0.0, ts[-1] + step, step).tolist())
     for a in axes:
         a.set_xlim(float(ts[0]), float(ts[-1]) + dt)
-        a.xaxis.set_major_locator(ticks)
-        if a is not axes[-1]:
-            a.tick_params(labelbottom=False)
+        if a is axes[-1]:
+            a.xaxis.set_major_locator(ticks)
+        else:
+            a.set_xticks([])  # every tick is several artists; the bottom axis carries the scale
     ax = axes[0]
     streams = [
         ("label", "final"),
@@ -172,6 +173,6 @@ def plot_timeline(trial: SyncedTrial, labels: TrialLabels, path: Path) -> None:
         if est.joy_ns is not None:
             axes[0].plot([float(sec(est.joy_ns))], [3.5], marker="v", color="black", ms=5)
     for a in axes[2:]:
-        a.yaxis.set_major_locator(MaxNLocator(4))
+        a.yaxis.set_major_locator(MaxNLocator(3))
     axes[0].set_title(f"{trial.name}", loc="left", fontsize=10)
     fig.savefig(path, format="png", dpi=72)
