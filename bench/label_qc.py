@@ -11,11 +11,19 @@ the reference rule (the study's baseline), raw JOY and raw VEL, and the HS/TO ev
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import sys
 import time
 from pathlib import Path
 
 GOAL_S = 20.0
+
+
+def _cpu_s() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)  # the finished worker processes
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def _prepare(out: Path, jobs: int, faults: bool) -> tuple[Path, Path]:
@@ -50,13 +58,20 @@ def main() -> None:
     trials = find_trials(synced)
     reports = args.out / "reports"
 
+    load_before = os.getloadavg()[0]
+    cpu0 = _cpu_s()
     started = time.perf_counter()
     summary = label_qc(synced, reports, jobs=args.jobs, force=True, show_progress=False)
     seconds = time.perf_counter() - started
+    cpu = _cpu_s() - cpu0
     print(f"label-qc of {len(trials)} trials, --jobs {args.jobs}, report included: {seconds:.1f} s")
     verdict = "met" if seconds <= GOAL_S else "MISSED"
     print(f"goal {GOAL_S:.0f} s: ratio {seconds / GOAL_S:.2f} ({verdict})")
-    print(f"per trial: {seconds / max(1, len(trials)) * args.jobs:.2f} s of one core")
+    print(
+        f"CPU time of all processes: {cpu:.1f} s ({cpu / max(1, len(trials)):.2f} s per trial); "
+        f"on {args.jobs} idle cores that is about {cpu / args.jobs:.1f} s "
+        f"(load average before the run: {load_before:.1f} on {os.cpu_count()} CPUs)"
+    )
     print(f"verdicts: {summary.verdicts}; report {summary.index_html}")
 
     scores = Scores()
