@@ -370,7 +370,8 @@ def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Con
     bad = np.zeros(len(t), dtype=bool)
     for s, e in zip(dropouts["start_sample"], dropouts["end_sample"], strict=True):
         bad[int(s) : int(e)] = True
-    guard = max(1, round(p.gait.edge_guard_s * 60))
+    rate_hz = NS_PER_S / float(np.median(np.diff(t)))
+    guard = max(1, round(p.gait.edge_guard_s * rate_hz))
     bad_guarded = bad.copy()
     spans = []
     for s, e in zip(dropouts["start_sample"], dropouts["end_sample"], strict=True):
@@ -418,13 +419,6 @@ def _window_covered(c: _Contacts, window: tuple[int, int], guard_s: float) -> bo
 def _last_before(times: IntArray, t: int) -> int | None:
     i = int(np.searchsorted(times, t, side="right")) - 1
     return int(times[i]) if i >= 0 else None
-
-
-def _nearest(times: IntArray, t: float, lo: int, hi: int) -> int | None:
-    sel = times[(times >= lo) & (times <= hi)]
-    if len(sel) == 0:
-        return None
-    return int(sel[np.argmin(np.abs(sel.astype(np.float64) - t))])
 
 
 def label_synced(trial: SyncedTrial, params: LabelParameters | None = None) -> TrialLabels:
