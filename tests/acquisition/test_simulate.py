@@ -6,6 +6,7 @@ import csv
 import itertools
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -141,6 +142,17 @@ def test_rerun_skips_complete_trials(two_subjects) -> None:  # type: ignore[no-u
     summary = simulate(out, subjects=2, seed=11, jobs=1, trials=1, show_progress=False)
     assert len(summary.skipped) == 2 and not summary.written
     assert {p: p.stat().st_mtime_ns for p in out.glob("S*/T*/*")} == before
+
+
+def test_a_trial_cut_after_the_run_is_not_complete(two_subjects, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    out, _ = two_subjects
+    copy = tmp_path / "T01"
+    shutil.copytree(out / "S01" / "T01", copy)
+    expected = json.loads((copy / "truth.json").read_text())["options_hash"]
+    assert trial_is_complete(copy, expected, SimulateOptions())
+    with (copy / "walker.bag").open("r+b") as handle:
+        handle.truncate(1000)
+    assert not trial_is_complete(copy, expected, SimulateOptions())
 
 
 def test_faults_are_injected_and_recorded(tmp_path: Path) -> None:

@@ -166,16 +166,29 @@ def options_hash(job: TrialJob) -> str:
 
 
 def trial_is_complete(folder: Path, expected_hash: str, options: SimulateOptions) -> bool:
-    """A trial folder whose truth.json matches `expected_hash` and whose files are all there."""
+    """A trial folder whose truth.json matches `expected_hash` and whose files are as written.
+
+    The bag and MVNX sizes recorded in truth.json must match the files (a file cut or replaced
+    after the run makes the trial incomplete).
+    """
     truth = folder / TRUTH_FILE
     bag = folder / (BAG_FILE if options.format == "rosbag1" else ROS2_BAG_DIR)
-    if not (truth.is_file() and bag.exists() and (folder / MVNX_FILE).is_file()):
+    mvnx = folder / MVNX_FILE
+    if not (truth.is_file() and bag.exists() and mvnx.is_file()):
         return False
     try:
         content = json.loads(truth.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        bag_file = bag if bag.is_file() else next(iter(sorted(bag.glob("*.mcap"))), None)
+        if bag_file is None:
+            return False
+        return bool(
+            isinstance(content, dict)
+            and content.get("options_hash") == expected_hash
+            and content["bag"]["bytes"] == bag_file.stat().st_size
+            and content["mvnx"]["bytes"] == mvnx.stat().st_size
+        )
+    except (OSError, ValueError, KeyError, TypeError):
         return False
-    return isinstance(content, dict) and content.get("options_hash") == expected_hash
 
 
 def _streams(seed: int, subject: int, trial: int) -> list[np.random.Generator]:
