@@ -314,8 +314,11 @@ def check_trial(
                 judge(len(unusable), lim["dropouts_at_transitions"]),
             ]
         )
+        no_contacts = bool((trial.xsens[["lh", "lt", "rh", "rt"]].to_numpy() < 0).all())
         msg = (
-            f"{len(spans)} dropout(s), {total:.2f} s"
+            "the Xsens export has no foot contacts"
+            if no_contacts
+            else f"{len(spans)} dropout(s), {total:.2f} s"
             + (f"; contacts unusable at {', '.join(unusable)}" if unusable else "")
             if spans or unusable
             else "contacts usable throughout"
@@ -327,6 +330,7 @@ def check_trial(
                 msg,
                 {
                     "present": True,
+                    "contacts_in_export": not no_contacts,
                     "count": len(spans),
                     "total_s": round(total, 3),
                     "dropouts": spans,
