@@ -134,3 +134,31 @@ def test_missing_and_non_bag_files(tmp_path: Path) -> None:
     (tmp_path / "y.bag").write_text("hello, not a bag")
     with pytest.raises(BagError, match="magic"):
         detect_format(tmp_path / "y.bag")
+
+
+@pytest.mark.parametrize("ros2", [False, True])
+def test_fast_odometry_and_twist_match_deserialisation(tmp_path: Path, ros2: bool) -> None:
+    from walkit_data.sync.bags import odometry_values, twist_values
+
+    messages = []
+    for k, frame in enumerate(["", "odom", "a_longer_frame_id"]):
+        odom = f.odom_msg(10_000 + k, 0.1 * k + 0.05, -0.3 * k, ros2=ros2)
+        odom.header.frame_id = frame
+        odom.child_frame_id = frame[::-1] + "x" * k
+        messages.append(f.Msg("/walker/odom", "nav_msgs/msg/Odometry", 10_000 + k, odom))
+        twist = f.twist_msg(0.7 - k, 0.2 * k, ros2=ros2)
+        messages.append(f.Msg("/walker/cmd_vel", "geometry_msgs/msg/Twist", 10_000 + k, twist))
+    path = (
+        f.write_ros2(tmp_path / "w", messages, storage="mcap")
+        if ros2
+        else f.write_ros1(tmp_path / "w.bag", messages)
+    )
+    with BagReader(path) as bag:
+        for message in bag.messages():
+            full = bag.deserialize(message)
+            if message.topic == "/walker/odom":
+                stamp = full.header.stamp.sec * 1_000_000_000 + full.header.stamp.nanosec
+                expected = (stamp, full.twist.twist.linear.x, full.twist.twist.angular.z)
+                assert odometry_values(message.data, ros2=ros2) == expected
+            else:
+                assert twist_values(message.data, ros2=ros2) == (full.linear.x, full.angular.z)

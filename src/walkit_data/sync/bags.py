@@ -17,6 +17,7 @@ Handled here, each with a test that writes such a file:
 from __future__ import annotations
 
 import enum
+import functools
 import shutil
 import struct
 import tempfile
@@ -39,6 +40,12 @@ _MAGIC_ROS1 = b"#ROSBAG V2.0\n"
 _MAGIC_MCAP = b"\x89MCAP0\r\n"
 _MAGIC_SQLITE = b"SQLite format 3\x00"
 _STAMP = struct.Struct("<iI")
+
+
+@functools.cache
+def _typestore(store: Stores) -> Any:
+    # Building a typestore costs ~0.4 s (hundreds of dataclasses): once per process, on demand.
+    return get_typestore(store)
 
 
 class BagFormat(enum.StrEnum):
@@ -156,6 +163,69 @@ def header_stamp_ns(data: bytes, *, ros2: bool) -> int:
     return int(sec) * 1_000_000_000 + int(nsec)
 
 
+def _align(position: int, size: int) -> int:
+    return (position + size - 1) // size * size
+
+
+def twist_values(data: bytes, *, ros2: bool) -> tuple[float, float]:
+    """linear.x and angular.z of a serialised geometry_msgs/Twist, without deserialising.
+
+    Args:
+        data: the serialised message.
+        ros2: CDR instead of ROS 1.
+
+    Returns:
+        (v, w).
+    """
+    if ros2:
+        fmt = "<d" if data[1] else ">d"
+        return struct.unpack_from(fmt, data, 4)[0], struct.unpack_from(fmt, data, 44)[0]
+    return struct.unpack_from("<d", data, 0)[0], struct.unpack_from("<d", data, 40)[0]
+
+
+def odometry_values(data: bytes, *, ros2: bool) -> tuple[int, float, float]:
+    """header.stamp, twist.twist.linear.x and .angular.z of a serialised nav_msgs/Odometry.
+
+    Walks the two strings and the pose (7 + 36 float64) instead of deserialising everything.
+
+    Args:
+        data: the serialised message.
+        ros2: CDR (4-byte encapsulation, 8-byte alignment of doubles) instead of ROS 1.
+
+    Returns:
+        (stamp_ns, v, w).
+
+    Raises:
+        struct.error: the bytes are too short for an Odometry.
+    """
+    if ros2:
+        little = bool(data[1])
+        u32, f64, i32 = ("<I", "<d", "<i") if little else (">I", ">d", ">i")
+        body = memoryview(data)[4:]
+        sec = struct.unpack_from(i32, body, 0)[0]
+        nsec = struct.unpack_from(u32, body, 4)[0]
+        position = 8
+        for _ in range(2):  # frame_id, child_frame_id (length includes the NUL)
+            position = _align(position, 4)
+            position += 4 + struct.unpack_from(u32, body, position)[0]
+        position = _align(position, 8) + 43 * 8  # pose + covariance
+        v = struct.unpack_from(f64, body, position)[0]
+        w = struct.unpack_from(f64, body, position + 40)[0]
+        if position + 48 > len(body):
+            raise struct.error("odometry too short")
+        return int(sec) * 1_000_000_000 + int(nsec), float(v), float(w)
+    sec, nsec = _STAMP.unpack_from(data, 4)
+    position = 12
+    for _ in range(2):
+        position += 4 + struct.unpack_from("<I", data, position)[0]
+    position += 43 * 8
+    v = struct.unpack_from("<d", data, position)[0]
+    w = struct.unpack_from("<d", data, position + 40)[0]
+    if position + 48 > len(data):
+        raise struct.error("odometry too short")
+    return int(sec) * 1_000_000_000 + int(nsec), float(v), float(w)
+
+
 class BagReader:
     """Open one walker recording and stream its messages in bag (receive-time) order.
 
@@ -179,8 +249,6 @@ class BagReader:
         self._reader: AnyReader | None = None
         self._alias_dir: Path | None = None
         self._topics: dict[str, TopicSummary] = {}
-        self._default_typestore = get_typestore(Stores.ROS2_HUMBLE)
-        self._ros1_fallback = get_typestore(Stores.ROS1_NOETIC)
 
     # -- opening -------------------------------------------------------------------------
 
@@ -191,7 +259,9 @@ class BagReader:
         return error
 
     def _open_paths(self, paths: list[Path]) -> AnyReader:
-        reader = AnyReader(paths, default_typestore=self._default_typestore)
+        # The default types only matter for ROS 2 bags without definitions (format < 8).
+        default = _typestore(Stores.ROS2_HUMBLE) if self.format is not BagFormat.ROS1 else None
+        reader = AnyReader(paths, default_typestore=default)
         try:
             reader.open()
         except AnyReaderError as exc:
@@ -409,8 +479,8 @@ class BagReader:
                 return reader.deserialize(message.data, message.msgtype)
             # Type missing from the bag's own definitions (old ROS 2 formats): use the defaults.
             if reader.is2:
-                return self._default_typestore.deserialize_cdr(message.data, message.msgtype)
-            return self._ros1_fallback.deserialize_ros1(message.data, message.msgtype)
+                return _typestore(Stores.ROS2_HUMBLE).deserialize_cdr(message.data, message.msgtype)
+            return _typestore(Stores.ROS1_NOETIC).deserialize_ros1(message.data, message.msgtype)
         except Exception as exc:
             raise self._error(
                 f"{message.topic} message #{message.index}: cannot deserialise "

@@ -16,6 +16,7 @@ IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 
 GAP_FACTOR = 1.5  # a stamp step above 1.5 nominal periods means frames were dropped
+FAST_PATH_FRACTION = 0.3  # stamp steps within 0.3 periods of whole numbers need no Viterbi
 
 
 @dataclass
@@ -203,7 +204,14 @@ def assign_nominal_frames(
     single = steps[(steps > 0.5 * period) & (steps < 1.5 * period)]
     if single.size >= 10:
         period = float(np.median(single))
-    naive = np.concatenate([[0.0], np.cumsum(np.maximum(np.rint(steps / period), 0.0))])
+    ratio = steps / period
+    naive = np.concatenate([[0.0], np.cumsum(np.maximum(np.rint(ratio), 0.0))])
+    if np.all(np.abs(ratio - np.rint(ratio)) < FAST_PATH_FRACTION):
+        # Every step is clearly a whole number of periods (a wrong rounding would need a stamp
+        # step off by more than 0.7 periods while all others sit within 0.3 of whole numbers):
+        # nothing for the Viterbi to decide.
+        _, fitted, _ = _fit_line(rel, naive, repeat, period)
+        return naive.astype(np.int64), fitted
     end = min(n, 200)
     phase, period, sigma = _fit_line(rel[:end], naive[:end], repeat[:end], period)
     while True:

@@ -28,12 +28,12 @@ towards 0 by the drift prior, bounded by the stop trigger when there is one).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import minimize_scalar
 
 from walkit_data.contracts import NS_PER_MS, NS_PER_S
 from walkit_data.sync.errors import ClockError
@@ -54,6 +54,7 @@ STOP_AFTER_S = 1.5  # walker's last motion to this long after it
 COARSE_RANGE_S = (-1.0, 2.0)  # search of the motion lag around the prior start
 COARSE_STEP_S = 0.01
 FINE_HALF_RANGE_S = 0.3
+FINE_STEP_S = 0.005
 MOTION_SIGMA_INFLATION = 1.0  # residuals are coloured (gait sway) yet mostly orthogonal to the fit
 
 
@@ -148,6 +149,27 @@ def _interp(x: FloatArray, xp: FloatArray, fp: FloatArray) -> FloatArray:
     return np.asarray(np.interp(x, xp, fp), dtype=np.float64)
 
 
+def _golden(
+    func: Callable[[float], float], lo: float, hi: float, *, tolerance: float
+) -> tuple[float, float]:
+    """Minimum of a unimodal function on [lo, hi] by golden-section search."""
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo, hi
+    c, d = b - ratio * (b - a), a + ratio * (b - a)
+    fc, fd = func(c), func(d)
+    while b - a > tolerance:
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - ratio * (b - a)
+            fc = func(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + ratio * (b - a)
+            fd = func(d)
+    x = 0.5 * (a + b)
+    return x, func(x)
+
+
 def fit_motion(
     time_s: FloatArray,
     pelvis_vx: FloatArray,
@@ -189,24 +211,27 @@ def fit_motion(
         return None
     t_on, t_off = float(ot[moving[0]]), float(ot[moving[-1]])
 
-    # Coarse: correlation of speeds over the whole trial (robust to the start-up transient).
-    speed = np.abs(z)
+    # Coarse: correlation of speeds over the whole trial (robust to the start-up transient),
+    # every grid lag at once on a 20 Hz decimation.
+    step = max(1, round(0.05 / float(np.median(np.diff(s)))) if s.size > 1 else 1)
+    sc = s[::step]
+    speed = np.abs(z[::step])
     grid = np.arange(COARSE_RANGE_S[0], COARSE_RANGE_S[1] + 1e-9, COARSE_STEP_S)
-    best, best_corr = 0.0, -np.inf
-    zs = (speed - speed.mean()) / (speed.std() + 1e-12)
-    for tau in grid:
-        ref = np.abs(_interp(tau + s, ot, odom_v))
-        inside = (tau + s >= ot[0]) & (tau + s <= ot[-1])
-        if inside.sum() < 60:
-            continue
-        ref_sd = ref[inside].std()
-        if ref_sd <= 1e-9:
-            continue
-        corr = float(np.mean(zs[inside] * (ref[inside] - ref[inside].mean()) / ref_sd))
-        if corr > best_corr:
-            best, best_corr = float(tau), corr
-    if not np.isfinite(best_corr):
+    times = grid[:, None] + sc[None, :]
+    ref = np.abs(_interp(times.ravel(), ot, odom_v)).reshape(times.shape)
+    inside = (times >= ot[0]) & (times <= ot[-1])
+    count = inside.sum(axis=1)
+    weight = inside.astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_r = (ref * weight).sum(axis=1) / count
+        mean_s = (speed[None, :] * weight).sum(axis=1) / count
+        dr = (ref - mean_r[:, None]) * weight
+        ds = (speed[None, :] - mean_s[:, None]) * weight
+        corr = (dr * ds).sum(axis=1) / np.sqrt((dr * dr).sum(axis=1) * (ds * ds).sum(axis=1))
+    corr = np.where((count >= 60 / step) & np.isfinite(corr), corr, -np.inf)
+    if not np.isfinite(corr.max()):
         return None
+    best, best_corr = float(grid[int(np.argmax(corr))]), float(corr.max())
 
     # Fine: the final stop, where the person's follow lag is steady (the start carries the
     # person's reaction, the turn their own turning), complex model around the coarse peak.
@@ -216,23 +241,26 @@ def fit_motion(
     if window.sum() < 60:
         return None
     sw, zw = s[window], z[window]
+    energy_q = float(np.sum(np.abs(zw) ** 2))
 
     def residual(tau: float) -> float:
+        # least squares q = a v + b w (complex a, b; real v, w) by its 2x2 normal equations
         t = tau + sw
         v = _interp(t, ot, odom_v)
         w = _interp(t, ot, odom_w)
         q = zw * np.exp(-1j * _interp(t, ot, heading))
-        design = np.column_stack([v, w]).astype(np.complex128)
-        coef, *_ = np.linalg.lstsq(design, q, rcond=None)
-        return float(np.sum(np.abs(q - design @ coef) ** 2))
+        gram = np.array([[v @ v, v @ w], [v @ w, w @ w]])
+        gram += np.eye(2) * (1e-9 * float(np.trace(gram)) + 1e-12)
+        rhs = np.array([v @ q, w @ q])
+        coef = np.linalg.solve(gram, rhs)
+        return energy_q - float(np.real(np.conj(rhs) @ coef))
 
-    fine = np.arange(best - FINE_HALF_RANGE_S, best + FINE_HALF_RANGE_S + 1e-9, 0.002)
+    fine = np.arange(best - FINE_HALF_RANGE_S, best + FINE_HALF_RANGE_S + 1e-9, FINE_STEP_S)
     values = np.array([residual(float(tau)) for tau in fine])
     k = int(np.argmin(values))
     lo = float(fine[max(k - 1, 0)])
     hi = float(fine[min(k + 1, fine.size - 1)])
-    result = minimize_scalar(residual, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6})
-    tau = float(result.x)
+    tau, fun = _golden(residual, lo, hi, tolerance=1e-5)
     energy = float(np.sum(np.abs(zw) ** 2))
 
     # Fisher information of the delay, from the model's derivative.
@@ -251,7 +279,7 @@ def fit_motion(
     )
     derivative = (plus - minus) @ coef / (2 * eps)
     information = np.abs(derivative) ** 2
-    res_var = float(result.fun) / max(sw.size - 4, 1)
+    res_var = fun / max(sw.size - 4, 1)
     total_info = float(information.sum())
     if total_info <= 0:
         return None
@@ -261,7 +289,7 @@ def fit_motion(
         t_ref_ns=float(base + (tau + s_ref) * NS_PER_S),
         s_ref=s_ref,
         sigma_ns=max(sigma_s * NS_PER_S, 0.05 * NS_PER_MS),
-        fit_quality=1.0 - float(result.fun) / energy if energy > 0 else 0.0,
+        fit_quality=1.0 - fun / energy if energy > 0 else 0.0,
         coarse_correlation=best_corr,
         window_s=(float(sw[0]), float(sw[-1])),
         samples=int(sw.size),

@@ -49,6 +49,7 @@ from walkit_data.sync.export import ZIP_SEPARATOR, WalkitExport, find_exports
 from walkit_data.sync.trial import (
     XSENS_CHANNELS,
     XSENS_OPTIONAL,
+    XSENS_SEGMENTS,
     AcquisitionConfig,
     WalkerStreams,
     XsensStreams,
@@ -486,7 +487,9 @@ def _read_raw(job: TrialJob, config: AcquisitionConfig) -> tuple[WalkerStreams, 
         camera = trial.camera()
         depth = trial.depth()
         recording = trial.read_xsens(
-            channels=(*XSENS_CHANNELS, *XSENS_OPTIONAL, "footContacts"), allow_truncated=True
+            channels=(*XSENS_CHANNELS, *XSENS_OPTIONAL, "footContacts"),
+            segments=XSENS_SEGMENTS,
+            allow_truncated=True,
         )
         location = trial.location
     cameras: dict[str, CameraStream] = {}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 import tomllib
 import zlib
 from dataclasses import dataclass, field
@@ -13,7 +14,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from walkit_data import contracts
-from walkit_data.sync.bags import BagReader, RawMessage
+from walkit_data.sync.bags import BagReader, RawMessage, odometry_values, twist_values
 from walkit_data.sync.camera import CameraStream
 from walkit_data.sync.errors import SyncError
 
@@ -206,14 +207,9 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
                 digest.append(zlib.crc32(memoryview(message.data)[12:]))
                 msgtypes[key] = message.msgtype
             elif topic == odom_topic:
-                msg = bag.deserialize(message)
-                twist = msg.twist.twist
-                odom.append(
-                    (_stamp(msg, message, ros2), float(twist.linear.x), float(twist.angular.z))
-                )
+                odom.append(_odometry(bag, message, ros2))
             elif topic == cmd_topic:
-                msg = bag.deserialize(message)
-                cmd.append((message.rx_ns, float(msg.linear.x), float(msg.angular.z)))
+                cmd.append((message.rx_ns, *_twist(bag, message, ros2)))
             elif topic == joy_topic:
                 msg = bag.deserialize(message)
                 joy_t.append(_stamp(msg, message, ros2))
@@ -248,6 +244,33 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
         counts=counts,
         warnings=warnings,
     )
+
+
+_ODOMETRY = frozenset({"nav_msgs/msg/Odometry", "nav_msgs/Odometry"})
+_TWIST = frozenset({"geometry_msgs/msg/Twist", "geometry_msgs/Twist"})
+
+
+def _odometry(bag: BagReader, message: RawMessage, ros2: bool) -> tuple[int, float, float]:
+    # Thousands per trial: read the three numbers from the bytes; deserialise if that fails.
+    if message.msgtype in _ODOMETRY:
+        try:
+            stamp, v, w = odometry_values(message.data, ros2=ros2)
+            return (stamp if stamp > 0 else message.rx_ns), v, w
+        except (struct.error, IndexError):
+            pass
+    msg = bag.deserialize(message)
+    twist = msg.twist.twist
+    return _stamp(msg, message, ros2), float(twist.linear.x), float(twist.angular.z)
+
+
+def _twist(bag: BagReader, message: RawMessage, ros2: bool) -> tuple[float, float]:
+    if message.msgtype in _TWIST:
+        try:
+            return twist_values(message.data, ros2=ros2)
+        except (struct.error, IndexError):
+            pass
+    msg = bag.deserialize(message)
+    return float(msg.linear.x), float(msg.angular.z)
 
 
 def _stamp(msg: Any, message: RawMessage, ros2: bool) -> int:
@@ -309,6 +332,7 @@ def read_xsens(path: Path, *, trial: str) -> XsensStreams:
     recording = read_mvnx(
         path,
         channels=(*XSENS_CHANNELS, *XSENS_OPTIONAL, "footContacts"),
+        segments=XSENS_SEGMENTS,
         trial=trial,
         allow_truncated=True,
     )
@@ -321,6 +345,8 @@ def xsens_from_recording(recording: Any, path: Path) -> XsensStreams:
     channels: dict[str, FloatArray] = {}
     for segment in XSENS_SEGMENTS:
         if segment not in recording.segments:
+            if segment in getattr(recording, "available_segments", ()):
+                continue
             warnings.append(f"Xsens export has no {segment} segment")
             continue
         for name in (*XSENS_CHANNELS, *XSENS_OPTIONAL):

@@ -1,0 +1,256 @@
+"""Benchmark of `walkit-data sync` against the reading floor, side by side in one run.
+
+Measures, on simulated acquisitions (made here unless given):
+
+1. speed: `walkit-data sync --jobs 1` of one subject's 24 trials (a subprocess: start-up
+   included) against the reading floor of the same files, i.e. iterating every raw message of
+   every bag with rosbags (no deserialisation) plus one bare lxml iterparse pass over every MVNX
+   (no number conversion); goal <= 2x. Then `--jobs 2` against `--jobs 1` (goal: faster).
+2. memory: peak RSS of `walkit-data sync` on a 1-minute and on a 5-minute trial (goal: flat).
+3. accuracy: |sync.json xsens_start_ns - truth.json xsens_start_ns| over a few subjects, with and
+   without --faults (goal: p95 <= 2 ms, max <= 5 ms), and detection of dropped and duplicated
+   frames; optionally the same without recDate anchors (MVN 2019 exports) to show the fallback.
+
+Run: `.venv/bin/python bench/sync.py [--work DIR] [--clock-subjects N] [--no-long]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+CLI = [sys.executable, "-m", "walkit_data.cli"]
+LONG_PROTOCOL = """
+extends = "walkit"
+name = "walkit-long"
+description = "one trial of {minutes} minutes (long standing phases)"
+repetitions = 1
+speeds_mps = [0.7]
+
+[phases]
+standing_before_s = {standing}
+standing_after_s = {standing}
+"""
+
+
+def simulate(
+    out: Path,
+    *,
+    subjects: int,
+    seed: int,
+    faults: bool = False,
+    trials: int | None = None,
+    protocol: Path | None = None,
+) -> Path:
+    """Simulate raw/ with the project's simulator (skipped when complete already)."""
+    from walkit_data.acquisition.simulate import SimulateOptions
+    from walkit_data.acquisition.simulate import simulate as run
+
+    options = SimulateOptions(faults=faults)
+    run(out, subjects=subjects, seed=seed, trials=trials, protocol_path=protocol,
+        options=options, show_progress=True, jobs=2)  # fmt: skip
+    return out
+
+
+def reading_floor(raw: Path) -> float:
+    """Seconds to iterate every bag message (no deserialisation) and iterparse every MVNX."""
+    from lxml import etree
+    from rosbags.highlevel import AnyReader
+
+    start = time.perf_counter()
+    for trial in sorted(raw.glob("S*/T*")):
+        bag = trial / "walker.bag"
+        if not bag.exists():
+            bag = trial / "walker"
+        with AnyReader([bag]) as reader:
+            for _ in reader.messages():
+                pass
+        for _, element in etree.iterparse(str(trial / "xsens.mvnx"), events=("end",)):
+            element.clear()
+    return time.perf_counter() - start
+
+
+def timed_sync(raw: Path, out: Path, jobs: int) -> tuple[float, int, int]:
+    """Wall seconds, exit code and peak RSS (kB, largest process) of one `walkit-data sync`."""
+    shutil.rmtree(out, ignore_errors=True)
+    wrapper = (
+        "import resource, subprocess, sys, time;"
+        "t = time.perf_counter();"
+        "rc = subprocess.run(sys.argv[1:]).returncode;"
+        "print(time.perf_counter() - t, rc,"
+        " resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)"
+    )
+    cmd = [*CLI, "sync", str(raw), "--out", str(out), "--jobs", str(jobs), "-q"]
+    result = subprocess.run([sys.executable, "-c", wrapper, *cmd], capture_output=True, text=True)
+    wall, rc, rss = result.stdout.split()[-3:]
+    return float(wall), int(rc), int(rss)
+
+
+def start_up() -> float:
+    """Wall seconds of `walkit-data sync --help`: the CLI's import and start-up cost."""
+    start = time.perf_counter()
+    subprocess.run([*CLI, "sync", "--help"], capture_output=True, check=True)
+    return time.perf_counter() - start
+
+
+def clock_errors(raw: Path, synced: Path) -> dict[str, object]:
+    """Clock error distribution and camera-fault detection against truth.json."""
+    import numpy as np
+    import pandas as pd
+
+    index = pd.read_parquet(synced / "index.parquet")
+    errors, methods = [], {}
+    dropped = [0, 0]
+    duplicated = [0, 0]
+    for row in index.itertuples():
+        if row.status != "ok":
+            continue
+        sync = json.loads((synced / row.subject / row.trial / "sync.json").read_text())
+        truth = json.loads((raw / row.subject / row.trial / "truth.json").read_text())
+        errors.append(abs(sync["xsens_start_ns"] - truth["xsens_start_ns"]) / 1e6)
+        methods[sync["method"]] = methods.get(sync["method"], 0) + 1
+        dropped[0] += len(truth["dropped_frames"])
+        dropped[1] += sum(d["missing"] for d in sync["camera"]["dropped_frames"])
+        duplicated[0] += len(truth["duplicated_frames"])
+        duplicated[1] += len(sync["camera"]["duplicated_frames"]["exact_removed"])
+    e = np.asarray(errors)
+    return {
+        "trials": int(e.size),
+        "failed": int((index["status"] == "failed").sum()),
+        "p50_ms": float(np.percentile(e, 50)),
+        "p95_ms": float(np.percentile(e, 95)),
+        "max_ms": float(e.max()),
+        "methods": methods,
+        "dropped_true_detected": dropped,
+        "duplicated_true_detected": duplicated,
+    }
+
+
+def strip_anchors(raw: Path, out: Path) -> Path:
+    """A copy of raw/ whose MVNX exports lack recDateMSecsSinceEpoch (as MVN 2019 writes)."""
+    shutil.rmtree(out, ignore_errors=True)
+    pattern = re.compile(rb' recDateMSecsSinceEpoch="\d+"')
+    for path in sorted(raw.rglob("*")):
+        target = out / path.relative_to(raw)
+        if path.is_dir():
+            target.mkdir(parents=True, exist_ok=True)
+        elif path.name == "xsens.mvnx":
+            with path.open("rb") as src, target.open("wb") as dst:
+                head = src.read(1 << 16)
+                dst.write(pattern.sub(b"", head, count=1))
+                shutil.copyfileobj(src, dst)
+        else:
+            os.link(path, target)
+    return out
+
+
+def machine_load() -> str:
+    try:
+        one, five, _ = os.getloadavg()
+    except OSError:
+        return "load unknown"
+    return f"load average {one:.1f} / {five:.1f} on {os.cpu_count()} CPUs"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--work", type=Path, default=Path(tempfile.gettempdir()) / "walkit-bench-sync"
+    )
+    parser.add_argument("--clock-subjects", type=int, default=2)
+    parser.add_argument("--no-long", action="store_true", help="skip the 1/5-minute RSS trials")
+    parser.add_argument("--no-anchor-check", action="store_true")
+    args = parser.parse_args()
+    work: Path = args.work
+    work.mkdir(parents=True, exist_ok=True)
+    report: dict[str, object] = {"machine": machine_load()}
+
+    # 1. speed: one subject, 24 trials
+    raw = simulate(work / "raw-speed", subjects=1, seed=101)
+    reading_floor(raw)  # warm the page cache for both sides
+    floor = reading_floor(raw)
+    startup = start_up()
+    sync1, rc1, rss1 = timed_sync(raw, work / "synced-j1", 1)
+    sync2, rc2, rss2 = timed_sync(raw, work / "synced-j2", 2)
+    floor = min(floor, reading_floor(raw))
+    startup = min(startup, start_up())
+    size_mb = sum(p.stat().st_size for p in raw.rglob("*") if p.is_file()) / 1e6
+    report["speed"] = {
+        "trials": len(list(raw.glob("S*/T*"))),
+        "raw_MB": round(size_mb, 1),
+        "floor_s": round(floor, 2),
+        "sync_jobs1_s": round(sync1, 2),
+        "sync_jobs2_s": round(sync2, 2),
+        "ratio_jobs1_to_floor": round(sync1 / floor, 2),
+        "ratio_jobs2_to_jobs1": round(sync2 / sync1, 2),
+        "cli_start_up_s": round(startup, 2),
+        "ratio_jobs1_minus_start_up_to_floor": round((sync1 - startup) / floor, 2),
+        "peak_rss_MB": [round(rss1 / 1024, 1), round(rss2 / 1024, 1)],
+        "exit_codes": [rc1, rc2],
+    }
+    print(f"[speed] {machine_load()}")
+    print(f"  reading floor (rosbags iterate + lxml iterparse): {floor:7.2f} s  ({size_mb:.0f} MB)")
+    print(f"  walkit-data sync --jobs 1 (start-up included):    {sync1:7.2f} s  "
+          f"ratio {sync1 / floor:.2f}x (goal <= 2x)")  # fmt: skip
+    print(f"  walkit-data sync --jobs 2:                        {sync2:7.2f} s  "
+          f"ratio to --jobs 1 {sync2 / sync1:.2f} (goal < 1)")  # fmt: skip
+    print(f"  CLI start-up alone (walkit-data sync --help):     {startup:7.2f} s  "
+          f"(--jobs 1 without it: {(sync1 - startup) / floor:.2f}x the floor)")  # fmt: skip
+
+    # 2. memory: a 1-minute and a 5-minute trial
+    if not args.no_long:
+        rss = {}
+        for minutes, standing in ((1, 20.0), (5, 140.0)):
+            protocol = work / f"long{minutes}.toml"
+            protocol.write_text(LONG_PROTOCOL.format(minutes=minutes, standing=standing))
+            long_raw = simulate(work / f"raw-{minutes}min", subjects=1, seed=200 + minutes,
+                                trials=1, protocol=protocol)  # fmt: skip
+            _, rc, peak = timed_sync(long_raw, work / f"synced-{minutes}min", 1)
+            truth = json.loads(next(long_raw.glob("S*/T*/truth.json")).read_text())
+            length = (truth["end_ns"] - truth["start_ns"]) / 1e9
+            rss[f"{minutes}min"] = {
+                "trial_s": round(length, 1),
+                "peak_rss_MB": round(peak / 1024, 1),
+                "exit": rc,
+            }
+            print(f"[memory] {length:6.1f} s trial: peak RSS {peak / 1024:7.1f} MB (exit {rc})")
+        report["memory"] = rss
+        one, five = rss["1min"]["peak_rss_MB"], rss["5min"]["peak_rss_MB"]
+        print(f"  ratio 5-min / 1-min peak RSS: {five / one:.2f} (flat = ~1)")
+
+    # 3. clock accuracy, with and without faults (and without anchors)
+    accuracy = {}
+    for label, faults in (("plain", False), ("faults", True)):
+        acq = simulate(work / f"raw-clock-{label}", subjects=args.clock_subjects,
+                       seed=300 + int(faults), faults=faults)  # fmt: skip
+        out = work / f"synced-clock-{label}"
+        timed_sync(acq, out, 2)
+        accuracy[label] = clock_errors(acq, out)
+        if label == "plain" and not args.no_anchor_check:
+            bare = strip_anchors(acq, work / "raw-clock-no-anchor")
+            out = work / "synced-clock-no-anchor"
+            timed_sync(bare, out, 2)
+            accuracy["no-anchor"] = clock_errors(bare, out)
+    report["clock"] = accuracy
+    for label, values in accuracy.items():
+        print(
+            f"[clock {label:9s}] {values['trials']} trials ({values['failed']} failed): |error| "
+            f"p50 {values['p50_ms']:.2f} ms, p95 {values['p95_ms']:.2f} ms, "
+            f"max {values['max_ms']:.2f} ms; dropped true/detected "
+            f"{values['dropped_true_detected']}, duplicated {values['duplicated_true_detected']}; "
+            f"{values['methods']}"
+        )
+    (work / "bench_sync.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(f"results: {work / 'bench_sync.json'}")
+
+
+if __name__ == "__main__":
+    main()
