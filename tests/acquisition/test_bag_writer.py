@@ -41,7 +41,6 @@ def _write(folder: Path, options: BagOptions, faults: FaultPlan | None = None, *
         schedule,
         options,
         np.random.default_rng(5),
-        wheel_separation_m=0.54,
         **kwargs,
     )
     return scenario, schedule, camera, info

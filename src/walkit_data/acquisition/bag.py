@@ -221,7 +221,6 @@ def write_walker_bag(
     options: BagOptions,
     rng: np.random.Generator,
     *,
-    wheel_separation_m: float,
     stop_trigger: bool = True,
     truncate_fraction: float | None = None,
 ) -> BagInfo:
@@ -234,8 +233,7 @@ def write_walker_bag(
         schedule: camera capture/stamp/receive times and dropped/duplicated frames.
         options: storage format and image encodings.
         rng: the trial's bag stream (control-message delays, joystick releases).
-        wheel_separation_m: recorded in the odometry child frame comment only; eq. 3.1 values
-            come from the scenario's planner.
+            The wheel velocities (eq. 3.1) are the planner's, as the scenario holds them.
         stop_trigger: False drops the stop edge (a `--faults` missing stop trigger).
         truncate_fraction: a `--faults` truncation: cut the bag file at this fraction of its size.
 
@@ -245,7 +243,6 @@ def write_walker_bag(
     Raises:
         BagWriterError: the bag cannot be written.
     """
-    del wheel_separation_m
     messages = _Messages(ros1=options.format == "rosbag1")
     topics = options.topics()
     try:

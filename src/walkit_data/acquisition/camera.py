@@ -174,11 +174,11 @@ class CameraModel:
         self._rotation = _camera_rotation(CAMERA_PITCH_DEG)
         self._position = np.array(CAMERA_POSITION_M)
         self._precompute_floor(rng)
-        self._precompute_appearance(rng)
+        self._precompute_appearance()
         self._precompute_lighting(rng)
         self._precompute_depth_noise(rng)
         self._corruption = (
-            _DepthCorruption(scenario, width, height, rng) if (scenario.depth_corrupted) else None
+            _DepthCorruption(scenario, width, height, rng) if scenario.depth_corrupted else None
         )
 
     # -- precomputation -------------------------------------------------------------------
@@ -209,7 +209,7 @@ class CameraModel:
         self._floor_angle = math.radians(rng.normal(0.0, 2.0))
         self._texture = padded_floor_texture()
 
-    def _precompute_appearance(self, rng: np.random.Generator) -> None:
+    def _precompute_appearance(self) -> None:
         # Clothes are the subject's: the same in every trial of that subject.
         subject_rng = np.random.default_rng(
             [int("".join(ch for ch in self.scenario.subject.subject if ch.isdigit()) or 0), 99]
@@ -228,7 +228,6 @@ class CameraModel:
         sock = int(subject_rng.integers(3))
         self._sock_colour = [(230, 230, 230), (40, 40, 45), (190, 150, 120)][sock]
         self._shank_radius = 0.045 * self._dims.height_m / 1.7
-        del rng
 
     def _precompute_lighting(self, rng: np.random.Generator) -> None:
         light = LIGHTING[self.scenario.lighting]

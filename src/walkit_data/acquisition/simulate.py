@@ -263,7 +263,6 @@ def simulate_trial(job: TrialJob) -> TrialResult:
                 schedule,
                 bag_options,
                 bag_rng,
-                wheel_separation_m=protocol.walker.wheel_separation_m,
                 stop_trigger=not faults.missing_stop_trigger,
                 truncate_fraction=faults.truncate_bag_fraction,
             )
