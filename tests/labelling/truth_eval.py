@@ -43,6 +43,12 @@ class Scores:
         g = pd.DataFrame(truth["gait_events"])
         self.events.append(evaluate_events(g, labels.events, FRAME_NS))
 
+    def turn_errors(self, key: str) -> np.ndarray:
+        """Errors of the turn start and end only (where the two Xsens rules differ)."""
+        a = np.array(self.errors_ms[key], dtype=np.float64)
+        k = np.arange(len(a)) % 4
+        return a[(k == 1) | (k == 2)]
+
     def within(self, key: str, tol_ms: float = FRAME_NS / 1e6) -> float:
         """Share of transitions within the tolerance (a missing estimate counts as a miss)."""
         a = np.abs(np.array(self.errors_ms[key], dtype=np.float64))
