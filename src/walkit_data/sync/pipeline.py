@@ -58,7 +58,7 @@ from walkit_data.sync.trial import (
     xsens_from_recording,
 )
 
-SYNC_VERSION = "sync-1"
+SYNC_VERSION = "sync-2"  # bump when outputs change for the same inputs
 CACHE_DIR = ".cache"
 _EVIDENCE = "evidence.json"
 _BASE_FRAMES = "frames_base.parquet"
