@@ -46,6 +46,8 @@ def main() -> None:
     args = parser.parse_args()
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    import numpy as np
+
     from labelling.truth_eval import Scores, read_truth
     from walkit_data.labelling import label_trial
     from walkit_data.labelling.pipeline import find_trials, label_qc
@@ -86,6 +88,16 @@ def main() -> None:
         print(
             f"gain of the improved rule over the reference rule: {gain:+.1f} points within ±33 ms"
         )
+        print("turn start and end only (where the two Xsens rules differ):")
+        for key in ("final", "rule", "joy", "vel"):
+            a = np.abs(scores.turn_errors(key))
+            ok = a[np.isfinite(a)]
+            share = 100 * np.mean(np.nan_to_num(a, nan=np.inf) <= 33.4)
+            print(
+                f"  {key:6s} n {len(a)}: within ±33 ms {share:5.1f} %, "
+                f"p50 {np.percentile(ok, 50):6.1f} ms, p95 {np.percentile(ok, 95):7.1f} ms, "
+                f"max {ok.max():7.1f} ms"
+            )
 
 
 if __name__ == "__main__":
