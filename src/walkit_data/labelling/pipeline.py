@@ -33,7 +33,7 @@ from walkit_data.labelling.qc import TRANSITION_NAMES, Finding, Thresholds, load
 from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
 from walkit_data.parallel import run_all
 
-REPORT_VERSION = 2  # bump when the records or pages change, so reruns redo them
+REPORT_VERSION = 3  # bump when the records or pages change, so reruns redo them
 FAIL_ON = ("warn", "fail")
 DEPTH_SAMPLES = 8  # depth frames decoded per trial to measure corruption
 DEPTH_SATURATED_MM = 65000
@@ -245,6 +245,8 @@ def _record(
         "extra_presses": m.get("joy_presses", {}).get("extra"),
         "dropped_frames": m.get("dropped_frames", {}).get("dropped"),
         "turn_sequences": seqs.get(turn),
+        "depth_pct": m.get("depth_corruption", {}).get("corrupt_pct"),
+        "clock_sd_ms": m.get("clock_fit", {}).get("start_sd_ms"),
         "page": f"trials/{_page_name(trial.subject, trial.trial)}.html",
     }
     return {

@@ -105,6 +105,8 @@ INDEX_COLUMNS: list[tuple[str, str, str]] = [
     ("missing_presses", "missing presses", "num"),
     ("extra_presses", "extra presses", "num"),
     ("dropped_frames", "dropped frames", "num"),
+    ("depth_pct", "depth invalid (%)", "num"),
+    ("clock_sd_ms", "clock ± (ms)", "num"),
     ("turn_sequences", "turn sequences", "num"),
 ]
 
