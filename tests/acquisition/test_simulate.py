@@ -296,3 +296,35 @@ def test_options_hash_depends_on_what_makes_the_trial(tmp_path: Path) -> None:
         {"position": 1},
     ):
         assert options_hash(TrialJob(**{**job.__dict__, **change})) != options_hash(job)
+
+
+def test_trial_camera_rebuilds_the_recorded_frames(two_subjects) -> None:  # type: ignore[no-untyped-def]
+    import cv2
+
+    from walkit_data.acquisition.gait import draw_subjects
+    from walkit_data.acquisition.scenario_builder import draw_setup
+    from walkit_data.acquisition.simulate import TrialJob, trial_camera
+
+    out, _ = two_subjects
+    protocol = load_protocol()
+    spec = read_schedule(out / "S02" / "schedule.csv")[0]
+    job = TrialJob(
+        out=out, protocol=protocol, subject=draw_subjects(2, 11)[1], subject_number=2,
+        spec=spec, position=0, setup=draw_setup(11), seed=11, options=SimulateOptions(),
+    )  # fmt: skip
+    truth = json.loads((job.folder / "truth.json").read_text())
+    _, camera = trial_camera(job)
+    depth_topic = SimulateOptions().bag_options().topics()["depth"]
+    with AnyReader([job.folder / "walker.bag"], default_typestore=ROS1) as reader:
+        connections = [c for c in reader.connections if c.topic == depth_topic]
+        for number, (connection, _, raw) in enumerate(reader.messages(connections=connections)):
+            if number == 200:
+                message = reader.deserialize(raw, connection.msgtype)
+                break
+    stamp = message.header.stamp.sec * NS_PER_S + message.header.stamp.nanosec
+    camera_truth = truth["camera"]
+    index = round((stamp - camera_truth["first_capture_ns"]) / camera_truth["period_ns"])
+    capture = camera_truth["capture_ns"][index]
+    assert abs(capture - stamp) < 10 * NS_PER_MS
+    recorded = cv2.imdecode(np.frombuffer(bytes(message.data)[12:], np.uint8), -1)
+    assert np.array_equal(recorded, camera.render(capture).depth)

@@ -37,7 +37,7 @@ from walkit_data.acquisition.camera import CameraModel
 from walkit_data.acquisition.faults import FaultRates, draw_faults
 from walkit_data.acquisition.gait import draw_subjects
 from walkit_data.acquisition.mvnx import plan_recording, write_mvnx
-from walkit_data.acquisition.scenario import SubjectProfile
+from walkit_data.acquisition.scenario import SubjectProfile, TrialScenario
 from walkit_data.acquisition.scenario_builder import AcquisitionSetup, build_scenario, draw_setup
 from walkit_data.acquisition.truth import build_truth
 from walkit_data.atomic import atomic_dir, write_json, write_text
@@ -201,6 +201,26 @@ def _number(name: str) -> int:
     return int(digits) if digits else 0
 
 
+def trial_camera(job: TrialJob) -> tuple[TrialScenario, CameraModel]:
+    """The scenario and camera model of a trial exactly as `simulate_trial` makes them.
+
+    For evaluation: render any frame's true foreground mask (`CameraModel.render(t).mask`) at
+    a capture time read from the bag.
+    """
+    protocol = job.protocol
+    scenario = build_scenario(
+        protocol, job.subject, job.spec, setup=job.setup, seed=job.seed, start_ns=job.start_ns
+    )
+    camera_rng = _streams(job.seed, job.subject_number, _number(job.spec.trial))[0]
+    camera = CameraModel(
+        scenario,
+        width=protocol.camera.width,
+        height=protocol.camera.height,
+        seed=int(camera_rng.integers(2**31)),
+    )
+    return scenario, camera
+
+
 def simulate_trial(job: TrialJob) -> TrialResult:
     """Simulate and write one trial (or skip it when already complete).
 
@@ -221,10 +241,8 @@ def simulate_trial(job: TrialJob) -> TrialResult:
     for stale in folder.parent.glob(f".{folder.name}.*.tmp"):
         shutil.rmtree(stale, ignore_errors=True)  # left by a killed run
     protocol = job.protocol
-    scenario = build_scenario(
-        protocol, job.subject, job.spec, setup=job.setup, seed=job.seed, start_ns=job.start_ns
-    )
-    camera_rng, bag_rng, xsens_rng, fault_rng, schedule_rng = _streams(
+    scenario, camera = trial_camera(job)
+    _, bag_rng, xsens_rng, fault_rng, schedule_rng = _streams(
         job.seed, job.subject_number, _number(job.spec.trial)
     )
     rate = protocol.camera.rate_hz
@@ -233,12 +251,6 @@ def simulate_trial(job: TrialJob) -> TrialResult:
         len(capture), fault_rng, enabled=job.options.faults, rates=job.options.fault_rates
     )
     schedule = plan_camera(capture, rate, faults, schedule_rng)
-    camera = CameraModel(
-        scenario,
-        width=protocol.camera.width,
-        height=protocol.camera.height,
-        seed=int(camera_rng.integers(2**31)),
-    )
     if scenario.trigger_stop_ns is not None and not faults.missing_stop_trigger:
         latency = scenario.xsens_start_ns - scenario.trigger_start_ns
         xsens_end = scenario.trigger_stop_ns + latency

@@ -116,6 +116,8 @@ def build_truth(
             "height": height,
             "rgb_encoding": options.rgb,
             "depth_encoding": options.depth,
+            # exact capture time of every nominal frame (what the camera model renders)
+            "capture_ns": [int(t) for t in schedule.capture_ns],
         },
         "joy_presses": [
             {
