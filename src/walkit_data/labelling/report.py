@@ -354,9 +354,15 @@ def summary_markdown(records: list[dict[str, Any]], meta: dict[str, Any]) -> str
         "Final transitions by origin: "
         + (", ".join(f"{k} {v}" for k, v in sorted(origins.items())) or "none"),
         "",
-        "| trial | verdict | check | message |",
-        "|---|---|---|---|",
     ]
+    per_check: dict[str, Counter[str]] = {}
+    for r in records:
+        for f in r.get("findings", []):
+            per_check.setdefault(str(f["check"]), Counter())[str(f["verdict"])] += 1
+    lines += ["| check | PASS | WARN | FAIL |", "|---|---|---|---|"]
+    for check, c in per_check.items():
+        lines.append(f"| {check} | {c.get('PASS', 0)} | {c.get('WARN', 0)} | {c.get('FAIL', 0)} |")
+    lines += ["", "| trial | verdict | check | message |", "|---|---|---|---|"]
     for r in records:
         for f in r.get("findings", []):
             if f["verdict"] != "PASS":
