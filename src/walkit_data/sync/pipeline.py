@@ -61,9 +61,10 @@ from walkit_data.sync.trial import (
 SYNC_VERSION = "sync-2"  # bump when outputs change for the same inputs
 CACHE_DIR = ".cache"
 _EVIDENCE = "evidence.json"
-_BASE_FRAMES = "frames_base.parquet"
-_BASE_EVENTS = "events_base.parquet"
-_XSENS_OWN = "xsens_own.parquet"
+# The cache is private to sync: Arrow IPC (Feather), uncompressed, is quicker than Parquet.
+_BASE_FRAMES = "frames_base.arrow"
+_BASE_EVENTS = "events_base.arrow"
+_XSENS_OWN = "xsens_own.arrow"
 _HASHED_MAX_BYTES = 1 << 20  # small inputs are hashed, large ones stamped by size + mtime
 
 
@@ -467,9 +468,8 @@ def stage_trial(job: TrialJob) -> str:
         "warnings": warnings,
     }
     with atomic_dir(cache) as tmp:
-        frames.to_parquet(tmp / _BASE_FRAMES, index=False)
-        events.to_parquet(tmp / _BASE_EVENTS, index=False)
-        own.to_parquet(tmp / _XSENS_OWN, index=False)
+        for table, name in ((frames, _BASE_FRAMES), (events, _BASE_EVENTS), (own, _XSENS_OWN)):
+            table.reset_index(drop=True).to_feather(tmp / name, compression="uncompressed")
         (tmp / _EVIDENCE).write_text(json.dumps(payload, indent=2, default=_json_default) + "\n")
     return "read"
 
@@ -583,9 +583,9 @@ def finish_trial(item: FinishJob) -> str:
     evidence = TrialEvidence.from_json(payload["evidence"])
     solution = solve_trial(evidence, _pooled_from_json(item.pooled))
     model = solution.model
-    frames = pd.read_parquet(cache / _BASE_FRAMES)
-    base_events = pd.read_parquet(cache / _BASE_EVENTS)
-    own = pd.read_parquet(cache / _XSENS_OWN)
+    frames = pd.read_feather(cache / _BASE_FRAMES)
+    base_events = pd.read_feather(cache / _BASE_EVENTS)
+    own = pd.read_feather(cache / _XSENS_OWN)
     t_x = model.walker_ns(own["time_s"].to_numpy(dtype=np.float64))
     xsens = own.copy()
     xsens.insert(1, "t_ns", t_x)
