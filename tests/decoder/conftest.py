@@ -29,6 +29,14 @@ def tiny_options(**changes):
     return TrainOptions(**base)
 
 
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    # The test machine is shared: two OpenMP threads on two busy cores spin and crawl.
+    import torch
+
+    torch.set_num_threads(1)
+
+
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> TinyDataset:
     return make_dataset(tmp_path_factory.mktemp("decoder") / "dataset")

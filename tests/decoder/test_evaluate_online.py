@@ -42,7 +42,7 @@ def test_gradcam_maps_are_scaled_per_input():
 
 
 def test_evaluate_writes_metrics_consistent_with_predictions(tiny_dataset, trained):
-    result = evaluate(tiny_dataset.root, trained, show_progress=False)
+    result = evaluate(tiny_dataset.root, trained, threads=1, show_progress=False)
     doc = json.loads((trained / "metrics.json").read_text())
     assert set(doc["offline"]) >= {"train", "val", "test", "checkpoint"}
     assert doc["training"]["epochs"] == 14  # earlier sections are kept
@@ -92,7 +92,7 @@ def test_online_scores_trials_and_a_broken_one_costs_only_itself(tiny_dataset, t
     (root / pd.read_parquet(broken)["rgb_path"][100]).unlink()
     out = tmp_path / "results"
     shutil.copytree(trained / "checkpoints", out / "checkpoints")
-    section = online(root, out, show_progress=False)
+    section = online(root, out, threads=1, show_progress=False)
     ok, failed = section["trials"]
     assert failed["trial"] == "T02" and "S11/T02" in failed["error"]
     assert section["trials_ok"] == 1 and section["trials_failed"] == 1
@@ -169,41 +169,48 @@ def test_cli_train_evaluate_online_bench(tiny_dataset, tmp_path):
     assert latency["path"]["input"]["size"] == 32  # the trained checkpoint was timed
 
 
-def test_cli_missing_dataset_is_one_line(tmp_path):
+def test_cli_missing_dataset_is_one_line(tmp_path, monkeypatch, capsys):
+    from walkit_data.cli import main
+
+    monkeypatch.setattr(sys, "argv", ["walkit-data", "decoder", "train", str(tmp_path / "nope")])
+    with pytest.raises(SystemExit) as exit_info:
+        main()
+    assert exit_info.value.code == 1
+    err = capsys.readouterr().err
+    assert "build-balanced" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+_NO_TORCH = """
+import sys
+
+class _NoTorch:
+    def find_spec(self, name, path=None, target=None):
+        if name == "torch" or name.startswith("torch."):
+            raise ImportError("No module named torch")
+
+sys.meta_path.insert(0, _NoTorch())
+from walkit_data.cli import main
+
+for argv in (["decoder", "evaluate", sys.argv[1]], ["decoder", "--help"]):
+    sys.argv = ["walkit-data", *argv]
+    try:
+        main()
+    except SystemExit as exc:
+        print(f"exit={exc.code}", file=sys.stderr)
+"""
+
+
+def test_cli_without_torch_names_the_extra(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "walkit_data.cli", "decoder", "train", str(tmp_path / "nope")],
+        [sys.executable, "-c", _NO_TORCH, str(tmp_path)],
         capture_output=True,
         text=True,
         check=False,
     )
-    assert proc.returncode == 1
-    assert "build-balanced" in proc.stderr and "Traceback" not in proc.stderr
-
-
-_NO_TORCH = (
-    "import sys\n"
-    "class _NoTorch:\n"
-    "    def find_spec(self, name, path=None, target=None):\n"
-    "        if name == 'torch' or name.startswith('torch.'):\n"
-    "            raise ImportError('No module named torch')\n"
-    "sys.meta_path.insert(0, _NoTorch())\n"
-    "from walkit_data.cli import main\n"
-)
-
-
-def test_cli_without_torch_names_the_extra(tmp_path):
-    code = (
-        _NO_TORCH
-        + f"sys.argv = ['walkit-data', 'decoder', 'evaluate', {str(tmp_path)!r}]\nmain()\n"
-    )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
-    assert proc.returncode == 1, proc.stderr
-    assert "walkit-data[decoder]" in proc.stderr and "Traceback" not in proc.stderr
-    code = _NO_TORCH + "sys.argv = ['walkit-data', 'decoder', '--help']\nmain()\n"
-    help_proc = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=False
-    )
-    assert help_proc.returncode == 0 and "online" in help_proc.stdout, help_proc.stderr
+    assert "walkit-data[decoder]" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stderr.count("exit=1") == 1 and proc.stderr.count("exit=0") == 1, proc.stderr
+    assert "online" in proc.stdout  # --help lists the commands without torch
 
 
 def test_model_from_checkpoint_roundtrip(trained):
