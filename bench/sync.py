@@ -60,12 +60,14 @@ def simulate(
     return out
 
 
-def reading_floor(raw: Path) -> float:
-    """Seconds to iterate every bag message (no deserialisation) and iterparse every MVNX."""
+def reading_floor(raw: Path) -> tuple[float, float]:
+    """Wall and CPU seconds to iterate every bag message (no deserialisation) and iterparse
+    every MVNX."""
     from lxml import etree
     from rosbags.highlevel import AnyReader
 
     start = time.perf_counter()
+    cpu = time.process_time()
     for trial in sorted(raw.glob("S*/T*")):
         bag = trial / "walker.bag"
         if not bag.exists():
@@ -75,30 +77,36 @@ def reading_floor(raw: Path) -> float:
                 pass
         for _, element in etree.iterparse(str(trial / "xsens.mvnx"), events=("end",)):
             element.clear()
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - cpu
 
 
-def timed_sync(raw: Path, out: Path, jobs: int) -> tuple[float, int, int]:
-    """Wall seconds, exit code and peak RSS (kB, largest process) of one `walkit-data sync`."""
+def timed_sync(raw: Path, out: Path, jobs: int) -> tuple[float, int, int, float]:
+    """Wall seconds, exit code, peak RSS (kB, largest process) and CPU seconds (all processes)
+    of one `walkit-data sync`."""
     shutil.rmtree(out, ignore_errors=True)
     wrapper = (
         "import resource, subprocess, sys, time;"
         "t = time.perf_counter();"
         "rc = subprocess.run(sys.argv[1:]).returncode;"
-        "print(time.perf_counter() - t, rc,"
-        " resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)"
+        "u = resource.getrusage(resource.RUSAGE_CHILDREN);"
+        "print(time.perf_counter() - t, rc, u.ru_maxrss, u.ru_utime + u.ru_stime)"
     )
     cmd = [*CLI, "sync", str(raw), "--out", str(out), "--jobs", str(jobs), "-q"]
     result = subprocess.run([sys.executable, "-c", wrapper, *cmd], capture_output=True, text=True)
-    wall, rc, rss = result.stdout.split()[-3:]
-    return float(wall), int(rc), int(rss)
+    wall, rc, rss, cpu = result.stdout.split()[-4:]
+    return float(wall), int(rc), int(rss), float(cpu)
 
 
-def start_up() -> float:
-    """Wall seconds of `walkit-data sync --help`: the CLI's import and start-up cost."""
+def start_up() -> tuple[float, float]:
+    """Wall and CPU seconds of `walkit-data sync --help`: the CLI's import and start-up."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run([*CLI, "sync", "--help"], capture_output=True, check=True)
-    return time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    return time.perf_counter() - start, cpu
 
 
 def clock_errors(raw: Path, synced: Path) -> dict[str, object]:
@@ -152,6 +160,19 @@ def strip_anchors(raw: Path, out: Path) -> Path:
     return out
 
 
+def cli_rss_mb() -> float:
+    """Peak RSS (MB) of `walkit-data sync --help`: what the imports alone take."""
+    wrapper = (
+        "import resource, subprocess, sys;"
+        "subprocess.run(sys.argv[1:], capture_output=True);"
+        "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", wrapper, *CLI, "sync", "--help"], capture_output=True, text=True
+    )
+    return round(int(result.stdout.split()[-1]) / 1024, 1)
+
+
 def machine_load() -> str:
     try:
         one, five, _ = os.getloadavg()
@@ -168,42 +189,56 @@ def main() -> None:
     parser.add_argument("--clock-subjects", type=int, default=2)
     parser.add_argument("--no-long", action="store_true", help="skip the 1/5-minute RSS trials")
     parser.add_argument("--no-anchor-check", action="store_true")
+    parser.add_argument("--no-clock", action="store_true", help="skip the clock accuracy part")
+    parser.add_argument("--raw-speed", type=Path, help="an existing one-subject raw/ to time")
+    parser.add_argument("--raw-plain", type=Path, help="an existing raw/ for the clock check")
+    parser.add_argument("--raw-faults", type=Path, help="an existing --faults raw/")
     args = parser.parse_args()
     work: Path = args.work
     work.mkdir(parents=True, exist_ok=True)
     report: dict[str, object] = {"machine": machine_load()}
 
     # 1. speed: one subject, 24 trials
-    raw = simulate(work / "raw-speed", subjects=1, seed=101)
+    raw = args.raw_speed or simulate(work / "raw-speed", subjects=1, seed=101)
     reading_floor(raw)  # warm the page cache for both sides
-    floor = reading_floor(raw)
-    startup = start_up()
-    sync1, rc1, rss1 = timed_sync(raw, work / "synced-j1", 1)
-    sync2, rc2, rss2 = timed_sync(raw, work / "synced-j2", 2)
-    floor = min(floor, reading_floor(raw))
-    startup = min(startup, start_up())
+    floor, floor_cpu = reading_floor(raw)
+    startup, startup_cpu = start_up()
+    sync1, rc1, rss1, cpu1 = timed_sync(raw, work / "synced-j1", 1)
+    sync2, rc2, rss2, cpu2 = timed_sync(raw, work / "synced-j2", 2)
+    again, again_cpu = reading_floor(raw)
+    floor, floor_cpu = min(floor, again), min(floor_cpu, again_cpu)
+    startup = min(startup, start_up()[0])
     size_mb = sum(p.stat().st_size for p in raw.rglob("*") if p.is_file()) / 1e6
     report["speed"] = {
         "trials": len(list(raw.glob("S*/T*"))),
         "raw_MB": round(size_mb, 1),
         "floor_s": round(floor, 2),
+        "floor_cpu_s": round(floor_cpu, 2),
         "sync_jobs1_s": round(sync1, 2),
+        "sync_jobs1_cpu_s": round(cpu1, 2),
         "sync_jobs2_s": round(sync2, 2),
+        "sync_jobs2_cpu_s": round(cpu2, 2),
         "ratio_jobs1_to_floor": round(sync1 / floor, 2),
+        "cpu_ratio_jobs1_to_floor": round(cpu1 / floor_cpu, 2),
         "ratio_jobs2_to_jobs1": round(sync2 / sync1, 2),
         "cli_start_up_s": round(startup, 2),
+        "cli_start_up_cpu_s": round(startup_cpu, 2),
         "ratio_jobs1_minus_start_up_to_floor": round((sync1 - startup) / floor, 2),
+        "cpu_ratio_jobs1_minus_start_up_to_floor": round((cpu1 - startup_cpu) / floor_cpu, 2),
         "peak_rss_MB": [round(rss1 / 1024, 1), round(rss2 / 1024, 1)],
         "exit_codes": [rc1, rc2],
     }
     print(f"[speed] {machine_load()}")
-    print(f"  reading floor (rosbags iterate + lxml iterparse): {floor:7.2f} s  ({size_mb:.0f} MB)")
-    print(f"  walkit-data sync --jobs 1 (start-up included):    {sync1:7.2f} s  "
-          f"ratio {sync1 / floor:.2f}x (goal <= 2x)")  # fmt: skip
-    print(f"  walkit-data sync --jobs 2:                        {sync2:7.2f} s  "
-          f"ratio to --jobs 1 {sync2 / sync1:.2f} (goal < 1)")  # fmt: skip
-    print(f"  CLI start-up alone (walkit-data sync --help):     {startup:7.2f} s  "
-          f"(--jobs 1 without it: {(sync1 - startup) / floor:.2f}x the floor)")  # fmt: skip
+    print(f"  reading floor (rosbags iterate + lxml iterparse): {floor:7.2f} s wall "
+          f"{floor_cpu:6.2f} s CPU ({size_mb:.0f} MB)")  # fmt: skip
+    print(f"  walkit-data sync --jobs 1 (start-up included):    {sync1:7.2f} s wall "
+          f"{cpu1:6.2f} s CPU; ratio {sync1 / floor:.2f}x wall, {cpu1 / floor_cpu:.2f}x CPU "
+          "(goal <= 2x)")  # fmt: skip
+    print(f"  walkit-data sync --jobs 2:                        {sync2:7.2f} s wall "
+          f"{cpu2:6.2f} s CPU; wall ratio to --jobs 1 {sync2 / sync1:.2f} (goal < 1)")  # fmt: skip
+    print(f"  CLI start-up alone (walkit-data sync --help):     {startup:7.2f} s wall "
+          f"{startup_cpu:6.2f} s CPU; --jobs 1 without it: {(sync1 - startup) / floor:.2f}x wall, "
+          f"{(cpu1 - startup_cpu) / floor_cpu:.2f}x CPU")  # fmt: skip
 
     # 2. memory: a 1-minute and a 5-minute trial
     if not args.no_long:
@@ -213,7 +248,7 @@ def main() -> None:
             protocol.write_text(LONG_PROTOCOL.format(minutes=minutes, standing=standing))
             long_raw = simulate(work / f"raw-{minutes}min", subjects=1, seed=200 + minutes,
                                 trials=1, protocol=protocol)  # fmt: skip
-            _, rc, peak = timed_sync(long_raw, work / f"synced-{minutes}min", 1)
+            _, rc, peak, _ = timed_sync(long_raw, work / f"synced-{minutes}min", 1)
             truth = json.loads(next(long_raw.glob("S*/T*/truth.json")).read_text())
             length = (truth["end_ns"] - truth["start_ns"]) / 1e9
             rss[f"{minutes}min"] = {
@@ -226,11 +261,16 @@ def main() -> None:
         one, five = rss["1min"]["peak_rss_MB"], rss["5min"]["peak_rss_MB"]
         print(f"  ratio 5-min / 1-min peak RSS: {five / one:.2f} (flat = ~1)")
 
+        base = cli_rss_mb()
+        report["memory"]["cli_baseline_rss_MB"] = base  # type: ignore[index]
+        print(f"  CLI alone (walkit-data sync --help): peak RSS {base:.1f} MB")
+
     # 3. clock accuracy, with and without faults (and without anchors)
     accuracy = {}
-    for label, faults in (("plain", False), ("faults", True)):
-        acq = simulate(work / f"raw-clock-{label}", subjects=args.clock_subjects,
-                       seed=300 + int(faults), faults=faults)  # fmt: skip
+    for label, faults in () if args.no_clock else (("plain", False), ("faults", True)):
+        given = args.raw_faults if faults else args.raw_plain
+        acq = given or simulate(work / f"raw-clock-{label}", subjects=args.clock_subjects,
+                                seed=300 + int(faults), faults=faults)  # fmt: skip
         out = work / f"synced-clock-{label}"
         timed_sync(acq, out, 2)
         accuracy[label] = clock_errors(acq, out)
