@@ -145,3 +145,20 @@ def test_missing_file_names_file_and_trial(tmp_path: Path) -> None:
     (tmp_path / "S01" / "T01" / "frames.parquet").unlink()
     with pytest.raises(LabellingError, match=r"S01/T01: .*frames.parquet: missing"):
         label_trial(tmp_path / "S01" / "T01")
+
+
+def test_without_any_velocity_reference(tmp_path: Path) -> None:
+    truth = build_synced_trial(tmp_path, "S01", "T01", FactorySpec())
+    trial_dir = tmp_path / "S01" / "T01"
+    events = pd.read_parquet(trial_dir / "events.parquet")
+    events[events["source"] != "vel"].to_parquet(trial_dir / "events.parquet")
+    frames = pd.read_parquet(trial_dir / "frames.parquet")
+    frames["v_ref"] = np.nan
+    frames["w_ref"] = np.nan
+    frames.to_parquet(trial_dir / "frames.parquet")
+    labels = label_trial(trial_dir)
+    assert (labels.labels["label_vel"] == -1).all()
+    assert all(e.vel_ns is None for e in labels.estimates)
+    # JOY bounds the search alone; Xsens still finds every transition
+    err = [abs(e.final_ns - t) for e, t in zip(labels.estimates, truth.transitions_ns, strict=True)]
+    assert max(err) <= FRAME

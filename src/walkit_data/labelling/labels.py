@@ -169,14 +169,20 @@ def vel_state(events: pd.DataFrame, frames: pd.DataFrame | None = None) -> pd.Da
         DataFrame t_ns, v, w sorted by time, values held from the previous message.
     """
     vel = events.loc[events["source"] == "vel", ["kind", "t_ns", "value"]]
-    if len(vel) == 0 and frames is not None:
-        return pd.DataFrame(
+    if len(vel) == 0:
+        if frames is None:
+            return pd.DataFrame({"t_ns": np.zeros(0, np.int64), "v": [], "w": []})
+        # Without cmd_vel events, the reference as sync resampled it; frames where it is not
+        # known (NaN) carry no VEL information at all.
+        state = pd.DataFrame(
             {
                 "t_ns": frames["t_ns"].to_numpy(np.int64),
                 "v": frames["v_ref"].to_numpy(np.float64),
                 "w": frames["w_ref"].to_numpy(np.float64),
             }
         )
+        known: pd.DataFrame = state[np.isfinite(state["v"]) & np.isfinite(state["w"])]
+        return known.reset_index(drop=True)
     wide = vel.pivot_table(index="t_ns", columns="kind", values="value", aggfunc="last")
     for column in ("v", "w"):
         if column not in wide.columns:
@@ -360,10 +366,11 @@ def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Con
     if (contacts < 0).all():
         return None
     # The walker moving is known without Xsens; frozen `1 1 1 1` is only implausible then.
-    idx = np.clip(np.searchsorted(vel["t_ns"].to_numpy(np.int64), t, side="right") - 1, 0, None)
-    moving = vel["v"].to_numpy(np.float64)[idx] > p.moving_speed
+    moving: npt.NDArray[np.bool_] | None = None
     if len(vel):
-        moving &= t >= int(vel["t_ns"].iloc[0])
+        vt = vel["t_ns"].to_numpy(np.int64)
+        idx = np.clip(np.searchsorted(vt, t, side="right") - 1, 0, None)
+        moving = (vel["v"].to_numpy(np.float64)[idx] > p.moving_speed) & (t >= vt[0])
     dropouts = gait.find_dropouts(t, contacts, moving, p.gait)
     events = gait.detect_events(t, contacts, dropouts, p.gait)
     events["source"] = pd.Series(["contacts"] * len(events), dtype="string")
@@ -726,8 +733,12 @@ def _frame_labels(
     final = labels_at(t, np.array([e.final_ns for e in estimates], dtype=np.int64), to, initial)
 
     # VEL: the class of the reference in force at each frame.
-    vi = np.searchsorted(vel["t_ns"].to_numpy(np.int64), t, side="right") - 1
-    label_vel = np.where(vi >= 0, vel_classes[np.clip(vi, 0, None)], initial).astype(np.int64)
+    if len(vel):
+        vi = np.searchsorted(vel["t_ns"].to_numpy(np.int64), t, side="right") - 1
+        label_vel = np.where(vi >= 0, vel_classes[np.clip(vi, 0, None)], initial)
+    else:
+        label_vel = np.full(len(t), NO_LABEL)
+    label_vel = label_vel.astype(np.int64)
 
     # JOY: from the matched presses; across a missed press the label is unknown (-1).
     label_joy = _with_gaps(t, [e.joy_ns for e in estimates], to, initial)
