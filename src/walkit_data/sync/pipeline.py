@@ -26,6 +26,9 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa  # type: ignore[import-untyped]
+import pyarrow.feather as feather  # type: ignore[import-untyped]
+import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import contracts
 from walkit_data.atomic import atomic_dir, write_parquet
@@ -447,7 +450,7 @@ def stage_trial(job: TrialJob) -> str:
         motion=motion,
         mvnx_truncated=xsens.truncated,
     )
-    own = xsens.table(np.zeros(xsens.n_frames, dtype=np.int64)).drop(columns=["t_ns"])
+    own = _own_table(xsens)
     camera = {key: timing.report() for key, timing in timings.items()}
     payload = {
         "schema_version": SCHEMA_VERSION,
@@ -468,8 +471,9 @@ def stage_trial(job: TrialJob) -> str:
         "warnings": warnings,
     }
     with atomic_dir(cache) as tmp:
-        for table, name in ((frames, _BASE_FRAMES), (events, _BASE_EVENTS), (own, _XSENS_OWN)):
+        for table, name in ((frames, _BASE_FRAMES), (events, _BASE_EVENTS)):
             table.reset_index(drop=True).to_feather(tmp / name, compression="uncompressed")
+        feather.write_feather(own, tmp / _XSENS_OWN, compression="uncompressed")
         (tmp / _EVIDENCE).write_text(json.dumps(payload, indent=2, default=_json_default) + "\n")
     return "read"
 
@@ -534,18 +538,35 @@ def _pooled_from_json(data: dict[str, Any]) -> PooledClock:
     return PooledClock(**data)
 
 
-def _contact_warnings(xsens: pd.DataFrame, rate_hz: float) -> list[str]:
+def _own_table(xsens: XsensStreams) -> pa.Table:
+    # The Xsens columns on the suit's own clock, as Arrow (wide: no pandas round trip).
+    columns: dict[str, Any] = {"frame": xsens.frame, "time_s": xsens.time_s}
+    for column in contracts.CONTACT_COLUMNS:
+        columns[column] = (
+            np.full(xsens.n_frames, -1, dtype=np.int8)
+            if xsens.contacts is None
+            else xsens.contacts[column].astype(np.int8)
+        )
+    columns.update(xsens.channels)
+    return pa.table(columns)
+
+
+def _contact_warnings(
+    time_s: np.ndarray, contacts: dict[str, np.ndarray], rate_hz: float
+) -> list[str]:
     # A stretch with no foot on the ground while walking is a detection dropout, not a jump.
-    columns = list(contracts.CONTACT_COLUMNS)
-    if xsens.empty or (xsens[columns] < 0).all().all():
+    if time_s.size == 0:
         return []
-    none = (xsens[columns] == 0).all(axis=1).to_numpy()
+    states = np.column_stack([contacts[c] for c in contracts.CONTACT_COLUMNS])
+    if (states < 0).all():
+        return []
+    none = (states == 0).all(axis=1)
     warnings = []
     edges = np.flatnonzero(np.diff(np.concatenate([[0], none.astype(np.int8), [0]])))
     for first, end in zip(edges[::2], edges[1::2], strict=True):
         length_s = (end - first) / rate_hz
         if length_s >= 0.4:
-            t0 = float(xsens["time_s"].iloc[first])
+            t0 = float(time_s[first])
             warnings.append(
                 f"xsens: no foot contact for {length_s:.2f} s from Xsens time {t0:.2f} s "
                 "(contact detection dropout)"
@@ -585,21 +606,23 @@ def finish_trial(item: FinishJob) -> str:
     model = solution.model
     frames = pd.read_feather(cache / _BASE_FRAMES)
     base_events = pd.read_feather(cache / _BASE_EVENTS)
-    own = pd.read_feather(cache / _XSENS_OWN)
-    t_x = model.walker_ns(own["time_s"].to_numpy(dtype=np.float64))
-    xsens = own.copy()
-    xsens.insert(1, "t_ns", t_x)
+    own = feather.read_table(cache / _XSENS_OWN)
+    time_s = own.column("time_s").to_numpy()
+    t_x = model.walker_ns(time_s)
+    xsens = own.add_column(1, "t_ns", pa.array(t_x, type=pa.int64()))
     rate = float(payload["xsens"]["rate_hz"])
     period = NS_PER_S / rate
     t_frames = frames["t_ns"].to_numpy(dtype=np.int64)
     contacts = {}
     for column in contracts.CONTACT_COLUMNS:
-        states = xsens[column].to_numpy(dtype=np.int8)
+        states = own.column(column).to_numpy().astype(np.int8)
         frames[column] = resample.state_at(t_x, states, t_frames, period)
         contacts[column] = states
     gait = resample.contact_events(t_x, contacts) if payload["xsens_contacts"] else None
     events = resample.merge_events(base_events, *([gait] if gait is not None else []))
-    warnings = list(payload["warnings"]) + solution.warnings + _contact_warnings(xsens, rate)
+    warnings = (
+        list(payload["warnings"]) + solution.warnings + _contact_warnings(time_s, contacts, rate)
+    )
     if not payload["xsens_contacts"]:
         warnings.append("xsens: the export has no foot contacts (lh lt rh rt are -1)")
     camera = payload["camera"]
@@ -639,7 +662,7 @@ def finish_trial(item: FinishJob) -> str:
     with atomic_dir(final) as tmp:
         frames[frame_columns].to_parquet(tmp / contracts.FRAMES_FILE, index=False)
         events.to_parquet(tmp / contracts.EVENTS_FILE, index=False)
-        xsens.to_parquet(tmp / contracts.XSENS_FILE, index=False)
+        pq.write_table(xsens, tmp / contracts.XSENS_FILE)
         text = json.dumps(sync, indent=2, default=_json_default) + "\n"
         (tmp / contracts.SYNC_FILE).write_text(text, encoding="utf-8")
     return "synced"
