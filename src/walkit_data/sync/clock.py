@@ -54,7 +54,7 @@ STOP_AFTER_S = 1.5  # walker's last motion to this long after it
 COARSE_RANGE_S = (-1.0, 2.0)  # search of the motion lag around the prior start
 COARSE_STEP_S = 0.01
 FINE_HALF_RANGE_S = 0.3
-FINE_STEP_S = 0.005
+FINE_STEP_S = 0.01  # the residual basin at the stop is ~0.2 s wide
 MOTION_SIGMA_INFLATION = 1.0  # residuals are coloured (gait sway) yet mostly orthogonal to the fit
 
 
