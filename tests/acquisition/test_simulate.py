@@ -262,6 +262,9 @@ def test_killed_run_leaves_no_partial_trial_and_resumes(tmp_path: Path) -> None:
     assert not list((out / "S01").glob(".*"))  # the killed run's temporary folder is gone
     # the same trial made with other options is not complete: a rerun would redo it
     assert not trial_is_complete(folders[0], truth["options_hash"], SimulateOptions(format="mcap"))
+    # a later run with another seed and fewer trials names the older run's leftovers
+    other = simulate(out, subjects=1, seed=3, protocol_path=protocol, trials=1, show_progress=False)
+    assert other.stale == ["S01/T02"]
 
 
 def test_cli_errors_are_one_line(tmp_path: Path, monkeypatch, capsys) -> None:  # type: ignore[no-untyped-def]

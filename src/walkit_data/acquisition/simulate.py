@@ -137,6 +137,7 @@ class SimulationSummary:
     skipped: list[TrialResult]
     failed: list[tuple[str, str]]
     seconds: float
+    stale: list[str] = field(default_factory=list)  # trial folders left from other settings
 
     @property
     def ok(self) -> bool:
@@ -370,11 +371,12 @@ def simulate(
     except OSError as exc:
         raise SimulationError(f"cannot write the output folder: {exc.strerror}", path=out) from exc
     work: list[TrialJob] = []
+    rest: list[TrialJob] = []  # beyond --trials: not run, but checked for stale leftovers
     for number, profile in enumerate(profiles, start=1):
         schedule = schedule_for_subject(protocol, number, seed)
         write_schedule(out / subject_id(number) / SCHEDULE_FILE, schedule)
-        for position, spec in enumerate(schedule[:trials] if trials else schedule):
-            work.append(
+        for position, spec in enumerate(schedule):
+            (work if trials is None or position < trials else rest).append(
                 TrialJob(
                     out=out,
                     protocol=protocol,
@@ -411,7 +413,23 @@ def simulate(
         skipped=skipped,
         failed=failed,
         seconds=time.perf_counter() - started,
+        stale=_stale_trials(out, rest, subjects, options),
     )
+
+
+def _stale_trials(
+    out: Path, rest: list[TrialJob], subjects: int, options: SimulateOptions
+) -> list[str]:
+    """Trial folders in `out` that this acquisition's settings did not make (an older run's)."""
+    stale = [
+        job.label
+        for job in rest
+        if job.folder.exists() and not trial_is_complete(job.folder, options_hash(job), options)
+    ]
+    for folder in sorted(out.glob("S*")):
+        if folder.is_dir() and _number(folder.name) > subjects:
+            stale.extend(f"{folder.name}/{trial.name}" for trial in sorted(folder.glob("T*")))
+    return stale
 
 
 def subjects_csv(profiles: list[SubjectProfile]) -> str:

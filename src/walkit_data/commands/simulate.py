@@ -78,6 +78,14 @@ def register(app: typer.Typer) -> None:
             highlight=False,
         )
         err = Console(stderr=True)
+        if summary.stale:
+            shown = ", ".join(summary.stale[:5]) + (" ..." if len(summary.stale) > 5 else "")
+            err.print(
+                f"[bold yellow]warning:[/] {len(summary.stale)} trial folders in {summary.out} "
+                f"were made with other settings (seed, options or subjects): {shown}",
+                highlight=False,
+                soft_wrap=True,
+            )
         for label, reason in summary.failed:
             err.print(f"[bold red]failed:[/] {label}: {reason}", highlight=False, soft_wrap=True)
         if summary.failed:
