@@ -5,6 +5,10 @@ default, raw rgb8 Image with an option) and depth (16UC1 Image or compressedDept
 /walker/cmd_vel (Twist), /walker/wheel_cmd (Float64MultiArray [V_left, V_right]), /walker/odom
 and /walker/trigger (Header, frame_id "start"/"stop"). Messages are written in receive-time
 order by merging lazily generated streams; camera frames are rendered as they are written.
+
+Depth defaults to compressedDepth (12-byte ConfigHeader + lossless 16-bit PNG): at 160 x 160 a
+trial takes ~30 MB with it and ~74 MB with raw 16UC1 Images (bench/simulate.py), and the PNG
+decodes back to the identical array. `--depth 16UC1` writes the raw Images of DESIGN.md 3.1.
 """
 
 from __future__ import annotations
