@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from walkit_data.dataset.build import build_balanced
 from walkit_data.dataset.options import BuildOptions
 
 from .synced_factory import (
@@ -43,3 +44,10 @@ def make_synced(
 @pytest.fixture(scope="session")
 def small_synced(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return make_synced(tmp_path_factory.mktemp("small"), sun={SUN_TRIAL})
+
+
+@pytest.fixture(scope="session")
+def built(small_synced: Path, tmp_path_factory: pytest.TempPathFactory):
+    out = tmp_path_factory.mktemp("built") / "dataset"
+    summary = build_balanced(small_synced, out, options=SMALL, jobs=2, show_progress=False)
+    return small_synced, out, summary

@@ -109,7 +109,7 @@ def synthetic_trial(
         {
             "frame_index": frame_index,
             "t_ns": t_ns,
-            "rgb_ref": [f"png:rgb/{i:06d}.png" for i in frame_index],
+            "rgb_ref": [f"avi:rgb.avi#{i}" for i in frame_index],
             "depth_ref": [f"png:depth/{i:06d}.png" for i in frame_index],
             "duplicate": np.zeros(n_kept, dtype=bool),
         }
@@ -178,22 +178,29 @@ def write_synced_trial(
     sun: bool = False,
     with_labels: bool = True,
 ) -> Path:
-    """Write one synced trial with png: references into a sibling raw/ folder; return its dir."""
+    """Write one synced trial, as a WALKit folder export beside it; return its folder.
+
+    The raw trial holds the RGB video (rgb.avi, MJPG) and one 16-bit depth PNG per frame; the
+    synced frames.parquet refers to them with avi:/png: references (docs/internals.md).
+    """
     meta = trial.meta
     sid, tid = f"S{meta.subject:02d}", f"T{meta.trial:02d}"
     raw_trial = synced.parent / "raw" / sid / tid
     out = synced / sid / tid
-    (raw_trial / "rgb").mkdir(parents=True, exist_ok=True)
     (raw_trial / "depth").mkdir(parents=True, exist_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     masks = {}
+    video = cv2.VideoWriter(
+        str(raw_trial / "rgb.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (shape[1], shape[0])
+    )
     for row in trial.frames.itertuples():
         rgb, depth, mask = render_frame(
             shape, row.t_ns / NS_PER_S * 4.0, sun=sun, seed=int(row.frame_index)
         )
-        cv2.imwrite(str(raw_trial / "rgb" / f"{row.frame_index:06d}.png"), rgb[..., ::-1])
+        video.write(np.ascontiguousarray(rgb[..., ::-1]))
         cv2.imwrite(str(raw_trial / "depth" / f"{row.frame_index:06d}.png"), depth)
         masks[int(row.frame_index)] = mask
+    video.release()
     frames = trial.frames.assign(
         rx_ns=trial.frames["t_ns"] + 20_000_000,
         gap_before=np.int32(0),

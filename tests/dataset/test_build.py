@@ -7,7 +7,6 @@ import shutil
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -22,13 +21,6 @@ from walkit_data.errors import InputMissingError
 
 from .conftest import SMALL, SUN_TRIAL
 from .synced_factory import truth_labels
-
-
-@pytest.fixture(scope="session")
-def built(small_synced: Path, tmp_path_factory: pytest.TempPathFactory):
-    out = tmp_path_factory.mktemp("built") / "dataset"
-    summary = build_balanced(small_synced, out, options=SMALL, jobs=2, show_progress=False)
-    return small_synced, out, summary
 
 
 def test_counts_in_info_match_the_files(built):

@@ -8,7 +8,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from walkit_data.dataset.build import build_balanced
 from walkit_data.dataset.inputs import (
     REFERENCE_ROI_480,
     add_input,
@@ -18,15 +17,10 @@ from walkit_data.dataset.inputs import (
 )
 from walkit_data.dataset.loaders import WalkitFrames, load_hf, read_rgb
 
-from .conftest import SMALL
-
 
 @pytest.fixture(scope="module")
-def dataset_dir(small_synced: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("loaders") / "dataset"
-    options = type(SMALL)(test_subjects=SMALL.test_subjects, val_subjects=(), untrimmed=False)
-    build_balanced(small_synced, out, options=options, jobs=1, show_progress=False)
-    return out
+def dataset_dir(built) -> Path:
+    return built[1]
 
 
 def test_windows_never_cross_sequences_and_count_37_per_sequence(dataset_dir):

@@ -1,15 +1,14 @@
 """Per-trial image writing: decode the selected frames through sync's FrameReader, write PNGs.
 
-One call handles one trial in one worker process: a first pass reads a sample of depth frames for
-the trial's background (floor) image, a second pass streams every requested frame once and writes
-its RGB, 16-bit depth and mask PNGs (each atomically). A record of what was written (with the
+One call handles one trial in one worker process: it streams every requested frame once and
+writes its RGB, 16-bit depth and mask PNGs (each atomically); the masks of the first frames wait
+until enough depth frames are seen to fit the trial's floor. A record of what was written (with the
 sha256 of every file) is stored last; a rerun whose record matches skips the trial.
 """
 
 from __future__ import annotations
 
 import hashlib
-import importlib
 import json
 from collections.abc import Iterator, Sequence
 from contextlib import AbstractContextManager
@@ -24,7 +23,13 @@ import numpy.typing as npt
 from walkit_data.atomic import write_bytes, write_json
 from walkit_data.contracts import SCHEMA_VERSION
 from walkit_data.dataset.errors import DatasetError
-from walkit_data.dataset.masks import background_image, fit_floor, human_mask
+from walkit_data.dataset.masks import (
+    FloorModel,
+    MaskResult,
+    background_image,
+    fit_floor,
+    human_mask,
+)
 from walkit_data.dataset.options import MaskOptions
 
 RECORD_DIR = "meta/trials"
@@ -117,36 +122,10 @@ def encode_png(image: npt.NDArray[Any], compression: int) -> bytes:
 
 
 def _open_reader(synced_trial: Path) -> AbstractContextManager[_Reader]:
-    try:
-        module = importlib.import_module("walkit_data.sync.frames")
-    except ImportError:  # sync's FrameReader not landed yet: png: references only
-        return _PngReader(synced_trial)
-    reader: AbstractContextManager[_Reader] = module.FrameReader(synced_trial)
+    from walkit_data.sync.frames import FrameReader
+
+    reader: AbstractContextManager[_Reader] = FrameReader(synced_trial)
     return reader
-
-
-class _PngReader:
-    """Stand-in for sync's FrameReader while it is missing: resolves `png:` references only."""
-
-    def __init__(self, synced_trial: Path) -> None:
-        sync = json.loads((synced_trial / "sync.json").read_text(encoding="utf-8"))
-        self.raw = (synced_trial / sync.get("raw_trial", ".")).resolve()
-
-    def __enter__(self) -> _PngReader:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        return None
-
-    def read(self, refs: Sequence[str]) -> Iterator[tuple[str, npt.NDArray[Any]]]:
-        for ref in refs:
-            kind, _, path = ref.partition(":")
-            if kind != "png":
-                raise DatasetError(f"cannot resolve {ref} without walkit_data.sync.FrameReader")
-            image = cv2.imread(str(self.raw / path), cv2.IMREAD_UNCHANGED)
-            if image is None:
-                raise DatasetError("cannot decode image", path=self.raw / path)
-            yield ref, (image[:, :, ::-1].copy() if image.ndim == 3 else image)
 
 
 def load_record(job: TrialJob) -> TrialRecord | None:
@@ -167,15 +146,72 @@ def load_record(job: TrialJob) -> TrialRecord | None:
     return TrialRecord(payload["key"], files, payload["frames"], payload["floor"], reused=True)
 
 
-def _sample(frames: Sequence[FrameJob], count: int) -> list[FrameJob]:
-    if len(frames) <= count:
-        return list(frames)
-    picks = np.linspace(0, len(frames) - 1, count).round().astype(int)
-    return [frames[i] for i in sorted(set(picks.tolist()))]
+class _Masker:
+    """Masks of one trial in stream order: the first frames are held until the floor is fitted.
+
+    The background (floor) image is made of the trial's first `background_frames` depth frames
+    (the floor fit is robust to the person standing in them); until then their masks wait, so
+    the trial is read once and at most that many depth frames are held in memory.
+    """
+
+    def __init__(self, options: MaskOptions, trial: str) -> None:
+        self.options = options
+        self.trial = trial
+        self.pending: list[tuple[FrameJob, npt.NDArray[np.uint16]]] = []
+        self.floor: FloorModel | None = None
+        self.floor_depth: npt.NDArray[np.float64] | None = None
+        self.failure = ""
+        self.used = 0
+
+    def push(
+        self, frame: FrameJob, depth: npt.NDArray[np.uint16]
+    ) -> list[tuple[FrameJob, MaskResult]]:
+        if self.floor_depth is not None:
+            return [(frame, self._mask(depth))]
+        self.pending.append((frame, depth))
+        if len(self.pending) % max(1, self.options.background_frames) == 0:
+            self._fit()
+        return self._flush() if self.floor_depth is not None else []
+
+    def finish(self) -> list[tuple[FrameJob, MaskResult]]:
+        if self.floor_depth is None and self.pending:
+            self._fit()
+        return self._flush()
+
+    def _fit(self) -> None:
+        depths = [depth for _, depth in self.pending]
+        try:
+            background = background_image(depths, saturation_mm=self.options.saturation_mm)
+            self.floor = fit_floor(background, saturation_mm=self.options.saturation_mm)
+        except ValueError as exc:
+            self.failure = f"no floor plane: {exc}"
+            return
+        self.floor_depth = self.floor.depth()
+        self.used = len(depths)
+
+    def _mask(self, depth: npt.NDArray[np.uint16]) -> MaskResult:
+        assert self.floor_depth is not None
+        if depth.shape != self.floor_depth.shape:
+            raise DatasetError(
+                f"depth frame of {depth.shape} in a trial of {self.floor_depth.shape}",
+                trial=self.trial,
+            )
+        return human_mask(depth, self.floor_depth, self.options)
+
+    def _flush(self) -> list[tuple[FrameJob, MaskResult]]:
+        out = []
+        for frame, depth in self.pending:
+            if self.floor_depth is not None:
+                out.append((frame, self._mask(depth)))
+            else:  # never fitted: every mask is flagged, the frames are kept
+                empty = np.zeros(depth.shape, dtype=bool)
+                out.append((frame, MaskResult(empty, False, self.failure, 0.0, 0.0, 1.0)))
+        self.pending = []
+        return out
 
 
 def write_trial(job: TrialJob) -> TrialRecord:
-    """Write one trial's PNGs (or reuse them) and its record.
+    """Write one trial's PNGs (or reuse them) and its record, reading the recording once.
 
     Args:
         job: the trial, its frames and the options.
@@ -184,29 +220,15 @@ def write_trial(job: TrialJob) -> TrialRecord:
         The record, `reused` when nothing had to be written.
 
     Raises:
-        DatasetError: a frame cannot be decoded, a reference is missing, or no floor can be fitted.
+        DatasetError: a frame cannot be decoded or a reference is missing.
     """
     existing = load_record(job)
     if existing is not None:
         return existing
     synced_trial = Path(job.synced_trial)
     out = Path(job.out)
-    options = job.masks
     if not job.frames:
         raise DatasetError("no frames to write", trial=job.name)
-
-    wanted_depth = {frame.depth_ref for frame in _sample(job.frames, options.background_frames)}
-    depths: list[npt.NDArray[np.uint16]] = []
-    with _open_reader(synced_trial) as reader:
-        for _, image in reader.read(sorted(wanted_depth)):
-            depths.append(_as_depth(image, job.name))
-    if not depths:
-        raise DatasetError("no depth frame could be read for the background", trial=job.name)
-    try:
-        floor = fit_floor(background_image(depths, saturation_mm=options.saturation_mm))
-    except ValueError as exc:
-        raise DatasetError(f"floor plane: {exc}", trial=job.name) from exc
-    floor_depth = floor.depth()
 
     by_ref: dict[str, list[tuple[FrameJob, str]]] = {}
     for frame in job.frames:
@@ -215,6 +237,7 @@ def write_trial(job: TrialJob) -> TrialRecord:
     files: dict[str, str] = {}
     verdicts: dict[str, dict[str, Any]] = {}
     seen: set[str] = set()
+    masker = _Masker(job.masks, job.name)
 
     def emit(frame: FrameJob, kind: str, data: bytes) -> None:
         digest = hashlib.sha256(data).hexdigest()
@@ -225,6 +248,18 @@ def write_trial(job: TrialJob) -> TrialRecord:
                 write_bytes(target, data)
             files[relative] = digest
 
+    def emit_masks(results: list[tuple[FrameJob, MaskResult]]) -> None:
+        for frame, result in results:
+            verdicts.setdefault(str(frame.frame_index), {}).update(
+                mask_valid=result.valid,
+                mask_reason=result.reason,
+                mask_tolerance=result.tolerance,
+                foreground=round(result.foreground, 6),
+                invalid_fraction=round(result.invalid_fraction, 6),
+            )
+            mask = result.mask.astype(np.uint8) * np.uint8(255)
+            emit(frame, "mask", encode_png(mask, job.png_compression))
+
     with _open_reader(synced_trial) as reader:
         for ref, image in reader.read(list(by_ref)):
             seen.add(ref)
@@ -234,41 +269,29 @@ def write_trial(job: TrialJob) -> TrialRecord:
                     rgb = _as_rgb(image, job.name, ref)
                     entry["rgb_shape"] = list(rgb.shape)
                     emit(frame, "rgb", encode_png(rgb, job.png_compression))
-                    continue
-                depth = _as_depth(image, job.name, ref)
-                if depth.shape != floor_depth.shape:
-                    raise DatasetError(
-                        f"depth frame {ref} is {depth.shape}, the trial's background "
-                        f"{floor_depth.shape}",
-                        trial=job.name,
-                    )
-                entry["depth_shape"] = list(depth.shape)
-                emit(frame, "depth", encode_png(depth, job.png_compression))
-                result = human_mask(depth, floor_depth, options)
-                entry.update(
-                    mask_valid=result.valid,
-                    mask_reason=result.reason,
-                    mask_tolerance=result.tolerance,
-                    foreground=round(result.foreground, 6),
-                    invalid_fraction=round(result.invalid_fraction, 6),
-                )
-                mask = result.mask.astype(np.uint8) * np.uint8(255)
-                emit(frame, "mask", encode_png(mask, job.png_compression))
+                else:
+                    depth = _as_depth(image, job.name, ref)
+                    entry["depth_shape"] = list(depth.shape)
+                    emit(frame, "depth", encode_png(depth, job.png_compression))
+                    emit_masks(masker.push(frame, depth))
+    emit_masks(masker.finish())
     missing = [ref for ref in by_ref if ref not in seen]
     if missing:
         raise DatasetError(
             f"{len(missing)} frame reference(s) not found, first {missing[0]}", trial=job.name
         )
+    floor = masker.floor
     record = TrialRecord(
         job.key(),
         files,
         dict(sorted(verdicts.items(), key=lambda item: int(item[0]))),
         {
-            "a": floor.a,
-            "b": floor.b,
-            "c": floor.c,
-            "inlier_fraction": round(floor.inlier_fraction, 6),
-            "background_frames": len(depths),
+            "a": floor.a if floor else None,
+            "b": floor.b if floor else None,
+            "c": floor.c if floor else None,
+            "inlier_fraction": round(floor.inlier_fraction, 6) if floor else None,
+            "background_frames": masker.used,
+            "failure": masker.failure if floor is None else "",
         },
     )
     write_json(job.record_path(), record.payload())

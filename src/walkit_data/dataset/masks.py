@@ -12,14 +12,12 @@ column), whatever the camera's height, pitch or intrinsics: the floor is fitted 
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import numpy.typing as npt
-from scipy import ndimage
 
 from walkit_data.dataset.inputs import scale_roi
 from walkit_data.dataset.options import MaskOptions
@@ -77,12 +75,20 @@ def background_image(depths: Sequence[DepthImage], *, saturation_mm: int = 65_00
     if not depths:
         raise ValueError("a background needs at least one depth frame")
     stack = np.stack(depths).astype(np.float64)
-    stack[(stack <= 0) | (stack >= saturation_mm)] = np.nan
-    with warnings.catch_warnings():
-        # A pixel never valid gives an all-NaN slice: it becomes 0 below.
-        warnings.simplefilter("ignore", RuntimeWarning)
-        high = np.nanpercentile(stack, 80, axis=0)
-    return np.nan_to_num(high, nan=0.0).round().astype(np.uint16)
+    stack[(stack <= 0) | (stack >= saturation_mm)] = np.inf  # sorts after every valid depth
+    stack.sort(axis=0)
+    count = np.sum(np.isfinite(stack), axis=0)
+    # The 80th percentile of each pixel's valid depths (linear interpolation, as numpy's).
+    position = 0.8 * np.maximum(count - 1, 0)
+    low = np.floor(position).astype(np.int64)
+    high_index = np.minimum(low + 1, np.maximum(count - 1, 0))
+    below = np.take_along_axis(stack, low[None], axis=0)[0]
+    above = np.take_along_axis(stack, high_index[None], axis=0)[0]
+    below[count == 0] = above[count == 0] = 0.0  # never valid: avoid inf - inf
+    high = below + (position - low) * (above - below)
+    high[count == 0] = 0.0
+    background: DepthImage = np.round(high).astype(np.uint16)
+    return background
 
 
 def fit_floor(
@@ -171,6 +177,17 @@ def _roi_box(shape: tuple[int, int], options: MaskOptions) -> tuple[int, int, in
     return scale_roi(options.roi, shape)
 
 
+def _fill_holes(mask: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+    """Binary hole filling: background not reachable from the border becomes foreground."""
+    padded = np.zeros((mask.shape[0] + 2, mask.shape[1] + 2), dtype=np.uint8)
+    padded[1:-1, 1:-1] = mask > 0
+    flood = padded.copy()
+    seed_mask = np.zeros((padded.shape[0] + 2, padded.shape[1] + 2), dtype=np.uint8)
+    cv2.floodFill(flood, seed_mask, (0, 0), 1)
+    holes = flood[1:-1, 1:-1] == 0
+    return np.asarray((mask > 0) | holes, dtype=np.uint8)
+
+
 def correct_mask(mask: BoolImage, options: MaskOptions) -> BoolImage:
     """The study's correction: ROI, opening, closing, hole filling, opening.
 
@@ -191,7 +208,7 @@ def correct_mask(mask: BoolImage, options: MaskOptions) -> BoolImage:
     large = small + 2
     opened = cv2.morphologyEx(kept, cv2.MORPH_OPEN, _kernel(small))
     closed = cv2.morphologyEx(opened, cv2.MORPH_CLOSE, _kernel(large))
-    filled = ndimage.binary_fill_holes(closed.astype(bool)).astype(np.uint8)
+    filled = _fill_holes(np.asarray(closed, dtype=np.uint8))
     final = cv2.morphologyEx(filled, cv2.MORPH_OPEN, _kernel(small))
     out: BoolImage = final.astype(bool)
     return out

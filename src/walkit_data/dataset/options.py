@@ -34,7 +34,8 @@ class MaskOptions:
         sun_invalid_fraction: a depth frame with more zero/saturated pixels than this inside the
             ROI is sun-corrupted: its mask is flagged, never silently kept.
         saturation_mm: depth at or above this is saturated (no real return).
-        background_frames: depth frames of a trial sampled for its background (floor) image.
+        background_frames: the first depth frames of a trial that make its background (floor)
+            image.
     """
 
     floor_tolerance: float = 0.05
@@ -44,7 +45,7 @@ class MaskOptions:
     roi: tuple[int, int, int, int] | None = None
     sun_invalid_fraction: float = 0.01
     saturation_mm: int = 65_000
-    background_frames: int = 48
+    background_frames: int = 16
 
 
 @dataclass(frozen=True)
