@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -206,3 +207,22 @@ def test_killing_the_build_midway_then_rerunning_gives_the_same_dataset(built, t
     assert resumed.trials_reused >= 1 and resumed.trials_written >= 1
     assert (out / "manifest.json").read_bytes() == (reference / "manifest.json").read_bytes()
     assert not list(out.rglob("*.tmp"))
+
+
+def test_a_trial_with_corrupt_frames_is_skipped_and_the_balance_kept(small_synced, tmp_path):
+    root = tmp_path / "copy"
+    shutil.copytree(small_synced.parent, root)
+    for png in sorted((root / "raw/S01/T01/depth").glob("*.png"))[::10]:
+        png.write_bytes(b"not a png")
+    options = dataclasses.replace(SMALL, untrimmed=False)
+    summary = build_balanced(
+        root / "synced", tmp_path / "dataset", options=options, jobs=1, show_progress=False
+    )
+    reasons = {(s["subject"], s["trial"]): s["reason"] for s in summary.skipped}
+    assert reasons[("S01", "T01")].startswith("images:")
+    assert summary.sequences == 4 and set(summary.per_class.values()) == {40}
+    frames = pd.read_parquet(tmp_path / "dataset/data/frames.parquet")
+    assert set(frames["subject"]) == {"S02"}
+    assert not (tmp_path / "dataset/images/S01").exists()
+    info = json.loads((tmp_path / "dataset/meta/info.json").read_text())
+    assert any(s["trial"] == "T01" and s["subject"] == "S01" for s in info["skipped"])

@@ -372,7 +372,9 @@ def build_balanced(
 
     records: dict[tuple[int, int], TrialRecord] = {}
     written = reused = 0
-    for _ in range(4):
+    # Each round that fails removes its failed trials for good, so the loop ends; the plan is
+    # redrawn without them and the trials already written are reused.
+    while True:
         plan = plan_balanced([candidates[k] for k in sorted(candidates)], options)
         if plan_only:
             break
@@ -410,15 +412,19 @@ def build_balanced(
                     written += 1
         if not failed:
             break
-    else:
-        plan = plan_balanced([candidates[k] for k in sorted(candidates)], options)
 
     if plan_only:
         return _summary(
             out, plan, options, {}, {}, planned_only=True, elapsed=time.perf_counter() - started
         )
 
-    current = {k: r for k, r in records.items() if k in prepared}
+    # Only the trials the final plan uses: one dropped in a later round leaves no files behind.
+    current = {}
+    for job in _jobs_for(plan, prepared, out, options):
+        key = (_number(job.subject), _number(job.trial))
+        if key not in records or records[key].key != job.key():
+            raise DatasetError("internal: a planned trial has no matching record", trial=job.name)
+        current[key] = records[key]
     return _write_metadata(
         synced,
         out,
