@@ -136,3 +136,21 @@ def test_dropped_frames_never_fall_inside_a_sequence():
         for c in candidates:
             steps = np.diff(t.loc[list(c.frame_indices)].to_numpy()) / 1e6
             assert np.all(np.abs(steps - 1000 / 15) < 1000 / 60)
+
+
+def test_a_missed_joy_press_leaves_vel_and_final_to_decide():
+    trial = synthetic_trial(protocol_metas(1)[0], seed=9)
+    labels = trial.labels.copy()
+    turn = labels["label"] == int(Action.TR)
+    first, last = labels.index[turn][0], labels.index[turn][-1]
+    # The press into the turn was missed: JOY has no label from the WALK before it onwards.
+    labels.loc[first - 60 : last, "label_joy"] = -1
+    result = trial_candidates(trial.meta, trial.frames, labels, OPTIONS)
+    (candidate,) = result.candidates[int(Action.TR)]
+    times = trial.frames.set_index("frame_index").loc[list(candidate.frame_indices), "t_ns"]
+    assert (truth_labels(trial.truth, times.to_numpy()) == int(Action.TR)).all()
+    # A JOY label that contradicts the others still vetoes its frames.
+    labels.loc[first - 60 : last, "label_joy"] = int(Action.WALK)
+    assert (
+        int(Action.TR) not in trial_candidates(trial.meta, trial.frames, labels, OPTIONS).candidates
+    )

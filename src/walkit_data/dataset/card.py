@@ -97,7 +97,8 @@ Untrimmed test trials: {info["untrimmed"]["trials"]} whole trials at 30 Hz,
   within {options["time_tolerance_ms"]:.1f} ms; a dropped, duplicated or unreadable frame
   leaves a hole no sequence may span).
 - A frame counts for a class only where the JOY, VEL and final (Xsens-corrected) labels all give
-  it: the class starts at the later of JOY and VEL and ends at the earlier. A sequence starts
+  it: the class starts at the later of JOY and VEL and ends at the earlier (where a missed
+  press leaves JOY without a label, VEL and the final label decide). A sequence starts
   {options["margin_frames"]} frames after its class starts (reduced down to
   {options["min_margin_frames"]} when the class is short) and ends at least as far from its end.
 - Every turn trial gives its TR or TL sequence; STOP and WALK are drawn to the same count per

@@ -164,7 +164,8 @@ def trial_candidates(
 
     A frame is usable when it has both image references and is no duplicate. On the dataset-rate
     grid, a frame counts for class c when its JOY, VEL and final labels all equal c (so a class
-    starts at the later of JOY and VEL and ends at the earlier); each run of such frames gives one
+    starts at the later of JOY and VEL and ends at the earlier); where JOY has no label (-1, a
+    missed press) VEL and the final label must agree alone. Each run of such frames gives one
     candidate starting `margin_frames` after the run's start (the margin reduced, down to
     `min_margin_frames`, when the run is short).
 
@@ -215,7 +216,9 @@ def trial_candidates(
     frame_index = merged["frame_index"].to_numpy(np.int64)
     present = rows >= 0
     safe = np.where(present, rows, 0)
-    agree = present & (joy[safe] == vel[safe]) & (vel[safe] == final[safe])
+    # A JOY label of -1 is no evidence (a missed or unmatched press): VEL and final decide.
+    joy_ok = (joy[safe] == final[safe]) | (joy[safe] == NO_LABEL)
+    agree = present & joy_ok & (vel[safe] == final[safe])
     grid_label = np.where(agree, final[safe], NO_LABEL).astype(np.int64)
 
     length = options.sequence_length
