@@ -1,0 +1,126 @@
+"""The demo: every stage, in order, on the small embedded default acquisition."""
+
+from __future__ import annotations
+
+import importlib.util
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from walkit_data.protocols import shipped_protocol_path
+
+DEMO_SUBJECTS = 4  # 4 circuits each (protocols/demo.toml): 16 trials
+DEMO_TEST_SUBJECTS = (4,)
+DEMO_VAL_SUBJECTS = (3,)
+
+
+@dataclass
+class DemoResult:
+    """What the demo made: one line per stage, and where everything is."""
+
+    out: Path
+    stages: list[tuple[str, float, str]] = field(default_factory=list)  # name, seconds, summary
+
+    def record(self, name: str, started: float, summary: str) -> None:
+        self.stages.append((name, time.perf_counter() - started, summary))
+
+
+def run_demo(
+    out: Path,
+    *,
+    seed: int = 0,
+    jobs: int = 2,
+    decoder_minutes: float = 1.0,
+    show_progress: bool = True,
+    say: Callable[[str], None] = print,
+) -> DemoResult:
+    """Simulate, sync, label and QC, build the dataset and (with the decoder extra) train on it.
+
+    Args:
+        out: the demo folder (raw/, synced/, reports/, dataset/, results/ inside).
+        seed: the acquisition seed.
+        jobs: worker processes for the stages.
+        decoder_minutes: training budget of the short decoder run.
+        show_progress: draw progress bars.
+        say: where the one-line stage summaries go.
+
+    Returns:
+        The stages run, their times and summaries.
+    """
+    from walkit_data.acquisition.simulate import simulate
+    from walkit_data.dataset.build import build_balanced
+    from walkit_data.dataset.options import BuildOptions
+    from walkit_data.labelling.pipeline import label_qc
+    from walkit_data.sync.pipeline import sync_acquisition
+
+    result = DemoResult(out=out)
+    raw, synced, reports, dataset = (out / name for name in ("raw", "synced", "reports", "dataset"))
+
+    started = time.perf_counter()
+    simulated = simulate(
+        raw,
+        subjects=DEMO_SUBJECTS,
+        seed=seed,
+        jobs=jobs,
+        protocol_path=shipped_protocol_path("demo"),
+        show_progress=show_progress,
+    )
+    result.record(
+        "simulate",
+        started,
+        f"{len(simulated.written)} trials written, {len(simulated.skipped)} already there, "
+        f"{len(simulated.failed)} failed -> {raw}",
+    )
+    say(result.stages[-1][2])
+
+    started = time.perf_counter()
+    synced_summary = sync_acquisition(raw, synced, jobs=jobs, show_progress=show_progress)
+    result.record(
+        "sync",
+        started,
+        f"{synced_summary.ok} trials synced, {synced_summary.failed} failed -> {synced}",
+    )
+    say(result.stages[-1][2])
+
+    started = time.perf_counter()
+    qc = label_qc(synced, reports, jobs=jobs, show_progress=show_progress)
+    verdicts = ", ".join(f"{name} {count}" for name, count in sorted(qc.verdicts.items()))
+    result.record("label-qc", started, f"{qc.trials} trials: {verdicts} -> {qc.index_html}")
+    say(result.stages[-1][2])
+
+    started = time.perf_counter()
+    options = BuildOptions(
+        seed=seed, test_subjects=DEMO_TEST_SUBJECTS, val_subjects=DEMO_VAL_SUBJECTS
+    )
+    built = build_balanced(synced, dataset, options=options, jobs=jobs, show_progress=show_progress)
+    per_class = ", ".join(f"{name} {count}" for name, count in built.per_class.items())
+    result.record(
+        "build-balanced",
+        started,
+        f"{built.sequences} sequences, {built.frames} frames ({per_class}) -> {dataset}",
+    )
+    say(result.stages[-1][2])
+
+    if importlib.util.find_spec("torch") is None:
+        result.stages.append(
+            ("decoder", 0.0, "skipped: install the decoder extra (pip install -e '.[decoder]')")
+        )
+        say(result.stages[-1][2])
+        return result
+
+    from walkit_data.decoder.demo import run_demo as run_decoder_demo
+
+    started = time.perf_counter()
+    figures: dict[str, Any] = run_decoder_demo(
+        dataset, out / "results", max_minutes=decoder_minutes, show_progress=show_progress
+    )
+    shown = ", ".join(
+        f"{key} {value:.3g}" if isinstance(value, float) else f"{key} {value}"
+        for key, value in figures.items()
+        if isinstance(value, int | float | str)
+    )
+    result.record("decoder", started, f"{shown} -> {out / 'results'}")
+    say(result.stages[-1][2])
+    return result
