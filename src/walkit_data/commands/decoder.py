@@ -62,6 +62,9 @@ def train_command(
     optimizer: str = typer.Option("adamw", "--optimizer", help="adamw or sgd (Nesterov)."),
     patience: int = typer.Option(12, "--patience", help="Early stopping patience (epochs)."),
     no_augment: bool = typer.Option(False, "--no-augment", help="Train without augmentation."),
+    colour_jitter: bool = typer.Option(
+        True, "--colour-jitter/--no-colour-jitter", help="Random channel order and saturation."
+    ),
     seed: int = typer.Option(0, "--seed"),
     threads: int = _THREADS,
     restart: bool = typer.Option(False, "--restart", help="Ignore an existing checkpoint."),
@@ -84,6 +87,7 @@ def train_command(
         optimizer=optimizer,
         patience=patience,
         augment=not no_augment,
+        colour_jitter=colour_jitter,
         seed=seed,
         threads=threads,
     )

@@ -1,6 +1,8 @@
 """Training augmentation on batches (the study's: shifts, zoom, brightness, contrast, blur).
 
-No rotation and no flip: the direction of motion is the label. Random draws come from an
+No rotation and no flip: the direction of motion is the label. Added to the study's list: colour
+jitter (random RGB channel order, saturation), because clothes and shoes differ between subjects
+and a model that learns their colours fails on a new subject. Random draws come from an
 explicit torch.Generator so a seeded, resumed training repeats the same augmentations.
 """
 
@@ -24,6 +26,8 @@ class Augmentation:
         brightness: multiplicative factor range.
         contrast: factor range around each image's mean.
         blur_p: probability of a Gaussian blur, kernel 3×3 or 5×5.
+        channel_shuffle_p: probability of a random RGB channel order (0 disables colour jitter).
+        saturation: factor range of the blend with the grey image.
     """
 
     shift: float = 15 / 224
@@ -31,6 +35,8 @@ class Augmentation:
     brightness: tuple[float, float] = (0.75, 1.25)
     contrast: tuple[float, float] = (0.75, 1.25)
     blur_p: float = 0.5
+    channel_shuffle_p: float = 0.0
+    saturation: tuple[float, float] = (1.0, 1.0)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready fields."""
@@ -75,6 +81,15 @@ def augment(x: Tensor, aug: Augmentation, gen: torch.Generator) -> Tensor:
     theta[:, 1, 2] = ty
     grid = F.affine_grid(theta, list(x.shape), align_corners=False)
     out = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+    if aug.channel_shuffle_p > 0 and c > 1:
+        shuffle = torch.rand(n, generator=gen) < aug.channel_shuffle_p
+        perms = torch.stack([torch.randperm(c, generator=gen) for _ in range(n)])
+        order = torch.where(shuffle[:, None], perms, torch.arange(c).expand(n, c))
+        out = torch.gather(out, 1, order[:, :, None, None].expand_as(out))
+        sat = _uniform(n, *aug.saturation, gen)[:, None, None, None]
+        grey = out.mean(dim=1, keepdim=True)
+        out = grey + (out - grey) * sat
 
     bright = _uniform(n, *aug.brightness, gen)[:, None, None, None]
     contrast = _uniform(n, *aug.contrast, gen)[:, None, None, None]

@@ -48,6 +48,7 @@ _IDENTITY = (
     "optimizer",
     "weight_decay",
     "augment",
+    "colour_jitter",
     "seed",
     "lr_factor",
     "lr_patience",
@@ -74,6 +75,8 @@ class TrainOptions:
         lr_patience: epochs without improvement before the learning rate is reduced.
         min_lr: the learning rate's floor.
         augment: apply the training augmentation.
+        colour_jitter: add random channel order and saturation to the augmentation (subjects'
+            clothes differ in colour).
         seed: seeds torch, shuffling and augmentation.
         threads: torch CPU threads.
     """
@@ -92,6 +95,7 @@ class TrainOptions:
     lr_patience: int = 4
     min_lr: float = 1e-5
     augment: bool = True
+    colour_jitter: bool = True
     seed: int = 0
     threads: int = 2
 
@@ -239,7 +243,11 @@ def train(
         best_epoch, since_best = int(state["best_epoch"]), int(state["since_best"])
         history, train_seconds = list(state["history"]), float(state["train_seconds"])
     resumed_from = epoch
-    aug = Augmentation()
+    aug = (
+        Augmentation(channel_shuffle_p=0.8, saturation=(0.3, 1.3))
+        if options.colour_jitter
+        else Augmentation()
+    )
     run_start = time.monotonic()
     stop_reason = "max_epochs"
     n_batches = math.ceil(len(x_train) / options.batch_size)
