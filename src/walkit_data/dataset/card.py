@@ -114,8 +114,9 @@ Untrimmed test trials: {info["untrimmed"]["trials"]} whole trials at 30 Hz,
   image; foreground nearer than the floor by more than the floor depth tolerance
   ({options["masks"]["floor_tolerance"]}, raised in steps of
   {options["masks"]["tolerance_step"]} while the foreground exceeds
-  {100 * options["masks"]["max_foreground"]:.0f} % of the image); corrected by ROI, opening,
-  closing, hole filling and opening. A mask of depth with more than
+  {100 * options["masks"]["max_foreground"]:.0f} % of the image); corrected by ROI
+  ({options["masks"]["roi"] or "the whole frame"}), opening, closing, hole filling and opening.
+  A mask of depth with more than
   {100 * options["masks"]["sun_invalid_fraction"]:.1f} % zero/saturated pixels (sunlight) is
   flagged: `mask_valid` is false and `mask_reason` says why. Balanced set:
   {masks["balanced"]["flagged"]} of {masks["balanced"]["frames"]} masks flagged; untrimmed:
