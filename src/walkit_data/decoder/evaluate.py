@@ -219,7 +219,16 @@ def _focus_split(
         task = progress.add_task(f"{split} grad-CAM", total=None)
         dice, iou, heat = focus(model, inputs[chosen], masks[chosen], content)
         progress.update(task, completed=1, total=1)
-    result.update({"mean_dice": float(dice.mean()), "mean_iou": float(iou.mean())})
+    # What a heatmap that looks nowhere in particular scores: the floor grad-CAM must beat.
+    flat = [focus_scores(np.full(int(content.sum()), 0.5), m[content]) for m in masks[chosen]]
+    result.update(
+        {
+            "mean_dice": float(dice.mean()),
+            "mean_iou": float(iou.mean()),
+            "uniform_heatmap_mean_dice": float(np.mean([f[0] for f in flat])),
+            "uniform_heatmap_mean_iou": float(np.mean([f[1] for f in flat])),
+        }
+    )
     examples = _subset(len(chosen), 6)
     plot_gradcam(
         inputs[chosen][examples],
