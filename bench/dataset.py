@@ -186,6 +186,17 @@ def main() -> None:
         f"ratio (peer wall / ours wall, {args.jobs} workers): {peer_wall / our_wall:.2f}x "
         "(goal >= 1.6x)"
     )
+    results: dict[str, object] = {
+        "trials": len(jobs),
+        "frames": frames,
+        "png_files": files,
+        "peer_wall_s": peer_wall,
+        "peer_cpu_s": peer_cpu,
+        "ours_wall_s": our_wall,
+        "ours_cpu_s": our_cpu,
+        "ours_1_process_wall_s": one_wall,
+        "ratio": peer_wall / our_wall,
+    }
 
     started = time.perf_counter()
     build = build_balanced(
@@ -195,11 +206,11 @@ def main() -> None:
         f"build-balanced of {synced}: {build.sequences} sequences, {build.frames} frames, "
         f"untrimmed {build.untrimmed_frames} frames, {time.perf_counter() - started:.1f} s"
     )
+    results["build_s"] = time.perf_counter() - started
     raw = synced.parent / "raw"
     if raw.is_dir():
-        print(
-            "masks vs simulator truth:", json.dumps(mask_dice(work / "dataset", raw, args.subjects))
-        )
+        results["masks"] = mask_dice(work / "dataset", raw, args.subjects)
+        print("masks vs simulator truth:", json.dumps(results["masks"]))
     if args.full:
         started = time.perf_counter()
         cpu = _cpu_seconds()
@@ -209,6 +220,9 @@ def main() -> None:
             f"{_cpu_seconds() - cpu:.1f} s cpu: {summary.sequences} sequences, "
             f"{summary.frames} frames, windows {summary.windows}, per class {summary.per_class}"
         )
+        results["full_build_s"] = time.perf_counter() - started
+    (work / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    print(f"results: {work / 'results.json'}")
 
 
 if __name__ == "__main__":
