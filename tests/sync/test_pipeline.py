@@ -37,6 +37,9 @@ height = 48
 """
 CLI = [sys.executable, "-m", "walkit_data.cli"]
 CLOCK_LIMIT_MS = 2.0
+# Without a trusted recDate anchor a 2-3 trial acquisition pools little motion evidence: the
+# issue's every-trial bound. The 2 ms p95 over a whole acquisition is measured in bench/sync.py.
+CLOCK_LIMIT_NO_ANCHOR_MS = 5.0
 
 
 def _simulate(folder: Path, *, seed: int, trials: int, **options: object) -> Path:
@@ -56,12 +59,32 @@ def _simulate(folder: Path, *, seed: int, trials: int, **options: object) -> Pat
 
 @pytest.fixture(scope="module")
 def raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return _simulate(tmp_path_factory.mktemp("plain") / "raw", seed=11, trials=2)
+    return _simulate(
+        tmp_path_factory.mktemp("plain") / "raw", seed=11, trials=2, mvn_clock="shared"
+    )
 
 
 @pytest.fixture(scope="module")
 def raw_faults(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return _simulate(tmp_path_factory.mktemp("faults") / "raw", seed=12, trials=3, faults=True)
+    return _simulate(
+        tmp_path_factory.mktemp("faults") / "raw",
+        seed=12,
+        trials=3,
+        faults=True,
+        mvn_clock="shared",
+    )
+
+
+def test_independent_mvn_clock_is_not_trusted_and_motion_fixes_the_start(tmp_path: Path) -> None:
+    raw_dir = _simulate(tmp_path / "raw", seed=14, trials=3)  # the MVN PC's own clock
+    out = tmp_path / "synced"
+    summary = sync_acquisition(raw_dir, out, show_progress=False)
+    assert summary.ok == 3, [r.reasons for r in summary.results]
+    for subject, trial in _ok_trials(out):
+        truth, sync = _truth(raw_dir, subject, trial), _sync(out, subject, trial)
+        assert "anchor" in " ".join(sync["warnings"]) or "anchor" in json.dumps(sync["evidence"])
+        error_ms = abs(sync["xsens_start_ns"] - truth["xsens_start_ns"]) / 1e6
+        assert error_ms <= CLOCK_LIMIT_NO_ANCHOR_MS, (subject, trial, error_ms)
 
 
 @pytest.fixture(scope="module")
@@ -225,7 +248,13 @@ def test_frame_reader_resolves_references_in_one_pass(raw: Path, synced: Path) -
 
 def test_ros2_mcap_acquisition(tmp_path: Path) -> None:
     raw_dir = _simulate(
-        tmp_path / "raw", seed=13, trials=1, format="mcap", rgb="raw", depth="16UC1"
+        tmp_path / "raw",
+        seed=13,
+        trials=1,
+        format="mcap",
+        rgb="raw",
+        depth="16UC1",
+        mvn_clock="shared",
     )
     out = tmp_path / "synced"
     summary = sync_acquisition(raw_dir, out, show_progress=False)

@@ -579,7 +579,10 @@ def write_mvnx(
     n = recording.n_frames
     origin_xy = scenario.pelvis_xyz[0, :2].astype(np.float64)
     dims = BodyDimensions(scenario.subject.height_cm / 100.0)
-    rec_ms = int(recording.start_ns // 1_000_000)
+    rec_date_ns = (
+        recording.start_ns if scenario.mvn_rec_date_ns is None else scenario.mvn_rec_date_ns
+    )
+    rec_ms = int(rec_date_ns // 1_000_000)
     rate = recording.rate_hz
     own_ms = np.floor(np.arange(n) * 1000.0 / rate + 1e-9).astype(np.int64)
     segment_values = 23 * (4 + 3 * 5)

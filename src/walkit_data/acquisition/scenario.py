@@ -118,6 +118,8 @@ class TrialScenario:
     lighting: str
     depth_corrupted: bool
     faults: list[dict[str, object]] = field(default_factory=list)
+    # The MVN PC's clock when the recording started (recDateMSecsSinceEpoch); None: the walker's.
+    mvn_rec_date_ns: int | None = None
 
     @property
     def start_ns(self) -> int:

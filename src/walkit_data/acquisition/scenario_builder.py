@@ -51,6 +51,10 @@ class AcquisitionSetup:
     xsens_latency_ns: int  # Xsens start after the trigger edge (uniform 5-40 ms, DESIGN.md 5)
     xsens_jitter_sd_ns: int = 1 * NS_PER_MS
     xsens_ppm_max: float = 50.0
+    # The PC running MVN stamps recDateMSecsSinceEpoch on its own clock: offset from the walker
+    # clock (no shared time base by default) plus the software's start-up jitter per trial.
+    mvn_pc_offset_ns: int = 0
+    mvn_pc_jitter_max_ns: int = 16 * NS_PER_MS
     depth_corruption_rate: float = 0.10
     joy: JoyModel = field(default_factory=JoyModel)
 
@@ -65,7 +69,12 @@ def draw_setup(seed: int) -> AcquisitionSetup:
         The setup (Xsens start latency uniform 5-40 ms; DESIGN.md 5 defaults for the rest).
     """
     rng = np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(3,)))
-    return AcquisitionSetup(seed=seed, xsens_latency_ns=round(rng.uniform(5.0, 40.0) * 1e6))
+    latency_ns = round(rng.uniform(5.0, 40.0) * 1e6)
+    return AcquisitionSetup(
+        seed=seed,
+        xsens_latency_ns=latency_ns,
+        mvn_pc_offset_ns=round(rng.uniform(-2.0, 2.0) * NS_PER_S),
+    )
 
 
 def _number(name: str) -> int:
@@ -159,6 +168,17 @@ def build_scenario(
     xsens_start_ns = trigger_start_ns + setup.xsens_latency_ns + jitter
     xsens_ppm = float(timing_rng.uniform(-setup.xsens_ppm_max, setup.xsens_ppm_max))
     depth_corrupted = bool(timing_rng.random() < setup.depth_corruption_rate)
+    # A stream of its own, so that adding the MVN PC clock changed no other draw.
+    pc_rng = np.random.default_rng(
+        np.random.SeedSequence(
+            entropy=seed, spawn_key=(5, _number(subject.subject), _number(spec.trial))
+        )
+    )
+    mvn_rec_date_ns = (
+        xsens_start_ns
+        + setup.mvn_pc_offset_ns
+        + int(pc_rng.integers(0, setup.mvn_pc_jitter_max_ns + 1))
+    )
 
     intervals = [
         Interval(label=label, start_ns=to_ns(start), end_ns=to_ns(end))
@@ -196,6 +216,7 @@ def build_scenario(
         xsens_clock_ppm=xsens_ppm,
         lighting=spec.lighting,
         depth_corrupted=depth_corrupted,
+        mvn_rec_date_ns=mvn_rec_date_ns,
     )
 
 

@@ -20,7 +20,7 @@ import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -58,7 +58,7 @@ from walkit_data.parallel import run_all
 from walkit_data.protocols import Protocol, TrialSpec, load_protocol, schedule_for_subject
 from walkit_data.protocols.schedule import write_schedule
 
-SIMULATOR_VERSION = "a2-2"  # bump when the output of the same inputs changes
+SIMULATOR_VERSION = "a2-3"  # bump when the output of the same inputs changes
 BASE_START_NS = 1_700_000_000 * NS_PER_S  # walker clock of the first trial (Nov 2023)
 SUBJECT_SPACING_NS = 2 * 3600 * NS_PER_S
 TRIAL_SPACING_NS = 90 * NS_PER_S
@@ -66,6 +66,9 @@ TRIAL_SPACING_NS = 90 * NS_PER_S
 
 class SimulationError(WalkitError):
     """The simulation cannot start (bad options, unwritable output)."""
+
+
+MvnClock = Literal["independent", "shared"]
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,9 @@ class SimulateOptions:
     depth: DepthEncoding = "compressedDepth"
     faults: bool = False
     fault_rates: FaultRates = field(default_factory=FaultRates)
+    # "independent": the MVN PC's clock (recDateMSecsSinceEpoch) is offset from the walker's and
+    # jitters by its software start-up; "shared": the PC shares the walker's clock (e.g. NTP).
+    mvn_clock: MvnClock = "independent"
 
     def bag_options(self) -> BagOptions:
         return BagOptions(format=self.format, rgb=self.rgb, depth=self.depth)
@@ -364,6 +370,8 @@ def simulate(
     protocol = load_protocol(protocol_path)
     profiles = draw_subjects(subjects, seed)
     setup = draw_setup(seed)
+    if options.mvn_clock == "shared":
+        setup = replace(setup, mvn_pc_offset_ns=0, mvn_pc_jitter_max_ns=0)
     try:
         out.mkdir(parents=True, exist_ok=True)
         write_text(out / ACQUISITION_FILE, acquisition_toml(protocol, options, seed))

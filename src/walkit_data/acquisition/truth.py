@@ -102,6 +102,7 @@ def build_truth(
             "frames": recording.n_frames,
             "last_frame_ns": int(recording.frame_times_ns[-1]) if recording.n_frames else None,
             "contact_jitter_frames": 1,
+            "mvn_rec_date_ns": scenario.mvn_rec_date_ns,
             "origin_world_xy": [float(v) for v in scenario.pelvis_xyz[0, :2]],
         },
         "camera": {

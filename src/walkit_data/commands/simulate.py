@@ -24,6 +24,11 @@ class _Depth(StrEnum):
     raw = "16UC1"
 
 
+class _MvnClock(StrEnum):
+    independent = "independent"
+    shared = "shared"
+
+
 def register(app: typer.Typer) -> None:
     """Attach this stage's commands to the app."""
 
@@ -43,6 +48,13 @@ def register(app: typer.Typer) -> None:
             _Depth, typer.Option(help="compressedDepth (PNG) or raw 16UC1 Image.")
         ] = _Depth.compressed,
         faults: Annotated[bool, typer.Option("--faults", help="Inject recording faults.")] = False,
+        mvn_clock: Annotated[
+            _MvnClock,
+            typer.Option(
+                "--mvn-clock",
+                help="The MVN PC's clock: independent of the walker's (default) or shared (NTP).",
+            ),
+        ] = _MvnClock.independent,
         protocol: Annotated[Path | None, typer.Option(help="Protocol TOML file.")] = None,
         trials: Annotated[
             int | None, typer.Option(help="Only the first K trials of each subject (quick runs).")
@@ -58,6 +70,7 @@ def register(app: typer.Typer) -> None:
             rgb="jpeg" if rgb is _Rgb.jpeg else "rgb8",
             depth="16UC1" if depth is _Depth.raw else "compressedDepth",
             faults=faults,
+            mvn_clock="shared" if mvn_clock is _MvnClock.shared else "independent",
         )
         summary = simulate(
             out,
