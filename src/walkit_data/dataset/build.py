@@ -648,6 +648,12 @@ def _write_metadata(
                 "last_frame_index": item.candidate.frame_indices[-1],
                 "segment": item.candidate.segment,
                 "margin_frames": item.candidate.margin,
+                "circuit": prepared[
+                    item.candidate.subject, item.candidate.trial
+                ].source.meta.circuit,
+                "speed_mps": prepared[
+                    item.candidate.subject, item.candidate.trial
+                ].source.meta.speed_mps,
             }
             for item in plan.sequences
         ]

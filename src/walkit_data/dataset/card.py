@@ -128,7 +128,8 @@ Untrimmed test trials: {info["untrimmed"]["trials"]} whole trials at 30 Hz,
   {info["sequence_length"] - 1} in the sequence), frame_index (30 Hz index in the trial), t_ns
   (walker clock), label, rgb_path, depth_path, mask_path (relative to this folder), mask_valid,
   mask_reason.
-- `meta/sequences.parquet`: one row per sequence (first/last frame_index, label, split).
+- `meta/sequences.parquet`: one row per sequence (first/last frame_index, label, split,
+  circuit, speed_mps).
 - `meta/info.json`: counts, options, skipped trials with reasons, sha256 of the synced inputs.
 - `meta/trials/SXX_TYY.json`: per trial, the floor plane and each frame's mask verdict.
 - `untrimmed/SXX/TYY/frames.parquet` and its images: the test subjects' whole trials, 30 Hz,
