@@ -20,7 +20,7 @@ def run_demo(
     max_minutes: float = 2.0,
     max_epochs: int = 30,
     size: int = 48,
-    max_trials: int | None = 2,
+    max_trials: int | None = 1,
     threads: int = 2,
     show_progress: bool = True,
 ) -> dict[str, Any]:
@@ -46,7 +46,7 @@ def run_demo(
         threads=threads,
     )
     summary = train(dataset, out, options, show_progress=show_progress)
-    offline = evaluate(dataset, out, gradcam_max=500, threads=threads, show_progress=show_progress)[
+    offline = evaluate(dataset, out, gradcam_max=100, threads=threads, show_progress=show_progress)[
         "offline"
     ]
     headline: dict[str, Any] = {
@@ -62,9 +62,9 @@ def run_demo(
         headline["online"] = section["average"]
     latency = bench_latency(
         checkpoint=out / CHECKPOINT_DIR / BEST_FILE,
-        iterations=200,
-        warmup=20,
-        resnet_iterations=5,
+        iterations=100,
+        warmup=10,
+        resnet_iterations=3,
         threads=threads,
         out=out,
     )
