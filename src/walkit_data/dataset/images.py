@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from collections.abc import Iterator, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import asdict, dataclass, field
@@ -20,7 +21,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from walkit_data.atomic import write_bytes, write_json
+from walkit_data.atomic import write_json
 from walkit_data.contracts import SCHEMA_VERSION
 from walkit_data.dataset.errors import DatasetError
 from walkit_data.dataset.masks import (
@@ -108,6 +109,27 @@ def sha256_file(path: Path) -> str:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def _write_file(target: Path, data: bytes, made: set[Path]) -> None:
+    """Write one image atomically: a temporary name beside it, then a rename.
+
+    One worker owns a trial's files, so a fixed temporary name is safe; unlike
+    `atomic.write_bytes` it neither makes the folder again nor draws a random name per file
+    (thousands of files per trial: that was a third of the writing time).
+    """
+    folder = target.parent
+    if folder not in made:
+        folder.mkdir(parents=True, exist_ok=True)
+        made.add(folder)
+    tmp = folder / f".{target.name}.tmp"
+    try:
+        with open(tmp, "wb") as handle:
+            handle.write(data)
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def encode_png(image: npt.NDArray[Any], compression: int) -> bytes:
@@ -239,13 +261,15 @@ def write_trial(job: TrialJob) -> TrialRecord:
     seen: set[str] = set()
     masker = _Masker(job.masks, job.name)
 
+    made: set[Path] = set()
+
     def emit(frame: FrameJob, kind: str, data: bytes) -> None:
         digest = hashlib.sha256(data).hexdigest()
         for folder in frame.targets:
             relative = f"{folder}/{kind}/{frame.frame_index:06d}.png"
             target = out / relative
             if not (target.is_file() and sha256_file(target) == digest):
-                write_bytes(target, data)
+                _write_file(target, data, made)
             files[relative] = digest
 
     def emit_masks(results: list[tuple[FrameJob, MaskResult]]) -> None:
