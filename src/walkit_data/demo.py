@@ -23,8 +23,8 @@ class DemoResult:
     out: Path
     stages: list[tuple[str, float, str]] = field(default_factory=list)  # name, seconds, summary
 
-    def record(self, name: str, started: float, summary: str) -> None:
-        self.stages.append((name, time.perf_counter() - started, summary))
+    def record(self, name: str, seconds: float, summary: str) -> None:
+        self.stages.append((name, seconds, summary))
 
 
 def run_demo(
@@ -56,6 +56,11 @@ def run_demo(
     from walkit_data.sync.pipeline import sync_acquisition
 
     result = DemoResult(out=out)
+
+    def done(name: str, started: float, summary: str) -> None:
+        result.record(name, time.perf_counter() - started, summary)
+        say(summary)
+
     raw, synced, reports, dataset = (out / name for name in ("raw", "synced", "reports", "dataset"))
 
     started = time.perf_counter()
@@ -67,28 +72,25 @@ def run_demo(
         protocol_path=shipped_protocol_path("demo"),
         show_progress=show_progress,
     )
-    result.record(
+    done(
         "simulate",
         started,
         f"{len(simulated.written)} trials written, {len(simulated.skipped)} already there, "
         f"{len(simulated.failed)} failed -> {raw}",
     )
-    say(result.stages[-1][2])
 
     started = time.perf_counter()
     synced_summary = sync_acquisition(raw, synced, jobs=jobs, show_progress=show_progress)
-    result.record(
+    done(
         "sync",
         started,
         f"{synced_summary.ok} trials synced, {synced_summary.failed} failed -> {synced}",
     )
-    say(result.stages[-1][2])
 
     started = time.perf_counter()
     qc = label_qc(synced, reports, jobs=jobs, show_progress=show_progress)
     verdicts = ", ".join(f"{name} {count}" for name, count in sorted(qc.verdicts.items()))
-    result.record("label-qc", started, f"{qc.trials} trials: {verdicts} -> {qc.index_html}")
-    say(result.stages[-1][2])
+    done("label-qc", started, f"{qc.trials} trials: {verdicts} -> {qc.index_html}")
 
     started = time.perf_counter()
     options = BuildOptions(
@@ -96,18 +98,15 @@ def run_demo(
     )
     built = build_balanced(synced, dataset, options=options, jobs=jobs, show_progress=show_progress)
     per_class = ", ".join(f"{name} {count}" for name, count in built.per_class.items())
-    result.record(
+    done(
         "build-balanced",
         started,
         f"{built.sequences} sequences, {built.frames} frames ({per_class}) -> {dataset}",
     )
-    say(result.stages[-1][2])
 
     if importlib.util.find_spec("torch") is None:
-        result.stages.append(
-            ("decoder", 0.0, "skipped: install the decoder extra (pip install -e '.[decoder]')")
-        )
-        say(result.stages[-1][2])
+        skipped = "skipped: install the decoder extra (pip install -e '.[decoder]')"
+        done("decoder", time.perf_counter(), skipped)
         return result
 
     from walkit_data.decoder.demo import run_demo as run_decoder_demo
@@ -121,6 +120,5 @@ def run_demo(
         for key, value in figures.items()
         if isinstance(value, int | float | str)
     )
-    result.record("decoder", started, f"{shown} -> {out / 'results'}")
-    say(result.stages[-1][2])
+    done("decoder", started, f"{shown} -> {out / 'results'}")
     return result
