@@ -226,3 +226,31 @@ def test_a_trial_with_corrupt_frames_is_skipped_and_the_balance_kept(small_synce
     assert not (tmp_path / "dataset/images/S01").exists()
     info = json.loads((tmp_path / "dataset/meta/info.json").read_text())
     assert any(s["trial"] == "T01" and s["subject"] == "S01" for s in info["skipped"])
+
+
+def test_transitions_hold_the_train_frames_around_every_label_change(built):
+    synced, out, summary = built
+    info = json.loads((out / "meta/info.json").read_text())
+    files = sorted((out / "transitions").glob("*/*/frames.parquet"))
+    assert [f.parent.parent.name for f in files] == ["S01", "S01"]  # train only, not test S02
+    for file in files:
+        table = pd.read_parquet(file)
+        trial = file.parent.name
+        labels = pd.read_parquet(synced / "S01" / trial / "labels.parquet")
+        labelled = labels[labels["label"] >= 0]
+        change_ns = labelled["t_ns"].to_numpy()[1:][np.diff(labelled["label"].to_numpy()) != 0]
+        assert len(change_ns) >= 3
+        by_index = labels.set_index("frame_index")["label"]
+        np.testing.assert_array_equal(
+            table["label"].to_numpy(), by_index.loc[table["frame_index"]].to_numpy()
+        )
+        for at in change_ns:  # every change lies inside a span, with frames either side
+            near = table[np.abs(table["t_ns"] - at) <= 2 * 10**9]
+            assert near["label"].nunique() == 2 and len(near) >= 55
+        for _, span in table.groupby("sequence_id"):
+            steps = np.diff(span["t_ns"].to_numpy()) / 1e6
+            assert (span["position"].to_numpy() == np.arange(len(span))).all()
+            assert np.median(steps) == pytest.approx(1000 / 15, abs=2) and steps.min() >= 50
+        assert all((out / path).is_file() for path in table["rgb_path"])
+    assert info["transitions"]["frames"] == summary.transition_frames > 0
+    assert info["transitions"]["frames_per_split"]["train"] == summary.transition_frames

@@ -9,6 +9,7 @@ import pytest
 
 from walkit_data.contracts import NS_PER_S, Action
 from walkit_data.dataset.options import BuildOptions
+from walkit_data.dataset import selection as select
 from walkit_data.dataset.selection import grid_rows, plan_balanced, trial_candidates
 
 from .synced_factory import protocol_metas, synthetic_trial, truth_labels
@@ -154,3 +155,21 @@ def test_a_missed_joy_press_leaves_vel_and_final_to_decide():
     assert (
         int(Action.TR) not in trial_candidates(trial.meta, trial.frames, labels, OPTIONS).candidates
     )
+
+
+def test_transition_spans_merge_and_pick_frames_by_time():
+    index = np.delete(np.arange(300, dtype=np.int64), 152)  # 10 s at 30 Hz, frame 152 dropped
+    t = index * (NS_PER_S // 30)
+    labels = np.zeros(index.size, dtype=np.int64)
+    labels[index >= 90] = 1  # a change at 3.0 s
+    labels[index >= 156] = 2  # at 5.2 s: its ±1 s does not reach the first one's
+    labels[index >= 165] = 1  # at 5.5 s: merges with the 5.2 s change
+    labels[index >= 297] = -1  # an unlabelled tail is no change
+    spans = select.transition_spans(index, t, labels, seconds=1.0, fps=15.0)
+    assert len(spans) == 2
+    first, second = spans
+    assert first == list(range(60, 121, 2))
+    # 4.2-6.5 s; after the dropped frame the pick moves on to 153 and keeps 66.7 ms steps
+    assert second == [*range(126, 151, 2), *range(153, 196, 2)]
+    assert select.transition_spans(index, t, labels, seconds=0.0, fps=15.0) == []
+    assert select.transition_spans(index, t, np.zeros(index.size), seconds=1.0, fps=15.0) == []

@@ -115,11 +115,30 @@ def test_postprocess_minimum_action_duration():
     raw = [0, 1, 1, 1, 1, 1, 0, 0, 0, 0, 0, 0]
     # WALK is refused until STOP has lasted 2 s (t=2.0), then STOP is refused until t=4.0
     expected = [0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 0]
-    assert postprocess(raw, t).tolist() == expected
+    assert postprocess(raw, t, confirm_steps=1).tolist() == expected
+
+
+def test_postprocess_needs_a_confirmed_new_class():
+    t = np.arange(0, 8, 0.5)
+    raw = [0, 0, 0, 0, 0, 1, 0, 0, 1, 1, 1, 1, 1, 3, 1, 1]
+    # the lone WALK at 2.5 s is ignored; WALK is accepted on its third step in a row (5.0 s);
+    # the lone TL at 6.5 s is ignored although WALK has not lasted 2 s anyway
+    expected = [0] * 10 + [1] * 6
+    assert postprocess(raw, t, confirm_steps=3).tolist() == expected
+    # the reference filter (no confirmation) locks onto the lone WALK for 2 s
+    reference = postprocess(raw, t, confirm_steps=1).tolist()
+    assert reference[5:9] == [1, 1, 1, 1] and reference[9] == 1
+
+
+def test_postprocess_confirmation_counts_steps_during_the_minimum_action():
+    filt = PostProcessor(min_action_s=2.0, confirm_steps=3)
+    assert filt.update(0, 0.0) == 0
+    assert [filt.update(1, s) for s in (0.5, 1.0, 1.5)] == [0, 0, 0]  # confirmed, STOP too young
+    assert filt.update(1, 2.0) == 1  # the streak carries over: accepted as soon as allowed
 
 
 def test_postprocess_forbids_opposite_turns():
-    filt = PostProcessor(min_action_s=2.0)
+    filt = PostProcessor(min_action_s=2.0, confirm_steps=1)
     assert filt.update(2, 0.0) == 2
     assert filt.update(3, 5.0) == 2  # TL right after TR: refused however long TR lasted
     assert filt.update(1, 5.5) == 1  # WALK is allowed

@@ -41,6 +41,11 @@ def register(app: typer.Typer) -> None:
         val_subjects: str = typer.Option("5", help="Validation subjects, comma-separated."),
         png_compression: int = typer.Option(1, min=0, max=9, help="PNG compression 0-9."),
         untrimmed: bool = typer.Option(True, help="Write the test subjects' whole trials."),
+        transitions: float = typer.Option(
+            2.0,
+            "--transitions-s",
+            help="Write train/val frames within this many seconds of every label change (0: no).",
+        ),
         mask_roi: str = typer.Option(
             "full", help="ROI of the mask correction: 'full' frame or the study's 'reference'."
         ),
@@ -68,6 +73,7 @@ def register(app: typer.Typer) -> None:
                 val_subjects=_subjects(val_subjects),
                 png_compression=png_compression,
                 untrimmed=untrimmed,
+                transitions_s=transitions,
                 masks=masks,
             )
         except ValueError as exc:
@@ -91,6 +97,8 @@ def register(app: typer.Typer) -> None:
             console.print(
                 f"  trials written {summary.trials_written}, reused {summary.trials_reused}; "
                 f"untrimmed {summary.untrimmed_trials} trials, {summary.untrimmed_frames} frames; "
+                f"transitions {summary.transition_trials} trials, "
+                f"{summary.transition_frames} frames; "
                 f"masks flagged {balanced.get('flagged', 0)}/{balanced.get('frames', 0)}"
             )
         for item in summary.skipped:

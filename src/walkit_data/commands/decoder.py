@@ -66,6 +66,11 @@ def train_command(
         True, "--colour-jitter/--no-colour-jitter", help="Random channel order and saturation."
     ),
     seed: int = typer.Option(0, "--seed"),
+    transitions: bool = typer.Option(
+        True,
+        "--transitions/--no-transitions",
+        help="Also train on dataset/transitions/ (the frames around label changes).",
+    ),
     threads: int = _THREADS,
     restart: bool = typer.Option(False, "--restart", help="Ignore an existing checkpoint."),
 ) -> None:
@@ -90,6 +95,7 @@ def train_command(
         colour_jitter=colour_jitter,
         seed=seed,
         threads=threads,
+        transitions=transitions,
     )
     summary = train(dataset, out, options, restart=restart)
     _console.print(
@@ -135,6 +141,9 @@ def online_command(
     checkpoint: Path | None = _CHECKPOINT,
     stride: int = typer.Option(2, "--stride", help="Camera frames per prediction."),
     min_action: float = typer.Option(2.0, "--min-action", help="Minimum action duration (s)."),
+    confirm: int = typer.Option(
+        3, "--confirm", help="Raw predictions in a row a new class needs (1: reference filter)."
+    ),
     max_trials: int | None = typer.Option(None, "--max-trials", help="Only the first trials."),
     synced: Path | None = _SYNCED,
     threads: int = _THREADS,
@@ -151,6 +160,7 @@ def online_command(
         checkpoint=checkpoint,
         stride=stride,
         min_action_s=min_action,
+        confirm_steps=confirm,
         max_trials=max_trials,
         synced=synced,
         threads=threads,

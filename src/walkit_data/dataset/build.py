@@ -59,6 +59,7 @@ from walkit_data.dataset.selection import (
     TrialCandidates,
     TrialMeta,
     plan_balanced,
+    transition_spans,
     trial_candidates,
 )
 from walkit_data.errors import InputMissingError
@@ -109,6 +110,7 @@ class Prepared:
     frames: pd.DataFrame  # frame_index, t_ns, rgb_ref, depth_ref, label
     hashes: dict[str, str]
     labels_computed: bool
+    spans: list[list[int]] = field(default_factory=list)  # transitions/ frames, train/val only
 
 
 @dataclass
@@ -126,6 +128,8 @@ class BuildSummary:
     trials_reused: int = 0
     untrimmed_trials: int = 0
     untrimmed_frames: int = 0
+    transition_trials: int = 0
+    transition_frames: int = 0
     masks: dict[str, Any] = field(default_factory=dict)
     elapsed_s: float = 0.0
     planned_only: bool = False
@@ -244,7 +248,19 @@ def _prepare(item: tuple[TrialSource, BuildOptions]) -> Prepared:
         labels[["frame_index", "label"]], on="frame_index", how="left"
     )
     slim["label"] = slim["label"].fillna(NO_LABEL).astype(np.int64)
-    return Prepared(source, candidates, slim.sort_values("t_ns", kind="stable"), hashes, computed)
+    slim = slim.sort_values("t_ns", kind="stable")
+    spans: list[list[int]] = []
+    if options.split_of(source.meta.subject) != "test":
+        has_images = (slim["rgb_ref"].notna() & slim["depth_ref"].notna()).to_numpy()
+        usable = slim[has_images]
+        spans = transition_spans(
+            usable["frame_index"].to_numpy(np.int64),
+            usable["t_ns"].to_numpy(np.int64),
+            usable["label"].to_numpy(np.int64),
+            seconds=options.transitions_s,
+            fps=options.fps,
+        )
+    return Prepared(source, candidates, slim, hashes, computed, spans)
 
 
 def _frame_refs(frames: pd.DataFrame) -> list[tuple[int, str | None, str | None]]:
@@ -282,7 +298,8 @@ def _jobs_for(
         sid, tid = prep.source.subject_id, prep.source.trial_id
         balanced = selected.get(key, set())
         untrimmed = options.untrimmed and options.split_of(key[0]) == "test"
-        if not balanced and not untrimmed:
+        around = {index for span in prep.spans for index in span}
+        if not balanced and not untrimmed and not around:
             continue
         frame_jobs = []
         for index, rgb_ref, depth_ref in _frame_refs(prep.frames):
@@ -291,6 +308,8 @@ def _jobs_for(
                 targets.append(f"images/{sid}/{tid}")
             if untrimmed and rgb_ref is not None and depth_ref is not None:
                 targets.append(f"untrimmed/{sid}/{tid}")
+            if index in around:
+                targets.append(f"transitions/{sid}/{tid}")
             if targets:
                 frame_jobs.append(FrameJob(index, str(rgb_ref), str(depth_ref), tuple(targets)))
         source_key = hashlib.sha256(json.dumps(prep.hashes, sort_keys=True).encode()).hexdigest()
@@ -522,6 +541,37 @@ def _untrimmed_rows(prep: Prepared, record: TrialRecord) -> pd.DataFrame:
     return _typed(pd.DataFrame(rows, columns=list(FRAME_COLUMNS)))
 
 
+def _transition_rows(prep: Prepared, record: TrialRecord, split: str) -> pd.DataFrame:
+    """transitions/SXX/TYY/frames.parquet: one row per frame, sequence_id = span in the trial."""
+    sid, tid = prep.source.subject_id, prep.source.trial_id
+    folder = f"transitions/{sid}/{tid}"
+    indices = prep.frames["frame_index"].to_numpy(np.int64).tolist()
+    time_of = dict(zip(indices, prep.frames["t_ns"].to_numpy(np.int64).tolist(), strict=True))
+    label_of = dict(zip(indices, prep.frames["label"].to_numpy(np.int64).tolist(), strict=True))
+    rows = []
+    for span_id, span in enumerate(prep.spans):
+        for position, index in enumerate(span):
+            verdict = record.frames.get(str(index), {})
+            rows.append(
+                {
+                    "split": split,
+                    "subject": sid,
+                    "trial": tid,
+                    "sequence_id": span_id,
+                    "position": position,
+                    "frame_index": index,
+                    "t_ns": time_of[index],
+                    "label": label_of[index],
+                    "rgb_path": f"{folder}/rgb/{index:06d}.png",
+                    "depth_path": f"{folder}/depth/{index:06d}.png",
+                    "mask_path": f"{folder}/mask/{index:06d}.png",
+                    "mask_valid": bool(verdict.get("mask_valid", False)),
+                    "mask_reason": str(verdict.get("mask_reason", "")),
+                }
+            )
+    return _typed(pd.DataFrame(rows, columns=list(FRAME_COLUMNS)))
+
+
 def _skipped_dicts(items: list[Skipped]) -> list[dict[str, Any]]:
     return [
         {
@@ -660,6 +710,7 @@ def _write_metadata(
     )
 
     untrimmed_frames: list[pd.DataFrame] = []
+    transition_frames: list[pd.DataFrame] = []
     expected: set[str] = set()
     known: dict[str, str] = {}
     for key, record in sorted(records.items()):
@@ -673,19 +724,33 @@ def _write_metadata(
             write_parquet(out / target, table)
             expected.add(target)
             untrimmed_frames.append(table)
+        if prep.spans:
+            table = _transition_rows(prep, record, options.split_of(key[0]))
+            target = f"transitions/{prep.source.subject_id}/{prep.source.trial_id}/frames.parquet"
+            write_parquet(out / target, table)
+            expected.add(target)
+            transition_frames.append(table)
     untrimmed_all = (
         pd.concat(untrimmed_frames, ignore_index=True)
         if untrimmed_frames
         else _typed(pd.DataFrame(columns=list(FRAME_COLUMNS)))
     )
+    transitions_all = (
+        pd.concat(transition_frames, ignore_index=True)
+        if transition_frames
+        else _typed(pd.DataFrame(columns=list(FRAME_COLUMNS)))
+    )
     masks = {
         "balanced": _mask_stats(frames),
         "untrimmed": _mask_stats(untrimmed_all[untrimmed_all["rgb_path"].notna()]),
+        "transitions": _mask_stats(transitions_all),
     }
     untrimmed = {"trials": len(untrimmed_frames), "frames": len(untrimmed_all)}
     summary = _summary(
         out, plan, options, masks, untrimmed, elapsed=elapsed, written=written, reused=reused
     )
+    summary.transition_trials = len(transition_frames)
+    summary.transition_frames = len(transitions_all)
 
     info = {
         "schema_version": SCHEMA_VERSION,
@@ -709,6 +774,19 @@ def _write_metadata(
                 for k in records
                 if options.untrimmed and options.split_of(k[0]) == "test"
             ),
+        },
+        "transitions": {
+            "trials": len(transition_frames),
+            "spans": int(
+                transitions_all[["subject", "trial", "sequence_id"]].drop_duplicates().shape[0]
+            ),
+            "frames": len(transitions_all),
+            "fps": options.fps,
+            "seconds_around_change": options.transitions_s,
+            "frames_per_split": {
+                split: int((transitions_all["split"] == split).sum()) for split in ("train", "val")
+            },
+            "labels": "final (Xsens-corrected) label of every frame; sequence_id = span in trial",
         },
         "skipped": summary.skipped,
         "dropped_for_balance": summary.dropped_for_balance,
@@ -745,7 +823,7 @@ def _write_metadata(
 
 def _remove_stale(out: Path, expected: set[str]) -> None:
     """Delete what an earlier build (or an interrupted one) left that this build does not make."""
-    for folder in ("images", "untrimmed", RECORD_DIR, "data", "meta"):
+    for folder in ("images", "untrimmed", "transitions", RECORD_DIR, "data", "meta"):
         base = out / folder
         if not base.exists():
             continue

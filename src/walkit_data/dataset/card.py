@@ -58,6 +58,7 @@ def write_card(target: Path, info: dict[str, Any], summary: BuildSummary) -> Non
     """Write the dataset card: what the dataset is, how it was built, counts, options, limits."""
     options = info["source"]["options"]
     masks = info["masks"]
+    transitions = info.get("transitions", {})
     skipped = info["skipped"]
     dropped = info["dropped_for_balance"]
     skipped_lines = (
@@ -90,6 +91,10 @@ inside a sequence ({info["sequence_length"] - info["window"] + 1} per sequence).
 
 Untrimmed test trials: {info["untrimmed"]["trials"]} whole trials at 30 Hz,
 {info["untrimmed"]["frames"]} frames, under `untrimmed/SXX/TYY/`.
+
+Transition frames: {transitions.get("frames", 0)} frames of {transitions.get("trials", 0)} train
+and validation trials, within {transitions.get("seconds_around_change", 0):g} s of every label
+change, at {info["fps"]:g} Hz, under `transitions/SXX/TYY/`.
 
 ## How it was built
 
@@ -134,6 +139,9 @@ Untrimmed test trials: {info["untrimmed"]["trials"]} whole trials at 30 Hz,
 - `meta/trials/SXX_TYY.json`: per trial, the floor plane and each frame's mask verdict.
 - `untrimmed/SXX/TYY/frames.parquet` and its images: the test subjects' whole trials, 30 Hz,
   same columns (sequence_id -1).
+- `transitions/SXX/TYY/frames.parquet` and its images: the train and validation trials' frames
+  around every label change, {info["fps"]:g} Hz, same columns (sequence_id = the span in the
+  trial, position in the span, label per frame): what a decoder needs to place a transition.
 - `manifest.json`: sha256 of every file; `walkit-data dataset verify .` rechecks it.
 
 ## Loading
@@ -159,7 +167,8 @@ Dropped to keep the classes balanced:
 ## Limits
 
 - Labels come from the JOY, VEL and Xsens streams, not from a human annotator; sequences keep
-  away from class boundaries, so the dataset holds no transition frames (use `untrimmed/`).
+  away from class boundaries, so the balanced set holds no transition frames (`transitions/`
+  and `untrimmed/` do).
 - Depth corrupted by sunlight gives flagged masks; the RGB frames are kept.
 - The floor plane assumes a flat floor; masks lose the lowest part of the feet (closer to the
   floor than the tolerance).

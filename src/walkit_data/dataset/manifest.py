@@ -115,9 +115,12 @@ def verify_dataset(root: Path, *, decode: bool = True) -> VerifyReport:
     _check_counts(info, frames, sequences, info_path)
 
     if decode:
-        untrimmed = sorted(p for p in present if p.startswith("untrimmed/") and p.endswith(".png"))
-        images = sorted(p for p in present if p.startswith("images/") and p.endswith(".png"))
-        for relative in [*images, *untrimmed]:
+        pngs = sorted(
+            p
+            for p in present
+            if p.startswith(("images/", "untrimmed/", "transitions/")) and p.endswith(".png")
+        )
+        for relative in pngs:
             kind = Path(relative).parent.name
             spec = _png_spec(kind, info)
             image = cv2.imread(str(root / relative), cv2.IMREAD_UNCHANGED)

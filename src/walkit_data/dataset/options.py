@@ -62,6 +62,10 @@ class BuildOptions:
         min_margin_frames: the margin is reduced down to this when a class is short.
         test_subjects, val_subjects: subject numbers of the subject-wise splits; the rest train.
         untrimmed: write the test subjects' whole trials at 30 Hz under untrimmed/.
+        transitions_s: write the frames within this many seconds of every label change of the
+            train and validation trials, at the dataset rate, under transitions/ (0: none). The
+            balanced set keeps away from class boundaries; a decoder that must place a
+            transition to the step learns it from these frames.
         png_compression: PNG compression level 0-9 (1 is fast and still lossless).
         masks: human mask options.
         time_tolerance_ms: how far a 30 Hz frame may be from a 15 Hz grid time to be picked.
@@ -76,6 +80,7 @@ class BuildOptions:
     test_subjects: tuple[int, ...] = DEFAULT_TEST_SUBJECTS
     val_subjects: tuple[int, ...] = DEFAULT_VAL_SUBJECTS
     untrimmed: bool = True
+    transitions_s: float = 2.0
     png_compression: int = 1
     masks: MaskOptions = field(default_factory=MaskOptions)
     time_tolerance_ms: float = 1000.0 / 60.0
@@ -87,6 +92,8 @@ class BuildOptions:
             raise ValueError(f"png_compression must be 0-9, got {self.png_compression}")
         if self.min_margin_frames < 0 or self.margin_frames < self.min_margin_frames:
             raise ValueError("need 0 <= min_margin_frames <= margin_frames")
+        if not 0 <= self.transitions_s <= 30:
+            raise ValueError(f"transitions_s must be 0-30 s, got {self.transitions_s}")
         if set(self.test_subjects) & set(self.val_subjects):
             raise ValueError("a subject cannot be in both the test and validation splits")
 

@@ -361,3 +361,66 @@ def _draw_stop_walk(
         if not progressed:
             break
     return chosen
+
+
+def transition_spans(
+    frame_index: npt.ArrayLike,
+    t_ns: npt.ArrayLike,
+    labels: npt.ArrayLike,
+    *,
+    seconds: float,
+    fps: float,
+    camera_hz: float = 30.0,
+) -> list[list[int]]:
+    """The frames around every label change of a trial, at the dataset rate.
+
+    Each change (both sides labelled) opens the interval ±`seconds` around its first frame;
+    overlapping intervals merge into one span. Inside a span the frames are picked by time as
+    the online decoder picks them (a frame is taken once 1/fps less half a camera period has
+    passed since the last one), so a dropped frame does not shift the rhythm.
+
+    Args:
+        frame_index: the 30 Hz frame index of every frame.
+        t_ns: its time (any order; spans are built in time order).
+        labels: its final label (-1: none).
+        seconds: half-width of the interval around a change.
+        fps: the dataset rate.
+        camera_hz: the stream's nominal rate.
+
+    Returns:
+        One list of frame indices (in time order) per span; empty when `seconds` is 0 or the
+        labels never change.
+    """
+    index = np.asarray(frame_index, dtype=np.int64)
+    times = np.asarray(t_ns, dtype=np.int64)
+    label = np.asarray(labels, dtype=np.int64)
+    if seconds <= 0 or index.size < 2:
+        return []
+    order = np.argsort(times, kind="stable")
+    index, times, label = index[order], times[order], label[order]
+    change = (
+        np.flatnonzero(
+            (label[1:] != label[:-1]) & (label[1:] != NO_LABEL) & (label[:-1] != NO_LABEL)
+        )
+        + 1
+    )
+    half = round(seconds * NS_PER_S)
+    intervals: list[list[int]] = []
+    for at in times[change]:
+        lo, hi = int(at) - half, int(at) + half
+        if intervals and lo <= intervals[-1][1]:
+            intervals[-1][1] = hi
+        else:
+            intervals.append([lo, hi])
+    min_gap = round((1.0 / fps - 0.5 / camera_hz) * NS_PER_S)
+    spans: list[list[int]] = []
+    for lo, hi in intervals:
+        picked: list[int] = []
+        last: int | None = None
+        for row in np.flatnonzero((times >= lo) & (times <= hi)):
+            if last is None or times[row] - last >= min_gap:
+                picked.append(int(index[row]))
+                last = int(times[row])
+        if picked:
+            spans.append(picked)
+    return spans

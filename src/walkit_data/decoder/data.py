@@ -36,6 +36,7 @@ INFO_FILE: Final = Path("meta") / "info.json"
 SEQUENCES_FILE: Final = Path("meta") / "sequences.parquet"
 FRAMES_FILE: Final = Path("data") / "frames.parquet"
 UNTRIMMED_DIR: Final = Path("untrimmed")
+TRANSITIONS_DIR: Final = Path("transitions")
 FRAME_COLUMNS: Final = (
     "split",
     "subject",
@@ -187,6 +188,31 @@ def read_frames(dataset: Path) -> pd.DataFrame:
     """
     read_info(dataset)
     frames = _read_parquet(dataset / FRAMES_FILE, FRAME_COLUMNS, "the frame table")
+    frames = frames.sort_values(["sequence_id", "frame_index"], kind="stable")
+    return frames.reset_index(drop=True)
+
+
+def read_transitions(dataset: Path, split: str) -> pd.DataFrame:
+    """The frames of dataset/transitions/ of one split (spans around label changes).
+
+    Every span gets its own sequence_id (unique over trials), so windows never cross two spans.
+
+    Returns:
+        Rows sorted by sequence_id and frame_index; empty when the dataset has no transitions.
+
+    Raises:
+        DecoderError: a table is unreadable or lacks a contract column.
+    """
+    root = dataset / TRANSITIONS_DIR
+    files = sorted(root.glob("*/*/frames.parquet")) if root.is_dir() else []
+    tables = [_read_parquet(file, FRAME_COLUMNS, "a transitions table") for file in files]
+    tables = [table[table["split"] == split] for table in tables]
+    tables = [table for table in tables if len(table)]
+    if not tables:
+        return pd.DataFrame(columns=list(FRAME_COLUMNS))
+    frames = pd.concat(tables, ignore_index=True)
+    span = frames.groupby(["subject", "trial", "sequence_id"], sort=True).ngroup()
+    frames = frames.assign(sequence_id=span.to_numpy(np.int64))
     frames = frames.sort_values(["sequence_id", "frame_index"], kind="stable")
     return frames.reset_index(drop=True)
 
@@ -397,6 +423,8 @@ def _cache_path(
     digest.update(json.dumps([str(table.resolve()), stat.st_size, stat.st_mtime_ns]).encode())
     digest.update(json.dumps(spec.as_dict(), sort_keys=True).encode())
     digest.update(np.ascontiguousarray(index.rows).tobytes())
+    paths = index.frames["rgb_path"].astype(str)
+    digest.update(pd.util.hash_pandas_object(paths, index=False).to_numpy().tobytes())
     return cache_dir / f"{what}-{digest.hexdigest()[:20]}.npy"
 
 

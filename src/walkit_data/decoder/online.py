@@ -14,9 +14,11 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import pandas as pd
 import torch
 
-from walkit_data.contracts import CAMERA_RATE_HZ, NS_PER_S
+from walkit_data.atomic import write_parquet
+from walkit_data.contracts import CAMERA_RATE_HZ, CLASS_NAMES, NS_PER_S
 from walkit_data.dataset.inputs import RunningAdd, dif_input
 from walkit_data.decoder.data import (
     InputSpec,
@@ -31,7 +33,7 @@ from walkit_data.decoder.errors import DecoderError
 from walkit_data.decoder.metrics import ONLINE_NOTES, online_metrics, transition_delays
 from walkit_data.decoder.models import AttentionClassifier
 from walkit_data.decoder.plots import plot_online
-from walkit_data.decoder.postprocess import MIN_ACTION_S, PostProcessor
+from walkit_data.decoder.postprocess import CONFIRM_STEPS, MIN_ACTION_S, PostProcessor
 from walkit_data.decoder.results import update_metrics
 from walkit_data.decoder.runtime import BEST_FILE, CHECKPOINT_DIR, configure, model_from_checkpoint
 from walkit_data.errors import WalkitError
@@ -59,6 +61,7 @@ class OnlineDecoder:
         stride: use every `stride`-th camera frame (2: 15 Hz windows from a 30 Hz stream).
         camera_hz: the stream's nominal rate.
         min_action_s: the post-processor's minimum action duration.
+        confirm_steps: the post-processor's confirmation (consecutive raw predictions).
     """
 
     def __init__(
@@ -69,6 +72,7 @@ class OnlineDecoder:
         stride: int = 2,
         camera_hz: float = CAMERA_RATE_HZ,
         min_action_s: float = MIN_ACTION_S,
+        confirm_steps: int = CONFIRM_STEPS,
     ) -> None:
         if stride < 1:
             raise DecoderError(f"stride must be at least 1, got {stride}")
@@ -78,7 +82,7 @@ class OnlineDecoder:
         # A frame is due once a stride period has passed, with half a camera period of slack for
         # stamp jitter.
         self._period_s = (stride - 0.5) / camera_hz
-        self.filter = PostProcessor(min_action_s)
+        self.filter = PostProcessor(min_action_s, confirm_steps=confirm_steps)
         self._add = RunningAdd(spec.window)
         self._frames: deque[npt.NDArray[np.uint8]] = deque(maxlen=spec.window)
         self._last_t: float | None = None
@@ -131,7 +135,8 @@ def decode_trial(
     """Stream one untrimmed trial through the decoder.
 
     Returns:
-        Arrays per prediction: t_s (from the trial's first frame), label, raw, post.
+        Arrays per prediction: t_s (from the trial's first frame), label, raw, post, and
+        probabilities (steps × classes).
 
     Raises:
         DecoderError: an image of the trial is missing or broken (names the trial).
@@ -142,7 +147,7 @@ def decode_trial(
     t_s = (t_ns - t_ns[0]) / NS_PER_S
     labels = frames["label"].to_numpy(dtype=np.int64)
     paths = frames["rgb_path"].to_numpy()
-    out: dict[str, list[Any]] = {"t_s": [], "label": [], "raw": [], "post": []}
+    out: dict[str, list[Any]] = {"t_s": [], "label": [], "raw": [], "post": [], "probs": []}
     for i in range(len(frames)):
         if not decoder.due(float(t_s[i])):
             continue
@@ -157,12 +162,26 @@ def decode_trial(
         out["label"].append(int(labels[i]))
         out["raw"].append(step.raw)
         out["post"].append(step.post)
+        out["probs"].append(step.probabilities)
     return {
         "t_s": np.asarray(out["t_s"], dtype=np.float64),
         "label": np.asarray(out["label"], dtype=np.int64),
         "raw": np.asarray(out["raw"], dtype=np.int64),
         "post": np.asarray(out["post"], dtype=np.int64),
+        "probabilities": (
+            np.stack(out["probs"]).astype(np.float32)
+            if out["probs"]
+            else np.zeros((0, len(CLASS_NAMES)), np.float32)
+        ),
     }
+
+
+def steps_table(decoded: dict[str, npt.NDArray[Any]]) -> pd.DataFrame:
+    """One row per prediction: t_s, label, raw, post and p_<class> (for re-filtering later)."""
+    table = pd.DataFrame({key: decoded[key] for key in ("t_s", "label", "raw", "post")})
+    for index, name in enumerate(CLASS_NAMES):
+        table[f"p_{name}"] = decoded["probabilities"][:, index]
+    return table
 
 
 def score_trial(decoded: dict[str, npt.NDArray[Any]]) -> dict[str, Any]:
@@ -186,6 +205,7 @@ def online(
     checkpoint: Path | None = None,
     stride: int = 2,
     min_action_s: float = MIN_ACTION_S,
+    confirm_steps: int = CONFIRM_STEPS,
     threads: int = 2,
     max_trials: int | None = None,
     synced: Path | None = None,
@@ -194,8 +214,9 @@ def online(
 ) -> dict[str, Any]:
     """Decode every untrimmed test trial online and score it against its labels.
 
-    Writes the "online" section of out/metrics.json (per trial, averaged, delays) and
-    online/<subject>_<trial>.png. A trial that fails (e.g. a broken image) is reported with its
+    Writes the "online" section of out/metrics.json (per trial, averaged, delays),
+    online/<subject>_<trial>.png and online/<subject>_<trial>.parquet (every step with its class
+    probabilities). A trial that fails (e.g. a broken image) is reported with its
     reason and costs only itself.
 
     Args:
@@ -204,6 +225,7 @@ def online(
         checkpoint: another checkpoint.
         stride: camera frames per prediction.
         min_action_s: post-processing minimum action duration.
+        confirm_steps: post-processing confirmation (consecutive raw predictions).
         threads: torch CPU threads.
         max_trials: decode only the first trials (a quick look).
         synced: the synced/ folder whose index.parquet gives each trial's gait speed (for the
@@ -221,7 +243,9 @@ def online(
     model, spec, _ = model_from_checkpoint(checkpoint or out / CHECKPOINT_DIR / BEST_FILE)
     synced = synced if synced is not None else dataset.parent / "synced"
     trials = untrimmed_trials(dataset, speeds_from_index(synced))[:max_trials]
-    decoder = OnlineDecoder(model, spec, stride=stride, min_action_s=min_action_s)
+    decoder = OnlineDecoder(
+        model, spec, stride=stride, min_action_s=min_action_s, confirm_steps=confirm_steps
+    )
     per_trial: list[dict[str, Any]] = []
     with progress_bar(disable=not show_progress) as progress:
         task = progress.add_task("online", total=len(trials))
@@ -242,6 +266,9 @@ def online(
                 continue
             series = scored.pop("_series")
             record.update(scored)
+            write_parquet(
+                out / "online" / f"{trial.subject}_{trial.trial}.parquet", steps_table(decoded)
+            )
             if plots and len(decoded["t_s"]):
                 plot_online(
                     decoded["t_s"],
@@ -257,7 +284,14 @@ def online(
             per_trial.append(record)
             progress.advance(task)
     section = summarise(per_trial)
-    section.update({"stride": stride, "min_action_s": min_action_s, "notes": ONLINE_NOTES})
+    section.update(
+        {
+            "stride": stride,
+            "min_action_s": min_action_s,
+            "confirm_steps": confirm_steps,
+            "notes": ONLINE_NOTES,
+        }
+    )
     update_metrics(out, "online", section)
     return section
 

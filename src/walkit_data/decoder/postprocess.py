@@ -11,6 +11,10 @@ import numpy.typing as npt
 from walkit_data.contracts import Action
 
 MIN_ACTION_S: Final = 2.0
+# A new class must be the raw prediction this many steps in a row before it is accepted: a lone
+# raw flip would otherwise hold the output for the whole minimum action (2 s) and delay the true
+# transition behind it. 3 steps at stride 2 is 133 ms, a quarter of a step at 1 m/s.
+CONFIRM_STEPS: Final = 3
 FORBIDDEN: Final[frozenset[tuple[int, int]]] = frozenset(
     {(int(Action.TR), int(Action.TL)), (int(Action.TL), int(Action.TR))}
 )
@@ -20,35 +24,46 @@ class PostProcessor:
     """Streaming filter over raw class predictions (reference study, section 4.4.1).
 
     A transition to a new class is accepted only once the current class has lasted at least
-    `min_action_s`, and never from one turn straight into the opposite turn. The first raw
-    prediction starts the first action.
+    `min_action_s`, the new class has been the raw prediction for the last `confirm_steps` steps,
+    and never from one turn straight into the opposite turn. The first raw prediction starts the
+    first action. `confirm_steps=1` is the reference study's filter.
 
     Args:
         min_action_s: minimum duration of an action before another may start, in seconds.
         forbidden: (from, to) class pairs never allowed as a direct transition.
+        confirm_steps: consecutive raw predictions of a new class needed to accept it.
     """
 
     def __init__(
         self,
         min_action_s: float = MIN_ACTION_S,
         forbidden: Iterable[tuple[int, int]] = FORBIDDEN,
+        confirm_steps: int = CONFIRM_STEPS,
     ) -> None:
         if min_action_s < 0:
             raise ValueError(f"min_action_s must be >= 0, got {min_action_s}")
+        if confirm_steps < 1:
+            raise ValueError(f"confirm_steps must be >= 1, got {confirm_steps}")
         self.min_action_s = float(min_action_s)
         self.forbidden = frozenset((int(a), int(b)) for a, b in forbidden)
+        self.confirm_steps = int(confirm_steps)
         self.current: int | None = None
         self.since_s = 0.0
+        self._streak_class: int | None = None
+        self._streak = 0
 
     def __repr__(self) -> str:
         return (
-            f"PostProcessor(min_action_s={self.min_action_s}, forbidden={sorted(self.forbidden)})"
+            f"PostProcessor(min_action_s={self.min_action_s}, confirm_steps={self.confirm_steps}, "
+            f"forbidden={sorted(self.forbidden)})"
         )
 
     def reset(self) -> None:
         """Forget the current action (a new trial starts)."""
         self.current = None
         self.since_s = 0.0
+        self._streak_class = None
+        self._streak = 0
 
     def update(self, raw: int, t_s: float) -> int:
         """Take the newest raw prediction and return the post-processed class.
@@ -61,8 +76,13 @@ class PostProcessor:
             The class the walker should act on now.
         """
         raw = int(raw)
+        if raw == self._streak_class:
+            self._streak += 1
+        else:
+            self._streak_class, self._streak = raw, 1
         if self.current is None or (
             raw != self.current
+            and self._streak >= self.confirm_steps
             and t_s - self.since_s >= self.min_action_s
             and (self.current, raw) not in self.forbidden
         ):
@@ -71,7 +91,10 @@ class PostProcessor:
 
 
 def postprocess(
-    raw: npt.ArrayLike, times_s: npt.ArrayLike, min_action_s: float = MIN_ACTION_S
+    raw: npt.ArrayLike,
+    times_s: npt.ArrayLike,
+    min_action_s: float = MIN_ACTION_S,
+    confirm_steps: int = CONFIRM_STEPS,
 ) -> npt.NDArray[np.int64]:
     """Apply `PostProcessor` to a whole sequence of raw predictions.
 
@@ -79,11 +102,12 @@ def postprocess(
         raw: raw class per step.
         times_s: time of each step in seconds.
         min_action_s: minimum action duration.
+        confirm_steps: consecutive raw predictions needed to accept a new class.
 
     Returns:
         The post-processed class per step.
     """
-    filt = PostProcessor(min_action_s)
+    filt = PostProcessor(min_action_s, confirm_steps=confirm_steps)
     raw_a = np.asarray(raw, dtype=np.int64)
     t = np.asarray(times_s, dtype=np.float64)
     return np.array(

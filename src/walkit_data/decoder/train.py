@@ -14,11 +14,18 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
 
 from walkit_data.decoder.augment import Augmentation, augment
-from walkit_data.decoder.data import InputSpec, load_inputs, read_frames, window_index
+from walkit_data.decoder.data import (
+    InputSpec,
+    load_inputs,
+    read_frames,
+    read_transitions,
+    window_index,
+)
 from walkit_data.decoder.errors import DecoderError
 from walkit_data.decoder.metrics import offline_metrics
 from walkit_data.decoder.models import MODEL_NAMES, build_model, count_parameters
@@ -52,6 +59,7 @@ _IDENTITY = (
     "seed",
     "lr_factor",
     "lr_patience",
+    "transitions",
     "min_lr",
 )
 
@@ -79,6 +87,9 @@ class TrainOptions:
             clothes differ in colour).
         seed: seeds torch, shuffling and augmentation.
         threads: torch CPU threads.
+        transitions: also train (and select) on the windows of dataset/transitions/, labelled
+            by their last frame, where the dataset has them: the balanced set keeps away from
+            class boundaries, so without them the model never learns where a transition is.
     """
 
     model: str = "fast"
@@ -98,6 +109,7 @@ class TrainOptions:
     colour_jitter: bool = True
     seed: int = 0
     threads: int = 2
+    transitions: bool = True
 
     def __post_init__(self) -> None:
         if self.model not in MODEL_NAMES:
@@ -220,8 +232,30 @@ def train(
         description="val inputs",
         show_progress=show_progress,
     )
-    y_train = torch.from_numpy(train_idx.labels.copy())
-    y_val = val_idx.labels
+    y_train_np, y_val = train_idx.labels, val_idx.labels
+    n_balanced_val = len(y_val)
+    transition_windows = {"train": 0, "val": 0}
+    if options.transitions:
+        extra = {}
+        for split in ("train", "val"):
+            spans = window_index(read_transitions(dataset, split), options.input.window)
+            extra[split] = (
+                load_inputs(
+                    dataset,
+                    spans,
+                    options.input,
+                    cache_dir=cache,
+                    description=f"{split} transition inputs",
+                    show_progress=show_progress,
+                ),
+                spans.labels,
+            )
+            transition_windows[split] = len(spans.labels)
+        x_train = np.concatenate([x_train, extra["train"][0]])
+        y_train_np = np.concatenate([y_train_np, extra["train"][1]])
+        x_val = np.concatenate([x_val, extra["val"][0]])
+        y_val = np.concatenate([y_val, extra["val"][1]])
+    y_train = torch.from_numpy(y_train_np.copy())
 
     model = build_model(options.model, width=options.width)
     optimizer = _make_optimizer(model, options)
@@ -300,6 +334,9 @@ def train(
                 )
             )
             val = offline_metrics(y_val, probs.argmax(axis=1))
+            val_balanced = offline_metrics(
+                y_val[:n_balanced_val], probs[:n_balanced_val].argmax(axis=1)
+            )
             train_m = offline_metrics(torch.cat(targets).numpy(), torch.cat(preds).numpy())
             scheduler.step(val["f1"])
             epoch += 1
@@ -313,6 +350,7 @@ def train(
                     "val_loss": val_loss,
                     "val_f1": val["f1"],
                     "val_accuracy": val["accuracy"],
+                    "val_balanced_f1": val_balanced["f1"],
                     "lr": float(optimizer.param_groups[0]["lr"]),
                     "seconds": seconds,
                 }
@@ -356,7 +394,7 @@ def train(
     if stop_reason == "max_minutes":
         final["stop_reason"] = "max_minutes"
     summary = _summary(out, final, resumed_from=resumed_from)
-    _report(out, summary, options, model, len(x_train), len(x_val))
+    _report(out, summary, options, model, len(x_train), len(x_val), transition_windows)
     return summary
 
 
@@ -380,12 +418,16 @@ def _report(
     model: torch.nn.Module,
     n_train: int,
     n_val: int,
+    transition_windows: dict[str, int],
 ) -> None:
     payload = {
         "options": options.as_dict(),
         "parameters": count_parameters(model),
         "train_windows": n_train,
         "val_windows": n_val,
+        "transition_windows": transition_windows,
+        "validation": "macro-F1 over the balanced val windows and the val transition windows "
+        "(val_balanced_f1: the balanced ones alone)",
         "epochs": summary.epochs,
         "best_epoch": summary.best_epoch,
         "best_val_f1": summary.best_val_f1,
