@@ -74,6 +74,7 @@ def make_dataset(
     sequences_per_class: int = 2,
     sequence_length: int = 10,
     untrimmed: bool = True,
+    transitions: bool = True,
     seed: int = 0,
 ) -> TinyDataset:
     """Write a tiny dataset/ (meta, data/frames.parquet, PNG images and masks, untrimmed trials).
@@ -84,6 +85,8 @@ def make_dataset(
         sequences_per_class: sequences per class and subject.
         sequence_length: 15 Hz frames per sequence.
         untrimmed: also write one untrimmed 30 Hz test trial per test subject.
+        transitions: also write transitions/ spans (STOP to WALK, WALK to TR) for the train and
+            validation subjects.
         seed: seeds the noise and phases.
 
     Returns:
@@ -151,7 +154,50 @@ def make_dataset(
     if untrimmed:
         for subject in subjects.get("test", ()):
             write_untrimmed(root, subject, "T01", rng)
+    if transitions:
+        for split in ("train", "val"):
+            for subject in subjects.get(split, ()):
+                write_transitions(root, split, subject, "T20", rng)
     return TinyDataset(root, seq_id, sequence_length)
+
+
+TRANSITION_SPANS = ((0, 1), (1, 2))  # (before, after) of each span
+TRANSITION_SIDE = 6  # 15 Hz frames each side of the change
+
+
+def write_transitions(
+    root: Path, split: str, subject: str, trial: str, rng: np.random.Generator
+) -> Path:
+    """transitions/<subject>/<trial>/frames.parquet: 15 Hz spans across label changes."""
+    rows = []
+    phase = float(rng.uniform(0, 2 * np.pi))
+    for span, (before, after) in enumerate(TRANSITION_SPANS):
+        first = 300 * (span + 1)
+        for position in range(2 * TRANSITION_SIDE):
+            frame_index = first + 2 * position
+            label = before if position < TRANSITION_SIDE else after
+            t_s = frame_index / FPS_CAMERA
+            image, _ = render(label, t_s, rng, phase)
+            rel = f"transitions/{subject}/{trial}/rgb/{frame_index:06d}.png"
+            _write_png(root / rel, image)
+            rows.append(
+                {
+                    "split": split,
+                    "subject": subject,
+                    "trial": trial,
+                    "sequence_id": span,
+                    "position": position,
+                    "frame_index": frame_index,
+                    "t_ns": round(t_s * 1e9),
+                    "label": label,
+                    "rgb_path": rel,
+                    "depth_path": None,
+                    "mask_path": None,
+                }
+            )
+    target = root / "transitions" / subject / trial / "frames.parquet"
+    pd.DataFrame(rows).to_parquet(target, index=False)
+    return target
 
 
 UNTRIMMED_PLAN = ((0, 3.0), (1, 3.0), (2, 3.0), (1, 3.0), (0, 3.0))

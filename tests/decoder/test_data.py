@@ -13,6 +13,7 @@ from walkit_data.decoder.data import (
     load_masks,
     read_frames,
     read_rgb,
+    read_transitions,
     speeds_from_index,
     untrimmed_trials,
     window_index,
@@ -132,3 +133,23 @@ def test_trial_speeds_come_from_the_synced_index(tmp_path):
     ).to_parquet(synced / "index.parquet")
     (trial,) = untrimmed_trials(ds.root, speeds_from_index(synced))
     assert trial.speed_mps == 0.7
+
+
+def test_transition_windows_keep_to_their_span_and_take_the_last_label(tiny_dataset):
+    from .dataset_factory import TRANSITION_SIDE, TRANSITION_SPANS
+
+    frames = read_transitions(tiny_dataset.root, "train")
+    assert set(frames["split"]) == {"train"} and set(frames["subject"]) == {"S01", "S02"}
+    assert frames["sequence_id"].nunique() == 2 * len(TRANSITION_SPANS)  # unique over trials
+    index = window_index(frames, 4)
+    per_span = 2 * TRANSITION_SIDE - 4 + 1
+    assert len(index.rows) == 2 * len(TRANSITION_SPANS) * per_span
+    span_of = frames["sequence_id"].to_numpy()
+    assert (span_of[index.rows] == span_of[index.rows[:, :1]]).all()
+    np.testing.assert_array_equal(index.labels, frames["label"].to_numpy()[index.rows[:, -1]])
+    # the first windows of a span end before its change, the later ones after it
+    first_span = index.labels[:per_span]
+    before, after = TRANSITION_SPANS[0]
+    assert first_span.tolist() == [before] * (TRANSITION_SIDE - 3) + [after] * TRANSITION_SIDE
+    assert read_transitions(tiny_dataset.root, "test").empty
+    assert read_transitions(tiny_dataset.root / "nowhere", "train").empty

@@ -34,6 +34,27 @@ def test_training_report_and_curves(trained):
     assert (trained / "training.png").stat().st_size > 1000
 
 
+def test_training_adds_the_transition_windows(tiny_dataset, trained, tmp_path):
+    from .dataset_factory import TRANSITION_SIDE, TRANSITION_SPANS
+
+    per_trial = len(TRANSITION_SPANS) * (2 * TRANSITION_SIDE - 3)
+    balanced = window_index(read_frames(tiny_dataset.root), 4)
+    training = json.loads((trained / "metrics.json").read_text())["training"]
+    assert training["transition_windows"] == {"train": 2 * per_trial, "val": per_trial}
+    assert training["train_windows"] == len(balanced.split("train").rows) + 2 * per_trial
+    assert training["val_windows"] == len(balanced.split("val").rows) + per_trial
+    assert all(0 <= h["val_balanced_f1"] <= 1 for h in training["history"])
+    train(
+        tiny_dataset.root,
+        tmp_path,
+        tiny_options(max_epochs=1, transitions=False),
+        show_progress=False,
+    )
+    alone = json.loads((tmp_path / "metrics.json").read_text())["training"]
+    assert alone["transition_windows"] == {"train": 0, "val": 0}
+    assert alone["train_windows"] == len(balanced.split("train").rows)
+
+
 def _weights(out):
     state = torch.load(out / "checkpoints" / "last.pt", weights_only=True)["model_state"]
     return state
