@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from walkit_data.contracts import NS_PER_S, Action
-from walkit_data.dataset.options import BuildOptions
 from walkit_data.dataset import selection as select
+from walkit_data.dataset.options import BuildOptions
 from walkit_data.dataset.selection import grid_rows, plan_balanced, trial_candidates
 
 from .synced_factory import protocol_metas, synthetic_trial, truth_labels
