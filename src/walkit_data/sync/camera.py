@@ -15,9 +15,6 @@ from walkit_data.contracts import NS_PER_S
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 
-GAP_FACTOR = 1.5  # a stamp step above 1.5 nominal periods means frames were dropped
-FAST_PATH_FRACTION = 0.3  # stamp steps within 0.3 periods of whole numbers need no Viterbi
-
 
 @dataclass
 class CameraStream:
@@ -180,12 +177,23 @@ def assign_nominal_frames(
 ) -> tuple[IntArray, float]:
     """The camera's own frame number of each stamp: dropped frames are the numbers missing.
 
-    The camera free-runs at a steady rate, so stamps sit on a line `a + k P` plus jitter. A
-    Viterbi pass picks, for every stamp, k among the three numbers nearest the line, strictly
-    increasing, minimising the squared residuals plus a price per dropped frame; the line is
-    refitted to the numbers found over a window that doubles until it spans the trial (so a
-    camera a little off its nominal rate does not drift out of the candidates). Jittery stretches
-    (stamps off by more than half a period) thus do not pass for drops.
+    The camera free-runs, so its stamps sit on a grid `a + k P` (plus a slow wander of the camera
+    clock against the walker's) with jitter. A dropped frame leaves its slot `k` empty but moves
+    no other stamp, so the grid is fitted to the stamps themselves, not to the gaps between them:
+
+    1. the phase of the stamps modulo the period, averaged (circular mean) over blocks of 16
+       frames, is followed along the trial: it gives the slot of every stamp, the period (from
+       how fast the phase turns) and the wander, and a block of heavy jitter, whose mean
+       phase is meaningless, is bridged by interpolation instead of followed;
+    2. the grid: a line through the stamps that are unambiguous (close to their slot where the
+       local jitter is small), plus the median wander of blocks of frames around it;
+    3. each stamp takes its nearest slot when that is unambiguous (small residual, small local
+       jitter, slots strictly increasing); the others (a stamp-jitter burst, where a late stamp
+       followed by an early one looks like a gap) are placed by dynamic programming between the
+       unambiguous stamps around them: strictly increasing slots minimising the squared
+       residuals, scaled by the local jitter, plus a price per dropped frame. The number of
+       drops between two unambiguous stamps is thus fixed by their slots, whatever the jitter
+       between them.
 
     Args:
         t_ns: sorted stamps (exact duplicates removed).
@@ -199,92 +207,231 @@ def assign_nominal_frames(
     period = NS_PER_S / nominal_rate_hz
     if n < 2:
         return np.zeros(n, dtype=np.int64), period
-    rel = (t_ns - t_ns[0]).astype(np.float64)
-    steps = np.diff(rel)
+    own = ~np.asarray(repeat, dtype=bool)
+    own[0] = True
+    x = (t_ns[own] - t_ns[0]).astype(np.float64)
+    if x.size < 2:
+        return np.zeros(n, dtype=np.int64), period
+    steps = np.diff(x)
     single = steps[(steps > 0.5 * period) & (steps < 1.5 * period)]
     if single.size >= 10:
         period = float(np.median(single))
-    ratio = steps / period
-    naive = np.concatenate([[0.0], np.cumsum(np.maximum(np.rint(ratio), 0.0))])
-    if np.all(np.abs(ratio - np.rint(ratio)) < FAST_PATH_FRACTION):
-        # Every step is clearly a whole number of periods (a wrong rounding would need a stamp
-        # step off by more than 0.7 periods while all others sit within 0.3 of whole numbers):
-        # nothing for the Viterbi to decide.
-        _, fitted, _ = _fit_line(rel, naive, repeat, period)
-        return naive.astype(np.int64), fitted
-    end = min(n, 200)
-    phase, period, sigma = _fit_line(rel[:end], naive[:end], repeat[:end], period)
-    while True:
-        end = min(n, 2 * end)
-        k = _viterbi(rel[:end], repeat[:end], phase, period, sigma)
-        phase, period, sigma = _fit_line(rel[:end], k.astype(np.float64), repeat[:end], period)
-        if end == n:
-            k = _viterbi(rel, repeat, phase, period, sigma)
-            break
-    return (k - k[0]).astype(np.int64), period
+    k, curve, period = _follow_phase(x, period)
+    resid = x - curve - period * k
+    clear = _clear(resid, _local_scale(resid), period)
+    phase, period = _line(x, k, clear, period)
+    wander = _wander(x - phase - period * k, clear)
+    line = phase + wander
+    k = k + np.rint((x - line - period * k) / period).astype(np.int64)
+    resid = x - line - period * k
+    scale = _local_scale(resid)
+    clear = _clear(resid, scale, period)
+    crowded = np.flatnonzero(np.diff(k) < 1)
+    clear[crowded] = False
+    clear[crowded + 1] = False
+    if not clear.all():
+        _place_unclear(x, line, period, k, clear, scale)
+    own_k = k - k[0]
+    position = np.cumsum(own) - 1  # repeats share the number of the stamp before them
+    return own_k[position].astype(np.int64), period
 
 
-def _fit_line(
-    rel: FloatArray, k: FloatArray, repeat: npt.NDArray[np.bool_], period: float
-) -> tuple[float, float, float]:
-    keep = ~repeat
-    coef = np.array([0.0, period])
-    mad = 0.1 * period
+CLEAR_RESIDUAL = 0.25  # a stamp within a quarter period of its slot...
+CLEAR_SCALE = 0.1  # ...where the local jitter scale is under a tenth of a period takes that slot
+DROP_PRICE = math.log(200.0)  # drops are rare: about 1 in 200 frames
+_PHASE_BLOCK = 16  # frames per block of the phase follower
+_PHASE_CLEAR = 0.8  # mean resultant length of a block whose phase is followed (jitter < P/10)
+_PHASE_NEIGHBOURS = 3  # blocks each side a block's phase is compared with
+_PHASE_ODD = 0.125  # of a period: a block this far from its neighbours' median is not followed
+_WANDER_BLOCK = 64  # frames per block of the wander estimate
+_SCALE_HALF = 8  # half width of the local jitter scale window
+
+
+def _follow_phase(x: FloatArray, period: float) -> tuple[IntArray, FloatArray, float]:
+    """Slots from the stamps' phase followed block by block: (k, offset of each stamp, period)."""
+    n = x.size
+    starts = np.arange(0, n, _PHASE_BLOCK)
+    counts = np.diff(np.append(starts, n)).astype(np.float64)
+    centres = np.add.reduceat(x, starts) / counts
+
+    def blocks(p: float) -> tuple[FloatArray, FloatArray]:
+        turns = x / p
+        z = np.exp(2j * math.pi * (turns - np.rint(turns)))
+        mean = np.add.reduceat(z, starts) / counts
+        return np.abs(mean), np.angle(mean)
+
+    length, angle = blocks(period)
+    good = _clear_blocks(length)
+    pairs = good[1:] & good[:-1]
+    if pairs.sum() >= 3:
+        # how fast the phase turns: the period's error, from neighbouring blocks only
+        turn = np.angle(np.exp(1j * (angle[1:] - angle[:-1])))[pairs]
+        rate = turn / (2.0 * math.pi) * period / np.diff(centres)[pairs]
+        period *= 1.0 + float(np.median(rate))
+        length, angle = blocks(period)
+        good = _clear_blocks(length)
     for _ in range(3):
-        if keep.sum() < 2:
+        # a block whose phase disagrees with its neighbours' (the edge of a burst) is bridged
+        chosen = np.flatnonzero(good)
+        offset = np.unwrap(angle[chosen]) / (2.0 * math.pi) * period
+        if chosen.size < 2 * _PHASE_NEIGHBOURS + 1:
             break
-        design = np.column_stack([np.ones(int(keep.sum())), k[keep]])
-        coef, *_ = np.linalg.lstsq(design, rel[keep], rcond=None)
-        resid = rel - (coef[0] + coef[1] * k)
-        centre = float(np.median(resid[~repeat]))
-        mad = float(np.median(np.abs(resid[~repeat] - centre))) + 1.0
-        keep = ~repeat & (np.abs(resid - centre) <= max(5.0 * 1.4826 * mad, 0.15 * period))
-    fitted = float(coef[1]) if 0.9 * period < coef[1] < 1.1 * period else period
-    sigma = max(2.0 * 1.4826 * mad, 1.0e6)
-    return float(coef[0]), fitted, sigma
+        padded = np.pad(offset, _PHASE_NEIGHBOURS, mode="edge")
+        windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * _PHASE_NEIGHBOURS + 1)
+        odd = np.abs(offset - np.median(windows, axis=1)) > _PHASE_ODD * period
+        if not odd.any():
+            break
+        good[chosen[odd]] = False
+    chosen = np.flatnonzero(good)
+    offset = np.unwrap(angle[chosen]) / (2.0 * math.pi) * period
+    curve = np.asarray(np.interp(x, centres[chosen], offset), dtype=np.float64)
+    k = np.rint((x - curve) / period).astype(np.int64)
+    return k, curve, period
 
 
-def _viterbi(
-    rel: FloatArray, repeat: npt.NDArray[np.bool_], phase: float, period: float, sigma: float
-) -> IntArray:
-    # Three candidates per stamp; plain Python floats beat numpy on 3-element steps.
-    n = rel.size
-    price = math.log(200.0)  # drops are rare: about 1 in 200 frames
-    centre = np.rint((rel - phase) / period).astype(np.int64)
-    cand = (centre[:, None] + np.array([-1, 0, 1], dtype=np.int64)[None, :]).tolist()
-    costs = (((rel[:, None] - phase - period * np.asarray(cand)) / sigma) ** 2 / 2.0).tolist()
-    flags = repeat.tolist()
+def _clear_blocks(length: FloatArray) -> npt.NDArray[np.bool_]:
+    """Blocks whose mean phase is followed: a resultant length near that of the quiet blocks."""
+    threshold = min(_PHASE_CLEAR, max(0.5, 0.9 * float(np.median(length))))
+    good = length >= threshold
+    if not good.any():
+        good = length >= 0.5 * float(length.max())
+    return np.asarray(good, dtype=bool)
+
+
+def _clear(resid: FloatArray, scale: FloatArray, period: float) -> npt.NDArray[np.bool_]:
+    return np.asarray(
+        (np.abs(resid) <= CLEAR_RESIDUAL * period) & (scale <= CLEAR_SCALE * period), dtype=bool
+    )
+
+
+def _line(
+    x: FloatArray, k: IntArray, clear: npt.NDArray[np.bool_], period: float
+) -> tuple[float, float]:
+    """Least-squares line `x = a + P k` through the unambiguous stamps."""
+    if clear.sum() >= 2 and np.ptp(k[clear]) > 0:
+        kk = k[clear].astype(np.float64)
+        xx = x[clear]
+        k_mean, x_mean = float(kk.mean()), float(xx.mean())
+        dk = kk - k_mean
+        slope = float(dk @ (xx - x_mean)) / float(dk @ dk)
+        if 0.9 * period < slope < 1.1 * period:
+            return x_mean - slope * k_mean, slope
+    return float(np.median(x - period * k)), period
+
+
+def _wander(resid: FloatArray, clear: npt.NDArray[np.bool_]) -> FloatArray:
+    """Slow wander of the stamps around the line: block medians of the clear residuals."""
+    n = resid.size
+    if n < 2 * _WANDER_BLOCK or clear.sum() < _WANDER_BLOCK:
+        return np.zeros(n)
+    starts = np.arange(0, n - _WANDER_BLOCK + 1, _WANDER_BLOCK)
+    centres, medians = [], []
+    for first in starts:
+        last = n if first == starts[-1] else first + _WANDER_BLOCK
+        chosen = resid[first:last][clear[first:last]]
+        if chosen.size >= 8:
+            centres.append(0.5 * (first + last - 1))
+            medians.append(float(np.median(chosen)))
+    if len(medians) < 2:
+        return np.zeros(n)
+    return np.asarray(np.interp(np.arange(n), centres, medians), dtype=np.float64)
+
+
+def _local_scale(resid: FloatArray) -> FloatArray:
+    """Robust jitter scale around each stamp (1.4826 MAD of the residuals within +-8 frames)."""
+    n = resid.size
+    width = 2 * _SCALE_HALF + 1
+    if n < width:
+        mad = float(np.median(np.abs(resid - np.median(resid))))
+        return np.full(n, 1.4826 * mad)
+    padded = np.pad(np.abs(resid), _SCALE_HALF, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, width)
+    return np.asarray(1.4826 * np.median(windows, axis=1), dtype=np.float64)
+
+
+def _place_unclear(
+    x: FloatArray,
+    line: FloatArray,
+    period: float,
+    k: IntArray,
+    clear: npt.NDArray[np.bool_],
+    scale: FloatArray,
+) -> None:
+    """Re-place, in `k`, every run of unclear stamps between the clear stamps around it.
+
+    A run is widened by a few frames each side (the edge of a jitter burst has stamps that look
+    clear on the wrong slot) and solved with one clear stamp at each end as its anchor.
+    """
+    n = x.size
+    unclear = ~clear
+    if unclear.any():
+        reach = np.convolve(unclear.astype(np.int8), np.ones(2 * _MARGIN + 1, np.int8), "same")
+        unclear = reach > 0
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], unclear.astype(np.int8), [0]])))
+    floor = max(float(np.median(scale[~unclear])) if (~unclear).any() else 0.0, 0.5e6)
+    for first, end in zip(edges[::2], edges[1::2], strict=True):
+        lo = max(first - 1, 0)
+        hi = min(end + 1, n)
+        idx = np.arange(lo, hi)
+        inner = np.zeros(idx.size, dtype=bool)
+        inner[first - lo : end - lo] = True
+        sigma = max(float(np.median(scale[first:end])), floor)
+        chosen = k[idx]
+        for _ in range(2):
+            sigmas = np.where(inner, sigma, floor)
+            chosen = _dp(x[idx] - line[idx], period, k[idx], sigmas)
+            resid = (x[idx] - line[idx] - period * chosen)[inner]
+            sigma = max(float(np.sqrt(np.mean(resid**2))), floor)
+        k[idx] = chosen
+
+
+_MARGIN = 4  # frames added to each side of an unclear run
+
+
+def _dp(y: FloatArray, period: float, nearest: IntArray, sigma: FloatArray) -> IntArray:
+    """Strictly increasing slots minimising squared residuals plus a price per dropped frame.
+
+    Args:
+        y: stamps relative to the grid's offset (ns).
+        period: the grid period.
+        nearest: each stamp's nearest slot; candidates are within two slots of it.
+        sigma: each stamp's jitter scale.
+    """
+    m = y.size
+    offsets = (-2, -1, 0, 1, 2)
+    cand = [[int(nearest[i]) + o for o in offsets] for i in range(m)]
+    cost = [
+        [((float(y[i]) - period * c) / float(sigma[i])) ** 2 / 2.0 for c in cand[i]]
+        for i in range(m)
+    ]
     inf = math.inf
-    total = list(costs[0])
-    back = [[0, 0, 0] for _ in range(n)]
-    for i in range(1, n):
-        now, before, here = cand[i], cand[i - 1], costs[i]
-        new_total = [inf, inf, inf]
-        links = back[i]
-        for a in range(3):
+    total = list(cost[0])
+    back: list[list[int]] = [[0] * len(offsets)]
+    for i in range(1, m):
+        now, before, here = cand[i], cand[i - 1], cost[i]
+        new_total: list[float] = []
+        links: list[int] = []
+        for a, slot in enumerate(now):
             best, arg = inf, 0
-            for b in range(3):
-                step = now[a] - before[b]
-                if flags[i]:
-                    if step != 0:
-                        continue
-                    value = total[b]
-                elif step >= 1:
-                    value = total[b] + price * (step - 1)
-                else:
+            for b, prior in enumerate(before):
+                gap = slot - prior
+                if gap < 1:
                     continue
+                value = total[b] + DROP_PRICE * (gap - 1)
                 if value < best:
                     best, arg = value, b
-            links[a] = arg
-            new_total[a] = best + (0.0 if flags[i] else here[a])
-        if min(new_total) == inf:  # a stamp far off the line: restart the chain here
-            new_total = list(here)
+            new_total.append(best + here[a])
+            links.append(arg)
         total = new_total
-    choice = [0] * n
-    choice[-1] = int(np.argmin(total))
-    for i in range(n - 1, 0, -1):
-        choice[i - 1] = back[i][choice[i]]
-    return np.asarray([cand[i][choice[i]] for i in range(n)], dtype=np.int64)
+        back.append(links)
+    if min(total) == inf:  # cannot happen for sorted stamps; keep the nearest slots
+        return nearest.copy()
+    choice = int(np.argmin(total))
+    out = np.empty(m, dtype=np.int64)
+    for i in range(m - 1, -1, -1):
+        out[i] = cand[i][choice]
+        choice = back[i][choice]
+    return out
 
 
 def match_nearest(t_ns: IntArray, other_ns: IntArray, tolerance_ns: int) -> npt.NDArray[np.int64]:

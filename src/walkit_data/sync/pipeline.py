@@ -61,7 +61,7 @@ from walkit_data.sync.trial import (
     xsens_from_recording,
 )
 
-SYNC_VERSION = "sync-2"  # bump when outputs change for the same inputs
+SYNC_VERSION = "sync-3"  # bump when outputs change for the same inputs
 CACHE_DIR = ".cache"
 _EVIDENCE = "evidence.json"
 # The cache is private to sync: Arrow IPC (Feather), uncompressed, is quicker than Parquet.
