@@ -6,6 +6,7 @@ import shutil
 from pathlib import Path
 
 import bag_factory as f
+import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
@@ -162,3 +163,109 @@ def test_fast_odometry_and_twist_match_deserialisation(tmp_path: Path, ros2: boo
                 assert odometry_values(message.data, ros2=ros2) == expected
             else:
                 assert twist_values(message.data, ros2=ros2) == (full.linear.x, full.angular.z)
+
+
+def _serialise(msg: object, msgtype: str, *, ros2: bool, little: bool = True) -> bytes:
+    store = f.TS2 if ros2 else f.TS1
+    if ros2:
+        return bytes(store.serialize_cdr(msg, msgtype, little_endian=little))
+    return bytes(store.serialize_ros1(msg, msgtype))
+
+
+@pytest.mark.parametrize(("ros2", "little"), [(False, True), (True, True), (True, False)])
+def test_bulk_readers_match_deserialisation(ros2: bool, little: bool) -> None:
+    from walkit_data.sync.messages import (
+        LayoutError,
+        header_stamps,
+        header_values,
+        joy_values,
+        odometry_arrays,
+        twist_arrays,
+    )
+
+    store = f.TS2 if ros2 else f.TS1
+    odom, twist, joy, trig = [], [], [], []
+    # frame ids of every length modulo 8: the CDR alignment of what follows them changes
+    frames = ["", "o", "od", "odo", "odom", "odom_", "odom_f", "odom_fr", "odom_fra"]
+    for k in range(40):
+        t_ns = 1_700_000_000_123_456_789 + k * 20_000_000
+        message = f.odom_msg(t_ns, 0.01 * k - 0.1, 0.3 - 0.02 * k, ros2=ros2)
+        message.header.frame_id = "odom" if k < 25 else frames[k % len(frames)]
+        message.child_frame_id = "base_link" if k < 30 else "b" * (k % 7)
+        odom.append(_serialise(message, "nav_msgs/msg/Odometry", ros2=ros2, little=little))
+        twist.append(
+            _serialise(
+                f.twist_msg(0.5 - k, 0.1 * k, ros2=ros2),
+                "geometry_msgs/msg/Twist",
+                ros2=ros2,
+                little=little,
+            )  # fmt: skip
+        )
+        pressed = f.joy_msg(t_ns, k % 2 == 0, ros2=ros2)
+        pressed.header.frame_id = frames[k % len(frames)]
+        pressed.buttons = np.arange(k % 5, dtype=np.int32) * (k % 2)
+        pressed.axes = np.ones(k % 3, dtype=np.float32)
+        joy.append(_serialise(pressed, "sensor_msgs/msg/Joy", ros2=ros2, little=little))
+        edge = f.trigger_msg(t_ns, frames[k % len(frames)], ros2=ros2)
+        trig.append(_serialise(edge, "std_msgs/msg/Header", ros2=ros2, little=little))
+
+    def stamp_of(msg: object) -> int:
+        stamp = getattr(msg, "header", msg).stamp  # type: ignore[attr-defined]
+        return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+    deserialise = store.deserialize_cdr if ros2 else store.deserialize_ros1
+    stamp, v, w, read = odometry_arrays(odom, ros2=ros2)
+    assert read.all()
+    for i, data in enumerate(odom):
+        full = deserialise(data, "nav_msgs/msg/Odometry")
+        assert stamp[i] == stamp_of(full)
+        assert v[i] == full.twist.twist.linear.x and w[i] == full.twist.twist.angular.z
+    np.testing.assert_array_equal(header_stamps([d[:12] for d in odom], ros2=ros2), stamp)
+    tv, tw, tread = twist_arrays(twist, ros2=ros2)
+    assert tread.all()
+    for i, data in enumerate(twist):
+        full = deserialise(data, "geometry_msgs/msg/Twist")
+        assert (tv[i], tw[i]) == (full.linear.x, full.angular.z)
+    for data in joy:
+        full = deserialise(data, "sensor_msgs/msg/Joy")
+        got_stamp, buttons = joy_values(data, ros2=ros2)
+        assert got_stamp == stamp_of(full)
+        np.testing.assert_array_equal(buttons, full.buttons)
+    for data in trig:
+        full = deserialise(data, "std_msgs/msg/Header")
+        assert header_values(data, ros2=ros2) == (stamp_of(full), full.frame_id)
+    # bytes of another type are refused, not misread
+    with pytest.raises(LayoutError):
+        joy_values(odom[0], ros2=ros2)
+    with pytest.raises(LayoutError):
+        header_values(joy[3], ros2=ros2)
+    _, _, _, read = odometry_arrays([twist[0], odom[0][:-8], odom[1]], ros2=ros2)
+    assert read.tolist() == [False, False, True]
+    assert twist_arrays([odom[0], twist[1]], ros2=ros2)[2].tolist() == [False, True]
+
+
+@pytest.mark.parametrize("ros2", [False, True])
+def test_read_walker_gives_what_was_written(tmp_path: Path, ros2: bool) -> None:
+    from walkit_data.sync.trial import AcquisitionConfig, read_walker
+
+    rec = f.walker_recording(ros2=ros2, n_frames=40)
+    path = (
+        f.write_ros2(tmp_path / "walker", rec.messages, storage="mcap")
+        if ros2
+        else f.write_ros1(tmp_path / "walker.bag", rec.messages)
+    )
+    walker = read_walker(path, AcquisitionConfig(), trial="S01/T01")
+    by_topic: dict[str, list[f.Msg]] = {}
+    for m in rec.messages:
+        by_topic.setdefault(m.topic, []).append(m)
+    odom = by_topic["/walker/odom"]
+    assert walker.odom_v.tolist() == [m.msg.twist.twist.linear.x for m in odom]
+    assert walker.odom_w.tolist() == [m.msg.twist.twist.angular.z for m in odom]
+    cmd = by_topic["/walker/cmd_vel"]
+    assert walker.cmd_t.tolist() == [m.rx_ns for m in cmd]
+    assert walker.cmd_v.tolist() == [m.msg.linear.x for m in cmd]
+    joy = by_topic["/joy"]
+    assert [b.tolist() for b in walker.joy_buttons] == [m.msg.buttons.tolist() for m in joy]
+    trigger = by_topic["/walker/trigger"]
+    assert walker.trigger_edges == [m.msg.frame_id for m in trigger]
+    assert walker.cameras["depth"].stamp_ns.tolist() == rec.camera_stamps

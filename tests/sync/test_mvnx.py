@@ -223,11 +223,13 @@ def test_channels_not_exported_and_not_requested(tmp_path: Path) -> None:
 
 
 def test_sync_channels_equal_a_full_read(tmp_path: Path) -> None:
-    path, _ = _write(tmp_path, n_frames=2100)  # more than one conversion chunk of frames
+    path, truth = _write(tmp_path, n_frames=4500)  # more than two conversion chunks of frames
     full = read_mvnx(path)
+    _assert_matches(full, truth)
     part = read_mvnx(path, channels=SYNC_CHANNELS)
     assert set(part.channels) == set(SYNC_CHANNELS)
     for name in SYNC_CHANNELS:
+        assert len(part.raw_channel(name)) == len(truth.index)
         np.testing.assert_array_equal(part.raw_channel(name), full.raw_channel(name))
 
 

@@ -33,13 +33,15 @@ from rosbags.typesys import Stores, get_typestore
 
 from walkit_data.contracts import BAG_FILE, ROS2_BAG_DIR
 from walkit_data.sync.errors import BagError
+from walkit_data.sync.messages import LayoutError, header_stamps
+from walkit_data.sync.messages import odometry_values as odometry_values
+from walkit_data.sync.messages import twist_values as twist_values
 
 EMPTY_START_NS = 2**63 - 1  # what rosbags reports as start of a bag without messages
 
 _MAGIC_ROS1 = b"#ROSBAG V2.0\n"
 _MAGIC_MCAP = b"\x89MCAP0\r\n"
 _MAGIC_SQLITE = b"SQLite format 3\x00"
-_STAMP = struct.Struct("<iI")
 
 
 @functools.cache
@@ -153,77 +155,7 @@ def header_stamp_ns(data: bytes, *, ros2: bool) -> int:
     Returns:
         The stamp in nanoseconds.
     """
-    if ros2:
-        if data[1] == 0:  # big-endian CDR
-            sec, nsec = struct.unpack_from(">iI", data, 4)
-        else:
-            sec, nsec = _STAMP.unpack_from(data, 4)
-    else:
-        sec, nsec = _STAMP.unpack_from(data, 4)
-    return int(sec) * 1_000_000_000 + int(nsec)
-
-
-def _align(position: int, size: int) -> int:
-    return (position + size - 1) // size * size
-
-
-def twist_values(data: bytes, *, ros2: bool) -> tuple[float, float]:
-    """linear.x and angular.z of a serialised geometry_msgs/Twist, without deserialising.
-
-    Args:
-        data: the serialised message.
-        ros2: CDR instead of ROS 1.
-
-    Returns:
-        (v, w).
-    """
-    if ros2:
-        fmt = "<d" if data[1] else ">d"
-        return struct.unpack_from(fmt, data, 4)[0], struct.unpack_from(fmt, data, 44)[0]
-    return struct.unpack_from("<d", data, 0)[0], struct.unpack_from("<d", data, 40)[0]
-
-
-def odometry_values(data: bytes, *, ros2: bool) -> tuple[int, float, float]:
-    """header.stamp, twist.twist.linear.x and .angular.z of a serialised nav_msgs/Odometry.
-
-    Walks the two strings and the pose (7 + 36 float64) instead of deserialising everything.
-
-    Args:
-        data: the serialised message.
-        ros2: CDR (4-byte encapsulation, 8-byte alignment of doubles) instead of ROS 1.
-
-    Returns:
-        (stamp_ns, v, w).
-
-    Raises:
-        struct.error: the bytes are too short for an Odometry.
-    """
-    if ros2:
-        little = bool(data[1])
-        u32, f64, i32 = ("<I", "<d", "<i") if little else (">I", ">d", ">i")
-        body = memoryview(data)[4:]
-        sec = struct.unpack_from(i32, body, 0)[0]
-        nsec = struct.unpack_from(u32, body, 4)[0]
-        position = 8
-        for _ in range(2):  # frame_id, child_frame_id (length includes the NUL)
-            position = _align(position, 4)
-            position += 4 + struct.unpack_from(u32, body, position)[0]
-        position = _align(position, 8) + 43 * 8  # pose + covariance
-        v = struct.unpack_from(f64, body, position)[0]
-        w = struct.unpack_from(f64, body, position + 40)[0]
-        if position + 48 > len(body):
-            raise struct.error("odometry too short")
-        return int(sec) * 1_000_000_000 + int(nsec), float(v), float(w)
-    sec, nsec = _STAMP.unpack_from(data, 4)
-    position = 12
-    for _ in range(2):
-        position += 4 + struct.unpack_from("<I", data, position)[0]
-    position += 43 * 8
-    v = struct.unpack_from("<d", data, position)[0]
-    w = struct.unpack_from("<d", data, position + 40)[0]
-    if position + 48 > len(data):
-        raise struct.error("odometry too short")
-    return int(sec) * 1_000_000_000 + int(nsec), float(v), float(w)
+    return int(header_stamps([bytes(data[:12])], ros2=ros2)[0])
 
 
 class BagReader:
@@ -459,13 +391,43 @@ class BagReader:
             raise
         finally:
             stream.close()
-        short = {
-            topic: (counters[topic], self._topics[topic].count)
-            for topic in {c.topic for c in connections}
-            if topic in self._topics and counters[topic] != self._topics[topic].count
-        }
-        for topic, (got, expected) in sorted(short.items()):
-            self.warnings.append(f"{topic}: read {got} messages, the bag's index counts {expected}")
+        self._warn_short({c.topic: counters[c.topic] for c in connections})
+
+    def stream(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes]]:
+        """Stream (topic, receive time, bytes) of some topics in bag order: `messages` without a
+        RawMessage per message, for reading whole topics in one pass.
+
+        Raises:
+            BagError: the bag ends early or a record is damaged.
+        """
+        reader = self.reader
+        connections = [c for c in reader.connections if c.topic in topics]
+        if not connections:
+            return
+        counts = dict.fromkeys((c.topic for c in connections), 0)
+        stream = reader.messages(connections=connections)
+        try:
+            for connection, timestamp, data in stream:
+                topic = connection.topic
+                counts[topic] += 1
+                yield topic, timestamp, data
+        except (AnyReaderError, OSError, ValueError, struct.error) as exc:
+            raise self._error(f"bag is truncated or damaged while reading: {exc}", exc) from exc
+        except Exception as exc:
+            if type(exc).__name__ == "ReaderError":
+                raise self._error(f"bag is truncated or damaged while reading: {exc}", exc) from exc
+            raise
+        finally:
+            stream.close()
+        self._warn_short(counts)
+
+    def _warn_short(self, counts: dict[str, int]) -> None:
+        for topic, got in sorted(counts.items()):
+            expected = self._topics[topic].count if topic in self._topics else got
+            if got != expected:
+                self.warnings.append(
+                    f"{topic}: read {got} messages, the bag's index counts {expected}"
+                )
 
     def deserialize(self, message: RawMessage) -> Any:
         """Deserialise one message with the bag's own type definitions (or the defaults).
@@ -492,7 +454,7 @@ class BagReader:
         """header.stamp of a message that starts with a Header, read without deserialising."""
         try:
             return header_stamp_ns(message.data, ros2=self.is_ros2)
-        except (struct.error, IndexError) as exc:
+        except (LayoutError, IndexError) as exc:
             raise self._error(
                 f"{message.topic} message #{message.index}: too short for a header", exc
             ) from exc

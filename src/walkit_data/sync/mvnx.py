@@ -439,7 +439,7 @@ class _ChannelBuffer:
             except _BadChannelTextError as bad:
                 raise _BadChannelTextError(self.first_row + bad.row, bad.reason) from None
             self.first_row += len(self.texts)
-            self.texts = []
+            self.texts.clear()  # in place: the reader holds its bound append
 
     def result(self) -> NDArray[np.float64]:
         self.flush()
@@ -569,14 +569,19 @@ class _Collector:
         self.calibration: list[str] = []
         self.frames_closed = False
         self.expected_children = 0
+        self.appends: dict[object, Callable[[str | None], None]] = {}
 
     def _error(self, reason: str) -> MvnxError:
         return MvnxError(reason, path=self.label, trial=self.trial)
 
     def consume(self, events: Iterable[tuple[str, Any]]) -> None:
         local_names = self.local_names
-        buffers = self.buffers
         indices = self.indices
+        calibration = self.calibration
+        ms_texts, time_texts, tc_texts = self.ms_texts, self.time_texts, self.tc_texts
+        appends = self.appends
+        wanted = self.wanted_tags
+        expected = self.expected_children
         for _event, frame in events:
             tag = frame.tag
             local = local_names.get(tag)
@@ -585,52 +590,68 @@ class _Collector:
             if local == "frames":
                 self.frames_closed = True
                 continue
-            if self.header is None:
-                self.header = _parse_header(frame, self.label, self.trial)
-            frame_type = frame.get("type")
-            index_text = frame.get("index")
-            if _is_calibration(frame_type, index_text):
-                self.calibration.append(frame_type or "calibration")
+            get = frame.get
+            frame_type = get("type")
+            index_text = get("index")
+            if frame_type != "normal" and (
+                frame_type is not None or _is_calibration(frame_type, index_text)
+            ):
+                if self.header is None:
+                    self.header = _parse_header(frame, self.label, self.trial)
+                calibration.append(frame_type or "calibration")
             else:
                 try:
-                    indices.append(int(index_text or ""))
-                except ValueError:
+                    indices.append(int(index_text))
+                except (TypeError, ValueError):
                     raise self._error(
                         f"normal frame #{len(indices) + 1} has no valid index "
                         f"(index={index_text!r})"
                     ) from None
-                self.ms_texts.append(frame.get("ms"))
-                self.time_texts.append(frame.get("time"))
-                self.tc_texts.append(frame.get("tc"))
+                ms_texts.append(get("ms"))
+                time_texts.append(get("time"))
+                tc_texts.append(get("tc"))
                 if len(indices) == 1:
-                    self.expected_children = _open_buffers(
-                        frame, self.header, self.channels, self.segments, buffers, self.available
-                    )
-                    if self.channels is not None:
-                        # Let lxml skip the other channels in C: no proxies, no text copies.
-                        self.wanted_tags = tuple(f"{{*}}{name}" for name in buffers)
+                    if self.header is None:
+                        self.header = _parse_header(frame, self.label, self.trial)
+                    self._first_frame(frame)
+                    appends, wanted = self.appends, self.wanted_tags
+                    expected = self.expected_children
                 matched = 0
-                for child in frame.iterchildren(*self.wanted_tags):
-                    child_tag = child.tag
-                    child_local = local_names.get(child_tag)
-                    if child_local is None:
-                        child_local = local_names[child_tag] = _local(child_tag)
-                    buffer = buffers.get(child_local)
-                    if buffer is not None:
-                        buffer.texts.append(child.text)
+                for child in frame.iterchildren(*wanted):
+                    append = appends.get(child.tag)
+                    if append is not None:
+                        append(child.text)
                         matched += 1
-                if matched != self.expected_children:
+                if matched != expected:
                     raise self._error(
-                        f"frame index {indices[-1]}: {_describe_mismatch(frame, buffers)}"
+                        f"frame index {indices[-1]}: {_describe_mismatch(frame, self.buffers)}"
                     )
                 if len(indices) % _CHUNK_FRAMES == 0:
-                    _flush_all(buffers, indices, self.label, self.trial)
+                    _flush_all(self.buffers, indices, self.label, self.trial)
             # Free the frame and everything before it: memory stays flat however long the file.
             frame.clear(keep_tail=True)
             parent = frame.getparent()
             if parent is not None:
                 while frame.getprevious() is not None:
                     del parent[0]
+
+    def _first_frame(self, frame: etree._Element) -> None:
+        """Open a buffer per wanted channel of the first normal frame, keyed by full tag."""
+        assert self.header is not None
+        buffers = self.buffers
+        self.expected_children = _open_buffers(
+            frame, self.header, self.channels, self.segments, buffers, self.available
+        )
+        appends: dict[object, Callable[[str | None], None]] = {}
+        for child in frame:
+            if isinstance(child.tag, str):
+                buffer = buffers.get(_local(child.tag))
+                if buffer is not None:
+                    appends[child.tag] = buffer.texts.append
+        self.appends = appends
+        if self.channels is not None:
+            # Let lxml skip the other channels in C: no proxies, no text copies.
+            self.wanted_tags = tuple(f"{{*}}{name}" for name in buffers)
 
 
 def _read(

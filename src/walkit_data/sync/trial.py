@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import struct
 import tomllib
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,9 +12,21 @@ import numpy.typing as npt
 import pandas as pd
 
 from walkit_data import contracts
-from walkit_data.sync.bags import BagReader, RawMessage, odometry_values, twist_values
+from walkit_data.sync.bags import BagReader, RawMessage
 from walkit_data.sync.camera import CameraStream
-from walkit_data.sync.errors import SyncError
+from walkit_data.sync.errors import BagError, SyncError
+from walkit_data.sync.messages import (
+    HEADER_TYPES,
+    JOY_TYPES,
+    ODOMETRY_TYPES,
+    TWIST_TYPES,
+    LayoutError,
+    header_stamps,
+    header_values,
+    joy_values,
+    odometry_arrays,
+    twist_arrays,
+)
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -140,9 +150,73 @@ def _camera_topic(
     return None
 
 
+_BATCH = 4096  # small messages held as bytes before they are turned into arrays
+_RECENT = 3  # camera messages each one is compared with (a repeat arrives just after)
+
+
+class _CameraTopic:
+    """One camera topic while streaming: receive times, stamp bytes and content ids.
+
+    Sync keeps no image: a message's content id is that of the recent message (one of the
+    last three on the topic) whose bytes after the stamp it repeats exactly, else its own
+    position; lengths and a few samples rule out almost every pair before bytes are compared.
+    """
+
+    __slots__ = ("content", "heads", "recent", "rx")
+
+    def __init__(self) -> None:
+        self.rx: list[int] = []
+        self.heads: list[bytes] = []
+        self.content: list[int] = []
+        self.recent: list[tuple[bytes, int]] = []
+
+    def add(self, rx: int, data: bytes) -> None:
+        position = len(self.rx)
+        self.rx.append(rx)
+        self.heads.append(data[:12])
+        content = position
+        for previous, previous_id in self.recent:
+            if _same_after_stamp(previous, data):
+                content = previous_id
+                break
+        self.content.append(content)
+        self.recent.insert(0, (data, content))
+        del self.recent[_RECENT:]
+
+
+def _same_after_stamp(a: bytes, b: bytes) -> bool:
+    # seq and stamp excluded: a frozen camera repeats its bytes under new stamps
+    n = len(a)
+    if n != len(b):
+        return False
+    if n > 140:
+        middle = n // 2
+        for first in (12, middle, n - 64):
+            if a[first : first + 64] != b[first : first + 64]:
+                return False
+    return bytes(a[12:]) == bytes(b[12:])
+
+
+class _SmallTopic:
+    """One topic of small messages while streaming: bytes in batches, then arrays."""
+
+    __slots__ = ("arrays", "data", "index", "rx", "topic")
+
+    def __init__(self, topic: str) -> None:
+        self.topic = topic
+        self.rx: list[int] = []
+        self.data: list[bytes] = []
+        self.index = 0  # position on the topic of data[0]
+        self.arrays: list[tuple[IntArray, FloatArray, FloatArray]] = []
+
+
 def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> WalkerStreams:
     """Stream a walker bag once, keeping stamps and references of camera frames and the
-    deserialised joystick, velocity, odometry and trigger messages.
+    joystick, velocity, odometry and trigger values.
+
+    One pass over every topic sync needs, in bag order; the small messages are read from their
+    bytes in bulk (`walkit_data.sync.messages`), and deserialised with the bag's definitions
+    only where their layout is not the standard one.
 
     Args:
         bag_path: walker.bag, a rosbag2 directory or a single MCAP/db3 file.
@@ -176,56 +250,61 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
             bag.require_topics([topics["rgb"], topics["depth"]])
         bag.require_topics([topics["odom"]])
         camera_topics = {k: v for k, v in (("rgb", rgb), ("depth", depth)) if v is not None}
-        by_topic = {v: k for k, v in camera_topics.items()}
-        wanted = {
-            *camera_topics.values(),
-            topics["joy"],
-            topics["cmd_vel"],
-            topics["odom"],
-            topics["trigger"],
-        }
-        cam: dict[str, tuple[list[int], list[int], list[int], list[int]]] = {
-            key: ([], [], [], []) for key in camera_topics
-        }
+        ros2 = bag.is_ros2
+        types = {name: summary.msgtype for name, summary in bag.topics.items()}
+        cams = {topic: _CameraTopic() for topic in camera_topics.values()}
+        odom = _SmallTopic(topics["odom"])
+        cmd = _SmallTopic(topics["cmd_vel"])
+        small = {odom.topic: odom, cmd.topic: cmd}
         joy_t: list[int] = []
         joy_b: list[npt.NDArray[np.int32]] = []
-        cmd: list[tuple[int, float, float]] = []
-        odom: list[tuple[int, float, float]] = []
         trig: list[tuple[int, str]] = []
-        msgtypes: dict[str, str] = {}
-        ros2 = bag.is_ros2
-        joy_topic, cmd_topic, odom_topic = topics["joy"], topics["cmd_vel"], topics["odom"]
-        for message in bag.messages(wanted):
-            topic = message.topic
-            key = by_topic.get(topic)
-            if key is not None:
-                stamps, rx, index, digest = cam[key]
-                stamps.append(bag.stamp_ns(message))
-                rx.append(message.rx_ns)
-                index.append(message.index)
-                # seq and stamp excluded: a frozen camera repeats bytes under new stamps
-                digest.append(zlib.crc32(memoryview(message.data)[12:]))
-                msgtypes[key] = message.msgtype
-            elif topic == odom_topic:
-                odom.append(_odometry(bag, message, ros2))
-            elif topic == cmd_topic:
-                cmd.append((message.rx_ns, *_twist(bag, message, ros2)))
-            elif topic == joy_topic:
-                msg = bag.deserialize(message)
-                joy_t.append(_stamp(msg, message, ros2))
-                joy_b.append(np.asarray(msg.buttons, dtype=np.int32))
+        joy_topic, trigger_topic = topics["joy"], topics["trigger"]
+        counters = {joy_topic: 0, trigger_topic: 0}
+        wanted = {*camera_topics.values(), odom.topic, cmd.topic, joy_topic, trigger_topic}
+        for topic, rx, data in bag.stream(wanted):
+            camera = cams.get(topic)
+            if camera is not None:
+                camera.add(rx, data)
+                continue
+            bucket = small.get(topic)
+            if bucket is not None:
+                bucket.rx.append(rx)
+                bucket.data.append(data)
+                if len(bucket.data) >= _BATCH:
+                    _flush(bag, bucket, types.get(topic, ""), ros2)
+                continue
+            index = counters[topic]
+            counters[topic] = index + 1
+            message = RawMessage(topic, types.get(topic, ""), index, int(rx), data)
+            if topic == joy_topic:
+                stamp, buttons = _joy(bag, message, ros2)
+                joy_t.append(stamp)
+                joy_b.append(buttons)
             else:
-                msg = bag.deserialize(message)
-                edge = str(getattr(msg, "frame_id", "")).strip().lower()
-                trig.append((_stamp(msg, message, ros2), edge))
+                trig.append(_trigger(bag, message, ros2))
+        for bucket in small.values():
+            _flush(bag, bucket, types.get(bucket.topic, ""), ros2)
+        cameras = {}
+        for key, topic in camera_topics.items():
+            camera = cams[topic]
+            try:
+                stamps = header_stamps(camera.heads, ros2=ros2)
+            except LayoutError as exc:  # names the message
+                raise BagError(f"{topic} {exc}", path=bag_path, trial=trial) from exc
+            cameras[key] = CameraStream(
+                topic,
+                stamps,
+                np.asarray(camera.rx, dtype=np.int64),
+                np.arange(len(camera.rx), dtype=np.int64),
+                np.asarray(camera.content, dtype=np.uint64),
+            )
+        msgtypes = {key: types.get(topic, "") for key, topic in camera_topics.items()}
         warnings.extend(bag.warnings)
         counts = {name: summary.count for name, summary in bag.topics.items()}
         fmt = bag.format.value
-    cameras = {
-        key: CameraStream.from_lists(camera_topics[key], *lists) for key, lists in cam.items()
-    }
-    odom.sort()
-    cmd.sort()
+    odom_t, odom_v, odom_w = _sorted(odom)
+    cmd_t, cmd_v, cmd_w = _sorted(cmd)
     return WalkerStreams(
         bag_path=bag_path,
         bag_format=fmt,
@@ -233,12 +312,12 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
         camera_msgtypes=msgtypes,
         joy_t=np.asarray(joy_t, dtype=np.int64),
         joy_buttons=joy_b,
-        cmd_t=np.asarray([c[0] for c in cmd], dtype=np.int64),
-        cmd_v=np.asarray([c[1] for c in cmd], dtype=np.float64),
-        cmd_w=np.asarray([c[2] for c in cmd], dtype=np.float64),
-        odom_t=np.asarray([o[0] for o in odom], dtype=np.int64),
-        odom_v=np.asarray([o[1] for o in odom], dtype=np.float64),
-        odom_w=np.asarray([o[2] for o in odom], dtype=np.float64),
+        cmd_t=cmd_t,
+        cmd_v=cmd_v,
+        cmd_w=cmd_w,
+        odom_t=odom_t,
+        odom_v=odom_v,
+        odom_w=odom_w,
         trigger_t=np.asarray([t[0] for t in trig], dtype=np.int64),
         trigger_edges=[t[1] for t in trig],
         counts=counts,
@@ -246,31 +325,69 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
     )
 
 
-_ODOMETRY = frozenset({"nav_msgs/msg/Odometry", "nav_msgs/Odometry"})
-_TWIST = frozenset({"geometry_msgs/msg/Twist", "geometry_msgs/Twist"})
+def _flush(bag: BagReader, bucket: _SmallTopic, msgtype: str, ros2: bool) -> None:
+    """Turn a topic's held bytes into (time, v, w) arrays; deserialise what is not standard."""
+    n = len(bucket.data)
+    if n == 0:
+        return
+    rx = np.asarray(bucket.rx, dtype=np.int64)
+    if msgtype in ODOMETRY_TYPES:
+        stamp, v, w, read = odometry_arrays(bucket.data, ros2=ros2)
+        t = np.where(stamp > 0, stamp, rx)  # a zero stamp: the receive time is all there is
+    elif msgtype in TWIST_TYPES:
+        v, w, read = twist_arrays(bucket.data, ros2=ros2)
+        t = rx.copy()
+    else:
+        t, v, w = rx.copy(), np.full(n, np.nan), np.full(n, np.nan)
+        read = np.zeros(n, dtype=bool)
+    for i in np.flatnonzero(~read):
+        message = RawMessage(
+            bucket.topic, msgtype, bucket.index + int(i), int(rx[i]), bucket.data[int(i)]
+        )
+        msg = bag.deserialize(message)
+        if hasattr(msg, "twist"):  # an Odometry by another name or layout
+            twist = msg.twist.twist
+            t[i] = _stamp(msg, message, ros2)
+            v[i], w[i] = float(twist.linear.x), float(twist.angular.z)
+        else:
+            v[i], w[i] = float(msg.linear.x), float(msg.angular.z)
+    bucket.arrays.append((t.astype(np.int64), v.astype(np.float64), w.astype(np.float64)))
+    bucket.index += n
+    bucket.rx.clear()
+    bucket.data.clear()
 
 
-def _odometry(bag: BagReader, message: RawMessage, ros2: bool) -> tuple[int, float, float]:
-    # Thousands per trial: read the three numbers from the bytes; deserialise if that fails.
-    if message.msgtype in _ODOMETRY:
+def _sorted(bucket: _SmallTopic) -> tuple[IntArray, FloatArray, FloatArray]:
+    if not bucket.arrays:
+        return np.empty(0, np.int64), np.empty(0, np.float64), np.empty(0, np.float64)
+    t = np.concatenate([a[0] for a in bucket.arrays])
+    v = np.concatenate([a[1] for a in bucket.arrays])
+    w = np.concatenate([a[2] for a in bucket.arrays])
+    order = np.lexsort((w, v, t))  # by time, then value: as sorting (t, v, w) tuples
+    return t[order], v[order], w[order]
+
+
+def _joy(bag: BagReader, message: RawMessage, ros2: bool) -> tuple[int, npt.NDArray[np.int32]]:
+    if message.msgtype in JOY_TYPES:
         try:
-            stamp, v, w = odometry_values(message.data, ros2=ros2)
-            return (stamp if stamp > 0 else message.rx_ns), v, w
-        except (struct.error, IndexError):
+            stamp, buttons = joy_values(message.data, ros2=ros2)
+            return (stamp if stamp > 0 else message.rx_ns), buttons
+        except LayoutError:
             pass
     msg = bag.deserialize(message)
-    twist = msg.twist.twist
-    return _stamp(msg, message, ros2), float(twist.linear.x), float(twist.angular.z)
+    return _stamp(msg, message, ros2), np.asarray(msg.buttons, dtype=np.int32)
 
 
-def _twist(bag: BagReader, message: RawMessage, ros2: bool) -> tuple[float, float]:
-    if message.msgtype in _TWIST:
+def _trigger(bag: BagReader, message: RawMessage, ros2: bool) -> tuple[int, str]:
+    if message.msgtype in HEADER_TYPES:
         try:
-            return twist_values(message.data, ros2=ros2)
-        except (struct.error, IndexError):
+            stamp, frame_id = header_values(message.data, ros2=ros2)
+            return (stamp if stamp > 0 else message.rx_ns), frame_id.strip().lower()
+        except LayoutError:
             pass
     msg = bag.deserialize(message)
-    return float(msg.linear.x), float(msg.angular.z)
+    edge = str(getattr(msg, "frame_id", "")).strip().lower()
+    return _stamp(msg, message, ros2), edge
 
 
 def _stamp(msg: Any, message: RawMessage, ros2: bool) -> int:
