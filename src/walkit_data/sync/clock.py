@@ -53,6 +53,7 @@ STOP_BEFORE_S = 3.0  # the fine fit spans the final deceleration: from this long
 STOP_AFTER_S = 1.5  # walker's last motion to this long after it
 COARSE_RANGE_S = (-1.0, 2.0)  # search of the motion lag around the prior start
 COARSE_STEP_S = 0.01
+COARSE_STRIDE = 5  # lags of the first coarse pass (every 50 ms)
 FINE_HALF_RANGE_S = 0.3
 FINE_STEP_S = 0.01  # the residual basin at the stop is ~0.2 s wide
 MOTION_SIGMA_INFLATION = 1.0  # residuals are coloured (gait sway) yet mostly orthogonal to the fit
@@ -212,23 +213,38 @@ def fit_motion(
     t_on, t_off = float(ot[moving[0]]), float(ot[moving[-1]])
 
     # Coarse: correlation of speeds over the whole trial (robust to the start-up transient),
-    # every grid lag at once on a 20 Hz decimation.
+    # on a 20 Hz decimation; every 5th grid lag first, then every lag around the best of those
+    # (the speed correlation is smooth over tenths of a second).
     step = max(1, round(0.05 / float(np.median(np.diff(s)))) if s.size > 1 else 1)
     sc = s[::step]
     speed = np.abs(z[::step])
     grid = np.arange(COARSE_RANGE_S[0], COARSE_RANGE_S[1] + 1e-9, COARSE_STEP_S)
-    times = grid[:, None] + sc[None, :]
-    ref = np.abs(_interp(times.ravel(), ot, odom_v)).reshape(times.shape)
-    inside = (times >= ot[0]) & (times <= ot[-1])
-    count = inside.sum(axis=1)
-    weight = inside.astype(np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean_r = (ref * weight).sum(axis=1) / count
-        mean_s = (speed[None, :] * weight).sum(axis=1) / count
-        dr = (ref - mean_r[:, None]) * weight
-        ds = (speed[None, :] - mean_s[:, None]) * weight
-        corr = (dr * ds).sum(axis=1) / np.sqrt((dr * dr).sum(axis=1) * (ds * ds).sum(axis=1))
-    corr = np.where((count >= 60 / step) & np.isfinite(corr), corr, -np.inf)
+
+    def correlation(rows: IntArray) -> FloatArray:
+        times = grid[rows][:, None] + sc[None, :]
+        ref = np.abs(_interp(times.ravel(), ot, odom_v)).reshape(times.shape)
+        inside = (times >= ot[0]) & (times <= ot[-1])
+        count = inside.sum(axis=1)
+        weight = inside.astype(np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean_r = (ref * weight).sum(axis=1) / count
+            mean_s = (speed[None, :] * weight).sum(axis=1) / count
+            dr = (ref - mean_r[:, None]) * weight
+            ds = (speed[None, :] - mean_s[:, None]) * weight
+            value = (dr * ds).sum(axis=1) / np.sqrt((dr * dr).sum(axis=1) * (ds * ds).sum(axis=1))
+        return np.asarray(np.where((count >= 60 / step) & np.isfinite(value), value, -np.inf))
+
+    corr = np.full(grid.size, -np.inf)
+    sparse = np.arange(0, grid.size, COARSE_STRIDE)
+    corr[sparse] = correlation(sparse)
+    if np.isfinite(corr.max()):
+        peak = int(np.argmax(corr))
+        near = np.arange(
+            max(peak - 2 * COARSE_STRIDE, 0), min(peak + 2 * COARSE_STRIDE + 1, grid.size)
+        )
+    else:
+        near = np.arange(grid.size)
+    corr[near] = correlation(near)
     if not np.isfinite(corr.max()):
         return None
     best, best_corr = float(grid[int(np.argmax(corr))]), float(corr.max())
@@ -255,8 +271,22 @@ def fit_motion(
         coef = np.linalg.solve(gram, rhs)
         return energy_q - float(np.real(np.conj(rhs) @ coef))
 
+    def residuals(taus: FloatArray) -> FloatArray:
+        # `residual` at many delays at once (the grid before the continuous refinement)
+        t = taus[:, None] + sw[None, :]
+        v = _interp(t.ravel(), ot, odom_v).reshape(t.shape)
+        w = _interp(t.ravel(), ot, odom_w).reshape(t.shape)
+        q = zw[None, :] * np.exp(-1j * _interp(t.ravel(), ot, heading).reshape(t.shape))
+        vv, vw, ww = (v * v).sum(axis=1), (v * w).sum(axis=1), (w * w).sum(axis=1)
+        ridge = 1e-9 * (vv + ww) + 1e-12
+        a, d = vv + ridge, ww + ridge
+        rv, rw = (v * q).sum(axis=1), (w * q).sum(axis=1)
+        det = a * d - vw * vw
+        c0, c1 = (d * rv - vw * rw) / det, (a * rw - vw * rv) / det
+        return np.asarray(energy_q - np.real(np.conj(rv) * c0 + np.conj(rw) * c1), np.float64)
+
     fine = np.arange(best - FINE_HALF_RANGE_S, best + FINE_HALF_RANGE_S + 1e-9, FINE_STEP_S)
-    values = np.array([residual(float(tau)) for tau in fine])
+    values = residuals(fine)
     k = int(np.argmin(values))
     lo = float(fine[max(k - 1, 0)])
     hi = float(fine[min(k + 1, fine.size - 1)])
