@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -149,7 +150,8 @@ def analyse_camera(stream: CameraStream, nominal_rate_hz: float) -> CameraTiming
             "nominal_frame": nominal_k,
         }
     )
-    dropped = {int(i): int(g) for i, g in enumerate(gap) if g > 0}
+    where = np.flatnonzero(gap > 0)
+    dropped = {int(i): int(g) for i, g in zip(where, gap[where], strict=True)}
     near = [int(i) for i in np.flatnonzero(flagged)]
     span_s = (int(t[-1]) - int(t[0])) / NS_PER_S if t.size > 1 else 0.0
     effective = (t.size - 1) / span_s if span_s > 0 else 0.0
@@ -218,7 +220,7 @@ def assign_nominal_frames(
         period = float(np.median(single))
     k, curve, period = _follow_phase(x, period)
     resid = x - curve - period * k
-    clear = _clear(resid, _local_scale(resid), period)
+    clear = np.abs(resid) <= CLEAR_RESIDUAL * period  # for the line: a burst only adds noise
     phase, period = _line(x, k, clear, period)
     wander = _wander(x - phase - period * k, clear)
     line = phase + wander
@@ -237,7 +239,7 @@ def assign_nominal_frames(
 
 
 CLEAR_RESIDUAL = 0.25  # a stamp within a quarter period of its slot...
-CLEAR_SCALE = 0.1  # ...where the local jitter scale is under a tenth of a period takes that slot
+CLEAR_SCALE = 0.15  # ...where the local jitter scale is under 0.15 period takes that slot
 DROP_PRICE = math.log(200.0)  # drops are rare: about 1 in 200 frames
 _PHASE_BLOCK = 16  # frames per block of the phase follower
 _PHASE_CLEAR = 0.8  # mean resultant length of a block whose phase is followed (jitter < P/10)
@@ -324,17 +326,24 @@ def _wander(resid: FloatArray, clear: npt.NDArray[np.bool_]) -> FloatArray:
     n = resid.size
     if n < 2 * _WANDER_BLOCK or clear.sum() < _WANDER_BLOCK:
         return np.zeros(n)
-    starts = np.arange(0, n - _WANDER_BLOCK + 1, _WANDER_BLOCK)
-    centres, medians = [], []
-    for first in starts:
-        last = n if first == starts[-1] else first + _WANDER_BLOCK
-        chosen = resid[first:last][clear[first:last]]
-        if chosen.size >= 8:
-            centres.append(0.5 * (first + last - 1))
-            medians.append(float(np.median(chosen)))
-    if len(medians) < 2:
+    blocks = n // _WANDER_BLOCK
+    cut = blocks * _WANDER_BLOCK
+    # the last block takes the frames left over
+    values = np.where(clear, resid, np.nan)
+    body = values[:cut].reshape(blocks, _WANDER_BLOCK)
+    last = values[(blocks - 1) * _WANDER_BLOCK :]
+    counts = np.sum(~np.isnan(body), axis=1)
+    counts[-1] = int(np.sum(~np.isnan(last)))
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-unclear block: NaN, dropped
+        medians = np.nanmedian(body, axis=1)
+        medians[-1] = np.nanmedian(last) if counts[-1] else np.nan
+    centres = (np.arange(blocks) + 0.5) * _WANDER_BLOCK - 0.5
+    centres[-1] = 0.5 * ((blocks - 1) * _WANDER_BLOCK + n - 1)
+    usable = counts >= 8
+    if usable.sum() < 2:
         return np.zeros(n)
-    return np.asarray(np.interp(np.arange(n), centres, medians), dtype=np.float64)
+    return np.asarray(np.interp(np.arange(n), centres[usable], medians[usable]), np.float64)
 
 
 def _local_scale(resid: FloatArray) -> FloatArray:

@@ -175,13 +175,16 @@ class _CameraTopic:
         self.rx.append(rx)
         self.heads.append(data[:12])
         content = position
+        size = len(data)
         for previous, previous_id in self.recent:
-            if _same_after_stamp(previous, data):
+            if len(previous) == size and _same_after_stamp(previous, data):
                 content = previous_id
                 break
         self.content.append(content)
-        self.recent.insert(0, (data, content))
-        del self.recent[_RECENT:]
+        recent = self.recent
+        recent.insert(0, (data, content))
+        if len(recent) > _RECENT:
+            recent.pop()
 
 
 def _same_after_stamp(a: bytes, b: bytes) -> bool:
@@ -262,10 +265,11 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
         joy_topic, trigger_topic = topics["joy"], topics["trigger"]
         counters = {joy_topic: 0, trigger_topic: 0}
         wanted = {*camera_topics.values(), odom.topic, cmd.topic, joy_topic, trigger_topic}
+        adders = {topic: camera.add for topic, camera in cams.items()}
         for topic, rx, data in bag.stream(wanted):
-            camera = cams.get(topic)
-            if camera is not None:
-                camera.add(rx, data)
+            add = adders.get(topic)
+            if add is not None:
+                add(rx, data)
                 continue
             bucket = small.get(topic)
             if bucket is not None:
