@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 import torch
@@ -108,3 +109,16 @@ def test_training_needs_a_validation_split(tmp_path):
     ds = make_dataset(tmp_path / "ds", subjects={"train": ("S01",)}, untrimmed=False)
     with pytest.raises(DecoderError, match="val"):
         train(ds.root, tmp_path / "out", tiny_options(input=TINY_SPEC), show_progress=False)
+
+
+def test_a_checkpoint_from_before_transitions_resumes_without_them(tiny_dataset, tmp_path):
+    opts = tiny_options(max_epochs=1, transitions=False)
+    train(tiny_dataset.root, tmp_path, opts, show_progress=False)
+    last = tmp_path / "checkpoints" / "last.pt"
+    state = torch.load(last, weights_only=False)
+    del state["options"]["transitions"]  # as written before the option existed
+    torch.save(state, last)
+    resumed = train(tiny_dataset.root, tmp_path, replace(opts, max_epochs=2), show_progress=False)
+    assert resumed.resumed_from == 1 and resumed.epochs == 2
+    with pytest.raises(DecoderError, match="other options"):
+        train(tiny_dataset.root, tmp_path, tiny_options(max_epochs=3), show_progress=False)

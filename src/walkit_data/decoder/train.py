@@ -12,7 +12,7 @@ import math
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import torch
@@ -146,8 +146,12 @@ class TrainSummary:
         return data
 
 
+# Options added later, with the value a checkpoint written before them was trained with.
+_ADDED_LATER: Final[dict[str, Any]] = {"transitions": False}
+
+
 def _identity(options: dict[str, Any]) -> dict[str, Any]:
-    return {key: options.get(key) for key in _IDENTITY}
+    return {key: options.get(key, _ADDED_LATER.get(key)) for key in _IDENTITY}
 
 
 def _make_optimizer(model: torch.nn.Module, options: TrainOptions) -> torch.optim.Optimizer:
