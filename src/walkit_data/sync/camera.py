@@ -9,7 +9,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
 from walkit_data.contracts import NS_PER_S
 
@@ -57,7 +56,8 @@ class CameraTiming:
     """The timing analysis of one camera stream.
 
     Attributes:
-        table: one row per kept frame in stamp order: t_ns, rx_ns, index, gap_before, duplicate.
+        columns: one value per kept frame in stamp order: t_ns, rx_ns, index, gap_before,
+            duplicate, nominal_frame (`table` gives them as a pandas DataFrame).
         dropped: frame_index -> number of periods missing before it.
         exact_duplicates: messages dropped because they repeat the previous one exactly
             (stamp and bytes), as {"index": n, "t_ns": stamp}.
@@ -68,7 +68,7 @@ class CameraTiming:
         clock_rate_hz: the camera's own frame rate, fitted to the stamps.
     """
 
-    table: pd.DataFrame
+    columns: dict[str, npt.NDArray[Any]]
     dropped: dict[int, int]
     exact_duplicates: list[dict[str, int]]
     near_duplicates: list[int]
@@ -78,13 +78,23 @@ class CameraTiming:
     clock_rate_hz: float
     warnings: list[str] = field(default_factory=list)
 
+    def __len__(self) -> int:
+        return int(self.columns["t_ns"].size)
+
+    @property
+    def table(self) -> Any:
+        """The kept frames as a pandas DataFrame (pandas is imported only here)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.columns)
+
     def report(self) -> dict[str, Any]:
         """The sync.json `camera` section for this stream."""
         return {
             "nominal_rate_hz": self.nominal_rate_hz,
             "effective_rate_hz": self.effective_rate_hz,
             "camera_clock_rate_hz": self.clock_rate_hz,
-            "frames": len(self.table),
+            "frames": len(self),
             "dropped_frames": [
                 {"frame_index": index, "missing": missing}
                 for index, missing in sorted(self.dropped.items())
@@ -140,16 +150,14 @@ def analyse_camera(stream: CameraStream, nominal_rate_hz: float) -> CameraTiming
     gap = np.zeros(t.size, dtype=np.int32)
     if t.size > 1:
         gap[1:] = np.maximum(np.diff(nominal_k) - 1, 0).astype(np.int32)
-    table = pd.DataFrame(
-        {
-            "t_ns": t.astype(np.int64),
-            "rx_ns": rx.astype(np.int64),
-            "index": index.astype(np.int64),
-            "gap_before": gap,
-            "duplicate": flagged,
-            "nominal_frame": nominal_k,
-        }
-    )
+    columns: dict[str, npt.NDArray[Any]] = {
+        "t_ns": t.astype(np.int64),
+        "rx_ns": rx.astype(np.int64),
+        "index": index.astype(np.int64),
+        "gap_before": gap,
+        "duplicate": np.asarray(flagged, dtype=bool),
+        "nominal_frame": nominal_k,
+    }
     where = np.flatnonzero(gap > 0)
     dropped = {int(i): int(g) for i, g in zip(where, gap[where], strict=True)}
     near = [int(i) for i in np.flatnonzero(flagged)]
@@ -162,7 +170,7 @@ def analyse_camera(stream: CameraStream, nominal_rate_hz: float) -> CameraTiming
             f"{stream.topic}: {sum(dropped.values())} frames dropped in {len(dropped)} gaps"
         )
     return CameraTiming(
-        table=table,
+        columns=columns,
         dropped=dropped,
         exact_duplicates=exact_list,
         near_duplicates=near,

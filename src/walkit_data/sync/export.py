@@ -829,7 +829,7 @@ def read_mvn_xlsx(
         time_s=(frames - (frames[0] if frames.size else 0)).astype(np.float64) / float(rate),
         channels=tuple(data),
         available_channels=tuple(data),
-        foot_contacts=None,
+        contact_states=None,
         contact_labels=None,
         calibration=(),
         ms=None,

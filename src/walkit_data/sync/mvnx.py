@@ -41,7 +41,6 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, Final
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.csv as pacsv  # type: ignore[import-untyped]
 from lxml import etree
@@ -50,6 +49,7 @@ from walkit_data.contracts import MVNX_CONTACT_NAMES
 from walkit_data.sync.errors import ContactsMissingError, MvnxError, MvnxTruncatedError
 
 if TYPE_CHECKING:
+    import pandas as pd
     from numpy.typing import NDArray
 
 __all__ = [
@@ -105,6 +105,8 @@ class MvnxRecording:
     """One MVNX export: header, per-frame anchors and the channels read, as float64 arrays.
 
     Rows are the normal frames in file order; `time_s[k]` is `(index[k] - index[0]) / frame_rate`.
+    Foot contacts are `contact_states` (n, 4) booleans in MVNX_CONTACT_NAMES order, or None;
+    `foot_contacts` gives them as a pandas DataFrame with those four labelled columns.
     """
 
     source: str
@@ -120,7 +122,7 @@ class MvnxRecording:
     time_s: NDArray[np.float64]
     channels: tuple[str, ...]
     available_channels: tuple[str, ...]
-    foot_contacts: pd.DataFrame | None
+    contact_states: NDArray[np.bool_] | None
     contact_labels: tuple[str, ...] | None
     calibration: tuple[str, ...]
     ms: NDArray[np.int64] | None
@@ -136,12 +138,27 @@ class MvnxRecording:
 
     def __post_init__(self) -> None:
         # Frozen means frozen: the arrays are shared with every caller, so make them read-only.
-        for array in (self.index, self.time_s, self.ms, self.time_ms, *self._data.values()):
+        arrays = (self.index, self.time_s, self.ms, self.time_ms, self.contact_states)
+        for array in (*arrays, *self._data.values()):
             if array is not None:
                 array.flags.writeable = False
 
     def _error(self, reason: str) -> MvnxError:
         return MvnxError(reason, path=self.source, trial=self.trial)
+
+    @property
+    def foot_contacts(self) -> pd.DataFrame | None:
+        """The four labelled boolean contact columns (MVNX_CONTACT_NAMES), or None when absent.
+
+        Built on demand: reading a file does not need pandas.
+        """
+        if self.contact_states is None:
+            return None
+        import pandas as pd
+
+        return pd.DataFrame(
+            {name: self.contact_states[:, j] for j, name in enumerate(MVNX_CONTACT_NAMES)}
+        )
 
     def __len__(self) -> int:
         return int(self.index.shape[0])
@@ -875,8 +892,8 @@ def _assemble(
                 path=label,
                 trial=trial,
             )
-    foot_contacts, contact_labels = _contacts(header, data, available, label, trial, warnings)
-    if foot_contacts is None and contacts_required:
+    contact_states, contact_labels = _contacts(header, data, available, label, trial, warnings)
+    if contact_states is None and contacts_required:
         raise ContactsMissingError(_why_no_contacts(header, available), path=label, trial=trial)
     tc = tuple(text or "" for text in tc_texts)
     return MvnxRecording(
@@ -893,7 +910,7 @@ def _assemble(
         time_s=(index - index[0]).astype(np.float64) / header.frame_rate,
         channels=tuple(data),
         available_channels=tuple(available),
-        foot_contacts=foot_contacts,
+        contact_states=contact_states,
         contact_labels=contact_labels,
         calibration=tuple(calibration),
         ms=_anchor(ms_texts),
@@ -936,7 +953,7 @@ def _contacts(
     label: str,
     trial: str | None,
     warnings: list[str],
-) -> tuple[pd.DataFrame | None, tuple[str, ...] | None]:
+) -> tuple[NDArray[np.bool_] | None, tuple[str, ...] | None]:
     raw = data.get(CONTACTS_CHANNEL)
     if raw is None:
         if header.contact_definition is not None:
@@ -972,7 +989,5 @@ def _contacts(
             path=label,
             trial=trial,
         )
-    frame = pd.DataFrame(
-        {name: raw[:, definition.index(name)] > 0.5 for name in MVNX_CONTACT_NAMES}
-    )
-    return frame, definition
+    states = np.column_stack([raw[:, definition.index(name)] > 0.5 for name in MVNX_CONTACT_NAMES])
+    return states, definition

@@ -25,13 +25,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.feather as feather  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import contracts
-from walkit_data.atomic import atomic_dir, write_parquet
+from walkit_data.atomic import atomic_dir, atomic_path
 from walkit_data.contracts import NS_PER_S, SCHEMA_VERSION
 from walkit_data.errors import InputMissingError, WalkitError
 from walkit_data.parallel import Outcome, run_all
@@ -289,7 +288,7 @@ def _camera_refs(bag_ref: str, topic: str, index: np.ndarray) -> list[str]:
 
 def build_frames(
     walker: WalkerStreams, config: AcquisitionConfig, bag_ref: str
-) -> tuple[pd.DataFrame, dict[str, CameraTiming]]:
+) -> tuple[pa.Table, dict[str, CameraTiming]]:
     """frames.parquet without the Xsens columns: camera rows, references, walker signals.
 
     Args:
@@ -311,16 +310,16 @@ def build_frames(
     primary = "rgb" if "rgb" in timings else "depth" if "depth" in timings else None
     if primary is None:
         raise SyncError("no camera frames in the bag")
-    table = timings[primary].table
-    t = table["t_ns"].to_numpy(dtype=np.int64)
+    table = timings[primary].columns
+    t = table["t_ns"].astype(np.int64)
     refs: dict[str, list[str | None]] = {}
     for key in ("rgb", "depth"):
         if key not in timings:
             refs[key] = [None] * len(t)
             continue
-        other = timings[key].table
+        other = timings[key].columns
         topic = walker.cameras[key].topic
-        index = other["index"].to_numpy()
+        index = other["index"]
         given = None if walker.camera_refs is None else walker.camera_refs[key]
         names = (
             [given[int(n)] for n in index]
@@ -331,27 +330,27 @@ def build_frames(
             refs[key] = list(names)
             continue
         tolerance = int(0.5 * NS_PER_S / config.camera_rate_hz)
-        match = match_nearest(t, other["t_ns"].to_numpy(dtype=np.int64), tolerance)
+        match = match_nearest(t, other["t_ns"].astype(np.int64), tolerance)
         refs[key] = [names[m] if m >= 0 else None for m in match]
-    frames = pd.DataFrame(
+    frames = pa.table(
         {
-            "frame_index": np.arange(len(t), dtype=np.int64),
-            "t_ns": t,
-            "rx_ns": table["rx_ns"].to_numpy(dtype=np.int64),
-            "rgb_ref": pd.Series(refs["rgb"], dtype=object),
-            "depth_ref": pd.Series(refs["depth"], dtype=object),
-            "gap_before": table["gap_before"].to_numpy(dtype=np.int32),
-            "duplicate": table["duplicate"].to_numpy(dtype=bool),
-            "v_ref": resample.hold(walker.cmd_t, walker.cmd_v, t),
-            "w_ref": resample.hold(walker.cmd_t, walker.cmd_w, t),
-            "v_odom": resample.interpolate(walker.odom_t, walker.odom_v, t),
-            "w_odom": resample.interpolate(walker.odom_t, walker.odom_w, t),
+            "frame_index": pa.array(np.arange(len(t), dtype=np.int64)),
+            "t_ns": pa.array(t),
+            "rx_ns": pa.array(table["rx_ns"].astype(np.int64)),
+            "rgb_ref": pa.array(refs["rgb"], type=pa.large_string()),
+            "depth_ref": pa.array(refs["depth"], type=pa.large_string()),
+            "gap_before": pa.array(table["gap_before"].astype(np.int32)),
+            "duplicate": pa.array(table["duplicate"].astype(bool)),
+            "v_ref": pa.array(resample.hold(walker.cmd_t, walker.cmd_v, t)),
+            "w_ref": pa.array(resample.hold(walker.cmd_t, walker.cmd_w, t)),
+            "v_odom": pa.array(resample.interpolate(walker.odom_t, walker.odom_v, t)),
+            "w_odom": pa.array(resample.interpolate(walker.odom_t, walker.odom_w, t)),
         }
     )
     return frames, timings
 
 
-def _base_events(walker: WalkerStreams) -> pd.DataFrame:
+def _base_events(walker: WalkerStreams) -> resample.Events:
     return resample.merge_events(
         resample.press_events(walker.joy_t, walker.joy_buttons),
         resample.reference_events(walker.cmd_t, walker.cmd_v, walker.cmd_w),
@@ -471,8 +470,8 @@ def stage_trial(job: TrialJob) -> str:
         "warnings": warnings,
     }
     with atomic_dir(cache) as tmp:
-        for table, name in ((frames, _BASE_FRAMES), (events, _BASE_EVENTS)):
-            table.reset_index(drop=True).to_feather(tmp / name, compression="uncompressed")
+        for table, name in ((frames, _BASE_FRAMES), (events.to_arrow(), _BASE_EVENTS)):
+            feather.write_feather(table, tmp / name, compression="uncompressed")
         feather.write_feather(own, tmp / _XSENS_OWN, compression="uncompressed")
         (tmp / _EVIDENCE).write_text(json.dumps(payload, indent=2, default=_json_default) + "\n")
     return "read"
@@ -604,19 +603,21 @@ def finish_trial(item: FinishJob) -> str:
     evidence = TrialEvidence.from_json(payload["evidence"])
     solution = solve_trial(evidence, _pooled_from_json(item.pooled))
     model = solution.model
-    frames = pd.read_feather(cache / _BASE_FRAMES)
-    base_events = pd.read_feather(cache / _BASE_EVENTS)
+    frames = feather.read_table(cache / _BASE_FRAMES)
+    base_events = resample.Events.from_arrow(feather.read_table(cache / _BASE_EVENTS))
     own = feather.read_table(cache / _XSENS_OWN)
     time_s = own.column("time_s").to_numpy()
     t_x = model.walker_ns(time_s)
     xsens = own.add_column(1, "t_ns", pa.array(t_x, type=pa.int64()))
     rate = float(payload["xsens"]["rate_hz"])
     period = NS_PER_S / rate
-    t_frames = frames["t_ns"].to_numpy(dtype=np.int64)
+    t_frames = frames.column("t_ns").to_numpy().astype(np.int64)
     contacts = {}
     for column in contracts.CONTACT_COLUMNS:
         states = own.column(column).to_numpy().astype(np.int8)
-        frames[column] = resample.state_at(t_x, states, t_frames, period)
+        frames = frames.append_column(
+            column, pa.array(resample.state_at(t_x, states, t_frames, period))
+        )
         contacts[column] = states
     gait = resample.contact_events(t_x, contacts) if payload["xsens_contacts"] else None
     events = resample.merge_events(base_events, *([gait] if gait is not None else []))
@@ -660,8 +661,8 @@ def finish_trial(item: FinishJob) -> str:
         "v_ref", "w_ref", "v_odom", "w_odom", *contracts.CONTACT_COLUMNS,
     ]  # fmt: skip
     with atomic_dir(final) as tmp:
-        frames[frame_columns].to_parquet(tmp / contracts.FRAMES_FILE, index=False)
-        events.to_parquet(tmp / contracts.EVENTS_FILE, index=False)
+        pq.write_table(frames.select(frame_columns), tmp / contracts.FRAMES_FILE)
+        pq.write_table(events.to_arrow(), tmp / contracts.EVENTS_FILE)
         pq.write_table(xsens, tmp / contracts.XSENS_FILE)
         text = json.dumps(sync, indent=2, default=_json_default) + "\n"
         (tmp / contracts.SYNC_FILE).write_text(text, encoding="utf-8")
@@ -790,7 +791,7 @@ def _fail(result: TrialResult, reason: str) -> None:
 
 def write_index(out: Path, results: Sequence[TrialResult]) -> None:
     """synced/index.parquet: one row per trial with its schedule, status and reasons."""
-    rows = []
+    rows: list[dict[str, Any]] = []
     for r in results:
         spec = r.spec or {}
         rows.append(
@@ -804,11 +805,22 @@ def write_index(out: Path, results: Sequence[TrialResult]) -> None:
                 "reasons": "; ".join(r.reasons),
             }
         )
-    frame = pd.DataFrame(
-        rows, columns=["subject", "trial", "circuit", "direction", "speed_mps", "status", "reasons"]
+    names = ["subject", "trial", "circuit", "direction", "speed_mps", "status", "reasons"]
+    table = pa.table(
+        {
+            name: (
+                pa.array([float(row[name]) for row in rows], type=pa.float64())
+                if name == "speed_mps"
+                else pa.array(
+                    [None if row[name] is None else str(row[name]) for row in rows],
+                    type=pa.large_string(),
+                )
+            )
+            for name in names
+        }
     )
-    frame["speed_mps"] = frame["speed_mps"].astype(np.float64)
-    write_parquet(out / contracts.INDEX_FILE, frame)
+    with atomic_path(out / contracts.INDEX_FILE) as tmp:
+        pq.write_table(table, tmp)
 
 
 def trial_spec(spec: dict[str, Any] | None) -> TrialSpec | None:

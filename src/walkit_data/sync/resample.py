@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
 from walkit_data.contracts import CONTACT_COLUMNS
 
@@ -78,7 +80,65 @@ def state_at(
     return out
 
 
-def contact_events(times_ns: IntArray, contacts: dict[str, npt.NDArray[np.int8]]) -> pd.DataFrame:
+@dataclass(frozen=True)
+class Events:
+    """Native-time events (events.parquet rows): source, kind, t_ns, value, as arrays.
+
+    `events["t_ns"]` gives a column; `to_arrow()` the table written (no pandas needed).
+    """
+
+    source: npt.NDArray[np.str_]
+    kind: npt.NDArray[np.str_]
+    t_ns: IntArray
+    value: FloatArray
+
+    @classmethod
+    def of(cls, source: str, kind: Any, t_ns: Any, value: Any) -> Events:
+        """Rows of one source; `kind` is one string or one per row."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        kinds = np.full(t.size, kind, dtype=object) if isinstance(kind, str) else kind
+        return cls(
+            np.full(t.size, source, dtype=object),
+            np.asarray(kinds, dtype=object),
+            t,
+            np.asarray(value, dtype=np.float64),
+        )
+
+    @classmethod
+    def empty(cls) -> Events:
+        return cls.of("", "", np.empty(0, np.int64), np.empty(0))
+
+    def __len__(self) -> int:
+        return int(self.t_ns.size)
+
+    def __getitem__(self, column: str) -> npt.NDArray[Any]:
+        return np.asarray(getattr(self, column))
+
+    def to_arrow(self) -> Any:
+        """The events.parquet table: source, kind (strings), t_ns (int64), value (float64)."""
+        import pyarrow as pa  # type: ignore[import-untyped]
+
+        return pa.table(
+            {
+                "source": pa.array(self.source.tolist(), type=pa.large_string()),
+                "kind": pa.array(self.kind.tolist(), type=pa.large_string()),
+                "t_ns": pa.array(self.t_ns, type=pa.int64()),
+                "value": pa.array(self.value, type=pa.float64()),
+            }
+        )
+
+    @classmethod
+    def from_arrow(cls, table: Any) -> Events:
+        """Inverse of `to_arrow`."""
+        return cls(
+            np.asarray(table.column("source").to_pylist(), dtype=object),
+            np.asarray(table.column("kind").to_pylist(), dtype=object),
+            table.column("t_ns").to_numpy().astype(np.int64),
+            table.column("value").to_numpy().astype(np.float64),
+        )
+
+
+def contact_events(times_ns: IntArray, contacts: dict[str, npt.NDArray[np.int8]]) -> Events:
     """Foot-contact onsets (1.0) and offsets (0.0) at Xsens frame times on the walker clock.
 
     A change into or out of an unknown state (-1) is not an event.
@@ -98,20 +158,11 @@ def contact_events(times_ns: IntArray, contacts: dict[str, npt.NDArray[np.int8]]
         before, after = state[:-1], state[1:]
         change = (before != after) & (before >= 0) & (after >= 0)
         where = np.flatnonzero(change) + 1
-        parts.append(
-            pd.DataFrame(
-                {
-                    "source": "gait",
-                    "kind": column,
-                    "t_ns": times_ns[where].astype(np.int64),
-                    "value": state[where].astype(np.float64),
-                }
-            )
-        )
+        parts.append(Events.of("gait", column, times_ns[where], state[where]))
     return _concat(parts)
 
 
-def press_events(times_ns: IntArray, buttons: list[npt.NDArray[np.int32]]) -> pd.DataFrame:
+def press_events(times_ns: IntArray, buttons: list[npt.NDArray[np.int32]]) -> Events:
     """One `joy` `press` row per 0->1 edge of any button (all start released).
 
     Args:
@@ -132,56 +183,39 @@ def press_events(times_ns: IntArray, buttons: list[npt.NDArray[np.int32]]) -> pd
             rows_t.append(int(t))
             rows_v.append(float(button))
         previous = now
-    return pd.DataFrame(
-        {"source": "joy", "kind": "press", "t_ns": np.asarray(rows_t, np.int64), "value": rows_v}
-    )
+    return Events.of("joy", "press", rows_t, rows_v)
 
 
-def reference_events(times_ns: IntArray, v: FloatArray, w: FloatArray) -> pd.DataFrame:
+def reference_events(times_ns: IntArray, v: FloatArray, w: FloatArray) -> Events:
     """One `vel` `v` and one `vel` `w` row per cmd_vel message, at the message time."""
     n = times_ns.size
-    return pd.DataFrame(
-        {
-            "source": np.repeat("vel", 2 * n),
-            "kind": np.tile(np.array(["v", "w"]), n),
-            "t_ns": np.repeat(times_ns.astype(np.int64), 2),
-            "value": np.column_stack([v, w]).reshape(-1).astype(np.float64),
-        }
+    return Events.of(
+        "vel",
+        np.tile(np.array(["v", "w"], dtype=object), n),
+        np.repeat(times_ns.astype(np.int64), 2),
+        np.column_stack([v, w]).reshape(-1),
     )
 
 
-def trigger_events(times_ns: IntArray, edges: list[str]) -> pd.DataFrame:
+def trigger_events(times_ns: IntArray, edges: list[str]) -> Events:
     """`trigger` rows (`start` / `stop`, value 1.0) at the edge times."""
-    return pd.DataFrame(
-        {
-            "source": "trigger",
-            "kind": pd.Series(edges, dtype=object),
-            "t_ns": times_ns.astype(np.int64),
-            "value": np.ones(len(edges)),
-        }
-    )
+    return Events.of("trigger", np.asarray(edges, dtype=object), times_ns, np.ones(len(edges)))
 
 
-def merge_events(*parts: pd.DataFrame) -> pd.DataFrame:
+def merge_events(*parts: Events) -> Events:
     """All events sorted by time (stable: equal times keep the source order given)."""
     events = _concat(list(parts))
-    events = events.sort_values("t_ns", kind="stable").reset_index(drop=True)
-    events["t_ns"] = events["t_ns"].astype(np.int64)
-    events["value"] = events["value"].astype(np.float64)
-    events["source"] = events["source"].astype(str)
-    events["kind"] = events["kind"].astype(str)
-    return events
+    order = np.argsort(events.t_ns, kind="stable")
+    return Events(events.source[order], events.kind[order], events.t_ns[order], events.value[order])
 
 
-def _concat(parts: list[pd.DataFrame]) -> pd.DataFrame:
+def _concat(parts: list[Events]) -> Events:
     parts = [part for part in parts if len(part)]
     if not parts:
-        return pd.DataFrame(
-            {
-                "source": pd.Series([], dtype=str),
-                "kind": pd.Series([], dtype=str),
-                "t_ns": pd.Series([], dtype=np.int64),
-                "value": pd.Series([], dtype=np.float64),
-            }
-        )
-    return pd.concat(parts, ignore_index=True)
+        return Events.empty()
+    return Events(
+        np.concatenate([p.source for p in parts]),
+        np.concatenate([p.kind for p in parts]),
+        np.concatenate([p.t_ns for p in parts]),
+        np.concatenate([p.value for p in parts]),
+    )

@@ -9,7 +9,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
 from walkit_data import contracts
 from walkit_data.sync.bags import BagReader, RawMessage
@@ -422,7 +421,7 @@ class XsensStreams:
     def n_frames(self) -> int:
         return int(self.frame.size)
 
-    def table(self, t_ns: IntArray) -> pd.DataFrame:
+    def table(self, t_ns: IntArray) -> Any:
         """xsens.parquet for given walker-clock frame times."""
         columns: dict[str, Any] = {"frame": self.frame, "t_ns": t_ns, "time_s": self.time_s}
         for column in contracts.CONTACT_COLUMNS:
@@ -431,6 +430,8 @@ class XsensStreams:
             else:
                 columns[column] = self.contacts[column]
         columns.update(self.channels)
+        import pandas as pd
+
         return pd.DataFrame(columns)
 
 
@@ -483,13 +484,12 @@ def xsens_from_recording(recording: Any, path: Path) -> XsensStreams:
                 for j, comp in enumerate(_COMPONENTS[name]):
                     channels[f"{segment}_{name}_{comp}"] = values[:, j].astype(np.float64)
     contacts: dict[str, npt.NDArray[np.int8]] | None = None
-    if recording.foot_contacts is not None:
-        frame = recording.foot_contacts
+    if recording.contact_states is not None:
+        states = recording.contact_states
+        # contact_states columns are in MVNX_CONTACT_NAMES order: lh lt rh rt
         contacts = {
-            column: frame[name].to_numpy().astype(np.int8)
-            for column, name in zip(
-                contracts.CONTACT_COLUMNS, contracts.MVNX_CONTACT_NAMES, strict=True
-            )
+            column: states[:, j].astype(np.int8)
+            for j, column in enumerate(contracts.CONTACT_COLUMNS)
         }
     return XsensStreams(
         path=path,
