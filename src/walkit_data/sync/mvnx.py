@@ -683,7 +683,10 @@ def _read(
     read_tail: Callable[[], bytes] | None,
 ) -> MvnxRecording:
     state = _Collector(label, trial, channels, segments)
-    parser = etree.XMLPullParser(events=("end",), tag=("{*}frame", "{*}frames"), huge_tree=True)
+    # Blank text between elements is dropped by libxml2 itself (no text nodes to build).
+    parser = etree.XMLPullParser(
+        events=("end",), tag=("{*}frame", "{*}frames"), huge_tree=True, remove_blank_text=True
+    )
     error: etree.XMLSyntaxError | None = None
     root: etree._Element | None = None
     try:

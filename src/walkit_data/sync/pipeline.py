@@ -473,7 +473,8 @@ def stage_trial(job: TrialJob) -> str:
         for table, name in ((frames, _BASE_FRAMES), (events.to_arrow(), _BASE_EVENTS)):
             feather.write_feather(table, tmp / name, compression="uncompressed")
         feather.write_feather(own, tmp / _XSENS_OWN, compression="uncompressed")
-        (tmp / _EVIDENCE).write_text(json.dumps(payload, indent=2, default=_json_default) + "\n")
+        # private to sync: compact JSON (the C encoder; an indent would take the Python one)
+        (tmp / _EVIDENCE).write_text(json.dumps(payload, default=_json_default) + "\n")
     return "read"
 
 
@@ -661,12 +662,18 @@ def finish_trial(item: FinishJob) -> str:
         "v_ref", "w_ref", "v_odom", "w_odom", *contracts.CONTACT_COLUMNS,
     ]  # fmt: skip
     with atomic_dir(final) as tmp:
-        pq.write_table(frames.select(frame_columns), tmp / contracts.FRAMES_FILE)
-        pq.write_table(events.to_arrow(), tmp / contracts.EVENTS_FILE)
-        pq.write_table(xsens, tmp / contracts.XSENS_FILE)
+        _write_parquet(frames.select(frame_columns), tmp / contracts.FRAMES_FILE)
+        _write_parquet(events.to_arrow(), tmp / contracts.EVENTS_FILE)
+        _write_parquet(xsens, tmp / contracts.XSENS_FILE)
         text = json.dumps(sync, indent=2, default=_json_default) + "\n"
         (tmp / contracts.SYNC_FILE).write_text(text, encoding="utf-8")
     return "synced"
+
+
+def _write_parquet(table: pa.Table, path: Path) -> None:
+    # Dictionary encoding only where it pays (strings); floats and ints are written plain.
+    strings = [f.name for f in table.schema if pa.types.is_large_string(f.type)]
+    pq.write_table(table, path, use_dictionary=strings or False)
 
 
 # -- the stage ---------------------------------------------------------------------------------
@@ -820,7 +827,7 @@ def write_index(out: Path, results: Sequence[TrialResult]) -> None:
         }
     )
     with atomic_path(out / contracts.INDEX_FILE) as tmp:
-        pq.write_table(table, tmp)
+        _write_parquet(table, tmp)
 
 
 def trial_spec(spec: dict[str, Any] | None) -> TrialSpec | None:
