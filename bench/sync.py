@@ -109,6 +109,25 @@ def start_up() -> tuple[float, float]:
     return time.perf_counter() - start, cpu
 
 
+def _drop_matches(frames: object, truth: list[int], tolerance: int = 2) -> tuple[int, int, int]:
+    """(found, false alarms, missed) of dropped frames by position: a detected gap's frame
+    numbers (frame_index plus the gaps before it) matched to injected ones within `tolerance`
+    frames (inside a stamp-jitter burst a drop's place is uncertain by a frame or two)."""
+    import numpy as np
+
+    gap = frames["gap_before"].to_numpy().astype(np.int64)  # type: ignore[index]
+    nominal = np.arange(gap.size) + np.cumsum(gap)
+    detected = [int(k) - 1 - j for k, g in zip(nominal, gap, strict=True) for j in range(g)]
+    free = sorted(truth)
+    found = 0
+    for k in sorted(detected):
+        near = [t for t in free if abs(t - k) <= tolerance]
+        if near:
+            free.remove(min(near, key=lambda t: abs(t - k)))
+            found += 1
+    return found, len(detected) - found, len(free)
+
+
 def clock_errors(raw: Path, synced: Path) -> dict[str, object]:
     """Clock error distribution and camera-fault detection against truth.json."""
     import numpy as np
@@ -118,6 +137,8 @@ def clock_errors(raw: Path, synced: Path) -> dict[str, object]:
     errors, methods = [], {}
     dropped = [0, 0]
     duplicated = [0, 0]
+    by_place = [0, 0, 0]  # found, false alarms, missed
+    exact_place = 0
     for row in index.itertuples():
         if row.status != "ok":
             continue
@@ -129,6 +150,11 @@ def clock_errors(raw: Path, synced: Path) -> dict[str, object]:
         dropped[1] += sum(d["missing"] for d in sync["camera"]["dropped_frames"])
         duplicated[0] += len(truth["duplicated_frames"])
         duplicated[1] += len(sync["camera"]["duplicated_frames"]["exact_removed"])
+        frames = pd.read_parquet(synced / row.subject / row.trial / "frames.parquet")
+        found, false, missed = _drop_matches(frames, truth["dropped_frames"])
+        exact_place += _drop_matches(frames, truth["dropped_frames"], tolerance=0)[0]
+        for i, value in enumerate((found, false, missed)):
+            by_place[i] += value
     e = np.asarray(errors)
     return {
         "trials": int(e.size),
@@ -138,6 +164,8 @@ def clock_errors(raw: Path, synced: Path) -> dict[str, object]:
         "max_ms": float(e.max()),
         "methods": methods,
         "dropped_true_detected": dropped,
+        "dropped_found_false_missed": by_place,
+        "dropped_found_at_exact_frame": exact_place,
         "duplicated_true_detected": duplicated,
     }
 
@@ -285,7 +313,10 @@ def main() -> None:
             f"[clock {label:9s}] {values['trials']} trials ({values['failed']} failed): |error| "
             f"p50 {values['p50_ms']:.2f} ms, p95 {values['p95_ms']:.2f} ms, "
             f"max {values['max_ms']:.2f} ms; dropped true/detected "
-            f"{values['dropped_true_detected']}, duplicated {values['duplicated_true_detected']}; "
+            f"{values['dropped_true_detected']} (by place +-2 frames: found/false/missed "
+            f"{values['dropped_found_false_missed']}, at the exact frame "
+            f"{values['dropped_found_at_exact_frame']}), duplicated "
+            f"{values['duplicated_true_detected']}; "
             f"{values['methods']}"
         )
     (work / "bench_sync.json").write_text(json.dumps(report, indent=2) + "\n")
