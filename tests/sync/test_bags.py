@@ -199,7 +199,7 @@ def test_bulk_readers_match_deserialisation(ros2: bool, little: bool) -> None:
                 "geometry_msgs/msg/Twist",
                 ros2=ros2,
                 little=little,
-            )  # fmt: skip
+            )
         )
         pressed = f.joy_msg(t_ns, k % 2 == 0, ros2=ros2)
         pressed.header.frame_id = frames[k % len(frames)]
