@@ -195,8 +195,8 @@ def assign_nominal_frames(
        frames, is followed along the trial: it gives the slot of every stamp, the period (from
        how fast the phase turns) and the wander, and a block of heavy jitter, whose mean
        phase is meaningless, is bridged by interpolation instead of followed;
-    2. the grid: a line through the stamps that are unambiguous (close to their slot where the
-       local jitter is small), plus the median wander of blocks of frames around it;
+    2. the grid: a least-squares line through the stamps within a quarter period of their slot,
+       plus the median wander of blocks of 64 frames around it;
     3. each stamp takes its nearest slot when that is unambiguous (small residual, small local
        jitter, slots strictly increasing); the others (a stamp-jitter burst, where a late stamp
        followed by an early one looks like a gap) are placed by dynamic programming between the
@@ -289,7 +289,7 @@ def _follow_phase(x: FloatArray, period: float) -> tuple[IntArray, FloatArray, f
         padded = np.pad(offset, _PHASE_NEIGHBOURS, mode="edge")
         windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * _PHASE_NEIGHBOURS + 1)
         odd = np.abs(offset - np.median(windows, axis=1)) > _PHASE_ODD * period
-        if not odd.any():
+        if not odd.any() or odd.all():
             break
         good[chosen[odd]] = False
     chosen = np.flatnonzero(good)
