@@ -839,11 +839,10 @@ def _flush_all(
 
 
 def _anchor(texts: list[str | None]) -> NDArray[np.int64] | None:
-    if any(text is None or not text.strip() for text in texts):
-        return None
+    # a missing (None) or blank text fails the conversion: no anchor
     try:
         values = np.array(texts, dtype=np.float64)
-    except ValueError:
+    except (TypeError, ValueError):
         return None
     if not np.all(np.isfinite(values)) or not np.any(values):
         return None  # all zero: an export that writes ms="0" everywhere carries no anchor

@@ -604,9 +604,11 @@ def finish_trial(item: FinishJob) -> str:
     evidence = TrialEvidence.from_json(payload["evidence"])
     solution = solve_trial(evidence, _pooled_from_json(item.pooled))
     model = solution.model
-    frames = feather.read_table(cache / _BASE_FRAMES)
-    base_events = resample.Events.from_arrow(feather.read_table(cache / _BASE_EVENTS))
-    own = feather.read_table(cache / _XSENS_OWN)
+    frames = feather.read_table(cache / _BASE_FRAMES, use_threads=False)
+    base_events = resample.Events.from_arrow(
+        feather.read_table(cache / _BASE_EVENTS, use_threads=False)
+    )
+    own = feather.read_table(cache / _XSENS_OWN, use_threads=False)
     time_s = own.column("time_s").to_numpy()
     t_x = model.walker_ns(time_s)
     xsens = own.add_column(1, "t_ns", pa.array(t_x, type=pa.int64()))
