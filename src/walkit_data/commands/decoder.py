@@ -27,6 +27,9 @@ _CHECKPOINT = typer.Option(
     None, "--checkpoint", help="Checkpoint to use (default: OUT/checkpoints/best.pt)."
 )
 _THREADS = typer.Option(2, "--threads", help="torch CPU threads.")
+# A batch of one gains little from a second thread, and on a busy CPU two OpenMP threads spin
+# (a 64x64 forward measured 129 ms with 2 threads beside another job, 4.4 ms with 1).
+_ONLINE_THREADS = typer.Option(1, "--threads", help="torch CPU threads (1: steady when busy).")
 _SYNCED = typer.Option(
     None,
     "--synced",
@@ -146,7 +149,7 @@ def online_command(
     ),
     max_trials: int | None = typer.Option(None, "--max-trials", help="Only the first trials."),
     synced: Path | None = _SYNCED,
-    threads: int = _THREADS,
+    threads: int = _ONLINE_THREADS,
 ) -> None:
     """Decode the untrimmed test trials as a 30 Hz stream; IA, wIA, IP, cIP and delays."""
     from walkit_data.decoder.errors import require_torch

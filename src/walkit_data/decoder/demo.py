@@ -57,7 +57,7 @@ def run_demo(
     }
     if (dataset / UNTRIMMED_DIR).is_dir():
         section = online(
-            dataset, out, max_trials=max_trials, threads=threads, show_progress=show_progress
+            dataset, out, max_trials=max_trials, threads=1, show_progress=show_progress
         )
         headline["online"] = section["average"]
     latency = bench_latency(
