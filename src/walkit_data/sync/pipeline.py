@@ -15,6 +15,7 @@ A failing trial is recorded in `synced/index.parquet` with its reason; the other
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
 import os
@@ -731,6 +732,25 @@ def sync_acquisition(
     Raises:
         InputMissingError: raw/ is missing or holds no subject.
     """
+    # Everything imported so far lives as long as the process: keep the collector from
+    # rescanning it (and, with --jobs, from touching the pages forked workers share).
+    gc.freeze()
+    try:
+        return _sync(raw, out, jobs=jobs, force=force, show_progress=show_progress,
+                     follow_lag_s=follow_lag_s)  # fmt: skip
+    finally:
+        gc.unfreeze()
+
+
+def _sync(
+    raw: Path,
+    out: Path,
+    *,
+    jobs: int,
+    force: bool,
+    show_progress: bool,
+    follow_lag_s: float,
+) -> SyncSummary:
     raw = Path(raw)
     out = Path(out)
     found = discover(raw)
