@@ -389,3 +389,17 @@ def test_odd_but_valid_number_texts(tmp_path: Path) -> None:
     np.testing.assert_array_equal(velocity[1:], truth.channels["velocity"][1:])
     assert rec.foot_contacts is not None
     np.testing.assert_array_equal(rec.foot_contacts.to_numpy(), truth.contacts)
+
+
+def test_anchors_can_be_skipped_without_changing_the_data(tmp_path: Path) -> None:
+    path, truth = _write(tmp_path, n_frames=300)
+    full = read_mvnx(path, channels=SYNC_CHANNELS, segments=SYNC_SEGMENTS)
+    bare = read_mvnx(path, channels=SYNC_CHANNELS, segments=SYNC_SEGMENTS, anchors=False)
+    assert full.ms is not None and full.tc is not None
+    assert bare.ms is None and bare.time_ms is None and bare.tc is None
+    assert bare.rec_date_ms == full.rec_date_ms == truth.spec.start_ms
+    np.testing.assert_array_equal(bare.index, full.index)
+    for name in full.channels:
+        np.testing.assert_array_equal(bare.raw_channel(name), full.raw_channel(name))
+    assert bare.contact_states is not None and full.contact_states is not None
+    np.testing.assert_array_equal(bare.contact_states, full.contact_states)

@@ -506,6 +506,7 @@ def read_mvnx(
     allow_truncated: bool = False,
     name: str | None = None,
     trial: str | None = None,
+    anchors: bool = True,
 ) -> MvnxRecording:
     """Read an Xsens MVNX export in one streaming pass.
 
@@ -522,6 +523,8 @@ def read_mvnx(
         allow_truncated: Return the complete frames of a truncated file instead of raising.
         name: How to name a file object in messages (defaults to its `name`).
         trial: Trial id for error messages.
+        anchors: Keep the per-frame `ms`, `time` and `tc` anchors; False skips them (`ms`,
+            `time_ms` and `tc` are then None), for readers that time frames by index alone.
 
     Returns:
         The recording; see `MvnxRecording`.
@@ -554,6 +557,7 @@ def read_mvnx(
             contacts_required=contacts_required,
             allow_truncated=allow_truncated,
             read_tail=read_tail,
+            anchors=anchors,
         )
     finally:
         if isinstance(source, str | Path):
@@ -569,9 +573,11 @@ class _Collector:
         trial: str | None,
         channels: frozenset[str] | None,
         segments: frozenset[str] | None,
+        anchors: bool = True,
     ) -> None:
         self.label = label
         self.trial = trial
+        self.anchors = anchors
         self.channels = channels
         self.segments = segments
         self.wanted_tags: tuple[str, ...] = ()
@@ -596,6 +602,7 @@ class _Collector:
         indices = self.indices
         calibration = self.calibration
         ms_texts, time_texts, tc_texts = self.ms_texts, self.time_texts, self.tc_texts
+        anchors = self.anchors
         appends = self.appends
         wanted = self.wanted_tags
         expected = self.expected_children
@@ -624,9 +631,10 @@ class _Collector:
                         f"normal frame #{len(indices) + 1} has no valid index "
                         f"(index={index_text!r})"
                     ) from None
-                ms_texts.append(get("ms"))
-                time_texts.append(get("time"))
-                tc_texts.append(get("tc"))
+                if anchors:
+                    ms_texts.append(get("ms"))
+                    time_texts.append(get("time"))
+                    tc_texts.append(get("tc"))
                 if len(indices) == 1:
                     if self.header is None:
                         self.header = _parse_header(frame, self.label, self.trial)
@@ -681,8 +689,9 @@ def _read(
     contacts_required: bool,
     allow_truncated: bool,
     read_tail: Callable[[], bytes] | None,
+    anchors: bool = True,
 ) -> MvnxRecording:
-    state = _Collector(label, trial, channels, segments)
+    state = _Collector(label, trial, channels, segments, anchors)
     # Blank text between elements is dropped by libxml2 itself (no text nodes to build).
     parser = etree.XMLPullParser(
         events=("end",), tag=("{*}frame", "{*}frames"), huge_tree=True, remove_blank_text=True

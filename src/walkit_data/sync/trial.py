@@ -457,6 +457,7 @@ def read_xsens(path: Path, *, trial: str) -> XsensStreams:
         segments=XSENS_SEGMENTS,
         trial=trial,
         allow_truncated=True,
+        anchors=False,  # the clock uses recDateMSecsSinceEpoch and the frame index
     )
     return xsens_from_recording(recording, path)
 
