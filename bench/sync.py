@@ -6,6 +6,9 @@ Measures, on simulated acquisitions (made here unless given):
    included) against the reading floor of the same files, i.e. iterating every raw message of
    every bag with rosbags (no deserialisation) plus one bare lxml iterparse pass over every MVNX
    (no number conversion); goal <= 2x. Then `--jobs 2` against `--jobs 1` (goal: faster).
+   The sides are timed in `--rounds` interleaved rounds (floor, start-up, sync --jobs 1,
+   sync --jobs 2; the floor once more at the end) and each side's best is kept, so a busy
+   machine slows every side alike; every round's times are in the results.
 2. memory: peak RSS of `walkit-data sync` on a 1-minute and on a 5-minute trial (goal: flat).
 3. accuracy: |sync.json xsens_start_ns - truth.json xsens_start_ns| over a few subjects, with and
    without --faults (goal: p95 <= 2 ms, max <= 5 ms), and detection of dropped and duplicated
@@ -219,6 +222,9 @@ def main() -> None:
     parser.add_argument("--no-anchor-check", action="store_true")
     parser.add_argument("--no-clock", action="store_true", help="skip the clock accuracy part")
     parser.add_argument("--raw-speed", type=Path, help="an existing one-subject raw/ to time")
+    parser.add_argument(
+        "--rounds", type=int, default=2, help="interleaved speed rounds (best of each side kept)"
+    )
     parser.add_argument("--raw-plain", type=Path, help="an existing raw/ for the clock check")
     parser.add_argument("--raw-faults", type=Path, help="an existing --faults raw/")
     args = parser.parse_args()
@@ -229,16 +235,29 @@ def main() -> None:
     # 1. speed: one subject, 24 trials
     raw = args.raw_speed or simulate(work / "raw-speed", subjects=1, seed=101)
     reading_floor(raw)  # warm the page cache for both sides
-    floor, floor_cpu = reading_floor(raw)
-    startup, startup_cpu = start_up()
-    sync1, rc1, rss1, cpu1 = timed_sync(raw, work / "synced-j1", 1)
-    sync2, rc2, rss2, cpu2 = timed_sync(raw, work / "synced-j2", 2)
-    again, again_cpu = reading_floor(raw)
-    floor, floor_cpu = min(floor, again), min(floor_cpu, again_cpu)
-    startup = min(startup, start_up()[0])
+    # Interleaved rounds, the best of each side kept: every side sees the machine's load alike.
+    floors, ones, twos, ups = [], [], [], []
+    for _ in range(args.rounds):
+        floors.append(reading_floor(raw))
+        ups.append(start_up())
+        ones.append(timed_sync(raw, work / "synced-j1", 1))
+        twos.append(timed_sync(raw, work / "synced-j2", 2))
+    floors.append(reading_floor(raw))
+    floor, floor_cpu = min(f[0] for f in floors), min(f[1] for f in floors)
+    startup, startup_cpu = min(u[0] for u in ups), min(u[1] for u in ups)
+    sync1, rc1, rss1, cpu1 = min(ones)
+    sync2, rc2, rss2, cpu2 = min(twos)
+    cpu1, cpu2 = min(r[3] for r in ones), min(r[3] for r in twos)
+    rc1, rc2 = max(r[1] for r in ones), max(r[1] for r in twos)
     size_mb = sum(p.stat().st_size for p in raw.rglob("*") if p.is_file()) / 1e6
     report["speed"] = {
         "trials": len(list(raw.glob("S*/T*"))),
+        "rounds": args.rounds,
+        "all_s": {
+            "floor": [round(f[0], 2) for f in floors],
+            "sync_jobs1": [round(r[0], 2) for r in ones],
+            "sync_jobs2": [round(r[0], 2) for r in twos],
+        },
         "raw_MB": round(size_mb, 1),
         "floor_s": round(floor, 2),
         "floor_cpu_s": round(floor_cpu, 2),
@@ -256,7 +275,7 @@ def main() -> None:
         "peak_rss_MB": [round(rss1 / 1024, 1), round(rss2 / 1024, 1)],
         "exit_codes": [rc1, rc2],
     }
-    print(f"[speed] {machine_load()}")
+    print(f"[speed] {machine_load()}; best of {args.rounds} interleaved rounds")
     print(f"  reading floor (rosbags iterate + lxml iterparse): {floor:7.2f} s wall "
           f"{floor_cpu:6.2f} s CPU ({size_mb:.0f} MB)")  # fmt: skip
     print(f"  walkit-data sync --jobs 1 (start-up included):    {sync1:7.2f} s wall "
@@ -267,6 +286,9 @@ def main() -> None:
     print(f"  CLI start-up alone (walkit-data sync --help):     {startup:7.2f} s wall "
           f"{startup_cpu:6.2f} s CPU; --jobs 1 without it: {(sync1 - startup) / floor:.2f}x wall, "
           f"{(cpu1 - startup_cpu) / floor_cpu:.2f}x CPU")  # fmt: skip
+    rounds = report["speed"]["all_s"]  # type: ignore[index]
+    print(f"  every round (s): floor {rounds['floor']}, --jobs 1 {rounds['sync_jobs1']}, "
+          f"--jobs 2 {rounds['sync_jobs2']}")  # fmt: skip
 
     # 2. memory: a 1-minute and a 5-minute trial
     if not args.no_long:
