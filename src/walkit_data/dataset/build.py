@@ -482,14 +482,21 @@ def _frame_rows(
                     "frame_index": index,
                     "t_ns": int(times.loc[index]),
                     "label": c.label,
-                    "rgb_path": f"{folder}/rgb/{index:06d}.png",
-                    "depth_path": f"{folder}/depth/{index:06d}.png",
-                    "mask_path": f"{folder}/mask/{index:06d}.png",
-                    "mask_valid": bool(verdict.get("mask_valid", False)),
-                    "mask_reason": str(verdict.get("mask_reason", "")),
+                    **_image_columns(folder, index, verdict),
                 }
             )
     return _typed(pd.DataFrame(rows, columns=list(FRAME_COLUMNS)))
+
+
+def _image_columns(folder: str, index: int, verdict: dict[str, Any]) -> dict[str, Any]:
+    """The PNG paths of one written frame and its mask verdict (frame-table columns)."""
+    return {
+        "rgb_path": f"{folder}/rgb/{index:06d}.png",
+        "depth_path": f"{folder}/depth/{index:06d}.png",
+        "mask_path": f"{folder}/mask/{index:06d}.png",
+        "mask_valid": bool(verdict.get("mask_valid", False)),
+        "mask_reason": str(verdict.get("mask_reason", "")),
+    }
 
 
 def _typed(frame: pd.DataFrame) -> pd.DataFrame:
@@ -562,11 +569,7 @@ def _transition_rows(prep: Prepared, record: TrialRecord, split: str) -> pd.Data
                     "frame_index": index,
                     "t_ns": time_of[index],
                     "label": label_of[index],
-                    "rgb_path": f"{folder}/rgb/{index:06d}.png",
-                    "depth_path": f"{folder}/depth/{index:06d}.png",
-                    "mask_path": f"{folder}/mask/{index:06d}.png",
-                    "mask_valid": bool(verdict.get("mask_valid", False)),
-                    "mask_reason": str(verdict.get("mask_reason", "")),
+                    **_image_columns(folder, index, verdict),
                 }
             )
     return _typed(pd.DataFrame(rows, columns=list(FRAME_COLUMNS)))
