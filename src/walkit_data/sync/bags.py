@@ -190,6 +190,15 @@ class BagReader:
             error.__cause__ = cause
         return error
 
+    def _damaged(self, exc: Exception) -> BagError | None:
+        """The error to report when reading messages failed on a damaged or truncated bag."""
+        # rosbags' storage readers raise their own ReaderError classes, not exported alike.
+        if isinstance(exc, AnyReaderError | OSError | ValueError | struct.error) or (
+            type(exc).__name__ == "ReaderError"
+        ):
+            return self._error(f"bag is truncated or damaged while reading: {exc}", exc)
+        return None
+
     def _open_paths(self, paths: list[Path]) -> AnyReader:
         # The default types only matter for ROS 2 bags without definitions (format < 8).
         default = _typestore(Stores.ROS2_HUMBLE) if self.format is not BagFormat.ROS1 else None
@@ -383,12 +392,11 @@ class BagReader:
                 index = counters[topic]
                 counters[topic] = index + 1
                 yield RawMessage(topic, connection.msgtype, index, int(timestamp), data)
-        except (AnyReaderError, OSError, ValueError, struct.error) as exc:
-            raise self._error(f"bag is truncated or damaged while reading: {exc}", exc) from exc
         except Exception as exc:
-            if type(exc).__name__ == "ReaderError":
-                raise self._error(f"bag is truncated or damaged while reading: {exc}", exc) from exc
-            raise
+            damaged = self._damaged(exc)
+            if damaged is None:
+                raise
+            raise damaged from exc
         finally:
             stream.close()
         self._warn_short({c.topic: counters[c.topic] for c in connections})
@@ -411,12 +419,11 @@ class BagReader:
                 topic = connection.topic
                 counts[topic] += 1
                 yield topic, timestamp, data
-        except (AnyReaderError, OSError, ValueError, struct.error) as exc:
-            raise self._error(f"bag is truncated or damaged while reading: {exc}", exc) from exc
         except Exception as exc:
-            if type(exc).__name__ == "ReaderError":
-                raise self._error(f"bag is truncated or damaged while reading: {exc}", exc) from exc
-            raise
+            damaged = self._damaged(exc)
+            if damaged is None:
+                raise
+            raise damaged from exc
         finally:
             stream.close()
         self._warn_short(counts)
