@@ -16,13 +16,14 @@ Handled here, each with a test that writes such a file:
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import functools
 import shutil
 import struct
 import tempfile
 from collections import Counter
-from collections.abc import Collection, Iterator
+from collections.abc import Collection, Generator, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -189,6 +190,19 @@ class BagReader:
         if cause is not None:
             error.__cause__ = cause
         return error
+
+    @contextlib.contextmanager
+    def _reading(self, stream: Generator[Any, None, None]) -> Iterator[None]:
+        """Read messages from `stream`: a damaged bag becomes a BagError; the stream is closed."""
+        try:
+            yield
+        except Exception as exc:
+            damaged = self._damaged(exc)
+            if damaged is None:
+                raise
+            raise damaged from exc
+        finally:
+            stream.close()
 
     def _damaged(self, exc: Exception) -> BagError | None:
         """The error to report when reading messages failed on a damaged or truncated bag."""
@@ -386,19 +400,12 @@ class BagReader:
             return
         counters: Counter[str] = Counter()
         stream = reader.messages(connections=connections)
-        try:
+        with self._reading(stream):
             for connection, timestamp, data in stream:
                 topic = connection.topic
                 index = counters[topic]
                 counters[topic] = index + 1
                 yield RawMessage(topic, connection.msgtype, index, int(timestamp), data)
-        except Exception as exc:
-            damaged = self._damaged(exc)
-            if damaged is None:
-                raise
-            raise damaged from exc
-        finally:
-            stream.close()
         self._warn_short({c.topic: counters[c.topic] for c in connections})
 
     def stream(self, topics: Collection[str]) -> Iterator[tuple[str, int, bytes]]:
@@ -414,18 +421,11 @@ class BagReader:
             return
         counts = dict.fromkeys((c.topic for c in connections), 0)
         stream = reader.messages(connections=connections)
-        try:
+        with self._reading(stream):
             for connection, timestamp, data in stream:
                 topic = connection.topic
                 counts[topic] += 1
                 yield topic, timestamp, data
-        except Exception as exc:
-            damaged = self._damaged(exc)
-            if damaged is None:
-                raise
-            raise damaged from exc
-        finally:
-            stream.close()
         self._warn_short(counts)
 
     def _warn_short(self, counts: dict[str, int]) -> None:
