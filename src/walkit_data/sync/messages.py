@@ -45,8 +45,12 @@ class LayoutError(ValueError):
     """The bytes do not have the layout of the message type."""
 
 
-def _align(position: int, size: int) -> int:
-    return (position + size - 1) // size * size
+def _align(position: int, size: int, ros2: bool) -> int:
+    """Where a field of `size` bytes starts: CDR aligns it (after the 4-byte encapsulation
+    header), ROS 1 packs it."""
+    if not ros2:
+        return position
+    return 4 + (position - 4 + size - 1) // size * size
 
 
 def _little(data: Buffer, ros2: bool) -> bool:
@@ -72,8 +76,7 @@ def _check_length(data: Buffer, end: int, ros2: bool) -> None:
 
 def _end_of_string(data: Buffer, position: int, little: bool, ros2: bool) -> int:
     """Position after a string whose u32 length is at `position` (CDR: aligned first)."""
-    if ros2:
-        position = 4 + _align(position - 4, 4)
+    position = _align(position, 4, ros2)
     length = _u32(data, position, little)
     end = position + 4 + length
     if end > len(data):
@@ -120,9 +123,7 @@ def joy_values(data: Buffer, *, ros2: bool) -> tuple[int, npt.NDArray[np.int32]]
         LayoutError: the bytes are not a Joy.
     """
     little = _little(data, ros2)
-    position = _header_end(data, little, ros2)
-    if ros2:
-        position = 4 + _align(position - 4, 4)
+    position = _align(_header_end(data, little, ros2), 4, ros2)
     axes = _u32(data, position, little)
     position += 4 + 4 * axes
     count = _u32(data, position, little)
@@ -144,12 +145,8 @@ def odometry_layout(data: Buffer, *, ros2: bool) -> tuple[bool, int, int, int]:
         LayoutError: the bytes are not an Odometry.
     """
     little = _little(data, ros2)
-    child = _header_end(data, little, ros2)
-    if ros2:
-        child = 4 + _align(child - 4, 4)
-    position = _end_of_string(data, child, little, ros2)
-    if ros2:
-        position = 4 + _align(position - 4, 8)
+    child = _align(_header_end(data, little, ros2), 4, ros2)
+    position = _align(_end_of_string(data, child, little, ros2), 8, ros2)
     linear_x = position + 8 * _DOUBLES_BEFORE_TWIST
     end = linear_x + 8 * _DOUBLES_AFTER_POSE
     _check_length(data, end, ros2)
