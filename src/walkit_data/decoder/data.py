@@ -192,8 +192,8 @@ def read_frames(dataset: Path) -> pd.DataFrame:
     return frames.reset_index(drop=True)
 
 
-def read_transitions(dataset: Path, split: str) -> pd.DataFrame:
-    """The frames of dataset/transitions/ of one split (spans around label changes).
+def read_transitions(dataset: Path, split: str | None = None) -> pd.DataFrame:
+    """The frames of dataset/transitions/ (spans around label changes), of one split or all.
 
     Every span gets its own sequence_id (unique over trials), so windows never cross two spans.
 
@@ -206,7 +206,8 @@ def read_transitions(dataset: Path, split: str) -> pd.DataFrame:
     root = dataset / TRANSITIONS_DIR
     files = sorted(root.glob("*/*/frames.parquet")) if root.is_dir() else []
     tables = [_read_parquet(file, FRAME_COLUMNS, "a transitions table") for file in files]
-    tables = [table[table["split"] == split] for table in tables]
+    if split is not None:
+        tables = [table[table["split"] == split] for table in tables]
     tables = [table for table in tables if len(table)]
     if not tables:
         return pd.DataFrame(columns=list(FRAME_COLUMNS))

@@ -241,8 +241,9 @@ def train(
     transition_windows = {"train": 0, "val": 0}
     if options.transitions:
         extra = {}
+        every_span = window_index(read_transitions(dataset), options.input.window)
         for split in ("train", "val"):
-            spans = window_index(read_transitions(dataset, split), options.input.window)
+            spans = every_span.split(split)
             extra[split] = (
                 load_inputs(
                     dataset,
