@@ -207,6 +207,20 @@ def test_rerun_is_skipped_and_a_killed_run_resumes_to_identical_outputs(
     assert _hashes(out) == _hashes(synced)
 
 
+def test_sync_never_imports_pandas(raw: Path, tmp_path: Path) -> None:
+    # Importing pandas costs sync a fixed 0.3 s, more than a trial's MVNX (bench/sync.py).
+    script = (
+        "import sys; from pathlib import Path; from walkit_data.sync import sync_acquisition;"
+        "s = sync_acquisition(Path(sys.argv[1]), Path(sys.argv[2]), show_progress=False);"
+        "print(s.all_ok, 'pandas' in sys.modules)"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", script, str(raw), str(tmp_path / "synced")],
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    assert result.stdout.split() == ["True", "False"]
+
+
 def test_a_broken_trial_fails_alone_with_its_reason(raw: Path, tmp_path: Path) -> None:
     broken = tmp_path / "raw"
     shutil.copytree(raw, broken)

@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa  # type: ignore[import-untyped]
-import pyarrow.feather as feather  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import contracts
@@ -36,7 +35,7 @@ from walkit_data.contracts import NS_PER_S, SCHEMA_VERSION
 from walkit_data.errors import InputMissingError, WalkitError
 from walkit_data.parallel import Outcome, run_all
 from walkit_data.protocols import TrialSpec, read_schedule
-from walkit_data.sync import resample
+from walkit_data.sync import columns, resample
 from walkit_data.sync.bags import find_bag
 from walkit_data.sync.camera import CameraStream, CameraTiming, analyse_camera, match_nearest
 from walkit_data.sync.clock import (
@@ -335,17 +334,17 @@ def build_frames(
         refs[key] = [names[m] if m >= 0 else None for m in match]
     frames = pa.table(
         {
-            "frame_index": pa.array(np.arange(len(t), dtype=np.int64)),
-            "t_ns": pa.array(t),
-            "rx_ns": pa.array(table["rx_ns"].astype(np.int64)),
-            "rgb_ref": pa.array(refs["rgb"], type=pa.large_string()),
-            "depth_ref": pa.array(refs["depth"], type=pa.large_string()),
-            "gap_before": pa.array(table["gap_before"].astype(np.int32)),
-            "duplicate": pa.array(table["duplicate"].astype(bool)),
-            "v_ref": pa.array(resample.hold(walker.cmd_t, walker.cmd_v, t)),
-            "w_ref": pa.array(resample.hold(walker.cmd_t, walker.cmd_w, t)),
-            "v_odom": pa.array(resample.interpolate(walker.odom_t, walker.odom_v, t)),
-            "w_odom": pa.array(resample.interpolate(walker.odom_t, walker.odom_w, t)),
+            "frame_index": columns.from_numpy(np.arange(len(t), dtype=np.int64)),
+            "t_ns": columns.from_numpy(t),
+            "rx_ns": columns.from_numpy(table["rx_ns"], np.int64),
+            "rgb_ref": columns.from_strings(refs["rgb"]),
+            "depth_ref": columns.from_strings(refs["depth"]),
+            "gap_before": columns.from_numpy(table["gap_before"], np.int32),
+            "duplicate": columns.from_numpy(table["duplicate"], np.bool_),
+            "v_ref": columns.from_numpy(resample.hold(walker.cmd_t, walker.cmd_v, t)),
+            "w_ref": columns.from_numpy(resample.hold(walker.cmd_t, walker.cmd_w, t)),
+            "v_odom": columns.from_numpy(resample.interpolate(walker.odom_t, walker.odom_v, t)),
+            "w_odom": columns.from_numpy(resample.interpolate(walker.odom_t, walker.odom_w, t)),
         }
     )
     return frames, timings
@@ -472,8 +471,8 @@ def stage_trial(job: TrialJob) -> str:
     }
     with atomic_dir(cache) as tmp:
         for table, name in ((frames, _BASE_FRAMES), (events.to_arrow(), _BASE_EVENTS)):
-            feather.write_feather(table, tmp / name, compression="uncompressed")
-        feather.write_feather(own, tmp / _XSENS_OWN, compression="uncompressed")
+            columns.write_ipc(table, tmp / name)
+        columns.write_ipc(own, tmp / _XSENS_OWN)
         # private to sync: compact JSON (the C encoder; an indent would take the Python one)
         (tmp / _EVIDENCE).write_text(json.dumps(payload, default=_json_default) + "\n")
     return "read"
@@ -541,15 +540,15 @@ def _pooled_from_json(data: dict[str, Any]) -> PooledClock:
 
 def _own_table(xsens: XsensStreams) -> pa.Table:
     # The Xsens columns on the suit's own clock, as Arrow (wide: no pandas round trip).
-    columns: dict[str, Any] = {"frame": xsens.frame, "time_s": xsens.time_s}
+    own: dict[str, Any] = {"frame": xsens.frame, "time_s": xsens.time_s}
     for column in contracts.CONTACT_COLUMNS:
-        columns[column] = (
+        own[column] = (
             np.full(xsens.n_frames, -1, dtype=np.int8)
             if xsens.contacts is None
             else xsens.contacts[column].astype(np.int8)
         )
-    columns.update(xsens.channels)
-    return pa.table(columns)
+    own.update(xsens.channels)
+    return pa.table({name: columns.from_numpy(values) for name, values in own.items()})
 
 
 def _contact_warnings(
@@ -605,22 +604,20 @@ def finish_trial(item: FinishJob) -> str:
     evidence = TrialEvidence.from_json(payload["evidence"])
     solution = solve_trial(evidence, _pooled_from_json(item.pooled))
     model = solution.model
-    frames = feather.read_table(cache / _BASE_FRAMES, use_threads=False)
-    base_events = resample.Events.from_arrow(
-        feather.read_table(cache / _BASE_EVENTS, use_threads=False)
-    )
-    own = feather.read_table(cache / _XSENS_OWN, use_threads=False)
-    time_s = own.column("time_s").to_numpy()
+    frames = columns.read_ipc(cache / _BASE_FRAMES)
+    base_events = resample.Events.from_arrow(columns.read_ipc(cache / _BASE_EVENTS))
+    own = columns.read_ipc(cache / _XSENS_OWN)
+    time_s = columns.to_numpy(own.column("time_s"))
     t_x = model.walker_ns(time_s)
-    xsens = own.add_column(1, "t_ns", pa.array(t_x, type=pa.int64()))
+    xsens = own.add_column(1, "t_ns", columns.from_numpy(t_x, np.int64))
     rate = float(payload["xsens"]["rate_hz"])
     period = NS_PER_S / rate
-    t_frames = frames.column("t_ns").to_numpy().astype(np.int64)
+    t_frames = columns.to_numpy(frames.column("t_ns")).astype(np.int64)
     contacts = {}
     for column in contracts.CONTACT_COLUMNS:
-        states = own.column(column).to_numpy().astype(np.int8)
+        states = columns.to_numpy(own.column(column)).astype(np.int8)
         frames = frames.append_column(
-            column, pa.array(resample.state_at(t_x, states, t_frames, period))
+            column, columns.from_numpy(resample.state_at(t_x, states, t_frames, period))
         )
         contacts[column] = states
     gait = resample.contact_events(t_x, contacts) if payload["xsens_contacts"] else None
@@ -838,11 +835,10 @@ def write_index(out: Path, results: Sequence[TrialResult]) -> None:
     table = pa.table(
         {
             name: (
-                pa.array([float(row[name]) for row in rows], type=pa.float64())
+                columns.from_numpy([float(row[name]) for row in rows], np.float64)
                 if name == "speed_mps"
-                else pa.array(
-                    [None if row[name] is None else str(row[name]) for row in rows],
-                    type=pa.large_string(),
+                else columns.from_strings(
+                    [None if row[name] is None else str(row[name]) for row in rows]
                 )
             )
             for name in names

@@ -118,23 +118,27 @@ class Events:
         """The events.parquet table: source, kind (strings), t_ns (int64), value (float64)."""
         import pyarrow as pa  # type: ignore[import-untyped]
 
+        from walkit_data.sync import columns
+
         return pa.table(
             {
-                "source": pa.array(self.source.tolist(), type=pa.large_string()),
-                "kind": pa.array(self.kind.tolist(), type=pa.large_string()),
-                "t_ns": pa.array(self.t_ns, type=pa.int64()),
-                "value": pa.array(self.value, type=pa.float64()),
+                "source": columns.from_strings(self.source.tolist()),
+                "kind": columns.from_strings(self.kind.tolist()),
+                "t_ns": columns.from_numpy(self.t_ns, np.int64),
+                "value": columns.from_numpy(self.value, np.float64),
             }
         )
 
     @classmethod
     def from_arrow(cls, table: Any) -> Events:
         """Inverse of `to_arrow`."""
+        from walkit_data.sync import columns
+
         return cls(
             np.asarray(table.column("source").to_pylist(), dtype=object),
             np.asarray(table.column("kind").to_pylist(), dtype=object),
-            table.column("t_ns").to_numpy().astype(np.int64),
-            table.column("value").to_numpy().astype(np.float64),
+            columns.to_numpy(table.column("t_ns")).astype(np.int64),
+            columns.to_numpy(table.column("value")).astype(np.float64),
         )
 
 

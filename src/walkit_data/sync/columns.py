@@ -1,0 +1,108 @@
+"""Arrow columns to and from numpy without pandas.
+
+pyarrow's `pa.array`, `Array.to_numpy`, `read_table` and `write_feather` each import pandas on
+first use (to check for pandas objects), and that import takes 0.3 s: longer than a whole trial's
+MVNX. Sync builds and reads its columns from the Arrow buffers instead; the other stages, which
+use pandas anyway, do not need this.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa  # type: ignore[import-untyped]
+import pyarrow.ipc  # type: ignore[import-untyped]
+
+
+def from_numpy(values: npt.ArrayLike, dtype: npt.DTypeLike | None = None) -> Any:
+    """A numeric or boolean 1-D numpy array as an Arrow array (no nulls)."""
+    array = np.ascontiguousarray(values, dtype=dtype)
+    if array.ndim != 1:
+        raise ValueError(f"expected a 1-D array, got shape {array.shape}")
+    if array.dtype == np.bool_:
+        bits = np.packbits(array, bitorder="little")
+        return pa.Array.from_buffers(pa.bool_(), array.size, [None, pa.py_buffer(bits)])
+    return pa.Array.from_buffers(
+        pa.from_numpy_dtype(array.dtype), array.size, [None, pa.py_buffer(array)]
+    )
+
+
+def from_strings(values: Sequence[str | None]) -> Any:
+    """Strings (None for null) as an Arrow large_string array."""
+    encoded = [b"" if value is None else value.encode() for value in values]
+    offsets = np.zeros(len(encoded) + 1, dtype=np.int64)
+    np.cumsum([len(item) for item in encoded], out=offsets[1:])
+    nulls = np.fromiter((value is None for value in values), dtype=np.bool_, count=len(values))
+    validity = pa.py_buffer(np.packbits(~nulls, bitorder="little")) if nulls.any() else None
+    return pa.Array.from_buffers(
+        pa.large_string(),
+        len(encoded),
+        [validity, pa.py_buffer(offsets), pa.py_buffer(b"".join(encoded))],
+        null_count=int(nulls.sum()),
+    )
+
+
+_NUMPY_TYPES = {
+    name: np.dtype(name)
+    for name in (
+        "int8",
+        "int16",
+        "int32",
+        "int64",
+        "uint8",
+        "uint16",
+        "uint32",
+        "uint64",
+        "float32",
+        "float64",
+    )
+}
+_NUMPY_TYPES["float"] = np.dtype("float32")
+_NUMPY_TYPES["double"] = np.dtype("float64")
+
+
+def to_numpy(column: Any) -> npt.NDArray[Any]:
+    """A numeric or boolean Arrow column without nulls (Array or ChunkedArray) as numpy."""
+    chunks = column.chunks if isinstance(column, pa.ChunkedArray) else [column]
+    kind = column.type
+    if kind == pa.bool_():
+        parts = [
+            np.unpackbits(
+                np.frombuffer(chunk.buffers()[1], dtype=np.uint8),
+                count=chunk.offset + len(chunk),
+                bitorder="little",
+            )[chunk.offset :].astype(np.bool_)
+            for chunk in chunks
+        ]
+        return np.concatenate(parts) if parts else np.empty(0, dtype=np.bool_)
+    dtype = _NUMPY_TYPES.get(str(kind))
+    if dtype is None:
+        raise TypeError(f"not a numeric column: {kind}")
+    for chunk in chunks:
+        if chunk.null_count:
+            raise ValueError(f"column of {kind} has {chunk.null_count} nulls")
+    parts = [
+        np.frombuffer(
+            chunk.buffers()[1], dtype=dtype, count=len(chunk), offset=chunk.offset * dtype.itemsize
+        )
+        for chunk in chunks
+    ]
+    if not parts:
+        return np.empty(0, dtype=dtype)
+    return parts[0].copy() if len(parts) == 1 else np.concatenate(parts)
+
+
+def write_ipc(table: Any, path: Path) -> None:
+    """Write a table as an uncompressed Arrow IPC file (the Feather v2 format)."""
+    with pa.OSFile(str(path), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+        writer.write_table(table)
+
+
+def read_ipc(path: Path) -> Any:
+    """Read an Arrow IPC (Feather v2) file whole."""
+    with pa.OSFile(str(path), "rb") as source:
+        return pa.ipc.open_file(source).read_all()
