@@ -33,15 +33,19 @@ def from_numpy(values: npt.ArrayLike, dtype: npt.DTypeLike | None = None) -> Any
 
 def from_strings(values: Sequence[str | None]) -> Any:
     """Strings (None for null) as an Arrow large_string array."""
-    encoded = [b"" if value is None else value.encode() for value in values]
-    offsets = np.zeros(len(encoded) + 1, dtype=np.int64)
-    np.cumsum([len(item) for item in encoded], out=offsets[1:])
     nulls = np.fromiter((value is None for value in values), dtype=np.bool_, count=len(values))
+    texts: Sequence[str] = [value or "" for value in values]
+    data = "".join(texts).encode()
+    lengths = np.fromiter(map(len, texts), dtype=np.int64, count=len(texts))
+    if int(lengths.sum()) != len(data):  # not ASCII: characters are not bytes
+        lengths = np.fromiter((len(t.encode()) for t in texts), dtype=np.int64, count=len(texts))
+    offsets = np.zeros(len(texts) + 1, dtype=np.int64)
+    np.cumsum(lengths, out=offsets[1:])
     validity = pa.py_buffer(np.packbits(~nulls, bitorder="little")) if nulls.any() else None
     return pa.Array.from_buffers(
         pa.large_string(),
-        len(encoded),
-        [validity, pa.py_buffer(offsets), pa.py_buffer(b"".join(encoded))],
+        len(texts),
+        [validity, pa.py_buffer(offsets), pa.py_buffer(data)],
         null_count=int(nulls.sum()),
     )
 
