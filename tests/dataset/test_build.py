@@ -133,6 +133,25 @@ def test_untrimmed_holds_the_test_trials_at_30_hz(built):
     assert summary.untrimmed_trials == 2
 
 
+def test_untrimmed_splits_add_whole_trials_of_other_splits(small_synced, tmp_path):
+    options = dataclasses.replace(SMALL, untrimmed_splits=("test", "train"), transitions_s=0)
+    summary = build_balanced(
+        small_synced, tmp_path / "dataset", options=options, jobs=1, show_progress=False
+    )
+    out = tmp_path / "dataset"
+    assert summary.untrimmed_trials == 4
+    train = pd.read_parquet(out / "untrimmed/S01/T13/frames.parquet")
+    test = pd.read_parquet(out / "untrimmed/S02/T13/frames.parquet")
+    assert set(train["split"]) == {"train"} and set(test["split"]) == {"test"}
+    assert (out / train["rgb_path"].iloc[0]).is_file()
+    info = json.loads((out / "meta/info.json").read_text())
+    assert info["untrimmed"]["splits"] == ["test", "train"]
+    assert "S01/T13" in info["untrimmed"]["trials_list"]
+    verify_dataset(out)
+    with pytest.raises(ValueError, match="untrimmed_splits"):
+        dataclasses.replace(SMALL, untrimmed_splits=("tset",))
+
+
 def test_card_and_plot_are_written(built):
     _, out, _ = built
     card = (out / "README.md").read_text()

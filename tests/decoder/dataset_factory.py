@@ -204,7 +204,12 @@ UNTRIMMED_PLAN = ((0, 3.0), (1, 3.0), (2, 3.0), (1, 3.0), (0, 3.0))
 
 
 def write_untrimmed(
-    root: Path, subject: str, trial: str, rng: np.random.Generator, speed: float | None = 1.0
+    root: Path,
+    subject: str,
+    trial: str,
+    rng: np.random.Generator,
+    speed: float | None = 1.0,
+    split: str = "test",
 ) -> Path:
     """One whole 30 Hz trial (STOP, WALK, TR, WALK, STOP; 3 s each) under untrimmed/."""
     rows = []
@@ -218,7 +223,7 @@ def write_untrimmed(
             _write_png(root / rel, image)
             rows.append(
                 {
-                    "split": "test",
+                    "split": split,
                     "subject": subject,
                     "trial": trial,
                     "sequence_id": -1,

@@ -119,6 +119,17 @@ def test_untrimmed_trials_are_found(tiny_dataset):
     assert trial.frames["t_ns"].is_monotonic_increasing
 
 
+def test_untrimmed_trials_of_a_split(tiny_dataset, tmp_path):
+    from .dataset_factory import make_dataset, write_untrimmed
+
+    with pytest.raises(DecoderError, match=r"no untrimmed val trial.*--untrimmed-splits"):
+        untrimmed_trials(tiny_dataset.root, split="val")
+    ds = make_dataset(tmp_path / "dataset")
+    write_untrimmed(ds.root, "S05", "T02", np.random.default_rng(1), split="val")
+    assert [t.name for t in untrimmed_trials(ds.root)] == ["S08/T01"]
+    assert [t.name for t in untrimmed_trials(ds.root, split="val")] == ["S05/T02"]
+
+
 def test_trial_speeds_come_from_the_synced_index(tmp_path):
     from .dataset_factory import make_dataset, write_untrimmed
 

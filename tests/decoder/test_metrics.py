@@ -113,9 +113,22 @@ def test_transition_delay_takes_the_onset_closest_to_the_label():
 def test_postprocess_minimum_action_duration():
     t = np.arange(0, 6, 0.5)
     raw = [0, 1, 1, 1, 1, 1, 0, 0, 0, 0, 0, 0]
-    # WALK is refused until STOP has lasted 2 s (t=2.0), then STOP is refused until t=4.0
+    # the study's rule: WALK is refused until STOP has lasted 2 s (t=2.0), then STOP is refused
+    # until WALK has (t=4.0)
     expected = [0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 0]
-    assert postprocess(raw, t, confirm_steps=1).tolist() == expected
+    assert postprocess(raw, t, confirm_steps=1, interrupting=()).tolist() == expected
+    # by default STOP may cut WALK short: accepted at 3.0 s
+    assert postprocess(raw, t, confirm_steps=1).tolist() == [0, 0, 0, 0, 1, 1, 0, 0, 0, 0, 0, 0]
+
+
+def test_postprocess_stop_interrupts_but_still_needs_confirmation():
+    filt = PostProcessor(min_action_s=2.0, confirm_steps=3)
+    assert filt.update(1, 0.0) == 1
+    assert [filt.update(2, s) for s in (0.1, 0.2, 0.3)] == [1, 1, 1]  # TR must wait for 2 s
+    assert [filt.update(0, s) for s in (0.4, 0.5, 0.6)] == [1, 1, 0]  # STOP: 3 in a row, at once
+    assert [filt.update(1, s) for s in (0.7, 0.8, 0.9)] == [0, 0, 0]  # WALK waits for STOP's 2 s
+    assert filt.update(1, 2.6) == 1
+    assert PostProcessor(interrupting=()).interrupting == frozenset()
 
 
 def test_postprocess_needs_a_confirmed_new_class():
@@ -126,7 +139,7 @@ def test_postprocess_needs_a_confirmed_new_class():
     expected = [0] * 10 + [1] * 6
     assert postprocess(raw, t, confirm_steps=3).tolist() == expected
     # the reference filter (no confirmation) locks onto the lone WALK for 2 s
-    reference = postprocess(raw, t, confirm_steps=1).tolist()
+    reference = postprocess(raw, t, confirm_steps=1, interrupting=()).tolist()
     assert reference[5:9] == [1, 1, 1, 1] and reference[9] == 1
 
 

@@ -41,6 +41,11 @@ def register(app: typer.Typer) -> None:
         val_subjects: str = typer.Option("5", help="Validation subjects, comma-separated."),
         png_compression: int = typer.Option(1, min=0, max=9, help="PNG compression 0-9."),
         untrimmed: bool = typer.Option(True, help="Write the test subjects' whole trials."),
+        untrimmed_splits: str = typer.Option(
+            "test",
+            help="Splits whose whole trials are written, comma-separated: add 'val' to tune "
+            "online post-processing away from the test trials.",
+        ),
         transitions: float = typer.Option(
             2.0,
             "--transitions-s",
@@ -73,6 +78,9 @@ def register(app: typer.Typer) -> None:
                 val_subjects=_subjects(val_subjects),
                 png_compression=png_compression,
                 untrimmed=untrimmed,
+                untrimmed_splits=tuple(
+                    name.strip() for name in untrimmed_splits.split(",") if name.strip()
+                ),
                 transitions_s=transitions,
                 masks=masks,
             )

@@ -147,6 +147,14 @@ def online_command(
     confirm: int = typer.Option(
         3, "--confirm", help="Raw predictions in a row a new class needs (1: reference filter)."
     ),
+    stop_interrupts: bool = typer.Option(
+        True,
+        "--stop-interrupts/--no-stop-interrupts",
+        help="STOP may cut the minimum action short (--no-stop-interrupts: the study's rule).",
+    ),
+    split: str = typer.Option(
+        "test", "--split", help="'test', or 'val' to tune on untrimmed validation trials."
+    ),
     max_trials: int | None = typer.Option(None, "--max-trials", help="Only the first trials."),
     synced: Path | None = _SYNCED,
     threads: int = _ONLINE_THREADS,
@@ -155,8 +163,11 @@ def online_command(
     from walkit_data.decoder.errors import require_torch
 
     require_torch()
+    from walkit_data.contracts import Action
     from walkit_data.decoder.online import online
 
+    if split not in ("train", "val", "test"):
+        raise typer.BadParameter(f"--split is train, val or test, got {split!r}")
     section = online(
         dataset,
         out,
@@ -164,6 +175,8 @@ def online_command(
         stride=stride,
         min_action_s=min_action,
         confirm_steps=confirm,
+        interrupting=(int(Action.STOP),) if stop_interrupts else (),
+        split=split,
         max_trials=max_trials,
         synced=synced,
         threads=threads,
@@ -173,7 +186,8 @@ def online_command(
     for trial in section["trials"]:
         if "error" in trial:
             _console.print(f"[red]failed[/] {trial['subject']}/{trial['trial']}: {trial['error']}")
-    _console.print(f"written {out / 'metrics.json'} and {out / 'online'}/")
+    folder = "online" if split == "test" else f"online_{split}"
+    _console.print(f"written {out / 'metrics.json'} and {out / folder}/")
 
 
 @decoder_app.command("bench")

@@ -297,7 +297,7 @@ def _jobs_for(
             continue
         sid, tid = prep.source.subject_id, prep.source.trial_id
         balanced = selected.get(key, set())
-        untrimmed = options.untrimmed and options.split_of(key[0]) == "test"
+        untrimmed = options.keeps_untrimmed(key[0])
         around = {index for span in prep.spans for index in span}
         if not balanced and not untrimmed and not around:
             continue
@@ -519,7 +519,7 @@ def _typed(frame: pd.DataFrame) -> pd.DataFrame:
     )
 
 
-def _untrimmed_rows(prep: Prepared, record: TrialRecord) -> pd.DataFrame:
+def _untrimmed_rows(prep: Prepared, record: TrialRecord, split: str) -> pd.DataFrame:
     sid, tid = prep.source.subject_id, prep.source.trial_id
     folder = f"untrimmed/{sid}/{tid}"
     rows = []
@@ -530,7 +530,7 @@ def _untrimmed_rows(prep: Prepared, record: TrialRecord) -> pd.DataFrame:
         has = verdict is not None and rgb_ref is not None and depth_ref is not None
         rows.append(
             {
-                "split": "test",
+                "split": split,
                 "subject": sid,
                 "trial": tid,
                 "sequence_id": -1,
@@ -721,8 +721,8 @@ def _write_metadata(
         expected.update(record.files)
         prep = prepared[key]
         expected.add(f"{RECORD_DIR}/{prep.source.subject_id}_{prep.source.trial_id}.json")
-        if options.untrimmed and options.split_of(key[0]) == "test":
-            table = _untrimmed_rows(prep, record)
+        if options.keeps_untrimmed(key[0]):
+            table = _untrimmed_rows(prep, record, options.split_of(key[0]))
             target = f"untrimmed/{prep.source.subject_id}/{prep.source.trial_id}/frames.parquet"
             write_parquet(out / target, table)
             expected.add(target)
@@ -771,11 +771,12 @@ def _write_metadata(
         "untrimmed": {
             **untrimmed,
             "fps": 30.0,
+            "splits": list(options.untrimmed_splits) if options.untrimmed else [],
             "labels": "final (Xsens-corrected) label; -1 = no label",
             "trials_list": sorted(
                 f"{prepared[k].source.subject_id}/{prepared[k].source.trial_id}"
                 for k in records
-                if options.untrimmed and options.split_of(k[0]) == "test"
+                if options.keeps_untrimmed(k[0])
             ),
         },
         "transitions": {

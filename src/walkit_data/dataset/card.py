@@ -89,8 +89,9 @@ inside a sequence ({info["sequence_length"] - info["window"] + 1} per sequence).
 
 {_table(summary)}
 
-Untrimmed test trials: {info["untrimmed"]["trials"]} whole trials at 30 Hz,
-{info["untrimmed"]["frames"]} frames, under `untrimmed/SXX/TYY/`.
+Untrimmed trials ({", ".join(info["untrimmed"].get("splits", ["test"])) or "none"}):
+{info["untrimmed"]["trials"]} whole trials at 30 Hz, {info["untrimmed"]["frames"]} frames, under
+`untrimmed/SXX/TYY/`.
 
 Transition frames: {transitions.get("frames", 0)} frames of {transitions.get("trials", 0)} train
 and validation trials, within {transitions.get("seconds_around_change", 0):g} s of every label
@@ -137,8 +138,9 @@ change, at {info["fps"]:g} Hz, under `transitions/SXX/TYY/`.
   circuit, speed_mps).
 - `meta/info.json`: counts, options, skipped trials with reasons, sha256 of the synced inputs.
 - `meta/trials/SXX_TYY.json`: per trial, the floor plane and each frame's mask verdict.
-- `untrimmed/SXX/TYY/frames.parquet` and its images: the test subjects' whole trials, 30 Hz,
-  same columns (sequence_id -1).
+- `untrimmed/SXX/TYY/frames.parquet` and its images: whole trials of the test subjects (and
+  of the validation subjects with `--untrimmed-splits test,val`), 30 Hz, same columns (split
+  says which, sequence_id -1).
 - `transitions/SXX/TYY/frames.parquet` and its images: the train and validation trials' frames
   around every label change, {info["fps"]:g} Hz, same columns (sequence_id = the span in the
   trial, position in the span, label per frame): what a decoder needs to place a transition.

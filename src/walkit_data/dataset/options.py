@@ -61,7 +61,9 @@ class BuildOptions:
             boundaries (class start = the later of JOY and VEL, and the final label must agree).
         min_margin_frames: the margin is reduced down to this when a class is short.
         test_subjects, val_subjects: subject numbers of the subject-wise splits; the rest train.
-        untrimmed: write the test subjects' whole trials at 30 Hz under untrimmed/.
+        untrimmed: write whole trials at 30 Hz under untrimmed/ (for online decoding).
+        untrimmed_splits: the splits whose trials go to untrimmed/: the test subjects' by
+            default; add "val" to tune online post-processing without looking at the test trials.
         transitions_s: write the frames within this many seconds of every label change of the
             train and validation trials, at the dataset rate, under transitions/ (0: none). The
             balanced set keeps away from class boundaries; a decoder that must place a
@@ -80,6 +82,7 @@ class BuildOptions:
     test_subjects: tuple[int, ...] = DEFAULT_TEST_SUBJECTS
     val_subjects: tuple[int, ...] = DEFAULT_VAL_SUBJECTS
     untrimmed: bool = True
+    untrimmed_splits: tuple[str, ...] = ("test",)
     transitions_s: float = 2.0
     png_compression: int = 1
     masks: MaskOptions = field(default_factory=MaskOptions)
@@ -94,6 +97,11 @@ class BuildOptions:
             raise ValueError("need 0 <= min_margin_frames <= margin_frames")
         if not 0 <= self.transitions_s <= 30:
             raise ValueError(f"transitions_s must be 0-30 s, got {self.transitions_s}")
+        unknown = set(self.untrimmed_splits) - {"train", "val", "test"}
+        if unknown or not self.untrimmed_splits:
+            raise ValueError(
+                f"untrimmed_splits must name train, val or test, got {list(self.untrimmed_splits)}"
+            )
         if set(self.test_subjects) & set(self.val_subjects):
             raise ValueError("a subject cannot be in both the test and validation splits")
 
@@ -104,6 +112,10 @@ class BuildOptions:
         if subject in self.val_subjects:
             return "val"
         return "train"
+
+    def keeps_untrimmed(self, subject: int) -> bool:
+        """Whether the subject's whole trials are written under untrimmed/."""
+        return self.untrimmed and self.split_of(subject) in self.untrimmed_splits
 
     def as_dict(self) -> dict[str, Any]:
         """Plain JSON-ready form, as recorded in info.json."""

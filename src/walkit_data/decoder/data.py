@@ -476,19 +476,21 @@ def speeds_from_index(synced: Path) -> dict[tuple[str, str], float]:
 
 
 def untrimmed_trials(
-    dataset: Path, speeds: dict[tuple[str, str], float] | None = None
+    dataset: Path, speeds: dict[tuple[str, str], float] | None = None, *, split: str = "test"
 ) -> list[UntrimmedTrial]:
-    """Every untrimmed test trial under dataset/untrimmed/ (any Parquet file there).
+    """Every untrimmed trial of a split under dataset/untrimmed/ (any Parquet file there).
 
     Args:
         dataset: the dataset/ folder.
         speeds: (subject, trial) → gait speed, where the dataset itself does not say.
+        split: the split whose trials are wanted (the frames' `split` column).
 
     Returns:
         The trials sorted by subject and trial.
 
     Raises:
-        DecoderError: no untrimmed trial exists, or a file lacks a contract column.
+        DecoderError: no untrimmed trial of the split exists, or a file lacks a contract
+            column.
     """
     root = dataset / UNTRIMMED_DIR
     files = sorted(root.rglob("*.parquet")) if root.is_dir() else []
@@ -501,6 +503,10 @@ def untrimmed_trials(
     trials: list[UntrimmedTrial] = []
     for file in files:
         table = _read_parquet(file, UNTRIMMED_COLUMNS, "an untrimmed trial table")
+        if "split" in table.columns:
+            table = table[table["split"] == split]
+        elif split != "test":  # tables without a split column are test trials
+            continue
         for (subject, trial), rows in table.groupby(["subject", "trial"], sort=True):
             rows = rows.sort_values("t_ns", kind="stable").reset_index(drop=True)
             speed: float | None = None
@@ -510,4 +516,7 @@ def untrimmed_trials(
             if speed is None:
                 speed = speeds.get((str(subject), str(trial)))
             trials.append(UntrimmedTrial(str(subject), str(trial), rows, speed))
+    if not trials:
+        hint = " (build it with `--untrimmed-splits test,val`)" if split != "test" else ""
+        raise DecoderError(f"no untrimmed {split} trial in the dataset{hint}", path=root)
     return sorted(trials, key=lambda tr: (tr.subject, tr.trial))

@@ -8,6 +8,7 @@ predicts, and the post-processor decides the class: one prediction every 66.7 ms
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,12 @@ from walkit_data.decoder.errors import DecoderError
 from walkit_data.decoder.metrics import ONLINE_NOTES, online_metrics, transition_delays
 from walkit_data.decoder.models import AttentionClassifier
 from walkit_data.decoder.plots import plot_online
-from walkit_data.decoder.postprocess import CONFIRM_STEPS, MIN_ACTION_S, PostProcessor
+from walkit_data.decoder.postprocess import (
+    CONFIRM_STEPS,
+    INTERRUPTING,
+    MIN_ACTION_S,
+    PostProcessor,
+)
 from walkit_data.decoder.results import update_metrics
 from walkit_data.decoder.runtime import BEST_FILE, CHECKPOINT_DIR, configure, model_from_checkpoint
 from walkit_data.errors import WalkitError
@@ -62,6 +68,7 @@ class OnlineDecoder:
         camera_hz: the stream's nominal rate.
         min_action_s: the post-processor's minimum action duration.
         confirm_steps: the post-processor's confirmation (consecutive raw predictions).
+        interrupting: classes that may cut the post-processor's minimum action short.
     """
 
     def __init__(
@@ -73,6 +80,7 @@ class OnlineDecoder:
         camera_hz: float = CAMERA_RATE_HZ,
         min_action_s: float = MIN_ACTION_S,
         confirm_steps: int = CONFIRM_STEPS,
+        interrupting: Iterable[int] = INTERRUPTING,
     ) -> None:
         if stride < 1:
             raise DecoderError(f"stride must be at least 1, got {stride}")
@@ -82,7 +90,9 @@ class OnlineDecoder:
         # A frame is due once a stride period has passed, with half a camera period of slack for
         # stamp jitter.
         self._period_s = (stride - 0.5) / camera_hz
-        self.filter = PostProcessor(min_action_s, confirm_steps=confirm_steps)
+        self.filter = PostProcessor(
+            min_action_s, confirm_steps=confirm_steps, interrupting=interrupting
+        )
         self._add = RunningAdd(spec.window)
         self._frames: deque[npt.NDArray[np.uint8]] = deque(maxlen=spec.window)
         self._last_t: float | None = None
@@ -206,6 +216,8 @@ def online(
     stride: int = 2,
     min_action_s: float = MIN_ACTION_S,
     confirm_steps: int = CONFIRM_STEPS,
+    interrupting: Iterable[int] = INTERRUPTING,
+    split: str = "test",
     threads: int = 2,
     max_trials: int | None = None,
     synced: Path | None = None,
@@ -226,6 +238,9 @@ def online(
         stride: camera frames per prediction.
         min_action_s: post-processing minimum action duration.
         confirm_steps: post-processing confirmation (consecutive raw predictions).
+        interrupting: classes that may cut the minimum action short.
+        split: whose untrimmed trials: "test" (section "online", folder online/) or "val"
+            (section "online_val", folder online_val/: for tuning away from the test trials).
         threads: torch CPU threads.
         max_trials: decode only the first trials (a quick look).
         synced: the synced/ folder whose index.parquet gives each trial's gait speed (for the
@@ -242,10 +257,16 @@ def online(
     configure(threads)
     model, spec, _ = model_from_checkpoint(checkpoint or out / CHECKPOINT_DIR / BEST_FILE)
     synced = synced if synced is not None else dataset.parent / "synced"
-    trials = untrimmed_trials(dataset, speeds_from_index(synced))[:max_trials]
+    trials = untrimmed_trials(dataset, speeds_from_index(synced), split=split)[:max_trials]
     decoder = OnlineDecoder(
-        model, spec, stride=stride, min_action_s=min_action_s, confirm_steps=confirm_steps
+        model,
+        spec,
+        stride=stride,
+        min_action_s=min_action_s,
+        confirm_steps=confirm_steps,
+        interrupting=interrupting,
     )
+    name = "online" if split == "test" else f"online_{split}"
     per_trial: list[dict[str, Any]] = []
     with progress_bar(disable=not show_progress) as progress:
         task = progress.add_task("online", total=len(trials))
@@ -267,7 +288,7 @@ def online(
             series = scored.pop("_series")
             record.update(scored)
             write_parquet(
-                out / "online" / f"{trial.subject}_{trial.trial}.parquet", steps_table(decoded)
+                out / name / f"{trial.subject}_{trial.trial}.parquet", steps_table(decoded)
             )
             if plots and len(decoded["t_s"]):
                 plot_online(
@@ -279,7 +300,7 @@ def online(
                     f"{trial.name}"
                     + (f" ({trial.speed_mps:g} m/s)" if trial.speed_mps is not None else "")
                     + f": IA {record['ia']:.3f} IP {record['ip']:.3f}",
-                    out / "online" / f"{trial.subject}_{trial.trial}.png",
+                    out / name / f"{trial.subject}_{trial.trial}.png",
                 )
             per_trial.append(record)
             progress.advance(task)
@@ -289,10 +310,12 @@ def online(
             "stride": stride,
             "min_action_s": min_action_s,
             "confirm_steps": confirm_steps,
+            "interrupting": [CLASS_NAMES[c] for c in sorted(decoder.filter.interrupting)],
+            "split": split,
             "notes": ONLINE_NOTES,
         }
     )
-    update_metrics(out, "online", section)
+    update_metrics(out, name, section)
     return section
 
 

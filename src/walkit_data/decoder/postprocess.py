@@ -1,4 +1,9 @@
-"""Post-processing of online predictions: a 2 s minimum action, no TR right after TL or back."""
+"""Post-processing of online predictions: a 2 s minimum action, no TR right after TL or back.
+
+STOP may end an action before its minimum duration (`interrupting`): a walker that holds a
+WALK or a turn for up to 2 s after the person has stopped pulls away from them. The study's
+filter (section 4.4.1) has no such exception: `interrupting=()` restores it.
+"""
 
 from __future__ import annotations
 
@@ -18,20 +23,23 @@ CONFIRM_STEPS: Final = 3
 FORBIDDEN: Final[frozenset[tuple[int, int]]] = frozenset(
     {(int(Action.TR), int(Action.TL)), (int(Action.TL), int(Action.TR))}
 )
+INTERRUPTING: Final[frozenset[int]] = frozenset({int(Action.STOP)})
 
 
 class PostProcessor:
     """Streaming filter over raw class predictions (reference study, section 4.4.1).
 
     A transition to a new class is accepted only once the current class has lasted at least
-    `min_action_s`, the new class has been the raw prediction for the last `confirm_steps` steps,
-    and never from one turn straight into the opposite turn. The first raw prediction starts the
-    first action. `confirm_steps=1` is the reference study's filter.
+    `min_action_s` (unless the new class is an interrupting one), the new class has been the raw
+    prediction for the last `confirm_steps` steps, and never from one turn straight into the
+    opposite turn. The first raw prediction starts the first action. `confirm_steps=1` with
+    `interrupting=()` is the reference study's filter.
 
     Args:
         min_action_s: minimum duration of an action before another may start, in seconds.
         forbidden: (from, to) class pairs never allowed as a direct transition.
         confirm_steps: consecutive raw predictions of a new class needed to accept it.
+        interrupting: classes that may start before the current action's minimum duration.
     """
 
     def __init__(
@@ -39,6 +47,7 @@ class PostProcessor:
         min_action_s: float = MIN_ACTION_S,
         forbidden: Iterable[tuple[int, int]] = FORBIDDEN,
         confirm_steps: int = CONFIRM_STEPS,
+        interrupting: Iterable[int] = INTERRUPTING,
     ) -> None:
         if min_action_s < 0:
             raise ValueError(f"min_action_s must be >= 0, got {min_action_s}")
@@ -47,6 +56,7 @@ class PostProcessor:
         self.min_action_s = float(min_action_s)
         self.forbidden = frozenset((int(a), int(b)) for a, b in forbidden)
         self.confirm_steps = int(confirm_steps)
+        self.interrupting = frozenset(int(c) for c in interrupting)
         self.current: int | None = None
         self.since_s = 0.0
         self._streak_class: int | None = None
@@ -55,7 +65,7 @@ class PostProcessor:
     def __repr__(self) -> str:
         return (
             f"PostProcessor(min_action_s={self.min_action_s}, confirm_steps={self.confirm_steps}, "
-            f"forbidden={sorted(self.forbidden)})"
+            f"forbidden={sorted(self.forbidden)}, interrupting={sorted(self.interrupting)})"
         )
 
     def reset(self) -> None:
@@ -83,7 +93,7 @@ class PostProcessor:
         if self.current is None or (
             raw != self.current
             and self._streak >= self.confirm_steps
-            and t_s - self.since_s >= self.min_action_s
+            and (t_s - self.since_s >= self.min_action_s or raw in self.interrupting)
             and (self.current, raw) not in self.forbidden
         ):
             self.current, self.since_s = raw, float(t_s)
@@ -95,6 +105,7 @@ def postprocess(
     times_s: npt.ArrayLike,
     min_action_s: float = MIN_ACTION_S,
     confirm_steps: int = CONFIRM_STEPS,
+    interrupting: Iterable[int] = INTERRUPTING,
 ) -> npt.NDArray[np.int64]:
     """Apply `PostProcessor` to a whole sequence of raw predictions.
 
@@ -103,11 +114,12 @@ def postprocess(
         times_s: time of each step in seconds.
         min_action_s: minimum action duration.
         confirm_steps: consecutive raw predictions needed to accept a new class.
+        interrupting: classes that may cut the minimum action short.
 
     Returns:
         The post-processed class per step.
     """
-    filt = PostProcessor(min_action_s, confirm_steps=confirm_steps)
+    filt = PostProcessor(min_action_s, confirm_steps=confirm_steps, interrupting=interrupting)
     raw_a = np.asarray(raw, dtype=np.int64)
     t = np.asarray(times_s, dtype=np.float64)
     return np.array(
