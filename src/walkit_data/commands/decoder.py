@@ -145,7 +145,7 @@ def online_command(
     stride: int = typer.Option(2, "--stride", help="Camera frames per prediction."),
     min_action: float = typer.Option(2.0, "--min-action", help="Minimum action duration (s)."),
     confirm: int = typer.Option(
-        3, "--confirm", help="Raw predictions in a row a new class needs (1: reference filter)."
+        1, "--confirm", min=1, help="Raw predictions in a row a new class needs (1: the study's)."
     ),
     stop_interrupts: bool = typer.Option(
         True,

@@ -16,10 +16,12 @@ import numpy.typing as npt
 from walkit_data.contracts import Action
 
 MIN_ACTION_S: Final = 2.0
-# A new class must be the raw prediction this many steps in a row before it is accepted: a lone
-# raw flip would otherwise hold the output for the whole minimum action (2 s) and delay the true
-# transition behind it. 3 steps at stride 2 is 133 ms, a quarter of a step at 1 m/s.
-CONFIRM_STEPS: Final = 3
+# A new class may be asked to be the raw prediction this many steps in a row before it is
+# accepted. 1 (the study's filter) accepts a lone raw flip, which then holds for the minimum
+# action; more steps filter flips but delay every transition by a step each. With STOP allowed
+# to interrupt, 1 was best on the validation trials (bench/postprocess.py: no 1 m/s transition
+# late, highest IP), so it is the default.
+CONFIRM_STEPS: Final = 1
 FORBIDDEN: Final[frozenset[tuple[int, int]]] = frozenset(
     {(int(Action.TR), int(Action.TL)), (int(Action.TL), int(Action.TR))}
 )
