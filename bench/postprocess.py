@@ -99,8 +99,7 @@ def choose(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def show(title: str, rows: list[dict[str, Any]], chosen: dict[str, Any] | None) -> None:
     print(f"\n{title}")
     print(
-        "  k  STOP-cuts   IA     wIA    IP     cIP   missed  median  max    "
-        "1m/s late/n  1m/s max"
+        "  k  STOP-cuts   IA     wIA    IP     cIP   missed  median  max    1m/s late/n  1m/s max"
     )
     for r in rows:
         mark = " <- chosen" if chosen is not None and r is chosen else ""
