@@ -139,7 +139,7 @@ def test_missing_and_non_bag_files(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("ros2", [False, True])
 def test_fast_odometry_and_twist_match_deserialisation(tmp_path: Path, ros2: bool) -> None:
-    from walkit_data.sync.bags import odometry_values, twist_values
+    from walkit_data.sync.messages import odometry_values, twist_values
 
     messages = []
     for k, frame in enumerate(["", "odom", "a_longer_frame_id"]):

@@ -215,10 +215,10 @@ def test_duplicates_and_non_monotonic_stamps() -> None:
     stamps[12], stamps[13] = stamps[13], stamps[12]  # out of order in the bag
     timing = analyse_camera(_stream(stamps, digests), 30.0)
     assert timing.exact_duplicates == [{"index": 6, "t_ns": stamps[5]}]
-    assert len(timing.table) == 20
+    assert len(timing) == 20
     assert timing.near_duplicates == [9]
     assert timing.non_monotonic == [13]
-    assert timing.table["t_ns"].is_monotonic_increasing
+    assert np.all(np.diff(timing.columns["t_ns"]) >= 0)
     assert timing.dropped == {}
 
 

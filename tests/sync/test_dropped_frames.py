@@ -50,7 +50,7 @@ def _analyse(stamps: np.ndarray, rate_hz: float = 30.0):
 
 def _missing(timing) -> list[int]:
     """Nominal numbers missing between the first and last frame kept."""
-    k = timing.table["nominal_frame"].to_numpy()
+    k = timing.columns["nominal_frame"]
     return sorted(set(range(int(k.max()) + 1)) - set(k.tolist()))
 
 
@@ -101,7 +101,7 @@ def test_every_real_drop_is_found_where_it_is(seed: int) -> None:
     # gap_before is reported on the frame after each gap
     for d in truth:
         after = kept.index(next(k for k in kept if k > d))
-        assert timing.table["gap_before"].iloc[after] >= 1
+        assert timing.columns["gap_before"][after] >= 1
 
 
 @pytest.mark.parametrize("seed", range(6))

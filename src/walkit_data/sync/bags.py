@@ -35,8 +35,6 @@ from rosbags.typesys import Stores, get_typestore
 from walkit_data.contracts import BAG_FILE, ROS2_BAG_DIR
 from walkit_data.sync.errors import BagError
 from walkit_data.sync.messages import LayoutError, header_stamps
-from walkit_data.sync.messages import odometry_values as odometry_values
-from walkit_data.sync.messages import twist_values as twist_values
 
 EMPTY_START_NS = 2**63 - 1  # what rosbags reports as start of a bag without messages
 

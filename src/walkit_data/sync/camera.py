@@ -57,7 +57,7 @@ class CameraTiming:
 
     Attributes:
         columns: one value per kept frame in stamp order: t_ns, rx_ns, index, gap_before,
-            duplicate, nominal_frame (`table` gives them as a pandas DataFrame).
+            duplicate, nominal_frame.
         dropped: frame_index -> number of periods missing before it.
         exact_duplicates: messages dropped because they repeat the previous one exactly
             (stamp and bytes), as {"index": n, "t_ns": stamp}.
@@ -80,13 +80,6 @@ class CameraTiming:
 
     def __len__(self) -> int:
         return int(self.columns["t_ns"].size)
-
-    @property
-    def table(self) -> Any:
-        """The kept frames as a pandas DataFrame (pandas is imported only here)."""
-        import pandas as pd
-
-        return pd.DataFrame(self.columns)
 
     def report(self) -> dict[str, Any]:
         """The sync.json `camera` section for this stream."""

@@ -46,6 +46,7 @@ import pyarrow.csv as pacsv  # type: ignore[import-untyped]
 from lxml import etree
 
 from walkit_data.contracts import MVNX_CONTACT_NAMES
+from walkit_data.sync.columns import to_numpy as arrow_to_numpy
 from walkit_data.sync.errors import ContactsMissingError, MvnxError, MvnxTruncatedError
 
 if TYPE_CHECKING:
@@ -406,21 +407,6 @@ def _parse_slow(
     return out if columns is None else out[:, list(columns)]
 
 
-def _copy_float_column(column: Any, out: NDArray[np.float64]) -> None:
-    """Copy a float64 Arrow column (no nulls) into `out` from its buffers.
-
-    Arrow's own to_numpy() imports pandas (0.3 s, more than a whole trial's MVNX), so the values
-    are read straight from each chunk's data buffer.
-    """
-    row = 0
-    for chunk in column.chunks:
-        values = np.frombuffer(
-            chunk.buffers()[1], dtype=np.float64, count=len(chunk), offset=chunk.offset * 8
-        )
-        out[row : row + values.size] = values
-        row += values.size
-
-
 def _parse_block(
     texts: list[str | None], width: int, columns: tuple[int, ...] | None
 ) -> NDArray[np.float64]:
@@ -444,7 +430,7 @@ def _parse_block(
             raise ValueError("row count")  # empty lines are skipped by the CSV reader
         out = np.empty((table.num_rows, table.num_columns), dtype=np.float64)
         for position, column in enumerate(table.columns):
-            _copy_float_column(column, out[:, position])
+            out[:, position] = arrow_to_numpy(column)  # Arrow's own imports pandas
         return out
     except (pa.ArrowInvalid, ValueError, TypeError, UnicodeEncodeError):
         # Ragged rows, stray whitespace, odd tokens: the per-frame path says which frame.

@@ -421,19 +421,6 @@ class XsensStreams:
     def n_frames(self) -> int:
         return int(self.frame.size)
 
-    def table(self, t_ns: IntArray) -> Any:
-        """xsens.parquet for given walker-clock frame times."""
-        columns: dict[str, Any] = {"frame": self.frame, "t_ns": t_ns, "time_s": self.time_s}
-        for column in contracts.CONTACT_COLUMNS:
-            if self.contacts is None:
-                columns[column] = np.full(self.n_frames, -1, dtype=np.int8)
-            else:
-                columns[column] = self.contacts[column]
-        columns.update(self.channels)
-        import pandas as pd
-
-        return pd.DataFrame(columns)
-
 
 def read_xsens(path: Path, *, trial: str) -> XsensStreams:
     """Read the channels sync needs from an MVNX file (contacts, pelvis and feet kinematics).
