@@ -259,20 +259,9 @@ def fit_motion(
     sw, zw = s[window], z[window]
     energy_q = float(np.sum(np.abs(zw) ** 2))
 
-    def residual(tau: float) -> float:
-        # least squares q = a v + b w (complex a, b; real v, w) by its 2x2 normal equations
-        t = tau + sw
-        v = _interp(t, ot, odom_v)
-        w = _interp(t, ot, odom_w)
-        q = zw * np.exp(-1j * _interp(t, ot, heading))
-        gram = np.array([[v @ v, v @ w], [v @ w, w @ w]])
-        gram += np.eye(2) * (1e-9 * float(np.trace(gram)) + 1e-12)
-        rhs = np.array([v @ q, w @ q])
-        coef = np.linalg.solve(gram, rhs)
-        return energy_q - float(np.real(np.conj(rhs) @ coef))
-
     def residuals(taus: FloatArray) -> FloatArray:
-        # `residual` at many delays at once (the grid before the continuous refinement)
+        # least squares q = a v + b w (complex a, b; real v, w) at many delays at once, by the
+        # closed form of its 2x2 normal equations
         t = taus[:, None] + sw[None, :]
         v = _interp(t.ravel(), ot, odom_v).reshape(t.shape)
         w = _interp(t.ravel(), ot, odom_w).reshape(t.shape)
@@ -285,13 +274,15 @@ def fit_motion(
         c0, c1 = (d * rv - vw * rw) / det, (a * rw - vw * rv) / det
         return np.asarray(energy_q - np.real(np.conj(rv) * c0 + np.conj(rw) * c1), np.float64)
 
+    def residual(tau: float) -> float:
+        return float(residuals(np.array([tau]))[0])
+
     fine = np.arange(best - FINE_HALF_RANGE_S, best + FINE_HALF_RANGE_S + 1e-9, FINE_STEP_S)
     values = residuals(fine)
     k = int(np.argmin(values))
     lo = float(fine[max(k - 1, 0)])
     hi = float(fine[min(k + 1, fine.size - 1)])
     tau, fun = _golden(residual, lo, hi, tolerance=1e-5)
-    energy = float(np.sum(np.abs(zw) ** 2))
 
     # Fisher information of the delay, from the model's derivative.
     t = tau + sw
@@ -319,7 +310,7 @@ def fit_motion(
         t_ref_ns=float(base + (tau + s_ref) * NS_PER_S),
         s_ref=s_ref,
         sigma_ns=max(sigma_s * NS_PER_S, 0.05 * NS_PER_MS),
-        fit_quality=1.0 - fun / energy if energy > 0 else 0.0,
+        fit_quality=1.0 - fun / energy_q if energy_q > 0 else 0.0,
         coarse_correlation=best_corr,
         window_s=(float(sw[0]), float(sw[-1])),
         samples=int(sw.size),
