@@ -24,27 +24,23 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from walkit_data.contracts import Action
 from walkit_data.decoder.metrics import online_metrics, transition_delays
-from walkit_data.decoder.postprocess import postprocess
+from walkit_data.decoder.online import results_name
+from walkit_data.decoder.postprocess import INTERRUPTING, postprocess
 
 DELAY_LIMIT_S = 0.64
 CONFIRMS = (1, 2, 3, 4, 5)
-INTERRUPTS: dict[str, tuple[int, ...]] = {"none": (), "STOP": (int(Action.STOP),)}
-
-
-def _folder(split: str) -> str:
-    return "online" if split == "test" else f"online_{split}"
+INTERRUPTS: dict[str, tuple[int, ...]] = {"none": (), "STOP": tuple(sorted(INTERRUPTING))}
 
 
 def load(results: Path, split: str) -> tuple[dict[str, pd.DataFrame], dict[str, float | None]]:
     """Saved steps per trial and each trial's speed (from metrics.json)."""
-    folder = results / _folder(split)
+    folder = results / results_name(split)
     steps = {path.stem: pd.read_parquet(path) for path in sorted(folder.glob("S*_T*.parquet"))}
     if not steps:
         raise SystemExit(f"{folder}: no saved online steps (run `walkit-data decoder online`)")
     metrics = json.loads((results / "metrics.json").read_text())
-    trials = metrics.get(_folder(split), {}).get("trials", [])
+    trials = metrics.get(results_name(split), {}).get("trials", [])
     speeds = {f"{t['subject']}_{t['trial']}": t.get("speed_mps") for t in trials}
     return steps, speeds
 

@@ -28,6 +28,7 @@ XSENS_RATE_HZ: Final = 60.0
 DATASET_RATE_HZ: Final = 15.0
 SEQUENCE_LENGTH: Final = 40
 WINDOW_LENGTH: Final = 4
+SPLITS: Final[tuple[str, ...]] = ("train", "val", "test")  # subject-wise
 
 # Default ROS topic names; acquisition.toml may override them.
 TOPIC_RGB_COMPRESSED: Final = "/camera_lower/color/image_raw/compressed"

@@ -163,10 +163,11 @@ def online_command(
     from walkit_data.decoder.errors import require_torch
 
     require_torch()
-    from walkit_data.contracts import Action
-    from walkit_data.decoder.online import online
+    from walkit_data.contracts import SPLITS
+    from walkit_data.decoder.online import online, results_name
+    from walkit_data.decoder.postprocess import INTERRUPTING
 
-    if split not in ("train", "val", "test"):
+    if split not in SPLITS:
         raise typer.BadParameter(f"--split is train, val or test, got {split!r}")
     section = online(
         dataset,
@@ -175,7 +176,7 @@ def online_command(
         stride=stride,
         min_action_s=min_action,
         confirm_steps=confirm,
-        interrupting=(int(Action.STOP),) if stop_interrupts else (),
+        interrupting=INTERRUPTING if stop_interrupts else (),
         split=split,
         max_trials=max_trials,
         synced=synced,
@@ -186,8 +187,7 @@ def online_command(
     for trial in section["trials"]:
         if "error" in trial:
             _console.print(f"[red]failed[/] {trial['subject']}/{trial['trial']}: {trial['error']}")
-    folder = "online" if split == "test" else f"online_{split}"
-    _console.print(f"written {out / 'metrics.json'} and {out / folder}/")
+    _console.print(f"written {out / 'metrics.json'} and {out / results_name(split)}/")
 
 
 @decoder_app.command("bench")

@@ -31,6 +31,7 @@ from walkit_data.contracts import (
     LABELS_FILE,
     NO_LABEL,
     SCHEMA_VERSION,
+    SPLITS,
     SYNC_FILE,
     Action,
 )
@@ -65,7 +66,6 @@ from walkit_data.dataset.selection import (
 from walkit_data.errors import InputMissingError
 from walkit_data.parallel import run_all
 
-SPLITS = ("train", "val", "test")
 FRAME_COLUMNS = (
     "split",
     "subject",

@@ -10,6 +10,7 @@ from walkit_data.contracts import (
     DEFAULT_TEST_SUBJECTS,
     DEFAULT_VAL_SUBJECTS,
     SEQUENCE_LENGTH,
+    SPLITS,
     WINDOW_LENGTH,
 )
 
@@ -97,7 +98,7 @@ class BuildOptions:
             raise ValueError("need 0 <= min_margin_frames <= margin_frames")
         if not 0 <= self.transitions_s <= 30:
             raise ValueError(f"transitions_s must be 0-30 s, got {self.transitions_s}")
-        unknown = set(self.untrimmed_splits) - {"train", "val", "test"}
+        unknown = set(self.untrimmed_splits) - set(SPLITS)
         if unknown or not self.untrimmed_splits:
             raise ValueError(
                 f"untrimmed_splits must name train, val or test, got {list(self.untrimmed_splits)}"

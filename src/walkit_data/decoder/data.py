@@ -47,7 +47,6 @@ FRAME_COLUMNS: Final = (
     "rgb_path",
 )
 UNTRIMMED_COLUMNS: Final = ("subject", "trial", "frame_index", "t_ns", "label", "rgb_path")
-SPLITS: Final = ("train", "val", "test")
 DEFAULT_SIZE: Final = 64
 
 UInt8Array = npt.NDArray[np.uint8]

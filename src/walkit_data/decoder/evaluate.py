@@ -11,8 +11,8 @@ import numpy.typing as npt
 import torch
 import torch.nn.functional as F  # noqa: N812
 
+from walkit_data.contracts import SPLITS
 from walkit_data.decoder.data import (
-    SPLITS,
     InputSpec,
     WindowIndex,
     content_region,

@@ -266,7 +266,7 @@ def online(
         confirm_steps=confirm_steps,
         interrupting=interrupting,
     )
-    name = "online" if split == "test" else f"online_{split}"
+    name = results_name(split)
     per_trial: list[dict[str, Any]] = []
     with progress_bar(disable=not show_progress) as progress:
         task = progress.add_task("online", total=len(trials))
@@ -317,6 +317,11 @@ def online(
     )
     update_metrics(out, name, section)
     return section
+
+
+def results_name(split: str) -> str:
+    """The metrics.json section and results folder of a split's online run."""
+    return "online" if split == "test" else f"online_{split}"
 
 
 def summarise(per_trial: list[dict[str, Any]]) -> dict[str, Any]:
