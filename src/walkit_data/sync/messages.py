@@ -25,12 +25,13 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from walkit_data.contracts import NS_PER_S
+
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 Buffer = bytes | memoryview
 
-NS_PER_S = 1_000_000_000
 ODOMETRY_TYPES = frozenset({"nav_msgs/msg/Odometry", "nav_msgs/Odometry"})
 TWIST_TYPES = frozenset({"geometry_msgs/msg/Twist", "geometry_msgs/Twist"})
 JOY_TYPES = frozenset({"sensor_msgs/msg/Joy", "sensor_msgs/Joy"})
