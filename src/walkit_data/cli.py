@@ -1,4 +1,8 @@
-"""The `walkit-data` command line: a thin typer app; each stage registers its commands."""
+"""The `walkit-data` command line: a thin typer app; each stage registers its commands.
+
+Exit status: 0 all ok; 1 some trials failed, an input is invalid or the disk refused a write;
+2 usage (bad options, an input path that does not exist, an output folder refused); 130 Ctrl-C.
+"""
 
 from __future__ import annotations
 
@@ -7,9 +11,20 @@ import sys
 import typer
 from rich.console import Console
 from rich.markup import escape
+from typer import rich_utils
+from typer._click.exceptions import ClickException
 
 from walkit_data import commands
-from walkit_data.errors import WalkitError
+from walkit_data.errors import (
+    InputMissingError,
+    OutputRefusedError,
+    WalkitError,
+    storage_error,
+)
+
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, what shells report for Ctrl-C
 
 app = typer.Typer(
     name="walkit-data",
@@ -35,18 +50,49 @@ commands.register_all(app)
 def main() -> None:
     """Entry point of the console script: one line per error, the traceback with --verbose."""
     _state["verbose"] = "--verbose" in sys.argv[1:] or "-v" in sys.argv[1:]
+    sys.exit(_run())
+
+
+def _run() -> int:
+    # Not standalone: typer would print click's errors and exit itself, and turn Ctrl-C into a
+    # silent exit 130; here every ending gets its exit status and its one line.
     try:
-        app()
-    except WalkitError as exc:
-        if _state["verbose"]:
-            _stderr.print_exception()
-        _stderr.print(
-            f"[bold red]error:[/] {escape(exc.one_line())}", highlight=False, soft_wrap=True
-        )
-        sys.exit(1)
-    except KeyboardInterrupt:
-        _stderr.print("[bold red]interrupted[/]")
-        sys.exit(130)
+        code = app(standalone_mode=False)
+    except ClickException as exc:  # usage errors, in typer's own format
+        rich_utils.rich_format_error(exc)
+        return exc.exit_code
+    except (KeyboardInterrupt, typer.Abort):
+        return _interrupted()
+    except Exception as exc:
+        return _report(exc)
+    if code == EXIT_INTERRUPTED:  # typer's KeyboardInterrupt handler gives Exit(130)
+        return _interrupted()
+    return code if isinstance(code, int) else 0
+
+
+def _interrupted() -> int:
+    _stderr.print("[bold red]interrupted:[/] rerun to resume", highlight=False)
+    return EXIT_INTERRUPTED
+
+
+def _report(exc: Exception) -> int:
+    """Show `exc` as one line (after its traceback with --verbose); its exit status."""
+    stored = storage_error(exc)
+    code = EXIT_FAILED
+    if stored is not None:
+        message = stored.one_line()
+    elif isinstance(exc, WalkitError):
+        message = exc.one_line()
+        if isinstance(exc, InputMissingError | OutputRefusedError):
+            code = EXIT_USAGE
+    else:
+        message = f"{type(exc).__name__}: {exc}"
+        if not _state["verbose"]:
+            message += " (rerun with --verbose for the traceback)"
+    if _state["verbose"]:
+        _stderr.print_exception()
+    _stderr.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    return code
 
 
 if __name__ == "__main__":

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import errno
+import os
+import shutil
 from pathlib import Path
 
 
@@ -28,3 +31,87 @@ class ProtocolError(WalkitError):
 
 class InputMissingError(WalkitError):
     """A stage's input folder is missing; the message names the command that makes it."""
+
+
+class OutputRefusedError(WalkitError):
+    """An output folder the stage must not write into."""
+
+
+class StorageError(WalkitError):
+    """The file system refused a write (full, over quota, read-only, permission): the run stops."""
+
+    @classmethod
+    def from_os_error(cls, exc: OSError) -> StorageError:
+        """The one line for `exc`, naming its path (and the free space when the disk is full)."""
+        if exc.filename is None:
+            return cls(_WITHOUT_PATH.get(exc.errno or 0, "permission denied"))
+        path = os.fsdecode(exc.filename)
+        if exc.errno == errno.ENOSPC:
+            reason = f"no space left on {path}: {_free_space(path)} free"
+        elif exc.errno == errno.EDQUOT:
+            reason = f"disk quota exceeded on {path}: {_free_space(path)} free"
+        elif exc.errno == errno.EROFS:
+            reason = f"read-only file system: {path}"
+        else:
+            reason = f"permission denied: {path}"
+        return cls(reason)
+
+    def one_line(self) -> str:
+        """The reason alone: it names the path already."""
+        return self.reason
+
+
+_WITHOUT_PATH = {
+    errno.ENOSPC: "no space left on device",
+    errno.EDQUOT: "disk quota exceeded",
+    errno.EROFS: "read-only file system",
+}
+
+
+def storage_error(exc: BaseException) -> StorageError | None:
+    """The StorageError behind `exc` (itself or its causes), or None if the disk is not to blame.
+
+    A permission error without a path (a signal, a lock) is not one; neither is an input that
+    exists but cannot be read: that costs its trial only.
+    """
+    seen: set[int] = set()
+    current: BaseException | None = exc
+    while current is not None and id(current) not in seen:
+        seen.add(id(current))
+        if isinstance(current, StorageError):
+            return current
+        if isinstance(current, OSError) and _refused_write(current):
+            return StorageError.from_os_error(current)
+        current = current.__cause__ or current.__context__
+    return None
+
+
+def _refused_write(exc: OSError) -> bool:
+    if exc.errno in _WITHOUT_PATH:
+        return True
+    if exc.errno not in (errno.EACCES, errno.EPERM) or exc.filename is None:
+        return False
+    path = os.fsdecode(exc.filename)
+    return not (os.path.exists(path) and not os.access(path, os.R_OK))
+
+
+def _free_space(path: str) -> str:
+    folder = Path(path)
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        return "unknown"
+    return format_bytes(free)
+
+
+def format_bytes(size: float) -> str:
+    """A size for people: `0 B`, `12.3 kB`, `1.2 GB` (powers of 1000)."""
+    if size < 1000:
+        return f"{size:.0f} B"
+    for unit in ("kB", "MB", "GB"):
+        size /= 1000
+        if size < 1000:
+            return f"{size:.1f} {unit}"
+    return f"{size / 1000:.1f} TB"

@@ -1,9 +1,22 @@
-"""Run one function over many trials in parallel, with a progress bar; a failure costs one."""
+"""Run one function over many trials in parallel, with a progress bar; a failure costs one.
+
+A disk that refuses writes (full, read-only, no permission) is not a trial's failure: every later
+trial would meet it too, so the run stops with the one line of `errors.StorageError`. Workers die
+with the main process, even when it is SIGKILLed, and ignore Ctrl-C, which stops them from the
+main process.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import os
+import signal
+import sys
+import threading
+import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Generic, TypeVar
@@ -17,7 +30,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from walkit_data.errors import WalkitError
+from walkit_data.errors import StorageError, WalkitError, storage_error
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -25,25 +38,102 @@ R = TypeVar("R")
 
 @dataclass(frozen=True)
 class Outcome(Generic[T, R]):
-    """What one task gave: its value, or the one-line reason it failed (and the traceback)."""
+    """What one task gave: its value, or the one-line reason it failed (and the traceback).
+
+    `stops_run` marks a storage error: `run_all` raises it rather than returning outcomes.
+    """
 
     item: T
     value: R | None
     error: str | None = None
     traceback: str | None = None
+    stops_run: bool = False
 
     @property
     def ok(self) -> bool:
         return self.error is None
 
 
+# Seconds between two looks at the parent pid, where PR_SET_PDEATHSIG is not available.
+PARENT_POLL_S = 0.5
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+class _WorkerTracebackError(Exception):
+    """The traceback of a task, as text from the worker: the cause of what run_all raises."""
+
+
 def _call(func: Callable[[T], R], item: T) -> Outcome[T, R]:
     try:
         return Outcome(item, func(item))
-    except WalkitError as exc:
-        return Outcome(item, None, exc.one_line(), traceback.format_exc())
     except Exception as exc:
+        stored = storage_error(exc)
+        if stored is not None:
+            return Outcome(item, None, stored.one_line(), traceback.format_exc(), stops_run=True)
+        if isinstance(exc, WalkitError):
+            return Outcome(item, None, exc.one_line(), traceback.format_exc())
         return Outcome(item, None, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Pool initializer: end this worker when the main process ends, however it ends."""
+    # Ctrl-C reaches the whole process group; the main process stops its workers itself.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            # The kernel kills this process when the thread that forked it ends. run_all's
+            # thread outlives its pool (it waits for the pool's shutdown), so that is the parent.
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    watched = os.getppid()  # the main process, or the forkserver that dies with it
+    if watched != parent_pid and not _alive(parent_pid):
+        os._exit(1)  # the main process died before this worker looked
+    threading.Thread(target=_watch_parent, args=(watched,), daemon=True).start()
+
+
+def _watch_parent(parent_pid: int) -> None:
+    # A dead parent's children are re-parented at once (to init or a subreaper), even while
+    # the parent is a zombie nobody has reaped: getppid tells, where the pid itself would not.
+    while os.getppid() == parent_pid:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@contextlib.contextmanager
+def _worker_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
+    """A process pool whose workers die with this process; on any exception, stopped at once."""
+    pool = ProcessPoolExecutor(
+        max_workers=jobs, initializer=_die_with_parent, initargs=(os.getpid(),)
+    )
+    try:
+        yield pool
+    except BaseException:
+        # Ctrl-C or a stopping error: drop the queued tasks and end the running ones now,
+        # rather than waiting for every trial to finish (what the pool's own exit does).
+        workers = list((pool._processes or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for worker in workers:
+            worker.terminate()
+        for worker in workers:
+            worker.join(timeout=5)
+        raise
+    pool.shutdown()
+
+
+def _raise_if_stopping(outcome: Outcome[T, R]) -> None:
+    if outcome.stops_run:
+        raise StorageError(outcome.error or "storage error") from _WorkerTracebackError(
+            outcome.traceback
+        )
 
 
 def progress_bar(*, transient: bool = False, disable: bool = False) -> Progress:
@@ -71,7 +161,8 @@ def run_all(
     """Apply `func` to every item (in `jobs` processes) and return the outcomes in item order.
 
     Args:
-        func: a picklable top-level function; it raises to fail its item only.
+        func: a picklable top-level function; it raises to fail its item only (a storage
+            error, though, stops the run: see the module's docstring).
         items: the work items (picklable).
         jobs: worker processes; 1 runs in this process.
         description: text beside the progress bar.
@@ -80,6 +171,10 @@ def run_all(
 
     Returns:
         One Outcome per item, in the order of `items`.
+
+    Raises:
+        StorageError: a task met a full, read-only or forbidden file system; the tasks still
+            running are stopped and the queued ones dropped.
     """
     outcomes: dict[int, Outcome[T, R]] = {}
     with progress_bar(disable=not show_progress) as progress:
@@ -88,9 +183,10 @@ def run_all(
             for index, item in enumerate(items):
                 progress.update(task, description=f"{description} {label(item)}")
                 outcomes[index] = _call(func, item)
+                _raise_if_stopping(outcomes[index])
                 progress.advance(task)
         else:
-            with ProcessPoolExecutor(max_workers=jobs) as pool:
+            with _worker_pool(jobs) as pool:
                 pending: dict[Future[Outcome[T, R]], int] = {
                     pool.submit(_call, func, item): index for index, item in enumerate(items)
                 }
@@ -99,6 +195,7 @@ def run_all(
                     for future in done:
                         index = pending.pop(future)
                         outcomes[index] = future.result()
+                        _raise_if_stopping(outcomes[index])
                         progress.update(task, description=f"{description} {label(items[index])}")
                         progress.advance(task)
         progress.update(task, description=description)

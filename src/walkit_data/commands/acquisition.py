@@ -15,9 +15,11 @@ PLAN_RATE_HZ = 50.0  # the rate the walker node publishes its reference at
 
 _CircuitOption = typer.Option(..., "--circuit", "-c", help="Circuit name, e.g. right-tight.")
 _SpeedOption = typer.Option(..., "--speed", help="Gait speed in m/s (> 0).")
-_ProtocolOption = typer.Option(None, "--protocol", "-p", help="Protocol TOML (default: WALKit).")
+_ProtocolOption = typer.Option(
+    None, "--protocol", "-p", exists=True, dir_okay=False, help="Protocol TOML (default: WALKit)."
+)
 _OutOption = typer.Option(Path("plan"), "--out", "-o", help="Output folder.")
-_SeedOption = typer.Option(0, "--seed", help="Seed of the encoder noise.")
+_SeedOption = typer.Option(0, "--seed", min=0, help="Seed of the encoder noise.")
 
 
 def plan(
@@ -32,17 +34,19 @@ def plan(
     import numpy as np
 
     from walkit_data.acquisition.plan_files import write_plan
-    from walkit_data.acquisition.planner import PlannerError, plan_trajectory
+    from walkit_data.acquisition.planner import plan_trajectory
     from walkit_data.protocols import TrialSpec, load_protocol
 
     protocol = load_protocol(protocol_file)
     known = [c.name for c in protocol.circuits]
     if circuit not in known:
-        raise PlannerError(
-            f"option --circuit: unknown circuit {circuit!r} (known: {', '.join(known)})"
+        raise typer.BadParameter(
+            f"unknown circuit {circuit!r} (known: {', '.join(known)})", param_hint="--circuit"
         )
     if not math.isfinite(speed) or speed <= 0:
-        raise PlannerError(f"option --speed: must be a positive speed in m/s, got {speed:g}")
+        raise typer.BadParameter(
+            f"must be a positive speed in m/s, got {speed:g}", param_hint="--speed"
+        )
     chosen = protocol.circuit(circuit)
     spec = TrialSpec(
         trial="plan",

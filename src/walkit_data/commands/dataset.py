@@ -33,8 +33,8 @@ def register(app: typer.Typer) -> None:
     def build_balanced_command(
         synced: Path = typer.Argument(DEFAULT_SYNCED, help="synced/ folder."),  # noqa: B008
         out: Path = typer.Option(DEFAULT_DATASET, "--out", "-o", help="Dataset."),  # noqa: B008
-        jobs: int = typer.Option(2, "--jobs", "-j", help="Worker processes."),
-        seed: int = typer.Option(0, help="Seed of the STOP/WALK draw."),
+        jobs: int = typer.Option(2, "--jobs", "-j", min=1, help="Worker processes."),
+        seed: int = typer.Option(0, min=0, help="Seed of the STOP/WALK draw."),
         margin: int = typer.Option(8, help="Frames (15 Hz) kept from class boundaries."),
         min_margin: int = typer.Option(2, help="Smallest margin for short classes."),
         test_subjects: str = typer.Option("8,11,15", help="Test subjects, comma-separated."),
@@ -129,7 +129,9 @@ def register(app: typer.Typer) -> None:
 
     @dataset_app.command("verify")
     def verify_command(
-        root: Path = typer.Argument(DEFAULT_DATASET, help="The dataset folder."),  # noqa: B008
+        root: Path = typer.Argument(  # noqa: B008
+            DEFAULT_DATASET, exists=True, file_okay=False, help="The dataset folder."
+        ),
         decode: bool = typer.Option(True, help="Also decode every PNG and check shape/dtype."),
     ) -> None:
         """Recheck a dataset against its manifest and its recorded counts."""

@@ -21,7 +21,12 @@ decoder_app = typer.Typer(
     no_args_is_help=True,
 )
 
-_DATASET = typer.Argument(Path("dataset"), help="The dataset folder (walkit-data build-balanced).")
+_DATASET = typer.Argument(
+    Path("dataset"),
+    exists=True,
+    file_okay=False,
+    help="The dataset folder (walkit-data build-balanced).",
+)
 _OUT = typer.Option(Path("results"), "--out", "-o", help="Results folder (metrics.json, plots).")
 _CHECKPOINT = typer.Option(
     None, "--checkpoint", help="Checkpoint to use (default: OUT/checkpoints/best.pt)."
@@ -68,7 +73,7 @@ def train_command(
     colour_jitter: bool = typer.Option(
         True, "--colour-jitter/--no-colour-jitter", help="Random channel order and saturation."
     ),
-    seed: int = typer.Option(0, "--seed"),
+    seed: int = typer.Option(0, "--seed", min=0),
     transitions: bool = typer.Option(
         True,
         "--transitions/--no-transitions",

@@ -14,7 +14,7 @@ _console = Console()
 
 def demo(
     out: Annotated[Path, typer.Option("--out", "-o", help="Demo folder.")] = Path("walkit-demo"),
-    seed: Annotated[int, typer.Option("--seed", help="Acquisition seed.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Acquisition seed.")] = 0,
     jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes.")] = 2,
     decoder_minutes: Annotated[
         float,

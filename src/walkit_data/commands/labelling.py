@@ -11,7 +11,11 @@ _OUT = typer.Option(Path("reports"), "--out", "-o", help="Report folder.")
 _JOBS = typer.Option(2, "--jobs", "-j", min=1, help="Worker processes.")
 _FAIL_ON = typer.Option("fail", "--fail-on", help="Exit 1 when a trial is at least: warn | fail.")
 _THRESHOLDS = typer.Option(
-    None, "--thresholds", help="TOML file overriding the shipped QC thresholds."
+    None,
+    "--thresholds",
+    exists=True,
+    dir_okay=False,
+    help="TOML file overriding the shipped QC thresholds.",
 )
 _THUMBNAILS = typer.Option(
     True, "--thumbnails/--no-thumbnails", help="Decode camera frames at the transitions."

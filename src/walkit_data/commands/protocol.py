@@ -12,7 +12,9 @@ from walkit_data.protocols import load_protocol, schedule_for_subject
 
 _console = Console()
 
-ProtocolOption = typer.Option(None, "--protocol", "-p", help="Protocol TOML (default: WALKit).")
+ProtocolOption = typer.Option(
+    None, "--protocol", "-p", exists=True, dir_okay=False, help="Protocol TOML (default: WALKit)."
+)
 
 
 def show(protocol_file: Path | None = ProtocolOption) -> None:
@@ -50,7 +52,7 @@ def show(protocol_file: Path | None = ProtocolOption) -> None:
 
 def schedule(
     subject: int = typer.Option(..., "--subject", "-s", min=1, help="Subject number."),
-    seed: int = typer.Option(0, "--seed", help="Acquisition seed."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Acquisition seed."),
     protocol_file: Path | None = ProtocolOption,
 ) -> None:
     """Print a subject's randomised trial order."""

@@ -34,10 +34,10 @@ def register(app: typer.Typer) -> None:
 
     @app.command("simulate")
     def simulate_command(
-        subjects: Annotated[int, typer.Option(help="Number of participants (S01..).")] = 15,
+        subjects: Annotated[int, typer.Option(min=1, help="Number of participants (S01..).")] = 15,
         out: Annotated[Path, typer.Option(help="The raw/ folder to write.")] = Path("raw"),
-        seed: Annotated[int, typer.Option(help="Acquisition seed.")] = 0,
-        jobs: Annotated[int, typer.Option("--jobs", "-j", help="Worker processes.")] = 1,
+        seed: Annotated[int, typer.Option(min=0, help="Acquisition seed.")] = 0,
+        jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes.")] = 1,
         fmt: Annotated[
             _Format, typer.Option("--format", help="ROS 1 bag, or ROS 2 bag with MCAP storage.")
         ] = _Format.rosbag1,
@@ -55,9 +55,12 @@ def register(app: typer.Typer) -> None:
                 help="The MVN PC's clock: independent of the walker's (default) or shared (NTP).",
             ),
         ] = _MvnClock.independent,
-        protocol: Annotated[Path | None, typer.Option(help="Protocol TOML file.")] = None,
+        protocol: Annotated[
+            Path | None, typer.Option(exists=True, dir_okay=False, help="Protocol TOML file.")
+        ] = None,
         trials: Annotated[
-            int | None, typer.Option(help="Only the first K trials of each subject (quick runs).")
+            int | None,
+            typer.Option(min=1, help="Only the first K trials of each subject (quick runs)."),
         ] = None,
     ) -> None:
         """Simulate an acquisition: walker bags, Xsens MVNX exports and truth, as raw/."""

@@ -69,25 +69,16 @@ def register(app: typer.Typer) -> None:
 
         Exit status: 0 when every trial synced, 1 when some failed, 2 on usage errors.
         """
-        from rich.console import Console
-
-        from walkit_data.errors import InputMissingError
         from walkit_data.sync.pipeline import sync_acquisition
 
-        try:
-            summary = sync_acquisition(
-                raw,
-                out,
-                jobs=jobs,
-                force=force,
-                show_progress=not quiet,
-                follow_lag_s=follow_lag_ms / 1e3,
-            )
-        except InputMissingError as exc:
-            Console(stderr=True).print(
-                f"[bold red]error:[/] {exc.one_line()}", highlight=False, soft_wrap=True
-            )
-            raise typer.Exit(2) from exc
+        summary = sync_acquisition(
+            raw,
+            out,
+            jobs=jobs,
+            force=force,
+            show_progress=not quiet,
+            follow_lag_s=follow_lag_ms / 1e3,
+        )
         _print_summary(summary)
         if not summary.all_ok:
             raise typer.Exit(1)
