@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import shutil
@@ -13,6 +14,8 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     import pandas as pd
+
+_FULL = (errno.ENOSPC, errno.EDQUOT)
 
 
 @contextlib.contextmanager
@@ -28,8 +31,9 @@ def atomic_path(target: Path) -> Iterator[Path]:
         if tmp.exists():
             tmp.chmod(0o666 & ~_umask())
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as exc:
         tmp.unlink(missing_ok=True)
+        _name_the_path(exc, target)
         raise
 
 
@@ -49,9 +53,16 @@ def atomic_dir(target: Path) -> Iterator[Path]:
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, target)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        _name_the_path(exc, target)
         raise
+
+
+def _name_the_path(exc: BaseException, target: Path) -> None:
+    # A write() on a full disk raises ENOSPC without a file name: the error line needs one.
+    if isinstance(exc, OSError) and exc.filename is None and exc.errno in _FULL:
+        exc.filename = str(target)
 
 
 def _umask() -> int:

@@ -75,12 +75,17 @@ def storage_error(exc: BaseException) -> StorageError | None:
     exists but cannot be read: that costs its trial only.
     """
     seen: set[int] = set()
+    named: Path | None = None  # the path an outer WalkitError names, for an OSError without one
     current: BaseException | None = exc
     while current is not None and id(current) not in seen:
         seen.add(id(current))
         if isinstance(current, StorageError):
             return current
+        if isinstance(current, WalkitError) and named is None:
+            named = current.path
         if isinstance(current, OSError) and _refused_write(current):
+            if current.filename is None and named is not None:
+                current = OSError(current.errno, current.strerror, str(named))
             return StorageError.from_os_error(current)
         current = current.__cause__ or current.__context__
     return None

@@ -57,6 +57,8 @@ class Outcome(Generic[T, R]):
 # Seconds between two looks at the parent pid, where PR_SET_PDEATHSIG is not available.
 PARENT_POLL_S = 0.5
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+# Seconds a stopped worker has to remove its temporary files before it is killed.
+STOP_TIMEOUT_S = 5.0
 
 
 class _WorkerTracebackError(Exception):
@@ -66,6 +68,8 @@ class _WorkerTracebackError(Exception):
 def _call(func: Callable[[T], R], item: T) -> Outcome[T, R]:
     try:
         return Outcome(item, func(item))
+    except _StoppedError:
+        os._exit(1)  # the task has unwound (its temporary files are gone); nobody waits for it
     except Exception as exc:
         stored = storage_error(exc)
         if stored is not None:
@@ -77,8 +81,10 @@ def _call(func: Callable[[T], R], item: T) -> Outcome[T, R]:
 
 def _die_with_parent(parent_pid: int) -> None:
     """Pool initializer: end this worker when the main process ends, however it ends."""
-    # Ctrl-C reaches the whole process group; the main process stops its workers itself.
+    # Ctrl-C reaches the whole process group; the main process stops its workers itself, with
+    # SIGTERM, which unwinds the task so that its atomic writes remove their temporary files.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _stop_task)
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):
             # The kernel kills this process when the thread that forked it ends. run_all's
@@ -88,6 +94,18 @@ def _die_with_parent(parent_pid: int) -> None:
     if watched != parent_pid and not _alive(parent_pid):
         os._exit(1)  # the main process died before this worker looked
     threading.Thread(target=_watch_parent, args=(watched,), daemon=True).start()
+
+
+class _StoppedError(SystemExit):
+    """Raised in a worker by SIGTERM: the main process stops the run.
+
+    Not an Exception, so that no task's error handling takes it for a failure of its own; a
+    SystemExit, so that an idle worker ends quietly.
+    """
+
+
+def _stop_task(signum: int, frame: object) -> None:
+    raise _StoppedError(signum)
 
 
 def _watch_parent(parent_pid: int) -> None:
@@ -124,7 +142,9 @@ def _worker_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
         for worker in workers:
             worker.terminate()
         for worker in workers:
-            worker.join(timeout=5)
+            worker.join(timeout=STOP_TIMEOUT_S)
+            if worker.is_alive():
+                worker.kill()
         raise
     pool.shutdown()
 

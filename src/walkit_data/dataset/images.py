@@ -127,8 +127,10 @@ def _write_file(target: Path, data: bytes, made: set[Path]) -> None:
         with open(tmp, "wb") as handle:
             handle.write(data)
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as exc:
         tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.filename is None:  # ENOSPC from write(): name it
+            exc.filename = str(target)
         raise
 
 

@@ -26,7 +26,7 @@ from walkit_data.contracts import (
     TRANSITIONS_FILE,
     XSENS_FILE,
 )
-from walkit_data.errors import InputMissingError, WalkitError
+from walkit_data.errors import InputMissingError, WalkitError, storage_error
 from walkit_data.labelling import qc, report
 from walkit_data.labelling.labels import LabelParameters, TrialLabels, label_synced, write_labels
 from walkit_data.labelling.qc import TRANSITION_NAMES, Finding, Thresholds, load_thresholds
@@ -192,6 +192,8 @@ def _camera(
                     bad = (image == 0) | (image >= DEPTH_SATURATED_MM)
                     invalid.append(float(bad.mean()))
     except (WalkitError, OSError, ValueError) as exc:
+        if storage_error(exc) is not None:  # a full or read-only report folder stops the run
+            raise
         return thumbs, None, f"camera frames unreadable: {exc}"
     depth = 100.0 * float(np.mean(invalid)) if invalid else None
     return thumbs, depth, None
