@@ -267,16 +267,21 @@ def test_killed_run_leaves_no_partial_trial_and_resumes(tmp_path: Path) -> None:
     assert other.stale == ["S01/T02"]
 
 
-def test_cli_errors_are_one_line(tmp_path: Path, monkeypatch, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_cli_usage_errors_exit_2(tmp_path: Path, monkeypatch, capsys) -> None:  # type: ignore[no-untyped-def]
+    from walkit_data.acquisition.simulate import SimulationError
     from walkit_data.cli import main
 
     argv = ["walkit-data", "simulate", "--subjects", "0", "--out", str(tmp_path / "raw")]
     monkeypatch.setattr(sys, "argv", argv)
     with pytest.raises(SystemExit) as exit_info:
         main()
-    assert exit_info.value.code == 1
-    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
-    assert lines == ["error: --subjects must be positive, got 0"]
+    assert exit_info.value.code == 2  # a usage error, in click's words
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert "Invalid value for '--subjects'" in err and "greater than or equal to 1" in err
+    assert not (tmp_path / "raw").exists()
+    with pytest.raises(SimulationError, match="--subjects must be positive, got 0"):
+        simulate(tmp_path / "raw", subjects=0, show_progress=False)  # the API checks too
 
 
 def test_options_hash_depends_on_what_makes_the_trial(tmp_path: Path) -> None:

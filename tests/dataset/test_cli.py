@@ -48,6 +48,6 @@ def test_missing_synced_is_one_red_line_naming_sync(tmp_path: Path):
         text=True,
         check=False,
     )
-    assert result.returncode == 1
+    assert result.returncode == 2  # a missing input is a usage error
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "run `walkit-data sync`" in lines[0] and "nowhere" in lines[0]
