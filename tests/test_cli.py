@@ -214,14 +214,15 @@ def _run_main(argv: list[str], monkeypatch: pytest.MonkeyPatch) -> int:
     return code
 
 
+BUILD_FIRST = "run `walkit-data build-balanced` first"
 MISSING_INPUTS = [
     (["sync", "{missing}", "--out", "{tmp}/synced"], "run `walkit-data simulate"),
     (["label-qc", "{missing}", "--out", "{tmp}/reports"], "run `walkit-data sync`"),
     (["build-balanced", "{missing}", "--out", "{tmp}/dataset"], "run `walkit-data sync`"),
-    (["dataset", "verify", "{missing}"], "does not exist"),
-    (["decoder", "train", "{missing}", "--out", "{tmp}/results"], "does not exist"),
-    (["decoder", "evaluate", "{missing}", "--out", "{tmp}/results"], "does not exist"),
-    (["decoder", "online", "{missing}", "--out", "{tmp}/results"], "does not exist"),
+    (["dataset", "verify", "{missing}"], BUILD_FIRST),
+    (["decoder", "train", "{missing}", "--out", "{tmp}/results"], BUILD_FIRST),
+    (["decoder", "evaluate", "{missing}", "--out", "{tmp}/results"], BUILD_FIRST),
+    (["decoder", "online", "{missing}", "--out", "{tmp}/results"], BUILD_FIRST),
     (["simulate", "--protocol", "{missing}", "--out", "{tmp}/raw"], "does not exist"),
     (["plan", "-c", "right-tight", "--speed", "1", "-p", "{missing}"], "does not exist"),
     (["protocol", "show", "-p", "{missing}"], "does not exist"),

@@ -216,10 +216,8 @@ def test_plan_command_writes_csv_and_png(tmp_path) -> None:
 )
 def test_plan_command_names_the_bad_option(tmp_path, arguments: list[str], option: str) -> None:
     result = CliRunner().invoke(app, ["plan", *arguments, "--out", str(tmp_path / "p")])
-    assert result.exit_code != 0
-    assert isinstance(result.exception, PlannerError)
-    message = str(result.exception)
-    assert option in message and "\n" not in message
+    assert result.exit_code == 2  # a usage error
+    assert f"Invalid value for {option}" in result.output
     assert not (tmp_path / "p").exists()
 
 
@@ -241,9 +239,8 @@ def test_plan_command_error_is_one_line_without_traceback(tmp_path) -> None:
         text=True,
         check=False,
     )
-    assert completed.returncode == 1
-    lines = completed.stderr.strip().splitlines()
-    assert len(lines) == 1 and "--circuit" in lines[0] and "nowhere" in lines[0]
+    assert completed.returncode == 2  # a usage error, in click's panel
+    assert "Invalid value for --circuit: unknown circuit 'nowhere'" in completed.stderr
     assert "Traceback" not in completed.stderr
 
 

@@ -175,7 +175,7 @@ def test_cli_missing_dataset_is_one_line(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["walkit-data", "decoder", "train", str(tmp_path / "nope")])
     with pytest.raises(SystemExit) as exit_info:
         main()
-    assert exit_info.value.code == 1
+    assert exit_info.value.code == 2  # a missing input is a usage error
     err = capsys.readouterr().err
     assert "build-balanced" in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1

@@ -27,7 +27,10 @@ def register(app: typer.Typer) -> None:
     import typer
     from rich.console import Console
 
+    from walkit_data.commands import input_folder
+
     console = Console()
+    dataset_folder = input_folder("dataset", "build-balanced")
 
     @app.command("build-balanced")
     def build_balanced_command(
@@ -130,7 +133,9 @@ def register(app: typer.Typer) -> None:
     @dataset_app.command("verify")
     def verify_command(
         root: Path = typer.Argument(  # noqa: B008
-            DEFAULT_DATASET, exists=True, file_okay=False, help="The dataset folder."
+            DEFAULT_DATASET,
+            callback=dataset_folder,
+            help="The dataset folder.",
         ),
         decode: bool = typer.Option(True, help="Also decode every PNG and check shape/dtype."),
     ) -> None:

@@ -13,6 +13,8 @@ from typing import Any
 import typer
 from rich.console import Console
 
+from walkit_data.commands import input_folder
+
 _console = Console()
 
 decoder_app = typer.Typer(
@@ -23,8 +25,7 @@ decoder_app = typer.Typer(
 
 _DATASET = typer.Argument(
     Path("dataset"),
-    exists=True,
-    file_okay=False,
+    callback=input_folder("dataset", "build-balanced"),
     help="The dataset folder (walkit-data build-balanced).",
 )
 _OUT = typer.Option(Path("results"), "--out", "-o", help="Results folder (metrics.json, plots).")
