@@ -2,15 +2,24 @@
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
 from pathlib import Path
 
 import pandas as pd
+import psutil
 import pytest
 
 from walkit_data.atomic import atomic_dir, atomic_path, write_json, write_parquet
-from walkit_data.errors import WalkitError
+from walkit_data.errors import StorageError, WalkitError, storage_error
 from walkit_data.parallel import run_all
 
 
@@ -70,7 +79,6 @@ def test_run_all_isolates_failures_and_keeps_order(jobs: int) -> None:
 
 
 def test_atomic_outputs_get_umask_permissions(tmp_path: Path) -> None:
-    import os
 
     old = os.umask(0o022)
     try:
@@ -83,6 +91,7 @@ def test_atomic_outputs_get_umask_permissions(tmp_path: Path) -> None:
     assert (tmp_path / "d").stat().st_mode & 0o777 == 0o755
 
 
+ORPHAN_LIMIT_S = 5.0  # the issue: no worker outlives the main process by more than a few s
 _SLEEPING_RUN = """
 import sys, time
 from walkit_data import parallel
@@ -94,13 +103,6 @@ parallel.run_all(time.sleep, [60.0, 60.0], jobs=2, show_progress=False)
 
 @pytest.mark.parametrize("guard", ["pdeathsig", "watch-only"])
 def test_workers_end_within_seconds_of_a_sigkilled_parent(guard: str) -> None:
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    import psutil
-
     process = subprocess.Popen([sys.executable, "-c", _SLEEPING_RUN, guard])
     try:
         main = psutil.Process(process.pid)
@@ -113,17 +115,23 @@ def test_workers_end_within_seconds_of_a_sigkilled_parent(guard: str) -> None:
     finally:
         process.send_signal(signal.SIGKILL)
         process.wait()
-    gone, alive = psutil.wait_procs(workers, timeout=3 * 0.5 + 2)
-    for worker in alive:
+    killed_at = time.monotonic()
+    while time.monotonic() - killed_at < ORPHAN_LIMIT_S and not all(map(_gone, workers)):
+        time.sleep(0.05)
+    alive = [worker for worker in workers if not _gone(worker)]
+    for worker in alive:  # not left to the other tests
         worker.kill()
-    assert alive == [] and len(gone) == 2
+    assert alive == []
+
+
+def _gone(process: psutil.Process) -> bool:
+    try:
+        return process.status() == psutil.STATUS_ZOMBIE  # dead, waiting for init to reap it
+    except psutil.NoSuchProcess:
+        return True
 
 
 def test_storage_errors_name_the_path_and_stop_only_for_the_disk(tmp_path: Path) -> None:
-    import errno
-
-    from walkit_data.errors import StorageError, storage_error
-
     full = OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "a" / "b.png"))
     found = storage_error(full)
     assert found is not None
@@ -151,8 +159,6 @@ def _write_into(folder: str) -> None:
 
 
 def test_a_storage_error_in_a_worker_stops_the_run(tmp_path: Path) -> None:
-    from walkit_data.errors import StorageError
-
     ok = tmp_path / "ok"
     ok.mkdir()
     blocked = tmp_path / "blocked"
@@ -161,7 +167,6 @@ def test_a_storage_error_in_a_worker_stops_the_run(tmp_path: Path) -> None:
     assert [o.ok for o in outcomes] == [True, False]
     read_only = tmp_path / "ro"
     read_only.mkdir()
-    import subprocess
 
     mounted = subprocess.run(
         ["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(read_only)],
@@ -176,3 +181,56 @@ def test_a_storage_error_in_a_worker_stops_the_run(tmp_path: Path) -> None:
                 run_all(_write_into, [str(read_only), str(ok)], jobs=jobs, show_progress=False)
     finally:
         subprocess.run(["umount", str(read_only)], check=True)
+
+
+_PROBE = """
+import os, sys
+from walkit_data.errors import storage_error
+root = sys.argv[1]
+probes = {
+    "closed-input": lambda: open(os.path.join(root, "closed", "in.txt")),
+    "unreadable-input": lambda: open(os.path.join(root, "open", "secret")),
+    "read-only-file": lambda: open(os.path.join(root, "open", "ro.txt"), "w"),
+    "new-file": lambda: open(os.path.join(root, "open", "new.txt"), "w"),
+    "new-folder": lambda: os.mkdir(os.path.join(root, "open", "new")),
+}
+for name, probe in probes.items():
+    try:
+        probe()
+        print(name, "no error")
+    except OSError as exc:
+        print(name, storage_error(exc))
+"""
+
+
+def test_a_refused_write_stops_but_an_unreadable_input_does_not() -> None:
+    # Permissions bind only a user that is not root: as root, probe as nobody.
+    prefix: list[str] = []
+    if os.geteuid() == 0:
+        if shutil.which("setpriv") is None:
+            pytest.skip("probing permissions as nobody needs setpriv(1)")
+        prefix = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"]
+    root = Path(tempfile.mkdtemp(prefix="walkit-permissions-"))
+    try:
+        (root / "closed").mkdir()
+        (root / "closed" / "in.txt").write_text("x")
+        (root / "open").mkdir()
+        (root / "open" / "secret").write_text("y")
+        (root / "open" / "ro.txt").write_text("z")
+        modes = {root: 0o755, root / "closed": 0o700, root / "open": 0o755,
+                 root / "open" / "secret": 0o600, root / "open" / "ro.txt": 0o444}  # fmt: skip
+        for path, mode in modes.items():
+            path.chmod(mode)
+        result = subprocess.run(
+            [*prefix, sys.executable, "-c", _PROBE, str(root)],
+            capture_output=True, text=True, check=True,
+        )  # fmt: skip
+    finally:
+        shutil.rmtree(root)
+    assert result.stdout.splitlines() == [
+        "closed-input None",
+        "unreadable-input None",
+        f"read-only-file permission denied: {root}/open/ro.txt",
+        f"new-file permission denied: {root}/open/new.txt",
+        f"new-folder permission denied: {root}/open/new",
+    ]

@@ -96,8 +96,16 @@ def _refused_write(exc: OSError) -> bool:
         return True
     if exc.errno not in (errno.EACCES, errno.EPERM) or exc.filename is None:
         return False
-    path = os.fsdecode(exc.filename)
-    return not (os.path.exists(path) and not os.access(path, os.R_OK))
+    # os.path.exists, not Path.exists: inside a folder we may not enter, it says False.
+    path = os.path.abspath(os.fsdecode(exc.filename))
+    if os.path.exists(path):  # a file we may read but not write; else an unreadable input
+        return os.access(path, os.R_OK)
+    # Not there: refused to be made, unless a folder above it may not be entered (an input
+    # inside a closed folder, which costs its trial only).
+    folder = os.path.dirname(path)
+    while not os.path.exists(folder) and folder != os.path.dirname(folder):
+        folder = os.path.dirname(folder)
+    return os.access(folder, os.X_OK)
 
 
 def _free_space(path: str) -> str:
