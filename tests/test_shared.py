@@ -79,7 +79,6 @@ def test_run_all_isolates_failures_and_keeps_order(jobs: int) -> None:
 
 
 def test_atomic_outputs_get_umask_permissions(tmp_path: Path) -> None:
-
     old = os.umask(0o022)
     try:
         write_json(tmp_path / "a.json", {"schema_version": 1})
