@@ -159,13 +159,20 @@ def test_full_disk_is_one_line_with_the_free_space_and_a_rerun_completes(
 
 
 @pytest.mark.parametrize("stage", STAGES)
-def test_read_only_output_is_one_line_naming_it(acquisition: Acquisition, stage: str) -> None:
+def test_read_only_output_is_one_line_naming_it_and_a_rerun_completes(
+    acquisition: Acquisition, stage: str
+) -> None:
     out = _out_folder(acquisition, stage)
-    with _tmpfs(out, "1m", read_only=True):
-        result = _cli(*acquisition.command(stage, out / "out"))
-    assert result.returncode == 1
-    assert "Traceback" not in result.stderr
-    assert _lines(result.stderr)[-1] == f"error: read-only file system: {out / 'out'}"
+    with _tmpfs(out, ROOMY_SIZE, read_only=True):
+        result = _cli(*acquisition.command(stage, out))
+        assert result.returncode == 1
+        assert "Traceback" not in result.stderr
+        last = _lines(result.stderr)[-1]
+        assert re.fullmatch(rf"error: read-only file system: {re.escape(str(out))}/\S+", last), last
+        subprocess.run(["mount", "-o", "remount,rw", str(out)], check=True)
+        rerun = _cli(*acquisition.command(stage, out))
+        assert rerun.returncode == 0, rerun.stderr
+        assert _hashes(out) == acquisition.references[stage]
 
 
 def test_verbose_shows_the_traceback_before_the_line(acquisition: Acquisition) -> None:
