@@ -54,7 +54,7 @@ class Outcome(Generic[T, R]):
         return self.error is None
 
 
-# Seconds between two looks at the parent pid, where PR_SET_PDEATHSIG is not available.
+# Seconds between two looks at the parent pid: the portable guard beside PR_SET_PDEATHSIG.
 PARENT_POLL_S = 0.5
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 # Seconds a stopped worker has to remove its temporary files before it is killed.
@@ -63,6 +63,18 @@ STOP_TIMEOUT_S = 5.0
 
 class _WorkerTracebackError(Exception):
     """The traceback of a task, as text from the worker: the cause of what run_all raises."""
+
+
+class _StoppedError(SystemExit):
+    """Raised in a worker by SIGTERM: the main process stops the run.
+
+    Not an Exception, so that no task's error handling takes it for a failure of its own; a
+    SystemExit, so that an idle worker ends quietly.
+    """
+
+
+def _stop_task(signum: int, frame: object) -> None:
+    raise _StoppedError(signum)
 
 
 def _call(func: Callable[[T], R], item: T) -> Outcome[T, R]:
@@ -94,18 +106,6 @@ def _die_with_parent(parent_pid: int) -> None:
     if watched != parent_pid and not _alive(parent_pid):
         os._exit(1)  # the main process died before this worker looked
     threading.Thread(target=_watch_parent, args=(watched,), daemon=True).start()
-
-
-class _StoppedError(SystemExit):
-    """Raised in a worker by SIGTERM: the main process stops the run.
-
-    Not an Exception, so that no task's error handling takes it for a failure of its own; a
-    SystemExit, so that an idle worker ends quietly.
-    """
-
-
-def _stop_task(signum: int, frame: object) -> None:
-    raise _StoppedError(signum)
 
 
 def _watch_parent(parent_pid: int) -> None:
