@@ -203,27 +203,39 @@ def test_faults_are_injected_and_recorded(tmp_path: Path) -> None:
     )
 
 
-def test_a_failing_trial_costs_only_itself(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+def test_a_failing_trial_costs_only_itself_and_a_full_disk_stops_the_run(
+    tmp_path: Path, monkeypatch
+) -> None:  # type: ignore[no-untyped-def]
+    from walkit_data.errors import StorageError
+
     real = simulate_module.write_mvnx
+    error: list[Exception] = []
 
     def failing(path, scenario, recording, **kwargs):  # type: ignore[no-untyped-def]
         if scenario.spec.trial == "T01":
-            path.write_text("<mvnx")  # half-written, then the disk fills up
-            raise OSError(28, "No space left on device")
+            path.write_text("<mvnx")  # half-written, then it breaks
+            raise error[0]
         return real(path, scenario, recording, **kwargs)
 
     monkeypatch.setattr(simulate_module, "write_mvnx", failing)
     out = tmp_path / "raw"
     protocol = write_short_protocol(tmp_path)
+    error.append(OSError(5, "Input/output error"))  # EIO: this trial's, not the disk's refusal
     summary = simulate(
         out, subjects=1, seed=1, protocol_path=protocol, trials=2, show_progress=False
     )
     assert [label for label, _ in summary.failed] == ["S01/T01"]
     assert [result.label for result in summary.written] == ["S01/T02"]
     reason = summary.failed[0][1]
-    assert "S01/T01" in reason and "No space left on device" in reason and "\n" not in reason
+    assert "S01/T01" in reason and "Input/output error" in reason and "\n" not in reason
     # no partial trial folder, no temporary leftovers
     assert sorted(p.name for p in (out / "S01").iterdir()) == ["T02", "schedule.csv"]
+    # a full disk is no trial's failure: every later trial would meet it, so the run stops
+    shutil.rmtree(out)
+    error[0] = OSError(28, "No space left on device")
+    with pytest.raises(StorageError, match=r"^no space left on .*/raw/S01/T01: .* free$"):
+        simulate(out, subjects=1, seed=1, protocol_path=protocol, trials=2, show_progress=False)
+    assert sorted(p.name for p in (out / "S01").iterdir()) == ["schedule.csv"]
 
 
 def test_killed_run_leaves_no_partial_trial_and_resumes(tmp_path: Path) -> None:
