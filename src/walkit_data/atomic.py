@@ -35,15 +35,23 @@ def atomic_path(target: Path) -> Iterator[Path]:
 
 @contextlib.contextmanager
 def atomic_dir(target: Path) -> Iterator[Path]:
-    """Yield a temporary folder beside `target`; it replaces `target` only on success."""
+    """Yield a temporary folder beside `target`; it replaces `target` only on success.
+
+    The previous `target` is moved aside under a name unique to this call before the new one
+    takes its place; a run killed between the two renames leaves it there, and the next call
+    puts it back before starting (so `target` is never lost).
+    """
     target.parent.mkdir(parents=True, exist_ok=True)
+    _restore_moved_aside(target)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
     try:
         yield tmp
         tmp.chmod(0o777 & ~_umask())
         if target.exists():
-            old = target.with_name(f".{target.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
+            # An empty folder of a unique name: rename(2) may replace an empty folder.
+            old = Path(
+                tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old", dir=target.parent)
+            )
             os.replace(target, old)
             os.replace(tmp, target)
             shutil.rmtree(old, ignore_errors=True)
@@ -52,6 +60,17 @@ def atomic_dir(target: Path) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _restore_moved_aside(target: Path) -> None:
+    """Put back a `target` that a killed swap left moved aside; drop older copies."""
+    aside = sorted(
+        target.parent.glob(f".{target.name}.*.old"), key=lambda path: path.stat().st_mtime_ns
+    )
+    if aside and not target.exists():
+        os.replace(aside.pop(), target)
+    for path in aside:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 def _umask() -> int:

@@ -9,7 +9,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from walkit_data import commands
-from walkit_data.errors import WalkitError
+from walkit_data.errors import OutputRefusedError, WalkitError
 
 app = typer.Typer(
     name="walkit-data",
@@ -43,7 +43,7 @@ def main() -> None:
         _stderr.print(
             f"[bold red]error:[/] {escape(exc.one_line())}", highlight=False, soft_wrap=True
         )
-        sys.exit(1)
+        sys.exit(2 if isinstance(exc, OutputRefusedError) else 1)
     except KeyboardInterrupt:
         _stderr.print("[bold red]interrupted[/]")
         sys.exit(130)

@@ -28,3 +28,14 @@ class ProtocolError(WalkitError):
 
 class InputMissingError(WalkitError):
     """A stage's input folder is missing; the message names the command that makes it."""
+
+
+class OutputRefusedError(WalkitError):
+    """An output folder the stage may not write: the input, inside it, or someone else's files.
+
+    The command line exits 2 (a usage error: choose another `--out`).
+    """
+
+
+class OutputBusyError(WalkitError):
+    """Another run is writing the same output folder (its lock is held); exit 1."""

@@ -59,6 +59,9 @@ def register(app: typer.Typer) -> None:
         ),
         plan_only: bool = typer.Option(False, help="Only select and count; write nothing."),
         progress: bool = typer.Option(True, help="Show progress bars."),
+        force: bool = typer.Option(
+            False, "--force", help="Take over a dataset folder built from another synced/."
+        ),
     ) -> None:
         """Build the balanced frame dataset and the untrimmed test trials from synced/."""
         from walkit_data.dataset.build import build_balanced
@@ -87,7 +90,13 @@ def register(app: typer.Typer) -> None:
         except ValueError as exc:
             raise typer.BadParameter(str(exc)) from exc
         summary = build_balanced(
-            synced, out, options=options, jobs=jobs, show_progress=progress, plan_only=plan_only
+            synced,
+            out,
+            options=options,
+            jobs=jobs,
+            show_progress=progress,
+            plan_only=plan_only,
+            force=force,
         )
         verb = "planned" if summary.planned_only else "built"
         console.print(

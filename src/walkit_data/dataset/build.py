@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -37,10 +38,12 @@ from walkit_data.contracts import (
 )
 from walkit_data.dataset.errors import DatasetError
 from walkit_data.dataset.images import (
+    PENDING_SUFFIX,
     RECORD_DIR,
     FrameJob,
     TrialJob,
     TrialRecord,
+    listed_files,
     sha256_file,
     write_trial,
 )
@@ -64,6 +67,7 @@ from walkit_data.dataset.selection import (
     trial_candidates,
 )
 from walkit_data.errors import InputMissingError
+from walkit_data.ownership import OutputClaim, Stage, own_output, recorded_inputs
 from walkit_data.parallel import run_all
 
 FRAME_COLUMNS = (
@@ -336,16 +340,18 @@ def build_balanced(
     jobs: int = 2,
     show_progress: bool = True,
     plan_only: bool = False,
+    force: bool = False,
 ) -> BuildSummary:
     """Build the balanced dataset (and the untrimmed test trials) from a synced/ folder.
 
     Args:
         synced: the synced/ folder (sync's output, with labels.parquet or not).
-        out: the dataset folder to write.
+        out: the dataset folder to write (new, empty, or written by build-balanced).
         options: build options (defaults of the reference study).
         jobs: worker processes for reading trials and writing images.
         show_progress: draw progress bars.
         plan_only: select the sequences and return the counts without writing anything.
+        force: take over a dataset folder that build-balanced wrote from another synced/.
 
     Returns:
         The summary of what was built (or planned).
@@ -353,7 +359,32 @@ def build_balanced(
     Raises:
         InputMissingError: synced/ is missing or empty.
         DatasetError: no trial could give a sequence.
+        OutputRefusedError: `out` is (inside) an input or holds files build-balanced did not write.
+        OutputBusyError: another run is writing `out`.
     """
+    if plan_only:
+        return _build(synced, out, options, jobs, show_progress, plan_only, None)
+    inputs = [Path(synced), *recorded_inputs(Path(synced))]  # raw/ too: images come from it
+    with own_output(
+        Path(out), Stage.BUILD_BALANCED, inputs=inputs, force=force, recognise=_earlier_dataset
+    ) as claim:
+        return _build(synced, out, options, jobs, show_progress, plan_only, claim)
+
+
+def _earlier_dataset(folder: Path) -> bool:
+    """A dataset folder of an earlier walkit-data (no marker yet): it has a manifest or info."""
+    return (folder / MANIFEST_FILE).is_file() or (folder / INFO_FILE).is_file()
+
+
+def _build(
+    synced: Path,
+    out: Path,
+    options: BuildOptions | None,
+    jobs: int,
+    show_progress: bool,
+    plan_only: bool,
+    claim: OutputClaim | None,
+) -> BuildSummary:
     started = time.perf_counter()
     options = options or BuildOptions()
     synced = Path(synced)
@@ -400,6 +431,8 @@ def build_balanced(
         if not plan.sequences:
             raise DatasetError("no trial gives a sequence; nothing to build", path=synced)
         out.mkdir(parents=True, exist_ok=True)
+        if claim is not None and claim.adopted:  # an earlier version's files, known by its manifest
+            claim.note_written(_earlier_manifest_files(out))
         (out / MANIFEST_FILE).unlink(missing_ok=True)  # incomplete until rewritten
         trial_jobs = [
             job
@@ -444,6 +477,7 @@ def build_balanced(
         if key not in records or records[key].key != job.key():
             raise DatasetError("internal: a planned trial has no matching record", trial=job.name)
         current[key] = records[key]
+    assert claim is not None
     return _write_metadata(
         synced,
         out,
@@ -454,6 +488,7 @@ def build_balanced(
         written,
         reused,
         time.perf_counter() - started,
+        claim,
     )
 
 
@@ -686,6 +721,7 @@ def _write_metadata(
     written: int,
     reused: int,
     elapsed: float,
+    claim: OutputClaim,
 ) -> BuildSummary:
     frames = _frame_rows(plan, prepared, records)
     sequences = pd.DataFrame(
@@ -716,6 +752,8 @@ def _write_metadata(
     transition_frames: list[pd.DataFrame] = []
     expected: set[str] = set()
     known: dict[str, str] = {}
+    metadata = _metadata_files(prepared, records, options)
+    claim.note_written(metadata)  # before writing them: a killed run's are known as the build's
     for key, record in sorted(records.items()):
         known.update(record.files)
         expected.update(record.files)
@@ -819,26 +857,82 @@ def _write_metadata(
 
     write_counts_plot(out / "meta/counts.png", summary)
     write_card(out / "README.md", info, summary)
-    expected.update({DATA_FRAMES_FILE, SEQUENCES_FILE, INFO_FILE, "meta/counts.png", "README.md"})
-    _remove_stale(out, expected)
-    write_manifest(out, known)
+    expected.update(_FIXED_METADATA)
+    _remove_stale(out, expected, claim.files)
+    claim.settle(metadata)  # the images are listed by the trial records
+    write_manifest(out, known, files=expected)
     return summary
 
 
-def _remove_stale(out: Path, expected: set[str]) -> None:
-    """Delete what an earlier build (or an interrupted one) left that this build does not make."""
-    for folder in ("images", "untrimmed", "transitions", RECORD_DIR, "data", "meta"):
-        base = out / folder
-        if not base.exists():
-            continue
-        for path in sorted(base.rglob("*"), reverse=True):
-            relative = path.relative_to(out).as_posix()
-            if path.is_file() and relative not in expected:
-                path.unlink()
-            elif path.is_dir() and not any(path.iterdir()):
-                path.rmdir()
-    for path in out.glob(".*.tmp"):
-        if path.is_dir():
-            shutil.rmtree(path, ignore_errors=True)
-        else:
+_FIXED_METADATA = (DATA_FRAMES_FILE, SEQUENCES_FILE, INFO_FILE, "meta/counts.png", "README.md")
+_OWN_FOLDERS = ("images", "untrimmed", "transitions", "data", "meta")
+_TEMP_NAME = re.compile(r"^\.(?P<name>.+)\.[^.]+\.tmp$")  # atomic.py's and images.py's
+
+
+def _metadata_files(
+    prepared: dict[tuple[int, int], Prepared],
+    records: dict[tuple[int, int], TrialRecord],
+    options: BuildOptions,
+) -> set[str]:
+    """The files `_write_metadata` writes besides the images and records."""
+    names = set(_FIXED_METADATA)
+    for key in records:
+        source = prepared[key].source
+        if options.keeps_untrimmed(key[0]):
+            names.add(f"untrimmed/{source.subject_id}/{source.trial_id}/frames.parquet")
+        if prepared[key].spans:
+            names.add(f"transitions/{source.subject_id}/{source.trial_id}/frames.parquet")
+    return names
+
+
+def _earlier_manifest_files(out: Path) -> set[str]:
+    """The files an earlier version's manifest lists in the folders that version owned.
+
+    Files in the top folder are left out: that version never removed them, so they may be
+    a person's own.
+    """
+    try:
+        listed = json.loads((out / MANIFEST_FILE).read_text(encoding="utf-8")).get("files", {})
+    except (OSError, ValueError, AttributeError):
+        return set()
+    return {str(name) for name in listed if str(name).split("/", 1)[0] in _OWN_FOLDERS}
+
+
+def _remove_stale(out: Path, expected: set[str], listed: set[str]) -> None:
+    """Delete the files an earlier (or interrupted) build wrote that this build does not make.
+
+    Only files the build itself listed are removed: the marker's list, the trial records and
+    the pending lists a trial writer stores before its first image; a file a person put into
+    the folder is never touched. Folders are removed only when that leaves them empty.
+    """
+    records = out / RECORD_DIR
+    owned = set(listed)
+    lists = sorted(records.glob("*.json")) + sorted(records.glob(f".*{PENDING_SUFFIX}"))
+    for path in lists:
+        owned.add(path.relative_to(out).as_posix())
+        owned |= listed_files(path)
+    emptied: set[Path] = set()
+    for relative in sorted(owned - expected):
+        path = out / relative
+        if path.is_file() or path.is_symlink():
             path.unlink()
+            emptied.add(path.parent)
+    # Temporary files of a killed run, named after a file of ours in the same folder.
+    names_in: dict[Path, set[str]] = {}
+    for relative in owned | expected | {MANIFEST_FILE}:
+        path = out / relative
+        names_in.setdefault(path.parent, set()).add(path.name)
+    for folder, names in names_in.items():
+        for path in folder.glob(".*.tmp") if folder.is_dir() else ():
+            match = _TEMP_NAME.match(path.name)
+            if match is None or match["name"] not in names:
+                continue
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+            emptied.add(folder)
+    for folder in sorted(emptied, key=lambda path: len(path.parts), reverse=True):
+        while folder != out and folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()
+            folder = folder.parent

@@ -34,6 +34,23 @@ from walkit_data.dataset.masks import (
 from walkit_data.dataset.options import MaskOptions
 
 RECORD_DIR = "meta/trials"
+PENDING_SUFFIX = ".pending"  # meta/trials/.SXX_TYY.pending: files a trial's writer may leave
+IMAGE_KINDS = ("rgb", "depth", "mask")
+
+
+def image_path(folder: str, kind: str, frame_index: int) -> str:
+    """Where a frame's image of `kind` goes, relative to dataset/."""
+    return f"{folder}/{kind}/{frame_index:06d}.png"
+
+
+def listed_files(path: Path) -> set[str]:
+    """The files a trial record or a pending list names (empty when it is absent or unreadable)."""
+    try:
+        payload = json.loads(path.read_text(encoding="utf-8"))
+        files = payload.get("files", {})
+    except (OSError, ValueError, AttributeError):
+        return set()
+    return {str(name) for name in files} if isinstance(files, dict | list) else set()
 
 
 class _Reader(Protocol):
@@ -81,6 +98,19 @@ class TrialJob:
     def record_path(self) -> Path:
         return Path(self.out) / RECORD_DIR / f"{self.subject}_{self.trial}.json"
 
+    def pending_path(self) -> Path:
+        """The list of files this trial may write, stored before the first one is written."""
+        return Path(self.out) / RECORD_DIR / f".{self.subject}_{self.trial}{PENDING_SUFFIX}"
+
+    def planned_files(self) -> set[str]:
+        """Every file (relative to dataset/) this job writes."""
+        return {
+            image_path(folder, kind, frame.frame_index)
+            for frame in self.frames
+            for folder in frame.targets
+            for kind in IMAGE_KINDS
+        }
+
 
 @dataclass
 class TrialRecord:
@@ -114,15 +144,16 @@ def sha256_file(path: Path) -> str:
 def _write_file(target: Path, data: bytes, made: set[Path]) -> None:
     """Write one image atomically: a temporary name beside it, then a rename.
 
-    One worker owns a trial's files, so a fixed temporary name is safe; unlike
-    `atomic.write_bytes` it neither makes the folder again nor draws a random name per file
-    (thousands of files per trial: that was a third of the writing time).
+    The temporary name carries the process id, so two processes never share one (a run's
+    rename cannot take another's file); unlike `atomic.write_bytes` it neither makes the folder
+    again nor draws a random name per file (thousands of files per trial: that was a third of
+    the writing time).
     """
     folder = target.parent
     if folder not in made:
         folder.mkdir(parents=True, exist_ok=True)
         made.add(folder)
-    tmp = folder / f".{target.name}.tmp"
+    tmp = folder / f".{target.name}.{os.getpid()}.tmp"
     try:
         with open(tmp, "wb") as handle:
             handle.write(data)
@@ -251,6 +282,10 @@ def write_trial(job: TrialJob) -> TrialRecord:
     out = Path(job.out)
     if not job.frames:
         raise DatasetError("no frames to write", trial=job.name)
+    # Before the first image: every file this trial may leave, and those of the record it
+    # replaces, so that a later build can remove them (and nothing else) when they are stale.
+    owned = job.planned_files() | listed_files(job.record_path()) | listed_files(job.pending_path())
+    write_json(job.pending_path(), {"schema_version": SCHEMA_VERSION, "files": sorted(owned)})
 
     by_ref: dict[str, list[tuple[FrameJob, str]]] = {}
     for frame in job.frames:
@@ -266,7 +301,7 @@ def write_trial(job: TrialJob) -> TrialRecord:
     def emit(frame: FrameJob, kind: str, data: bytes) -> None:
         digest = hashlib.sha256(data).hexdigest()
         for folder in frame.targets:
-            relative = f"{folder}/{kind}/{frame.frame_index:06d}.png"
+            relative = image_path(folder, kind, frame.frame_index)
             target = out / relative
             if not (target.is_file() and sha256_file(target) == digest):
                 _write_file(target, data, made)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,23 +36,26 @@ def dataset_files(root: Path) -> list[str]:
     return sorted(names)
 
 
-def write_manifest(root: Path, known: dict[str, str] | None = None) -> dict[str, Any]:
+def write_manifest(
+    root: Path, known: dict[str, str] | None = None, *, files: Iterable[str] | None = None
+) -> dict[str, Any]:
     """Write manifest.json listing the sha256 and size of every file under `root`.
 
     Args:
         root: the dataset folder.
         known: sha256 already computed while writing (relative path -> digest), to skip rereads.
+        files: list only these (the build's own files; a file a person added stays unlisted).
 
     Returns:
         The manifest payload.
     """
     known = known or {}
-    files = {}
-    for relative in dataset_files(root):
+    listed = {}
+    for relative in dataset_files(root) if files is None else sorted(files):
         path = root / relative
         digest = known.get(relative) or sha256_file(path)
-        files[relative] = {"sha256": digest, "bytes": path.stat().st_size}
-    payload = {"schema_version": SCHEMA_VERSION, "algorithm": "sha256", "files": files}
+        listed[relative] = {"sha256": digest, "bytes": path.stat().st_size}
+    payload = {"schema_version": SCHEMA_VERSION, "algorithm": "sha256", "files": listed}
     write_json(root / MANIFEST_FILE, payload)
     return payload
 

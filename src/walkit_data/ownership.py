@@ -1,0 +1,301 @@
+"""Who wrote an output folder: the `.walkit-data` marker, refusals, and one writer at a time.
+
+Every stage that writes a folder (simulate, plan, sync, label-qc, build-balanced) claims it with
+`own_output` first. The claim refuses (`OutputRefusedError`, exit 2) an output that is the input,
+lies inside it or contains it, and a non-empty folder that the same stage did not write; it takes
+the folder's lock (`filelock`), so a second run into the same folder stops at once
+(`OutputBusyError`, exit 1) naming the first run's pid; and it writes the marker that names the
+stage, the tool version and the inputs. A stage may keep in the marker the list of the files it
+wrote (`OutputClaim.note_written`), so that it only ever deletes its own files.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+from filelock import FileLock, Timeout
+
+from walkit_data import __version__
+from walkit_data.atomic import write_json
+from walkit_data.errors import OutputBusyError, OutputRefusedError, WalkitError
+
+MARKER_FILE = ".walkit-data"
+LOCK_FILE = ".walkit-data.lock"
+HOLDER_FILE = ".walkit-data.pid"  # the lock holder's pid: filelock does not record it
+MARKER_SCHEMA_VERSION = 1
+OWN_NAMES = frozenset({MARKER_FILE, LOCK_FILE, HOLDER_FILE})
+
+
+class Stage(StrEnum):
+    """The stages that write an output folder, as the marker names them."""
+
+    SIMULATE = "simulate"
+    PLAN = "plan"
+    SYNC = "sync"
+    LABEL_QC = "label-qc"
+    BUILD_BALANCED = "build-balanced"
+
+
+@dataclass
+class OutputClaim:
+    """A claimed output folder: its marker, and the files the stage noted as its own."""
+
+    out: Path
+    stage: Stage
+    inputs: list[str]
+    adopted: bool = False  # an earlier walkit-data's folder without marker, taken as the stage's
+    files: set[str] = field(default_factory=set)
+
+    def note_written(self, names: Iterable[str]) -> None:
+        """Record (before writing them) files the stage is about to write, relative to `out`."""
+        new = set(names) - self.files
+        if new:
+            self.files |= new
+            self._write_marker()
+
+    def settle(self, names: Iterable[str]) -> None:
+        """Replace the list of the stage's own files (after its stale files were removed)."""
+        names = set(names)
+        if names != self.files:
+            self.files = names
+            self._write_marker()
+
+    def payload(self) -> dict[str, Any]:
+        payload: dict[str, Any] = {
+            "schema_version": MARKER_SCHEMA_VERSION,
+            "stage": str(self.stage),
+            "tool": "walkit-data",
+            "version": __version__,
+            "inputs": self.inputs,
+        }
+        if self.files:
+            payload["files"] = sorted(self.files)
+        return payload
+
+    def _write_marker(self) -> None:
+        marker = self.out / MARKER_FILE
+        if _read_marker(marker) != self.payload():
+            write_json(marker, self.payload())
+
+
+def recorded_inputs(folder: Path) -> list[Path]:
+    """The input folders that the marker of `folder` names (none when it has no marker)."""
+    try:
+        marker = _read_marker(Path(folder) / MARKER_FILE)
+    except WalkitError:
+        return []
+    if marker is None:
+        return []
+    inputs = marker.get("inputs")
+    if not isinstance(inputs, list):
+        return []
+    return [Path(folder) / str(item) for item in inputs]
+
+
+@contextlib.contextmanager
+def own_output(
+    out: Path,
+    stage: Stage,
+    *,
+    inputs: Sequence[Path] = (),
+    force: bool = False,
+    recognise: Callable[[Path], bool] | None = None,
+) -> Iterator[OutputClaim]:
+    """Claim `out` for `stage` for the duration of the block.
+
+    Args:
+        out: the output folder (created when missing).
+        stage: the stage that writes it.
+        inputs: the folders the stage reads; `out` may not be one of them, lie inside one or
+            contain one.
+        force: take over a folder that the same stage wrote from other inputs.
+        recognise: tells whether a folder without marker is this stage's own output from an
+            earlier walkit-data (e.g. it holds the stage's index or manifest); such a folder is
+            adopted, any other non-empty folder refused.
+
+    Yields:
+        The claim (marker written, lock held).
+
+    Raises:
+        OutputRefusedError: the folder may not be written by this stage.
+        OutputBusyError: another run holds the folder's lock.
+    """
+    out = Path(out)
+    for source in inputs:
+        _refuse_overlap(out, Path(source))
+    existed = out.exists()
+    relative_inputs = [_relative(Path(source), out) for source in inputs]
+    claim = _check(out, stage, relative_inputs, force=force, recognise=recognise)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputRefusedError(
+            f"cannot create the output folder: {exc.strerror}", path=out
+        ) from exc
+    with lock_folder(out, stage):
+        # Checked again under the lock: a run that finished meanwhile may have claimed it.
+        claim = _check(out, stage, relative_inputs, force=force, recognise=recognise)
+        claim._write_marker()
+        try:
+            yield claim
+        finally:
+            if not existed:
+                _remove_if_unused(out)
+
+
+@contextlib.contextmanager
+def lock_folder(folder: Path, stage: Stage) -> Iterator[None]:
+    """Hold the lock of `folder` (one writer at a time), its holder's pid written beside it.
+
+    Raises:
+        OutputBusyError: another process holds it.
+    """
+    folder = Path(folder)
+    lock = FileLock(str(folder / LOCK_FILE))
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        raise OutputBusyError(
+            f"{_holder(folder)} is writing this folder; wait for it to end or stop it",
+            path=folder,
+        ) from None
+    except OSError as exc:
+        raise OutputRefusedError(f"cannot lock the folder: {exc.strerror}", path=folder) from exc
+    try:
+        with contextlib.suppress(OSError):  # the pid is for messages only
+            write_json(
+                folder / HOLDER_FILE,
+                {
+                    "schema_version": MARKER_SCHEMA_VERSION,
+                    "pid": os.getpid(),
+                    "host": socket.gethostname(),
+                    "stage": str(stage),
+                },
+            )
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            (folder / HOLDER_FILE).unlink(missing_ok=True)
+        lock.release()
+
+
+def _holder(folder: Path) -> str:
+    try:
+        holder = json.loads((folder / HOLDER_FILE).read_text(encoding="utf-8"))
+        return f"another walkit-data {holder['stage']} run (pid {int(holder['pid'])})"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "another walkit-data run (pid not recorded yet)"
+
+
+def _check(
+    out: Path,
+    stage: Stage,
+    inputs: list[str],
+    *,
+    force: bool,
+    recognise: Callable[[Path], bool] | None,
+) -> OutputClaim:
+    marker = _read_marker(out / MARKER_FILE)
+    if marker is None:
+        if not _has_content(out):
+            return OutputClaim(out, stage, inputs)
+        if recognise is not None and recognise(out):
+            return OutputClaim(out, stage, inputs, adopted=True)
+        raise OutputRefusedError(
+            f"not empty and not written by walkit-data {stage} (no {MARKER_FILE} marker); "
+            "choose an empty or new folder",
+            path=out,
+        )
+    if marker.get("stage") != str(stage):
+        raise OutputRefusedError(
+            f"written by walkit-data {marker.get('stage')}, not {stage}; choose another folder",
+            path=out,
+        )
+    version = marker.get("schema_version")
+    if not isinstance(version, int) or version > MARKER_SCHEMA_VERSION:
+        raise OutputRefusedError(
+            f"{MARKER_FILE} has marker schema {version!r}, newer than this walkit-data knows",
+            path=out,
+        )
+    recorded = marker.get("inputs", [])
+    if recorded != inputs and not force:
+        shown = ", ".join(str(item) for item in recorded) or "no input"
+        raise OutputRefusedError(
+            f"written by walkit-data {stage} from {shown}, not from {', '.join(inputs)}; "
+            "pass --force to take it over (only the files of "
+            f"{stage} are replaced)",
+            path=out,
+        )
+    return OutputClaim(out, stage, inputs, files=_listed_files(marker))
+
+
+def _listed_files(marker: dict[str, Any] | None) -> set[str]:
+    files = (marker or {}).get("files", [])
+    return {str(name) for name in files} if isinstance(files, list) else set()
+
+
+def _read_marker(path: Path) -> dict[str, Any] | None:
+    try:
+        payload = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        raise OutputRefusedError(
+            f"unreadable marker ({exc}); remove it to let walkit-data adopt the folder",
+            path=path,
+        ) from exc
+    if not isinstance(payload, dict):
+        raise OutputRefusedError(
+            "the marker is not a JSON object; remove it to let walkit-data adopt the folder",
+            path=path,
+        )
+    return payload
+
+
+def _has_content(folder: Path) -> bool:
+    if not folder.is_dir():
+        if folder.exists():
+            raise OutputRefusedError("is a file, not a folder", path=folder)
+        return False
+    return any(entry.name not in OWN_NAMES for entry in folder.iterdir())
+
+
+def _remove_if_unused(folder: Path) -> None:
+    """A folder this claim created and nothing was written to goes away again."""
+    with contextlib.suppress(OSError):
+        if any(entry.name not in OWN_NAMES for entry in folder.iterdir()):
+            return
+        for name in OWN_NAMES:
+            (folder / name).unlink(missing_ok=True)
+        folder.rmdir()
+
+
+def _refuse_overlap(out: Path, source: Path) -> None:
+    out_real = out.resolve()
+    source_real = source.resolve()
+    if out_real == source_real:
+        raise OutputRefusedError(
+            f"the output folder is the input folder {source}; choose another --out", path=out
+        )
+    if source_real in out_real.parents:
+        raise OutputRefusedError(
+            f"the output folder lies inside the input folder {source}; choose a folder outside it",
+            path=out,
+        )
+    if out_real in source_real.parents:
+        raise OutputRefusedError(
+            f"the output folder contains the input folder {source}; choose another --out",
+            path=out,
+        )
+
+
+def _relative(source: Path, out: Path) -> str:
+    return Path(os.path.relpath(source.resolve(), out.resolve())).as_posix()
