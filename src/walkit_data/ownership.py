@@ -133,6 +133,10 @@ def own_output(
         _refuse_overlap(out, Path(source))
     existed = out.exists()
     relative_inputs = [_relative(Path(source), out) for source in inputs]
+    # A missing input is the stage's to report (with the command that makes it), not a
+    # change of input: the stage fails before it writes anything.
+    inputs_missing = not all(Path(source).exists() for source in inputs)
+    force = force or inputs_missing
     claim = _check(out, stage, relative_inputs, force=force, recognise=recognise)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -143,7 +147,8 @@ def own_output(
     with lock_folder(out, stage):
         # Checked again under the lock: a run that finished meanwhile may have claimed it.
         claim = _check(out, stage, relative_inputs, force=force, recognise=recognise)
-        claim._write_marker()
+        if not inputs_missing:  # else the marker keeps naming the inputs it was made from
+            claim._write_marker()
         try:
             yield claim
         finally:

@@ -90,14 +90,15 @@ def test_rerun_reuses_unchanged_trials_and_force_redoes(synced: Path, report: Pa
 
 
 def test_broken_trial_costs_only_itself(tmp_path: Path) -> None:
-    build_synced_trial(tmp_path, "S01", "T01", FactorySpec(seed=5))
-    build_synced_trial(tmp_path, "S01", "T02", FactorySpec(seed=6))
-    (tmp_path / "S01" / "T02" / "events.parquet").write_bytes(b"not parquet")
-    summary = label_qc(tmp_path, tmp_path / "reports", show_progress=False)
+    synced = tmp_path / "synced"  # the report may not lie inside its input
+    build_synced_trial(synced, "S01", "T01", FactorySpec(seed=5))
+    build_synced_trial(synced, "S01", "T02", FactorySpec(seed=6))
+    (synced / "S01" / "T02" / "events.parquet").write_bytes(b"not parquet")
+    summary = label_qc(synced, tmp_path / "reports", show_progress=False)
     assert summary.trials == 2
     assert len(summary.errors) == 1 and "S01/T02" in summary.errors[0]
     assert "events.parquet" in summary.errors[0]
-    assert (tmp_path / "S01" / "T01" / "labels.parquet").is_file()
+    assert (synced / "S01" / "T01" / "labels.parquet").is_file()
     assert summary.verdicts.get("FAIL") == 1
     assert summary.exit_code("fail") == 1
 

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 from walkit_data.acquisition.planner import TrajectoryPlan, plan_to_frame, wheel_velocities
 from walkit_data.atomic import atomic_path, write_text
+from walkit_data.ownership import Stage, own_output
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -76,12 +77,15 @@ def write_plan(plan: TrajectoryPlan, out: Path) -> tuple[Path, Path]:
 
     Returns:
         The paths of the CSV and the PNG.
+
+    Raises:
+        OutputRefusedError: `out` holds files that `plan` did not write.
     """
-    out.mkdir(parents=True, exist_ok=True)
     csv_path = out / PLAN_CSV
     png_path = out / PLAN_PNG
-    write_text(csv_path, plan_to_frame(plan).to_csv(index=False, float_format="%.9g"))
-    figure = plot_plan(plan)
-    with atomic_path(png_path) as tmp:
-        figure.savefig(tmp, format="png", dpi=100)
+    with own_output(out, Stage.PLAN, recognise=lambda folder: (folder / PLAN_CSV).is_file()):
+        write_text(csv_path, plan_to_frame(plan).to_csv(index=False, float_format="%.9g"))
+        figure = plot_plan(plan)
+        with atomic_path(png_path) as tmp:
+            figure.savefig(tmp, format="png", dpi=100)
     return csv_path, png_path

@@ -18,6 +18,7 @@ import io
 import json
 import shutil
 import time
+import tomllib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -54,6 +55,7 @@ from walkit_data.contracts import (
     subject_id,
 )
 from walkit_data.errors import WalkitError
+from walkit_data.ownership import Stage, own_output
 from walkit_data.parallel import run_all
 from walkit_data.protocols import Protocol, TrialSpec, load_protocol, schedule_for_subject
 from walkit_data.protocols.schedule import write_schedule
@@ -245,6 +247,8 @@ def simulate_trial(job: TrialJob) -> TrialResult:
     folder = job.folder
     if trial_is_complete(folder, expected, job.options):
         return TrialResult(job.label, True, 0, 0, 0, (), 0.0)
+    if _is_foreign(folder):
+        raise SimulationError("not a simulated trial (no truth.json); left as is", path=folder)
     for stale in folder.parent.glob(f".{folder.name}.*.tmp"):
         shutil.rmtree(stale, ignore_errors=True)  # left by a killed run
     protocol = job.protocol
@@ -368,6 +372,31 @@ def simulate(
     if trials is not None and trials <= 0:
         raise SimulationError(f"--trials must be positive, got {trials}")
     protocol = load_protocol(protocol_path)
+    with own_output(Path(out), Stage.SIMULATE, recognise=_earlier_simulation):
+        return _simulate(
+            Path(out), protocol, subjects, seed, jobs, options, trials, show_progress, started
+        )
+
+
+def _earlier_simulation(folder: Path) -> bool:
+    """raw/ of an earlier simulate (no marker yet): its acquisition.toml names the simulator."""
+    try:
+        return "simulator" in tomllib.loads((folder / ACQUISITION_FILE).read_text("utf-8"))
+    except (OSError, ValueError):
+        return False
+
+
+def _simulate(
+    out: Path,
+    protocol: Protocol,
+    subjects: int,
+    seed: int,
+    jobs: int,
+    options: SimulateOptions,
+    trials: int | None,
+    show_progress: bool,
+    started: float,
+) -> SimulationSummary:
     profiles = draw_subjects(subjects, seed)
     setup = draw_setup(seed)
     if options.mvn_clock == "shared":
@@ -380,7 +409,18 @@ def simulate(
         raise SimulationError(f"cannot write the output folder: {exc.strerror}", path=out) from exc
     work: list[TrialJob] = []
     rest: list[TrialJob] = []  # beyond --trials: not run, but checked for stale leftovers
+    failed: list[tuple[str, str]] = []
     for number, profile in enumerate(profiles, start=1):
+        foreign = _foreign_trials(out / subject_id(number))
+        if foreign:  # a recording is never overwritten, nor its subject's schedule
+            failed.append(
+                (
+                    subject_id(number),
+                    f"{out / subject_id(number)}: holds trial folders simulate did not write "
+                    f"({', '.join(foreign)}); left as is",
+                )
+            )
+            continue
         schedule = schedule_for_subject(protocol, number, seed)
         write_schedule(out / subject_id(number) / SCHEDULE_FILE, schedule)
         for position, spec in enumerate(schedule):
@@ -407,7 +447,6 @@ def simulate(
     )
     written: list[TrialResult] = []
     skipped: list[TrialResult] = []
-    failed: list[tuple[str, str]] = []
     for outcome in outcomes:
         if outcome.ok and outcome.value is not None:
             (skipped if outcome.value.skipped else written).append(outcome.value)
@@ -423,6 +462,30 @@ def simulate(
         seconds=time.perf_counter() - started,
         stale=_stale_trials(out, rest, subjects, options),
     )
+
+
+def _foreign_trials(subject_dir: Path) -> list[str]:
+    """Trial folders of a subject that are not a simulation (no simulator's truth.json)."""
+    if not subject_dir.is_dir():
+        return []
+    return [
+        trial.name
+        for trial in sorted(subject_dir.iterdir())
+        if trial.is_dir() and not trial.name.startswith(".") and _is_foreign(trial)
+    ]
+
+
+def _is_foreign(trial: Path) -> bool:
+    """A folder with files that is not a simulated trial: simulate may not replace it."""
+    return trial.exists() and any(trial.iterdir()) and not _is_simulated(trial)
+
+
+def _is_simulated(trial: Path) -> bool:
+    try:
+        truth = json.loads((trial / TRUTH_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(truth, dict) and "options_hash" in truth
 
 
 def _stale_trials(

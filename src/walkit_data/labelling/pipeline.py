@@ -31,6 +31,7 @@ from walkit_data.labelling import qc, report
 from walkit_data.labelling.labels import LabelParameters, TrialLabels, label_synced, write_labels
 from walkit_data.labelling.qc import TRANSITION_NAMES, Finding, Thresholds, load_thresholds
 from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
+from walkit_data.ownership import Stage, lock_folder, own_output, recorded_inputs
 from walkit_data.parallel import run_all
 
 REPORT_VERSION = 3  # bump when the records or pages change, so reruns redo them
@@ -350,6 +351,37 @@ def label_qc(
     if not trial_dirs and not failures:
         raise InputMissingError("holds no synced trial: run `walkit-data sync` first", path=synced)
     p = params or LabelParameters()
+    # The labels go into synced/ too: its lock keeps sync (or another label-qc) out meanwhile.
+    inputs = [synced, *recorded_inputs(synced)]  # raw/ too: thumbnails are read from it
+    with (
+        own_output(out, Stage.LABEL_QC, inputs=inputs, force=force, recognise=_earlier_report),
+        lock_folder(synced, Stage.LABEL_QC),
+    ):
+        return _label_trials(
+            synced, out, trial_dirs, failures, th, p, jobs, fail_on, thumbnails, force,
+            show_progress, started,
+        )  # fmt: skip
+
+
+def _earlier_report(folder: Path) -> bool:
+    """A report folder of an earlier walkit-data (no marker yet): it holds qc.json."""
+    return (folder / "qc.json").is_file()
+
+
+def _label_trials(
+    synced: Path,
+    out: Path,
+    trial_dirs: list[Path],
+    failures: list[dict[str, Any]],
+    th: Thresholds,
+    p: LabelParameters,
+    jobs: int,
+    fail_on: str,
+    thumbnails: bool,
+    force: bool,
+    show_progress: bool,
+    started: float,
+) -> QcSummary:
     tasks = [_Task(d, out, th, p, thumbnails, force) for d in trial_dirs]
     outcomes = run_all(
         _process,

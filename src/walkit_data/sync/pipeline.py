@@ -33,6 +33,7 @@ from walkit_data import contracts
 from walkit_data.atomic import atomic_dir, atomic_path
 from walkit_data.contracts import NS_PER_S, SCHEMA_VERSION
 from walkit_data.errors import InputMissingError, WalkitError
+from walkit_data.ownership import Stage, own_output
 from walkit_data.parallel import Outcome, run_all
 from walkit_data.protocols import TrialSpec, read_schedule
 from walkit_data.sync import columns, resample
@@ -661,6 +662,9 @@ def finish_trial(item: FinishJob) -> str:
         "frame_index", "t_ns", "rx_ns", "rgb_ref", "depth_ref", "gap_before", "duplicate",
         "v_ref", "w_ref", "v_odom", "w_odom", *contracts.CONTACT_COLUMNS,
     ]  # fmt: skip
+    if not is_synced_trial(final):
+        raise SyncError("holds files sync did not write (no sync.json); left as is", path=final,
+                        trial=job.key)  # fmt: skip
     with atomic_dir(final) as tmp:
         _write_parquet(frames.select(frame_columns), tmp / contracts.FRAMES_FILE)
         _write_parquet(events.to_arrow(), tmp / contracts.EVENTS_FILE)
@@ -682,8 +686,17 @@ def _write_parquet(table: pa.Table, path: Path) -> None:
 def _remove_outputs(job: TrialJob) -> None:
     # A trial that fails now must not leave an older run's outputs looking valid.
     for folder in (job.final_dir, job.cache_dir):
-        if folder.exists():
+        if folder.exists() and (folder == job.cache_dir or is_synced_trial(folder)):
             shutil.rmtree(folder, ignore_errors=True)
+
+
+def is_synced_trial(folder: Path) -> bool:
+    """Whether sync may replace `folder`: absent, empty, or a synced trial (it has sync.json)."""
+    if not folder.exists():
+        return True
+    return folder.is_dir() and (
+        (folder / contracts.SYNC_FILE).is_file() or not any(folder.iterdir())
+    )
 
 
 def _digest(data: dict[str, Any]) -> str:
@@ -733,8 +746,21 @@ def sync_acquisition(
     # rescanning it (and, with --jobs, from touching the pages forked workers share).
     gc.freeze()
     try:
-        return _sync(raw, out, jobs=jobs, force=force, show_progress=show_progress,
-                     follow_lag_s=follow_lag_s)  # fmt: skip
+        with own_output(
+            Path(out),
+            Stage.SYNC,
+            inputs=[Path(raw)],
+            force=force,
+            recognise=lambda folder: (folder / contracts.INDEX_FILE).is_file(),
+        ):
+            return _sync(
+                raw,
+                out,
+                jobs=jobs,
+                force=force,
+                show_progress=show_progress,
+                follow_lag_s=follow_lag_s,
+            )
     finally:
         gc.unfreeze()
 
