@@ -1,0 +1,88 @@
+"""`simulate` never writes over recordings: a lab's raw/ is refused, a real trial folder kept."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from walkit_data.acquisition.simulate import simulate
+
+CLI = [sys.executable, "-m", "walkit_data.cli"]
+SMALL = """\
+extends = "walkit"
+name = "walkit-ownership-test"
+repetitions = 1
+speeds_mps = [1.0]
+
+[phases]
+standing_before_s = 2.0
+walk_before_m = 1.5
+walk_after_m = 1.5
+standing_after_s = 2.0
+
+[camera]
+width = 64
+height = 48
+"""
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+
+def _recording(trial: Path) -> None:
+    """A lab's recorded trial: its bag and Xsens export, no truth.json."""
+    trial.mkdir(parents=True)
+    (trial / "walker.bag").write_bytes(b"#ROSBAG V2.0\n a real recording")
+    (trial / "xsens.mvnx").write_text("<mvnx/>\n")
+
+
+def test_simulate_into_a_folder_of_real_recordings_is_refused(tmp_path: Path) -> None:
+    lab = tmp_path / "raw"
+    _recording(lab / "S01" / "T01")
+    (lab / "subjects.csv").write_text("subject,gender,age,height_cm,mass_kg\nS01,f,30,170,60\n")
+    before = _tree(lab)
+    result = subprocess.run(
+        [*CLI, "simulate", "--subjects", "1", "--trials", "1", "--out", str(lab)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode == 2, result.stderr
+    first = result.stderr.splitlines()[0]
+    assert first.startswith(f"error: {lab}: not empty and not written by walkit-data simulate")
+    assert "Traceback" not in result.stderr
+    assert _tree(lab) == before
+
+
+def test_a_recorded_trial_in_a_simulated_folder_is_left_alone(tmp_path: Path) -> None:
+    protocol = tmp_path / "small.toml"
+    protocol.write_text(SMALL)
+    raw = tmp_path / "raw"
+    simulate(raw, subjects=1, seed=3, trials=1, protocol_path=protocol, show_progress=False)
+    reference = _tree(raw)
+    _recording(raw / "S02" / "T01")  # a person copied a real subject in
+    (raw / "S02" / "schedule.csv").write_text("trial,circuit\nT01,right-wide\n")
+    recorded = _tree(raw / "S02")
+    result = subprocess.run(
+        [*CLI, "simulate", "--subjects", "2", "--trials", "1", "--seed", "3"]
+        + ["--protocol", str(protocol), "--out", str(raw)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode == 1, result.stderr
+    failed = [line for line in result.stderr.splitlines() if line.startswith("failed:")]
+    assert failed == [
+        f"failed: S02: {raw / 'S02'}: holds trial folders simulate did not write (T01); "
+        "left as is"
+    ]
+    assert _tree(raw / "S02") == recorded  # the recording and its schedule are untouched
+    # S01 stayed what the first run wrote; the subjects list now has both.
+    for name, data in reference.items():
+        if name.startswith("S01/"):
+            assert (raw / name).read_bytes() == data, name
+    marker = json.loads((raw / ".walkit-data").read_text())
+    assert marker["stage"] == "simulate"

@@ -1,0 +1,104 @@
+"""`sync` never replaces its input: `--out` raw/ or a raw trial is refused, raw/ stays intact."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from walkit_data.acquisition.simulate import SimulateOptions, simulate
+
+CLI = [sys.executable, "-m", "walkit_data.cli"]
+PROTOCOL = """\
+extends = "walkit"
+name = "walkit-ownership-test"
+repetitions = 1
+speeds_mps = [1.0]
+
+[phases]
+standing_before_s = 3.0
+standing_after_s = 3.0
+
+[camera]
+width = 64
+height = 48
+"""
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    """Every visible file under `root` (the marker and the lock are hidden)."""
+    return {
+        p.relative_to(root).as_posix(): p.read_bytes()
+        for p in root.rglob("*")
+        if p.is_file() and not any(part.startswith(".") for part in p.relative_to(root).parts)
+    }
+
+
+def _sync(raw: Path, out: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [*CLI, "sync", str(raw), "--out", str(out), "--quiet"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+
+
+@pytest.fixture(scope="module")
+def acquisition(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """One simulated subject with two trials, and its undisturbed sync."""
+    root = tmp_path_factory.mktemp("own")
+    protocol = root / "protocol.toml"
+    protocol.write_text(PROTOCOL)
+    raw = root / "raw"
+    options = SimulateOptions(mvn_clock="shared")
+    simulate(
+        raw, subjects=1, seed=21, trials=2, protocol_path=protocol, options=options,
+        show_progress=False,
+    )  # fmt: skip
+    reference = root / "reference"
+    assert _sync(raw, reference).returncode == 0
+    return raw, reference
+
+
+@pytest.mark.parametrize(
+    ("out", "reason"),
+    [("", "the output folder is the input folder"), ("S01/T01", "lies inside the input")],
+)
+def test_sync_into_raw_or_one_of_its_trials_is_refused(
+    acquisition: tuple[Path, Path], out: str, reason: str
+) -> None:
+    raw, reference = acquisition
+    before = _tree(raw)
+    result = _sync(raw, raw / out)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and reason in lines[0] and str(raw) in lines[0]
+    assert _tree(raw) == before  # walker.bag, xsens.mvnx and truth.json all still there
+    synced = raw.parent / f"synced-after-{out.replace('/', '-') or 'raw'}"
+    assert _sync(raw, synced).returncode == 0
+    assert _tree(synced) == _tree(reference)  # the rerun gives what an undisturbed run gives
+
+
+def test_a_folder_sync_did_not_write_is_never_replaced(acquisition: tuple[Path, Path]) -> None:
+    raw, reference = acquisition
+    synced = raw.parent / "synced-with-notes"  # beside the reference: same raw_trial paths
+    assert _sync(raw, synced).returncode == 0
+    person = synced / "S01" / "T02"
+    for path in person.iterdir():
+        path.unlink()
+    (person / "notes.txt").write_text("my notes on this trial\n")  # no sync.json: not sync's
+    result = _sync(raw, synced)
+    assert result.returncode == 1, result.stderr
+    index = pd.read_parquet(synced / "index.parquet").set_index("trial")
+    assert index.loc["T02", "status"] == "failed"
+    assert index.loc["T02", "reasons"] == (
+        f"S01/T02: {person}: holds files sync did not write (no sync.json); left as is"
+    )
+    assert sorted(p.name for p in person.iterdir()) == ["notes.txt"]
+    assert _tree(synced / "S01" / "T01") == _tree(reference / "S01" / "T01")
+    person.joinpath("notes.txt").unlink()  # the person takes their file away: sync resumes
+    assert _sync(raw, synced).returncode == 0
+    assert _tree(synced) == _tree(reference)
