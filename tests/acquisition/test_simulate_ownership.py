@@ -66,19 +66,17 @@ def test_a_recorded_trial_in_a_simulated_folder_is_left_alone(tmp_path: Path) ->
     _recording(raw / "S02" / "T01")  # a person copied a real subject in
     (raw / "S02" / "schedule.csv").write_text("trial,circuit\nT01,right-wide\n")
     recorded = _tree(raw / "S02")
+    arguments = ["--subjects", "2", "--trials", "1", "--seed", "3", "--protocol", str(protocol)]
     result = subprocess.run(
-        [*CLI, "simulate", "--subjects", "2", "--trials", "1", "--seed", "3"]
-        + ["--protocol", str(protocol), "--out", str(raw)],
+        [*CLI, "simulate", *arguments, "--out", str(raw)],
         capture_output=True,
         text=True,
         check=False,
     )
     assert result.returncode == 1, result.stderr
     failed = [line for line in result.stderr.splitlines() if line.startswith("failed:")]
-    assert failed == [
-        f"failed: S02: {raw / 'S02'}: holds trial folders simulate did not write (T01); "
-        "left as is"
-    ]
+    reason = "holds trial folders simulate did not write (T01); left as is"
+    assert failed == [f"failed: S02: {raw / 'S02'}: {reason}"]
     assert _tree(raw / "S02") == recorded  # the recording and its schedule are untouched
     # S01 stayed what the first run wrote; the subjects list now has both.
     for name, data in reference.items():
