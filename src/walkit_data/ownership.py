@@ -106,6 +106,7 @@ def own_output(
     stage: Stage,
     *,
     inputs: Sequence[Path] = (),
+    reads: Sequence[Path] = (),
     force: bool = False,
     recognise: Callable[[Path], bool] | None = None,
 ) -> Iterator[OutputClaim]:
@@ -114,8 +115,10 @@ def own_output(
     Args:
         out: the output folder (created when missing).
         stage: the stage that writes it.
-        inputs: the folders the stage reads; `out` may not be one of them, lie inside one or
-            contain one.
+        inputs: the folders the stage reads, recorded in the marker; `out` may not be one of
+            them, lie inside one or contain one.
+        reads: folders the stage also reads through its inputs (raw/ behind synced/): checked
+            like `inputs`, not recorded.
         force: take over a folder that the same stage wrote from other inputs.
         recognise: tells whether a folder without marker is this stage's own output from an
             earlier walkit-data (e.g. it holds the stage's index or manifest); such a folder is
@@ -129,7 +132,7 @@ def own_output(
         OutputBusyError: another run holds the folder's lock.
     """
     out = Path(out)
-    for source in inputs:
+    for source in [*inputs, *reads]:
         _refuse_overlap(out, Path(source))
     existed = out.exists()
     relative_inputs = [_relative(Path(source), out) for source in inputs]

@@ -15,7 +15,7 @@ import pytest
 
 from walkit_data.dataset.build import build_balanced
 from walkit_data.dataset.errors import VerifyError
-from walkit_data.dataset.manifest import verify_dataset
+from walkit_data.dataset.manifest import verify_dataset, write_manifest
 from walkit_data.ownership import HOLDER_FILE
 
 from .conftest import SMALL
@@ -126,3 +126,29 @@ def test_a_second_build_into_the_same_folder_stops_naming_the_first(
     )
     assert verified.returncode == 0, verified.stdout + verified.stderr
     assert (out / "manifest.json").read_bytes() == (reference / "manifest.json").read_bytes()
+
+
+def test_an_earlier_versions_dataset_is_adopted_and_its_stale_files_removed(
+    built: tuple[Path, Path, object],
+) -> None:
+    synced, reference, _ = built
+    out = reference.parent / "earlier"
+    build_balanced(
+        synced, out, options=dataclasses.replace(SMALL, seed=7), jobs=1, show_progress=False
+    )
+    # What an earlier walkit-data left: no marker, a manifest listing every file present then
+    # (a person's file in the top folder included), the person's later file in data/.
+    for name in (".walkit-data", ".walkit-data.lock"):
+        (out / name).unlink()
+    (out / "my-notes.txt").write_text("kept\n")
+    write_manifest(out)
+    (out / "data" / "notes.csv").write_text("trial\nT01\n")
+    stale = {p.relative_to(out).as_posix() for p in (out / "images").rglob("*.png")}
+    build_balanced(synced, out, options=SMALL, jobs=1, show_progress=False)
+    assert json.loads((out / ".walkit-data").read_text())["stage"] == "build-balanced"
+    assert (out / "my-notes.txt").read_text() == "kept\n"
+    assert (out / "data" / "notes.csv").read_text() == "trial\nT01\n"
+    mine = {"my-notes.txt", "data/notes.csv"}
+    visible = {k: v for k, v in _tree(out).items() if k not in mine and not k.startswith(".")}
+    assert visible == {k: v for k, v in _tree(reference).items() if not k.startswith(".")}
+    assert stale - set(visible)  # the earlier build's own stale images are gone

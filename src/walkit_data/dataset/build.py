@@ -364,9 +364,13 @@ def build_balanced(
     """
     if plan_only:
         return _build(synced, out, options, jobs, show_progress, plan_only, None)
-    inputs = [Path(synced), *recorded_inputs(Path(synced))]  # raw/ too: images come from it
     with own_output(
-        Path(out), Stage.BUILD_BALANCED, inputs=inputs, force=force, recognise=_earlier_dataset
+        Path(out),
+        Stage.BUILD_BALANCED,
+        inputs=[Path(synced)],
+        reads=recorded_inputs(Path(synced)),  # raw/: the images come from it
+        force=force,
+        recognise=_earlier_dataset,
     ) as claim:
         return _build(synced, out, options, jobs, show_progress, plan_only, claim)
 

@@ -352,9 +352,11 @@ def label_qc(
         raise InputMissingError("holds no synced trial: run `walkit-data sync` first", path=synced)
     p = params or LabelParameters()
     # The labels go into synced/ too: its lock keeps sync (or another label-qc) out meanwhile.
-    inputs = [synced, *recorded_inputs(synced)]  # raw/ too: thumbnails are read from it
+    raw = recorded_inputs(synced)  # the thumbnails are read from raw/
     with (
-        own_output(out, Stage.LABEL_QC, inputs=inputs, force=force, recognise=_earlier_report),
+        own_output(
+            out, Stage.LABEL_QC, inputs=[synced], reads=raw, force=force, recognise=_earlier_report
+        ),
         lock_folder(synced, Stage.LABEL_QC),
     ):
         return _label_trials(
