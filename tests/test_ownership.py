@@ -46,7 +46,7 @@ def test_the_marker_names_the_stage_the_version_and_the_inputs(tmp_path: Path) -
         "version": __version__,
         "inputs": ["../raw"],
     }
-    assert recorded_inputs(tmp_path / "synced") == [tmp_path / "synced" / "../raw"]
+    assert recorded_inputs(tmp_path / "synced") == [raw]
     assert not (tmp_path / "synced" / HOLDER_FILE).exists()  # the pid goes with the run
 
 

@@ -97,7 +97,7 @@ def recorded_inputs(folder: Path) -> list[Path]:
     inputs = marker.get("inputs")
     if not isinstance(inputs, list):
         return []
-    return [Path(folder) / str(item) for item in inputs]
+    return [Path(os.path.normpath(Path(folder) / str(item))) for item in inputs]
 
 
 @contextlib.contextmanager
