@@ -7,7 +7,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -34,12 +34,18 @@ def atomic_path(target: Path) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def atomic_dir(target: Path) -> Iterator[Path]:
+def atomic_dir(target: Path, *, keep: Callable[[str], bool] | None = None) -> Iterator[Path]:
     """Yield a temporary folder beside `target`; it replaces `target` only on success.
 
     The previous `target` is moved aside under a name unique to this call before the new one
     takes its place; a run killed between the two renames leaves it there, and the next call
     puts it back before starting (so `target` is never lost).
+
+    Args:
+        target: the folder to write.
+        keep: entries (by name) of the previous `target` to carry into the new one, e.g. files
+            a person added; they are hard-linked (copied where links are not possible) before
+            the swap, so a kill at any point leaves them in place.
     """
     target.parent.mkdir(parents=True, exist_ok=True)
     _restore_moved_aside(target)
@@ -47,6 +53,10 @@ def atomic_dir(target: Path) -> Iterator[Path]:
     try:
         yield tmp
         tmp.chmod(0o777 & ~_umask())
+        if keep is not None and target.is_dir():
+            for entry in sorted(target.iterdir()):
+                if keep(entry.name) and not (tmp / entry.name).exists():
+                    _link_tree(entry, tmp / entry.name)
         if target.exists():
             # An empty folder of a unique name: rename(2) may replace an empty folder.
             old = Path(
@@ -60,6 +70,21 @@ def atomic_dir(target: Path) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _link_tree(source: Path, destination: Path) -> None:
+    def link(src: str, dst: str) -> None:
+        try:
+            os.link(src, dst)
+        except OSError:  # a file system without hard links
+            shutil.copy2(src, dst)
+
+    if source.is_dir() and not source.is_symlink():
+        shutil.copytree(source, destination, symlinks=True, copy_function=link)
+    elif source.is_symlink():
+        os.symlink(os.readlink(source), destination)
+    else:
+        link(str(source), str(destination))
 
 
 def _restore_moved_aside(target: Path) -> None:

@@ -102,3 +102,26 @@ def test_a_folder_sync_did_not_write_is_never_replaced(acquisition: tuple[Path, 
     person.joinpath("notes.txt").unlink()  # the person takes their file away: sync resumes
     assert _sync(raw, synced).returncode == 0
     assert _tree(synced) == _tree(reference)
+
+
+def test_a_resync_keeps_a_persons_files_in_a_synced_trial(acquisition: tuple[Path, Path]) -> None:
+    raw, reference = acquisition
+    synced = raw.parent / "synced-resync"
+    assert _sync(raw, synced).returncode == 0
+    trial = synced / "S01" / "T01"
+    (trial / "notes.txt").write_text("the subject stumbled at 12 s\n")
+    (trial / "review").mkdir()
+    (trial / "review" / "corrections.csv").write_text("index,t_ns\n2,1\n")
+    (trial / "labels.parquet").write_bytes(b"labels of the previous sync")
+    result = subprocess.run(
+        [*CLI, "sync", str(raw), "--out", str(synced), "--quiet", "--force"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    assert (trial / "notes.txt").read_text() == "the subject stumbled at 12 s\n"
+    assert (trial / "review" / "corrections.csv").read_text() == "index,t_ns\n2,1\n"
+    assert not (trial / "labels.parquet").exists()  # stale with the new frames: recomputed
+    mine = {"S01/T01/notes.txt", "S01/T01/review/corrections.csv"}
+    assert {k: v for k, v in _tree(synced).items() if k not in mine} == _tree(reference)

@@ -665,7 +665,7 @@ def finish_trial(item: FinishJob) -> str:
     if not is_synced_trial(final):
         raise SyncError("holds files sync did not write (no sync.json); left as is", path=final,
                         trial=job.key)  # fmt: skip
-    with atomic_dir(final) as tmp:
+    with atomic_dir(final, keep=_kept_on_resync) as tmp:
         _write_parquet(frames.select(frame_columns), tmp / contracts.FRAMES_FILE)
         _write_parquet(events.to_arrow(), tmp / contracts.EVENTS_FILE)
         _write_parquet(xsens, tmp / contracts.XSENS_FILE)
@@ -688,6 +688,19 @@ def _remove_outputs(job: TrialJob) -> None:
     for folder in (job.final_dir, job.cache_dir):
         if folder.exists() and (folder == job.cache_dir or is_synced_trial(folder)):
             shutil.rmtree(folder, ignore_errors=True)
+
+
+# Derived from the synced files by label-qc: stale once the trial is synced again (they are
+# computed afresh). Everything else in a synced trial that sync did not write (a person's
+# notes, a review) is carried into the new folder.
+_DROPPED_ON_RESYNC = frozenset(
+    {contracts.FRAMES_FILE, contracts.EVENTS_FILE, contracts.XSENS_FILE, contracts.SYNC_FILE}
+    | {contracts.LABELS_FILE, contracts.TRANSITIONS_FILE}
+)
+
+
+def _kept_on_resync(name: str) -> bool:
+    return name not in _DROPPED_ON_RESYNC and not name.endswith(".tmp")  # not a killed write
 
 
 def is_synced_trial(folder: Path) -> bool:
