@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -125,3 +126,30 @@ def test_a_resync_keeps_a_persons_files_in_a_synced_trial(acquisition: tuple[Pat
     assert not (trial / "labels.parquet").exists()  # stale with the new frames: recomputed
     mine = {"S01/T01/notes.txt", "S01/T01/review/corrections.csv"}
     assert {k: v for k, v in _tree(synced).items() if k not in mine} == _tree(reference)
+
+
+def test_a_trial_that_fails_now_loses_its_outputs_but_not_a_persons_file(
+    acquisition: tuple[Path, Path], tmp_path: Path
+) -> None:
+    raw = tmp_path / "raw"
+    shutil.copytree(acquisition[0], raw)
+    synced = tmp_path / "synced"
+    assert _sync(raw, synced).returncode == 0
+    (synced / "S01" / "T02" / "notes.txt").write_text("check this one\n")
+    (raw / "S01" / "T02" / "xsens.mvnx").write_text("<not an mvnx")
+    result = _sync(raw, synced)
+    assert result.returncode == 1, result.stderr
+    # The old outputs must not look valid; the person's note is all that is left (and the
+    # hidden marker saying the folder is still sync's trial, for the run that redoes it).
+    assert sorted(p.name for p in (synced / "S01" / "T02").iterdir()) == [
+        ".sync-trial",
+        "notes.txt",
+    ]
+    shutil.copy2(acquisition[0] / "S01" / "T02" / "xsens.mvnx", raw / "S01" / "T02")
+    assert _sync(raw, synced).returncode == 0  # repaired: the trial is synced again
+    assert (synced / "S01" / "T02" / "notes.txt").read_text() == "check this one\n"
+    # As an undisturbed run gives (sync.json names raw/ from elsewhere, so it is left out).
+    reference = {k: v for k, v in _tree(acquisition[1]).items() if not k.endswith("sync.json")}
+    again = _tree(synced)
+    assert sorted(again) == sorted([*_tree(acquisition[1]), "S01/T02/notes.txt"])
+    assert {k: again[k] for k in reference} == reference

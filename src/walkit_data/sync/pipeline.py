@@ -30,7 +30,7 @@ import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import contracts
-from walkit_data.atomic import atomic_dir, atomic_path
+from walkit_data.atomic import atomic_dir, atomic_path, write_json
 from walkit_data.contracts import NS_PER_S, SCHEMA_VERSION
 from walkit_data.errors import InputMissingError, WalkitError
 from walkit_data.ownership import Stage, own_output
@@ -69,6 +69,8 @@ _BASE_FRAMES = "frames_base.arrow"
 _BASE_EVENTS = "events_base.arrow"
 _XSENS_OWN = "xsens_own.arrow"
 _HASHED_MAX_BYTES = 1 << 20  # small inputs are hashed, large ones stamped by size + mtime
+# Left in a failed trial's folder that still holds a person's files: it stays sync's to redo.
+TRIAL_MARKER = ".sync-trial"
 
 
 @dataclass(frozen=True)
@@ -684,10 +686,22 @@ def _write_parquet(table: pa.Table, path: Path) -> None:
 
 
 def _remove_outputs(job: TrialJob) -> None:
-    # A trial that fails now must not leave an older run's outputs looking valid.
-    for folder in (job.final_dir, job.cache_dir):
-        if folder.exists() and (folder == job.cache_dir or is_synced_trial(folder)):
-            shutil.rmtree(folder, ignore_errors=True)
+    # A trial that fails now must not leave an older run's outputs looking valid; what a person
+    # put into the trial folder stays. sync.json goes last: until then the folder is sync's.
+    shutil.rmtree(job.cache_dir, ignore_errors=True)
+    final = job.final_dir
+    if not (final.is_dir() and is_synced_trial(final)):
+        return
+    ours = [e for e in final.iterdir() if not _kept_on_resync(e.name)]
+    for entry in sorted(ours, key=lambda e: e.name == contracts.SYNC_FILE):
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            entry.unlink(missing_ok=True)
+    if any(final.iterdir()):  # still sync's trial folder, for the run that redoes it
+        write_json(final / TRIAL_MARKER, {"schema_version": SCHEMA_VERSION, "stage": "sync"})
+    else:
+        final.rmdir()
 
 
 # Derived from the synced files by label-qc: stale once the trial is synced again (they are
@@ -695,7 +709,7 @@ def _remove_outputs(job: TrialJob) -> None:
 # notes, a review) is carried into the new folder.
 _DROPPED_ON_RESYNC = frozenset(
     {contracts.FRAMES_FILE, contracts.EVENTS_FILE, contracts.XSENS_FILE, contracts.SYNC_FILE}
-    | {contracts.LABELS_FILE, contracts.TRANSITIONS_FILE}
+    | {contracts.LABELS_FILE, contracts.TRANSITIONS_FILE, TRIAL_MARKER}
 )
 
 
@@ -704,11 +718,17 @@ def _kept_on_resync(name: str) -> bool:
 
 
 def is_synced_trial(folder: Path) -> bool:
-    """Whether sync may replace `folder`: absent, empty, or a synced trial (it has sync.json)."""
+    """Whether sync may replace `folder`: absent, empty, or a synced trial.
+
+    A synced trial has sync.json, or the marker a failed trial's folder keeps when a person's
+    files are left in it.
+    """
     if not folder.exists():
         return True
     return folder.is_dir() and (
-        (folder / contracts.SYNC_FILE).is_file() or not any(folder.iterdir())
+        (folder / contracts.SYNC_FILE).is_file()
+        or (folder / TRIAL_MARKER).is_file()
+        or not any(folder.iterdir())
     )
 
 
