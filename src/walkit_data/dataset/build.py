@@ -6,7 +6,8 @@ selection of `selection.plan_balanced`), images (one worker per trial, `images.w
 metadata (frames.parquet, sequences.parquet, info.json, the dataset card, manifest.json last).
 A trial whose images fail is skipped with its reason and the plan is redrawn without it, so the
 classes stay balanced. Every file is written atomically; a rerun reuses the trials whose record
-still matches, and removes files a previous build left that this one does not produce.
+still matches, and removes the files an earlier build listed (marker, records, pending lists) that
+this one does not produce; files a person added are never touched (walkit_data.ownership).
 """
 
 from __future__ import annotations
@@ -765,13 +766,13 @@ def _write_metadata(
         expected.add(f"{RECORD_DIR}/{prep.source.subject_id}_{prep.source.trial_id}.json")
         if options.keeps_untrimmed(key[0]):
             table = _untrimmed_rows(prep, record, options.split_of(key[0]))
-            target = f"untrimmed/{prep.source.subject_id}/{prep.source.trial_id}/frames.parquet"
+            target = _derived_file("untrimmed", prep.source)
             write_parquet(out / target, table)
             expected.add(target)
             untrimmed_frames.append(table)
         if prep.spans:
             table = _transition_rows(prep, record, options.split_of(key[0]))
-            target = f"transitions/{prep.source.subject_id}/{prep.source.trial_id}/frames.parquet"
+            target = _derived_file("transitions", prep.source)
             write_parquet(out / target, table)
             expected.add(target)
             transition_frames.append(table)
@@ -881,12 +882,16 @@ def _metadata_files(
     """The files `_write_metadata` writes besides the images and records."""
     names = set(_FIXED_METADATA)
     for key in records:
-        source = prepared[key].source
         if options.keeps_untrimmed(key[0]):
-            names.add(f"untrimmed/{source.subject_id}/{source.trial_id}/frames.parquet")
+            names.add(_derived_file("untrimmed", prepared[key].source))
         if prepared[key].spans:
-            names.add(f"transitions/{source.subject_id}/{source.trial_id}/frames.parquet")
+            names.add(_derived_file("transitions", prepared[key].source))
     return names
+
+
+def _derived_file(folder: str, source: TrialSource) -> str:
+    """A trial's frames table in untrimmed/ or transitions/."""
+    return f"{folder}/{source.subject_id}/{source.trial_id}/frames.parquet"
 
 
 def _earlier_manifest_files(out: Path) -> set[str]:
