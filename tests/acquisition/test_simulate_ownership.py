@@ -84,3 +84,26 @@ def test_a_recorded_trial_in_a_simulated_folder_is_left_alone(tmp_path: Path) ->
             assert (raw / name).read_bytes() == data, name
     marker = json.loads((raw / ".walkit-data").read_text())
     assert marker["stage"] == "simulate"
+
+
+def test_plan_into_a_persons_folder_is_refused_and_into_its_own_rewritten(tmp_path: Path) -> None:
+    mine = tmp_path / "plan"
+    mine.mkdir()
+    (mine / "trajectory.csv").write_text("t,v\n0,0\n")
+    command = [*CLI, "plan", "--circuit", "right-tight", "--speed", "0.7", "--out", str(mine)]
+    refused = subprocess.run(command, capture_output=True, text=True, check=False)
+    assert refused.returncode == 2, refused.stderr
+    assert refused.stderr.splitlines() == [
+        f"error: {mine}: not empty and not written by walkit-data plan (no .walkit-data "
+        "marker); choose an empty or new folder"
+    ]
+    assert sorted(p.name for p in mine.iterdir()) == ["trajectory.csv"]
+    own = tmp_path / "own-plan"
+    command[-1] = str(own)
+    first = subprocess.run(command, capture_output=True, text=True, check=False)
+    again = subprocess.run(command, capture_output=True, text=True, check=False)
+    assert first.returncode == again.returncode == 0, first.stderr + again.stderr
+    assert sorted(p.name for p in own.iterdir() if not p.name.startswith(".")) == [
+        "plan.csv",
+        "plan.png",
+    ]
