@@ -148,11 +148,11 @@ def own_output(
             f"cannot create the output folder: {exc.strerror}", path=out
         ) from exc
     with lock_folder(out, stage):
-        # Checked again under the lock: a run that finished meanwhile may have claimed it.
-        claim = _check(out, stage, relative_inputs, force=force, recognise=recognise)
-        if not inputs_missing:  # else the marker keeps naming the inputs it was made from
-            claim._write_marker()
         try:
+            # Checked again under the lock: a run that finished meanwhile may have claimed it.
+            claim = _check(out, stage, relative_inputs, force=force, recognise=recognise)
+            if not inputs_missing:  # else the marker keeps naming the inputs it was made from
+                claim._write_marker()
             yield claim
         finally:
             if not existed:
