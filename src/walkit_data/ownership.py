@@ -140,7 +140,7 @@ def own_output(
     # change of input: the stage fails before it writes anything.
     inputs_missing = not all(Path(source).exists() for source in inputs)
     force = force or inputs_missing
-    claim = _check(out, stage, relative_inputs, force=force, recognise=recognise)
+    _check(out, stage, relative_inputs, force=force, recognise=recognise)  # before any write
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
