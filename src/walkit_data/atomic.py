@@ -8,7 +8,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -38,16 +38,34 @@ def atomic_path(target: Path) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def atomic_dir(target: Path) -> Iterator[Path]:
-    """Yield a temporary folder beside `target`; it replaces `target` only on success."""
+def atomic_dir(target: Path, *, keep: Callable[[str], bool] | None = None) -> Iterator[Path]:
+    """Yield a temporary folder beside `target`; it replaces `target` only on success.
+
+    The previous `target` is moved aside under a name unique to this call before the new one
+    takes its place; a run killed between the two renames leaves it there, and the next call
+    puts it back before starting (so `target` is never lost).
+
+    Args:
+        target: the folder to write.
+        keep: entries (by name) of the previous `target` to carry into the new one, e.g. files
+            a person added; they are hard-linked (copied where links are not possible) before
+            the swap, so a kill at any point leaves them in place.
+    """
     target.parent.mkdir(parents=True, exist_ok=True)
+    _restore_moved_aside(target)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
     try:
         yield tmp
         tmp.chmod(0o777 & ~_umask())
+        if keep is not None and target.is_dir():
+            for entry in sorted(target.iterdir()):
+                if keep(entry.name) and not (tmp / entry.name).exists():
+                    _link_tree(entry, tmp / entry.name)
         if target.exists():
-            old = target.with_name(f".{target.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
+            # An empty folder of a unique name: rename(2) may replace an empty folder.
+            old = Path(
+                tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old", dir=target.parent)
+            )
             os.replace(target, old)
             os.replace(tmp, target)
             shutil.rmtree(old, ignore_errors=True)
@@ -63,6 +81,32 @@ def _name_the_path(exc: BaseException, target: Path) -> None:
     # A write() on a full disk raises ENOSPC without a file name: the error line needs one.
     if isinstance(exc, OSError) and exc.filename is None and exc.errno in _FULL:
         exc.filename = str(target)
+
+
+def _link_tree(source: Path, destination: Path) -> None:
+    def link(src: str, dst: str) -> None:
+        try:
+            os.link(src, dst)
+        except OSError:  # a file system without hard links
+            shutil.copy2(src, dst)
+
+    if source.is_dir() and not source.is_symlink():
+        shutil.copytree(source, destination, symlinks=True, copy_function=link)
+    elif source.is_symlink():
+        os.symlink(os.readlink(source), destination)
+    else:
+        link(str(source), str(destination))
+
+
+def _restore_moved_aside(target: Path) -> None:
+    """Put back a `target` that a killed swap left moved aside; drop older copies."""
+    aside = sorted(
+        target.parent.glob(f".{target.name}.*.old"), key=lambda path: path.stat().st_mtime_ns
+    )
+    if aside and not target.exists():
+        os.replace(aside.pop(), target)
+    for path in aside:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 def _umask() -> int:

@@ -34,7 +34,14 @@ class InputMissingError(WalkitError):
 
 
 class OutputRefusedError(WalkitError):
-    """An output folder the stage must not write into."""
+    """An output folder the stage may not write: the input, inside it, or someone else's files.
+
+    The command line exits 2 (a usage error: choose another `--out`).
+    """
+
+
+class OutputBusyError(WalkitError):
+    """Another run is writing the same output folder (its lock is held); exit 1."""
 
 
 class StorageError(WalkitError):

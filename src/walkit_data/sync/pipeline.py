@@ -30,9 +30,10 @@ import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import contracts
-from walkit_data.atomic import atomic_dir, atomic_path
+from walkit_data.atomic import atomic_dir, atomic_path, write_json
 from walkit_data.contracts import NS_PER_S, SCHEMA_VERSION
 from walkit_data.errors import InputMissingError, WalkitError
+from walkit_data.ownership import Stage, own_output
 from walkit_data.parallel import Outcome, run_all
 from walkit_data.protocols import TrialSpec, read_schedule
 from walkit_data.sync import columns, resample
@@ -68,6 +69,8 @@ _BASE_FRAMES = "frames_base.arrow"
 _BASE_EVENTS = "events_base.arrow"
 _XSENS_OWN = "xsens_own.arrow"
 _HASHED_MAX_BYTES = 1 << 20  # small inputs are hashed, large ones stamped by size + mtime
+# Left in a failed trial's folder that still holds a person's files: it stays sync's to redo.
+TRIAL_MARKER = ".sync-trial"
 
 
 @dataclass(frozen=True)
@@ -661,7 +664,10 @@ def finish_trial(item: FinishJob) -> str:
         "frame_index", "t_ns", "rx_ns", "rgb_ref", "depth_ref", "gap_before", "duplicate",
         "v_ref", "w_ref", "v_odom", "w_odom", *contracts.CONTACT_COLUMNS,
     ]  # fmt: skip
-    with atomic_dir(final) as tmp:
+    if not is_synced_trial(final):
+        raise SyncError("holds files sync did not write (no sync.json); left as is", path=final,
+                        trial=job.key)  # fmt: skip
+    with atomic_dir(final, keep=_kept_on_resync) as tmp:
         _write_parquet(frames.select(frame_columns), tmp / contracts.FRAMES_FILE)
         _write_parquet(events.to_arrow(), tmp / contracts.EVENTS_FILE)
         _write_parquet(xsens, tmp / contracts.XSENS_FILE)
@@ -680,10 +686,50 @@ def _write_parquet(table: pa.Table, path: Path) -> None:
 
 
 def _remove_outputs(job: TrialJob) -> None:
-    # A trial that fails now must not leave an older run's outputs looking valid.
-    for folder in (job.final_dir, job.cache_dir):
-        if folder.exists():
-            shutil.rmtree(folder, ignore_errors=True)
+    # A trial that fails now must not leave an older run's outputs looking valid; what a person
+    # put into the trial folder stays. sync.json goes last: until then the folder is sync's.
+    shutil.rmtree(job.cache_dir, ignore_errors=True)
+    final = job.final_dir
+    if not (final.is_dir() and is_synced_trial(final)):
+        return
+    ours = [e for e in final.iterdir() if not _kept_on_resync(e.name)]
+    for entry in sorted(ours, key=lambda e: e.name == contracts.SYNC_FILE):
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            entry.unlink(missing_ok=True)
+    if any(final.iterdir()):  # still sync's trial folder, for the run that redoes it
+        write_json(final / TRIAL_MARKER, {"schema_version": SCHEMA_VERSION, "stage": "sync"})
+    else:
+        final.rmdir()
+
+
+# Derived from the synced files by label-qc: stale once the trial is synced again (they are
+# computed afresh). Everything else in a synced trial that sync did not write (a person's
+# notes, a review) is carried into the new folder.
+_DROPPED_ON_RESYNC = frozenset(
+    {contracts.FRAMES_FILE, contracts.EVENTS_FILE, contracts.XSENS_FILE, contracts.SYNC_FILE}
+    | {contracts.LABELS_FILE, contracts.TRANSITIONS_FILE, TRIAL_MARKER}
+)
+
+
+def _kept_on_resync(name: str) -> bool:
+    return name not in _DROPPED_ON_RESYNC and not name.endswith(".tmp")  # not a killed write
+
+
+def is_synced_trial(folder: Path) -> bool:
+    """Whether sync may replace `folder`: absent, empty, or a synced trial.
+
+    A synced trial has sync.json, or the marker a failed trial's folder keeps when a person's
+    files are left in it.
+    """
+    if not folder.exists():
+        return True
+    return folder.is_dir() and (
+        (folder / contracts.SYNC_FILE).is_file()
+        or (folder / TRIAL_MARKER).is_file()
+        or not any(folder.iterdir())
+    )
 
 
 def _digest(data: dict[str, Any]) -> str:
@@ -733,8 +779,21 @@ def sync_acquisition(
     # rescanning it (and, with --jobs, from touching the pages forked workers share).
     gc.freeze()
     try:
-        return _sync(raw, out, jobs=jobs, force=force, show_progress=show_progress,
-                     follow_lag_s=follow_lag_s)  # fmt: skip
+        with own_output(
+            Path(out),
+            Stage.SYNC,
+            inputs=[Path(raw)],
+            force=force,
+            recognise=lambda folder: (folder / contracts.INDEX_FILE).is_file(),
+        ):
+            return _sync(
+                raw,
+                out,
+                jobs=jobs,
+                force=force,
+                show_progress=show_progress,
+                follow_lag_s=follow_lag_s,
+            )
     finally:
         gc.unfreeze()
 
