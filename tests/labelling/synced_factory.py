@@ -266,7 +266,7 @@ def build_synced_trial(root: Path, subject: str, trial: str, spec: FactorySpec) 
         "trial": trial,
         "raw_trial": f"../../raw/{subject}/{trial}",
         "inputs": {},
-        "xsens_start_ns": int(x_ns[0]),
+        "xsens_start_ns": int(x_ns[0]) if spec.xsens else None,
         "xsens_clock_ppm": 0.0,
         "method": "factory",
         "evidence": {"residual_ms": 0.4, "fallbacks": []},

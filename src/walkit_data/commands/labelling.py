@@ -50,8 +50,9 @@ def label_qc_command(
         for v, c in (("PASS", "green"), ("WARN", "yellow"), ("FAIL", "red"))
     )
     console.print(
-        f"label-qc: {summary.trials} trials ({summary.reused} unchanged) in "
-        f"{summary.seconds:.1f} s: {counts}"
+        f"label-qc: {summary.ok} ok, {summary.failed} failed, {summary.reused} already done, "
+        f"{summary.skipped} not synced, in {summary.seconds:.1f} s: {counts}",
+        highlight=False,
     )
     for error in summary.errors:
         console.print(f"[red]failed:[/] {error}", highlight=False, soft_wrap=True)

@@ -2,22 +2,24 @@
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import time
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 
 from walkit_data.atomic import atomic_path, write_bytes, write_json, write_text
 from walkit_data.contracts import (
     EVENTS_FILE,
     FRAMES_FILE,
-    INDEX_FILE,
     LABELS_FILE,
     NS_PER_MS,
     NS_PER_S,
@@ -28,20 +30,32 @@ from walkit_data.contracts import (
 )
 from walkit_data.errors import InputMissingError, WalkitError
 from walkit_data.labelling import qc, report
+from walkit_data.labelling.errors import LabellingError
 from walkit_data.labelling.labels import LabelParameters, TrialLabels, label_synced, write_labels
 from walkit_data.labelling.qc import TRANSITION_NAMES, Finding, Thresholds, load_thresholds
 from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
 from walkit_data.parallel import run_all
+from walkit_data.sync.errors import FrameDecodeError
+from walkit_data.sync.index import ListedTrial, read_synced_index
+
+if TYPE_CHECKING:
+    from walkit_data.sync.frames import FrameReader
 
 REPORT_VERSION = 3  # bump when the records or pages change, so reruns redo them
 FAIL_ON = ("warn", "fail")
 DEPTH_SAMPLES = 8  # depth frames decoded per trial to measure corruption
 DEPTH_SATURATED_MM = 65000
+DISK_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)
 
 
 @dataclass(frozen=True)
 class QcSummary:
-    """What `label_qc` did."""
+    """What `label_qc` did.
+
+    Every trial index.parquet lists is counted once: labelled now, `reused` (done before, inputs
+    unchanged), `failed` (sync failed it, its folder or a file is missing or unreadable, or
+    labelling failed; `errors` holds each reason) or `skipped` (sync recorded no data for it).
+    """
 
     out: Path
     trials: int
@@ -53,11 +67,22 @@ class QcSummary:
     qc_json: Path
     summary_md: Path
     records: list[dict[str, Any]] = field(default_factory=list, repr=False)
+    skipped: int = 0
+
+    @property
+    def failed(self) -> int:
+        """Trials that could not be labelled (each has its reason in `errors`)."""
+        return len(self.errors)
+
+    @property
+    def ok(self) -> int:
+        """Trials labelled now (not reused, not failed)."""
+        return self.trials - self.reused - self.failed
 
     def exit_code(self, fail_on: str) -> int:
-        """1 when a trial's verdict reaches `fail_on` ("warn" or "fail"), else 0."""
+        """1 when a trial failed or a verdict reaches `fail_on` ("warn" or "fail"), else 0."""
         bad = ("WARN", "FAIL") if fail_on == "warn" else ("FAIL",)
-        return 1 if any(self.verdicts.get(v, 0) for v in bad) else 0
+        return 1 if self.failed or any(self.verdicts.get(v, 0) for v in bad) else 0
 
 
 @dataclass(frozen=True)
@@ -68,18 +93,6 @@ class _Task:
     params: LabelParameters
     thumbnails: bool
     force: bool
-
-
-def find_trials(synced: Path) -> list[Path]:
-    """Synced trial folders (S*/T* holding sync.json), sorted.
-
-    Args:
-        synced: the synced/ folder.
-
-    Returns:
-        The trial folders.
-    """
-    return sorted(p.parent for p in synced.glob(f"*/*/{SYNC_FILE}") if p.parent.is_dir())
 
 
 def _page_name(subject: str, trial: str) -> str:
@@ -180,7 +193,7 @@ def _camera(
     invalid: list[float] = []
     try:
         with FrameReader(trial.path) as reader:
-            for ref, image in reader.read([*wanted, *depth_refs]):
+            for ref, image in _read_frames(reader, frames, [*wanted, *depth_refs], trial.name):
                 if ref in wanted and image.ndim == 3:
                     k = len(thumbs)
                     ok, buf = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
@@ -191,10 +204,31 @@ def _camera(
                 if ref in depth_refs and image.ndim == 2:
                     bad = (image == 0) | (image >= DEPTH_SATURATED_MM)
                     invalid.append(float(bad.mean()))
-    except (WalkitError, OSError, ValueError) as exc:
+    except LabellingError:
+        raise  # an undecodable frame fails the trial
+    except OSError as exc:
+        if exc.errno in DISK_ERRNOS:
+            raise  # a full or read-only disk is not a camera problem
+        return thumbs, None, f"camera frames unreadable: {exc}"
+    except (WalkitError, ValueError) as exc:
         return thumbs, None, f"camera frames unreadable: {exc}"
     depth = 100.0 * float(np.mean(invalid)) if invalid else None
     return thumbs, depth, None
+
+
+def _read_frames(
+    reader: FrameReader, frames: pd.DataFrame, refs: list[str], trial: str
+) -> Iterator[tuple[str, npt.NDArray[Any]]]:
+    """The reader's frames; an undecodable one fails the trial, named by its frame index."""
+    try:
+        yield from reader.read(refs)
+    except FrameDecodeError as exc:
+        columns = [c for c in ("rgb_ref", "depth_ref") if c in frames.columns]
+        hit = frames["frame_index"][frames[columns].eq(exc.ref).any(axis=1)]
+        index = str(int(hit.iloc[0])) if len(hit) else "?"
+        raise LabellingError(
+            f"camera frame {index} cannot be decoded ({exc.reason})", path=exc.path, trial=trial
+        ) from exc
 
 
 def _record(
@@ -277,30 +311,20 @@ def _failed_record(subject: str, trial: str, check: str, reason: str) -> dict[st
     }
 
 
-def _sync_failures(synced: Path, present: set[tuple[str, str]]) -> list[dict[str, Any]]:
-    """Trials that synced/index.parquet lists as not synced: each a FAIL finding."""
-    path = synced / INDEX_FILE
-    if not path.is_file():
-        return []
-    try:
-        index = pd.read_parquet(path)
-    except (OSError, ValueError):
-        return []
-    out = []
-    for row in index.to_dict("records"):
-        key = (str(row.get("subject")), str(row.get("trial")))
-        status = str(row.get("status"))
-        if status != "failed" or key in present:  # "skipped": nothing was recorded
-            continue
-        reasons = str(row.get("reasons") or status)
-        record = _failed_record(key[0], key[1], "sync_failed", f"sync {status}: {reasons}")
-        record["row"].update(
-            circuit=row.get("circuit"),
-            direction=row.get("direction"),
-            speed_mps=row.get("speed_mps"),
-        )
-        out.append(record)
-    return out
+def _unreadable(entry: ListedTrial) -> tuple[dict[str, Any], str] | None:
+    """A FAIL record and its reason for a listed trial that cannot be labelled, else None."""
+    if entry.status == "failed":
+        check, reason = "sync_failed", f"sync failed: {entry.reasons or 'no reason recorded'}"
+    else:
+        problem = entry.problem()
+        if problem is None:
+            return None
+        check, reason = "trial_missing", problem
+    record = _failed_record(entry.subject, entry.trial, check, reason)
+    record["row"].update(
+        circuit=entry.circuit, direction=entry.direction, speed_mps=entry.speed_mps
+    )
+    return record, f"{entry.name}: {reason}"
 
 
 def label_qc(
@@ -333,6 +357,7 @@ def label_qc(
 
     Raises:
         InputMissingError: synced/ is missing or holds no trial.
+        SyncError: synced/index.parquet is unreadable or malformed.
         ThresholdsError: the thresholds file is invalid.
         WalkitError: `fail_on` is not warn or fail.
     """
@@ -345,8 +370,19 @@ def label_qc(
             "synced trials not found: run `walkit-data sync` first", path=synced
         )
     th = load_thresholds(thresholds)
-    trial_dirs = find_trials(synced)
-    failures = _sync_failures(synced, {(p.parent.name, p.name) for p in trial_dirs})
+    listed = read_synced_index(synced)
+    trial_dirs: list[Path] = []
+    failures: list[dict[str, Any]] = []
+    errors: list[str] = []
+    for entry in listed:
+        if entry.status == "skipped":  # sync had no data for it: nothing to label
+            continue
+        unreadable = _unreadable(entry)
+        if unreadable is None:
+            trial_dirs.append(entry.path)
+        else:
+            failures.append(unreadable[0])
+            errors.append(unreadable[1])
     if not trial_dirs and not failures:
         raise InputMissingError("holds no synced trial: run `walkit-data sync` first", path=synced)
     p = params or LabelParameters()
@@ -360,7 +396,6 @@ def label_qc(
         show_progress=show_progress,
     )
     records: list[dict[str, Any]] = []
-    errors: list[str] = []
     for outcome in outcomes:
         if outcome.ok and outcome.value is not None:
             records.append(outcome.value)
@@ -395,4 +430,5 @@ def label_qc(
         qc_json=qc_json,
         summary_md=summary_md,
         records=records,
+        skipped=sum(1 for entry in listed if entry.status == "skipped"),
     )

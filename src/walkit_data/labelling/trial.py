@@ -69,7 +69,8 @@ def read_synced_trial(trial_dir: Path) -> SyncedTrial:
         The validated SyncedTrial; frames and events sorted by time.
 
     Raises:
-        LabellingError: a file is missing, unreadable or lacks a needed column.
+        LabellingError: a file is missing, unreadable or lacks a needed column (xsens.parquet
+            is needed when sync.json records an Xsens clock, `xsens_start_ns`).
     """
     trial_dir = Path(trial_dir)
     name = f"{trial_dir.parent.name}/{trial_dir.name}"
@@ -85,7 +86,13 @@ def read_synced_trial(trial_dir: Path) -> SyncedTrial:
     frames = _read_parquet(trial_dir / FRAMES_FILE, FRAMES_NEEDED, name)
     events = _read_parquet(trial_dir / EVENTS_FILE, EVENTS_NEEDED, name)
     xsens_path = trial_dir / XSENS_FILE
-    xsens = _read_parquet(xsens_path, XSENS_NEEDED, name) if xsens_path.is_file() else None
+    # sync.json holds an Xsens clock model when sync aligned one: its samples are then required,
+    # not silently replaced by the JOY/VEL fallback labels.
+    xsens_synced = sync.get("xsens_start_ns") is not None
+    if xsens_synced or xsens_path.is_file():
+        xsens: pd.DataFrame | None = _read_parquet(xsens_path, XSENS_NEEDED, name)
+    else:
+        xsens = None
     if len(frames) == 0:
         raise LabellingError("holds no camera frame", path=trial_dir / FRAMES_FILE, trial=name)
     frames = frames.sort_values("t_ns", kind="stable").reset_index(drop=True)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from walkit_data.errors import WalkitError
 
 
@@ -31,3 +33,13 @@ class ExportError(SyncError):
 
 class ClockError(SyncError):
     """The Xsens clock could not be aligned to the walker clock."""
+
+
+class FrameDecodeError(SyncError):
+    """A referenced camera frame cannot be read or decoded; `ref` names the frame reference."""
+
+    def __init__(
+        self, reason: str, *, ref: str, path: Path | str | None = None, trial: str | None = None
+    ) -> None:
+        self.ref = ref
+        super().__init__(reason, path=path, trial=trial)

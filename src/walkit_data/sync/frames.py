@@ -21,9 +21,9 @@ import numpy.typing as npt
 
 from walkit_data.contracts import SYNC_FILE
 from walkit_data.sync.bags import BagReader
-from walkit_data.sync.errors import SyncError
+from walkit_data.sync.errors import ExportError, FrameDecodeError, SyncError
 from walkit_data.sync.export import ZIP_SEPARATOR, read_export_frames
-from walkit_data.sync.images import as_rgb, decode_message
+from walkit_data.sync.images import ImageDecodeError, as_rgb, decode_message
 
 Image = npt.NDArray[Any]
 
@@ -70,6 +70,14 @@ def _frame_image(image: Image) -> Image:
     if image.ndim == 2 and image.dtype == np.uint8:
         return as_rgb(image)
     return image
+
+
+def _export_order(ref: str) -> tuple[int, str, int]:
+    kind, _, rest = ref.partition(":")
+    if kind == "avi":
+        file, _, number = rest.rpartition("#")
+        return 0, file, int(number) if number.isdigit() else -1
+    return 1, rest, 0
 
 
 class FrameReader:
@@ -123,6 +131,20 @@ class FrameReader:
     ) -> None:
         self._open = False
 
+    def missing_files(self, refs: Sequence[str]) -> list[Path]:
+        """The raw files the references need that do not exist (without opening any).
+
+        A cheap check before a long read: a synced/ folder moved away from its raw/ names the
+        raw file it lacks. A zip export is checked as a whole (its members when it is read).
+
+        Raises:
+            SyncError: a malformed reference.
+        """
+        if ZIP_SEPARATOR in self.location:
+            return [] if self.raw_trial.is_file() else [self.raw_trial]
+        files = dict.fromkeys(self.raw_trial / parse_ref(ref).path for ref in dict.fromkeys(refs))
+        return [path for path in files if not path.is_file()]
+
     def read(self, refs: Sequence[str]) -> Iterator[tuple[str, Image]]:
         """Yield (reference, image) for every distinct reference, streaming each file once.
 
@@ -135,6 +157,7 @@ class FrameReader:
             The reference and its decoded image.
 
         Raises:
+            FrameDecodeError: a frame cannot be decoded (its `ref` names it).
             SyncError: a malformed reference, a missing file or a reference past the end.
         """
         parsed = [parse_ref(ref) for ref in dict.fromkeys(refs)]
@@ -149,7 +172,26 @@ class FrameReader:
                 exported.extend(ref.text for ref in members)
         if exported:
             # WALKit folder exports (folder or zip): the export reader decodes them in file order.
-            yield from read_export_frames(self.location, exported)
+            yield from self._read_export(exported)
+
+    def _read_export(self, refs: list[str]) -> Iterator[tuple[str, Image]]:
+        # read_export_frames yields videos first (frame order), then PNGs by name; the frame it
+        # failed on is the first of that order not yet yielded.
+        order = sorted(refs, key=_export_order)
+        done = 0
+        try:
+            for ref, image in read_export_frames(self.location, refs):
+                done += 1
+                yield ref, image
+        except ExportError as exc:
+            if done >= len(order):
+                raise
+            raise FrameDecodeError(
+                f"frame {order[done]}: {exc.reason}",
+                ref=order[done],
+                path=exc.path,
+                trial=self.trial,
+            ) from exc
 
     def _read_bag(self, path: Path, refs: list[FrameRef]) -> Iterator[tuple[str, Image]]:
         wanted: dict[str, dict[int, str]] = defaultdict(dict)
@@ -162,7 +204,13 @@ class FrameReader:
                 text = wanted[message.topic].get(message.index)
                 if text is None:
                     continue
-                yield text, _frame_image(decode_message(message.msgtype, bag.deserialize(message)))
+                try:
+                    image = decode_message(message.msgtype, bag.deserialize(message))
+                except ImageDecodeError as exc:
+                    raise FrameDecodeError(
+                        f"frame {text}: {exc.reason}", ref=text, path=path, trial=self.trial
+                    ) from exc
+                yield text, _frame_image(image)
                 remaining[message.topic] -= 1
                 if not any(remaining.values()):
                     return
