@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import errno
 from pathlib import Path
+
+# A full or read-only disk fails every trial alike: stages raise these for the whole run instead
+# of counting each trial failed.
+DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS})
 
 
 class WalkitError(Exception):

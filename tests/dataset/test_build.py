@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -228,7 +229,7 @@ def test_killing_the_build_midway_then_rerunning_gives_the_same_dataset(built, t
     assert not list(out.rglob("*.tmp"))
 
 
-def test_a_trial_with_corrupt_frames_is_skipped_and_the_balance_kept(small_synced, tmp_path):
+def test_a_trial_with_corrupt_frames_fails_and_the_others_keep_the_balance(small_synced, tmp_path):
     root = tmp_path / "copy"
     shutil.copytree(small_synced.parent, root)
     for png in sorted((root / "raw/S01/T01/depth").glob("*.png"))[::10]:
@@ -237,14 +238,14 @@ def test_a_trial_with_corrupt_frames_is_skipped_and_the_balance_kept(small_synce
     summary = build_balanced(
         root / "synced", tmp_path / "dataset", options=options, jobs=1, show_progress=False
     )
-    reasons = {(s["subject"], s["trial"]): s["reason"] for s in summary.skipped}
-    assert reasons[("S01", "T01")].startswith("images:")
+    [line] = summary.failed
+    assert re.match(r"S01/T01: .*depth frame (\d+) \(png:depth/0*\1\.png\) cannot be decoded", line)
     assert summary.sequences == 4 and set(summary.per_class.values()) == {40}
     frames = pd.read_parquet(tmp_path / "dataset/data/frames.parquet")
     assert set(frames["subject"]) == {"S02"}
     assert not (tmp_path / "dataset/images/S01").exists()
     info = json.loads((tmp_path / "dataset/meta/info.json").read_text())
-    assert any(s["trial"] == "T01" and s["subject"] == "S01" for s in info["skipped"])
+    assert info["failed"] == [line]
 
 
 def test_transitions_hold_the_train_frames_around_every_label_change(built):

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     import typer
+    from rich.console import Console
 
 DEFAULT_SYNCED = Path("synced")
 DEFAULT_DATASET = Path("dataset")
@@ -20,6 +21,13 @@ def _subjects(text: str) -> tuple[int, ...]:
         return tuple(int(part.strip().lstrip("Ss")) for part in text.split(",") if part.strip())
     except ValueError as exc:
         raise typer.BadParameter(f"expected subject numbers like 8,11,15, got {text!r}") from exc
+
+
+def _print_failures(console: Console, failures: list[str]) -> None:
+    from rich.markup import escape
+
+    for line in failures:
+        console.print(f"  [red]failed[/] {escape(line)}", highlight=False, soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:
@@ -62,6 +70,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Build the balanced frame dataset and the untrimmed test trials from synced/."""
         from walkit_data.dataset.build import build_balanced
+        from walkit_data.dataset.errors import TrialsFailedError
         from walkit_data.dataset.options import BuildOptions, MaskOptions
 
         if mask_roi not in ("full", "reference"):
@@ -86,8 +95,20 @@ def register(app: typer.Typer) -> None:
             )
         except ValueError as exc:
             raise typer.BadParameter(str(exc)) from exc
-        summary = build_balanced(
-            synced, out, options=options, jobs=jobs, show_progress=progress, plan_only=plan_only
+        try:
+            summary = build_balanced(
+                synced, out, options=options, jobs=jobs, show_progress=progress, plan_only=plan_only
+            )
+        except TrialsFailedError as exc:
+            console.print(
+                f"build-balanced: 0 trials ok, {len(exc.failures)} failed", highlight=False
+            )
+            _print_failures(console, exc.failures)
+            raise
+        console.print(
+            f"build-balanced: {summary.trials_ok} trials ok ({summary.trials_written} written, "
+            f"{summary.trials_reused} already done), {len(summary.failed)} failed -> {out}",
+            highlight=False,
         )
         verb = "planned" if summary.planned_only else "built"
         console.print(
@@ -123,6 +144,9 @@ def register(app: typer.Typer) -> None:
             )
         if not summary.planned_only:
             console.print(f"  dataset card: {out / 'README.md'}")
+        _print_failures(console, summary.failed)
+        if summary.failed:
+            raise typer.Exit(1)
 
     dataset_app = typer.Typer(help="Dataset tools.", no_args_is_help=True)
     app.add_typer(dataset_app, name="dataset")

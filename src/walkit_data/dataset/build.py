@@ -4,8 +4,13 @@ Phases: prepare (read each trial's frames and labels, find its candidate sequenc
 computed with `walkit_data.labelling.label_trial` when labels.parquet is absent), plan (the pure
 selection of `selection.plan_balanced`), images (one worker per trial, `images.write_trial`),
 metadata (frames.parquet, sequences.parquet, info.json, the dataset card, manifest.json last).
-A trial whose images fail is skipped with its reason and the plan is redrawn without it, so the
-classes stay balanced. Every file is written atomically; a rerun reuses the trials whose record
+The trials are those synced/index.parquet lists (`walkit_data.sync.index`). A trial that cannot
+be read (sync failed it, its folder, a Parquet file or a raw file it refers to is missing) or
+whose images fail (an undecodable frame, named with its index and reference) is a failed trial:
+the plan is redrawn without it, so the classes stay balanced, the other trials still build, and
+the summary lists it (the command exits 1). A full or read-only disk is not a trial's failure:
+it stops the build (checked before writing images from an estimate of their size, and raised
+when a worker meets it). Every file is written atomically; a rerun reuses the trials whose record
 still matches, and removes files a previous build left that this one does not produce.
 """
 
@@ -13,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -35,12 +41,13 @@ from walkit_data.contracts import (
     SYNC_FILE,
     Action,
 )
-from walkit_data.dataset.errors import DatasetError
+from walkit_data.dataset.errors import DatasetError, TrialsFailedError
 from walkit_data.dataset.images import (
     RECORD_DIR,
     FrameJob,
     TrialJob,
     TrialRecord,
+    encode_png,
     sha256_file,
     write_trial,
 )
@@ -63,8 +70,13 @@ from walkit_data.dataset.selection import (
     transition_spans,
     trial_candidates,
 )
-from walkit_data.errors import InputMissingError
+from walkit_data.errors import DISK_ERRNOS, InputMissingError, WalkitError
 from walkit_data.parallel import run_all
+from walkit_data.sync.index import read_synced_index
+
+# The free-space estimate comes from one frame's PNGs; refuse only when even this share of it
+# does not fit, so that a trial of smaller images is never refused by mistake.
+FREE_SPACE_SHARE = 0.5
 
 FRAME_COLUMNS = (
     "split",
@@ -85,7 +97,7 @@ FRAME_COLUMNS = (
 
 @dataclass(frozen=True)
 class TrialSource:
-    """One synced trial as listed by synced/index.parquet (or found on disk)."""
+    """One synced trial as listed by synced/index.parquet; status ok, failed or skipped."""
 
     path: str
     meta: TrialMeta
@@ -124,6 +136,8 @@ class BuildSummary:
     splits: dict[str, dict[str, Any]]
     skipped: list[dict[str, Any]]
     dropped_for_balance: list[dict[str, Any]]
+    failed: list[str] = field(default_factory=list)  # one "SXX/TYY: reason" line per trial
+    trials_ok: int = 0  # read (and, when used, written) without error
     trials_written: int = 0
     trials_reused: int = 0
     untrimmed_trials: int = 0
@@ -147,58 +161,33 @@ def _number(text: Any) -> int:
 
 
 def discover_trials(synced: Path) -> list[TrialSource]:
-    """The trials of a synced/ folder, from index.parquet, or from the folders when it is absent.
+    """The trials synced/index.parquet lists; one whose folder or sync.json is gone is failed.
 
     Raises:
         InputMissingError: synced/ is missing or holds no trial.
-        DatasetError: index.parquet or a sync.json is unreadable.
+        SyncError: index.parquet is unreadable or malformed.
     """
-    if not synced.is_dir():
-        raise InputMissingError(
-            "synced folder not found: run `walkit-data sync` first", path=synced
-        )
-    index_path = synced / INDEX_FILE
     sources: list[TrialSource] = []
-    if index_path.is_file():
-        try:
-            index = pd.read_parquet(index_path)
-        except Exception as exc:
-            raise DatasetError(f"cannot read index: {exc}", path=index_path) from exc
-        for row in index.to_dict("records"):
-            meta = TrialMeta(
-                _number(row["subject"]),
-                _number(row["trial"]),
-                str(row.get("circuit", "")),
-                str(row.get("direction", "")),
-                float(row.get("speed_mps", 0.0)),
-            )
-            path = synced / f"S{meta.subject:02d}" / f"T{meta.trial:02d}"
-            sources.append(
-                TrialSource(
-                    str(path), meta, str(row.get("status", "ok")), str(row.get("reasons") or "")
-                )
-            )
-    else:
-        for frames in sorted(synced.glob(f"S*/T*/{FRAMES_FILE}")):
-            trial_dir = frames.parent
-            sync_path = trial_dir / SYNC_FILE
-            try:
-                schedule = json.loads(sync_path.read_text(encoding="utf-8")).get("schedule", {})
-            except (OSError, ValueError) as exc:
-                raise DatasetError(f"cannot read sync.json: {exc}", path=sync_path) from exc
-            meta = TrialMeta(
-                _number(trial_dir.parent.name),
-                _number(trial_dir.name),
-                str(schedule.get("circuit", "")),
-                str(schedule.get("direction", "")),
-                float(schedule.get("speed_mps", 0.0)),
-            )
-            sources.append(TrialSource(str(trial_dir), meta))
+    for entry in read_synced_index(synced):
+        meta = TrialMeta(
+            _number(entry.subject),
+            _number(entry.trial),
+            entry.circuit or "",
+            entry.direction or "",
+            entry.speed_mps or 0.0,
+        )
+        status, reasons = entry.status, entry.reasons
+        problem = entry.problem()
+        if status == "failed":
+            reasons = f"sync failed: {reasons or 'no reason recorded'}"
+        elif problem is not None:
+            status, reasons = "failed", problem
+        sources.append(TrialSource(str(entry.path), meta, status, reasons))
     if not sources:
         raise InputMissingError(
             "synced folder holds no trial: run `walkit-data sync` first", path=synced
         )
-    return sorted(sources, key=lambda s: (s.meta.subject, s.meta.trial))
+    return sources
 
 
 def _prepare(item: tuple[TrialSource, BuildOptions]) -> Prepared:
@@ -218,6 +207,7 @@ def _prepare(item: tuple[TrialSource, BuildOptions]) -> Prepared:
     for column in ("rgb_ref", "depth_ref"):
         if column not in frames:
             frames[column] = None
+    _check_raw_files(trial_dir, frames, name)
     if source.meta.direction not in ("right", "left"):
         raise DatasetError(
             f"unknown direction {source.meta.direction!r} in the schedule", trial=name
@@ -261,6 +251,23 @@ def _prepare(item: tuple[TrialSource, BuildOptions]) -> Prepared:
             fps=options.fps,
         )
     return Prepared(source, candidates, slim, hashes, computed, spans)
+
+
+def _check_raw_files(trial_dir: Path, frames: pd.DataFrame, name: str) -> None:
+    """Fail now, naming the file, when a raw file the frame references need is missing.
+
+    A synced/ folder moved away from its raw/ would otherwise fail only when its images are
+    written, after every other trial was read.
+    """
+    from walkit_data.sync.frames import FrameReader
+
+    refs = [ref for column in ("rgb_ref", "depth_ref") for ref in frames[column].dropna()]
+    if not refs:
+        return
+    missing = FrameReader(trial_dir).missing_files([str(ref) for ref in refs])
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise DatasetError(f"raw file not found{more}", path=missing[0], trial=name)
 
 
 def _frame_refs(frames: pd.DataFrame) -> list[tuple[int, str | None, str | None]]:
@@ -352,7 +359,9 @@ def build_balanced(
 
     Raises:
         InputMissingError: synced/ is missing or empty.
-        DatasetError: no trial could give a sequence.
+        TrialsFailedError: nothing can be built and trials failed (each is listed).
+        DatasetError: no trial could give a sequence, or the images will not fit on the disk.
+        OSError: the disk filled up or is read-only (in a worker or here).
     """
     started = time.perf_counter()
     options = options or BuildOptions()
@@ -362,10 +371,13 @@ def build_balanced(
 
     candidates: dict[tuple[int, int], TrialCandidates] = {}
     prepared: dict[tuple[int, int], Prepared] = {}
+    failed: dict[tuple[int, int], str] = {}
     to_prepare = []
     for source in sources:
         key = (source.meta.subject, source.meta.trial)
-        if source.status != "ok":
+        if source.status == "failed":
+            failed[key] = _failure_line(source, source.reasons)
+        elif source.status != "ok":
             reason = f"sync status {source.status}" + (
                 f": {source.reasons}" if source.reasons else ""
             )
@@ -384,13 +396,14 @@ def build_balanced(
         source = outcome.item[0]
         key = (source.meta.subject, source.meta.trial)
         if outcome.value is None:
-            candidates[key] = _skip(source, f"cannot read: {outcome.error}")
+            failed[key] = _failure_line(source, outcome.error or "failed")
         else:
             prepared[key] = outcome.value
             candidates[key] = outcome.value.candidates
 
     records: dict[tuple[int, int], TrialRecord] = {}
     written = reused = 0
+    checked_space = False
     # Each round that fails removes its failed trials for good, so the loop ends; the plan is
     # redrawn without them and the trials already written are reused.
     while True:
@@ -398,44 +411,56 @@ def build_balanced(
         if plan_only:
             break
         if not plan.sequences:
+            if failed:
+                raise TrialsFailedError([failed[k] for k in sorted(failed)], path=synced)
             raise DatasetError("no trial gives a sequence; nothing to build", path=synced)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / MANIFEST_FILE).unlink(missing_ok=True)  # incomplete until rewritten
         trial_jobs = [
             job
             for job in _jobs_for(plan, prepared, out, options)
             if (_number(job.subject), _number(job.trial)) not in records
             or records[_number(job.subject), _number(job.trial)].key != job.key()
         ]
+        if not checked_space:
+            check_free_space(out, trial_jobs)
+            checked_space = True
+        out.mkdir(parents=True, exist_ok=True)
+        (out / MANIFEST_FILE).unlink(missing_ok=True)  # incomplete until rewritten
         results = run_all(
-            write_trial,
+            _write_images,
             trial_jobs,
             jobs=jobs,
             description="writing images",
             label=lambda job: job.name,
             show_progress=show_progress,
         )
-        failed = False
+        disk = next((r.value for r in results if isinstance(r.value, _DiskError)), None)
+        if disk is not None:
+            raise OSError(disk.errno, disk.strerror, disk.filename)
+        round_failed = False
         for result in results:
             key = (_number(result.item.subject), _number(result.item.trial))
-            if result.value is None:
+            if not isinstance(result.value, TrialRecord):
                 prep = prepared.pop(key)
-                candidates[key] = _skip(prep.source, f"images: {result.error}")
+                candidates.pop(key)
+                failed[key] = _failure_line(prep.source, result.error or "images failed")
                 records.pop(key, None)
-                failed = True
+                round_failed = True
             else:
                 records[key] = result.value
                 if result.value.reused:
                     reused += 1
                 else:
                     written += 1
-        if not failed:
+        if not round_failed:
             break
 
+    failures = [failed[k] for k in sorted(failed)]
     if plan_only:
-        return _summary(
+        summary = _summary(
             out, plan, options, {}, {}, planned_only=True, elapsed=time.perf_counter() - started
         )
+        summary.failed, summary.trials_ok = failures, len(prepared)
+        return summary
 
     # Only the trials the final plan uses: one dropped in a later round leaves no files behind.
     current = {}
@@ -444,7 +469,7 @@ def build_balanced(
         if key not in records or records[key].key != job.key():
             raise DatasetError("internal: a planned trial has no matching record", trial=job.name)
         current[key] = records[key]
-    return _write_metadata(
+    summary = _write_metadata(
         synced,
         out,
         plan,
@@ -454,7 +479,105 @@ def build_balanced(
         written,
         reused,
         time.perf_counter() - started,
+        failures,
     )
+    summary.trials_ok = len(prepared)
+    return summary
+
+
+def _failure_line(source: TrialSource, reason: str) -> str:
+    """`SXX/TYY: reason`, the trial named once (WalkitError lines already start with it)."""
+    name = f"{source.subject_id}/{source.trial_id}"
+    return f"{name}: {reason.removeprefix(f'{name}: ')}"
+
+
+@dataclass(frozen=True)
+class _DiskError:
+    """A worker's full or read-only disk, carried back so the parent raises it for the run."""
+
+    errno: int
+    strerror: str
+    filename: str | None
+
+
+def _write_images(job: TrialJob) -> TrialRecord | _DiskError:
+    """`write_trial` in a worker; a disk error comes back as a value, not as the trial's failure."""
+    try:
+        return write_trial(job)
+    except OSError as exc:
+        if exc.errno not in DISK_ERRNOS:
+            raise
+        return _DiskError(exc.errno, exc.strerror or os.strerror(exc.errno), exc.filename)
+
+
+def _record_matches(job: TrialJob) -> bool:
+    """The trial's record names this job's key (its files are rechecked when the job runs)."""
+    try:
+        payload = json.loads(job.record_path().read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(payload, dict) and payload.get("key") == job.key()
+
+
+def _sample_frame_bytes(job: TrialJob) -> int | None:
+    """Bytes of one frame's RGB, depth and mask PNGs in this trial, or None when unreadable."""
+    from walkit_data.sync.frames import FrameReader
+
+    first = job.frames[0]
+    sizes: dict[str, int] = {}
+    try:
+        with FrameReader(job.synced_trial) as reader:
+            for ref, image in reader.read([first.rgb_ref, first.depth_ref]):
+                sizes[ref] = len(encode_png(image, job.png_compression))
+                if ref == first.depth_ref:
+                    mask = np.zeros(image.shape[:2], dtype=np.uint8)
+                    sizes["mask"] = len(encode_png(mask, job.png_compression))
+    except (WalkitError, OSError, ValueError):
+        return None  # the worker reports this trial's frames
+    return sum(sizes.values()) if len(sizes) == 3 else None
+
+
+def image_bytes_needed(trial_jobs: list[TrialJob]) -> int:
+    """About how many bytes of PNGs the jobs will write: frames x targets x one frame's PNGs.
+
+    Trials whose record already matches write nothing and count 0; the size of one frame is
+    measured on the first trial that writes (0 when none of its frames can be read).
+    """
+    pending = [job for job in trial_jobs if job.frames and not _record_matches(job)]
+    files = sum(len(frame.targets) for job in pending for frame in job.frames)
+    for job in pending:
+        per_frame = _sample_frame_bytes(job)
+        if per_frame is not None:
+            return files * per_frame
+    return 0
+
+
+def check_free_space(out: Path, trial_jobs: list[TrialJob]) -> None:
+    """Refuse, before writing images, a build that clearly will not fit on out's disk.
+
+    Raises:
+        DatasetError: the disk's free space is less than `FREE_SPACE_SHARE` of the estimate.
+    """
+    needed = image_bytes_needed(trial_jobs)
+    if not needed:
+        return
+    existing = out
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    free = shutil.disk_usage(existing).free
+    if free < needed * FREE_SPACE_SHARE:
+        raise DatasetError(
+            f"no space left for the images: {_size(free)} free, needs about {_size(needed)}",
+            path=out,
+        )
+
+
+def _size(count: float) -> str:
+    for unit in ("B", "kB", "MB", "GB"):
+        if count < 1000 or unit == "GB":
+            return f"{count:.0f} {unit}" if unit == "B" else f"{count:.1f} {unit}"
+        count /= 1000
+    return f"{count:.1f} TB"
 
 
 def _frame_rows(
@@ -686,6 +809,7 @@ def _write_metadata(
     written: int,
     reused: int,
     elapsed: float,
+    failures: list[str],
 ) -> BuildSummary:
     frames = _frame_rows(plan, prepared, records)
     sequences = pd.DataFrame(
@@ -754,6 +878,7 @@ def _write_metadata(
     )
     summary.transition_trials = len(transition_frames)
     summary.transition_frames = len(transitions_all)
+    summary.failed = failures
 
     info = {
         "schema_version": SCHEMA_VERSION,
@@ -793,6 +918,7 @@ def _write_metadata(
             "labels": "final (Xsens-corrected) label of every frame; sequence_id = span in trial",
         },
         "skipped": summary.skipped,
+        "failed": failures,
         "dropped_for_balance": summary.dropped_for_balance,
         "source": {
             "synced": synced.name,

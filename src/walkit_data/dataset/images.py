@@ -32,6 +32,7 @@ from walkit_data.dataset.masks import (
     human_mask,
 )
 from walkit_data.dataset.options import MaskOptions
+from walkit_data.sync.errors import FrameDecodeError
 
 RECORD_DIR = "meta/trials"
 
@@ -285,16 +286,17 @@ def write_trial(job: TrialJob) -> TrialRecord:
             emit(frame, "mask", encode_png(mask, job.png_compression))
 
     with _open_reader(synced_trial) as reader:
-        for ref, image in reader.read(list(by_ref)):
+        for ref, image in _decoded(reader, by_ref, job.name):
             seen.add(ref)
             for frame, kind in by_ref.get(ref, []):
                 entry = verdicts.setdefault(str(frame.frame_index), {})
+                what = f"frame {frame.frame_index} ({ref})"
                 if kind == "rgb":
-                    rgb = _as_rgb(image, job.name, ref)
+                    rgb = _as_rgb(image, job.name, what)
                     entry["rgb_shape"] = list(rgb.shape)
                     emit(frame, "rgb", encode_png(rgb, job.png_compression))
                 else:
-                    depth = _as_depth(image, job.name, ref)
+                    depth = _as_depth(image, job.name, what)
                     entry["depth_shape"] = list(depth.shape)
                     emit(frame, "depth", encode_png(depth, job.png_compression))
                     emit_masks(masker.push(frame, depth))
@@ -322,18 +324,34 @@ def write_trial(job: TrialJob) -> TrialRecord:
     return record
 
 
-def _as_rgb(image: npt.NDArray[Any], trial: str, ref: str) -> npt.NDArray[np.uint8]:
+def _decoded(
+    reader: _Reader, by_ref: dict[str, list[tuple[FrameJob, str]]], trial: str
+) -> Iterator[tuple[str, npt.NDArray[Any]]]:
+    """The reader's images; one that cannot be decoded fails the trial, named by frame and ref."""
+    try:
+        yield from reader.read(list(by_ref))
+    except FrameDecodeError as exc:
+        users = by_ref.get(exc.ref, [])
+        kind = users[0][1] if users else "camera"
+        index = users[0][0].frame_index if users else "?"
+        raise DatasetError(
+            f"{kind} frame {index} ({exc.ref}) cannot be decoded: {exc.reason}",
+            path=exc.path,
+            trial=trial,
+        ) from exc
+
+
+def _as_rgb(image: npt.NDArray[Any], trial: str, what: str) -> npt.NDArray[np.uint8]:
     if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
         raise DatasetError(
-            f"RGB frame {ref} decodes to {image.dtype} {image.shape}, not H×W×3 uint8", trial=trial
+            f"RGB {what} decodes to {image.dtype} {image.shape}, not H×W×3 uint8", trial=trial
         )
     return image
 
 
-def _as_depth(image: npt.NDArray[Any], trial: str, ref: str = "") -> npt.NDArray[np.uint16]:
+def _as_depth(image: npt.NDArray[Any], trial: str, what: str) -> npt.NDArray[np.uint16]:
     if image.dtype != np.uint16 or image.ndim != 2:
         raise DatasetError(
-            f"depth frame {ref} decodes to {image.dtype} {image.shape}, not H×W uint16",
-            trial=trial,
+            f"depth {what} decodes to {image.dtype} {image.shape}, not H×W uint16", trial=trial
         )
     return image

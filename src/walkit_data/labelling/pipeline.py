@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import errno
 import hashlib
 import json
 import time
@@ -28,7 +27,7 @@ from walkit_data.contracts import (
     TRANSITIONS_FILE,
     XSENS_FILE,
 )
-from walkit_data.errors import InputMissingError, WalkitError
+from walkit_data.errors import DISK_ERRNOS, InputMissingError, WalkitError
 from walkit_data.labelling import qc, report
 from walkit_data.labelling.errors import LabellingError
 from walkit_data.labelling.labels import LabelParameters, TrialLabels, label_synced, write_labels
@@ -45,7 +44,6 @@ REPORT_VERSION = 3  # bump when the records or pages change, so reruns redo them
 FAIL_ON = ("warn", "fail")
 DEPTH_SAMPLES = 8  # depth frames decoded per trial to measure corruption
 DEPTH_SATURATED_MM = 65000
-DISK_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)
 
 
 @dataclass(frozen=True)
