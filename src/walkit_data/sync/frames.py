@@ -9,6 +9,7 @@ as uint8 H x W x 3 in RGB order, depth as uint16 H x W (mm).
 from __future__ import annotations
 
 import json
+import os
 from collections import defaultdict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -142,8 +143,9 @@ class FrameReader:
         """
         if ZIP_SEPARATOR in self.location:
             return [] if self.raw_trial.is_file() else [self.raw_trial]
-        files = dict.fromkeys(self.raw_trial / parse_ref(ref).path for ref in dict.fromkeys(refs))
-        return [path for path in files if not path.is_file()]
+        files = dict.fromkeys(parse_ref(ref).path for ref in dict.fromkeys(refs))
+        paths = [Path(os.path.normpath(self.raw_trial / file)) for file in files]
+        return [path for path in paths if not path.is_file()]
 
     def read(self, refs: Sequence[str]) -> Iterator[tuple[str, Image]]:
         """Yield (reference, image) for every distinct reference, streaming each file once.
