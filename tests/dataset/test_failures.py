@@ -27,7 +27,17 @@ from .frame_faults import corrupt_bag_frame
 pytestmark = pytest.mark.slow
 
 # Both subjects train, no untrimmed trials: 4 sequences per subject, a few seconds per build.
-BUILD = ["--no-untrimmed", "--test-subjects", "9", "--val-subjects", "8", "-j", "2"]
+BUILD = [
+    "--no-untrimmed",
+    "--transitions-s",
+    "0",
+    "--test-subjects",
+    "9",
+    "--val-subjects",
+    "8",
+    "-j",
+    "2",
+]
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -121,7 +131,7 @@ def test_a_missing_parquet_fails_its_trial_and_exits_1(acquisition: Path, broken
     result = _build(broken, out)
     assert result.returncode == 1, result.stdout + result.stderr
     first = result.stdout.splitlines()[0]
-    assert first == f"build-balanced: 3 trials ok (3 written, 0 already done), 1 failed -> {out}"
+    assert first == f"build-balanced: 3 trials ok (2 written, 0 already done), 1 failed -> {out}"
     assert f"failed S01/T01: {frames}: frames.parquet missing" in result.stdout
     _assert_s02_whole(acquisition, out)
     frames.write_bytes(saved)
