@@ -404,6 +404,7 @@ def label_qc(
                 _failed_record(d.parent.name, d.name, "labelling_failed", outcome.error or "failed")
             )
     records.extend(failures)
+    errors.sort()  # by trial, as the records
     records.sort(key=lambda r: (str(r["row"]["subject"]), str(r["row"]["trial"])))
     meta = {
         "synced": str(synced),
