@@ -6,9 +6,12 @@ truth.json is read here only, to score: labelling never sees it.
 from __future__ import annotations
 
 import json
+import re
+import shutil
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from walkit_data.acquisition.faults import FaultRates
@@ -156,3 +159,38 @@ def test_simulated_report_loads_with_thumbnails(clean: tuple[Path, QcSummary]) -
             driver.execute_script("return arguments[0].naturalWidth", t) == 48 for t in thumbs
         )
         assert console_errors(driver) == []
+
+
+def test_an_undecodable_thumbnail_frame_fails_its_trial_naming_it(
+    clean: tuple[Path, QcSummary], tmp_path: Path
+) -> None:
+    from dataset.frame_faults import corrupt_bag_frame  # tests/dataset, the bag fault helper
+
+    root, _ = clean
+    for name in ("raw", "synced"):
+        shutil.copytree(root / name, tmp_path / name)
+    record = json.loads((root / "reports/trials/S01_T01.json").read_text())["record"]
+    caption = record["thumbnails"][1]["caption"]  # e.g. "turn start (frame 412, xsens)"
+    index = int(re.search(r"frame (\d+)", caption).group(1))
+    frames = pd.read_parquet(tmp_path / "synced/S01/T01/frames.parquet")
+    ref = str(frames.loc[frames["frame_index"] == index, "rgb_ref"].iloc[0])
+    bag = tmp_path / "raw/S01/T01/walker.bag"
+    saved = bag.read_bytes()
+    corrupt_bag_frame(bag.parent, ref)  # 16 bytes flipped in its JPEG
+
+    summary = label_qc(tmp_path / "synced", tmp_path / "reports", jobs=2, show_progress=False)
+    assert summary.exit_code("fail") == 1 and summary.failed == 1
+    assert re.fullmatch(
+        rf"S01/T01: .*walker\.bag: camera frame {index} cannot be decoded "
+        rf"\(frame {re.escape(ref)}: cannot decode .*\)",
+        summary.errors[0],
+    ), summary.errors[0]
+    assert summary.ok == 3  # the other trials are labelled
+
+    bag.write_bytes(saved)
+    again = label_qc(tmp_path / "synced", tmp_path / "reports", jobs=2, show_progress=False)
+    assert again.failed == 0 and again.reused == 3
+    for name in ("labels.parquet", "transitions.parquet"):
+        assert (tmp_path / "synced/S01/T01" / name).read_bytes() == (
+            root / "synced/S01/T01" / name
+        ).read_bytes()
