@@ -90,7 +90,11 @@ def run_demo(
     started = time.perf_counter()
     qc = label_qc(synced, reports, jobs=jobs, show_progress=show_progress)
     verdicts = ", ".join(f"{name} {count}" for name, count in sorted(qc.verdicts.items()))
-    done("label-qc", started, f"{qc.trials} trials: {verdicts} -> {qc.index_html}")
+    done(
+        "label-qc",
+        started,
+        f"{qc.trials} trials ({qc.failed} failed): {verdicts} -> {qc.index_html}",
+    )
 
     started = time.perf_counter()
     options = BuildOptions(
@@ -101,7 +105,8 @@ def run_demo(
     done(
         "build-balanced",
         started,
-        f"{built.sequences} sequences, {built.frames} frames ({per_class}) -> {dataset}",
+        f"{built.sequences} sequences, {built.frames} frames ({per_class}), "
+        f"{len(built.failed)} trials failed -> {dataset}",
     )
 
     if importlib.util.find_spec("torch") is None:

@@ -274,3 +274,20 @@ def test_transitions_hold_the_train_frames_around_every_label_change(built):
         assert all((out / path).is_file() for path in table["rgb_path"])
     assert info["transitions"]["frames"] == summary.transition_frames > 0
     assert info["transitions"]["frames_per_split"]["train"] == summary.transition_frames
+
+
+def test_the_trials_are_those_the_index_lists_and_hidden_folders_never(small_synced, tmp_path):
+    root = tmp_path / "copy"
+    shutil.copytree(small_synced.parent, root)
+    synced = root / "synced"
+    shutil.copytree(synced / "S01/T01", synced / "S01/.T04.old")  # a crash leftover
+    shutil.copytree(synced / "S01/T01", synced / "S02/.T02.x.tmp")
+    shutil.rmtree(synced / "S01/T13")  # listed, but gone
+    summary = build_balanced(synced, tmp_path / "d", options=SMALL, plan_only=True)
+    assert summary.failed == [
+        f"S01/T13: {synced / 'S01/T13'}: trial folder missing (listed in index.parquet)"
+    ]
+    assert summary.trials_ok == 3 and summary.sequences == 4  # S02 only: S01 has no TL
+    (synced / "index.parquet").unlink()  # without an index: S<n>/T<n> folders only
+    unlisted = build_balanced(synced, tmp_path / "d", options=SMALL, plan_only=True)
+    assert unlisted.failed == [] and unlisted.trials_ok == 3
