@@ -30,6 +30,7 @@ def label_qc_command(
 ) -> None:
     """Label every synced trial (JOY, VEL, Xsens, final) and write the QC report."""
     from rich.console import Console
+    from rich.markup import escape
 
     from walkit_data.labelling.pipeline import label_qc
 
@@ -55,7 +56,7 @@ def label_qc_command(
         highlight=False,
     )
     for error in summary.errors:
-        console.print(f"[red]failed:[/] {error}", highlight=False, soft_wrap=True)
+        console.print(f"[red]failed:[/] {escape(error)}", highlight=False, soft_wrap=True)
     console.print(f"report: {summary.index_html}  (qc.json, summary.md beside it)")
     raise typer.Exit(summary.exit_code(fail_on))
 
