@@ -34,6 +34,7 @@ def label_qc_command(
 ) -> None:
     """Label every synced trial (JOY, VEL, Xsens, final) and write the QC report."""
     from rich.console import Console
+    from rich.markup import escape
 
     from walkit_data.labelling.pipeline import label_qc
 
@@ -54,11 +55,12 @@ def label_qc_command(
         for v, c in (("PASS", "green"), ("WARN", "yellow"), ("FAIL", "red"))
     )
     console.print(
-        f"label-qc: {summary.trials} trials ({summary.reused} unchanged) in "
-        f"{summary.seconds:.1f} s: {counts}"
+        f"label-qc: {summary.ok} ok, {summary.failed} failed, {summary.reused} already done, "
+        f"{summary.skipped} not synced, in {summary.seconds:.1f} s: {counts}",
+        highlight=False,
     )
     for error in summary.errors:
-        console.print(f"[red]failed:[/] {error}", highlight=False, soft_wrap=True)
+        console.print(f"[red]failed:[/] {escape(error)}", highlight=False, soft_wrap=True)
     console.print(f"report: {summary.index_html}  (qc.json, summary.md beside it)")
     raise typer.Exit(summary.exit_code(fail_on))
 
