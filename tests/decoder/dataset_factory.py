@@ -16,6 +16,8 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from walkit_data.dataset.manifest import write_manifest
+
 SIDE = 48
 FPS_DATASET = 15.0
 FPS_CAMERA = 30.0
@@ -75,6 +77,7 @@ def make_dataset(
     sequence_length: int = 10,
     untrimmed: bool = True,
     transitions: bool = True,
+    manifest: bool = True,
     seed: int = 0,
 ) -> TinyDataset:
     """Write a tiny dataset/ (meta, data/frames.parquet, PNG images and masks, untrimmed trials).
@@ -87,6 +90,8 @@ def make_dataset(
         untrimmed: also write one untrimmed 30 Hz test trial per test subject.
         transitions: also write transitions/ spans (STOP to WALK, WALK to TR) for the train and
             validation subjects.
+        manifest: write manifest.json last, as build-balanced does (with the dataset stage's
+            own writer), so the decoder's checks see a finished build.
         seed: seeds the noise and phases.
 
     Returns:
@@ -142,13 +147,24 @@ def make_dataset(
     (root / "data").mkdir(parents=True, exist_ok=True)
     pd.DataFrame(rows).to_parquet(root / "data" / "frames.parquet", index=False)
     pd.DataFrame(seqs).to_parquet(root / "meta" / "sequences.parquet", index=False)
+    window = 4
     info = {
         "schema_version": 1,
         "fps": FPS_DATASET,
         "classes": ["STOP", "WALK", "TR", "TL"],
         "sequence_length": sequence_length,
-        "window": 4,
-        "splits": {},
+        "window": window,
+        "splits": {
+            split: {
+                "subjects": list(ids),
+                "sequences": sum(1 for seq in seqs if seq["split"] == split),
+                "frames": sum(1 for row in rows if row["split"] == split),
+                "windows": sum(1 for seq in seqs if seq["split"] == split)
+                * (sequence_length - window + 1),
+            }
+            for split, ids in subjects.items()
+        },
+        "total_frames": len(rows),
     }
     (root / "meta" / "info.json").write_text(json.dumps(info))
     if untrimmed:
@@ -158,6 +174,8 @@ def make_dataset(
         for split in ("train", "val"):
             for subject in subjects.get(split, ()):
                 write_transitions(root, split, subject, "T20", rng)
+    if manifest:
+        write_manifest(root)
     return TinyDataset(root, seq_id, sequence_length)
 
 

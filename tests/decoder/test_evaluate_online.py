@@ -13,6 +13,7 @@ import torch
 from typer.testing import CliRunner
 
 from walkit_data.cli import app
+from walkit_data.dataset.manifest import write_manifest
 from walkit_data.decoder.data import read_frames, read_rgb, untrimmed_trials, window_input
 from walkit_data.decoder.evaluate import evaluate, gradcam
 from walkit_data.decoder.metrics import offline_metrics
@@ -83,18 +84,26 @@ def test_online_decoder_sees_the_offline_inputs(tiny_dataset):
     np.testing.assert_allclose(np.diff(decoded["t_s"]), 2 / 30, atol=1e-6)
 
 
-def test_online_scores_trials_and_a_broken_one_costs_only_itself(tiny_dataset, trained, tmp_path):
+@pytest.mark.parametrize("verify", [True, False])
+def test_online_scores_trials_and_a_broken_one_costs_only_itself(
+    tiny_dataset, trained, tmp_path, verify
+):
     root = tmp_path / "dataset"
     shutil.copytree(tiny_dataset.root, root)
     broken = write_untrimmed(root, "S11", "T02", np.random.default_rng(1))
+    write_manifest(root)  # as if built with the trial, which then loses a frame
     import pandas as pd
 
-    (root / pd.read_parquet(broken)["rgb_path"][100]).unlink()
+    lost = pd.read_parquet(broken)["rgb_path"][100]
+    (root / lost).unlink()
     out = tmp_path / "results"
     shutil.copytree(trained / "checkpoints", out / "checkpoints")
-    section = online(root, out, threads=1, show_progress=False)
+    section = online(root, out, threads=1, verify=verify, show_progress=False)
     ok, failed = section["trials"]
-    assert failed["trial"] == "T02" and "S11/T02" in failed["error"]
+    assert failed["trial"] == "T02" and failed["error"].startswith("S11/T02: ")
+    assert lost in failed["error"]
+    reason = "listed in manifest.json but missing" if verify else "missing or does not decode"
+    assert reason in failed["error"]
     assert section["trials_ok"] == 1 and section["trials_failed"] == 1
     assert ok["predictions"] == (450 // 2) - 3
     assert [(d["from"], d["to"]) for d in ok["delays"]] == [

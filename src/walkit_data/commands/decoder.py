@@ -12,6 +12,7 @@ from typing import Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 _console = Console()
 
@@ -34,6 +35,12 @@ _SYNCED = typer.Option(
     None,
     "--synced",
     help="synced/ folder whose index.parquet gives trial speeds (default: beside the dataset).",
+)
+_VERIFY = typer.Option(
+    True,
+    "--verify/--no-verify",
+    help="Check every dataset file read against manifest.json first (sizes, then sha256; "
+    "hashes cached in OUT/cache) and refuse a changed dataset.",
 )
 _BENCH_CHECKPOINT = typer.Option(
     None,
@@ -76,6 +83,7 @@ def train_command(
     ),
     threads: int = _THREADS,
     restart: bool = typer.Option(False, "--restart", help="Ignore an existing checkpoint."),
+    verify: bool = _VERIFY,
 ) -> None:
     """Train on the train split; checkpoint and early-stop on validation macro-F1; resumable."""
     from walkit_data.decoder.errors import require_torch
@@ -100,7 +108,7 @@ def train_command(
         threads=threads,
         transitions=transitions,
     )
-    summary = train(dataset, out, options, restart=restart)
+    summary = train(dataset, out, options, restart=restart, verify=verify)
     _console.print(
         f"trained {summary.epochs} epochs ({summary.stop_reason}) in {summary.train_seconds:.0f} s;"
         f" best validation macro-F1 {summary.best_val_f1:.4f} at epoch {summary.best_epoch};"
@@ -117,6 +125,7 @@ def evaluate_command(
         2000, "--gradcam-max", help="At most this many windows per split for grad-CAM (0: all)."
     ),
     threads: int = _THREADS,
+    verify: bool = _VERIFY,
 ) -> None:
     """Macro accuracy/precision/recall/F1 and confusion matrices per split; grad-CAM focus."""
     from walkit_data.decoder.errors import require_torch
@@ -125,7 +134,12 @@ def evaluate_command(
     from walkit_data.decoder.evaluate import evaluate
 
     result = evaluate(
-        dataset, out, checkpoint=checkpoint, gradcam_max=gradcam_max or None, threads=threads
+        dataset,
+        out,
+        checkpoint=checkpoint,
+        gradcam_max=gradcam_max or None,
+        threads=threads,
+        verify=verify,
     )
     table = {
         split: {k: round(m[k], 4) for k in ("accuracy", "precision", "recall", "f1")}
@@ -158,6 +172,7 @@ def online_command(
     max_trials: int | None = typer.Option(None, "--max-trials", help="Only the first trials."),
     synced: Path | None = _SYNCED,
     threads: int = _ONLINE_THREADS,
+    verify: bool = _VERIFY,
 ) -> None:
     """Decode the untrimmed test trials as a 30 Hz stream; IA, wIA, IP, cIP and delays."""
     from walkit_data.decoder.errors import require_torch
@@ -181,13 +196,20 @@ def online_command(
         max_trials=max_trials,
         synced=synced,
         threads=threads,
+        verify=verify,
     )
     _show("online average over trials", section["average"])
     _show("transition delays (s)", section["delay_summary"])
-    for trial in section["trials"]:
-        if "error" in trial:
-            _console.print(f"[red]failed[/] {trial['subject']}/{trial['trial']}: {trial['error']}")
+    failed = [trial for trial in section["trials"] if "error" in trial]
+    for trial in failed:
+        name, error = f"{trial['subject']}/{trial['trial']}", str(trial["error"])
+        message = error if error.startswith(f"{name}: ") else f"{name}: {error}"
+        _console.print(f"[red]failed[/] {escape(message)}", highlight=False, soft_wrap=True)
     _console.print(f"written {out / 'metrics.json'} and {out / results_name(split)}/")
+    if failed:
+        # The others are decoded and scored; the run as a whole is not a success.
+        _console.print(f"{len(failed)} of {len(section['trials'])} trials failed")
+        raise typer.Exit(1)
 
 
 @decoder_app.command("bench")

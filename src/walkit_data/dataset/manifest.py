@@ -1,11 +1,13 @@
-"""manifest.json (sha256 of every file of a dataset) and `dataset verify`."""
+"""manifest.json (sha256 of every file of a dataset), the readers of it and of info.json, and
+`dataset verify`."""
 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
+from pathlib import Path, PurePosixPath
+from typing import Any, Final
 
 import cv2
 import numpy as np
@@ -13,13 +15,182 @@ import pandas as pd
 
 from walkit_data.atomic import write_json
 from walkit_data.contracts import SCHEMA_VERSION
-from walkit_data.dataset.errors import VerifyError
+from walkit_data.dataset.errors import DatasetError, VerifyError
 from walkit_data.dataset.images import sha256_file
+from walkit_data.dataset.integrity import CHANGED, HashCache, ManifestCheck
 
 MANIFEST_FILE = "manifest.json"
 INFO_FILE = "meta/info.json"
 FRAMES_FILE = "data/frames.parquet"
 SEQUENCES_FILE = "meta/sequences.parquet"
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+
+
+@dataclass(frozen=True)
+class ManifestEntry:
+    """What manifest.json records of one file."""
+
+    sha256: str
+    bytes: int
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """A dataset's manifest.json: relative posix path -> sha256 and size."""
+
+    path: Path
+    files: dict[str, ManifestEntry]
+
+
+def _kind(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int | float):
+        return "a number"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, list):
+        return "a list"
+    return "an object" if isinstance(value, dict) else type(value).__name__
+
+
+_EXPECTED: Final = {
+    "integer": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+    "positive integer": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1,
+    "number": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
+    "string": lambda v: isinstance(v, str),
+    "list": lambda v: isinstance(v, list),
+    "object": lambda v: isinstance(v, dict),
+}
+
+
+def _field(document: dict[str, Any], name: str, expected: str, where: str, path: Path) -> Any:
+    """`document[name]`, which must be of the `expected` kind (a key of _EXPECTED)."""
+    label = f"{where}.{name}" if where else name
+    if name not in document:
+        raise DatasetError(f"field {label!r} is missing", path=path)
+    value = document[name]
+    if not _EXPECTED[expected](value):
+        shown = f"{_kind(value)} ({value!r})" if isinstance(value, int | float) else _kind(value)
+        article = "an" if expected[0] in "aeiou" else "a"
+        raise DatasetError(f"field {label!r} is {shown}, expected {article} {expected}", path=path)
+    return value
+
+
+def _json_object(path: Path, what: str, error: type[DatasetError]) -> dict[str, Any]:
+    try:
+        payload = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        raise error(f"cannot read {what}: {exc.strerror or exc}", path=path) from exc
+    except ValueError as exc:
+        raise error(f"{what} is not JSON: {exc}", path=path) from exc
+    if not isinstance(payload, dict):
+        raise error(f"{what} is {_kind(payload)}, expected a JSON object", path=path)
+    return payload
+
+
+def read_manifest(root: Path) -> Manifest:
+    """Read and check the shape of a dataset's manifest.json.
+
+    Args:
+        root: the dataset folder.
+
+    Returns:
+        The manifest.
+
+    Raises:
+        VerifyError: missing, not JSON, or of the wrong shape (the message names the field).
+    """
+    path = root / MANIFEST_FILE
+    try:
+        payload = _json_object(path, "the manifest", VerifyError)
+    except FileNotFoundError as exc:
+        raise VerifyError(
+            "no manifest.json: `walkit-data build-balanced` did not finish", path=path
+        ) from exc
+    try:
+        listed = _field(payload, "files", "object", "", path)
+        files = {}
+        for relative, entry in listed.items():
+            where = f"files[{relative!r}]"
+            parts = PurePosixPath(relative).parts
+            if not relative or relative.startswith("/") or ".." in parts or "\\" in relative:
+                raise DatasetError(f"{where} is not a path inside the dataset", path=path)
+            if not isinstance(entry, dict):
+                raise DatasetError(f"{where} is {_kind(entry)}, expected an object", path=path)
+            digest = _field(entry, "sha256", "string", where, path)
+            if not _SHA256.fullmatch(digest):
+                raise DatasetError(f"{where}.sha256 is not a sha256 hex digest", path=path)
+            size = _field(entry, "bytes", "integer", where, path)
+            files[relative] = ManifestEntry(digest, size)
+    except VerifyError:
+        raise
+    except DatasetError as exc:
+        raise VerifyError(exc.reason, path=path) from exc
+    return Manifest(path, files)
+
+
+_INFO_FIELDS: Final = (
+    ("schema_version", "integer"),
+    ("fps", "number"),
+    ("sequence_length", "positive integer"),
+    ("window", "positive integer"),
+    ("total_frames", "integer"),
+    ("splits", "object"),
+)
+_SPLIT_FIELDS: Final = (
+    ("subjects", "list"),
+    ("sequences", "integer"),
+    ("frames", "integer"),
+    ("windows", "integer"),
+)
+
+
+def read_info(root: Path) -> dict[str, Any]:
+    """Read meta/info.json and check the shape of the fields the contract defines.
+
+    Args:
+        root: the dataset folder.
+
+    Returns:
+        The document; the fields of DESIGN.md 3.3 are there with the right types.
+
+    Raises:
+        DatasetError: missing (the message names build-balanced), unreadable, not JSON or of the
+            wrong shape (the message names the field).
+    """
+    path = root / INFO_FILE
+    try:
+        info = _json_object(path, "dataset metadata", DatasetError)
+    except FileNotFoundError as exc:
+        raise DatasetError(
+            "dataset metadata is missing: build the dataset with `walkit-data build-balanced`",
+            path=path,
+        ) from exc
+    for name, expected in _INFO_FIELDS:
+        _field(info, name, expected, "", path)
+    for split, entry in info["splits"].items():
+        where = f"splits.{split}"
+        if not isinstance(entry, dict):
+            raise DatasetError(f"field {where!r} is {_kind(entry)}, expected an object", path=path)
+        for name, expected in _SPLIT_FIELDS:
+            _field(entry, name, expected, where, path)
+    images = info.get("images", {})
+    if not isinstance(images, dict):
+        raise DatasetError(f"field 'images' is {_kind(images)}, expected an object", path=path)
+    for kind, spec in images.items():
+        where = f"images.{kind}"
+        if not isinstance(spec, dict):
+            raise DatasetError(f"field {where!r} is {_kind(spec)}, expected an object", path=path)
+        shape = _field(spec, "shape", "list", where, path)
+        if not all(_EXPECTED["positive integer"](side) for side in shape):
+            raise DatasetError(f"field '{where}.shape' is not a list of sizes", path=path)
+        _field(spec, "dtype", "string", where, path)
+    return info
 
 
 def dataset_files(root: Path) -> list[str]:
@@ -84,34 +255,20 @@ def verify_dataset(root: Path, *, decode: bool = True) -> VerifyReport:
 
     Raises:
         VerifyError: the first problem found, naming the file.
+        DatasetError: info.json is missing or of the wrong shape (naming the field).
     """
-    manifest_path = root / MANIFEST_FILE
-    try:
-        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-    except FileNotFoundError as exc:
-        raise VerifyError(
-            "no manifest: the build did not finish (rerun `walkit-data build-balanced`)",
-            path=manifest_path,
-        ) from exc
-    except ValueError as exc:
-        raise VerifyError(f"manifest is not JSON: {exc}", path=manifest_path) from exc
+    manifest = read_manifest(root)
     report = VerifyReport()
-    listed: dict[str, dict[str, Any]] = manifest.get("files", {})
     present = set(dataset_files(root))
-    for relative in sorted(present - set(listed)):
-        raise VerifyError("file not in the manifest", path=root / relative)
-    for relative, entry in listed.items():
-        path = root / relative
-        if relative not in present:
-            raise VerifyError("file listed in the manifest is missing", path=path)
-        if path.stat().st_size != entry["bytes"] or sha256_file(path) != entry["sha256"]:
-            raise VerifyError("sha256 differs from the manifest (file changed)", path=path)
-        report.files += 1
+    for relative in sorted(present - set(manifest.files)):
+        raise VerifyError(f"not in manifest.json: {CHANGED}", path=root / relative)
+    ManifestCheck(root, manifest, HashCache()).check(manifest.files)
+    report.files = len(manifest.files)
 
     info_path = root / INFO_FILE
-    info = json.loads(info_path.read_text(encoding="utf-8"))
-    frames = pd.read_parquet(root / FRAMES_FILE)
-    sequences = pd.read_parquet(root / SEQUENCES_FILE)
+    info = read_info(root)
+    frames = _read_table(root / FRAMES_FILE, ("split", "sequence_id", "label"))
+    sequences = _read_table(root / SEQUENCES_FILE, ("split",))
     _check_counts(info, frames, sequences, info_path)
 
     if decode:
@@ -134,6 +291,17 @@ def verify_dataset(root: Path, *, decode: bool = True) -> VerifyReport:
                 )
             report.images_decoded += 1
     return report
+
+
+def _read_table(path: Path, columns: tuple[str, ...]) -> pd.DataFrame:
+    try:
+        table = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow raises several types for a damaged file
+        raise VerifyError(f"cannot read the table: {exc}", path=path) from exc
+    missing = [name for name in columns if name not in table.columns]
+    if missing:
+        raise VerifyError(f"the table lacks columns {', '.join(missing)}", path=path)
+    return table
 
 
 def _check_counts(

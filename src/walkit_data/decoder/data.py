@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -21,6 +21,7 @@ import pandas as pd
 
 from walkit_data.atomic import atomic_path
 from walkit_data.contracts import NO_LABEL, WINDOW_LENGTH
+from walkit_data.dataset.errors import DatasetError
 from walkit_data.dataset.inputs import (
     REFERENCE_ROI_480,
     InputKind,
@@ -29,12 +30,20 @@ from walkit_data.dataset.inputs import (
     preprocess,
     scale_roi,
 )
+from walkit_data.dataset.integrity import HashCache, ManifestCheck
+from walkit_data.dataset.manifest import FRAMES_FILE as FRAMES_NAME
+from walkit_data.dataset.manifest import INFO_FILE as INFO_NAME
+from walkit_data.dataset.manifest import SEQUENCES_FILE as SEQUENCES_NAME
+from walkit_data.dataset.manifest import read_info as read_dataset_info
+from walkit_data.dataset.manifest import read_manifest
 from walkit_data.decoder.errors import DecoderError
 from walkit_data.parallel import progress_bar
 
-INFO_FILE: Final = Path("meta") / "info.json"
-SEQUENCES_FILE: Final = Path("meta") / "sequences.parquet"
-FRAMES_FILE: Final = Path("data") / "frames.parquet"
+INFO_FILE: Final = Path(INFO_NAME)
+SEQUENCES_FILE: Final = Path(SEQUENCES_NAME)
+FRAMES_FILE: Final = Path(FRAMES_NAME)
+HASHES_FILE: Final = "sha256.json"
+NO_VERIFY_HINT: Final = "rebuild it or pass --no-verify"
 UNTRIMMED_DIR: Final = Path("untrimmed")
 TRANSITIONS_DIR: Final = Path("transitions")
 FRAME_COLUMNS: Final = (
@@ -48,6 +57,7 @@ FRAME_COLUMNS: Final = (
 )
 UNTRIMMED_COLUMNS: Final = ("subject", "trial", "frame_index", "t_ns", "label", "rgb_path")
 DEFAULT_SIZE: Final = 64
+RGB_CHANNELS: Final = 3
 
 UInt8Array = npt.NDArray[np.uint8]
 IntArray = npt.NDArray[np.int64]
@@ -144,24 +154,97 @@ def read_mask(path: Path) -> npt.NDArray[np.bool_]:
 
 
 def read_info(dataset: Path) -> dict[str, Any]:
-    """Load dataset/meta/info.json.
+    """Load dataset/meta/info.json (its contract fields checked by the dataset stage's reader).
 
     Raises:
-        DecoderError: missing (the message names build-balanced) or not JSON.
+        DecoderError: missing (the message names build-balanced), not JSON or of the wrong
+            shape (the message names the field).
     """
-    path = dataset / INFO_FILE
-    if not path.is_file():
-        raise DecoderError(
-            "dataset metadata is missing: build the dataset with `walkit-data build-balanced`",
-            path=path,
-        )
     try:
-        info = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise DecoderError(f"cannot read dataset metadata: {exc}", path=path) from exc
-    if not isinstance(info, dict):
-        raise DecoderError("dataset metadata is not a JSON object", path=path)
-    return info
+        return read_dataset_info(dataset)
+    except DatasetError as exc:
+        raise DecoderError(exc.reason, path=exc.path) from exc
+
+
+class DatasetFiles:
+    """The files of a dataset the decoder reads, checked against its manifest.json before use.
+
+    With `verify`, meta/info.json and meta/sequences.parquet are checked at once and every other
+    file before it is read: its size, then its sha256; a changed one is refused naming it.
+    Without, nothing is refused. Either way `content_key` says what a list of files holds, so
+    the input cache follows their content, not their names or times.
+
+    Args:
+        root: the dataset folder.
+        verify: check against the manifest (`--no-verify` turns it off).
+        cache_dir: where the sha256 cache is kept between runs (None: this run only).
+
+    Raises:
+        DecoderError: the dataset, its manifest or a meta file is missing, malformed or changed.
+    """
+
+    def __init__(self, root: Path, *, verify: bool = True, cache_dir: Path | None = None) -> None:
+        self.root = root
+        self.verify = verify
+        self.hashes = HashCache(cache_dir / HASHES_FILE if cache_dir is not None else None)
+        self._check: ManifestCheck | None = None
+        if not verify:
+            return
+        if not (root / INFO_FILE).is_file():
+            read_info(root)  # raises, naming the command that builds a dataset
+        try:
+            manifest = read_manifest(root)
+        except DatasetError as exc:
+            raise DecoderError(f"{exc.reason}; {NO_VERIFY_HINT}", path=exc.path) from exc
+        self._check = ManifestCheck(root, manifest, self.hashes)
+        meta = [INFO_NAME]
+        if SEQUENCES_NAME in manifest.files or (root / SEQUENCES_FILE).exists():
+            meta.append(SEQUENCES_NAME)
+        self.check(meta)
+
+    def __repr__(self) -> str:
+        return f"DatasetFiles(root={str(self.root)!r}, verify={self.verify})"
+
+    def check(self, relatives: Iterable[str]) -> None:
+        """Refuse files (relative to the dataset) that differ from the manifest; none when not
+        verifying.
+
+        Raises:
+            DecoderError: the first changed, missing or unlisted file, named.
+        """
+        if self._check is None:
+            return
+        try:
+            self._check.check(relatives)
+        except DatasetError as exc:
+            raise DecoderError(f"{exc.reason}; {NO_VERIFY_HINT}", path=exc.path) from exc
+        finally:
+            self.hashes.save()
+
+    def content_key(self, relatives: Sequence[str]) -> str:
+        """A sha256 over the contents of files, in order: the manifest's hashes once checked,
+        the files' own hashes when not verifying.
+
+        Raises:
+            DecoderError: a file cannot be read (or, verifying, differs from the manifest).
+        """
+        digest = hashlib.sha256()
+        if self._check is not None:
+            self.check(relatives)
+            listed = self._check.manifest.files
+            for relative in relatives:
+                digest.update(listed[relative].sha256.encode())
+            return digest.hexdigest()
+        try:
+            for relative in relatives:
+                digest.update(self.hashes.sha256(self.root / relative).encode())
+        except OSError as exc:
+            raise DecoderError(
+                f"cannot read: {exc.strerror or exc}", path=exc.filename or self.root
+            ) from exc
+        finally:
+            self.hashes.save()
+        return digest.hexdigest()
 
 
 def _read_parquet(path: Path, columns: Sequence[str], what: str) -> pd.DataFrame:
@@ -179,32 +262,43 @@ def _read_parquet(path: Path, columns: Sequence[str], what: str) -> pd.DataFrame
     return table
 
 
-def read_frames(dataset: Path) -> pd.DataFrame:
+def read_frames(dataset: Path, files: DatasetFiles | None = None) -> pd.DataFrame:
     """Load dataset/data/frames.parquet, sorted by split, sequence and frame index.
 
+    Args:
+        dataset: the dataset/ folder.
+        files: checks the table against the manifest first (None: read as it is).
+
     Raises:
-        DecoderError: the file is missing, unreadable or lacks a contract column.
+        DecoderError: the file is missing, unreadable, changed or lacks a contract column.
     """
+    if files is not None:
+        files.check([FRAMES_NAME])
     read_info(dataset)
     frames = _read_parquet(dataset / FRAMES_FILE, FRAME_COLUMNS, "the frame table")
     frames = frames.sort_values(["sequence_id", "frame_index"], kind="stable")
     return frames.reset_index(drop=True)
 
 
-def read_transitions(dataset: Path, split: str | None = None) -> pd.DataFrame:
+def read_transitions(
+    dataset: Path, split: str | None = None, files: DatasetFiles | None = None
+) -> pd.DataFrame:
     """The frames of dataset/transitions/ (spans around label changes), of one split or all.
 
     Every span gets its own sequence_id (unique over trials), so windows never cross two spans.
+    With `files`, the tables are checked against the manifest before they are read.
 
     Returns:
         Rows sorted by sequence_id and frame_index; empty when the dataset has no transitions.
 
     Raises:
-        DecoderError: a table is unreadable or lacks a contract column.
+        DecoderError: a table is unreadable, changed or lacks a contract column.
     """
     root = dataset / TRANSITIONS_DIR
-    files = sorted(root.glob("*/*/frames.parquet")) if root.is_dir() else []
-    tables = [_read_parquet(file, FRAME_COLUMNS, "a transitions table") for file in files]
+    found = sorted(root.glob("*/*/frames.parquet")) if root.is_dir() else []
+    if files is not None:
+        files.check(file.relative_to(dataset).as_posix() for file in found)
+    tables = [_read_parquet(file, FRAME_COLUMNS, "a transitions table") for file in found]
     if split is not None:
         tables = [table[table["split"] == split] for table in tables]
     tables = [table for table in tables if len(table)]
@@ -292,6 +386,7 @@ def load_inputs(
     spec: InputSpec,
     *,
     cache_dir: Path | None = None,
+    files: DatasetFiles | None = None,
     description: str = "inputs",
     show_progress: bool = True,
 ) -> UInt8Array:
@@ -301,7 +396,9 @@ def load_inputs(
         dataset: the dataset/ folder (image paths are relative to it).
         index: the windows to compute.
         spec: the input recipe.
-        cache_dir: where to keep the result between runs (keyed by the frame table and recipe).
+        cache_dir: where to keep the result between runs, keyed by the recipe, the windows and
+            the content of every image they use (never by names or times).
+        files: checks the images against the manifest before they are read (None: no check).
         description: text beside the progress bar.
         show_progress: draw a progress bar.
 
@@ -309,14 +406,20 @@ def load_inputs(
         N×C×size×size uint8.
 
     Raises:
-        DecoderError: an image is missing or does not decode (named in the message).
+        DecoderError: an image is missing, changed or does not decode (named in the message).
     """
-    cache = _cache_path(cache_dir, dataset, index, spec, "inputs") if cache_dir else None
-    if cache is not None and cache.is_file():
-        cached = np.load(cache)
-        if cached.shape[0] == len(index.rows):
-            return np.asarray(cached, dtype=np.uint8)
     paths = index.frames["rgb_path"].to_numpy()
+    used = [paths[r] for r in np.unique(index.rows)]
+    named = all(isinstance(rel, str) and rel for rel in used)  # else _read_frame names the row
+    if named and files is not None:
+        files.check(used)
+    cache: Path | None = None
+    if cache_dir is not None and named:
+        files = files or DatasetFiles(dataset, verify=False, cache_dir=cache_dir)
+        cache = _cache_path(cache_dir, files, index, spec, used)
+        cached = _load_cached(cache, (len(index.rows), RGB_CHANNELS, spec.size, spec.size))
+        if cached is not None:
+            return cached
     out: UInt8Array | None = None
     with progress_bar(disable=not show_progress) as progress:
         task = progress.add_task(description, total=len(index.rows))
@@ -332,7 +435,7 @@ def load_inputs(
                 out[start + offset] = x
             progress.advance(task, end - start)
     if out is None:
-        out = np.zeros((0, 3, spec.size, spec.size), dtype=np.uint8)
+        out = np.zeros((0, RGB_CHANNELS, spec.size, spec.size), dtype=np.uint8)
     if cache is not None:
         with atomic_path(cache) as tmp, tmp.open("wb") as handle:
             np.save(handle, out)
@@ -351,7 +454,12 @@ def _read_frame(dataset: Path, rel: object, frames: pd.DataFrame, row: int) -> U
 
 
 def load_masks(
-    dataset: Path, index: WindowIndex, spec: InputSpec, *, show_progress: bool = True
+    dataset: Path,
+    index: WindowIndex,
+    spec: InputSpec,
+    *,
+    files: DatasetFiles | None = None,
+    show_progress: bool = True,
 ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """The human mask of every window at the input's geometry, and which windows have one.
 
@@ -363,10 +471,14 @@ def load_masks(
         dataset: the dataset/ folder.
         index: the windows.
         spec: the input recipe (geometry).
+        files: checks the masks against the manifest before they are read (None: no check).
         show_progress: draw a progress bar.
 
     Returns:
         (masks N×size×size bool, valid N bool); invalid windows hold an all-false mask.
+
+    Raises:
+        DecoderError: a mask is missing, changed or does not decode (named in the message).
     """
     frames = index.frames
     n = len(index.rows)
@@ -383,6 +495,8 @@ def load_masks(
     usable = flag & np.array([isinstance(p, str) and bool(p) for p in paths])
     used = index.rows if spec.kind == "add" else index.rows[:, [0, -1]]
     valid = usable[used].all(axis=1)
+    if files is not None:
+        files.check(str(paths[r]) for r in np.unique(used[valid]))
     cache: dict[int, npt.NDArray[np.bool_]] = {}
     with progress_bar(disable=not show_progress) as progress:
         task = progress.add_task("masks", total=int(valid.sum()))
@@ -415,17 +529,29 @@ def content_region(shape: tuple[int, int], spec: InputSpec) -> npt.NDArray[np.bo
 
 
 def _cache_path(
-    cache_dir: Path, dataset: Path, index: WindowIndex, spec: InputSpec, what: str
+    cache_dir: Path, files: DatasetFiles, index: WindowIndex, spec: InputSpec, used: list[str]
 ) -> Path:
-    table = dataset / FRAMES_FILE
-    stat = table.stat()
+    # The inputs depend on the recipe, the windows (positions into the frame table) and what
+    # the images at those positions hold; `used` are the images of np.unique(index.rows).
     digest = hashlib.sha256()
-    digest.update(json.dumps([str(table.resolve()), stat.st_size, stat.st_mtime_ns]).encode())
     digest.update(json.dumps(spec.as_dict(), sort_keys=True).encode())
-    digest.update(np.ascontiguousarray(index.rows).tobytes())
-    paths = index.frames["rgb_path"].astype(str)
-    digest.update(pd.util.hash_pandas_object(paths, index=False).to_numpy().tobytes())
-    return cache_dir / f"{what}-{digest.hexdigest()[:20]}.npy"
+    digest.update(np.ascontiguousarray(index.rows, dtype=np.int64).tobytes())
+    digest.update(np.unique(index.rows).astype(np.int64).tobytes())
+    digest.update(files.content_key(used).encode())
+    return cache_dir / f"inputs-{digest.hexdigest()[:32]}.npy"
+
+
+def _load_cached(cache: Path, shape: tuple[int, int, int, int]) -> UInt8Array | None:
+    # A cache file is ours and only saves time: a damaged or odd one is computed again.
+    if not cache.is_file():
+        return None
+    try:
+        cached = np.load(cache, allow_pickle=False)
+    except (OSError, ValueError):
+        return None
+    if cached.dtype != np.uint8 or cached.shape != shape:
+        return None
+    return np.asarray(cached)
 
 
 @dataclass(frozen=True)
@@ -447,7 +573,7 @@ def _speeds(dataset: Path) -> dict[tuple[str, str], float]:
     path = dataset / SEQUENCES_FILE
     if not path.is_file():
         return {}
-    table = pd.read_parquet(path)
+    table = _read_parquet(path, (), "the sequence table")
     column = next((c for c in ("speed_mps", "speed") if c in table.columns), None)
     if column is None or "subject" not in table.columns or "trial" not in table.columns:
         return {}
@@ -457,16 +583,34 @@ def _speeds(dataset: Path) -> dict[tuple[str, str], float]:
     }
 
 
-def speeds_from_index(synced: Path) -> dict[tuple[str, str], float]:
+def speeds_from_index(synced: Path, *, required: bool = False) -> dict[tuple[str, str], float]:
     """Gait speed of every trial from synced/index.parquet (subject, trial, speed_mps).
 
-    dataset/ does not record speeds; the synced/ index does. Missing or unreadable: empty.
+    dataset/ does not record speeds; the synced/ index does.
+
+    Args:
+        synced: the synced/ folder.
+        required: the folder was named by the user, so its index must be there.
+
+    Returns:
+        (subject, trial) -> speed; empty when the index is absent and not required.
+
+    Raises:
+        DecoderError: the index is unreadable or lacks a column (or is absent but required).
     """
     path = synced / "index.parquet"
-    try:
-        table = pd.read_parquet(path, columns=["subject", "trial", "speed_mps"])
-    except Exception:
+    if not path.is_file():
+        if required:
+            raise DecoderError("no index.parquet: `walkit-data sync` writes it", path=path)
         return {}
+    try:
+        table = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow raises several types for a damaged file
+        raise DecoderError(f"cannot read the trial index: {exc}", path=path) from exc
+    missing = [name for name in ("subject", "trial", "speed_mps") if name not in table.columns]
+    if missing:
+        raise DecoderError(f"the trial index lacks columns {', '.join(missing)}", path=path)
+    table = table[["subject", "trial", "speed_mps"]]
     return {
         (str(s), str(t)): float(v)
         for s, t, v in table.itertuples(index=False)
@@ -475,7 +619,11 @@ def speeds_from_index(synced: Path) -> dict[tuple[str, str], float]:
 
 
 def untrimmed_trials(
-    dataset: Path, speeds: dict[tuple[str, str], float] | None = None, *, split: str = "test"
+    dataset: Path,
+    speeds: dict[tuple[str, str], float] | None = None,
+    *,
+    split: str = "test",
+    files: DatasetFiles | None = None,
 ) -> list[UntrimmedTrial]:
     """Every untrimmed trial of a split under dataset/untrimmed/ (any Parquet file there).
 
@@ -483,24 +631,27 @@ def untrimmed_trials(
         dataset: the dataset/ folder.
         speeds: (subject, trial) → gait speed, where the dataset itself does not say.
         split: the split whose trials are wanted (the frames' `split` column).
+        files: checks the tables against the manifest before they are read (None: no check).
 
     Returns:
         The trials sorted by subject and trial.
 
     Raises:
-        DecoderError: no untrimmed trial of the split exists, or a file lacks a contract
-            column.
+        DecoderError: no untrimmed trial of the split exists, or a file changed or lacks a
+            contract column.
     """
     root = dataset / UNTRIMMED_DIR
-    files = sorted(root.rglob("*.parquet")) if root.is_dir() else []
-    if not files:
+    found = sorted(root.rglob("*.parquet")) if root.is_dir() else []
+    if not found:
         raise DecoderError(
             "no untrimmed test trial: build the dataset with `walkit-data build-balanced`",
             path=root,
         )
+    if files is not None:
+        files.check(file.relative_to(dataset).as_posix() for file in found)
     speeds = {**(speeds or {}), **_speeds(dataset)}
     trials: list[UntrimmedTrial] = []
-    for file in files:
+    for file in found:
         table = _read_parquet(file, UNTRIMMED_COLUMNS, "an untrimmed trial table")
         if "split" in table.columns:
             table = table[table["split"] == split]

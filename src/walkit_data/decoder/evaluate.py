@@ -13,6 +13,7 @@ import torch.nn.functional as F  # noqa: N812
 
 from walkit_data.contracts import SPLITS
 from walkit_data.decoder.data import (
+    DatasetFiles,
     InputSpec,
     WindowIndex,
     content_region,
@@ -114,6 +115,7 @@ def evaluate(
     gradcam_splits: Sequence[str] = ("val", "test"),
     gradcam_max: int | None = 2000,
     threads: int = 2,
+    verify: bool = True,
     show_progress: bool = True,
 ) -> dict[str, Any]:
     """Evaluate a trained decoder on the dataset's splits.
@@ -130,6 +132,8 @@ def evaluate(
             study: validation and test).
         gradcam_max: at most this many windows per split for grad-CAM (evenly spaced); None: all.
         threads: torch CPU threads.
+        verify: check every file read against the dataset's manifest.json first and refuse a
+            changed dataset (False: `--no-verify`).
         show_progress: draw progress bars.
 
     Returns:
@@ -140,7 +144,8 @@ def evaluate(
     """
     configure(threads)
     model, spec, payload = model_from_checkpoint(checkpoint or out / CHECKPOINT_DIR / BEST_FILE)
-    frames = read_frames(dataset)
+    files = DatasetFiles(dataset, verify=verify, cache_dir=out / "cache")
+    frames = read_frames(dataset, files)
     index = window_index(frames, spec.window)
     offline: dict[str, Any] = {}
     focus_out: dict[str, Any] = {}
@@ -153,6 +158,7 @@ def evaluate(
             part,
             spec,
             cache_dir=out / "cache",
+            files=files,
             description=f"{split} inputs",
             show_progress=show_progress,
         )
@@ -167,7 +173,7 @@ def evaluate(
         )
         if split in gradcam_splits:
             focus_out[split] = _focus_split(
-                model, dataset, part, inputs, spec, out, split, gradcam_max, show_progress
+                model, dataset, files, part, inputs, spec, out, split, gradcam_max, show_progress
             )
     if not offline:
         raise DecoderError(f"no windows in splits {', '.join(splits)}", path=dataset)
@@ -194,6 +200,7 @@ def evaluate(
 def _focus_split(
     model: AttentionClassifier,
     dataset: Path,
+    files: DatasetFiles,
     part: WindowIndex,
     inputs: npt.NDArray[np.uint8],
     spec: InputSpec,
@@ -202,7 +209,7 @@ def _focus_split(
     limit: int | None,
     show_progress: bool,
 ) -> dict[str, Any]:
-    masks, valid = load_masks(dataset, part, spec, show_progress=show_progress)
+    masks, valid = load_masks(dataset, part, spec, files=files, show_progress=show_progress)
     chosen = np.flatnonzero(valid)[_subset(int(valid.sum()), limit)]
     result: dict[str, Any] = {
         "windows_with_valid_masks": int(valid.sum()),

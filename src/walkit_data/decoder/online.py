@@ -22,6 +22,7 @@ from walkit_data.atomic import write_parquet
 from walkit_data.contracts import CAMERA_RATE_HZ, CLASS_NAMES, NS_PER_S
 from walkit_data.dataset.inputs import RunningAdd, dif_input
 from walkit_data.decoder.data import (
+    DatasetFiles,
     InputSpec,
     UntrimmedTrial,
     finish_input,
@@ -186,6 +187,14 @@ def decode_trial(
     }
 
 
+def _check_trial(files: DatasetFiles, trial: UntrimmedTrial) -> None:
+    paths = [rel for rel in trial.frames["rgb_path"] if isinstance(rel, str) and rel]
+    try:
+        files.check(paths)
+    except DecoderError as exc:
+        raise DecoderError(exc.reason, path=exc.path, trial=trial.name) from exc
+
+
 def steps_table(decoded: dict[str, npt.NDArray[Any]]) -> pd.DataFrame:
     """One row per prediction: t_s, label, raw, post and p_<class> (for re-filtering later)."""
     table = pd.DataFrame({key: decoded[key] for key in ("t_s", "label", "raw", "post")})
@@ -222,6 +231,7 @@ def online(
     max_trials: int | None = None,
     synced: Path | None = None,
     plots: bool = True,
+    verify: bool = True,
     show_progress: bool = True,
 ) -> dict[str, Any]:
     """Decode every untrimmed test trial online and score it against its labels.
@@ -246,18 +256,26 @@ def online(
         synced: the synced/ folder whose index.parquet gives each trial's gait speed (for the
             1 m/s delay goal); default: a `synced` folder beside the dataset, when present.
         plots: write the per-trial plots.
+        verify: check every file read against the dataset's manifest.json first (False:
+            `--no-verify`); a trial whose images changed fails, naming the file.
         show_progress: draw a progress bar.
 
     Returns:
         The "online" section as written.
 
     Raises:
-        DecoderError: no checkpoint or no untrimmed trial.
+        DecoderError: no checkpoint, no untrimmed trial, a changed trial table or meta file, or
+            an unreadable synced/index.parquet.
     """
     configure(threads)
     model, spec, _ = model_from_checkpoint(checkpoint or out / CHECKPOINT_DIR / BEST_FILE)
-    synced = synced if synced is not None else dataset.parent / "synced"
-    trials = untrimmed_trials(dataset, speeds_from_index(synced), split=split)[:max_trials]
+    files = DatasetFiles(dataset, verify=verify, cache_dir=out / "cache")
+    speeds = (
+        speeds_from_index(synced, required=True)
+        if synced is not None
+        else speeds_from_index(dataset.parent / "synced")
+    )
+    trials = untrimmed_trials(dataset, speeds, split=split, files=files)[:max_trials]
     decoder = OnlineDecoder(
         model,
         spec,
@@ -278,6 +296,7 @@ def online(
                 "speed_mps": trial.speed_mps,
             }
             try:
+                _check_trial(files, trial)
                 decoded = decode_trial(decoder, dataset, trial)
                 scored = score_trial(decoded)
             except WalkitError as exc:

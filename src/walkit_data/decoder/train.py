@@ -20,6 +20,7 @@ import torch.nn.functional as F  # noqa: N812
 
 from walkit_data.decoder.augment import Augmentation, augment
 from walkit_data.decoder.data import (
+    DatasetFiles,
     InputSpec,
     load_inputs,
     read_frames,
@@ -172,6 +173,7 @@ def train(
     options: TrainOptions | None = None,
     *,
     restart: bool = False,
+    verify: bool = True,
     show_progress: bool = True,
 ) -> TrainSummary:
     """Train a decoder on dataset/'s train split, selecting on the validation split.
@@ -185,14 +187,17 @@ def train(
         out: the results folder.
         options: how to train (defaults: fast model, cropped ADD, 64×64).
         restart: ignore an existing checkpoint and start again.
+        verify: check every file read against the dataset's manifest.json first and refuse a
+            changed dataset (False: `--no-verify`).
         show_progress: draw progress bars.
 
     Returns:
         The summary of the whole training (all runs together).
 
     Raises:
-        DecoderError: the dataset has no train or validation windows, an image is bad, or the
-            checkpoint in `out` was made with different options (use `restart`).
+        DecoderError: the dataset has no train or validation windows, a file is bad or differs
+            from the manifest, or the checkpoint in `out` was made with different options (use
+            `restart`).
     """
     options = options or TrainOptions()
     configure(options.threads, options.seed)
@@ -210,7 +215,9 @@ def train(
         if state.get("stop_reason") == "early_stop" or state["epoch"] >= options.max_epochs:
             return _summary(out, state, resumed_from=state["epoch"])
 
-    frames = read_frames(dataset)
+    cache = out / "cache"
+    files = DatasetFiles(dataset, verify=verify, cache_dir=cache)
+    frames = read_frames(dataset, files)
     index = window_index(frames, options.input.window)
     train_idx, val_idx = index.split("train"), index.split("val")
     if len(train_idx.rows) == 0 or len(val_idx.rows) == 0:
@@ -219,12 +226,12 @@ def train(
             f"{len(val_idx.rows)}",
             path=dataset,
         )
-    cache = out / "cache"
     x_train = load_inputs(
         dataset,
         train_idx,
         options.input,
         cache_dir=cache,
+        files=files,
         description="train inputs",
         show_progress=show_progress,
     )
@@ -233,6 +240,7 @@ def train(
         val_idx,
         options.input,
         cache_dir=cache,
+        files=files,
         description="val inputs",
         show_progress=show_progress,
     )
@@ -241,7 +249,7 @@ def train(
     transition_windows = {"train": 0, "val": 0}
     if options.transitions:
         extra = {}
-        every_span = window_index(read_transitions(dataset), options.input.window)
+        every_span = window_index(read_transitions(dataset, files=files), options.input.window)
         for split in ("train", "val"):
             spans = every_span.split(split)
             extra[split] = (
@@ -250,6 +258,7 @@ def train(
                     spans,
                     options.input,
                     cache_dir=cache,
+                    files=files,
                     description=f"{split} transition inputs",
                     show_progress=show_progress,
                 ),
