@@ -164,3 +164,26 @@ def test_transition_windows_keep_to_their_span_and_take_the_last_label(tiny_data
     assert first_span.tolist() == [before] * (TRANSITION_SIDE - 3) + [after] * TRANSITION_SIDE
     assert read_transitions(tiny_dataset.root, "test").empty
     assert read_transitions(tiny_dataset.root / "nowhere", "train").empty
+
+
+def test_an_unreadable_synced_index_is_an_error_naming_it(tmp_path):
+    synced = tmp_path / "synced"
+    assert speeds_from_index(synced) == {}  # no synced/ beside the dataset: no speeds
+    with pytest.raises(DecoderError, match=r"synced/index\.parquet: no index\.parquet"):
+        speeds_from_index(synced, required=True)  # but a folder the user named must have one
+    synced.mkdir()
+    (synced / "index.parquet").write_bytes(b"PAR1 torn write")
+    with pytest.raises(DecoderError, match=r"index\.parquet: cannot read the trial index"):
+        speeds_from_index(synced)
+    pd.DataFrame({"subject": ["S08"], "trial": ["T03"]}).to_parquet(synced / "index.parquet")
+    with pytest.raises(DecoderError, match="lacks columns speed_mps"):
+        speeds_from_index(synced)
+
+
+def test_an_unreadable_sequence_table_is_an_error_naming_it(tmp_path):
+    from .dataset_factory import make_dataset
+
+    ds = make_dataset(tmp_path / "dataset", subjects={"test": ("S08",)}, transitions=False)
+    (ds.root / "meta" / "sequences.parquet").write_bytes(b"not parquet")
+    with pytest.raises(DecoderError, match=r"sequences\.parquet: cannot read the sequence table"):
+        untrimmed_trials(ds.root)

@@ -8,7 +8,6 @@ sequence, labelled with the sequence's class.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -27,7 +26,7 @@ from walkit_data.dataset.inputs import (
     preprocess,
     scale_roi,
 )
-from walkit_data.dataset.manifest import FRAMES_FILE, INFO_FILE
+from walkit_data.dataset.manifest import FRAMES_FILE, read_info
 
 if TYPE_CHECKING:
     import datasets
@@ -102,7 +101,7 @@ class WalkitFrames:
         window: int | None = None,
     ) -> None:
         self.root = Path(root)
-        info = json.loads((self.root / INFO_FILE).read_text(encoding="utf-8"))
+        info = read_info(self.root)
         self.window = int(window or info["window"])
         if unit not in ("frame", "window"):
             raise ValueError(f"unit must be 'frame' or 'window', got {unit!r}")

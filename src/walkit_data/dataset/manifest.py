@@ -57,7 +57,7 @@ def _kind(value: Any) -> str:
 
 
 _EXPECTED: Final = {
-    "integer": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+    "non-negative integer": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
     "positive integer": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1,
     "number": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
     "string": lambda v: isinstance(v, str),
@@ -125,7 +125,7 @@ def read_manifest(root: Path) -> Manifest:
             digest = _field(entry, "sha256", "string", where, path)
             if not _SHA256.fullmatch(digest):
                 raise DatasetError(f"{where}.sha256 is not a sha256 hex digest", path=path)
-            size = _field(entry, "bytes", "integer", where, path)
+            size = _field(entry, "bytes", "non-negative integer", where, path)
             files[relative] = ManifestEntry(digest, size)
     except VerifyError:
         raise
@@ -135,18 +135,18 @@ def read_manifest(root: Path) -> Manifest:
 
 
 _INFO_FIELDS: Final = (
-    ("schema_version", "integer"),
+    ("schema_version", "non-negative integer"),
     ("fps", "number"),
     ("sequence_length", "positive integer"),
     ("window", "positive integer"),
-    ("total_frames", "integer"),
+    ("total_frames", "non-negative integer"),
     ("splits", "object"),
 )
 _SPLIT_FIELDS: Final = (
     ("subjects", "list"),
-    ("sequences", "integer"),
-    ("frames", "integer"),
-    ("windows", "integer"),
+    ("sequences", "non-negative integer"),
+    ("frames", "non-negative integer"),
+    ("windows", "non-negative integer"),
 )
 
 
