@@ -178,6 +178,11 @@ def test_an_unreadable_synced_index_is_an_error_naming_it(tmp_path):
     pd.DataFrame({"subject": ["S08"], "trial": ["T03"]}).to_parquet(synced / "index.parquet")
     with pytest.raises(DecoderError, match="lacks columns speed_mps"):
         speeds_from_index(synced)
+    pd.DataFrame({"subject": ["S08"], "trial": ["T03"], "speed_mps": ["fast"]}).to_parquet(
+        synced / "index.parquet"
+    )
+    with pytest.raises(DecoderError, match=r"speed_mps is \w+, not a number"):
+        speeds_from_index(synced)
 
 
 def test_an_unreadable_sequence_table_is_an_error_naming_it(tmp_path):

@@ -610,6 +610,10 @@ def speeds_from_index(synced: Path, *, required: bool = False) -> dict[tuple[str
     missing = [name for name in ("subject", "trial", "speed_mps") if name not in table.columns]
     if missing:
         raise DecoderError(f"the trial index lacks columns {', '.join(missing)}", path=path)
+    if not pd.api.types.is_numeric_dtype(table["speed_mps"]):
+        raise DecoderError(
+            f"the trial index's speed_mps is {table['speed_mps'].dtype}, not a number", path=path
+        )
     table = table[["subject", "trial", "speed_mps"]]
     return {
         (str(s), str(t)): float(v)
