@@ -77,7 +77,7 @@ class HashCache:
             if isinstance(entry, list) and len(entry) == 6 and isinstance(entry[0], str)
         }
 
-    def sha256(self, file: Path) -> str:
+    def sha256(self, file: str | Path) -> str:
         """The sha256 hex digest of `file`, from the cache when its stat is unchanged.
 
         Raises:
@@ -90,7 +90,7 @@ class HashCache:
             self.reused += 1
             return str(entry[0])
         started = time.time_ns()
-        digest = sha256_file(file)
+        digest = sha256_file(Path(file))
         self.hashed += 1
         after = os.stat(file)
         if _stamp(after) == _stamp(before) and started - after.st_ctime_ns > SETTLED_NS:
@@ -132,31 +132,36 @@ class ManifestCheck:
                 whose size or sha256 differs; the message names it.
         """
         names = sorted(set(relatives) - self.checked)
+        base = os.fspath(self.root)  # plain strings: this runs once per image of a dataset
         for relative in names:
-            path = self.root / relative
             entry = self.manifest.files.get(relative)
             if entry is None:
-                raise VerifyError(f"not in manifest.json: {CHANGED}", path=path)
+                raise VerifyError(f"not in manifest.json: {CHANGED}", path=self.root / relative)
             try:
-                size = path.stat().st_size
+                size = os.stat(os.path.join(base, relative)).st_size
             except FileNotFoundError as exc:
                 raise VerifyError(
-                    f"listed in manifest.json but missing: {CHANGED}", path=path
+                    f"listed in manifest.json but missing: {CHANGED}", path=self.root / relative
                 ) from exc
             except OSError as exc:
-                raise VerifyError(f"cannot read: {exc.strerror or exc}", path=path) from exc
+                raise VerifyError(
+                    f"cannot read: {exc.strerror or exc}", path=self.root / relative
+                ) from exc
             if size != entry.bytes:
                 raise VerifyError(
                     f"size differs from manifest.json ({size} bytes, manifest.json says "
                     f"{entry.bytes}): {CHANGED}",
-                    path=path,
+                    path=self.root / relative,
                 )
         for relative in names:
-            path = self.root / relative
             try:
-                digest = self.hashes.sha256(path)
+                digest = self.hashes.sha256(os.path.join(base, relative))
             except OSError as exc:
-                raise VerifyError(f"cannot read: {exc.strerror or exc}", path=path) from exc
+                raise VerifyError(
+                    f"cannot read: {exc.strerror or exc}", path=self.root / relative
+                ) from exc
             if digest != self.manifest.files[relative].sha256:
-                raise VerifyError(f"sha256 differs from manifest.json: {CHANGED}", path=path)
+                raise VerifyError(
+                    f"sha256 differs from manifest.json: {CHANGED}", path=self.root / relative
+                )
             self.checked.add(relative)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass, field
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any, Final
 
 import cv2
@@ -114,24 +114,29 @@ def read_manifest(root: Path) -> Manifest:
         ) from exc
     try:
         listed = _field(payload, "files", "object", "", path)
-        files = {}
-        for relative, entry in listed.items():
-            where = f"files[{relative!r}]"
-            parts = PurePosixPath(relative).parts
-            if not relative or relative.startswith("/") or ".." in parts or "\\" in relative:
-                raise DatasetError(f"{where} is not a path inside the dataset", path=path)
-            if not isinstance(entry, dict):
-                raise DatasetError(f"{where} is {_kind(entry)}, expected an object", path=path)
-            digest = _field(entry, "sha256", "string", where, path)
-            if not _SHA256.fullmatch(digest):
-                raise DatasetError(f"{where}.sha256 is not a sha256 hex digest", path=path)
-            size = _field(entry, "bytes", "non-negative integer", where, path)
-            files[relative] = ManifestEntry(digest, size)
+        files = {relative: _entry(relative, entry, path) for relative, entry in listed.items()}
     except VerifyError:
         raise
     except DatasetError as exc:
         raise VerifyError(exc.reason, path=path) from exc
     return Manifest(path, files)
+
+
+def _entry(relative: str, entry: Any, path: Path) -> ManifestEntry:
+    # One call per file of the dataset (tens of thousands): plain string and type tests.
+    parts = relative.split("/")
+    if not relative or relative.startswith("/") or ".." in parts or "" in parts or "\\" in relative:
+        raise DatasetError(f"files[{relative!r}] is not a path inside the dataset", path=path)
+    if type(entry) is dict:
+        digest, size = entry.get("sha256"), entry.get("bytes")
+        if type(digest) is str and _SHA256.fullmatch(digest) and type(size) is int and size >= 0:
+            return ManifestEntry(digest, size)
+    where = f"files[{relative!r}]"
+    if not isinstance(entry, dict):
+        raise DatasetError(f"{where} is {_kind(entry)}, expected an object", path=path)
+    _field(entry, "sha256", "string", where, path)
+    _field(entry, "bytes", "non-negative integer", where, path)
+    raise DatasetError(f"{where}.sha256 is not a sha256 hex digest", path=path)
 
 
 _INFO_FIELDS: Final = (
