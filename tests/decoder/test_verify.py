@@ -125,7 +125,7 @@ def test_online_fails_the_changed_trial_and_exits_1(
 
 
 def test_missing_manifest_and_wrong_shape_info_are_one_line(
-    tiny_dataset, tmp_path, monkeypatch, capsys
+    tiny_dataset, trained, tmp_path, monkeypatch, capsys
 ):
     monkeypatch.chdir(tmp_path)
     root = _copy(tiny_dataset, tmp_path)
@@ -135,11 +135,13 @@ def test_missing_manifest_and_wrong_shape_info_are_one_line(
     code, _, err = _cli(argv, monkeypatch, capsys)
     assert code == 1  # refused: the file changed since the build
     assert err.strip().startswith("error: dataset/meta/info.json: ") and CHANGED in err
-    for run in ([*argv, "--no-verify"], None):
+    shutil.copytree(trained / "checkpoints", tmp_path / "r_online" / "checkpoints")
+    online = ["decoder", "online", "dataset", "--out", "r_online", "--threads", "1"]
+    for run in ([*argv, "--no-verify"], None, online):
         if run is None:  # the manifest agrees with the file: its shape is what is wrong
             write_manifest(root)
             run = argv
-        code, _, err = _cli(run, monkeypatch, capsys)
+        code, _, err = _cli(run, monkeypatch, capsys)  # online needs no field, yet refuses
         assert code == 1 and "Traceback" not in err
         assert err.strip() == (
             "error: dataset/meta/info.json: dataset metadata is a list, expected a JSON object"

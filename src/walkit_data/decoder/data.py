@@ -179,6 +179,9 @@ class DatasetFiles:
         verify: check against the manifest (`--no-verify` turns it off).
         cache_dir: where the sha256 cache is kept between runs (None: this run only).
 
+    Attributes:
+        info: meta/info.json, read (after its check) with its shape checked.
+
     Raises:
         DecoderError: the dataset, its manifest or a meta file is missing, malformed or changed.
     """
@@ -188,19 +191,21 @@ class DatasetFiles:
         self.verify = verify
         self.hashes = HashCache(cache_dir / HASHES_FILE if cache_dir is not None else None)
         self._check: ManifestCheck | None = None
-        if not verify:
-            return
-        if not (root / INFO_FILE).is_file():
-            read_info(root)  # raises, naming the command that builds a dataset
-        try:
-            manifest = read_manifest(root)
-        except DatasetError as exc:
-            raise DecoderError(f"{exc.reason}; {NO_VERIFY_HINT}", path=exc.path) from exc
-        self._check = ManifestCheck(root, manifest, self.hashes)
-        meta = [INFO_NAME]
-        if SEQUENCES_NAME in manifest.files or (root / SEQUENCES_FILE).exists():
-            meta.append(SEQUENCES_NAME)
-        self.check(meta)
+        if verify:
+            if not (root / INFO_FILE).is_file():
+                read_info(root)  # raises, naming the command that builds a dataset
+            try:
+                manifest = read_manifest(root)
+            except DatasetError as exc:
+                raise DecoderError(f"{exc.reason}; {NO_VERIFY_HINT}", path=exc.path) from exc
+            self._check = ManifestCheck(root, manifest, self.hashes)
+            meta = [INFO_NAME]
+            if SEQUENCES_NAME in manifest.files or (root / SEQUENCES_FILE).exists():
+                meta.append(SEQUENCES_NAME)
+            self.check(meta)
+        # Every command reads it, even one that needs none of its fields: a dataset whose
+        # metadata is malformed is not used at all.
+        self.info = read_info(root)
 
     def __repr__(self) -> str:
         return f"DatasetFiles(root={str(self.root)!r}, verify={self.verify})"
