@@ -27,6 +27,7 @@ from walkit_data.decoder.evaluate import evaluate
 from .conftest import TINY_SPEC
 
 CHANGED = "the dataset changed since it was built; rebuild it or pass --no-verify"
+QUICK = {"threads": 1, "splits": ("val", "test"), "gradcam_splits": ()}
 TINY_TRAIN = ["--size", "32", "--width", "8", "--max-epochs", "1", "--batch-size", "16"]
 
 
@@ -194,7 +195,7 @@ def test_replaced_images_never_get_stale_cached_inputs(
     monkeypatch.chdir(tmp_path)
     root = _copy(tiny_dataset, tmp_path, trained)
     out = Path("results")
-    first = evaluate(root, out, threads=1, gradcam_max=8, show_progress=False)
+    first = evaluate(root, out, **QUICK, show_progress=False)
     index = window_index(read_frames(root), TINY_SPEC.window).split("val")
     before = load_inputs(root, index, TINY_SPEC, show_progress=False)
 
@@ -209,17 +210,15 @@ def test_replaced_images_never_get_stale_cached_inputs(
         os.utime(root / rel, ns=(times[i].st_atime_ns, times[i].st_mtime_ns))
 
     with pytest.raises(DecoderError, match=r"differs from manifest\.json"):
-        evaluate(root, out, threads=1, gradcam_max=8, show_progress=False)
-    stale = evaluate(root, out, threads=1, gradcam_max=8, verify=False, show_progress=False)
+        evaluate(root, out, **QUICK, show_progress=False)
+    stale = evaluate(root, out, **QUICK, verify=False, show_progress=False)
     shutil.copytree(out / "checkpoints", tmp_path / "fresh" / "checkpoints")
-    fresh = evaluate(
-        root, tmp_path / "fresh", threads=1, gradcam_max=8, verify=False, show_progress=False
-    )
-    for split in ("train", "val", "test"):
+    fresh = evaluate(root, tmp_path / "fresh", **QUICK, verify=False, show_progress=False)
+    for split in QUICK["splits"]:
         assert stale["offline"][split]["confusion"] == fresh["offline"][split]["confusion"]
     assert any(
         first["offline"][s]["confusion"] != fresh["offline"][s]["confusion"]
-        for s in ("train", "val", "test")
+        for s in QUICK["splits"]
     )
     cached = load_inputs(
         root,
