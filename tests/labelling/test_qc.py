@@ -39,7 +39,7 @@ def test_shipped_thresholds_and_partial_override(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("[no_such_check]\nwarn = 1\n", "unknown check \\[no_such_check\\]"),
+        ("[no_such_check]\nwarn = 1\n", "unknown key 'no_such_check' in the QC thresholds"),
         ('[joy_xsens_ms]\nwarn = "high"\n', "must be numbers"),
         ("[joy_xsens_ms]\nwarn = 9\nfail = 1\n", "fail must not be below warn"),
         ("[durations]\nturn = [1]\n", "must be \\[min, max\\]"),

@@ -63,6 +63,24 @@ def register(app: typer.Typer) -> None:
                 "Xsens latency.",
             ),
         ] = 100.0,
+        allow_clock_drift_ppm: Annotated[
+            float | None,
+            typer.Option(
+                "--allow-clock-drift-ppm",
+                min=0.0,
+                metavar="N",
+                help="Accept an Xsens clock drift up to N ppm (default 200: beyond it the "
+                "recording is another trial's, or cut).",
+            ),
+        ] = None,
+        allow_duration_mismatch: Annotated[
+            bool,
+            typer.Option(
+                "--allow-duration-mismatch",
+                help="Accept an Xsens recording whose length differs from the trial's by more "
+                "than 2 % or 1 s (the larger); its stop trigger is then not used for the drift.",
+            ),
+        ] = False,
         quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     ) -> None:
         """Align the clocks and resample every trial onto its camera frames, as synced/.
@@ -72,6 +90,7 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
 
         from walkit_data.errors import InputMissingError
+        from walkit_data.sync.guards import MAX_DRIFT_PPM
         from walkit_data.sync.pipeline import sync_acquisition
 
         try:
@@ -82,6 +101,10 @@ def register(app: typer.Typer) -> None:
                 force=force,
                 show_progress=not quiet,
                 follow_lag_s=follow_lag_ms / 1e3,
+                max_drift_ppm=(
+                    MAX_DRIFT_PPM if allow_clock_drift_ppm is None else allow_clock_drift_ppm
+                ),
+                allow_duration_mismatch=allow_duration_mismatch,
             )
         except InputMissingError as exc:
             Console(stderr=True).print(

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from walkit_data.config_keys import check_keys
 from walkit_data.contracts import CLASS_NAMES, NS_PER_MS, NS_PER_S, Action
 from walkit_data.labelling.errors import ThresholdsError
 from walkit_data.labelling.labels import TrialLabels
@@ -21,6 +22,8 @@ PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
 VERDICT_RANK = {PASS: 0, WARN: 1, FAIL: 2}
 DURATION_KEYS = ("stop_before", "walk_before", "turn", "walk_after", "stop_after")
 TRANSITION_NAMES = ("walk start", "turn start", "turn end", "stop")
+_TOP_LEVEL_KEYS = ("schema_version", "durations", "balance")  # besides the checks' tables
+_LIMIT_KEYS = ("warn", "fail")
 
 
 @dataclass(frozen=True)
@@ -62,7 +65,8 @@ def load_thresholds(path: Path | None = None) -> Thresholds:
         The thresholds.
 
     Raises:
-        ThresholdsError: unreadable file, unknown check or a non-numeric value.
+        ThresholdsError: unreadable file, unknown check or key (named with the nearest valid
+            one) or a non-numeric value.
     """
     base = _parse(default_thresholds_path(), None)
     if path is None:
@@ -84,26 +88,30 @@ def _parse(path: Path, base: Thresholds | None) -> Thresholds:
         sequence_length=base.sequence_length if base else 40,
         margin_frames=base.margin_frames if base else 3,
     )
+    if base is not None:  # the user's file: a misspelt check or entry must not be ignored
+        check_keys(
+            data, (*_TOP_LEVEL_KEYS, *base.limits), "the QC thresholds", path=path,
+            error=ThresholdsError,
+        )  # fmt: skip
     for key, value in data.items():
         if key == "schema_version":
             continue
         if not isinstance(value, dict):
             raise ThresholdsError(f"[{key}] must be a table", path=path)
         if key == "durations":
+            check_keys(value, DURATION_KEYS, "[durations]", path=path, error=ThresholdsError)
             for name, pair in value.items():
-                if name not in DURATION_KEYS:
-                    raise ThresholdsError(f"[durations] unknown action {name!r}", path=path)
                 if not (isinstance(pair, list) and len(pair) == 2 and all(_num(x) for x in pair)):
                     raise ThresholdsError(f"[durations] {name} must be [min, max]", path=path)
                 durations[name] = (float(pair[0]), float(pair[1]))
         elif key == "balance":
+            check_keys(value, tuple(balance), "[balance]", path=path, error=ThresholdsError)
             for name, x in value.items():
-                if name not in balance or not _num(x):
-                    raise ThresholdsError(f"[balance] bad entry {name!r}", path=path)
+                if not _num(x):
+                    raise ThresholdsError(f"[balance] {name} must be a number", path=path)
                 balance[name] = x
         else:
-            if base is not None and key not in base.limits:
-                raise ThresholdsError(f"unknown check [{key}]", path=path)
+            check_keys(value, _LIMIT_KEYS, f"[{key}]", path=path, error=ThresholdsError)
             old = limits.get(key, (math.inf, math.inf))
             warn, fail = value.get("warn", old[0]), value.get("fail", old[1])
             if not (_num(warn) and _num(fail)):

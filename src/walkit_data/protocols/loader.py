@@ -8,9 +8,25 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from walkit_data.config_keys import check_keys
 from walkit_data.errors import ProtocolError
 
 DIRECTIONS = ("right", "left")
+# The keys each table of a protocol may hold: anything else is a typo, refused by name.
+PROTOCOL_KEYS = (
+    "extends", "name", "description", "circuits", "speeds_mps", "repetitions", "lighting",
+    "phases", "walker", "camera", "xsens",
+)  # fmt: skip
+CIRCUIT_KEYS = ("name", "direction", "radius_m")
+PHASES_KEYS = (
+    "standing_before_s", "walk_before_m", "turn_angle_deg", "walk_after_m", "standing_after_s",
+)  # fmt: skip
+WALKER_KEYS = (
+    "wheel_separation_m", "max_angular_velocity_rad_s", "max_linear_acceleration_mps2",
+    "max_angular_acceleration_rad_s2", "velocity_time_constant_s",
+)  # fmt: skip
+CAMERA_KEYS = ("rate_hz", "width", "height")
+XSENS_KEYS = ("rate_hz", "configuration")
 
 
 @dataclass(frozen=True)
@@ -156,6 +172,10 @@ class _Fields:
         self.prefix = prefix
         self.source = source
 
+    def check_keys(self, allowed: tuple[str, ...]) -> None:
+        where = f"[{self.prefix}]" if self.prefix else "the protocol"
+        check_keys(self.table, allowed, where, path=self.source, error=ProtocolError)
+
     def name(self, key: str) -> str:
         return f"{self.prefix}.{key}" if self.prefix else key
 
@@ -212,6 +232,7 @@ class _Fields:
 def parse_protocol(document: dict[str, Any], *, source: str = "<protocol>") -> Protocol:
     """Validate a parsed protocol document."""
     root = _Fields(document, "", source)
+    root.check_keys(PROTOCOL_KEYS)
     circuits = tuple(
         _parse_circuit(_Fields(entry, f"circuits[{index}]", source))
         for index, entry in enumerate(root.list_of("circuits"))
@@ -238,6 +259,7 @@ def parse_protocol(document: dict[str, Any], *, source: str = "<protocol>") -> P
         raise ProtocolError("field 'lighting' must be a non-empty list of names", path=source)
 
     phases_table = root.table_of("phases")
+    phases_table.check_keys(PHASES_KEYS)
     phases = Phases(
         standing_before_s=phases_table.number("standing_before_s"),
         walk_before_m=phases_table.number("walk_before_m"),
@@ -249,6 +271,7 @@ def parse_protocol(document: dict[str, Any], *, source: str = "<protocol>") -> P
         raise ProtocolError("field 'phases.turn_angle_deg' must be at most 360", path=source)
 
     walker_table = root.table_of("walker")
+    walker_table.check_keys(WALKER_KEYS)
     walker = WalkerSpec(
         wheel_separation_m=walker_table.number("wheel_separation_m"),
         max_angular_velocity_rad_s=walker_table.number("max_angular_velocity_rad_s"),
@@ -265,12 +288,14 @@ def parse_protocol(document: dict[str, Any], *, source: str = "<protocol>") -> P
             )
 
     camera_table = root.table_of("camera")
+    camera_table.check_keys(CAMERA_KEYS)
     camera = CameraSpec(
         rate_hz=camera_table.number("rate_hz"),
         width=camera_table.integer("width"),
         height=camera_table.integer("height"),
     )
     xsens_table = root.table_of("xsens")
+    xsens_table.check_keys(XSENS_KEYS)
     xsens = XsensSpec(
         rate_hz=xsens_table.number("rate_hz"),
         configuration=xsens_table.text("configuration", default="FullBody"),
@@ -298,6 +323,7 @@ def parse_protocol(document: dict[str, Any], *, source: str = "<protocol>") -> P
 
 
 def _parse_circuit(fields: _Fields) -> Circuit:
+    fields.check_keys(CIRCUIT_KEYS)
     direction = fields.text("direction")
     if direction not in DIRECTIONS:
         raise ProtocolError(

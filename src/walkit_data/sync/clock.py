@@ -105,6 +105,13 @@ class TrialEvidence:
     motion: MotionFit | None
     mvnx_truncated: bool = False
     notes: list[str] = field(default_factory=list)
+    xsens_file: str | None = None  # the files, for messages
+    walker_file: str | None = None
+    walker_first_ns: int | None = None  # first and last walker-clock time of the recording
+    walker_last_ns: int | None = None
+    # the user accepted a recording whose length does not match the trial's (guards.py): it
+    # did not stop on the stop trigger, so the stop edge says nothing of the drift
+    duration_mismatch_accepted: bool = False
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-safe dict (what the trial cache stores)."""
@@ -318,6 +325,36 @@ def fit_motion(
 
 
 # -- pooling and per-trial solution ------------------------------------------------------------
+
+
+def stop_bounds_ppm(evidence: TrialEvidence) -> tuple[float, float] | None:
+    """The drift interval the stop trigger allows, or None when it says nothing.
+
+    The suit stops on the stop edge after the same latency as it started (jitter apart), so its
+    last frame lies within one period before stop - start trigger, in own time. A truncated
+    recording, or one whose length mismatch the user accepted, did not stop on the edge.
+    """
+    if (
+        evidence.trigger_stop_ns is None
+        or evidence.trigger_start_ns is None
+        or evidence.n_frames <= 1
+        or evidence.mvnx_truncated
+        or evidence.duration_mismatch_accepted
+    ):
+        return None
+    span = (evidence.trigger_stop_ns - evidence.trigger_start_ns) / NS_PER_S
+    if span <= 1.0:
+        return None
+    own = (evidence.n_frames - 1) / evidence.rate_hz
+    lo = (own / (span + STOP_JITTER_S) - 1.0) * 1e6
+    hi = ((own + 1.0 / evidence.rate_hz) / (span - STOP_JITTER_S) - 1.0) * 1e6
+    return lo, hi
+
+
+def files_of(evidence: TrialEvidence) -> str:
+    """The trial's Xsens and walker files, as messages name them."""
+    files = [name for name in (evidence.xsens_file, evidence.walker_file) if name]
+    return " and ".join(files) if files else "the trial's files"
 
 
 def _median(values: list[float]) -> float:
@@ -534,8 +571,9 @@ def solve_trial(evidence: TrialEvidence, pooled: PooledClock) -> ClockSolution:
         warnings.append("no start trigger: the Xsens start comes from the motion alone")
     else:
         raise ClockError(
-            "cannot align the Xsens clock: no start trigger, no trusted recDate anchor and no "
-            "walking motion to correlate"
+            f"cannot align the Xsens clock of {files_of(evidence)}: no start trigger, no "
+            "trusted recDate anchor and no walking motion to correlate",
+            trial=evidence.key,
         )
     if evidence.trigger_start_ns is None and method != "motion-only":
         warnings.append("no start trigger in the bag")
@@ -548,23 +586,9 @@ def solve_trial(evidence: TrialEvidence, pooled: PooledClock) -> ClockSolution:
         ppm_motion = measured / (motion.s_ref * NS_PER_S) * 1e6
         ppm_motion_sd = math.hypot(motion.sigma_ns, start_sd) / (motion.s_ref * NS_PER_S) * 1e6
         ppm, ppm_sd = _combine([(0.0, PPM_PRIOR_SD), (ppm_motion, ppm_motion_sd)])
-    stop_bounds: tuple[float, float] | None = None
-    if (
-        evidence.trigger_stop_ns is not None
-        and evidence.trigger_start_ns is not None
-        and evidence.n_frames > 1
-        and not evidence.mvnx_truncated
-    ):
-        # The suit stops on the stop edge after the same latency as it started (jitter apart),
-        # so its last frame lies within one period before stop - start trigger, in own time.
-        span = (evidence.trigger_stop_ns - evidence.trigger_start_ns) / NS_PER_S
-        if span > 1.0:
-            own = (evidence.n_frames - 1) / evidence.rate_hz
-            slack = STOP_JITTER_S
-            lo = (own / (span + slack) - 1.0) * 1e6
-            hi = ((own + 1.0 / evidence.rate_hz) / (span - slack) - 1.0) * 1e6
-            stop_bounds = (lo, hi)
-            ppm = float(np.clip(ppm, lo, hi))
+    stop_bounds = stop_bounds_ppm(evidence)
+    if stop_bounds is not None:
+        ppm = float(np.clip(ppm, *stop_bounds))
     model = ClockModel(
         xsens_start_ns=exact if exact is not None else round(start), xsens_clock_ppm=float(ppm)
     )

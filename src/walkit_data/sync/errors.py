@@ -31,3 +31,7 @@ class ExportError(SyncError):
 
 class ClockError(SyncError):
     """The Xsens clock could not be aligned to the walker clock."""
+
+
+class GuardError(SyncError):
+    """A trial's Xsens recording cannot be its own (implausible drift or length)."""

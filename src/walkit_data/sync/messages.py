@@ -36,6 +36,15 @@ ODOMETRY_TYPES = frozenset({"nav_msgs/msg/Odometry", "nav_msgs/Odometry"})
 TWIST_TYPES = frozenset({"geometry_msgs/msg/Twist", "geometry_msgs/Twist"})
 JOY_TYPES = frozenset({"sensor_msgs/msg/Joy", "sensor_msgs/Joy"})
 HEADER_TYPES = frozenset({"std_msgs/msg/Header", "std_msgs/Header"})
+BOOL_TYPES = frozenset({"std_msgs/msg/Bool", "std_msgs/Bool"})
+IMAGE_TYPES = frozenset(
+    {
+        "sensor_msgs/msg/Image",
+        "sensor_msgs/Image",
+        "sensor_msgs/msg/CompressedImage",
+        "sensor_msgs/CompressedImage",
+    }
+)
 _MAX_LAYOUTS = 64  # layouts (string lengths) tried per batch of one topic
 _CDR_PADDING = 3  # CDR writers may pad a message to a multiple of 4 bytes
 _DOUBLES_BEFORE_TWIST = 7 + 36  # pose (position, orientation) and its covariance

@@ -35,7 +35,7 @@ from walkit_data.contracts import NS_PER_S, SCHEMA_VERSION
 from walkit_data.errors import InputMissingError, WalkitError
 from walkit_data.parallel import Outcome, run_all
 from walkit_data.protocols import TrialSpec, read_schedule
-from walkit_data.sync import columns, resample
+from walkit_data.sync import columns, guards, resample
 from walkit_data.sync.bags import find_bag
 from walkit_data.sync.camera import CameraStream, CameraTiming, analyse_camera, match_nearest
 from walkit_data.sync.clock import (
@@ -60,7 +60,7 @@ from walkit_data.sync.trial import (
     xsens_from_recording,
 )
 
-SYNC_VERSION = "sync-3"  # bump when outputs change for the same inputs
+SYNC_VERSION = "sync-4"  # bump when outputs change for the same inputs
 CACHE_DIR = ".cache"
 _EVIDENCE = "evidence.json"
 # The cache is private to sync: Arrow IPC (Feather), uncompressed, is quicker than Parquet.
@@ -412,7 +412,7 @@ def stage_trial(job: TrialJob) -> str:
         and cached.get("inputs") == stamp
         and all((cache / name).exists() for name in (_BASE_FRAMES, _BASE_EVENTS, _XSENS_OWN))
     ):
-        return "reused"
+        return "reused"  # written only after the guards passed with these options
     config = AcquisitionConfig.load(Path(job.raw))
     walker, xsens, bag_ref = _read_raw(job, config)
     warnings = list(walker.warnings) + [f"xsens: {w}" for w in xsens.warnings]
@@ -436,6 +436,7 @@ def stage_trial(job: TrialJob) -> str:
         )
     if motion is None:
         warnings.append("no motion evidence for the clock (no pelvis velocity or no walking)")
+    first_ns, last_ns = _walker_span(walker, frames)
     evidence = TrialEvidence(
         key=job.key,
         subject=job.subject,
@@ -448,7 +449,22 @@ def stage_trial(job: TrialJob) -> str:
         bag_start_ns=int(walker.odom_t[0]) if walker.odom_t.size else None,
         motion=motion,
         mvnx_truncated=xsens.truncated,
+        xsens_file=str(xsens.path),
+        walker_file=str(walker.bag_path),
+        walker_first_ns=first_ns,
+        walker_last_ns=last_ns,
     )
+    # Before the cache is written: a recording that is not the trial's must not be pooled.
+    guard_options = guards.GuardOptions.from_options(job.options)
+    duration = guards.check_duration(evidence, guard_options)
+    if duration is not None and duration.accepted_by_option:
+        evidence.duration_mismatch_accepted = True
+        warnings.append(
+            f"xsens: the recording lasts {duration.xsens_s:.1f} s, the trial's "
+            f"{duration.reference} {duration.reference_s:.1f} s: accepted by "
+            "--allow-duration-mismatch (the stop trigger is not used for the drift)"
+        )
+    guards.check_stop_drift(evidence, guard_options)
     own = _own_table(xsens)
     camera = {key: timing.report() for key, timing in timings.items()}
     payload = {
@@ -467,6 +483,7 @@ def stage_trial(job: TrialJob) -> str:
             "truncated": xsens.truncated,
         },
         "xsens_contacts": xsens.contacts is not None,
+        "duration_check": None if duration is None else duration.to_json(),
         "warnings": warnings,
     }
     with atomic_dir(cache) as tmp:
@@ -476,6 +493,24 @@ def stage_trial(job: TrialJob) -> str:
         # private to sync: compact JSON (the C encoder; an indent would take the Python one)
         (tmp / _EVIDENCE).write_text(json.dumps(payload, default=_json_default) + "\n")
     return "read"
+
+
+def _walker_span(walker: WalkerStreams, frames: pa.Table) -> tuple[int | None, int | None]:
+    """First and last walker-clock time of the recording: camera frames and walker topics."""
+    parts = [
+        array
+        for array in (
+            columns.to_numpy(frames.column("t_ns")).astype(np.int64),
+            walker.odom_t,
+            walker.cmd_t,
+            walker.joy_t,
+            walker.trigger_t,
+        )
+        if array.size
+    ]
+    if not parts:
+        return None, None
+    return min(int(a.min()) for a in parts), max(int(a.max()) for a in parts)
 
 
 def _read_raw(job: TrialJob, config: AcquisitionConfig) -> tuple[WalkerStreams, XsensStreams, str]:
@@ -496,6 +531,7 @@ def _read_raw(job: TrialJob, config: AcquisitionConfig) -> tuple[WalkerStreams, 
             allow_truncated=True,
         )
         location = trial.location
+        xsens_name = f"{location}/{trial.xsens_file}"  # the file, for messages
     cameras: dict[str, CameraStream] = {}
     refs: dict[str, list[str]] = {}
     for key, stamps, names in (
@@ -513,7 +549,7 @@ def _read_raw(job: TrialJob, config: AcquisitionConfig) -> tuple[WalkerStreams, 
         Path(location), cameras, refs, trial.start_ns, list(camera.warnings)
     )
     walker.warnings.append("WALKit folder export: no walker topics (velocity, joystick, odometry)")
-    return walker, xsens_from_recording(recording, Path(location)), ""
+    return walker, xsens_from_recording(recording, Path(xsens_name)), ""
 
 
 def _json_default(value: Any) -> Any:
@@ -603,6 +639,8 @@ def finish_trial(item: FinishJob) -> str:
         return "up-to-date"
     evidence = TrialEvidence.from_json(payload["evidence"])
     solution = solve_trial(evidence, _pooled_from_json(item.pooled))
+    guard_options = guards.GuardOptions.from_options(job.options)
+    guards.check_drift(evidence, solution, guard_options)
     model = solution.model
     frames = columns.read_ipc(cache / _BASE_FRAMES)
     base_events = resample.Events.from_arrow(columns.read_ipc(cache / _BASE_EVENTS))
@@ -655,6 +693,7 @@ def finish_trial(item: FinishJob) -> str:
         "bag": payload["bag"],
         "message_counts": payload["message_counts"],
         "warnings": warnings,
+        "guards": guards.report(guard_options, payload.get("duration_check"), solution),
         "schedule": job.spec,
     }
     frame_columns = [
@@ -711,6 +750,8 @@ def sync_acquisition(
     force: bool = False,
     show_progress: bool = True,
     follow_lag_s: float = DEFAULT_FOLLOW_LAG_S,
+    max_drift_ppm: float = guards.MAX_DRIFT_PPM,
+    allow_duration_mismatch: bool = False,
 ) -> SyncSummary:
     """Sync every trial of a raw acquisition into `out`.
 
@@ -722,19 +763,25 @@ def sync_acquisition(
         show_progress: draw progress bars.
         follow_lag_s: the pelvis's lag behind the walker assumed when no recDate anchor fixes
             the absolute Xsens latency.
+        max_drift_ppm: the largest Xsens clock drift accepted (`guards.py`: beyond it the
+            recording is another trial's, or cut).
+        allow_duration_mismatch: accept an Xsens recording whose length differs from the
+            trial's beyond the allowance (its stop trigger is then not used for the drift).
 
     Returns:
         The per-trial outcome; `out/index.parquet` lists it too.
 
     Raises:
         InputMissingError: raw/ is missing or holds no subject.
+        SyncError: raw/acquisition.toml is unreadable or holds an unknown key.
     """
     # Everything imported so far lives as long as the process: keep the collector from
     # rescanning it (and, with --jobs, from touching the pages forked workers share).
     gc.freeze()
     try:
+        guard_options = guards.GuardOptions(max_drift_ppm, allow_duration_mismatch)
         return _sync(raw, out, jobs=jobs, force=force, show_progress=show_progress,
-                     follow_lag_s=follow_lag_s)  # fmt: skip
+                     follow_lag_s=follow_lag_s, guard_options=guard_options)  # fmt: skip
     finally:
         gc.unfreeze()
 
@@ -747,11 +794,13 @@ def _sync(
     force: bool,
     show_progress: bool,
     follow_lag_s: float,
+    guard_options: guards.GuardOptions,
 ) -> SyncSummary:
     raw = Path(raw)
     out = Path(out)
     found = discover(raw)
-    options = {"follow_lag_s": follow_lag_s}
+    AcquisitionConfig.load(raw)  # a bad key fails the run once, not every trial
+    options = {"follow_lag_s": follow_lag_s, **asdict(guard_options)}
     results: dict[str, TrialResult] = {}
     todo: list[TrialJob] = []
     for item in found:

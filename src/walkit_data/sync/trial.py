@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -11,11 +12,14 @@ import numpy as np
 import numpy.typing as npt
 
 from walkit_data import contracts
+from walkit_data.config_keys import check_keys
 from walkit_data.sync.bags import BagReader, RawMessage
 from walkit_data.sync.camera import CameraStream
 from walkit_data.sync.errors import BagError, SyncError
 from walkit_data.sync.messages import (
+    BOOL_TYPES,
     HEADER_TYPES,
+    IMAGE_TYPES,
     JOY_TYPES,
     ODOMETRY_TYPES,
     TWIST_TYPES,
@@ -53,7 +57,8 @@ class AcquisitionConfig:
         """Read raw/acquisition.toml; a missing file gives the defaults.
 
         Raises:
-            SyncError: the file exists but is not valid TOML or has mistyped fields.
+            SyncError: the file exists but is not valid TOML, has mistyped fields or an unknown
+                key in `[topics]` (named with the nearest valid one).
         """
         path = raw / contracts.ACQUISITION_FILE
         if not path.exists():
@@ -64,7 +69,9 @@ class AcquisitionConfig:
             raise SyncError(f"cannot read acquisition file: {exc}", path=path) from exc
         try:
             topics = dict(contracts.DEFAULT_TOPICS)
-            topics.update({str(k): str(v) for k, v in dict(data.get("topics", {})).items()})
+            given = dict(data.get("topics", {}))
+            check_keys(given, contracts.DEFAULT_TOPICS, "[topics]", path=path, error=SyncError)
+            topics.update({str(k): str(v) for k, v in given.items()})
             camera = dict(data.get("camera", {}))
             xsens = dict(data.get("xsens", {}))
             protocol_xsens = dict(dict(data.get("protocol", {})).get("xsens", {}))
@@ -149,6 +156,93 @@ def _camera_topic(
     return None
 
 
+# What each role of a walker topic must carry (its readers know no other type). The trigger
+# may also be any message with a std_msgs/Header field (edge in header.frame_id) or a
+# std_msgs/Bool level (edges at receive times).
+ROLE_TYPES: dict[str, frozenset[str]] = {
+    "rgb": IMAGE_TYPES,
+    "depth": IMAGE_TYPES,
+    "odom": ODOMETRY_TYPES,
+    "cmd_vel": TWIST_TYPES,
+    "joy": JOY_TYPES,
+    "trigger": HEADER_TYPES | BOOL_TYPES,
+}
+ROLE_NEEDS = {
+    "rgb": "sensor_msgs/Image or sensor_msgs/CompressedImage",
+    "depth": "sensor_msgs/Image or sensor_msgs/CompressedImage",
+    "odom": "nav_msgs/Odometry",
+    "cmd_vel": "geometry_msgs/Twist",
+    "joy": "sensor_msgs/Joy",
+    "trigger": "std_msgs/Header, a message with a header, or std_msgs/Bool",
+}
+
+
+def _carries_header(bag: BagReader, msgtype: str) -> bool:
+    fields = bag.reader.typestore.fielddefs.get(msgtype)
+    if fields is None:
+        return False
+    return any(name == "header" and detail[1] in HEADER_TYPES for name, detail in fields[1])
+
+
+def check_topic_types(bag: BagReader, roles: dict[str, str]) -> None:
+    """Refuse a topic whose message type is not what its role needs (before reading it).
+
+    Args:
+        bag: the open bag.
+        roles: role ("odom", "rgb", ...) -> the topic read for it; absent topics are skipped.
+
+    Raises:
+        BagError: naming the topic, the role, the type found and the types the role needs.
+    """
+    topics = bag.topics
+    for role, topic in roles.items():
+        summary = topics.get(topic)
+        if summary is None or summary.count == 0:
+            continue
+        found = summary.msgtype
+        if found in ROLE_TYPES[role] or (role == "trigger" and _carries_header(bag, found)):
+            continue
+        raise BagError(
+            f"topic {topic} has type {found or 'unknown'}, but its role {role} needs "
+            f"{ROLE_NEEDS[role]} (name the right topic in acquisition.toml [topics] {role})",
+            path=bag.path,
+            trial=bag.trial,
+        )
+
+
+def bool_trigger_edges(
+    rx_ns: Sequence[int], levels: Sequence[bool], *, topic: str, path: Path, trial: str
+) -> list[tuple[int, str]]:
+    """Edges of a std_msgs/Bool trigger: rising = start, falling = stop.
+
+    The trigger line idles low, so a first True is the rising edge. Bool has no stamp: the edges
+    sit at the receive times. More than one rising edge cannot be told apart (which started the
+    suit?) and is refused rather than half-used.
+
+    Raises:
+        BagError: more than one rising or falling edge.
+    """
+    edges: list[tuple[int, str]] = []
+    previous = False
+    for t, level in zip(rx_ns, levels, strict=True):
+        if level and not previous:
+            edges.append((int(t), "start"))
+        elif previous and not level:
+            edges.append((int(t), "stop"))
+        previous = bool(level)
+    rises = sum(edge == "start" for _, edge in edges)
+    falls = len(edges) - rises
+    if rises > 1 or falls > 1:
+        raise BagError(
+            f"trigger topic {topic} is std_msgs/Bool with {rises} rising and {falls} falling "
+            "edges: one rise (start) and at most one fall (stop) expected; refusing to guess "
+            "which started the Xsens recording",
+            path=path,
+            trial=trial,
+        )
+    return edges
+
+
 _BATCH = 4096  # small messages held as bytes before they are turned into arrays
 _RECENT = 3  # camera messages each one is compared with (a repeat arrives just after)
 
@@ -229,7 +323,8 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
         The walker streams.
 
     Raises:
-        BagError: unreadable bag or missing odometry / camera.
+        BagError: unreadable bag, missing odometry / camera, a topic of the wrong type for its
+            role, or a Bool trigger with more than one start or stop edge.
     """
     topics = config.topics
     warnings: list[str] = []
@@ -252,6 +347,13 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
             bag.require_topics([topics["rgb"], topics["depth"]])
         bag.require_topics([topics["odom"]])
         camera_topics = {k: v for k, v in (("rgb", rgb), ("depth", depth)) if v is not None}
+        check_topic_types(
+            bag,
+            {
+                **camera_topics,
+                **{role: topics[role] for role in ("odom", "cmd_vel", "joy", "trigger")},
+            },
+        )
         ros2 = bag.is_ros2
         types = {name: summary.msgtype for name, summary in bag.topics.items()}
         cams = {topic: _CameraTopic() for topic in camera_topics.values()}
@@ -262,6 +364,8 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
         joy_b: list[npt.NDArray[np.int32]] = []
         trig: list[tuple[int, str]] = []
         joy_topic, trigger_topic = topics["joy"], topics["trigger"]
+        bool_trigger = types.get(trigger_topic, "") in BOOL_TYPES
+        levels: list[tuple[int, bool]] = []
         counters = {joy_topic: 0, trigger_topic: 0}
         wanted = {*camera_topics.values(), odom.topic, cmd.topic, joy_topic, trigger_topic}
         adders = {topic: camera.add for topic, camera in cams.items()}
@@ -284,8 +388,22 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
                 stamp, buttons = _joy(bag, message, ros2)
                 joy_t.append(stamp)
                 joy_b.append(buttons)
+            elif bool_trigger:
+                levels.append((int(rx), bool(bag.deserialize(message).data)))
             else:
                 trig.append(_trigger(bag, message, ros2))
+        if bool_trigger:
+            trig = bool_trigger_edges(
+                [t for t, _ in levels],
+                [level for _, level in levels],
+                topic=trigger_topic,
+                path=bag_path,
+                trial=trial,
+            )
+            warnings.append(
+                f"trigger {trigger_topic} is std_msgs/Bool: edges read at receive times "
+                "(rising = start, falling = stop)"
+            )
         for bucket in small.values():
             _flush(bag, bucket, types.get(bucket.topic, ""), ros2)
         cameras = {}
@@ -389,7 +507,8 @@ def _trigger(bag: BagReader, message: RawMessage, ros2: bool) -> tuple[int, str]
         except LayoutError:
             pass
     msg = bag.deserialize(message)
-    edge = str(getattr(msg, "frame_id", "")).strip().lower()
+    # a Header-carrying message (e.g. TimeReference) holds the edge in its header
+    edge = str(getattr(getattr(msg, "header", msg), "frame_id", "")).strip().lower()
     return _stamp(msg, message, ros2), edge
 
 
