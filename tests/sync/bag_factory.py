@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 import sqlite3
 import struct
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -369,3 +369,82 @@ def truncate(path: Path, fraction: float = 0.6) -> Path:
     data = path.read_bytes()
     path.write_bytes(data[: int(len(data) * fraction)])
     return path
+
+
+def rewrite_ros1(
+    src: Path,
+    dst: Path,
+    topic: str,
+    convert: Callable[[int, Any], list[tuple[int, Any]]],
+    *,
+    msgtype: str | None = None,
+) -> Path:
+    """Copy a ROS 1 bag, passing one topic's messages through `convert`.
+
+    Args:
+        src: the bag to copy.
+        dst: the bag to write.
+        topic: the topic whose messages are converted (the others are copied byte for byte).
+        convert: (receive time, deserialised message) -> the (receive time, message) pairs to
+            write instead: none drops the message, several add some.
+        msgtype: the topic's new message type (default: unchanged).
+    """
+    from rosbags.rosbag1 import Reader as Reader1
+
+    writer = Writer1(dst)
+    writer.open()
+    connections: dict[str, Any] = {}
+    with Reader1(src) as reader:
+        for connection, rx_ns, data in reader.messages():
+            name = connection.topic
+            if name != topic:
+                if name not in connections:
+                    connections[name] = writer.add_connection(
+                        name, connection.msgtype, typestore=TS1
+                    )
+                writer.write(connections[name], rx_ns, data)
+                continue
+            new_type = msgtype or connection.msgtype
+            if name not in connections:
+                connections[name] = writer.add_connection(name, new_type, typestore=TS1)
+            message = TS1.deserialize_ros1(data, connection.msgtype)
+            for t_ns, replacement in convert(rx_ns, message):
+                writer.write(connections[name], t_ns, TS1.serialize_ros1(replacement, new_type))
+    writer.close()
+    return dst
+
+
+def blank_msg(msgtype: str, **fields: Any) -> Any:
+    """A ROS 1 message of any type with zero / empty fields, except those given.
+
+    Builds the wrong-typed messages of the guard tests (CameraInfo on a camera topic, String
+    on the trigger) without a constructor per type.
+    """
+    _, definitions = TS1.fielddefs[msgtype]
+    values: dict[str, Any] = {}
+    for name, (nodetype, detail) in definitions:
+        if name in fields:
+            values[name] = fields[name]
+        else:
+            values[name] = _blank_field(int(nodetype), detail)
+    return TS1.types[msgtype](**values)
+
+
+_NUMPY_TYPES = {
+    "bool": np.bool_, "int8": np.int8, "uint8": np.uint8, "byte": np.uint8, "char": np.uint8,
+    "int16": np.int16, "uint16": np.uint16, "int32": np.int32, "uint32": np.uint32,
+    "int64": np.int64, "uint64": np.uint64, "float32": np.float32, "float64": np.float64,
+}  # fmt: skip
+
+
+def _blank_field(nodetype: int, detail: Any) -> Any:
+    if nodetype == 1:  # base type
+        kind = detail[0]
+        return "" if kind == "string" else False if kind == "bool" else 0
+    if nodetype == 2:  # nested message
+        return blank_msg(detail)
+    (sub_type, sub_detail), length = detail  # array (3, fixed length) or sequence (4)
+    count = length if nodetype == 3 else 0
+    if int(sub_type) == 1 and sub_detail[0] in _NUMPY_TYPES:
+        return np.zeros(count, dtype=_NUMPY_TYPES[sub_detail[0]])
+    return [_blank_field(int(sub_type), sub_detail) for _ in range(count)]

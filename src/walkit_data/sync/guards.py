@@ -7,14 +7,15 @@ Two guards refuse it, each with one line naming the file, unless the user accept
 - duration: the recording's length (frames / rate) against the trial's trigger span, or the
   walker recording's span from the start trigger (from its first message without one) when a
   trigger is missing. The allowance is the larger of 2 % of that span and 1 s: 1 s covers the
-  hand-stopped ends and the post-roll of a short trial, 2 % the same slack on a long one, so
-  the guard never trips on a recording of the trial yet catches any other (a whole WALKit trial
-  is 25-40 s: 1 s is 3-4 %). A recording the reader found truncated is only known to last at
-  least as long as what it kept, so only its being too long counts.
-  Accepted with `--allow-duration-mismatch`: the stop edge then says nothing of the drift.
-- drift: the suit's crystal is within +-50 ppm; beyond +-200 ppm the evidence (the stop edge
-  against the frame count, or the motion fit) is another recording's. Accepted with
-  `--allow-clock-drift-ppm N`.
+  hand-stopped ends and the post-roll of a short trial, 2 % the same slack on a long one (a
+  WALKit trial lasts 25-40 s, so 1 s rules there). A recording the reader found truncated is
+  only known to last at least as long as what it kept, so only its being too long counts.
+  Accepted with `--allow-duration-mismatch`, which also stops the stop edge bounding the drift
+  (the recording did not end on it).
+- drift: the suit's crystal is within +-50 ppm; beyond +-200 ppm the evidence is another
+  recording's. With a stop trigger the frame count alone decides (the suit stops on the edge,
+  so 0.5 s missing from a 27 s trial is -18 500 ppm): this catches a recording of similar
+  length that the duration allowance lets through. Accepted with `--allow-clock-drift-ppm N`.
 
 Both are recorded in sync.json `guards`.
 """

@@ -457,8 +457,9 @@ def stage_trial(job: TrialJob) -> str:
     # Before the cache is written: a recording that is not the trial's must not be pooled.
     guard_options = guards.GuardOptions.from_options(job.options)
     duration = guards.check_duration(evidence, guard_options)
+    # The user says the recording may not end on the stop edge: the edge then bounds nothing.
+    evidence.duration_mismatch_accepted = guard_options.allow_duration_mismatch
     if duration is not None and duration.accepted_by_option:
-        evidence.duration_mismatch_accepted = True
         warnings.append(
             f"xsens: the recording lasts {duration.xsens_s:.1f} s, the trial's "
             f"{duration.reference} {duration.reference_s:.1f} s: accepted by "
