@@ -284,7 +284,7 @@ CASES = [
     Case(
         "mvnx v3 at 240 Hz with 4 frames",
         _then(lambda raw: _foreign_mvnx(raw, n_frames=4, frame_rate=240, version=3)),
-        1, ONE_LINE, r"xsens\.mvnx lasts 0\.0 s but the trial's trigger span is",
+        1, ONE_LINE, r"xsens\.mvnx lasts 0\.017 s but the trial's trigger span is",
     ),
     Case(
         "mvnx cut to half",
@@ -596,7 +596,8 @@ def test_solved_drift_beyond_the_limit_fails_naming_its_source() -> None:
     [
         ([True, False], ["start", "stop"]),
         ([False, False, True, True, True, False, False], ["start", "stop"]),
-        ([True, True], ["start"]),  # no stop: like a Header trigger without its stop edge
+        ([True], ["start"]),  # no stop: like a Header trigger without its stop edge
+        ([False, True, True], ["start"]),
         ([False, False], []),
     ],
 )
@@ -609,7 +610,11 @@ def test_bool_trigger_levels_become_edges(levels: list[bool], edges: list[str]) 
         assert found[0][0] == times[first_true]
 
 
-def test_bool_trigger_with_two_pulses_is_refused() -> None:
+def test_bool_trigger_with_two_pulses_or_opening_high_is_refused() -> None:
+    with pytest.raises(BagError, match="already high when the bag starts"):
+        bool_trigger_edges(
+            [0, 1, 2, 3], [True, True, False, False], topic="/t", path=Path("w.bag"), trial=TRIAL
+        )
     with pytest.raises(BagError, match="2 rising and 1 falling"):
         bool_trigger_edges(
             [0, 1, 2], [True, False, True], topic="/t", path=Path("w.bag"), trial=TRIAL

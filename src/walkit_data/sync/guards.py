@@ -70,6 +70,10 @@ class DurationCheck:
         return asdict(self)
 
 
+def _seconds(value: float) -> str:
+    return f"{value:.1f} s" if abs(value) >= 1.0 else f"{value:.3f} s"
+
+
 def allowance_s(reference_s: float) -> float:
     """How far the recording's length may differ from the trial's: the larger allowance."""
     return max(DURATION_TOLERANCE_FRACTION * reference_s, DURATION_TOLERANCE_S)
@@ -121,8 +125,8 @@ def check_duration(evidence: TrialEvidence, options: GuardOptions) -> DurationCh
             else ("another recording, or cut?")
         )
         raise GuardError(
-            f"{evidence.xsens_file or 'the Xsens recording'} lasts {xsens_s:.1f} s but the "
-            f"trial's {name} is {reference_s:.1f} s: {cut} ({DURATION_HINT})",
+            f"{evidence.xsens_file or 'the Xsens recording'} lasts {_seconds(xsens_s)} but "
+            f"the trial's {name} is {_seconds(reference_s)}: {cut} ({DURATION_HINT})",
             trial=evidence.key,
         )
     return DurationCheck(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -215,13 +216,23 @@ def bool_trigger_edges(
 ) -> list[tuple[int, str]]:
     """Edges of a std_msgs/Bool trigger: rising = start, falling = stop.
 
-    The trigger line idles low, so a first True is the rising edge. Bool has no stamp: the edges
-    sit at the receive times. More than one rising edge cannot be told apart (which started the
-    suit?) and is refused rather than half-used.
+    The trigger line idles low, so a first True is the rising edge when the topic publishes its
+    changes only; a topic that repeats its level (published at a rate) and opens high was
+    already high before the bag started: its rise is not in the bag. Bool has no stamp: the
+    edges sit at the receive times. More than one rising edge cannot be told apart (which
+    started the suit?). Both are refused rather than half-used.
 
     Raises:
-        BagError: more than one rising or falling edge.
+        BagError: more than one rising or falling edge, or a level topic that opens high.
     """
+    repeats = any(a == b for a, b in pairwise(levels))
+    if levels and levels[0] and repeats:
+        raise BagError(
+            f"trigger topic {topic} is a std_msgs/Bool level that is already high when the bag "
+            "starts: the start edge was not recorded",
+            path=path,
+            trial=trial,
+        )
     edges: list[tuple[int, str]] = []
     previous = False
     for t, level in zip(rx_ns, levels, strict=True):
