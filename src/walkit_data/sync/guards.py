@@ -87,9 +87,8 @@ def _reference(evidence: TrialEvidence) -> tuple[str, float] | None:
     if last is None:
         return None
     if start is not None and last > start:
-        return "recording's span from the start trigger (no stop trigger)", (
-            last - start
-        ) / NS_PER_S
+        name = "recording's span from the start trigger (no stop trigger)"
+        return name, (last - start) / NS_PER_S
     first = evidence.walker_first_ns
     if first is not None and last > first:
         return "recording's span (no trigger)", (last - first) / NS_PER_S
