@@ -211,6 +211,7 @@ def _accepted_drift(sync: dict[str, Any]) -> None:
     # 30 frames (0.5 s) missing from the end: the stop edge says the clock ran slow
     assert sync["xsens_clock_ppm"] < -10_000
     assert sync["guards"]["drift_accepted_by_option"] and sync["guards"]["max_drift_ppm"] == 1e5
+    assert any("accepted by --allow-clock-drift-ppm" in w for w in sync["warnings"])
 
 
 def _accepted_duration(sync: dict[str, Any]) -> None:

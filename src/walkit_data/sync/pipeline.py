@@ -666,6 +666,11 @@ def finish_trial(item: FinishJob) -> str:
     )
     if not payload["xsens_contacts"]:
         warnings.append("xsens: the export has no foot contacts (lh lt rh rt are -1)")
+    if abs(model.xsens_clock_ppm) > guards.MAX_DRIFT_PPM:
+        warnings.append(
+            f"xsens: clock drift {model.xsens_clock_ppm:+.0f} ppm, beyond +-"
+            f"{guards.MAX_DRIFT_PPM:g} ppm: accepted by --allow-clock-drift-ppm"
+        )
     camera = payload["camera"]
     primary = camera.get("rgb") or camera.get("depth") or {}
     sync = {
