@@ -43,3 +43,7 @@ class FrameDecodeError(SyncError):
     ) -> None:
         self.ref = ref
         super().__init__(reason, path=path, trial=trial)
+
+
+class GuardError(SyncError):
+    """A trial's Xsens recording cannot be its own (implausible drift or length)."""
