@@ -12,6 +12,7 @@ import mvnx_factory as mf
 import numpy as np
 import pytest
 
+from walkit_data.contracts import NS_PER_S
 from walkit_data.sync.errors import ContactsMissingError, ExportError, MvnxTruncatedError
 from walkit_data.sync.export import (
     WalkitExport,
@@ -225,14 +226,14 @@ def test_truncated_mvnx_in_a_zip_names_the_member(tmp_path: Path) -> None:
 def test_broken_inputs_name_the_file_and_trial(tmp_path: Path) -> None:
     folder, _ = ef.write_export(tmp_path / "a", xsens=None, n_frames=4)
     (folder / "T01" / "gait_rgb.avi").unlink()
-    with WalkitExport(folder) as export, pytest.raises(ExportError, match=r"missing gait_rgb\.avi"):
+    with WalkitExport(folder) as export, pytest.raises(ExportError, match=r"missing video: no file matches \*gait\*\.avi"):
         export.trial("T01").camera()
 
     folder, _ = ef.write_export(tmp_path / "b", xsens=None, n_frames=4)
     (folder / "T01" / "gait_depth_registered" / "gait_depth_registered_latest.png").write_bytes(b"")
     with (
         WalkitExport(folder) as export,
-        pytest.raises(ExportError, match=r"not …_<sec>_<nsec>\.png"),
+        pytest.raises(ExportError, match=r"does not match \*_<sec>_<nsec>\.png"),
     ):
         export.trial("T01").depth()
 
@@ -261,20 +262,22 @@ def test_broken_inputs_name_the_file_and_trial(tmp_path: Path) -> None:
 def test_two_sync_files_in_one_trial_are_refused(tmp_path: Path) -> None:
     folder, _ = ef.write_export(tmp_path, xsens=None, n_frames=3)
     (folder / "T01" / "sync_1614163000_000000000.stamp").write_text("")
-    with WalkitExport(folder) as export, pytest.raises(ExportError, match="several sync files"):
+    with WalkitExport(folder) as export, pytest.raises(ExportError, match="several start stamp files"):
         _ = export.trials
 
 
 def test_name_parsers() -> None:
     assert sync_name_stamp("sync_1614163462_000000123.stamp") == 1614163462000000123
     assert sync_name_stamp("sync_1614163462.stamp") is None
-    assert sync_name_stamp("other_1_2.stamp") is None
+    assert sync_name_stamp("other_1_2.stamp") == NS_PER_S + 2  # any prefix, as the lab's scripts
+    assert sync_name_stamp("sync_1_1234567890.stamp") is None  # 10 digits are no nanosecond count
     assert depth_name_stamp("gait_depth_registered_00012_1614163462_123456789.png") == (
         1614163462123456789,
         12,
     )
     assert depth_name_stamp("d_1614163462_123456789.png") == (1614163462123456789, -1)
-    assert depth_name_stamp("d_1614163462_12345.png") is None
+    # unpadded nsec is the nanosecond count (ASBGO TrialDataParameters: nsec_length = 9)
+    assert depth_name_stamp("d_1614163462_12345.png") == (1614163462000012345, -1)
 
 
 def test_find_exports(tmp_path: Path) -> None:

@@ -122,7 +122,10 @@ def test_outputs_follow_the_contract(raw: Path, synced: Path) -> None:
     index = pd.read_parquet(synced / contracts.INDEX_FILE)
     assert list(index.columns) == [
         "subject", "trial", "circuit", "direction", "speed_mps", "status", "reasons",
+        "path", "source_subject", "source_trial", "source_path",
     ]  # fmt: skip
+    assert (index["path"] == index["subject"] + "/" + index["trial"]).all()
+    assert (index["source_path"] == index["path"]).all()  # bag layout, canonical names
     assert (index["status"] == "skipped").sum() == 2  # the schedule's trials not simulated
     subject, trial = trials[0]
     folder = synced / subject / trial

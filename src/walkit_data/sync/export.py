@@ -35,12 +35,13 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import re
 import shutil
 import struct
 import tempfile
 import zipfile
-from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
 from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 from pathlib import Path, PurePosixPath
 from types import TracebackType
@@ -48,7 +49,7 @@ from typing import IO, TYPE_CHECKING, Any, Final
 
 import numpy as np
 
-from walkit_data.contracts import NS_PER_S, XSENS_RATE_HZ
+from walkit_data.contracts import MVNX_CONTACT_NAMES, NS_PER_S, XSENS_RATE_HZ
 from walkit_data.sync.errors import ExportError, MvnxError
 from walkit_data.sync.mvnx import SEGMENT_CHANNELS, MvnxRecording, read_mvnx
 
@@ -74,6 +75,7 @@ __all__ = [
 ]
 
 ZIP_SEPARATOR: Final = "!/"
+EULER_SHEET: Final = "Segment Orientation - Euler"
 # MVN Excel sheets and the MVNX channel each one holds.
 XLSX_SHEETS: Final[dict[str, str]] = {
     "Segment Orientation - Quat": "orientation",
@@ -96,14 +98,116 @@ _AVI_HEADER_BYTES: Final = 1 << 16
 
 @dataclass(frozen=True)
 class ExportLayout:
-    """File names of a WALKit trial folder (defaults: the WALKit recorder's)."""
+    """Where a WALKit trial folder keeps each file: glob patterns relative to the trial folder.
 
-    sync_prefix: str = "sync_"
-    sync_suffix: str = ".stamp"
-    rgb_video: str = "gait_rgb.avi"
-    rgb_stamps: str = "gait_rgb_time_stamps.txt"
-    depth_dir: str = "gait_depth_registered"
-    depth_suffix: str = ".png"
+    The defaults read both the WALKit recorder's names (`gait_rgb.avi`, `sync_<sec>_<nsec>.stamp`)
+    and the lab's per-trial names (`gait_rgb_T1_P1.avi`): files are picked by substring and
+    extension as the lab's own scripts pick them. Patterns are case-sensitive; `*` is any
+    characters inside one path part, `?` one character, `**/` any folders (none included). A
+    role with several patterns takes the first pattern that matches anything; two files that
+    match it are refused with both named. `start_stamp_name` and `depth_name` are file-name
+    patterns with `<sec>`, `<nsec>` (up to 9 digits, the nanosecond count: `_5_123` is 5 s +
+    123 ns) and optionally `<index>`; they are set in the `[export]` table of
+    raw/acquisition.toml or in a file given to `sync --export-layout`.
+    """
+
+    start_stamp: tuple[str, ...] = ("*.stamp",)
+    start_stamp_name: str = "*_<sec>_<nsec>.stamp"
+    video: tuple[str, ...] = ("*gait*.avi",)
+    video_stamps: tuple[str, ...] = ("*gait*.txt",)
+    depth: tuple[str, ...] = ("*gait*/**/*.png",)
+    depth_name: str = "*_<sec>_<nsec>.png"
+    xsens: tuple[str, ...] = ("*.mvnx", "*.xlsx")
+    contacts: tuple[str, ...] = ("*FC*.xlsx",)
+
+    @classmethod
+    def from_table(
+        cls, table: Mapping[str, Any], *, where: str, base: ExportLayout | None = None
+    ) -> ExportLayout:
+        """The layout of an `[export]` table: its keys replace those of `base` (the defaults).
+
+        Raises:
+            UnknownKeyError: A key that is not a field (the nearest field is named).
+            ExportError: A value that is not a pattern (or a list of them).
+        """
+        from walkit_data.config_keys import check_keys
+
+        names = [f.name for f in fields(cls)]
+        check_keys(table, names, where)
+        values: dict[str, Any] = {}
+        for key, value in table.items():
+            items = [value] if isinstance(value, str) else value
+            if (
+                not isinstance(items, list)
+                or not items
+                or not all(isinstance(v, str) and v.strip() for v in items)
+            ):
+                raise ExportError(f"[export] {key} must be a pattern or a list of them", path=where)
+            if key in _NAME_PATTERNS:
+                if len(items) != 1 or "<sec>" not in items[0] or "<nsec>" not in items[0]:
+                    raise ExportError(
+                        f"[export] {key} must be one file-name pattern holding <sec> and <nsec>",
+                        path=where,
+                    )
+                values[key] = items[0]
+            else:
+                if key == "start_stamp" and any("/" in v for v in items):
+                    raise ExportError(
+                        "[export] start_stamp matches file names (the trial folder is the one "
+                        "holding the file): no '/'",
+                        path=where,
+                    )
+                values[key] = tuple(items)
+        return replace(base or cls(), **values)
+
+    def to_json(self) -> dict[str, Any]:
+        """The layout as plain JSON values (it travels to workers and into sync's input stamp)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> ExportLayout:
+        """Inverse of `to_json`."""
+        values: dict[str, Any] = {
+            key: value if isinstance(value, str) else tuple(value) for key, value in data.items()
+        }
+        return cls(**values)
+
+
+_NAME_PATTERNS: Final = frozenset({"start_stamp_name", "depth_name"})
+
+
+def _glob_regex(pattern: str) -> re.Pattern[str]:
+    """A relative-path glob (`*`, `?`, `**/`) as a compiled regex matching whole paths."""
+    parts = pattern.strip("/").split("/")
+    out: list[str] = []
+    for number, part in enumerate(parts):
+        last = number == len(parts) - 1
+        if part == "**":
+            out.append(".*" if last else "(?:[^/]+/)*")
+            continue
+        text = "".join(
+            "[^/]*" if ch == "*" else "[^/]" if ch == "?" else re.escape(ch) for ch in part
+        )
+        out.append(text if last else f"{text}/")
+    return re.compile("".join(out) + r"\Z")
+
+
+def _name_regex(pattern: str) -> re.Pattern[str]:
+    """A file-name pattern with `<sec>`, `<nsec>`, `<index>` and `*` as a compiled regex."""
+    groups = {"<sec>": r"(?P<sec>\d+)", "<nsec>": r"(?P<nsec>\d+)", "<index>": r"(?P<index>\d+)"}
+    out: list[str] = []
+    for token in re.split(r"(<sec>|<nsec>|<index>|\*)", pattern):
+        if token in groups:
+            out.append(groups[token])
+        elif token == "*":
+            out.append(".*")
+        else:
+            out.append(re.escape(token))
+    return re.compile("".join(out) + r"\Z")
+
+
+def _matches(patterns: Sequence[str], rel: str) -> bool:
+    return any(_glob_regex(pattern).match(rel) for pattern in patterns)
 
 
 DEFAULT_LAYOUT: Final = ExportLayout()
@@ -172,31 +276,38 @@ def _stamp_ns(token: str, *, source: str, trial: str | None, line: int) -> int:
 
 
 def _sec_nsec(sec: str, nsec: str) -> int | None:
+    # nsec is the nanosecond count as ROS writes it (`stamp.nsec`), zero-padded to 9 digits by
+    # the WALKit recorder (ASBGO TrialDataParameters nsec_length = 9) but not by every writer:
+    # `_5_123` is 5 s + 123 ns, as `_5_000000123`. A 10th digit cannot be a nanosecond count.
     if not (sec.isdigit() and nsec.isdigit()) or len(nsec) > 9:
         return None
-    return int(sec) * NS_PER_S + int(nsec.ljust(9, "0") if len(nsec) < 9 else nsec)
+    return int(sec) * NS_PER_S + int(nsec)
 
 
-def depth_name_stamp(name: str) -> tuple[int, int] | None:
+def _name_stamp(name: str, pattern: str) -> tuple[int, int] | None:
+    match = _name_regex(pattern).match(PurePosixPath(name).name)
+    if match is None:
+        return None
+    stamp = _sec_nsec(match["sec"], match["nsec"])
+    if stamp is None:
+        return None
+    if "index" in match.re.groupindex:
+        return stamp, int(match["index"])
+    # Without <index> in the pattern, the recorder's frame index is the part before <sec>.
+    head = PurePosixPath(name).name[: match.start("sec")].rstrip("_")
+    last = head.rpartition("_")[2]
+    return stamp, int(last) if last.isdigit() and head != last else -1
+
+
+def depth_name_stamp(name: str, layout: ExportLayout | None = None) -> tuple[int, int] | None:
     """(stamp_ns, index) from `…[_<index>]_<sec>_<nsec>.png` (index -1 if absent), else None."""
-    stem = PurePosixPath(name).stem
-    parts = stem.split("_")
-    if len(parts) < 3:
-        return None
-    stamp = _sec_nsec(parts[-2], parts[-1])
-    if stamp is None or len(parts[-1]) != 9:
-        return None
-    index = int(parts[-3]) if len(parts) >= 4 and parts[-3].isdigit() else -1
-    return stamp, index
+    return _name_stamp(name, (layout or DEFAULT_LAYOUT).depth_name)
 
 
-def sync_name_stamp(name: str, layout: ExportLayout = DEFAULT_LAYOUT) -> int | None:
-    """The trial start in ns from `sync_<sec>_<nsec>.stamp`; None if the name does not match."""
-    if not (name.startswith(layout.sync_prefix) and name.endswith(layout.sync_suffix)):
-        return None
-    middle = name[len(layout.sync_prefix) : len(name) - len(layout.sync_suffix)]
-    sec, _, nsec = middle.partition("_")
-    return _sec_nsec(sec, nsec) if nsec else None
+def sync_name_stamp(name: str, layout: ExportLayout | None = None) -> int | None:
+    """The trial start in ns from `…_<sec>_<nsec>.stamp`; None if the name does not match."""
+    parsed = _name_stamp(name, (layout or DEFAULT_LAYOUT).start_stamp_name)
+    return None if parsed is None else parsed[0]
 
 
 def avi_frame_count(stream: IO[bytes]) -> int | None:
@@ -340,31 +451,58 @@ class ExportTrial:
         """The trial's files, relative to its folder."""
         return tuple(self._rel(name) for name in self._files)
 
-    @property
-    def xsens_file(self) -> str | None:
-        """The Xsens export (relative path, any depth): the .mvnx if there is one, else the .xlsx.
+    def pick(self, role: str) -> str | None:
+        """The one file playing `role` (a pattern field of ExportLayout), or None.
 
         Raises:
-            ExportError: Several files of the chosen kind.
+            ExportError: Two files match the role's first matching pattern (both named).
         """
-        for suffix in (".mvnx", ".xlsx"):
-            found = [rel for rel in self.files if rel.lower().endswith(suffix)]
+        patterns: tuple[str, ...] = getattr(self.layout, role)
+        exclude = self.layout.contacts if role == "xsens" else ()
+        for pattern in patterns:
+            regex = _glob_regex(pattern)
+            found = [rel for rel in self.files if regex.match(rel) and not _matches(exclude, rel)]
             if len(found) > 1:
-                raise self._error(f"several {suffix} files: {', '.join(found)}")
+                raise self._error(
+                    f"{len(found)} files match the {role} pattern {pattern!r}: "
+                    f"{', '.join(found)} (set `{role}` in [export] of acquisition.toml "
+                    "or with --export-layout)"
+                )
             if found:
                 return found[0]
         return None
+
+    @property
+    def xsens_file(self) -> str | None:
+        """The Xsens export (relative path): the .mvnx if there is one, else the MVN .xlsx.
+
+        Raises:
+            ExportError: Several files match the chosen pattern.
+        """
+        return self.pick("xsens")
+
+    @property
+    def contacts_file(self) -> str | None:
+        """The foot-contact workbook (the lab's "FC" .xlsx), or None.
+
+        Raises:
+            ExportError: Several files match.
+        """
+        return self.pick("contacts")
 
     def camera(self) -> CameraStream:
         """The gait camera frames: stamps (int64 ns) and `avi:` references.
 
         Raises:
-            ExportError: The video or its timestamp file is missing or unreadable.
+            ExportError: The video or its timestamp file is missing, doubled or unreadable.
         """
-        video, stamps_file = self.layout.rgb_video, self.layout.rgb_stamps
-        for rel in (video, stamps_file):
-            if rel not in self.files:
-                raise self._error(f"missing {rel}")
+        video = self.pick("video")
+        stamps_file = self.pick("video_stamps")
+        for rel, role in ((video, "video"), (stamps_file, "video_stamps")):
+            if rel is None:
+                wanted = " or ".join(getattr(self.layout, role))
+                raise self._error(f"missing {role}: no file matches {wanted}")
+        assert video is not None and stamps_file is not None
         text = self._storage.read_bytes(self._full(stamps_file)).decode("utf-8", "replace")
         stamps = parse_stamp_text(
             text, source=self._storage.display(self._full(stamps_file)), trial=self.id
@@ -391,25 +529,39 @@ class ExportTrial:
         return CameraStream(stamps, refs, frames, tuple(warnings))
 
     def depth(self) -> DepthStream:
-        """The depth frames in the depth folder: stamps from their names, sorted by stamp.
+        """The depth frames (files matching `depth`): stamps from their names, sorted by stamp.
 
         Raises:
-            ExportError: A PNG in the depth folder is not named `…_<sec>_<nsec>.png`.
+            ExportError: A depth PNG whose name does not match `depth_name`, or names whose
+                stamps run against their frame indices (a writer that did not mean `<nsec>`
+                as the nanosecond count).
         """
-        prefix = f"{self.layout.depth_dir}/"
         found: list[tuple[int, int, str]] = []
         for rel in self.files:
-            if not (rel.startswith(prefix) and rel.lower().endswith(self.layout.depth_suffix)):
+            if not _matches(self.layout.depth, rel):
                 continue
-            parsed = depth_name_stamp(rel)
+            parsed = depth_name_stamp(rel, self.layout)
             if parsed is None:
-                raise self._error("depth file name is not …_<sec>_<nsec>.png", rel)
+                raise self._error(
+                    f"depth file name does not match {self.layout.depth_name} "
+                    "(<nsec>: at most 9 digits)",
+                    rel,
+                )
             found.append((parsed[0], parsed[1], rel))
         found.sort()
+        indices = np.asarray([index for _, index, _ in found], dtype=np.int64)
+        if indices.size > 1 and (indices >= 0).all() and np.any(np.diff(indices) <= 0):
+            first = int(np.flatnonzero(np.diff(indices) <= 0)[0])
+            raise self._error(
+                f"depth frames sorted by the stamp in their names run against their frame "
+                f"index ({found[first][2]} before {found[first + 1][2]}): <nsec> is read as "
+                "the nanosecond count",
+                found[first + 1][2],
+            )
         return DepthStream(
             np.asarray([stamp for stamp, _, _ in found], dtype=np.int64),
             tuple(f"png:{rel}" for _, _, rel in found),
-            np.asarray([index for _, index, _ in found], dtype=np.int64),
+            indices,
         )
 
     def read_xsens(
@@ -439,11 +591,13 @@ class ExportTrial:
         """
         rel = self.xsens_file
         if rel is None:
-            raise self._error("no Xsens export (.mvnx or .xlsx) in the trial folder")
+            wanted = " or ".join(self.layout.xsens)
+            raise self._error(f"no Xsens export in the trial folder (no file matches {wanted})")
         name = self._storage.display(self._full(rel))
+        contacts_rel = self.contacts_file
         if rel.lower().endswith(".mvnx"):
             with self._storage.open(self._full(rel)) as handle:
-                return read_mvnx(
+                recording = read_mvnx(
                     handle,
                     channels=channels,
                     segments=segments,
@@ -452,15 +606,30 @@ class ExportTrial:
                     name=name,
                     trial=self.id,
                 )
-        data = self._storage.read_bytes(self._full(rel))
+            if contacts_rel is None:
+                return recording
+            return replace(
+                recording,
+                warnings=(
+                    *recording.warnings,
+                    f"{contacts_rel} ignored: the MVNX carries the foot contacts",
+                ),
+            )
+        contacts = None
+        if contacts_rel is not None:
+            contacts = io.BytesIO(self._storage.read_bytes(self._full(contacts_rel)))
         return read_mvn_xlsx(
-            io.BytesIO(data),
+            io.BytesIO(self._storage.read_bytes(self._full(rel))),
             channels=channels,
             segments=segments,
             contacts_required=contacts_required,
             frame_rate=frame_rate,
             name=name,
             trial=self.id,
+            contacts=contacts,
+            contacts_name=(
+                None if contacts_rel is None else self._storage.display(self._full(contacts_rel))
+            ),
         )
 
 
@@ -529,14 +698,15 @@ class WalkitExport:
         by_folder: dict[str, list[str]] = {}
         for name in names:
             folder, _, base = name.rpartition("/")
-            if sync_name_stamp(base, self.layout) is not None:
-                by_folder.setdefault(folder, []).append(base)
-            elif base.endswith(self.layout.sync_suffix):
+            if not _matches(self.layout.start_stamp, base):
+                continue
+            if sync_name_stamp(base, self.layout) is None:
                 raise ExportError(
-                    f"sync file name is not {self.layout.sync_prefix}<sec>_<nsec>"
-                    f"{self.layout.sync_suffix}",
+                    f"start stamp file name does not match {self.layout.start_stamp_name} "
+                    "(<nsec>: at most 9 digits)",
                     path=self._storage.display(name),
                 )
+            by_folder.setdefault(folder, []).append(base)
         # A zip made of the participant folder holds everything under one top folder: trial ids
         # are relative to it, so that the folder and the zip of one export name trials alike.
         base = ""
@@ -559,7 +729,7 @@ class WalkitExport:
             trial_id = relative or self.path.stem
             if len(stamps) > 1:
                 raise ExportError(
-                    f"several sync files: {', '.join(sorted(stamps))}",
+                    f"several start stamp files: {', '.join(sorted(stamps))}",
                     path=self._storage.display(folder or "."),
                     trial=trial_id,
                 )
@@ -581,19 +751,24 @@ class WalkitExport:
             )
 
 
-def find_exports(raw: Path) -> list[Path]:
-    """Participant exports directly under `raw`: `*.zip` files and folders with a sync file.
+def find_exports(raw: Path, layout: ExportLayout | None = None) -> list[Path]:
+    """Participant exports directly under `raw`: `*.zip` files and folders with a start stamp.
 
     Args:
         raw: The acquisition folder.
+        layout: Names the start stamp files (`start_stamp`); the defaults when None.
 
     Returns:
         Sorted paths (folders that hold a `walker.bag`-style layout are not exports).
     """
+    patterns = (layout or DEFAULT_LAYOUT).start_stamp
     found: list[Path] = []
     for entry in sorted(raw.iterdir()):
         is_zip = entry.is_file() and entry.suffix.lower() == ".zip"
-        if is_zip or (entry.is_dir() and any(entry.rglob(f"{DEFAULT_LAYOUT.sync_prefix}*.stamp"))):
+        if is_zip or (
+            entry.is_dir()
+            and any(path.is_file() for pattern in patterns for path in entry.rglob(pattern))
+        ):
             found.append(entry)
     return found
 
@@ -703,13 +878,18 @@ def read_mvn_xlsx(
     frame_rate: float | None = None,
     name: str | None = None,
     trial: str | None = None,
+    contacts: Path | str | IO[bytes] | None = None,
+    contacts_name: str | None = None,
 ) -> MvnxRecording:
     """Read an MVN Excel export into the same `MvnxRecording` that read_mvnx gives.
 
     Sheets (see `XLSX_SHEETS`) map to MVNX channels; each has a `Frame` column and then one
     column per segment component (`Pelvis x`, `Right Upper Leg q0`, …). The frame rate comes
     from the "General Information" sheet ("Frame Rate") or from `frame_rate`; failing both it
-    is the WALKit default (60 Hz) with a warning. Excel exports carry no foot contacts.
+    is the WALKit default (60 Hz) with a warning. A workbook without the quaternion sheet gives
+    its orientation from "Segment Orientation - Euler" (see `euler_to_quaternion`). MVN's Excel
+    export carries no foot contacts: they come from the lab's second ("FC") workbook, read by
+    `read_contacts_workbook`, whose frames must be the MVN workbook's.
 
     Args:
         source: The .xlsx path or a seekable binary file object.
@@ -719,17 +899,20 @@ def read_mvn_xlsx(
         frame_rate: Rate to use when the workbook does not state it.
         name: How to name the source in messages.
         trial: Trial id for messages.
+        contacts: The foot-contact workbook paired with this one, if any.
+        contacts_name: How to name it in messages.
 
     Returns:
-        The recording, `foot_contacts=None`.
+        The recording; `foot_contacts` from `contacts`, None without it.
 
     Raises:
-        MvnxError: Unreadable workbook, no known sheet, sheets that disagree on frames.
+        MvnxError: Unreadable workbook, no known sheet, sheets that disagree on frames, a
+            contact workbook that is unreadable or covers other frames.
     """
     import openpyxl
 
     label = name or str(getattr(source, "name", source))
-    if contacts_required:
+    if contacts_required and contacts is None:
         from walkit_data.sync.errors import ContactsMissingError
 
         raise ContactsMissingError(
@@ -767,9 +950,11 @@ def read_mvn_xlsx(
         if rate is None:
             rate = XSENS_RATE_HZ
             warnings.append(f"no frame rate in the workbook: assumed {rate:g} Hz")
-        for sheet, channel in XLSX_SHEETS.items():
+        for sheet, channel in (*XLSX_SHEETS.items(), (EULER_SHEET, "orientation")):
             if sheet not in workbook.sheetnames or (wanted is not None and channel not in wanted):
                 continue
+            if sheet == EULER_SHEET and channel in data:
+                continue  # the quaternion sheet was read: the Euler angles add nothing
             rows = workbook[sheet].iter_rows(values_only=True)
             header = next(rows, None)
             if not header or str(header[0]).strip().lower() != "frame":
@@ -793,6 +978,12 @@ def read_mvn_xlsx(
                     trial=trial,
                 )
             values = body[:, 1:]
+            if sheet == EULER_SHEET:
+                values, columns = euler_to_quaternion(values, columns)
+                warnings.append(
+                    f"orientation from the {EULER_SHEET!r} sheet (no quaternion sheet), "
+                    "taken as MVN's x roll, y pitch, z yaw applied z-y-x"
+                )
             if channel in SEGMENT_CHANNELS:
                 labels = [_segment_label(c)[0] for c in columns]
                 seg_order = tuple(dict.fromkeys(labels))
@@ -815,6 +1006,13 @@ def read_mvn_xlsx(
     if frames.size and np.any(np.diff(frames) <= 0):
         raise MvnxError("Frame column is not increasing", path=label, trial=trial)
     kept = all_segments if keep is None else tuple(s for s in all_segments if s in keep)
+    states: NDArray[np.bool_] | None = None
+    if contacts is not None:
+        states = _paired_contacts(
+            contacts, frames, name=contacts_name or "contacts workbook", mvn=label, trial=trial
+        )
+    else:
+        warnings.append("MVN Excel export: no foot contacts")
     return MvnxRecording(
         source=label,
         version=None,
@@ -829,8 +1027,8 @@ def read_mvn_xlsx(
         time_s=(frames - (frames[0] if frames.size else 0)).astype(np.float64) / float(rate),
         channels=tuple(data),
         available_channels=tuple(data),
-        contact_states=None,
-        contact_labels=None,
+        contact_states=states,
+        contact_labels=None if states is None else MVNX_CONTACT_NAMES,
         calibration=(),
         ms=None,
         time_ms=None,
@@ -839,7 +1037,167 @@ def read_mvn_xlsx(
         rec_date_ms=None,
         segment_points={},
         truncated=False,
-        warnings=(*warnings, "MVN Excel export: no foot contacts"),
+        warnings=tuple(warnings),
         _data=data,
         trial=trial,
     )
+
+
+def euler_to_quaternion(
+    degrees: NDArray[np.float64], columns: Sequence[str]
+) -> tuple[NDArray[np.float64], list[str]]:
+    """MVN segment Euler angles (`Pelvis x|y|z`, degrees) as quaternions (`Pelvis q0..q3`).
+
+    MVN states segment orientation as x roll, y pitch, z yaw; they are composed as yaw about
+    z, then pitch about y, then roll about x (the Xsens convention), so the heading (z) of the
+    quaternion is the sheet's z exactly. q0 is the scalar part, as in MVNX.
+
+    Raises:
+        MvnxError: A segment without its three x, y, z columns.
+    """
+    by_segment: dict[str, dict[str, int]] = {}
+    for position, column in enumerate(columns):
+        segment, axis = _segment_label(column)
+        by_segment.setdefault(segment, {})[axis.lower()] = position
+    out: list[NDArray[np.float64]] = []
+    names: list[str] = []
+    for segment, axes in by_segment.items():
+        if set(axes) != {"x", "y", "z"}:
+            raise MvnxError(
+                f"sheet {EULER_SHEET!r}: segment {segment} has columns {sorted(axes)}, not x, y, z"
+            )
+        half = np.deg2rad(degrees[:, [axes["x"], axes["y"], axes["z"]]]) / 2.0
+        cr, cp, cy = np.cos(half).T
+        sr, sp, sy = np.sin(half).T
+        out.append(
+            np.column_stack(
+                [
+                    cr * cp * cy + sr * sp * sy,
+                    sr * cp * cy - cr * sp * sy,
+                    cr * sp * cy + sr * cp * sy,
+                    cr * cp * sy - sr * sp * cy,
+                ]
+            )
+        )
+        names.extend(f"{segment} q{k}" for k in range(4))
+    values = np.hstack(out) if out else np.empty((degrees.shape[0], 0))
+    return values, names
+
+
+_CONTACT_HEADERS: Final[dict[str, int]] = {
+    "leftfootheel": 0,
+    "leftheel": 0,
+    "leftfoottoe": 1,
+    "lefttoe": 1,
+    "rightfootheel": 2,
+    "rightheel": 2,
+    "rightfoottoe": 3,
+    "righttoe": 3,
+}
+
+
+def _header_key(value: object) -> str:
+    return re.sub(r"[\s_\-]", "", str(value)).lower()
+
+
+def read_contacts_workbook(
+    source: Path | str | IO[bytes], *, name: str | None = None, trial: str | None = None
+) -> tuple[NDArray[np.int64] | None, NDArray[np.bool_]]:
+    """The foot contacts of the lab's "FC" workbook: (frames or None, (n, 4) booleans).
+
+    The sheet read is the first whose name holds "contact" and then the first of the others
+    with the four columns `LeftFoot_Heel`, `LeftFoot_Toe`, `RightFoot_Heel`, `RightFoot_Toe`
+    (MVNX's contact names; spaces, underscores, case and "Foot" optional: `Left Heel`). An
+    optional `Frame` column gives MVN frame numbers. Values are 0/1 (or TRUE/FALSE).
+
+    Raises:
+        MvnxError: Unreadable workbook, no sheet with the four columns, a value not 0/1.
+    """
+    import openpyxl
+
+    label = name or str(getattr(source, "name", source))
+    try:
+        workbook = openpyxl.load_workbook(source, read_only=True, data_only=True)
+    except Exception as exc:  # openpyxl raises many types for a bad file
+        raise MvnxError(f"not a readable workbook: {exc}", path=label, trial=trial) from exc
+    try:
+        order = sorted(workbook.sheetnames, key=lambda sheet: "contact" not in sheet.lower())
+        for sheet in order:
+            rows = workbook[sheet].iter_rows(values_only=True)
+            header = next(rows, None) or ()
+            keys = [_header_key(h) for h in header]
+            where = {
+                _CONTACT_HEADERS[key]: column
+                for column, key in enumerate(keys)
+                if key in _CONTACT_HEADERS
+            }
+            if len(where) < 4:
+                continue
+            frame_column = keys.index("frame") if "frame" in keys else None
+            frames: list[int] = []
+            states: list[list[bool]] = []
+            for number, row in enumerate(rows, start=2):
+                if all(v is None for v in row):
+                    continue
+                try:
+                    if frame_column is not None:
+                        frame: Any = row[frame_column]
+                        frames.append(int(frame))
+                    states.append([_contact_value(row[where[j]]) for j in range(4)])
+                except (TypeError, ValueError, IndexError):
+                    raise MvnxError(
+                        f"sheet {sheet!r} row {number}: foot contacts must be 0 or 1 "
+                        f"(and Frame an integer), got {row!r}",
+                        path=label,
+                        trial=trial,
+                    ) from None
+            array = np.asarray(states, dtype=np.bool_).reshape(-1, 4)
+            return (np.asarray(frames, dtype=np.int64) if frame_column is not None else None,
+                    array)  # fmt: skip
+    finally:
+        workbook.close()
+    raise MvnxError(
+        "no sheet with the four foot-contact columns LeftFoot_Heel, LeftFoot_Toe, "
+        f"RightFoot_Heel, RightFoot_Toe (sheets: {', '.join(workbook.sheetnames)})",
+        path=label,
+        trial=trial,
+    )
+
+
+def _contact_value(value: object) -> bool:
+    if isinstance(value, bool):
+        return value
+    number = float(value)  # type: ignore[arg-type]
+    if number not in (0.0, 1.0):
+        raise ValueError(value)
+    return number == 1.0
+
+
+def _paired_contacts(
+    source: Path | str | IO[bytes],
+    frames: NDArray[np.int64],
+    *,
+    name: str,
+    mvn: str,
+    trial: str | None,
+) -> NDArray[np.bool_]:
+    contact_frames, states = read_contacts_workbook(source, name=name, trial=trial)
+    if contact_frames is None:
+        if states.shape[0] != frames.size:
+            raise MvnxError(
+                f"{states.shape[0]} rows of foot contacts for {frames.size} frames in {mvn}: "
+                "not the same recording?",
+                path=name,
+                trial=trial,
+            )
+        return states
+    if not np.array_equal(contact_frames, frames):
+        span = f"{contact_frames[0]}..{contact_frames[-1]}" if contact_frames.size else "none"
+        mvn_span = f"{frames[0]}..{frames[-1]}" if frames.size else "none"
+        raise MvnxError(
+            f"foot contacts for frames {span} ({contact_frames.size}) but {mvn} has frames "
+            f"{mvn_span} ({frames.size}): not the same recording?",
+            path=name,
+            trial=trial,
+        )
+    return states

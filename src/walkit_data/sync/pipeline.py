@@ -20,8 +20,9 @@ import hashlib
 import json
 import os
 import shutil
+import tomllib
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,10 +32,10 @@ import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import contracts
 from walkit_data.atomic import atomic_dir, atomic_path
-from walkit_data.contracts import NS_PER_S, SCHEMA_VERSION
+from walkit_data.contracts import BAG_FILE, NS_PER_S, ROS2_BAG_DIR, SCHEMA_VERSION
 from walkit_data.errors import InputMissingError, WalkitError
 from walkit_data.parallel import Outcome, run_all
-from walkit_data.protocols import TrialSpec, read_schedule
+from walkit_data.protocols import TrialSpec, load_protocol
 from walkit_data.sync import columns, resample
 from walkit_data.sync.bags import find_bag
 from walkit_data.sync.camera import CameraStream, CameraTiming, analyse_camera, match_nearest
@@ -47,7 +48,15 @@ from walkit_data.sync.clock import (
     solve_trial,
 )
 from walkit_data.sync.errors import SyncError
-from walkit_data.sync.export import ZIP_SEPARATOR, WalkitExport, find_exports
+from walkit_data.sync.export import ZIP_SEPARATOR, ExportLayout, WalkitExport, find_exports
+from walkit_data.sync.naming import (
+    NamingError,
+    canonical_subject,
+    canonical_trial,
+    check_unique,
+    read_canonical_schedule,
+    unmatched_reasons,
+)
 from walkit_data.sync.trial import (
     XSENS_CHANNELS,
     XSENS_OPTIONAL,
@@ -84,10 +93,16 @@ class TrialJob:
     export_path: str | None = None  # WALKit folder export (folder or zip) holding the trial
     export_trial: str | None = None  # the trial's id inside that export
     export_location: str | None = None  # its folder, or `archive.zip!/folder`
+    source_subject: str | None = None  # the names in raw/ when they are not S01/T01
+    source_trial: str | None = None
 
     @property
     def key(self) -> str:
         return f"{self.subject}/{self.trial}"
+
+    @property
+    def raw_subject(self) -> Path:
+        return Path(self.raw) / (self.source_subject or self.subject)
 
     @property
     def is_export(self) -> bool:
@@ -97,7 +112,7 @@ class TrialJob:
     def raw_trial(self) -> Path:
         if self.export_location is not None and ZIP_SEPARATOR not in self.export_location:
             return Path(self.export_location)
-        return Path(self.raw) / self.subject / self.trial
+        return self.raw_subject / (self.source_trial or self.trial)
 
     def raw_trial_ref(self) -> str:
         """The raw trial as sync.json names it: relative to the synced trial folder."""
@@ -125,6 +140,14 @@ class TrialResult:
     status: str  # ok | failed | skipped
     action: str  # synced | up-to-date | failed | no raw data
     reasons: list[str] = field(default_factory=list)
+    source_subject: str = ""  # the subject and trial as raw/ names them
+    source_trial: str = ""
+    source_path: str = ""  # the raw trial, relative to raw/ (`S01.zip!/T01` inside a zip)
+
+    @property
+    def renamed(self) -> bool:
+        """Whether raw/ names the trial otherwise than its canonical SXX/TYY."""
+        return (self.source_subject, self.source_trial) != (self.subject, self.trial)
 
 
 @dataclass
@@ -190,7 +213,7 @@ def _input_files(job: TrialJob) -> list[Path]:
     files.append(mvnx)
     for shared in (
         Path(job.raw) / contracts.ACQUISITION_FILE,
-        Path(job.raw) / job.subject / contracts.SCHEDULE_FILE,
+        job.raw_subject / contracts.SCHEDULE_FILE,
     ):
         if shared.exists():
             files.append(shared)
@@ -206,7 +229,7 @@ def input_stamp(job: TrialJob) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class FoundTrial:
-    """A trial found in raw/: its ids, schedule row and, for a WALKit export, where it is."""
+    """A trial found in raw/: canonical ids, source names, schedule row, where it is."""
 
     subject: str
     trial: str
@@ -214,61 +237,205 @@ class FoundTrial:
     export_path: str | None = None
     export_trial: str | None = None
     export_location: str | None = None
+    source_subject: str = ""
+    source_trial: str = ""
+    source_path: str = ""
+    error: str | None = None  # why it cannot be synced (its schedule did not match)
 
 
-def discover(raw: Path) -> list[FoundTrial]:
-    """The trials of an acquisition, in subject and trial order.
+def _is_id(name: str, prefix: str) -> bool:
+    return len(name) >= 2 and name[0] == prefix and name[1:].isdigit()
 
-    Bag layout: per subject folder, the schedule's rows (or the T?? folders). WALKit folder
-    exports (`S01.zip` or a folder holding `sync_*.stamp` files): their trials.
+
+def _has_bag(folder: Path) -> bool:
+    return any(
+        (folder / name).exists()
+        for name in (BAG_FILE, ROS2_BAG_DIR, f"{ROS2_BAG_DIR}.mcap", f"{ROS2_BAG_DIR}.db3")
+    )
+
+
+def _bag_trials(subject: Path) -> dict[str, str]:
+    """canonical trial -> folder name: `T01` folders, and any numbered folder holding a bag."""
+    found: list[tuple[str, str]] = []
+    for folder in sorted(p for p in subject.iterdir() if p.is_dir()):
+        canonical = canonical_trial(folder.name)
+        if canonical is not None and (_is_id(folder.name, "T") or _has_bag(folder)):
+            found.append((folder.name, canonical))
+    check_unique(found, what="trial folders", path=subject)
+    return {canonical: name for name, canonical in found}
+
+
+def _schedule(
+    raw: Path, names: Sequence[str], circuits: Sequence[str]
+) -> tuple[Path | None, dict[str, TrialSpec], str | None]:
+    """The subject's schedule (raw/<name>/schedule.csv, first found), its rows, or why not."""
+    for name in names:
+        path = raw / name / contracts.SCHEDULE_FILE
+        if path.exists():
+            try:
+                return path, read_canonical_schedule(path, circuits), None
+            except WalkitError as exc:
+                return path, {}, exc.one_line()
+    return None, {}, None
+
+
+def _subject_trials(
+    raw: Path,
+    subject: str,
+    source_subject: str,
+    trials: dict[str, FoundTrial],
+    circuits: Sequence[str],
+    *,
+    planned_rows_skip: bool,
+) -> list[FoundTrial]:
+    """Attach the schedule rows to a subject's trials; what does not pair is named."""
+    path, rows, error = _schedule(raw, list(dict.fromkeys((subject, source_subject))), circuits)
+    out: list[FoundTrial] = []
+    if error is not None:
+        return [replace(found, error=error) for _, found in sorted(trials.items())]
+    if path is None:
+        return [found for _, found in sorted(trials.items())]
+    lone_trials, lone_rows = unmatched_reasons(
+        rows, {c: f.source_trial for c, f in trials.items()}, path
+    )
+    for canonical, found in sorted(trials.items()):
+        spec = rows.get(canonical)
+        out.append(
+            replace(
+                found,
+                spec=None if spec is None else asdict(spec),
+                error=lone_trials.get(canonical),
+            )
+        )
+    for canonical, reason in sorted(lone_rows.items()):
+        # Bag layout: a planned trial with no folder was not recorded (skipped, as listed in
+        # the index); an export names its trials itself, so a row it lacks is an error.
+        out.append(
+            FoundTrial(
+                subject,
+                canonical,
+                asdict(rows[canonical]),
+                source_subject=source_subject,
+                source_trial=canonical,
+                source_path=f"{source_subject}/{canonical}",
+                error=None if planned_rows_skip else reason,
+            )
+        )
+    return out
+
+
+def _circuits(config: AcquisitionConfig) -> tuple[str, ...]:
+    if config.circuits:
+        return config.circuits
+    return tuple(circuit.name for circuit in load_protocol().circuits)
+
+
+def discover(raw: Path, layout: ExportLayout | None = None) -> list[FoundTrial]:
+    """The trials of an acquisition under canonical names, in subject and trial order.
+
+    Bag layout: per subject folder (`S01`, or any numbered folder holding numbered trial
+    folders with a bag), the schedule's rows and the trial folders. WALKit folder exports (a
+    folder or zip holding start stamps): their trials. Names map to `SXX/TYY` by their number
+    (naming.py); a schedule row matches the trial of its number.
+
+    Args:
+        raw: The acquisition folder.
+        layout: The export layout; None reads it from raw/acquisition.toml `[export]`.
 
     Raises:
         InputMissingError: raw/ is missing or has no subject.
+        NamingError: Two subjects or trials that map to one canonical name.
         ExportError: an export cannot be listed.
     """
     hint = "run `walkit-data simulate --out raw/` or point to your acquisition"
     if not raw.is_dir():
         raise InputMissingError(f"raw acquisition folder not found: {hint}", path=raw)
-    exports = find_exports(raw)
+    config = AcquisitionConfig.load(raw)
+    layout = layout or config.export
+    circuits = _circuits(config)
+    exports = find_exports(raw, layout)
     export_names = {path.name for path in exports}
-    subjects = sorted(
-        p
-        for p in raw.iterdir()
-        if p.is_dir() and _is_id(p.name, "S") and p.name not in export_names
+    export_subjects: dict[str, str] = {}
+    for export in exports:
+        stem = export.stem if export.is_file() else export.name
+        canonical = canonical_subject(stem)
+        if canonical is None:
+            raise NamingError(
+                "export name holds no single subject number (name it S01, P01, Participant_1, ...)",
+                path=export,
+            )
+        export_subjects[stem] = canonical
+    subjects: list[tuple[Path, str, dict[str, str]]] = []
+    for folder in sorted(p for p in raw.iterdir() if p.is_dir() and p.name not in export_names):
+        canonical = canonical_subject(folder.name)
+        if canonical is None:
+            continue
+        trial_folders = _bag_trials(folder)
+        if not trial_folders and not _is_id(folder.name, "S"):
+            continue
+        if not trial_folders and canonical in export_subjects.values():
+            continue  # raw/S01/ holding only the schedule of the export Participant_1.zip
+        subjects.append((folder, canonical, trial_folders))
+    check_unique(
+        [(f.name, c) for f, c, _ in subjects] + list(export_subjects.items()),
+        what="subjects",
+        path=raw,
     )
     if not subjects and not exports:
         raise InputMissingError(
             f"no subject folders (S01, ...) or WALKit exports in the acquisition: {hint}", path=raw
         )
     found: list[FoundTrial] = []
-    for subject in subjects:
-        schedule = subject / contracts.SCHEDULE_FILE
-        folders = {p.name for p in subject.iterdir() if p.is_dir() and _is_id(p.name, "T")}
-        rows: dict[str, dict[str, Any]] = {}
-        if schedule.exists():
-            rows = {spec.trial: asdict(spec) for spec in read_schedule(schedule)}
-        for name in sorted(set(rows) | folders):
-            found.append(FoundTrial(subject.name, name, rows.get(name)))
+    for folder, subject, trial_folders in subjects:
+        trials = {
+            canonical: FoundTrial(
+                subject,
+                canonical,
+                None,
+                source_subject=folder.name,
+                source_trial=name,
+                source_path=f"{folder.name}/{name}",
+            )
+            for canonical, name in trial_folders.items()
+        }
+        found += _subject_trials(
+            raw, subject, folder.name, trials, circuits, planned_rows_skip=True
+        )
     for export in exports:
-        participant = export.stem if export.is_file() else export.name
-        schedule = raw / participant / contracts.SCHEDULE_FILE
-        rows = {}
-        if schedule.exists():
-            rows = {spec.trial: asdict(spec) for spec in read_schedule(schedule)}
-        with WalkitExport(export) as opened:
-            for item in opened.trials:
-                name = item.id.rsplit("/", 1)[-1]
-                found.append(
-                    FoundTrial(
-                        participant, name, rows.get(name), str(export), item.id, item.location
-                    )
+        stem = export.stem if export.is_file() else export.name
+        subject = export_subjects[stem]
+        with WalkitExport(export, layout=layout) as opened:
+            items = opened.trials
+        pairs: list[tuple[str, str]] = []
+        for item in items:
+            name = item.id.rsplit("/", 1)[-1]
+            canonical = canonical_trial(name)
+            if canonical is None:
+                raise NamingError(
+                    f"trial folder {item.id!r} holds no single trial number (name it T01, "
+                    "Trial_1, ...)",
+                    path=export,
                 )
+            pairs.append((item.id, canonical))
+        check_unique(pairs, what="trial folders", path=export)
+        separator = ZIP_SEPARATOR if export.is_file() else "/"
+        trials = {
+            canonical: FoundTrial(
+                subject,
+                canonical,
+                None,
+                str(export),
+                item.id,
+                item.location,
+                source_subject=stem,
+                source_trial=item.id,
+                source_path=f"{export.name}{separator}{item.folder}",
+            )
+            for item, (_, canonical) in zip(items, pairs, strict=True)
+        }
+        found += _subject_trials(raw, subject, stem, trials, circuits, planned_rows_skip=False)
     found.sort(key=lambda f: (f.subject, f.trial))
     return found
-
-
-def _is_id(name: str, prefix: str) -> bool:
-    return len(name) >= 2 and name[0] == prefix and name[1:].isdigit()
 
 
 # -- pass 1: read ------------------------------------------------------------------------------
@@ -486,7 +653,8 @@ def _read_raw(job: TrialJob, config: AcquisitionConfig) -> tuple[WalkerStreams, 
         xsens = read_xsens(raw_trial / contracts.MVNX_FILE, trial=job.key)
         return walker, xsens, os.path.relpath(bag_path, raw_trial)
     assert job.export_trial is not None
-    with WalkitExport(Path(job.export_path)) as export:
+    layout = ExportLayout.from_json(job.options.get("export_layout", {}))
+    with WalkitExport(Path(job.export_path), layout=layout) as export:
         trial = export.trial(job.export_trial)
         camera = trial.camera()
         depth = trial.depth()
@@ -634,6 +802,10 @@ def finish_trial(item: FinishJob) -> str:
         "subject": job.subject,
         "trial": job.trial,
         "raw_trial": payload.get("raw_trial", os.path.relpath(job.raw_trial, final)),
+        "source": {
+            "subject": job.source_subject or job.subject,
+            "trial": job.source_trial or job.trial,
+        },
         "inputs": payload["inputs"],
         "pooled_digest": item.pooled_digest,
         "xsens_start_ns": model.xsens_start_ns,
@@ -711,6 +883,7 @@ def sync_acquisition(
     force: bool = False,
     show_progress: bool = True,
     follow_lag_s: float = DEFAULT_FOLLOW_LAG_S,
+    export_layout: Path | None = None,
 ) -> SyncSummary:
     """Sync every trial of a raw acquisition into `out`.
 
@@ -722,19 +895,23 @@ def sync_acquisition(
         show_progress: draw progress bars.
         follow_lag_s: the pelvis's lag behind the walker assumed when no recDate anchor fixes
             the absolute Xsens latency.
+        export_layout: a TOML file of `[export]` patterns for WALKit folder exports; its keys
+            replace those of raw/acquisition.toml `[export]`.
 
     Returns:
         The per-trial outcome; `out/index.parquet` lists it too.
 
     Raises:
         InputMissingError: raw/ is missing or holds no subject.
+        NamingError: two sources map to one canonical SXX/TYY.
+        UnknownKeyError: an `[export]` key nobody reads.
     """
     # Everything imported so far lives as long as the process: keep the collector from
     # rescanning it (and, with --jobs, from touching the pages forked workers share).
     gc.freeze()
     try:
         return _sync(raw, out, jobs=jobs, force=force, show_progress=show_progress,
-                     follow_lag_s=follow_lag_s)  # fmt: skip
+                     follow_lag_s=follow_lag_s, export_layout=export_layout)  # fmt: skip
     finally:
         gc.unfreeze()
 
@@ -747,27 +924,40 @@ def _sync(
     force: bool,
     show_progress: bool,
     follow_lag_s: float,
+    export_layout: Path | None,
 ) -> SyncSummary:
     raw = Path(raw)
     out = Path(out)
-    found = discover(raw)
-    options = {"follow_lag_s": follow_lag_s}
+    layout = resolve_layout(raw, export_layout)
+    found = discover(raw, layout)
+    options: dict[str, Any] = {"follow_lag_s": follow_lag_s}
+    # Only export trials carry the layout: a bag trial's input stamp does not depend on it.
+    export_options = {**options, "export_layout": layout.to_json()}
     results: dict[str, TrialResult] = {}
     todo: list[TrialJob] = []
     for item in found:
         job = TrialJob(
-            str(raw), str(out), item.subject, item.trial, item.spec, force, options,
-            item.export_path, item.export_trial, item.export_location,
+            raw=str(raw), out=str(out), subject=item.subject, trial=item.trial, spec=item.spec,
+            force=force, options=export_options if item.export_path else options,
+            export_path=item.export_path, export_trial=item.export_trial,
+            export_location=item.export_location, source_subject=item.source_subject,
+            source_trial=item.source_trial,
         )  # fmt: skip
-        if not job.is_export and not job.raw_trial.is_dir():
-            results[job.key] = TrialResult(
-                item.subject, item.trial, item.spec, "skipped", "no raw data",
-                ["no raw trial folder"],
-            )  # fmt: skip
+        result = TrialResult(
+            item.subject, item.trial, item.spec, "ok", "synced",
+            source_subject=item.source_subject, source_trial=item.source_trial,
+            source_path=item.source_path,
+        )  # fmt: skip
+        results[job.key] = result
+        if item.error is not None:
+            _fail(result, item.error)
             _remove_outputs(job)
-            continue
-        results[job.key] = TrialResult(item.subject, item.trial, item.spec, "ok", "synced")
-        todo.append(job)
+        elif not job.is_export and not job.raw_trial.is_dir():
+            result.status, result.action = "skipped", "no raw data"
+            result.reasons.append("no raw trial folder")
+            _remove_outputs(job)
+        else:
+            todo.append(job)
     staged = run_all(
         stage_trial, todo, jobs=jobs, description="sync: read", label=_label,
         show_progress=show_progress,
@@ -815,8 +1005,37 @@ def _fail(result: TrialResult, reason: str) -> None:
     result.reasons.append(reason)
 
 
+def resolve_layout(raw: Path, export_layout: Path | None) -> ExportLayout:
+    """The export layout: defaults, then raw/acquisition.toml `[export]`, then the given file.
+
+    Raises:
+        SyncError: The layout file cannot be read.
+        UnknownKeyError: A key that is not a layout field.
+        ExportError: A value that is not a pattern.
+    """
+    layout = AcquisitionConfig.load(raw).export
+    if export_layout is None:
+        return layout
+    try:
+        document = tomllib.loads(Path(export_layout).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise SyncError(f"cannot read the export layout: {exc}", path=export_layout) from exc
+    table = document.get("export", document)
+    if not isinstance(table, dict) or ("export" in document and len(document) > 1):
+        raise SyncError(
+            "an export layout file holds the [export] keys, at top level or in one [export] table",
+            path=export_layout,
+        )
+    return ExportLayout.from_table(table, where=str(export_layout), base=layout)
+
+
 def write_index(out: Path, results: Sequence[TrialResult]) -> None:
-    """synced/index.parquet: one row per trial with its schedule, status and reasons."""
+    """synced/index.parquet: one row per trial with its schedule, status, reasons and sources.
+
+    `path` is the synced trial folder relative to synced/ (what later stages open);
+    `source_subject`, `source_trial`, `source_path` are the names and the raw trial as raw/
+    has them (`source_path` relative to raw/, `Participant_1.zip!/Trial_1` inside a zip).
+    """
     rows: list[dict[str, Any]] = []
     for r in results:
         spec = r.spec or {}
@@ -824,14 +1043,21 @@ def write_index(out: Path, results: Sequence[TrialResult]) -> None:
             {
                 "subject": r.subject,
                 "trial": r.trial,
+                "path": f"{r.subject}/{r.trial}",
                 "circuit": spec.get("circuit"),
                 "direction": spec.get("direction"),
                 "speed_mps": float(spec["speed_mps"]) if "speed_mps" in spec else np.nan,
                 "status": r.status,
                 "reasons": "; ".join(r.reasons),
+                "source_subject": r.source_subject or r.subject,
+                "source_trial": r.source_trial or r.trial,
+                "source_path": r.source_path or f"{r.subject}/{r.trial}",
             }
         )
-    names = ["subject", "trial", "circuit", "direction", "speed_mps", "status", "reasons"]
+    names = [
+        "subject", "trial", "circuit", "direction", "speed_mps", "status", "reasons",
+        "path", "source_subject", "source_trial", "source_path",
+    ]  # fmt: skip
     table = pa.table(
         {
             name: (

@@ -14,6 +14,7 @@ from walkit_data import contracts
 from walkit_data.sync.bags import BagReader, RawMessage
 from walkit_data.sync.camera import CameraStream
 from walkit_data.sync.errors import BagError, SyncError
+from walkit_data.sync.export import DEFAULT_LAYOUT, ExportLayout
 from walkit_data.sync.messages import (
     HEADER_TYPES,
     JOY_TYPES,
@@ -47,6 +48,8 @@ class AcquisitionConfig:
     topics: dict[str, str] = field(default_factory=lambda: dict(contracts.DEFAULT_TOPICS))
     storage: str = "rosbag1"
     source: str = "defaults"
+    export: ExportLayout = DEFAULT_LAYOUT  # the [export] table: WALKit folder export patterns
+    circuits: tuple[str, ...] = ()  # [[protocol.circuits]] names; () when not stated
 
     @classmethod
     def load(cls, raw: Path) -> AcquisitionConfig:
@@ -76,6 +79,14 @@ class AcquisitionConfig:
                 topics=topics,
                 storage=str(dict(data.get("storage", {})).get("format", "rosbag1")),
                 source=str(path),
+                export=ExportLayout.from_table(
+                    dict(data.get("export", {})), where=f"{path} [export]"
+                ),
+                circuits=tuple(
+                    str(dict(c)["name"])
+                    for c in dict(data.get("protocol", {})).get("circuits", [])
+                    if "name" in dict(c)
+                ),
             )
         except (TypeError, ValueError) as exc:
             raise SyncError(f"invalid acquisition file: {exc}", path=path) from exc
