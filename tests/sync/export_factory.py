@@ -172,3 +172,195 @@ def write_export(
                 zf.write(path, path.relative_to(root).as_posix())
     shutil.rmtree(folder)
     return archive, truths
+
+
+# -- the lab's own layout, built from a simulated subject ---------------------------------------
+
+LAB_SEGMENTS = ("Pelvis", "LeftFoot", "RightFoot")
+_LAB_SHEETS = {
+    "Segment Position": ("position", ("x", "y", "z")),
+    "Segment Velocity": ("velocity", ("x", "y", "z")),
+    "Segment Angular Velocity": ("angularVelocity", ("x", "y", "z")),
+}
+ContactsKind = Literal["fc", "none"]
+OrientationKind = Literal["quat", "euler"]
+
+
+def quaternion_to_euler_deg(q: np.ndarray) -> np.ndarray:
+    """(n, 4) q0..q3 -> (n, 3) x roll, y pitch, z yaw in degrees (z-y-x), MVN's Euler sheet."""
+    w, x, y, z = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.rad2deg(np.column_stack([roll, pitch, yaw]))
+
+
+def write_mvn_workbooks(
+    mvnx: Path,
+    workbook: Path,
+    contacts_workbook: Path | None,
+    *,
+    orientation: OrientationKind = "quat",
+    frame_rate_in_info: bool = True,
+    contact_headers: tuple[str, str, str, str] = (
+        "LeftFoot_Heel",
+        "LeftFoot_Toe",
+        "RightFoot_Heel",
+        "RightFoot_Toe",
+    ),
+    contacts_frames: slice | None = None,
+) -> dict[str, np.ndarray]:
+    """The lab's two workbooks from an MVNX: the MVN export and the "FC" one (contacts).
+
+    Returns the written arrays: "frames", "orientation" (quaternions, n x 12), "contacts" (n x 4).
+    """
+    import openpyxl
+
+    from walkit_data.sync.mvnx import read_mvnx
+
+    rec = read_mvnx(
+        mvnx,
+        channels=("position", "velocity", "orientation", "angularVelocity", "footContacts"),
+        segments=LAB_SEGMENTS,
+    )
+    frames = np.asarray(rec.index, dtype=np.int64)
+    book = openpyxl.Workbook(write_only=True)
+    info = book.create_sheet("General Information")
+    info.append(["MVN version", "2019.2.1"])
+    if frame_rate_in_info:
+        info.append(["Frame Rate", rec.frame_rate])
+    info.append(["Configuration", rec.configuration or "FullBody"])
+    quats = np.hstack([rec.segment_channel(s, "orientation") for s in LAB_SEGMENTS])
+    sheets = dict(_LAB_SHEETS)
+    if orientation == "quat":
+        sheets = {"Segment Orientation - Quat": ("orientation", ("q0", "q1", "q2", "q3")), **sheets}
+    else:
+        sheets = {"Segment Orientation - Euler": ("euler", ("x", "y", "z"))}
+    for sheet_name, (channel, components) in sheets.items():
+        sheet = book.create_sheet(sheet_name)
+        sheet.append(
+            ["Frame", *[f"{display_name(s)} {c}" for s in LAB_SEGMENTS for c in components]]
+        )
+        if channel == "euler":
+            data = np.hstack(
+                [
+                    quaternion_to_euler_deg(rec.segment_channel(s, "orientation"))
+                    for s in LAB_SEGMENTS
+                ]
+            )
+        else:
+            data = np.hstack([rec.segment_channel(s, channel) for s in LAB_SEGMENTS])
+        for frame, row in zip(frames.tolist(), data.tolist(), strict=True):
+            sheet.append([frame, *row])
+    book.create_sheet("Markers").append(["Frame", "Marker"])
+    book.save(workbook)
+    assert rec.contact_states is not None
+    states = rec.contact_states.astype(np.int64)
+    if contacts_workbook is not None:
+        fc = openpyxl.Workbook(write_only=True)
+        sheet = fc.create_sheet("Foot Contacts")
+        sheet.append(["Frame", *contact_headers])
+        keep = contacts_frames or slice(None)
+        for frame, row in zip(frames[keep].tolist(), states[keep].tolist(), strict=True):
+            sheet.append([frame, *row])
+        fc.save(contacts_workbook)
+    return {"frames": frames, "orientation": quats, "contacts": states}
+
+
+@dataclass
+class LabTrial:
+    """One trial of a lab-layout participant and what it was made from."""
+
+    source: str  # Participant_1/Trial_1
+    sim_trial: str  # T01 of the simulated subject
+    start_ns: int
+    rgb_stamps_ns: np.ndarray
+    depth_stamps_ns: np.ndarray
+    workbooks: dict[str, np.ndarray]
+
+
+def write_lab_participant(
+    sim_raw: Path,
+    dest: Path,
+    *,
+    sim_subject: str = "S01",
+    participant: int = 1,
+    contacts: ContactsKind = "fc",
+    orientation: OrientationKind = "quat",
+    as_zip: bool = True,
+    size: tuple[int, int] = (64, 48),
+) -> tuple[Path, list[LabTrial]]:
+    """A participant laid out as the lab's scripts read it, from a simulated subject.
+
+    `Participant_<p>/Trial_<t>/` (unpadded), `gait_rgb_T<t>_P<p>.avi` +
+    `gait_rgb_time_stamps_T<t>_P<p>.txt`,
+    `gait_depth_registered/…_<index>_<sec>_<nsec>.png` with nsec NOT zero-padded,
+    `sync_<sec>_<nsec>.stamp`, `Xsens_Trial_<t>.xlsx` (MVN export) and `Xsens_Trial_<t>_FC.xlsx`
+    (foot contacts), no MVNX; the schedule in `dest/Participant_<p>/schedule.csv` keyed
+    `Trial_<t>`. Camera stamps, the start and the Xsens frames are the simulated trial's.
+    """
+    from walkit_data.sync.trial import AcquisitionConfig, read_walker
+
+    config = AcquisitionConfig.load(sim_raw)
+    name = f"Participant_{participant}"
+    root = dest / name
+    trials: list[LabTrial] = []
+    width, height = size
+    schedule_lines = (sim_raw / sim_subject / "schedule.csv").read_text().splitlines()
+    kept_rows = [schedule_lines[0]]
+    for trial_dir in sorted((sim_raw / sim_subject).glob("T??")):
+        number = int(trial_dir.name[1:])
+        walker = read_walker(trial_dir / "walker.bag", config, trial=trial_dir.name)
+        starts = [
+            t for t, e in zip(walker.trigger_t, walker.trigger_edges, strict=True) if e == "start"
+        ]
+        start_ns = int(starts[0])
+        folder = root / f"Trial_{number}"
+        depth_dir = folder / "gait_depth_registered"
+        depth_dir.mkdir(parents=True)
+        sec, nsec = divmod(start_ns, NS_PER_S)
+        (folder / f"sync_{sec}_{nsec}.stamp").write_text("")
+        rgb = walker.cameras["rgb"].stamp_ns
+        (folder / f"gait_rgb_time_stamps_T{number}_P{participant}.txt").write_text(
+            "\n".join(_stamp_text(int(s), "seconds") for s in rgb) + "\n"
+        )
+        writer = cv2.VideoWriter(
+            str(folder / f"gait_rgb_T{number}_P{participant}.avi"),
+            cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (width, height),
+        )  # fmt: skip
+        ramp = np.linspace(0, 255, width, dtype=np.uint8)[None, :, None]
+        for k in range(rgb.size):
+            writer.write(np.broadcast_to(ramp, (height, width, 3)) // 2 + (k % 64))
+        writer.release()
+        depth = walker.cameras["depth"].stamp_ns
+        image = np.full((height, width), 1500, dtype=np.uint16)
+        for k, stamp in enumerate(depth.tolist()):
+            s, ns = divmod(int(stamp), NS_PER_S)
+            assert cv2.imwrite(
+                str(depth_dir / f"gait_depth_registered_{k:05d}_{s}_{ns}.png"), image
+            )
+        (folder / "posture_rgb_time_stamps.txt").write_text("1.0\n")
+        books = write_mvn_workbooks(
+            trial_dir / "xsens.mvnx",
+            folder / f"Xsens_Trial_{number}.xlsx",
+            folder / f"Xsens_Trial_{number}_FC.xlsx" if contacts == "fc" else None,
+            orientation=orientation,
+        )
+        trials.append(
+            LabTrial(f"{name}/Trial_{number}", trial_dir.name, start_ns, rgb, depth, books)
+        )
+        row = next(line for line in schedule_lines[1:] if line.startswith(f"{trial_dir.name},"))
+        kept_rows.append(f"Trial_{number}," + row.split(",", 1)[1])
+    schedule_dir = dest / name
+    if not as_zip:
+        (schedule_dir / "schedule.csv").write_text("\n".join(kept_rows) + "\n")
+        return root, trials
+    archive = dest / f"{name}.zip"
+    with zipfile.ZipFile(archive, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for path in sorted(root.rglob("*")):
+            if path.is_file():
+                zf.write(path, path.relative_to(dest).as_posix())
+    shutil.rmtree(root)
+    schedule_dir.mkdir()
+    (schedule_dir / "schedule.csv").write_text("\n".join(kept_rows) + "\n")
+    return archive, trials

@@ -226,7 +226,8 @@ def test_truncated_mvnx_in_a_zip_names_the_member(tmp_path: Path) -> None:
 def test_broken_inputs_name_the_file_and_trial(tmp_path: Path) -> None:
     folder, _ = ef.write_export(tmp_path / "a", xsens=None, n_frames=4)
     (folder / "T01" / "gait_rgb.avi").unlink()
-    with WalkitExport(folder) as export, pytest.raises(ExportError, match=r"missing video: no file matches \*gait\*\.avi"):
+    missing = r"missing video: no file matches \*gait\*\.avi"
+    with WalkitExport(folder) as export, pytest.raises(ExportError, match=missing):
         export.trial("T01").camera()
 
     folder, _ = ef.write_export(tmp_path / "b", xsens=None, n_frames=4)
@@ -262,7 +263,10 @@ def test_broken_inputs_name_the_file_and_trial(tmp_path: Path) -> None:
 def test_two_sync_files_in_one_trial_are_refused(tmp_path: Path) -> None:
     folder, _ = ef.write_export(tmp_path, xsens=None, n_frames=3)
     (folder / "T01" / "sync_1614163000_000000000.stamp").write_text("")
-    with WalkitExport(folder) as export, pytest.raises(ExportError, match="several start stamp files"):
+    with (
+        WalkitExport(folder) as export,
+        pytest.raises(ExportError, match="several start stamp files"),
+    ):
         _ = export.trials
 
 

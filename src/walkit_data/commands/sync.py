@@ -32,6 +32,15 @@ def _print_summary(summary: SyncSummary) -> None:
             f"({summary.pooled['latency_source']})",
             highlight=False,
         )
+    renamed = [r for r in summary.results if r.renamed]
+    if renamed:
+        # Once per run: the canonical names later stages see, and where each came from.
+        pairs = ", ".join(
+            f"{r.source_subject}/{r.source_trial} -> {r.subject}/{r.trial}" for r in renamed
+        )
+        console.print(
+            f"trial names: {pairs} (index.parquet: source_*)", highlight=False, soft_wrap=True
+        )
     failed = [r for r in summary.results if r.status == "failed"]
     if failed:
         table = Table(title="failed trials", show_lines=False)
@@ -64,6 +73,16 @@ def register(app: typer.Typer) -> None:
             ),
         ] = 100.0,
         quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+        export_layout: Annotated[
+            Path | None,
+            typer.Option(
+                "--export-layout",
+                help="TOML file of [export] patterns for WALKit folder exports (overrides "
+                "raw/acquisition.toml [export]).",
+                exists=True,
+                dir_okay=False,
+            ),
+        ] = None,
     ) -> None:
         """Align the clocks and resample every trial onto its camera frames, as synced/.
 
@@ -82,6 +101,7 @@ def register(app: typer.Typer) -> None:
                 force=force,
                 show_progress=not quiet,
                 follow_lag_s=follow_lag_ms / 1e3,
+                export_layout=export_layout,
             )
         except InputMissingError as exc:
             Console(stderr=True).print(

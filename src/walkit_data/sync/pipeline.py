@@ -581,7 +581,7 @@ def stage_trial(job: TrialJob) -> str:
     ):
         return "reused"
     config = AcquisitionConfig.load(Path(job.raw))
-    walker, xsens, bag_ref = _read_raw(job, config)
+    walker, xsens, bag_ref, contacts_source = _read_raw(job, config)
     warnings = list(walker.warnings) + [f"xsens: {w}" for w in xsens.warnings]
     frames, timings = build_frames(walker, config, bag_ref)
     for timing in timings.values():
@@ -632,6 +632,8 @@ def stage_trial(job: TrialJob) -> str:
             "frames": xsens.n_frames,
             "rate_hz": xsens.frame_rate,
             "truncated": xsens.truncated,
+            # where the foot contacts came from; None: unavailable, lh lt rh rt are -1
+            "contacts": contacts_source,
         },
         "xsens_contacts": xsens.contacts is not None,
         "warnings": warnings,
@@ -645,13 +647,17 @@ def stage_trial(job: TrialJob) -> str:
     return "read"
 
 
-def _read_raw(job: TrialJob, config: AcquisitionConfig) -> tuple[WalkerStreams, XsensStreams, str]:
+def _read_raw(
+    job: TrialJob, config: AcquisitionConfig
+) -> tuple[WalkerStreams, XsensStreams, str, str | None]:
+    """The trial's streams, its bag path and the file its foot contacts came from (or None)."""
     if job.export_path is None:
         raw_trial = job.raw_trial
         bag_path = find_bag(raw_trial)
         walker = read_walker(bag_path, config, trial=job.key)
         xsens = read_xsens(raw_trial / contracts.MVNX_FILE, trial=job.key)
-        return walker, xsens, os.path.relpath(bag_path, raw_trial)
+        source = contracts.MVNX_FILE if xsens.contacts is not None else None
+        return walker, xsens, os.path.relpath(bag_path, raw_trial), source
     assert job.export_trial is not None
     layout = ExportLayout.from_json(job.options.get("export_layout", {}))
     with WalkitExport(Path(job.export_path), layout=layout) as export:
@@ -664,6 +670,11 @@ def _read_raw(job: TrialJob, config: AcquisitionConfig) -> tuple[WalkerStreams, 
             allow_truncated=True,
         )
         location = trial.location
+        contacts_source = None
+        if recording.contact_states is not None:
+            xsens_file = trial.xsens_file
+            is_mvnx = xsens_file is not None and xsens_file.lower().endswith(".mvnx")
+            contacts_source = xsens_file if is_mvnx else trial.contacts_file
     cameras: dict[str, CameraStream] = {}
     refs: dict[str, list[str]] = {}
     for key, stamps, names in (
@@ -681,7 +692,7 @@ def _read_raw(job: TrialJob, config: AcquisitionConfig) -> tuple[WalkerStreams, 
         Path(location), cameras, refs, trial.start_ns, list(camera.warnings)
     )
     walker.warnings.append("WALKit folder export: no walker topics (velocity, joystick, odometry)")
-    return walker, xsens_from_recording(recording, Path(location)), ""
+    return walker, xsens_from_recording(recording, Path(location)), "", contacts_source
 
 
 def _json_default(value: Any) -> Any:
