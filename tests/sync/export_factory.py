@@ -289,6 +289,8 @@ def write_lab_participant(
     orientation: OrientationKind = "quat",
     as_zip: bool = True,
     size: tuple[int, int] = (64, 48),
+    walker_bag: bool = True,
+    only: tuple[str, ...] | None = None,
 ) -> tuple[Path, list[LabTrial]]:
     """A participant laid out as the lab's scripts read it, from a simulated subject.
 
@@ -296,8 +298,10 @@ def write_lab_participant(
     `gait_rgb_time_stamps_T<t>_P<p>.txt`,
     `gait_depth_registered/…_<index>_<sec>_<nsec>.png` with nsec NOT zero-padded,
     `sync_<sec>_<nsec>.stamp`, `Xsens_Trial_<t>.xlsx` (MVN export) and `Xsens_Trial_<t>_FC.xlsx`
-    (foot contacts), no MVNX; the schedule in `dest/Participant_<p>/schedule.csv` keyed
-    `Trial_<t>`. Camera stamps, the start and the Xsens frames are the simulated trial's.
+    (foot contacts), no MVNX; with `walker_bag`, the walker's recording beside them
+    (`walker_T<t>_P<p>.bag`, for its joystick, velocity and trigger topics). The schedule is
+    `dest/Participant_<p>/schedule.csv`, keyed `Trial_<t>`. Camera stamps, the start and the
+    Xsens frames are the simulated trial's.
     """
     from walkit_data.sync.trial import AcquisitionConfig, read_walker
 
@@ -309,6 +313,8 @@ def write_lab_participant(
     schedule_lines = (sim_raw / sim_subject / "schedule.csv").read_text().splitlines()
     kept_rows = [schedule_lines[0]]
     for trial_dir in sorted((sim_raw / sim_subject).glob("T??")):
+        if only is not None and trial_dir.name not in only:
+            continue
         number = int(trial_dir.name[1:])
         walker = read_walker(trial_dir / "walker.bag", config, trial=trial_dir.name)
         starts = [
@@ -340,6 +346,8 @@ def write_lab_participant(
                 str(depth_dir / f"gait_depth_registered_{k:05d}_{s}_{ns}.png"), image
             )
         (folder / "posture_rgb_time_stamps.txt").write_text("1.0\n")
+        if walker_bag:
+            shutil.copy(trial_dir / "walker.bag", folder / f"walker_T{number}_P{participant}.bag")
         books = write_mvn_workbooks(
             trial_dir / "xsens.mvnx",
             folder / f"Xsens_Trial_{number}.xlsx",
@@ -359,7 +367,12 @@ def write_lab_participant(
     with zipfile.ZipFile(archive, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         for path in sorted(root.rglob("*")):
             if path.is_file():
-                zf.write(path, path.relative_to(dest).as_posix())
+                stored = path.suffix in (".bag", ".avi", ".png")  # compressed already, or big
+                zf.write(
+                    path,
+                    path.relative_to(dest).as_posix(),
+                    compress_type=zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED,
+                )
     shutil.rmtree(root)
     schedule_dir.mkdir()
     (schedule_dir / "schedule.csv").write_text("\n".join(kept_rows) + "\n")

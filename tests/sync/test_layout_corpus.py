@@ -327,7 +327,10 @@ def case_two_trials_one_name(tmp: Path) -> None:
 def case_two_subjects_one_name(tmp: Path) -> None:
     _export(tmp / "raw", participant="S01")
     _export(tmp / "raw", participant="Participant_1", as_zip=True)
-    _refused(_run(tmp / "raw"), r"subjects '(Participant_1|S01)' and '(S01|Participant_1)' both map to S01")
+    _refused(
+        _run(tmp / "raw"),
+        r"subjects '(Participant_1|S01)' and '(S01|Participant_1)' both map to S01",
+    )
 
 
 def case_trial_without_number(tmp: Path) -> None:

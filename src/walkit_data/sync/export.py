@@ -119,6 +119,7 @@ class ExportLayout:
     depth_name: str = "*_<sec>_<nsec>.png"
     xsens: tuple[str, ...] = ("*.mvnx", "*.xlsx")
     contacts: tuple[str, ...] = ("*FC*.xlsx",)
+    walker: tuple[str, ...] = ("*.bag", "*.mcap")  # the walker's recording, when kept beside
 
     @classmethod
     def from_table(
@@ -471,6 +472,12 @@ class ExportTrial:
             if found:
                 return found[0]
         return None
+
+    @contextlib.contextmanager
+    def local_path(self, rel: str) -> Iterator[Path]:
+        """A real file path for one of the trial's files (a temporary copy inside a zip)."""
+        with self._storage.local_path(self._full(rel)) as path:
+            yield path
 
     @property
     def xsens_file(self) -> str | None:

@@ -675,6 +675,11 @@ def _read_raw(
             xsens_file = trial.xsens_file
             is_mvnx = xsens_file is not None and xsens_file.lower().endswith(".mvnx")
             contacts_source = xsens_file if is_mvnx else trial.contacts_file
+        bag_rel = trial.pick("walker")
+        bag_walker = None
+        if bag_rel is not None:
+            with trial.local_path(bag_rel) as bag_path:
+                bag_walker = read_walker(bag_path, config, trial=job.key)
     cameras: dict[str, CameraStream] = {}
     refs: dict[str, list[str]] = {}
     for key, stamps, names in (
@@ -691,8 +696,40 @@ def _read_raw(
     walker = WalkerStreams.camera_only(
         Path(location), cameras, refs, trial.start_ns, list(camera.warnings)
     )
-    walker.warnings.append("WALKit folder export: no walker topics (velocity, joystick, odometry)")
-    return walker, xsens_from_recording(recording, Path(location)), "", contacts_source
+    xsens = xsens_from_recording(recording, Path(location))
+    if bag_walker is None:
+        walker.warnings.append(
+            "WALKit folder export: no walker topics (velocity, joystick, odometry)"
+        )
+        return walker, xsens, "", contacts_source
+    # The walker's bag beside the vision export: its topics and triggers, the export's frames.
+    assert bag_rel is not None
+    warnings = [*bag_walker.warnings, *walker.warnings]
+    bag_starts = [
+        int(t)
+        for t, edge in zip(bag_walker.trigger_t, bag_walker.trigger_edges, strict=True)
+        if edge == "start"
+    ]
+    if bag_starts and abs(bag_starts[0] - trial.start_ns) > NS_PER_S // 1000:
+        warnings.append(
+            f"start stamp differs from the bag's start trigger by "
+            f"{(trial.start_ns - bag_starts[0]) / 1e6:.1f} ms: the trigger is used"
+        )
+    if not bag_starts:
+        bag_walker = replace(
+            bag_walker,
+            trigger_t=np.concatenate([[trial.start_ns], bag_walker.trigger_t]).astype(np.int64),
+            trigger_edges=["start", *bag_walker.trigger_edges],
+        )
+    merged = replace(
+        bag_walker,
+        cameras=walker.cameras,
+        camera_refs=walker.camera_refs,
+        camera_msgtypes=walker.camera_msgtypes,
+        counts={**bag_walker.counts, **walker.counts},
+        warnings=warnings,
+    )
+    return merged, xsens, bag_rel, contacts_source
 
 
 def _json_default(value: Any) -> Any:
