@@ -142,3 +142,25 @@ def test_euler_only_workbook_labels_by_the_flagged_fallback(sim: Path, tmp_path:
     # The turn comes from the pelvis heading the Euler angles give: not a contact rule.
     assert set(final["origin"]) <= {"kinematics", "fusion", "joy", "vel"}
     assert "kinematics" in set(final["origin"])
+
+
+def test_bag_layout_with_the_labs_folder_names(sim: Path, tmp_path: Path) -> None:
+    raw = tmp_path / "raw"
+    trial = raw / "Participant_7" / "Trial_1"
+    trial.mkdir(parents=True)
+    for name in ("walker.bag", contracts.MVNX_FILE):
+        (trial / name).symlink_to(sim / "S01" / "T01" / name)
+    shutil.copy(sim / contracts.ACQUISITION_FILE, raw)
+    shutil.copy(sim / "S01" / contracts.SCHEDULE_FILE, raw / "Participant_7")
+    summary = sync_acquisition(raw, tmp_path / "synced", show_progress=False)
+    index = pd.read_parquet(tmp_path / "synced" / contracts.INDEX_FILE).set_index("trial")
+    assert index.loc["T01", ["subject", "status", "source_subject", "source_trial"]].tolist() == [
+        "S07", "ok", "Participant_7", "Trial_1",
+    ]  # fmt: skip
+    assert index.loc["T01", "source_path"] == "Participant_7/Trial_1"
+    # the schedule's T01 row is Trial_1's; its other rows were planned, not recorded
+    schedule = pd.read_csv(sim / "S01" / contracts.SCHEDULE_FILE).set_index("trial")
+    assert index.loc["T01", "circuit"] == schedule.loc["T01", "circuit"]
+    assert set(index.loc[index.index != "T01", "status"]) == {"skipped"}
+    assert summary.all_ok
+    assert (tmp_path / "synced" / "S07" / "T01" / contracts.FRAMES_FILE).exists()

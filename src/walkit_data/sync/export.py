@@ -33,6 +33,7 @@ an .xlsx (a zip itself) is read into memory first because openpyxl seeks.
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import os
 import re
@@ -177,6 +178,7 @@ class ExportLayout:
 _NAME_PATTERNS: Final = frozenset({"start_stamp_name", "depth_name"})
 
 
+@functools.lru_cache(maxsize=256)
 def _glob_regex(pattern: str) -> re.Pattern[str]:
     """A relative-path glob (`*`, `?`, `**/`) as a compiled regex matching whole paths."""
     parts = pattern.strip("/").split("/")
@@ -193,6 +195,7 @@ def _glob_regex(pattern: str) -> re.Pattern[str]:
     return re.compile("".join(out) + r"\Z")
 
 
+@functools.lru_cache(maxsize=64)
 def _name_regex(pattern: str) -> re.Pattern[str]:
     """A file-name pattern with `<sec>`, `<nsec>`, `<index>` and `*` as a compiled regex."""
     groups = {"<sec>": r"(?P<sec>\d+)", "<nsec>": r"(?P<nsec>\d+)", "<index>": r"(?P<index>\d+)"}
