@@ -32,7 +32,7 @@ def _print_summary(summary: SyncSummary) -> None:
             f"({summary.pooled['latency_source']})",
             highlight=False,
         )
-    renamed = [r for r in summary.results if r.renamed]
+    renamed = [r for r in summary.results if r.renamed and r.status != "skipped"]
     if renamed:
         # Once per run: the canonical names later stages see, and where each came from.
         pairs = ", ".join(
