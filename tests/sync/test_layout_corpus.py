@@ -197,6 +197,15 @@ def case_depth_nsec_meant_as_fraction(tmp: Path) -> None:
     _refused(outcome, r"run against their frame index")
 
 
+def case_depth_folder_without_gait(tmp: Path) -> None:
+    folder, _ = _export(tmp / "raw")
+    _rename(folder / "T01", "gait_depth_registered", "depth_registered")
+    outcome = _run(tmp / "raw")
+    assert outcome.frames()["depth_ref"].isna().all()
+    (warning,) = [w for w in outcome.sync_json()["warnings"] if "depth" in w]  # type: ignore[attr-defined]
+    assert re.match(r"no depth frame: no file matches \*gait\*/\*\*/\*\.png \(12 other", warning)
+
+
 def case_mvn_and_fc_workbooks(tmp: Path) -> None:
     folder, _ = _export(tmp / "raw", xsens=None)
     books = _workbooks(folder / "T01")

@@ -237,6 +237,7 @@ class DepthStream:
     stamps_ns: NDArray[np.int64]
     refs: tuple[str, ...]
     indices: NDArray[np.int64]  # the recorder's frame index in the name, -1 when absent
+    warnings: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return int(self.stamps_ns.shape[0])
@@ -568,10 +569,19 @@ class ExportTrial:
                 "the nanosecond count",
                 found[first + 1][2],
             )
+        warnings: tuple[str, ...] = ()
+        others = [rel for rel in self.files if rel.lower().endswith(".png")]
+        if not found and others:
+            # PNGs under another name are most likely the depth frames: say why none was read.
+            warnings = (
+                f"no depth frame: no file matches {' or '.join(self.layout.depth)} "
+                f"({len(others)} other .png files, e.g. {others[0]}; set `depth` in [export])",
+            )
         return DepthStream(
             np.asarray([stamp for stamp, _, _ in found], dtype=np.int64),
             tuple(f"png:{rel}" for _, _, rel in found),
             indices,
+            warnings,
         )
 
     def read_xsens(

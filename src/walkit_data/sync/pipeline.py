@@ -694,7 +694,7 @@ def _read_raw(
             )
             refs[key] = list(names)
     walker = WalkerStreams.camera_only(
-        Path(location), cameras, refs, trial.start_ns, list(camera.warnings)
+        Path(location), cameras, refs, trial.start_ns, [*camera.warnings, *depth.warnings]
     )
     xsens = xsens_from_recording(recording, Path(location))
     if bag_walker is None:
