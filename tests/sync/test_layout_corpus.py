@@ -219,6 +219,31 @@ def case_mvn_and_fc_workbooks(tmp: Path) -> None:
     assert outcome.sync_json()["xsens"]["contacts"] == "Xsens_Trial_1_FC.xlsx"  # type: ignore[index]
 
 
+def case_mvnx_beside_workbooks(tmp: Path) -> None:
+    folder, truth = _export(tmp / "raw")  # S01-T01.mvnx
+    mvnx = folder / "T01" / "S01-T01.mvnx"
+    shutil.copy(mvnx, tmp / "keep.mvnx")
+    _workbooks(folder / "T01")  # removes the .mvnx files
+    shutil.copy(tmp / "keep.mvnx", mvnx)
+    sync = _run(tmp / "raw").sync_json()
+    assert sync["xsens"]["contacts"] == "S01-T01.mvnx"  # type: ignore[index]
+    assert sync["xsens"]["frames"] == truth["T01"].mvnx.n_frames  # type: ignore[index, union-attr]
+    warnings = [w for w in sync["warnings"] if "not read" in w or "ignored" in w]  # type: ignore[attr-defined]
+    assert warnings == [
+        "xsens: Xsens_Trial_1.xlsx not read: S01-T01.mvnx is",
+        "xsens: Xsens_Trial_1_FC.xlsx ignored: the MVNX carries the foot contacts",
+    ]
+
+
+def case_only_the_fc_workbook(tmp: Path) -> None:
+    folder, _ = _export(tmp / "raw", xsens=None)
+    _workbooks(folder / "T01")
+    (folder / "T01" / "Xsens_Trial_1.xlsx").unlink()
+    _refused(
+        _run(tmp / "raw"), r"no Xsens export .*; Xsens_Trial_1_FC\.xlsx holds foot contacts only"
+    )
+
+
 def case_fc_other_frames(tmp: Path) -> None:
     folder, _ = _export(tmp / "raw", xsens=None)
     _workbooks(folder / "T01", contacts_frames=slice(0, 60))

@@ -610,11 +610,21 @@ class ExportTrial:
             MvnxError: The export is unreadable (or has no contacts when they are required).
         """
         rel = self.xsens_file
+        contacts_rel = self.contacts_file
         if rel is None:
             wanted = " or ".join(self.layout.xsens)
-            raise self._error(f"no Xsens export in the trial folder (no file matches {wanted})")
+            only = f"; {contacts_rel} holds foot contacts only" if contacts_rel else ""
+            raise self._error(
+                f"no Xsens export in the trial folder (no file matches {wanted}{only})"
+            )
         name = self._storage.display(self._full(rel))
-        contacts_rel = self.contacts_file
+        unread = [
+            other
+            for other in self.files
+            if other != rel
+            and _matches(self.layout.xsens, other)
+            and not _matches(self.layout.contacts, other)
+        ]
         if rel.lower().endswith(".mvnx"):
             with self._storage.open(self._full(rel)) as handle:
                 recording = read_mvnx(
@@ -626,15 +636,12 @@ class ExportTrial:
                     name=name,
                     trial=self.id,
                 )
-            if contacts_rel is None:
+            ignored = [f"{other} not read: {rel} is" for other in unread]
+            if contacts_rel is not None:
+                ignored.append(f"{contacts_rel} ignored: the MVNX carries the foot contacts")
+            if not ignored:
                 return recording
-            return replace(
-                recording,
-                warnings=(
-                    *recording.warnings,
-                    f"{contacts_rel} ignored: the MVNX carries the foot contacts",
-                ),
-            )
+            return replace(recording, warnings=(*recording.warnings, *ignored))
         contacts = None
         if contacts_rel is not None:
             contacts = io.BytesIO(self._storage.read_bytes(self._full(contacts_rel)))
