@@ -311,6 +311,19 @@ def case_unknown_export_key(tmp: Path) -> None:
     _refused(_run(tmp / "raw"), r"acquisition\.toml \[export\]: unknown key 'vdeo' .*'video'")
 
 
+def case_export_value_not_a_pattern(tmp: Path) -> None:
+    _export(tmp / "raw")
+    (tmp / "raw" / contracts.ACQUISITION_FILE).write_text("[export]\nvideo = 3\n")
+    _refused(_run(tmp / "raw"), r"\[export\] video must be a pattern or a list of them")
+
+
+def case_depth_name_without_nsec(tmp: Path) -> None:
+    _export(tmp / "raw")
+    layout = tmp / "layout.toml"
+    layout.write_text('[export]\ndepth_name = "*_<sec>.png"\n')
+    _refused(_run(tmp / "raw", layout), r"depth_name must be one file-name pattern holding <sec>")
+
+
 def case_export_layout_file(tmp: Path) -> None:
     folder, truth = _export(tmp / "raw")
     trial = folder / "T01"
