@@ -32,6 +32,15 @@ def _print_summary(summary: SyncSummary) -> None:
             f"({summary.pooled['latency_source']})",
             highlight=False,
         )
+    renamed = [r for r in summary.results if r.renamed and r.status != "skipped"]
+    if renamed:
+        # Once per run: the canonical names later stages see, and where each came from.
+        pairs = ", ".join(
+            f"{r.source_subject}/{r.source_trial} -> {r.subject}/{r.trial}" for r in renamed
+        )
+        console.print(
+            f"trial names: {pairs} (index.parquet: source_*)", highlight=False, soft_wrap=True
+        )
     failed = [r for r in summary.results if r.status == "failed"]
     if failed:
         table = Table(title="failed trials", show_lines=False)
@@ -82,6 +91,16 @@ def register(app: typer.Typer) -> None:
             ),
         ] = False,
         quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+        export_layout: Annotated[
+            Path | None,
+            typer.Option(
+                "--export-layout",
+                help="TOML file of [export] patterns for WALKit folder exports (overrides "
+                "raw/acquisition.toml [export]).",
+                exists=True,
+                dir_okay=False,
+            ),
+        ] = None,
     ) -> None:
         """Align the clocks and resample every trial onto its camera frames, as synced/.
 
@@ -99,6 +118,7 @@ def register(app: typer.Typer) -> None:
             follow_lag_s=follow_lag_ms / 1e3,
             max_drift_ppm=MAX_DRIFT_PPM if allow_clock_drift_ppm is None else allow_clock_drift_ppm,
             allow_duration_mismatch=allow_duration_mismatch,
+            export_layout=export_layout,
         )
         _print_summary(summary)
         if not summary.all_ok:
