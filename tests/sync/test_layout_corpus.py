@@ -71,7 +71,7 @@ def _workbooks(
     trial: Path, *, fc: bool = True, orientation: ef.OrientationKind = "quat", **kw: object
 ) -> dict[str, np.ndarray]:
     mvnx = trial / "source.mvnx"
-    mf.write_mvnx(mvnx, mf.MvnxSpec(n_frames=90))
+    mf.write_mvnx(mvnx, mf.MvnxSpec(n_frames=24))
     books = ef.write_mvn_workbooks(
         mvnx,
         trial / "Xsens_Trial_1.xlsx",
@@ -246,8 +246,8 @@ def case_only_the_fc_workbook(tmp: Path) -> None:
 
 def case_fc_other_frames(tmp: Path) -> None:
     folder, _ = _export(tmp / "raw", xsens=None)
-    _workbooks(folder / "T01", contacts_frames=slice(0, 60))
-    _refused(_run(tmp / "raw"), r"_FC\.xlsx: foot contacts for frames 0\.\.59 \(60\) but .*Trial_1")
+    _workbooks(folder / "T01", contacts_frames=slice(0, 12))
+    _refused(_run(tmp / "raw"), r"_FC\.xlsx: foot contacts for frames 0\.\.11 \(12\) but .*Trial_1")
 
 
 def case_fc_missing_a_column(tmp: Path) -> None:
@@ -308,7 +308,7 @@ def case_layout_in_acquisition_toml(tmp: Path) -> None:
 def case_unknown_export_key(tmp: Path) -> None:
     _export(tmp / "raw")
     (tmp / "raw" / contracts.ACQUISITION_FILE).write_text('[export]\nvdeo = "*.avi"\n')
-    _refused(_run(tmp / "raw"), r"acquisition\.toml \[export\]: unknown key 'vdeo' .*'video'")
+    _refused(_run(tmp / "raw"), r"acquisition\.toml: unknown key 'vdeo' in \[export\] .*'video'")
 
 
 def case_export_value_not_a_pattern(tmp: Path) -> None:

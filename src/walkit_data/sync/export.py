@@ -135,7 +135,7 @@ class ExportLayout:
         from walkit_data.config_keys import check_keys
 
         names = [f.name for f in fields(cls)]
-        check_keys(table, names, where)
+        check_keys(table, names, "[export]", path=where)
         values: dict[str, Any] = {}
         for key, value in table.items():
             items = [value] if isinstance(value, str) else value

@@ -88,7 +88,7 @@ class AcquisitionConfig:
                 storage=str(dict(data.get("storage", {})).get("format", "rosbag1")),
                 source=str(path),
                 export=ExportLayout.from_table(
-                    dict(data.get("export", {})), where=f"{path} [export]"
+                    dict(data.get("export", {})), where=str(path)
                 ),
                 circuits=tuple(
                     str(dict(c)["name"])
