@@ -140,36 +140,27 @@ def _out_folder(acquisition: Acquisition, stage: str) -> Path:
 
 
 @pytest.mark.parametrize("stage", STAGES)
-def test_full_disk_is_one_line_with_the_free_space_and_a_rerun_completes(
+def test_read_only_then_full_output_is_one_line_each_and_a_rerun_completes(
     acquisition: Acquisition, stage: str
 ) -> None:
     out = _out_folder(acquisition, stage)
-    with _tmpfs(out, FULL_SIZE):
-        result = _cli(*acquisition.command(stage, out))
-        assert result.returncode == 1, result.stderr
-        assert "Traceback" not in result.stderr
-        last = _lines(result.stderr)[-1]
+    with _tmpfs(out, FULL_SIZE, read_only=True):
+        read_only = _cli(*acquisition.command(stage, out))
+        assert read_only.returncode == 1
+        assert "Traceback" not in read_only.stderr
+        last = _lines(read_only.stderr)[-1]
+        assert re.fullmatch(rf"error: read-only file system: {re.escape(str(out))}/\S+", last), last
+
+        subprocess.run(["mount", "-o", "remount,rw", str(out)], check=True)
+        full = _cli(*acquisition.command(stage, out))
+        assert full.returncode == 1, full.stderr
+        assert "Traceback" not in full.stderr
+        last = _lines(full.stderr)[-1]
         assert re.fullmatch(
             rf"error: no space left on {re.escape(str(out))}/\S+: [\d.]+ k?B free", last
         ), last
+
         subprocess.run(["mount", "-o", f"remount,size={ROOMY_SIZE}", str(out)], check=True)
-        rerun = _cli(*acquisition.command(stage, out))
-        assert rerun.returncode == 0, rerun.stderr
-        assert _hashes(out) == acquisition.references[stage]
-
-
-@pytest.mark.parametrize("stage", STAGES)
-def test_read_only_output_is_one_line_naming_it_and_a_rerun_completes(
-    acquisition: Acquisition, stage: str
-) -> None:
-    out = _out_folder(acquisition, stage)
-    with _tmpfs(out, ROOMY_SIZE, read_only=True):
-        result = _cli(*acquisition.command(stage, out))
-        assert result.returncode == 1
-        assert "Traceback" not in result.stderr
-        last = _lines(result.stderr)[-1]
-        assert re.fullmatch(rf"error: read-only file system: {re.escape(str(out))}/\S+", last), last
-        subprocess.run(["mount", "-o", "remount,rw", str(out)], check=True)
         rerun = _cli(*acquisition.command(stage, out))
         assert rerun.returncode == 0, rerun.stderr
         assert _hashes(out) == acquisition.references[stage]

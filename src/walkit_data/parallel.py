@@ -65,21 +65,31 @@ class _WorkerTracebackError(Exception):
     """The traceback of a task, as text from the worker: the cause of what run_all raises."""
 
 
-class _StoppedError(SystemExit):
-    """Raised in a worker by SIGTERM: the main process stops the run.
+class _StoppedError(BaseException):
+    """Raised in a worker's task by SIGTERM: the main process stops the run.
 
-    Not an Exception, so that no task's error handling takes it for a failure of its own; a
-    SystemExit, so that an idle worker ends quietly.
+    Not an Exception, so that no task's error handling takes it for a failure of its own.
     """
 
 
+_running_task = False  # in a worker: inside `func`, where SIGTERM unwinds rather than ends
+
+
 def _stop_task(signum: int, frame: object) -> None:
+    if not _running_task:  # idle, or sending a result: nothing of ours to clean up
+        os._exit(1)
     raise _StoppedError(signum)
 
 
 def _call(func: Callable[[T], R], item: T) -> Outcome[T, R]:
+    global _running_task
     try:
-        return Outcome(item, func(item))
+        _running_task = True
+        try:
+            value = func(item)
+        finally:
+            _running_task = False
+        return Outcome(item, value)
     except _StoppedError:
         os._exit(1)  # the task has unwound (its temporary files are gone); nobody waits for it
     except Exception as exc:
@@ -138,6 +148,8 @@ def _worker_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
         # Ctrl-C or a stopping error: drop the queued tasks and end the running ones now,
         # rather than waiting for every trial to finish (what the pool's own exit does).
         workers = list((pool._processes or {}).values())
+        results = pool._result_queue  # shutdown drops these two
+        manager = getattr(pool, "_executor_manager_thread", None)
         pool.shutdown(wait=False, cancel_futures=True)
         for worker in workers:
             worker.terminate()
@@ -145,6 +157,18 @@ def _worker_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
             worker.join(timeout=STOP_TIMEOUT_S)
             if worker.is_alive():
                 worker.kill()
+                worker.join()
+        # A worker stopped while sending its result leaves half a message in the result pipe:
+        # the pool's manager thread would wait for the rest, and this interpreter's exit for
+        # that thread. With the workers gone, this is the pipe's last writer: closed, the
+        # manager's read ends.
+        writer = getattr(results, "_writer", None)
+        if writer is not None:
+            writer.close()
+        # Let the manager finish tearing the pool down: at exit, Python 3.11 would wake it
+        # while it closes its pipes and print an ignored EBADF.
+        if manager is not None:
+            manager.join(timeout=STOP_TIMEOUT_S)
         raise
     pool.shutdown()
 
