@@ -157,7 +157,9 @@ def test_read_only_then_full_output_is_one_line_each_and_a_rerun_completes(
         assert "Traceback" not in full.stderr
         last = _lines(full.stderr)[-1]
         assert re.fullmatch(
-            rf"error: no space left on {re.escape(str(out))}/\S+: [\d.]+ k?B free", last
+            rf"error: no space left on {re.escape(str(out))}(/\S+)?: [\d.]+ k?B free"
+            r"(, needs about [\d.]+ [kMG]?B for the images)?",
+            last,
         ), last
 
         subprocess.run(["mount", "-o", f"remount,size={ROOMY_SIZE}", str(out)], check=True)
@@ -273,17 +275,32 @@ def test_bad_options_are_usage_errors_without_traceback(
 def test_an_unexpected_error_is_one_line_and_verbose_adds_the_traceback(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
 ) -> None:  # type: ignore[no-untyped-def]
-    taken = tmp_path / "plan"
-    taken.write_text("a file where the plan's folder goes")
-    argv = ["plan", "-c", "right-tight", "--speed", "1", "--out", str(taken)]
+    import walkit_data.acquisition.planner as planner
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("the planner broke")
+
+    monkeypatch.setattr(planner, "plan_trajectory", broken)
+    argv = ["plan", "-c", "right-tight", "--speed", "1", "--out", str(tmp_path / "plan")]
     assert _run_main(argv, monkeypatch) == 1
     err = capsys.readouterr().err
     assert _lines(err) == [
-        f"error: FileExistsError: [Errno 17] File exists: '{taken}' "
-        "(rerun with --verbose for the traceback)"
+        "error: RuntimeError: the planner broke (rerun with --verbose for the traceback)"
     ]
     assert _run_main(["--verbose", *argv], monkeypatch) == 1
     err = capsys.readouterr().err
     assert "Traceback" in err
-    assert _lines(err)[-1] == f"error: FileExistsError: [Errno 17] File exists: '{taken}'"
+    assert _lines(err)[-1] == "error: RuntimeError: the planner broke"
+
+
+def test_an_output_that_is_a_file_is_refused_and_kept(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:  # type: ignore[no-untyped-def]
+    taken = tmp_path / "plan"
+    taken.write_text("a file where the plan's folder goes")
+    argv = ["plan", "-c", "right-tight", "--speed", "1", "--out", str(taken)]
+    assert _run_main(argv, monkeypatch) == 2
+    assert _lines(capsys.readouterr().err) == [
+        f"error: {taken}: is a file, not a folder; choose another --out"
+    ]
     assert taken.read_text() == "a file where the plan's folder goes"

@@ -134,6 +134,8 @@ def own_output(
     out = Path(out)
     for source in [*inputs, *reads]:
         _refuse_overlap(out, Path(source))
+    if out.exists() and not out.is_dir():
+        raise OutputRefusedError("is a file, not a folder; choose another --out", path=out)
     existed = out.exists()
     relative_inputs = [_relative(Path(source), out) for source in inputs]
     # A missing input is the stage's to report (with the command that makes it), not a

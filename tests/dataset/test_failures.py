@@ -220,7 +220,8 @@ def test_a_disk_too_small_for_the_images_is_refused_before_writing(acquisition: 
     error = [line for line in result.stderr.splitlines() if line.strip()]
     assert len(error) == 1 and "Traceback" not in result.stderr
     assert re.search(
-        r"dataset: no space left for the images: [\d.]+ kB free, needs about [\d.]+ [kM]B", error[0]
+        r"no space left on \S*dataset: [\d.]+ kB free, needs about [\d.]+ [kM]B for the images",
+        error[0],
     )
 
 
@@ -229,6 +230,8 @@ def test_a_disk_filling_up_in_a_worker_surfaces_as_no_space(acquisition: Path, t
     # Plenty of bytes (the free-space check passes) but few inodes: the workers' PNGs hit ENOSPC.
     result = _build_on_tmpfs(acquisition, tmp_path / "disk", "size=64m,nr_inodes=40")
     assert result.returncode == 1, result.stdout + result.stderr
-    assert "No space left on device" in result.stderr
+    error = [line for line in result.stderr.splitlines() if line.strip()]
+    assert re.fullmatch(r"error: no space left on \S+\.png\S*: [\d.]+ [kMG]?B free", error[-1])
+    assert "Traceback" not in result.stderr
     assert "no trial gives a sequence" not in result.stdout + result.stderr
     assert "failed S0" not in result.stdout  # not blamed on a trial

@@ -157,7 +157,8 @@ def write_export(
         )
         if xsens == "mvnx":
             truth.mvnx = mf.write_mvnx(
-                trial_dir / f"{participant}-{trial}.mvnx", mvnx_spec or mf.MvnxSpec(n_frames=2 * n_frames)
+                trial_dir / f"{participant}-{trial}.mvnx",
+                mvnx_spec or mf.MvnxSpec(n_frames=2 * n_frames),
             )
         elif xsens == "xlsx":
             truth.xlsx = write_xlsx(trial_dir / f"{participant}-{trial}.xlsx", 40, seed=seed)

@@ -74,7 +74,13 @@ from walkit_data.dataset.selection import (
     transition_spans,
     trial_candidates,
 )
-from walkit_data.errors import DISK_ERRNOS, InputMissingError, WalkitError
+from walkit_data.errors import (
+    DISK_ERRNOS,
+    InputMissingError,
+    StorageError,
+    WalkitError,
+    format_bytes,
+)
 from walkit_data.ownership import OutputClaim, Stage, own_output, recorded_inputs
 from walkit_data.parallel import run_all
 from walkit_data.sync.index import read_synced_index
@@ -596,7 +602,7 @@ def check_free_space(out: Path, trial_jobs: list[TrialJob]) -> None:
     """Refuse, before writing images, a build that clearly will not fit on out's disk.
 
     Raises:
-        DatasetError: the disk's free space is less than `FREE_SPACE_SHARE` of the estimate.
+        StorageError: the disk's free space is less than `FREE_SPACE_SHARE` of the estimate.
     """
     needed = image_bytes_needed(trial_jobs)
     if not needed:
@@ -606,18 +612,10 @@ def check_free_space(out: Path, trial_jobs: list[TrialJob]) -> None:
         existing = existing.parent
     free = shutil.disk_usage(existing).free
     if free < needed * FREE_SPACE_SHARE:
-        raise DatasetError(
-            f"no space left for the images: {_size(free)} free, needs about {_size(needed)}",
-            path=out,
+        raise StorageError(
+            f"no space left on {out}: {format_bytes(free)} free, "
+            f"needs about {format_bytes(needed)} for the images"
         )
-
-
-def _size(count: float) -> str:
-    for unit in ("B", "kB", "MB", "GB"):
-        if count < 1000 or unit == "GB":
-            return f"{count:.0f} {unit}" if unit == "B" else f"{count:.1f} {unit}"
-        count /= 1000
-    return f"{count:.1f} TB"
 
 
 def _frame_rows(

@@ -87,9 +87,7 @@ class AcquisitionConfig:
                 topics=topics,
                 storage=str(dict(data.get("storage", {})).get("format", "rosbag1")),
                 source=str(path),
-                export=ExportLayout.from_table(
-                    dict(data.get("export", {})), where=str(path)
-                ),
+                export=ExportLayout.from_table(dict(data.get("export", {})), where=str(path)),
                 circuits=tuple(
                     str(dict(c)["name"])
                     for c in dict(data.get("protocol", {})).get("circuits", [])
