@@ -233,3 +233,16 @@ def test_a_refused_write_stops_but_an_unreadable_input_does_not() -> None:
         f"new-file permission denied: {root}/open/new.txt",
         f"new-folder permission denied: {root}/open/new",
     ]
+
+
+def test_stale_temporaries_are_removed_and_nothing_else(tmp_path: Path) -> None:
+    from walkit_data.atomic import remove_stale_temporaries
+
+    (tmp_path / ".T02.ab12.tmp").mkdir()
+    (tmp_path / ".T02.ab12.tmp" / "frames.arrow").write_text("half")
+    (tmp_path / ".index.parquet.x9.tmp").write_text("half")
+    (tmp_path / "T01").mkdir()
+    (tmp_path / "notes.tmp").write_text("a person's file, not hidden")
+    (tmp_path / ".walkit-data").write_text("{}")
+    assert remove_stale_temporaries([tmp_path]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".walkit-data", "T01", "notes.tmp"]

@@ -8,7 +8,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -107,6 +107,25 @@ def _restore_moved_aside(target: Path) -> None:
         os.replace(aside.pop(), target)
     for path in aside:
         shutil.rmtree(path, ignore_errors=True)
+
+
+def remove_stale_temporaries(folders: Iterable[Path]) -> int:
+    """Remove the temporaries (`.<name>.<token>.tmp`) a killed or stopped run left in `folders`.
+
+    Only for folders the caller owns and holds the lock of: no other writer can be using them.
+
+    Returns:
+        How many were removed.
+    """
+    removed = 0
+    for folder in folders:
+        for leftover in folder.glob(".*.tmp"):
+            if leftover.is_dir() and not leftover.is_symlink():
+                shutil.rmtree(leftover, ignore_errors=True)
+            else:
+                leftover.unlink(missing_ok=True)
+            removed += 1
+    return removed
 
 
 def _umask() -> int:

@@ -31,7 +31,7 @@ import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import contracts
-from walkit_data.atomic import atomic_dir, atomic_path, write_json
+from walkit_data.atomic import atomic_dir, atomic_path, remove_stale_temporaries, write_json
 from walkit_data.contracts import BAG_FILE, NS_PER_S, ROS2_BAG_DIR, SCHEMA_VERSION
 from walkit_data.errors import InputMissingError, WalkitError
 from walkit_data.ownership import Stage, own_output
@@ -1090,6 +1090,8 @@ def _sync(
 ) -> SyncSummary:
     raw = Path(raw)
     out = Path(out)
+    # Under the output's lock: a stopped or killed run's temporaries are this stage's and stale.
+    remove_stale_temporaries([out, *out.glob("S*/"), *(out / CACHE_DIR).glob("S*/")])
     layout = resolve_layout(raw, export_layout)
     found = discover(raw, layout)
     AcquisitionConfig.load(raw)  # a bad key fails the run once, not every trial
