@@ -10,6 +10,7 @@ from walkit_data.sync import resample
 from walkit_data.sync.camera import CameraStream, analyse_camera, assign_nominal_frames
 from walkit_data.sync.clock import (
     ClockModel,
+    MotionFit,
     TrialEvidence,
     fit_motion,
     pool_evidence,
@@ -162,6 +163,83 @@ def test_fallbacks_without_trigger_and_failure_without_evidence() -> None:
     empty = _evidence("S01/T02", "S01", None, start, with_rec=False)
     with pytest.raises(ClockError, match="no start trigger, no trusted recDate anchor"):
         solve_trial(empty, pool_evidence([empty]))
+
+
+def _motion_at(start: int, *, follow_s: float, error_ms: float = 0.0) -> MotionFit:
+    """The evidence a motion fit gives for a trial starting at `start` (no drift), off by
+    `error_ms`: walker time t_ref matches Xsens own time s_ref, follow_s late."""
+    s_ref = 25.0
+    return MotionFit(t_ref_ns=start + (s_ref - follow_s) * NS + error_ms * MS, s_ref=s_ref,
+                     sigma_ns=7 * MS, fit_quality=0.99, coarse_correlation=0.99,
+                     window_s=(23.0, 27.0), samples=270)  # fmt: skip
+
+
+def _acquisition(
+    trials: int, *, seed: int, pc_offset_ms: float, pc_jitter_max_ms: int, follow_s: float = 0.1
+) -> tuple[list[TrialEvidence], dict[str, int]]:
+    """Trials with a trigger, a recDate anchor on the MVN PC's clock and a motion fit whose error
+    is ~1 ms, as the simulator makes them (latency 23 ms, start jitter 1 ms)."""
+    rng = np.random.default_rng(seed)
+    evidences, truth = [], {}
+    for i in range(trials):
+        key = f"S01/T{i + 1:02d}"
+        trigger = T0_WALKER + i * 90 * NS
+        start = trigger + 23 * MS + int(rng.normal(0, MS))
+        rec_offset = pc_offset_ms + int(rng.integers(0, pc_jitter_max_ms + 1))
+        motion = _motion_at(start, follow_s=follow_s, error_ms=float(rng.normal(0, 1.0)))
+        evidences.append(_evidence(key, "S01", trigger, start, rec_offset_ms=rec_offset,
+                                   motion=motion))  # fmt: skip
+        truth[key] = start
+    return evidences, truth
+
+
+@pytest.mark.parametrize("trials", [1, 2, 3, 4])
+def test_a_few_anchors_on_an_offset_clock_are_not_trusted(trials: int) -> None:
+    # the reported case: the MVN PC's clock is 60 ms off the walker's, its start-up jitter small,
+    # so a few anchors pass a spread test; the motion of each trial contradicts them
+    evidences, truth = _acquisition(trials, seed=trials, pc_offset_ms=60.0, pc_jitter_max_ms=2)
+    pooled = pool_evidence(evidences, follow_lag_s=0.1)
+    assert not pooled.anchors_trusted
+    assert "too few" in pooled.notes[0] and "anchor minus motion: S01/T01 +6" in pooled.notes[0]
+    for e in evidences:
+        solution = solve_trial(e, pooled)
+        assert solution.method != "recdate-anchor"
+        assert abs(solution.model.xsens_start_ns - truth[e.key]) < 5 * MS
+        assert any("recDate anchors not trusted" in w for w in solution.warnings)
+        assert any("assumed follow lag" in w for w in solution.warnings)
+        assert solution.evidence["residuals_ms"]["anchor_minus_motion_based"] > 55.0
+
+
+@pytest.mark.parametrize("trials", [1, 2, 4])
+def test_a_few_anchors_confirmed_by_their_motion_fit_are_trusted(trials: int) -> None:
+    evidences, truth = _acquisition(trials, seed=trials, pc_offset_ms=0.0, pc_jitter_max_ms=0)
+    pooled = pool_evidence(evidences, follow_lag_s=0.1)
+    assert pooled.anchors_trusted
+    assert "confirmed by their motion fit" in pooled.latency_source
+    for e in evidences:
+        solution = solve_trial(e, pooled)
+        assert solution.method == "recdate-anchor"
+        assert abs(solution.model.xsens_start_ns - truth[e.key]) <= 0.5 * MS
+
+
+def test_a_full_acquisition_decides_on_the_spread_of_its_anchors() -> None:
+    # 24 trials on a shared clock: trusted on their spread alone, even though the person's
+    # follow lag (180 ms) is far from the assumed one, which the anchors then measure
+    shared, truth = _acquisition(24, seed=7, pc_offset_ms=0.0, pc_jitter_max_ms=0, follow_s=0.18)
+    pooled = pool_evidence(shared, follow_lag_s=0.1)
+    assert pooled.anchors_trusted
+    assert "over 24 trials" in pooled.latency_source
+    assert abs(pooled.follow_lag_s["S01"] - 0.18) < 0.002
+    for e in shared:
+        solution = solve_trial(e, pooled)
+        assert solution.method == "recdate-anchor"
+        assert abs(solution.model.xsens_start_ns - truth[e.key]) <= 0.5 * MS
+    # 24 trials on an offset clock whose start-up jitter spreads the anchors over 16 ms
+    offset, truth = _acquisition(24, seed=8, pc_offset_ms=60.0, pc_jitter_max_ms=16)
+    pooled = pool_evidence(offset, follow_lag_s=0.1)
+    assert not pooled.anchors_trusted
+    for e in offset:
+        assert abs(solve_trial(e, pooled).model.xsens_start_ns - truth[e.key]) < 5 * MS
 
 
 @pytest.mark.parametrize(("latency_ms", "ppm"), [(5.0, 300.0), (40.0, -300.0), (22.0, 0.0)])

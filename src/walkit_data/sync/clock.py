@@ -9,9 +9,13 @@ Evidence, per trial:
 
 - the start trigger edge (walker clock): `xsens_start = trigger + L + jitter`, L unknown;
 - the MVNX `recDateMSecsSinceEpoch` anchor: the recording's start in whole milliseconds on the
-  clock of the PC that ran MVN. It is trusted only when, pooled over the acquisition, it falls a
-  plausible latency after the trigger with a spread no larger than a few milliseconds (the MVN PC
-  then shares the walker's clock, e.g. through NTP); it then fixes each trial's start to +-0.5 ms;
+  clock of the PC that ran MVN. It is trusted only when it falls a plausible latency after the
+  trigger, most anchors within a few milliseconds of their pooled latency, and either enough
+  trials show a spread no wider than the suit's start jitter (the MVN PC then shares the
+  walker's clock, e.g. through NTP) or each anchor agrees with its own trial's motion fit. A
+  spread test of a few trials cannot tell a shared clock from an offset one whose start-up
+  jitter happens to be small: two anchors 60 ms off pass it most of the time. A trusted anchor
+  fixes each trial's start to +-0.5 ms;
 - the motion: the pelvis is pulled by the walker's handles, so the pelvis velocity measured by the
   suit is the walker's velocity (odometry) delayed by the person's follow lag f. A least-squares
   fit of that delay (complex velocity model, sub-sample) over the final stop, where the follow
@@ -47,6 +51,16 @@ PPM_PRIOR_SD = 50.0 / math.sqrt(3.0)  # drift prior: uniform within the suit's +
 DEFAULT_FOLLOW_LAG_S = 0.10  # pelvis behind the walker (arm compliance), when nothing measures it
 ANCHOR_LATENCY_RANGE_NS = (-50 * NS_PER_MS, 250 * NS_PER_MS)  # recDate - trigger, plausible
 ANCHOR_SPREAD_NS = 5 * NS_PER_MS  # anchors this far from their pooled latency are rejected
+# The spread alone decides from this many anchors on: then an offset MVN PC clock whose start-up
+# jitter spreads its anchors (uniform 0-16 ms in the simulator) passes the test below in <0.2 %
+# of acquisitions (Monte Carlo), against ~85 % for two anchors.
+ANCHOR_POOL_MIN = 12
+# Spread of the anchors nearest their median (the 80 % kept) on a shared clock: the suit's start
+# jitter (1 ms) and the whole-millisecond rounding give ~1.04 ms.
+ANCHOR_POOL_SD_NS = 1.5 * NS_PER_MS
+# With fewer anchors, each must agree with its trial's motion-based start (assumed follow lag)
+# within this: motion fit error, the drift it ignores (<= 1.3 ms over 25 s) and the rounding.
+ANCHOR_MOTION_TOLERANCE_NS = 3 * NS_PER_MS
 STOP_JITTER_S = 0.003  # the stop latency may differ from the start's by the jitter (3 sigma)
 MOTION_SPEED_MPS = 0.05  # the walker is moving above this speed
 STOP_BEFORE_S = 3.0  # the fine fit spans the final deceleration: from this long before the
@@ -401,6 +415,65 @@ def _anchor_ns(evidence: TrialEvidence) -> float | None:
     return float(evidence.rec_date_ms) * NS_PER_MS + 0.5 * NS_PER_MS
 
 
+def _motion_start_ns(evidence: TrialEvidence, follow_lag_s: float) -> float | None:
+    """The start the trial's motion fit implies with the given follow lag (drift neglected)."""
+    if evidence.motion is None:
+        return None
+    return evidence.motion.t_ref_ns + (follow_lag_s - evidence.motion.s_ref) * NS_PER_S
+
+
+def _judge_anchors(
+    evidences: list[TrialEvidence], anchor_lat: dict[str, float], follow_lag_s: float
+) -> tuple[bool, str]:
+    """Whether the recDate anchors share the walker's clock: (trusted, basis or reason).
+
+    The spread decides alone only over enough anchors (`ANCHOR_POOL_MIN`); otherwise each anchor
+    must agree with its own trial's motion fit, so that a few anchors on an offset clock are never
+    taken for the truth.
+    """
+    count = len(anchor_lat)
+    median_ms = _median(list(anchor_lat.values()))
+    lo, hi = (x / NS_PER_MS for x in ANCHOR_LATENCY_RANGE_NS)
+    spread_ms = ANCHOR_SPREAD_NS / NS_PER_MS
+    close = [v for v in anchor_lat.values() if abs(v - median_ms) <= spread_ms]
+    needed = max(1, math.ceil(0.8 * count))
+    if not lo <= median_ms <= hi or len(close) < needed:
+        return False, (
+            f"median {median_ms:.1f} ms after the trigger, {len(close)}/{count} within "
+            f"{spread_ms:.0f} ms (the MVN PC's clock is not the walker's)"
+        )
+    nearest = sorted(anchor_lat.values(), key=lambda v: abs(v - median_ms))[:needed]
+    spread_sd_ms = float(np.std(nearest, ddof=1)) if len(nearest) >= 2 else float("nan")
+    if count >= ANCHOR_POOL_MIN and spread_sd_ms <= ANCHOR_POOL_SD_NS / NS_PER_MS:
+        return True, f"spread {spread_sd_ms:.1f} ms over {count} trials"
+    tolerance_ms = ANCHOR_MOTION_TOLERANCE_NS / NS_PER_MS
+    versus_motion: dict[str, float] = {}
+    for e in evidences:
+        anchor, motion_start = _anchor_ns(e), _motion_start_ns(e, follow_lag_s)
+        if e.key in anchor_lat and anchor is not None and motion_start is not None:
+            versus_motion[e.key] = (anchor - motion_start) / NS_PER_MS
+    agree = sum(abs(r) <= tolerance_ms for r in versus_motion.values())
+    if agree >= needed:
+        return True, f"{agree}/{count} confirmed by their motion fit within {tolerance_ms:.0f} ms"
+    spread_reason = (
+        f"only {count} trial{'s' if count != 1 else ''} with an anchor, too few (< "
+        f"{ANCHOR_POOL_MIN}) for their spread to show whether the MVN PC shares the walker's clock"
+        if count < ANCHOR_POOL_MIN
+        else f"their spread ({spread_sd_ms:.1f} ms over {count} trials) is wider than the suit's "
+        "start jitter"
+    )
+    off = [(k, r) for k, r in sorted(versus_motion.items()) if abs(r) > tolerance_ms]
+    listed = ", ".join(f"{k} {r:+.1f} ms" for k, r in off[:3]) + (", ..." if len(off) > 3 else "")
+    motion_reason = (
+        f"{agree}/{count} agree with their trial's motion fit within {tolerance_ms:.0f} ms"
+    )
+    if off:
+        motion_reason += f" (anchor minus motion: {listed})"
+    if len(versus_motion) < count:
+        motion_reason += f"; {count - len(versus_motion)} without a motion fit"
+    return False, f"{spread_reason}, and {motion_reason}"
+
+
 def pool_evidence(
     evidences: list[TrialEvidence], *, follow_lag_s: float = DEFAULT_FOLLOW_LAG_S
 ) -> PooledClock:
@@ -424,25 +497,20 @@ def pool_evidence(
     latency_sd = float("nan")
     source = "none"
     if anchor_lat:
-        median_ms = _median(list(anchor_lat.values()))
-        lo, hi = (x / NS_PER_MS for x in ANCHOR_LATENCY_RANGE_NS)
-        close = [
-            v for v in anchor_lat.values() if abs(v - median_ms) <= ANCHOR_SPREAD_NS / NS_PER_MS
-        ]
-        if lo <= median_ms <= hi and len(close) >= max(1, math.ceil(0.8 * len(anchor_lat))):
-            trusted = True
+        trusted, basis = _judge_anchors(evidences, anchor_lat, follow_lag_s)
+        if trusted:
+            median_ms = _median(list(anchor_lat.values()))
+            close = [
+                v for v in anchor_lat.values() if abs(v - median_ms) <= ANCHOR_SPREAD_NS / NS_PER_MS
+            ]
             latency = median_ms * NS_PER_MS
             spread = _mad_sd(close)
             latency_sd = (
                 (spread if math.isfinite(spread) else 1.0) * NS_PER_MS / math.sqrt(len(close))
             )
-            source = "recDate anchors"
+            source = f"recDate anchors: {basis}"
         else:
-            notes.append(
-                f"recDate anchors not trusted: median {median_ms:.1f} ms after the trigger, "
-                f"{len(close)}/{len(anchor_lat)} within {ANCHOR_SPREAD_NS / NS_PER_MS:.0f} ms "
-                "(the MVN PC's clock is not the walker's)"
-            )
+            notes.append(f"recDate anchors not trusted: {basis}")
     # Start estimates from the trigger (and anchors), to measure the follow lag against.
     starts: dict[str, float] = {}
     for e in evidences:
@@ -532,10 +600,9 @@ def solve_trial(evidence: TrialEvidence, pooled: PooledClock) -> ClockSolution:
     if evidence.trigger_start_ns is not None and pooled.latency_ns is not None:
         trigger_start = evidence.trigger_start_ns + pooled.latency_ns
     trigger_sd = math.hypot(JITTER_SD_NS, pooled.latency_sd_ns)
-    motion_start: float | None = None
+    motion_start = _motion_start_ns(evidence, follow)
     motion_sd = float("inf")
     if motion is not None:
-        motion_start = motion.t_ref_ns + follow * NS_PER_S - motion.s_ref * NS_PER_S
         motion_sd = math.hypot(motion.sigma_ns, PPM_PRIOR_SD * 1e-6 * motion.s_ref * NS_PER_S)
 
     exact: int | None = None  # the start as an exact integer when one source gives it alone
@@ -609,6 +676,11 @@ def solve_trial(evidence: TrialEvidence, pooled: PooledClock) -> ClockSolution:
             ),
             "motion_minus_start": (
                 None if motion_start is None else (motion_start - start) / NS_PER_MS
+            ),
+            "anchor_minus_motion_based": (
+                None
+                if anchor is None or motion_start is None
+                else (anchor - motion_start) / NS_PER_MS
             ),
         },
         "ppm_from_motion": ppm_motion,
