@@ -87,6 +87,28 @@ def test_independent_mvn_clock_is_not_trusted_and_motion_fixes_the_start(tmp_pat
         assert error_ms <= CLOCK_LIMIT_NO_ANCHOR_MS, (subject, trial, error_ms)
 
 
+def test_two_trials_do_not_trust_anchors_on_a_clock_60_ms_off(tmp_path: Path) -> None:
+    # Seed 0's MVN PC clock falls ~60 ms after the walker's, within the plausible latencies: two
+    # anchors passed the spread test and sync chose them, 58-60 ms wrong, with exit 0.
+    raw_dir = _simulate(tmp_path / "raw", seed=0, trials=2)
+    out = tmp_path / "synced"
+    run = subprocess.run(
+        [*CLI, "sync", str(raw_dir), "--out", str(out), "-q"], capture_output=True, text=True
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    trials = _ok_trials(out)
+    assert len(trials) == 2
+    for subject, trial in trials:
+        truth, sync = _truth(raw_dir, subject, trial), _sync(out, subject, trial)
+        error_ms = abs(sync["xsens_start_ns"] - truth["xsens_start_ns"]) / 1e6
+        assert error_ms <= CLOCK_LIMIT_NO_ANCHOR_MS, (subject, trial, sync["method"], error_ms)
+        assert sync["method"] != "recdate-anchor"
+        assert sync["evidence"]["residuals_ms"]["anchor_minus_motion_based"] > 50.0
+        warnings = " ".join(sync["warnings"])
+        assert "recDate anchors not trusted: only 2 trials with an anchor" in warnings
+        assert "assumed follow lag" in warnings
+
+
 @pytest.fixture(scope="module")
 def synced(raw: Path) -> Path:
     out = raw.parent / "synced"
