@@ -32,6 +32,9 @@ def _print_summary(summary: SyncSummary) -> None:
             f"({summary.pooled['latency_source']})",
             highlight=False,
         )
+    for note in summary.pooled.get("notes", []) if summary.pooled else []:
+        # e.g. recDate anchors not trusted: every trial's sync.json warns, say it once here
+        console.print(f"[yellow]clock:[/] {note}", highlight=False, soft_wrap=True)
     renamed = [r for r in summary.results if r.renamed and r.status != "skipped"]
     if renamed:
         # Once per run: the canonical names later stages see, and where each came from.
