@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from scipy.signal import lfilter
@@ -178,7 +180,7 @@ def _acquisition(
     trials: int, *, seed: int, pc_offset_ms: float, pc_jitter_max_ms: int, follow_s: float = 0.1
 ) -> tuple[list[TrialEvidence], dict[str, int]]:
     """Trials with a trigger, a recDate anchor on the MVN PC's clock and a motion fit whose error
-    is ~1 ms, as the simulator makes them (latency 23 ms, start jitter 1 ms)."""
+    has an sd of 3 ms, as the simulator makes them (latency 23 ms, start jitter 1 ms)."""
     rng = np.random.default_rng(seed)
     evidences, truth = [], {}
     for i in range(trials):
@@ -186,7 +188,7 @@ def _acquisition(
         trigger = T0_WALKER + i * 90 * NS
         start = trigger + 23 * MS + int(rng.normal(0, MS))
         rec_offset = pc_offset_ms + int(rng.integers(0, pc_jitter_max_ms + 1))
-        motion = _motion_at(start, follow_s=follow_s, error_ms=float(rng.normal(0, 1.0)))
+        motion = _motion_at(start, follow_s=follow_s, error_ms=float(rng.normal(0, 3.0)))
         evidences.append(_evidence(key, "S01", trigger, start, rec_offset_ms=rec_offset,
                                    motion=motion))  # fmt: skip
         truth[key] = start
@@ -200,14 +202,17 @@ def test_a_few_anchors_on_an_offset_clock_are_not_trusted(trials: int) -> None:
     evidences, truth = _acquisition(trials, seed=trials, pc_offset_ms=60.0, pc_jitter_max_ms=2)
     pooled = pool_evidence(evidences, follow_lag_s=0.1)
     assert not pooled.anchors_trusted
-    assert "too few" in pooled.notes[0] and "anchor minus motion: S01/T01 +6" in pooled.notes[0]
+    assert "too few" in pooled.notes[0]
+    median = re.search(r"disagree with the motion: anchor minus motion-based start ([-+.\d]+) ms",
+                       pooled.notes[0])  # fmt: skip
+    assert median is not None and 50.0 < float(median.group(1)) < 70.0, pooled.notes[0]
     for e in evidences:
         solution = solve_trial(e, pooled)
         assert solution.method != "recdate-anchor"
         assert abs(solution.model.xsens_start_ns - truth[e.key]) < 5 * MS
         assert any("recDate anchors not trusted" in w for w in solution.warnings)
         assert any("assumed follow lag" in w for w in solution.warnings)
-        assert solution.evidence["residuals_ms"]["anchor_minus_motion_based"] > 55.0
+        assert solution.evidence["residuals_ms"]["anchor_minus_motion_based"] > 45.0
 
 
 @pytest.mark.parametrize("trials", [1, 2, 4])
@@ -215,11 +220,13 @@ def test_a_few_anchors_confirmed_by_their_motion_fit_are_trusted(trials: int) ->
     evidences, truth = _acquisition(trials, seed=trials, pc_offset_ms=0.0, pc_jitter_max_ms=0)
     pooled = pool_evidence(evidences, follow_lag_s=0.1)
     assert pooled.anchors_trusted
-    assert "confirmed by their motion fit" in pooled.latency_source
+    assert "checked against their motion fits" in pooled.latency_source
     for e in evidences:
         solution = solve_trial(e, pooled)
         assert solution.method == "recdate-anchor"
         assert abs(solution.model.xsens_start_ns - truth[e.key]) <= 0.5 * MS
+        # not silent: the anchors were not checked by their spread
+        assert any("on the motion fits' word only" in w for w in solution.warnings)
 
 
 def test_a_full_acquisition_decides_on_the_spread_of_its_anchors() -> None:

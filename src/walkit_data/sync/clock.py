@@ -12,10 +12,11 @@ Evidence, per trial:
   clock of the PC that ran MVN. It is trusted only when it falls a plausible latency after the
   trigger, most anchors within a few milliseconds of their pooled latency, and either enough
   trials show a spread no wider than the suit's start jitter (the MVN PC then shares the
-  walker's clock, e.g. through NTP) or each anchor agrees with its own trial's motion fit. A
-  spread test of a few trials cannot tell a shared clock from an offset one whose start-up
-  jitter happens to be small: two anchors 60 ms off pass it most of the time. A trusted anchor
-  fixes each trial's start to +-0.5 ms;
+  walker's clock, e.g. through NTP) or, with fewer, the anchors agree with their trials' motion
+  fits (then a warning says the anchors were checked against the motion only). A spread test of
+  a few trials cannot tell a shared clock from an offset one whose start-up jitter happens to be
+  small: two anchors 60 ms off pass it most of the time. A trusted anchor fixes each trial's
+  start to +-0.5 ms;
 - the motion: the pelvis is pulled by the walker's handles, so the pelvis velocity measured by the
   suit is the walker's velocity (odometry) delayed by the person's follow lag f. A least-squares
   fit of that delay (complex velocity model, sub-sample) over the final stop, where the follow
@@ -58,9 +59,11 @@ ANCHOR_POOL_MIN = 12
 # Spread of the anchors nearest their median (the 80 % kept) on a shared clock: the suit's start
 # jitter (1 ms) and the whole-millisecond rounding give ~1.04 ms.
 ANCHOR_POOL_SD_NS = 1.5 * NS_PER_MS
-# With fewer anchors, each must agree with its trial's motion-based start (assumed follow lag)
-# within this: motion fit error, the drift it ignores (<= 1.3 ms over 25 s) and the rounding.
-ANCHOR_MOTION_TOLERANCE_NS = 3 * NS_PER_MS
+# With fewer anchors, their median distance to the motion-based starts (assumed follow lag) must
+# be within this. One motion fit is good to ~4.5 ms (sd over the simulator's trials), so a clock
+# 10 ms or more off is refused while a shared one passes (~90 % of two-trial runs; else the
+# motion decides, and the warnings say why).
+ANCHOR_MOTION_TOLERANCE_NS = 5 * NS_PER_MS
 STOP_JITTER_S = 0.003  # the stop latency may differ from the start's by the jitter (3 sigma)
 MOTION_SPEED_MPS = 0.05  # the walker is moving above this speed
 STOP_BEFORE_S = 3.0  # the fine fit spans the final deceleration: from this long before the
@@ -424,12 +427,15 @@ def _motion_start_ns(evidence: TrialEvidence, follow_lag_s: float) -> float | No
 
 def _judge_anchors(
     evidences: list[TrialEvidence], anchor_lat: dict[str, float], follow_lag_s: float
-) -> tuple[bool, str]:
-    """Whether the recDate anchors share the walker's clock: (trusted, basis or reason).
+) -> tuple[bool, str, str | None]:
+    """Whether the recDate anchors share the walker's clock.
 
-    The spread decides alone only over enough anchors (`ANCHOR_POOL_MIN`); otherwise each anchor
-    must agree with its own trial's motion fit, so that a few anchors on an offset clock are never
-    taken for the truth.
+    Over enough anchors (`ANCHOR_POOL_MIN`) their spread decides. Fewer cannot show it, so
+    they must agree with the motion fits of their trials, which a clock tens of milliseconds
+    off does not; an anchor set used on that word alone carries a caveat.
+
+    Returns:
+        (trusted, the basis or the reason it is not trusted, a caveat for the warnings or None).
     """
     count = len(anchor_lat)
     median_ms = _median(list(anchor_lat.values()))
@@ -438,40 +444,53 @@ def _judge_anchors(
     close = [v for v in anchor_lat.values() if abs(v - median_ms) <= spread_ms]
     needed = max(1, math.ceil(0.8 * count))
     if not lo <= median_ms <= hi or len(close) < needed:
-        return False, (
-            f"median {median_ms:.1f} ms after the trigger, {len(close)}/{count} within "
-            f"{spread_ms:.0f} ms (the MVN PC's clock is not the walker's)"
+        return (
+            False,
+            (
+                f"median {median_ms:.1f} ms after the trigger, {len(close)}/{count} within "
+                f"{spread_ms:.0f} ms (the MVN PC's clock is not the walker's)"
+            ),
+            None,
         )
-    nearest = sorted(anchor_lat.values(), key=lambda v: abs(v - median_ms))[:needed]
-    spread_sd_ms = float(np.std(nearest, ddof=1)) if len(nearest) >= 2 else float("nan")
-    if count >= ANCHOR_POOL_MIN and spread_sd_ms <= ANCHOR_POOL_SD_NS / NS_PER_MS:
-        return True, f"spread {spread_sd_ms:.1f} ms over {count} trials"
-    tolerance_ms = ANCHOR_MOTION_TOLERANCE_NS / NS_PER_MS
-    versus_motion: dict[str, float] = {}
+    if count >= ANCHOR_POOL_MIN:
+        nearest = sorted(anchor_lat.values(), key=lambda v: abs(v - median_ms))[:needed]
+        spread_sd_ms = float(np.std(nearest, ddof=1))
+        if spread_sd_ms <= ANCHOR_POOL_SD_NS / NS_PER_MS:
+            return True, f"spread {spread_sd_ms:.1f} ms over {count} trials", None
+        return (
+            False,
+            (
+                f"their spread ({spread_sd_ms:.1f} ms over {count} trials) is wider than the "
+                f"suit's start jitter ({ANCHOR_POOL_SD_NS / NS_PER_MS:.1f} ms at most)"
+            ),
+            None,
+        )
+    few = (
+        f"only {count} trial{'s' if count != 1 else ''} with an anchor, too few (< "
+        f"{ANCHOR_POOL_MIN}) for their spread to show whether the MVN PC shares the walker's clock"
+    )
+    versus_motion = {}
     for e in evidences:
         anchor, motion_start = _anchor_ns(e), _motion_start_ns(e, follow_lag_s)
         if e.key in anchor_lat and anchor is not None and motion_start is not None:
             versus_motion[e.key] = (anchor - motion_start) / NS_PER_MS
-    agree = sum(abs(r) <= tolerance_ms for r in versus_motion.values())
-    if agree >= needed:
-        return True, f"{agree}/{count} confirmed by their motion fit within {tolerance_ms:.0f} ms"
-    spread_reason = (
-        f"only {count} trial{'s' if count != 1 else ''} with an anchor, too few (< "
-        f"{ANCHOR_POOL_MIN}) for their spread to show whether the MVN PC shares the walker's clock"
-        if count < ANCHOR_POOL_MIN
-        else f"their spread ({spread_sd_ms:.1f} ms over {count} trials) is wider than the suit's "
-        "start jitter"
+    if len(versus_motion) < needed:
+        return False, f"{few}, and {count - len(versus_motion)} without a motion fit to check", None
+    offset_ms = _median(list(versus_motion.values()))
+    tolerance_ms = ANCHOR_MOTION_TOLERANCE_NS / NS_PER_MS
+    listed = ", ".join(f"{k} {r:+.1f}" for k, r in sorted(versus_motion.items())[:4])
+    more = ", ..." if len(versus_motion) > 4 else ""
+    measured = (
+        f"anchor minus motion-based start {offset_ms:+.1f} ms (median; {listed}{more} ms; "
+        f"follow lag {follow_lag_s * 1e3:.0f} ms assumed)"
     )
-    off = [(k, r) for k, r in sorted(versus_motion.items()) if abs(r) > tolerance_ms]
-    listed = ", ".join(f"{k} {r:+.1f} ms" for k, r in off[:3]) + (", ..." if len(off) > 3 else "")
-    motion_reason = (
-        f"{agree}/{count} agree with their trial's motion fit within {tolerance_ms:.0f} ms"
-    )
-    if off:
-        motion_reason += f" (anchor minus motion: {listed})"
-    if len(versus_motion) < count:
-        motion_reason += f"; {count - len(versus_motion)} without a motion fit"
-    return False, f"{spread_reason}, and {motion_reason}"
+    if abs(offset_ms) <= tolerance_ms:
+        caveat = (
+            f"recDate anchors used on the motion fits' word only: {few}; {measured}, within "
+            f"{tolerance_ms:.0f} ms"
+        )
+        return True, f"{count} checked against their motion fits", caveat
+    return False, f"{few}, and they disagree with the motion: {measured}", None
 
 
 def pool_evidence(
@@ -497,7 +516,9 @@ def pool_evidence(
     latency_sd = float("nan")
     source = "none"
     if anchor_lat:
-        trusted, basis = _judge_anchors(evidences, anchor_lat, follow_lag_s)
+        trusted, basis, caveat = _judge_anchors(evidences, anchor_lat, follow_lag_s)
+        if caveat is not None:
+            notes.append(caveat)
         if trusted:
             median_ms = _median(list(anchor_lat.values()))
             close = [
