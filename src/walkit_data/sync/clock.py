@@ -60,9 +60,9 @@ ANCHOR_POOL_MIN = 12
 # jitter (1 ms) and the whole-millisecond rounding give ~1.04 ms.
 ANCHOR_POOL_SD_NS = 1.5 * NS_PER_MS
 # With fewer anchors, their median distance to the motion-based starts (assumed follow lag) must
-# be within this. One motion fit is good to ~4.5 ms (sd over the simulator's trials), so a clock
-# 10 ms or more off is refused while a shared one passes (~90 % of two-trial runs; else the
-# motion decides, and the warnings say why).
+# be within this. One motion fit is good to ~4.1 ms (sd over 24 shared-clock simulated trials):
+# a clock 60 ms off is always refused, one 10 ms off in ~89 % (one trial) to ~96 % (two) of runs,
+# and shared anchors pass in ~78 % to ~91 % (else the motion decides and the warnings say why).
 ANCHOR_MOTION_TOLERANCE_NS = 5 * NS_PER_MS
 STOP_JITTER_S = 0.003  # the stop latency may differ from the start's by the jitter (3 sigma)
 MOTION_SPEED_MPS = 0.05  # the walker is moving above this speed
