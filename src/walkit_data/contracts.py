@@ -77,6 +77,7 @@ SYNC_FILE: Final = "sync.json"
 LABELS_FILE: Final = "labels.parquet"
 TRANSITIONS_FILE: Final = "transitions.parquet"
 INDEX_FILE: Final = "index.parquet"
+REVIEW_FILE: Final = "review.json"  # a person's corrections (walkit_data.review.corrections)
 
 FRAMES_COLUMNS: Final[tuple[str, ...]] = (
     "frame_index",

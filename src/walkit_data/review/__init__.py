@@ -1,0 +1,1 @@
+"""Human review of trials: the corrections file (review.json), ELAN round trip and review page."""
