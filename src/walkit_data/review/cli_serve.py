@@ -1,0 +1,107 @@
+"""`walkit-data review [synced/] [--reports reports/] [--port 8765] [--host 127.0.0.1]`: serve.
+
+The `review` command group also has subcommands (`review import-elan`), so its optional synced
+folder cannot be a click argument of the group (it would swallow the subcommand's name):
+`ReviewGroup` turns a leading path that is not a subcommand into the hidden `--synced` option.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Final
+
+import typer
+from typer.core import TyperGroup
+
+from walkit_data.commands import input_folder
+
+DEFAULT_PORT: Final = 8765
+DEFAULT_HOST: Final = "127.0.0.1"
+_VALUE_OPTIONS: Final = frozenset({"--reports", "--port", "--host", "--synced"})
+
+SYNCED_OPTION = typer.Option(
+    Path("synced"),
+    "--synced",
+    hidden=True,  # given as the first argument: `walkit-data review synced/`
+)
+REPORTS_OPTION = typer.Option(
+    Path("reports"), "--reports", help="The QC report folder (from `walkit-data label-qc`)."
+)
+PORT_OPTION = typer.Option(DEFAULT_PORT, "--port", min=0, max=65535, help="TCP port (0: any free).")
+HOST_OPTION = typer.Option(
+    DEFAULT_HOST,
+    "--host",
+    help="Address to bind; off loopback every write needs the token printed at start.",
+)
+
+
+class ReviewGroup(TyperGroup):
+    """The review group: `review [synced/] [options]` serves, `review <subcommand> ...` runs it."""
+
+    def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
+        position = 0
+        while position < len(args):
+            token = args[position]
+            if token in self.commands:
+                break  # a subcommand: its own arguments follow
+            if token.startswith("-"):
+                position += 2 if token in _VALUE_OPTIONS else 1
+                continue
+            args = [*args[:position], "--synced", token, *args[position + 1 :]]
+            break
+        result: list[str] = super().parse_args(ctx, args)
+        return result
+
+
+def serve(synced: Path, reports: Path, *, port: int, host: str) -> None:
+    """Serve the review pages until Ctrl-C (the CLI's KeyboardInterrupt handling ends it).
+
+    Raises:
+        OutputRefusedError: the port cannot be bound (in use, or not allowed).
+    """
+    from rich.console import Console
+
+    from walkit_data.errors import OutputRefusedError
+    from walkit_data.review.server import make_server
+
+    reports_folder = reports if reports.is_dir() else None
+    try:
+        server = make_server(synced, reports_folder, host=host, port=port)
+    except OSError as exc:
+        raise OutputRefusedError(
+            f"cannot listen on {host}:{port}: {exc.strerror or exc} (choose another --port)"
+        ) from exc
+    bound_host, bound_port = server.server_address[:2]
+    url = f"http://{bound_host!s}:{bound_port}/queue"
+    console = Console()
+    token = server.site.token
+    if token is not None:
+        console.print(
+            f"review: serving {synced} on {url}#token={token} (writes need the token {token})",
+            highlight=False,
+            soft_wrap=True,
+        )
+    else:
+        console.print(f"review: serving {synced} on {url}", highlight=False, soft_wrap=True)
+    if reports_folder is None:
+        console.print(f"review: no QC report at {reports}: the queue has no verdicts", highlight=False)
+    try:
+        server.serve_forever()
+    finally:
+        server.server_close()
+        server.site.frames.close()
+
+
+def review_callback(
+    ctx: typer.Context,
+    synced: Path = SYNCED_OPTION,
+    reports: Path = REPORTS_OPTION,
+    port: int = PORT_OPTION,
+    host: str = HOST_OPTION,
+) -> None:
+    """Serve the QC report and a review page per trial: `walkit-data review [synced/]`."""
+    if ctx.invoked_subcommand is not None:
+        return
+    # Checked here, not as the option's callback: a subcommand does not need synced/.
+    input_folder("synced", "sync")(synced)
+    serve(synced, reports, port=port, host=host)
