@@ -84,7 +84,9 @@ def serve(synced: Path, reports: Path, *, port: int, host: str) -> None:
     else:
         console.print(f"review: serving {synced} on {url}", highlight=False, soft_wrap=True)
     if reports_folder is None:
-        console.print(f"review: no QC report at {reports}: the queue has no verdicts", highlight=False)
+        console.print(
+            f"review: no QC report at {reports}: the queue has no verdicts", highlight=False
+        )
     try:
         server.serve_forever()
     finally:

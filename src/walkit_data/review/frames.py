@@ -94,7 +94,9 @@ class JpegCache:
                 self._bytes -= len(evicted)
 
 
-def depth_colour(depth: npt.NDArray[np.uint16], mask: npt.NDArray[np.bool_] | None) -> npt.NDArray[Any]:
+def depth_colour(
+    depth: npt.NDArray[np.uint16], mask: npt.NDArray[np.bool_] | None
+) -> npt.NDArray[Any]:
     """Depth (mm) as a BGR colour map (near warm, far cold; no return black), mask outlined."""
     near, far = DEPTH_RANGE_MM
     scaled = (np.clip(depth.astype(np.float32), near, far) - near) * (255.0 / (far - near))
@@ -153,13 +155,18 @@ class TrialFrames:
         with self.decode_lock:
             wanted: dict[str, list[tuple[int, FrameKind]]] = {}
             for index in range(max(0, first), min(self.count, last)):
-                for kind, refs in ((FrameKind.RGB, self.rgb_refs), (FrameKind.DEPTH, self.depth_refs)):
+                for kind, refs in (
+                    (FrameKind.RGB, self.rgb_refs),
+                    (FrameKind.DEPTH, self.depth_refs),
+                ):
                     ref = refs[index]
                     if ref:
                         wanted.setdefault(ref, []).append((index, kind))
-            floor = self.floor_depth() if any(
-                kind is FrameKind.DEPTH for users in wanted.values() for _, kind in users
-            ) else None
+            floor = (
+                self.floor_depth()
+                if any(kind is FrameKind.DEPTH for users in wanted.values() for _, kind in users)
+                else None
+            )
             out: dict[tuple[int, FrameKind], bytes] = {}
             for ref, image in self._read(list(wanted)):
                 for index, kind in wanted.get(ref, []):
@@ -218,7 +225,9 @@ class FrameStore:
         """
         frames = self.trial(trial_dir, name)
         if not 0 <= index < frames.count:
-            raise FrameError(f"frame {index} is outside the trial (0..{frames.count - 1})", trial=name)
+            raise FrameError(
+                f"frame {index} is outside the trial (0..{frames.count - 1})", trial=name
+            )
         key = _Key(name, index, kind)
         with self._lock:
             self._viewed[name] = index  # a running prefetch follows the viewer from here

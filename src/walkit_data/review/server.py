@@ -12,14 +12,13 @@ Standard library HTTP (`ThreadingHTTPServer`, `BaseHTTPRequestHandler`). Routes:
 
 Nothing outside the synced and reports folders is served or written: trial names must be
 canonical (S01/T01), report paths are decoded until stable, refused with any `..`, and resolved
-(symlinks included) inside the folder. Bound to another address than loopback, every write needs
-the token printed at start (header X-Walkit-Token).
+(symlinks included) inside the folder. Bound to another address than 127.0.0.1 (or localhost,
+::1), every write needs the token printed at start (header X-Walkit-Token).
 """
 
 from __future__ import annotations
 
 import contextlib
-import ipaddress
 import json
 import mimetypes
 import re
@@ -58,6 +57,7 @@ from walkit_data.review.frames import FrameError, FrameKind, FrameStore
 from walkit_data.sync.index import read_synced_index
 
 TOKEN_HEADER: Final = "X-Walkit-Token"
+LOCAL_HOSTS: Final = frozenset({"127.0.0.1", "localhost", "::1"})
 MAX_BODY_BYTES: Final = 1024 * 1024
 STATIC_FILES: Final = frozenset({"review.html", "queue.html", "review.js", "review.css"})
 QC_FILE: Final = "qc.json"
@@ -78,14 +78,10 @@ class RequestError(WalkitError):
         super().__init__(reason)
 
 
-def is_loopback(host: str) -> bool:
-    """Whether `host` is a loopback address (no token needed there)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+def needs_token(host: str) -> bool:
+    """Whether writes need the token: any address but the default loopback ones (even another
+    127.x address: the person chose to bind elsewhere, the server does not guess why)."""
+    return host not in LOCAL_HOSTS
 
 
 def decode_path(raw: str) -> list[str]:
@@ -181,7 +177,7 @@ class ReviewSite:
     def queue(self) -> list[dict[str, Any]]:
         """Labelled trials in review order: FAIL, WARN, then the widest uncertainty first."""
         qc = self.qc_trials()
-        rows = []
+        rows: list[dict[str, Any]] = []
         for listed in read_synced_index(self.synced):
             transitions_path = listed.path / TRANSITIONS_FILE
             if listed.status != "ok" or not transitions_path.is_file():
@@ -208,9 +204,9 @@ class ReviewSite:
             )
         rows.sort(
             key=lambda row: (
-                VERDICT_ORDER.get(row["verdict"], 3),
-                -(row["widest_uncertainty_ms"] or 0.0),
-                row["trial"],
+                VERDICT_ORDER.get(str(row["verdict"]), 3),
+                -float(row["widest_uncertainty_ms"] or 0.0),
+                str(row["trial"]),
             )
         )
         return rows
@@ -234,11 +230,10 @@ class ReviewSite:
         transitions: dict[str, list[dict[str, Any]]] = {}
         transitions_path = trial_dir / TRANSITIONS_FILE
         if transitions_path.is_file():
-            table = _read(transitions_path, name)
-            for stream, group in table.groupby("stream", sort=False):
-                transitions[str(stream)] = [
-                    _transition(row, t0) for row in group.sort_values("index").to_dict("records")
-                ]
+            streams = _read(transitions_path, name)
+            for stream_name, group in streams.groupby("stream", sort=False):
+                records = group.sort_values("index").to_dict("records")
+                transitions[str(stream_name)] = [_transition(dict(row), t0) for row in records]
         try:
             review = read_review(trial_dir)
         except ReviewError as exc:
@@ -293,7 +288,7 @@ def _read(path: Path, trial: str) -> pd.DataFrame:
         raise WalkitError(f"cannot read: {exc}", path=path, trial=trial) from exc
 
 
-def _transition(row: dict[str, Any], t0: int) -> dict[str, Any]:
+def _transition(row: dict[Any, Any], t0: int) -> dict[str, Any]:
     item: dict[str, Any] = {
         "index": int(row["index"]),
         "from_label": int(row["from_label"]),
@@ -365,15 +360,15 @@ class ReviewHandler(BaseHTTPRequestHandler):
     server: ReviewHTTPServer
     protocol_version = "HTTP/1.1"
 
-    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the stdlib's name
+    def log_message(self, format: str, *args: Any) -> None:
         if self.server.verbose:
             super().log_message(format, *args)
 
-    def do_GET(self) -> None:  # noqa: N802 - the stdlib's name
+    def do_GET(self) -> None:
         with self._answering():
             self._get(decode_path(self.path))
 
-    def do_POST(self) -> None:  # noqa: N802 - the stdlib's name
+    def do_POST(self) -> None:
         with self._answering():
             self._post(decode_path(self.path))
 
@@ -422,13 +417,19 @@ class ReviewHandler(BaseHTTPRequestHandler):
         query = parse_qs(urlsplit(self.path).query)
         kind_text = query.get("kind", ["rgb"])[0]
         if match is None or kind_text not in set(FrameKind):
-            raise RequestError(HTTPStatus.BAD_REQUEST, "expected /frame/SXX/TYY/<n>.jpg?kind=rgb|depth")
+            raise RequestError(
+                HTTPStatus.BAD_REQUEST, "expected /frame/SXX/TYY/<n>.jpg?kind=rgb|depth"
+            )
         try:
             data = site.frames.jpeg(
                 trial_dir, f"{subject}/{trial}", int(match.group(1)), FrameKind(kind_text)
             )
         except FrameError as exc:
-            status = HTTPStatus.NOT_FOUND if "outside the trial" in exc.reason else HTTPStatus.INTERNAL_SERVER_ERROR
+            status = (
+                HTTPStatus.NOT_FOUND
+                if "outside the trial" in exc.reason
+                else HTTPStatus.INTERNAL_SERVER_ERROR
+            )
             raise RequestError(status, exc.one_line()) from exc
         self._send(data, "image/jpeg", cache=True)
 
@@ -446,7 +447,9 @@ class ReviewHandler(BaseHTTPRequestHandler):
         if site.token is not None and not secrets.compare_digest(
             self.headers.get(TOKEN_HEADER, ""), site.token
         ):
-            raise RequestError(HTTPStatus.FORBIDDEN, f"this server needs its token ({TOKEN_HEADER})")
+            raise RequestError(
+                HTTPStatus.FORBIDDEN, f"this server needs its token ({TOKEN_HEADER})"
+            )
         match segments:
             case ["review", subject, trial]:
                 length = int(self.headers.get("Content-Length") or 0)
@@ -454,7 +457,9 @@ class ReviewHandler(BaseHTTPRequestHandler):
                     raise RequestError(HTTPStatus.BAD_REQUEST, "expected a JSON body up to 1 MiB")
                 self._send_json(site.save(subject, trial, self.rfile.read(length)))
             case _:
-                raise RequestError(HTTPStatus.NOT_FOUND, f"nothing to post at /{'/'.join(segments)}")
+                raise RequestError(
+                    HTTPStatus.NOT_FOUND, f"nothing to post at /{'/'.join(segments)}"
+                )
 
     def _send_json(self, payload: dict[str, Any], status: HTTPStatus = HTTPStatus.OK) -> None:
         self._send(json.dumps(payload).encode("utf-8"), "application/json", status=status)
@@ -477,7 +482,9 @@ class ReviewHTTPServer(ThreadingHTTPServer):
 
     daemon_threads = True
 
-    def __init__(self, address: tuple[str, int], site: ReviewSite, *, verbose: bool = False) -> None:
+    def __init__(
+        self, address: tuple[str, int], site: ReviewSite, *, verbose: bool = False
+    ) -> None:
         self.site = site
         self.verbose = verbose
         super().__init__(address, ReviewHandler)
@@ -495,7 +502,7 @@ def make_server(
 
     Off loopback, a random token guards every write (`server.site.token`).
     """
-    token = None if is_loopback(host) else secrets.token_urlsafe(16)
+    token = secrets.token_urlsafe(16) if needs_token(host) else None
     site = ReviewSite(synced=synced, reports=reports, token=token)
     return ReviewHTTPServer((host, port), site, verbose=verbose)
 
