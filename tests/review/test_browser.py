@@ -1,0 +1,90 @@
+"""The review page in headless Chromium: step frames with the keys, move a transition, save."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from walkit_data.review.corrections import read_review
+from walkit_data.review.server import make_server, running
+
+from labelling.browser import console_errors, headless_chrome
+from .review_fixture import copy_labelled
+
+
+def wait_for(driver: Any, script: str, timeout_s: float = 60.0) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = driver.execute_script(f"return {script};")
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {script}")
+
+
+def press(driver: Any, *keys: str, shift: bool = False) -> None:
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.keys import Keys
+
+    chain = ActionChains(driver)
+    if shift:
+        chain.key_down(Keys.SHIFT)
+    for key in keys:
+        chain.send_keys(key)
+    if shift:
+        chain.key_up(Keys.SHIFT)
+    chain.perform()
+
+
+def test_step_move_with_m_and_save(tmp_path: Path) -> None:
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    synced, reports = copy_labelled(tmp_path)
+    trial_dir = synced / "S01" / "T01"
+    frames = pd.read_parquet(trial_dir / "frames.parquet")
+    transitions = pd.read_parquet(trial_dir / "transitions.parquet")
+    first = transitions[transitions["stream"] == "final"].sort_values("index").iloc[0]
+    server = make_server(synced, reports, port=0)
+    with running(server) as url, headless_chrome() as driver:
+        driver.get(f"{url}/queue")
+        wait_for(driver, "document.querySelectorAll('#queue tbody tr').length")
+        driver.find_element(By.LINK_TEXT, "S01/T01").click()
+        wait_for(driver, "window.walkitReview && window.walkitReview.metrics.openMs")
+        body = driver.find_element(By.TAG_NAME, "body")
+        press(driver, Keys.ARROW_RIGHT, Keys.ARROW_RIGHT, Keys.ARROW_RIGHT)
+        wait_for(driver, "window.walkitReview.metrics.steps.length >= 1")
+        assert "frame 3 " in driver.find_element(By.ID, "position").text
+        press(driver, Keys.ARROW_RIGHT, shift=True)  # one second on
+        position = driver.find_element(By.ID, "position").text
+        seconds = float(position.split("·")[1].split()[0])
+        assert abs(seconds - (frames["t_ns"].iloc[3] - frames["t_ns"].iloc[0]) / 1e9 - 1.0) < 0.05
+        press(driver, "]")  # the first final transition after the cursor
+        relative = (frames["t_ns"] - int(first["t_ns"])).abs()
+        at_transition = int(np.argmin(relative.to_numpy()))
+        assert (
+            f"frame {frames['frame_index'].iloc[at_transition]} "
+            in driver.find_element(By.ID, "position").text
+        )
+        press(driver, *[Keys.ARROW_RIGHT] * 5)
+        driver.find_element(By.ID, "change-note").send_keys("heel off later")
+        body.click()
+        press(driver, "m", "a")
+        driver.find_element(By.ID, "save").click()
+        wait_for(driver, "document.getElementById('message').textContent.startsWith('saved')")
+        assert console_errors(driver) == []
+        steps = driver.execute_script("return window.walkitReview.metrics.steps")
+    assert steps and all(ms >= 0 for ms in steps)
+    review = read_review(trial_dir)
+    assert review is not None
+    assert review.status == "accepted" and review.version == 1
+    (correction,) = review.corrections
+    assert correction.index == int(first["index"])
+    assert (correction.from_label, correction.to_label) == (first["from_label"], first["to_label"])
+    assert correction.previous_t_ns == int(first["t_ns"])
+    assert correction.t_ns == int(frames["t_ns"].iloc[at_transition + 5])
+    assert correction.note == "heel off later"
