@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from labelling.browser import console_errors, headless_chrome
 from walkit_data.review.corrections import read_review
 from walkit_data.review.server import make_server, running
 
-from labelling.browser import console_errors, headless_chrome
 from .review_fixture import copy_labelled
 
 
@@ -55,7 +55,6 @@ def test_step_move_with_m_and_save(tmp_path: Path) -> None:
         wait_for(driver, "document.querySelectorAll('#queue tbody tr').length")
         driver.find_element(By.LINK_TEXT, "S01/T01").click()
         wait_for(driver, "window.walkitReview && window.walkitReview.metrics.openMs")
-        body = driver.find_element(By.TAG_NAME, "body")
         press(driver, Keys.ARROW_RIGHT, Keys.ARROW_RIGHT, Keys.ARROW_RIGHT)
         wait_for(driver, "window.walkitReview.metrics.steps.length >= 1")
         assert "frame 3 " in driver.find_element(By.ID, "position").text
@@ -72,7 +71,7 @@ def test_step_move_with_m_and_save(tmp_path: Path) -> None:
         )
         press(driver, *[Keys.ARROW_RIGHT] * 5)
         driver.find_element(By.ID, "change-note").send_keys("heel off later")
-        body.click()
+        driver.execute_script("document.activeElement.blur()")  # keys go to the page again
         press(driver, "m", "a")
         driver.find_element(By.ID, "save").click()
         wait_for(driver, "document.getElementById('message').textContent.startsWith('saved')")
