@@ -22,6 +22,7 @@ from walkit_data.contracts import (
     LABELS_FILE,
     NS_PER_MS,
     NS_PER_S,
+    REVIEW_FILE,
     SCHEMA_VERSION,
     SYNC_FILE,
     TRANSITIONS_FILE,
@@ -29,19 +30,21 @@ from walkit_data.contracts import (
 )
 from walkit_data.errors import InputMissingError, WalkitError, storage_error
 from walkit_data.labelling import qc, report
+from walkit_data.labelling.corrections import apply_review, misfit_findings, review_record
 from walkit_data.labelling.errors import LabellingError
 from walkit_data.labelling.labels import LabelParameters, TrialLabels, label_synced, write_labels
 from walkit_data.labelling.qc import TRANSITION_NAMES, Finding, Thresholds, load_thresholds
 from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
 from walkit_data.ownership import Stage, lock_folder, own_output, recorded_inputs
 from walkit_data.parallel import run_all
+from walkit_data.review.corrections import read_review
 from walkit_data.sync.errors import FrameDecodeError
 from walkit_data.sync.index import ListedTrial, read_synced_index
 
 if TYPE_CHECKING:
     from walkit_data.sync.frames import FrameReader
 
-REPORT_VERSION = 3  # bump when the records or pages change, so reruns redo them
+REPORT_VERSION = 4  # bump when the records or pages change, so reruns redo them
 FAIL_ON = ("warn", "fail")
 DEPTH_SAMPLES = 8  # depth frames decoded per trial to measure corruption
 DEPTH_SATURATED_MM = 65000
@@ -104,6 +107,9 @@ def _stamp(task: _Task) -> str:
         path = task.trial_dir / name
         st = path.stat() if path.exists() else None
         h.update(f"{name}:{st.st_size if st else -1}:{st.st_mtime_ns if st else -1};".encode())
+    # The review by content: a new correction (or status) redoes this trial, and only it.
+    review = task.trial_dir / REVIEW_FILE
+    h.update(hashlib.sha256(review.read_bytes()).digest() if review.is_file() else b"no review")
     h.update(json.dumps(task.thresholds.as_dict(), sort_keys=True, default=str).encode())
     h.update(repr(task.params).encode())
     h.update(f"report{REPORT_VERSION}:thumbs{task.thumbnails}".encode())
@@ -134,7 +140,9 @@ def _process(task: _Task) -> dict[str, Any]:
             return record
 
     trial = read_synced_trial(task.trial_dir)
-    labels = label_synced(trial, task.params)
+    review = read_review(task.trial_dir)  # a malformed review.json fails this trial only
+    reviewed = apply_review(label_synced(trial, task.params), review)
+    labels = reviewed.labels
     write_labels(task.trial_dir, labels)
 
     thumbs: list[dict[str, str]] = []
@@ -143,6 +151,7 @@ def _process(task: _Task) -> dict[str, Any]:
     if task.thumbnails:
         thumbs, depth_pct, note = _camera(trial, labels, trials_dir, name)
     findings = qc.check_trial(trial, labels, task.thresholds, depth_pct)
+    findings += misfit_findings(reviewed)
 
     from walkit_data.labelling.plots import plot_timeline  # matplotlib only when drawing
 
@@ -150,6 +159,8 @@ def _process(task: _Task) -> dict[str, Any]:
     with atomic_path(png) as tmp:
         plot_timeline(trial, labels, tmp)
     record = _record(trial, labels, findings, task)
+    record["review"] = review_record(review, reviewed, int(trial.frames["t_ns"].iloc[0]))
+    record["row"]["review"] = review.status if review is not None else None
     record["timeline"] = png.name
     record["thumbnails"] = thumbs
     record["thumbnail_note"] = note

@@ -28,6 +28,7 @@ tr:nth-child(even) td{background:#fafafa}
 .PASS{background:#2e7d32} .WARN{background:#ef8f00} .FAIL{background:#c62828}
 .num{text-align:right;font-variant-numeric:tabular-nums}
 .filters label{margin-right:1em} .muted{color:#777}
+.reviewed{color:#1565c0;font-weight:bold} .rejected{color:#c62828;font-weight:bold}
 .thumbs figure{display:inline-block;margin:0 .8em .8em 0;text-align:center;font-size:.8em}
 .thumbs img{border:1px solid #ccc;image-rendering:pixelated;width:160px}
 pre{margin:0;font-size:.85em;white-space:pre-wrap}
@@ -97,6 +98,7 @@ INDEX_COLUMNS: list[tuple[str, str, str]] = [
     ("circuit", "circuit", "text"),
     ("speed_mps", "speed (m/s)", "num"),
     ("verdict", "verdict", "verdict"),
+    ("review", "review", "text"),
     ("flags", "flags", "text"),
     ("joy_xsens_ms", "|JOY−Xsens| max (ms)", "num"),
     ("vel_xsens_ms", "|VEL−Xsens| max (ms)", "num"),
@@ -133,6 +135,8 @@ def _cell(key: str, kind: str, row: dict[str, Any]) -> str:
             f'<span class="v {_e(v)}" title="{_e(v)}">{_e(c)}</span>' for c, v in items
         )
         return f'<td data-sort="{_e(value)}">{badges}</td>'
+    if key == "review":
+        return f'<td class="{_e(_review_class(value))}">{_e(value)}</td>'
     if kind == "verdict":
         return f'<td data-sort="{_RANK.get(str(value), 3)}">{_verdict(str(value))}</td>'
     if kind == "num":
@@ -145,6 +149,51 @@ def _cell(key: str, kind: str, row: dict[str, Any]) -> str:
         sort = "" if value is None else str(value)
         return f'<td class="num" data-sort="{_e(sort)}">{_e(text)}</td>'
     return f"<td>{_e(value)}</td>"
+
+
+def _review_class(status: object) -> str:
+    return {"accepted": "reviewed", "rejected": "rejected"}.get(str(status), "")
+
+
+def _review_section(review: dict[str, Any] | None) -> str:
+    """The trial page's account of its review: status, note, each change and each misfit."""
+    if not review or review.get("status") is None:
+        return '<p class="muted">not reviewed</p>'
+    status = str(review["status"])
+    label = {"accepted": "reviewed, accepted", "rejected": "rejected"}.get(status, status)
+    lines = [
+        f'<p id="review-status" class="{_review_class(status)}">{_e(label)}'
+        f" (review version {_e(review.get('version'))})"
+        + (f": {_e(review['note'])}" if review.get("note") else "")
+        + "</p>"
+    ]
+
+    def rows(items: list[dict[str, Any]], extra: bool) -> str:
+        return "".join(
+            f'<tr><td>{_e(c.get("name") or c["index"])}</td><td class="num">{c["t_s"]:.3f}</td>'
+            f'<td class="num">{c["shift_ms"]:+.0f}</td><td>{_e(c["author"])}</td>'
+            f"<td>{_e(c['at'])}</td><td>{_e(c['note'])}</td>"
+            + (f"<td>{_e(c['reason'])}</td>" if extra else "")
+            + "</tr>"
+            for c in items
+        )
+
+    head = (
+        "<tr><th>transition</th><th>now at (s)</th><th>moved (ms)</th><th>author</th>"
+        "<th>when</th><th>note</th>"
+    )
+    if review.get("changes"):
+        lines.append(
+            f'<table id="review-changes"><thead>{head}</tr></thead>'
+            f"<tbody>{rows(review['changes'], False)}</tbody></table>"
+        )
+    if review.get("misfits"):
+        lines.append(
+            "<p>Corrections that no longer fit the labels (not applied):</p>"
+            f'<table id="review-misfits"><thead>{head}<th>why not</th></tr></thead>'
+            f"<tbody>{rows(review['misfits'], True)}</tbody></table>"
+        )
+    return "\n".join(lines)
 
 
 def write_index(out: Path, records: list[dict[str, Any]], meta: dict[str, Any]) -> Path:
@@ -275,6 +324,8 @@ def trial_page(record: dict[str, Any]) -> str:
 <h1>{_e(row["trial_id"])} {_verdict(row["verdict"])}</h1>
 <p>circuit {_e(row.get("circuit"))}, {_e(row.get("direction"))}, {_e(row.get("speed_mps"))} m/s;
 synced folder <code>{_e(record.get("synced_dir"))}</code></p>
+<h2>Review</h2>
+{_review_section(record.get("review"))}
 <h2>Timeline</h2>
 {img}
 <p class="muted">Bands: final, Xsens, VEL, JOY labels (STOP blue, WALK green, TR orange, TL red,
@@ -321,6 +372,7 @@ def write_qc_json(out: Path, records: list[dict[str, Any]], meta: dict[str, Any]
                 "page": r["row"].get("page"),
                 "transitions": r.get("transitions", []),
                 "findings": r.get("findings", []),
+                "review": r.get("review", {"status": None}),
             }
             for r in records
         ],
@@ -355,6 +407,16 @@ def summary_markdown(records: list[dict[str, Any]], meta: dict[str, Any]) -> str
         + (", ".join(f"{k} {v}" for k, v in sorted(origins.items())) or "none"),
         "",
     ]
+    reviews = Counter(
+        str((r.get("review") or {}).get("status"))
+        for r in records
+        if (r.get("review") or {}).get("status")
+    )
+    if reviews:
+        lines += [
+            "Reviewed: " + ", ".join(f"{k} {v}" for k, v in sorted(reviews.items())),
+            "",
+        ]
     per_check: dict[str, Counter[str]] = {}
     for r in records:
         for f in r.get("findings", []):
