@@ -7,10 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from tests.labelling.synced_factory import FactorySpec, build_synced_trial
 
 from walkit_data.labelling.pipeline import label_qc
 from walkit_data.review.corrections import Correction, Review, read_review, save_review
+
+from .synced_factory import FactorySpec, build_synced_trial
 
 SHIFT_NS = 400_000_000
 
