@@ -42,6 +42,7 @@ class Stage(StrEnum):
     SYNC = "sync"
     LABEL_QC = "label-qc"
     BUILD_BALANCED = "build-balanced"
+    EXPORT_ELAN = "export-elan"
 
 
 @dataclass

@@ -34,11 +34,15 @@ def register_all(app: typer.Typer) -> None:
         dataset,
         decoder,
         demo,
+        export,
         labelling,
         protocol,
+        review,
         simulate,
         sync,
     )
 
     for module in (protocol, acquisition, simulate, sync, labelling, dataset, decoder, demo):
+        module.register(app)
+    for module in (review, export):  # review adds `export elan` to the export group
         module.register(app)

@@ -38,6 +38,7 @@ from walkit_data.contracts import (
     INDEX_FILE,
     LABELS_FILE,
     NO_LABEL,
+    REVIEW_FILE,
     SCHEMA_VERSION,
     SPLITS,
     SYNC_FILE,
@@ -77,11 +78,13 @@ from walkit_data.dataset.selection import (
 from walkit_data.errors import DISK_ERRNOS, InputMissingError, WalkitError
 from walkit_data.ownership import OutputClaim, Stage, own_output, recorded_inputs
 from walkit_data.parallel import run_all
+from walkit_data.review.corrections import read_review
 from walkit_data.sync.index import read_synced_index
 
 # The free-space estimate comes from one frame's PNGs; refuse only when even this share of it
 # does not fit, so that a trial of smaller images is never refused by mistake.
 FREE_SPACE_SHARE = 0.5
+REJECTED_REASON = "rejected in review"  # the skip reason of a trial whose review.json rejects it
 
 FRAME_COLUMNS = (
     "split",
@@ -228,8 +231,9 @@ def _prepare(item: tuple[TrialSource, BuildOptions]) -> Prepared:
         computed = False
     else:
         from walkit_data.labelling import label_trial
+        from walkit_data.labelling.corrections import apply_review
 
-        labels = label_trial(trial_dir).labels
+        labels = apply_review(label_trial(trial_dir), read_review(trial_dir)).labels.labels
         digest = hashlib.sha256(
             pd.util.hash_pandas_object(labels, index=False).to_numpy().tobytes()
         ).hexdigest()
@@ -419,7 +423,15 @@ def _build(
             )
             candidates[key] = _skip(source, reason)
         else:
-            to_prepare.append((source, options))
+            try:
+                rejected = _rejection(source)
+            except WalkitError as exc:  # a malformed review.json costs its trial only
+                failed[key] = _failure_line(source, str(exc))
+                continue
+            if rejected is not None:
+                candidates[key] = _skip(source, rejected)
+            else:
+                to_prepare.append((source, options))
     outcomes = run_all(
         _prepare,
         to_prepare,
@@ -523,6 +535,34 @@ def _build(
     )
     summary.trials_ok = len(prepared)
     return summary
+
+
+def _rejection(source: TrialSource) -> str | None:
+    """The skip reason of a trial its review rejected, else None.
+
+    Raises:
+        ReviewError: review.json is malformed.
+        DatasetError: review.json holds corrections newer than labels.parquet (label-qc has
+            not applied them: building would use the labels the person corrected).
+    """
+    trial_dir = Path(source.path)
+    review = read_review(trial_dir)
+    if review is None:
+        return None
+    if review.status == "rejected":
+        return REJECTED_REASON + (f": {review.note}" if review.note else "")
+    labels = trial_dir / LABELS_FILE
+    if (
+        review.corrections
+        and labels.is_file()
+        and (trial_dir / REVIEW_FILE).stat().st_mtime_ns > labels.stat().st_mtime_ns
+    ):
+        raise DatasetError(
+            "review.json is newer than labels.parquet: run `walkit-data label-qc` to apply "
+            "its corrections first",
+            path=trial_dir / REVIEW_FILE,
+        )
+    return None
 
 
 def _failure_line(source: TrialSource, reason: str) -> str:
@@ -961,6 +1001,11 @@ def _write_metadata(
             "labels": "final (Xsens-corrected) label of every frame; sequence_id = span in trial",
         },
         "skipped": summary.skipped,
+        "rejected": [
+            {"trial": f"S{s.subject:02d}/T{s.trial:02d}", "reason": s.reason}
+            for s in plan.skipped
+            if s.reason.startswith(REJECTED_REASON)
+        ],
         "failed": failures,
         "dropped_for_balance": summary.dropped_for_balance,
         "source": {

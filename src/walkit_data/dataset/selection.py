@@ -258,7 +258,8 @@ def plan_balanced(trials: Sequence[TrialCandidates], options: BuildOptions) -> P
     balance. STOP and WALK are drawn k each, stratified by circuit and speed: one pass over the
     (circuit, speed) cells in seeded order, each cell giving one STOP and one WALK, preferring
     trials that give neither yet; repeated until k. Seeds are per subject, so one subject's
-    trials never change another's draw.
+    trials never change another's draw; the sequence
+    taken from a chosen trial is drawn per trial, so a trial's labels never change another's.
 
     Args:
         trials: the candidates of every trial.
@@ -307,7 +308,7 @@ def plan_balanced(trials: Sequence[TrialCandidates], options: BuildOptions) -> P
             for index, item in enumerate(turn_trials):
                 candidates = item.candidates[int(action)]
                 if index in keep:
-                    chosen.append(candidates[int(rng.integers(len(candidates)))])
+                    chosen.append(_pick_candidate(options.seed, candidates))
                 else:
                     dropped.append(
                         Skipped(
@@ -318,7 +319,7 @@ def plan_balanced(trials: Sequence[TrialCandidates], options: BuildOptions) -> P
                             label=int(action),
                         )
                     )
-        chosen.extend(_draw_stop_walk(rng, items, k))
+        chosen.extend(_draw_stop_walk(rng, items, k, options.seed))
 
     chosen.sort(key=lambda c: (c.subject, c.trial, c.frame_indices[0]))
     sequences = [
@@ -328,8 +329,19 @@ def plan_balanced(trials: Sequence[TrialCandidates], options: BuildOptions) -> P
     return Plan(sequences, skipped, dropped)
 
 
+def _pick_candidate(seed: int, candidates: Sequence[Candidate]) -> Candidate:
+    """One of a trial's candidates of one class, drawn from a generator of its own.
+
+    Seeded by (seed, subject, trial, class): a trial whose labels change (a correction) changes
+    its own pick only, and the subject's draw of trials stays the same for every other trial.
+    """
+    first = candidates[0]
+    rng = np.random.default_rng([seed, first.subject, first.trial, first.label])
+    return candidates[int(rng.integers(len(candidates)))]
+
+
 def _draw_stop_walk(
-    rng: np.random.Generator, items: Sequence[TrialCandidates], k: int
+    rng: np.random.Generator, items: Sequence[TrialCandidates], k: int, seed: int
 ) -> list[Candidate]:
     cells: dict[tuple[str, float], list[TrialCandidates]] = {}
     for item in items:
@@ -353,8 +365,7 @@ def _draw_stop_walk(
                     continue
                 fewest = min(len(given[t.meta.trial]) for t in options)
                 item = _pick(rng, [t for t in options if len(given[t.meta.trial]) == fewest])
-                candidates = item.candidates[label]
-                chosen.append(candidates[int(rng.integers(len(candidates)))])
+                chosen.append(_pick_candidate(seed, item.candidates[label]))
                 given[item.meta.trial].add(label)
                 counts[label] += 1
                 progressed = True

@@ -1,0 +1,85 @@
+"""Commands of the review step: `walkit-data review import-elan` and `walkit-data export elan`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from walkit_data.commands import input_folder
+from walkit_data.commands.export import export_app
+
+review_app = typer.Typer(
+    help="Review trials: fix transitions by hand; the pipeline uses the corrections.",
+    invoke_without_command=True,
+)
+
+_SYNCED = typer.Argument(
+    Path("synced"),
+    help="Synced trials (from `walkit-data sync`, labelled by label-qc).",
+    callback=input_folder("synced", "sync"),
+)
+_ELAN_OUT = typer.Option(Path("elan"), "--out", "-o", help="The ELAN folder to write.")
+_VIDEO = typer.Option(True, "--video/--no-video", help="Write the camera as a linked MP4.")
+_FORCE = typer.Option(False, "--force", help="Take over an ELAN folder of another synced/.")
+_ELAN_IN = typer.Argument(
+    Path("elan"),
+    help="The ELAN folder (from `walkit-data export elan`).",
+    callback=input_folder("ELAN", "export elan"),
+)
+_AUTHOR = typer.Option(None, "--author", help="Who moved the boundaries (default: EAF AUTHOR).")
+_NOTE = typer.Option("", "--note", help="A note for every imported correction.")
+
+
+@review_app.callback()
+def review_callback(ctx: typer.Context) -> None:
+    """Review trials: fix transitions by hand; the pipeline uses the corrections."""
+    if ctx.invoked_subcommand is None:
+        typer.echo(ctx.get_help())
+
+
+@review_app.command("import-elan")
+def import_elan_command(
+    elan: Path = _ELAN_IN,
+    synced: Path = _SYNCED,
+    author: str | None = _AUTHOR,
+    note: str = _NOTE,
+) -> None:
+    """Turn moved boundaries of the EAFs' final tier into corrections in review.json."""
+    from walkit_data.review.elan import import_elan
+
+    summary = import_elan(elan, synced, author=author, note=note)
+    typer.echo(
+        f"import-elan: {len(summary.trials)} trials read, {summary.corrections} corrections "
+        f"saved, {len(summary.errors)} failed"
+    )
+    for error in summary.errors:
+        typer.echo(f"failed: {error}")
+    if summary.corrections:
+        typer.echo("run `walkit-data label-qc` to apply them")
+    raise typer.Exit(summary.exit_code())
+
+
+@export_app.command("elan")
+def export_elan_command(
+    synced: Path = _SYNCED,
+    out: Path = _ELAN_OUT,
+    video: bool = _VIDEO,
+    force: bool = _FORCE,
+) -> None:
+    """Write an ELAN file (tiers JOY, VEL, Xsens, final) and the camera MP4 per trial."""
+    from walkit_data.review.elan import export_elan
+
+    summary = export_elan(synced, out, video=video, force=force)
+    typer.echo(
+        f"export elan: {len(summary.trials)} trials written to {summary.out}, "
+        f"{len(summary.errors)} failed"
+    )
+    for error in summary.errors:
+        typer.echo(f"failed: {error}")
+    raise typer.Exit(summary.exit_code())
+
+
+def register(app: typer.Typer) -> None:
+    """Attach the review group (the export group gets `elan` on import of this module)."""
+    app.add_typer(review_app, name="review")
