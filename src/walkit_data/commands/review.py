@@ -1,4 +1,5 @@
-"""Commands of the review step: `walkit-data review import-elan` and `walkit-data export elan`."""
+"""Commands of the review step: `walkit-data review` (the server), `review import-elan` and
+`export elan`."""
 
 from __future__ import annotations
 
@@ -8,10 +9,13 @@ import typer
 
 from walkit_data.commands import input_folder
 from walkit_data.commands.export import export_app
+from walkit_data.review.cli_serve import ReviewGroup, review_callback
 
 review_app = typer.Typer(
-    help="Review trials: fix transitions by hand; the pipeline uses the corrections.",
+    help="Review trials: `walkit-data review [synced/]` serves the review pages in the browser; "
+    "fix transitions by hand; the pipeline uses the corrections.",
     invoke_without_command=True,
+    cls=ReviewGroup,  # `review [synced/]` serves; `review import-elan ...` runs the subcommand
 )
 
 _SYNCED = typer.Argument(
@@ -31,11 +35,8 @@ _AUTHOR = typer.Option(None, "--author", help="Who moved the boundaries (default
 _NOTE = typer.Option("", "--note", help="A note for every imported correction.")
 
 
-@review_app.callback()
-def review_callback(ctx: typer.Context) -> None:
-    """Review trials: fix transitions by hand; the pipeline uses the corrections."""
-    if ctx.invoked_subcommand is None:
-        typer.echo(ctx.get_help())
+# `walkit-data review [synced/] [--reports] [--port] [--host]`: the review server.
+review_app.callback()(review_callback)
 
 
 @review_app.command("import-elan")

@@ -7,6 +7,7 @@ folder cannot be a click argument of the group (it would swallow the subcommand'
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 from typing import Any, Final
 
@@ -31,7 +32,7 @@ PORT_OPTION = typer.Option(DEFAULT_PORT, "--port", min=0, max=65535, help="TCP p
 HOST_OPTION = typer.Option(
     DEFAULT_HOST,
     "--host",
-    help="Address to bind; off loopback every write needs the token printed at start.",
+    help="Address to bind; on any other than 127.0.0.1 writes need the token printed at start.",
 )
 
 
@@ -54,13 +55,11 @@ class ReviewGroup(TyperGroup):
 
 
 def serve(synced: Path, reports: Path, *, port: int, host: str) -> None:
-    """Serve the review pages until Ctrl-C (the CLI's KeyboardInterrupt handling ends it).
+    """Serve the review pages until Ctrl-C or SIGTERM (both stop it cleanly, exit 0).
 
     Raises:
         OutputRefusedError: the port cannot be bound (in use, or not allowed).
     """
-    from rich.console import Console
-
     from walkit_data.errors import OutputRefusedError
     from walkit_data.review.server import make_server
 
@@ -73,25 +72,31 @@ def serve(synced: Path, reports: Path, *, port: int, host: str) -> None:
         ) from exc
     bound_host, bound_port = server.server_address[:2]
     url = f"http://{bound_host!s}:{bound_port}/queue"
-    console = Console()
     token = server.site.token
     if token is not None:
-        console.print(
-            f"review: serving {synced} on {url}#token={token} (writes need the token {token})",
-            highlight=False,
-            soft_wrap=True,
-        )
+        _say(f"review: serving {synced} on {url}#token={token} (writes need the token {token})")
     else:
-        console.print(f"review: serving {synced} on {url}", highlight=False, soft_wrap=True)
+        _say(f"review: serving {synced} on {url} (Ctrl-C stops)")
     if reports_folder is None:
-        console.print(
-            f"review: no QC report at {reports}: the queue has no verdicts", highlight=False
-        )
+        _say(f"review: no QC report at {reports}: the queue shows no verdicts")
+    previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         server.serve_forever()
+    except KeyboardInterrupt:
+        _say("review: stopped")
     finally:
+        signal.signal(signal.SIGTERM, previous)
         server.server_close()
         server.site.frames.close()
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _say(line: str) -> None:
+    # Flushed: the address must reach a pipe (a test, a launcher) while the server runs.
+    print(line, flush=True)
 
 
 def review_callback(
@@ -101,7 +106,10 @@ def review_callback(
     port: int = PORT_OPTION,
     host: str = HOST_OPTION,
 ) -> None:
-    """Serve the QC report and a review page per trial: `walkit-data review [synced/]`."""
+    """Serve the QC report and a review page per trial (`walkit-data review [synced/]`).
+
+    Open the printed address in a browser; Ctrl-C stops the server.
+    """
     if ctx.invoked_subcommand is not None:
         return
     # Checked here, not as the option's callback: a subcommand does not need synced/.
