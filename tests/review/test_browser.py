@@ -1,4 +1,5 @@
-"""The review page in headless Chromium: step frames with the keys, move a transition, save."""
+"""The review page in headless Chromium: step frames with the keys, move a transition, save;
+label-qc then applies the saved correction."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from labelling.browser import console_errors, headless_chrome
+from walkit_data.labelling.pipeline import label_qc
 from walkit_data.review.corrections import read_review
 from walkit_data.review.server import make_server, running
 
@@ -87,3 +89,15 @@ def test_step_move_with_m_and_save(tmp_path: Path) -> None:
     assert correction.previous_t_ns == int(first["t_ns"])
     assert correction.t_ns == int(frames["t_ns"].iloc[at_transition + 5])
     assert correction.note == "heel off later"
+
+    # The pipeline uses it: the final transition moves, the frames in between change label.
+    label_qc(synced, reports, jobs=1, show_progress=False)
+    moved = pd.read_parquet(trial_dir / "transitions.parquet")
+    final = moved[(moved["stream"] == "final") & (moved["index"] == correction.index)].iloc[0]
+    assert int(final["t_ns"]) == correction.t_ns and final["origin"] == "manual"
+    labels = pd.read_parquet(trial_dir / "labels.parquet")
+    between = labels[
+        (labels["t_ns"] >= correction.previous_t_ns) & (labels["t_ns"] < correction.t_ns)
+    ]
+    assert len(between) >= 4
+    assert (between["label"] == correction.from_label).all()

@@ -31,7 +31,8 @@ from walkit_data.errors import WalkitError
 from walkit_data.sync.errors import SyncError
 from walkit_data.sync.frames import FrameReader
 
-WINDOW_FRAMES: Final = 30  # one second of camera frames per decoding pass
+WINDOW_FRAMES: Final = 15  # frames per background pass (a waiting request waits for one)
+FIRST_WINDOW_FRAMES: Final = 10  # frames decoded while a request waits (the browser asks 8 ahead)
 LOOKAHEAD_FRAMES: Final = 90  # keep this many frames after the viewed one decoded
 CACHE_BYTES: Final = 512 * 1024 * 1024
 JPEG_QUALITY: Final = 85
@@ -237,7 +238,7 @@ class FrameStore:
             with frames.decode_lock:
                 data = self.cache.get(key)
                 if data is None:
-                    self._store(frames, frames.decode_window(index, index + WINDOW_FRAMES))
+                    self._store(frames, frames.decode_window(index, index + FIRST_WINDOW_FRAMES))
                     data = self.cache.get(key)
         if data is None:
             raise FrameError(f"frame {index} has no {kind} image", trial=name)
