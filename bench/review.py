@@ -103,8 +103,8 @@ def main() -> None:
     args = parser.parse_args()
     sys.path.insert(0, str(ROOT / "tests"))
     import pandas as pd
-    from labelling.browser import headless_chrome
 
+    from labelling.browser import headless_chrome
     from walkit_data.review.server import make_server, running
 
     if args.synced is None:

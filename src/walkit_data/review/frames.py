@@ -31,7 +31,7 @@ from walkit_data.errors import WalkitError
 from walkit_data.sync.errors import SyncError
 from walkit_data.sync.frames import FrameReader
 
-WINDOW_FRAMES: Final = 15  # frames per background pass (a waiting request waits for one)
+WINDOW_FRAMES: Final = 30  # frames per background pass (one bag open per second of video)
 FIRST_WINDOW_FRAMES: Final = 10  # frames decoded while a request waits (the browser asks 8 ahead)
 LOOKAHEAD_FRAMES: Final = 90  # keep this many frames after the viewed one decoded
 CACHE_BYTES: Final = 512 * 1024 * 1024
