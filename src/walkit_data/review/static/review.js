@@ -426,5 +426,6 @@ async function showReview() {
   metrics.openMs = performance.now();
 }
 
+token(); // keeps a token handed over in the URL (#token=...) for this tab's saves
 if (document.body.dataset.page === "queue") showQueue();
 else showReview();
