@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import socket
 import urllib.error
 import urllib.request
@@ -219,3 +220,33 @@ def test_token_is_required_off_loopback(tmp_path: Path) -> None:
         assert status == 200, body
     with served(synced, reports) as (_, server):
         assert server.site.token is None
+
+
+def test_queue_orders_fail_warn_then_widest_uncertainty(tmp_path: Path) -> None:
+    synced, reports = copy_labelled(tmp_path)
+    source = synced / "S01" / "T01"
+    # Four trials from one: verdicts and uncertainty bands written as label-qc would write them.
+    plan = {"T01": ("PASS", 50), "T02": ("WARN", 100), "T03": ("PASS", 400), "T04": ("FAIL", 10)}
+    index = pd.read_parquet(synced / "index.parquet")
+    qc = json.loads((reports / "qc.json").read_text(encoding="utf-8"))
+    template = qc["trials"][0]
+    records = []
+    for trial, (verdict, half_width_ms) in plan.items():
+        folder = synced / "S01" / trial
+        if trial != "T01":
+            shutil.copytree(source, folder)
+        table = pd.read_parquet(folder / "transitions.parquet")
+        table["t_lo_ns"] = table["t_ns"] - half_width_ms * 1_000_000
+        table["t_hi_ns"] = table["t_ns"] + half_width_ms * 1_000_000
+        table.to_parquet(folder / "transitions.parquet")
+        records.append({**template, "trial": trial, "verdict": verdict})
+    index.loc[index["trial"].isin(list(plan)), "status"] = "ok"
+    index.to_parquet(synced / "index.parquet")
+    (reports / "qc.json").write_text(json.dumps({**qc, "trials": records}), encoding="utf-8")
+    with served(synced, reports) as (url, _):
+        assert post_review(url, review_body(synced))[0] == 200
+        rows = json.loads(request(f"{url}/api/queue")[1])["trials"]
+    assert [row["trial"] for row in rows] == ["S01/T04", "S01/T02", "S01/T03", "S01/T01"]
+    assert rows[2]["widest_uncertainty_ms"] == 800.0
+    assert {row["trial"]: row["review_status"] for row in rows}["S01/T01"] == "accepted"
+    assert {row["trial"]: row["review_status"] for row in rows}["S01/T03"] is None
