@@ -373,9 +373,13 @@ def import_trial(
         for e, ms in zip(exported, boundaries, strict=True)
         if ms != int(e["ms"])  # unmoved: the export's own rounding to ms
     ]
+    base = read_review(trial_dir) or Review("pending", "", (), 0)
+    # Importing the same EAF twice adds nothing: a boundary already where the review last put
+    # that transition is no new change.
+    latest = {c.index: c.t_ns for c in base.corrections}
+    corrections = [c for c in corrections if latest.get(c.index) != c.t_ns]
     if not corrections:
         return ImportedTrial(name, [], None)
-    base = read_review(trial_dir) or Review("pending", "", (), 0)
     updated = Review(base.status, base.note, (*base.corrections, *corrections), base.version)
     saved = save_review(trial_dir, updated, expected_version=base.version)
     return ImportedTrial(name, corrections, saved.version)
