@@ -7,12 +7,17 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
+from walkit_data.contracts import Action
 from walkit_data.dataset.build import build_balanced
+from walkit_data.dataset.options import BuildOptions
+from walkit_data.dataset.selection import Plan, plan_balanced, trial_candidates
 from walkit_data.review.corrections import Review, save_review
 
 from .conftest import SMALL
+from .synced_factory import protocol_metas, synthetic_trial
 
 
 def _copy(small_synced: Path, tmp_path: Path) -> Path:
@@ -54,3 +59,31 @@ def test_a_malformed_review_fails_its_trial_only(small_synced: Path, tmp_path: P
     assert summary.failed[0].startswith("S01/T01: ")
     assert "review.json: missing field corrections" in summary.failed[0]
     assert summary.sequences == 4  # S02 still gives its four
+
+
+def test_one_trials_changed_labels_change_its_own_sequences_only() -> None:
+    metas = protocol_metas(2)
+    trials = [synthetic_trial(meta, seed=i) for i, meta in enumerate(metas)]
+    options = BuildOptions()
+    candidates = [trial_candidates(t.meta, t.frames, t.labels, options) for t in trials]
+    before = plan_balanced(candidates, options)
+
+    # A correction of subject 1's first turn trial: its turn starts 0.5 s later.
+    k = next(i for i, t in enumerate(trials) if t.meta.subject == 1 and t.meta.turn == Action.TR)
+    labels = trials[k].labels.copy()
+    turning = np.flatnonzero(labels["label"].to_numpy() == int(Action.TR))
+    labels.loc[turning[:15], "label"] = int(Action.WALK)
+    changed = trial_candidates(trials[k].meta, trials[k].frames, labels, options)
+    assert changed.candidates != candidates[k].candidates
+    after = plan_balanced([*candidates[:k], changed, *candidates[k + 1 :]], options)
+
+    def picks(plan: Plan) -> set[tuple[int, int, int, tuple[int, ...]]]:
+        return {
+            (s.candidate.subject, s.candidate.trial, s.candidate.label, s.candidate.frame_indices)
+            for s in plan.sequences
+            if (s.candidate.subject, s.candidate.trial)
+            != (trials[k].meta.subject, trials[k].meta.trial)
+        }
+
+    assert picks(after) == picks(before)
+    assert len(after.sequences) == len(before.sequences)
