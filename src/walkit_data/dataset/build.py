@@ -558,8 +558,7 @@ def _rejection(source: TrialSource) -> str | None:
         and (trial_dir / REVIEW_FILE).stat().st_mtime_ns > labels.stat().st_mtime_ns
     ):
         raise DatasetError(
-            "review.json is newer than labels.parquet: run `walkit-data label-qc` to apply "
-            "its corrections first",
+            "newer than labels.parquet: run `walkit-data label-qc` to apply its corrections first",
             path=trial_dir / REVIEW_FILE,
         )
     return None

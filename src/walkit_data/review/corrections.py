@@ -97,19 +97,25 @@ def read_review(trial_dir: Path) -> Review | None:
         ReviewError: review.json is not JSON or does not hold the contract's shape.
     """
     path = review_path(trial_dir)
+    trial = f"{path.parent.parent.name}/{path.parent.name}"
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         return None
     except OSError as exc:
-        raise ReviewError(f"cannot read: {exc.strerror}", path=path) from exc
+        raise ReviewError(f"cannot read: {exc.strerror}", path=path, trial=trial) from exc
     except UnicodeDecodeError as exc:
-        raise ReviewError("not UTF-8 text", path=path) from exc
+        raise ReviewError("not UTF-8 text", path=path, trial=trial) from exc
     try:
         payload = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ReviewError(f"not JSON: {exc.msg} at line {exc.lineno}", path=path) from exc
-    return parse_review(payload, source=str(path))
+        raise ReviewError(
+            f"not JSON: {exc.msg} at line {exc.lineno}", path=path, trial=trial
+        ) from exc
+    try:
+        return parse_review(payload, source=str(path))
+    except ReviewError as exc:
+        raise ReviewError(exc.reason, path=path, trial=trial) from exc
 
 
 def parse_review(payload: object, *, source: str) -> Review:
