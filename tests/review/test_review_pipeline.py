@@ -95,6 +95,16 @@ def test_elan_edit_becomes_a_correction_that_changes_that_trial_only(labelled: P
     (elan / "S01_T01.eaf").unlink()
     moved.to_file(str(elan / "S01_T01.eaf"))
 
+    # Exporting again before the import would lose the person's edit: refused for that trial.
+    edited = (elan / "S01_T01.eaf").read_bytes()
+    code, output = _cli("export", "elan", str(synced), "--out", str(elan), "--no-video")
+    assert code == 1
+    assert (
+        f"failed: S01/T01: {elan / 'S01_T01.eaf'}: transition(s) 1 moved in this file and not "
+        "imported: import it first"
+    ) in output
+    assert (elan / "S01_T01.eaf").read_bytes() == edited
+
     code, output = _cli("review", "import-elan", str(elan), str(synced))
     assert code == 0, output
     assert output.splitlines()[0] == "import-elan: 2 trials read, 1 corrections saved, 0 failed"

@@ -21,7 +21,11 @@ _SYNCED = typer.Argument(
 )
 _ELAN_OUT = typer.Option(Path("elan"), "--out", "-o", help="The ELAN folder to write.")
 _VIDEO = typer.Option(True, "--video/--no-video", help="Write the camera as a linked MP4.")
-_FORCE = typer.Option(False, "--force", help="Take over an ELAN folder of another synced/.")
+_FORCE = typer.Option(
+    False,
+    "--force",
+    help="Take over an ELAN folder of another synced/; overwrite EAFs with unimported edits.",
+)
 _ELAN_IN = typer.Argument(
     Path("elan"),
     help="The ELAN folder (from `walkit-data export elan`).",

@@ -105,16 +105,20 @@ def _final_transitions(trial_dir: Path) -> pd.DataFrame:
     return final.reset_index(drop=True)
 
 
-def export_trial(trial_dir: Path, out: Path, *, video: bool = True) -> ExportedTrial:
+def export_trial(
+    trial_dir: Path, out: Path, *, video: bool = True, overwrite_edits: bool = False
+) -> ExportedTrial:
     """Write SXX_TYY.eaf, SXX_TYY.mp4 and the export record SXX_TYY.json into `out`.
 
     Args:
         trial_dir: a labelled synced trial (labels.parquet and transitions.parquet).
         out: the ELAN folder.
         video: encode the camera (the EAF links no media without it).
+        overwrite_edits: replace an EAF whose edits review.json does not hold yet.
 
     Raises:
-        ElanError: the trial has no labels (run label-qc) or the review extra is missing.
+        ElanError: the trial has no labels (run label-qc), the review extra is missing, or the
+            EAF there holds edits not yet imported (a person's work: never overwritten silently).
         SyncError, FrameDecodeError: a camera frame cannot be read.
     """
     try:
@@ -151,6 +155,8 @@ def export_trial(trial_dir: Path, out: Path, *, video: bool = True) -> ExportedT
             eaf.add_annotation(tier, begin, end, CLASS_NAMES[label])
             count += 1
     base = stem(subject, trial)
+    if not overwrite_edits:
+        _refuse_unimported_edits(out / f"{base}.eaf", trial_dir)
     out.mkdir(parents=True, exist_ok=True)
     video_path: Path | None = None
     written = 0
@@ -189,6 +195,39 @@ def export_trial(trial_dir: Path, out: Path, *, video: bool = True) -> ExportedT
         },
     )
     return ExportedTrial(name, eaf_path, video_path, written, count)
+
+
+def _refuse_unimported_edits(eaf_path: Path, trial_dir: Path) -> None:
+    """Raise when the EAF of an earlier export holds moved boundaries review.json lacks."""
+    record_path = eaf_path.with_suffix(".json")
+    if not eaf_path.is_file() or not record_path.is_file():
+        return
+    record = read_export_record(record_path)
+    exported = record["final"]
+    if not exported:
+        return
+    classes = [int(exported[0]["from_label"]), *(int(e["to_label"]) for e in exported)]
+    advice = "import it first (`walkit-data review import-elan`), or pass --force to overwrite it"
+    try:
+        boundaries, _ = read_final_boundaries(eaf_path, classes)
+    except ElanError as exc:
+        raise ElanError(
+            f"holds edits import cannot read ({exc.reason}): {advice}", path=eaf_path
+        ) from exc
+    review = read_review(trial_dir)
+    saved = {(c.index, c.t_ns) for c in (review.corrections if review else ())}
+    t0 = int(record["t0_ns"])
+    moved = [
+        int(e["index"])
+        for e, ms in zip(exported, boundaries, strict=True)
+        if ms != int(e["ms"]) and (int(e["index"]), t0 + ms * NS_PER_MS) not in saved
+    ]
+    if moved:
+        raise ElanError(
+            f"transition(s) {', '.join(map(str, moved))} moved in this file and not imported: "
+            + advice,
+            path=eaf_path,
+        )
 
 
 def _ms(t_ns: int, t0: int) -> int:
@@ -406,7 +445,8 @@ def export_elan(synced: Path, out: Path, *, video: bool = True, force: bool = Fa
         synced: the synced/ folder, labelled by label-qc.
         out: the ELAN folder (new, empty, or written by export elan).
         video: write the camera MP4s.
-        force: take over an ELAN folder exported from another synced/.
+        force: take over an ELAN folder exported from another synced/, and overwrite EAFs
+            holding edits not yet imported.
 
     Raises:
         InputMissingError: synced/ is missing or lists no trial.
@@ -434,7 +474,7 @@ def export_elan(synced: Path, out: Path, *, video: bool = True, force: bool = Fa
             names = [f"{base}.eaf", f"{base}.json", *([f"{base}.mp4"] if video else [])]
             claim.note_written(names)
             try:
-                export_trial(entry.path, out, video=video)
+                export_trial(entry.path, out, video=video, overwrite_edits=force)
             except (WalkitError, OSError, ValueError, KeyError) as exc:
                 if storage_error(exc) is not None:
                     raise
