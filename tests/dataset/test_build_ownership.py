@@ -82,9 +82,7 @@ def test_a_rebuild_removes_only_its_own_stale_files(
     mine = {"data/notes.csv", "images/S01/keep.txt"}
     visible = {k: v for k, v in _tree(out).items() if k not in mine and not k.startswith(".")}
     assert visible == {k: v for k, v in _tree(reference).items() if not k.startswith(".")}
-    with pytest.raises(
-        VerifyError, match=r"(notes\.csv|keep\.txt): (file )?not in (the manifest|manifest\.json)"
-    ):
+    with pytest.raises(VerifyError, match=r"(notes\.csv|keep\.txt): file not in the manifest"):
         verify_dataset(out, decode=False)  # the manifest lists the build's files only
 
 
