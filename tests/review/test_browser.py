@@ -101,3 +101,35 @@ def test_step_move_with_m_and_save(tmp_path: Path) -> None:
     ]
     assert len(between) >= 4
     assert (between["label"] == correction.from_label).all()
+
+
+def test_drag_a_boundary_with_the_mouse(tmp_path: Path) -> None:
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+
+    synced, reports = copy_labelled(tmp_path)
+    trial_dir = synced / "S01" / "T01"
+    transitions = pd.read_parquet(trial_dir / "transitions.parquet")
+    second = transitions[(transitions["stream"] == "final") & (transitions["index"] == 1)].iloc[0]
+    server = make_server(synced, reports, port=0)
+    with running(server) as url, headless_chrome() as driver:
+        driver.set_window_size(1200, 900)
+        driver.get(f"{url}/review/S01/T01")
+        wait_for(driver, "window.walkitReview && window.walkitReview.metrics.openMs")
+        canvas = driver.find_element(By.ID, "timeline")
+        # the boundary's x from the page's own layout, as an offset from the canvas centre
+        offset = driver.execute_script(
+            "const c = document.getElementById('timeline');"
+            "return layout(c).x(state.final[1].t) - c.getBoundingClientRect().width / 2;"
+        )
+        ActionChains(driver).move_to_element_with_offset(
+            canvas, round(offset), 0
+        ).click_and_hold().move_by_offset(30, 0).release().perform()
+        driver.find_element(By.ID, "save").click()
+        wait_for(driver, "document.getElementById('message').textContent.startsWith('saved')")
+    review = read_review(trial_dir)
+    assert review is not None
+    (correction,) = review.corrections
+    assert correction.index == 1
+    assert correction.previous_t_ns == int(second["t_ns"])
+    assert correction.t_ns > correction.previous_t_ns  # dragged to the right: later
