@@ -42,6 +42,8 @@ class Stage(StrEnum):
     SYNC = "sync"
     LABEL_QC = "label-qc"
     BUILD_BALANCED = "build-balanced"
+    EXPORT_LEROBOT = "export-lerobot"
+    EXPORT_MCAP = "export-mcap"
 
 
 @dataclass

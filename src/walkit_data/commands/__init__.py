@@ -34,11 +34,22 @@ def register_all(app: typer.Typer) -> None:
         dataset,
         decoder,
         demo,
+        export,
         labelling,
         protocol,
         simulate,
         sync,
     )
 
-    for module in (protocol, acquisition, simulate, sync, labelling, dataset, decoder, demo):
+    for module in (
+        protocol,
+        acquisition,
+        simulate,
+        sync,
+        labelling,
+        dataset,
+        export,
+        decoder,
+        demo,
+    ):
         module.register(app)

@@ -1,0 +1,101 @@
+"""Commands of the exports: `walkit-data export lerobot` and `walkit-data export mcap`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+export_app = typer.Typer(help="Exports to other tools.", no_args_is_help=True)
+
+_SYNCED = typer.Argument(Path("synced"), help="Synced and labelled trials (sync, label-qc).")
+_JOBS = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes.")
+_TEST = typer.Option("8,11,15", help="Test subjects, comma-separated.")
+_VAL = typer.Option("5", help="Validation subjects, comma-separated.")
+_PROGRESS = typer.Option(True, help="Show the progress bar.")
+
+
+def _splits(test_subjects: str, val_subjects: str) -> object:
+    from walkit_data.commands.dataset import _subjects
+    from walkit_data.exports.common import Splits
+
+    try:
+        return Splits(_subjects(test_subjects), _subjects(val_subjects))
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--val-subjects") from exc
+
+
+def _report(command: str, line: str, errors: list[str], out: Path) -> None:
+    from rich.console import Console
+    from rich.markup import escape
+
+    console = Console()
+    console.print(f"{command}: {line} -> {escape(str(out))}", highlight=False)
+    for error in errors:
+        console.print(f"[red]failed:[/] {escape(error)}", highlight=False, soft_wrap=True)
+
+
+@export_app.command("lerobot")
+def export_lerobot_command(
+    synced: Path = _SYNCED,
+    out: Path = typer.Option(Path("lerobot"), "--out", "-o", help="LeRobot dataset folder."),  # noqa: B008
+    jobs: int = _JOBS,
+    test_subjects: str = _TEST,
+    val_subjects: str = _VAL,
+    progress: bool = _PROGRESS,
+    force: bool = typer.Option(
+        False, "--force", help="Re-encode every trial; take over a folder from another synced/."
+    ),
+) -> None:
+    """Export synced/ as a LeRobot v3.0 dataset: one episode per trial at 30 Hz."""
+    from walkit_data.exports.common import Splits
+    from walkit_data.exports.lerobot import export_lerobot
+
+    splits = _splits(test_subjects, val_subjects)
+    assert isinstance(splits, Splits)
+    summary = export_lerobot(
+        synced, out, splits=splits, jobs=jobs, force=force, show_progress=progress
+    )
+    _report(
+        "export lerobot",
+        f"{summary.episodes} episodes, {summary.frames} frames ({summary.exported} encoded, "
+        f"{summary.reused} unchanged), {summary.failed} failed, {summary.skipped} not synced, "
+        f"in {summary.seconds:.1f} s",
+        summary.errors,
+        out,
+    )
+    raise typer.Exit(summary.exit_code)
+
+
+@export_app.command("mcap")
+def export_mcap_command(
+    synced: Path = _SYNCED,
+    out: Path = typer.Option(Path("mcap"), "--out", "-o", help="Folder of MCAP files."),  # noqa: B008
+    reports: Path | None = typer.Option(  # noqa: B008
+        None, "--reports", help="label-qc's report folder: its findings become log messages."
+    ),
+    jobs: int = _JOBS,
+    progress: bool = _PROGRESS,
+    force: bool = typer.Option(
+        False, "--force", help="Rewrite every trial; take over a folder from another synced/."
+    ),
+) -> None:
+    """Export each synced trial as one MCAP file that Foxglove opens, with a layout beside."""
+    from walkit_data.exports.mcap_export import export_mcap
+
+    summary = export_mcap(
+        synced, out, reports=reports, jobs=jobs, force=force, show_progress=progress
+    )
+    _report(
+        "export mcap",
+        f"{summary.written} written, {summary.reused} unchanged, {summary.failed} failed, "
+        f"{summary.skipped} not synced, in {summary.seconds:.1f} s",
+        summary.errors,
+        out,
+    )
+    raise typer.Exit(summary.exit_code)
+
+
+def register(app: typer.Typer) -> None:
+    """Attach the export commands to the app."""
+    app.add_typer(export_app, name="export")

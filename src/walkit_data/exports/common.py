@@ -1,0 +1,159 @@
+"""What both exports share: the trial list, one labelled trial read whole, splits, extras."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import pandas as pd
+
+from walkit_data.contracts import (
+    DEFAULT_TEST_SUBJECTS,
+    DEFAULT_VAL_SUBJECTS,
+    EVENTS_FILE,
+    FRAMES_FILE,
+    LABELS_COLUMNS,
+    LABELS_FILE,
+    SYNC_FILE,
+    TRANSITIONS_COLUMNS,
+    TRANSITIONS_FILE,
+    XSENS_FILE,
+)
+from walkit_data.errors import WalkitError
+from walkit_data.labelling.errors import LabellingError
+from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
+from walkit_data.sync.index import ListedTrial
+
+EXPORT_EXTRA = "export"
+HF_SPLITS = ("train", "validation", "test")  # the split names LeRobot and the hub use
+
+
+class ExportFailedError(WalkitError):
+    """A trial cannot be exported: a synced file is missing, unreadable or inconsistent."""
+
+
+class ExtraMissingError(WalkitError):
+    """An optional package of an extra is not installed; the message names the extra."""
+
+
+def require(module: str, extra: str = EXPORT_EXTRA) -> ModuleType:
+    """Import an optional package, or fail with one line naming the extra that installs it."""
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise ExtraMissingError(
+            f"the {module!r} package is missing: pip install 'walkit-data[{extra}]'"
+        ) from exc
+
+
+@dataclass(frozen=True)
+class Splits:
+    """Subject-wise splits (the reference study's by default): test, validation, the rest train."""
+
+    test_subjects: tuple[int, ...] = DEFAULT_TEST_SUBJECTS
+    val_subjects: tuple[int, ...] = DEFAULT_VAL_SUBJECTS
+
+    def __post_init__(self) -> None:
+        if set(self.test_subjects) & set(self.val_subjects):
+            raise ValueError("a subject cannot be in both the test and validation splits")
+
+    def split_of(self, subject: str) -> str:
+        """"train", "validation" or "test" for a subject name ("S08")."""
+        number = int(subject.lstrip("S"))
+        if number in self.test_subjects:
+            return "test"
+        if number in self.val_subjects:
+            return "validation"
+        return "train"
+
+
+@dataclass(frozen=True)
+class LabelledTrial:
+    """A synced trial with its labels and transitions, as both exports read it."""
+
+    synced: SyncedTrial
+    labels: pd.DataFrame  # frame_index, t_ns, label_joy, label_vel, label_xsens, label
+    transitions: pd.DataFrame  # stream, index, from_label, to_label, t_ns, origin, ...
+
+    @property
+    def name(self) -> str:
+        return self.synced.name
+
+    @property
+    def schedule(self) -> dict[str, Any]:
+        return dict(self.synced.sync.get("schedule") or {})
+
+
+def _read_table(path: Path, needed: tuple[str, ...], trial: str, made_by: str) -> pd.DataFrame:
+    if not path.is_file():
+        raise ExportFailedError(f"missing (run `walkit-data {made_by}`)", path=path, trial=trial)
+    try:
+        table = pd.read_parquet(path)
+    except (OSError, ValueError) as exc:  # pyarrow's errors derive from these
+        raise ExportFailedError(f"unreadable Parquet: {exc}", path=path, trial=trial) from exc
+    missing = [column for column in needed if column not in table.columns]
+    if missing:
+        raise ExportFailedError(f"lacks column(s) {', '.join(missing)}", path=path, trial=trial)
+    return table
+
+
+def read_labelled_trial(trial: ListedTrial) -> LabelledTrial:
+    """Read one synced trial (labelling's reader), its labels.parquet and transitions.parquet.
+
+    Raises:
+        ExportFailedError: a file is missing, unreadable, lacks a column, or the labels do not
+            cover the camera frames.
+    """
+    try:
+        synced = read_synced_trial(trial.path)
+    except LabellingError as exc:
+        raise ExportFailedError(exc.reason, path=exc.path, trial=trial.name) from exc
+    labels = _read_table(trial.path / LABELS_FILE, LABELS_COLUMNS, trial.name, "label-qc")
+    transitions = _read_table(
+        trial.path / TRANSITIONS_FILE, TRANSITIONS_COLUMNS, trial.name, "label-qc"
+    )
+    unlabelled = ~synced.frames["frame_index"].isin(labels["frame_index"])
+    if unlabelled.any():
+        first = int(synced.frames["frame_index"][unlabelled].iloc[0])
+        raise ExportFailedError(
+            f"{int(unlabelled.sum())} camera frames have no row (first: frame {first}); "
+            "rerun `walkit-data label-qc`",
+            path=trial.path / LABELS_FILE,
+            trial=trial.name,
+        )
+    labels = labels.sort_values("t_ns", kind="stable").reset_index(drop=True)
+    transitions = transitions.sort_values("t_ns", kind="stable").reset_index(drop=True)
+    return LabelledTrial(synced, labels, transitions)
+
+
+def labelled_frames(trial: LabelledTrial) -> pd.DataFrame:
+    """The camera frames of a trial with its four label columns, in time order."""
+    label_columns = ["frame_index", *[c for c in LABELS_COLUMNS if c.startswith("label")]]
+    frames = trial.synced.frames.merge(trial.labels[label_columns], on="frame_index", how="left")
+    return frames.sort_values("t_ns", kind="stable").reset_index(drop=True)
+
+
+def source_digest(trial_dir: Path, extra: tuple[Path, ...] = ()) -> str:
+    """A digest of the synced files an export reads: a rerun redoes a trial when it changes."""
+    digest = hashlib.sha256()
+    names = (FRAMES_FILE, EVENTS_FILE, XSENS_FILE, SYNC_FILE, LABELS_FILE, TRANSITIONS_FILE)
+    for path in [*(trial_dir / name for name in names), *extra]:
+        digest.update(path.name.encode())
+        if path.is_file():
+            digest.update(hashlib.sha256(path.read_bytes()).digest())
+    return digest.hexdigest()
+
+
+def task_of(trial: ListedTrial | LabelledTrial) -> str:
+    """The trial's task, circuit × speed: "right-wide at 0.7 m/s"."""
+    if isinstance(trial, LabelledTrial):
+        circuit, speed = trial.schedule.get("circuit"), trial.schedule.get("speed_mps")
+    else:
+        circuit, speed = trial.circuit, trial.speed_mps
+    circuit_text = str(circuit) if circuit else "unknown circuit"
+    speed_text = f"{float(speed):g} m/s" if speed is not None else "unknown speed"
+    return f"{circuit_text} at {speed_text}"
