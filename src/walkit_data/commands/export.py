@@ -74,6 +74,9 @@ def export_mcap_command(
     reports: Path | None = typer.Option(  # noqa: B008
         None, "--reports", help="label-qc's report folder: its findings become log messages."
     ),
+    hfov_deg: float = typer.Option(
+        75.0, "--hfov-deg", min=1.0, max=179.0, help="The camera's horizontal field of view."
+    ),
     jobs: int = _JOBS,
     progress: bool = _PROGRESS,
     force: bool = typer.Option(
@@ -84,7 +87,13 @@ def export_mcap_command(
     from walkit_data.exports.mcap_export import export_mcap
 
     summary = export_mcap(
-        synced, out, reports=reports, jobs=jobs, force=force, show_progress=progress
+        synced,
+        out,
+        reports=reports,
+        hfov_deg=hfov_deg,
+        jobs=jobs,
+        force=force,
+        show_progress=progress,
     )
     _report(
         "export mcap",

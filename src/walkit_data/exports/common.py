@@ -62,7 +62,7 @@ class Splits:
             raise ValueError("a subject cannot be in both the test and validation splits")
 
     def split_of(self, subject: str) -> str:
-        """"train", "validation" or "test" for a subject name ("S08")."""
+        """ "train", "validation" or "test" for a subject name ("S08")."""
         number = int(subject.lstrip("S"))
         if number in self.test_subjects:
             return "test"
