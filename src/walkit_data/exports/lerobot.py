@@ -32,8 +32,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
+import pyarrow as pa  # type: ignore[import-untyped]
+import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import __version__
 from walkit_data.atomic import atomic_dir, atomic_path, write_json
@@ -369,6 +369,7 @@ def _encode_video(
             stats.add(image)
             frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
             frame.pts = row
+            assert stream is not None
             container.mux(stream.encode(frame))
         if stream is None or shape is None:
             raise ExportFailedError("no camera frame", trial=trial)

@@ -437,7 +437,7 @@ def _write(
 ) -> None:
     from mcap.writer import CompressionType, Writer
 
-    writer = Writer(stream, compression=CompressionType.ZSTD)
+    writer: Any = Writer(stream, compression=CompressionType.ZSTD)
     writer.start(profile="", library=f"walkit-data {__version__}")
     channels = _Channels(writer)
     times = frames["t_ns"].to_numpy(np.int64)
@@ -445,11 +445,11 @@ def _write(
     rotation = camera_rotation(CAMERA_PITCH_DEG)
     x = y = yaw = 0.0
     previous_ns = start_ns
-    for row in frames.itertuples(index=False):
-        t_ns = int(row.t_ns)
+    for row in frames.to_dict("records"):
+        t_ns = int(row["t_ns"])
         stamp = _stamp(t_ns)
-        v_odom = _number(row.v_odom) or 0.0
-        w_odom = _number(row.w_odom) or 0.0
+        v_odom = _number(row["v_odom"]) or 0.0
+        w_odom = _number(row["w_odom"]) or 0.0
         dt = (t_ns - previous_ns) / 1e9
         x += v_odom * math.cos(yaw) * dt
         y += v_odom * math.sin(yaw) * dt
@@ -478,7 +478,7 @@ def _write(
             },
         )
         for stream_name, column in LABEL_STREAMS.items():
-            value = getattr(row, column)
+            value = row[column]
             label = NO_LABEL if pd.isna(value) else int(value)
             channels.publish(
                 f"/labels/{stream_name}", t_ns, {"label": label, "name": label_name(label)}
@@ -486,7 +486,7 @@ def _write(
         channels.publish(
             TOPIC_VELOCITY,
             t_ns,
-            {key: _number(getattr(row, key)) for key in ("v_ref", "w_ref", "v_odom", "w_odom")},
+            {key: _number(row[key]) for key in ("v_ref", "w_ref", "v_odom", "w_odom")},
         )
     _write_images(channels, trial, frames, task.hfov_deg)
     _write_contacts(channels, trial, frames)

@@ -1,0 +1,210 @@
+"""`walkit-data export lerobot`: the LeRobot v3.0 layout, read back with pyarrow, PyAV, datasets."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from walkit_data.sync.frames import FrameReader
+from walkit_data.sync.index import read_synced_index
+
+from .conftest import Labelled, copy_synced, run_cli
+
+RGB = "observation.images.rgb"
+DEPTH = "observation.images.depth"
+
+
+@pytest.fixture(scope="module")
+def exported(labelled: Labelled, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("lerobot") / "lerobot"
+    done = run_cli("export", "lerobot", str(labelled.synced), "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.stdout.startswith("export lerobot: 2 episodes"), done.stdout
+    return out
+
+
+def _trials(labelled: Labelled) -> list[Path]:
+    return [t.path for t in read_synced_index(labelled.synced) if t.status == "ok"]
+
+
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
+    return 99.0 if mse == 0 else 10 * np.log10(255.0**2 / mse)
+
+
+def test_layout_info_and_episode_count(exported: Path, labelled: Labelled) -> None:
+    trials = _trials(labelled)
+    info = json.loads((exported / "meta/info.json").read_text())
+    frames = [len(pd.read_parquet(t / "frames.parquet")) for t in trials]
+    assert info["codebase_version"] == "v3.0"
+    assert info["fps"] == 30
+    assert info["total_episodes"] == len(trials) == 2
+    assert info["total_frames"] == sum(frames)
+    assert info["splits"] == {"train": "0:2"}  # S01 is a train subject by default
+    assert info["data_path"] == "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+    assert info["features"][RGB]["dtype"] == "video"
+    assert info["features"][RGB]["shape"] == [96, 96, 3]
+    assert info["features"][DEPTH]["dtype"] == "image"
+    assert info["features"]["observation.state"]["names"] == [
+        "v_odom", "w_odom", "lh", "lt", "rh", "rt"
+    ]  # fmt: skip
+    assert info["features"]["action"]["names"] == ["v_ref", "w_ref"]
+    for number in range(2):
+        assert (exported / f"data/chunk-000/file-{number:03d}.parquet").is_file()
+        assert (exported / f"videos/{RGB}/chunk-000/file-{number:03d}.mp4").is_file()
+    for name in ("meta/stats.json", "meta/tasks.parquet", "meta/episodes/chunk-000/file-000.parquet"):
+        assert (exported / name).is_file()
+
+
+def test_episodes_and_tasks(exported: Path, labelled: Labelled) -> None:
+    episodes = pd.read_parquet(exported / "meta/episodes/chunk-000/file-000.parquet")
+    tasks = pd.read_parquet(exported / "meta/tasks.parquet")
+    listed = [t for t in read_synced_index(labelled.synced) if t.status == "ok"]
+    assert list(episodes["episode_index"]) == [0, 1]
+    assert list(episodes["trial"]) == [t.trial for t in listed]
+    assert list(episodes["dataset_from_index"]) == [0, episodes["length"][0]]
+    assert list(episodes["dataset_to_index"]) == list(episodes["length"].cumsum())
+    assert np.allclose(episodes[f"videos/{RGB}/to_timestamp"], episodes["length"] / 30)
+    expected = [f"{t.circuit} at {t.speed_mps:g} m/s" for t in listed]
+    assert [list(task) for task in episodes["tasks"]] == [[task] for task in expected]
+    assert sorted(tasks.index) == sorted(set(expected))
+    assert list(tasks["task_index"]) == list(range(len(tasks)))
+
+
+def test_data_rows_match_synced(exported: Path, labelled: Labelled) -> None:
+    tasks = pd.read_parquet(exported / "meta/tasks.parquet")
+    first = 0
+    for number, trial in enumerate(_trials(labelled)):
+        table = pq.read_table(exported / f"data/chunk-000/file-{number:03d}.parquet")
+        schema = table.schema
+        for key, width in (("observation.state", 6), ("action", 2)):
+            kind = schema.field(key).type
+            assert pa.types.is_fixed_size_list(kind) and kind.list_size == width
+            assert kind.value_type == pa.float32()
+        assert schema.field("timestamp").type == pa.float32()
+        assert schema.field("label").type == pa.int64()
+        rows = table.to_pandas()
+        frames = pd.read_parquet(trial / "frames.parquet").sort_values("t_ns")
+        labels = pd.read_parquet(trial / "labels.parquet").set_index("frame_index")
+        n = len(frames)
+        assert list(rows["index"]) == list(range(first, first + n))
+        assert set(rows["episode_index"]) == {number}
+        assert np.allclose(rows["timestamp"], np.arange(n) / 30, atol=1e-4)
+        assert list(rows["t_ns"]) == list(frames["t_ns"])
+        assert list(rows["label"]) == list(labels.loc[frames["frame_index"], "label"])
+        assert list(rows["label_joy"]) == list(labels.loc[frames["frame_index"], "label_joy"])
+        action = np.stack(rows["action"].to_numpy())
+        assert np.allclose(action, frames[["v_ref", "w_ref"]].to_numpy(), equal_nan=True)
+        state = np.stack(rows["observation.state"].to_numpy())
+        source = frames[["v_odom", "w_odom", "lh", "lt", "rh", "rt"]].to_numpy(np.float64)
+        assert np.allclose(state, source, equal_nan=True)
+        task_name = json.loads((trial / "sync.json").read_text())["schedule"]["circuit"]
+        assert tasks.index[rows["task_index"][0]].startswith(task_name)
+        first += n
+
+
+def test_depth_is_lossless_through_datasets(exported: Path, labelled: Labelled) -> None:
+    """`datasets` reads the depth column as an Image feature: the 16-bit mm come back exact."""
+    datasets = pytest.importorskip("datasets")
+    data = datasets.load_dataset(
+        "parquet", data_files=str(exported / "data/chunk-000/file-000.parquet"), split="train"
+    )
+    assert isinstance(data.features[DEPTH], datasets.Image)
+    trial = _trials(labelled)[0]
+    frames = pd.read_parquet(trial / "frames.parquet").sort_values("t_ns")
+    refs = list(frames["depth_ref"].iloc[[0, len(frames) // 2]])
+    with FrameReader(trial) as reader:
+        source = dict(reader.read(refs))
+    for position, ref in zip((0, len(frames) // 2), refs, strict=True):
+        decoded = np.asarray(data[position][DEPTH])
+        assert decoded.shape == source[ref].shape
+        assert np.array_equal(decoded.astype(np.uint16), source[ref])
+
+
+def test_video_has_every_frame_close_to_the_source(exported: Path, labelled: Labelled) -> None:
+    import av
+
+    trial = _trials(labelled)[0]
+    frames = pd.read_parquet(trial / "frames.parquet").sort_values("t_ns")
+    with FrameReader(trial) as reader:
+        source = dict(reader.read(list(frames["rgb_ref"])))
+    with av.open(str(exported / f"videos/{RGB}/chunk-000/file-000.mp4")) as container:
+        stream = container.streams.video[0]
+        assert stream.codec_context.name in ("h264", "libx264")
+        assert stream.codec_context.pix_fmt == "yuv420p"
+        decoded = [frame.to_ndarray(format="rgb24") for frame in container.decode(stream)]
+    assert len(decoded) == len(frames)
+    psnr = [_psnr(decoded[i], source[frames["rgb_ref"].iloc[i]]) for i in range(0, len(frames), 50)]
+    assert min(psnr) > 30.0, psnr
+
+
+def test_stats_match_the_data(exported: Path) -> None:
+    stats = json.loads((exported / "meta/stats.json").read_text())
+    rows = pd.concat(
+        [pd.read_parquet(path) for path in sorted((exported / "data").glob("*/*.parquet"))]
+    )
+    state = np.stack(rows["observation.state"].to_numpy()).astype(np.float64)
+    assert np.allclose(stats["observation.state"]["mean"], np.nanmean(state, axis=0))
+    assert np.allclose(stats["observation.state"]["max"], np.nanmax(state, axis=0))
+    assert np.allclose(stats["observation.state"]["std"], np.nanstd(state, axis=0))
+    assert stats["observation.state"]["count"] == [len(rows)]
+    assert stats["label"]["min"] == [float(rows["label"].min())]
+    assert stats["label"]["max"] == [float(rows["label"].max())]
+    # image stats: per channel, (3, 1, 1), in [0, 1]
+    rgb = np.asarray(stats[RGB]["mean"])
+    assert rgb.shape == (3, 1, 1) and (0 < rgb).all() and (rgb < 1).all()
+    assert stats[RGB]["count"] == [len(rows)]
+    depth = np.stack(
+        [cv2.imdecode(np.frombuffer(value["bytes"], np.uint8), -1) for value in rows[DEPTH]]
+    ).astype(np.float64)
+    assert np.isclose(np.asarray(stats[DEPTH]["mean"]).item(), depth.mean())
+    assert np.isclose(np.asarray(stats[DEPTH]["max"]).item(), depth.max())
+
+
+def test_rerun_reuses_and_a_broken_trial_costs_itself(labelled: Labelled, tmp_path: Path) -> None:
+    synced = copy_synced(labelled, tmp_path)
+    out = tmp_path / "lerobot"
+    args = ("export", "lerobot", str(synced), "--out", str(out), "--no-progress")
+    assert run_cli(*args).returncode == 0
+    again = run_cli(*args)
+    assert again.returncode == 0
+    assert "(0 encoded, 2 unchanged)" in again.stdout
+    (synced / "S01/T02/labels.parquet").write_bytes(b"not parquet")
+    broken = run_cli(*args)
+    assert broken.returncode == 1
+    assert broken.stdout.startswith("export lerobot: 1 episodes"), broken.stdout
+    assert "S01/T02" in broken.stdout and "labels.parquet" in broken.stdout
+    info = json.loads((out / "meta/info.json").read_text())
+    assert info["total_episodes"] == 1
+    assert not (out / "data/chunk-000/file-001.parquet").exists()  # the old episode 1 is gone
+    assert not (out / f"videos/{RGB}/chunk-000/file-001.mp4").exists()
+
+
+def test_missing_extra_is_one_line(labelled: Labelled, tmp_path: Path) -> None:
+    code = (
+        "import sys; sys.modules['av'] = None; sys.argv = ['walkit-data', 'export', 'lerobot', "
+        f"{str(labelled.synced)!r}, '--out', {str(tmp_path / 'out')!r}]; "
+        "from walkit_data.cli import main; main()"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 1
+    assert "pip install 'walkit-data[export]'" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_output_of_another_stage_is_refused(labelled: Labelled, tmp_path: Path) -> None:
+    done = run_cli("export", "lerobot", str(labelled.synced), "--out", str(labelled.reports))
+    assert done.returncode == 2
+    assert "label-qc" in done.stderr
+    shutil.rmtree(tmp_path, ignore_errors=True)
