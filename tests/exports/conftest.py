@@ -35,7 +35,9 @@ def labelled(tmp_path_factory: pytest.TempPathFactory) -> Labelled:
     """simulate (demo protocol, 96x96 camera) + sync + label-qc of S01 T01-T02."""
     root = tmp_path_factory.mktemp("exports")
     protocol = Path(str(resources.files("walkit_data.protocols") / "demo.toml"))
-    simulate(root / "raw", subjects=1, seed=0, trials=2, protocol_path=protocol, show_progress=False)
+    simulate(
+        root / "raw", subjects=1, seed=0, trials=2, protocol_path=protocol, show_progress=False
+    )
     sync_acquisition(root / "raw", root / "synced", show_progress=False)
     label_qc(root / "synced", root / "reports", thumbnails=False, show_progress=False)
     return Labelled(root, root / "synced", root / "reports")

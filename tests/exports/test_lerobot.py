@@ -62,7 +62,11 @@ def test_layout_info_and_episode_count(exported: Path, labelled: Labelled) -> No
     for number in range(2):
         assert (exported / f"data/chunk-000/file-{number:03d}.parquet").is_file()
         assert (exported / f"videos/{RGB}/chunk-000/file-{number:03d}.mp4").is_file()
-    for name in ("meta/stats.json", "meta/tasks.parquet", "meta/episodes/chunk-000/file-000.parquet"):
+    for name in (
+        "meta/stats.json",
+        "meta/tasks.parquet",
+        "meta/episodes/chunk-000/file-000.parquet",
+    ):
         assert (exported / name).is_file()
 
 
@@ -162,7 +166,7 @@ def test_stats_match_the_data(exported: Path) -> None:
     assert stats["label"]["max"] == [float(rows["label"].max())]
     # image stats: per channel, (3, 1, 1), in [0, 1]
     rgb = np.asarray(stats[RGB]["mean"])
-    assert rgb.shape == (3, 1, 1) and (0 < rgb).all() and (rgb < 1).all()
+    assert rgb.shape == (3, 1, 1) and (rgb > 0).all() and (rgb < 1).all()
     assert stats[RGB]["count"] == [len(rows)]
     depth = np.stack(
         [cv2.imdecode(np.frombuffer(value["bytes"], np.uint8), -1) for value in rows[DEPTH]]

@@ -403,6 +403,9 @@ def write_trial_mcap(task: McapTask) -> bool:
     digest = _digest(task)
     if not task.force and task.target.is_file() and _recorded_digest(task.target) == digest:
         return False
+    # The file there (if any) was made from other synced files: it goes, so that a trial that
+    # fails now leaves no outdated MCAP that would pass for its export.
+    task.target.unlink(missing_ok=True)
     trial = read_labelled_trial(task.trial)
     frames = labelled_frames(trial)
     with atomic_path(task.target) as tmp, tmp.open("wb") as stream:

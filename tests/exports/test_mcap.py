@@ -1,0 +1,167 @@
+"""`walkit-data export mcap`: every topic read back with the mcap reader, counts and times."""
+
+from __future__ import annotations
+
+import base64
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+from mcap.reader import make_reader
+
+from walkit_data.sync.frames import FrameReader
+from walkit_data.sync.index import read_synced_index
+
+from .conftest import Labelled, copy_synced, run_cli
+
+IMAGE_TOPICS = (
+    "/camera_lower/color/compressed",
+    "/camera_lower/depth/raw",
+    "/camera_lower/calibration",
+)
+LABEL_TOPICS = {"/labels/final": "label", "/labels/joy": "label_joy", "/labels/vel": "label_vel",
+                "/labels/xsens": "label_xsens"}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def exported(labelled: Labelled, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("mcap") / "mcap"
+    done = run_cli(
+        "export", "mcap", str(labelled.synced), "--out", str(out),
+        "--reports", str(labelled.reports), "--no-progress",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.stdout.startswith("export mcap: 2 written"), done.stdout
+    return out
+
+
+def _read(path: Path) -> tuple[dict[str, list[tuple[int, dict[str, Any]]]], dict[str, str], Any]:
+    """Messages by topic (log time, decoded JSON), schema name by topic, and the summary."""
+    messages: dict[str, list[tuple[int, dict[str, Any]]]] = defaultdict(list)
+    schemas: dict[str, str] = {}
+    with path.open("rb") as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            assert schema is not None and schema.encoding == "jsonschema"
+            assert channel.message_encoding == "json"
+            schemas[channel.topic] = schema.name
+            messages[channel.topic].append((message.log_time, json.loads(message.data)))
+    return messages, schemas, summary
+
+
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
+    return 99.0 if mse == 0 else 10 * np.log10(255.0**2 / mse)
+
+
+def test_one_file_per_trial_and_a_layout(exported: Path, labelled: Labelled) -> None:
+    trials = [t for t in read_synced_index(labelled.synced) if t.status == "ok"]
+    assert sorted(p.name for p in exported.glob("*.mcap")) == [
+        f"{t.subject}_{t.trial}.mcap" for t in trials
+    ]
+    layout = json.loads((exported / "foxglove-layout.json").read_text())
+    messages, _, _ = _read(exported / "S01_T01.mcap")
+    shown = json.dumps(layout["configById"])
+    for topic in (*IMAGE_TOPICS[:2], "/events", "/qc", *LABEL_TOPICS):
+        assert topic in shown and topic in messages
+
+
+def test_every_topic_with_its_counts_and_times(exported: Path, labelled: Labelled) -> None:
+    trial = labelled.synced / "S01" / "T01"
+    frames = pd.read_parquet(trial / "frames.parquet").sort_values("t_ns")
+    labels = pd.read_parquet(trial / "labels.parquet").set_index("frame_index")
+    transitions = pd.read_parquet(trial / "transitions.parquet").sort_values("t_ns")
+    xsens = pd.read_parquet(trial / "xsens.parquet").sort_values("t_ns")
+    qc = json.loads((labelled.reports / "qc.json").read_text())
+    findings = next(t for t in qc["trials"] if t["trial"] == "T01")["findings"]
+    messages, schemas, summary = _read(exported / "S01_T01.mcap")
+    times = list(frames["t_ns"])
+
+    assert {chunk.compression for chunk in summary.chunk_indexes} == {"zstd"}
+    assert schemas["/camera_lower/color/compressed"] == "foxglove.CompressedImage"
+    assert schemas["/camera_lower/depth/raw"] == "foxglove.RawImage"
+    assert schemas["/camera_lower/calibration"] == "foxglove.CameraCalibration"
+    assert schemas["/tf"] == "foxglove.FrameTransform"
+    assert schemas["/qc"] == schemas["/events"] == "foxglove.Log"
+    for topic in IMAGE_TOPICS:
+        assert [t for t, _ in messages[topic]] == times, topic
+    tf = messages["/tf"]
+    assert len(tf) == 2 * len(frames)
+    assert {m["child_frame_id"] for _, m in tf} == {"base_link", "camera_lower_optical_frame"}
+    for topic, column in LABEL_TOPICS.items():
+        assert [t for t, _ in messages[topic]] == times
+        expected = list(labels.loc[frames["frame_index"], column])
+        assert [m["label"] for _, m in messages[topic]] == expected
+    final_names = {m["name"] for _, m in messages["/labels/final"]}
+    assert final_names <= {"STOP", "WALK", "TR", "TL", "none"} and "WALK" in final_names
+    assert [t for t, _ in messages["/xsens/contacts"]] == list(xsens["t_ns"])
+    assert [m["lh"] for _, m in messages["/xsens/contacts"]] == list(xsens["lh"])
+    assert [t for t, _ in messages["/transitions"]] == list(transitions["t_ns"])
+    final = transitions[transitions["stream"] == "final"]
+    assert [t for t, _ in messages["/events"]] == list(final["t_ns"])
+    assert [(m["from_label"], m["to_label"]) for _, m in messages["/transitions"]] == list(
+        zip(transitions["from_label"], transitions["to_label"], strict=True)
+    )
+    assert len(messages["/qc"]) == len(findings)
+    levels = {"PASS": 2, "WARN": 3, "FAIL": 4}
+    assert [m["level"] for _, m in messages["/qc"]] == [levels[f["verdict"]] for f in findings]
+    assert [t for t, _ in messages["/walker/velocity"]] == times
+    v_ref = [m["v_ref"] for _, m in messages["/walker/velocity"]]
+    assert np.allclose(v_ref, frames["v_ref"])
+
+
+def test_images_decode_as_foxglove_documents(exported: Path, labelled: Labelled) -> None:
+    trial = labelled.synced / "S01" / "T01"
+    frames = pd.read_parquet(trial / "frames.parquet").sort_values("t_ns")
+    messages, _, _ = _read(exported / "S01_T01.mcap")
+    position = len(frames) // 2
+    rgb_ref, depth_ref = frames["rgb_ref"].iloc[position], frames["depth_ref"].iloc[position]
+    with FrameReader(trial) as reader:
+        source = dict(reader.read([rgb_ref, depth_ref]))
+    depth = messages["/camera_lower/depth/raw"][position][1]
+    assert depth["encoding"] == "16UC1" and depth["step"] == depth["width"] * 2
+    plane = np.frombuffer(base64.b64decode(depth["data"]), "<u2").reshape(
+        depth["height"], depth["width"]
+    )
+    assert np.array_equal(plane, source[depth_ref])
+    rgb = messages["/camera_lower/color/compressed"][position][1]
+    assert rgb["format"] == "jpeg"
+    bgr = cv2.imdecode(np.frombuffer(base64.b64decode(rgb["data"]), np.uint8), cv2.IMREAD_COLOR)
+    assert _psnr(bgr[..., ::-1], source[rgb_ref]) > 30.0
+    calibration = messages["/camera_lower/calibration"][position][1]
+    assert (calibration["width"], calibration["height"]) == (plane.shape[1], plane.shape[0])
+    assert len(calibration["K"]) == 9 and len(calibration["P"]) == 12
+
+
+def test_rerun_skips_and_a_broken_trial_costs_itself(labelled: Labelled, tmp_path: Path) -> None:
+    synced = copy_synced(labelled, tmp_path)
+    out = tmp_path / "mcap"
+    args = ("export", "mcap", str(synced), "--out", str(out), "--no-progress")
+    assert run_cli(*args).returncode == 0
+    before = (out / "S01_T02.mcap").stat().st_mtime_ns
+    again = run_cli(*args)
+    assert again.stdout.startswith("export mcap: 0 written, 2 unchanged"), again.stdout
+    assert (out / "S01_T02.mcap").stat().st_mtime_ns == before
+    (synced / "S01/T01/transitions.parquet").unlink()
+    broken = run_cli(*args)
+    assert broken.returncode == 1
+    assert "S01/T01" in broken.stdout and "transitions.parquet" in broken.stdout
+    assert "label-qc" in broken.stdout
+    assert (out / "S01_T02.mcap").stat().st_mtime_ns == before  # the other trial is kept
+    assert not (out / "S01_T01.mcap").exists()  # made from the old files: no longer its export
+    assert not list(out.glob("*.tmp")) and not list(out.glob(".*.tmp"))
+
+
+def test_missing_reports_is_a_usage_error(labelled: Labelled, tmp_path: Path) -> None:
+    done = run_cli(
+        "export", "mcap", str(labelled.synced), "--out", str(tmp_path / "mcap"),
+        "--reports", str(tmp_path / "nowhere"),
+    )  # fmt: skip
+    assert done.returncode == 2
+    assert "qc.json not found" in done.stderr
