@@ -175,21 +175,42 @@ def test_stats_match_the_data(exported: Path) -> None:
     assert np.isclose(np.asarray(stats[DEPTH]["max"]).item(), depth.max())
 
 
-def test_rerun_reuses_and_a_broken_trial_costs_itself(labelled: Labelled, tmp_path: Path) -> None:
+def _as_second_subject(synced: Path) -> None:
+    """Make S01/T02 the trial S02/T01 (its raw_trial still resolves from the new folder)."""
+    (synced / "S02").mkdir()
+    (synced / "S01/T02").rename(synced / "S02/T01")
+    sync_path = synced / "S02/T01/sync.json"
+    sync = json.loads(sync_path.read_text())
+    sync_path.write_text(json.dumps({**sync, "subject": "S02", "trial": "T01"}))
+    index = pd.read_parquet(synced / "index.parquet")
+    moved = (index["subject"] == "S01") & (index["trial"] == "T02")
+    index.loc[moved, ["subject", "trial"]] = ["S02", "T01"]
+    index.to_parquet(synced / "index.parquet", index=False)
+
+
+def test_splits_by_subject_rerun_and_a_broken_trial(labelled: Labelled, tmp_path: Path) -> None:
     synced = copy_synced(labelled, tmp_path)
+    _as_second_subject(synced)
     out = tmp_path / "lerobot"
-    args = ("export", "lerobot", str(synced), "--out", str(out), "--no-progress")
+    args = ("export", "lerobot", str(synced), "--out", str(out), "--no-progress",
+            "--test-subjects", "1", "--val-subjects", "")  # fmt: skip
     assert run_cli(*args).returncode == 0
+    info = json.loads((out / "meta/info.json").read_text())
+    assert info["splits"] == {"train": "0:1", "test": "1:2"}
+    episodes = pd.read_parquet(out / "meta/episodes/chunk-000/file-000.parquet")
+    assert list(episodes["subject"]) == ["S02", "S01"]  # train episodes first
+    assert list(episodes["split"]) == ["train", "test"]
     again = run_cli(*args)
     assert again.returncode == 0
     assert "(0 encoded, 2 unchanged)" in again.stdout
-    (synced / "S01/T02/labels.parquet").write_bytes(b"not parquet")
+    (synced / "S02/T01/labels.parquet").write_bytes(b"not parquet")
     broken = run_cli(*args)
     assert broken.returncode == 1
     assert broken.stdout.startswith("export lerobot: 1 episodes"), broken.stdout
-    assert "S01/T02" in broken.stdout and "labels.parquet" in broken.stdout
+    assert "S02/T01" in broken.stdout and "labels.parquet" in broken.stdout
     info = json.loads((out / "meta/info.json").read_text())
     assert info["total_episodes"] == 1
+    assert info["splits"] == {"test": "0:1"}
     assert not (out / "data/chunk-000/file-001.parquet").exists()  # the old episode 1 is gone
     assert not (out / f"videos/{RGB}/chunk-000/file-001.mp4").exists()
 
