@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import json
+import shutil
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -156,6 +157,11 @@ def test_rerun_skips_and_a_broken_trial_costs_itself(labelled: Labelled, tmp_pat
     assert (out / "S01_T02.mcap").stat().st_mtime_ns == before  # the other trial is kept
     assert not (out / "S01_T01.mcap").exists()  # made from the old files: no longer its export
     assert not list(out.glob("*.tmp")) and not list(out.glob(".*.tmp"))
+    shutil.rmtree(synced / "S01/T02")  # listed in index.parquet, folder gone
+    gone = run_cli(*args)
+    assert gone.returncode == 1
+    assert "S01/T02" in gone.stdout and "trial folder missing" in gone.stdout
+    assert not (out / "S01_T02.mcap").exists()
 
 
 def test_missing_reports_is_a_usage_error(labelled: Labelled, tmp_path: Path) -> None:

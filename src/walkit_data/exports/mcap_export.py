@@ -372,6 +372,13 @@ def export_mcap(
                 summary.failed += 1
                 summary.errors.append(outcome.error or f"{outcome.item.trial.name}: failed")
         write_json(out / LAYOUT_FILE, foxglove_layout())
+        # MCAPs of an earlier run whose trial is no longer exportable (gone from synced/, or
+        # failed before its worker ran) would pass for exports of the current synced/.
+        current = {task.target.name for task in tasks}
+        for name in sorted(claim.files - current - {LAYOUT_FILE}):
+            if name.endswith(".mcap"):
+                (out / name).unlink(missing_ok=True)
+        claim.settle(current | {LAYOUT_FILE})
     summary.seconds = time.monotonic() - started
     return summary
 
