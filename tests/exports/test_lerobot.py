@@ -233,3 +233,35 @@ def test_output_of_another_stage_is_refused(labelled: Labelled, tmp_path: Path) 
     assert done.returncode == 2
     assert "label-qc" in done.stderr
     shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+def test_frames_found_by_timestamp_as_lerobot_seeks(exported: Path, labelled: Labelled) -> None:
+    """LeRobot decodes `from_timestamp + timestamp` of a row: seeking lands on that row's frame."""
+    import av
+
+    episodes = pd.read_parquet(exported / "meta/episodes/chunk-000/file-000.parquet")
+    episode = episodes.iloc[1]
+    rows = pd.read_parquet(exported / "data/chunk-000/file-001.parquet")
+    trial = _trials(labelled)[1]
+    frames = pd.read_parquet(trial / "frames.parquet").sort_values("t_ns")
+    picks = [5, len(rows) // 2, len(rows) - 3]
+    refs = [frames["rgb_ref"].iloc[i] for i in picks]
+    with FrameReader(trial) as reader:
+        source = dict(reader.read(refs))
+    video = (
+        exported
+        / f"videos/{RGB}/chunk-{episode[f'videos/{RGB}/chunk_index']:03d}"
+        / (f"file-{episode[f'videos/{RGB}/file_index']:03d}.mp4")
+    )
+    with av.open(str(video)) as container:
+        stream = container.streams.video[0]
+        for pick, ref in zip(picks, refs, strict=True):
+            wanted = episode[f"videos/{RGB}/from_timestamp"] + rows["timestamp"].iloc[pick]
+            container.seek(int(wanted / stream.time_base), stream=stream, backward=True)
+            found = next(
+                f
+                for f in container.decode(stream)
+                if float(f.pts * stream.time_base) >= wanted - 1e-4
+            )
+            assert abs(float(found.pts * stream.time_base) - wanted) < 1e-4
+            assert _psnr(found.to_ndarray(format="rgb24"), source[ref]) > 30.0
