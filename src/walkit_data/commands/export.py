@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
+
+if TYPE_CHECKING:
+    from walkit_data.exports.common import Splits
 
 export_app = typer.Typer(help="Exports to other tools.", no_args_is_help=True)
 
@@ -15,7 +19,7 @@ _VAL = typer.Option("5", help="Validation subjects, comma-separated.")
 _PROGRESS = typer.Option(True, help="Show the progress bar.")
 
 
-def _splits(test_subjects: str, val_subjects: str) -> object:
+def _splits(test_subjects: str, val_subjects: str) -> Splits:
     from walkit_data.commands.dataset import _subjects
     from walkit_data.exports.common import Splits
 
@@ -48,11 +52,9 @@ def export_lerobot_command(
     ),
 ) -> None:
     """Export synced/ as a LeRobot v3.0 dataset: one episode per trial at 30 Hz."""
-    from walkit_data.exports.common import Splits
     from walkit_data.exports.lerobot import export_lerobot
 
     splits = _splits(test_subjects, val_subjects)
-    assert isinstance(splits, Splits)
     summary = export_lerobot(
         synced, out, splits=splits, jobs=jobs, force=force, show_progress=progress
     )
