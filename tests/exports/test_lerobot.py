@@ -203,6 +203,7 @@ def test_splits_by_subject_rerun_and_a_broken_trial(labelled: Labelled, tmp_path
     again = run_cli(*args)
     assert again.returncode == 0
     assert "(0 encoded, 2 unchanged)" in again.stdout
+    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
     (synced / "S02/T01/labels.parquet").write_bytes(b"not parquet")
     broken = run_cli(*args)
     assert broken.returncode == 1

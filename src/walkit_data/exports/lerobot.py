@@ -532,6 +532,10 @@ def _features(shape: tuple[int, int]) -> dict[str, Any]:
 
 
 def _link_or_copy(source: Path, target: Path) -> None:
+    # Already that file (a rerun): rename(2) onto a hard link of the same file does nothing and
+    # would leave the temporary name behind.
+    if target.exists() and os.path.samefile(source, target):
+        return
     with atomic_path(target) as tmp:
         tmp.unlink()
         try:
