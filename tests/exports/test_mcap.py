@@ -171,3 +171,34 @@ def test_missing_reports_is_a_usage_error(labelled: Labelled, tmp_path: Path) ->
     )  # fmt: skip
     assert done.returncode == 2
     assert "qc.json not found" in done.stderr
+
+
+def test_nulls_in_synced_are_no_label_and_null(labelled: Labelled, tmp_path: Path) -> None:
+    """synced/ with nullable columns (null labels, contacts, velocities) exports as -1 and null."""
+    synced = copy_synced(labelled, tmp_path)
+    trial = synced / "S01/T01"
+    labels = pd.read_parquet(trial / "labels.parquet")
+    unlabelled = labels["label_xsens"] == -1
+    assert unlabelled.any()
+    labels["label_xsens"] = labels["label_xsens"].astype("Int8").mask(unlabelled)
+    labels.to_parquet(trial / "labels.parquet", index=False)
+    frames = pd.read_parquet(trial / "frames.parquet")
+    frames["lh"] = frames["lh"].astype("Int8").mask(frames["lh"] == -1)
+    frames["v_odom"] = frames["v_odom"].astype("Float64")
+    frames.loc[0, "v_odom"] = pd.NA
+    frames.to_parquet(trial / "frames.parquet", index=False)
+    out = tmp_path / "mcap"
+    done = run_cli("export", "mcap", str(synced), "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stdout + done.stderr
+    messages, _, _ = _read(out / "S01_T01.mcap")
+    xsens = [m["label"] for _, m in messages["/labels/xsens"]]
+    assert xsens.count(-1) == int(unlabelled.sum())
+    assert messages["/walker/velocity"][0][1]["v_odom"] is None
+    lerobot = tmp_path / "lerobot"
+    done = run_cli("export", "lerobot", str(synced), "--out", str(lerobot), "--no-progress")
+    assert done.returncode == 0, done.stdout + done.stderr
+    rows = pd.read_parquet(lerobot / "data/chunk-000/file-000.parquet")
+    assert (rows["label_xsens"] == -1).sum() == int(unlabelled.sum())
+    state = np.stack(rows["observation.state"].to_numpy())
+    assert np.isnan(state[0, 0])  # v_odom null -> NaN
+    assert np.isnan(state[:, 2]).sum() == int(frames["lh"].isna().sum())

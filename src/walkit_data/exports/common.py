@@ -157,3 +157,9 @@ def task_of(trial: ListedTrial | LabelledTrial) -> str:
     circuit_text = str(circuit) if circuit else "unknown circuit"
     speed_text = f"{float(speed):g} m/s" if speed is not None else "unknown speed"
     return f"{circuit_text} at {speed_text}"
+
+
+def named_error(trial: ListedTrial, error: str | None) -> str:
+    """A worker's one-line error, with the trial's name in front when it lacks it."""
+    text = error or "failed"
+    return text if trial.name in text else f"{trial.name}: {text}"

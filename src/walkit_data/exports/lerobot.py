@@ -37,13 +37,19 @@ import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import __version__
 from walkit_data.atomic import atomic_dir, atomic_path, write_json
-from walkit_data.contracts import CAMERA_RATE_HZ, CLASS_NAMES, CONTACT_COLUMNS, SCHEMA_VERSION
+from walkit_data.contracts import (
+    CAMERA_RATE_HZ,
+    CLASS_NAMES,
+    CONTACT_COLUMNS,
+    NO_LABEL,
+    SCHEMA_VERSION,
+)
 from walkit_data.exports.common import (
     HF_SPLITS,
     ExportFailedError,
-    LabelledTrial,
     Splits,
     labelled_frames,
+    named_error,
     read_labelled_trial,
     require,
     source_digest,
@@ -184,7 +190,7 @@ def export_lerobot(
                 summary.exported += not outcome.value.reused
             else:
                 summary.failed += 1
-                summary.errors.append(outcome.error or f"{outcome.item.trial.name}: failed")
+                summary.errors.append(named_error(outcome.item.trial, outcome.error))
         if staged:
             summary.frames = assemble(out, staged, claim)
             summary.episodes = len(staged)
@@ -225,7 +231,7 @@ def stage_episode(task: LerobotTask) -> StagedEpisode:
                 reader, list(frames["rgb_ref"]), folder / VIDEO_FILE, trial.name
             )
             depth_png, depth_stats = _encode_depth(reader, list(frames["depth_ref"]), trial.name)
-        rows = _episode_rows(trial, frames, depth_png)
+        rows = _episode_rows(frames, depth_png)
         pq.write_table(rows, folder / ROWS_FILE)
         image_stats = {RGB_KEY: rgb_stats, DEPTH_KEY: depth_stats}
         write_json(
@@ -396,11 +402,12 @@ def _encode_depth(
     return encoded, stats.as_dict(len(refs))
 
 
-def _episode_rows(trial: LabelledTrial, frames: pd.DataFrame, depth_png: list[bytes]) -> pa.Table:
+def _episode_rows(frames: pd.DataFrame, depth_png: list[bytes]) -> pa.Table:
     """The frame rows of one episode, without the dataset-wide indices (set when assembled)."""
     n = len(frames)
-    state = frames[list(STATE_NAMES)].to_numpy(np.float32)
-    action = frames[list(ACTION_NAMES)].to_numpy(np.float32)
+    # float64 first: nullable columns (a null contact or velocity) become NaN, not an error
+    state = frames[list(STATE_NAMES)].astype("float64").to_numpy(np.float32)
+    action = frames[list(ACTION_NAMES)].astype("float64").to_numpy(np.float32)
     columns: dict[str, pa.Array] = {
         "frame_index": pa.array(np.arange(n, dtype=np.int64)),
         "timestamp": pa.array(np.arange(n, dtype=np.float32) / np.float32(FPS)),
@@ -412,10 +419,8 @@ def _episode_rows(trial: LabelledTrial, frames: pd.DataFrame, depth_png: list[by
             type=pa.struct([("bytes", pa.binary()), ("path", pa.string())]),
         ),
     }
-    for key in LABEL_KEYS:
-        values = frames[key]
-        if values.isna().any():
-            raise ExportFailedError(f"{key} has gaps", trial=trial.name)
+    for key in LABEL_KEYS:  # a null label is "no label", -1, as in the contracts
+        values = frames[key].astype("float64").fillna(NO_LABEL)
         columns[key] = pa.array(values.to_numpy(np.int64))
     return pa.table(columns)
 

@@ -42,6 +42,7 @@ from walkit_data.exports.common import (
     ExportFailedError,
     LabelledTrial,
     labelled_frames,
+    named_error,
     read_labelled_trial,
     require,
     source_digest,
@@ -243,8 +244,9 @@ def _stamp(t_ns: int) -> dict[str, int]:
 
 
 def _number(value: Any) -> float | None:
-    number = float(value)
-    return None if math.isnan(number) else number  # JSON has no NaN: a missing value is null
+    if value is None or pd.isna(value):
+        return None  # JSON has no NaN: a missing value is null
+    return float(value)
 
 
 def camera_rotation(pitch_deg: float) -> tuple[float, float, float, float]:
@@ -370,7 +372,7 @@ def export_mcap(
                     summary.reused += 1
             else:
                 summary.failed += 1
-                summary.errors.append(outcome.error or f"{outcome.item.trial.name}: failed")
+                summary.errors.append(named_error(outcome.item.trial, outcome.error))
         write_json(out / LAYOUT_FILE, foxglove_layout())
         # MCAPs of an earlier run whose trial is no longer exportable (gone from synced/, or
         # failed before its worker ran) would pass for exports of the current synced/.
