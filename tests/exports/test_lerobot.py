@@ -266,3 +266,33 @@ def test_frames_found_by_timestamp_as_lerobot_seeks(exported: Path, labelled: La
             )
             assert abs(float(found.pts * stream.time_base) - wanted) < 1e-4
             assert _psnr(found.to_ndarray(format="rgb24"), source[ref]) > 30.0
+
+
+def test_ctrl_c_leaves_nothing_half_written(labelled: Labelled, tmp_path: Path) -> None:
+    """SIGINT while a trial is being encoded: exit 130, no temporary file, a rerun completes."""
+    import signal
+    import time
+
+    out = tmp_path / "lerobot"
+    args = ["export", "lerobot", str(labelled.synced), "--out", str(out), "--no-progress"]
+    process = subprocess.Popen(
+        [sys.executable, "-m", "walkit_data.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and process.poll() is None:
+        if (out / ".episodes").is_dir() and any((out / ".episodes").glob(".*.tmp")):
+            break
+        time.sleep(0.05)
+    assert process.poll() is None, "the export ended before it could be interrupted"
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130, stderr
+    assert "interrupted" in stderr
+    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
+    assert not (out / "meta/info.json").exists()
+    done = run_cli(*args)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert json.loads((out / "meta/info.json").read_text())["total_episodes"] == 2
