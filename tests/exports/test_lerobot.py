@@ -214,6 +214,13 @@ def test_splits_by_subject_rerun_and_a_broken_trial(labelled: Labelled, tmp_path
     assert info["splits"] == {"test": "0:1"}
     assert not (out / "data/chunk-000/file-001.parquet").exists()  # the old episode 1 is gone
     assert not (out / f"videos/{RGB}/chunk-000/file-001.mp4").exists()
+    (synced / "S01/T01/labels.parquet").unlink()
+    none_left = run_cli(*args)
+    assert none_left.returncode == 1
+    assert none_left.stdout.startswith("export lerobot: 0 episodes"), none_left.stdout
+    assert "missing (run `walkit-data label-qc`)" in none_left.stdout
+    assert not (out / "meta/info.json").exists()  # no earlier export passing for this one
+    assert not list((out / "data").rglob("*.parquet"))
 
 
 def test_missing_extra_is_one_line(labelled: Labelled, tmp_path: Path) -> None:

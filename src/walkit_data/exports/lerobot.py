@@ -194,6 +194,9 @@ def export_lerobot(
         if staged:
             summary.frames = assemble(out, staged, claim)
             summary.episodes = len(staged)
+        else:  # no trial left: an earlier export's files would pass for this one's
+            _remove_own(out, claim, claim.files)
+            claim.settle(set())
     summary.seconds = time.monotonic() - started
     return summary
 
@@ -668,14 +671,19 @@ def assemble(out: Path, staged: list[tuple[str, StagedEpisode]], claim: OutputCl
     }
     with atomic_path(out / "meta/info.json") as tmp:
         tmp.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
-    for name in sorted(stale):  # files of an earlier export that this one no longer has
+    _remove_own(out, claim, stale)  # files of an earlier export that this one no longer has
+    claim.settle(set(written) | {f"{STAGING_DIR}/{e.folder.name}" for _, e in staged})
+    return first
+
+
+def _remove_own(out: Path, claim: OutputClaim, names: set[str]) -> None:
+    """Remove files and staging folders the marker lists as this stage's (never others)."""
+    for name in sorted(names & claim.files):
         path = out / name
         if path.is_dir():
             shutil.rmtree(path)
         else:
             path.unlink(missing_ok=True)
-    claim.settle(set(written) | {f"{STAGING_DIR}/{e.folder.name}" for _, e in staged})
-    return first
 
 
 def _numeric_columns(rows: pa.Table) -> dict[str, Array]:
