@@ -43,6 +43,8 @@ class Stage(StrEnum):
     LABEL_QC = "label-qc"
     BUILD_BALANCED = "build-balanced"
     EXPORT_ELAN = "export-elan"
+    EXPORT_LEROBOT = "export-lerobot"
+    EXPORT_MCAP = "export-mcap"
 
 
 @dataclass

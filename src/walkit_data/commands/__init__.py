@@ -42,7 +42,16 @@ def register_all(app: typer.Typer) -> None:
         sync,
     )
 
-    for module in (protocol, acquisition, simulate, sync, labelling, dataset, decoder, demo):
+    for module in (
+        protocol,
+        acquisition,
+        simulate,
+        sync,
+        labelling,
+        dataset,
+        decoder,
+        demo,
+    ):
         module.register(app)
     for module in (review, export):  # review adds `export elan` to the export group
         module.register(app)
