@@ -28,7 +28,7 @@ from .synced_factory import truth_labels
 def test_counts_in_info_match_the_files(built):
     _, out, summary = built
     info = json.loads((out / "meta/info.json").read_text())
-    frames = pd.read_parquet(out / "data/frames.parquet")
+    frames = pd.read_parquet(out / "data")
     sequences = pd.read_parquet(out / "meta/sequences.parquet")
     assert info["schema_version"] == 1 and info["fps"] == 15.0
     assert info["sequence_length"] == 40 and info["window"] == 4
@@ -56,7 +56,7 @@ def test_counts_in_info_match_the_files(built):
 
 def test_no_frame_is_mislabelled_against_the_truth(built):
     synced, out, _ = built
-    frames = pd.read_parquet(out / "data/frames.parquet")
+    frames = pd.read_parquet(out / "data")
     wrong = 0
     for (subject, trial), group in frames.groupby(["subject", "trial"]):
         truth = json.loads((synced.parent / "raw" / subject / trial / "truth.json").read_text())
@@ -72,7 +72,7 @@ def test_no_frame_is_mislabelled_against_the_truth(built):
 def test_every_png_decodes_to_the_recorded_shape_and_depth_stays_16_bit(built):
     synced, out, _ = built
     info = json.loads((out / "meta/info.json").read_text())
-    frames = pd.read_parquet(out / "data/frames.parquet")
+    frames = pd.read_parquet(out / "data")
     assert info["images"]["depth"]["dtype"] == "uint16"
     for kind in ("rgb", "depth", "mask"):
         spec = info["images"][kind]
@@ -99,7 +99,7 @@ def test_every_png_decodes_to_the_recorded_shape_and_depth_stays_16_bit(built):
 
 def test_sun_corrupted_masks_are_flagged_and_others_match_the_truth(built):
     synced, out, _ = built
-    frames = pd.read_parquet(out / "data/frames.parquet")
+    frames = pd.read_parquet(out / "data")
     sun = (frames["subject"] == f"S{SUN_TRIAL[0]:02d}") & (
         frames["trial"] == f"T{SUN_TRIAL[1]:02d}"
     )
@@ -167,7 +167,7 @@ def test_verify_passes_then_names_the_changed_image(built, tmp_path):
     assert report.files > 0 and report.images_decoded > 0
     copy = tmp_path / "copy"
     shutil.copytree(out, copy)
-    frames = pd.read_parquet(copy / "data/frames.parquet")
+    frames = pd.read_parquet(copy / "data")
     victim = copy / frames["rgb_path"].iloc[5]
     data = bytearray(victim.read_bytes())
     data[len(data) // 2] ^= 0x01
@@ -241,7 +241,7 @@ def test_a_trial_with_corrupt_frames_fails_and_the_others_keep_the_balance(small
     [line] = summary.failed
     assert re.match(r"S01/T01: .*depth frame (\d+) \(png:depth/0*\1\.png\) cannot be decoded", line)
     assert summary.sequences == 4 and set(summary.per_class.values()) == {40}
-    frames = pd.read_parquet(tmp_path / "dataset/data/frames.parquet")
+    frames = pd.read_parquet(tmp_path / "dataset/data")
     assert set(frames["subject"]) == {"S02"}
     assert not (tmp_path / "dataset/images/S01").exists()
     info = json.loads((tmp_path / "dataset/meta/info.json").read_text())

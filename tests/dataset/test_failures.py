@@ -101,7 +101,7 @@ def broken(acquisition: Path, tmp_path: Path) -> Path:
 
 def _used_frame(acquisition: Path, column: str) -> tuple[int, str]:
     """A frame of S01/T01 in the undisturbed dataset, and its rgb or depth reference."""
-    data = pd.read_parquet(acquisition / "reference/data/frames.parquet")
+    data = pd.read_parquet(acquisition / "reference/data")
     index = int(data[(data["subject"] == "S01") & (data["trial"] == "T01")]["frame_index"].iloc[5])
     frames = pd.read_parquet(acquisition / "synced/S01/T01/frames.parquet")
     return index, str(frames.loc[frames["frame_index"] == index, column].iloc[0])
@@ -110,7 +110,7 @@ def _used_frame(acquisition: Path, column: str) -> tuple[int, str]:
 def _assert_s02_whole(acquisition: Path, out: Path) -> None:
     """The other subject's sequences and images are those of the undisturbed build."""
     reference = acquisition / "reference"
-    data = pd.read_parquet(out / "data/frames.parquet")
+    data = pd.read_parquet(out / "data")
     assert set(data["subject"]) == {"S02"} and len(data) == 4 * 40
     expected = {k: v for k, v in _files(reference).items() if k.startswith("images/S02/")}
     got = {k: v for k, v in _files(out).items() if k.startswith("images/S02/")}

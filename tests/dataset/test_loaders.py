@@ -70,10 +70,10 @@ def test_dif_windows_and_frames_and_tensors(dataset_dir):
 def test_hugging_face_datasets_loads_the_frames(dataset_dir):
     import datasets
 
-    table = pd.read_parquet(dataset_dir / "data/frames.parquet")
+    table = pd.read_parquet(dataset_dir / "data")
     direct = datasets.load_dataset(
         "parquet",
-        data_files=str(dataset_dir / "data/frames.parquet"),
+        data_files=str(dataset_dir / "data"),
         split="train",
         cache_dir=str(dataset_dir.parent / "hf-cache"),
     )

@@ -44,7 +44,7 @@ def test_real_trials_give_a_balanced_set_with_labels_computed(pipeline):
 
 def test_no_frame_disagrees_with_truth_json(pipeline):
     root, _ = pipeline
-    frames = pd.read_parquet(root / "dataset/data/frames.parquet")
+    frames = pd.read_parquet(root / "dataset/data")
     for (subject, trial), group in frames.groupby(["subject", "trial"]):
         truth = json.loads((root / "raw" / subject / trial / "truth.json").read_text())
         intervals = [(i["label"], i["start_ns"], i["end_ns"]) for i in truth["intervals"]]
@@ -53,7 +53,7 @@ def test_no_frame_disagrees_with_truth_json(pipeline):
 
 def test_masks_match_the_simulator_true_foreground(pipeline):
     root, _ = pipeline
-    frames = pd.read_parquet(root / "dataset/data/frames.parquet")
+    frames = pd.read_parquet(root / "dataset/data")
     scores = []
     for (subject, trial), group in frames.groupby(["subject", "trial"]):
         camera = true_camera(1, int(subject[1:]), trial)

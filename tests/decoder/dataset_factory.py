@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from walkit_data.dataset.hub import data_file_name
 from walkit_data.dataset.manifest import write_manifest
 
 SIDE = 48
@@ -80,7 +81,7 @@ def make_dataset(
     manifest: bool = True,
     seed: int = 0,
 ) -> TinyDataset:
-    """Write a tiny dataset/ (meta, data/frames.parquet, PNG images and masks, untrimmed trials).
+    """Write a tiny dataset/ (meta, data/<split>-00000-of-00001.parquet, PNG images and masks, untrimmed trials).
 
     Args:
         root: the dataset/ folder to create.
@@ -145,7 +146,10 @@ def make_dataset(
                     seq_id += 1
     (root / "meta").mkdir(parents=True, exist_ok=True)
     (root / "data").mkdir(parents=True, exist_ok=True)
-    pd.DataFrame(rows).to_parquet(root / "data" / "frames.parquet", index=False)
+    table = pd.DataFrame(rows)
+    for split in ("train", "val", "test"):  # one file per split, named as build-balanced names it
+        part = table[table["split"] == split] if len(table) else table
+        part.to_parquet(root / data_file_name(split, 0, 1), index=False)
     pd.DataFrame(seqs).to_parquet(root / "meta" / "sequences.parquet", index=False)
     window = 4
     info = {

@@ -77,7 +77,7 @@ def test_edited_frame_table_is_refused_and_no_verify_trains(
 ):
     monkeypatch.chdir(tmp_path)
     root = _copy(tiny_dataset, tmp_path)
-    table = root / "data" / "frames.parquet"
+    table = root / "data" / "train-00000-of-00001.parquet"
     frames = pd.read_parquet(table)
     frames["label"] = (frames["label"] + 1) % 4  # a user "fixes" the labels by hand
     frames.to_parquet(table, index=False)
@@ -85,7 +85,7 @@ def test_edited_frame_table_is_refused_and_no_verify_trains(
     code, out, err = _cli(argv, monkeypatch, capsys)
     assert code == 1 and out == "" and "Traceback" not in err
     (line,) = err.strip().splitlines()
-    assert line.startswith("error: dataset/data/frames.parquet: ")
+    assert line.startswith("error: dataset/data/train-00000-of-00001.parquet: ")
     assert "differs from manifest.json" in line and line.endswith(CHANGED)
     assert not Path("results/checkpoints").exists()
     code, out, err = _cli([*argv, "--no-verify"], monkeypatch, capsys)

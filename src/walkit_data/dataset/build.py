@@ -3,7 +3,8 @@
 Phases: prepare (read each trial's frames and labels, find its candidate sequences; labels are
 computed with `walkit_data.labelling.label_trial` when labels.parquet is absent), plan (the pure
 selection of `selection.plan_balanced`), images (one worker per trial, `images.write_trial`),
-metadata (frames.parquet, sequences.parquet, info.json, the dataset card, manifest.json last).
+metadata (data/{train,validation,test}-*.parquet, sequences.parquet, info.json, the dataset card
+with its Hugging Face front matter, manifest.json last).
 The trials are those synced/index.parquet lists (`walkit_data.sync.index`). A trial that cannot
 be read (sync failed it, its folder, a Parquet file or a raw file it refers to is missing) or
 whose images fail (an undecodable frame, named with its index and reference) is a failed trial:
@@ -29,6 +30,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa  # type: ignore[import-untyped]
 
 from walkit_data import __version__
 from walkit_data.atomic import write_json, write_parquet
@@ -44,6 +46,14 @@ from walkit_data.contracts import (
     Action,
 )
 from walkit_data.dataset.errors import DatasetError, TrialsFailedError
+from walkit_data.dataset.hub import (
+    HF_SPLITS,
+    card_front_matter,
+    hf_features,
+    plan_split_shards,
+    write_frame_table,
+    write_split_shards,
+)
 from walkit_data.dataset.images import (
     PENDING_SUFFIX,
     RECORD_DIR,
@@ -54,9 +64,6 @@ from walkit_data.dataset.images import (
     listed_files,
     sha256_file,
     write_trial,
-)
-from walkit_data.dataset.manifest import (
-    FRAMES_FILE as DATA_FRAMES_FILE,
 )
 from walkit_data.dataset.manifest import (
     INFO_FILE,
@@ -881,7 +888,8 @@ def _write_metadata(
     transition_frames: list[pd.DataFrame] = []
     expected: set[str] = set()
     known: dict[str, str] = {}
-    metadata = _metadata_files(prepared, records, options)
+    shards = plan_split_shards(out, frames, embed_images=options.embed_images)
+    metadata = _metadata_files(prepared, records, options) | {name for name, _ in shards}
     claim.note_written(metadata)  # before writing them: a killed run's are known as the build's
     for key, record in sorted(records.items()):
         known.update(record.files)
@@ -891,13 +899,13 @@ def _write_metadata(
         if options.keeps_untrimmed(key[0]):
             table = _untrimmed_rows(prep, record, options.split_of(key[0]))
             target = _derived_file("untrimmed", prep.source)
-            write_parquet(out / target, table)
+            write_frame_table(out / target, table)
             expected.add(target)
             untrimmed_frames.append(table)
         if prep.spans:
             table = _transition_rows(prep, record, options.split_of(key[0]))
             target = _derived_file("transitions", prep.source)
-            write_parquet(out / target, table)
+            write_frame_table(out / target, table)
             expected.add(target)
             transition_frames.append(table)
     untrimmed_all = (
@@ -981,21 +989,43 @@ def _write_metadata(
             "options": options.as_dict(),
         },
     }
-    write_parquet(out / DATA_FRAMES_FILE, frames)
+    write_split_shards(out, shards, embed_images=options.embed_images)
     write_parquet(out / SEQUENCES_FILE, sequences)
     write_json(out / INFO_FILE, info)
     from walkit_data.dataset.card import write_card, write_counts_plot
 
     write_counts_plot(out / "meta/counts.png", summary)
-    write_card(out / "README.md", info, summary)
+    front = card_front_matter(
+        hf_features(pa.Table.from_pandas(frames.head(0), preserve_index=False).schema),
+        _tables_by_split(transition_frames, "transitions"),
+        _tables_by_split(untrimmed_frames, "untrimmed"),
+    )
+    write_card(out / "README.md", info, summary, front_matter=front)
     expected.update(_FIXED_METADATA)
+    expected.update(name for name, _ in shards)
     _remove_stale(out, expected, claim.files)
     claim.settle(metadata)  # the images are listed by the trial records
     write_manifest(out, known, files=expected)
     return summary
 
 
-_FIXED_METADATA = (DATA_FRAMES_FILE, SEQUENCES_FILE, INFO_FILE, "meta/counts.png", "README.md")
+_FIXED_METADATA = (SEQUENCES_FILE, INFO_FILE, "meta/counts.png", "README.md")
+
+
+def _tables_by_split(tables: list[pd.DataFrame], folder: str) -> dict[str, list[str]]:
+    """Hub split -> the trial tables of `folder` in that split (for the card's configs)."""
+    files: dict[str, list[str]] = {}
+    for table in tables:
+        if table.empty:
+            continue
+        first = table.iloc[0]
+        hub = HF_SPLITS[str(first["split"])]
+        files.setdefault(hub, []).append(
+            f"{folder}/{first['subject']}/{first['trial']}/frames.parquet"
+        )
+    return {hub: sorted(paths) for hub, paths in files.items()}
+
+
 _OWN_FOLDERS = ("images", "untrimmed", "transitions", "data", "meta")
 _TEMP_NAME = re.compile(r"^\.(?P<name>.+)\.[^.]+\.tmp$")  # atomic.py's and images.py's
 

@@ -54,8 +54,17 @@ def _table(summary: BuildSummary) -> str:
     return "\n".join(lines)
 
 
-def write_card(target: Path, info: dict[str, Any], summary: BuildSummary) -> None:
-    """Write the dataset card: what the dataset is, how it was built, counts, options, limits."""
+def write_card(
+    target: Path, info: dict[str, Any], summary: BuildSummary, *, front_matter: str = ""
+) -> None:
+    """Write the dataset card: what the dataset is, how it was built, counts, options, limits.
+
+    Args:
+        target: dataset/README.md.
+        info: the info.json content.
+        summary: the build's summary.
+        front_matter: the hub's YAML header (`hub.card_front_matter`), first in the file.
+    """
     options = info["source"]["options"]
     masks = info["masks"]
     transitions = info.get("transitions", {})
@@ -73,7 +82,15 @@ def write_card(target: Path, info: dict[str, Any], summary: BuildSummary) -> Non
         or "- none"
     )
     images = info["images"]
-    text = f"""# WALKit balanced frame dataset
+    embedded = bool(options.get("embed_images", False))
+    image_note = (
+        "`rgb`, `depth` and `mask` (the PNG bytes, the hub's `Image` feature) besides the paths"
+        if embedded
+        else "no image bytes: the `*_path` columns name the PNG files (`--embed-images` packs them)"
+    )
+    text = (
+        front_matter
+        + f"""# WALKit balanced frame dataset
 
 Frames of the smart walker's lower RGB-D camera (the user's legs and feet), labelled with the
 user's motion: STOP (0), WALK (1), turn right TR (2), turn left TL (3). Built by
@@ -130,10 +147,11 @@ change, at {info["fps"]:g} Hz, under `transitions/SXX/TYY/`.
 
 ## Files
 
-- `data/frames.parquet`: one row per frame: split, subject, trial, sequence_id, position (0..
-  {info["sequence_length"] - 1} in the sequence), frame_index (30 Hz index in the trial), t_ns
-  (walker clock), label, rgb_path, depth_path, mask_path (relative to this folder), mask_valid,
-  mask_reason.
+- `data/{{train,validation,test}}-NNNNN-of-NNNNN.parquet`: one row per frame, one file (or
+  shards) per split as the Hugging Face hub names them: split, subject, trial, sequence_id,
+  position (0..{info["sequence_length"] - 1} in the sequence), frame_index (30 Hz index in the
+  trial), t_ns (walker clock), label (a ClassLabel STOP/WALK/TR/TL), rgb_path, depth_path,
+  mask_path (relative to this folder), mask_valid, mask_reason; {image_note}.
 - `meta/sequences.parquet`: one row per sequence (first/last frame_index, label, split,
   circuit, speed_mps).
 - `meta/info.json`: counts, options, skipped trials with reasons, sha256 of the synced inputs.
@@ -148,15 +166,45 @@ change, at {info["fps"]:g} Hz, under `transitions/SXX/TYY/`.
 
 ## Loading
 
-```python
-from walkit_data.dataset.loaders import WalkitFrames, load_hf
+The front matter declares three configs: `balanced` (the default: `data/`), `transitions` and
+`untrimmed`, each with its splits (`validation` is the contract's `val`). Run from the folder
+that holds `dataset/`:
 
-train = WalkitFrames("dataset/", split="train", unit="window", kind="add")  # torch-style
-x, y = train[0]            # float32 224×224×3 ADD input in [0, 1], class id
-frames = load_hf("dataset/")  # Hugging Face datasets.Dataset of data/frames.parquet
+```python
+import pandas as pd
+
+columns = ["split", "subject", "trial", "sequence_id", "frame_index", "label", "rgb_path"]
+frames = pd.read_parquet("dataset/data", columns=columns)  # every shard of every split
+print(frames.groupby(["split", "label"]).size())
 ```
 
-or directly `datasets.load_dataset("parquet", data_files="dataset/data/frames.parquet")`.
+```python
+from torch.utils.data import DataLoader
+
+from walkit_data.dataset.loaders import WalkitFrames
+
+train = WalkitFrames("dataset/", split="train", unit="window", kind="add", tensors=True)
+x, y = next(iter(DataLoader(train, batch_size=8, shuffle=True)))
+print(x.shape, y)  # 8×3×224×224 ADD inputs in [0, 1], class ids
+```
+
+```python
+from datasets import load_dataset
+
+splits = load_dataset("dataset/")  # train, validation, test of the balanced config
+print(splits, splits["train"].features["label"].names)
+untrimmed = load_dataset("dataset/", "untrimmed")  # whole test trials at 30 Hz
+```
+
+```python
+import duckdb
+
+query = \"\"\"
+    SELECT split, label, count(*) AS frames, count(DISTINCT subject) AS subjects
+    FROM 'dataset/data/*.parquet' GROUP BY ALL ORDER BY ALL
+\"\"\"
+print(duckdb.sql(query))
+```
 
 ## Skipped trials
 
@@ -175,4 +223,5 @@ Dropped to keep the classes balanced:
 - The floor plane assumes a flat floor; masks lose the lowest part of the feet (closer to the
   floor than the tolerance).
 """
+    )
     write_text(target, text)

@@ -17,6 +17,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from walkit_data.dataset.errors import DatasetError
+from walkit_data.dataset.hub import DATA_DIR, HF_SPLITS, data_files, read_frame_tables
 from walkit_data.dataset.inputs import (
     INPUT_SIZE,
     REFERENCE_ROI_480,
@@ -26,7 +27,7 @@ from walkit_data.dataset.inputs import (
     preprocess,
     scale_roi,
 )
-from walkit_data.dataset.manifest import FRAMES_FILE, read_info
+from walkit_data.dataset.manifest import read_info
 
 if TYPE_CHECKING:
     import datasets
@@ -36,18 +37,13 @@ Kind = Literal["add", "dif", "rgb"]
 
 
 def read_frames(root: Path, *, split: str | None = None) -> pd.DataFrame:
-    """data/frames.parquet of a dataset, optionally one split.
+    """Every data/*.parquet of a dataset (all splits' shards), optionally one split.
 
     Raises:
-        DatasetError: the file is missing or the split unknown.
+        DatasetError: data/ holds no table, one is unreadable, or the split is unknown.
     """
-    path = Path(root) / FRAMES_FILE
-    if not path.is_file():
-        raise DatasetError(
-            "frames.parquet not found: build the dataset with `walkit-data build-balanced`",
-            path=path,
-        )
-    frames = pd.read_parquet(path)
+    path = Path(root) / DATA_DIR
+    frames = read_frame_tables(Path(root))
     if split is not None:
         if split not in set(frames["split"]):
             known = ", ".join(sorted(set(frames["split"])))
@@ -134,7 +130,7 @@ class WalkitFrames:
         return len(self._starts)
 
     def rows(self, index: int) -> pd.DataFrame:
-        """The frames.parquet rows item `index` is made of."""
+        """The frame table rows item `index` is made of."""
         if not -len(self) <= index < len(self):
             raise IndexError(f"index {index} out of range for {len(self)} items")
         start = int(self._starts[index])
@@ -182,34 +178,41 @@ def load_hf(
     images: bool = False,
     cache_dir: Path | str | None = None,
 ) -> datasets.Dataset:
-    """data/frames.parquet as a Hugging Face `datasets.Dataset`.
+    """The balanced frames (every data/*.parquet) as a Hugging Face `datasets.Dataset`.
 
     Args:
         root: the dataset folder.
-        split: keep one split only.
-        images: add `rgb`, `depth` and `mask` columns of `datasets.Image` (absolute paths).
+        split: keep one split only (train, val or test; or the hub's name validation).
+        images: add `rgb`, `depth` and `mask` columns of `datasets.Image` (absolute paths);
+            a dataset built with --embed-images has them already.
         cache_dir: where `datasets` keeps its Arrow cache (its default when None).
 
     Returns:
-        The dataset (one row per frame, the frames.parquet columns).
-    """
-    import datasets
+        The dataset (one row per frame; `label` a ClassLabel).
 
+    Raises:
+        MissingExtraError: datasets is not installed.
+        DatasetError: data/ holds no table.
+    """
+    from walkit_data.extras import require
+
+    hf = require("datasets", "hf", "load_hf")
     root = Path(root).resolve()
-    path = root / FRAMES_FILE
-    if not path.is_file():
-        raise DatasetError("frames.parquet not found", path=path)
-    table = datasets.Dataset.from_parquet(
-        str(path), cache_dir=str(cache_dir) if cache_dir is not None else None
-    )
+    files = [str(root / name) for name in data_files(root)]
     if split is not None:
-        table = table.filter(lambda row: row["split"] == split)
-    if images:
+        hub = HF_SPLITS.get(split, split)
+        files = [name for name in files if Path(name).name.startswith(f"{hub}-")]
+        if not files:
+            raise DatasetError(f"no split {split!r}", path=root / DATA_DIR)
+    table = hf.Dataset.from_parquet(
+        files, cache_dir=str(cache_dir) if cache_dir is not None else None
+    )
+    if images and "rgb" not in table.column_names:
 
         def absolute(row: dict[str, Any]) -> dict[str, Any]:
             return {kind: str(root / row[f"{kind}_path"]) for kind in ("rgb", "depth", "mask")}
 
         table = table.map(absolute)
         for kind in ("rgb", "depth", "mask"):
-            table = table.cast_column(kind, datasets.Image())
+            table = table.cast_column(kind, hf.Image())
     return table

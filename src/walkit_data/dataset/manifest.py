@@ -22,7 +22,6 @@ from walkit_data.dataset.integrity import CHANGED, HashCache, ManifestCheck
 
 MANIFEST_FILE = "manifest.json"
 INFO_FILE = "meta/info.json"
-FRAMES_FILE = "data/frames.parquet"
 SEQUENCES_FILE = "meta/sequences.parquet"
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 
@@ -276,7 +275,7 @@ def verify_dataset(root: Path, *, decode: bool = True) -> VerifyReport:
 
     info_path = root / INFO_FILE
     info = read_info(root)
-    frames = _read_table(root / FRAMES_FILE, ("split", "sequence_id", "label"))
+    frames = _read_frames(root, ("split", "sequence_id", "label"))
     sequences = _read_table(root / SEQUENCES_FILE, ("split",))
     _check_counts(info, frames, sequences, info_path)
 
@@ -302,6 +301,22 @@ def verify_dataset(root: Path, *, decode: bool = True) -> VerifyReport:
     return report
 
 
+def _read_frames(root: Path, columns: tuple[str, ...]) -> pd.DataFrame:
+    """The balanced frames of every data/*.parquet (image bytes left out)."""
+    from walkit_data.dataset.hub import DATA_DIR, read_frame_tables
+
+    try:
+        table = read_frame_tables(root)
+    except DatasetError as exc:
+        raise VerifyError(exc.reason, path=exc.path or root / DATA_DIR) from exc
+    missing = [name for name in columns if name not in table.columns]
+    if missing:
+        raise VerifyError(
+            f"the frame tables lack columns {', '.join(missing)}", path=root / DATA_DIR
+        )
+    return table
+
+
 def _read_table(path: Path, columns: tuple[str, ...]) -> pd.DataFrame:
     try:
         table = pd.read_parquet(path)
@@ -320,7 +335,7 @@ def _check_counts(
     length = int(info["sequence_length"])
     if int(info["total_frames"]) != len(frames):
         raise VerifyError(
-            f"total_frames {info['total_frames']} but frames.parquet has {len(frames)} rows",
+            f"total_frames {info['total_frames']} but data/*.parquet hold {len(frames)} rows",
             path=info_path,
         )
     sizes = frames.groupby("sequence_id").size()

@@ -70,6 +70,8 @@ class BuildOptions:
             balanced set keeps away from class boundaries; a decoder that must place a
             transition to the step learns it from these frames.
         png_compression: PNG compression level 0-9 (1 is fast and still lossless).
+        embed_images: also pack the balanced frames' PNG bytes into the data/ shards (the
+            Hugging Face `Image` feature), for publishing; the PNG files stay.
         masks: human mask options.
         time_tolerance_ms: how far a 30 Hz frame may be from a 15 Hz grid time to be picked.
     """
@@ -86,6 +88,7 @@ class BuildOptions:
     untrimmed_splits: tuple[str, ...] = ("test",)
     transitions_s: float = 2.0
     png_compression: int = 1
+    embed_images: bool = False
     masks: MaskOptions = field(default_factory=MaskOptions)
     time_tolerance_ms: float = 1000.0 / 60.0
 

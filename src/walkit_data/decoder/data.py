@@ -18,10 +18,12 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
+import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data.atomic import atomic_path
 from walkit_data.contracts import NO_LABEL, WINDOW_LENGTH
 from walkit_data.dataset.errors import DatasetError
+from walkit_data.dataset.hub import DATA_DIR, IMAGE_KINDS, data_files
 from walkit_data.dataset.inputs import (
     REFERENCE_ROI_480,
     InputKind,
@@ -31,7 +33,6 @@ from walkit_data.dataset.inputs import (
     scale_roi,
 )
 from walkit_data.dataset.integrity import HashCache, ManifestCheck
-from walkit_data.dataset.manifest import FRAMES_FILE as FRAMES_NAME
 from walkit_data.dataset.manifest import INFO_FILE as INFO_NAME
 from walkit_data.dataset.manifest import SEQUENCES_FILE as SEQUENCES_NAME
 from walkit_data.dataset.manifest import read_info as read_dataset_info
@@ -41,7 +42,6 @@ from walkit_data.parallel import progress_bar
 
 INFO_FILE: Final = Path(INFO_NAME)
 SEQUENCES_FILE: Final = Path(SEQUENCES_NAME)
-FRAMES_FILE: Final = Path(FRAMES_NAME)
 HASHES_FILE: Final = "sha256.json"
 NO_VERIFY_HINT: Final = "rebuild it or pass --no-verify"
 UNTRIMMED_DIR: Final = Path("untrimmed")
@@ -191,6 +191,7 @@ class DatasetFiles:
         self.verify = verify
         self.hashes = HashCache(cache_dir / HASHES_FILE if cache_dir is not None else None)
         self._check: ManifestCheck | None = None
+        self.listed: frozenset[str] = frozenset()  # the manifest's files (verifying only)
         if verify:
             if not (root / INFO_FILE).is_file():
                 read_info(root)  # raises, naming the command that builds a dataset
@@ -199,6 +200,7 @@ class DatasetFiles:
             except DatasetError as exc:
                 raise DecoderError(f"{exc.reason}; {NO_VERIFY_HINT}", path=exc.path) from exc
             self._check = ManifestCheck(root, manifest, self.hashes)
+            self.listed = frozenset(manifest.files)
             meta = [INFO_NAME]
             if SEQUENCES_NAME in manifest.files or (root / SEQUENCES_FILE).exists():
                 meta.append(SEQUENCES_NAME)
@@ -252,13 +254,21 @@ class DatasetFiles:
         return digest.hexdigest()
 
 
-def _read_parquet(path: Path, columns: Sequence[str], what: str) -> pd.DataFrame:
+def _read_parquet(
+    path: Path, columns: Sequence[str], what: str, *, plain: bool = False
+) -> pd.DataFrame:
+    """A table, checked for `columns`; `plain` leaves embedded image bytes unread."""
     if not path.is_file():
         raise DecoderError(
             f"{what} is missing: build the dataset with `walkit-data build-balanced`", path=path
         )
     try:
-        table = pd.read_parquet(path)
+        if plain:
+            names = pq.read_schema(path).names
+            keep = [name for name in names if name not in IMAGE_KINDS]
+            table: pd.DataFrame = pq.read_table(path, columns=keep).to_pandas()
+        else:
+            table = pd.read_parquet(path)
     except Exception as exc:
         raise DecoderError(f"cannot read {what}: {exc}", path=path) from exc
     missing = [name for name in columns if name not in table.columns]
@@ -268,7 +278,10 @@ def _read_parquet(path: Path, columns: Sequence[str], what: str) -> pd.DataFrame
 
 
 def read_frames(dataset: Path, files: DatasetFiles | None = None) -> pd.DataFrame:
-    """Load dataset/data/frames.parquet, sorted by split, sequence and frame index.
+    """Load every dataset/data/*.parquet (the splits' shards), sorted by sequence and frame index.
+
+    Verifying, a shard the manifest lists but data/ lacks is refused too: a lost file would
+    otherwise silently drop its frames.
 
     Args:
         dataset: the dataset/ folder.
@@ -277,10 +290,19 @@ def read_frames(dataset: Path, files: DatasetFiles | None = None) -> pd.DataFram
     Raises:
         DecoderError: the file is missing, unreadable, changed or lacks a contract column.
     """
+    try:
+        present = data_files(dataset)
+    except DatasetError as exc:
+        raise DecoderError(exc.reason, path=exc.path) from exc
     if files is not None:
-        files.check([FRAMES_NAME])
+        listed = {name for name in files.listed if name.startswith(f"{DATA_DIR}/")}
+        files.check(sorted(listed | set(present)))
     read_info(dataset)
-    frames = _read_parquet(dataset / FRAMES_FILE, FRAME_COLUMNS, "the frame table")
+    tables = [
+        _read_parquet(dataset / name, FRAME_COLUMNS, "the frame table", plain=True)
+        for name in present
+    ]
+    frames = pd.concat(tables, ignore_index=True) if len(tables) > 1 else tables[0]
     frames = frames.sort_values(["sequence_id", "frame_index"], kind="stable")
     return frames.reset_index(drop=True)
 
@@ -452,7 +474,7 @@ def _read_frame(dataset: Path, rel: object, frames: pd.DataFrame, row: int) -> U
         record = frames.iloc[row]
         raise DecoderError(
             f"frame {record['frame_index']} has no rgb_path",
-            path=dataset / FRAMES_FILE,
+            path=dataset / DATA_DIR,
             trial=f"{record['subject']}/{record['trial']}",
         )
     return read_rgb(dataset / rel)
