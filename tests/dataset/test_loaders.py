@@ -73,7 +73,7 @@ def test_hugging_face_datasets_loads_the_frames(dataset_dir):
     table = pd.read_parquet(dataset_dir / "data")
     direct = datasets.load_dataset(
         "parquet",
-        data_files=str(dataset_dir / "data"),
+        data_files=str(dataset_dir / "data/*.parquet"),
         split="train",
         cache_dir=str(dataset_dir.parent / "hf-cache"),
     )

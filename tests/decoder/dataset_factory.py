@@ -81,7 +81,7 @@ def make_dataset(
     manifest: bool = True,
     seed: int = 0,
 ) -> TinyDataset:
-    """Write a tiny dataset/ (meta, data/<split>-00000-of-00001.parquet, PNG images and masks, untrimmed trials).
+    """Write a tiny dataset/ (meta, data/<split>-00000-of-00001.parquet, PNGs, masks, untrimmed).
 
     Args:
         root: the dataset/ folder to create.
@@ -148,8 +148,9 @@ def make_dataset(
     (root / "data").mkdir(parents=True, exist_ok=True)
     table = pd.DataFrame(rows)
     for split in ("train", "val", "test"):  # one file per split, named as build-balanced names it
-        part = table[table["split"] == split] if len(table) else table
-        part.to_parquet(root / data_file_name(split, 0, 1), index=False)
+        part = table[table["split"] == split]
+        if len(part):
+            part.to_parquet(root / data_file_name(split, 0, 1), index=False)
     pd.DataFrame(seqs).to_parquet(root / "meta" / "sequences.parquet", index=False)
     window = 4
     info = {

@@ -1,4 +1,4 @@
-"""Commands of the dataset stage: `build-balanced` and `dataset verify`."""
+"""Commands of the dataset stage: `build-balanced`, `dataset verify` and `dataset push`."""
 
 from __future__ import annotations
 
@@ -73,6 +73,11 @@ def register(app: typer.Typer) -> None:
         force: bool = typer.Option(
             False, "--force", help="Take over a dataset folder built from another synced/."
         ),
+        embed_images: bool = typer.Option(
+            False,
+            "--embed-images",
+            help="Also pack the PNG bytes into the data/ shards (the hub's Image feature).",
+        ),
     ) -> None:
         """Build the balanced frame dataset and the untrimmed test trials from synced/."""
         from walkit_data.dataset.build import build_balanced
@@ -97,6 +102,7 @@ def register(app: typer.Typer) -> None:
                     name.strip() for name in untrimmed_splits.split(",") if name.strip()
                 ),
                 transitions_s=transitions,
+                embed_images=embed_images,
                 masks=masks,
             )
         except ValueError as exc:
@@ -180,3 +186,23 @@ def register(app: typer.Typer) -> None:
             f"[bold green]ok[/] {report.files} files match the manifest; "
             f"{report.images_decoded} PNGs decode to the recorded shape and dtype; counts agree"
         )
+
+    @dataset_app.command("push")
+    def push_command(
+        root: Path = typer.Argument(  # noqa: B008
+            DEFAULT_DATASET,
+            callback=dataset_folder,
+            help="The dataset folder.",
+        ),
+        repo: str = typer.Option(..., "--repo", help="The hub dataset repository, ORG/NAME."),
+        private: bool = typer.Option(False, help="Create the repository private."),
+        revision: str | None = typer.Option(None, help="Branch to upload to."),
+        endpoint: str | None = typer.Option(
+            None, help="Hub endpoint (default: huggingface_hub's, HF_ENDPOINT)."
+        ),
+    ) -> None:
+        """Verify a built dataset against its manifest and upload it to the Hugging Face hub."""
+        from walkit_data.dataset.hub import push_dataset
+
+        url = push_dataset(root, repo, private=private, endpoint=endpoint, revision=revision)
+        console.print(f"[bold green]pushed[/] {root} to {url}", highlight=False, soft_wrap=True)

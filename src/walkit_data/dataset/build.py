@@ -30,7 +30,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa  # type: ignore[import-untyped]
 
 from walkit_data import __version__
 from walkit_data.atomic import write_json, write_parquet
@@ -48,8 +47,8 @@ from walkit_data.contracts import (
 from walkit_data.dataset.errors import DatasetError, TrialsFailedError
 from walkit_data.dataset.hub import (
     HF_SPLITS,
+    balanced_features,
     card_front_matter,
-    hf_features,
     plan_split_shards,
     write_frame_table,
     write_split_shards,
@@ -996,7 +995,8 @@ def _write_metadata(
 
     write_counts_plot(out / "meta/counts.png", summary)
     front = card_front_matter(
-        hf_features(pa.Table.from_pandas(frames.head(0), preserve_index=False).schema),
+        balanced_features(frames, embed_images=options.embed_images),
+        [name for name, _ in shards],
         _tables_by_split(transition_frames, "transitions"),
         _tables_by_split(untrimmed_frames, "untrimmed"),
     )

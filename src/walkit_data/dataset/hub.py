@@ -97,6 +97,14 @@ def hf_features(schema: pa.Schema) -> dict[str, Any]:
     return features
 
 
+def balanced_features(frames: pd.DataFrame, *, embed_images: bool) -> dict[str, Any]:
+    """The features of the data/ shards that `write_split_shards` writes of `frames`."""
+    features = hf_features(pa.Table.from_pandas(frames.head(0), preserve_index=False).schema)
+    if embed_images:
+        features.update({kind: {"_type": "Image"} for kind in IMAGE_KINDS})
+    return features
+
+
 def _value_dtype(kind: pa.DataType) -> str:
     if pa.types.is_boolean(kind):
         return "bool"
@@ -124,8 +132,9 @@ def plan_split_shards(
 ) -> list[tuple[str, pd.DataFrame]]:
     """The data/<split>-*.parquet files of the balanced table and the rows of each.
 
-    Every split gets one file (an empty split an empty one); with `embed_images`, as many as
-    keep each file's PNG bytes near or under `max_bytes` (whole rows, in order).
+    Every split with frames gets one file (an empty split none: `datasets` cannot read an
+    empty Parquet file); with `embed_images`, as many as keep each file's PNG bytes near or
+    under `max_bytes` (whole rows, in order).
 
     Raises:
         DatasetError: a PNG to embed is missing.
@@ -133,6 +142,8 @@ def plan_split_shards(
     planned: list[tuple[str, pd.DataFrame]] = []
     for split in SPLITS:
         part = frames[frames["split"] == split].reset_index(drop=True)
+        if part.empty:
+            continue
         groups = _shard_rows(out, part, max_bytes) if embed_images else [part]
         planned.extend(
             (data_file_name(split, shard, len(groups)), rows) for shard, rows in enumerate(groups)
@@ -160,8 +171,6 @@ def write_split_shards(
 
 def _shard_rows(out: Path, part: pd.DataFrame, max_bytes: int) -> list[pd.DataFrame]:
     """`part` cut into consecutive row groups whose PNGs stay under `max_bytes` (one at least)."""
-    if part.empty:
-        return [part]
     sizes = [
         sum(_size(out, part[f"{kind}_path"].iloc[row]) for kind in IMAGE_KINDS)
         for row in range(len(part))
@@ -205,6 +214,7 @@ def _image_column(out: Path, paths: pd.Series) -> pa.Array:
 
 def card_front_matter(
     features: dict[str, Any],
+    balanced: Iterable[str],
     transitions: dict[str, list[str]],
     untrimmed: dict[str, list[str]],
     *,
@@ -215,13 +225,17 @@ def card_front_matter(
     Args:
         features: `hf_features` of the balanced table (the other configs share its columns but
             not the image bytes).
+        balanced: the data/ files written (`plan_split_shards`): the splits they hold.
         transitions: hub split -> transitions/ frame tables of that split.
         untrimmed: hub split -> untrimmed/ frame tables of that split.
         pretty_name: the card's title on the hub.
     """
     plain = {name: value for name, value in features.items() if name not in IMAGE_KINDS}
+    present = {Path(name).name.split("-", 1)[0] for name in balanced}
     balanced_files = [
-        {"split": hub, "path": f"{DATA_DIR}/{hub}-*.parquet"} for hub in HF_SPLITS.values()
+        {"split": hub, "path": f"{DATA_DIR}/{hub}-*.parquet"}
+        for hub in HF_SPLITS.values()
+        if hub in present
     ]
     configs: list[dict[str, Any]] = [
         {"config_name": "balanced", "default": True, "data_files": balanced_files}
