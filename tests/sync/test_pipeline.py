@@ -137,7 +137,8 @@ def test_outputs_follow_the_contract(raw: Path, synced: Path) -> None:
     assert {str(frames[c].dtype) for c in contracts.CONTACT_COLUMNS} == {"int8"}
     assert frames["rgb_ref"].str.startswith("bag:walker.bag:").all()
     events = pd.read_parquet(folder / contracts.EVENTS_FILE)
-    assert list(events.columns) == list(contracts.EVENTS_COLUMNS)
+    assert list(events.columns) == ["subject", "trial", *contracts.EVENTS_COLUMNS]
+    assert set(events["subject"]) == {subject} and set(events["trial"]) == {trial}
     assert events["t_ns"].is_monotonic_increasing
     assert set(events["source"]) == {"joy", "vel", "trigger", "gait"}
     truth = _truth(raw, subject, trial)

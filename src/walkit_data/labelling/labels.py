@@ -33,6 +33,7 @@ import pandas as pd
 
 from walkit_data.atomic import write_parquet
 from walkit_data.contracts import (
+    CLASS_NAMES,
     CONTACT_COLUMNS,
     LABELS_COLUMNS,
     LABELS_FILE,
@@ -852,5 +853,28 @@ def write_labels(trial_dir: Path, labels: TrialLabels) -> None:
         labels: from `label_trial`.
     """
     trial_dir = Path(trial_dir)
-    write_parquet(trial_dir / LABELS_FILE, labels.labels)
-    write_parquet(trial_dir / TRANSITIONS_FILE, labels.transitions)
+    subject, trial = trial_dir.parent.name, trial_dir.name
+    write_parquet(trial_dir / LABELS_FILE, for_queries(labels.labels, subject, trial))
+    write_parquet(trial_dir / TRANSITIONS_FILE, for_queries(labels.transitions, subject, trial))
+
+
+def label_names(ids: pd.Series) -> pd.Series:
+    """Class ids as a categorical of their names (STOP/WALK/TR/TL); -1 (no label) is null."""
+    codes = ids.fillna(NO_LABEL).astype("int64").to_numpy()
+    codes = np.where((codes >= 0) & (codes < len(CLASS_NAMES)), codes, -1)
+    names = pd.Categorical.from_codes(codes, dtype=pd.CategoricalDtype(list(CLASS_NAMES)))
+    return pd.Series(names, index=ids.index)
+
+
+def for_queries(frame: pd.DataFrame, subject: str, trial: str) -> pd.DataFrame:
+    """A labels or transitions table as written: `subject`, `trial` first, every label id
+    column followed by its name (`label` -> `label_name`, dictionary-encoded in Parquet)."""
+    data: dict[str, pd.Series] = {
+        "subject": pd.Series([subject] * len(frame), index=frame.index, dtype="string"),
+        "trial": pd.Series([trial] * len(frame), index=frame.index, dtype="string"),
+    }
+    for name in frame.columns:
+        data[name] = frame[name]
+        if name.startswith("label") or name in ("from_label", "to_label"):
+            data[f"{name}_name"] = label_names(frame[name])
+    return pd.DataFrame(data, index=frame.index)

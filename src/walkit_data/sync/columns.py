@@ -100,6 +100,44 @@ def to_numpy(column: Any) -> npt.NDArray[Any]:
     return parts[0].copy() if len(parts) == 1 else np.concatenate(parts)
 
 
+def nan_as_null(column: Any) -> Any:
+    """A float column with its NaNs marked null (the values underneath kept); others as they are.
+
+    Parquet readers that know nulls (DuckDB, polars, Spark) then skip them in `avg()`; pandas
+    reads them back as NaN, as before.
+    """
+    if isinstance(column, pa.ChunkedArray):
+        return pa.chunked_array([nan_as_null(chunk) for chunk in column.chunks], column.type)
+    if not pa.types.is_floating(column.type) or column.null_count:
+        return column
+    values = to_numpy(column)
+    missing = np.isnan(values)
+    if not missing.any():
+        return column
+    validity = pa.py_buffer(np.packbits(~missing, bitorder="little"))
+    return pa.Array.from_buffers(
+        column.type,
+        len(values),
+        [validity, pa.py_buffer(values)],
+        null_count=int(missing.sum()),
+    )
+
+
+def for_queries(table: Any, subject: str, trial: str) -> Any:
+    """`table` as written to synced/: `subject` and `trial` columns first, NaN as null.
+
+    The key columns hold one value each; Parquet's dictionary encoding stores it once per
+    row group, so they cost a few bytes, and a query over synced/**/*.parquet needs no
+    filename parsing.
+    """
+    keys = {"subject": subject, "trial": trial}
+    data = {name: from_strings([value] * table.num_rows) for name, value in keys.items()}
+    for name in table.column_names:
+        if name not in keys:
+            data[name] = nan_as_null(table.column(name))
+    return pa.table(data)
+
+
 def write_ipc(table: Any, path: Path) -> None:
     """Write a table as an uncompressed Arrow IPC file (the Feather v2 format)."""
     with pa.OSFile(str(path), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:

@@ -58,6 +58,7 @@ from walkit_data.sync.naming import (
     read_canonical_schedule,
     unmatched_reasons,
 )
+from walkit_data.sync.readme import write_readme
 from walkit_data.sync.trial import (
     XSENS_CHANNELS,
     XSENS_OPTIONAL,
@@ -933,9 +934,12 @@ def finish_trial(item: FinishJob) -> str:
         raise SyncError("holds files sync did not write (no sync.json); left as is", path=final,
                         trial=job.key)  # fmt: skip
     with atomic_dir(final, keep=_kept_on_resync) as tmp:
-        _write_parquet(frames.select(frame_columns), tmp / contracts.FRAMES_FILE)
-        _write_parquet(events.to_arrow(), tmp / contracts.EVENTS_FILE)
-        _write_parquet(xsens, tmp / contracts.XSENS_FILE)
+        keys = (job.subject, job.trial)
+        _write_parquet(
+            columns.for_queries(frames.select(frame_columns), *keys), tmp / contracts.FRAMES_FILE
+        )
+        _write_parquet(columns.for_queries(events.to_arrow(), *keys), tmp / contracts.EVENTS_FILE)
+        _write_parquet(columns.for_queries(xsens, *keys), tmp / contracts.XSENS_FILE)
         text = json.dumps(sync, indent=2, default=_json_default) + "\n"
         (tmp / contracts.SYNC_FILE).write_text(text, encoding="utf-8")
     return "synced"
@@ -1159,6 +1163,7 @@ def _sync(
             _remove_outputs(job)
     ordered = [results[f"{item.subject}/{item.trial}"] for item in found]
     write_index(out, ordered)
+    write_readme(out)
     return SyncSummary(raw=raw, out=out, results=ordered, pooled=pooled.to_json())
 
 
