@@ -136,7 +136,16 @@ def test_write_labels_round_trip(tmp_path: Path) -> None:
     _truth, labels = _label(tmp_path, FactorySpec())
     write_labels(tmp_path / "S01" / "T01", labels)
     back = pd.read_parquet(tmp_path / "S01" / "T01" / "labels.parquet")
-    pd.testing.assert_frame_equal(back, labels.labels)
+    # As written: the key columns first, each label id followed by its name.
+    assert list(back.columns[:2]) == ["subject", "trial"]
+    assert set(back["subject"]) == {"S01"} and set(back["trial"]) == {"T01"}
+    pd.testing.assert_frame_equal(back[list(labels.labels.columns)], labels.labels)
+    for column in ("label", "label_joy", "label_vel", "label_xsens"):
+        named = back[column] >= 0
+        assert back.loc[named, f"{column}_name"].astype(str).tolist() == [
+            Action(i).name for i in back.loc[named, column]
+        ]
+        assert back.loc[~named, f"{column}_name"].isna().all()
     assert not list((tmp_path / "S01" / "T01").glob(".*tmp"))
 
 

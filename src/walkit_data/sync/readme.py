@@ -59,18 +59,18 @@ print(per_label.collect())
 
 
 def write_readme(out: Path) -> bool:
-    """Write synced/README.md unless a README that sync did not write is there.
+    """Write synced/README.md unless it is there already or a README sync did not write is.
 
     Returns:
-        Whether it was written.
+        Whether it was written (a rerun leaves an unchanged one, and its time, as they are).
     """
     target = Path(out) / README_FILE
     if target.exists():
         try:
-            first = target.read_text(encoding="utf-8").split("\n", 1)[0]
+            text = target.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError):
             return False
-        if first != TITLE:  # a person's own README: never overwritten
+        if text == README_TEXT or text.split("\n", 1)[0] != TITLE:  # a person's own: kept
             return False
     write_text(target, README_TEXT)
     return True
