@@ -116,7 +116,7 @@ def mask_dice(dataset: Path, raw: Path, subjects: int) -> dict[str, float]:
 
     from walkit_data.dataset.masks import dice
 
-    tables = [pd.read_parquet(dataset / "data/frames.parquet")]
+    tables = [pd.read_parquet(dataset / "data")]  # every split's shards
     tables += [pd.read_parquet(p) for p in sorted(dataset.glob("untrimmed/*/*/frames.parquet"))]
     frames = pd.concat(tables, ignore_index=True).dropna(subset=["mask_path"])
     means, foregrounds, corrupted, flagged, false_flags = [], [], 0, 0, 0
