@@ -115,9 +115,8 @@ def test_card_front_matter_declares_configs_license_and_class_label(built):
     assert {f["split"] for f in configs["balanced"]["data_files"]} == {"train", "test"}
     for info in meta["dataset_info"]:
         (label,) = [f for f in info["features"] if f["name"] == "label"]
-        assert label["dtype"]["class_label"]["names"] == dict(enumerate(CLASS_NAMES)) or label[
-            "dtype"
-        ]["class_label"]["names"] == {str(i): n for i, n in enumerate(CLASS_NAMES)}
+        names = label["dtype"]["class_label"]["names"]
+        assert names == {str(i): name for i, name in enumerate(CLASS_NAMES)}
 
 
 def _card_blocks(card: Path) -> list[str]:
@@ -286,3 +285,22 @@ def test_a_missing_extra_names_it(monkeypatch):
         "pushing a dataset needs huggingface_hub: install the extra with "
         "pip install 'walkit-data[hf]'"
     )
+
+
+def test_rebuild_removes_the_single_frame_table_of_the_old_layout(small_synced, built, tmp_path):
+    _, out, _ = built
+    copy = tmp_path / "dataset"
+    shutil.copytree(out, copy)
+    old = copy / "data" / "frames.parquet"  # what a build before the split files wrote
+    read_frame_tables(copy).to_parquet(old, index=False)
+    marker = json.loads((copy / ".walkit-data").read_text())
+    marker["files"] = sorted({*marker.get("files", []), "data/frames.parquet"})
+    (copy / ".walkit-data").write_text(json.dumps(marker))
+    mine = copy / "data" / "notes.txt"  # a person's file: kept
+    mine.write_text("ours")
+    build_balanced(small_synced, copy, options=SMALL, jobs=1, show_progress=False, force=True)
+    assert not old.exists() and mine.read_text() == "ours"
+    assert sorted(p.name for p in (copy / "data").glob("*.parquet")) == [
+        "test-00000-of-00001.parquet",
+        "train-00000-of-00001.parquet",
+    ]

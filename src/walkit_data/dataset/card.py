@@ -88,6 +88,11 @@ def write_card(
         if embedded
         else "no image bytes: the `*_path` columns name the PNG files (`--embed-images` packs them)"
     )
+    untrimmed_example = (
+        'untrimmed = load_dataset("dataset/", "untrimmed")  # whole test trials at 30 Hz\n'
+        if info["untrimmed"]["trials"]
+        else ""
+    )
     text = (
         front_matter
         + f"""# WALKit balanced frame dataset
@@ -193,8 +198,7 @@ from datasets import load_dataset
 
 splits = load_dataset("dataset/")  # train, validation, test of the balanced config
 print(splits, splits["train"].features["label"].names)
-untrimmed = load_dataset("dataset/", "untrimmed")  # whole test trials at 30 Hz
-```
+{untrimmed_example}```
 
 ```python
 import duckdb
