@@ -8,10 +8,10 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from walkit_data.contracts import Action
 from walkit_data.dataset.build import build_balanced
+from walkit_data.dataset.loaders import read_frames
 from walkit_data.dataset.options import BuildOptions
 from walkit_data.dataset.selection import Plan, plan_balanced, trial_candidates
 from walkit_data.review.corrections import Review, save_review
@@ -36,7 +36,7 @@ def test_a_rejected_trial_is_left_out_and_named_with_its_note(
     summary = build_balanced(synced, out, options=SMALL, jobs=1, show_progress=False)
 
     assert summary.failed == []
-    frames = pd.read_parquet(out / "data" / "frames.parquet")
+    frames = read_frames(out)
     trials = set(zip(frames["subject"], frames["trial"], strict=True))
     assert ("S02", "T13") not in trials and ("S01", "T13") in trials
     info = json.loads((out / "meta" / "info.json").read_text())

@@ -18,6 +18,7 @@ from walkit_data.acquisition.simulate import simulate
 from walkit_data.cli import app
 from walkit_data.dataset.build import build_balanced
 from walkit_data.dataset.errors import TrialsFailedError
+from walkit_data.dataset.loaders import read_frames
 from walkit_data.labelling.pipeline import label_qc
 from walkit_data.review.corrections import read_review
 from walkit_data.sync import sync_acquisition
@@ -27,11 +28,15 @@ pytestmark = pytest.mark.slow
 SHIFT_MS = 500
 GLOBAL_FILES = (
     "README.md",
-    "data/frames.parquet",
     "meta/info.json",
     "meta/sequences.parquet",
     "meta/counts.png",
 )
+
+
+def _global(name: str) -> bool:
+    """A dataset file every trial contributes to: the split shards of data/ and the metadata."""
+    return name in GLOBAL_FILES or name.startswith("data/")
 
 
 @pytest.fixture(scope="module")
@@ -144,15 +149,14 @@ def test_elan_edit_becomes_a_correction_that_changes_that_trial_only(labelled: P
     others = {
         name: entry
         for name, entry in before.items()
-        if name not in GLOBAL_FILES and "S01/T01" not in name and "S01_T01" not in name
+        if not _global(name) and "S01/T01" not in name and "S01_T01" not in name
     }
     assert others, "T02 contributes files"
     assert {name: after.get(name) for name in others} == others  # T02 untouched
-    changed = {
-        name for name in set(before) | set(after) if before.get(name) != after.get(name)
-    } - set(GLOBAL_FILES)
+    changed = {name for name in set(before) | set(after) if before.get(name) != after.get(name)}
+    changed = {name for name in changed if not _global(name)}
     assert changed and all("S01/T01" in name or "S01_T01" in name for name in changed)
-    frames_out = pd.read_parquet(dataset / "data" / "frames.parquet")
+    frames_out = read_frames(dataset)
     t01 = frames_out[(frames_out["trial"] == "T01")]
     truth_label = labels_after.set_index("frame_index")["label"]
     assert (t01["label"].to_numpy() == truth_label.loc[t01["frame_index"]].to_numpy()).all()
