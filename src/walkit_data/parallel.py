@@ -4,6 +4,9 @@ A disk that refuses writes (full, read-only, no permission) is not a trial's fai
 trial would meet it too, so the run stops with the one line of `errors.StorageError`. Workers die
 with the main process, even when it is SIGKILLed, and ignore Ctrl-C, which stops them from the
 main process.
+
+Inside `walkit_data.cluster.connect(...)` the tasks go to a Dask cluster instead, with the same
+outcomes: see `_run_on_cluster`.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import traceback
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import TYPE_CHECKING, Generic, TypeVar
 
 from rich.progress import (
     BarColumn,
@@ -30,7 +33,11 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
+from walkit_data import cluster
 from walkit_data.errors import StorageError, WalkitError, storage_error
+
+if TYPE_CHECKING:
+    from distributed import Future as DaskFuture
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -184,7 +191,8 @@ def run_all(
         func: a picklable top-level function; it raises to fail its item only (a storage
             error, though, stops the run: see the module's docstring).
         items: the work items (picklable).
-        jobs: worker processes; 1 runs in this process.
+        jobs: worker processes; 1 runs in this process. Ignored inside
+            `walkit_data.cluster.connect`, where the cluster's workers run the tasks.
         description: text beside the progress bar.
         label: how an item is named in the bar.
         show_progress: draw the bar.
@@ -199,7 +207,15 @@ def run_all(
     outcomes: dict[int, Outcome[T, R]] = {}
     with progress_bar(disable=not show_progress) as progress:
         task = progress.add_task(description, total=len(items))
-        if jobs <= 1 or len(items) <= 1:
+        on_cluster = cluster.active()
+        if on_cluster is not None and items:
+
+            def advance(index: int) -> None:
+                progress.update(task, description=f"{description} {label(items[index])}")
+                progress.advance(task)
+
+            outcomes = _run_on_cluster(on_cluster, func, items, advance)
+        elif jobs <= 1 or len(items) <= 1:
             for index, item in enumerate(items):
                 progress.update(task, description=f"{description} {label(item)}")
                 outcomes[index] = _call(func, item)
@@ -220,3 +236,54 @@ def run_all(
                         progress.advance(task)
         progress.update(task, description=description)
     return [outcomes[index] for index in range(len(items))]
+
+
+def _run_on_cluster(
+    on: cluster.Cluster,
+    func: Callable[[T], R],
+    items: Sequence[T],
+    advance: Callable[[int], None],
+) -> dict[int, Outcome[T, R]]:
+    """Submit every item to the Dask cluster and collect the outcomes as they complete.
+
+    A task whose worker dies is rerun by the scheduler on another worker (its trial's
+    temporaries are swept once the run is over); one that kills every worker it meets fails its
+    trial only. Ctrl-C or a storage error cancels what was submitted.
+    """
+    from distributed import as_completed
+
+    futures: dict[DaskFuture[Outcome[T, R]], int] = {
+        on.client.submit(_call, func, item, pure=False, retries=cluster.TASK_RETRIES): index
+        for index, item in enumerate(items)
+    }
+    outcomes: dict[int, Outcome[T, R]] = {}
+    try:
+        for future in as_completed(futures):
+            index = futures[future]
+            outcomes[index] = _collected(future, items[index])
+            _raise_if_stopping(outcomes[index])
+            advance(index)
+    except BaseException:
+        on.client.cancel(list(futures), force=True)
+        raise
+    now = on.worker_addresses()
+    if now != on.workers_seen:  # a worker died (or joined): a killed task may have left files
+        on.sweep_temporaries()
+        on.workers_seen = now
+    return outcomes
+
+
+def _collected(future: DaskFuture[Outcome[T, R]], item: T) -> Outcome[T, R]:
+    """The task's outcome; a task Dask itself gave up on fails its item with one line."""
+    from distributed import KilledWorker
+
+    try:
+        return future.result()
+    except KilledWorker as exc:
+        reason = (
+            f"the worker process died running this task {exc.allowed_failures + 1} times "
+            f"(the last on {exc.last_worker.address}): out of memory, or killed?"
+        )
+        return Outcome(item, None, reason, traceback.format_exc())
+    except Exception as exc:
+        return Outcome(item, None, f"{type(exc).__name__}: {exc}", traceback.format_exc())

@@ -6,6 +6,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from walkit_data.commands.options import Scheduler, per_trial_work
+
 if TYPE_CHECKING:
     import typer
 
@@ -59,6 +61,7 @@ def register(app: typer.Typer) -> None:
         ),
         plan_only: bool = typer.Option(False, help="Only select and count; write nothing."),
         progress: bool = typer.Option(True, help="Show progress bars."),
+        scheduler: Scheduler = None,
     ) -> None:
         """Build the balanced frame dataset and the untrimmed test trials from synced/."""
         from walkit_data.dataset.build import build_balanced
@@ -86,9 +89,12 @@ def register(app: typer.Typer) -> None:
             )
         except ValueError as exc:
             raise typer.BadParameter(str(exc)) from exc
-        summary = build_balanced(
-            synced, out, options=options, jobs=jobs, show_progress=progress, plan_only=plan_only
-        )
+        if scheduler:
+            synced, out = synced.absolute(), out.absolute()
+        with per_trial_work(scheduler, inputs=[synced], outputs=[out]):
+            summary = build_balanced(
+                synced, out, options=options, jobs=jobs, show_progress=progress, plan_only=plan_only
+            )
         verb = "planned" if summary.planned_only else "built"
         console.print(
             f"[bold green]{verb}[/] {summary.sequences} sequences, {summary.frames} frames "

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from walkit_data.commands.options import Scheduler, per_trial_work
+
 _SYNCED = typer.Argument(Path("synced"), help="Synced trials (from `walkit-data sync`).")
 _OUT = typer.Option(Path("reports"), "--out", "-o", help="Report folder.")
 _JOBS = typer.Option(2, "--jobs", "-j", min=1, help="Worker processes.")
@@ -31,6 +33,7 @@ def label_qc_command(
     thresholds: Path | None = _THRESHOLDS,
     thumbnails: bool = _THUMBNAILS,
     force: bool = _FORCE,
+    scheduler: Scheduler = None,
 ) -> None:
     """Label every synced trial (JOY, VEL, Xsens, final) and write the QC report."""
     from rich.console import Console
@@ -39,15 +42,19 @@ def label_qc_command(
 
     if fail_on not in ("warn", "fail"):
         raise typer.BadParameter("must be warn or fail", param_hint="--fail-on")
-    summary = label_qc(
-        synced,
-        out,
-        jobs=jobs,
-        fail_on=fail_on,
-        thresholds=thresholds,
-        thumbnails=thumbnails,
-        force=force,
-    )
+    if scheduler:
+        synced, out = synced.absolute(), out.absolute()
+    # Labelling writes labels.parquet and transitions.parquet into synced/ too.
+    with per_trial_work(scheduler, inputs=[synced], outputs=[out, synced]):
+        summary = label_qc(
+            synced,
+            out,
+            jobs=jobs,
+            fail_on=fail_on,
+            thresholds=thresholds,
+            thumbnails=thumbnails,
+            force=force,
+        )
     console = Console()
     counts = ", ".join(
         f"[{c}]{v} {summary.verdicts.get(v, 0)}[/]"

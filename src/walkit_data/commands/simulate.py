@@ -8,6 +8,8 @@ from typing import Annotated
 
 import typer
 
+from walkit_data.commands.options import Scheduler, per_trial_work
+
 
 class _Format(StrEnum):
     rosbag1 = "rosbag1"
@@ -62,6 +64,7 @@ def register(app: typer.Typer) -> None:
             int | None,
             typer.Option(min=1, help="Only the first K trials of each subject (quick runs)."),
         ] = None,
+        scheduler: Scheduler = None,
     ) -> None:
         """Simulate an acquisition: walker bags, Xsens MVNX exports and truth, as raw/."""
         from rich.console import Console
@@ -75,15 +78,18 @@ def register(app: typer.Typer) -> None:
             faults=faults,
             mvn_clock="shared" if mvn_clock is _MvnClock.shared else "independent",
         )
-        summary = simulate(
-            out,
-            subjects=subjects,
-            seed=seed,
-            jobs=jobs,
-            protocol_path=protocol,
-            options=options,
-            trials=trials,
-        )
+        if scheduler:
+            out = out.absolute()
+        with per_trial_work(scheduler, inputs=[], outputs=[out]):
+            summary = simulate(
+                out,
+                subjects=subjects,
+                seed=seed,
+                jobs=jobs,
+                protocol_path=protocol,
+                options=options,
+                trials=trials,
+            )
         console = Console()
         megabytes = summary.bytes_written / 1e6
         per_trial = megabytes / len(summary.written) if summary.written else 0.0

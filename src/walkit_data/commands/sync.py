@@ -10,6 +10,8 @@ import typer
 if TYPE_CHECKING:
     from walkit_data.sync.pipeline import SyncSummary
 
+from walkit_data.commands.options import Scheduler, per_trial_work
+
 
 def _print_summary(summary: SyncSummary) -> None:
     from rich.console import Console
@@ -64,6 +66,7 @@ def register(app: typer.Typer) -> None:
             ),
         ] = 100.0,
         quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+        scheduler: Scheduler = None,
     ) -> None:
         """Align the clocks and resample every trial onto its camera frames, as synced/.
 
@@ -71,14 +74,17 @@ def register(app: typer.Typer) -> None:
         """
         from walkit_data.sync.pipeline import sync_acquisition
 
-        summary = sync_acquisition(
-            raw,
-            out,
-            jobs=jobs,
-            force=force,
-            show_progress=not quiet,
-            follow_lag_s=follow_lag_ms / 1e3,
-        )
+        if scheduler:
+            raw, out = raw.absolute(), out.absolute()
+        with per_trial_work(scheduler, inputs=[raw], outputs=[out]):
+            summary = sync_acquisition(
+                raw,
+                out,
+                jobs=jobs,
+                force=force,
+                show_progress=not quiet,
+                follow_lag_s=follow_lag_ms / 1e3,
+            )
         _print_summary(summary)
         if not summary.all_ok:
             raise typer.Exit(1)
