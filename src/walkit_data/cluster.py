@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import logging
 import os
 import shutil
 import socket
+import stat
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -85,6 +87,8 @@ class Cluster:
     client: Client
     outputs: tuple[Path, ...]
     local: bool
+    # The client's working folder where a path was given relative to it: tasks run there.
+    cwd: str | None
     workers_seen: set[str] = field(default_factory=set)
 
     def worker_addresses(self) -> set[str]:
@@ -120,6 +124,12 @@ def _is_temporary(name: str) -> bool:
 
 
 _active: list[Cluster] = []
+
+
+def enter(cwd: str | None) -> None:
+    """On a worker: work in the client's folder, if given (a worker runs one task at a time)."""
+    if cwd is not None and os.getcwd() != cwd:
+        os.chdir(cwd)
 
 
 def active() -> Cluster | None:
@@ -161,7 +171,7 @@ def connect(
                     processes=True,
                     dashboard_address=None,
                     scheduler_port=0,
-                    silence_logs=True,
+                    silence_logs=logging.ERROR,  # its INFO lines would bury the progress bar
                 )
             )
             client = stack.enter_context(Client(local))
@@ -176,7 +186,13 @@ def connect(
                     f"cannot reach the Dask scheduler at {scheduler}: {exc}"
                 ) from exc
             stack.enter_context(client)
-        cluster = Cluster(client, tuple(Path(p).absolute() for p in outputs), count is not None)
+        relative = any(not Path(p).is_absolute() for p in [*inputs, *outputs])
+        cluster = Cluster(
+            client,
+            tuple(Path(p).absolute() for p in outputs),
+            count is not None,
+            os.getcwd() if relative else None,
+        )
         _check_workers(cluster, scheduler, inputs, outputs)
         cluster.workers_seen = cluster.worker_addresses()
         _active.append(cluster)
@@ -210,7 +226,7 @@ def _check_workers(
     # A missing input is the stage's to report (with the command that makes it).
     checks = [_expected(Path(p), writable=False) for p in inputs if Path(p).exists()]
     checks += [_expected(Path(p), writable=True) for p in outputs]
-    answers: dict[str, str | None] = cluster.client.run(_check_paths, checks)
+    answers: dict[str, str | None] = cluster.client.run(_check_paths, cluster.cwd, checks)
     for address, problem in sorted(answers.items()):
         if problem is not None:
             raise ClusterError(f"worker {address} {problem}")
@@ -242,30 +258,32 @@ def _listing(path: Path) -> str:
     return hashlib.sha256("\n".join(names).encode()).hexdigest()
 
 
-_SHARED = "every worker mounts at the same path as the client"
+_SHARED = "a file system every worker mounts at the same path as the client"
 
 
-def _check_paths(checks: Sequence[PathCheck]) -> str | None:
+def _check_paths(cwd: str | None, checks: Sequence[PathCheck]) -> str | None:
     """On a worker: the first path it does not see as the client does (host and reason)."""
     host = socket.gethostname()
+    try:
+        enter(cwd)
+    except OSError as exc:
+        return f"(host {host}) cannot enter the client's working folder {cwd}: {exc.strerror}"
     for check in checks:
         path = Path(check.path)
         where = f"(host {host}) cannot see the {check.role} {path}"
         try:
-            is_dir = path.is_dir()
-            exists = path.exists()
+            is_dir = stat.S_ISDIR(os.stat(path).st_mode)
+            listing = _listing(path)
+        except FileNotFoundError:
+            return f"{where}: no such file or folder (it must be on {_SHARED})"
+        except PermissionError:
+            return f"{where}: permission denied"
         except OSError as exc:
             return f"{where}: {exc.strerror or exc}"
-        if not exists:
-            return f"{where}: no such file or folder (it must be on a file system {_SHARED})"
         if is_dir != check.is_dir:
             return f"{where}: it is a {'folder' if is_dir else 'file'} there"
-        if not os.access(path, os.R_OK | (os.W_OK if check.writable else 0)):
-            return f"{where}: permission denied"
-        try:
-            listing = _listing(path)
-        except OSError as exc:
-            return f"{where}: {exc.strerror or exc}"
+        if check.writable and not os.access(path, os.W_OK):
+            return f"{where}: not writable there"
         if listing != check.listing:
-            return f"{where}: it holds other files than on the client (it must be on a file system {_SHARED})"
+            return f"{where}: it holds other files than on the client's (not {_SHARED}?)"
     return None

@@ -86,6 +86,12 @@ def _call(func: Callable[[T], R], item: T) -> Outcome[T, R]:
         return Outcome(item, None, f"{type(exc).__name__}: {exc}", traceback.format_exc())
 
 
+def _call_in(cwd: str | None, func: Callable[[T], R], item: T) -> Outcome[T, R]:
+    """`_call` on a Dask worker, in the client's working folder (relative paths as given)."""
+    cluster.enter(cwd)
+    return _call(func, item)
+
+
 def _die_with_parent(parent_pid: int) -> None:
     """Pool initializer: end this worker when the main process ends, however it ends."""
     # Ctrl-C reaches the whole process group; the main process stops its workers itself, with
@@ -253,7 +259,9 @@ def _run_on_cluster(
     from distributed import as_completed
 
     futures: dict[DaskFuture[Outcome[T, R]], int] = {
-        on.client.submit(_call, func, item, pure=False, retries=cluster.TASK_RETRIES): index
+        on.client.submit(
+            _call_in, on.cwd, func, item, pure=False, retries=cluster.TASK_RETRIES
+        ): index
         for index, item in enumerate(items)
     }
     outcomes: dict[int, Outcome[T, R]] = {}

@@ -89,8 +89,6 @@ def register(app: typer.Typer) -> None:
             )
         except ValueError as exc:
             raise typer.BadParameter(str(exc)) from exc
-        if scheduler:
-            synced, out = synced.absolute(), out.absolute()
         with per_trial_work(scheduler, inputs=[synced], outputs=[out]):
             summary = build_balanced(
                 synced, out, options=options, jobs=jobs, show_progress=progress, plan_only=plan_only

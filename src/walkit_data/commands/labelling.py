@@ -42,8 +42,6 @@ def label_qc_command(
 
     if fail_on not in ("warn", "fail"):
         raise typer.BadParameter("must be warn or fail", param_hint="--fail-on")
-    if scheduler:
-        synced, out = synced.absolute(), out.absolute()
     # Labelling writes labels.parquet and transitions.parquet into synced/ too.
     with per_trial_work(scheduler, inputs=[synced], outputs=[out, synced]):
         summary = label_qc(

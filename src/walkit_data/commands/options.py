@@ -40,11 +40,7 @@ Scheduler = Annotated[
 def per_trial_work(
     scheduler: str | None, *, inputs: Sequence[Path | None], outputs: Sequence[Path]
 ) -> Iterator[None]:
-    """Run the enclosed stage's per-trial work on `scheduler`'s cluster, or locally without one.
-
-    Pass the stage absolute paths (`Path.absolute()`) when a scheduler is given: a worker's
-    working folder is not the client's.
-    """
+    """Run the enclosed stage's per-trial work on `scheduler`'s cluster, or locally without one."""
     if not scheduler:
         yield
         return

@@ -78,8 +78,6 @@ def register(app: typer.Typer) -> None:
             faults=faults,
             mvn_clock="shared" if mvn_clock is _MvnClock.shared else "independent",
         )
-        if scheduler:
-            out = out.absolute()
         with per_trial_work(scheduler, inputs=[], outputs=[out]):
             summary = simulate(
                 out,

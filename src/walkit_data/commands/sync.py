@@ -74,8 +74,6 @@ def register(app: typer.Typer) -> None:
         """
         from walkit_data.sync.pipeline import sync_acquisition
 
-        if scheduler:
-            raw, out = raw.absolute(), out.absolute()
         with per_trial_work(scheduler, inputs=[raw], outputs=[out]):
             summary = sync_acquisition(
                 raw,
