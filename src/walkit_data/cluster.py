@@ -18,10 +18,13 @@ import os
 import shutil
 import socket
 import stat
+import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from rich.console import Console
 
 from walkit_data.errors import WalkitError
 
@@ -176,16 +179,7 @@ def connect(
             )
             client = stack.enter_context(Client(local))
         else:
-            try:
-                if scheduler.endswith(".json"):
-                    client = Client(scheduler_file=scheduler, timeout=CONNECT_TIMEOUT_S)
-                else:
-                    client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
-            except OSError as exc:
-                raise ClusterError(
-                    f"cannot reach the Dask scheduler at {scheduler}: {exc}"
-                ) from exc
-            stack.enter_context(client)
+            client = stack.enter_context(_client(scheduler))
         relative = any(not Path(p).is_absolute() for p in [*inputs, *outputs])
         cluster = Cluster(
             client,
@@ -205,6 +199,39 @@ def connect(
                 # half-written is garbage now, even after Ctrl-C.
                 stack.close()
                 cluster.sweep_temporaries()
+
+
+def _client(scheduler: str) -> Client:
+    """A client of the scheduler at `scheduler`; a mismatch of versions as one warning line."""
+    from distributed import Client
+    from distributed.versions import VersionMismatchWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", VersionMismatchWarning)
+        try:
+            if scheduler.endswith(".json"):
+                client = Client(scheduler_file=scheduler, timeout=CONNECT_TIMEOUT_S)
+            else:
+                client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+        except OSError as exc:
+            raise ClusterError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from exc
+    mismatched = [w for w in caught if issubclass(w.category, VersionMismatchWarning)]
+    for other in caught:
+        if other not in mismatched:
+            warnings.warn_explicit(other.message, other.category, other.filename, other.lineno)
+    if mismatched:
+        packages = sorted(
+            {line.split("|")[1].strip() for line in str(mismatched[0].message).splitlines()
+             if line.count("|") >= 3 and "Package" not in line and line.split("|")[1].strip()}
+        )  # fmt: skip
+        Console(stderr=True).print(
+            f"[bold yellow]warning:[/] the Dask client, scheduler and workers run other versions "
+            f"of {', '.join(packages) or 'some packages'} (client.get_versions(check=True) "
+            f"shows them)",
+            highlight=False,
+            soft_wrap=True,
+        )
+    return client
 
 
 def _check_workers(
