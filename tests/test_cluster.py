@@ -16,14 +16,23 @@ import sys
 import time
 from pathlib import Path
 
+import cloudpickle
+import dask
 import psutil
 import pytest
 
+import walkit_data.cluster
 from walkit_data.cluster import PathCheck, _check_paths, _expected
+from walkit_data.parallel import run_all
 
 CLI = [sys.executable, "-m", "walkit_data.cli"]
 LOCAL_CLUSTER = ["--scheduler", "local:2"]
-BUILD = ["--test-subjects", "2", "--val-subjects", "", "--no-progress"]
+# Untrimmed trials and transition frames go through the same tasks; without them the build
+# writes 970 files instead of 8 888 (9 s instead of 74 s on the loaded 2-core machine).
+BUILD = [
+    "--test-subjects", "2", "--val-subjects", "", "--no-progress", "--no-untrimmed",
+    "--transitions-s", "0",
+]  # fmt: skip
 TIMEOUT_S = 600
 
 
@@ -271,3 +280,28 @@ def test_a_worker_compares_what_it_sees_with_the_client(tmp_path: Path) -> None:
     shutil.rmtree(raw)
     problem = _check_paths(None, [seen])
     assert problem is not None and "no such file or folder" in problem
+
+
+def _trial(item: int) -> int:
+    """A task that succeeds, fails with an error, or kills the worker process running it."""
+    if item == 1:
+        raise ValueError("trial 1 is broken")
+    if item == 2:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return item * 10
+
+
+def test_a_failing_task_and_one_that_kills_every_worker_cost_only_their_own_item() -> None:
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests
+    try:
+        with (
+            dask.config.set({"distributed.scheduler.allowed-failures": 1}),
+            walkit_data.cluster.connect("local:2"),
+        ):
+            outcomes = run_all(_trial, [0, 1, 2, 3], show_progress=False)
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert [o.value for o in outcomes] == [0, None, None, 30], [o.error for o in outcomes]
+    assert outcomes[1].error == "ValueError: trial 1 is broken"
+    assert outcomes[2].error is not None
+    assert outcomes[2].error.startswith("the worker process died running this task 2 times")

@@ -162,11 +162,15 @@ def connect(
             one thread, or a worker cannot see an input or output.
     """
     require_dask()
+    import dask
     from distributed import Client, LocalCluster
 
     count = local_workers(scheduler)
     with contextlib.ExitStack() as stack:
         if count is not None:
+            # One task per worker at a time, none queued behind it: when a task kills its
+            # worker, Dask counts the death against every task that worker held.
+            stack.enter_context(dask.config.set({"distributed.scheduler.worker-saturation": 1.0}))
             local = stack.enter_context(
                 LocalCluster(
                     n_workers=count,
@@ -266,7 +270,7 @@ class PathCheck:
     path: str
     role: str  # "input" or "output"
     is_dir: bool
-    writable: bool
+    writable: bool  # the client may write there: so must the worker
     listing: str  # sha256 of a folder's sorted entry names; "" for a file
 
 
@@ -275,6 +279,8 @@ def _expected(path: Path, *, writable: bool) -> PathCheck:
     path = path.absolute()
     while writable and not path.exists() and path != path.parent:
         path = path.parent  # an output folder the stage will make: check where it goes
+    # Where the client cannot write either, the stage's own storage error says so.
+    writable = writable and os.access(path, os.W_OK)
     return PathCheck(str(path), role, path.is_dir(), writable, _listing(path))
 
 
