@@ -305,3 +305,31 @@ def test_a_failing_task_and_one_that_kills_every_worker_cost_only_their_own_item
     assert outcomes[1].error == "ValueError: trial 1 is broken"
     assert outcomes[2].error is not None
     assert outcomes[2].error.startswith("the worker process died running this task 2 times")
+
+
+@pytest.mark.skipif(
+    os.geteuid() != 0 or shutil.which("mount") is None, reason="mounting a tmpfs needs root"
+)
+def test_a_full_disk_on_a_cluster_stops_the_run_with_one_line_and_a_rerun_completes(
+    raw: Path, runs: dict[str, dict[str, str]], tmp_path: Path
+) -> None:
+    out = tmp_path / "synced"
+    out.mkdir()
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=100k", "tmpfs", str(out)],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
+    try:
+        command = ["sync", str(raw), "--out", "synced", "-q", *LOCAL_CLUSTER]
+        full = _run(command, tmp_path)
+        assert full.returncode == 1, full.stdout + full.stderr
+        assert "Traceback" not in full.stderr
+        last = full.stderr.strip().splitlines()[-1]
+        assert last.startswith(f"error: no space left on {out}/"), last
+        subprocess.run(["mount", "-o", "remount,size=64m", str(out)], check=True)
+        _ok(_run(command, tmp_path))
+        assert _hashes(out) == runs["local/sync"]
+    finally:
+        subprocess.run(["umount", str(out)], check=True)
