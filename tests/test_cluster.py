@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import signal
 import socket
@@ -327,9 +328,37 @@ def test_a_full_disk_on_a_cluster_stops_the_run_with_one_line_and_a_rerun_comple
         assert full.returncode == 1, full.stdout + full.stderr
         assert "Traceback" not in full.stderr
         last = full.stderr.strip().splitlines()[-1]
-        assert last.startswith(f"error: no space left on {out}/"), last
+        assert re.fullmatch(r"error: no space left on synced/\S+: [\d.]+ k?B free", last), last
         subprocess.run(["mount", "-o", "remount,size=64m", str(out)], check=True)
         _ok(_run(command, tmp_path))
         assert _hashes(out) == runs["local/sync"]
     finally:
         subprocess.run(["umount", str(out)], check=True)
+
+
+def test_a_sigkilled_command_takes_its_local_clusters_workers_with_it(
+    raw: Path, tmp_path: Path
+) -> None:
+    command = [*CLI, "sync", str(raw), "--out", "synced", "-q", *LOCAL_CLUSTER]
+    process = subprocess.Popen(
+        command, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    main = psutil.Process(process.pid)
+    workers: list[psutil.Process] = []
+    deadline = time.monotonic() + 240
+    try:
+        while time.monotonic() < deadline and process.poll() is None:
+            workers = _workers(main)
+            if any(_reading(worker, raw) for worker in workers):
+                break
+            time.sleep(0.02)
+        assert process.poll() is None, "sync ended before it could be killed"
+        main.send_signal(signal.SIGKILL)
+    finally:
+        process.wait()
+    killed_at = time.monotonic()
+    alive = workers
+    while alive and time.monotonic() - killed_at < 5.0:
+        alive = [w for w in alive if w.is_running() and w.status() != psutil.STATUS_ZOMBIE]
+        time.sleep(0.05)
+    assert workers and alive == []
