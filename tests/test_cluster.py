@@ -6,6 +6,7 @@ the suite fast; every command runs in its own process, as a user runs it.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import re
@@ -14,7 +15,9 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import cloudpickle
@@ -224,6 +227,32 @@ def _free_port() -> int:
         return int(probe.getsockname()[1])
 
 
+@contextlib.contextmanager
+def _scheduler_and_worker(*worker: str, as_user: tuple[str, ...] = ()) -> Iterator[str]:
+    """A real `dask scheduler` and one `dask worker` (with these options); the address."""
+    scratch = Path(tempfile.mkdtemp(prefix="walkit-dask-worker-"))
+    scratch.chmod(0o777)
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    dask = str(Path(sys.executable).with_name("dask"))
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    scheduler = subprocess.Popen(
+        [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], **quiet
+    )
+    process = subprocess.Popen(
+        [*as_user, dask, "worker", address, "--no-dashboard", "--no-nanny",
+         "--local-directory", str(scratch), *worker],
+        cwd=scratch, env={**os.environ, "HOME": str(scratch)}, **quiet,
+    )  # fmt: skip
+    try:
+        yield address
+    finally:
+        for running in (process, scheduler):
+            running.terminate()
+            running.wait(timeout=30)
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
 @pytest.mark.skipif(
     os.geteuid() != 0 or shutil.which("setpriv") is None, reason="needs root and setpriv"
 )
@@ -234,30 +263,10 @@ def test_a_worker_that_cannot_see_the_input_stops_the_run_at_once_naming_both(
     private = tmp_path / "private"
     (private / "raw" / "S01").mkdir(parents=True)
     private.chmod(0o700)  # the client (root) sees raw/, the worker (nobody) does not
-    scratch = Path(f"/tmp/walkit-dask-worker-{os.getpid()}")
-    scratch.mkdir(mode=0o777, exist_ok=True)
-    scratch.chmod(0o777)
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    dask = str(Path(sys.executable).with_name("dask"))
-    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
-    scheduler = subprocess.Popen(
-        [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], **quiet
-    )
-    worker = subprocess.Popen(
-        ["setpriv", "--reuid", "nobody", "--regid", "nogroup", "--clear-groups",
-         dask, "worker", address, "--nthreads", "1", "--no-dashboard", "--no-nanny",
-         "--local-directory", str(scratch)],
-        cwd=scratch, env={**os.environ, "HOME": str(scratch)}, **quiet,
-    )  # fmt: skip
-    try:
+    nobody = ("setpriv", "--reuid", "nobody", "--regid", "nogroup", "--clear-groups")
+    with _scheduler_and_worker("--nthreads", "1", as_user=nobody) as address:
         result = _run(["sync", str(private / "raw"), "--out", str(tmp_path / "synced"),
                        "--scheduler", address], tmp_path)  # fmt: skip
-    finally:
-        for process in (worker, scheduler):
-            process.terminate()
-            process.wait(timeout=30)
-        shutil.rmtree(scratch, ignore_errors=True)
     # The worker's interpreter is the system's (nobody cannot enter the venv's, under /root):
     # a warning line may say so first.
     *warnings, error = result.stderr.strip().splitlines()
@@ -266,6 +275,19 @@ def test_a_worker_that_cannot_see_the_input_stops_the_run_at_once_naming_both(
     assert error.startswith("error: worker tcp://127.0.0.1:")
     assert f"cannot see the input {private / 'raw'}: permission denied" in error
     assert not (tmp_path / "synced").exists()  # stopped before any task
+
+
+def test_a_worker_with_two_threads_is_refused_before_any_task(raw: Path, tmp_path: Path) -> None:
+    with _scheduler_and_worker("--nthreads", "2") as address:
+        result = _run(["sync", str(raw), "--out", "synced", "--scheduler", address], tmp_path)
+    assert result.returncode == 1, result.stdout + result.stderr
+    error = result.stderr.strip().splitlines()[-1]
+    assert re.fullmatch(
+        r"error: worker tcp://127\.0\.0\.1:\d+ runs 2 threads: start Dask workers with "
+        r"--nthreads 1",
+        error,
+    ), error
+    assert not (tmp_path / "synced").exists()
 
 
 def test_a_worker_compares_what_it_sees_with_the_client(tmp_path: Path) -> None:
