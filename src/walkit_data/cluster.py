@@ -171,6 +171,13 @@ def connect(
             # One task per worker at a time, none queued behind it: when a task kills its
             # worker, Dask counts the death against every task that worker held.
             stack.enter_context(dask.config.set({"distributed.scheduler.worker-saturation": 1.0}))
+            # The workers' environment as the local pool's, but for Dask's MALLOC_TRIM_THRESHOLD_:
+            # setting it turns off glibc's dynamic mmap threshold, so that every image-sized
+            # buffer is a fresh mmap (build-balanced of 4 trials under load: 100 s with it, 72 s
+            # without, local pool 70 s; noisy).
+            environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ"))
+            environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+            stack.enter_context(dask.config.set({"distributed.nanny.pre-spawn-environ": environ}))
             local = stack.enter_context(
                 LocalCluster(
                     n_workers=count,
