@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade pip
 	# torch first and pinned: the decoder extra only asks for a range, so pip keeps this build.
 	$(BIN)/python -m pip install -q 'torch==2.13.0'
-	$(BIN)/python -m pip install -q -e '.[dev,decoder,hf,review,export]'
+	$(BIN)/python -m pip install -q -e '.[dev,decoder,hf,review,export,dask]'
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -6,6 +6,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from walkit_data.commands.options import Scheduler, per_trial_work
+
 if TYPE_CHECKING:
     import typer
     from rich.console import Console
@@ -78,6 +80,7 @@ def register(app: typer.Typer) -> None:
             "--embed-images",
             help="Also pack the PNG bytes into the data/ shards (the hub's Image feature).",
         ),
+        scheduler: Scheduler = None,
     ) -> None:
         """Build the balanced frame dataset and the untrimmed test trials from synced/."""
         from walkit_data.dataset.build import build_balanced
@@ -107,27 +110,28 @@ def register(app: typer.Typer) -> None:
             )
         except ValueError as exc:
             raise typer.BadParameter(str(exc)) from exc
-        try:
-            summary = build_balanced(
-                synced,
-                out,
-                options=options,
-                jobs=jobs,
-                show_progress=progress,
-                plan_only=plan_only,
-                force=force,
-            )
-        except TrialsFailedError as exc:
+        with per_trial_work(scheduler, inputs=[synced], outputs=[out]):
+            try:
+                summary = build_balanced(
+                    synced,
+                    out,
+                    options=options,
+                    jobs=jobs,
+                    show_progress=progress,
+                    plan_only=plan_only,
+                    force=force,
+                )
+            except TrialsFailedError as exc:
+                console.print(
+                    f"build-balanced: 0 trials ok, {len(exc.failures)} failed", highlight=False
+                )
+                _print_failures(console, exc.failures)
+                raise
             console.print(
-                f"build-balanced: 0 trials ok, {len(exc.failures)} failed", highlight=False
+                f"build-balanced: {summary.trials_ok} trials ok ({summary.trials_written} written, "
+                f"{summary.trials_reused} already done), {len(summary.failed)} failed -> {out}",
+                highlight=False,
             )
-            _print_failures(console, exc.failures)
-            raise
-        console.print(
-            f"build-balanced: {summary.trials_ok} trials ok ({summary.trials_written} written, "
-            f"{summary.trials_reused} already done), {len(summary.failed)} failed -> {out}",
-            highlight=False,
-        )
         verb = "planned" if summary.planned_only else "built"
         console.print(
             f"[bold green]{verb}[/] {summary.sequences} sequences, {summary.frames} frames "

@@ -10,6 +10,8 @@ import typer
 if TYPE_CHECKING:
     from walkit_data.sync.pipeline import SyncSummary
 
+from walkit_data.commands.options import Scheduler, per_trial_work
+
 
 def _print_summary(summary: SyncSummary) -> None:
     from rich.console import Console
@@ -104,6 +106,7 @@ def register(app: typer.Typer) -> None:
                 dir_okay=False,
             ),
         ] = None,
+        scheduler: Scheduler = None,
     ) -> None:
         """Align the clocks and resample every trial onto its camera frames, as synced/.
 
@@ -112,17 +115,20 @@ def register(app: typer.Typer) -> None:
         from walkit_data.sync.guards import MAX_DRIFT_PPM
         from walkit_data.sync.pipeline import sync_acquisition
 
-        summary = sync_acquisition(
-            raw,
-            out,
-            jobs=jobs,
-            force=force,
-            show_progress=not quiet,
-            follow_lag_s=follow_lag_ms / 1e3,
-            max_drift_ppm=MAX_DRIFT_PPM if allow_clock_drift_ppm is None else allow_clock_drift_ppm,
-            allow_duration_mismatch=allow_duration_mismatch,
-            export_layout=export_layout,
-        )
+        with per_trial_work(scheduler, inputs=[raw], outputs=[out]):
+            summary = sync_acquisition(
+                raw,
+                out,
+                jobs=jobs,
+                force=force,
+                show_progress=not quiet,
+                follow_lag_s=follow_lag_ms / 1e3,
+                max_drift_ppm=MAX_DRIFT_PPM
+                if allow_clock_drift_ppm is None
+                else allow_clock_drift_ppm,
+                allow_duration_mismatch=allow_duration_mismatch,
+                export_layout=export_layout,
+            )
         _print_summary(summary)
         if not summary.all_ok:
             raise typer.Exit(1)
