@@ -283,7 +283,9 @@ def test_ctrl_c_leaves_nothing_half_written(labelled: Labelled, tmp_path: Path) 
     out = tmp_path / "lerobot"
     args = ["export", "lerobot", str(labelled.synced), "--out", str(out), "--no-progress"]
     process = subprocess.Popen(
-        [sys.executable, "-m", "walkit_data.cli", *args],
+        # The console script, as a person runs it: under `python -m walkit_data.cli` the
+        # interpreter itself sometimes ends by SIGINT after our exit 130 (seen here, unexplained).
+        [str(Path(sys.executable).with_name("walkit-data")), *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
