@@ -231,7 +231,7 @@ def test_a_disk_filling_up_in_a_worker_surfaces_as_no_space(acquisition: Path, t
     result = _build_on_tmpfs(acquisition, tmp_path / "disk", "size=64m,nr_inodes=40")
     assert result.returncode == 1, result.stdout + result.stderr
     error = [line for line in result.stderr.splitlines() if line.strip()]
-    assert re.fullmatch(r"error: no space left on \S+\.png\S*: [\d.]+ [kMG]?B free", error[-1])
+    assert re.fullmatch(r"error: no space left on \S+/dataset/\S+: [\d.]+ [kMG]?B free", error[-1])
     assert "Traceback" not in result.stderr
     assert "no trial gives a sequence" not in result.stdout + result.stderr
     assert "failed S0" not in result.stdout  # not blamed on a trial
