@@ -24,7 +24,7 @@ from typing import Any
 from filelock import FileLock, Timeout
 
 from walkit_data import __version__
-from walkit_data.atomic import write_json
+from walkit_data.atomic import write_bytes, write_json
 from walkit_data.errors import OutputBusyError, OutputRefusedError, WalkitError
 
 MARKER_FILE = ".walkit-data"
@@ -159,7 +159,15 @@ def own_output(
             if not inputs_missing:  # else the marker keeps naming the inputs it was made from
                 claim._write_marker()
             yield claim
-        finally:
+        except Exception:
+            if not existed:
+                _remove_if_unused(out)
+            raise
+        except BaseException:
+            # Ctrl-C: a task may still be running elsewhere (a Dask worker) and write into the
+            # folder later; it keeps its marker so that the rerun takes it as its own.
+            raise
+        else:
             if not existed:
                 _remove_if_unused(out)
 
@@ -282,13 +290,23 @@ def _has_content(folder: Path) -> bool:
 
 
 def _remove_if_unused(folder: Path) -> None:
-    """A folder this claim created and nothing was written to goes away again."""
+    """A folder this claim created and nothing was written to goes away again.
+
+    A task still running elsewhere (a Dask worker after Ctrl-C) may write into it meanwhile:
+    then the folder stays, with its marker put back, so that a rerun knows it as its own.
+    """
     with contextlib.suppress(OSError):
         if any(entry.name not in OWN_NAMES for entry in folder.iterdir()):
             return
+        marker = folder / MARKER_FILE
+        kept = marker.read_bytes() if marker.is_file() else None
         for name in OWN_NAMES:
             (folder / name).unlink(missing_ok=True)
-        folder.rmdir()
+        try:
+            folder.rmdir()
+        except OSError:
+            if kept is not None:
+                write_bytes(marker, kept)
 
 
 def _refuse_overlap(out: Path, source: Path) -> None:
