@@ -7,10 +7,6 @@ import os
 import shutil
 from pathlib import Path
 
-# A full or read-only disk fails every trial alike: stages raise these for the whole run instead
-# of counting each trial failed.
-DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS})
-
 
 class WalkitError(Exception):
     """An error a user can act on; its message is one line."""

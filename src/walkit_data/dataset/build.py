@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import re
 import shutil
 import time
@@ -82,7 +81,6 @@ from walkit_data.dataset.selection import (
     trial_candidates,
 )
 from walkit_data.errors import (
-    DISK_ERRNOS,
     InputMissingError,
     StorageError,
     WalkitError,
@@ -384,7 +382,7 @@ def build_balanced(
         InputMissingError: synced/ is missing or empty.
         TrialsFailedError: nothing can be built and trials failed (each is listed).
         DatasetError: no trial could give a sequence, or the images will not fit on the disk.
-        OSError: the disk filled up or is read-only (in a worker or here).
+        StorageError: the disk filled up or is read-only (in a worker or here).
         OutputRefusedError: `out` is (inside) an input or holds files build-balanced did not write.
         OutputBusyError: another run is writing `out`.
     """
@@ -487,17 +485,15 @@ def _build(
         if claim is not None and claim.adopted:  # an earlier version's files, known by its manifest
             claim.note_written(_earlier_manifest_files(out))
         (out / MANIFEST_FILE).unlink(missing_ok=True)  # incomplete until rewritten
+        # A full or read-only disk in a worker is no trial's failure: run_all raises StorageError.
         results = run_all(
-            _write_images,
+            write_trial,
             trial_jobs,
             jobs=jobs,
             description="writing images",
             label=lambda job: job.name,
             show_progress=show_progress,
         )
-        disk = next((r.value for r in results if isinstance(r.value, _DiskError)), None)
-        if disk is not None:
-            raise OSError(disk.errno, disk.strerror, disk.filename)
         round_failed = False
         for result in results:
             key = (_number(result.item.subject), _number(result.item.trial))
@@ -580,25 +576,6 @@ def _failure_line(source: TrialSource, reason: str) -> str:
     """`SXX/TYY: reason`, the trial named once (WalkitError lines already start with it)."""
     name = f"{source.subject_id}/{source.trial_id}"
     return f"{name}: {reason.removeprefix(f'{name}: ')}"
-
-
-@dataclass(frozen=True)
-class _DiskError:
-    """A worker's full or read-only disk, carried back so the parent raises it for the run."""
-
-    errno: int
-    strerror: str
-    filename: str | None
-
-
-def _write_images(job: TrialJob) -> TrialRecord | _DiskError:
-    """`write_trial` in a worker; a disk error comes back as a value, not as the trial's failure."""
-    try:
-        return write_trial(job)
-    except OSError as exc:
-        if exc.errno not in DISK_ERRNOS:
-            raise
-        return _DiskError(exc.errno, exc.strerror or os.strerror(exc.errno), exc.filename)
 
 
 def _record_matches(job: TrialJob) -> bool:
