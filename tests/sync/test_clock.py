@@ -9,7 +9,7 @@ import pytest
 from scipy.signal import lfilter
 
 from walkit_data.sync import resample
-from walkit_data.sync.camera import CameraStream, analyse_camera, assign_nominal_frames
+from walkit_data.sync.camera import CameraMessages, analyse_camera, assign_nominal_frames
 from walkit_data.sync.clock import (
     ClockModel,
     MotionFit,
@@ -267,9 +267,9 @@ def test_stop_trigger_bounds_the_drift(latency_ms: float, ppm: float) -> None:
 # -- camera timing -----------------------------------------------------------------------------
 
 
-def _stream(stamps: list[int], digests: list[int] | None = None) -> CameraStream:
+def _stream(stamps: list[int], digests: list[int] | None = None) -> CameraMessages:
     n = len(stamps)
-    return CameraStream.from_lists("/cam", stamps, [s + 20 * MS for s in stamps], list(range(n)),
+    return CameraMessages.from_lists("/cam", stamps, [s + 20 * MS for s in stamps], list(range(n)),
                                    digests if digests is not None else list(range(n)))  # fmt: skip
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from walkit_data.sync.camera import CameraStream, analyse_camera, assign_nominal_frames
+from walkit_data.sync.camera import CameraMessages, analyse_camera, assign_nominal_frames
 
 NS = 1_000_000_000
 MS = 1_000_000
@@ -42,7 +42,7 @@ def _stamps(
 
 def _analyse(stamps: np.ndarray, rate_hz: float = 30.0):
     n = stamps.size
-    stream = CameraStream.from_lists(
+    stream = CameraMessages.from_lists(
         "/cam", stamps.tolist(), (stamps + 20 * MS).tolist(), list(range(n)), list(range(n))
     )
     return analyse_camera(stream, rate_hz)

@@ -17,11 +17,13 @@ FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass
-class CameraStream:
-    """One camera topic as read from the bag, in bag order.
+class CameraMessages:
+    """One camera's messages in arrival order, as the timing analysis reads them.
+
+    A bag topic's messages, or a WALKit export's frames (stamps stand in for receive times).
 
     Attributes:
-        topic: the topic name.
+        topic: the topic name (a role, "rgb" / "depth", for an export).
         stamp_ns: header.stamp of each message.
         rx_ns: bag receive time of each message.
         index: n-th message on the topic (the FrameReader locator).
@@ -37,7 +39,7 @@ class CameraStream:
     @classmethod
     def from_lists(
         cls, topic: str, stamp: list[int], rx: list[int], index: list[int], digest: list[int]
-    ) -> CameraStream:
+    ) -> CameraMessages:
         """Build from per-message lists gathered while streaming a bag."""
         return cls(
             topic,
@@ -101,7 +103,7 @@ class CameraTiming:
         }
 
 
-def analyse_camera(stream: CameraStream, nominal_rate_hz: float) -> CameraTiming:
+def analyse_camera(stream: CameraMessages, nominal_rate_hz: float) -> CameraTiming:
     """Order frames by stamp, drop exact repeats, flag near repeats, count dropped frames.
 
     Args:

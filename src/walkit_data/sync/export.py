@@ -61,10 +61,10 @@ __all__ = [
     "DEFAULT_LAYOUT",
     "XLSX_SHEETS",
     "ZIP_SEPARATOR",
-    "CameraStream",
     "DepthStream",
     "ExportLayout",
     "ExportTrial",
+    "ExportVideo",
     "WalkitExport",
     "avi_frame_count",
     "depth_name_stamp",
@@ -218,8 +218,8 @@ DEFAULT_LAYOUT: Final = ExportLayout()
 
 
 @dataclass(frozen=True)
-class CameraStream:
-    """The gait camera's frames: exact stamps and references, in video order."""
+class ExportVideo:
+    """The gait camera's video in an export: exact stamps and `avi:` references, in video order."""
 
     stamps_ns: NDArray[np.int64]
     refs: tuple[str, ...]
@@ -501,7 +501,7 @@ class ExportTrial:
         """
         return self.pick("contacts")
 
-    def camera(self) -> CameraStream:
+    def camera(self) -> ExportVideo:
         """The gait camera frames: stamps (int64 ns) and `avi:` references.
 
         Raises:
@@ -537,7 +537,7 @@ class ExportTrial:
                 f"the last {frames - stamps.size} frames have no time and are left out"
             )
         refs = tuple(f"avi:{video}#{n}" for n in range(stamps.size))
-        return CameraStream(stamps, refs, frames, tuple(warnings))
+        return ExportVideo(stamps, refs, frames, tuple(warnings))
 
     def depth(self) -> DepthStream:
         """The depth frames (files matching `depth`): stamps from their names, sorted by stamp.

@@ -32,14 +32,13 @@ import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import contracts
 from walkit_data.atomic import atomic_dir, atomic_path, remove_stale_temporaries, write_json
-from walkit_data.contracts import BAG_FILE, NS_PER_S, ROS2_BAG_DIR, SCHEMA_VERSION
+from walkit_data.contracts import NS_PER_S, SCHEMA_VERSION
 from walkit_data.errors import InputMissingError, WalkitError
 from walkit_data.ownership import Stage, own_output
 from walkit_data.parallel import Outcome, run_all
 from walkit_data.protocols import TrialSpec, load_protocol
 from walkit_data.sync import columns, guards, resample
-from walkit_data.sync.bags import find_bag
-from walkit_data.sync.camera import CameraStream, CameraTiming, analyse_camera, match_nearest
+from walkit_data.sync.camera import CameraTiming, analyse_camera, match_nearest
 from walkit_data.sync.clock import (
     DEFAULT_FOLLOW_LAG_S,
     PooledClock,
@@ -49,27 +48,17 @@ from walkit_data.sync.clock import (
     solve_trial,
 )
 from walkit_data.sync.errors import SyncError
-from walkit_data.sync.export import ZIP_SEPARATOR, ExportLayout, WalkitExport, find_exports
-from walkit_data.sync.naming import (
-    NamingError,
-    canonical_subject,
-    canonical_trial,
-    check_unique,
-    read_canonical_schedule,
-    unmatched_reasons,
-)
+from walkit_data.sync.export import ExportLayout
+from walkit_data.sync.naming import check_unique, read_canonical_schedule, unmatched_reasons
 from walkit_data.sync.readme import write_readme
-from walkit_data.sync.trial import (
-    XSENS_CHANNELS,
-    XSENS_OPTIONAL,
-    XSENS_SEGMENTS,
-    AcquisitionConfig,
-    WalkerStreams,
-    XsensStreams,
-    read_walker,
-    read_xsens,
-    xsens_from_recording,
+from walkit_data.sync.sources import (
+    SOURCE_KINDS,
+    Claims,
+    RawSubject,
+    RawTrialSource,
+    SourceNames,
 )
+from walkit_data.sync.trial import AcquisitionConfig, WalkerStreams, XsensStreams
 
 SYNC_VERSION = "sync-4"  # bump when outputs change for the same inputs
 CACHE_DIR = ".cache"
@@ -94,36 +83,15 @@ class TrialJob:
     spec: dict[str, Any] | None
     force: bool
     options: dict[str, Any]
-    export_path: str | None = None  # WALKit folder export (folder or zip) holding the trial
-    export_trial: str | None = None  # the trial's id inside that export
-    export_location: str | None = None  # its folder, or `archive.zip!/folder`
-    source_subject: str | None = None  # the names in raw/ when they are not S01/T01
-    source_trial: str | None = None
+    source: RawTrialSource
 
     @property
     def key(self) -> str:
         return f"{self.subject}/{self.trial}"
 
-    @property
-    def raw_subject(self) -> Path:
-        return Path(self.raw) / (self.source_subject or self.subject)
-
-    @property
-    def is_export(self) -> bool:
-        return self.export_path is not None
-
-    @property
-    def raw_trial(self) -> Path:
-        if self.export_location is not None and ZIP_SEPARATOR not in self.export_location:
-            return Path(self.export_location)
-        return self.raw_subject / (self.source_trial or self.trial)
-
     def raw_trial_ref(self) -> str:
         """The raw trial as sync.json names it: relative to the synced trial folder."""
-        if self.export_location is not None and ZIP_SEPARATOR in self.export_location:
-            archive, inner = self.export_location.split(ZIP_SEPARATOR, 1)
-            return f"{os.path.relpath(archive, self.final_dir)}{ZIP_SEPARATOR}{inner}"
-        return os.path.relpath(self.raw_trial, self.final_dir)
+        return self.source.raw_trial_ref(self.final_dir)
 
     @property
     def final_dir(self) -> Path:
@@ -195,78 +163,25 @@ def _file_stamp(path: Path) -> dict[str, Any]:
     return {"size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
 
 
-def _input_files(job: TrialJob) -> list[Path]:
-    raw_trial = job.raw_trial
-    files: list[Path] = []
-    if job.export_path is not None:
-        export = Path(job.export_path)
-        if export.is_file():
-            files.append(export)
-        else:
-            files.extend(sorted(p for p in raw_trial.rglob("*") if p.is_file()))
-        acquisition = Path(job.raw) / contracts.ACQUISITION_FILE
-        return files + ([acquisition] if acquisition.exists() else [])
-    bag = find_bag(raw_trial)
-    if bag.is_dir():
-        files.extend(sorted(p for p in bag.iterdir() if p.is_file()))
-    else:
-        files.append(bag)
-    mvnx = raw_trial / contracts.MVNX_FILE
-    if not mvnx.exists():
-        raise SyncError("no Xsens export (xsens.mvnx)", path=raw_trial, trial=job.key)
-    files.append(mvnx)
-    for shared in (
-        Path(job.raw) / contracts.ACQUISITION_FILE,
-        job.raw_subject / contracts.SCHEDULE_FILE,
-    ):
-        if shared.exists():
-            files.append(shared)
-    return files
-
-
 def input_stamp(job: TrialJob) -> dict[str, Any]:
     """What a rerun compares: the version, the options and a stamp of every input file."""
     root = Path(job.raw)
-    files = {os.path.relpath(path, root): _file_stamp(path) for path in _input_files(job)}
+    files = {
+        os.path.relpath(path, root): _file_stamp(path) for path in job.source.input_files(job.key)
+    }
     return {"version": SYNC_VERSION, "options": job.options, "files": files}
 
 
 @dataclass(frozen=True)
 class FoundTrial:
-    """A trial found in raw/: canonical ids, source names, schedule row, where it is."""
+    """A trial found in raw/: canonical ids, schedule row, its source and names in raw/."""
 
     subject: str
     trial: str
     spec: dict[str, Any] | None
-    export_path: str | None = None
-    export_trial: str | None = None
-    export_location: str | None = None
-    source_subject: str = ""
-    source_trial: str = ""
-    source_path: str = ""
+    names: SourceNames
+    source: RawTrialSource | None  # None only with `error`: a schedule row with no trial
     error: str | None = None  # why it cannot be synced (its schedule did not match)
-
-
-def _is_id(name: str, prefix: str) -> bool:
-    return len(name) >= 2 and name[0] == prefix and name[1:].isdigit()
-
-
-def _has_bag(folder: Path) -> bool:
-    return any(
-        (folder / name).exists()
-        for name in (BAG_FILE, ROS2_BAG_DIR, f"{ROS2_BAG_DIR}.mcap", f"{ROS2_BAG_DIR}.db3")
-    )
-
-
-def _bag_trials(subject: Path) -> dict[str, str]:
-    """canonical trial -> folder name: `T01` folders, and any numbered folder holding a bag."""
-    found: list[tuple[str, str]] = []
-    for folder in sorted(p for p in subject.iterdir() if p.is_dir()):
-        canonical = canonical_trial(folder.name)
-        if canonical is not None and (_is_id(folder.name, "T") or _has_bag(folder)):
-            found.append((folder.name, canonical))
-    check_unique(found, what="trial folders", path=subject)
-    return {canonical: name for name, canonical in found}
 
 
 def _schedule(
@@ -283,25 +198,23 @@ def _schedule(
     return None, {}, None
 
 
-def _subject_trials(
-    raw: Path,
-    subject: str,
-    source_subject: str,
-    trials: dict[str, FoundTrial],
-    circuits: Sequence[str],
-    *,
-    planned_rows_skip: bool,
-) -> list[FoundTrial]:
-    """Attach the schedule rows to a subject's trials; what does not pair is named."""
-    path, rows, error = _schedule(raw, list(dict.fromkeys((subject, source_subject))), circuits)
-    out: list[FoundTrial] = []
+def _subject_trials(raw: Path, subject: RawSubject, circuits: Sequence[str]) -> list[FoundTrial]:
+    """A subject's trials with their schedule rows attached; what does not pair is named."""
+    sources = subject.list_trials()
+    trials = {
+        canonical: FoundTrial(subject.canonical, canonical, None, source.names, source)
+        for canonical, source in sources.items()
+    }
+    folders = list(dict.fromkeys((subject.canonical, subject.name)))
+    path, rows, error = _schedule(raw, folders, circuits)
     if error is not None:
         return [replace(found, error=error) for _, found in sorted(trials.items())]
     if path is None:
         return [found for _, found in sorted(trials.items())]
     lone_trials, lone_rows = unmatched_reasons(
-        rows, {c: f.source_trial for c, f in trials.items()}, path
+        rows, {c: f.names.trial for c, f in trials.items()}, path
     )
+    out: list[FoundTrial] = []
     for canonical, found in sorted(trials.items()):
         spec = rows.get(canonical)
         out.append(
@@ -312,17 +225,16 @@ def _subject_trials(
             )
         )
     for canonical, reason in sorted(lone_rows.items()):
-        # Bag layout: a planned trial with no folder was not recorded (skipped, as listed in
-        # the index); an export names its trials itself, so a row it lacks is an error.
+        source = subject.unrecorded(canonical)
+        names = SourceNames(subject.name, canonical, f"{subject.name}/{canonical}")
         out.append(
             FoundTrial(
-                subject,
+                subject.canonical,
                 canonical,
                 asdict(rows[canonical]),
-                source_subject=source_subject,
-                source_trial=canonical,
-                source_path=f"{source_subject}/{canonical}",
-                error=None if planned_rows_skip else reason,
+                names if source is None else source.names,
+                source,
+                error=reason if source is None else None,
             )
         )
     return out
@@ -337,10 +249,11 @@ def _circuits(config: AcquisitionConfig) -> tuple[str, ...]:
 def discover(raw: Path, layout: ExportLayout | None = None) -> list[FoundTrial]:
     """The trials of an acquisition under canonical names, in subject and trial order.
 
-    Bag layout: per subject folder (`S01`, or any numbered folder holding numbered trial
-    folders with a bag), the schedule's rows and the trial folders. WALKit folder exports (a
-    folder or zip holding start stamps): their trials. Names map to `SXX/TYY` by their number
-    (naming.py); a schedule row matches the trial of its number.
+    Each kind of raw source (sources.py `SOURCE_KINDS`) lists its subjects: bag subject
+    folders (`S01`, or any numbered folder holding numbered trial folders with a bag) with
+    their trial folders and the schedule's rows; WALKit folder exports (a folder or zip holding
+    start stamps) with their trials. Names map to `SXX/TYY` by their number (naming.py); a
+    schedule row matches the trial of its number.
 
     Args:
         raw: The acquisition folder.
@@ -356,88 +269,22 @@ def discover(raw: Path, layout: ExportLayout | None = None) -> list[FoundTrial]:
         raise InputMissingError(f"raw acquisition folder not found: {hint}", path=raw)
     config = AcquisitionConfig.load(raw)
     layout = layout or config.export
-    circuits = _circuits(config)
-    exports = find_exports(raw, layout)
-    export_names = {path.name for path in exports}
-    export_subjects: dict[str, str] = {}
-    for export in exports:
-        stem = export.stem if export.is_file() else export.name
-        canonical = canonical_subject(stem)
-        if canonical is None:
-            raise NamingError(
-                "export name holds no single subject number (name it S01, P01, Participant_1, ...)",
-                path=export,
-            )
-        export_subjects[stem] = canonical
-    subjects: list[tuple[Path, str, dict[str, str]]] = []
-    for folder in sorted(p for p in raw.iterdir() if p.is_dir() and p.name not in export_names):
-        canonical = canonical_subject(folder.name)
-        if canonical is None:
-            continue
-        trial_folders = _bag_trials(folder)
-        if not trial_folders and not _is_id(folder.name, "S"):
-            continue
-        if not trial_folders and canonical in export_subjects.values():
-            continue  # raw/S01/ holding only the schedule of the export Participant_1.zip
-        subjects.append((folder, canonical, trial_folders))
-    check_unique(
-        [(f.name, c) for f, c, _ in subjects] + list(export_subjects.items()),
-        what="subjects",
-        path=raw,
-    )
-    if not subjects and not exports:
+    claims = Claims()
+    subjects: list[RawSubject] = []
+    for kind in SOURCE_KINDS:
+        found_here = kind.find_subjects(raw, layout, claims)
+        claims.entries.update(subject.entry for subject in found_here)
+        claims.subjects.update(subject.canonical for subject in found_here)
+        subjects += found_here
+    check_unique([(s.name, s.canonical) for s in subjects], what="subjects", path=raw)
+    if not subjects:
         raise InputMissingError(
             f"no subject folders (S01, ...) or WALKit exports in the acquisition: {hint}", path=raw
         )
+    circuits = _circuits(config)
     found: list[FoundTrial] = []
-    for folder, subject, trial_folders in subjects:
-        trials = {
-            canonical: FoundTrial(
-                subject,
-                canonical,
-                None,
-                source_subject=folder.name,
-                source_trial=name,
-                source_path=f"{folder.name}/{name}",
-            )
-            for canonical, name in trial_folders.items()
-        }
-        found += _subject_trials(
-            raw, subject, folder.name, trials, circuits, planned_rows_skip=True
-        )
-    for export in exports:
-        stem = export.stem if export.is_file() else export.name
-        subject = export_subjects[stem]
-        with WalkitExport(export, layout=layout) as opened:
-            items = opened.trials
-        pairs: list[tuple[str, str]] = []
-        for item in items:
-            name = item.id.rsplit("/", 1)[-1]
-            canonical = canonical_trial(name)
-            if canonical is None:
-                raise NamingError(
-                    f"trial folder {item.id!r} holds no single trial number (name it T01, "
-                    "Trial_1, ...)",
-                    path=export,
-                )
-            pairs.append((item.id, canonical))
-        check_unique(pairs, what="trial folders", path=export)
-        separator = ZIP_SEPARATOR if export.is_file() else "/"
-        trials = {
-            canonical: FoundTrial(
-                subject,
-                canonical,
-                None,
-                str(export),
-                item.id,
-                item.location,
-                source_subject=stem,
-                source_trial=item.id,
-                source_path=f"{export.name}{separator}{item.folder}",
-            )
-            for item, (_, canonical) in zip(items, pairs, strict=True)
-        }
-        found += _subject_trials(raw, subject, stem, trials, circuits, planned_rows_skip=False)
+    for subject in subjects:
+        found += _subject_trials(raw, subject, circuits)
     found.sort(key=lambda f: (f.subject, f.trial))
     return found
 
@@ -585,7 +432,13 @@ def stage_trial(job: TrialJob) -> str:
     ):
         return "reused"  # written only after the guards passed with these options
     config = AcquisitionConfig.load(Path(job.raw))
-    walker, xsens, bag_ref, contacts_source = _read_raw(job, config)
+    read = job.source.read(config, trial=job.key)
+    walker, xsens, bag_ref, contacts_source = (
+        read.walker,
+        read.xsens,
+        read.bag_ref,
+        read.contacts_source,
+    )
     warnings = list(walker.warnings) + [f"xsens: {w}" for w in xsens.warnings]
     frames, timings = build_frames(walker, config, bag_ref)
     for timing in timings.values():
@@ -685,92 +538,6 @@ def _walker_span(walker: WalkerStreams, frames: pa.Table) -> tuple[int | None, i
     if not parts:
         return None, None
     return min(int(a.min()) for a in parts), max(int(a.max()) for a in parts)
-
-
-def _read_raw(
-    job: TrialJob, config: AcquisitionConfig
-) -> tuple[WalkerStreams, XsensStreams, str, str | None]:
-    """The trial's streams, its bag path and the file its foot contacts came from (or None)."""
-    if job.export_path is None:
-        raw_trial = job.raw_trial
-        bag_path = find_bag(raw_trial)
-        walker = read_walker(bag_path, config, trial=job.key)
-        xsens = read_xsens(raw_trial / contracts.MVNX_FILE, trial=job.key)
-        source = contracts.MVNX_FILE if xsens.contacts is not None else None
-        return walker, xsens, os.path.relpath(bag_path, raw_trial), source
-    assert job.export_trial is not None
-    layout = ExportLayout.from_json(job.options.get("export_layout", {}))
-    with WalkitExport(Path(job.export_path), layout=layout) as export:
-        trial = export.trial(job.export_trial)
-        camera = trial.camera()
-        depth = trial.depth()
-        recording = trial.read_xsens(
-            channels=(*XSENS_CHANNELS, *XSENS_OPTIONAL, "footContacts"),
-            segments=XSENS_SEGMENTS,
-            allow_truncated=True,
-        )
-        location = trial.location
-        xsens_name = f"{location}/{trial.xsens_file}"  # the file, for messages
-        contacts_source = None
-        if recording.contact_states is not None:
-            xsens_file = trial.xsens_file
-            is_mvnx = xsens_file is not None and xsens_file.lower().endswith(".mvnx")
-            contacts_source = xsens_file if is_mvnx else trial.contacts_file
-        bag_rel = trial.pick("walker")
-        bag_walker = None
-        if bag_rel is not None:
-            with trial.local_path(bag_rel) as bag_path:
-                bag_walker = read_walker(bag_path, config, trial=job.key)
-    cameras: dict[str, CameraStream] = {}
-    refs: dict[str, list[str]] = {}
-    for key, stamps, names in (
-        ("rgb", camera.stamps_ns, camera.refs),
-        ("depth", depth.stamps_ns, depth.refs),
-    ):
-        if len(names):
-            n = list(range(len(names)))
-            # no receive time and no bytes in an export: stamps and positions stand in
-            cameras[key] = CameraStream.from_lists(
-                key, list(map(int, stamps)), list(map(int, stamps)), n, n
-            )
-            refs[key] = list(names)
-    walker = WalkerStreams.camera_only(
-        Path(location), cameras, refs, trial.start_ns, [*camera.warnings, *depth.warnings]
-    )
-    xsens = xsens_from_recording(recording, Path(xsens_name))
-    if bag_walker is None:
-        walker.warnings.append(
-            "WALKit folder export: no walker topics (velocity, joystick, odometry)"
-        )
-        return walker, xsens, "", contacts_source
-    # The walker's bag beside the vision export: its topics and triggers, the export's frames.
-    assert bag_rel is not None
-    warnings = [*bag_walker.warnings, *walker.warnings]
-    bag_starts = [
-        int(t)
-        for t, edge in zip(bag_walker.trigger_t, bag_walker.trigger_edges, strict=True)
-        if edge == "start"
-    ]
-    if bag_starts and abs(bag_starts[0] - trial.start_ns) > NS_PER_S // 1000:
-        warnings.append(
-            f"start stamp differs from the bag's start trigger by "
-            f"{(trial.start_ns - bag_starts[0]) / 1e6:.1f} ms: the trigger is used"
-        )
-    if not bag_starts:
-        bag_walker = replace(
-            bag_walker,
-            trigger_t=np.concatenate([[trial.start_ns], bag_walker.trigger_t]).astype(np.int64),
-            trigger_edges=["start", *bag_walker.trigger_edges],
-        )
-    merged = replace(
-        bag_walker,
-        cameras=walker.cameras,
-        camera_refs=walker.camera_refs,
-        camera_msgtypes=walker.camera_msgtypes,
-        counts={**bag_walker.counts, **walker.counts},
-        warnings=warnings,
-    )
-    return merged, xsens, bag_rel, contacts_source
 
 
 def _json_default(value: Any) -> Any:
@@ -897,11 +664,8 @@ def finish_trial(item: FinishJob) -> str:
         "schema_version": SCHEMA_VERSION,
         "subject": job.subject,
         "trial": job.trial,
-        "raw_trial": payload.get("raw_trial", os.path.relpath(job.raw_trial, final)),
-        "source": {
-            "subject": job.source_subject or job.subject,
-            "trial": job.source_trial or job.trial,
-        },
+        "raw_trial": payload.get("raw_trial", job.raw_trial_ref()),
+        "source": {"subject": job.source.names.subject, "trial": job.source.names.trial},
         "inputs": payload["inputs"],
         "pooled_digest": item.pooled_digest,
         "xsens_start_ns": model.xsens_start_ns,
@@ -954,11 +718,11 @@ def _write_parquet(table: pa.Table, path: Path) -> None:
 # -- the stage ---------------------------------------------------------------------------------
 
 
-def _remove_outputs(job: TrialJob) -> None:
+def _remove_outputs(out: Path, subject: str, trial: str) -> None:
     # A trial that fails now must not leave an older run's outputs looking valid; what a person
     # put into the trial folder stays. sync.json goes last: until then the folder is sync's.
-    shutil.rmtree(job.cache_dir, ignore_errors=True)
-    final = job.final_dir
+    shutil.rmtree(out / CACHE_DIR / subject / trial, ignore_errors=True)
+    final = out / subject / trial
     if not (final.is_dir() and is_synced_trial(final)):
         return
     ours = [e for e in final.iterdir() if not _kept_on_resync(e.name)]
@@ -1100,33 +864,37 @@ def _sync(
     found = discover(raw, layout)
     AcquisitionConfig.load(raw)  # a bad key fails the run once, not every trial
     options: dict[str, Any] = {"follow_lag_s": follow_lag_s, **asdict(guard_options)}
-    # Only export trials carry the layout: a bag trial's input stamp does not depend on it.
-    export_options = {**options, "export_layout": layout.to_json()}
     results: dict[str, TrialResult] = {}
     todo: list[TrialJob] = []
     for item in found:
-        job = TrialJob(
-            raw=str(raw), out=str(out), subject=item.subject, trial=item.trial, spec=item.spec,
-            force=force, options=export_options if item.export_path else options,
-            export_path=item.export_path, export_trial=item.export_trial,
-            export_location=item.export_location, source_subject=item.source_subject,
-            source_trial=item.source_trial,
-        )  # fmt: skip
+        names = item.names
         result = TrialResult(
-            item.subject, item.trial, item.spec, "ok", "synced",
-            source_subject=item.source_subject, source_trial=item.source_trial,
-            source_path=item.source_path,
+            item.subject, item.trial, item.spec, "ok", "synced", source_subject=names.subject,
+            source_trial=names.trial, source_path=names.path,
         )  # fmt: skip
-        results[job.key] = result
-        if item.error is not None:
-            _fail(result, item.error)
-            _remove_outputs(job)
-        elif not job.is_export and not job.raw_trial.is_dir():
+        results[f"{item.subject}/{item.trial}"] = result
+        missing = None if item.source is None else item.source.missing()
+        if item.error is not None or item.source is None:
+            _fail(result, item.error or "no raw trial")
+        elif missing is not None:
             result.status, result.action = "skipped", "no raw data"
-            result.reasons.append("no raw trial folder")
-            _remove_outputs(job)
+            result.reasons.append(missing)
         else:
-            todo.append(job)
+            # A source's own options (an export's layout) are part of its trials' stamp.
+            todo.append(
+                TrialJob(
+                    raw=str(raw),
+                    out=str(out),
+                    subject=item.subject,
+                    trial=item.trial,
+                    spec=item.spec,
+                    force=force,
+                    options={**options, **item.source.stamp_options()},
+                    source=item.source,
+                )
+            )
+            continue
+        _remove_outputs(Path(out), item.subject, item.trial)
     staged = run_all(
         stage_trial, todo, jobs=jobs, description="sync: read", label=_label,
         show_progress=show_progress,
@@ -1138,7 +906,7 @@ def _sync(
             good.append(job)
         else:
             _fail(results[job.key], _reason(outcome))
-            _remove_outputs(job)
+            _remove_outputs(Path(job.out), job.subject, job.trial)
     evidences = []
     for job in good:
         payload = _read_json(job.cache_dir / _EVIDENCE)
@@ -1162,7 +930,7 @@ def _sync(
             results[job.key].action = str(done.value)
         else:
             _fail(results[job.key], _reason(done))
-            _remove_outputs(job)
+            _remove_outputs(Path(job.out), job.subject, job.trial)
     ordered = [results[f"{item.subject}/{item.trial}"] for item in found]
     write_index(out, ordered)
     write_readme(out)

@@ -15,13 +15,12 @@ import numpy.typing as npt
 from walkit_data import contracts
 from walkit_data.config_keys import check_keys
 from walkit_data.sync.bags import BagReader, RawMessage
-from walkit_data.sync.camera import CameraStream
+from walkit_data.sync.camera import CameraMessages
 from walkit_data.sync.errors import BagError, SyncError
 from walkit_data.sync.export import DEFAULT_LAYOUT, ExportLayout
 from walkit_data.sync.messages import (
     BOOL_TYPES,
     HEADER_TYPES,
-    IMAGE_TYPES,
     JOY_TYPES,
     ODOMETRY_TYPES,
     TWIST_TYPES,
@@ -32,6 +31,7 @@ from walkit_data.sync.messages import (
     odometry_arrays,
     twist_arrays,
 )
+from walkit_data.sync.roles import CAMERA_ROLES, TOPIC_ROLES, candidates, missing_role_message
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -104,7 +104,7 @@ class WalkerStreams:
 
     bag_path: Path
     bag_format: str
-    cameras: dict[str, CameraStream]  # "rgb" / "depth"
+    cameras: dict[str, CameraMessages]  # "rgb" / "depth"
     camera_msgtypes: dict[str, str]
     joy_t: IntArray
     joy_buttons: list[npt.NDArray[np.int32]]
@@ -124,7 +124,7 @@ class WalkerStreams:
     def camera_only(
         cls,
         source: Path,
-        cameras: dict[str, CameraStream],
+        cameras: dict[str, CameraMessages],
         refs: dict[str, list[str]],
         start_ns: int,
         warnings: list[str],
@@ -153,38 +153,34 @@ class WalkerStreams:
         )
 
 
-def _camera_topic(
-    bag: BagReader, key: str, configured: str, alternatives: tuple[str, ...], warnings: list[str]
-) -> str | None:
-    topics = bag.topics
-    if configured in topics and topics[configured].count > 0:
-        return configured
-    for alternative in alternatives:
-        if alternative in topics and topics[alternative].count > 0:
-            warnings.append(f"{key} camera: {configured} absent, used {alternative}")
-            return alternative
-    return None
+def resolve_roles(
+    bag: BagReader, configured: dict[str, str], warnings: list[str]
+) -> dict[str, str]:
+    """Role -> the topic read for it: the first of its candidates (roles.py) with messages.
 
+    A fallback used is said in `warnings`; a role none of whose candidates has messages is left
+    out.
 
-# What each role of a walker topic must carry (its readers know no other type). The trigger
-# may also be any message with a std_msgs/Header field (edge in header.frame_id) or a
-# std_msgs/Bool level (edges at receive times).
-ROLE_TYPES: dict[str, frozenset[str]] = {
-    "rgb": IMAGE_TYPES,
-    "depth": IMAGE_TYPES,
-    "odom": ODOMETRY_TYPES,
-    "cmd_vel": TWIST_TYPES,
-    "joy": JOY_TYPES,
-    "trigger": HEADER_TYPES | BOOL_TYPES,
-}
-ROLE_NEEDS = {
-    "rgb": "sensor_msgs/Image or sensor_msgs/CompressedImage",
-    "depth": "sensor_msgs/Image or sensor_msgs/CompressedImage",
-    "odom": "nav_msgs/Odometry",
-    "cmd_vel": "geometry_msgs/Twist",
-    "joy": "sensor_msgs/Joy",
-    "trigger": "std_msgs/Header, a message with a header, or std_msgs/Bool",
-}
+    Raises:
+        BagError: a required group (the cameras, the odometry) with no role found, naming the
+            bag, the trial, the roles and the topics tried for each.
+    """
+    present = {name: summary.count for name, summary in bag.topics.items()}
+    found: dict[str, str] = {}
+    groups: dict[str, dict[str, tuple[str, ...]]] = {}
+    for role, spec in TOPIC_ROLES.items():
+        tried = candidates(role, configured)
+        topic = next((t for t in tried if present.get(t, 0) > 0), None)
+        if topic is not None:
+            found[role] = topic
+            if topic != configured[role]:
+                warnings.append(f"{spec.label}: {configured[role]} absent, used {topic}")
+        if spec.required:
+            groups.setdefault(spec.required, {})[role] = tried
+    for roles in groups.values():
+        if not any(role in found for role in roles):
+            raise BagError(missing_role_message(roles, present), path=bag.path, trial=bag.trial)
+    return found
 
 
 def _carries_header(bag: BagReader, msgtype: str) -> bool:
@@ -210,11 +206,13 @@ def check_topic_types(bag: BagReader, roles: dict[str, str]) -> None:
         if summary is None or summary.count == 0:
             continue
         found = summary.msgtype
-        if found in ROLE_TYPES[role] or (role == "trigger" and _carries_header(bag, found)):
+        if found in TOPIC_ROLES[role].msgtypes or (
+            role == "trigger" and _carries_header(bag, found)
+        ):
             continue
         raise BagError(
             f"topic {topic} has type {found or 'unknown'}, but its role {role} needs "
-            f"{ROLE_NEEDS[role]} (name the right topic in acquisition.toml [topics] {role})",
+            f"{TOPIC_ROLES[role].needs} (name the right topic in acquisition.toml [topics] {role})",
             path=bag.path,
             trial=bag.trial,
         )
@@ -332,7 +330,7 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
 
     One pass over every topic sync needs, in bag order; the small messages are read from their
     bytes in bulk (`walkit_data.sync.messages`), and deserialised with the bag's definitions
-    only where their layout is not the standard one.
+    only where their layout is not the standard one. Topics are found by role (roles.py).
 
     Args:
         bag_path: walker.bag, a rosbag2 directory or a single MCAP/db3 file.
@@ -346,113 +344,36 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
         BagError: unreadable bag, missing odometry / camera, a topic of the wrong type for its
             role, or a Bool trigger with more than one start or stop edge.
     """
-    topics = config.topics
     warnings: list[str] = []
     with BagReader(bag_path, trial=trial) as bag:
-        rgb = _camera_topic(
-            bag,
-            "rgb",
-            topics["rgb"],
-            (contracts.TOPIC_RGB_COMPRESSED, contracts.TOPIC_RGB_RAW),
-            warnings,
-        )
-        depth = _camera_topic(
-            bag,
-            "depth",
-            topics["depth"],
-            (contracts.TOPIC_DEPTH, contracts.TOPIC_DEPTH_COMPRESSED),
-            warnings,
-        )
-        if rgb is None and depth is None:
-            bag.require_topics([topics["rgb"], topics["depth"]])
-        bag.require_topics([topics["odom"]])
-        camera_topics = {k: v for k, v in (("rgb", rgb), ("depth", depth)) if v is not None}
-        check_topic_types(
-            bag,
-            {
-                **camera_topics,
-                **{role: topics[role] for role in ("odom", "cmd_vel", "joy", "trigger")},
-            },
-        )
-        ros2 = bag.is_ros2
-        types = {name: summary.msgtype for name, summary in bag.topics.items()}
-        cams = {topic: _CameraTopic() for topic in camera_topics.values()}
-        odom = _SmallTopic(topics["odom"])
-        cmd = _SmallTopic(topics["cmd_vel"])
-        small = {odom.topic: odom, cmd.topic: cmd}
-        joy_t: list[int] = []
-        joy_b: list[npt.NDArray[np.int32]] = []
-        trig: list[tuple[int, str]] = []
-        joy_topic, trigger_topic = topics["joy"], topics["trigger"]
-        bool_trigger = types.get(trigger_topic, "") in BOOL_TYPES
-        levels: list[tuple[int, bool]] = []
-        counters = {joy_topic: 0, trigger_topic: 0}
-        wanted = {*camera_topics.values(), odom.topic, cmd.topic, joy_topic, trigger_topic}
-        adders = {topic: camera.add for topic, camera in cams.items()}
-        for topic, rx, data in bag.stream(wanted):
-            add = adders.get(topic)
-            if add is not None:
-                add(rx, data)
-                continue
-            bucket = small.get(topic)
-            if bucket is not None:
-                bucket.rx.append(rx)
-                bucket.data.append(data)
-                if len(bucket.data) >= _BATCH:
-                    _flush(bag, bucket, types.get(topic, ""), ros2)
-                continue
-            index = counters[topic]
-            counters[topic] = index + 1
-            message = RawMessage(topic, types.get(topic, ""), index, int(rx), data)
-            if topic == joy_topic:
-                stamp, buttons = _joy(bag, message, ros2)
-                joy_t.append(stamp)
-                joy_b.append(buttons)
-            elif bool_trigger:
-                levels.append((int(rx), bool(bag.deserialize(message).data)))
-            else:
-                trig.append(_trigger(bag, message, ros2))
-        if bool_trigger:
-            trig = bool_trigger_edges(
-                [t for t, _ in levels],
-                [level for _, level in levels],
-                topic=trigger_topic,
-                path=bag_path,
-                trial=trial,
-            )
-            warnings.append(
-                f"trigger {trigger_topic} is std_msgs/Bool: edges read at receive times "
-                "(rising = start, falling = stop)"
-            )
-        for bucket in small.values():
-            _flush(bag, bucket, types.get(bucket.topic, ""), ros2)
-        cameras = {}
-        for key, topic in camera_topics.items():
-            camera = cams[topic]
-            try:
-                stamps = header_stamps(camera.heads, ros2=ros2)
-            except LayoutError as exc:  # names the message
-                raise BagError(f"{topic} {exc}", path=bag_path, trial=trial) from exc
-            cameras[key] = CameraStream(
-                topic,
-                stamps,
-                np.asarray(camera.rx, dtype=np.int64),
-                np.arange(len(camera.rx), dtype=np.int64),
-                np.asarray(camera.content, dtype=np.uint64),
-            )
-        msgtypes = {key: types.get(topic, "") for key, topic in camera_topics.items()}
+        found = resolve_roles(bag, config.topics, warnings)
+        camera_topics = {role: found[role] for role in CAMERA_ROLES if role in found}
+        # An optional walker topic without messages is still asked for: it streams nothing.
+        walker_topics = {
+            role: found.get(role, config.topics[role])
+            for role in TOPIC_ROLES
+            if role not in CAMERA_ROLES
+        }
+        check_topic_types(bag, {**camera_topics, **walker_topics})
+        walker_pass = _WalkerPass(bag, camera_topics, walker_topics, trial=trial)
+        for topic, rx, data in bag.stream(walker_pass.wanted):
+            walker_pass.add(topic, rx, data)
+        trig = walker_pass.trigger_edges(warnings)
+        walker_pass.flush()
+        cameras = walker_pass.cameras()
+        msgtypes = {key: walker_pass.types.get(topic, "") for key, topic in camera_topics.items()}
         warnings.extend(bag.warnings)
         counts = {name: summary.count for name, summary in bag.topics.items()}
         fmt = bag.format.value
-    odom_t, odom_v, odom_w = _sorted(odom)
-    cmd_t, cmd_v, cmd_w = _sorted(cmd)
+    odom_t, odom_v, odom_w = _sorted(walker_pass.odom)
+    cmd_t, cmd_v, cmd_w = _sorted(walker_pass.cmd)
     return WalkerStreams(
         bag_path=bag_path,
         bag_format=fmt,
         cameras=cameras,
         camera_msgtypes=msgtypes,
-        joy_t=np.asarray(joy_t, dtype=np.int64),
-        joy_buttons=joy_b,
+        joy_t=np.asarray(walker_pass.joy_t, dtype=np.int64),
+        joy_buttons=walker_pass.joy_buttons,
         cmd_t=cmd_t,
         cmd_v=cmd_v,
         cmd_w=cmd_w,
@@ -464,6 +385,108 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
         counts=counts,
         warnings=warnings,
     )
+
+
+class _WalkerPass:
+    """What one pass over a walker bag keeps, message by message, in bag order."""
+
+    def __init__(
+        self,
+        bag: BagReader,
+        camera_topics: dict[str, str],
+        walker_topics: dict[str, str],
+        *,
+        trial: str,
+    ) -> None:
+        self.bag = bag
+        self.trial = trial
+        self.ros2 = bag.is_ros2
+        self.types = {name: summary.msgtype for name, summary in bag.topics.items()}
+        self.camera_topics = camera_topics
+        self.cams = {topic: _CameraTopic() for topic in camera_topics.values()}
+        self.odom = _SmallTopic(walker_topics["odom"])
+        self.cmd = _SmallTopic(walker_topics["cmd_vel"])
+        self.small = {self.odom.topic: self.odom, self.cmd.topic: self.cmd}
+        self.joy_topic = walker_topics["joy"]
+        self.trigger_topic = walker_topics["trigger"]
+        self.bool_trigger = self.types.get(self.trigger_topic, "") in BOOL_TYPES
+        self.joy_t: list[int] = []
+        self.joy_buttons: list[npt.NDArray[np.int32]] = []
+        self.trig: list[tuple[int, str]] = []
+        self.levels: list[tuple[int, bool]] = []
+        self.counters = {self.joy_topic: 0, self.trigger_topic: 0}
+        self.adders = {topic: camera.add for topic, camera in self.cams.items()}
+        self.wanted = {
+            *camera_topics.values(), self.odom.topic, self.cmd.topic, self.joy_topic,
+            self.trigger_topic,
+        }  # fmt: skip
+
+    def add(self, topic: str, rx: int, data: bytes) -> None:
+        """Keep one message: camera stamps and bytes, small values in batches, joy, trigger."""
+        add = self.adders.get(topic)
+        if add is not None:
+            add(rx, data)
+            return
+        bucket = self.small.get(topic)
+        if bucket is not None:
+            bucket.rx.append(rx)
+            bucket.data.append(data)
+            if len(bucket.data) >= _BATCH:
+                _flush(self.bag, bucket, self.types.get(topic, ""), self.ros2)
+            return
+        index = self.counters[topic]
+        self.counters[topic] = index + 1
+        message = RawMessage(topic, self.types.get(topic, ""), index, int(rx), data)
+        if topic == self.joy_topic:
+            stamp, buttons = _joy(self.bag, message, self.ros2)
+            self.joy_t.append(stamp)
+            self.joy_buttons.append(buttons)
+        elif self.bool_trigger:
+            self.levels.append((int(rx), bool(self.bag.deserialize(message).data)))
+        else:
+            self.trig.append(_trigger(self.bag, message, self.ros2))
+
+    def trigger_edges(self, warnings: list[str]) -> list[tuple[int, str]]:
+        """The trigger's (time, edge) pairs; a Bool trigger's edges from its levels."""
+        if not self.bool_trigger:
+            return self.trig
+        bag = self.bag
+        edges = bool_trigger_edges(
+            [t for t, _ in self.levels],
+            [level for _, level in self.levels],
+            topic=self.trigger_topic,
+            path=bag.path,
+            trial=self.trial,
+        )
+        warnings.append(
+            f"trigger {self.trigger_topic} is std_msgs/Bool: edges read at receive times "
+            "(rising = start, falling = stop)"
+        )
+        return edges
+
+    def flush(self) -> None:
+        """Turn the small topics' last held bytes into arrays."""
+        for bucket in self.small.values():
+            _flush(self.bag, bucket, self.types.get(bucket.topic, ""), self.ros2)
+
+    def cameras(self) -> dict[str, CameraMessages]:
+        """Each camera role's messages: header stamps, receive times, positions, content ids."""
+        bag = self.bag
+        cameras = {}
+        for key, topic in self.camera_topics.items():
+            camera = self.cams[topic]
+            try:
+                stamps = header_stamps(camera.heads, ros2=self.ros2)
+            except LayoutError as exc:  # names the message
+                raise BagError(f"{topic} {exc}", path=bag.path, trial=self.trial) from exc
+            cameras[key] = CameraMessages(
+                topic,
+                stamps,
+                np.asarray(camera.rx, dtype=np.int64),
+                np.arange(len(camera.rx), dtype=np.int64),
+                np.asarray(camera.content, dtype=np.uint64),
+            )
+        return cameras
 
 
 def _flush(bag: BagReader, bucket: _SmallTopic, msgtype: str, ros2: bool) -> None:

@@ -1,0 +1,462 @@
+"""One front over every raw source: a trial's walker streams and Xsens, whatever holds them.
+
+The pipeline knows sources only through `RawTrialSource`: it finds them (`find_subjects`, one
+call per kind in `SOURCE_KINDS`), stamps their input files, reads them into a `RawTrial` and
+names them in synced/index.parquet and sync.json. Two kinds exist:
+
+- `BagTrialSource`: raw/S01/T01/ holding the walker's bag (ROS 1 .bag, ROS 2 folder, .mcap or
+  .db3, read with rosbags' AnyReader) and xsens.mvnx;
+- `ExportTrialSource`: a trial of a WALKit folder export (a folder or zip, sync/export.py):
+  the gait camera's video and depth frames, a start stamp, the MVNX or MVN Excel export, and
+  the walker's bag when it is kept beside them.
+
+Adding a kind of raw source is one class with these methods, listed in `SOURCE_KINDS`. Its
+walker topics, if it has any, are read by role through sync/roles.py.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Final, Protocol
+
+import numpy as np
+
+from walkit_data import contracts
+from walkit_data.contracts import BAG_FILE, NS_PER_S, ROS2_BAG_DIR
+from walkit_data.sync.bags import find_bag
+from walkit_data.sync.camera import CameraMessages
+from walkit_data.sync.errors import SyncError
+from walkit_data.sync.export import (
+    ZIP_SEPARATOR,
+    DepthStream,
+    ExportLayout,
+    ExportTrial,
+    ExportVideo,
+    WalkitExport,
+    find_exports,
+)
+from walkit_data.sync.naming import NamingError, canonical_subject, canonical_trial, check_unique
+from walkit_data.sync.trial import (
+    XSENS_CHANNELS,
+    XSENS_OPTIONAL,
+    XSENS_SEGMENTS,
+    AcquisitionConfig,
+    WalkerStreams,
+    XsensStreams,
+    read_walker,
+    read_xsens,
+    xsens_from_recording,
+)
+
+
+@dataclass(frozen=True)
+class SourceNames:
+    """A trial as raw/ names it (synced/index.parquet source_* columns, sync.json `source`)."""
+
+    subject: str
+    trial: str
+    path: str  # the raw trial relative to raw/ (`S01.zip!/T01` inside a zip)
+
+
+@dataclass
+class RawTrial:
+    """What a source gives the pipeline for one trial."""
+
+    walker: WalkerStreams  # camera frames, walker topics, trigger
+    xsens: XsensStreams
+    bag_ref: str  # the walker recording, relative to the raw trial ("" when there is none)
+    contacts_source: str | None  # the file the foot contacts came from; None: none
+
+
+@dataclass
+class Claims:
+    """What the source kinds listed so far took from raw/: its entries and canonical subjects."""
+
+    entries: set[str] = field(default_factory=set)
+    subjects: set[str] = field(default_factory=set)
+
+
+@dataclass(frozen=True)
+class RawSubject:
+    """One participant found in raw/ by a source kind."""
+
+    entry: str  # the raw/ entry holding it (`S01`, `Participant_1.zip`)
+    name: str  # the subject as raw/ names it (`Participant_1`)
+    canonical: str  # S01
+    list_trials: Callable[[], dict[str, RawTrialSource]]  # canonical trial -> its source
+    # A schedule row without a trial: its (absent) source, skipped as not recorded; None when
+    # the kind lists every trial it holds, so that a row it lacks is an error.
+    unrecorded: Callable[[str], RawTrialSource | None]
+
+
+class RawTrialSource(Protocol):
+    """One raw trial, whatever holds it (picklable: it travels to worker processes)."""
+
+    @property
+    def names(self) -> SourceNames:
+        """The trial as raw/ names it."""
+        ...
+
+    def missing(self) -> str | None:
+        """Why there is nothing to read (the trial is skipped); None when there is."""
+        ...
+
+    def input_files(self, trial: str) -> list[Path]:
+        """Every file the trial is read from, for the input stamp of a rerun.
+
+        Raises:
+            SyncError: a file the trial needs is absent (naming it and `trial`).
+        """
+        ...
+
+    def stamp_options(self) -> dict[str, Any]:
+        """Options of this kind that a rerun compares (besides the stage's)."""
+        ...
+
+    def raw_trial_ref(self, final_dir: Path) -> str:
+        """The raw trial as sync.json names it: relative to the synced trial folder."""
+        ...
+
+    def read(self, config: AcquisitionConfig, *, trial: str) -> RawTrial:
+        """Read the trial's streams.
+
+        Raises:
+            WalkitError: unreadable or incomplete raw trial (naming the file, `trial`, why).
+        """
+        ...
+
+    @classmethod
+    def find_subjects(cls, raw: Path, layout: ExportLayout, claims: Claims) -> list[RawSubject]:
+        """The participants of this kind in `raw`, skipping what earlier kinds claimed.
+
+        Raises:
+            NamingError: a name that maps to no or to a shared canonical name.
+            ExportError: an export that cannot be listed.
+        """
+        ...
+
+
+# -- bags --------------------------------------------------------------------------------------
+
+
+def _is_id(name: str, prefix: str) -> bool:
+    return len(name) >= 2 and name[0] == prefix and name[1:].isdigit()
+
+
+def _has_bag(folder: Path) -> bool:
+    return any(
+        (folder / name).exists()
+        for name in (BAG_FILE, ROS2_BAG_DIR, f"{ROS2_BAG_DIR}.mcap", f"{ROS2_BAG_DIR}.db3")
+    )
+
+
+def _bag_trials(subject: Path) -> dict[str, str]:
+    """canonical trial -> folder name: `T01` folders, and any numbered folder holding a bag."""
+    found: list[tuple[str, str]] = []
+    for folder in sorted(p for p in subject.iterdir() if p.is_dir()):
+        canonical = canonical_trial(folder.name)
+        if canonical is not None and (_is_id(folder.name, "T") or _has_bag(folder)):
+            found.append((folder.name, canonical))
+    check_unique(found, what="trial folders", path=subject)
+    return {canonical: name for name, canonical in found}
+
+
+@dataclass(frozen=True)
+class BagTrialSource:
+    """raw/<subject>/<trial>/: the walker's bag and xsens.mvnx."""
+
+    raw: str
+    subject_folder: str
+    trial_folder: str
+
+    @property
+    def names(self) -> SourceNames:
+        return SourceNames(
+            self.subject_folder, self.trial_folder, f"{self.subject_folder}/{self.trial_folder}"
+        )
+
+    @property
+    def folder(self) -> Path:
+        return Path(self.raw) / self.subject_folder / self.trial_folder
+
+    def missing(self) -> str | None:
+        return None if self.folder.is_dir() else "no raw trial folder"
+
+    def input_files(self, trial: str) -> list[Path]:
+        raw_trial = self.folder
+        bag = find_bag(raw_trial)
+        files = sorted(p for p in bag.iterdir() if p.is_file()) if bag.is_dir() else [bag]
+        mvnx = raw_trial / contracts.MVNX_FILE
+        if not mvnx.exists():
+            raise SyncError("no Xsens export (xsens.mvnx)", path=raw_trial, trial=trial)
+        files.append(mvnx)
+        shared = (
+            Path(self.raw) / contracts.ACQUISITION_FILE,
+            Path(self.raw) / self.subject_folder / contracts.SCHEDULE_FILE,
+        )
+        return files + [path for path in shared if path.exists()]
+
+    def stamp_options(self) -> dict[str, Any]:
+        return {}  # a bag trial's stamp does not depend on the export layout
+
+    def raw_trial_ref(self, final_dir: Path) -> str:
+        return os.path.relpath(self.folder, final_dir)
+
+    def read(self, config: AcquisitionConfig, *, trial: str) -> RawTrial:
+        raw_trial = self.folder
+        bag_path = find_bag(raw_trial)
+        walker = read_walker(bag_path, config, trial=trial)
+        xsens = read_xsens(raw_trial / contracts.MVNX_FILE, trial=trial)
+        contacts = contracts.MVNX_FILE if xsens.contacts is not None else None
+        return RawTrial(walker, xsens, os.path.relpath(bag_path, raw_trial), contacts)
+
+    @classmethod
+    def find_subjects(cls, raw: Path, layout: ExportLayout, claims: Claims) -> list[RawSubject]:
+        """Subject folders (`S01`, or any numbered folder holding numbered trial folders with a
+        bag) that no earlier kind claimed."""
+        del layout
+        subjects: list[RawSubject] = []
+        for folder in sorted(
+            p for p in raw.iterdir() if p.is_dir() and p.name not in claims.entries
+        ):
+            canonical = canonical_subject(folder.name)
+            if canonical is None:
+                continue
+            trial_folders = _bag_trials(folder)
+            if not trial_folders and not _is_id(folder.name, "S"):
+                continue
+            if not trial_folders and canonical in claims.subjects:
+                continue  # raw/S01/ holding only the schedule of the export Participant_1.zip
+            subjects.append(
+                RawSubject(
+                    folder.name,
+                    folder.name,
+                    canonical,
+                    list_trials=_bag_sources(str(raw), folder.name, trial_folders),
+                    unrecorded=_unrecorded_bag(str(raw), folder.name),
+                )
+            )
+        return subjects
+
+
+def _bag_sources(
+    raw: str, subject: str, trial_folders: dict[str, str]
+) -> Callable[[], dict[str, RawTrialSource]]:
+    def sources() -> dict[str, RawTrialSource]:
+        return {c: BagTrialSource(raw, subject, name) for c, name in trial_folders.items()}
+
+    return sources
+
+
+def _unrecorded_bag(raw: str, subject: str) -> Callable[[str], RawTrialSource | None]:
+    # A planned trial with no folder was not recorded: skipped, as the index lists it.
+    def unrecorded(canonical: str) -> RawTrialSource | None:
+        return BagTrialSource(raw, subject, canonical)
+
+    return unrecorded
+
+
+# -- WALKit folder exports ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ExportTrialSource:
+    """One trial of a WALKit folder export (a folder or zip holding start stamps)."""
+
+    raw: str
+    export: str  # the export: its folder or zip
+    trial_id: str  # the trial's id inside it
+    location: str  # its folder, or `archive.zip!/folder`
+    names: SourceNames
+    layout: dict[str, Any]  # ExportLayout.to_json()
+
+    def missing(self) -> str | None:
+        return None  # an export lists only the trials it holds
+
+    def input_files(self, trial: str) -> list[Path]:
+        del trial
+        export = Path(self.export)
+        if export.is_file():
+            files = [export]
+        else:
+            files = sorted(p for p in Path(self.location).rglob("*") if p.is_file())
+        acquisition = Path(self.raw) / contracts.ACQUISITION_FILE
+        return files + ([acquisition] if acquisition.exists() else [])
+
+    def stamp_options(self) -> dict[str, Any]:
+        return {"export_layout": self.layout}
+
+    def raw_trial_ref(self, final_dir: Path) -> str:
+        if ZIP_SEPARATOR in self.location:
+            archive, inner = self.location.split(ZIP_SEPARATOR, 1)
+            return f"{os.path.relpath(archive, final_dir)}{ZIP_SEPARATOR}{inner}"
+        return os.path.relpath(self.location, final_dir)
+
+    def read(self, config: AcquisitionConfig, *, trial: str) -> RawTrial:
+        layout = ExportLayout.from_json(self.layout)
+        with WalkitExport(Path(self.export), layout=layout) as export:
+            found = export.trial(self.trial_id)
+            camera, depth = found.camera(), found.depth()
+            xsens, contacts = _export_xsens(found)
+            bag_rel = found.pick("walker")
+            bag_walker = None
+            if bag_rel is not None:
+                with found.local_path(bag_rel) as bag_path:
+                    bag_walker = read_walker(bag_path, config, trial=trial)
+        walker = _export_walker(found, camera, depth)
+        if bag_walker is None or bag_rel is None:
+            walker.warnings.append(
+                "WALKit folder export: no walker topics (velocity, joystick, odometry)"
+            )
+            return RawTrial(walker, xsens, "", contacts)
+        # The walker's bag beside the vision export: its topics and triggers, the export's frames.
+        return RawTrial(_with_walker_bag(walker, bag_walker, found.start_ns), xsens, bag_rel,
+                        contacts)  # fmt: skip
+
+    @classmethod
+    def find_subjects(cls, raw: Path, layout: ExportLayout, claims: Claims) -> list[RawSubject]:
+        """Participant exports directly under raw/ (`*.zip`, folders holding start stamps)."""
+        del claims  # listed first: nothing is claimed before
+        subjects: list[RawSubject] = []
+        for export in find_exports(raw, layout):
+            stem = export.stem if export.is_file() else export.name
+            canonical = canonical_subject(stem)
+            if canonical is None:
+                raise NamingError(
+                    "export name holds no single subject number (name it S01, P01, "
+                    "Participant_1, ...)",
+                    path=export,
+                )
+            subjects.append(
+                RawSubject(
+                    export.name,
+                    stem,
+                    canonical,
+                    list_trials=_export_sources(str(raw), export, stem, layout),
+                    unrecorded=_no_unrecorded,
+                )
+            )
+        return subjects
+
+
+def _no_unrecorded(canonical: str) -> RawTrialSource | None:
+    del canonical  # an export names its trials itself: a schedule row it lacks is an error
+    return None
+
+
+def _export_sources(
+    raw: str, export: Path, stem: str, layout: ExportLayout
+) -> Callable[[], dict[str, RawTrialSource]]:
+    def sources() -> dict[str, RawTrialSource]:
+        with WalkitExport(export, layout=layout) as opened:
+            items = opened.trials
+        pairs: list[tuple[str, str]] = []
+        for item in items:
+            canonical = canonical_trial(item.id.rsplit("/", 1)[-1])
+            if canonical is None:
+                raise NamingError(
+                    f"trial folder {item.id!r} holds no single trial number (name it T01, "
+                    "Trial_1, ...)",
+                    path=export,
+                )
+            pairs.append((item.id, canonical))
+        check_unique(pairs, what="trial folders", path=export)
+        separator = ZIP_SEPARATOR if export.is_file() else "/"
+        as_json = layout.to_json()
+        return {
+            canonical: ExportTrialSource(
+                raw,
+                str(export),
+                item.id,
+                item.location,
+                SourceNames(stem, item.id, f"{export.name}{separator}{item.folder}"),
+                as_json,
+            )
+            for item, (_, canonical) in zip(items, pairs, strict=True)
+        }
+
+    return sources
+
+
+def _export_xsens(trial: ExportTrial) -> tuple[XsensStreams, str | None]:
+    """The trial's Xsens streams and the file its foot contacts came from (None: none)."""
+    recording = trial.read_xsens(
+        channels=(*XSENS_CHANNELS, *XSENS_OPTIONAL, "footContacts"),
+        segments=XSENS_SEGMENTS,
+        allow_truncated=True,
+    )
+    contacts = None
+    if recording.contact_states is not None:
+        xsens_file = trial.xsens_file
+        is_mvnx = xsens_file is not None and xsens_file.lower().endswith(".mvnx")
+        contacts = xsens_file if is_mvnx else trial.contacts_file
+    name = f"{trial.location}/{trial.xsens_file}"  # the file, for messages
+    return xsens_from_recording(recording, Path(name)), contacts
+
+
+def _export_walker(trial: ExportTrial, camera: ExportVideo, depth: DepthStream) -> WalkerStreams:
+    """The export's camera frames as walker streams (no walker topic; the start stamp)."""
+    cameras: dict[str, CameraMessages] = {}
+    refs: dict[str, list[str]] = {}
+    for key, stamps, names in (
+        ("rgb", camera.stamps_ns, camera.refs),
+        ("depth", depth.stamps_ns, depth.refs),
+    ):
+        if len(names):
+            n = list(range(len(names)))
+            # no receive time and no bytes in an export: stamps and positions stand in
+            cameras[key] = CameraMessages.from_lists(
+                key, list(map(int, stamps)), list(map(int, stamps)), n, n
+            )
+            refs[key] = list(names)
+    return WalkerStreams.camera_only(
+        Path(trial.location), cameras, refs, trial.start_ns, [*camera.warnings, *depth.warnings]
+    )
+
+
+def _with_walker_bag(walker: WalkerStreams, bag: WalkerStreams, start_ns: int) -> WalkerStreams:
+    """The bag's walker topics and triggers with the export's frames (the start stamp stands
+    in for a start trigger the bag lacks)."""
+    warnings = [*bag.warnings, *walker.warnings]
+    bag_starts = [
+        int(t) for t, edge in zip(bag.trigger_t, bag.trigger_edges, strict=True) if edge == "start"
+    ]
+    if bag_starts and abs(bag_starts[0] - start_ns) > NS_PER_S // 1000:
+        warnings.append(
+            f"start stamp differs from the bag's start trigger by "
+            f"{(start_ns - bag_starts[0]) / 1e6:.1f} ms: the trigger is used"
+        )
+    if not bag_starts:
+        bag = replace(
+            bag,
+            trigger_t=np.concatenate([[start_ns], bag.trigger_t]).astype(np.int64),
+            trigger_edges=["start", *bag.trigger_edges],
+        )
+    return replace(
+        bag,
+        cameras=walker.cameras,
+        camera_refs=walker.camera_refs,
+        camera_msgtypes=walker.camera_msgtypes,
+        counts={**bag.counts, **walker.counts},
+        warnings=warnings,
+    )
+
+
+# Listed in this order: a kind sees what the kinds before it claimed (an export's folder is
+# not a bag subject; raw/S01/ holding only the schedule of Participant_1.zip is the export's).
+SOURCE_KINDS: Final[tuple[type[RawTrialSource], ...]] = (ExportTrialSource, BagTrialSource)
+
+
+__all__ = [
+    "SOURCE_KINDS",
+    "BagTrialSource",
+    "Claims",
+    "ExportTrialSource",
+    "RawSubject",
+    "RawTrial",
+    "RawTrialSource",
+    "SourceNames",
+]
