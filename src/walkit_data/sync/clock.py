@@ -235,10 +235,54 @@ def fit_motion(
     if moving.size < 10:
         return None
     t_on, t_off = float(ot[moving[0]]), float(ot[moving[-1]])
+    coarse = _coarse_delay(s, z, ot, odom_v)
+    if coarse is None:
+        return None
+    best, best_corr = coarse
 
-    # Coarse: correlation of speeds over the whole trial (robust to the start-up transient),
-    # on a 20 Hz decimation; every 5th grid lag first, then every lag around the best of those
-    # (the speed correlation is smooth over tenths of a second).
+    # Fine: the final stop, where the person's follow lag is steady (the start carries the
+    # person's reaction, the turn their own turning), complex model around the coarse peak.
+    w_start = max(t_off - STOP_BEFORE_S, t_on + 0.5 * (t_off - t_on))
+    w_end = t_off + STOP_AFTER_S
+    window = (s + best >= w_start) & (s + best <= w_end)
+    if window.sum() < 60:
+        return None
+    stop = _StopWindow(s[window], z[window], ot, odom_v, odom_w, heading)
+    energy_q = stop.energy_q
+    fine = np.arange(best - FINE_HALF_RANGE_S, best + FINE_HALF_RANGE_S + 1e-9, FINE_STEP_S)
+    values = stop.residuals(fine)
+    k = int(np.argmin(values))
+    lo = float(fine[max(k - 1, 0)])
+    hi = float(fine[min(k + 1, fine.size - 1)])
+    tau, fun = _golden(stop.residual, lo, hi, tolerance=1e-5)
+    information = stop.information(tau)
+    sw = stop.sw
+    res_var = fun / max(sw.size - 4, 1)
+    total_info = float(information.sum())
+    if total_info <= 0:
+        return None
+    sigma_s = MOTION_SIGMA_INFLATION * math.sqrt(res_var / total_info)
+    s_ref = float(np.sum(information * sw) / total_info)
+    return MotionFit(
+        t_ref_ns=float(base + (tau + s_ref) * NS_PER_S),
+        s_ref=s_ref,
+        sigma_ns=max(sigma_s * NS_PER_S, 0.05 * NS_PER_MS),
+        fit_quality=1.0 - fun / energy_q if energy_q > 0 else 0.0,
+        coarse_correlation=best_corr,
+        window_s=(float(sw[0]), float(sw[-1])),
+        samples=int(sw.size),
+    )
+
+
+def _coarse_delay(
+    s: FloatArray, z: npt.NDArray[np.complex128], ot: FloatArray, odom_v: FloatArray
+) -> tuple[float, float] | None:
+    """The delay of best speed correlation on the coarse grid, and that correlation.
+
+    Correlation of speeds over the whole trial (robust to the start-up transient), on a 20 Hz
+    decimation; every 5th grid lag first, then every lag around the best of those (the speed
+    correlation is smooth over tenths of a second). None when no lag overlaps enough.
+    """
     step = max(1, round(0.05 / float(np.median(np.diff(s)))) if s.size > 1 else 1)
     sc = s[::step]
     speed = np.abs(z[::step])
@@ -271,74 +315,64 @@ def fit_motion(
     corr[near] = correlation(near)
     if not np.isfinite(corr.max()):
         return None
-    best, best_corr = float(grid[int(np.argmax(corr))]), float(corr.max())
+    return float(grid[int(np.argmax(corr))]), float(corr.max())
 
-    # Fine: the final stop, where the person's follow lag is steady (the start carries the
-    # person's reaction, the turn their own turning), complex model around the coarse peak.
-    w_start = max(t_off - STOP_BEFORE_S, t_on + 0.5 * (t_off - t_on))
-    w_end = t_off + STOP_AFTER_S
-    window = (s + best >= w_start) & (s + best <= w_end)
-    if window.sum() < 60:
-        return None
-    sw, zw = s[window], z[window]
-    energy_q = float(np.sum(np.abs(zw) ** 2))
 
-    def residuals(taus: FloatArray) -> FloatArray:
+class _StopWindow:
+    """The pelvis velocity over the final stop, against the odometry at any delay."""
+
+    def __init__(
+        self,
+        sw: FloatArray,
+        zw: npt.NDArray[np.complex128],
+        ot: FloatArray,
+        odom_v: FloatArray,
+        odom_w: FloatArray,
+        heading: FloatArray,
+    ) -> None:
+        self.sw, self.zw = sw, zw
+        self.ot, self.odom_v, self.odom_w, self.heading = ot, odom_v, odom_w, heading
+        self.energy_q = float(np.sum(np.abs(zw) ** 2))
+
+    def residuals(self, taus: FloatArray) -> FloatArray:
+        """The residual energy of q = a v + b w at each delay."""
         # least squares q = a v + b w (complex a, b; real v, w) at many delays at once, by the
         # closed form of its 2x2 normal equations
+        ot, sw, zw = self.ot, self.sw, self.zw
         t = taus[:, None] + sw[None, :]
-        v = _interp(t.ravel(), ot, odom_v).reshape(t.shape)
-        w = _interp(t.ravel(), ot, odom_w).reshape(t.shape)
-        q = zw[None, :] * np.exp(-1j * _interp(t.ravel(), ot, heading).reshape(t.shape))
+        v = _interp(t.ravel(), ot, self.odom_v).reshape(t.shape)
+        w = _interp(t.ravel(), ot, self.odom_w).reshape(t.shape)
+        q = zw[None, :] * np.exp(-1j * _interp(t.ravel(), ot, self.heading).reshape(t.shape))
         vv, vw, ww = (v * v).sum(axis=1), (v * w).sum(axis=1), (w * w).sum(axis=1)
         ridge = 1e-9 * (vv + ww) + 1e-12
         a, d = vv + ridge, ww + ridge
         rv, rw = (v * q).sum(axis=1), (w * q).sum(axis=1)
         det = a * d - vw * vw
         c0, c1 = (d * rv - vw * rw) / det, (a * rw - vw * rv) / det
-        return np.asarray(energy_q - np.real(np.conj(rv) * c0 + np.conj(rw) * c1), np.float64)
+        return np.asarray(self.energy_q - np.real(np.conj(rv) * c0 + np.conj(rw) * c1), np.float64)
 
-    def residual(tau: float) -> float:
-        return float(residuals(np.array([tau]))[0])
+    def residual(self, tau: float) -> float:
+        """The residual energy at one delay."""
+        return float(self.residuals(np.array([tau]))[0])
 
-    fine = np.arange(best - FINE_HALF_RANGE_S, best + FINE_HALF_RANGE_S + 1e-9, FINE_STEP_S)
-    values = residuals(fine)
-    k = int(np.argmin(values))
-    lo = float(fine[max(k - 1, 0)])
-    hi = float(fine[min(k + 1, fine.size - 1)])
-    tau, fun = _golden(residual, lo, hi, tolerance=1e-5)
-
-    # Fisher information of the delay, from the model's derivative.
-    t = tau + sw
-    v = _interp(t, ot, odom_v)
-    w = _interp(t, ot, odom_w)
-    q = zw * np.exp(-1j * _interp(t, ot, heading))
-    design = np.column_stack([v, w]).astype(np.complex128)
-    coef, *_ = np.linalg.lstsq(design, q, rcond=None)
-    eps = 1e-3
-    plus = np.column_stack([_interp(t + eps, ot, odom_v), _interp(t + eps, ot, odom_w)]).astype(
-        np.complex128
-    )
-    minus = np.column_stack([_interp(t - eps, ot, odom_v), _interp(t - eps, ot, odom_w)]).astype(
-        np.complex128
-    )
-    derivative = (plus - minus) @ coef / (2 * eps)
-    information = np.abs(derivative) ** 2
-    res_var = fun / max(sw.size - 4, 1)
-    total_info = float(information.sum())
-    if total_info <= 0:
-        return None
-    sigma_s = MOTION_SIGMA_INFLATION * math.sqrt(res_var / total_info)
-    s_ref = float(np.sum(information * sw) / total_info)
-    return MotionFit(
-        t_ref_ns=float(base + (tau + s_ref) * NS_PER_S),
-        s_ref=s_ref,
-        sigma_ns=max(sigma_s * NS_PER_S, 0.05 * NS_PER_MS),
-        fit_quality=1.0 - fun / energy_q if energy_q > 0 else 0.0,
-        coarse_correlation=best_corr,
-        window_s=(float(sw[0]), float(sw[-1])),
-        samples=int(sw.size),
-    )
+    def information(self, tau: float) -> FloatArray:
+        """Fisher information of the delay at each sample, from the model's derivative."""
+        ot, odom_v, odom_w = self.ot, self.odom_v, self.odom_w
+        t = tau + self.sw
+        v = _interp(t, ot, odom_v)
+        w = _interp(t, ot, odom_w)
+        q = self.zw * np.exp(-1j * _interp(t, ot, self.heading))
+        design = np.column_stack([v, w]).astype(np.complex128)
+        coef, *_ = np.linalg.lstsq(design, q, rcond=None)
+        eps = 1e-3
+        plus = np.column_stack([_interp(t + eps, ot, odom_v), _interp(t + eps, ot, odom_w)]).astype(
+            np.complex128
+        )
+        minus = np.column_stack(
+            [_interp(t - eps, ot, odom_v), _interp(t - eps, ot, odom_w)]
+        ).astype(np.complex128)
+        derivative = (plus - minus) @ coef / (2 * eps)
+        return np.asarray(np.abs(derivative) ** 2, dtype=np.float64)
 
 
 # -- pooling and per-trial solution ------------------------------------------------------------
@@ -606,6 +640,69 @@ def solve_trial(evidence: TrialEvidence, pooled: PooledClock) -> ClockSolution:
     warnings: list[str] = []
     motion = evidence.motion
     follow = pooled.follow_lag_s.get(evidence.subject, pooled.follow_lag_default_s)
+    starts = _start_candidates(evidence, pooled, follow, warnings)
+    start, start_sd, method, exact = _choose_start(evidence, starts, warnings)
+    if evidence.trigger_start_ns is None and method != "motion-only":
+        warnings.append("no start trigger in the bag")
+
+    # Drift: the motion at s_ref against the start, shrunk to the prior, bounded by the stop.
+    ppm, ppm_sd = 0.0, PPM_PRIOR_SD
+    ppm_motion: float | None = None
+    if motion is not None and method != "motion-only" and motion.s_ref > 5.0:
+        measured = start + motion.s_ref * NS_PER_S - follow * NS_PER_S - motion.t_ref_ns
+        ppm_motion = measured / (motion.s_ref * NS_PER_S) * 1e6
+        ppm_motion_sd = math.hypot(motion.sigma_ns, start_sd) / (motion.s_ref * NS_PER_S) * 1e6
+        ppm, ppm_sd = _combine([(0.0, PPM_PRIOR_SD), (ppm_motion, ppm_motion_sd)])
+    stop_bounds = stop_bounds_ppm(evidence)
+    if stop_bounds is not None:
+        ppm = float(np.clip(ppm, *stop_bounds))
+    model = ClockModel(
+        xsens_start_ns=exact if exact is not None else round(start), xsens_clock_ppm=float(ppm)
+    )
+    anchor, trigger_start, motion_start = starts.anchor, starts.trigger, starts.motion
+    evidence_json: dict[str, Any] = {
+        "trigger_start_ns": evidence.trigger_start_ns,
+        "trigger_stop_ns": evidence.trigger_stop_ns,
+        "rec_date_ms": evidence.rec_date_ms,
+        "anchor_used": bool(starts.anchor_ok),
+        "trigger_based_start_ns": None if trigger_start is None else round(trigger_start),
+        "motion_based_start_ns": None if motion_start is None else round(motion_start),
+        "motion": None if motion is None else asdict(motion),
+        "follow_lag_ms": follow * 1e3,
+        "residuals_ms": _residuals_ms(anchor, trigger_start, motion_start, start),
+        "ppm_from_motion": ppm_motion,
+        "ppm_stop_bounds": stop_bounds,
+        "start_sd_ms": start_sd / NS_PER_MS,
+        "ppm_sd": ppm_sd,
+        "pooled": pooled.to_json(),
+        "notes": list(evidence.notes),
+    }
+    return ClockSolution(
+        model=model,
+        method=method,
+        start_sd_ms=start_sd / NS_PER_MS,
+        ppm_sd=ppm_sd,
+        evidence=evidence_json,
+        warnings=warnings + list(pooled.notes),
+    )
+
+
+@dataclass(frozen=True)
+class _StartCandidates:
+    """The walker time of Xsens frame 0 by each source of evidence (None: not available)."""
+
+    anchor: float | None  # the recDate anchor
+    anchor_ok: bool  # trusted and agreeing with the pooled latency
+    trigger: float | None  # the start trigger plus the pooled latency
+    trigger_sd: float
+    motion: float | None  # the motion fit with the follow lag
+    motion_sd: float
+
+
+def _start_candidates(
+    evidence: TrialEvidence, pooled: PooledClock, follow: float, warnings: list[str]
+) -> _StartCandidates:
+    motion = evidence.motion
     anchor = _anchor_ns(evidence)
     anchor_ok = (
         pooled.anchors_trusted
@@ -625,12 +722,25 @@ def solve_trial(evidence: TrialEvidence, pooled: PooledClock) -> ClockSolution:
     motion_sd = float("inf")
     if motion is not None:
         motion_sd = math.hypot(motion.sigma_ns, PPM_PRIOR_SD * 1e-6 * motion.s_ref * NS_PER_S)
+    return _StartCandidates(
+        anchor, bool(anchor_ok), trigger_start, trigger_sd, motion_start, motion_sd
+    )
 
-    exact: int | None = None  # the start as an exact integer when one source gives it alone
-    if anchor_ok and anchor is not None and evidence.rec_date_ms is not None:
-        start, start_sd, method = anchor, NS_PER_MS / math.sqrt(12.0), "recdate-anchor"
+
+def _choose_start(
+    evidence: TrialEvidence, starts: _StartCandidates, warnings: list[str]
+) -> tuple[float, float, str, int | None]:
+    """(start, its sd, method, the start as an exact integer when one source gives it alone).
+
+    Raises:
+        ClockError: neither trigger, trusted anchor nor walking motion is available.
+    """
+    anchor, trigger_start, motion_start = starts.anchor, starts.trigger, starts.motion
+    trigger_sd, motion_sd = starts.trigger_sd, starts.motion_sd
+    if starts.anchor_ok and anchor is not None and evidence.rec_date_ms is not None:
         exact = evidence.rec_date_ms * NS_PER_MS + NS_PER_MS // 2
-    elif trigger_start is not None and evidence.trigger_start_ns is not None:
+        return anchor, NS_PER_MS / math.sqrt(12.0), "recdate-anchor", exact
+    if trigger_start is not None and evidence.trigger_start_ns is not None:
         parts = [(trigger_start, trigger_sd)]
         method = "trigger+pooled-latency"
         if motion_start is not None:
@@ -645,77 +755,39 @@ def solve_trial(evidence: TrialEvidence, pooled: PooledClock) -> ClockSolution:
         base = evidence.trigger_start_ns
         offset, start_sd = _combine([(value - base, sd) for value, sd in parts])
         exact = base + round(offset)
-        start = float(exact)
-    elif evidence.trigger_start_ns is not None and motion_start is None:
+        return float(exact), start_sd, method, exact
+    if evidence.trigger_start_ns is not None and motion_start is None:
         # Nothing measures the latency (e.g. a folder export without anchors): the trigger alone.
-        start, start_sd, method = float(evidence.trigger_start_ns), 40.0 * NS_PER_MS, "trigger-only"
-        exact = evidence.trigger_start_ns
         warnings.append(
             "the Xsens start latency after the trigger is unknown (no recDate anchor, no motion): "
             "assumed 0 ms"
         )
-    elif motion_start is not None:
-        start, start_sd, method = motion_start, motion_sd, "motion-only"
+        start_ns = evidence.trigger_start_ns
+        return float(start_ns), 40.0 * NS_PER_MS, "trigger-only", start_ns
+    if motion_start is not None:
         warnings.append("no start trigger: the Xsens start comes from the motion alone")
-    else:
-        raise ClockError(
-            f"cannot align the Xsens clock of {files_of(evidence)}: no start trigger, no "
-            "trusted recDate anchor and no walking motion to correlate",
-            trial=evidence.key,
-        )
-    if evidence.trigger_start_ns is None and method != "motion-only":
-        warnings.append("no start trigger in the bag")
+        return motion_start, motion_sd, "motion-only", None
+    raise ClockError(
+        f"cannot align the Xsens clock of {files_of(evidence)}: no start trigger, no "
+        "trusted recDate anchor and no walking motion to correlate",
+        trial=evidence.key,
+    )
 
-    # Drift: the motion at s_ref against the start, shrunk to the prior, bounded by the stop.
-    ppm, ppm_sd = 0.0, PPM_PRIOR_SD
-    ppm_motion: float | None = None
-    if motion is not None and method != "motion-only" and motion.s_ref > 5.0:
-        measured = start + motion.s_ref * NS_PER_S - follow * NS_PER_S - motion.t_ref_ns
-        ppm_motion = measured / (motion.s_ref * NS_PER_S) * 1e6
-        ppm_motion_sd = math.hypot(motion.sigma_ns, start_sd) / (motion.s_ref * NS_PER_S) * 1e6
-        ppm, ppm_sd = _combine([(0.0, PPM_PRIOR_SD), (ppm_motion, ppm_motion_sd)])
-    stop_bounds = stop_bounds_ppm(evidence)
-    if stop_bounds is not None:
-        ppm = float(np.clip(ppm, *stop_bounds))
-    model = ClockModel(
-        xsens_start_ns=exact if exact is not None else round(start), xsens_clock_ppm=float(ppm)
-    )
-    evidence_json: dict[str, Any] = {
-        "trigger_start_ns": evidence.trigger_start_ns,
-        "trigger_stop_ns": evidence.trigger_stop_ns,
-        "rec_date_ms": evidence.rec_date_ms,
-        "anchor_used": bool(anchor_ok),
-        "trigger_based_start_ns": None if trigger_start is None else round(trigger_start),
-        "motion_based_start_ns": None if motion_start is None else round(motion_start),
-        "motion": None if motion is None else asdict(motion),
-        "follow_lag_ms": follow * 1e3,
-        "residuals_ms": {
-            "anchor_minus_trigger_based": (
-                None
-                if anchor is None or trigger_start is None
-                else (anchor - trigger_start) / NS_PER_MS
-            ),
-            "motion_minus_start": (
-                None if motion_start is None else (motion_start - start) / NS_PER_MS
-            ),
-            "anchor_minus_motion_based": (
-                None
-                if anchor is None or motion_start is None
-                else (anchor - motion_start) / NS_PER_MS
-            ),
-        },
-        "ppm_from_motion": ppm_motion,
-        "ppm_stop_bounds": stop_bounds,
-        "start_sd_ms": start_sd / NS_PER_MS,
-        "ppm_sd": ppm_sd,
-        "pooled": pooled.to_json(),
-        "notes": list(evidence.notes),
+
+def _residuals_ms(
+    anchor: float | None, trigger_start: float | None, motion_start: float | None, start: float
+) -> dict[str, float | None]:
+    """How far apart the sources of the start are (sync.json evidence.residuals_ms)."""
+    return {
+        "anchor_minus_trigger_based": (
+            None
+            if anchor is None or trigger_start is None
+            else (anchor - trigger_start) / NS_PER_MS
+        ),
+        "motion_minus_start": (
+            None if motion_start is None else (motion_start - start) / NS_PER_MS
+        ),
+        "anchor_minus_motion_based": (
+            None if anchor is None or motion_start is None else (anchor - motion_start) / NS_PER_MS
+        ),
     }
-    return ClockSolution(
-        model=model,
-        method=method,
-        start_sd_ms=start_sd / NS_PER_MS,
-        ppm_sd=ppm_sd,
-        evidence=evidence_json,
-        warnings=warnings + list(pooled.notes),
-    )

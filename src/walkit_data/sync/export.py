@@ -955,79 +955,18 @@ def read_mvn_xlsx(
     except Exception as exc:  # openpyxl raises many types for a bad file
         raise MvnxError(f"not a readable MVN Excel export: {exc}", path=label, trial=trial) from exc
     warnings: list[str] = []
-    data: dict[str, NDArray[np.float64]] = {}
-    frames: NDArray[np.int64] | None = None
-    all_segments: tuple[str, ...] = ()
-    configuration: str | None = None
     try:
-        rate = frame_rate
-        if "General Information" in workbook.sheetnames:
-            for row in workbook["General Information"].iter_rows(values_only=True):
-                if not row or row[0] is None:
-                    continue
-                key = str(row[0]).strip().lower()
-                value = row[1] if len(row) > 1 else None
-                if key == "frame rate" and value is not None and rate is None:
-                    try:
-                        rate = float(str(value).split()[0])
-                    except ValueError:
-                        warnings.append(f"General Information: unreadable frame rate {value!r}")
-                elif key == "configuration" and value is not None:
-                    configuration = str(value)
-        if rate is None:
-            rate = XSENS_RATE_HZ
-            warnings.append(f"no frame rate in the workbook: assumed {rate:g} Hz")
+        rate, configuration = _general_information(workbook, frame_rate, warnings)
+        sheets = _XlsxSheets(label, trial, keep)
         for sheet, channel in (*XLSX_SHEETS.items(), (EULER_SHEET, "orientation")):
             if sheet not in workbook.sheetnames or (wanted is not None and channel not in wanted):
                 continue
-            if sheet == EULER_SHEET and channel in data:
+            if sheet == EULER_SHEET and channel in sheets.data:
                 continue  # the quaternion sheet was read: the Euler angles add nothing
-            rows = workbook[sheet].iter_rows(values_only=True)
-            header = next(rows, None)
-            if not header or str(header[0]).strip().lower() != "frame":
-                raise MvnxError(
-                    f"sheet {sheet!r} does not start with a Frame column", path=label, trial=trial
-                )
-            columns = [str(h) for h in header[1:] if h is not None]
-            body = np.array(
-                [[np.nan if v is None else v for v in row[: len(columns) + 1]] for row in rows],
-                dtype=np.float64,
-            )
-            if body.size == 0:
-                body = body.reshape(0, len(columns) + 1)
-            sheet_frames = body[:, 0].astype(np.int64)
-            if frames is None:
-                frames = sheet_frames
-            elif not np.array_equal(frames, sheet_frames):
-                raise MvnxError(
-                    f"sheet {sheet!r} has other frames than the first sheet read",
-                    path=label,
-                    trial=trial,
-                )
-            values = body[:, 1:]
-            if sheet == EULER_SHEET:
-                values, columns = euler_to_quaternion(values, columns)
-                warnings.append(
-                    f"orientation from the {EULER_SHEET!r} sheet (no quaternion sheet), "
-                    "taken as MVN's x roll, y pitch, z yaw applied z-y-x"
-                )
-            if channel in SEGMENT_CHANNELS:
-                labels = [_segment_label(c)[0] for c in columns]
-                seg_order = tuple(dict.fromkeys(labels))
-                if not all_segments:
-                    all_segments = seg_order
-                elif seg_order != all_segments:
-                    raise MvnxError(
-                        f"sheet {sheet!r} lists other segments than the first segment sheet",
-                        path=label,
-                        trial=trial,
-                    )
-                if keep is not None:
-                    mask = np.array([lab in keep for lab in labels], dtype=bool)
-                    values = values[:, mask]
-            data[channel] = np.ascontiguousarray(values)
+            sheets.add(sheet, channel, workbook[sheet].iter_rows(values_only=True), warnings)
     finally:
         workbook.close()
+    data, frames, all_segments = sheets.data, sheets.frames, sheets.all_segments
     if frames is None:
         raise MvnxError("no MVN data sheet in the workbook", path=label, trial=trial)
     if frames.size and np.any(np.diff(frames) <= 0):
@@ -1068,6 +1007,93 @@ def read_mvn_xlsx(
         _data=data,
         trial=trial,
     )
+
+
+def _general_information(
+    workbook: Any, frame_rate: float | None, warnings: list[str]
+) -> tuple[float, str | None]:
+    """The frame rate (`frame_rate` first, else the sheet's, else the default) and the suit
+    configuration of the "General Information" sheet."""
+    rate = frame_rate
+    configuration: str | None = None
+    if "General Information" in workbook.sheetnames:
+        for row in workbook["General Information"].iter_rows(values_only=True):
+            if not row or row[0] is None:
+                continue
+            key = str(row[0]).strip().lower()
+            value = row[1] if len(row) > 1 else None
+            if key == "frame rate" and value is not None and rate is None:
+                try:
+                    rate = float(str(value).split()[0])
+                except ValueError:
+                    warnings.append(f"General Information: unreadable frame rate {value!r}")
+            elif key == "configuration" and value is not None:
+                configuration = str(value)
+    if rate is None:
+        rate = XSENS_RATE_HZ
+        warnings.append(f"no frame rate in the workbook: assumed {rate:g} Hz")
+    return rate, configuration
+
+
+class _XlsxSheets:
+    """The data sheets of an MVN workbook as MVNX channels, checked to agree on frames."""
+
+    def __init__(self, label: str, trial: str | None, keep: frozenset[str] | None) -> None:
+        self.label, self.trial, self.keep = label, trial, keep
+        self.data: dict[str, NDArray[np.float64]] = {}
+        self.frames: NDArray[np.int64] | None = None
+        self.all_segments: tuple[str, ...] = ()
+
+    def _error(self, reason: str) -> MvnxError:
+        return MvnxError(reason, path=self.label, trial=self.trial)
+
+    def add(
+        self, sheet: str, channel: str, rows: Iterator[tuple[Any, ...]], warnings: list[str]
+    ) -> None:
+        """Read one sheet (a Frame column, then one column per segment component).
+
+        Raises:
+            MvnxError: no Frame column, or other frames or segments than the sheets before.
+        """
+        header = next(rows, None)
+        if not header or str(header[0]).strip().lower() != "frame":
+            raise self._error(f"sheet {sheet!r} does not start with a Frame column")
+        columns = [str(h) for h in header[1:] if h is not None]
+        body = np.array(
+            [[np.nan if v is None else v for v in row[: len(columns) + 1]] for row in rows],
+            dtype=np.float64,
+        )
+        if body.size == 0:
+            body = body.reshape(0, len(columns) + 1)
+        sheet_frames = body[:, 0].astype(np.int64)
+        if self.frames is None:
+            self.frames = sheet_frames
+        elif not np.array_equal(self.frames, sheet_frames):
+            raise self._error(f"sheet {sheet!r} has other frames than the first sheet read")
+        values = body[:, 1:]
+        if sheet == EULER_SHEET:
+            values, columns = euler_to_quaternion(values, columns)
+            warnings.append(
+                f"orientation from the {EULER_SHEET!r} sheet (no quaternion sheet), "
+                "taken as MVN's x roll, y pitch, z yaw applied z-y-x"
+            )
+        if channel in SEGMENT_CHANNELS:
+            values = self._segment_columns(sheet, values, columns)
+        self.data[channel] = np.ascontiguousarray(values)
+
+    def _segment_columns(
+        self, sheet: str, values: NDArray[np.float64], columns: Sequence[str]
+    ) -> NDArray[np.float64]:
+        labels = [_segment_label(c)[0] for c in columns]
+        seg_order = tuple(dict.fromkeys(labels))
+        if not self.all_segments:
+            self.all_segments = seg_order
+        elif seg_order != self.all_segments:
+            raise self._error(f"sheet {sheet!r} lists other segments than the first segment sheet")
+        if self.keep is not None:
+            mask = np.array([lab in self.keep for lab in labels], dtype=bool)
+            values = values[:, mask]
+        return values
 
 
 def euler_to_quaternion(

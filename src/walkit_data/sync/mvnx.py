@@ -600,13 +600,6 @@ class _Collector:
 
     def consume(self, events: Iterable[tuple[str, Any]]) -> None:
         local_names = self.local_names
-        indices = self.indices
-        calibration = self.calibration
-        ms_texts, time_texts, tc_texts = self.ms_texts, self.time_texts, self.tc_texts
-        anchors = self.anchors
-        appends = self.appends
-        wanted = self.wanted_tags
-        expected = self.expected_children
         for _event, frame in events:
             tag = frame.tag
             local = local_names.get(tag)
@@ -615,51 +608,54 @@ class _Collector:
             if local == "frames":
                 self.frames_closed = True
                 continue
-            get = frame.get
-            frame_type = get("type")
-            index_text = get("index")
+            frame_type = frame.get("type")
+            index_text = frame.get("index")
             if frame_type != "normal" and (
                 frame_type is not None or _is_calibration(frame_type, index_text)
             ):
                 if self.header is None:
                     self.header = _parse_header(frame, self.label, self.trial)
-                calibration.append(frame_type or "calibration")
+                self.calibration.append(frame_type or "calibration")
             else:
-                try:
-                    indices.append(int(index_text))
-                except (TypeError, ValueError):
-                    raise self._error(
-                        f"normal frame #{len(indices) + 1} has no valid index "
-                        f"(index={index_text!r})"
-                    ) from None
-                if anchors:
-                    ms_texts.append(get("ms"))
-                    time_texts.append(get("time"))
-                    tc_texts.append(get("tc"))
-                if len(indices) == 1:
-                    if self.header is None:
-                        self.header = _parse_header(frame, self.label, self.trial)
-                    self._first_frame(frame)
-                    appends, wanted = self.appends, self.wanted_tags
-                    expected = self.expected_children
-                matched = 0
-                for child in frame.iterchildren(*wanted):
-                    append = appends.get(child.tag)
-                    if append is not None:
-                        append(child.text)
-                        matched += 1
-                if matched != expected:
-                    raise self._error(
-                        f"frame index {indices[-1]}: {_describe_mismatch(frame, self.buffers)}"
-                    )
-                if len(indices) % _CHUNK_FRAMES == 0:
-                    _flush_all(self.buffers, indices, self.label, self.trial)
+                self._normal_frame(frame, index_text)
             # Free the frame and everything before it: memory stays flat however long the file.
             frame.clear(keep_tail=True)
             parent = frame.getparent()
             if parent is not None:
                 while frame.getprevious() is not None:
                     del parent[0]
+
+    def _normal_frame(self, frame: Any, index_text: str | None) -> None:
+        """Keep a normal frame's index, anchors and the texts of its wanted channels."""
+        indices = self.indices
+        try:
+            indices.append(int(index_text))  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise self._error(
+                f"normal frame #{len(indices) + 1} has no valid index (index={index_text!r})"
+            ) from None
+        if self.anchors:
+            get = frame.get
+            self.ms_texts.append(get("ms"))
+            self.time_texts.append(get("time"))
+            self.tc_texts.append(get("tc"))
+        if len(indices) == 1:
+            if self.header is None:
+                self.header = _parse_header(frame, self.label, self.trial)
+            self._first_frame(frame)
+        appends = self.appends
+        matched = 0
+        for child in frame.iterchildren(*self.wanted_tags):
+            append = appends.get(child.tag)
+            if append is not None:
+                append(child.text)
+                matched += 1
+        if matched != self.expected_children:
+            raise self._error(
+                f"frame index {indices[-1]}: {_describe_mismatch(frame, self.buffers)}"
+            )
+        if len(indices) % _CHUNK_FRAMES == 0:
+            _flush_all(self.buffers, indices, self.label, self.trial)
 
     def _first_frame(self, frame: etree._Element) -> None:
         """Open a buffer per wanted channel of the first normal frame, keyed by full tag."""
@@ -693,65 +689,15 @@ def _read(
     anchors: bool = True,
 ) -> MvnxRecording:
     state = _Collector(label, trial, channels, segments, anchors)
-    # Blank text between elements is dropped by libxml2 itself (no text nodes to build).
-    parser = etree.XMLPullParser(
-        events=("end",), tag=("{*}frame", "{*}frames"), huge_tree=True, remove_blank_text=True
-    )
-    error: etree.XMLSyntaxError | None = None
-    root: etree._Element | None = None
-    try:
-        while True:
-            chunk = handle.read(_READ_BYTES)
-            if not chunk:
-                try:
-                    root = parser.close()
-                except etree.XMLSyntaxError as exc:
-                    # close() auto-closes open elements and reports them: a half-written last
-                    # frame would look complete, so its events are dropped. Every complete
-                    # element was already reported by feed().
-                    error = exc
-                else:
-                    state.consume(parser.read_events())
-                break
-            try:
-                parser.feed(chunk)
-            except etree.XMLSyntaxError as exc:
-                error = exc
-            # Events parsed before an error are sound; take them before judging the error.
-            state.consume(parser.read_events())
-            if error is not None:
-                break
-    except OSError as exc:
-        raise MvnxError(f"cannot read: {exc}", path=label, trial=trial) from exc
-
+    root, error = _parse(handle, state, label=label, trial=trial)
     warnings: list[str] = []
     truncated = False
     indices = state.indices
     if error is not None:
-        if state.frames_closed:
-            warnings.append(f"ignored what follows </frames>: {error.msg}")
-        else:
-            complete = _tail_is_complete(read_tail)
-            if complete is None:
-                complete = "premature end" not in str(error).lower()
-            if complete:
-                raise MvnxError(
-                    f"malformed XML at line {error.lineno}: {error.msg}", path=label, trial=trial
-                ) from error
-            last = f"index {indices[-1]}" if indices else "none"
-            if not allow_truncated or not indices:
-                raise MvnxTruncatedError(
-                    f"truncated (recorder stopped?): file ends inside the frames after "
-                    f"{len(indices)} complete normal frames, last complete frame {last}"
-                    + ("; allow_truncated=True keeps them" if indices else ""),
-                    path=label,
-                    trial=trial,
-                ) from error
-            truncated = True
-            warnings.append(
-                f"truncated file: kept {len(indices)} complete frames (last index {indices[-1]})"
-            )
-
+        truncated = _judge_error(
+            error, state, warnings, label=label, trial=trial, allow_truncated=allow_truncated,
+            read_tail=read_tail,
+        )  # fmt: skip
     header = state.header
     if header is None:
         root_name = _local(root.tag) if root is not None else None
@@ -783,6 +729,89 @@ def _read(
         contacts_required=contacts_required,
         segments=segments,
     )
+
+
+def _parse(
+    handle: IO[bytes], state: _Collector, *, label: str, trial: str | None
+) -> tuple[etree._Element | None, etree.XMLSyntaxError | None]:
+    """Stream the file into `state`: the root (when the XML closed) and the error it ended on.
+
+    Raises:
+        MvnxError: the file cannot be read.
+    """
+    # Blank text between elements is dropped by libxml2 itself (no text nodes to build).
+    parser = etree.XMLPullParser(
+        events=("end",), tag=("{*}frame", "{*}frames"), huge_tree=True, remove_blank_text=True
+    )
+    error: etree.XMLSyntaxError | None = None
+    root: etree._Element | None = None
+    try:
+        while True:
+            chunk = handle.read(_READ_BYTES)
+            if not chunk:
+                try:
+                    root = parser.close()
+                except etree.XMLSyntaxError as exc:
+                    # close() auto-closes open elements and reports them: a half-written last
+                    # frame would look complete, so its events are dropped. Every complete
+                    # element was already reported by feed().
+                    error = exc
+                else:
+                    state.consume(parser.read_events())
+                break
+            try:
+                parser.feed(chunk)
+            except etree.XMLSyntaxError as exc:
+                error = exc
+            # Events parsed before an error are sound; take them before judging the error.
+            state.consume(parser.read_events())
+            if error is not None:
+                break
+    except OSError as exc:
+        raise MvnxError(f"cannot read: {exc}", path=label, trial=trial) from exc
+    return root, error
+
+
+def _judge_error(
+    error: etree.XMLSyntaxError,
+    state: _Collector,
+    warnings: list[str],
+    *,
+    label: str,
+    trial: str | None,
+    allow_truncated: bool,
+    read_tail: Callable[[], bytes] | None,
+) -> bool:
+    """What the XML error the file ended on means; True when it is a kept truncation.
+
+    Raises:
+        MvnxError: malformed XML inside a complete file.
+        MvnxTruncatedError: a cut file, unless allow_truncated keeps its complete frames.
+    """
+    indices = state.indices
+    if state.frames_closed:
+        warnings.append(f"ignored what follows </frames>: {error.msg}")
+        return False
+    complete = _tail_is_complete(read_tail)
+    if complete is None:
+        complete = "premature end" not in str(error).lower()
+    if complete:
+        raise MvnxError(
+            f"malformed XML at line {error.lineno}: {error.msg}", path=label, trial=trial
+        ) from error
+    last = f"index {indices[-1]}" if indices else "none"
+    if not allow_truncated or not indices:
+        raise MvnxTruncatedError(
+            f"truncated (recorder stopped?): file ends inside the frames after "
+            f"{len(indices)} complete normal frames, last complete frame {last}"
+            + ("; allow_truncated=True keeps them" if indices else ""),
+            path=label,
+            trial=trial,
+        ) from error
+    warnings.append(
+        f"truncated file: kept {len(indices)} complete frames (last index {indices[-1]})"
+    )
+    return True
 
 
 def _open_buffers(

@@ -41,6 +41,8 @@ from walkit_data.sync import columns, guards, resample
 from walkit_data.sync.camera import CameraTiming, analyse_camera, match_nearest
 from walkit_data.sync.clock import (
     DEFAULT_FOLLOW_LAG_S,
+    ClockModel,
+    ClockSolution,
     PooledClock,
     TrialEvidence,
     fit_motion,
@@ -423,27 +425,69 @@ def stage_trial(job: TrialJob) -> str:
     """
     stamp = input_stamp(job)
     cache = job.cache_dir
+    if _cache_matches(job, stamp):
+        return "reused"  # written only after the guards passed with these options
+    config = AcquisitionConfig.load(Path(job.raw))
+    read = job.source.read(config, trial=job.key)
+    walker, xsens = read.walker, read.xsens
+    warnings = list(walker.warnings) + [f"xsens: {w}" for w in xsens.warnings]
+    frames, timings = build_frames(walker, config, read.bag_ref)
+    for timing in timings.values():
+        warnings.extend(timing.warnings)
+    events = _base_events(walker)
+    evidence = _trial_evidence(job, walker, xsens, frames, warnings)
+    # Before the cache is written: a recording that is not the trial's must not be pooled.
+    duration = _check_recording(evidence, guards.GuardOptions.from_options(job.options), warnings)
+    payload = {
+        "schema_version": SCHEMA_VERSION,
+        "inputs": stamp,
+        "evidence": evidence.to_json(),
+        "camera": {key: timing.report() for key, timing in timings.items()},
+        "camera_topics": {key: stream.topic for key, stream in walker.cameras.items()},
+        "camera_msgtypes": walker.camera_msgtypes,
+        "message_counts": walker.counts,
+        "bag": {"path": read.bag_ref, "format": walker.bag_format},
+        "raw_trial": job.raw_trial_ref(),
+        "xsens": {
+            "frames": xsens.n_frames,
+            "rate_hz": xsens.frame_rate,
+            "truncated": xsens.truncated,
+            # where the foot contacts came from; None: unavailable, lh lt rh rt are -1
+            "contacts": read.contacts_source,
+        },
+        "xsens_contacts": xsens.contacts is not None,
+        "duration_check": None if duration is None else duration.to_json(),
+        "warnings": warnings,
+    }
+    with atomic_dir(cache) as tmp:
+        for table, name in ((frames, _BASE_FRAMES), (events.to_arrow(), _BASE_EVENTS)):
+            columns.write_ipc(table, tmp / name)
+        columns.write_ipc(_own_table(xsens), tmp / _XSENS_OWN)
+        # private to sync: compact JSON (the C encoder; an indent would take the Python one)
+        (tmp / _EVIDENCE).write_text(json.dumps(payload, default=_json_default) + "\n")
+    return "read"
+
+
+def _cache_matches(job: TrialJob, stamp: dict[str, Any]) -> bool:
+    """Whether the trial cache was written from these inputs and options (and is whole)."""
+    cache = job.cache_dir
     cached = _read_json(cache / _EVIDENCE)
-    if (
+    return (
         not job.force
         and cached is not None
         and cached.get("inputs") == stamp
         and all((cache / name).exists() for name in (_BASE_FRAMES, _BASE_EVENTS, _XSENS_OWN))
-    ):
-        return "reused"  # written only after the guards passed with these options
-    config = AcquisitionConfig.load(Path(job.raw))
-    read = job.source.read(config, trial=job.key)
-    walker, xsens, bag_ref, contacts_source = (
-        read.walker,
-        read.xsens,
-        read.bag_ref,
-        read.contacts_source,
     )
-    warnings = list(walker.warnings) + [f"xsens: {w}" for w in xsens.warnings]
-    frames, timings = build_frames(walker, config, bag_ref)
-    for timing in timings.values():
-        warnings.extend(timing.warnings)
-    events = _base_events(walker)
+
+
+def _trial_evidence(
+    job: TrialJob,
+    walker: WalkerStreams,
+    xsens: XsensStreams,
+    frames: pa.Table,
+    warnings: list[str],
+) -> TrialEvidence:
+    """The trial's clock evidence: triggers, the motion fit, the recording's extent."""
     start, stop = _triggers(walker, warnings)
     velocity = _pelvis_velocity(xsens)
     motion = None
@@ -461,7 +505,7 @@ def stage_trial(job: TrialJob) -> str:
     if motion is None:
         warnings.append("no motion evidence for the clock (no pelvis velocity or no walking)")
     first_ns, last_ns = _walker_span(walker, frames)
-    evidence = TrialEvidence(
+    return TrialEvidence(
         key=job.key,
         subject=job.subject,
         trigger_start_ns=start,
@@ -478,8 +522,16 @@ def stage_trial(job: TrialJob) -> str:
         walker_first_ns=first_ns,
         walker_last_ns=last_ns,
     )
-    # Before the cache is written: a recording that is not the trial's must not be pooled.
-    guard_options = guards.GuardOptions.from_options(job.options)
+
+
+def _check_recording(
+    evidence: TrialEvidence, guard_options: guards.GuardOptions, warnings: list[str]
+) -> guards.DurationCheck | None:
+    """Refuse a recording that is not the trial's (its length, its stop edge); the length check.
+
+    Raises:
+        GuardError: the recording's length or drift at the stop edge is beyond its allowance.
+    """
     duration = guards.check_duration(evidence, guard_options)
     # The user says the recording may not end on the stop edge: the edge then bounds nothing.
     evidence.duration_mismatch_accepted = guard_options.allow_duration_mismatch
@@ -490,36 +542,7 @@ def stage_trial(job: TrialJob) -> str:
             "--allow-duration-mismatch (the stop trigger is not used for the drift)"
         )
     guards.check_stop_drift(evidence, guard_options)
-    own = _own_table(xsens)
-    camera = {key: timing.report() for key, timing in timings.items()}
-    payload = {
-        "schema_version": SCHEMA_VERSION,
-        "inputs": stamp,
-        "evidence": evidence.to_json(),
-        "camera": camera,
-        "camera_topics": {key: stream.topic for key, stream in walker.cameras.items()},
-        "camera_msgtypes": walker.camera_msgtypes,
-        "message_counts": walker.counts,
-        "bag": {"path": bag_ref, "format": walker.bag_format},
-        "raw_trial": job.raw_trial_ref(),
-        "xsens": {
-            "frames": xsens.n_frames,
-            "rate_hz": xsens.frame_rate,
-            "truncated": xsens.truncated,
-            # where the foot contacts came from; None: unavailable, lh lt rh rt are -1
-            "contacts": contacts_source,
-        },
-        "xsens_contacts": xsens.contacts is not None,
-        "duration_check": None if duration is None else duration.to_json(),
-        "warnings": warnings,
-    }
-    with atomic_dir(cache) as tmp:
-        for table, name in ((frames, _BASE_FRAMES), (events.to_arrow(), _BASE_EVENTS)):
-            columns.write_ipc(table, tmp / name)
-        columns.write_ipc(own, tmp / _XSENS_OWN)
-        # private to sync: compact JSON (the C encoder; an indent would take the Python one)
-        (tmp / _EVIDENCE).write_text(json.dumps(payload, default=_json_default) + "\n")
-    return "read"
+    return duration
 
 
 def _walker_span(walker: WalkerStreams, frames: pa.Table) -> tuple[int | None, int | None]:
@@ -613,8 +636,45 @@ def finish_trial(item: FinishJob) -> str:
     if payload is None:
         raise SyncError("trial cache missing; rerun sync", path=cache, trial=job.key)
     final = job.final_dir
+    if _final_matches(item, payload):
+        return "up-to-date"
+    evidence = TrialEvidence.from_json(payload["evidence"])
+    solution = solve_trial(evidence, _pooled_from_json(item.pooled))
+    guard_options = guards.GuardOptions.from_options(job.options)
+    guards.check_drift(evidence, solution, guard_options)
+    on_clock = _on_walker_clock(cache, solution.model, float(payload["xsens"]["rate_hz"]))
+    gait = (
+        resample.contact_events(on_clock.t_x, on_clock.contacts)
+        if payload["xsens_contacts"]
+        else None
+    )
+    events = resample.merge_events(on_clock.base_events, *([gait] if gait is not None else []))
+    warnings = _finish_warnings(payload, solution, on_clock)
+    sync = _sync_json(item, payload, solution, guard_options, warnings)
+    frame_columns = [
+        "frame_index", "t_ns", "rx_ns", "rgb_ref", "depth_ref", "gap_before", "duplicate",
+        "v_ref", "w_ref", "v_odom", "w_odom", *contracts.CONTACT_COLUMNS,
+    ]  # fmt: skip
+    if not is_synced_trial(final):
+        raise SyncError("holds files sync did not write (no sync.json); left as is", path=final,
+                        trial=job.key)  # fmt: skip
+    with atomic_dir(final, keep=_kept_on_resync) as tmp:
+        keys = (job.subject, job.trial)
+        frames = on_clock.frames.select(frame_columns)
+        _write_parquet(columns.for_queries(frames, *keys), tmp / contracts.FRAMES_FILE)
+        _write_parquet(columns.for_queries(events.to_arrow(), *keys), tmp / contracts.EVENTS_FILE)
+        _write_parquet(columns.for_queries(on_clock.xsens, *keys), tmp / contracts.XSENS_FILE)
+        text = json.dumps(sync, indent=2, default=_json_default) + "\n"
+        (tmp / contracts.SYNC_FILE).write_text(text, encoding="utf-8")
+    return "synced"
+
+
+def _final_matches(item: FinishJob, payload: dict[str, Any]) -> bool:
+    """Whether the final folder was written from these inputs and pooled constants (whole)."""
+    job = item.job
+    final = job.final_dir
     existing = _read_json(final / contracts.SYNC_FILE)
-    if (
+    return (
         not job.force
         and existing is not None
         and existing.get("inputs") == payload["inputs"]
@@ -623,21 +683,31 @@ def finish_trial(item: FinishJob) -> str:
             (final / name).exists()
             for name in (contracts.FRAMES_FILE, contracts.EVENTS_FILE, contracts.XSENS_FILE)
         )
-    ):
-        return "up-to-date"
-    evidence = TrialEvidence.from_json(payload["evidence"])
-    solution = solve_trial(evidence, _pooled_from_json(item.pooled))
-    guard_options = guards.GuardOptions.from_options(job.options)
-    guards.check_drift(evidence, solution, guard_options)
-    model = solution.model
+    )
+
+
+@dataclass
+class _OnWalkerClock:
+    """A trial's cached tables with the Xsens recording put on the walker's clock."""
+
+    frames: pa.Table  # with the foot contacts at each camera frame
+    xsens: pa.Table  # with t_ns
+    base_events: resample.Events
+    t_x: np.ndarray  # each Xsens frame's walker time
+    time_s: np.ndarray  # each Xsens frame's own time
+    contacts: dict[str, np.ndarray]  # column -> the Xsens frames' states
+    rate_hz: float
+
+
+def _on_walker_clock(cache: Path, model: ClockModel, rate_hz: float) -> _OnWalkerClock:
+    """Read the trial cache and map the Xsens frames (and their contacts) onto camera frames."""
     frames = columns.read_ipc(cache / _BASE_FRAMES)
     base_events = resample.Events.from_arrow(columns.read_ipc(cache / _BASE_EVENTS))
     own = columns.read_ipc(cache / _XSENS_OWN)
     time_s = columns.to_numpy(own.column("time_s"))
     t_x = model.walker_ns(time_s)
     xsens = own.add_column(1, "t_ns", columns.from_numpy(t_x, np.int64))
-    rate = float(payload["xsens"]["rate_hz"])
-    period = NS_PER_S / rate
+    period = NS_PER_S / rate_hz
     t_frames = columns.to_numpy(frames.column("t_ns")).astype(np.int64)
     contacts = {}
     for column in contracts.CONTACT_COLUMNS:
@@ -646,10 +716,18 @@ def finish_trial(item: FinishJob) -> str:
             column, columns.from_numpy(resample.state_at(t_x, states, t_frames, period))
         )
         contacts[column] = states
-    gait = resample.contact_events(t_x, contacts) if payload["xsens_contacts"] else None
-    events = resample.merge_events(base_events, *([gait] if gait is not None else []))
+    return _OnWalkerClock(frames, xsens, base_events, t_x, time_s, contacts, rate_hz)
+
+
+def _finish_warnings(
+    payload: dict[str, Any], solution: ClockSolution, on_clock: _OnWalkerClock
+) -> list[str]:
+    """The trial's warnings: those of pass 1, the clock's, the contacts' and the drift's."""
+    model = solution.model
     warnings = (
-        list(payload["warnings"]) + solution.warnings + _contact_warnings(time_s, contacts, rate)
+        list(payload["warnings"])
+        + solution.warnings
+        + _contact_warnings(on_clock.time_s, on_clock.contacts, on_clock.rate_hz)
     )
     if not payload["xsens_contacts"]:
         warnings.append("xsens: the export has no foot contacts (lh lt rh rt are -1)")
@@ -658,9 +736,22 @@ def finish_trial(item: FinishJob) -> str:
             f"xsens: clock drift {model.xsens_clock_ppm:+.0f} ppm, beyond +-"
             f"{guards.MAX_DRIFT_PPM:g} ppm: accepted by --allow-clock-drift-ppm"
         )
+    return warnings
+
+
+def _sync_json(
+    item: FinishJob,
+    payload: dict[str, Any],
+    solution: ClockSolution,
+    guard_options: guards.GuardOptions,
+    warnings: list[str],
+) -> dict[str, Any]:
+    """sync.json of one trial (internals.md)."""
+    job = item.job
+    model = solution.model
     camera = payload["camera"]
     primary = camera.get("rgb") or camera.get("depth") or {}
-    sync = {
+    return {
         "schema_version": SCHEMA_VERSION,
         "subject": job.subject,
         "trial": job.trial,
@@ -690,23 +781,6 @@ def finish_trial(item: FinishJob) -> str:
         "guards": guards.report(guard_options, payload.get("duration_check"), solution),
         "schedule": job.spec,
     }
-    frame_columns = [
-        "frame_index", "t_ns", "rx_ns", "rgb_ref", "depth_ref", "gap_before", "duplicate",
-        "v_ref", "w_ref", "v_odom", "w_odom", *contracts.CONTACT_COLUMNS,
-    ]  # fmt: skip
-    if not is_synced_trial(final):
-        raise SyncError("holds files sync did not write (no sync.json); left as is", path=final,
-                        trial=job.key)  # fmt: skip
-    with atomic_dir(final, keep=_kept_on_resync) as tmp:
-        keys = (job.subject, job.trial)
-        _write_parquet(
-            columns.for_queries(frames.select(frame_columns), *keys), tmp / contracts.FRAMES_FILE
-        )
-        _write_parquet(columns.for_queries(events.to_arrow(), *keys), tmp / contracts.EVENTS_FILE)
-        _write_parquet(columns.for_queries(xsens, *keys), tmp / contracts.XSENS_FILE)
-        text = json.dumps(sync, indent=2, default=_json_default) + "\n"
-        (tmp / contracts.SYNC_FILE).write_text(text, encoding="utf-8")
-    return "synced"
 
 
 def _write_parquet(table: pa.Table, path: Path) -> None:
