@@ -966,12 +966,11 @@ def read_mvn_xlsx(
             sheets.add(sheet, channel, workbook[sheet].iter_rows(values_only=True), warnings)
     finally:
         workbook.close()
-    data, frames, all_segments = sheets.data, sheets.frames, sheets.all_segments
+    frames = sheets.frames
     if frames is None:
         raise MvnxError("no MVN data sheet in the workbook", path=label, trial=trial)
     if frames.size and np.any(np.diff(frames) <= 0):
         raise MvnxError("Frame column is not increasing", path=label, trial=trial)
-    kept = all_segments if keep is None else tuple(s for s in all_segments if s in keep)
     states: NDArray[np.bool_] | None = None
     if contacts is not None:
         states = _paired_contacts(
@@ -979,8 +978,22 @@ def read_mvn_xlsx(
         )
     else:
         warnings.append("MVN Excel export: no foot contacts")
+    return _xlsx_recording(sheets, frames, rate, configuration, states, warnings)
+
+
+def _xlsx_recording(
+    sheets: _XlsxSheets,
+    frames: NDArray[np.int64],
+    rate: float,
+    configuration: str | None,
+    states: NDArray[np.bool_] | None,
+    warnings: list[str],
+) -> MvnxRecording:
+    """The workbook's sheets as the recording read_mvnx would give (no MVNX-only fields)."""
+    data, all_segments, keep = sheets.data, sheets.all_segments, sheets.keep
+    kept = all_segments if keep is None else tuple(s for s in all_segments if s in keep)
     return MvnxRecording(
-        source=label,
+        source=sheets.label,
         version=None,
         mvn_version=None,
         configuration=configuration,
@@ -1005,7 +1018,7 @@ def read_mvn_xlsx(
         truncated=False,
         warnings=tuple(warnings),
         _data=data,
-        trial=trial,
+        trial=sheets.trial,
     )
 
 
