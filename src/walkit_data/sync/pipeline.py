@@ -938,37 +938,7 @@ def _sync(
     found = discover(raw, layout)
     AcquisitionConfig.load(raw)  # a bad key fails the run once, not every trial
     options: dict[str, Any] = {"follow_lag_s": follow_lag_s, **asdict(guard_options)}
-    results: dict[str, TrialResult] = {}
-    todo: list[TrialJob] = []
-    for item in found:
-        names = item.names
-        result = TrialResult(
-            item.subject, item.trial, item.spec, "ok", "synced", source_subject=names.subject,
-            source_trial=names.trial, source_path=names.path,
-        )  # fmt: skip
-        results[f"{item.subject}/{item.trial}"] = result
-        missing = None if item.source is None else item.source.missing()
-        if item.error is not None or item.source is None:
-            _fail(result, item.error or "no raw trial")
-        elif missing is not None:
-            result.status, result.action = "skipped", "no raw data"
-            result.reasons.append(missing)
-        else:
-            # A source's own options (an export's layout) are part of its trials' stamp.
-            todo.append(
-                TrialJob(
-                    raw=str(raw),
-                    out=str(out),
-                    subject=item.subject,
-                    trial=item.trial,
-                    spec=item.spec,
-                    force=force,
-                    options={**options, **item.source.stamp_options()},
-                    source=item.source,
-                )
-            )
-            continue
-        _remove_outputs(Path(out), item.subject, item.trial)
+    results, todo = _plan(found, raw, out, force=force, options=options)
     staged = run_all(
         stage_trial, todo, jobs=jobs, description="sync: read", label=_label,
         show_progress=show_progress,
@@ -1009,6 +979,40 @@ def _sync(
     write_index(out, ordered)
     write_readme(out)
     return SyncSummary(raw=raw, out=out, results=ordered, pooled=pooled.to_json())
+
+
+def _plan(
+    found: Sequence[FoundTrial], raw: Path, out: Path, *, force: bool, options: dict[str, Any]
+) -> tuple[dict[str, TrialResult], list[TrialJob]]:
+    """Each found trial's result so far, and the jobs of those to read.
+
+    A trial that cannot be synced (its schedule did not match) fails, one with nothing to read
+    is skipped: both lose an older run's outputs. The others become jobs; a source's own
+    options (an export's layout) join the stage's in their input stamp.
+    """
+    results: dict[str, TrialResult] = {}
+    todo: list[TrialJob] = []
+    for item in found:
+        names = item.names
+        result = TrialResult(
+            item.subject, item.trial, item.spec, "ok", "synced", source_subject=names.subject,
+            source_trial=names.trial, source_path=names.path,
+        )  # fmt: skip
+        results[f"{item.subject}/{item.trial}"] = result
+        source = item.source
+        missing = None if source is None else source.missing()
+        if item.error is not None or source is None:
+            _fail(result, item.error or "no raw trial")
+        elif missing is not None:
+            result.status, result.action = "skipped", "no raw data"
+            result.reasons.append(missing)
+        else:
+            job_options = {**options, **source.stamp_options()}
+            todo.append(TrialJob(str(raw), str(out), item.subject, item.trial, item.spec, force,
+                                 job_options, source))  # fmt: skip
+            continue
+        _remove_outputs(out, item.subject, item.trial)
+    return results, todo
 
 
 def _fail(result: TrialResult, reason: str) -> None:
