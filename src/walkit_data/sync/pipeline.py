@@ -302,19 +302,14 @@ def _read_json(path: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
-def _camera_refs(bag_ref: str, topic: str, index: np.ndarray) -> list[str]:
-    return [f"bag:{bag_ref}:{topic}#{int(n)}" for n in index]
-
-
 def build_frames(
-    walker: WalkerStreams, config: AcquisitionConfig, bag_ref: str
+    walker: WalkerStreams, config: AcquisitionConfig
 ) -> tuple[pa.Table, dict[str, CameraTiming]]:
     """frames.parquet without the Xsens columns: camera rows, references, walker signals.
 
     Args:
-        walker: the bag's streams.
+        walker: the trial's streams (each camera message's reference given by its source).
         config: rates.
-        bag_ref: the bag's path relative to the raw trial folder.
 
     Returns:
         The frame table and the timing analysis of each camera stream.
@@ -338,14 +333,8 @@ def build_frames(
             refs[key] = [None] * len(t)
             continue
         other = timings[key].columns
-        topic = walker.cameras[key].topic
-        index = other["index"]
-        given = None if walker.camera_refs is None else walker.camera_refs[key]
-        names = (
-            [given[int(n)] for n in index]
-            if given is not None
-            else _camera_refs(bag_ref, topic, index)
-        )
+        given = walker.camera_refs[key]
+        names = [given[int(n)] for n in other["index"]]
         if key == primary:
             refs[key] = list(names)
             continue
@@ -431,7 +420,7 @@ def stage_trial(job: TrialJob) -> str:
     read = job.source.read(config, trial=job.key)
     walker, xsens = read.walker, read.xsens
     warnings = list(walker.warnings) + [f"xsens: {w}" for w in xsens.warnings]
-    frames, timings = build_frames(walker, config, read.bag_ref)
+    frames, timings = build_frames(walker, config)
     for timing in timings.values():
         warnings.extend(timing.warnings)
     events = _base_events(walker)

@@ -118,7 +118,7 @@ class WalkerStreams:
     trigger_edges: list[str]
     counts: dict[str, int]
     warnings: list[str]
-    camera_refs: dict[str, list[str]] | None = None  # per message; None: bag references
+    camera_refs: dict[str, list[str]]  # camera role -> each message's frame reference
 
     @classmethod
     def camera_only(
@@ -365,6 +365,11 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
         warnings.extend(bag.warnings)
         counts = {name: summary.count for name, summary in bag.topics.items()}
         fmt = bag.format.value
+    # internals.md frame references: the bag's name in its raw trial folder, topic, position
+    refs = {
+        key: [f"bag:{bag_path.name}:{stream.topic}#{int(n)}" for n in stream.index]
+        for key, stream in cameras.items()
+    }
     odom_t, odom_v, odom_w = _sorted(walker_pass.odom)
     cmd_t, cmd_v, cmd_w = _sorted(walker_pass.cmd)
     return WalkerStreams(
@@ -384,6 +389,7 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
         trigger_edges=[t[1] for t in trig],
         counts=counts,
         warnings=warnings,
+        camera_refs=refs,
     )
 
 
