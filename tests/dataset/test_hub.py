@@ -20,7 +20,8 @@ import pytest
 
 from walkit_data.contracts import CLASS_NAMES
 from walkit_data.dataset.build import build_balanced
-from walkit_data.dataset.hub import plan_split_shards, read_frame_tables
+from walkit_data.dataset.files import read_frame_tables
+from walkit_data.dataset.hub import plan_split_shards
 from walkit_data.dataset.manifest import verify_dataset
 from walkit_data.decoder.data import read_frames as decoder_read_frames
 from walkit_data.extras import MissingExtraError, require

@@ -40,7 +40,7 @@ _ONLINE_THREADS = typer.Option(1, "--threads", help="torch CPU threads (1: stead
 _SYNCED = typer.Option(
     None,
     "--synced",
-    help="synced/ folder whose index.parquet gives trial speeds (default: beside the dataset).",
+    help="synced/ folder whose index.parquet overrides trial speeds (default: info.json's).",
 )
 _VERIFY = typer.Option(
     True,

@@ -1,11 +1,11 @@
 """`build-balanced`: synced/ trials to the balanced frame dataset and the untrimmed test trials.
 
-Phases: prepare (read each trial's frames and labels, find its candidate sequences; labels are
-computed with `walkit_data.labelling.label_trial` when labels.parquet is absent), plan (the pure
+Phases: prepare (read each trial's frames and labels, find its candidate sequences; a trial
+without labels.parquet fails, naming `walkit-data label-qc synced/`), plan (the pure
 selection of `selection.plan_balanced`), images (one worker per trial, `images.write_trial`),
 metadata (data/{train,validation,test}-*.parquet, sequences.parquet, info.json, the dataset card
 with its Hugging Face front matter, manifest.json last).
-The trials are those synced/index.parquet lists (`walkit_data.sync.index`). A trial that cannot
+The trials are those synced/index.parquet lists (`walkit_data.sync.files`). A trial that cannot
 be read (sync failed it, its folder, a Parquet file or a raw file it refers to is missing) or
 whose images fail (an undecodable frame, named with its index and reference) is a failed trial:
 the plan is redrawn without it, so the classes stay balanced, the other trials still build, and
@@ -86,15 +86,18 @@ from walkit_data.errors import (
     WalkitError,
     format_bytes,
 )
+from walkit_data.labelling.files import read_labels
 from walkit_data.ownership import OutputClaim, Stage, own_output, recorded_inputs
 from walkit_data.parallel import run_all
 from walkit_data.review.corrections import read_review
-from walkit_data.sync.index import read_synced_index
+from walkit_data.sync.files import read_frames as read_synced_frames
+from walkit_data.sync.files import read_synced_index
 
 # The free-space estimate comes from one frame's PNGs; refuse only when even this share of it
 # does not fit, so that a trial of smaller images is never refused by mistake.
 FREE_SPACE_SHARE = 0.5
 REJECTED_REASON = "rejected in review"  # the skip reason of a trial whose review.json rejects it
+LABELS_NEEDED = ("frame_index", "label_joy", "label_vel", "label")  # labels.parquet columns used
 
 FRAME_COLUMNS = (
     "split",
@@ -212,46 +215,21 @@ def _prepare(item: tuple[TrialSource, BuildOptions]) -> Prepared:
     source, options = item
     trial_dir = Path(source.path)
     name = f"{source.subject_id}/{source.trial_id}"
-    frames_path = trial_dir / FRAMES_FILE
-    if not frames_path.is_file():
-        raise DatasetError("frames.parquet missing", path=frames_path, trial=name)
-    try:
-        frames = pd.read_parquet(frames_path)
-    except Exception as exc:
-        raise DatasetError(f"cannot read frames: {exc}", path=frames_path, trial=name) from exc
-    missing = {"frame_index", "t_ns"} - set(frames.columns)
-    if missing:
-        raise DatasetError(f"frames lack columns {sorted(missing)}", path=frames_path, trial=name)
-    for column in ("rgb_ref", "depth_ref"):
-        if column not in frames:
-            frames[column] = None
+    # sync's and label-qc's readers check the files; labels.parquet missing is this trial's
+    # failure naming `walkit-data label-qc synced/`, never labelled here.
+    frames = read_synced_frames(trial_dir, ("frame_index", "t_ns"))
     _check_raw_files(trial_dir, frames, name)
     if source.meta.direction not in ("right", "left"):
         raise DatasetError(
             f"unknown direction {source.meta.direction!r} in the schedule", trial=name
         )
-    labels_path = trial_dir / LABELS_FILE
-    hashes = {"frames": sha256_file(frames_path)}
+    labels = read_labels(trial_dir, LABELS_NEEDED)
+    hashes = {"frames": sha256_file(trial_dir / FRAMES_FILE)}
     sync_path = trial_dir / SYNC_FILE
     if sync_path.is_file():
         hashes["sync"] = sha256_file(sync_path)
-    if labels_path.is_file():
-        labels = pd.read_parquet(labels_path)
-        hashes["labels"] = sha256_file(labels_path)
-        computed = False
-    else:
-        from walkit_data.labelling import label_trial
-        from walkit_data.labelling.corrections import apply_review
-
-        labels = apply_review(label_trial(trial_dir), read_review(trial_dir)).labels.labels
-        digest = hashlib.sha256(
-            pd.util.hash_pandas_object(labels, index=False).to_numpy().tobytes()
-        ).hexdigest()
-        hashes["labels"] = f"computed:{digest}"
-        computed = True
-    missing = {"frame_index", "label_joy", "label_vel", "label"} - set(labels.columns)
-    if missing:
-        raise DatasetError(f"labels lack columns {sorted(missing)}", path=labels_path, trial=name)
+    hashes["labels"] = sha256_file(trial_dir / LABELS_FILE)
+    computed = False  # info.json's source.labels_computed stays [] (build never labels now)
     candidates = trial_candidates(source.meta, frames, labels, options)
     slim = frames[["frame_index", "t_ns", "rgb_ref", "depth_ref"]].merge(
         labels[["frame_index", "label"]], on="frame_index", how="left"
@@ -367,7 +345,7 @@ def build_balanced(
     """Build the balanced dataset (and the untrimmed test trials) from a synced/ folder.
 
     Args:
-        synced: the synced/ folder (sync's output, with labels.parquet or not).
+        synced: the synced/ folder (sync's output, labelled by label-qc).
         out: the dataset folder to write (new, empty, or written by build-balanced).
         options: build options (defaults of the reference study).
         jobs: worker processes for reading trials and writing images.
@@ -731,6 +709,22 @@ def _untrimmed_rows(prep: Prepared, record: TrialRecord, split: str) -> pd.DataF
     return _typed(pd.DataFrame(rows, columns=list(FRAME_COLUMNS)))
 
 
+def _untrimmed_speeds(
+    prepared: dict[tuple[int, int], Prepared],
+    records: dict[tuple[int, int], TrialRecord],
+    options: BuildOptions,
+) -> dict[str, float | None]:
+    """info.json's untrimmed.speed_mps: "SXX/TYY" -> the schedule's walking speed (m/s), null
+    when unknown; online decoding reads it (the 1 m/s delay goal) instead of synced/."""
+    speeds: dict[str, float | None] = {}
+    for key in sorted(records):
+        if options.keeps_untrimmed(key[0]):
+            source = prepared[key].source
+            speed = source.meta.speed_mps  # 0.0 stands for "not in the schedule"
+            speeds[f"{source.subject_id}/{source.trial_id}"] = speed if speed > 0 else None
+    return speeds
+
+
 def _transition_rows(prep: Prepared, record: TrialRecord, split: str) -> pd.DataFrame:
     """transitions/SXX/TYY/frames.parquet: one row per frame, sequence_id = span in the trial."""
     sid, tid = prep.source.subject_id, prep.source.trial_id
@@ -967,6 +961,7 @@ def _write_metadata(
                 for k in records
                 if options.keeps_untrimmed(k[0])
             ),
+            "speed_mps": _untrimmed_speeds(prepared, records, options),
         },
         "transitions": {
             "trials": len(transition_frames),

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Final
 
@@ -23,11 +23,10 @@ import pyarrow.parquet as pq  # type: ignore[import-untyped]
 from walkit_data.atomic import atomic_path
 from walkit_data.contracts import CLASS_NAMES, SPLITS
 from walkit_data.dataset.errors import DatasetError
+from walkit_data.dataset.files import DATA_DIR, IMAGE_KINDS
 from walkit_data.extras import require
 
-DATA_DIR: Final = "data"
 HF_SPLITS: Final[dict[str, str]] = {"train": "train", "val": "validation", "test": "test"}
-IMAGE_KINDS: Final[tuple[str, ...]] = ("rgb", "depth", "mask")
 # The hub's guidance keeps Parquet shards of image data under about 500 MB.
 MAX_SHARD_BYTES: Final = 500 * 1024 * 1024
 HF_METADATA_KEY: Final = b"huggingface"
@@ -44,44 +43,6 @@ _IMAGE_TYPE: Final = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
 def data_file_name(split: str, shard: int, shards: int) -> str:
     """`data/<hub split>-NNNNN-of-NNNNN.parquet` for contract split `split` (train|val|test)."""
     return f"{DATA_DIR}/{HF_SPLITS[split]}-{shard:05d}-of-{shards:05d}.parquet"
-
-
-def data_files(root: Path) -> list[str]:
-    """Every Parquet file of `root/data/`, relative posix paths, in name order.
-
-    Raises:
-        DatasetError: data/ holds no Parquet file.
-    """
-    folder = Path(root) / DATA_DIR
-    found = sorted(p for p in folder.glob("*.parquet") if not p.name.startswith("."))
-    if not found:
-        raise DatasetError(
-            "no data/*.parquet: build the dataset with `walkit-data build-balanced`", path=folder
-        )
-    return [p.relative_to(root).as_posix() for p in found]
-
-
-def read_frame_tables(root: Path, columns: Sequence[str] | None = None) -> pd.DataFrame:
-    """All rows of data/*.parquet, without the embedded image bytes (unless asked by `columns`).
-
-    Raises:
-        DatasetError: data/ holds no Parquet file, or one cannot be read (naming it).
-    """
-    tables = []
-    for relative in data_files(root):
-        path = Path(root) / relative
-        try:
-            names = pq.read_schema(path).names
-            wanted = list(columns) if columns is not None else _plain_columns(names)
-            table: pd.DataFrame = pq.read_table(path, columns=wanted).to_pandas()
-            tables.append(table)
-        except (OSError, pa.ArrowException, KeyError) as exc:
-            raise DatasetError(f"cannot read the frame table: {exc}", path=path) from exc
-    return pd.concat(tables, ignore_index=True) if len(tables) > 1 else tables[0]
-
-
-def _plain_columns(names: Iterable[str]) -> list[str]:
-    return [name for name in names if name not in IMAGE_KINDS]
 
 
 def hf_features(schema: pa.Schema) -> dict[str, Any]:

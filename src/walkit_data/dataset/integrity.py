@@ -23,7 +23,7 @@ from walkit_data.dataset.errors import VerifyError
 from walkit_data.dataset.images import sha256_file
 
 if TYPE_CHECKING:
-    from walkit_data.dataset.manifest import Manifest
+    from walkit_data.dataset.files import Manifest
 
 CHANGED: Final = "the dataset changed since it was built"
 

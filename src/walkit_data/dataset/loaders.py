@@ -3,7 +3,7 @@
 `WalkitFrames` needs no torch: it implements `__len__` and `__getitem__`, which is all a
 `torch.utils.data.DataLoader` asks of a map-style dataset; torch is imported only when tensors
 are asked for. Windows never cross sequences: a window is `window` consecutive frames of one
-sequence, labelled with the sequence's class.
+sequence, labelled with the sequence's class. The files are read with `walkit_data.dataset.files`.
 """
 
 from __future__ import annotations
@@ -11,13 +11,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
-import cv2
 import numpy as np
-import numpy.typing as npt
 import pandas as pd
 
 from walkit_data.dataset.errors import DatasetError
-from walkit_data.dataset.hub import DATA_DIR, HF_SPLITS, data_files, read_frame_tables
+from walkit_data.dataset.files import (
+    DATA_DIR,
+    data_files,
+    read_depth,
+    read_frames,
+    read_info,
+    read_rgb,
+)
+from walkit_data.dataset.hub import HF_SPLITS
 from walkit_data.dataset.inputs import (
     INPUT_SIZE,
     REFERENCE_ROI_480,
@@ -27,45 +33,14 @@ from walkit_data.dataset.inputs import (
     preprocess,
     scale_roi,
 )
-from walkit_data.dataset.manifest import read_info
 
 if TYPE_CHECKING:
     import datasets
 
+__all__ = ["WalkitFrames", "load_hf", "read_depth", "read_frames", "read_rgb"]
+
 Unit = Literal["frame", "window"]
 Kind = Literal["add", "dif", "rgb"]
-
-
-def read_frames(root: Path, *, split: str | None = None) -> pd.DataFrame:
-    """Every data/*.parquet of a dataset (all splits' shards), optionally one split.
-
-    Raises:
-        DatasetError: data/ holds no table, one is unreadable, or the split is unknown.
-    """
-    path = Path(root) / DATA_DIR
-    frames = read_frame_tables(Path(root))
-    if split is not None:
-        if split not in set(frames["split"]):
-            known = ", ".join(sorted(set(frames["split"])))
-            raise DatasetError(f"no split {split!r} (known: {known})", path=path)
-        frames = frames[frames["split"] == split]
-    return frames.sort_values(["sequence_id", "position"], kind="stable").reset_index(drop=True)
-
-
-def read_rgb(path: Path) -> npt.NDArray[np.uint8]:
-    """An RGB PNG of the dataset as H×W×3 uint8 in RGB order."""
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise DatasetError("cannot decode image", path=path)
-    return np.ascontiguousarray(image[:, :, ::-1])
-
-
-def read_depth(path: Path) -> npt.NDArray[np.uint16]:
-    """A depth PNG of the dataset as H×W uint16 (mm)."""
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None or image.dtype != np.uint16:
-        raise DatasetError("cannot decode 16-bit depth image", path=path)
-    return np.asarray(image, dtype=np.uint16)
 
 
 class WalkitFrames:

@@ -1,8 +1,10 @@
 """Reading dataset/ for the decoder: frame tables, 4-frame windows, preprocessed inputs and masks.
 
-The inputs are computed with `walkit_data.dataset.inputs` (the dataset stage's code), so training,
-evaluation and online decoding see exactly the same DIF/ADD pipeline. Preprocessed inputs are kept
-in memory as uint8 (a [0, 1] input quantised to 1/255) to keep CPU training fast.
+The files are read with the dataset stage's reader (`walkit_data.dataset.files`, its errors given
+as `DecoderError`s naming the file); the walking speed of an untrimmed trial is the one info.json
+records. The inputs are computed with `walkit_data.dataset.inputs` (the dataset stage's code),
+so training, evaluation and online decoding see exactly the same DIF/ADD pipeline. Preprocessed
+inputs are kept in memory as uint8 (a [0, 1] input quantised to 1/255) to keep CPU training fast.
 """
 
 from __future__ import annotations
@@ -14,16 +16,17 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
-import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data.atomic import atomic_path
 from walkit_data.contracts import NO_LABEL, WINDOW_LENGTH
+from walkit_data.dataset import files as dataset_files
 from walkit_data.dataset.errors import DatasetError
-from walkit_data.dataset.hub import DATA_DIR, IMAGE_KINDS, data_files
+from walkit_data.dataset.files import DATA_DIR, TRANSITIONS_DIR, UNTRIMMED_DIR, data_files
+from walkit_data.dataset.files import INFO_FILE as INFO_NAME
+from walkit_data.dataset.files import SEQUENCES_FILE as SEQUENCES_NAME
 from walkit_data.dataset.inputs import (
     REFERENCE_ROI_480,
     InputKind,
@@ -33,19 +36,14 @@ from walkit_data.dataset.inputs import (
     scale_roi,
 )
 from walkit_data.dataset.integrity import HashCache, ManifestCheck
-from walkit_data.dataset.manifest import INFO_FILE as INFO_NAME
-from walkit_data.dataset.manifest import SEQUENCES_FILE as SEQUENCES_NAME
-from walkit_data.dataset.manifest import read_info as read_dataset_info
-from walkit_data.dataset.manifest import read_manifest
 from walkit_data.decoder.errors import DecoderError
+from walkit_data.errors import WalkitError
 from walkit_data.parallel import progress_bar
 
 INFO_FILE: Final = Path(INFO_NAME)
 SEQUENCES_FILE: Final = Path(SEQUENCES_NAME)
 HASHES_FILE: Final = "sha256.json"
 NO_VERIFY_HINT: Final = "rebuild it or pass --no-verify"
-UNTRIMMED_DIR: Final = Path("untrimmed")
-TRANSITIONS_DIR: Final = Path("transitions")
 FRAME_COLUMNS: Final = (
     "split",
     "subject",
@@ -127,16 +125,20 @@ def quantise(image: npt.NDArray[np.float32]) -> UInt8Array:
     return np.ascontiguousarray(chw)
 
 
+def _decoder_error(exc: DatasetError, trial: str | None = None) -> DecoderError:
+    return DecoderError(exc.reason, path=exc.path, trial=trial or exc.trial)
+
+
 def read_rgb(path: Path) -> UInt8Array:
     """Decode an RGB PNG as H×W×3 uint8 in RGB order.
 
     Raises:
         DecoderError: the file is missing or does not decode.
     """
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise DecoderError("image is missing or does not decode", path=path)
-    return np.ascontiguousarray(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
+    try:
+        return dataset_files.read_rgb(path)
+    except DatasetError as exc:
+        raise _decoder_error(exc) from exc
 
 
 def read_mask(path: Path) -> npt.NDArray[np.bool_]:
@@ -145,12 +147,10 @@ def read_mask(path: Path) -> npt.NDArray[np.bool_]:
     Raises:
         DecoderError: the file is missing or does not decode.
     """
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise DecoderError("mask is missing or does not decode", path=path)
-    if image.ndim == 3:
-        image = image.max(axis=2)
-    return np.asarray(image > 0)
+    try:
+        return dataset_files.read_mask(path)
+    except DatasetError as exc:
+        raise _decoder_error(exc) from exc
 
 
 def read_info(dataset: Path) -> dict[str, Any]:
@@ -161,9 +161,9 @@ def read_info(dataset: Path) -> dict[str, Any]:
             shape (the message names the field).
     """
     try:
-        return read_dataset_info(dataset)
+        return dataset_files.read_info(dataset)
     except DatasetError as exc:
-        raise DecoderError(exc.reason, path=exc.path) from exc
+        raise _decoder_error(exc) from exc
 
 
 class DatasetFiles:
@@ -196,7 +196,7 @@ class DatasetFiles:
             if not (root / INFO_FILE).is_file():
                 read_info(root)  # raises, naming the command that builds a dataset
             try:
-                manifest = read_manifest(root)
+                manifest = dataset_files.read_manifest(root)
             except DatasetError as exc:
                 raise DecoderError(f"{exc.reason}; {NO_VERIFY_HINT}", path=exc.path) from exc
             self._check = ManifestCheck(root, manifest, self.hashes)
@@ -258,23 +258,10 @@ def _read_parquet(
     path: Path, columns: Sequence[str], what: str, *, plain: bool = False
 ) -> pd.DataFrame:
     """A table, checked for `columns`; `plain` leaves embedded image bytes unread."""
-    if not path.is_file():
-        raise DecoderError(
-            f"{what} is missing: build the dataset with `walkit-data build-balanced`", path=path
-        )
     try:
-        if plain:
-            names = pq.read_schema(path).names
-            keep = [name for name in names if name not in IMAGE_KINDS]
-            table: pd.DataFrame = pq.read_table(path, columns=keep).to_pandas()
-        else:
-            table = pd.read_parquet(path)
-    except Exception as exc:
-        raise DecoderError(f"cannot read {what}: {exc}", path=path) from exc
-    missing = [name for name in columns if name not in table.columns]
-    if missing:
-        raise DecoderError(f"{what} lacks columns {', '.join(missing)}", path=path)
-    return table
+        return dataset_files.read_table(path, columns, what, plain=plain)
+    except DatasetError as exc:
+        raise _decoder_error(exc) from exc
 
 
 def read_frames(dataset: Path, files: DatasetFiles | None = None) -> pd.DataFrame:
@@ -293,18 +280,15 @@ def read_frames(dataset: Path, files: DatasetFiles | None = None) -> pd.DataFram
     try:
         present = data_files(dataset)
     except DatasetError as exc:
-        raise DecoderError(exc.reason, path=exc.path) from exc
+        raise _decoder_error(exc) from exc
     if files is not None:
         listed = {name for name in files.listed if name.startswith(f"{DATA_DIR}/")}
         files.check(sorted(listed | set(present)))
     read_info(dataset)
-    tables = [
-        _read_parquet(dataset / name, FRAME_COLUMNS, "the frame table", plain=True)
-        for name in present
-    ]
-    frames = pd.concat(tables, ignore_index=True) if len(tables) > 1 else tables[0]
-    frames = frames.sort_values(["sequence_id", "frame_index"], kind="stable")
-    return frames.reset_index(drop=True)
+    try:
+        return dataset_files.read_frames(dataset, FRAME_COLUMNS)
+    except DatasetError as exc:
+        raise _decoder_error(exc) from exc
 
 
 def read_transitions(
@@ -321,8 +305,7 @@ def read_transitions(
     Raises:
         DecoderError: a table is unreadable, changed or lacks a contract column.
     """
-    root = dataset / TRANSITIONS_DIR
-    found = sorted(root.glob("*/*/frames.parquet")) if root.is_dir() else []
+    found = dataset_files.trial_tables(dataset, TRANSITIONS_DIR)
     if files is not None:
         files.check(file.relative_to(dataset).as_posix() for file in found)
     tables = [_read_parquet(file, FRAME_COLUMNS, "a transitions table") for file in found]
@@ -333,9 +316,7 @@ def read_transitions(
         return pd.DataFrame(columns=list(FRAME_COLUMNS))
     frames = pd.concat(tables, ignore_index=True)
     span = frames.groupby(["subject", "trial", "sequence_id"], sort=True).ngroup()
-    frames = frames.assign(sequence_id=span.to_numpy(np.int64))
-    frames = frames.sort_values(["sequence_id", "frame_index"], kind="stable")
-    return frames.reset_index(drop=True)
+    return dataset_files.sort_frames(frames.assign(sequence_id=span.to_numpy(np.int64)))
 
 
 @dataclass(frozen=True)
@@ -596,71 +577,47 @@ class UntrimmedTrial:
         return f"{self.subject}/{self.trial}"
 
 
-def _speeds(dataset: Path) -> dict[tuple[str, str], float]:
-    path = dataset / SEQUENCES_FILE
-    if not path.is_file():
-        return {}
-    table = _read_parquet(path, (), "the sequence table")
-    column = next((c for c in ("speed_mps", "speed") if c in table.columns), None)
-    if column is None or "subject" not in table.columns or "trial" not in table.columns:
-        return {}
-    return {
-        (str(s), str(t)): float(v)
-        for s, t, v in table[["subject", "trial", column]].drop_duplicates().itertuples(index=False)
-    }
-
-
-def speeds_from_index(synced: Path, *, required: bool = False) -> dict[tuple[str, str], float]:
-    """Gait speed of every trial from synced/index.parquet (subject, trial, speed_mps).
-
-    dataset/ does not record speeds; the synced/ index does.
-
-    Args:
-        synced: the synced/ folder.
-        required: the folder was named by the user, so its index must be there.
-
-    Returns:
-        (subject, trial) -> speed; empty when the index is absent and not required.
+def speeds_from_index(synced: Path) -> dict[tuple[str, str], float | None]:
+    """Walking speed of every trial of a synced/ folder (its index.parquet, through sync's reader):
+    the `--synced` override of what the dataset records.
 
     Raises:
-        DecoderError: the index is unreadable or lacks a column (or is absent but required).
+        DecoderError: synced/ or its index is missing, unreadable or malformed.
     """
-    path = synced / "index.parquet"
-    if not path.is_file():
-        if required:
-            raise DecoderError("no index.parquet: `walkit-data sync` writes it", path=path)
-        return {}
+    from walkit_data.sync.files import read_synced_index
+
     try:
-        table = pd.read_parquet(path)
-    except Exception as exc:  # pyarrow raises several types for a damaged file
-        raise DecoderError(f"cannot read the trial index: {exc}", path=path) from exc
-    missing = [name for name in ("subject", "trial", "speed_mps") if name not in table.columns]
-    if missing:
-        raise DecoderError(f"the trial index lacks columns {', '.join(missing)}", path=path)
-    if not pd.api.types.is_numeric_dtype(table["speed_mps"]):
-        raise DecoderError(
-            f"the trial index's speed_mps is {table['speed_mps'].dtype}, not a number", path=path
-        )
-    table = table[["subject", "trial", "speed_mps"]]
-    return {
-        (str(s), str(t)): float(v)
-        for s, t, v in table.itertuples(index=False)
-        if v is not None and np.isfinite(v)
-    }
+        listed = read_synced_index(Path(synced))
+    except WalkitError as exc:
+        raise DecoderError(exc.reason, path=exc.path) from exc
+    return {(entry.subject, entry.trial): entry.speed_mps for entry in listed}
+
+
+def recorded_speeds(dataset: Path) -> dict[tuple[str, str], float | None]:
+    """Walking speed of every untrimmed trial as info.json records it (`untrimmed.speed_mps`).
+
+    Raises:
+        DecoderError: info.json is missing, malformed, or lacks the field (an older build).
+    """
+    try:
+        return dataset_files.untrimmed_speeds(dataset, read_info(dataset))
+    except DatasetError as exc:
+        raise _decoder_error(exc) from exc
 
 
 def untrimmed_trials(
     dataset: Path,
-    speeds: dict[tuple[str, str], float] | None = None,
+    speeds: dict[tuple[str, str], float | None] | None = None,
     *,
     split: str = "test",
     files: DatasetFiles | None = None,
 ) -> list[UntrimmedTrial]:
-    """Every untrimmed trial of a split under dataset/untrimmed/ (any Parquet file there).
+    """Every untrimmed trial of a split (dataset/untrimmed/SXX/TYY/frames.parquet).
 
     Args:
         dataset: the dataset/ folder.
-        speeds: (subject, trial) → gait speed, where the dataset itself does not say.
+        speeds: (subject, trial) -> walking speed, overriding the dataset's (`--synced`); None
+            takes info.json's `untrimmed.speed_mps`.
         split: the split whose trials are wanted (the frames' `split` column).
         files: checks the tables against the manifest before they are read (None: no check).
 
@@ -668,11 +625,11 @@ def untrimmed_trials(
         The trials sorted by subject and trial.
 
     Raises:
-        DecoderError: no untrimmed trial of the split exists, or a file changed or lacks a
-            contract column.
+        DecoderError: no untrimmed trial of the split exists, a file changed or lacks a
+            contract column, or info.json does not record a trial's speed.
     """
     root = dataset / UNTRIMMED_DIR
-    found = sorted(root.rglob("*.parquet")) if root.is_dir() else []
+    found = dataset_files.trial_tables(dataset, UNTRIMMED_DIR)
     if not found:
         raise DecoderError(
             "no untrimmed test trial: build the dataset with `walkit-data build-balanced`",
@@ -680,7 +637,8 @@ def untrimmed_trials(
         )
     if files is not None:
         files.check(file.relative_to(dataset).as_posix() for file in found)
-    speeds = {**(speeds or {}), **_speeds(dataset)}
+    recorded = speeds is None
+    known = recorded_speeds(dataset) if speeds is None else speeds
     trials: list[UntrimmedTrial] = []
     for file in found:
         table = _read_parquet(file, UNTRIMMED_COLUMNS, "an untrimmed trial table")
@@ -689,14 +647,16 @@ def untrimmed_trials(
         elif split != "test":  # tables without a split column are test trials
             continue
         for (subject, trial), rows in table.groupby(["subject", "trial"], sort=True):
+            key = (str(subject), str(trial))
+            if recorded and key not in known:
+                raise DecoderError(
+                    "field 'untrimmed.speed_mps' lacks this trial: rebuild the dataset with "
+                    "`walkit-data build-balanced`",
+                    path=dataset / INFO_FILE,
+                    trial=f"{subject}/{trial}",
+                )
             rows = rows.sort_values("t_ns", kind="stable").reset_index(drop=True)
-            speed: float | None = None
-            for column in ("speed_mps", "speed"):
-                if column in rows.columns and rows[column].notna().any():
-                    speed = float(rows[column].dropna().iloc[0])
-            if speed is None:
-                speed = speeds.get((str(subject), str(trial)))
-            trials.append(UntrimmedTrial(str(subject), str(trial), rows, speed))
+            trials.append(UntrimmedTrial(key[0], key[1], rows, known.get(key)))
     if not trials:
         hint = " (build it with `--untrimmed-splits test,val`)" if split != "test" else ""
         raise DecoderError(f"no untrimmed {split} trial in the dataset{hint}", path=root)

@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from walkit_data.decoder.data import UNTRIMMED_DIR, InputSpec
+from walkit_data.dataset.files import UNTRIMMED_DIR
+from walkit_data.decoder.data import InputSpec
 from walkit_data.decoder.evaluate import evaluate
 from walkit_data.decoder.latency import bench_latency
 from walkit_data.decoder.online import online

@@ -253,8 +253,8 @@ def online(
             (section "online_val", folder online_val/: for tuning away from the test trials).
         threads: torch CPU threads.
         max_trials: decode only the first trials (a quick look).
-        synced: the synced/ folder whose index.parquet gives each trial's gait speed (for the
-            1 m/s delay goal); default: a `synced` folder beside the dataset, when present.
+        synced: a synced/ folder whose index.parquet overrides each trial's walking speed (for
+            the 1 m/s delay goal); default: the speeds the dataset's info.json records.
         plots: write the per-trial plots.
         verify: check every file read against the dataset's manifest.json first (False:
             `--no-verify`); a trial whose images changed fails, naming the file.
@@ -264,17 +264,13 @@ def online(
         The "online" section as written.
 
     Raises:
-        DecoderError: no checkpoint, no untrimmed trial, a changed trial table or meta file, or
-            an unreadable synced/index.parquet.
+        DecoderError: no checkpoint, no untrimmed trial, a changed trial table or meta file,
+            info.json without the trials' speeds, or an unreadable synced/index.parquet.
     """
     configure(threads)
     model, spec, _ = model_from_checkpoint(checkpoint or out / CHECKPOINT_DIR / BEST_FILE)
     files = DatasetFiles(dataset, verify=verify, cache_dir=out / "cache")
-    speeds = (
-        speeds_from_index(synced, required=True)
-        if synced is not None
-        else speeds_from_index(dataset.parent / "synced")
-    )
+    speeds = speeds_from_index(synced) if synced is not None else None
     trials = untrimmed_trials(dataset, speeds, split=split, files=files)[:max_trials]
     decoder = OnlineDecoder(
         model,
@@ -290,38 +286,9 @@ def online(
         task = progress.add_task("online", total=len(trials))
         for trial in trials:
             progress.update(task, description=f"online {trial.name}")
-            record: dict[str, Any] = {
-                "subject": trial.subject,
-                "trial": trial.trial,
-                "speed_mps": trial.speed_mps,
-            }
-            try:
-                _check_trial(files, trial)
-                decoded = decode_trial(decoder, dataset, trial)
-                scored = score_trial(decoded)
-            except WalkitError as exc:
-                record["error"] = exc.one_line()
-                per_trial.append(record)
-                progress.advance(task)
-                continue
-            series = scored.pop("_series")
-            record.update(scored)
-            write_parquet(
-                out / name / f"{trial.subject}_{trial.trial}.parquet", steps_table(decoded)
+            per_trial.append(
+                _online_trial(decoder, dataset, files, trial, out / name, plots=plots)
             )
-            if plots and len(decoded["t_s"]):
-                plot_online(
-                    decoded["t_s"],
-                    decoded["label"],
-                    decoded["raw"],
-                    decoded["post"],
-                    {"IA": series.ia, "wIA": series.wia, "IP": series.ip, "cIP": series.cip},
-                    f"{trial.name}"
-                    + (f" ({trial.speed_mps:g} m/s)" if trial.speed_mps is not None else "")
-                    + f": IA {record['ia']:.3f} IP {record['ip']:.3f}",
-                    out / name / f"{trial.subject}_{trial.trial}.png",
-                )
-            per_trial.append(record)
             progress.advance(task)
     section = summarise(per_trial)
     section.update(
@@ -336,6 +303,45 @@ def online(
     )
     update_metrics(out, name, section)
     return section
+
+
+def _online_trial(
+    decoder: OnlineDecoder,
+    dataset: Path,
+    files: DatasetFiles,
+    trial: UntrimmedTrial,
+    folder: Path,
+    *,
+    plots: bool,
+) -> dict[str, Any]:
+    """Decode, score and write one trial; its record holds the error instead when it fails."""
+    record: dict[str, Any] = {
+        "subject": trial.subject,
+        "trial": trial.trial,
+        "speed_mps": trial.speed_mps,
+    }
+    try:
+        _check_trial(files, trial)
+        decoded = decode_trial(decoder, dataset, trial)
+        scored = score_trial(decoded)
+    except WalkitError as exc:
+        record["error"] = exc.one_line()
+        return record
+    series = scored.pop("_series")
+    record.update(scored)
+    write_parquet(folder / f"{trial.subject}_{trial.trial}.parquet", steps_table(decoded))
+    if plots and len(decoded["t_s"]):
+        speed = f" ({trial.speed_mps:g} m/s)" if trial.speed_mps is not None else ""
+        plot_online(
+            decoded["t_s"],
+            decoded["label"],
+            decoded["raw"],
+            decoded["post"],
+            {"IA": series.ia, "wIA": series.wia, "IP": series.ip, "cIP": series.cip},
+            f"{trial.name}{speed}: IA {record['ia']:.3f} IP {record['ip']:.3f}",
+            folder / f"{trial.subject}_{trial.trial}.png",
+        )
+    return record
 
 
 def results_name(split: str) -> str:
