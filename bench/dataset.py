@@ -36,11 +36,13 @@ def _cpu_seconds() -> float:
 
 def _make_synced(work: Path, trials: int) -> Path:
     from walkit_data.acquisition.simulate import simulate
+    from walkit_data.labelling.pipeline import label_qc
     from walkit_data.sync import sync_acquisition
 
     raw, synced = work / "raw", work / "synced"
     simulate(raw, subjects=1, seed=0, jobs=2, trials=trials, show_progress=False)
     sync_acquisition(raw, synced, jobs=2, show_progress=False)
+    label_qc(synced, work / "reports", jobs=2, show_progress=False)  # build-balanced needs labels
     return synced
 
 

@@ -291,3 +291,37 @@ def test_the_trials_are_those_the_index_lists_and_hidden_folders_never(small_syn
     (synced / "index.parquet").unlink()  # without an index: S<n>/T<n> folders only
     unlisted = build_balanced(synced, tmp_path / "d", options=SMALL, plan_only=True)
     assert unlisted.failed == [] and unlisted.trials_ok == 3
+
+
+def test_a_trial_without_labels_fails_naming_label_qc_and_the_others_build(small_synced, tmp_path):
+    root = tmp_path / "copy"
+    shutil.copytree(small_synced.parent, root)
+    labels = root / "synced/S01/T01/labels.parquet"
+    labels.unlink()  # label-qc never ran on this trial
+    options = dataclasses.replace(SMALL, untrimmed=False)
+    summary = build_balanced(
+        root / "synced", tmp_path / "dataset", options=options, jobs=1, show_progress=False
+    )
+    assert summary.failed == [f"S01/T01: {labels}: missing (run `walkit-data label-qc synced/`)"]
+    assert not labels.exists()  # build-balanced labelled nothing itself
+    assert summary.trials_ok == 3 and summary.sequences == 4
+    assert set(pd.read_parquet(tmp_path / "dataset/data")["subject"]) == {"S02"}
+    info = json.loads((tmp_path / "dataset/meta/info.json").read_text())
+    assert info["failed"] == summary.failed and info["source"]["labels_computed"] == []
+
+
+def test_the_decoder_reads_the_walking_speeds_from_the_dataset_alone(built, tmp_path):
+    from walkit_data.decoder.data import untrimmed_trials
+
+    synced, out, _ = built
+    info = json.loads((out / "meta/info.json").read_text())
+    index = pd.read_parquet(synced / "index.parquet").set_index(["subject", "trial"])
+    expected = {
+        f"{subject}/{trial}": float(index.loc[(subject, trial), "speed_mps"])
+        for subject, trial in (("S02", "T01"), ("S02", "T13"))
+    }
+    assert info["untrimmed"]["speed_mps"] == expected
+    alone = tmp_path / "elsewhere" / "dataset"  # no synced/ beside it
+    shutil.copytree(out, alone)
+    trials = untrimmed_trials(alone)
+    assert {t.name: t.speed_mps for t in trials} == expected

@@ -19,6 +19,7 @@ import pandas as pd
 import pytest
 
 from walkit_data.acquisition.simulate import simulate
+from walkit_data.labelling.pipeline import label_qc
 from walkit_data.protocols import default_protocol_path
 from walkit_data.sync import sync_acquisition
 
@@ -83,6 +84,7 @@ def acquisition(tmp_path_factory: pytest.TempPathFactory) -> Path:
         "\n".join([*subjects, subjects[1].replace("S01", "S02")]) + "\n"
     )
     sync_acquisition(root / "raw", root / "synced", jobs=2, show_progress=False)
+    label_qc(root / "synced", root / "reports", jobs=2, thumbnails=False, show_progress=False)
     reference = _build(root, root / "reference")
     assert reference.returncode == 0, reference.stdout + reference.stderr
     assert reference.stdout.startswith(
@@ -132,7 +134,7 @@ def test_a_missing_parquet_fails_its_trial_and_exits_1(acquisition: Path, broken
     assert result.returncode == 1, result.stdout + result.stderr
     first = result.stdout.splitlines()[0]
     assert first == f"build-balanced: 3 trials ok (2 written, 0 already done), 1 failed -> {out}"
-    assert f"failed S01/T01: {frames}: frames.parquet missing" in result.stdout
+    assert f"failed S01/T01: {frames}: missing (run `walkit-data sync`)" in result.stdout
     _assert_s02_whole(acquisition, out)
     frames.write_bytes(saved)
     _assert_rerun_identical(acquisition, broken, out)

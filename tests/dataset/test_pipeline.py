@@ -1,4 +1,4 @@
-"""build-balanced on the real upstream output: simulate → sync → build (labels computed)."""
+"""build-balanced on the real upstream output: simulate → sync → label-qc → build."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from walkit_data.dataset.build import build_balanced
 from walkit_data.dataset.manifest import verify_dataset
 from walkit_data.dataset.masks import dice
 from walkit_data.dataset.options import BuildOptions
+from walkit_data.labelling.pipeline import label_qc
 from walkit_data.sync import sync_acquisition
 
 from .sim_truth import true_camera
@@ -27,6 +28,7 @@ def pipeline(tmp_path_factory: pytest.TempPathFactory):
     root = tmp_path_factory.mktemp("pipeline")
     simulate(root / "raw", subjects=1, seed=0, jobs=2, trials=2, show_progress=False)
     sync_acquisition(root / "raw", root / "synced", jobs=2, show_progress=False)
+    label_qc(root / "synced", root / "reports", jobs=2, thumbnails=False, show_progress=False)
     options = BuildOptions(test_subjects=(1,), val_subjects=(), untrimmed=False)
     summary = build_balanced(
         root / "synced", root / "dataset", options=options, jobs=2, show_progress=False
@@ -34,11 +36,12 @@ def pipeline(tmp_path_factory: pytest.TempPathFactory):
     return root, summary
 
 
-def test_real_trials_give_a_balanced_set_with_labels_computed(pipeline):
+def test_real_trials_give_a_balanced_set_from_label_qc_labels(pipeline):
     root, summary = pipeline
     info = json.loads((root / "dataset/meta/info.json").read_text())
     assert summary.sequences == 4 and set(summary.per_class.values()) == {40}
-    assert info["source"]["labels_computed"] == ["S01/T01", "S01/T02"]
+    assert info["source"]["labels_computed"] == []  # build-balanced never labels
+    assert set(info["source"]["trials"]["S01/T01"]) == {"frames", "sync", "labels"}
     assert verify_dataset(root / "dataset").images_decoded == 4 * 40 * 3
 
 

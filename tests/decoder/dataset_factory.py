@@ -170,6 +170,7 @@ def make_dataset(
             for split, ids in subjects.items()
         },
         "total_frames": len(rows),
+        "untrimmed": {"speed_mps": {}},  # write_untrimmed records each trial's walking speed
     }
     (root / "meta" / "info.json").write_text(json.dumps(info))
     if untrimmed:
@@ -260,8 +261,10 @@ def write_untrimmed(
             )
             frame_index += 1
     target = root / "untrimmed" / subject / trial / "frames.parquet"
-    table = pd.DataFrame(rows)
-    if speed is not None:
-        table["speed_mps"] = speed
-    table.to_parquet(target, index=False)
+    pd.DataFrame(rows).to_parquet(target, index=False)
+    # build-balanced records the walking speed in info.json, null when the schedule has none
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    info.setdefault("untrimmed", {}).setdefault("speed_mps", {})[f"{subject}/{trial}"] = speed
+    info_path.write_text(json.dumps(info))
     return target

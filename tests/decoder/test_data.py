@@ -130,17 +130,22 @@ def test_untrimmed_trials_of_a_split(tiny_dataset, tmp_path):
     assert [t.name for t in untrimmed_trials(ds.root, split="val")] == ["S05/T02"]
 
 
-def test_trial_speeds_come_from_the_synced_index(tmp_path):
+def test_trial_speeds_come_from_info_json_and_synced_overrides_them(tmp_path):
     from .dataset_factory import make_dataset, write_untrimmed
 
     ds = make_dataset(tmp_path / "dataset", untrimmed=False)
     write_untrimmed(ds.root, "S08", "T03", np.random.default_rng(0), speed=None)
     (trial,) = untrimmed_trials(ds.root)
-    assert trial.speed_mps is None
+    assert trial.speed_mps is None  # recorded as null: the schedule gave none
     synced = tmp_path / "synced"
     synced.mkdir()
     pd.DataFrame(
-        {"subject": ["S08", "S08"], "trial": ["T03", "T04"], "speed_mps": [0.7, 1.0]}
+        {
+            "subject": ["S08", "S08"],
+            "trial": ["T03", "T04"],
+            "status": ["ok", "ok"],
+            "speed_mps": [0.7, 1.0],
+        }
     ).to_parquet(synced / "index.parquet")
     (trial,) = untrimmed_trials(ds.root, speeds_from_index(synced))
     assert trial.speed_mps == 0.7
@@ -168,27 +173,38 @@ def test_transition_windows_keep_to_their_span_and_take_the_last_label(tiny_data
 
 def test_an_unreadable_synced_index_is_an_error_naming_it(tmp_path):
     synced = tmp_path / "synced"
-    assert speeds_from_index(synced) == {}  # no synced/ beside the dataset: no speeds
-    with pytest.raises(DecoderError, match=r"synced/index\.parquet: no index\.parquet"):
-        speeds_from_index(synced, required=True)  # but a folder the user named must have one
+    with pytest.raises(DecoderError, match=r"synced: .*run `walkit-data sync`"):
+        speeds_from_index(synced)  # a folder the user named must be there
     synced.mkdir()
     (synced / "index.parquet").write_bytes(b"PAR1 torn write")
-    with pytest.raises(DecoderError, match=r"index\.parquet: cannot read the trial index"):
+    with pytest.raises(DecoderError, match=r"index\.parquet: unreadable Parquet"):
         speeds_from_index(synced)
     pd.DataFrame({"subject": ["S08"], "trial": ["T03"]}).to_parquet(synced / "index.parquet")
-    with pytest.raises(DecoderError, match="lacks columns speed_mps"):
-        speeds_from_index(synced)
-    pd.DataFrame({"subject": ["S08"], "trial": ["T03"], "speed_mps": ["fast"]}).to_parquet(
-        synced / "index.parquet"
-    )
-    with pytest.raises(DecoderError, match=r"speed_mps is \w+, not a number"):
+    with pytest.raises(DecoderError, match=r"index\.parquet: lacks column\(s\) status"):
         speeds_from_index(synced)
 
 
-def test_an_unreadable_sequence_table_is_an_error_naming_it(tmp_path):
-    from .dataset_factory import make_dataset
+def test_a_dataset_without_recorded_speeds_is_an_error_naming_info_json(tmp_path):
+    import json
+
+    from .dataset_factory import make_dataset, write_untrimmed
 
     ds = make_dataset(tmp_path / "dataset", subjects={"test": ("S08",)}, transitions=False)
-    (ds.root / "meta" / "sequences.parquet").write_bytes(b"not parquet")
-    with pytest.raises(DecoderError, match=r"sequences\.parquet: cannot read the sequence table"):
+    info_path = ds.root / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    del info["untrimmed"]  # as an older build-balanced wrote it
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(
+        DecoderError, match=r"info\.json: field 'untrimmed\.speed_mps' is missing: rebuild"
+    ):
+        untrimmed_trials(ds.root)
+    write_untrimmed(ds.root, "S08", "T02", np.random.default_rng(0))
+    info = json.loads(info_path.read_text())
+    info["untrimmed"]["speed_mps"] = {"S08/T02": 1.0}  # S08/T01 not recorded
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(DecoderError, match=r"S08/T01: .*info\.json: .*lacks this trial"):
+        untrimmed_trials(ds.root)
+    info["untrimmed"]["speed_mps"] = {"S08/T01": "fast", "S08/T02": 1.0}
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(DecoderError, match=r"info\.json: field 'untrimmed\.speed_mps' holds"):
         untrimmed_trials(ds.root)

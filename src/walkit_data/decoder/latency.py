@@ -90,8 +90,47 @@ def bench_latency(
         model = build_model(model_name).eval()
     rng = np.random.default_rng(seed)
     frames = rng.integers(0, 256, size=(8, *frame_shape), dtype=np.uint8)
+    path = _path_ms(OnlineDecoder(model, spec), frames, iterations, warmup)
+    stages = _stages_p50_ms(model, spec, frames, iterations, warmup)
+    resnet = build_model("resnet50").eval()
+    xr = torch.rand(1, 3, resnet_size, resnet_size)
+    with torch.no_grad():
+        resnet_ms = _time(lambda: resnet(xr), resnet_iterations, 3)
 
-    decoder = OnlineDecoder(model, spec)
+    path_stats = percentiles(path)
+    resnet_stats = percentiles(resnet_ms)
+    result = {
+        "path": {
+            "model": model_name,
+            "parameters": count_parameters(model),
+            "input": spec.as_dict(),
+            "frame_shape": list(frame_shape),
+            **path_stats,
+        },
+        "stages_p50_ms": stages,
+        "resnet50_forward": {
+            "input": [3, resnet_size, resnet_size],
+            "parameters": count_parameters(resnet),
+            **resnet_stats,
+        },
+        "speedup_p50": resnet_stats["p50_ms"] / path_stats["p50_ms"],
+        "goal_p95_ms": 15.0,
+        "meets_goal": path_stats["p95_ms"] <= 15.0,
+        "machine": machine(),
+    }
+    if out is not None:
+        update_metrics(out, "latency", result)
+        plot_latency(
+            {f"{model_name} whole path": path, f"ResNet-50 forward {resnet_size}²": resnet_ms},
+            out / "latency.png",
+        )
+    return result
+
+
+def _path_ms(
+    decoder: OnlineDecoder, frames: npt.NDArray[np.uint8], iterations: int, warmup: int
+) -> npt.NDArray[np.float64]:
+    """The whole path's time of `iterations` predictions, after `warmup` untimed ones."""
     clock = {"frame": 0}
 
     def next_prediction_ms() -> float:
@@ -111,9 +150,17 @@ def bench_latency(
 
     for _ in range(warmup):
         next_prediction_ms()
-    path = np.array([next_prediction_ms() for _ in range(iterations)])
+    return np.array([next_prediction_ms() for _ in range(iterations)])
 
-    # The stages one by one, for the breakdown.
+
+def _stages_p50_ms(
+    model: torch.nn.Module,
+    spec: InputSpec,
+    frames: npt.NDArray[np.uint8],
+    iterations: int,
+    warmup: int,
+) -> dict[str, float]:
+    """The median time of each stage of the path, one by one, for the breakdown."""
     add = RunningAdd(spec.window)
     for f in frames[: spec.window]:
         add.push(f)
@@ -127,42 +174,9 @@ def bench_latency(
         stage_model = _time(lambda: model(x), iterations, warmup)
     post = PostProcessor()
     stage_post = _time(lambda: post.update(1, 0.0), iterations, warmup)
-
-    resnet = build_model("resnet50").eval()
-    xr = torch.rand(1, 3, resnet_size, resnet_size)
-    with torch.no_grad():
-        resnet_ms = _time(lambda: resnet(xr), resnet_iterations, 3)
-
-    path_stats = percentiles(path)
-    resnet_stats = percentiles(resnet_ms)
-    result = {
-        "path": {
-            "model": model_name,
-            "parameters": count_parameters(model),
-            "input": spec.as_dict(),
-            "frame_shape": list(frame_shape),
-            **path_stats,
-        },
-        "stages_p50_ms": {
-            "add_update": float(np.median(stage_add)),
-            "crop_resize_normalise": float(np.median(stage_pre)),
-            "model": float(np.median(stage_model)),
-            "postprocess": float(np.median(stage_post)),
-        },
-        "resnet50_forward": {
-            "input": [3, resnet_size, resnet_size],
-            "parameters": count_parameters(resnet),
-            **resnet_stats,
-        },
-        "speedup_p50": resnet_stats["p50_ms"] / path_stats["p50_ms"],
-        "goal_p95_ms": 15.0,
-        "meets_goal": path_stats["p95_ms"] <= 15.0,
-        "machine": machine(),
+    return {
+        "add_update": float(np.median(stage_add)),
+        "crop_resize_normalise": float(np.median(stage_pre)),
+        "model": float(np.median(stage_model)),
+        "postprocess": float(np.median(stage_post)),
     }
-    if out is not None:
-        update_metrics(out, "latency", result)
-        plot_latency(
-            {f"{model_name} whole path": path, f"ResNet-50 forward {resnet_size}²": resnet_ms},
-            out / "latency.png",
-        )
-    return result

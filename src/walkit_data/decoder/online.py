@@ -286,9 +286,7 @@ def online(
         task = progress.add_task("online", total=len(trials))
         for trial in trials:
             progress.update(task, description=f"online {trial.name}")
-            per_trial.append(
-                _online_trial(decoder, dataset, files, trial, out / name, plots=plots)
-            )
+            per_trial.append(_online_trial(decoder, dataset, files, trial, out / name, plots=plots))
             progress.advance(task)
     section = summarise(per_trial)
     section.update(

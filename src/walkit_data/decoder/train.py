@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
+import numpy.typing as npt
 import torch
 import torch.nn.functional as F  # noqa: N812
 
@@ -22,6 +24,7 @@ from walkit_data.decoder.augment import Augmentation, augment
 from walkit_data.decoder.data import (
     DatasetFiles,
     InputSpec,
+    WindowIndex,
     load_inputs,
     read_frames,
     read_transitions,
@@ -167,6 +170,51 @@ def _make_optimizer(model: torch.nn.Module, options: TrainOptions) -> torch.opti
     return torch.optim.AdamW(model.parameters(), lr=options.lr, weight_decay=options.weight_decay)
 
 
+@dataclass
+class _Data:
+    """The inputs and labels a training uses: balanced windows, then transition windows."""
+
+    x_train: npt.NDArray[np.uint8]
+    y_train: torch.Tensor
+    x_val: npt.NDArray[np.uint8]
+    y_val: npt.NDArray[np.int64]
+    n_balanced_val: int  # the first val windows are the balanced ones
+    transition_windows: dict[str, int]
+
+
+@dataclass
+class _Counters:
+    """Where a training stands; saved in last.pt so a resumed run follows the same path."""
+
+    epoch: int = 0
+    best_f1: float = -1.0
+    best_epoch: int = 0
+    since_best: int = 0
+    history: list[dict[str, Any]] = field(default_factory=list)
+    train_seconds: float = 0.0
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> _Counters:
+        return cls(
+            int(state["epoch"]),
+            float(state["best_val_f1"]),
+            int(state["best_epoch"]),
+            int(state["since_best"]),
+            list(state["history"]),
+            float(state["train_seconds"]),
+        )
+
+
+@dataclass
+class _Fit:
+    """The model, its optimiser and scheduler, and the counters of one training."""
+
+    model: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.ReduceLROnPlateau
+    counters: _Counters
+
+
 def train(
     dataset: Path,
     out: Path,
@@ -202,23 +250,53 @@ def train(
     options = options or TrainOptions()
     configure(options.threads, options.seed)
     last_path = out / CHECKPOINT_DIR / LAST_FILE
-    best_path = out / CHECKPOINT_DIR / BEST_FILE
-    state: dict[str, Any] | None = None
-    if last_path.is_file() and not restart:
-        state = load_checkpoint(last_path)
-        if _identity(state["options"]) != _identity(options.as_dict()):
-            raise DecoderError(
-                "the checkpoint was trained with other options; pass --restart (or restart=True) "
-                "to start again, or use another --out",
-                path=last_path,
-            )
-        if state.get("stop_reason") == "early_stop" or state["epoch"] >= options.max_epochs:
-            return _summary(out, state, resumed_from=state["epoch"])
+    state = None if restart else _checkpoint_to_resume(last_path, options)
+    if state is not None and (
+        state.get("stop_reason") == "early_stop" or state["epoch"] >= options.max_epochs
+    ):
+        return _summary(out, state, resumed_from=state["epoch"])
+    data = _training_data(dataset, out / "cache", options, verify, show_progress)
+    fit = _new_fit(options, state)
+    resumed_from = fit.counters.epoch
+    stop_reason = _fit_epochs(fit, data, options, out, show_progress)
+    if not last_path.is_file():
+        raise DecoderError("max_minutes ended the training before its first epoch", path=out)
+    final = load_checkpoint(last_path)
+    if stop_reason == "max_minutes":
+        final["stop_reason"] = "max_minutes"
+    summary = _summary(out, final, resumed_from=resumed_from)
+    _report(
+        out,
+        summary,
+        options,
+        fit.model,
+        len(data.x_train),
+        len(data.x_val),
+        data.transition_windows,
+    )
+    return summary
 
-    cache = out / "cache"
+
+def _checkpoint_to_resume(last_path: Path, options: TrainOptions) -> dict[str, Any] | None:
+    """last.pt when there is one, refused when it was trained with other options."""
+    if not last_path.is_file():
+        return None
+    state = load_checkpoint(last_path)
+    if _identity(state["options"]) != _identity(options.as_dict()):
+        raise DecoderError(
+            "the checkpoint was trained with other options; pass --restart (or restart=True) "
+            "to start again, or use another --out",
+            path=last_path,
+        )
+    return state
+
+
+def _training_data(
+    dataset: Path, cache: Path, options: TrainOptions, verify: bool, show_progress: bool
+) -> _Data:
+    """The train and val inputs (with the transition windows when asked), read once."""
     files = DatasetFiles(dataset, verify=verify, cache_dir=cache)
-    frames = read_frames(dataset, files)
-    index = window_index(frames, options.input.window)
+    index = window_index(read_frames(dataset, files), options.input.window)
     train_idx, val_idx = index.split("train"), index.split("val")
     if len(train_idx.rows) == 0 or len(val_idx.rows) == 0:
         raise DecoderError(
@@ -226,51 +304,45 @@ def train(
             f"{len(val_idx.rows)}",
             path=dataset,
         )
-    x_train = load_inputs(
-        dataset,
-        train_idx,
-        options.input,
-        cache_dir=cache,
-        files=files,
-        description="train inputs",
-        show_progress=show_progress,
-    )
-    x_val = load_inputs(
-        dataset,
-        val_idx,
-        options.input,
-        cache_dir=cache,
-        files=files,
-        description="val inputs",
-        show_progress=show_progress,
-    )
-    y_train_np, y_val = train_idx.labels, val_idx.labels
+
+    def inputs(windows: WindowIndex, description: str) -> npt.NDArray[np.uint8]:
+        return load_inputs(
+            dataset,
+            windows,
+            options.input,
+            cache_dir=cache,
+            files=files,
+            description=description,
+            show_progress=show_progress,
+        )
+
+    x_train, x_val = inputs(train_idx, "train inputs"), inputs(val_idx, "val inputs")
+    y_train, y_val = train_idx.labels, val_idx.labels
     n_balanced_val = len(y_val)
     transition_windows = {"train": 0, "val": 0}
     if options.transitions:
-        extra = {}
         every_span = window_index(read_transitions(dataset, files=files), options.input.window)
+        extra = {}
         for split in ("train", "val"):
             spans = every_span.split(split)
-            extra[split] = (
-                load_inputs(
-                    dataset,
-                    spans,
-                    options.input,
-                    cache_dir=cache,
-                    files=files,
-                    description=f"{split} transition inputs",
-                    show_progress=show_progress,
-                ),
-                spans.labels,
-            )
+            extra[split] = (inputs(spans, f"{split} transition inputs"), spans.labels)
             transition_windows[split] = len(spans.labels)
         x_train = np.concatenate([x_train, extra["train"][0]])
-        y_train_np = np.concatenate([y_train_np, extra["train"][1]])
+        y_train = np.concatenate([y_train, extra["train"][1]])
         x_val = np.concatenate([x_val, extra["val"][0]])
         y_val = np.concatenate([y_val, extra["val"][1]])
-    y_train = torch.from_numpy(y_train_np.copy())
+    return _Data(
+        x_train,
+        torch.from_numpy(y_train.copy()),
+        x_val,
+        y_val,
+        n_balanced_val,
+        transition_windows,
+    )
 
+
+def _new_fit(options: TrainOptions, state: dict[str, Any] | None) -> _Fit:
+    """A fresh model, optimiser and scheduler, restored from a checkpoint when resuming."""
     model = build_model(options.model, width=options.width)
     optimizer = _make_optimizer(model, options)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
@@ -280,17 +352,19 @@ def train(
         patience=options.lr_patience,
         min_lr=options.min_lr,
     )
-    epoch, best_f1, best_epoch, since_best = 0, -1.0, 0, 0
-    history: list[dict[str, Any]] = []
-    train_seconds = 0.0
-    if state is not None:
-        model.load_state_dict(state["model_state"])
-        optimizer.load_state_dict(state["optimizer_state"])
-        scheduler.load_state_dict(state["scheduler_state"])
-        epoch, best_f1 = int(state["epoch"]), float(state["best_val_f1"])
-        best_epoch, since_best = int(state["best_epoch"]), int(state["since_best"])
-        history, train_seconds = list(state["history"]), float(state["train_seconds"])
-    resumed_from = epoch
+    if state is None:
+        return _Fit(model, optimizer, scheduler, _Counters())
+    model.load_state_dict(state["model_state"])
+    optimizer.load_state_dict(state["optimizer_state"])
+    scheduler.load_state_dict(state["scheduler_state"])
+    return _Fit(model, optimizer, scheduler, _Counters.from_state(state))
+
+
+def _fit_epochs(
+    fit: _Fit, data: _Data, options: TrainOptions, out: Path, show_progress: bool
+) -> str:
+    """Train epoch after epoch, checkpointing each; returns why the loop stopped."""
+    counters = fit.counters
     aug = (
         Augmentation(channel_shuffle_p=0.8, saturation=(0.3, 1.3))
         if options.colour_jitter
@@ -298,12 +372,23 @@ def train(
     )
     run_start = time.monotonic()
     stop_reason = "max_epochs"
-    n_batches = math.ceil(len(x_train) / options.batch_size)
+    n_batches = math.ceil(len(data.x_train) / options.batch_size)
     with progress_bar(disable=not show_progress) as progress:
-        task = progress.add_task("training", total=(options.max_epochs - epoch) * n_batches)
-        while epoch < options.max_epochs:
+        task = progress.add_task(
+            "training", total=(options.max_epochs - counters.epoch) * n_batches
+        )
+
+        def advance(loss: float) -> None:
+            progress.update(
+                task,
+                advance=1,
+                description=f"epoch {counters.epoch + 1}/{options.max_epochs} loss {loss:.3f}"
+                f" best val F1 {max(counters.best_f1, 0):.3f}",
+            )
+
+        while counters.epoch < options.max_epochs:
             elapsed = time.monotonic() - run_start
-            last_epoch_s = history[-1]["seconds"] if history else 0.0
+            last_epoch_s = counters.history[-1]["seconds"] if counters.history else 0.0
             if (
                 options.max_minutes is not None
                 and elapsed + last_epoch_s > options.max_minutes * 60
@@ -311,105 +396,125 @@ def train(
                 stop_reason = "max_minutes"
                 break
             epoch_start = time.monotonic()
-            epoch_seed = options.seed * 100_003 + epoch
-            torch.manual_seed(epoch_seed)
-            gen = torch.Generator().manual_seed(epoch_seed)
-            order = torch.randperm(len(x_train), generator=gen)
-            model.train()
-            loss_sum, seen = 0.0, 0
-            preds: list[torch.Tensor] = []
-            targets: list[torch.Tensor] = []
-            for b in range(n_batches):
-                idx = order[b * options.batch_size : (b + 1) * options.batch_size]
-                x = as_batch(x_train[idx.numpy()])
-                if options.augment:
-                    x = augment(x, aug, gen)
-                y = y_train[idx]
-                logits = model(x)
-                loss = F.cross_entropy(logits, y)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()  # type: ignore[no-untyped-call]
-                optimizer.step()
-                loss_sum += float(loss.detach()) * len(idx)
-                seen += len(idx)
-                preds.append(logits.detach().argmax(dim=1))
-                targets.append(y)
-                progress.update(
-                    task,
-                    advance=1,
-                    description=f"epoch {epoch + 1}/{options.max_epochs} loss {loss_sum / seen:.3f}"
-                    f" best val F1 {max(best_f1, 0):.3f}",
-                )
-            probs = predict(model, x_val)
-            val_loss = float(
-                F.nll_loss(
-                    torch.log(torch.from_numpy(probs).clamp_min(1e-8)),
-                    torch.from_numpy(y_val.copy()),
-                )
-            )
-            val = offline_metrics(y_val, probs.argmax(axis=1))
-            val_balanced = offline_metrics(
-                y_val[:n_balanced_val], probs[:n_balanced_val].argmax(axis=1)
-            )
-            train_m = offline_metrics(torch.cat(targets).numpy(), torch.cat(preds).numpy())
-            scheduler.step(val["f1"])
-            epoch += 1
-            seconds = time.monotonic() - epoch_start
-            train_seconds += seconds
-            history.append(
-                {
-                    "epoch": epoch,
-                    "train_loss": loss_sum / max(seen, 1),
-                    "train_f1": train_m["f1"],
-                    "val_loss": val_loss,
-                    "val_f1": val["f1"],
-                    "val_accuracy": val["accuracy"],
-                    "val_balanced_f1": val_balanced["f1"],
-                    "lr": float(optimizer.param_groups[0]["lr"]),
-                    "seconds": seconds,
-                }
-            )
-            if val["f1"] > best_f1:
-                best_f1, best_epoch, since_best = float(val["f1"]), epoch, 0
-                save_checkpoint(
-                    best_path,
-                    {
-                        "model_state": model.state_dict(),
-                        "options": options.as_dict(),
-                        "epoch": epoch,
-                        "val_f1": best_f1,
-                    },
-                )
-            else:
-                since_best += 1
-            done = since_best >= options.patience
+            loss, train_m = _train_epoch(fit, data, options, aug, n_batches, advance)
+            done = _end_epoch(fit, data, options, out, loss, train_m, epoch_start)
             stop_reason = "early_stop" if done else "max_epochs"
-            save_checkpoint(
-                last_path,
-                {
-                    "model_state": model.state_dict(),
-                    "optimizer_state": optimizer.state_dict(),
-                    "scheduler_state": scheduler.state_dict(),
-                    "options": options.as_dict(),
-                    "epoch": epoch,
-                    "best_val_f1": best_f1,
-                    "best_epoch": best_epoch,
-                    "since_best": since_best,
-                    "history": history,
-                    "train_seconds": train_seconds,
-                    "stop_reason": stop_reason if (done or epoch >= options.max_epochs) else "",
-                },
-            )
             if done:
                 break
-    if not last_path.is_file():
-        raise DecoderError("max_minutes ended the training before its first epoch", path=out)
-    final = load_checkpoint(last_path)
-    if stop_reason == "max_minutes":
-        final["stop_reason"] = "max_minutes"
-    summary = _summary(out, final, resumed_from=resumed_from)
-    _report(out, summary, options, model, len(x_train), len(x_val), transition_windows)
-    return summary
+    return stop_reason
+
+
+def _train_epoch(
+    fit: _Fit,
+    data: _Data,
+    options: TrainOptions,
+    aug: Augmentation,
+    n_batches: int,
+    advance: Callable[[float], None],
+) -> tuple[float, dict[str, Any]]:
+    """One pass over the shuffled train inputs, seeded from (seed, epoch); mean loss, metrics."""
+    epoch_seed = options.seed * 100_003 + fit.counters.epoch
+    torch.manual_seed(epoch_seed)
+    gen = torch.Generator().manual_seed(epoch_seed)
+    order = torch.randperm(len(data.x_train), generator=gen)
+    fit.model.train()
+    loss_sum, seen = 0.0, 0
+    preds: list[torch.Tensor] = []
+    targets: list[torch.Tensor] = []
+    for b in range(n_batches):
+        idx = order[b * options.batch_size : (b + 1) * options.batch_size]
+        x = as_batch(data.x_train[idx.numpy()])
+        if options.augment:
+            x = augment(x, aug, gen)
+        y = data.y_train[idx]
+        logits = fit.model(x)
+        loss = F.cross_entropy(logits, y)
+        fit.optimizer.zero_grad(set_to_none=True)
+        loss.backward()  # type: ignore[no-untyped-call]
+        fit.optimizer.step()
+        loss_sum += float(loss.detach()) * len(idx)
+        seen += len(idx)
+        preds.append(logits.detach().argmax(dim=1))
+        targets.append(y)
+        advance(loss_sum / seen)
+    train_m = offline_metrics(torch.cat(targets).numpy(), torch.cat(preds).numpy())
+    return loss_sum / max(seen, 1), train_m
+
+
+def _end_epoch(
+    fit: _Fit,
+    data: _Data,
+    options: TrainOptions,
+    out: Path,
+    train_loss: float,
+    train_m: dict[str, Any],
+    epoch_start: float,
+) -> bool:
+    """Validate, step the scheduler, record the epoch and checkpoint; True when early stopping."""
+    counters = fit.counters
+    probs = predict(fit.model, data.x_val)
+    val_loss = float(
+        F.nll_loss(
+            torch.log(torch.from_numpy(probs).clamp_min(1e-8)),
+            torch.from_numpy(data.y_val.copy()),
+        )
+    )
+    val = offline_metrics(data.y_val, probs.argmax(axis=1))
+    n = data.n_balanced_val
+    val_balanced = offline_metrics(data.y_val[:n], probs[:n].argmax(axis=1))
+    fit.scheduler.step(val["f1"])
+    counters.epoch += 1
+    seconds = time.monotonic() - epoch_start
+    counters.train_seconds += seconds
+    counters.history.append(
+        {
+            "epoch": counters.epoch,
+            "train_loss": train_loss,
+            "train_f1": train_m["f1"],
+            "val_loss": val_loss,
+            "val_f1": val["f1"],
+            "val_accuracy": val["accuracy"],
+            "val_balanced_f1": val_balanced["f1"],
+            "lr": float(fit.optimizer.param_groups[0]["lr"]),
+            "seconds": seconds,
+        }
+    )
+    if val["f1"] > counters.best_f1:
+        counters.best_f1, counters.best_epoch, counters.since_best = (
+            float(val["f1"]),
+            counters.epoch,
+            0,
+        )
+        save_checkpoint(
+            out / CHECKPOINT_DIR / BEST_FILE,
+            {
+                "model_state": fit.model.state_dict(),
+                "options": options.as_dict(),
+                "epoch": counters.epoch,
+                "val_f1": counters.best_f1,
+            },
+        )
+    else:
+        counters.since_best += 1
+    done = counters.since_best >= options.patience
+    ended = done or counters.epoch >= options.max_epochs
+    save_checkpoint(
+        out / CHECKPOINT_DIR / LAST_FILE,
+        {
+            "model_state": fit.model.state_dict(),
+            "optimizer_state": fit.optimizer.state_dict(),
+            "scheduler_state": fit.scheduler.state_dict(),
+            "options": options.as_dict(),
+            "epoch": counters.epoch,
+            "best_val_f1": counters.best_f1,
+            "best_epoch": counters.best_epoch,
+            "since_best": counters.since_best,
+            "history": counters.history,
+            "train_seconds": counters.train_seconds,
+            "stop_reason": ("early_stop" if done else "max_epochs") if ended else "",
+        },
+    )
+    return done
 
 
 def _summary(out: Path, state: dict[str, Any], *, resumed_from: int) -> TrainSummary:
