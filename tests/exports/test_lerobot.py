@@ -218,7 +218,7 @@ def test_splits_by_subject_rerun_and_a_broken_trial(labelled: Labelled, tmp_path
     none_left = run_cli(*args)
     assert none_left.returncode == 1
     assert none_left.stdout.startswith("export lerobot: 0 episodes"), none_left.stdout
-    assert "missing (run `walkit-data label-qc`)" in none_left.stdout
+    assert "missing (run `walkit-data label-qc synced/`)" in none_left.stdout
     assert not (out / "meta/info.json").exists()  # no earlier export passing for this one
     assert not list((out / "data").rglob("*.parquet"))
 

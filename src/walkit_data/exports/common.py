@@ -19,14 +19,12 @@ from walkit_data.contracts import (
     LABELS_COLUMNS,
     LABELS_FILE,
     SYNC_FILE,
-    TRANSITIONS_COLUMNS,
     TRANSITIONS_FILE,
     XSENS_FILE,
 )
 from walkit_data.errors import WalkitError
-from walkit_data.labelling.errors import LabellingError
-from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
-from walkit_data.sync.index import ListedTrial
+from walkit_data.labelling.files import read_labels, read_transitions
+from walkit_data.sync.files import ListedTrial, SyncedFileError, SyncedTrial, read_synced_trial
 
 EXPORT_EXTRA = "export"
 HF_SPLITS = ("train", "validation", "test")  # the split names LeRobot and the hub use
@@ -88,21 +86,8 @@ class LabelledTrial:
         return dict(self.synced.sync.get("schedule") or {})
 
 
-def _read_table(path: Path, needed: tuple[str, ...], trial: str, made_by: str) -> pd.DataFrame:
-    if not path.is_file():
-        raise ExportFailedError(f"missing (run `walkit-data {made_by}`)", path=path, trial=trial)
-    try:
-        table = pd.read_parquet(path)
-    except (OSError, ValueError) as exc:  # pyarrow's errors derive from these
-        raise ExportFailedError(f"unreadable Parquet: {exc}", path=path, trial=trial) from exc
-    missing = [column for column in needed if column not in table.columns]
-    if missing:
-        raise ExportFailedError(f"lacks column(s) {', '.join(missing)}", path=path, trial=trial)
-    return table
-
-
 def read_labelled_trial(trial: ListedTrial) -> LabelledTrial:
-    """Read one synced trial (labelling's reader), its labels.parquet and transitions.parquet.
+    """Read one synced trial, its labels.parquet and transitions.parquet (the stages' readers).
 
     Raises:
         ExportFailedError: a file is missing, unreadable, lacks a column, or the labels do not
@@ -110,12 +95,10 @@ def read_labelled_trial(trial: ListedTrial) -> LabelledTrial:
     """
     try:
         synced = read_synced_trial(trial.path)
-    except LabellingError as exc:
+        labels = read_labels(trial.path)
+        transitions = read_transitions(trial.path)
+    except SyncedFileError as exc:
         raise ExportFailedError(exc.reason, path=exc.path, trial=trial.name) from exc
-    labels = _read_table(trial.path / LABELS_FILE, LABELS_COLUMNS, trial.name, "label-qc")
-    transitions = _read_table(
-        trial.path / TRANSITIONS_FILE, TRANSITIONS_COLUMNS, trial.name, "label-qc"
-    )
     unlabelled = ~synced.frames["frame_index"].isin(labels["frame_index"])
     if unlabelled.any():
         first = int(synced.frames["frame_index"][unlabelled].iloc[0])

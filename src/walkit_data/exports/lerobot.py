@@ -57,8 +57,8 @@ from walkit_data.exports.common import (
 )
 from walkit_data.ownership import OutputClaim, Stage, own_output
 from walkit_data.parallel import run_all
+from walkit_data.sync.files import ListedTrial, read_synced_index
 from walkit_data.sync.frames import FrameReader
-from walkit_data.sync.index import ListedTrial, read_synced_index
 
 CODEBASE_VERSION = "v3.0"
 FPS = int(CAMERA_RATE_HZ)

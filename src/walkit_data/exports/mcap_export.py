@@ -49,8 +49,8 @@ from walkit_data.exports.common import (
 )
 from walkit_data.ownership import Stage, own_output
 from walkit_data.parallel import run_all
+from walkit_data.sync.files import ListedTrial, read_synced_index
 from walkit_data.sync.frames import FrameReader
-from walkit_data.sync.index import ListedTrial, read_synced_index
 
 TOPIC_RGB = "/camera_lower/color/compressed"
 TOPIC_DEPTH = "/camera_lower/depth/raw"

@@ -23,7 +23,6 @@ import pandas as pd
 from walkit_data.atomic import atomic_path, write_json
 from walkit_data.contracts import (
     CLASS_NAMES,
-    FRAMES_FILE,
     LABELS_FILE,
     NO_LABEL,
     NS_PER_MS,
@@ -31,6 +30,7 @@ from walkit_data.contracts import (
     TRANSITIONS_FILE,
 )
 from walkit_data.errors import WalkitError
+from walkit_data.labelling.files import read_labels, read_transitions
 from walkit_data.review.corrections import (
     Correction,
     Review,
@@ -38,6 +38,7 @@ from walkit_data.review.corrections import (
     read_review,
     save_review,
 )
+from walkit_data.sync.files import SyncedFileError, read_frames
 
 if TYPE_CHECKING:
     from pympi.Elan import Eaf
@@ -100,7 +101,7 @@ def _runs(t_ms: list[int], end_ms: int, labels: np.ndarray) -> Iterator[tuple[in
 
 
 def _final_transitions(trial_dir: Path) -> pd.DataFrame:
-    transitions = pd.read_parquet(trial_dir / TRANSITIONS_FILE)
+    transitions = read_transitions(trial_dir, ("stream", "index"))
     final = transitions[transitions["stream"] == "final"].sort_values("index")
     return final.reset_index(drop=True)
 
@@ -132,9 +133,12 @@ def export_trial(
             raise ElanError(
                 f"{file} missing: run `walkit-data label-qc` first", path=trial_dir, trial=name
             )
-    frames = pd.read_parquet(trial_dir / FRAMES_FILE, columns=["frame_index", "t_ns", "rgb_ref"])
-    labels = pd.read_parquet(trial_dir / LABELS_FILE).sort_values("t_ns", kind="stable")
-    final = _final_transitions(trial_dir)
+    try:
+        frames = read_frames(trial_dir, ("frame_index", "t_ns"))
+        labels = read_labels(trial_dir, ("t_ns", "label")).sort_values("t_ns", kind="stable")
+        final = _final_transitions(trial_dir)
+    except SyncedFileError as exc:
+        raise ElanError(exc.reason, path=exc.path, trial=name) from exc
     t0 = int(frames["t_ns"].min())
     t = labels["t_ns"].to_numpy(np.int64)
     t_ms = [round((int(x) - t0) / NS_PER_MS) for x in t]
@@ -454,7 +458,7 @@ def export_elan(synced: Path, out: Path, *, video: bool = True, force: bool = Fa
     """
     from walkit_data.errors import InputMissingError, storage_error
     from walkit_data.ownership import Stage, own_output, recorded_inputs
-    from walkit_data.sync.index import read_synced_index
+    from walkit_data.sync.files import read_synced_index
 
     synced, out = Path(synced), Path(out)
     if not synced.is_dir():

@@ -22,13 +22,13 @@ from typing import Any, Final
 import cv2
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
 from walkit_data.contracts import FRAMES_FILE
 from walkit_data.dataset.masks import background_image, fit_floor, human_mask
 from walkit_data.dataset.options import MaskOptions
 from walkit_data.errors import WalkitError
 from walkit_data.sync.errors import SyncError
+from walkit_data.sync.files import SyncedFileError, read_checked_parquet
 from walkit_data.sync.frames import FrameReader
 
 WINDOW_FRAMES: Final = 30  # frames per background pass (one bag open per second of video)
@@ -126,11 +126,11 @@ class TrialFrames:
         self.trial_dir = trial_dir
         self.name = name
         self.masks = masks or MaskOptions()
-        path = trial_dir / FRAMES_FILE
+        columns = ["frame_index", "rgb_ref", "depth_ref"]
         try:
-            table = pd.read_parquet(path, columns=["frame_index", "rgb_ref", "depth_ref"])
-        except (OSError, ValueError, KeyError) as exc:
-            raise FrameError(f"cannot read the frame references: {exc}", path=path) from exc
+            table = read_checked_parquet(trial_dir / FRAMES_FILE, (), name, columns=columns)
+        except SyncedFileError as exc:
+            raise FrameError(exc.reason, path=exc.path, trial=exc.trial) from exc
         self.rgb_refs: list[str | None] = [_ref(value) for value in table["rgb_ref"]]
         self.depth_refs: list[str | None] = [_ref(value) for value in table["depth_ref"]]
         self.count = len(table)

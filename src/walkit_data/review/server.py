@@ -44,6 +44,7 @@ from walkit_data.contracts import (
     TRANSITIONS_FILE,
 )
 from walkit_data.errors import WalkitError
+from walkit_data.labelling.files import read_labels, read_transitions
 from walkit_data.review.corrections import (
     Review,
     ReviewError,
@@ -54,7 +55,7 @@ from walkit_data.review.corrections import (
     save_review,
 )
 from walkit_data.review.frames import FrameError, FrameKind, FrameStore
-from walkit_data.sync.index import read_synced_index
+from walkit_data.sync.files import read_checked_parquet, read_synced_index
 
 TOKEN_HEADER: Final = "X-Walkit-Token"
 LOCAL_HOSTS: Final = frozenset({"127.0.0.1", "localhost", "::1"})
@@ -222,7 +223,7 @@ class ReviewSite:
         labels: dict[str, list[int]] = {}
         labels_path = trial_dir / LABELS_FILE
         if labels_path.is_file():
-            table = _read(labels_path, name).set_index("frame_index")
+            table = read_labels(trial_dir, ()).set_index("frame_index")
             table = table.reindex(frames["frame_index"])
             for stream, column in {**_LABEL_STREAMS, "final": "label"}.items():
                 if column in table:
@@ -230,7 +231,7 @@ class ReviewSite:
         transitions: dict[str, list[dict[str, Any]]] = {}
         transitions_path = trial_dir / TRANSITIONS_FILE
         if transitions_path.is_file():
-            streams = _read(transitions_path, name)
+            streams = read_transitions(trial_dir, ())
             for stream_name, group in streams.groupby("stream", sort=False):
                 records = group.sort_values("index").to_dict("records")
                 transitions[str(stream_name)] = [_transition(dict(row), t0) for row in records]
@@ -282,10 +283,7 @@ class ReviewSite:
 
 
 def _read(path: Path, trial: str) -> pd.DataFrame:
-    try:
-        return pd.read_parquet(path)
-    except (OSError, ValueError) as exc:
-        raise WalkitError(f"cannot read: {exc}", path=path, trial=trial) from exc
+    return read_checked_parquet(path, (), trial)  # sync's reader: names the file and trial
 
 
 def _transition(row: dict[Any, Any], t0: int) -> dict[str, Any]:
@@ -320,7 +318,7 @@ def _check_against_final(review: Review, trial_dir: Path, name: str) -> None:
     """Every correction names a transition of the final stream by its index and labels."""
     if not review.corrections:
         return
-    table = _read(trial_dir / TRANSITIONS_FILE, name)
+    table = read_transitions(trial_dir, ())
     final = table[table["stream"] == "final"]
     by_index = {int(row["index"]): row for row in final.to_dict("records")}
     seen: set[int] = set()
