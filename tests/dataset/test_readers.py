@@ -22,7 +22,12 @@ from walkit_data.sync.files import SyncedFileError, read_frames, read_synced_tri
 def trial_dir(small_synced: Path, tmp_path: Path) -> Path:
     copy = tmp_path / "synced"
     shutil.copytree(small_synced, copy)
-    return copy / "S01" / "T01"
+    trial = copy / "S01" / "T01"
+    # the dataset tests' synced trials carry no events: a sync with no joystick press
+    pd.DataFrame({"source": ["vel"], "kind": ["cmd"], "t_ns": [0], "value": [0.0]}).to_parquet(
+        trial / "events.parquet"
+    )
+    return trial
 
 
 def test_a_synced_trial_reads_whole_and_sorted_by_time(trial_dir):
