@@ -7,6 +7,7 @@ torch is imported only when a command runs, so `walkit-data --help` works withou
 from __future__ import annotations
 
 import json
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +16,40 @@ from rich.console import Console
 from rich.markup import escape
 
 from walkit_data.commands import input_folder
+from walkit_data.commands.options import Quiet
+
+
+# Choices as enums: typer refuses a bad value before torch is imported. tests/decoder checks
+# that they and the defaults below match decoder/'s (MODEL_NAMES, TrainOptions, InputSpec),
+# which cannot be imported here without torch.
+class ModelName(StrEnum):
+    """The decoder architectures."""
+
+    fast = "fast"
+    resnet50 = "resnet50"
+
+
+class InputName(StrEnum):
+    """How a window of frames becomes an input: their sum or last minus first."""
+
+    add = "add"
+    dif = "dif"
+
+
+class OptimizerName(StrEnum):
+    """AdamW from scratch, or the study's SGD with Nesterov momentum."""
+
+    adamw = "adamw"
+    sgd = "sgd"
+
+
+class SplitName(StrEnum):
+    """The subject-wise splits (contracts.SPLITS)."""
+
+    train = "train"
+    val = "val"
+    test = "test"
+
 
 _console = Console()
 
@@ -48,6 +83,12 @@ _VERIFY = typer.Option(
     help="Check every dataset file read against manifest.json first (sizes, then sha256; "
     "hashes cached in OUT/cache) and refuse a changed dataset.",
 )
+_MODEL = typer.Option(ModelName.fast, "--model", help="The architecture.")
+_INPUT = typer.Option(InputName.add, "--input", help="Window sum (add) or last minus first (dif).")
+_OPTIMIZER = typer.Option(OptimizerName.adamw, "--optimizer", help="AdamW or SGD (Nesterov).")
+_SPLIT = typer.Option(
+    SplitName.test, "--split", help="'test', or 'val' to tune on untrimmed validation trials."
+)
 _BENCH_CHECKPOINT = typer.Option(
     None,
     "--checkpoint",
@@ -64,8 +105,8 @@ def _show(title: str, payload: Any) -> None:
 def train_command(
     dataset: Path = _DATASET,
     out: Path = _OUT,
-    model: str = typer.Option("fast", "--model", help="fast (default) or resnet50."),
-    input_kind: str = typer.Option("add", "--input", help="add (default) or dif."),
+    model: ModelName = _MODEL,
+    input_kind: InputName = _INPUT,
     crop: bool = typer.Option(True, "--crop/--no-crop", help="Crop to the reference ROI."),
     size: int = typer.Option(64, "--size", help="Input side in pixels (224 in the study)."),
     width: int = typer.Option(32, "--width", help="Channels of the fast model's first stage."),
@@ -75,7 +116,7 @@ def train_command(
     ),
     batch_size: int = typer.Option(64, "--batch-size"),
     lr: float = typer.Option(2e-3, "--lr", help="Initial learning rate."),
-    optimizer: str = typer.Option("adamw", "--optimizer", help="adamw or sgd (Nesterov)."),
+    optimizer: OptimizerName = _OPTIMIZER,
     patience: int = typer.Option(12, "--patience", help="Early stopping patience (epochs)."),
     no_augment: bool = typer.Option(False, "--no-augment", help="Train without augmentation."),
     colour_jitter: bool = typer.Option(
@@ -90,6 +131,7 @@ def train_command(
     threads: int = _THREADS,
     restart: bool = typer.Option(False, "--restart", help="Ignore an existing checkpoint."),
     verify: bool = _VERIFY,
+    quiet: Quiet = False,
 ) -> None:
     """Train on the train split; checkpoint and early-stop on validation macro-F1; resumable."""
     from walkit_data.decoder.errors import require_torch
@@ -99,14 +141,14 @@ def train_command(
     from walkit_data.decoder.train import TrainOptions, train
 
     options = TrainOptions(
-        model=model,
+        model=model.value,
         width=width,
-        input=InputSpec(kind=input_kind, crop=crop, size=size),  # type: ignore[arg-type]
+        input=InputSpec(kind=input_kind.value, crop=crop, size=size),  # type: ignore[arg-type]
         max_epochs=max_epochs,
         max_minutes=max_minutes,
         batch_size=batch_size,
         lr=lr,
-        optimizer=optimizer,
+        optimizer=optimizer.value,
         patience=patience,
         augment=not no_augment,
         colour_jitter=colour_jitter,
@@ -114,7 +156,7 @@ def train_command(
         threads=threads,
         transitions=transitions,
     )
-    summary = train(dataset, out, options, restart=restart, verify=verify)
+    summary = train(dataset, out, options, restart=restart, verify=verify, show_progress=not quiet)
     _console.print(
         f"trained {summary.epochs} epochs ({summary.stop_reason}) in {summary.train_seconds:.0f} s;"
         f" best validation macro-F1 {summary.best_val_f1:.4f} at epoch {summary.best_epoch};"
@@ -132,6 +174,7 @@ def evaluate_command(
     ),
     threads: int = _THREADS,
     verify: bool = _VERIFY,
+    quiet: Quiet = False,
 ) -> None:
     """Macro accuracy/precision/recall/F1 and confusion matrices per split; grad-CAM focus."""
     from walkit_data.decoder.errors import require_torch
@@ -146,6 +189,7 @@ def evaluate_command(
         gradcam_max=gradcam_max or None,
         threads=threads,
         verify=verify,
+        show_progress=not quiet,
     )
     table = {
         split: {k: round(m[k], 4) for k in ("accuracy", "precision", "recall", "f1")}
@@ -172,24 +216,20 @@ def online_command(
         "--stop-interrupts/--no-stop-interrupts",
         help="STOP may cut the minimum action short (--no-stop-interrupts: the study's rule).",
     ),
-    split: str = typer.Option(
-        "test", "--split", help="'test', or 'val' to tune on untrimmed validation trials."
-    ),
+    split: SplitName = _SPLIT,
     max_trials: int | None = typer.Option(None, "--max-trials", help="Only the first trials."),
     synced: Path | None = _SYNCED,
     threads: int = _ONLINE_THREADS,
     verify: bool = _VERIFY,
+    quiet: Quiet = False,
 ) -> None:
     """Decode the untrimmed test trials as a 30 Hz stream; IA, wIA, IP, cIP and delays."""
     from walkit_data.decoder.errors import require_torch
 
     require_torch()
-    from walkit_data.contracts import SPLITS
     from walkit_data.decoder.online import online, results_name
     from walkit_data.decoder.postprocess import INTERRUPTING
 
-    if split not in SPLITS:
-        raise typer.BadParameter(f"--split is train, val or test, got {split!r}")
     section = online(
         dataset,
         out,
@@ -198,11 +238,12 @@ def online_command(
         min_action_s=min_action,
         confirm_steps=confirm,
         interrupting=INTERRUPTING if stop_interrupts else (),
-        split=split,
+        split=split.value,
         max_trials=max_trials,
         synced=synced,
         threads=threads,
         verify=verify,
+        show_progress=not quiet,
     )
     _show("online average over trials", section["average"])
     _show("transition delays (s)", section["delay_summary"])
@@ -211,7 +252,7 @@ def online_command(
         name, error = f"{trial['subject']}/{trial['trial']}", str(trial["error"])
         message = error if error.startswith(f"{name}: ") else f"{name}: {error}"
         _console.print(f"[red]failed[/] {escape(message)}", highlight=False, soft_wrap=True)
-    _console.print(f"written {out / 'metrics.json'} and {out / results_name(split)}/")
+    _console.print(f"written {out / 'metrics.json'} and {out / results_name(split.value)}/")
     if failed:
         # The others are decoded and scored; the run as a whole is not a success.
         _console.print(f"{len(failed)} of {len(section['trials'])} trials failed")

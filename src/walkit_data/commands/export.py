@@ -7,24 +7,32 @@ from typing import TYPE_CHECKING
 
 import typer
 
+from walkit_data.commands.options import (
+    DEFAULT_JOBS,
+    DEFAULT_TEST,
+    DEFAULT_VAL,
+    Jobs,
+    LegacyProgress,
+    Quiet,
+    TestSubjects,
+    ValSubjects,
+    parse_subjects,
+    show_progress,
+)
+
 if TYPE_CHECKING:
     from walkit_data.exports.common import Splits
 
 export_app = typer.Typer(help="Exports to other tools.", no_args_is_help=True)
 
 _SYNCED = typer.Argument(Path("synced"), help="Synced and labelled trials (sync, label-qc).")
-_JOBS = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes.")
-_TEST = typer.Option("8,11,15", help="Test subjects, comma-separated.")
-_VAL = typer.Option("5", help="Validation subjects, comma-separated.")
-_PROGRESS = typer.Option(True, help="Show the progress bar.")
 
 
 def _splits(test_subjects: str, val_subjects: str) -> Splits:
-    from walkit_data.commands.dataset import _subjects
     from walkit_data.exports.common import Splits
 
     try:
-        return Splits(_subjects(test_subjects), _subjects(val_subjects))
+        return Splits(parse_subjects(test_subjects), parse_subjects(val_subjects))
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--val-subjects") from exc
 
@@ -43,10 +51,11 @@ def _report(command: str, line: str, errors: list[str], out: Path) -> None:
 def export_lerobot_command(
     synced: Path = _SYNCED,
     out: Path = typer.Option(Path("lerobot"), "--out", "-o", help="LeRobot dataset folder."),  # noqa: B008
-    jobs: int = _JOBS,
-    test_subjects: str = _TEST,
-    val_subjects: str = _VAL,
-    progress: bool = _PROGRESS,
+    jobs: Jobs = DEFAULT_JOBS,
+    test_subjects: TestSubjects = DEFAULT_TEST,
+    val_subjects: ValSubjects = DEFAULT_VAL,
+    quiet: Quiet = False,
+    progress: LegacyProgress = True,
     force: bool = typer.Option(
         False, "--force", help="Re-encode every trial; take over a folder from another synced/."
     ),
@@ -56,7 +65,12 @@ def export_lerobot_command(
 
     splits = _splits(test_subjects, val_subjects)
     summary = export_lerobot(
-        synced, out, splits=splits, jobs=jobs, force=force, show_progress=progress
+        synced,
+        out,
+        splits=splits,
+        jobs=jobs,
+        force=force,
+        show_progress=show_progress(quiet, progress),
     )
     _report(
         "export lerobot",
@@ -79,8 +93,9 @@ def export_mcap_command(
     hfov_deg: float = typer.Option(
         75.0, "--hfov-deg", min=1.0, max=179.0, help="The camera's horizontal field of view."
     ),
-    jobs: int = _JOBS,
-    progress: bool = _PROGRESS,
+    jobs: Jobs = DEFAULT_JOBS,
+    quiet: Quiet = False,
+    progress: LegacyProgress = True,
     force: bool = typer.Option(
         False, "--force", help="Rewrite every trial; take over a folder from another synced/."
     ),
@@ -95,7 +110,7 @@ def export_mcap_command(
         hfov_deg=hfov_deg,
         jobs=jobs,
         force=force,
-        show_progress=progress,
+        show_progress=show_progress(quiet, progress),
     )
     _report(
         "export mcap",

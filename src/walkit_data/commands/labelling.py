@@ -2,16 +2,24 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 
 import typer
 
-from walkit_data.commands.options import Scheduler, per_trial_work
+from walkit_data.commands.options import DEFAULT_JOBS, Jobs, Quiet, Scheduler, per_trial_work
+
+
+class FailOn(StrEnum):
+    """The verdict from which label-qc exits 1."""
+
+    warn = "warn"
+    fail = "fail"
+
 
 _SYNCED = typer.Argument(Path("synced"), help="Synced trials (from `walkit-data sync`).")
 _OUT = typer.Option(Path("reports"), "--out", "-o", help="Report folder.")
-_JOBS = typer.Option(2, "--jobs", "-j", min=1, help="Worker processes.")
-_FAIL_ON = typer.Option("fail", "--fail-on", help="Exit 1 when a trial is at least: warn | fail.")
+_FAIL_ON = typer.Option(FailOn.fail, "--fail-on", help="Exit 1 when a trial is at least this.")
 _THRESHOLDS = typer.Option(
     None,
     "--thresholds",
@@ -28,11 +36,12 @@ _FORCE = typer.Option(False, "--force", help="Redo trials whose inputs did not c
 def label_qc_command(
     synced: Path = _SYNCED,
     out: Path = _OUT,
-    jobs: int = _JOBS,
-    fail_on: str = _FAIL_ON,
+    jobs: Jobs = DEFAULT_JOBS,
+    fail_on: FailOn = _FAIL_ON,
     thresholds: Path | None = _THRESHOLDS,
     thumbnails: bool = _THUMBNAILS,
     force: bool = _FORCE,
+    quiet: Quiet = False,
     scheduler: Scheduler = None,
 ) -> None:
     """Label every synced trial (JOY, VEL, Xsens, final) and write the QC report."""
@@ -41,18 +50,17 @@ def label_qc_command(
 
     from walkit_data.labelling.pipeline import label_qc
 
-    if fail_on not in ("warn", "fail"):
-        raise typer.BadParameter("must be warn or fail", param_hint="--fail-on")
     # Labelling writes labels.parquet and transitions.parquet into synced/ too.
     with per_trial_work(scheduler, inputs=[synced], outputs=[out, synced]):
         summary = label_qc(
             synced,
             out,
             jobs=jobs,
-            fail_on=fail_on,
+            fail_on=fail_on.value,
             thresholds=thresholds,
             thumbnails=thumbnails,
             force=force,
+            show_progress=not quiet,
         )
     console = Console()
     counts = ", ".join(
@@ -67,7 +75,7 @@ def label_qc_command(
     for error in summary.errors:
         console.print(f"[red]failed:[/] {escape(error)}", highlight=False, soft_wrap=True)
     console.print(f"report: {summary.index_html}  (qc.json, summary.md beside it)")
-    raise typer.Exit(summary.exit_code(fail_on))
+    raise typer.Exit(summary.exit_code(fail_on.value))
 
 
 def register(app: typer.Typer) -> None:

@@ -1,15 +1,66 @@
-"""Options shared by several stage commands, defined once."""
+"""Options shared by several stage commands, defined once.
+
+A command declares `jobs: Jobs = DEFAULT_JOBS`, `quiet: Quiet = False` and so on; the spelling,
+help and bounds live here only. Keep this module light (no numpy, no stage imports): typer
+builds every command's options at start-up, and a bad value must fail before a heavy import.
+"""
 
 from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Final
 
 import typer
 
 from walkit_data.cluster import SCHEDULER_ENV, ClusterError, local_workers
+from walkit_data.contracts import DEFAULT_TEST_SUBJECTS, DEFAULT_VAL_SUBJECTS
+
+# One default for every stage: two workers are a gain on any machine and safe on a laptop.
+DEFAULT_JOBS: Final = 2
+
+Jobs = Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes.")]
+
+Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
+
+# The spelling build-balanced and the exports had before `--quiet`: kept, hidden, so scripts
+# that pass it still run.
+LegacyProgress = Annotated[
+    bool, typer.Option("--progress/--no-progress", hidden=True, help="Old form of --quiet.")
+]
+
+
+def show_progress(quiet: bool, progress: bool = True) -> bool:
+    """Whether to draw progress bars, from `--quiet` and the hidden `--no-progress`."""
+    return progress and not quiet
+
+
+def _subject_list(subjects: Sequence[int]) -> str:
+    return ",".join(str(subject) for subject in subjects)
+
+
+def parse_subjects(text: str) -> tuple[int, ...]:
+    """Subject numbers from `8,11,15` (an `S` prefix allowed: `S08,S11`); `` gives none."""
+    try:
+        return tuple(int(part.strip().lstrip("Ss")) for part in text.split(",") if part.strip())
+    except ValueError as exc:
+        raise typer.BadParameter(f"expected subject numbers like 8,11,15, got {text!r}") from exc
+
+
+def parse_names(text: str) -> tuple[str, ...]:
+    """The names of a comma-separated list, blanks dropped."""
+    return tuple(name.strip() for name in text.split(",") if name.strip())
+
+
+DEFAULT_TEST: Final = _subject_list(DEFAULT_TEST_SUBJECTS)
+DEFAULT_VAL: Final = _subject_list(DEFAULT_VAL_SUBJECTS)
+TestSubjects = Annotated[
+    str, typer.Option("--test-subjects", help="Test subjects, comma-separated.")
+]
+ValSubjects = Annotated[
+    str, typer.Option("--val-subjects", help="Validation subjects, comma-separated.")
+]
 
 
 def _valid_scheduler(value: str | None) -> str | None:
@@ -31,7 +82,7 @@ Scheduler = Annotated[
         callback=_valid_scheduler,
         help="Run the per-trial work on a Dask cluster: a scheduler address (tcp://host:8786), "
         "a scheduler file (.json), or local:N for a LocalCluster of N worker processes. "
-        "Needs the [dask] extra; inputs and outputs must be on a file system every worker sees.",
+        "Needs the \\[dask] extra; inputs and outputs must be on a file system every worker sees.",
     ),
 ]
 

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from walkit_data.commands.options import Scheduler, per_trial_work
+from walkit_data.commands.options import DEFAULT_JOBS, Jobs, Quiet, Scheduler, per_trial_work
 
 
 class _Format(StrEnum):
@@ -39,7 +39,7 @@ def register(app: typer.Typer) -> None:
         subjects: Annotated[int, typer.Option(min=1, help="Number of participants (S01..).")] = 15,
         out: Annotated[Path, typer.Option(help="The raw/ folder to write.")] = Path("raw"),
         seed: Annotated[int, typer.Option(min=0, help="Acquisition seed.")] = 0,
-        jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes.")] = 1,
+        jobs: Jobs = DEFAULT_JOBS,
         fmt: Annotated[
             _Format, typer.Option("--format", help="ROS 1 bag, or ROS 2 bag with MCAP storage.")
         ] = _Format.rosbag1,
@@ -64,6 +64,7 @@ def register(app: typer.Typer) -> None:
             int | None,
             typer.Option(min=1, help="Only the first K trials of each subject (quick runs)."),
         ] = None,
+        quiet: Quiet = False,
         scheduler: Scheduler = None,
     ) -> None:
         """Simulate an acquisition: walker bags, Xsens MVNX exports and truth, as raw/."""
@@ -87,6 +88,7 @@ def register(app: typer.Typer) -> None:
                 protocol_path=protocol,
                 options=options,
                 trials=trials,
+                show_progress=not quiet,
             )
         console = Console()
         megabytes = summary.bytes_written / 1e6

@@ -7,10 +7,12 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from walkit_data.commands.options import DEFAULT_JOBS, Jobs, Quiet, Scheduler, per_trial_work
+from walkit_data.sync.clock import DEFAULT_FOLLOW_LAG_S
+from walkit_data.sync.guards import MAX_DRIFT_PPM
+
 if TYPE_CHECKING:
     from walkit_data.sync.pipeline import SyncSummary
-
-from walkit_data.commands.options import Scheduler, per_trial_work
 
 
 def _print_summary(summary: SyncSummary) -> None:
@@ -67,7 +69,7 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path, typer.Option("--out", "-o", help="The synced/ folder.")] = Path(
             "synced"
         ),
-        jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes.")] = 1,
+        jobs: Jobs = DEFAULT_JOBS,
         force: Annotated[bool, typer.Option("--force", help="Redo up-to-date trials.")] = False,
         follow_lag_ms: Annotated[
             float,
@@ -76,15 +78,15 @@ def register(app: typer.Typer) -> None:
                 help="Pelvis lag behind the walker assumed when no recDate anchor fixes the "
                 "Xsens latency.",
             ),
-        ] = 100.0,
+        ] = DEFAULT_FOLLOW_LAG_S * 1e3,
         allow_clock_drift_ppm: Annotated[
             float | None,
             typer.Option(
                 "--allow-clock-drift-ppm",
                 min=0.0,
                 metavar="N",
-                help="Accept an Xsens clock drift up to N ppm (default 200: beyond it the "
-                "recording is another trial's, or cut).",
+                help=f"Accept an Xsens clock drift up to N ppm (default {MAX_DRIFT_PPM:g}: beyond "
+                "it the recording is another trial's, or cut).",
             ),
         ] = None,
         allow_duration_mismatch: Annotated[
@@ -95,7 +97,7 @@ def register(app: typer.Typer) -> None:
                 "than 2 % or 1 s (the larger); its stop trigger is then not used for the drift.",
             ),
         ] = False,
-        quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+        quiet: Quiet = False,
         export_layout: Annotated[
             Path | None,
             typer.Option(
@@ -112,7 +114,6 @@ def register(app: typer.Typer) -> None:
 
         Exit status: 0 when every trial synced, 1 when some failed, 2 on usage errors.
         """
-        from walkit_data.sync.guards import MAX_DRIFT_PPM
         from walkit_data.sync.pipeline import sync_acquisition
 
         with per_trial_work(scheduler, inputs=[raw], outputs=[out]):
