@@ -54,56 +54,26 @@ def _table(summary: BuildSummary) -> str:
     return "\n".join(lines)
 
 
-def write_card(
-    target: Path, info: dict[str, Any], summary: BuildSummary, *, front_matter: str = ""
-) -> None:
-    """Write the dataset card: what the dataset is, how it was built, counts, options, limits.
+# The card's sections in order, each a function of info.json and the build summary; the card is
+# their texts, a blank line between them.
 
-    Args:
-        target: dataset/README.md.
-        info: the info.json content.
-        summary: the build's summary.
-        front_matter: the hub's YAML header (`hub.card_front_matter`), first in the file.
-    """
-    options = info["source"]["options"]
-    masks = info["masks"]
-    transitions = info.get("transitions", {})
-    skipped = info["skipped"]
-    dropped = info["dropped_for_balance"]
-    skipped_lines = (
-        "\n".join(
-            f"- {s['subject']}/{s['trial']}{' ' + s['class'] if s['class'] else ''}: {s['reason']}"
-            for s in skipped
-        )
-        or "- none"
-    )
-    dropped_lines = (
-        "\n".join(f"- {s['subject']}/{s['trial']} {s['class']}: {s['reason']}" for s in dropped)
-        or "- none"
-    )
-    images = info["images"]
-    embedded = bool(options.get("embed_images", False))
-    image_note = (
-        "`rgb`, `depth` and `mask` (the PNG bytes, the hub's `Image` feature) besides the paths"
-        if embedded
-        else "no image bytes: the `*_path` columns name the PNG files (`--embed-images` packs them)"
-    )
-    untrimmed_example = (
-        'untrimmed = load_dataset("dataset/", "untrimmed")  # whole test trials at 30 Hz\n'
-        if info["untrimmed"]["trials"]
-        else ""
-    )
-    text = (
-        front_matter
-        + f"""# WALKit balanced frame dataset
+
+def _header(info: dict[str, Any], summary: BuildSummary) -> str:
+    """Title, what the frames show, the counts plot."""
+    return f"""# WALKit balanced frame dataset
 
 Frames of the smart walker's lower RGB-D camera (the user's legs and feet), labelled with the
 user's motion: STOP (0), WALK (1), turn right TR (2), turn left TL (3). Built by
 `{info["source"]["tool"]}` (`walkit-data build-balanced`) from `{info["source"]["synced"]}/`.
 
 ![sequences per split and class](meta/counts.png)
+"""
 
-## Counts
+
+def _counts(info: dict[str, Any], summary: BuildSummary) -> str:
+    """Sequences, frames and windows per split; untrimmed and transition frames."""
+    transitions = info.get("transitions", {})
+    return f"""## Counts
 
 {summary.sequences} sequences of {info["sequence_length"]} consecutive frames at {info["fps"]:g} Hz,
 {summary.frames} frames; decoder inputs are sliding windows of {info["window"]} frames, stride 1,
@@ -118,8 +88,15 @@ Untrimmed trials ({", ".join(info["untrimmed"].get("splits", ["test"])) or "none
 Transition frames: {transitions.get("frames", 0)} frames of {transitions.get("trials", 0)} train
 and validation trials, within {transitions.get("seconds_around_change", 0):g} s of every label
 change, at {info["fps"]:g} Hz, under `transitions/SXX/TYY/`.
+"""
 
-## How it was built
+
+def _how_built(info: dict[str, Any], summary: BuildSummary) -> str:
+    """Frame picking, class bounds, the draw, splits, images and masks."""
+    options = info["source"]["options"]
+    masks = info["masks"]
+    images = info["images"]
+    return f"""## How it was built
 
 - Every trial's 30 Hz frames are picked by time onto a {info["fps"]:g} Hz grid (nearest frame
   within {options["time_tolerance_ms"]:.1f} ms; a dropped, duplicated or unreadable frame
@@ -149,8 +126,18 @@ change, at {info["fps"]:g} Hz, under `transitions/SXX/TYY/`.
   flagged: `mask_valid` is false and `mask_reason` says why. Balanced set:
   {masks["balanced"]["flagged"]} of {masks["balanced"]["frames"]} masks flagged; untrimmed:
   {masks["untrimmed"]["flagged"]} of {masks["untrimmed"]["frames"]}.
+"""
 
-## Files
+
+def _files(info: dict[str, Any], summary: BuildSummary) -> str:
+    """Every file of the dataset and its columns."""
+    embedded = bool(info["source"]["options"].get("embed_images", False))
+    image_note = (
+        "`rgb`, `depth` and `mask` (the PNG bytes, the hub's `Image` feature) besides the paths"
+        if embedded
+        else "no image bytes: the `*_path` columns name the PNG files (`--embed-images` packs them)"
+    )
+    return f"""## Files
 
 - `data/{{train,validation,test}}-NNNNN-of-NNNNN.parquet`: one row per frame, one file (or
   shards) per split as the Hugging Face hub names them: split, subject, trial, sequence_id,
@@ -168,8 +155,17 @@ change, at {info["fps"]:g} Hz, under `transitions/SXX/TYY/`.
   around every label change, {info["fps"]:g} Hz, same columns (sequence_id = the span in the
   trial, position in the span, label per frame): what a decoder needs to place a transition.
 - `manifest.json`: sha256 of every file; `walkit-data dataset verify .` rechecks it.
+"""
 
-## Loading
+
+def _loading(info: dict[str, Any], summary: BuildSummary) -> str:
+    """pandas, PyTorch, `datasets` and DuckDB examples (a test runs them)."""
+    untrimmed_example = (
+        'untrimmed = load_dataset("dataset/", "untrimmed")  # whole test trials at 30 Hz\n'
+        if info["untrimmed"]["trials"]
+        else ""
+    )
+    return f"""## Loading
 
 The front matter declares three configs: `balanced` (the default: `data/`), `transitions` and
 `untrimmed`, each with its splits (`validation` is the contract's `val`). Run from the folder
@@ -209,16 +205,36 @@ query = \"\"\"
 \"\"\"
 print(duckdb.sql(query))
 ```
+"""
 
-## Skipped trials
+
+def _skipped(info: dict[str, Any], summary: BuildSummary) -> str:
+    """The trials left out, and the sequences dropped for balance, with reasons."""
+    skipped_lines = (
+        "\n".join(
+            f"- {s['subject']}/{s['trial']}{' ' + s['class'] if s['class'] else ''}: {s['reason']}"
+            for s in info["skipped"]
+        )
+        or "- none"
+    )
+    dropped_lines = (
+        "\n".join(
+            f"- {s['subject']}/{s['trial']} {s['class']}: {s['reason']}"
+            for s in info["dropped_for_balance"]
+        )
+        or "- none"
+    )
+    return f"""## Skipped trials
 
 {skipped_lines}
 
 Dropped to keep the classes balanced:
 
 {dropped_lines}
+"""
 
-## Limits
+
+_LIMITS = """## Limits
 
 - Labels come from the JOY, VEL and Xsens streams, not from a human annotator; sequences keep
   away from class boundaries, so the balanced set holds no transition frames (`transitions/`
@@ -227,5 +243,26 @@ Dropped to keep the classes balanced:
 - The floor plane assumes a flat floor; masks lose the lowest part of the feet (closer to the
   floor than the tolerance).
 """
-    )
+
+
+def _limits(info: dict[str, Any], summary: BuildSummary) -> str:
+    """What the labels and masks cannot do."""
+    return _LIMITS
+
+
+_SECTIONS = (_header, _counts, _how_built, _files, _loading, _skipped, _limits)
+
+
+def write_card(
+    target: Path, info: dict[str, Any], summary: BuildSummary, *, front_matter: str = ""
+) -> None:
+    """Write the dataset card: what the dataset is, how it was built, counts, options, limits.
+
+    Args:
+        target: dataset/README.md.
+        info: the info.json content.
+        summary: the build's summary.
+        front_matter: the hub's YAML header (`hub.card_front_matter`), first in the file.
+    """
+    text = front_matter + "\n".join(section(info, summary) for section in _SECTIONS)
     write_text(target, text)
