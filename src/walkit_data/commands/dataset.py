@@ -152,9 +152,6 @@ def build_balanced_command(
     scheduler: Scheduler = None,
 ) -> None:
     """Build the balanced frame dataset and the untrimmed test trials from synced/."""
-    from walkit_data.dataset.build import build_balanced
-    from walkit_data.dataset.errors import TrialsFailedError
-
     options = _build_options(
         seed=seed,
         margin=margin,
@@ -170,30 +167,54 @@ def build_balanced_command(
         max_foreground=max_foreground,
     )
     with per_trial_work(scheduler, inputs=[synced], outputs=[out]):
-        try:
-            summary = build_balanced(
-                synced,
-                out,
-                options=options,
-                jobs=jobs,
-                show_progress=show_progress(quiet, progress),
-                plan_only=plan_only,
-                force=force,
-            )
-        except TrialsFailedError as exc:
-            _console.print(
-                f"build-balanced: 0 trials ok, {len(exc.failures)} failed", highlight=False
-            )
-            _print_failures(exc.failures)
-            raise
-        _console.print(
-            f"build-balanced: {summary.trials_ok} trials ok ({summary.trials_written} written, "
-            f"{summary.trials_reused} already done), {len(summary.failed)} failed -> {out}",
-            highlight=False,
+        summary = _build(
+            synced,
+            out,
+            options,
+            jobs=jobs,
+            progress_bars=show_progress(quiet, progress),
+            plan_only=plan_only,
+            force=force,
         )
     _print_build(summary, out)
     if summary.failed:
         raise typer.Exit(1)
+
+
+def _build(
+    synced: Path,
+    out: Path,
+    options: BuildOptions,
+    *,
+    jobs: int,
+    progress_bars: bool,
+    plan_only: bool,
+    force: bool,
+) -> BuildSummary:
+    """Run the build and print its first line (the trials ok, written, reused and failed)."""
+    from walkit_data.dataset.build import build_balanced
+    from walkit_data.dataset.errors import TrialsFailedError
+
+    try:
+        summary = build_balanced(
+            synced,
+            out,
+            options=options,
+            jobs=jobs,
+            show_progress=progress_bars,
+            plan_only=plan_only,
+            force=force,
+        )
+    except TrialsFailedError as exc:
+        _console.print(f"build-balanced: 0 trials ok, {len(exc.failures)} failed", highlight=False)
+        _print_failures(exc.failures)
+        raise
+    _console.print(
+        f"build-balanced: {summary.trials_ok} trials ok ({summary.trials_written} written, "
+        f"{summary.trials_reused} already done), {len(summary.failed)} failed -> {out}",
+        highlight=False,
+    )
+    return summary
 
 
 def _print_build(summary: BuildSummary, out: Path) -> None:

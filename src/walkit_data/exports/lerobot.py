@@ -558,31 +558,10 @@ def assemble(out: Path, staged: list[tuple[str, StagedEpisode]], claim: OutputCl
     Episodes are ordered by split (train, validation, test), then subject and trial, so that
     info.json's `splits` are ranges of episode indices.
     """
-    order = {split: rank for rank, split in enumerate(HF_SPLITS)}
-    staged = sorted(
-        staged,
-        key=lambda item: (order[item[0]], int(item[1].subject[1:]), int(item[1].trial[1:])),
-    )
-    shapes = {episode.shape for _, episode in staged}
-    if len(shapes) != 1:
-        raise ExportFailedError(
-            f"trials have different image sizes {sorted(shapes)}: one LeRobot dataset holds one",
-            path=out,
-        )
-    shape = shapes.pop()
+    staged, shape = _in_order(out, staged)
     tasks = sorted({episode.task for _, episode in staged})
     task_index = {task: i for i, task in enumerate(tasks)}
-    written = [
-        STAGING_DIR,
-        "meta/info.json",
-        "meta/stats.json",
-        "meta/tasks.parquet",
-        EPISODES_PATH,
-    ]
-    for number in range(len(staged)):
-        chunk, file = divmod(number, CHUNKS_SIZE)
-        written.append(DATA_PATH.format(chunk_index=chunk, file_index=file))
-        written.append(VIDEO_PATH.format(video_key=RGB_KEY, chunk_index=chunk, file_index=file))
+    written = _files_written(len(staged))
     stale = claim.files - set(written) - {f"{STAGING_DIR}/{e.folder.name}" for _, e in staged}
     claim.note_written(written)
     episodes: list[dict[str, Any]] = []
@@ -590,56 +569,13 @@ def assemble(out: Path, staged: list[tuple[str, StagedEpisode]], claim: OutputCl
     split_ranges: dict[str, list[int]] = {}
     first = 0
     for number, (split, episode) in enumerate(staged):
-        chunk, file = divmod(number, CHUNKS_SIZE)
-        rows = pq.read_table(episode.folder / ROWS_FILE)
-        n = rows.num_rows
-        if n != episode.length:
-            raise ExportFailedError(
-                f"holds {n} rows, its summary {episode.length}", path=episode.folder / ROWS_FILE
-            )
-        rows = rows.append_column("index", pa.array(np.arange(first, first + n, dtype=np.int64)))
-        rows = rows.append_column("episode_index", pa.array(np.full(n, number, dtype=np.int64)))
-        rows = rows.append_column(
-            "task_index", pa.array(np.full(n, task_index[episode.task], dtype=np.int64))
-        )
-        state_len = len(STATE_NAMES)
-        rows = rows.replace_schema_metadata(_hf_metadata(state_len, len(ACTION_NAMES)))
-        with atomic_path(out / DATA_PATH.format(chunk_index=chunk, file_index=file)) as tmp:
-            pq.write_table(rows, tmp)
-        _link_or_copy(
-            episode.folder / VIDEO_FILE,
-            out / VIDEO_PATH.format(video_key=RGB_KEY, chunk_index=chunk, file_index=file),
-        )
-        record: dict[str, Any] = {
-            "episode_index": number,
-            "tasks": [episode.task],
-            "length": n,
-            "data/chunk_index": chunk,
-            "data/file_index": file,
-            "dataset_from_index": first,
-            "dataset_to_index": first + n,
-            f"videos/{RGB_KEY}/chunk_index": chunk,
-            f"videos/{RGB_KEY}/file_index": file,
-            f"videos/{RGB_KEY}/from_timestamp": 0.0,
-            f"videos/{RGB_KEY}/to_timestamp": n / FPS,
-            "meta/episodes/chunk_index": 0,
-            "meta/episodes/file_index": 0,
-            "subject": episode.subject,
-            "trial": episode.trial,
-            "split": split,
-        }
-        values = _numeric_columns(rows)
+        record, values = _write_episode(out, number, split, episode, first, task_index)
         for key, array in values.items():
             numeric.setdefault(key, []).append(array)
-            for stat, stat_value in _numeric_stats(array).items():
-                record[f"stats/{key}/{stat}"] = stat_value
-        for key, image_stat in episode.image_stats.items():
-            for stat, stat_value in image_stat.items():
-                record[f"stats/{key}/{stat}"] = np.asarray(stat_value).reshape(-1).tolist()
         episodes.append(record)
         span = split_ranges.setdefault(split, [number, number])
         span[1] = number + 1
-        first += n
+        first += record["length"]
     stats: dict[str, Any] = {
         key: _numeric_stats(np.concatenate(parts)) for key, parts in numeric.items()
     }
@@ -653,12 +589,119 @@ def assemble(out: Path, staged: list[tuple[str, StagedEpisode]], claim: OutputCl
         frame.to_parquet(tmp)
     with atomic_path(out / "meta/stats.json") as tmp:
         tmp.write_text(json.dumps(stats, indent=2) + "\n", encoding="utf-8")
-    info = {
+    info = _info(len(staged), first, len(tasks), split_ranges, shape)
+    with atomic_path(out / "meta/info.json") as tmp:
+        tmp.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+    _remove_own(out, claim, stale)  # files of an earlier export that this one no longer has
+    claim.settle(set(written) | {f"{STAGING_DIR}/{e.folder.name}" for _, e in staged})
+    return first
+
+
+def _in_order(
+    out: Path, staged: list[tuple[str, StagedEpisode]]
+) -> tuple[list[tuple[str, StagedEpisode]], tuple[int, int]]:
+    """The episodes by split, subject and trial, and their one image shape (else an error)."""
+    order = {split: rank for rank, split in enumerate(HF_SPLITS)}
+    staged = sorted(
+        staged,
+        key=lambda item: (order[item[0]], int(item[1].subject[1:]), int(item[1].trial[1:])),
+    )
+    shapes = {episode.shape for _, episode in staged}
+    if len(shapes) != 1:
+        raise ExportFailedError(
+            f"trials have different image sizes {sorted(shapes)}: one LeRobot dataset holds one",
+            path=out,
+        )
+    return staged, shapes.pop()
+
+
+def _files_written(episodes: int) -> list[str]:
+    """Every file (and the staging folder) an export of this many episodes writes."""
+    written = [
+        STAGING_DIR,
+        "meta/info.json",
+        "meta/stats.json",
+        "meta/tasks.parquet",
+        EPISODES_PATH,
+    ]
+    for number in range(episodes):
+        chunk, file = divmod(number, CHUNKS_SIZE)
+        written.append(DATA_PATH.format(chunk_index=chunk, file_index=file))
+        written.append(VIDEO_PATH.format(video_key=RGB_KEY, chunk_index=chunk, file_index=file))
+    return written
+
+
+def _write_episode(
+    out: Path,
+    number: int,
+    split: str,
+    episode: StagedEpisode,
+    first: int,
+    task_index: dict[str, int],
+) -> tuple[dict[str, Any], dict[str, Array]]:
+    """Write one episode's data file and video; its episodes-table record and numeric columns."""
+    chunk, file = divmod(number, CHUNKS_SIZE)
+    rows = pq.read_table(episode.folder / ROWS_FILE)
+    n = rows.num_rows
+    if n != episode.length:
+        raise ExportFailedError(
+            f"holds {n} rows, its summary {episode.length}", path=episode.folder / ROWS_FILE
+        )
+    rows = rows.append_column("index", pa.array(np.arange(first, first + n, dtype=np.int64)))
+    rows = rows.append_column("episode_index", pa.array(np.full(n, number, dtype=np.int64)))
+    rows = rows.append_column(
+        "task_index", pa.array(np.full(n, task_index[episode.task], dtype=np.int64))
+    )
+    state_len = len(STATE_NAMES)
+    rows = rows.replace_schema_metadata(_hf_metadata(state_len, len(ACTION_NAMES)))
+    with atomic_path(out / DATA_PATH.format(chunk_index=chunk, file_index=file)) as tmp:
+        pq.write_table(rows, tmp)
+    _link_or_copy(
+        episode.folder / VIDEO_FILE,
+        out / VIDEO_PATH.format(video_key=RGB_KEY, chunk_index=chunk, file_index=file),
+    )
+    record: dict[str, Any] = {
+        "episode_index": number,
+        "tasks": [episode.task],
+        "length": n,
+        "data/chunk_index": chunk,
+        "data/file_index": file,
+        "dataset_from_index": first,
+        "dataset_to_index": first + n,
+        f"videos/{RGB_KEY}/chunk_index": chunk,
+        f"videos/{RGB_KEY}/file_index": file,
+        f"videos/{RGB_KEY}/from_timestamp": 0.0,
+        f"videos/{RGB_KEY}/to_timestamp": n / FPS,
+        "meta/episodes/chunk_index": 0,
+        "meta/episodes/file_index": 0,
+        "subject": episode.subject,
+        "trial": episode.trial,
+        "split": split,
+    }
+    values = _numeric_columns(rows)
+    for key, array in values.items():
+        for stat, stat_value in _numeric_stats(array).items():
+            record[f"stats/{key}/{stat}"] = stat_value
+    for key, image_stat in episode.image_stats.items():
+        for stat, stat_value in image_stat.items():
+            record[f"stats/{key}/{stat}"] = np.asarray(stat_value).reshape(-1).tolist()
+    return record, values
+
+
+def _info(
+    episodes: int,
+    frames: int,
+    tasks: int,
+    split_ranges: dict[str, list[int]],
+    shape: tuple[int, int],
+) -> dict[str, Any]:
+    """meta/info.json."""
+    return {
         "codebase_version": CODEBASE_VERSION,
         "robot_type": "smart-walker",
-        "total_episodes": len(staged),
-        "total_frames": first,
-        "total_tasks": len(tasks),
+        "total_episodes": episodes,
+        "total_frames": frames,
+        "total_tasks": tasks,
         "chunks_size": CHUNKS_SIZE,
         "data_files_size_in_mb": 100,
         "video_files_size_in_mb": 200,
@@ -669,11 +712,6 @@ def assemble(out: Path, staged: list[tuple[str, StagedEpisode]], claim: OutputCl
         "features": _features(shape),
         "walkit_data": {"version": __version__, "classes": list(CLASS_NAMES)},
     }
-    with atomic_path(out / "meta/info.json") as tmp:
-        tmp.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
-    _remove_own(out, claim, stale)  # files of an earlier export that this one no longer has
-    claim.settle(set(written) | {f"{STAGING_DIR}/{e.folder.name}" for _, e in staged})
-    return first
 
 
 def _remove_own(out: Path, claim: OutputClaim, names: set[str]) -> None:
