@@ -34,8 +34,10 @@ pytest: $(STAMP) browser
 
 test: lint typecheck pytest
 
+# `make bench` runs the quick set; `make bench BENCH="sync label_qc --full"` picks (python -m bench --list).
+BENCH ?=
 bench: $(STAMP)
-	$(BIN)/python -m bench
+	$(BIN)/python -m bench $(BENCH)
 
 clean:
 	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .mypy_cache .ruff_cache
