@@ -143,7 +143,7 @@ def train_command(
     options = TrainOptions(
         model=model.value,
         width=width,
-        input=InputSpec(kind=input_kind.value, crop=crop, size=size),  # type: ignore[arg-type]
+        input=InputSpec(kind=input_kind.value, crop=crop, size=size),
         max_epochs=max_epochs,
         max_minutes=max_minutes,
         batch_size=batch_size,
