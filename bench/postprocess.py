@@ -102,9 +102,15 @@ def show(title: str, rows: list[dict[str, Any]], chosen: dict[str, Any] | None) 
         print(
             f"  {r['confirm']}  {'yes' if r['stop_interrupts'] else 'no ':<9} {r['ia']:.4f} "
             f"{r['wia']:.4f} {r['ip']:.4f} {r['cip']:.4f} {r['missed']:>4}   "
-            f"{r['median_delay_s']:+.3f}  {r['max_delay_s']:.2f}   "
-            f"{r['fast_late']:>3}/{r['fast_transitions']:<4}     {r['fast_max_s']:.2f}{mark}"
+            f"{_figure(r['median_delay_s'], '+.3f')}  {_figure(r['max_delay_s'], '.2f')}   "
+            f"{r['fast_late']:>3}/{r['fast_transitions']:<4}     "
+            f"{_figure(r['fast_max_s'], '.2f')}{mark}"
         )
+
+
+def _figure(value: float | None, spec: str) -> str:
+    # None: no transition of that kind among the trials (e.g. no 1 m/s trial in a small run).
+    return "-" if value is None else format(value, spec)
 
 
 def main() -> None:
