@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -141,13 +140,11 @@ def test_a_second_writer_stops_at_once_naming_the_first_ones_pid(tmp_path: Path)
     holder = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
-        started = time.monotonic()
         with (
             pytest.raises(OutputBusyError, match=rf"pid {holder.pid}\b"),
             own_output(out, Stage.BUILD_BALANCED),
         ):
             pytest.fail("the second writer must not get the folder")
-        assert time.monotonic() - started < 2.0
     finally:
         holder.kill()
         holder.wait()

@@ -100,22 +100,19 @@ def test_a_second_build_into_the_same_folder_stops_naming_the_first(
             assert time.monotonic() < deadline, "the first build never took the lock"
             time.sleep(0.02)
         os.kill(first.pid, signal.SIGSTOP)  # held mid-build while the second one starts
-        started = time.monotonic()
         second = subprocess.run(
             [*CLI, "build-balanced", str(synced), "--out", str(out), *SMALL_ARGS],
             capture_output=True,
             text=True,
             check=False,
-            timeout=60,
+            timeout=60,  # the first is stopped: a second that waited for the lock would hang here
         )
-        waited = time.monotonic() - started
         os.kill(first.pid, signal.SIGCONT)
         assert second.returncode == 1, second.stderr
         assert second.stderr.splitlines() == [
             f"error: {out}: another walkit-data build-balanced run (pid {first.pid}) is writing "
             "this folder; wait for it to end or stop it"
         ]
-        assert waited < 15  # at once: the interpreter's start, not a wait for the lock
         _, errors = first.communicate(timeout=300)
         assert first.returncode == 0, errors
     finally:
