@@ -16,9 +16,10 @@ import pandas as pd
 from walkit_data.contracts import NS_PER_MS, NS_PER_S
 from walkit_data.labelling.labels import TransitionEstimate, TrialLabels, labels_at
 from walkit_data.labelling.qc import TRANSITION_NAMES, WARN, Finding
+from walkit_data.labelling.sources import LabelSource
 from walkit_data.review.corrections import Correction, Review, class_name
 
-MANUAL_ORIGIN = "manual"
+MANUAL_ORIGIN = LabelSource.MANUAL
 MISFIT_CHECK = "review_correction"
 
 

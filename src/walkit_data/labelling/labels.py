@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +46,7 @@ from walkit_data.contracts import (
     expected_actions,
 )
 from walkit_data.labelling import gait, kinematics
+from walkit_data.labelling.sources import LabelSource
 from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
 
 IntArray = npt.NDArray[np.int64]
@@ -134,7 +136,7 @@ class TransitionEstimate:
     rule_ns: int | None  # reference rule (study baseline)
     xsens_ns: int | None  # improved rule, None when contacts are unusable
     final_ns: int
-    origin: str  # of the final time
+    origin: LabelSource  # of the final time
     window: tuple[int, int]  # search window (where the motion may change)
     flags: list[str]
 
@@ -500,6 +502,75 @@ def label_synced(trial: SyncedTrial, params: LabelParameters | None = None) -> T
     )
 
 
+@dataclass(frozen=True)
+class _TransitionEvidence:
+    """What every source says about the expected transitions of one trial (the rules' input)."""
+
+    expected: tuple[Action, ...]
+    vel_at: list[int | None]
+    joy: list[int | None]  # matched presses
+    usable_joy: list[int | None]  # without the early presses
+    windows: list[tuple[int, int]]
+    rule: list[int | None]  # the study's reference rule
+    xsens_t: list[int | None]  # the improved rule, None where the contacts cannot say
+    clean: list[bool]  # no contact dropout touches the window
+    by_motion: list[bool]  # a dropout touches it, but foot motion stands in for the contacts
+    kin_ok: bool  # the pelvis heading gave the turn's steps
+    rate_times: tuple[int, int] | None  # the heading rate's half-height rise and fall
+    joy_delay_ns: float
+    p: LabelParameters
+
+
+@dataclass(frozen=True)
+class _Pick:
+    """What a rule says about transition k: its time (None: it cannot say) and why."""
+
+    t_ns: int | None
+    origin: LabelSource = LabelSource.NONE
+    flags: tuple[str, ...] = ()
+
+
+def _from_xsens(ev: _TransitionEvidence, k: int) -> _Pick:
+    """The Xsens rules: improved where the heading gave the turn, else the reference rule."""
+    t = ev.xsens_t[k]
+    if t is None:
+        return _Pick(None, flags=("contacts-unusable" if not ev.clean[k] else "no-turning-step",))
+    if ev.by_motion[k]:
+        return _Pick(t, LabelSource.KINEMATICS, ("contacts-unusable",))
+    improved = ev.kin_ok or k in (0, 3)
+    return _Pick(t, LabelSource.XSENS if improved else LabelSource.XSENS_RULE)
+
+
+def _from_heading_rate(ev: _TransitionEvidence, k: int) -> _Pick:
+    """The turn without contacts: the heading rate's rise and fall, widened by half a ramp."""
+    if ev.rate_times is None or k not in (1, 2):
+        return _Pick(None)
+    lead = int(ev.p.kinematics_lead_s * NS_PER_S)
+    t = ev.rate_times[0] - lead if k == 1 else ev.rate_times[1] + lead
+    return _Pick(t, LabelSource.KINEMATICS)
+
+
+def _from_joy_vel(ev: _TransitionEvidence, k: int) -> _Pick:
+    """JOY and VEL fused, or either alone (`_fuse`)."""
+    t, origin = _fuse(ev.usable_joy[k], ev.vel_at[k], ev.joy_delay_ns, k, ev.p)
+    return _Pick(t, origin)
+
+
+def _window_middle(ev: _TransitionEvidence, k: int) -> _Pick:
+    """Nothing at all: keep the order with the window's middle, and say so."""
+    lo, hi = ev.windows[k]
+    return _Pick((lo + hi) // 2, LabelSource.NONE, ("no-source",))
+
+
+TRANSITION_RULES: tuple[tuple[str, Callable[[_TransitionEvidence, int], _Pick]], ...] = (
+    # The fallback order: the first rule that gives a time decides the final transition.
+    ("xsens", _from_xsens),
+    ("heading-rate", _from_heading_rate),
+    ("joy-vel", _from_joy_vel),
+    ("window-middle", _window_middle),
+)
+
+
 def _estimate_transitions(
     expected: tuple[Action, ...],
     vel_at: list[int | None],
@@ -509,58 +580,71 @@ def _estimate_transitions(
     trial: SyncedTrial,
     p: LabelParameters,
 ) -> tuple[list[TransitionEstimate], kinematics.StepTurn | None]:
+    ev, turn = _transition_evidence(expected, vel_at, match, contacts, heading, trial, p)
+    estimates = [_estimate(ev, match, k) for k in range(len(expected) - 1)]
+    return _keep_order(estimates), turn
+
+
+def _estimate(ev: _TransitionEvidence, match: PressMatch, k: int) -> TransitionEstimate:
+    """Transition k from the first rule of TRANSITION_RULES that gives a time."""
+    flags: list[str] = []
+    if ev.joy[k] is None:
+        flags.append("joy-missing")
+    elif match.early[k]:
+        flags.append("joy-early")
+    if ev.vel_at[k] is None:
+        flags.append("vel-missing")
+    pick = _Pick(None)
+    for _, rule in TRANSITION_RULES:
+        pick = rule(ev, k)
+        flags.extend(pick.flags)
+        if pick.t_ns is not None:
+            break
+    if pick.t_ns is None:  # the last rule always gives a time
+        raise AssertionError(f"no labelling rule gave transition {k} a time")
+    return TransitionEstimate(
+        index=k,
+        from_label=int(ev.expected[k]),
+        to_label=int(ev.expected[k + 1]),
+        joy_ns=ev.joy[k],
+        vel_ns=ev.vel_at[k],
+        rule_ns=ev.rule[k],
+        xsens_ns=ev.xsens_t[k],
+        final_ns=int(pick.t_ns),
+        origin=pick.origin,
+        window=ev.windows[k],
+        flags=flags,
+    )
+
+
+def _keep_order(estimates: list[TransitionEstimate]) -> list[TransitionEstimate]:
+    """Keep the final transitions in order even when a fallback overshoots a neighbour."""
+    for k in range(1, len(estimates)):
+        if estimates[k].final_ns <= estimates[k - 1].final_ns:
+            e = estimates[k]
+            estimates[k] = dataclasses.replace(
+                e, final_ns=estimates[k - 1].final_ns + 1, flags=[*e.flags, "reordered"]
+            )
+    return estimates
+
+
+def _transition_evidence(
+    expected: tuple[Action, ...],
+    vel_at: list[int | None],
+    match: PressMatch,
+    contacts: _Contacts | None,
+    heading: FloatArray | None,
+    trial: SyncedTrial,
+    p: LabelParameters,
+) -> tuple[_TransitionEvidence, kinematics.StepTurn | None]:
+    """Every source's times of the expected transitions, before any fallback is chosen."""
     n = len(expected) - 1
-    sign = -1.0 if expected[2] == Action.TR else 1.0
-    ns = NS_PER_S
     joy = [match.press_ns(k) for k in range(n)]
     usable_joy = [None if match.early[k] else joy[k] for k in range(n)]
     windows = _windows(vel_at, usable_joy, trial, p)
-
-    rule: list[int | None] = [None] * n
-    xsens_t: list[int | None] = [None] * n
-    clean = [False] * n
-    hs = np.zeros(0, dtype=np.int64)
-    if contacts is not None:
-        offs, hs = contacts.heel_offs, contacts.heel_strikes
-        clean = [_window_clean(contacts, w, p.contact_guard_s) for w in windows]
-        # The reference rule, as the study applied it.
-        rule[0] = int(offs[0]) if len(offs) else None
-        rule[3] = int(hs[-1]) if len(hs) else None
-        for k in (1, 2):
-            press = joy[k]
-            rule[k] = None if press is None else _last_before(hs, press)
-        # Walk start and stop: the rule's events, searched where the walk can start or end.
-        sel = offs[(offs >= windows[0][0]) & (offs <= windows[0][1])]
-        xsens_t[0] = int(sel[0]) if len(sel) else None
-        sel = hs[(hs >= windows[3][0]) & (hs <= windows[3][1])]
-        xsens_t[3] = int(sel[-1]) if len(sel) else None
-
-    # The turn: the heel strikes that open its first and close its last turning step, from the
-    # pelvis heading at each heel strike; where contacts fail, the heading's rate alone.
-    turn: kinematics.StepTurn | None = None
-    rate_times: tuple[int, int] | None = None
-    if heading is not None and trial.xsens is not None:
-        t_x = trial.xsens["t_ns"].to_numpy(np.int64)
-        if contacts is not None and len(hs) >= 4:
-            ev = contacts.events
-            hs_ev = ev[ev["event"] == "HS"].sort_values("t_ns")
-            hs_t = hs_ev["t_ns"].to_numpy(np.int64)
-            turn = kinematics.step_turn(
-                hs_t,
-                hs_ev["foot"].astype(str).tolist(),
-                kinematics.values_at(t_x, heading, hs_t),
-                sign,
-                windows[1][0],
-                windows[2][1],
-                windows[1],
-                windows[2],
-            )
-        lo = windows[1][0] - int(1.0 * ns)
-        hi = windows[2][1] + int(p.search_after_s * ns)
-        rate_times = kinematics.rate_turn(
-            t_x, heading, (lo, hi), sign, stride_s=_stride_s(contacts, p)
-        )
-    kin_ok = turn is not None
+    rule, xsens_t, clean = _contact_rules(contacts, joy, windows, p)
+    sign = -1.0 if expected[2] == Action.TR else 1.0
+    turn, rate_times = _turn_from_heading(heading, contacts, trial, windows, sign, p)
     for k in (1, 2):
         if turn is not None:
             xsens_t[k] = turn.start_ns if k == 1 else turn.end_ns
@@ -577,64 +661,80 @@ def _estimate_transitions(
     for k in range(n):
         if not clean[k] and not by_motion[k]:
             xsens_t[k] = None
-
     # Typical JOY delay, from this trial's own valid transitions where there are some.
     delays = [
         uj - xt
         for uj, xt in zip(usable_joy, xsens_t, strict=True)
         if uj is not None and xt is not None
     ]
-    joy_delay = float(np.median(delays)) if delays else p.joy_delay_s * ns
+    joy_delay = float(np.median(delays)) if delays else p.joy_delay_s * NS_PER_S
+    evidence = _TransitionEvidence(
+        expected, vel_at, joy, usable_joy, windows, rule, xsens_t, clean, by_motion,
+        turn is not None, rate_times, joy_delay, p,
+    )  # fmt: skip
+    return evidence, turn
 
-    estimates: list[TransitionEstimate] = []
-    for k in range(n):
-        flags: list[str] = []
-        if joy[k] is None:
-            flags.append("joy-missing")
-        elif match.early[k]:
-            flags.append("joy-early")
-        if vel_at[k] is None:
-            flags.append("vel-missing")
-        final: int | None = xsens_t[k]
-        origin = "xsens" if (kin_ok or k in (0, 3)) else "xsens-rule"
-        if final is not None and by_motion[k]:
-            origin = "kinematics"
-            flags.append("contacts-unusable")
-        if final is None:
-            flags.append("contacts-unusable" if not clean[k] else "no-turning-step")
-            if rate_times is not None and k in (1, 2):
-                lead = int(p.kinematics_lead_s * ns)
-                final = rate_times[0] - lead if k == 1 else rate_times[1] + lead
-                origin = "kinematics"
-            else:
-                final, origin = _fuse(usable_joy[k], vel_at[k], joy_delay, k, p)
-        if final is None:
-            # Nothing at all: keep the order with the window's middle, and say so.
-            final, origin = (windows[k][0] + windows[k][1]) // 2, "none"
-            flags.append("no-source")
-        estimates.append(
-            TransitionEstimate(
-                index=k,
-                from_label=int(expected[k]),
-                to_label=int(expected[k + 1]),
-                joy_ns=joy[k],
-                vel_ns=vel_at[k],
-                rule_ns=rule[k],
-                xsens_ns=xsens_t[k],
-                final_ns=int(final),
-                origin=origin,
-                window=windows[k],
-                flags=flags,
-            )
+
+def _contact_rules(
+    contacts: _Contacts | None,
+    joy: list[int | None],
+    windows: list[tuple[int, int]],
+    p: LabelParameters,
+) -> tuple[list[int | None], list[int | None], list[bool]]:
+    """The reference rule, the walk start and stop from the contacts, and the clean windows."""
+    n = len(windows)
+    rule: list[int | None] = [None] * n
+    xsens_t: list[int | None] = [None] * n
+    if contacts is None:
+        return rule, xsens_t, [False] * n
+    offs, hs = contacts.heel_offs, contacts.heel_strikes
+    clean = [_window_clean(contacts, w, p.contact_guard_s) for w in windows]
+    # The reference rule, as the study applied it.
+    rule[0] = int(offs[0]) if len(offs) else None
+    rule[3] = int(hs[-1]) if len(hs) else None
+    for k in (1, 2):
+        press = joy[k]
+        rule[k] = None if press is None else _last_before(hs, press)
+    # Walk start and stop: the rule's events, searched where the walk can start or end.
+    sel = offs[(offs >= windows[0][0]) & (offs <= windows[0][1])]
+    xsens_t[0] = int(sel[0]) if len(sel) else None
+    sel = hs[(hs >= windows[3][0]) & (hs <= windows[3][1])]
+    xsens_t[3] = int(sel[-1]) if len(sel) else None
+    return rule, xsens_t, clean
+
+
+def _turn_from_heading(
+    heading: FloatArray | None,
+    contacts: _Contacts | None,
+    trial: SyncedTrial,
+    windows: list[tuple[int, int]],
+    sign: float,
+    p: LabelParameters,
+) -> tuple[kinematics.StepTurn | None, tuple[int, int] | None]:
+    """The turn's first and last turning step from the pelvis heading at each heel strike;
+    where contacts fail, the heading's rate alone (its half-height rise and fall)."""
+    if heading is None or trial.xsens is None:
+        return None, None
+    turn: kinematics.StepTurn | None = None
+    t_x = trial.xsens["t_ns"].to_numpy(np.int64)
+    if contacts is not None and len(contacts.heel_strikes) >= 4:
+        ev = contacts.events
+        hs_ev = ev[ev["event"] == "HS"].sort_values("t_ns")
+        hs_t = hs_ev["t_ns"].to_numpy(np.int64)
+        turn = kinematics.step_turn(
+            hs_t,
+            hs_ev["foot"].astype(str).tolist(),
+            kinematics.values_at(t_x, heading, hs_t),
+            sign,
+            windows[1][0],
+            windows[2][1],
+            windows[1],
+            windows[2],
         )
-    # Keep the final transitions in order even when a fallback overshoots a neighbour.
-    for k in range(1, n):
-        if estimates[k].final_ns <= estimates[k - 1].final_ns:
-            e = estimates[k]
-            estimates[k] = dataclasses.replace(
-                e, final_ns=estimates[k - 1].final_ns + 1, flags=[*e.flags, "reordered"]
-            )
-    return estimates, turn
+    lo = windows[1][0] - int(1.0 * NS_PER_S)
+    hi = windows[2][1] + int(p.search_after_s * NS_PER_S)
+    rate_times = kinematics.rate_turn(t_x, heading, (lo, hi), sign, stride_s=_stride_s(contacts, p))
+    return turn, rate_times
 
 
 def _windows(
@@ -687,19 +787,19 @@ def _is_early(press: int | None, vel: int | None, early_s: float) -> bool:
 
 def _fuse(
     joy: int | None, vel: int | None, joy_delay_ns: float, k: int, p: LabelParameters
-) -> tuple[int | None, str]:
+) -> tuple[int | None, LabelSource]:
     """JOY/VEL fusion: each shifted by its typical offset, weighted by the inverse variance."""
     ns = NS_PER_S
     est_j = None if joy is None else joy - joy_delay_ns
     est_v = None if vel is None else vel + p.vel_lag_s[k] * ns
     if est_j is not None and est_v is not None:
         wj, wv = 1 / p.joy_delay_sd_s**2, 1 / p.vel_lag_sd_s**2
-        return round((wj * est_j + wv * est_v) / (wj + wv)), "fusion"
+        return round((wj * est_j + wv * est_v) / (wj + wv)), LabelSource.FUSION
     if est_j is not None:
-        return round(est_j), "joy"
+        return round(est_j), LabelSource.JOY
     if est_v is not None:
-        return round(est_v), "vel"
-    return None, "none"
+        return round(est_v), LabelSource.VEL
+    return None, LabelSource.NONE
 
 
 def labels_at(t_ns: IntArray, change_ns: IntArray, to_labels: IntArray, initial: int) -> IntArray:
@@ -798,7 +898,7 @@ def _transition_table(
                     e.from_label,
                     e.to_label,
                     e.joy_ns,
-                    "joy-early" if "joy-early" in e.flags else "joy",
+                    LabelSource.JOY_EARLY if "joy-early" in e.flags else LabelSource.JOY,
                 )
             )
             index += 1
@@ -806,11 +906,12 @@ def _transition_table(
     for index, (tt, a, b) in enumerate(
         zip(vel_changes["t_ns"], vel_changes["from_label"], vel_changes["to_label"], strict=True)
     ):
-        rows.append(("vel", index, int(a), int(b), int(tt), "vel"))
+        rows.append(("vel", index, int(a), int(b), int(tt), LabelSource.VEL))
     index = 0
     for e in estimates:
         if e.xsens_ns is not None:
-            origin = "xsens-rule" if e.origin == "xsens-rule" else "xsens"
+            xsens_rule = e.origin == LabelSource.XSENS_RULE
+            origin = LabelSource.XSENS_RULE if xsens_rule else LabelSource.XSENS
             rows.append(("xsens", index, e.from_label, e.to_label, e.xsens_ns, origin))
             index += 1
     for e in estimates:

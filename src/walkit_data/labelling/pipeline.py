@@ -29,12 +29,13 @@ from walkit_data.contracts import (
     XSENS_FILE,
 )
 from walkit_data.errors import InputMissingError, WalkitError, storage_error
-from walkit_data.labelling import qc, report
+from walkit_data.labelling import checks, qc, report
 from walkit_data.labelling.corrections import apply_review, misfit_findings, review_record
 from walkit_data.labelling.errors import LabellingError
 from walkit_data.labelling.labels import LabelParameters, TrialLabels, label_synced, write_labels
 from walkit_data.labelling.qc import TRANSITION_NAMES, Finding, Thresholds, load_thresholds
-from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
+from walkit_data.labelling.sources import is_fallback
+from walkit_data.labelling.trial import SyncedTrial, read_sync_json, read_synced_trial
 from walkit_data.ownership import Stage, lock_folder, own_output, recorded_inputs
 from walkit_data.parallel import run_all
 from walkit_data.review.corrections import read_review
@@ -44,7 +45,7 @@ from walkit_data.sync.index import ListedTrial, read_synced_index
 if TYPE_CHECKING:
     from walkit_data.sync.frames import FrameReader
 
-REPORT_VERSION = 4  # bump when the records or pages change, so reruns redo them
+REPORT_VERSION = 5  # bump when the records or pages change, so reruns redo them
 FAIL_ON = ("warn", "fail")
 DEPTH_SAMPLES = 8  # depth frames decoded per trial to measure corruption
 DEPTH_SATURATED_MM = 65000
@@ -70,6 +71,12 @@ class QcSummary:
     summary_md: Path
     records: list[dict[str, Any]] = field(default_factory=list, repr=False)
     skipped: int = 0
+    acquisition: list[dict[str, Any]] = field(default_factory=list)  # stated once, not per trial
+
+    @property
+    def acquisition_verdict(self) -> str:
+        """The worst acquisition-wide finding (PASS when there is none)."""
+        return qc.worst([str(f["verdict"]) for f in self.acquisition])
 
     @property
     def failed(self) -> int:
@@ -82,9 +89,11 @@ class QcSummary:
         return self.trials - self.reused - self.failed
 
     def exit_code(self, fail_on: str) -> int:
-        """1 when a trial failed or a verdict reaches `fail_on` ("warn" or "fail"), else 0."""
+        """1 when a trial failed or a trial's or the acquisition's verdict reaches `fail_on`
+        ("warn" or "fail"), else 0."""
         bad = ("WARN", "FAIL") if fail_on == "warn" else ("FAIL",)
-        return 1 if self.failed or any(self.verdicts.get(v, 0) for v in bad) else 0
+        reached = any(self.verdicts.get(v, 0) for v in bad) or self.acquisition_verdict in bad
+        return 1 if self.failed or reached else 0
 
 
 @dataclass(frozen=True)
@@ -282,7 +291,7 @@ def _record(
         "joy_xsens_ms": m.get("joy_xsens_ms", {}).get("worst_abs_ms"),
         "vel_xsens_ms": m.get("vel_xsens_ms", {}).get("worst_abs_ms"),
         "dropout_s": m.get("xsens_dropouts", {}).get("total_s"),
-        "fallbacks": sum(1 for e in labels.estimates if e.origin not in ("xsens", "xsens-rule")),
+        "fallbacks": sum(1 for e in labels.estimates if is_fallback(e.origin)),
         "missing_presses": len(m.get("joy_presses", {}).get("missing", [])),
         "extra_presses": m.get("joy_presses", {}).get("extra"),
         "dropped_frames": m.get("dropped_frames", {}).get("dropped"),
@@ -458,11 +467,13 @@ def _label_trials(
         "threshold_values": th.as_dict(),
         "parameters": asdict(p),
         "options": {"fail_on": fail_on, "thumbnails": thumbnails},
+        "checks": checks.registry_record(),
     }
-    index_html = report.write_index(out, records, meta)
-    qc_json = report.write_qc_json(out, records, meta)
+    acquisition = [f.as_dict() for f in qc.check_acquisition(_syncs(trial_dirs), th)]
+    index_html = report.write_index(out, records, meta, acquisition)
+    qc_json = report.write_qc_json(out, records, meta, acquisition)
     summary_md = out / "summary.md"
-    write_text(summary_md, report.summary_markdown(records, meta))
+    write_text(summary_md, report.summary_markdown(records, meta, acquisition))
     verdicts = dict(Counter(str(r["row"]["verdict"]) for r in records))
     return QcSummary(
         out=out,
@@ -476,4 +487,19 @@ def _label_trials(
         summary_md=summary_md,
         records=records,
         skipped=skipped,
+        acquisition=acquisition,
     )
+
+
+def _syncs(trial_dirs: list[Path]) -> dict[str, dict[str, Any]]:
+    """Each listed trial's sync.json, by trial id: the acquisition checks' evidence.
+
+    One that cannot be read is left out: its trial already failed with the reason.
+    """
+    syncs: dict[str, dict[str, Any]] = {}
+    for d in trial_dirs:
+        try:
+            syncs[f"{d.parent.name}/{d.name}"] = read_sync_json(d)
+        except LabellingError:
+            continue
+    return syncs

@@ -8,6 +8,7 @@ from __future__ import annotations
 import html
 import json
 from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -196,13 +197,20 @@ def _review_section(review: dict[str, Any] | None) -> str:
     return "\n".join(lines)
 
 
-def write_index(out: Path, records: list[dict[str, Any]], meta: dict[str, Any]) -> Path:
-    """Write reports/index.html: one row per trial, sortable, filterable, a link per trial.
+def write_index(
+    out: Path,
+    records: list[dict[str, Any]],
+    meta: dict[str, Any],
+    acquisition: Sequence[dict[str, Any]] = (),
+) -> Path:
+    """Write reports/index.html: the acquisition's findings, then one row per trial (sortable,
+    filterable, a link per trial).
 
     Args:
         out: the report folder.
         records: one record per trial (from the pipeline).
         meta: run information shown in the header.
+        acquisition: the acquisition-wide findings (`qc.check_acquisition`), stated once.
 
     Returns:
         The path written.
@@ -238,6 +246,7 @@ def write_index(out: Path, records: list[dict[str, Any]], meta: dict[str, Any]) 
 <h1>Label QC — {_e(meta.get("synced"))}</h1>
 <p>{len(records)} trials: {summary}. Thresholds: {_e(meta.get("thresholds"))}.
 Machine-readable: <a href="qc.json">qc.json</a>, summary: <a href="summary.md">summary.md</a>.</p>
+{_acquisition_section(acquisition)}
 <div class="filters">{filters}<span id="shown" class="muted"></span></div>
 <p class="muted">Click a column header to sort.</p>
 <table id="trials"><thead><tr>{head}</tr></thead>
@@ -250,6 +259,31 @@ Machine-readable: <a href="qc.json">qc.json</a>, summary: <a href="summary.md">s
     path = out / "index.html"
     write_text(path, doc)
     return path
+
+
+def _acquisition_section(findings: Sequence[dict[str, Any]]) -> str:
+    """The acquisition-wide findings: true of every trial, so stated here once, not per trial."""
+    if not findings:
+        return ""
+    rows = "".join(
+        f"<tr><td>{_e(f['check'])}</td><td>{_verdict(f['verdict'])}</td><td>{_e(f['message'])}"
+        + "".join(
+            f"<br>{_e(n['note'])}" + (f" ({n['trials']} trials)" if n.get("only_trials") else "")
+            for n in f.get("measurements", {}).get("notes", [])
+        )
+        + "</td><td><details><summary>measurements</summary><pre>"
+        f"{_e(json.dumps(f.get('measurements', {}), indent=1, default=str))}"
+        "</pre></details></td></tr>"
+        for f in findings
+    )
+    return (
+        '<h2 id="acquisition">Acquisition</h2>\n'
+        '<p class="muted">True of the whole acquisition: stated once here, not in the trials\' '
+        "verdicts.</p>\n"
+        '<table id="acquisition-findings"><thead><tr><th>check</th><th>verdict</th>'
+        f"<th>message</th><th>measurements</th></tr></thead>\n<tbody>{rows}</tbody></table>\n"
+        "<h2>Trials</h2>"
+    )
 
 
 def _fmt_ms(x: float | None) -> str:
@@ -340,19 +374,28 @@ transition.</p>
 <h2>Camera at each transition</h2>
 <div class="thumbs">{thumbs_html}</div>
 <h2>Findings</h2>
+<p class="muted">What is wrong with this trial; findings true of the whole acquisition are on
+the <a href="../index.html#acquisition">index</a>.</p>
 <table><thead><tr><th>check</th><th>verdict</th><th>message</th><th>measurements</th></tr></thead>
 <tbody>{frows}</tbody></table>
 </body></html>
 """
 
 
-def write_qc_json(out: Path, records: list[dict[str, Any]], meta: dict[str, Any]) -> Path:
-    """Write reports/qc.json: schema_version, run information and per-trial findings.
+def write_qc_json(
+    out: Path,
+    records: list[dict[str, Any]],
+    meta: dict[str, Any],
+    acquisition: Sequence[dict[str, Any]] = (),
+) -> Path:
+    """Write reports/qc.json: schema_version, run information, the acquisition's findings
+    (stated once) and per-trial findings.
 
     Args:
         out: the report folder.
         records: trial records.
-        meta: run information (thresholds, options).
+        meta: run information (thresholds, options, the checks' registry).
+        acquisition: the acquisition-wide findings.
 
     Returns:
         The path written.
@@ -361,6 +404,10 @@ def write_qc_json(out: Path, records: list[dict[str, Any]], meta: dict[str, Any]
         "schema_version": SCHEMA_VERSION,
         **meta,
         "verdicts": dict(Counter(r["row"]["verdict"] for r in records)),
+        "acquisition": {
+            "verdict": _worst([str(f["verdict"]) for f in acquisition]),
+            "findings": list(acquisition),
+        },
         "trials": [
             {
                 "subject": r["row"]["subject"],
@@ -382,12 +429,18 @@ def write_qc_json(out: Path, records: list[dict[str, Any]], meta: dict[str, Any]
     return path
 
 
-def summary_markdown(records: list[dict[str, Any]], meta: dict[str, Any]) -> str:
-    """The Markdown summary: verdict counts, the non-passing findings, origin counts.
+def summary_markdown(
+    records: list[dict[str, Any]],
+    meta: dict[str, Any],
+    acquisition: Sequence[dict[str, Any]] = (),
+) -> str:
+    """The Markdown summary: verdict counts, the acquisition's findings, the non-passing trial
+    findings, origin counts.
 
     Args:
         records: trial records.
         meta: run information.
+        acquisition: the acquisition-wide findings.
 
     Returns:
         Markdown text.
@@ -417,12 +470,18 @@ def summary_markdown(records: list[dict[str, Any]], meta: dict[str, Any]) -> str
             "Reviewed: " + ", ".join(f"{k} {v}" for k, v in sorted(reviews.items())),
             "",
         ]
-    per_check: dict[str, Counter[str]] = {}
+    lines += _acquisition_markdown(acquisition)
+    # The registry's order (meta["checks"]), then any other finding (a failed trial's, a review's).
+    per_check: dict[str, Counter[str]] = {
+        str(c["name"]): Counter() for c in meta.get("checks", []) if c.get("scope") == "trial"
+    }
     for r in records:
         for f in r.get("findings", []):
             per_check.setdefault(str(f["check"]), Counter())[str(f["verdict"])] += 1
     lines += ["| check | PASS | WARN | FAIL |", "|---|---|---|---|"]
     for check, c in per_check.items():
+        if not c:
+            continue
         lines.append(f"| {check} | {c.get('PASS', 0)} | {c.get('WARN', 0)} | {c.get('FAIL', 0)} |")
     lines += ["", "| trial | verdict | check | message |", "|---|---|---|---|"]
     for r in records:
@@ -434,3 +493,25 @@ def summary_markdown(records: list[dict[str, Any]], meta: dict[str, Any]) -> str
         lines.append("| — | PASS | — | every check passed |")
     lines.append("")
     return "\n".join(lines)
+
+
+def _acquisition_markdown(findings: Sequence[dict[str, Any]]) -> list[str]:
+    """The acquisition-wide findings, each once, with the notes they rest on."""
+    if not findings:
+        return []
+    lines = [
+        f"Acquisition: {_worst([str(f['verdict']) for f in findings])} (true of every trial, "
+        "stated once, not in the trials' verdicts)",
+        "",
+    ]
+    for f in findings:
+        lines.append(f"- {f['verdict']} {f['check']}: {f['message']}")
+        for n in f.get("measurements", {}).get("notes", []):
+            only = f" ({n['trials']} trials)" if n.get("only_trials") else ""
+            lines.append(f"  - {n['note']}{only}")
+    lines.append("")
+    return lines
+
+
+def _worst(verdicts: list[str]) -> str:
+    return max(verdicts, key=lambda v: _RANK.get(v, 0), default="PASS")

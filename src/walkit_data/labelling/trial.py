@@ -59,6 +59,25 @@ def _read_parquet(path: Path, needed: tuple[str, ...], trial: str) -> pd.DataFra
     return frame
 
 
+def read_sync_json(trial_dir: Path) -> dict[str, Any]:
+    """sync.json of one synced trial folder.
+
+    Raises:
+        LabellingError: it is missing, unreadable or not a JSON object.
+    """
+    name = f"{trial_dir.parent.name}/{trial_dir.name}"
+    sync_path = trial_dir / SYNC_FILE
+    if not sync_path.is_file():
+        raise LabellingError("missing (run `walkit-data sync`)", path=sync_path, trial=name)
+    try:
+        sync = json.loads(sync_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise LabellingError(f"unreadable JSON: {exc}", path=sync_path, trial=name) from exc
+    if not isinstance(sync, dict):
+        raise LabellingError("not a JSON object", path=sync_path, trial=name)
+    return sync
+
+
 def read_synced_trial(trial_dir: Path) -> SyncedTrial:
     """Read frames, events, Xsens samples and sync.json of one synced trial.
 
@@ -74,15 +93,7 @@ def read_synced_trial(trial_dir: Path) -> SyncedTrial:
     """
     trial_dir = Path(trial_dir)
     name = f"{trial_dir.parent.name}/{trial_dir.name}"
-    sync_path = trial_dir / SYNC_FILE
-    if not sync_path.is_file():
-        raise LabellingError("missing (run `walkit-data sync`)", path=sync_path, trial=name)
-    try:
-        sync = json.loads(sync_path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise LabellingError(f"unreadable JSON: {exc}", path=sync_path, trial=name) from exc
-    if not isinstance(sync, dict):
-        raise LabellingError("not a JSON object", path=sync_path, trial=name)
+    sync = read_sync_json(trial_dir)
     frames = _read_parquet(trial_dir / FRAMES_FILE, FRAMES_NEEDED, name)
     events = _read_parquet(trial_dir / EVENTS_FILE, EVENTS_NEEDED, name)
     xsens_path = trial_dir / XSENS_FILE

@@ -1,0 +1,750 @@
+"""The QC checks, one small function each, and the one registry (`CHECKS`) that runs them.
+
+A check takes the evidence of its scope and returns its findings (usually one):
+
+- TRIAL checks take a `TrialEvidence` (the synced trial, its labels, the thresholds) and judge
+  what is wrong with that trial;
+- ACQUISITION checks take an `AcquisitionEvidence` (every trial's sync.json) and judge what is
+  true of the whole acquisition, which the report and qc.json state once instead of on each
+  trial.
+
+qc.json, the report and the thresholds file read this registry: `Check.limits` names the
+threshold tables a check reads, and a thresholds file may hold no other table. Adding a check is
+one function and one line in `CHECKS` (with its table in qc_thresholds.toml if it has limits).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from walkit_data.contracts import CLASS_NAMES, NS_PER_MS, NS_PER_S, Action
+from walkit_data.labelling.findings import (
+    DURATION_KEYS,
+    FAIL,
+    PASS,
+    TRANSITION_NAMES,
+    WARN,
+    Finding,
+    judge,
+    worst,
+)
+from walkit_data.labelling.labels import TrialLabels
+from walkit_data.labelling.sources import LabelSource, is_fallback
+from walkit_data.labelling.trial import SyncedTrial
+
+if TYPE_CHECKING:
+    from walkit_data.labelling.qc import Thresholds
+
+
+class Scope(StrEnum):
+    """What a check judges: one trial, or the acquisition all trials share."""
+
+    TRIAL = "trial"
+    ACQUISITION = "acquisition"
+
+
+@dataclass(frozen=True)
+class TrialEvidence:
+    """What a trial check may look at.
+
+    Attributes:
+        trial: the synced trial.
+        labels: its labels (from `label_synced`, corrections applied).
+        thresholds: the QC thresholds.
+        depth_pct: % of invalid depth pixels measured on decoded frames (None: not measured;
+            statistics in sync.json or frames.parquet take precedence).
+    """
+
+    trial: SyncedTrial
+    labels: TrialLabels
+    thresholds: Thresholds
+    depth_pct: float | None = None
+
+    @property
+    def limits(self) -> dict[str, tuple[float, float]]:
+        return self.thresholds.limits
+
+
+@dataclass(frozen=True)
+class AcquisitionEvidence:
+    """What an acquisition check may look at: every trial's sync.json, by trial id (S01/T01)."""
+
+    syncs: dict[str, dict[str, Any]]
+    thresholds: Thresholds
+
+
+@dataclass(frozen=True)
+class Check:
+    """One registered check: its name (qc.json `check`), scope, function and threshold tables."""
+
+    name: str
+    scope: Scope
+    func: Callable[..., list[Finding]]  # TrialEvidence or AcquisitionEvidence -> findings
+    limits: tuple[str, ...] = ()
+
+
+# ------------------------------------------------------------------------------ helpers
+
+
+def _num(x: object) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def _dict(x: object) -> dict[str, Any]:
+    return x if isinstance(x, dict) else {}
+
+
+def _find_numbers(obj: Any, words: tuple[str, ...], path: str = "") -> dict[str, float]:
+    """Numbers anywhere in a JSON tree whose key mentions one of `words` (sync.json evidence)."""
+    found: dict[str, float] = {}
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            sub = f"{path}.{k}" if path else str(k)
+            if _num(v) and any(w in str(k).lower() for w in words):
+                found[sub] = float(v)
+            elif isinstance(v, dict | list):
+                found.update(_find_numbers(v, words, sub))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj[:50]):
+            found.update(_find_numbers(v, words, f"{path}[{i}]"))
+    return found
+
+
+def acquisition_notes(sync: dict[str, Any]) -> list[str]:
+    """The notes sync made about the whole acquisition (its clock pooled over every trial).
+
+    Sync copies them into each trial's `warnings`; they are true of the acquisition, not of
+    the trial, so the trial checks leave them to the acquisition check `pooled_clock`.
+    """
+    pooled = _dict(_dict(sync.get("evidence")).get("pooled"))
+    notes = pooled.get("notes") or []
+    return [str(n) for n in notes] if isinstance(notes, list) else []
+
+
+def trial_warnings(sync: dict[str, Any]) -> list[str]:
+    """sync.json's warnings of the trial itself: without the acquisition's notes."""
+    shared = set(acquisition_notes(sync))
+    return [str(w) for w in (sync.get("warnings") or []) if str(w) not in shared]
+
+
+def _vel_direction(labels: TrialLabels) -> str | None:
+    w = labels.vel["w"].to_numpy(np.float64) if len(labels.vel) else np.zeros(0)
+    if len(w) == 0 or np.abs(w).max() < 1e-3:
+        return None
+    return "right" if w[np.argmax(np.abs(w))] < 0 else "left"
+
+
+# ------------------------------------------------------------------------------ labels
+
+
+def label_order(ev: TrialEvidence) -> list[Finding]:
+    """Label order against the schedule: the VEL reference must realise it, the final labels too."""
+    labels, est = ev.labels, ev.labels.estimates
+    direction = ev.trial.direction
+    vel_dir = _vel_direction(labels)
+    final = labels.transitions[labels.transitions["stream"] == "final"]
+    final_seq = (
+        [int(final["from_label"].iloc[0]), *final["to_label"].astype(int)] if len(final) else []
+    )
+    missing_vel = [TRANSITION_NAMES[e.index] for e in est if e.vel_ns is None]
+    reordered = [TRANSITION_NAMES[e.index] for e in est if "reordered" in e.flags]
+    problems = []
+    if direction is not None and vel_dir is not None and vel_dir != direction:
+        problems.append(f"schedule says {direction} but the walker turned {vel_dir}")
+    if missing_vel:
+        problems.append(f"no VEL change for {', '.join(missing_vel)}")
+    if reordered:
+        problems.append(f"sources out of order at {', '.join(reordered)}")
+    return [
+        Finding(
+            "label_order",
+            FAIL if problems else PASS,
+            "; ".join(problems) or "STOP, WALK, turn, WALK, STOP as scheduled",
+            {
+                "schedule_direction": direction,
+                "vel_direction": vel_dir,
+                "final_sequence": [CLASS_NAMES[i] for i in final_seq],
+                "missing_vel": missing_vel,
+                "reordered": reordered,
+            },
+        )
+    ]
+
+
+def joy_presses(ev: TrialEvidence) -> list[Finding]:
+    """JOY presses: one per transition, none missing, extra or early."""
+    match, lim = ev.labels.presses, ev.limits
+    if match is None:
+        return []
+    missing = [TRANSITION_NAMES[k] for k in match.missing]
+    early = [TRANSITION_NAMES[k] for k, e in enumerate(match.early) if e]
+    n_extra = len(match.extra)
+    verdict = worst(
+        [
+            judge(len(missing), lim["missing_presses"]),
+            judge(n_extra, lim["extra_presses"]),
+            judge(len(early), lim["early_presses"]),
+        ]
+    )
+    parts = []
+    if missing:
+        parts.append(f"missing press at {', '.join(missing)}")
+    if n_extra:
+        parts.append(f"{n_extra} extra press(es)")
+    if early:
+        parts.append(f"early press at {', '.join(early)}")
+    if match.doubles:
+        parts.append(f"{match.doubles} double press(es) merged")
+    return [
+        Finding(
+            "joy_presses",
+            verdict,
+            "; ".join(parts) or "one press per transition",
+            {
+                "raw_presses": len(match.raw_presses_ns),
+                "presses": len(match.presses_ns),
+                "doubles_merged": match.doubles,
+                "missing": missing,
+                "extra": n_extra,
+                "extra_t_ns": [int(match.presses_ns[i]) for i in match.extra],
+                "early": early,
+            },
+        )
+    ]
+
+
+def _versus_xsens(ev: TrialEvidence, source: LabelSource, key: str) -> list[Finding]:
+    """Disagreement of JOY or VEL with Xsens, per transition (signed ms: source - Xsens)."""
+    per: dict[str, float | None] = {}
+    for e in ev.labels.estimates:
+        s = e.joy_ns if source == LabelSource.JOY else e.vel_ns
+        per[TRANSITION_NAMES[e.index]] = (
+            None if s is None or e.xsens_ns is None else (s - e.xsens_ns) / NS_PER_MS
+        )
+    values = [abs(v) for v in per.values() if v is not None]
+    worst_ms = max(values) if values else None
+    return [
+        Finding(
+            key,
+            judge(worst_ms, ev.limits[key]),
+            "no Xsens transition to compare with"
+            if worst_ms is None
+            else f"{source.upper()} - Xsens worst {worst_ms:.0f} ms",
+            {"per_transition_ms": per, "worst_abs_ms": worst_ms},
+        )
+    ]
+
+
+def joy_versus_xsens(ev: TrialEvidence) -> list[Finding]:
+    """|JOY press - Xsens transition|, worst transition of the trial."""
+    return _versus_xsens(ev, LabelSource.JOY, "joy_xsens_ms")
+
+
+def vel_versus_xsens(ev: TrialEvidence) -> list[Finding]:
+    """|VEL change - Xsens transition|, worst transition of the trial."""
+    return _versus_xsens(ev, LabelSource.VEL, "vel_xsens_ms")
+
+
+def _dropout_spans(ev: TrialEvidence) -> list[dict[str, Any]]:
+    """Each contact dropout with the transitions it touches (within 1 s of their window)."""
+    d, est = ev.labels.dropouts, ev.labels.estimates
+    starts = d["start_ns"].to_numpy(np.int64) if len(d) else np.zeros(0, np.int64)
+    ends = d["end_ns"].to_numpy(np.int64) if len(d) else np.zeros(0, np.int64)
+    kinds = d["kind"].astype(str).tolist() if len(d) else []
+    spans = []
+    for a, b, kind in zip(starts.tolist(), ends.tolist(), kinds, strict=True):
+        near = [
+            TRANSITION_NAMES[e.index]
+            for e in est
+            if a - NS_PER_S < max(e.window[1], e.final_ns)
+            and b + NS_PER_S > min(e.window[0], e.final_ns)
+        ]
+        spans.append(
+            {
+                "kind": kind,
+                "start_ns": a,
+                "end_ns": b,
+                "duration_s": round((b - a) / NS_PER_S, 3),
+                "transitions_touched": near,
+            }
+        )
+    return spans
+
+
+def xsens_dropouts(ev: TrialEvidence) -> list[Finding]:
+    """Xsens contact dropouts and whether they touch a transition."""
+    if ev.trial.xsens is None:
+        return [
+            Finding(
+                "xsens_dropouts", WARN, "no Xsens recording: fallback labels", {"present": False}
+            )
+        ]
+    spans = _dropout_spans(ev)
+    total = 0.0
+    for span in spans:
+        total += (span["end_ns"] - span["start_ns"]) / NS_PER_S
+    est = ev.labels.estimates
+    unusable = [TRANSITION_NAMES[e.index] for e in est if "contacts-unusable" in e.flags]
+    verdict = worst(
+        [
+            judge(total, ev.limits["xsens_dropout_s"]),
+            judge(len(unusable), ev.limits["dropouts_at_transitions"]),
+        ]
+    )
+    no_contacts = bool((ev.trial.xsens[["lh", "lt", "rh", "rt"]].to_numpy() < 0).all())
+    msg = (
+        "the Xsens export has no foot contacts"
+        if no_contacts
+        else f"{len(spans)} dropout(s), {total:.2f} s"
+        + (f"; contacts unusable at {', '.join(unusable)}" if unusable else "")
+        if spans or unusable
+        else "contacts usable throughout"
+    )
+    return [
+        Finding(
+            "xsens_dropouts",
+            verdict,
+            msg,
+            {
+                "present": True,
+                "contacts_in_export": not no_contacts,
+                "count": len(spans),
+                "total_s": round(total, 3),
+                "dropouts": spans,
+                "transitions_unusable": unusable,
+            },
+        )
+    ]
+
+
+def transition_sources(ev: TrialEvidence) -> list[Finding]:
+    """Where each final transition came from: Xsens, a fallback, or nothing."""
+    est = ev.labels.estimates
+    origins = {TRANSITION_NAMES[e.index]: e.origin for e in est}
+    fallback = [name for name, o in origins.items() if is_fallback(o)]
+    return [
+        Finding(
+            "transition_sources",
+            FAIL if LabelSource.NONE in origins.values() else (WARN if fallback else PASS),
+            f"fallback at {', '.join(fallback)}" if fallback else "every transition from Xsens",
+            {
+                "origins": origins,
+                "flags": {TRANSITION_NAMES[e.index]: e.flags for e in est},
+                "reference_rule_minus_final_ms": {
+                    TRANSITION_NAMES[e.index]: None
+                    if e.rule_ns is None
+                    else (e.rule_ns - e.final_ns) / NS_PER_MS
+                    for e in est
+                },
+            },
+        )
+    ]
+
+
+def stride_anomalies(ev: TrialEvidence) -> list[Finding]:
+    """Strides outside 0.25-2.25 s while walking."""
+    strides = ev.labels.strides
+    return [
+        Finding(
+            "stride_anomalies",
+            judge(len(strides), ev.limits["stride_anomalies"]),
+            f"{len(strides)} stride(s) outside 0.25-2.25 s"
+            if len(strides)
+            else "strides plausible",
+            {
+                "count": len(strides),
+                "strides_s": [round(float(x), 3) for x in strides["stride_s"]]
+                if len(strides)
+                else [],
+                "events": len(ev.labels.events),
+            },
+        )
+    ]
+
+
+def action_durations(ev: TrialEvidence) -> list[Finding]:
+    """Implausible action durations (the thresholds' [durations] ranges)."""
+    frame_t = ev.trial.frames["t_ns"].to_numpy(np.int64)
+    t0, t1 = int(frame_t[0]), int(frame_t[-1])
+    bounds = [t0, *[e.final_ns for e in ev.labels.estimates], t1]
+    durations = {
+        DURATION_KEYS[i]: (bounds[i + 1] - bounds[i]) / NS_PER_S for i in range(len(bounds) - 1)
+    }
+    outside = {}
+    for name, dur in durations.items():
+        lo, hi = ev.thresholds.durations.get(name, (0.0, math.inf))
+        err = max(lo - dur, dur - hi, 0.0)
+        if err > 0:
+            outside[name] = round(err, 3)
+    worst_err = max(outside.values(), default=0.0)
+    return [
+        Finding(
+            "action_durations",
+            judge(worst_err, ev.limits["duration_error_s"]) if outside else PASS,
+            ", ".join(f"{k} {durations[k]:.2f} s" for k in outside) or "durations plausible",
+            {"durations_s": {k: round(v, 3) for k, v in durations.items()}, "outside_s": outside},
+        )
+    ]
+
+
+def class_balance(ev: TrialEvidence) -> list[Finding]:
+    """Whether every class of the trial gives one dataset sequence (at the dataset's rate)."""
+    th = ev.thresholds
+    lab = ev.labels.labels
+    t = lab["t_ns"].to_numpy(np.int64)
+    final = lab["label"].to_numpy(np.int64)
+    # Resample to the dataset rate by time (not by slicing): the label in force at each tick.
+    step = NS_PER_S / th.balance_rate_hz
+    ticks = (t[0] + np.arange(int((t[-1] - t[0]) / step) + 1) * step).astype(np.int64)
+    idx = np.clip(np.searchsorted(t, ticks, side="right") - 1, 0, len(t) - 1)
+    at = final[idx]
+    frames: dict[str, int] = {}
+    sequences: dict[str, int] = {}
+    need = th.sequence_length + 2 * th.margin_frames
+    present = sorted(set(int(x) for x in at if x >= 0))
+    for c in present:
+        name = Action(c).name
+        frames[name] = int((at == c).sum())
+        # Runs of the class: each gives floor((len - 2 margins) / length) sequences.
+        change = np.flatnonzero(np.diff(np.concatenate(([0], (at == c).astype(np.int8), [0]))))
+        lengths = change[1::2] - change[::2]
+        sequences[name] = int(
+            sum(max(0, (n - 2 * th.margin_frames) // th.sequence_length) for n in lengths)
+        )
+    short = [name for name, n in sequences.items() if n == 0]
+    return [
+        Finding(
+            "class_balance",
+            judge(len(short), th.limits["classes_without_sequence"]),
+            f"no {need}-frame run for {', '.join(short)}"
+            if short
+            else "every class gives a sequence",
+            {
+                "rate_hz": th.balance_rate_hz,
+                "frames_per_class": frames,
+                "sequences_per_class": sequences,
+                "frames_needed": need,
+            },
+        )
+    ]
+
+
+# ------------------------------------------------------------------------------ sync
+
+
+def clock_fit(ev: TrialEvidence) -> list[Finding]:
+    """The clock fit's own uncertainty of the Xsens start, and the fallbacks it took.
+
+    Residuals between the independent estimates are shown beside it.
+    """
+    sync = ev.trial.sync
+    evidence = _dict(sync.get("evidence"))
+    sd = _find_numbers({"u": sync.get("uncertainty") or {}, "e": evidence}, ("start_sd_ms",))
+    start_sd = max(sd.values()) if sd else None
+    fallbacks = evidence.get("fallbacks") or []
+    fallbacks = fallbacks if isinstance(fallbacks, list) else [fallbacks]
+    return [
+        Finding(
+            "clock_fit",
+            worst(
+                [
+                    judge(start_sd, ev.limits["clock_start_sd_ms"]),
+                    judge(len(fallbacks), ev.limits["clock_fallbacks"]),
+                ]
+            ),
+            f"method {sync.get('method', '?')}"
+            + (f", Xsens start ±{start_sd:.2f} ms" if start_sd is not None else "")
+            + (f", fallbacks: {'; '.join(map(str, fallbacks))}" if fallbacks else ""),
+            {
+                "method": sync.get("method"),
+                "xsens_start_ns": sync.get("xsens_start_ns"),
+                "xsens_clock_ppm": sync.get("xsens_clock_ppm"),
+                "start_sd_ms": start_sd,
+                "residuals": _find_numbers(evidence, ("residual",)),
+                "fit_quality": _find_numbers(evidence, ("fit_quality", "correlation")),
+                "fallbacks": [str(f) for f in fallbacks],
+                "notes": [str(n) for n in (evidence.get("notes") or [])],
+            },
+        )
+    ]
+
+
+def sync_warnings(ev: TrialEvidence) -> list[Finding]:
+    """The trial's own sync warnings; the acquisition's are `pooled_clock`'s, stated once."""
+    warnings = trial_warnings(ev.trial.sync)
+    shared = acquisition_notes(ev.trial.sync)
+    message = f"{len(warnings)} warning(s) from sync" if warnings else "none"
+    if shared:
+        message += f" ({len(shared)} acquisition-wide, in the report's acquisition section)"
+    return [
+        Finding(
+            "sync_warnings",
+            judge(len(warnings), ev.limits["sync_warnings"]),
+            message,
+            {"warnings": warnings, "acquisition_warnings": shared},
+        )
+    ]
+
+
+def truncated_inputs(ev: TrialEvidence) -> list[Finding]:
+    """Truncated inputs: the recorder died; sync kept what was complete."""
+    sync = ev.trial.sync
+    warnings = [str(w) for w in (sync.get("warnings") or [])]
+    truncated = []
+    xs_info = sync.get("xsens") or {}
+    if isinstance(xs_info, dict) and xs_info.get("truncated"):
+        truncated.append("xsens")
+    bag_info = sync.get("bag") or {}
+    if isinstance(bag_info, dict) and bag_info.get("truncated"):
+        truncated.append("bag")
+    truncated += [w for w in warnings if "truncat" in w.lower() and not w.startswith("xsens:")]
+    return [
+        Finding(
+            "truncated_inputs",
+            judge(len(truncated), ev.limits["truncated_inputs"]),
+            "; ".join(truncated) or "inputs complete",
+            {
+                "truncated": truncated,
+                "xsens_frames": xs_info.get("frames") if isinstance(xs_info, dict) else None,
+            },
+        )
+    ]
+
+
+def triggers(ev: TrialEvidence) -> list[Finding]:
+    """Hardware trigger edges (start, stop) in the walker recording."""
+    events = ev.trial.events
+    found = events.loc[events["source"] == "trigger", "kind"].astype(str).tolist()
+    missing_edges = [edge for edge in ("start", "stop") if edge not in found]
+    return [
+        Finding(
+            "triggers",
+            judge(len(missing_edges), ev.limits["missing_triggers"]),
+            f"no {' or '.join(missing_edges)} trigger in the walker recording"
+            if missing_edges
+            else "start and stop triggers present",
+            {"triggers": found, "missing": missing_edges},
+        )
+    ]
+
+
+def _camera(ev: TrialEvidence) -> dict[str, Any]:
+    return ev.trial.sync.get("camera") or {}
+
+
+def dropped_frames(ev: TrialEvidence) -> list[Finding]:
+    """Camera frames dropped, % of the expected frames."""
+    frames, camera = ev.trial.frames, _camera(ev)
+    if "gap_before" in frames:
+        gaps = frames["gap_before"].to_numpy(np.int64)
+        dropped = int(gaps[gaps > 0].sum())
+        bursts = [int(g) for g in gaps[gaps > 0]]
+    else:
+        listed = [d for d in camera.get("dropped_frames") or [] if isinstance(d, dict)]
+        bursts = [int(d.get("missing") or d.get("count") or 1) for d in listed]
+        dropped = sum(bursts)
+    n = len(frames)
+    pct = 100.0 * dropped / max(1, n + dropped)
+    return [
+        Finding(
+            "dropped_frames",
+            judge(pct, ev.limits["dropped_frames_pct"]),
+            f"{dropped} camera frame(s) dropped ({pct:.2f} %), longest gap {max(bursts, default=0)}"
+            if dropped
+            else "no camera frame dropped",
+            {
+                "frames": n,
+                "dropped": dropped,
+                "dropped_pct": round(pct, 3),
+                "gaps": len(bursts),
+                "longest_gap": max(bursts, default=0),
+                "effective_rate_hz": camera.get("effective_rate_hz"),
+            },
+        )
+    ]
+
+
+def duplicated_frames(ev: TrialEvidence) -> list[Finding]:
+    """Camera frames duplicated: exact ones sync removed, near ones it flagged."""
+    frames = ev.trial.frames
+    flagged = int(frames["duplicate"].sum()) if "duplicate" in frames else 0
+    dup_info = _camera(ev).get("duplicated_frames")
+    removed = 0
+    if isinstance(dup_info, dict):  # exact duplicates are removed from frames.parquet
+        removed = len(dup_info.get("exact_removed") or [])
+    elif isinstance(dup_info, list):
+        removed = len(dup_info)
+    return [
+        Finding(
+            "duplicated_frames",
+            judge(flagged + removed, ev.limits["duplicated_frames"]),
+            f"{removed} exact duplicate(s) removed by sync, {flagged} flagged"
+            if flagged + removed
+            else "no duplicated frame",
+            {"removed": removed, "flagged": flagged},
+        )
+    ]
+
+
+def stamp_jitter(ev: TrialEvidence) -> list[Finding]:
+    """Worst |stamp interval - camera period| apart from dropped frames."""
+    camera = _camera(ev)
+    rate = float(camera.get("nominal_rate_hz") or 30.0)
+    t = ev.trial.frames["t_ns"].to_numpy(np.int64)
+    period = NS_PER_S / rate
+    dt = np.diff(t).astype(np.float64)
+    steps = np.maximum(1, np.round(dt / period))
+    jitter = np.abs(dt - steps * period) / NS_PER_MS
+    worst_jit = float(jitter.max()) if len(jitter) else 0.0
+    where = int(np.argmax(jitter)) + 1 if len(jitter) else 0
+    lim = ev.limits["frame_jitter_ms"]
+    non_monotonic = camera.get("non_monotonic")
+    return [
+        Finding(
+            "stamp_jitter",
+            judge(worst_jit, lim),
+            f"worst |stamp interval - period| {worst_jit:.1f} ms at frame {where}",
+            {
+                "worst_ms": round(worst_jit, 2),
+                "worst_frame_index": where,
+                "p95_ms": round(float(np.percentile(jitter, 95)), 2) if len(jitter) else 0.0,
+                "over_threshold": int((jitter > lim[0]).sum()),
+                "non_monotonic": len(non_monotonic or [])
+                if isinstance(non_monotonic, list)
+                else non_monotonic,
+            },
+        )
+    ]
+
+
+def _depth_fraction(trial: SyncedTrial) -> float | None:
+    for key in ("depth_corrupt_fraction", "depth_invalid_fraction"):
+        value = (trial.sync.get("camera") or {}).get(key, trial.sync.get(key))
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return 100.0 * float(value)
+    for column in ("depth_invalid_frac", "depth_corrupt_frac", "depth_invalid_fraction"):
+        if column in trial.frames.columns:
+            return 100.0 * float(np.nanmean(trial.frames[column].to_numpy(np.float64)))
+    return None
+
+
+def depth_corruption(ev: TrialEvidence) -> list[Finding]:
+    """Depth corruption: sync.json or frames.parquet may carry it; else the sampled frames'."""
+    depth = _depth_fraction(ev.trial)
+    measured = depth is None and ev.depth_pct is not None
+    depth = depth if depth is not None else ev.depth_pct
+    return [
+        Finding(
+            "depth_corruption",
+            judge(depth, ev.limits["depth_corrupt_pct"]),
+            "not measured (synced/ carries no depth statistics)"
+            if depth is None
+            else f"{depth:.1f} % of depth pixels invalid"
+            + (" (sampled frames)" if measured else ""),
+            {"corrupt_pct": depth, "from_sampled_frames": measured},
+        )
+    ]
+
+
+# ------------------------------------------------------------------------------ acquisition
+
+
+def pooled_clock(ev: AcquisitionEvidence) -> list[Finding]:
+    """The notes sync made about the clock it pooled over every trial (e.g. the recDate anchors
+    are not trusted; the absolute latency rests on the assumed follow lag), stated once."""
+    carriers: dict[str, list[str]] = {}
+    pools: dict[str, dict[str, Any]] = {}
+    for trial_id, sync in ev.syncs.items():
+        for note in acquisition_notes(sync):
+            carriers.setdefault(note, []).append(trial_id)
+        pooled = _dict(_dict(sync.get("evidence")).get("pooled"))
+        if pooled:
+            digest = str(sync.get("pooled_digest"))
+            pool = pools.setdefault(
+                digest,
+                {
+                    "pooled_digest": sync.get("pooled_digest"),
+                    "latency_ms": pooled.get("latency_ms"),
+                    "latency_source": pooled.get("latency_source"),
+                    "anchors_trusted": pooled.get("anchors_trusted"),
+                    "trials": 0,
+                },
+            )
+            pool["trials"] += 1
+    total = len(ev.syncs)
+    notes = [
+        {
+            "note": note,
+            "trials": len(ids),
+            # every trial carries it as a rule; name them when only some do
+            "only_trials": sorted(ids) if len(ids) < total else [],
+        }
+        for note, ids in carriers.items()
+    ]
+    if not pools:
+        return []  # no trial's sync recorded a pooled clock: nothing acquisition-wide to say
+    return [
+        Finding(
+            "pooled_clock",
+            judge(len(notes), ev.thresholds.limits["pooled_clock_notes"]),
+            f"{len(notes)} note(s) on the clock sync pooled over the acquisition"
+            if notes
+            else "the pooled clock needs no caveat",
+            {"trials": total, "notes": notes, "pools": list(pools.values())},
+        )
+    ]
+
+
+# ------------------------------------------------------------------------------ registry
+
+T, A = Scope.TRIAL, Scope.ACQUISITION
+
+CHECKS: tuple[Check, ...] = (
+    # In the order the findings are listed (qc.json, trial pages, summary.md).
+    Check("label_order", T, label_order),
+    Check("joy_presses", T, joy_presses, ("missing_presses", "extra_presses", "early_presses")),
+    Check("joy_xsens_ms", T, joy_versus_xsens, ("joy_xsens_ms",)),
+    Check("vel_xsens_ms", T, vel_versus_xsens, ("vel_xsens_ms",)),
+    Check("xsens_dropouts", T, xsens_dropouts, ("xsens_dropout_s", "dropouts_at_transitions")),
+    Check("transition_sources", T, transition_sources),
+    Check("stride_anomalies", T, stride_anomalies, ("stride_anomalies",)),
+    Check("action_durations", T, action_durations, ("duration_error_s",)),
+    Check("clock_fit", T, clock_fit, ("clock_start_sd_ms", "clock_fallbacks")),
+    Check("sync_warnings", T, sync_warnings, ("sync_warnings",)),
+    Check("truncated_inputs", T, truncated_inputs, ("truncated_inputs",)),
+    Check("triggers", T, triggers, ("missing_triggers",)),
+    Check("dropped_frames", T, dropped_frames, ("dropped_frames_pct",)),
+    Check("duplicated_frames", T, duplicated_frames, ("duplicated_frames",)),
+    Check("stamp_jitter", T, stamp_jitter, ("frame_jitter_ms",)),
+    Check("depth_corruption", T, depth_corruption, ("depth_corrupt_pct",)),
+    Check("class_balance", T, class_balance, ("classes_without_sequence",)),
+    Check("pooled_clock", A, pooled_clock, ("pooled_clock_notes",)),
+)
+
+
+def limit_names(checks: tuple[Check, ...] = CHECKS) -> tuple[str, ...]:
+    """Every threshold table the checks read, in registry order."""
+    return tuple(dict.fromkeys(name for c in checks for name in c.limits))
+
+
+def run_trial_checks(ev: TrialEvidence, checks: tuple[Check, ...] = CHECKS) -> list[Finding]:
+    """Every TRIAL check of the registry on one trial, in registry order."""
+    return [f for c in checks if c.scope == Scope.TRIAL for f in c.func(ev)]
+
+
+def run_acquisition_checks(
+    ev: AcquisitionEvidence, checks: tuple[Check, ...] = CHECKS
+) -> list[Finding]:
+    """Every ACQUISITION check of the registry, in registry order."""
+    return [f for c in checks if c.scope == Scope.ACQUISITION for f in c.func(ev)]
+
+
+def registry_record(checks: tuple[Check, ...] = CHECKS) -> list[dict[str, Any]]:
+    """The registry as qc.json lists it: name, scope and threshold tables of each check."""
+    return [{"name": c.name, "scope": c.scope.value, "thresholds": list(c.limits)} for c in checks]
