@@ -728,23 +728,26 @@ CHECKS: tuple[Check, ...] = (
 )
 
 
-def limit_names(checks: tuple[Check, ...] = CHECKS) -> tuple[str, ...]:
+def limit_names(registry: tuple[Check, ...] | None = None) -> tuple[str, ...]:
     """Every threshold table the checks read, in registry order."""
-    return tuple(dict.fromkeys(name for c in checks for name in c.limits))
+    return tuple(dict.fromkeys(name for c in registry or CHECKS for name in c.limits))
 
 
-def run_trial_checks(ev: TrialEvidence, checks: tuple[Check, ...] = CHECKS) -> list[Finding]:
+def run_trial_checks(ev: TrialEvidence, registry: tuple[Check, ...] | None = None) -> list[Finding]:
     """Every TRIAL check of the registry on one trial, in registry order."""
-    return [f for c in checks if c.scope == Scope.TRIAL for f in c.func(ev)]
+    return [f for c in registry or CHECKS if c.scope == Scope.TRIAL for f in c.func(ev)]
 
 
 def run_acquisition_checks(
-    ev: AcquisitionEvidence, checks: tuple[Check, ...] = CHECKS
+    ev: AcquisitionEvidence, registry: tuple[Check, ...] | None = None
 ) -> list[Finding]:
     """Every ACQUISITION check of the registry, in registry order."""
-    return [f for c in checks if c.scope == Scope.ACQUISITION for f in c.func(ev)]
+    return [f for c in registry or CHECKS if c.scope == Scope.ACQUISITION for f in c.func(ev)]
 
 
-def registry_record(checks: tuple[Check, ...] = CHECKS) -> list[dict[str, Any]]:
+def registry_record(registry: tuple[Check, ...] | None = None) -> list[dict[str, Any]]:
     """The registry as qc.json lists it: name, scope and threshold tables of each check."""
-    return [{"name": c.name, "scope": c.scope.value, "thresholds": list(c.limits)} for c in checks]
+    return [
+        {"name": c.name, "scope": c.scope.value, "thresholds": list(c.limits)}
+        for c in registry or CHECKS
+    ]

@@ -120,6 +120,7 @@ def _stamp(task: _Task) -> str:
     review = task.trial_dir / REVIEW_FILE
     h.update(hashlib.sha256(review.read_bytes()).digest() if review.is_file() else b"no review")
     h.update(json.dumps(task.thresholds.as_dict(), sort_keys=True, default=str).encode())
+    h.update(json.dumps(checks.registry_record()).encode())  # a new check redoes every trial
     h.update(repr(task.params).encode())
     h.update(f"report{REPORT_VERSION}:thumbs{task.thumbnails}".encode())
     return h.hexdigest()
