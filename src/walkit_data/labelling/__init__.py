@@ -19,12 +19,14 @@ from walkit_data.labelling.labels import (
     label_trial,
     write_labels,
 )
+from walkit_data.labelling.sources import LabelSource
 from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
 
 __all__ = [
     "EventMatch",
     "GaitParameters",
     "LabelParameters",
+    "LabelSource",
     "LabellingError",
     "SyncedTrial",
     "ThresholdsError",

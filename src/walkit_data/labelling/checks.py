@@ -677,6 +677,8 @@ def pooled_clock(ev: AcquisitionEvidence) -> list[Finding]:
                 },
             )
             pool["trials"] += 1
+    if not pools:
+        return []  # no trial's sync recorded a pooled clock: nothing acquisition-wide to say
     total = len(ev.syncs)
     notes = [
         {
@@ -687,8 +689,6 @@ def pooled_clock(ev: AcquisitionEvidence) -> list[Finding]:
         }
         for note, ids in carriers.items()
     ]
-    if not pools:
-        return []  # no trial's sync recorded a pooled clock: nothing acquisition-wide to say
     return [
         Finding(
             "pooled_clock",
@@ -703,28 +703,28 @@ def pooled_clock(ev: AcquisitionEvidence) -> list[Finding]:
 
 # ------------------------------------------------------------------------------ registry
 
-T, A = Scope.TRIAL, Scope.ACQUISITION
+TRIAL, ACQUISITION = Scope.TRIAL, Scope.ACQUISITION
 
 CHECKS: tuple[Check, ...] = (
     # In the order the findings are listed (qc.json, trial pages, summary.md).
-    Check("label_order", T, label_order),
-    Check("joy_presses", T, joy_presses, ("missing_presses", "extra_presses", "early_presses")),
-    Check("joy_xsens_ms", T, joy_versus_xsens, ("joy_xsens_ms",)),
-    Check("vel_xsens_ms", T, vel_versus_xsens, ("vel_xsens_ms",)),
-    Check("xsens_dropouts", T, xsens_dropouts, ("xsens_dropout_s", "dropouts_at_transitions")),
-    Check("transition_sources", T, transition_sources),
-    Check("stride_anomalies", T, stride_anomalies, ("stride_anomalies",)),
-    Check("action_durations", T, action_durations, ("duration_error_s",)),
-    Check("clock_fit", T, clock_fit, ("clock_start_sd_ms", "clock_fallbacks")),
-    Check("sync_warnings", T, sync_warnings, ("sync_warnings",)),
-    Check("truncated_inputs", T, truncated_inputs, ("truncated_inputs",)),
-    Check("triggers", T, triggers, ("missing_triggers",)),
-    Check("dropped_frames", T, dropped_frames, ("dropped_frames_pct",)),
-    Check("duplicated_frames", T, duplicated_frames, ("duplicated_frames",)),
-    Check("stamp_jitter", T, stamp_jitter, ("frame_jitter_ms",)),
-    Check("depth_corruption", T, depth_corruption, ("depth_corrupt_pct",)),
-    Check("class_balance", T, class_balance, ("classes_without_sequence",)),
-    Check("pooled_clock", A, pooled_clock, ("pooled_clock_notes",)),
+    Check("label_order", TRIAL, label_order),
+    Check("joy_presses", TRIAL, joy_presses, ("missing_presses", "extra_presses", "early_presses")),
+    Check("joy_xsens_ms", TRIAL, joy_versus_xsens, ("joy_xsens_ms",)),
+    Check("vel_xsens_ms", TRIAL, vel_versus_xsens, ("vel_xsens_ms",)),
+    Check("xsens_dropouts", TRIAL, xsens_dropouts, ("xsens_dropout_s", "dropouts_at_transitions")),
+    Check("transition_sources", TRIAL, transition_sources),
+    Check("stride_anomalies", TRIAL, stride_anomalies, ("stride_anomalies",)),
+    Check("action_durations", TRIAL, action_durations, ("duration_error_s",)),
+    Check("clock_fit", TRIAL, clock_fit, ("clock_start_sd_ms", "clock_fallbacks")),
+    Check("sync_warnings", TRIAL, sync_warnings, ("sync_warnings",)),
+    Check("truncated_inputs", TRIAL, truncated_inputs, ("truncated_inputs",)),
+    Check("triggers", TRIAL, triggers, ("missing_triggers",)),
+    Check("dropped_frames", TRIAL, dropped_frames, ("dropped_frames_pct",)),
+    Check("duplicated_frames", TRIAL, duplicated_frames, ("duplicated_frames",)),
+    Check("stamp_jitter", TRIAL, stamp_jitter, ("frame_jitter_ms",)),
+    Check("depth_corruption", TRIAL, depth_corruption, ("depth_corrupt_pct",)),
+    Check("class_balance", TRIAL, class_balance, ("classes_without_sequence",)),
+    Check("pooled_clock", ACQUISITION, pooled_clock, ("pooled_clock_notes",)),
 )
 
 
