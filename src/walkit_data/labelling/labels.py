@@ -17,7 +17,9 @@ The rules (DESIGN.md 4, dissertation 3.2.7):
 - Fallback where the contacts are unusable around a transition: for the turn, the half-height
   rise and fall of the stride-averaged heading rate ("kinematics"); otherwise a fusion of JOY
   and VEL shifted by their typical offsets to the motion ("fusion"), or either alone.
-- `label`: Xsens where valid, else the fallback; each final transition records its origin.
+- `label`: Xsens where valid, else the fallback; each final transition records its origin
+  (`sources.LabelSource`). The fallback order is one table, `TRANSITION_RULES`: the first rule
+  that gives a time decides.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""QC checks of a labelled trial: measurements first, then PASS/WARN/FAIL from thresholds."""
+"""QC thresholds and the entry points that run the checks of `checks.CHECKS` (the registry)."""
 
 from __future__ import annotations
 
