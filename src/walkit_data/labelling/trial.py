@@ -4,12 +4,26 @@ given as labelling's."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from walkit_data.labelling.errors import LabellingError
 from walkit_data.sync.files import SyncedFileError, SyncedTrial
+from walkit_data.sync.files import read_sync_json as _read_sync_json
 from walkit_data.sync.files import read_synced_trial as _read_synced_trial
 
-__all__ = ["SyncedTrial", "read_synced_trial"]
+__all__ = ["SyncedTrial", "read_sync_json", "read_synced_trial"]
+
+
+def read_sync_json(trial_dir: Path) -> dict[str, Any]:
+    """sync.json of one synced trial folder.
+
+    Raises:
+        LabellingError: it is missing, unreadable or not a JSON object.
+    """
+    try:
+        return _read_sync_json(Path(trial_dir))
+    except SyncedFileError as exc:
+        raise LabellingError(exc.reason, path=exc.path, trial=exc.trial) from exc
 
 
 def read_synced_trial(trial_dir: Path) -> SyncedTrial:
