@@ -24,12 +24,14 @@ Times are plan seconds (acquisition.planner), sampled on the plan's grid.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import zlib
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
 
 from walkit_data.acquisition.planner import TrajectoryPlan
+from walkit_data.acquisition.profiles import DEFAULT, SimulationProfile
 from walkit_data.acquisition.scenario import SubjectProfile
 from walkit_data.contracts import Action, subject_id
 from walkit_data.errors import WalkitError
@@ -38,9 +40,6 @@ FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
 SELF_SELECTED_SPEED_MPS = 1.3
-STEP_LENGTH_PER_HEIGHT = 0.41
-STEP_LENGTH_SPEED_EXPONENT = 0.7
-STEP_TIME_RANGE_S = (0.42, 1.15)
 SPEED_FLOOR_MPS = 0.15  # steps at start and stop are timed as if at least this fast
 
 # Event timing as fractions of the step (HS to the other foot's HS), see the module docstring.
@@ -80,6 +79,15 @@ class TrialGait:
     toe_out_rad: float
     handle_distance_m: float
     catch_up_s: float  # time constant in which the pelvis closes the gap after starting
+    # Profile effects (the default profile has none):
+    asymmetry: float = 1.0  # slower leg's step time / the other's
+    slow_foot: str = "L"
+    # ("before" | "inside" the turn, position 0-1 within its span, duration s), or None
+    hesitation: tuple[str, float, float] | None = None
+    hold_start_s: float = 0.0  # set by the scenario builder: when the walker is held (plan s)
+    hold_delay_s: float = 0.0  # how much a hold before the turn's end delays the walker's turn
+    step_back_m: float = 0.0
+    step_back_lead_s: float = 0.0  # the step back starts this long before the walker moves
 
 
 @dataclass(frozen=True)
@@ -115,7 +123,10 @@ class GaitTrajectory:
 
 
 def step_length_m(
-    speed_mps: FloatArray | float, height_cm: float, scale: float = 1.0
+    speed_mps: FloatArray | float,
+    height_cm: float,
+    scale: float = 1.0,
+    profile: SimulationProfile = DEFAULT,
 ) -> FloatArray:
     """Step length for a walking speed and body height.
 
@@ -123,41 +134,52 @@ def step_length_m(
         speed_mps: walking speed(s), m/s.
         height_cm: body height.
         scale: the subject's (and trial's) step-length scale.
+        profile: the simulation profile (step length per height, speed exponent).
 
     Returns:
         Step length(s) in m.
     """
     speed = np.maximum(np.asarray(speed_mps, dtype=np.float64), 1e-6)
     return (
-        STEP_LENGTH_PER_HEIGHT
+        profile.step_length_per_height
         * height_cm
         / 100.0
         * scale
-        * (speed / SELF_SELECTED_SPEED_MPS) ** STEP_LENGTH_SPEED_EXPONENT
+        * (speed / SELF_SELECTED_SPEED_MPS) ** profile.step_length_speed_exponent
     )
 
 
-def step_time_s(speed_mps: FloatArray | float, height_cm: float, scale: float = 1.0) -> FloatArray:
+def step_time_s(
+    speed_mps: FloatArray | float,
+    height_cm: float,
+    scale: float = 1.0,
+    profile: SimulationProfile = DEFAULT,
+) -> FloatArray:
     """Step time (HS to the other foot's HS) = step length / speed, within a human range.
 
     Args:
         speed_mps: walking speed(s), m/s.
         height_cm: body height.
         scale: the step-length scale.
+        profile: the simulation profile.
 
     Returns:
         Step time(s) in s.
     """
     speed = np.maximum(np.asarray(speed_mps, dtype=np.float64), 1e-6)
-    return np.clip(step_length_m(speed, height_cm, scale) / speed, *STEP_TIME_RANGE_S)
+    return np.clip(
+        step_length_m(speed, height_cm, scale, profile) / speed, *profile.step_time_range_s
+    )
 
 
-def draw_subjects(n: int, seed: int) -> list[SubjectProfile]:
-    """Draw `n` healthy adult participants; subject i is the same whatever `n` is.
+def draw_subjects(n: int, seed: int, profile: SimulationProfile = DEFAULT) -> list[SubjectProfile]:
+    """Draw `n` participants of a profile; subject i is the same whatever `n` is.
 
     Args:
         n: number of subjects (S01..Snn).
         seed: the acquisition seed.
+        profile: healthy adults (default) or patients (clinical: older, more variable steps,
+            lower swing).
 
     Returns:
         The profiles, in subject order.
@@ -179,7 +201,7 @@ def draw_subjects(n: int, seed: int) -> list[SubjectProfile]:
             SubjectProfile(
                 subject=subject_id(number),
                 gender=gender,
-                age=int(rng.integers(20, 36)),
+                age=int(rng.integers(*profile.age_years)),
                 height_cm=round(height, 1),
                 mass_kg=round(bmi * (height / 100.0) ** 2, 1),
                 step_length_scale=step_scale,
@@ -187,8 +209,8 @@ def draw_subjects(n: int, seed: int) -> list[SubjectProfile]:
                 cadence_scale=1.0 / step_scale,
                 reaction_s=float(rng.uniform(0.3, 0.7)),
                 step_width_m=float(rng.uniform(0.08, 0.14)),
-                swing_height_m=float(rng.uniform(0.05, 0.09)),
-                step_time_cv=float(rng.uniform(0.015, 0.035)),
+                swing_height_m=float(rng.uniform(*profile.swing_height_m)),
+                step_time_cv=float(rng.uniform(*profile.step_time_cv)),
                 toe_out_deg=float(rng.uniform(3.0, 10.0)),
                 handle_distance_m=float(np.clip(0.29 * height / 100.0, 0.44, 0.58)),
             )
@@ -196,12 +218,19 @@ def draw_subjects(n: int, seed: int) -> list[SubjectProfile]:
     return subjects
 
 
-def draw_trial_gait(subject: SubjectProfile, rng: np.random.Generator) -> TrialGait:
+def draw_trial_gait(
+    subject: SubjectProfile,
+    rng: np.random.Generator,
+    profile: SimulationProfile = DEFAULT,
+    profile_rng: np.random.Generator | None = None,
+) -> TrialGait:
     """Draw one trial's gait parameters around the subject's.
 
     Args:
         subject: the participant.
         rng: the trial's gait stream.
+        profile: the simulation profile.
+        profile_rng: the profile's own gait stream (clinical draws; unused by the default).
 
     Returns:
         The trial's parameters (responses within 0.2-0.8 s).
@@ -210,7 +239,7 @@ def draw_trial_gait(subject: SubjectProfile, rng: np.random.Generator) -> TrialG
     def response() -> float:
         return float(np.clip(subject.reaction_s + rng.normal(0.0, 0.1), 0.2, 0.8))
 
-    return TrialGait(
+    gait = TrialGait(
         first_foot="L" if rng.random() < 0.5 else "R",
         response_start_s=response(),
         response_turn_s=response(),
@@ -218,11 +247,49 @@ def draw_trial_gait(subject: SubjectProfile, rng: np.random.Generator) -> TrialG
         step_length_scale=subject.step_length_scale
         * float(np.clip(rng.normal(1.0, 0.03), 0.92, 1.08)),
         step_time_cv=subject.step_time_cv,
-        swing_height_m=float(np.clip(subject.swing_height_m * rng.normal(1.0, 0.08), 0.05, 0.10)),
+        swing_height_m=float(
+            np.clip(subject.swing_height_m * rng.normal(1.0, 0.08), *profile.swing_height_clip_m)
+        ),
         step_width_m=float(np.clip(subject.step_width_m * rng.normal(1.0, 0.08), 0.06, 0.18)),
         toe_out_rad=math.radians(subject.toe_out_deg + rng.normal(0.0, 1.0)),
         handle_distance_m=subject.handle_distance_m + float(rng.normal(0.0, 0.01)),
         catch_up_s=float(rng.uniform(0.5, 0.9)),
+    )
+    if profile.is_default or profile_rng is None:
+        return gait
+    return _clinical_draws(gait, subject, profile, profile_rng)
+
+
+def _clinical_draws(
+    gait: TrialGait, subject: SubjectProfile, profile: SimulationProfile, rng: np.random.Generator
+) -> TrialGait:
+    """The profile's per-trial effects: asymmetry, hesitation, a step back."""
+    # The asymmetry and the slower leg belong to the subject: the same in all their trials.
+    subject_rng = np.random.default_rng(
+        np.random.SeedSequence(entropy=zlib.crc32(repr(subject).encode()), spawn_key=(7,))
+    )
+    asymmetry = float(subject_rng.uniform(*profile.step_asymmetry))
+    slow_foot = "L" if subject_rng.random() < 0.5 else "R"
+    hesitation = None
+    if rng.random() < profile.hesitation_probability:
+        where = "before" if rng.random() < 0.5 else "inside"
+        hesitation = (
+            where,
+            float(rng.uniform(0.0, 1.0)),
+            float(rng.uniform(*profile.hesitation_s)),
+        )
+    step_back = (
+        float(rng.uniform(*profile.step_back_m))
+        if rng.random() < profile.step_back_probability
+        else 0.0
+    )
+    return replace(
+        gait,
+        asymmetry=asymmetry,
+        slow_foot=slow_foot,
+        hesitation=hesitation,
+        step_back_m=step_back,
+        step_back_lead_s=float(rng.uniform(2.5, 5.0)),
     )
 
 
@@ -233,32 +300,17 @@ def _first_time(times: FloatArray, mask: BoolArray, what: str) -> float:
     return float(times[index[0]])
 
 
-def simulate_gait(
-    plan: TrajectoryPlan,
-    subject: SubjectProfile,
-    trial: TrialGait,
-    rng: np.random.Generator,
-) -> GaitTrajectory:
-    """Walk one trial behind the walker.
+@dataclass(frozen=True)
+class _PelvisPath:
+    xy: FloatArray  # (N, 2)
+    speed: FloatArray
+    t_heel_off: float
+    t_rest: float
 
-    Args:
-        plan: the walker's trajectory (its actual pose drives the pelvis).
-        subject: the participant.
-        trial: this trial's gait draws.
-        rng: the trial's gait stream (step-to-step noise).
 
-    Returns:
-        Pelvis, feet, contacts and gait events on the plan's grid.
-
-    Raises:
-        GaitError: the plan has no motion, turn or stop to follow.
-    """
+def _pelvis_path(plan: TrajectoryPlan, trial: TrialGait) -> _PelvisPath:
+    """The walker's actual pose behind the axle, through the time warp of the person's lag."""
     times = plan.times
-    rate = plan.rate_hz
-    turn = plan.phase("turn")
-    v_walk = plan.speed_mps
-
-    # --- pelvis path: the walker's actual pose behind the axle, through a time warp --------
     t_move = plan.vel_changes[0][0]
     onset_move = _first_time(times, plan.v_act >= 0.02, "start")
     t_heel_off = onset_move + trial.response_start_s
@@ -280,35 +332,82 @@ def simulate_gait(
             walker_y - trial.handle_distance_m * np.sin(walker_h),
         ]
     )
-    speed = np.hypot(*np.gradient(pelvis_xy, 1.0 / rate, axis=0).T)
-
+    speed = np.hypot(*np.gradient(pelvis_xy, 1.0 / plan.rate_hz, axis=0).T)
     moving = np.flatnonzero(speed >= 0.02)
     if moving.size == 0:
         raise GaitError("the pelvis never moves")
     t_rest = float(times[min(moving[-1] + 1, len(times) - 1)])
+    return _PelvisPath(pelvis_xy, speed, t_heel_off, t_rest)
 
-    # --- heel strike times -------------------------------------------------------------------
+
+def _strike_times(
+    plan: TrajectoryPlan,
+    subject: SubjectProfile,
+    trial: TrialGait,
+    profile: SimulationProfile,
+    path: _PelvisPath,
+    rng: np.random.Generator,
+) -> tuple[FloatArray, FloatArray]:
+    """Heel strike times HS_1..HS_K, and the pause in double support before each step."""
+    times = plan.times
     height = subject.height_cm
     scale = trial.step_length_scale
+    other = "R" if trial.first_foot == "L" else "L"
+    hold = _hold_span(times, path.speed, trial)
     strikes: list[float] = []
-    t_prev = t_heel_off
-    last_step = float(step_time_s(v_walk, height, scale))
+    pauses: list[float] = []
+    t_prev = path.t_heel_off
+    last_step = float(step_time_s(plan.speed_mps, height, scale, profile))
     while True:
-        u = max(float(np.interp(t_prev + 0.5 * last_step, times, speed)), SPEED_FLOOR_MPS)
-        step = float(step_time_s(u, height, scale)) * (1.0 + trial.step_time_cv * rng.normal())
-        step = float(np.clip(step, *STEP_TIME_RANGE_S))
-        t_prev += step
+        pause = 0.0
+        if hold is not None and t_prev < hold[1] and t_prev + 0.5 * last_step >= hold[0]:
+            pause = hold[1] - t_prev  # stands in double support until the walker moves on
+            hold = None
+        u = max(
+            float(np.interp(t_prev + pause + 0.5 * last_step, times, path.speed)),
+            SPEED_FLOOR_MPS,
+        )
+        step = float(step_time_s(u, height, scale, profile)) * (
+            1.0 + trial.step_time_cv * rng.normal()
+        )
+        if trial.asymmetry != 1.0:
+            foot = trial.first_foot if len(strikes) % 2 == 0 else other
+            root = math.sqrt(trial.asymmetry)
+            step *= root if foot == trial.slow_foot else 1.0 / root
+        step = float(np.clip(step, *profile.step_time_range_s))
+        t_prev += pause + step
         strikes.append(t_prev)
+        pauses.append(pause)
         last_step = step
-        if t_prev >= t_rest:
+        if t_prev >= path.t_rest:
             break
         if len(strikes) > 400:
             raise GaitError("the walk does not come to rest")
     heel_strikes = np.asarray(strikes)
-    count = len(strikes)
-    if count < 6 or heel_strikes[-1] >= times[-1]:
+    if len(strikes) < 6 or heel_strikes[-1] >= times[-1]:
         raise GaitError("the trial is too short for the walk")
+    return heel_strikes, np.asarray(pauses)
 
+
+def _hold_span(
+    times: FloatArray, speed: FloatArray, trial: TrialGait
+) -> tuple[float, float] | None:
+    """Where the pelvis stands still during a hesitation (plan seconds), None without one."""
+    if trial.hesitation is None:
+        return None
+    still = (speed < 0.02) & (times > trial.hold_start_s) & (times < trial.hold_start_s + 5.0)
+    index = np.flatnonzero(still)
+    if index.size == 0:
+        return None
+    return float(times[index[0]]), float(times[index[-1]])
+
+
+def _turn_strikes(
+    plan: TrajectoryPlan, trial: TrialGait, heel_strikes: FloatArray
+) -> tuple[float, float]:
+    """The heel strikes that start and end the person's turn."""
+    times = plan.times
+    turn = plan.phase("turn")
     onset_turn = _first_time(
         times,
         (times >= turn.start_s) & (np.abs(plan.w_act) >= 0.1 * abs(plan.turn_rate_rad_s)),
@@ -316,28 +415,58 @@ def simulate_gait(
     )
     onset_straight = _first_time(
         times,
-        (times >= turn.end_s) & (np.abs(plan.w_act) <= 0.9 * abs(plan.turn_rate_rad_s)),
+        (times >= turn.end_s + trial.hold_delay_s)
+        & (np.abs(plan.w_act) <= 0.9 * abs(plan.turn_rate_rad_s)),
         "turn end",
     )
+    count = len(heel_strikes)
     turn_index = int(np.searchsorted(heel_strikes, onset_turn + trial.response_turn_s))
     end_index = int(np.searchsorted(heel_strikes, onset_straight + trial.response_turn_end_s))
     end_index = max(end_index, turn_index + 2)
     if turn_index < 1 or end_index > count - 2:
         raise GaitError("the turn does not fit between the walk's heel strikes")
-    t_turn_start = float(heel_strikes[turn_index])
-    t_turn_end = float(heel_strikes[end_index])
+    return float(heel_strikes[turn_index]), float(heel_strikes[end_index])
 
-    # --- the person's heading: turns between the two heel strikes ---------------------------
-    total_turn = float(plan.pose[-1, 2])
-    person_heading = total_turn * _turn_progress(
-        times, t_turn_start, t_turn_end, TURN_RAMP_FRACTION * float(np.median(np.diff(strikes)))
-    )
 
-    # --- feet: placements and event times ----------------------------------------------------
+@dataclass(frozen=True)
+class _FootEvents:
+    feet: tuple[str, ...]
+    toe_offs: FloatArray
+    heel_offs: FloatArray
+    foot_flats: FloatArray
+
+
+def _foot_events(
+    trial: TrialGait, t_heel_off: float, heel_strikes: FloatArray, pauses: FloatArray
+) -> _FootEvents:
+    """Which foot strikes each time, and every step's toe off, heel-off and foot flat."""
+    count = len(heel_strikes)
     other = "R" if trial.first_foot == "L" else "L"
     feet = tuple(trial.first_foot if k % 2 == 0 else other for k in range(count))
-    side = np.array([1.0 if foot == "L" else -1.0 for foot in feet])
     step_times = np.diff(np.concatenate([[t_heel_off], heel_strikes]))  # T_1..T_K
+    moving = step_times - pauses  # a hesitation is a pause in double support before the step
+    toe_offs = np.empty(count)
+    heel_offs = np.empty(count)
+    toe_offs[0] = t_heel_off + FIRST_TOE_OFF * moving[0]
+    heel_offs[0] = t_heel_off
+    toe_offs[1:] = heel_strikes[:-1] + pauses[1:] + DOUBLE_SUPPORT * moving[1:]
+    heel_offs[1:] = heel_strikes[:-1] + pauses[1:] - HEEL_OFF_BEFORE_HS * moving[:-1]
+    foot_flats = heel_strikes + FOOT_FLAT * np.concatenate([moving[1:], moving[-1:]])
+    return _FootEvents(feet, toe_offs, heel_offs, foot_flats)
+
+
+def _placements(
+    trial: TrialGait,
+    times: FloatArray,
+    pelvis_xy: FloatArray,
+    person_heading: FloatArray,
+    heel_strikes: FloatArray,
+    feet: tuple[str, ...],
+    rng: np.random.Generator,
+) -> tuple[FloatArray, FloatArray]:
+    """Where each step lands: under the pelvis at mid-stance, half the step width aside."""
+    count = len(heel_strikes)
+    side = np.array([1.0 if foot == "L" else -1.0 for foot in feet])
     mid = np.empty(count)
     mid[:-1] = 0.5 * (heel_strikes[:-1] + heel_strikes[1:])
     mid[-1] = heel_strikes[-1]
@@ -351,59 +480,130 @@ def simulate_gait(
     # The last step closes the feet: beside the previous foot, parallel to it.
     place_xy[-1] = place_xy[-2] + side[-1] * trial.step_width_m * normal[-2]
     place_yaw[-1] = mid_heading[-2] + side[-1] * trial.toe_out_rad
+    return place_xy, place_yaw
 
-    toe_offs = np.empty(count)
-    heel_offs = np.empty(count)
-    toe_offs[0] = t_heel_off + FIRST_TOE_OFF * step_times[0]
-    heel_offs[0] = t_heel_off
-    toe_offs[1:] = heel_strikes[:-1] + DOUBLE_SUPPORT * step_times[1:]
-    heel_offs[1:] = heel_strikes[:-1] - HEEL_OFF_BEFORE_HS * step_times[:-1]
-    foot_flats = heel_strikes + FOOT_FLAT * np.concatenate([step_times[1:], step_times[-1:]])
 
-    pelvis0 = pelvis_xy[0]
-    tracks: dict[str, FloatArray] = {}
-    contact_columns: dict[str, tuple[BoolArray, BoolArray]] = {}
+@dataclass(frozen=True)
+class _FootSteps:
+    """One foot's swings: positions[j] -> positions[j + 1] from toe_offs[j] to heel_strikes[j]."""
+
+    positions: FloatArray
+    yaws: FloatArray
+    toe_offs: FloatArray
+    heel_strikes: FloatArray
+    heel_offs: FloatArray
+    foot_flats: FloatArray
+
+
+def _foot_steps(
+    trial: TrialGait,
+    pelvis0: FloatArray,
+    place: tuple[FloatArray, FloatArray],
+    strikes: FloatArray,
+    events: _FootEvents,
+    t_move: float,
+) -> dict[str, _FootSteps]:
+    """Each foot's placements and event times, a step back first when the trial has one."""
+    steps: dict[str, _FootSteps] = {}
     for foot, sign in (("L", 1.0), ("R", -1.0)):
-        mine = np.flatnonzero(np.array(feet) == foot)
+        mine = np.flatnonzero(np.array(events.feet) == foot)
         start_xy = pelvis0 + sign * trial.step_width_m / 2.0 * np.array([0.0, 1.0])
-        positions = np.vstack([start_xy, place_xy[mine]])
-        yaws = np.concatenate([[sign * trial.toe_out_rad], place_yaw[mine]])
-        tracks[foot] = _foot_track(
+        steps[foot] = _FootSteps(
+            np.vstack([start_xy, place[0][mine]]),
+            np.concatenate([[sign * trial.toe_out_rad], place[1][mine]]),
+            events.toe_offs[mine],
+            strikes[mine],
+            events.heel_offs[mine],
+            events.foot_flats[mine],
+        )
+    if trial.step_back_m > 0.0:
+        steps = _with_step_back(steps, trial, t_move - trial.step_back_lead_s)
+    return steps
+
+
+STEP_BACK_SWING_S = 0.45  # a slow backward step: heel-off, toe off, swing, heel strike
+STEP_BACK_GAP_S = 0.35  # the second foot follows once the first has landed
+
+
+def _with_step_back(
+    steps: dict[str, _FootSteps], trial: TrialGait, t0: float
+) -> dict[str, _FootSteps]:
+    """Both feet step back `step_back_m` while standing (the user repositions behind the frame)."""
+    out: dict[str, _FootSteps] = {}
+    order = (trial.first_foot, "R" if trial.first_foot == "L" else "L")
+    for n, foot in enumerate(order):
+        s = steps[foot]
+        heel_off = t0 + n * (STEP_BACK_SWING_S + STEP_BACK_GAP_S)
+        toe_off = heel_off + 0.15
+        strike = toe_off + STEP_BACK_SWING_S
+        back = s.positions[0] - np.array([trial.step_back_m, 0.0])
+        out[foot] = _FootSteps(
+            np.vstack([s.positions[:1], back[None, :], s.positions[1:]]),
+            np.concatenate([s.yaws[:1], s.yaws[:1], s.yaws[1:]]),
+            np.concatenate([[toe_off], s.toe_offs]),
+            np.concatenate([[strike], s.heel_strikes]),
+            np.concatenate([[heel_off], s.heel_offs]),
+            np.concatenate([[strike + 0.08], s.foot_flats]),
+        )
+    return out
+
+
+def simulate_gait(
+    plan: TrajectoryPlan,
+    subject: SubjectProfile,
+    trial: TrialGait,
+    rng: np.random.Generator,
+    profile: SimulationProfile = DEFAULT,
+) -> GaitTrajectory:
+    """Walk one trial behind the walker.
+
+    Args:
+        plan: the walker's trajectory (its actual pose drives the pelvis).
+        subject: the participant.
+        trial: this trial's gait draws.
+        rng: the trial's gait stream (step-to-step noise).
+        profile: the simulation profile (step length and time).
+
+    Returns:
+        Pelvis, feet, contacts and gait events on the plan's grid.
+
+    Raises:
+        GaitError: the plan has no motion, turn or stop to follow.
+    """
+    times = plan.times
+    path = _pelvis_path(plan, trial)
+    heel_strikes, pauses = _strike_times(plan, subject, trial, profile, path, rng)
+    t_turn_start, t_turn_end = _turn_strikes(plan, trial, heel_strikes)
+
+    # The person's heading: turns between the two heel strikes.
+    total_turn = float(plan.pose[-1, 2])
+    person_heading = total_turn * _turn_progress(
+        times,
+        t_turn_start,
+        t_turn_end,
+        TURN_RAMP_FRACTION * float(np.median(np.diff(heel_strikes))),
+    )
+    events = _foot_events(trial, path.t_heel_off, heel_strikes, pauses)
+    place = _placements(trial, times, path.xy, person_heading, heel_strikes, events.feet, rng)
+    steps = _foot_steps(trial, path.xy[0], place, heel_strikes, events, plan.vel_changes[0][0])
+    tracks = {
+        foot: _foot_track(
             times,
-            positions,
-            yaws,
-            toe_offs[mine],
-            heel_strikes[mine],
-            heel_offs[mine],
-            foot_flats[mine],
+            s.positions,
+            s.yaws,
+            s.toe_offs,
+            s.heel_strikes,
+            s.heel_offs,
+            s.foot_flats,
             trial.swing_height_m,
         )
-        contact_columns[foot] = _contacts(
-            times, heel_strikes[mine], heel_offs[mine], foot_flats[mine], toe_offs[mine]
-        )
-
-    # --- pelvis: height, bob, sway and yaw swing during the walk ----------------------------
-    step_phase = np.interp(
-        times,
-        np.concatenate([[t_heel_off], heel_strikes]),
-        np.arange(count + 1, dtype=np.float64),
-        left=0.0,
-        right=float(count),
-    )
-    amplitude = np.clip(speed / 0.5, 0.0, 1.0)
-    heading_normal = np.column_stack([-np.sin(person_heading), np.cos(person_heading)])
-    # The pelvis sways over the stance foot: toward the foot that struck last.
-    first_side = 1.0 if trial.first_foot == "L" else -1.0
-    sway = PELVIS_SWAY_M * amplitude * first_side * -np.cos(math.pi * (step_phase - 0.5))
-    pelvis_xyz = np.column_stack(
-        [
-            pelvis_xy + sway[:, None] * heading_normal,
-            PELVIS_HEIGHT_PER_HEIGHT * height / 100.0
-            - PELVIS_BOB_M * amplitude * np.cos(2 * math.pi * step_phase),
-        ]
-    )
-    pelvis_yaw = person_heading + PELVIS_YAW_SWING_RAD * amplitude * np.sin(math.pi * step_phase)
-
+        for foot, s in steps.items()
+    }
+    contact_columns = {
+        foot: _contacts(times, s.heel_strikes, s.heel_offs, s.foot_flats, s.toe_offs)
+        for foot, s in steps.items()
+    }
+    pelvis_xyz, pelvis_yaw = _pelvis_pose(times, path, trial, subject, heel_strikes, person_heading)
     contacts = np.column_stack(
         [
             contact_columns["L"][0],
@@ -412,9 +612,9 @@ def simulate_gait(
             contact_columns["R"][1],
         ]
     )
-    events = sorted(
-        [(feet[k], "HS", float(heel_strikes[k])) for k in range(count)]
-        + [(feet[k], "TO", float(toe_offs[k])) for k in range(count)],
+    all_events = sorted(
+        [(foot, "HS", float(t)) for foot, s in steps.items() for t in s.heel_strikes]
+        + [(foot, "TO", float(t)) for foot, s in steps.items() for t in s.toe_offs],
         key=lambda event: event[2],
     )
     return GaitTrajectory(
@@ -424,14 +624,47 @@ def simulate_gait(
         left_foot=tracks["L"],
         right_foot=tracks["R"],
         contacts=contacts,
-        events=tuple(events),
+        events=tuple(all_events),
         heel_strikes=heel_strikes,
-        strike_feet=feet,
-        first_heel_off_s=t_heel_off,
+        strike_feet=events.feet,
+        first_heel_off_s=path.t_heel_off,
         turn_start_s=t_turn_start,
         turn_end_s=t_turn_end,
         last_heel_strike_s=float(heel_strikes[-1]),
     )
+
+
+def _pelvis_pose(
+    times: FloatArray,
+    path: _PelvisPath,
+    trial: TrialGait,
+    subject: SubjectProfile,
+    heel_strikes: FloatArray,
+    person_heading: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Pelvis height, bob, sway and yaw swing during the walk."""
+    count = len(heel_strikes)
+    step_phase = np.interp(
+        times,
+        np.concatenate([[path.t_heel_off], heel_strikes]),
+        np.arange(count + 1, dtype=np.float64),
+        left=0.0,
+        right=float(count),
+    )
+    amplitude = np.clip(path.speed / 0.5, 0.0, 1.0)
+    heading_normal = np.column_stack([-np.sin(person_heading), np.cos(person_heading)])
+    # The pelvis sways over the stance foot: toward the foot that struck last.
+    first_side = 1.0 if trial.first_foot == "L" else -1.0
+    sway = PELVIS_SWAY_M * amplitude * first_side * -np.cos(math.pi * (step_phase - 0.5))
+    pelvis_xyz = np.column_stack(
+        [
+            path.xy + sway[:, None] * heading_normal,
+            PELVIS_HEIGHT_PER_HEIGHT * subject.height_cm / 100.0
+            - PELVIS_BOB_M * amplitude * np.cos(2 * math.pi * step_phase),
+        ]
+    )
+    pelvis_yaw = person_heading + PELVIS_YAW_SWING_RAD * amplitude * np.sin(math.pi * step_phase)
+    return pelvis_xyz, pelvis_yaw
 
 
 def _turn_progress(times: FloatArray, start: float, end: float, ramp: float) -> FloatArray:

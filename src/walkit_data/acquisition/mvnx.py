@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from walkit_data.acquisition.body import BodyDimensions, body_pose
+from walkit_data.acquisition.profiles import DEFAULT, SimulationProfile
 from walkit_data.acquisition.scenario import FloatArray, TrialScenario
 from walkit_data.contracts import MVNX_CONTACT_NAMES, NS_PER_S
 from walkit_data.errors import WalkitError
@@ -156,6 +157,89 @@ class ContactDropout:
 
 
 @dataclass
+class ContactArtefacts:
+    """Counts of the profile's contact artefacts in one export (for truth.json)."""
+
+    flickers: int = 0
+    false_contacts: int = 0
+    slides: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return {
+            "flickers": self.flickers,
+            "false_contacts": self.false_contacts,
+            "slides": self.slides,
+        }
+
+
+def slide_toes(
+    contacts: npt.NDArray[np.bool_],
+    rate_hz: float,
+    profile: SimulationProfile,
+    rng: np.random.Generator,
+    counts: ContactArtefacts,
+) -> npt.NDArray[np.bool_]:
+    """Toes that stay "in contact" after toe off while the foot slides forward (shuffling)."""
+    out = contacts.copy()
+    for column in (1, 3):
+        toe = out[:, column]
+        offsets = np.flatnonzero(toe[:-1] & ~toe[1:]) + 1
+        for first in offsets:
+            if rng.random() >= profile.slide_probability:
+                continue
+            frames = max(1, round(float(rng.uniform(*profile.slide_s)) * rate_hz))
+            stop = first + frames
+            back_on = np.flatnonzero(toe[first:stop])  # never reach the next contact
+            if back_on.size:
+                stop = first + int(back_on[0]) - 1
+            if stop > first:
+                toe[first:stop] = True
+                counts.slides += 1
+    return out
+
+
+def contact_artefacts(
+    contacts: npt.NDArray[np.int8],
+    profile: SimulationProfile,
+    rng: np.random.Generator,
+    counts: ContactArtefacts,
+) -> npt.NDArray[np.int8]:
+    """MVN's contact flicker: a bounce of 1-3 frames after a change, brief contacts in swing.
+
+    A bounce follows the change (the heel loads and rebounds at heel strike; the toe re-touches
+    after toe off), so the first sample of the new state is the event; a false contact is a
+    short run of 1 inside a run of 0 that lasts more than three times its length.
+    """
+    out = contacts.copy()
+    lo_f, hi_f = profile.contact_flicker_frames
+    lo_c, hi_c = profile.false_contact_frames
+    for column in range(4):
+        channel = out[:, column]
+        change = np.flatnonzero(np.diff(channel) != 0) + 1
+        for at in change:
+            if rng.random() >= profile.contact_flicker_probability:
+                continue
+            gap = int(rng.integers(1, 3))  # frames of the new state before the bounce
+            length = int(rng.integers(lo_f, hi_f + 1))
+            a, b = at + gap, at + gap + length
+            if b + 2 < len(channel) and np.all(channel[at : b + 2] == channel[at]):
+                channel[a:b] = 1 - channel[at]
+                counts.flickers += 1
+        starts = np.flatnonzero(np.diff(np.concatenate([[1], channel])) == -1)
+        for start in starts:
+            run = np.flatnonzero(channel[start:] != 0)
+            end = start + (int(run[0]) if run.size else len(channel) - start)
+            for _ in range(int(rng.poisson(profile.false_contacts_per_swing))):
+                length = int(rng.integers(lo_c, hi_c + 1))
+                if end - start < 4 * length + 6:
+                    continue
+                first = int(rng.integers(start + 3 + length, end - 3 - 2 * length))
+                channel[first : first + length] = 1
+                counts.false_contacts += 1
+    return out
+
+
+@dataclass
 class XsensRecording:
     """What the suit records: frame times on the walker clock and the exported contacts."""
 
@@ -165,6 +249,7 @@ class XsensRecording:
     frame_times_ns: npt.NDArray[np.int64]
     contacts: npt.NDArray[np.int8]  # (n, 4): lh lt rh rt as exported (jitter, dropouts)
     dropouts: list[ContactDropout] = field(default_factory=list)
+    artefacts: ContactArtefacts = field(default_factory=lambda: ContactArtefacts())
 
     @property
     def n_frames(self) -> int:
@@ -212,6 +297,8 @@ def plan_recording(
     end_ns: int,
     dropout_probability: float = 0.1,
     extra_dropouts: int = 0,
+    profile: SimulationProfile = DEFAULT,
+    artefact_rng: np.random.Generator | None = None,
 ) -> XsensRecording:
     """Sample the true contacts at the suit's frame times, with detection jitter and dropouts.
 
@@ -222,6 +309,8 @@ def plan_recording(
         end_ns: walker time when the recording stops (stop trigger, or the end of the trial).
         dropout_probability: chance of one 0.5-3 s foot-contact dropout (real exports show them).
         extra_dropouts: further dropouts injected by `--faults`.
+        profile: the simulation profile (clinical: flicker, false contacts, sliding toes).
+        artefact_rng: the profile's contact stream (unused by the default profile).
 
     Returns:
         The recording plan; its dropouts are to be written to truth.json.
@@ -233,15 +322,21 @@ def plan_recording(
     closer = np.abs(scenario.t_ns[previous] - times) < np.abs(scenario.t_ns[nearest] - times)
     index = np.where(closer, previous, nearest)
     true_contacts = scenario.contacts[index]
+    artefacts = ContactArtefacts()
+    if not profile.is_default and artefact_rng is not None:
+        true_contacts = slide_toes(true_contacts, rate_hz, profile, artefact_rng, artefacts)
     contacts = np.column_stack(
         [jitter_transitions(true_contacts[:, j], rng) for j in range(4)]
     ).astype(np.int8)
+    if not profile.is_default and artefact_rng is not None:
+        contacts = contact_artefacts(contacts, profile, artefact_rng, artefacts)
     recording = XsensRecording(
         start_ns=scenario.xsens_start_ns,
         clock_ppm=scenario.xsens_clock_ppm,
         rate_hz=rate_hz,
         frame_times_ns=times,
         contacts=contacts,
+        artefacts=artefacts,
     )
     count = int(rng.random() < dropout_probability)
     for number in range(count + extra_dropouts):
@@ -318,6 +413,13 @@ def segment_kinematics(
     dims = BodyDimensions(scenario.subject.height_cm / 100.0)
     h = dims.height_m
     yaw = pose.pelvis_yaw
+    # The suit's heading error (magnetic disturbance) turns every segment's orientation; the
+    # positions stay where the body is.
+    disturbance = (
+        None
+        if scenario.heading_disturbance is None
+        else np.interp(t, scenario.t_ns.astype(np.float64), scenario.heading_disturbance)
+    )
     forward = np.column_stack([np.cos(yaw), np.sin(yaw), np.zeros(n)])
     left = np.column_stack([-np.sin(yaw), np.cos(yaw), np.zeros(n)])
     up = np.array([0.0, 0.0, 1.0])
@@ -366,6 +468,8 @@ def segment_kinematics(
         for segment in (f"{side}Foot", f"{side}Toe"):
             yaw_all[:, _INDEX[segment]] = foot_yaw
         pitch_all[:, _INDEX[f"{side}Foot"]] = foot_pitch
+    if disturbance is not None:
+        yaw_all = yaw_all + disturbance[:, None]
     orientation = _yaw_pitch_quaternion(yaw_all.reshape(-1), pitch_all.reshape(-1)).reshape(
         n, 23, 4
     )
@@ -584,17 +688,8 @@ def write_mvnx(
     )
     rec_ms = int(rec_date_ns // 1_000_000)
     rate = recording.rate_hz
-    own_ms = np.floor(np.arange(n) * 1000.0 / rate + 1e-9).astype(np.int64)
-    segment_values = 23 * (4 + 3 * 5)
-    frame_format = (
-        '<frame time="%d" index="%d" tc="%s" ms="%d" type="normal">\n'
-        + "".join(
-            f"<{channel}>"
-            + " ".join([_PRECISION[channel]] * (23 * (4 if channel == "orientation" else 3)))
-            + f"</{channel}>\n"
-            for channel in _CHANNELS
-        )
-        + "<footContacts>%d %d %d %d</footContacts>\n</frame>\n"
+    clock = _FrameClock(
+        own_ms=np.floor(np.arange(n) * 1000.0 / rate + 1e-9).astype(np.int64), rec_ms=rec_ms
     )
     cut_frame = None
     if truncate_fraction is not None and n > 2:
@@ -612,52 +707,87 @@ def write_mvnx(
                     tpose=_tpose_positions(dims.height_m),
                 ),
             )
-            truncated_at = None
             for first in range(0, n, chunk_frames):
                 last = min(n, first + chunk_frames)
-                block = recording.frame_times_ns[first:last]
-                lo, hi = max(first - _PAD, 0), min(last + _PAD, n)
-                kin = segment_kinematics(scenario, recording.frame_times_ns[lo:hi], origin_xy, rate)
-                take = slice(first - lo, first - lo + len(block))
-                values = np.concatenate(
-                    [
-                        kin.orientation[take].reshape(len(block), -1),
-                        kin.position[take].reshape(len(block), -1),
-                        kin.velocity[take].reshape(len(block), -1),
-                        kin.acceleration[take].reshape(len(block), -1),
-                        kin.angular_velocity[take].reshape(len(block), -1),
-                        kin.angular_acceleration[take].reshape(len(block), -1),
-                    ],
-                    axis=1,
+                text, cut = _chunk_text(
+                    scenario, recording, (first, last), origin_xy, clock, cut_frame
                 )
-                assert values.shape[1] == segment_values
-                rows = values.tolist()
-                contacts = recording.contacts[first:last].tolist()
-                parts = []
-                for j, row in enumerate(rows):
-                    k = first + j
-                    ms = int(own_ms[k])
-                    text = frame_format % (
-                        ms,
-                        k,
-                        _timecode(rec_ms + ms),
-                        rec_ms + ms,
-                        *row,
-                        *contacts[j],
-                    )
-                    if cut_frame is not None and k == cut_frame:
-                        cut = len(text) // 2
-                        parts.append(text[:cut])
-                        truncated_at = written + sum(len(p) for p in parts)
-                        break
-                    parts.append(text)
-                written += _write(handle, "".join(parts))
-                if truncated_at is not None:
-                    return MvnxInfo(path, n, written, truncated_at, cut_frame)
+                written += _write(handle, text)
+                if cut:
+                    return MvnxInfo(path, n, written, written, cut_frame)
             written += _write(handle, '</frames>\n</subject>\n<securityCode code="0"/>\n</mvnx>\n')
     except OSError as exc:
         raise MvnxWriterError(f"cannot write MVNX: {exc.strerror}", path=path) from exc
     return MvnxInfo(path, n, written)
+
+
+_SEGMENT_VALUES = 23 * (4 + 3 * 5)
+_FRAME_FORMAT = (
+    '<frame time="%d" index="%d" tc="%s" ms="%d" type="normal">\n'
+    + "".join(
+        f"<{channel}>"
+        + " ".join([_PRECISION[channel]] * (23 * (4 if channel == "orientation" else 3)))
+        + f"</{channel}>\n"
+        for channel in _CHANNELS
+    )
+    + "<footContacts>%d %d %d %d</footContacts>\n</frame>\n"
+)
+
+
+@dataclass(frozen=True)
+class _FrameClock:
+    own_ms: npt.NDArray[np.int64]  # each normal frame's time on the suit's clock (ms)
+    rec_ms: int  # recDateMSecsSinceEpoch
+
+
+def _chunk_text(
+    scenario: TrialScenario,
+    recording: XsensRecording,
+    frames: tuple[int, int],
+    origin_xy: FloatArray,
+    clock: _FrameClock,
+    cut_frame: int | None,
+) -> tuple[str, bool]:
+    """The text of normal frames first..last (exclusive); cut mid-frame at `cut_frame`."""
+    first, last = frames
+    n = recording.n_frames
+    block = recording.frame_times_ns[first:last]
+    lo, hi = max(first - _PAD, 0), min(last + _PAD, n)
+    kin = segment_kinematics(
+        scenario, recording.frame_times_ns[lo:hi], origin_xy, recording.rate_hz
+    )
+    take = slice(first - lo, first - lo + len(block))
+    values = np.concatenate(
+        [
+            kin.orientation[take].reshape(len(block), -1),
+            kin.position[take].reshape(len(block), -1),
+            kin.velocity[take].reshape(len(block), -1),
+            kin.acceleration[take].reshape(len(block), -1),
+            kin.angular_velocity[take].reshape(len(block), -1),
+            kin.angular_acceleration[take].reshape(len(block), -1),
+        ],
+        axis=1,
+    )
+    assert values.shape[1] == _SEGMENT_VALUES
+    rows = values.tolist()
+    contacts = recording.contacts[first:last].tolist()
+    parts = []
+    for j, row in enumerate(rows):
+        k = first + j
+        ms = int(clock.own_ms[k])
+        text = _FRAME_FORMAT % (
+            ms,
+            k,
+            _timecode(clock.rec_ms + ms),
+            clock.rec_ms + ms,
+            *row,
+            *contacts[j],
+        )
+        if cut_frame is not None and k == cut_frame:
+            parts.append(text[: len(text) // 2])
+            return "".join(parts), True
+        parts.append(text)
+    return "".join(parts), False
 
 
 def _write(handle: TextIO, text: str) -> int:

@@ -25,6 +25,7 @@ Times are float seconds of plan time: 0 is the start of the trajectory (the hard
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -229,39 +230,12 @@ def plan_trajectory(
     if spec.direction not in ("right", "left"):
         raise PlannerError(f"unknown direction {spec.direction!r}", trial=spec.trial)
     walker = protocol.walker
-    phases_spec = protocol.phases
-    accel = walker.max_linear_acceleration_mps2
     v_walk = spec.speed_mps
     v_turn, rate_turn = turn_velocities(protocol, spec.radius_m, v_walk)
     sign = -1.0 if spec.direction == "right" else 1.0
     w_turn = sign * rate_turn
-    turn_angle = math.radians(phases_spec.turn_angle_deg)
-    turn_duration = turn_angle / rate_turn
-
-    # Reference speed: continuous, piecewise linear; knots (time, speed, phase of the interval).
-    knot_t: list[float] = [0.0]
-    knot_v: list[float] = [0.0]
-    phases: list[PlanPhase] = []
-
-    def add_phase(name: str, duration: float, v_end: float) -> None:
-        start = knot_t[-1]
-        knot_t.append(start + duration)
-        knot_v.append(v_end)
-        phases.append(PlanPhase(name, start, start + duration))
-
-    add_phase("stand_before", phases_spec.standing_before_s, 0.0)
-    before = _straight(phases_spec.walk_before_m, 0.0, v_turn, v_walk, accel, "before")
-    for index, name in enumerate(before.names):
-        add_phase(
-            _rename(name), before.times[index + 1] - before.times[index], before.speeds[index + 1]
-        )
-    add_phase("turn", turn_duration, v_turn)
-    after = _straight(phases_spec.walk_after_m, v_turn, 0.0, v_walk, accel, "after")
-    for index, name in enumerate(after.names):
-        add_phase(
-            _rename(name), after.times[index + 1] - after.times[index], after.speeds[index + 1]
-        )
-    add_phase("stand_after", phases_spec.standing_after_s, 0.0)
+    turn_duration = math.radians(protocol.phases.turn_angle_deg) / rate_turn
+    knot_t, knot_v, phases = _reference_knots(protocol, v_walk, v_turn, turn_duration)
 
     turn = next(phase for phase in phases if phase.name == "turn")
     t_move = phases[0].end_s
@@ -289,27 +263,9 @@ def plan_trajectory(
     )
     v_act = _first_order_lag(v_ref, walker.velocity_time_constant_s, rate_hz)
     w_act = _first_order_lag(w_cmd, walker.velocity_time_constant_s, rate_hz)
-    if rng is None:
-        v_meas, w_meas = v_act.copy(), w_act.copy()
-    else:
-        # A wheel at rest gives no encoder ticks: the noise only shows while the walker moves.
-        rolling = (np.abs(v_act) > 1e-3) | (np.abs(w_act) > 1e-3)
-        v_meas = v_act + rolling * rng.normal(0.0, ENCODER_NOISE_V_MPS, count)
-        w_meas = w_act + rolling * rng.normal(0.0, ENCODER_NOISE_W_RAD_S, count)
-
-    pose_ref = integrate_pose(v_ref, w_ref, rate_hz)
-    pose = integrate_pose(v_act, w_act, rate_hz)
-    # The first straight runs along +x from the origin, so the turn starts at (walk_before, 0)
-    # facing +x and its ICC lies R to the turn's side (exact, not sampled).
-    icc = (phases_spec.walk_before_m, sign * spec.radius_m)
+    v_meas, w_meas = _encoders(v_act, w_act, rng)
 
     turn_label = Action.TR if spec.direction == "right" else Action.TL
-    vel_changes = (
-        (t_move, int(Action.WALK)),
-        (turn.start_s, int(turn_label)),
-        (turn.end_s, int(Action.WALK)),
-        (t_stop, int(Action.STOP)),
-    )
     return TrajectoryPlan(
         circuit=spec.circuit,
         direction=spec.direction,
@@ -328,11 +284,106 @@ def plan_trajectory(
         w_act=w_act,
         v_meas=v_meas,
         w_meas=w_meas,
-        pose_ref=pose_ref,
-        pose=pose,
-        icc_xy=icc,
+        pose_ref=integrate_pose(v_ref, w_ref, rate_hz),
+        pose=integrate_pose(v_act, w_act, rate_hz),
+        # The first straight runs along +x from the origin, so the turn starts at
+        # (walk_before, 0) facing +x and its ICC lies R to the turn's side (exact, not sampled).
+        icc_xy=(protocol.phases.walk_before_m, sign * spec.radius_m),
         phases=tuple(phases),
-        vel_changes=vel_changes,
+        vel_changes=(
+            (t_move, int(Action.WALK)),
+            (turn.start_s, int(turn_label)),
+            (turn.end_s, int(Action.WALK)),
+            (t_stop, int(Action.STOP)),
+        ),
+    )
+
+
+def _reference_knots(
+    protocol: Protocol, v_walk: float, v_turn: float, turn_duration: float
+) -> tuple[list[float], list[float], list[PlanPhase]]:
+    """Reference speed knots (continuous, piecewise linear) and the phases between them."""
+    phases_spec = protocol.phases
+    accel = protocol.walker.max_linear_acceleration_mps2
+    knot_t: list[float] = [0.0]
+    knot_v: list[float] = [0.0]
+    phases: list[PlanPhase] = []
+
+    def add_phase(name: str, duration: float, v_end: float) -> None:
+        start = knot_t[-1]
+        knot_t.append(start + duration)
+        knot_v.append(v_end)
+        phases.append(PlanPhase(name, start, start + duration))
+
+    add_phase("stand_before", phases_spec.standing_before_s, 0.0)
+    before = _straight(phases_spec.walk_before_m, 0.0, v_turn, v_walk, accel, "before")
+    for index, name in enumerate(before.names):
+        add_phase(
+            _rename(name), before.times[index + 1] - before.times[index], before.speeds[index + 1]
+        )
+    add_phase("turn", turn_duration, v_turn)
+    after = _straight(phases_spec.walk_after_m, v_turn, 0.0, v_walk, accel, "after")
+    for index, name in enumerate(after.names):
+        add_phase(
+            _rename(name), after.times[index + 1] - after.times[index], after.speeds[index + 1]
+        )
+    add_phase("stand_after", phases_spec.standing_after_s, 0.0)
+    return knot_t, knot_v, phases
+
+
+def _encoders(
+    v_act: FloatArray, w_act: FloatArray, rng: np.random.Generator | None
+) -> tuple[FloatArray, FloatArray]:
+    """The encoders' view of the actual velocities (noise only while the walker moves)."""
+    if rng is None:
+        return v_act.copy(), w_act.copy()
+    count = len(v_act)
+    # A wheel at rest gives no encoder ticks: the noise only shows while the walker moves.
+    rolling = (np.abs(v_act) > 1e-3) | (np.abs(w_act) > 1e-3)
+    v_meas = v_act + rolling * rng.normal(0.0, ENCODER_NOISE_V_MPS, count)
+    w_meas = w_act + rolling * rng.normal(0.0, ENCODER_NOISE_W_RAD_S, count)
+    return v_meas, w_meas
+
+
+HOLD_RAMP_S = 0.4  # the user brakes the walker to a stand, and lets it go, in this long
+
+
+def hold_motion(plan: TrajectoryPlan, start_s: float, duration_s: float) -> TrajectoryPlan:
+    """The plan with the walker held still by its user for `duration_s` from `start_s`.
+
+    The user hesitates and holds the frame: the motors' speed loop cannot keep the reference, so
+    the actual motion pauses (ramping down and up in HOLD_RAMP_S) and then resumes where it
+    stopped, late by the hold; the reference (VEL) keeps its own schedule.
+
+    Args:
+        plan: a plan from `plan_trajectory`.
+        start_s: when the braking starts (plan seconds).
+        duration_s: how long the walker stands still.
+
+    Returns:
+        A plan with the actual and measured motion and the pose retimed.
+    """
+    times = plan.times
+    ramp = HOLD_RAMP_S
+    x = np.clip((times - start_s) / ramp, 0.0, 1.0) - np.clip(
+        (times - start_s - ramp - duration_s) / ramp, 0.0, 1.0
+    )
+    progress_rate = 1.0 - 0.5 * (1.0 - np.cos(np.pi * x))  # 1 walking, 0 held
+    tau = times[0] + np.concatenate(
+        [[0.0], np.cumsum(0.5 * (progress_rate[1:] + progress_rate[:-1]) / plan.rate_hz)]
+    )
+
+    def retime(values: FloatArray) -> FloatArray:
+        return np.asarray(np.interp(tau, times, values), dtype=np.float64)
+
+    pose = np.column_stack([retime(plan.pose[:, j]) for j in range(3)])
+    return dataclasses.replace(
+        plan,
+        v_act=retime(plan.v_act) * progress_rate,
+        w_act=retime(plan.w_act) * progress_rate,
+        v_meas=retime(plan.v_meas) * progress_rate,
+        w_meas=retime(plan.w_meas) * progress_rate,
+        pose=pose,
     )
 
 

@@ -120,6 +120,9 @@ class TrialScenario:
     faults: list[dict[str, object]] = field(default_factory=list)
     # The MVN PC's clock when the recording started (recDateMSecsSinceEpoch); None: the walker's.
     mvn_rec_date_ns: int | None = None
+    profile: str = "default"  # the simulation profile (acquisition.profiles)
+    # Magnetic disturbance of the suit's heading (rad, per sample), None: none (default profile).
+    heading_disturbance: FloatArray | None = None
 
     @property
     def start_ns(self) -> int:

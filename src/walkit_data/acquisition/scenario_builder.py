@@ -19,15 +19,28 @@ from __future__ import annotations
 
 import re
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
+import numpy.typing as npt
 
-from walkit_data.acquisition.gait import draw_trial_gait, simulate_gait, true_intervals_s
-from walkit_data.acquisition.planner import plan_trajectory
+from walkit_data.acquisition.gait import (
+    GaitTrajectory,
+    draw_trial_gait,
+    simulate_gait,
+    true_intervals_s,
+)
+from walkit_data.acquisition.planner import (
+    HOLD_RAMP_S,
+    TrajectoryPlan,
+    hold_motion,
+    plan_trajectory,
+)
+from walkit_data.acquisition.profiles import DEFAULT, SimulationProfile, profile_streams
 from walkit_data.acquisition.recorders import JoyModel, record_joy, record_vel, trigger_edges
 from walkit_data.acquisition.scenario import (
     SCENARIO_RATE_HZ,
+    FloatArray,
     GaitEvent,
     Interval,
     JoyPress,
@@ -105,6 +118,7 @@ def build_scenario(
     setup: AcquisitionSetup,
     seed: int,
     start_ns: int,
+    profile: SimulationProfile = DEFAULT,
 ) -> TrialScenario:
     """Simulate what happened in one trial, sampled at SCENARIO_RATE_HZ on the walker clock.
 
@@ -115,6 +129,7 @@ def build_scenario(
         setup: the acquisition's constants (draw_setup).
         seed: the acquisition seed (see the module docstring for how streams derive).
         start_ns: walker-clock time of the scenario's first sample (the bag's start).
+        profile: the simulation profile (acquisition.profiles).
 
     Returns:
         The trial's scenario.
@@ -123,6 +138,7 @@ def build_scenario(
         WalkitError: the trial cannot be planned or walked (named by subject and trial).
     """
     walker_rng, gait_rng, joy_rng, timing_rng = trial_streams(seed, subject.subject, spec.trial)
+    extra = profile_streams(seed, subject.subject, spec.trial)
     rate = SCENARIO_RATE_HZ
     lead_samples = int(
         timing_rng.integers(round(PRE_ROLL_S[0] * rate), round(PRE_ROLL_S[1] * rate) + 1)
@@ -130,10 +146,9 @@ def build_scenario(
     lead_s = lead_samples / rate
     tail_s = float(timing_rng.uniform(*POST_ROLL_S))
     try:
-        plan = plan_trajectory(
-            protocol, spec, rate_hz=rate, lead_s=lead_s, tail_s=tail_s, rng=walker_rng
+        plan, gait = _walk(
+            protocol, subject, spec, profile, lead_s, tail_s, walker_rng, gait_rng, extra
         )
-        gait = simulate_gait(plan, subject, draw_trial_gait(subject, gait_rng), gait_rng)
     except WalkitError as exc:
         raise WalkitError(exc.reason, trial=f"{subject.subject}/{spec.trial}") from exc
 
@@ -141,22 +156,15 @@ def build_scenario(
         return start_ns + round((t_s + lead_s) * NS_PER_S)
 
     t_ns = start_ns + np.round((plan.times + lead_s) * NS_PER_S).astype(np.int64)
-
-    # VEL events are what a recorder of the sampled reference sees: the first sample carrying
-    # the new label, so that the reference arrays and the events agree at every event time.
-    vel_changes = record_vel(plan.times, plan.v_ref, plan.w_ref)
-    if [label for _, label in vel_changes] != [label for _, label in plan.vel_changes]:
-        raise WalkitError(
-            f"VEL labels of the reference are {vel_changes}, expected {plan.vel_changes}",
-            trial=f"{subject.subject}/{spec.trial}",
-        )
-    vel_events = [VelEvent(t_ns=int(t_ns[index]), label=label) for index, label in vel_changes]
-    marks_s = [float(plan.times[index]) for index, _ in vel_changes]
-    presses = record_joy(gait.transitions_s(), marks_s, joy_rng, setup.joy)
+    vel_events, marks_s = _vel_events(plan, t_ns, f"{subject.subject}/{spec.trial}")
+    joy = setup.joy
+    if not profile.is_default:
+        joy = replace(joy, delay_mean_s=profile.joy_delay_mean_s, delay_sd_s=profile.joy_delay_sd_s)
+    presses = record_joy(gait.transitions_s(), marks_s, joy_rng, joy)
     joy_presses = [
         JoyPress(
             t_ns=to_ns(press.t_s),
-            button=setup.joy.button,
+            button=joy.button,
             kind=press.kind,
             transition=press.transition,
         )
@@ -168,23 +176,6 @@ def build_scenario(
     xsens_start_ns = trigger_start_ns + setup.xsens_latency_ns + jitter
     xsens_ppm = float(timing_rng.uniform(-setup.xsens_ppm_max, setup.xsens_ppm_max))
     depth_corrupted = bool(timing_rng.random() < setup.depth_corruption_rate)
-    # A stream of its own, so that adding the MVN PC clock changed no other draw.
-    pc_rng = np.random.default_rng(
-        np.random.SeedSequence(
-            entropy=seed, spawn_key=(5, _number(subject.subject), _number(spec.trial))
-        )
-    )
-    mvn_rec_date_ns = (
-        xsens_start_ns
-        + setup.mvn_pc_offset_ns
-        + int(pc_rng.integers(0, setup.mvn_pc_jitter_max_ns + 1))
-    )
-
-    intervals = [
-        Interval(label=label, start_ns=to_ns(start), end_ns=to_ns(end))
-        for label, start, end in true_intervals_s(gait, spec.direction)
-    ]
-    gait_events = [GaitEvent(foot=foot, event=kind, t_ns=to_ns(t)) for foot, kind, t in gait.events]
     distance = np.concatenate(
         [[0.0], np.cumsum(0.5 * np.abs(plan.v_act[1:] + plan.v_act[:-1]) / rate)]
     )
@@ -206,8 +197,13 @@ def build_scenario(
         left_foot=gait.left_foot,
         right_foot=gait.right_foot,
         contacts=gait.contacts,
-        intervals=intervals,
-        gait_events=gait_events,
+        intervals=[
+            Interval(label=label, start_ns=to_ns(start), end_ns=to_ns(end))
+            for label, start, end in true_intervals_s(gait, spec.direction)
+        ],
+        gait_events=[
+            GaitEvent(foot=foot, event=kind, t_ns=to_ns(t)) for foot, kind, t in gait.events
+        ],
         joy_presses=joy_presses,
         vel_events=vel_events,
         trigger_start_ns=trigger_start_ns,
@@ -216,8 +212,108 @@ def build_scenario(
         xsens_clock_ppm=xsens_ppm,
         lighting=spec.lighting,
         depth_corrupted=depth_corrupted,
-        mvn_rec_date_ns=mvn_rec_date_ns,
+        mvn_rec_date_ns=_mvn_rec_date_ns(seed, subject.subject, spec.trial, setup, xsens_start_ns),
+        profile=profile.name,
+        heading_disturbance=None
+        if profile.is_default
+        else heading_disturbance(plan, profile, extra[2]),
     )
+
+
+def _walk(
+    protocol: Protocol,
+    subject: SubjectProfile,
+    spec: TrialSpec,
+    profile: SimulationProfile,
+    lead_s: float,
+    tail_s: float,
+    walker_rng: np.random.Generator,
+    gait_rng: np.random.Generator,
+    extra: list[np.random.Generator],
+) -> tuple[TrajectoryPlan, GaitTrajectory]:
+    """The walker's plan and the person's walk behind it (with the profile's effects)."""
+    trial_gait = draw_trial_gait(subject, gait_rng, profile, extra[0])
+    if not profile.is_default:
+        load = float(extra[3].uniform(*profile.load_time_constant_factor))
+        walker = protocol.walker
+        protocol = replace(
+            protocol,
+            walker=replace(walker, velocity_time_constant_s=walker.velocity_time_constant_s * load),
+        )
+        spec = replace(spec, speed_mps=spec.speed_mps * profile.speed_factor)
+    plan = plan_trajectory(
+        protocol, spec, rate_hz=SCENARIO_RATE_HZ, lead_s=lead_s, tail_s=tail_s, rng=walker_rng
+    )
+    if trial_gait.hesitation is not None:
+        where, position, duration = trial_gait.hesitation
+        turn = plan.phase("turn")
+        if where == "before":
+            start = turn.start_s - 0.3 - 1.2 * position
+        else:
+            start = turn.start_s + (0.2 + 0.6 * position) * (turn.end_s - turn.start_s)
+        plan = hold_motion(plan, start, duration)
+        trial_gait = replace(trial_gait, hold_start_s=start, hold_delay_s=duration + HOLD_RAMP_S)
+    return plan, simulate_gait(plan, subject, trial_gait, gait_rng, profile)
+
+
+def _vel_events(
+    plan: TrajectoryPlan, t_ns: npt.NDArray[np.int64], trial: str
+) -> tuple[list[VelEvent], list[float]]:
+    """VEL events as a recorder of the sampled reference sees them, and their plan times.
+
+    The first sample carrying the new label, so that the reference arrays and the events agree
+    at every event time.
+    """
+    vel_changes = record_vel(plan.times, plan.v_ref, plan.w_ref)
+    if [label for _, label in vel_changes] != [label for _, label in plan.vel_changes]:
+        raise WalkitError(
+            f"VEL labels of the reference are {vel_changes}, expected {plan.vel_changes}",
+            trial=trial,
+        )
+    events = [VelEvent(t_ns=int(t_ns[index]), label=label) for index, label in vel_changes]
+    return events, [float(plan.times[index]) for index, _ in vel_changes]
+
+
+def _mvn_rec_date_ns(
+    seed: int, subject: str, trial: str, setup: AcquisitionSetup, xsens_start_ns: int
+) -> int:
+    # A stream of its own, so that adding the MVN PC clock changed no other draw.
+    pc_rng = np.random.default_rng(
+        np.random.SeedSequence(entropy=seed, spawn_key=(5, _number(subject), _number(trial)))
+    )
+    return (
+        xsens_start_ns
+        + setup.mvn_pc_offset_ns
+        + int(pc_rng.integers(0, setup.mvn_pc_jitter_max_ns + 1))
+    )
+
+
+def heading_disturbance(
+    plan: TrajectoryPlan, profile: SimulationProfile, rng: np.random.Generator
+) -> FloatArray:
+    """The magnetic disturbance of the suit's heading near the walker's motors (rad, per sample).
+
+    A slow drift of random sign, and steps of a few degrees (raised-cosine, 0.1-0.25 s) at
+    random times while the walker moves: what the heading filter does when the motors' field
+    changes. They are no turn of the person.
+    """
+    times = plan.times
+    minutes = (times - times[0]) / 60.0
+    rate = float(rng.uniform(*profile.yaw_drift_deg_per_min)) * (1 if rng.random() < 0.5 else -1)
+    out = np.radians(rate) * minutes
+    moving = times[np.abs(plan.v_act) > 0.02]
+    if len(moving) == 0:
+        return np.asarray(out, dtype=np.float64)
+    span_min = (moving[-1] - moving[0]) / 60.0
+    for _ in range(int(rng.poisson(profile.yaw_steps_per_min * span_min))):
+        at = float(rng.uniform(moving[0], moving[-1]))
+        size = np.radians(float(rng.uniform(*profile.yaw_step_deg))) * (
+            1 if rng.random() < 0.5 else -1
+        )
+        length = float(rng.uniform(*profile.yaw_step_s))
+        x = np.clip((times - at) / length, 0.0, 1.0)
+        out = out + size * 0.5 * (1.0 - np.cos(np.pi * x))
+    return np.asarray(out, dtype=np.float64)
 
 
 def turn_window_ns(scenario: TrialScenario) -> tuple[int, int]:

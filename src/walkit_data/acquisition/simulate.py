@@ -38,6 +38,7 @@ from walkit_data.acquisition.camera import CameraModel
 from walkit_data.acquisition.faults import FaultRates, draw_faults
 from walkit_data.acquisition.gait import draw_subjects
 from walkit_data.acquisition.mvnx import plan_recording, write_mvnx
+from walkit_data.acquisition.profiles import SimulationProfile, get_profile, profile_streams
 from walkit_data.acquisition.scenario import SubjectProfile, TrialScenario
 from walkit_data.acquisition.scenario_builder import AcquisitionSetup, build_scenario, draw_setup
 from walkit_data.acquisition.truth import build_truth
@@ -85,6 +86,10 @@ class SimulateOptions:
     # "independent": the MVN PC's clock (recDateMSecsSinceEpoch) is offset from the walker's and
     # jitters by its software start-up; "shared": the PC shares the walker's clock (e.g. NTP).
     mvn_clock: MvnClock = "independent"
+    profile: str = "default"  # acquisition.profiles: "default" | "clinical"
+
+    def simulation_profile(self) -> SimulationProfile:
+        return get_profile(self.profile)
 
     def bag_options(self) -> BagOptions:
         return BagOptions(format=self.format, rgb=self.rgb, depth=self.depth)
@@ -167,11 +172,18 @@ def options_hash(job: TrialJob) -> str:
         "spec": asdict(job.spec),
         "start_ns": job.start_ns,
         "setup": asdict(job.setup),
-        "options": asdict(job.options),
+        "options": _hashed_options(job.options),
         "protocol": protocol,
     }
     text = json.dumps(payload, sort_keys=True, default=str)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _hashed_options(options: SimulateOptions) -> dict[str, Any]:
+    table = asdict(options)
+    if table["profile"] == "default":
+        del table["profile"]  # the hash of a default trial is what it was before profiles
+    return table
 
 
 def trial_is_complete(folder: Path, expected_hash: str, options: SimulateOptions) -> bool:
@@ -218,7 +230,13 @@ def trial_camera(job: TrialJob) -> tuple[TrialScenario, CameraModel]:
     """
     protocol = job.protocol
     scenario = build_scenario(
-        protocol, job.subject, job.spec, setup=job.setup, seed=job.seed, start_ns=job.start_ns
+        protocol,
+        job.subject,
+        job.spec,
+        setup=job.setup,
+        seed=job.seed,
+        start_ns=job.start_ns,
+        profile=job.options.simulation_profile(),
     )
     camera_rng = _streams(job.seed, job.subject_number, _number(job.spec.trial))[0]
     camera = CameraModel(
@@ -273,6 +291,8 @@ def simulate_trial(job: TrialJob) -> TrialResult:
         rate_hz=protocol.xsens.rate_hz,
         end_ns=xsens_end,
         extra_dropouts=faults.extra_xsens_dropouts,
+        profile=job.options.simulation_profile(),
+        artefact_rng=profile_streams(job.seed, job.subject.subject, job.spec.trial)[1],
     )
     bag_options = job.options.bag_options()
     label = f"{job.subject.subject}-{job.spec.trial}"
@@ -371,6 +391,10 @@ def simulate(
         raise SimulationError(f"--jobs must be positive, got {jobs}")
     if trials is not None and trials <= 0:
         raise SimulationError(f"--trials must be positive, got {trials}")
+    try:
+        options.simulation_profile()
+    except WalkitError as exc:
+        raise SimulationError(exc.reason) from exc
     protocol = load_protocol(protocol_path)
     with own_output(Path(out), Stage.SIMULATE, recognise=_earlier_simulation):
         return _simulate(
@@ -397,7 +421,7 @@ def _simulate(
     show_progress: bool,
     started: float,
 ) -> SimulationSummary:
-    profiles = draw_subjects(subjects, seed)
+    profiles = draw_subjects(subjects, seed, options.simulation_profile())
     setup = draw_setup(seed)
     if options.mvn_clock == "shared":
         setup = replace(setup, mvn_pc_offset_ns=0, mvn_pc_jitter_max_ns=0)
@@ -535,6 +559,8 @@ def acquisition_toml(protocol: Protocol, options: SimulateOptions, seed: int) ->
         "topics": bag.topics(),
         "storage": {"format": bag.format, "faults": options.faults},
     }
+    if options.profile != "default":
+        document["storage"]["profile"] = options.profile
     return dumps_toml(document)
 
 

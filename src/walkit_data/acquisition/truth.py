@@ -8,6 +8,8 @@ from __future__ import annotations
 from dataclasses import asdict
 from typing import Any
 
+import numpy as np
+
 from walkit_data.acquisition.bag import (
     CAMERA_RX_DELAY_NS,
     CAMERA_STAMP_SD_NS,
@@ -45,31 +47,9 @@ def build_truth(
     its kind (dropped_frames, duplicated_frames, stamp_jitter_burst, missing_stop_trigger,
     xsens_contact_dropout with source default|faults, truncated_bag, truncated_mvnx).
     """
-    fault_records = faults.as_records()
-    fault_records.extend(dropout.as_dict() for dropout in recording.dropouts)
-    if bag.truncated_file is not None:
-        fault_records.append(
-            {
-                "kind": "truncated_bag",
-                "file": bag.truncated_file.name
-                if bag.truncated_file == bag.path
-                else f"{bag.path.name}/{bag.truncated_file.name}",
-                "bytes_kept": bag.bytes_written,
-                "bytes_full": bag.truncated_from_bytes,
-            }
-        )
-    if mvnx.truncated_at_byte is not None:
-        fault_records.append(
-            {
-                "kind": "truncated_mvnx",
-                "file": mvnx.path.name,
-                "bytes_kept": mvnx.truncated_at_byte,
-                "in_frame": mvnx.truncated_in_frame,
-            }
-        )
     period_ns = NS_PER_S / schedule.rate_hz
     written = schedule.n_frames - len(schedule.dropped) + len(schedule.duplicated)
-    return {
+    truth: dict[str, Any] = {
         "schema_version": SCHEMA_VERSION,
         "xsens_start_ns": int(scenario.xsens_start_ns),
         "xsens_clock_ppm": float(scenario.xsens_clock_ppm),
@@ -81,7 +61,7 @@ def build_truth(
             {"foot": e.foot, "event": e.event, "t_ns": int(e.t_ns)} for e in scenario.gait_events
         ],
         "dropped_frames": sorted(int(i) for i in schedule.dropped),
-        "faults": fault_records,
+        "faults": _fault_records(faults, recording, bag, mvnx),
         "duplicated_frames": sorted(int(i) for i in schedule.duplicated),
         "subject": subject,
         "trial": scenario.spec.trial,
@@ -133,3 +113,50 @@ def build_truth(
         "bag": {"format": options.format, "messages": bag.messages, "bytes": bag.bytes_written},
         "mvnx": {"bytes": mvnx.bytes_written},
     }
+    if scenario.profile != "default":
+        truth["profile"] = _profile_truth(scenario, recording)
+    return truth
+
+
+def _profile_truth(scenario: TrialScenario, recording: XsensRecording) -> dict[str, Any]:
+    """What a non-default profile added: contact artefacts, the heading disturbance."""
+    disturbance = scenario.heading_disturbance
+    return {
+        "name": scenario.profile,
+        "contact_artefacts": recording.artefacts.as_dict(),
+        "heading_disturbance_deg": None
+        if disturbance is None
+        else {
+            "max_abs": float(np.degrees(np.abs(disturbance).max())),
+            "end": float(np.degrees(disturbance[-1])),
+        },
+    }
+
+
+def _fault_records(
+    faults: FaultPlan, recording: XsensRecording, bag: BagInfo, mvnx: MvnxInfo
+) -> list[dict[str, Any]]:
+    """Every injected fault with its kind."""
+    fault_records: list[dict[str, Any]] = faults.as_records()
+    fault_records.extend(dropout.as_dict() for dropout in recording.dropouts)
+    if bag.truncated_file is not None:
+        fault_records.append(
+            {
+                "kind": "truncated_bag",
+                "file": bag.truncated_file.name
+                if bag.truncated_file == bag.path
+                else f"{bag.path.name}/{bag.truncated_file.name}",
+                "bytes_kept": bag.bytes_written,
+                "bytes_full": bag.truncated_from_bytes,
+            }
+        )
+    if mvnx.truncated_at_byte is not None:
+        fault_records.append(
+            {
+                "kind": "truncated_mvnx",
+                "file": mvnx.path.name,
+                "bytes_kept": mvnx.truncated_at_byte,
+                "in_frame": mvnx.truncated_in_frame,
+            }
+        )
+    return fault_records

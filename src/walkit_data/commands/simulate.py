@@ -26,6 +26,11 @@ class _Depth(StrEnum):
     raw = "16UC1"
 
 
+class _Profile(StrEnum):
+    default = "default"
+    clinical = "clinical"
+
+
 class _MvnClock(StrEnum):
     independent = "independent"
     shared = "shared"
@@ -57,6 +62,10 @@ def register(app: typer.Typer) -> None:
                 help="The MVN PC's clock: independent of the walker's (default) or shared (NTP).",
             ),
         ] = _MvnClock.independent,
+        profile: Annotated[
+            _Profile,
+            typer.Option(help="Who walks: healthy adults (default) or patients (clinical)."),
+        ] = _Profile.default,
         protocol: Annotated[
             Path | None, typer.Option(exists=True, dir_okay=False, help="Protocol TOML file.")
         ] = None,
@@ -77,6 +86,7 @@ def register(app: typer.Typer) -> None:
             depth="16UC1" if depth is _Depth.raw else "compressedDepth",
             faults=faults,
             mvn_clock="shared" if mvn_clock is _MvnClock.shared else "independent",
+            profile=profile.value,
         )
         with per_trial_work(scheduler, inputs=[], outputs=[out]):
             summary = simulate(
