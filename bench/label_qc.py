@@ -1,9 +1,11 @@
 """Benchmark: labelling + QC (report included) of 48 simulated trials, and label accuracy.
 
-Run: .venv/bin/python bench/label_qc.py [--synced DIR --raw DIR] [--jobs 2]
+Run: .venv/bin/python bench/label_qc.py [--profile default|clinical] [--synced DIR --raw DIR]
+[--jobs 2]
 
-Without --synced it simulates 2 subjects (48 trials) with `walkit-data simulate` and syncs them
-into bench/out/ (kept, so a rerun starts at the timing). It then times `label_qc` from scratch
+Without --synced it simulates 2 subjects (48 trials) of the profile with `walkit-data simulate`
+and syncs them into bench/out/ (bench/out/clinical/ for the clinical profile; kept, so a rerun
+starts at the timing). It then times `label_qc` from scratch
 (--force) against the goal of 20 s, and, from truth.json, scores the final transitions beside
 the reference rule (the study's baseline), raw JOY and raw VEL, and the HS/TO events.
 """
@@ -18,6 +20,7 @@ import time
 from pathlib import Path
 
 GOAL_S = 20.0
+FRAME_MS = 1000.0 / 30.0  # one camera frame
 
 
 def _cpu_s() -> float:
@@ -26,12 +29,13 @@ def _cpu_s() -> float:
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
-def _prepare(out: Path, jobs: int, faults: bool) -> tuple[Path, Path]:
+def _prepare(out: Path, jobs: int, faults: bool, profile: str) -> tuple[Path, Path]:
     from walkit_data.acquisition.simulate import SimulateOptions, simulate
     from walkit_data.sync import sync_acquisition
 
     raw, synced = out / "raw", out / "synced"
-    simulate(raw, subjects=2, seed=11, jobs=jobs, options=SimulateOptions(faults=faults))
+    options = SimulateOptions(faults=faults, profile=profile)
+    simulate(raw, subjects=2, seed=11, jobs=jobs, options=options)
     sync_acquisition(raw, synced, jobs=jobs)
     return raw, synced
 
@@ -40,10 +44,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--synced", type=Path, default=None)
     parser.add_argument("--raw", type=Path, default=None)
-    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "out")
+    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--profile", choices=("default", "clinical"), default="default")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--faults", action="store_true", help="simulate with --faults")
     args = parser.parse_args()
+    if args.out is None:
+        out = Path(__file__).parent / "out"
+        args.out = out if args.profile == "default" else out / args.profile
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     import numpy as np
@@ -53,7 +61,7 @@ def main() -> None:
     from walkit_data.labelling.pipeline import find_trials, label_qc
 
     if args.synced is None:
-        raw, synced = _prepare(args.out, args.jobs, args.faults)
+        raw, synced = _prepare(args.out, args.jobs, args.faults, args.profile)
     else:
         synced = args.synced
         raw = args.raw if args.raw is not None else synced.parent / "raw"
@@ -84,6 +92,22 @@ def main() -> None:
     if scores.errors_ms["final"]:
         print("\ntransition error against truth.json (final = Xsens-corrected label):")
         print(scores.table())
+        for key in ("final", "rule", "joy", "vel"):
+            print(
+                f"  {key:6s} within ±1 frame {100 * scores.within(key):5.1f} %, "
+                f"±3 frames {100 * scores.within(key, 3 * FRAME_MS):5.1f} %"
+            )
+        coverage = scores.interval_coverage()
+        if coverage is not None:
+            share, width = coverage
+            print(
+                f"95 % intervals of the final transitions: contain the truth for "
+                f"{100 * share:.1f} % (goal 93-97 %), median width {width:.1f} ms"
+            )
+            for origin, (o_share, o_width, count) in scores.interval_coverage_by_origin().items():
+                print(
+                    f"  {origin:12s} n {count:4d}: {100 * o_share:5.1f} %, median {o_width:7.1f} ms"
+                )
         gain = 100 * (scores.within("final") - scores.within("rule"))
         print(
             f"gain of the improved rule over the reference rule: {gain:+.1f} points within ±33 ms"

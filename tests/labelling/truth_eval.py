@@ -24,6 +24,8 @@ class Scores:
     )
     events: list[EventMatch] = field(default_factory=list)
     per_trial: list[dict[str, object]] = field(default_factory=list)
+    # per final transition: (origin, truth inside [t_lo, t_hi], width ms), where labelled
+    intervals: list[tuple[str, bool, float]] = field(default_factory=list)
 
     def add(self, name: str, truth: dict[str, object], labels: TrialLabels) -> None:
         intervals = truth["intervals"]
@@ -40,6 +42,12 @@ class Scores:
             self.per_trial.append(
                 {"trial": name, "k": e.index, "origin": e.origin, "err_ms": (e.final_ns - t) / 1e6}
             )
+        final = labels.transitions[labels.transitions["stream"] == "final"]
+        if "t_lo_ns" in final.columns:
+            for (_, row), t in zip(final.iterrows(), true_t, strict=True):
+                inside = bool(row["t_lo_ns"] <= t <= row["t_hi_ns"])
+                width = (int(row["t_hi_ns"]) - int(row["t_lo_ns"])) / 1e6
+                self.intervals.append((str(row["origin"]), inside, width))
         g = pd.DataFrame(truth["gait_events"])
         self.events.append(evaluate_events(g, labels.events, FRAME_NS))
 
@@ -53,6 +61,25 @@ class Scores:
         """Share of transitions within the tolerance (a missing estimate counts as a miss)."""
         a = np.abs(np.array(self.errors_ms[key], dtype=np.float64))
         return float(np.mean(np.nan_to_num(a, nan=np.inf) <= tol_ms))
+
+    def interval_coverage(self) -> tuple[float, float] | None:
+        """Share of final transitions whose interval holds the truth, and the median width."""
+        if not self.intervals:
+            return None
+        inside = [i for _, i, _ in self.intervals]
+        widths = [w for _, _, w in self.intervals]
+        return float(np.mean(inside)), float(np.median(widths))
+
+    def interval_coverage_by_origin(self) -> dict[str, tuple[float, float, int]]:
+        out: dict[str, tuple[float, float, int]] = {}
+        for origin in sorted({o for o, _, _ in self.intervals}):
+            mine = [(i, w) for o, i, w in self.intervals if o == origin]
+            out[origin] = (
+                float(np.mean([i for i, _ in mine])),
+                float(np.median([w for _, w in mine])),
+                len(mine),
+            )
+        return out
 
     def pooled_events(self) -> EventMatch:
         tp = sum(m.tp for m in self.events)

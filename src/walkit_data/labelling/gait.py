@@ -30,7 +30,8 @@ class GaitParameters:
     """Parameters of event detection; visible in reports.
 
     Attributes:
-        debounce_s: contact runs (of 1 or of 0) shorter than this are noise and are merged away.
+        debounce_s: contact runs (of 1 or of 0) shorter than this are flicker (`debounce`); at
+            60 Hz 4 samples, so that MVN's 1-3 frame flicker never counts as settled.
         dropout_min_s: all-zero runs at least this long are dropouts (walking never has a
             flight phase, so a long all-zero run is the suit, not the person).
         frozen_min_s: all-one runs at least this long while the walker moves are frozen contacts.
@@ -39,7 +40,7 @@ class GaitParameters:
         edge_guard_s: events this close to a dropout edge are artefacts of the dropout.
     """
 
-    debounce_s: float = 0.05
+    debounce_s: float = 0.075
     dropout_min_s: float = 0.1
     frozen_min_s: float = 1.5
     stride_min_s: float = 0.25
@@ -67,13 +68,20 @@ def runs(values: npt.NDArray[np.generic]) -> tuple[IntArray, IntArray, npt.NDArr
 
 
 def debounce(contact: Int8Array, min_samples: int) -> Int8Array:
-    """Remove contact flicker: 0/1 runs shorter than `min_samples` take their neighbours' value.
+    """Remove contact flicker, keeping every change where it began (leading edge).
 
-    Runs of -1 (no sample) are kept as they are and never absorb or spread.
+    A run of 0 or 1 at least `min_samples` long is settled; the short runs between two settled
+    runs are flicker. Between two settled runs of the same value they take that value (a brief
+    false contact in swing, a brief loss in stance); between two of different values the change
+    happened where the first settled run ended, and the flicker after it is the contact
+    settling (MVN's heel bouncing at a heel strike, the toe re-touching after a toe off), so
+    the event stays at its first sample. Runs of -1 (no sample) are kept as they are and never
+    absorb or spread; short runs at the recording's ends or next to missing samples are kept,
+    because nothing says what they hide.
 
     Args:
         contact: one contact channel (1, 0, -1).
-        min_samples: shortest run that is kept.
+        min_samples: shortest settled run.
 
     Returns:
         The debounced channel (a new array).
@@ -82,13 +90,32 @@ def debounce(contact: Int8Array, min_samples: int) -> Int8Array:
     if min_samples <= 1 or len(out) == 0:
         return out
     starts, ends, values = runs(out)
-    for i in range(len(starts)):
-        if values[i] < 0 or ends[i] - starts[i] >= min_samples:
+    settled = np.flatnonzero((ends - starts >= min_samples) | (values < 0))
+    for a, b in itertools.pairwise(settled):
+        if b == a + 1 or values[a] < 0 or values[b] < 0:
             continue
-        # A short run between two runs of the same valid value is flicker; at the ends of the
-        # recording or next to missing samples it is kept, because nothing says what it hides.
-        if 0 < i < len(starts) - 1 and values[i - 1] == values[i + 1] and values[i - 1] >= 0:
-            out[starts[i] : ends[i]] = values[i - 1]
+        out[ends[a] : starts[b]] = values[b]
+    return out
+
+
+def merge_short_runs(values: Int8Array, min_samples: int) -> Int8Array:
+    """Runs shorter than `min_samples` between two runs of the same valid value take it.
+
+    (Foot-motion stillness; contact channels use `debounce`.)
+    """
+    out = values.astype(np.int8, copy=True)
+    if min_samples <= 1 or len(out) == 0:
+        return out
+    starts, ends, run_values = runs(out)
+    for i in range(len(starts)):
+        if run_values[i] < 0 or ends[i] - starts[i] >= min_samples:
+            continue
+        if (
+            0 < i < len(starts) - 1
+            and run_values[i - 1] == run_values[i + 1]
+            and run_values[i - 1] >= 0
+        ):
+            out[starts[i] : ends[i]] = run_values[i - 1]
     return out
 
 
@@ -493,7 +520,7 @@ def motion_events(
         vx = np.gradient(xyz[:, 0], ts)
         vy = np.gradient(xyz[:, 1], ts)
         still = (np.hypot(vx, vy) < p.still_speed).astype(np.int8)
-        still = debounce(still, min_still)
+        still = merge_short_runs(still, min_still)
         starts, ends, values = runs(still)
         speed = np.hypot(vx, vy)
         low = p.still_speed / 4
@@ -531,3 +558,71 @@ def motion_events(
         }
     )
     return frame.sort_values(["t_ns", "foot", "event"], kind="stable").reset_index(drop=True)
+
+
+@dataclass(frozen=True)
+class SlideParameters:
+    """Toe offs of a foot that MVN keeps "in contact" while it slides (shuffling gait).
+
+    Attributes:
+        moving_speed: horizontal foot speed (m/s) at the contact's toe off above which the foot
+            was already in its swing (a toe off on time sees it at most ~0.05 m/s).
+        still_speed: the speed below which the foot is planted (the swing's start is searched
+            back to it).
+        max_back_s: how far before the contact's toe off the swing may have started.
+    """
+
+    moving_speed: float = 0.08
+    still_speed: float = 0.04
+    max_back_s: float = 0.3
+
+
+def correct_sliding_toe_offs(
+    t_ns: IntArray,
+    events: pd.DataFrame,
+    positions: dict[str, FloatArray],
+    params: SlideParameters | None = None,
+) -> pd.DataFrame:
+    """Move each toe off whose foot was already swinging back to where its swing began.
+
+    Args:
+        t_ns: sample times.
+        events: from `detect_events` (foot, event, t_ns, sample).
+        positions: per foot ("L", "R") the (n, 3) foot segment position (m).
+        params: thresholds.
+
+    Returns:
+        The events, corrected toe offs re-timed (`sample` is the first sample after the new
+        time) and the table sorted by time again.
+    """
+    p = params or SlideParameters()
+    if len(events) == 0 or len(t_ns) < 3:
+        return events
+    ts = t_ns.astype(np.float64) / NS_PER_S
+    back = max(1, round(p.max_back_s * _rate_hz(t_ns)))
+    out = events.copy()
+    for foot, xyz in positions.items():
+        speed = np.hypot(np.gradient(xyz[:, 0], ts), np.gradient(xyz[:, 1], ts))
+        mine = np.flatnonzero(((out["foot"] == foot) & (out["event"] == "TO")).to_numpy())
+        for row in mine:
+            sample = int(out["sample"].iat[row])
+            if speed[sample] < p.moving_speed:
+                continue
+            still = np.flatnonzero(speed[max(0, sample - back) : sample] < p.still_speed)
+            if still.size == 0:
+                continue
+            planted = max(0, sample - back) + int(still[-1])
+            start = _swing_edge(ts, speed, planted, +1, p.still_speed / 4)
+            out.iat[row, out.columns.get_loc("t_ns")] = round(start * NS_PER_S)
+            out.iat[row, out.columns.get_loc("sample")] = int(np.searchsorted(ts, start))
+    return out.sort_values(["t_ns", "foot", "event"], kind="stable").reset_index(drop=True)
+
+
+def foot_positions(xsens: pd.DataFrame) -> dict[str, FloatArray]:
+    """Per foot ("L", "R") the (n, 3) foot segment positions; empty without those channels."""
+    if not foot_channels(list(xsens.columns)):
+        return {}
+    return {
+        foot: xsens[[f"{seg}_position_{c}" for c in "xyz"]].to_numpy(np.float64)
+        for foot, seg in FOOT_SEGMENTS
+    }

@@ -44,7 +44,7 @@ from walkit_data.contracts import (
     Action,
     expected_actions,
 )
-from walkit_data.labelling import gait, kinematics
+from walkit_data.labelling import gait, kinematics, walker_motion
 from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
 
 IntArray = npt.NDArray[np.int64]
@@ -374,6 +374,7 @@ def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Con
         moving = (vel["v"].to_numpy(np.float64)[idx] > p.moving_speed) & (t >= vt[0])
     dropouts = gait.find_dropouts(t, contacts, moving, p.gait)
     events = gait.detect_events(t, contacts, dropouts, p.gait)
+    events = gait.correct_sliding_toe_offs(t, events, gait.foot_positions(xs))  # hook (clinical)
     events["source"] = pd.Series(["contacts"] * len(events), dtype="string")
     bad = np.zeros(len(t), dtype=bool)
     for s, e in zip(dropouts["start_sample"], dropouts["end_sample"], strict=True):
@@ -459,7 +460,8 @@ def label_synced(trial: SyncedTrial, params: LabelParameters | None = None) -> T
     ].to_numpy(np.int64)
     presses = debounce_presses(raw_presses, p.joy_debounce_s)
     expected_press = [
-        None if v is None else int(v + p.joy_expected_after_vel_s * NS_PER_S) for v in vel_at
+        None if v is None else int(v + p.joy_expected_after_vel_s * NS_PER_S)
+        for v in walker_motion.anchors(trial.frames, vel_at)  # hook (clinical): walker's lag
     ]
     assigned, extra = match_presses(presses, expected_press, scale_s=p.joy_match_scale_s)
     early = [
@@ -514,7 +516,8 @@ def _estimate_transitions(
     ns = NS_PER_S
     joy = [match.press_ns(k) for k in range(n)]
     usable_joy = [None if match.early[k] else joy[k] for k in range(n)]
-    windows = _windows(vel_at, usable_joy, trial, p)
+    anchor_at = walker_motion.anchors(trial.frames, vel_at)  # hook (clinical): walker's lag
+    windows = _windows(anchor_at, usable_joy, trial, p)
 
     rule: list[int | None] = [None] * n
     xsens_t: list[int | None] = [None] * n
@@ -607,7 +610,7 @@ def _estimate_transitions(
                 final = rate_times[0] - lead if k == 1 else rate_times[1] + lead
                 origin = "kinematics"
             else:
-                final, origin = _fuse(usable_joy[k], vel_at[k], joy_delay, k, p)
+                final, origin = _fuse(usable_joy[k], anchor_at[k], joy_delay, k, p)
         if final is None:
             # Nothing at all: keep the order with the window's middle, and say so.
             final, origin = (windows[k][0] + windows[k][1]) // 2, "none"
