@@ -58,14 +58,15 @@ def main() -> None:
 
     from labelling.truth_eval import Scores, read_truth
     from walkit_data.labelling import label_trial
-    from walkit_data.labelling.pipeline import find_trials, label_qc
+    from walkit_data.labelling.pipeline import label_qc
+    from walkit_data.sync.index import read_synced_index
 
     if args.synced is None:
         raw, synced = _prepare(args.out, args.jobs, args.faults, args.profile)
     else:
         synced = args.synced
         raw = args.raw if args.raw is not None else synced.parent / "raw"
-    trials = find_trials(synced)
+    trials = [entry.path for entry in read_synced_index(synced) if entry.status == "ok"]
     reports = args.out / "reports"
 
     load_before = os.getloadavg()[0]

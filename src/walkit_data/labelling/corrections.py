@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from walkit_data.contracts import NS_PER_MS, NS_PER_S
+from walkit_data.labelling import intervals
 from walkit_data.labelling.labels import TransitionEstimate, TrialLabels, labels_at
 from walkit_data.labelling.qc import TRANSITION_NAMES, WARN, Finding
 from walkit_data.review.corrections import Correction, Review, class_name
@@ -121,6 +122,7 @@ def _relabel(labels: TrialLabels, estimates: list[TransitionEstimate]) -> TrialL
     origins[final_rows] = [e.origin for e in estimates]
     transitions["t_ns"] = times
     transitions["origin"] = pd.array(origins, dtype="string")
+    transitions = intervals.manual_intervals(transitions, estimates)  # hook (clinical)
     return replace(labels, labels=frame, transitions=transitions, estimates=estimates)
 
 

@@ -44,7 +44,7 @@ from walkit_data.contracts import (
     Action,
     expected_actions,
 )
-from walkit_data.labelling import gait, kinematics, walker_motion
+from walkit_data.labelling import gait, intervals, kinematics, walker_motion
 from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
 
 IntArray = npt.NDArray[np.int64]
@@ -478,6 +478,9 @@ def label_synced(trial: SyncedTrial, params: LabelParameters | None = None) -> T
 
     labels = _frame_labels(frames_t, trial, expected, estimates, match, vel, vel_classes, contacts)
     transitions = _transition_table(estimates, match, expected, vel_changes)
+    transitions = intervals.interval_columns(  # hook (clinical): 95 % interval, confidence
+        transitions, intervals.final_intervals(estimates, trial, p)
+    )
     strides = (
         gait.stride_anomalies(
             contacts.events,

@@ -1,0 +1,148 @@
+"""Clinical gait and the MVN contacts' flicker: debouncing, and the transitions' intervals."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from walkit_data.acquisition.simulate import SimulateOptions, simulate
+from walkit_data.contracts import NS_PER_S, TRANSITIONS_FILE
+from walkit_data.labelling import label_trial
+from walkit_data.labelling.gait import debounce, detect_events
+from walkit_data.labelling.intervals import (
+    INTERVAL_COLUMNS,
+    IntervalEvidence,
+    transition_interval,
+    wide_intervals,
+)
+from walkit_data.labelling.pipeline import label_qc
+from walkit_data.protocols import default_protocol_path
+from walkit_data.sync import sync_acquisition
+
+from .truth_eval import read_truth
+
+PERIOD = 16_666_667  # 60 Hz
+
+
+def _flickering_heel(n: int, strikes: list[int], offs: list[int]) -> np.ndarray:
+    """A heel channel with MVN's bounce after every change and a false contact in swing."""
+    c = np.ones(n, dtype=np.int8)
+    for off, strike in zip(offs, strikes, strict=True):
+        c[off:strike] = 0
+        c[off + 1 : off + 3] = 1  # re-touch 1 frame after the heel leaves, for 2 frames
+        c[strike + 1 : strike + 4] = 0  # bounce 1 frame after the strike, for 3 frames
+        mid = (off + strike) // 2
+        c[mid : mid + 2] = 1  # a brief false contact in swing
+    return c
+
+
+def test_debounce_keeps_changes_at_their_first_sample() -> None:
+    strikes, offs = [40, 100], [20, 80]
+    heel = _flickering_heel(130, strikes, offs)
+    clean = debounce(heel, 4)
+    assert np.flatnonzero(np.diff(clean) == 1).tolist() == [s - 1 for s in strikes]
+    assert np.flatnonzero(np.diff(clean) == -1).tolist() == [o - 1 for o in offs]
+
+
+def test_detect_events_heel_strikes_stay_in_place_under_flicker() -> None:
+    n = 130
+    strikes, offs = [40, 100], [20, 80]
+    contacts = np.ones((n, 4), dtype=np.int8)
+    contacts[:, 0] = _flickering_heel(n, strikes, offs)
+    t = (np.arange(n) * PERIOD).astype(np.int64)
+    events = detect_events(t, contacts)
+    hs = events[(events["foot"] == "L") & (events["event"] == "HS")]
+    assert hs["sample"].tolist() == strikes
+
+
+def _evidence(**changes: object) -> IntervalEvidence:
+    base: dict[str, object] = {
+        "xsens_period_s": 1 / 60,
+        "joy_delay_s": 0.3,
+        "joy_delay_sd_s": 0.1,
+        "vel_lag_s": (0.5, 0.8, 0.8, 0.6),
+        "vel_lag_sd_s": 0.25,
+        "anchors_ns": [None] * 4,
+        "joy_ns": [None] * 4,
+    }
+    base.update(changes)
+    return IntervalEvidence(**base)  # type: ignore[arg-type]
+
+
+def test_interval_width_follows_the_origin_and_widens_on_contradiction() -> None:
+    t = 10 * NS_PER_S
+    window = (t - NS_PER_S, t + NS_PER_S)
+    xsens = transition_interval(
+        t, "xsens", 1, has_event=True, window_ns=window, evidence=_evidence()
+    )
+    fusion = transition_interval(
+        t, "fusion", 1, has_event=False, window_ns=window, evidence=_evidence()
+    )
+    assert xsens.t_lo_ns < t < xsens.t_hi_ns
+    assert (xsens.t_hi_ns - xsens.t_lo_ns) < (fusion.t_hi_ns - fusion.t_lo_ns)
+    assert xsens.confidence > 0.9 > fusion.confidence
+    # a press 3 s after the heel strike says the estimate may be a step early
+    late = _evidence(joy_ns=[None, t + 3 * NS_PER_S, None, None])
+    doubtful = transition_interval(t, "xsens", 1, has_event=True, window_ns=window, evidence=late)
+    assert doubtful.t_hi_ns > xsens.t_hi_ns + NS_PER_S
+    assert doubtful.confidence < 0.5
+
+
+def _small_protocol(tmp: Path) -> Path:
+    text = default_protocol_path().read_text(encoding="utf-8")
+    text = text.replace("width = 160", "width = 48").replace("height = 160", "height = 48")
+    path = tmp / "small.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+@pytest.fixture(scope="module")
+def clinical(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("clinical")
+    simulate(
+        root / "raw",
+        subjects=1,
+        seed=3,
+        jobs=2,
+        protocol_path=_small_protocol(root),
+        options=SimulateOptions(profile="clinical"),
+        trials=3,
+        show_progress=False,
+    )
+    sync_acquisition(root / "raw", root / "synced", jobs=2, show_progress=False)
+    label_qc(root / "synced", root / "reports", jobs=2, show_progress=False)
+    return root
+
+
+@pytest.mark.slow
+def test_intervals_hold_the_true_transitions_of_clinical_trials(clinical: Path) -> None:
+    inside = errors = 0
+    trials = sorted((clinical / "synced" / "S01").glob("T*"))
+    assert len(trials) == 3
+    for trial in trials:
+        truth = read_truth(clinical / "raw" / "S01" / trial.name)
+        true_t = [int(iv["start_ns"]) for iv in truth["intervals"][1:]]  # type: ignore[index]
+        final = label_trial(trial).transitions.query("stream == 'final'")
+        for (_, row), t in zip(final.iterrows(), true_t, strict=True):
+            inside += int(row["t_lo_ns"] <= t <= row["t_hi_ns"])
+            errors += int(abs(row["t_ns"] - t) > NS_PER_S / 10)
+    assert errors == 0  # all 12 within ±3 frames
+    assert inside >= 11  # a 95 % interval may miss one in twenty
+
+
+@pytest.mark.slow
+def test_transitions_parquet_has_intervals_and_confidence(clinical: Path) -> None:
+    for trial in sorted((clinical / "synced" / "S01").glob("T*")):
+        table = pd.read_parquet(trial / TRANSITIONS_FILE)
+        assert set(INTERVAL_COLUMNS) <= set(table.columns)
+        final = table[table["stream"] == "final"]
+        assert len(final) == 4
+        assert (final["t_lo_ns"] <= final["t_ns"]).all()
+        assert (final["t_ns"] <= final["t_hi_ns"]).all()
+        assert final["confidence"].between(0.0, 1.0).all()
+        others = table[table["stream"] != "final"]
+        assert others["t_lo_ns"].isna().all() and others["confidence"].isna().all()
+        assert wide_intervals(table, 10.0) == []
