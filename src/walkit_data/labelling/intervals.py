@@ -4,7 +4,8 @@ Each final transition's time comes from one origin, and each origin has its own 
 
 - `xsens` / `xsens-rule`: a contact change at the suit's rate. The change happened between two
   samples and the suit's detection moves it by up to one sample, so the error is within about
-  ±1.5 samples; the 95 % half-width is `XSENS_HALF_SAMPLES` samples (22.5 ms at 60 Hz).
+  ±1.5 samples; the 95 % half-width is `XSENS_HALF_SAMPLES` samples (23.8 ms at 60 Hz; measured: the
+  95th percentile of |error| is 22.7 ms on the default profile, 24.3 ms on the clinical).
 - `kinematics` with an event time (zero-velocity detection on the feet inside a contact
   dropout): `MOTION_HALF_S`; from the heading rate alone (no event): `RATE_HALF_S`.
 - `fusion`, `joy`, `vel`: the JOY delay's spread (this trial's own, from its transitions with an
@@ -44,7 +45,7 @@ if TYPE_CHECKING:
 
 INTERVAL_COLUMNS: tuple[str, ...] = ("t_lo_ns", "t_hi_ns", "confidence")
 CAMERA_FRAME_S = 1.0 / 30.0
-XSENS_HALF_SAMPLES = 1.35
+XSENS_HALF_SAMPLES = 1.43
 MOTION_HALF_S = 0.045
 RATE_HALF_S = 0.35
 MANUAL_HALF_S = CAMERA_FRAME_S

@@ -154,7 +154,7 @@ def step_turn(
     change = sign * np.diff(theta)
     top = np.sort(change)[-3:]
     threshold = max(min_threshold_rad, threshold_share * float(np.median(top)))
-    turning = np.flatnonzero(change >= threshold)
+    turning = _main_run(np.flatnonzero(change >= threshold), change)
     start_ns: int | None = None
     end_ns: int | None = None
     in_start = turning[(hs_ns[turning] >= start_window[0]) & (hs_ns[turning] <= start_window[1])]
@@ -165,6 +165,21 @@ def step_turn(
     if len(in_end):
         end_ns = int(hs_ns[in_end[-1]])
     return StepTurn(start_ns, end_ns, angle, threshold, change)
+
+
+def _main_run(turning: IntArray, change: FloatArray) -> IntArray:
+    """The turn's own steps: the run of consecutive turning steps that turns the most.
+
+    A step of the heading that is no turn (the suit's magnetic disturbance near the walker's
+    motors) makes one step look like turning; apart from the turn it is a run of its own, and
+    the turn's run (several steps, most of the angle) outweighs it.
+    """
+    if len(turning) < 2:
+        return turning
+    breaks = np.flatnonzero(np.diff(turning) > 1) + 1
+    groups = np.split(turning, breaks)
+    best = max(groups, key=lambda g: float(change[g].sum()))
+    return np.asarray(best, dtype=np.int64)
 
 
 def rate_turn(

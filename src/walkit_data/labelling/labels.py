@@ -87,7 +87,7 @@ class LabelParameters:
     joy_delay_s: float = 0.30
     joy_delay_sd_s: float = 0.10
     joy_expected_after_vel_s: float = 0.9
-    joy_match_scale_s: float = 1.0
+    joy_match_scale_s: float = 1.25  # clinical: slow last steps put a press 2-2.5 s late
     joy_early_s: float = 0.15
     vel_lag_s: tuple[float, float, float, float] = (0.5, 0.8, 0.8, 0.6)
     vel_lag_sd_s: float = 0.25

@@ -64,7 +64,9 @@ def odometry_transitions(
     t = frames["t_ns"].to_numpy(np.int64)
     v = np.abs(frames["v_odom"].to_numpy(np.float64))
     w = np.abs(frames["w_odom"].to_numpy(np.float64))
-    if not (np.isfinite(v).all() and np.isfinite(w).all()):
+    known = np.isfinite(v) & np.isfinite(w)  # a frame before the first odometry message
+    t, v, w = t[known], v[known], w[known]
+    if len(t) < 3:
         return [None] * len(vel_at)
     vt = [int(x) for x in vel_at if x is not None]
     moving = np.flatnonzero(v > p.moving_speed)
