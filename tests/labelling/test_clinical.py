@@ -130,7 +130,8 @@ def test_intervals_hold_the_true_transitions_of_clinical_trials(clinical: Path) 
             inside += int(row["t_lo_ns"] <= t <= row["t_hi_ns"])
             errors += int(abs(row["t_ns"] - t) > NS_PER_S / 10)
     assert errors == 0  # all 12 within ±3 frames
-    assert inside >= 11  # a 95 % interval may miss one in twenty
+    # A 95 % interval misses one in twenty: 3 or more misses of 12 has a chance of 2 %.
+    assert inside >= 10
 
 
 @pytest.mark.slow

@@ -10,6 +10,7 @@ import pytest
 
 from walkit_data.contracts import LABELS_COLUMNS, TRANSITIONS_COLUMNS, Action
 from walkit_data.labelling import LabellingError, label_trial, write_labels
+from walkit_data.labelling.intervals import INTERVAL_COLUMNS
 from walkit_data.labelling.labels import (
     debounce_presses,
     label_changes,
@@ -65,7 +66,7 @@ def test_clean_trial_labels_within_a_frame_of_truth(tmp_path: Path) -> None:
     assert (err <= FRAME).all(), err / MS
     assert set(final["origin"]) == {"xsens"}
     assert list(labels.labels.columns) == list(LABELS_COLUMNS)
-    assert list(labels.transitions.columns) == list(TRANSITIONS_COLUMNS)
+    assert list(labels.transitions.columns) == [*TRANSITIONS_COLUMNS, *INTERVAL_COLUMNS]
 
 
 def test_late_press_fools_the_reference_rule_not_the_kinematics(tmp_path: Path) -> None:

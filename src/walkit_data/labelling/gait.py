@@ -89,7 +89,8 @@ def debounce(contact: Int8Array, min_samples: int) -> Int8Array:
     out = contact.astype(np.int8, copy=True)
     if min_samples <= 1 or len(out) == 0:
         return out
-    starts, ends, values = runs(out)
+    starts, ends, run_values = runs(out)
+    values = run_values.astype(np.int64)
     settled = np.flatnonzero((ends - starts >= min_samples) | (values < 0))
     for a, b in itertools.pairwise(settled):
         if b == a + 1 or values[a] < 0 or values[b] < 0:
@@ -601,11 +602,13 @@ def correct_sliding_toe_offs(
     ts = t_ns.astype(np.float64) / NS_PER_S
     back = max(1, round(p.max_back_s * _rate_hz(t_ns)))
     out = events.copy()
+    times = out["t_ns"].to_numpy(np.int64).copy()
+    samples = out["sample"].to_numpy(np.int64).copy()
     for foot, xyz in positions.items():
         speed = np.hypot(np.gradient(xyz[:, 0], ts), np.gradient(xyz[:, 1], ts))
         mine = np.flatnonzero(((out["foot"] == foot) & (out["event"] == "TO")).to_numpy())
         for row in mine:
-            sample = int(out["sample"].iat[row])
+            sample = int(samples[row])
             if speed[sample] < p.moving_speed:
                 continue
             still = np.flatnonzero(speed[max(0, sample - back) : sample] < p.still_speed)
@@ -613,8 +616,10 @@ def correct_sliding_toe_offs(
                 continue
             planted = max(0, sample - back) + int(still[-1])
             start = _swing_edge(ts, speed, planted, +1, p.still_speed / 4)
-            out.iat[row, out.columns.get_loc("t_ns")] = round(start * NS_PER_S)
-            out.iat[row, out.columns.get_loc("sample")] = int(np.searchsorted(ts, start))
+            times[row] = round(start * NS_PER_S)
+            samples[row] = int(np.searchsorted(ts, start))
+    out["t_ns"] = times
+    out["sample"] = samples
     return out.sort_values(["t_ns", "foot", "event"], kind="stable").reset_index(drop=True)
 
 

@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -41,6 +41,7 @@ from walkit_data.contracts import NS_PER_S
 
 if TYPE_CHECKING:
     from walkit_data.labelling.labels import LabelParameters, TransitionEstimate
+    from walkit_data.labelling.qc import Finding
     from walkit_data.labelling.trial import SyncedTrial
 
 INTERVAL_COLUMNS: tuple[str, ...] = ("t_lo_ns", "t_hi_ns", "confidence")
@@ -190,16 +191,15 @@ def interval_columns(
     """
     out = transitions.copy()
     final = (out["stream"] == "final").to_numpy()
-    lo = pd.array([pd.NA] * len(out), dtype="Int64")
-    hi = pd.array([pd.NA] * len(out), dtype="Int64")
+    lo: list[int | None] = [None] * len(out)
+    hi: list[int | None] = [None] * len(out)
     confidence = np.full(len(out), np.nan)
-    rows = np.flatnonzero(final)
-    for row, interval in zip(rows, intervals, strict=True):
+    for row, interval in zip(np.flatnonzero(final).tolist(), intervals, strict=True):
         lo[row] = interval.t_lo_ns
         hi[row] = interval.t_hi_ns
         confidence[row] = interval.confidence
-    out["t_lo_ns"] = lo
-    out["t_hi_ns"] = hi
+    out["t_lo_ns"] = pd.array(lo, dtype="Int64")
+    out["t_hi_ns"] = pd.array(hi, dtype="Int64")
     out["confidence"] = confidence
     return out
 
@@ -273,13 +273,87 @@ def manual_intervals(
     if "t_lo_ns" not in transitions.columns:
         return transitions
     out = transitions.copy()
-    rows = np.flatnonzero((out["stream"] == "final").to_numpy())
+    rows = np.flatnonzero((out["stream"] == "final").to_numpy()).tolist()
     half = round(MANUAL_HALF_S * NS_PER_S)
     sd = MANUAL_HALF_S / Z95
     confidence = round(math.erf(CAMERA_FRAME_S / (sd * math.sqrt(2.0))), 4)
+    lo = out["t_lo_ns"].astype("Int64").tolist()
+    hi = out["t_hi_ns"].astype("Int64").tolist()
+    conf = out["confidence"].to_numpy(np.float64).copy()
     for row, e in zip(rows, estimates, strict=True):
         if e.origin == "manual":
-            out.iloc[row, out.columns.get_loc("t_lo_ns")] = e.final_ns - half
-            out.iloc[row, out.columns.get_loc("t_hi_ns")] = e.final_ns + half
-            out.iloc[row, out.columns.get_loc("confidence")] = confidence
+            lo[row], hi[row], conf[row] = e.final_ns - half, e.final_ns + half, confidence
+    out["t_lo_ns"] = pd.array(lo, dtype="Int64")
+    out["t_hi_ns"] = pd.array(hi, dtype="Int64")
+    out["confidence"] = conf
     return out
+
+
+def final_bounds(transitions: pd.DataFrame) -> list[tuple[int, int, float] | None]:
+    """Per final transition (index order): (t_lo_ns, t_hi_ns, confidence), None without."""
+    if "t_lo_ns" not in transitions.columns:
+        return []
+    final = transitions[transitions["stream"] == "final"].sort_values("index")
+    return [
+        (int(row["t_lo_ns"]), int(row["t_hi_ns"]), float(row["confidence"]))
+        if pd.notna(row["t_lo_ns"])
+        else None
+        for _, row in final.iterrows()
+    ]
+
+
+def add_to_records(records: list[dict[str, Any]], transitions: pd.DataFrame) -> None:
+    """qc.json: each transition record gets `t_lo_ms`, `t_hi_ms` (relative to the final time)
+    and `confidence`."""
+    bounds = final_bounds(transitions)
+    for record, bound in zip(records, bounds, strict=False):
+        final_ns = record.get("final_ns")
+        if bound is None or not isinstance(final_ns, int):
+            continue
+        record["t_lo_ms"] = round((bound[0] - final_ns) / 1e6, 1)
+        record["t_hi_ms"] = round((bound[1] - final_ns) / 1e6, 1)
+        record["confidence"] = bound[2]
+
+
+def shade_intervals(axes: Sequence[object], transitions: pd.DataFrame, t0_ns: int) -> None:
+    """The report timeline: a shaded band over every final transition's 95 % interval."""
+    for bound in final_bounds(transitions):
+        if bound is None:
+            continue
+        lo, hi = (bound[0] - t0_ns) / NS_PER_S, (bound[1] - t0_ns) / NS_PER_S
+        for ax in axes:
+            ax.axvspan(lo, hi, color="#999999", alpha=0.25, lw=0)  # type: ignore[attr-defined]
+
+
+WIDE_INTERVAL_CHECK = "wide_interval"
+WIDE_INTERVAL_WARN_S = 0.25  # wider than ~7 camera frames: the label there is a guess
+
+
+def wide_interval_finding(
+    transitions: pd.DataFrame, max_width_s: float = WIDE_INTERVAL_WARN_S
+) -> Finding:
+    """QC check `wide_interval`: WARN when a final transition's 95 % interval is wider than
+    `max_width_s` (for the qc registry; measurements: the widths, their origins)."""
+    from walkit_data.labelling.qc import PASS, WARN, Finding
+
+    wide = wide_intervals(transitions, max_width_s)
+    widths = [
+        round((b[1] - b[0]) / 1e6, 1) if b is not None else None for b in final_bounds(transitions)
+    ]
+    measurements = {
+        "widths_ms": widths,
+        "wide": [{"index": k, "width_ms": round(w * 1e3, 1), "origin": o} for k, w, o in wide],
+        "max_width_ms": round(max_width_s * 1e3, 1),
+    }
+    if not wide:
+        return Finding(
+            WIDE_INTERVAL_CHECK, PASS, "every transition's 95 % interval is narrow", measurements
+        )
+    names = ", ".join(f"{k} ({w * 1e3:.0f} ms, {o})" for k, w, o in wide)
+    return Finding(
+        WIDE_INTERVAL_CHECK,
+        WARN,
+        f"{len(wide)} transition(s) with a 95 % interval wider than "
+        f"{max_width_s * 1e3:.0f} ms: {names}",
+        measurements,
+    )

@@ -29,7 +29,7 @@ from walkit_data.contracts import (
     XSENS_FILE,
 )
 from walkit_data.errors import InputMissingError, WalkitError, storage_error
-from walkit_data.labelling import qc, report
+from walkit_data.labelling import intervals, qc, report
 from walkit_data.labelling.corrections import apply_review, misfit_findings, review_record
 from walkit_data.labelling.errors import LabellingError
 from walkit_data.labelling.labels import LabelParameters, TrialLabels, label_synced, write_labels
@@ -44,7 +44,7 @@ from walkit_data.sync.index import ListedTrial, read_synced_index
 if TYPE_CHECKING:
     from walkit_data.sync.frames import FrameReader
 
-REPORT_VERSION = 4  # bump when the records or pages change, so reruns redo them
+REPORT_VERSION = 5  # bump when the records or pages change, so reruns redo them
 FAIL_ON = ("warn", "fail")
 DEPTH_SAMPLES = 8  # depth frames decoded per trial to measure corruption
 DEPTH_SATURATED_MM = 65000
@@ -266,6 +266,7 @@ def _record(
         }
         for e in labels.estimates
     ]
+    intervals.add_to_records(transitions, labels.transitions)  # hook (clinical): qc.json
     m = {k: f.measurements for k, f in by.items()}
     seqs = m.get("class_balance", {}).get("sequences_per_class", {})
     turn = "TR" if labels.direction == "right" else "TL"

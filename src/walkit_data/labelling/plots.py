@@ -12,6 +12,7 @@ from matplotlib.patches import Rectangle
 from matplotlib.ticker import FixedLocator, MaxNLocator
 
 from walkit_data.contracts import CLASS_NAMES, CONTACT_COLUMNS, NS_PER_S
+from walkit_data.labelling import intervals
 from walkit_data.labelling.labels import TrialLabels
 from walkit_data.labelling.trial import SyncedTrial
 
@@ -163,6 +164,7 @@ def plot_timeline(trial: SyncedTrial, labels: TrialLabels, path: Path) -> None:
     ax.set_xlabel("time since the first frame (s)")
     ax.legend(fontsize=7, loc="upper right", frameon=False)
 
+    intervals.shade_intervals(axes, labels.transitions, t0)  # hook (clinical): 95 % band
     for est in labels.estimates:
         x = float(sec(est.final_ns))
         for a in axes:

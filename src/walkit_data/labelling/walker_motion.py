@@ -72,7 +72,7 @@ def odometry_transitions(
     moving = np.flatnonzero(v > p.moving_speed)
     turning_part = t >= vt[1]
     plateau = float(np.percentile(w[turning_part], 95)) if turning_part.any() else 0.0
-    turning = np.flatnonzero((w >= p.turn_share * plateau) & turning_part) if plateau > 0 else []
+    turning = np.flatnonzero((w >= p.turn_share * plateau) & turning_part & (plateau > 0))
     out: list[int | None] = [None] * 4
     after_walk = moving[t[moving] >= vt[0]] if len(moving) else moving
     if len(after_walk):
