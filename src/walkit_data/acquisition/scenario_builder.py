@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import re
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -157,19 +158,7 @@ def build_scenario(
 
     t_ns = start_ns + np.round((plan.times + lead_s) * NS_PER_S).astype(np.int64)
     vel_events, marks_s = _vel_events(plan, t_ns, f"{subject.subject}/{spec.trial}")
-    joy = setup.joy
-    if not profile.is_default:
-        joy = replace(joy, delay_mean_s=profile.joy_delay_mean_s, delay_sd_s=profile.joy_delay_sd_s)
-    presses = record_joy(gait.transitions_s(), marks_s, joy_rng, joy)
-    joy_presses = [
-        JoyPress(
-            t_ns=to_ns(press.t_s),
-            button=joy.button,
-            kind=press.kind,
-            transition=press.transition,
-        )
-        for press in presses
-    ]
+    joy_presses = _joy_presses(gait, marks_s, joy_rng, setup.joy, profile, to_ns)
     trigger_start_s, trigger_stop_s = trigger_edges(0.0, plan.end_s)
     trigger_start_ns = to_ns(trigger_start_s)
     jitter = round(float(timing_rng.normal(0.0, setup.xsens_jitter_sd_ns)))
@@ -218,6 +207,28 @@ def build_scenario(
         if profile.is_default
         else heading_disturbance(plan, profile, extra[2]),
     )
+
+
+def _joy_presses(
+    gait: GaitTrajectory,
+    marks_s: list[float],
+    rng: np.random.Generator,
+    joy: JoyModel,
+    profile: SimulationProfile,
+    to_ns: Callable[[float], int],
+) -> list[JoyPress]:
+    """The operator's presses (the profile's delay model), on the walker clock."""
+    if not profile.is_default:
+        joy = replace(joy, delay_mean_s=profile.joy_delay_mean_s, delay_sd_s=profile.joy_delay_sd_s)
+    return [
+        JoyPress(
+            t_ns=to_ns(press.t_s),
+            button=joy.button,
+            kind=press.kind,
+            transition=press.transition,
+        )
+        for press in record_joy(gait.transitions_s(), marks_s, rng, joy)
+    ]
 
 
 def _walk(
