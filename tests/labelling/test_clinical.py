@@ -147,3 +147,28 @@ def test_transitions_parquet_has_intervals_and_confidence(clinical: Path) -> Non
         others = table[table["stream"] != "final"]
         assert others["t_lo_ns"].isna().all() and others["confidence"].isna().all()
         assert wide_intervals(table, 10.0) == []
+
+
+def test_wide_interval_finding_warns_over_the_threshold() -> None:
+    from walkit_data.labelling.intervals import (
+        TransitionInterval,
+        interval_columns,
+        wide_interval_finding,
+    )
+
+    t = [NS_PER_S * k for k in (1, 2, 3, 4)]
+    table = pd.DataFrame(
+        {
+            "stream": ["vel"] + ["final"] * 4,
+            "index": [0, 0, 1, 2, 3],
+            "t_ns": [0, *t],
+            "origin": ["vel", "xsens", "fusion", "xsens", "xsens"],
+        }
+    )
+    spans = [TransitionInterval(x - 20_000_000, x + 20_000_000, 0.99) for x in t]
+    spans[1] = TransitionInterval(t[1] - 200_000_000, t[1] + 200_000_000, 0.3)
+    finding = wide_interval_finding(interval_columns(table, spans), 0.25)
+    assert finding.verdict == "WARN"
+    assert [w["index"] for w in finding.measurements["wide"]] == [1]
+    narrow = wide_interval_finding(interval_columns(table, spans), 0.5)
+    assert narrow.verdict == "PASS"
