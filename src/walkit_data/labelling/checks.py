@@ -34,6 +34,7 @@ from walkit_data.labelling.findings import (
     judge,
     worst,
 )
+from walkit_data.labelling import intervals
 from walkit_data.labelling.labels import TrialLabels
 from walkit_data.labelling.sources import LabelSource, is_fallback
 from walkit_data.labelling.trial import SyncedTrial
@@ -345,6 +346,28 @@ def transition_sources(ev: TrialEvidence) -> list[Finding]:
             },
         )
     ]
+
+
+def transition_intervals(ev: TrialEvidence) -> list[Finding]:
+    """The widest 95 % interval of the final transitions: wider than a few frames, the label
+    there is a guess a person should look at."""
+    limits = ev.limits["interval_width_ms"]
+    bounds = intervals.final_bounds(ev.labels.transitions)
+    widths = [None if b is None else round((b[1] - b[0]) / NS_PER_MS, 1) for b in bounds]
+    measured = [w for w in widths if w is not None]
+    widest = max(measured) if measured else None
+    wide = intervals.wide_intervals(ev.labels.transitions, limits[0] / 1e3)
+    if widest is None:
+        message = "no transition interval recorded"
+    elif wide:
+        message = f"{len(wide)} transition(s) with a 95 % interval over {limits[0]:.0f} ms: " + (
+            ", ".join(f"{k} ({w * 1e3:.0f} ms, {o})" for k, w, o in wide)
+        )
+    else:
+        message = f"every 95 % interval within {limits[0]:.0f} ms (widest {widest:.0f} ms)"
+    confidence = [None if b is None else round(b[2], 3) for b in bounds]
+    measurements = {"widths_ms": widths, "confidence": confidence, "widest_ms": widest}
+    return [Finding("transition_intervals", judge(widest, limits), message, measurements)]
 
 
 def stride_anomalies(ev: TrialEvidence) -> list[Finding]:
@@ -713,6 +736,7 @@ CHECKS: tuple[Check, ...] = (
     Check("vel_xsens_ms", TRIAL, vel_versus_xsens, ("vel_xsens_ms",)),
     Check("xsens_dropouts", TRIAL, xsens_dropouts, ("xsens_dropout_s", "dropouts_at_transitions")),
     Check("transition_sources", TRIAL, transition_sources),
+    Check("transition_intervals", TRIAL, transition_intervals, ("interval_width_ms",)),
     Check("stride_anomalies", TRIAL, stride_anomalies, ("stride_anomalies",)),
     Check("action_durations", TRIAL, action_durations, ("duration_error_s",)),
     Check("clock_fit", TRIAL, clock_fit, ("clock_start_sd_ms", "clock_fallbacks")),

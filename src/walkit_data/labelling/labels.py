@@ -47,7 +47,7 @@ from walkit_data.contracts import (
     Action,
     expected_actions,
 )
-from walkit_data.labelling import gait, kinematics
+from walkit_data.labelling import gait, intervals, kinematics, walker_motion
 from walkit_data.labelling.sources import LabelSource
 from walkit_data.labelling.trial import SyncedTrial, read_synced_trial
 
@@ -91,7 +91,7 @@ class LabelParameters:
     joy_delay_s: float = 0.30
     joy_delay_sd_s: float = 0.10
     joy_expected_after_vel_s: float = 0.9
-    joy_match_scale_s: float = 1.0
+    joy_match_scale_s: float = 1.25  # clinical: slow last steps put a press 2-2.5 s late
     joy_early_s: float = 0.15
     vel_lag_s: tuple[float, float, float, float] = (0.5, 0.8, 0.8, 0.6)
     vel_lag_sd_s: float = 0.25
@@ -378,6 +378,7 @@ def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Con
         moving = (vel["v"].to_numpy(np.float64)[idx] > p.moving_speed) & (t >= vt[0])
     dropouts = gait.find_dropouts(t, contacts, moving, p.gait)
     events = gait.detect_events(t, contacts, dropouts, p.gait)
+    events = gait.correct_sliding_toe_offs(t, events, gait.foot_positions(xs))
     events["source"] = pd.Series(["contacts"] * len(events), dtype="string")
     bad = np.zeros(len(t), dtype=bool)
     for s, e in zip(dropouts["start_sample"], dropouts["end_sample"], strict=True):
@@ -463,7 +464,8 @@ def label_synced(trial: SyncedTrial, params: LabelParameters | None = None) -> T
     ].to_numpy(np.int64)
     presses = debounce_presses(raw_presses, p.joy_debounce_s)
     expected_press = [
-        None if v is None else int(v + p.joy_expected_after_vel_s * NS_PER_S) for v in vel_at
+        None if v is None else int(v + p.joy_expected_after_vel_s * NS_PER_S)
+        for v in walker_motion.anchors(trial.frames, vel_at)  # VEL, or the walker's lagging motion
     ]
     assigned, extra = match_presses(presses, expected_press, scale_s=p.joy_match_scale_s)
     early = [
@@ -480,6 +482,9 @@ def label_synced(trial: SyncedTrial, params: LabelParameters | None = None) -> T
 
     labels = _frame_labels(frames_t, trial, expected, estimates, match, vel, vel_classes, contacts)
     transitions = _transition_table(estimates, match, expected, vel_changes)
+    transitions = intervals.interval_columns(  # the 95 % interval and confidence
+        transitions, intervals.final_intervals(estimates, trial, p)
+    )
     strides = (
         gait.stride_anomalies(
             contacts.events,
@@ -521,6 +526,7 @@ class _TransitionEvidence:
     rate_times: tuple[int, int] | None  # the heading rate's half-height rise and fall
     joy_delay_ns: float
     p: LabelParameters
+    anchor_at: list[int | None]  # VEL, or the odometry where the walker lags VEL (fusion's anchor)
 
 
 @dataclass(frozen=True)
@@ -554,7 +560,7 @@ def _from_heading_rate(ev: _TransitionEvidence, k: int) -> _Pick:
 
 def _from_joy_vel(ev: _TransitionEvidence, k: int) -> _Pick:
     """JOY and VEL fused, or either alone (`_fuse`)."""
-    t, origin = _fuse(ev.usable_joy[k], ev.vel_at[k], ev.joy_delay_ns, k, ev.p)
+    t, origin = _fuse(ev.usable_joy[k], ev.anchor_at[k], ev.joy_delay_ns, k, ev.p)
     return _Pick(t, origin)
 
 
@@ -643,7 +649,8 @@ def _transition_evidence(
     n = len(expected) - 1
     joy = [match.press_ns(k) for k in range(n)]
     usable_joy = [None if match.early[k] else joy[k] for k in range(n)]
-    windows = _windows(vel_at, usable_joy, trial, p)
+    anchor_at = walker_motion.anchors(trial.frames, vel_at)  # VEL, or the walker's lagging motion
+    windows = _windows(anchor_at, usable_joy, trial, p)
     rule, xsens_t, clean = _contact_rules(contacts, joy, windows, p)
     sign = -1.0 if expected[2] == Action.TR else 1.0
     turn, rate_times = _turn_from_heading(heading, contacts, trial, windows, sign, p)
@@ -672,7 +679,7 @@ def _transition_evidence(
     joy_delay = float(np.median(delays)) if delays else p.joy_delay_s * NS_PER_S
     evidence = _TransitionEvidence(
         expected, vel_at, joy, usable_joy, windows, rule, xsens_t, clean, by_motion,
-        turn is not None, rate_times, joy_delay, p,
+        turn is not None, rate_times, joy_delay, p, anchor_at,
     )  # fmt: skip
     return evidence, turn
 

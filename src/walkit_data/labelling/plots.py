@@ -14,6 +14,7 @@ from matplotlib.patches import Rectangle
 from matplotlib.ticker import FixedLocator, MaxNLocator
 
 from walkit_data.contracts import CLASS_NAMES, CONTACT_COLUMNS, NS_PER_S
+from walkit_data.labelling import intervals
 from walkit_data.labelling.labels import TrialLabels
 from walkit_data.labelling.sources import LabelSource
 from walkit_data.labelling.trial import SyncedTrial
@@ -84,6 +85,7 @@ def plot_timeline(trial: SyncedTrial, labels: TrialLabels, path: Path) -> None:
     axes[3].set_ylabel("w (rad/s)")
     axes[3].set_xlabel("time since the first frame (s)")
     axes[3].legend(fontsize=7, loc="upper right", frameon=False)
+    intervals.shade_intervals(axes, labels.transitions, t0)  # the 95 % band of each transition
     _draw_transitions(axes, labels, sec)
     for a in axes[2:]:
         a.yaxis.set_major_locator(MaxNLocator(3))
