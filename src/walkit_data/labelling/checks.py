@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from walkit_data.contracts import CLASS_NAMES, NS_PER_MS, NS_PER_S, Action
+from walkit_data.labelling import intervals
 from walkit_data.labelling.findings import (
     DURATION_KEYS,
     FAIL,
@@ -34,7 +35,6 @@ from walkit_data.labelling.findings import (
     judge,
     worst,
 )
-from walkit_data.labelling import intervals
 from walkit_data.labelling.labels import TrialLabels
 from walkit_data.labelling.sources import LabelSource, is_fallback
 from walkit_data.labelling.trial import SyncedTrial

@@ -41,7 +41,6 @@ from walkit_data.contracts import NS_PER_S
 
 if TYPE_CHECKING:
     from walkit_data.labelling.labels import LabelParameters, TransitionEstimate
-    from walkit_data.labelling.qc import Finding
     from walkit_data.labelling.trial import SyncedTrial
 
 INTERVAL_COLUMNS: tuple[str, ...] = ("t_lo_ns", "t_hi_ns", "confidence")
