@@ -136,3 +136,23 @@ def test_extends_a_file_beside_it_and_refuses_cycles(tmp_path: Path) -> None:
     (tmp_path / "loop.toml").write_text('extends = "loop.toml"\nname = "loop"\n')
     with pytest.raises(ProtocolError, match="extends itself"):
         load_protocol(tmp_path / "loop.toml")
+
+
+def test_camera_size_protocol_extends_walkit() -> None:
+    from walkit_data.protocols import shipped_protocol_path
+
+    walkit = load_protocol()
+    real = load_protocol(shipped_protocol_path("walkit-640x480"))
+    assert (real.camera.width, real.camera.height) == (640, 480)
+    assert real.camera.rate_hz == walkit.camera.rate_hz
+    assert real.circuits == walkit.circuits and real.phases == walkit.phases
+    assert real.trials_per_subject == walkit.trials_per_subject
+
+
+@pytest.mark.parametrize(("key", "value"), [("width", 0), ("height", -480), ("width", 64.5)])
+def test_camera_size_must_be_a_positive_integer(tmp_path: Path, key: str, value: object) -> None:
+    (tmp_path / "cam.toml").write_text(
+        f'extends = "walkit"\nname = "cam"\n[camera]\n{key} = {value}\n'
+    )
+    with pytest.raises(ProtocolError, match=f"camera.{key}"):
+        load_protocol(tmp_path / "cam.toml")
