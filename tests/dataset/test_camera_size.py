@@ -55,7 +55,8 @@ def test_the_mask_roi_scales_per_axis(non_square: tuple[Path, BuildOptions]) -> 
     row0, row1, col0, col1 = _roi_box((HEIGHT, WIDTH), options.masks)
     # The study's 480×480 crop scaled by 72/480 on rows and 96/480 on columns.
     assert (row0, row1, col0, col1) == (9, 68, 17, 73)
-    tables = [pd.read_parquet(path) for path in sorted(dataset.glob("untrimmed/S01/*/frames.parquet"))]
+    paths = sorted(dataset.glob("untrimmed/S01/*/frames.parquet"))
+    tables = [pd.read_parquet(path) for path in paths]
     frames = pd.concat(tables).dropna(subset=["mask_path"])
     outside = 0
     for path in frames["mask_path"]:
