@@ -338,7 +338,10 @@ def _jobs_for(
                 targets.append(f"transitions/{sid}/{tid}")
             if targets:
                 frame_jobs.append(FrameJob(index, str(rgb_ref), str(depth_ref), tuple(targets)))
-        source_key = hashlib.sha256(json.dumps(prep.hashes, sort_keys=True).encode()).hexdigest()
+        # The labels decide which frames are written, and those are in the job: a change of
+        # labels that leaves the trial's frames alone leaves its images alone.
+        inputs = {name: digest for name, digest in prep.hashes.items() if name != "labels"}
+        source_key = hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()
         jobs.append(
             TrialJob(
                 prep.source.path,
@@ -606,13 +609,15 @@ def _sample_frame_bytes(job: TrialJob) -> int | None:
 
 
 def image_bytes_needed(trial_jobs: list[TrialJob]) -> int:
-    """About how many bytes of PNGs the jobs will write: frames x targets x one frame's PNGs.
+    """About how many bytes of PNGs the jobs will write: frames x one frame's PNGs.
+
+    A frame's files in its other folders are hard links (copies only where links fail).
 
     Trials whose record already matches write nothing and count 0; the size of one frame is
     measured on the first trial that writes (0 when none of its frames can be read).
     """
     pending = [job for job in trial_jobs if job.frames and not _record_matches(job)]
-    files = sum(len(frame.targets) for job in pending for frame in job.frames)
+    files = sum(1 for job in pending for frame in job.frames)
     for job in pending:
         per_frame = _sample_frame_bytes(job)
         if per_frame is not None:

@@ -1,23 +1,27 @@
 """Per-trial image writing: decode the selected frames through sync's FrameReader, write PNGs.
 
 One call handles one trial in one worker process: it streams every requested frame once and
-writes its RGB, 16-bit depth and mask PNGs (each atomically); the masks of the first frames wait
-until enough depth frames are seen to fit the trial's floor. A record of what was written (with the
-sha256 of every file) is stored last; a rerun whose record matches skips the trial.
+writes its RGB, 16-bit depth and mask PNGs (each atomically, each encoded once and hard-linked
+into the frame's other folders); the masks of the first frames wait until enough depth frames
+are seen to fit the trial's floor. A record of what was written (with the sha256 of every file,
+taken from the bytes written) is stored last; a rerun whose record matches (and whose files
+are intact) skips the trial.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+import struct
+import zlib
 from collections.abc import Iterator, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -33,6 +37,11 @@ from walkit_data.dataset.masks import (
 )
 from walkit_data.dataset.options import MaskOptions
 from walkit_data.sync.errors import FrameDecodeError
+
+try:  # libdeflate: faster than zlib at every level, and smaller
+    from deflate import zlib_compress as _libdeflate
+except ImportError:  # pragma: no cover - a declared dependency; zlib gives the same pixels
+    _libdeflate = None  # type: ignore[assignment]
 
 RECORD_DIR = "meta/trials"
 PENDING_SUFFIX = ".pending"  # meta/trials/.SXX_TYY.pending: files a trial's writer may leave
@@ -92,7 +101,7 @@ class TrialJob:
             "frames": [asdict(frame) for frame in self.frames],
             "png_compression": self.png_compression,
             "masks": asdict(self.masks),
-            "version": 1,
+            "version": 2,  # 2: images written by encode_png, links
         }
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
@@ -166,15 +175,115 @@ def _write_file(target: Path, data: bytes, made: set[Path]) -> None:
         raise
 
 
-def encode_png(image: npt.NDArray[Any], compression: int) -> bytes:
-    """PNG bytes of an RGB (H×W×3, RGB order), 16-bit or 8-bit single-channel image."""
-    data = image[:, :, ::-1] if image.ndim == 3 else image  # cv2 writes BGR
-    ok, buffer = cv2.imencode(
-        ".png", np.ascontiguousarray(data), [cv2.IMWRITE_PNG_COMPRESSION, compression]
+# A hard link that fails for one of these reasons will fail for every file: copy from then on.
+_NO_LINKS = {errno.EXDEV, errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS}
+_STORAGE = {errno.ENOSPC, errno.EDQUOT, errno.EROFS}
+
+
+class _ImageFiles:
+    """Writes a trial's images: each frame's PNG once, hard-linked into its other folders.
+
+    A frame in the balanced set, transitions/ and untrimmed/ is one file with three names, so
+    every path of the frame tables stays as it was and the bytes are written once. Where the
+    file system refuses links, the bytes are written again under each name (the same files).
+    """
+
+    def __init__(self) -> None:
+        self.made: set[Path] = set()
+        self.linking = True
+
+    def write(self, targets: Sequence[Path], data: bytes) -> None:
+        _write_file(targets[0], data, self.made)
+        for target in targets[1:]:
+            if not (self.linking and self._link(targets[0], target)):
+                _write_file(target, data, self.made)
+
+    def _link(self, source: Path, target: Path) -> bool:
+        folder = target.parent
+        if folder not in self.made:
+            folder.mkdir(parents=True, exist_ok=True)
+            self.made.add(folder)
+        tmp = folder / f".{target.name}.{os.getpid()}.tmp"
+        try:
+            tmp.unlink(missing_ok=True)  # a killed run's
+            os.link(source, tmp)
+            os.replace(tmp, target)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            if exc.errno in _STORAGE:
+                raise
+            if exc.errno in _NO_LINKS:
+                self.linking = False
+            return False  # EMLINK and the like: this file is written as a copy
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        return True
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _compress(data: bytes, level: int) -> bytes | bytearray:
+    """zlib-format deflate of `data` at `level` (0-9)."""
+    if _libdeflate is None:
+        return zlib.compress(data, level)
+    return _libdeflate(data, level)
+
+
+def _png_chunk(kind: bytes, data: bytes | bytearray) -> bytes:
+    return (
+        struct.pack(">I", len(data))
+        + kind
+        + data
+        + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
     )
-    if not ok:
-        raise DatasetError("PNG encoding failed")
-    return bytes(buffer)
+
+
+def _sub_filtered(image: npt.NDArray[Any]) -> bytes:
+    """The PNG scanlines of an image with the Sub filter on every row (filter byte 1).
+
+    Sub (each byte minus the byte one pixel to its left) costs one vectorised subtraction and
+    compresses these frames as well as libpng's adaptive choice; the 16-bit samples are written
+    big-endian, as PNG stores them.
+    """
+    height = image.shape[0]
+    if image.dtype == np.uint16:
+        rows = image.astype(">u2").view(np.uint8).reshape(height, -1)
+        step = 2
+    else:
+        rows = np.ascontiguousarray(image).reshape(height, -1)
+        step = image.shape[2] if image.ndim == 3 else 1
+    lines = np.empty((height, rows.shape[1] + 1), dtype=np.uint8)
+    lines[:, 0] = 1
+    lines[:, 1 : step + 1] = rows[:, :step]
+    np.subtract(rows[:, step:], rows[:, :-step], out=lines[:, step + 1 :])
+    return lines.tobytes()
+
+
+def encode_png(image: npt.NDArray[Any], compression: int) -> bytes:
+    """Standard PNG bytes of an RGB (H×W×3, RGB order), 16-bit or 8-bit single-channel image.
+
+    Written here rather than by cv2: one filter for every row and libdeflate (the `deflate`
+    package; zlib when it is missing) at `compression` give the same pixels 3-4 times faster
+    than cv2's libpng at level 1, and smaller (bench/build.py measures both).
+    """
+    if image.ndim == 3 and (image.shape[2] != 3 or image.dtype != np.uint8):
+        raise DatasetError(f"PNG encoding failed: {image.dtype} {image.shape} is not RGB")
+    if image.dtype not in (np.uint8, np.uint16) or image.ndim not in (2, 3) or 0 in image.shape:
+        raise DatasetError(f"PNG encoding failed: cannot write {image.dtype} {image.shape}")
+    height, width = image.shape[:2]
+    bit_depth = 16 if image.dtype == np.uint16 else 8
+    colour = 2 if image.ndim == 3 else 0  # truecolour or greyscale
+    header = struct.pack(">IIBBBBB", width, height, bit_depth, colour, 0, 0, 0)
+    return b"".join(
+        (
+            _PNG_SIGNATURE,
+            _png_chunk(b"IHDR", header),
+            _png_chunk(b"IDAT", _compress(_sub_filtered(image), compression)),
+            _png_chunk(b"IEND", b""),
+        )
+    )
 
 
 def _open_reader(synced_trial: Path) -> AbstractContextManager[_Reader]:
@@ -185,7 +294,10 @@ def _open_reader(synced_trial: Path) -> AbstractContextManager[_Reader]:
 
 
 def load_record(job: TrialJob) -> TrialRecord | None:
-    """The trial's record when it matches the job and every file it lists is intact."""
+    """The trial's record when it matches the job and every file it lists is intact.
+
+    Each file is hashed once per inode: a frame's hard-linked names are read once.
+    """
     path = job.record_path()
     try:
         payload = json.loads(path.read_text(encoding="utf-8"))
@@ -195,9 +307,17 @@ def load_record(job: TrialJob) -> TrialRecord | None:
         return None
     out = Path(job.out)
     files: dict[str, str] = payload.get("files", {})
+    checked: dict[tuple[int, int], str] = {}
     for relative, digest in files.items():
         target = out / relative
-        if not target.is_file() or sha256_file(target) != digest:
+        try:
+            info = target.stat()
+            inode = (info.st_dev, info.st_ino)
+            if inode not in checked:
+                checked[inode] = sha256_file(target) if target.is_file() else ""
+        except OSError:
+            return None
+        if checked[inode] != digest:
             return None
     return TrialRecord(payload["key"], files, payload["frames"], payload["floor"], reused=True)
 
@@ -299,16 +419,13 @@ def write_trial(job: TrialJob) -> TrialRecord:
     seen: set[str] = set()
     masker = _Masker(job.masks, job.name)
 
-    made: set[Path] = set()
+    images = _ImageFiles()
 
     def emit(frame: FrameJob, kind: str, data: bytes) -> None:
         digest = hashlib.sha256(data).hexdigest()
-        for folder in frame.targets:
-            relative = image_path(folder, kind, frame.frame_index)
-            target = out / relative
-            if not (target.is_file() and sha256_file(target) == digest):
-                _write_file(target, data, made)
-            files[relative] = digest
+        relatives = [image_path(folder, kind, frame.frame_index) for folder in frame.targets]
+        images.write([out / relative for relative in relatives], data)
+        files.update(dict.fromkeys(relatives, digest))
 
     def emit_masks(results: list[tuple[FrameJob, MaskResult]]) -> None:
         for frame, result in results:
