@@ -463,6 +463,59 @@ def _build(
             candidates[key] = outcome.value.candidates
 
     records: dict[tuple[int, int], TrialRecord] = {}
+    plan, written, reused = _write_rounds(
+        synced, out, options, jobs, show_progress, plan_only, claim,
+        candidates, prepared, failed, records,
+    )  # fmt: skip
+
+    failures = [failed[k] for k in sorted(failed)]
+    if plan_only:
+        summary = _summary(
+            out, plan, options, {}, {}, planned_only=True, elapsed=time.perf_counter() - started
+        )
+        summary.failed, summary.trials_ok = failures, len(prepared)
+        return summary
+
+    # Only the trials the final plan uses: one dropped in a later round leaves no files behind.
+    current = {}
+    for job in _jobs_for(plan, prepared, out, options):
+        key = (_number(job.subject), _number(job.trial))
+        if key not in records or records[key].key != job.key():
+            raise DatasetError("internal: a planned trial has no matching record", trial=job.name)
+        current[key] = records[key]
+    assert claim is not None
+    summary = _write_metadata(
+        synced,
+        out,
+        plan,
+        prepared,
+        current,
+        options,
+        written,
+        reused,
+        time.perf_counter() - started,
+        claim,
+        failures,
+    )
+    summary.trials_ok = len(prepared)
+    return summary
+
+
+def _write_rounds(
+    synced: Path,
+    out: Path,
+    options: BuildOptions,
+    jobs: int,
+    show_progress: bool,
+    plan_only: bool,
+    claim: OutputClaim | None,
+    candidates: dict[tuple[int, int], TrialCandidates],
+    prepared: dict[tuple[int, int], Prepared],
+    failed: dict[tuple[int, int], str],
+    records: dict[tuple[int, int], TrialRecord],
+) -> tuple[Plan, int, int]:
+    """Plan, then write the planned trials' images; a trial that fails is dropped and the plan
+    redrawn. Fills `records` (and `failed`); returns the final plan, trials written, reused."""
     written = reused = 0
     checked_space = False
     # Each round that fails removes its failed trials for good, so the loop ends; the plan is
@@ -514,38 +567,7 @@ def _build(
                     written += 1
         if not round_failed:
             break
-
-    failures = [failed[k] for k in sorted(failed)]
-    if plan_only:
-        summary = _summary(
-            out, plan, options, {}, {}, planned_only=True, elapsed=time.perf_counter() - started
-        )
-        summary.failed, summary.trials_ok = failures, len(prepared)
-        return summary
-
-    # Only the trials the final plan uses: one dropped in a later round leaves no files behind.
-    current = {}
-    for job in _jobs_for(plan, prepared, out, options):
-        key = (_number(job.subject), _number(job.trial))
-        if key not in records or records[key].key != job.key():
-            raise DatasetError("internal: a planned trial has no matching record", trial=job.name)
-        current[key] = records[key]
-    assert claim is not None
-    summary = _write_metadata(
-        synced,
-        out,
-        plan,
-        prepared,
-        current,
-        options,
-        written,
-        reused,
-        time.perf_counter() - started,
-        claim,
-        failures,
-    )
-    summary.trials_ok = len(prepared)
-    return summary
+    return plan, written, reused
 
 
 def _rejection(source: TrialSource) -> str | None:
@@ -864,21 +886,9 @@ def _mask_stats(frames: pd.DataFrame) -> dict[str, Any]:
     }
 
 
-def _write_metadata(
-    synced: Path,
-    out: Path,
-    plan: Plan,
-    prepared: dict[tuple[int, int], Prepared],
-    records: dict[tuple[int, int], TrialRecord],
-    options: BuildOptions,
-    written: int,
-    reused: int,
-    elapsed: float,
-    claim: OutputClaim,
-    failures: list[str],
-) -> BuildSummary:
-    frames = _frame_rows(plan, prepared, records)
-    sequences = pd.DataFrame(
+def _sequence_rows(plan: Plan, prepared: dict[tuple[int, int], Prepared]) -> pd.DataFrame:
+    """meta/sequences.parquet: one row per sequence of the plan."""
+    return pd.DataFrame(
         [
             {
                 "sequence_id": item.sequence_id,
@@ -901,6 +911,101 @@ def _write_metadata(
             for item in plan.sequences
         ]
     )
+
+
+def _info_document(
+    synced: Path,
+    plan: Plan,
+    prepared: dict[tuple[int, int], Prepared],
+    records: dict[tuple[int, int], TrialRecord],
+    options: BuildOptions,
+    summary: BuildSummary,
+    masks: dict[str, Any],
+    untrimmed: dict[str, int],
+    transitions_all: pd.DataFrame,
+) -> dict[str, Any]:
+    """meta/info.json."""
+    failures = summary.failed
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "name": "walkit-data balanced frame dataset",
+        "fps": options.fps,
+        "classes": {str(int(action)): action.name for action in Action},
+        "sequence_length": options.sequence_length,
+        "window": options.window,
+        "splits": summary.splits,
+        "total_sequences": summary.sequences,
+        "total_frames": summary.frames,
+        "per_class_frames": summary.per_class,
+        "images": _image_specs(records),
+        "masks": masks,
+        "untrimmed": {
+            **untrimmed,
+            "fps": 30.0,
+            "splits": list(options.untrimmed_splits) if options.untrimmed else [],
+            "labels": "final (Xsens-corrected) label; -1 = no label",
+            "trials_list": sorted(
+                f"{prepared[k].source.subject_id}/{prepared[k].source.trial_id}"
+                for k in records
+                if options.keeps_untrimmed(k[0])
+            ),
+        },
+        "transitions": {
+            "trials": summary.transition_trials,
+            "spans": int(
+                transitions_all[["subject", "trial", "sequence_id"]].drop_duplicates().shape[0]
+            ),
+            "frames": len(transitions_all),
+            "fps": options.fps,
+            "seconds_around_change": options.transitions_s,
+            "frames_per_split": {
+                split: int((transitions_all["split"] == split).sum()) for split in ("train", "val")
+            },
+            "labels": "final (Xsens-corrected) label of every frame; sequence_id = span in trial",
+        },
+        "skipped": summary.skipped,
+        "rejected": [
+            {"trial": f"S{s.subject:02d}/T{s.trial:02d}", "reason": s.reason}
+            for s in plan.skipped
+            if s.reason.startswith(REJECTED_REASON)
+        ],
+        "failed": failures,
+        "dropped_for_balance": summary.dropped_for_balance,
+        "source": {
+            "synced": synced.name,
+            "index_sha256": sha256_file(synced / INDEX_FILE)
+            if (synced / INDEX_FILE).is_file()
+            else None,
+            "trials": {
+                f"{p.source.subject_id}/{p.source.trial_id}": p.hashes
+                for _, p in sorted(prepared.items())
+            },
+            "labels_computed": sorted(
+                f"{p.source.subject_id}/{p.source.trial_id}"
+                for p in prepared.values()
+                if p.labels_computed
+            ),
+            "tool": f"walkit-data {__version__}",
+            "options": options.as_dict(),
+        },
+    }
+
+
+def _write_metadata(
+    synced: Path,
+    out: Path,
+    plan: Plan,
+    prepared: dict[tuple[int, int], Prepared],
+    records: dict[tuple[int, int], TrialRecord],
+    options: BuildOptions,
+    written: int,
+    reused: int,
+    elapsed: float,
+    claim: OutputClaim,
+    failures: list[str],
+) -> BuildSummary:
+    frames = _frame_rows(plan, prepared, records)
+    sequences = _sequence_rows(plan, prepared)
 
     untrimmed_frames: list[pd.DataFrame] = []
     transition_frames: list[pd.DataFrame] = []
@@ -949,69 +1054,9 @@ def _write_metadata(
     summary.transition_frames = len(transitions_all)
     summary.failed = failures
 
-    info = {
-        "schema_version": SCHEMA_VERSION,
-        "name": "walkit-data balanced frame dataset",
-        "fps": options.fps,
-        "classes": {str(int(action)): action.name for action in Action},
-        "sequence_length": options.sequence_length,
-        "window": options.window,
-        "splits": summary.splits,
-        "total_sequences": summary.sequences,
-        "total_frames": summary.frames,
-        "per_class_frames": summary.per_class,
-        "images": _image_specs(records),
-        "masks": masks,
-        "untrimmed": {
-            **untrimmed,
-            "fps": 30.0,
-            "splits": list(options.untrimmed_splits) if options.untrimmed else [],
-            "labels": "final (Xsens-corrected) label; -1 = no label",
-            "trials_list": sorted(
-                f"{prepared[k].source.subject_id}/{prepared[k].source.trial_id}"
-                for k in records
-                if options.keeps_untrimmed(k[0])
-            ),
-        },
-        "transitions": {
-            "trials": len(transition_frames),
-            "spans": int(
-                transitions_all[["subject", "trial", "sequence_id"]].drop_duplicates().shape[0]
-            ),
-            "frames": len(transitions_all),
-            "fps": options.fps,
-            "seconds_around_change": options.transitions_s,
-            "frames_per_split": {
-                split: int((transitions_all["split"] == split).sum()) for split in ("train", "val")
-            },
-            "labels": "final (Xsens-corrected) label of every frame; sequence_id = span in trial",
-        },
-        "skipped": summary.skipped,
-        "rejected": [
-            {"trial": f"S{s.subject:02d}/T{s.trial:02d}", "reason": s.reason}
-            for s in plan.skipped
-            if s.reason.startswith(REJECTED_REASON)
-        ],
-        "failed": failures,
-        "dropped_for_balance": summary.dropped_for_balance,
-        "source": {
-            "synced": synced.name,
-            "index_sha256": sha256_file(synced / INDEX_FILE)
-            if (synced / INDEX_FILE).is_file()
-            else None,
-            "trials": {
-                f"{p.source.subject_id}/{p.source.trial_id}": p.hashes
-                for _, p in sorted(prepared.items())
-            },
-            "labels_computed": sorted(
-                f"{p.source.subject_id}/{p.source.trial_id}"
-                for p in prepared.values()
-                if p.labels_computed
-            ),
-            "tool": f"walkit-data {__version__}",
-            "options": options.as_dict(),
-        },
-    }
+    info = _info_document(
+        synced, plan, prepared, records, options, summary, masks, untrimmed, transitions_all
+    )
     write_split_shards(out, shards, embed_images=options.embed_images)
     write_parquet(out / SEQUENCES_FILE, sequences)
     write_json(out / INFO_FILE, info)
