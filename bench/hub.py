@@ -1,0 +1,225 @@
+"""Benchmark: `datasets.load_dataset` on built dataset/ folders, cold and warm, with file counts.
+
+For each DATASET folder (one fresh subprocess each, so the Hugging Face caches are empty and set
+before `datasets` is imported): the import of `datasets`, the first `load_dataset(str(path))`
+(cold: Parquet converted into a new HF_DATASETS_CACHE) and the second (warm: the Arrow cache
+reused); each split's rows against the Parquet row counts of data/<split>-*.parquet; that `label`
+is a ClassLabel with the contract's class names; and, where the shards embed the images (the
+hub's `Image` feature), that the first row of each split decodes. The card's other configs
+(transitions, untrimmed) are loaded once each for their row counts. The folder's files are
+counted (all, Parquet, data/ shards, PNG) with their sizes, and every data/ shard is listed with
+its size and rows: the hub wants shards of a sensible size (issue 16), not one huge file.
+Goal (issue 16): the demo's cold load under 2 s. The load average is recorded: on a shared
+machine it moves the numbers.
+
+Run: .venv/bin/python bench/hub.py DATASET [DATASET...] [--cache DIR] [--out FILE]
+Writes bench/out/hub.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "bench" / "out" / "hub.json"
+GOAL_COLD_S = 2.0  # the demo's load_dataset (issue 16)
+HUB_SPLITS = ("train", "validation", "test")
+
+# Run in a fresh interpreter: argv[1] the dataset; prints one JSON object.
+_LOADER = r"""
+import json, sys, time
+started = time.perf_counter()
+import datasets
+import_s = time.perf_counter() - started
+path = sys.argv[1]
+timings = []
+for _ in range(2):
+    started = time.perf_counter()
+    splits = datasets.load_dataset(path)
+    timings.append(time.perf_counter() - started)
+result = {"import_s": import_s, "cold_s": timings[0], "warm_s": timings[1], "splits": {}}
+for name, split in splits.items():
+    label = split.features.get("label")
+    images = [k for k, f in split.features.items() if isinstance(f, datasets.Image)]
+    decoded = {}
+    if images and split.num_rows:
+        row = split[0]
+        decoded = {k: [row[k].mode, *row[k].size] for k in images if row[k] is not None}
+    result["splits"][name] = {
+        "rows": split.num_rows,
+        "label_names": label.names if isinstance(label, datasets.ClassLabel) else None,
+        "image_columns": images,
+        "decoded_first_row": decoded,
+    }
+configs = datasets.get_dataset_config_names(path)
+result["configs"] = {}
+for config in configs:
+    if config == "balanced":
+        continue
+    started = time.perf_counter()
+    parts = datasets.load_dataset(path, config)
+    result["configs"][config] = {
+        "cold_s": time.perf_counter() - started,
+        "rows": {name: part.num_rows for name, part in parts.items()},
+    }
+print(json.dumps(result))
+"""
+
+
+def _files(root: Path) -> dict[str, Any]:
+    """Counts and bytes of the folder's files: all, Parquet, data/ shards, PNG."""
+    counts = {"all": [0, 0], "parquet": [0, 0], "shards": [0, 0], "png": [0, 0]}
+    for path in root.rglob("*"):
+        if not path.is_file():
+            continue
+        size = path.stat().st_size
+        kinds = ["all"]
+        if path.suffix == ".parquet":
+            kinds.append("parquet")
+            if path.parent == root / "data":
+                kinds.append("shards")
+        elif path.suffix == ".png":
+            kinds.append("png")
+        for kind in kinds:
+            counts[kind][0] += 1
+            counts[kind][1] += size
+    return {kind: {"files": n, "bytes": size} for kind, (n, size) in counts.items()}
+
+
+def _shards(root: Path) -> list[dict[str, Any]]:
+    """Every data/*.parquet shard: name, hub split, bytes and rows (Parquet metadata)."""
+    import pyarrow.parquet as pq
+
+    listed = []
+    for path in sorted((root / "data").glob("*.parquet")):
+        listed.append(
+            {
+                "name": path.name,
+                "split": path.name.split("-", 1)[0],
+                "bytes": path.stat().st_size,
+                "rows": pq.ParquetFile(path).metadata.num_rows,
+            }
+        )
+    return listed
+
+
+def _load(root: Path, cache: Path) -> dict[str, Any]:
+    """The loader's measurements in a fresh interpreter with empty caches under `cache`."""
+    env = {
+        **os.environ,
+        "HF_HOME": str(cache / "home"),
+        "HF_DATASETS_CACHE": str(cache / "datasets"),
+        "HF_HUB_OFFLINE": "1",  # nothing is fetched: a local folder
+    }
+    result = subprocess.run(
+        [sys.executable, "-c", _LOADER, str(root)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if result.returncode != 0:
+        raise SystemExit(f"load_dataset({str(root)!r}) failed:\n{result.stderr}")
+    loaded: dict[str, Any] = json.loads(result.stdout.strip().splitlines()[-1])
+    loaded["cache_bytes"] = sum(p.stat().st_size for p in cache.rglob("*") if p.is_file())
+    return loaded
+
+
+def measure(root: Path, cache_root: Path) -> dict[str, Any]:
+    """Files, shards and load times of one dataset folder, with its consistency checks."""
+    from walkit_data.contracts import CLASS_NAMES
+
+    cache = Path(tempfile.mkdtemp(prefix="walkit-hub-", dir=cache_root))
+    try:
+        loaded = _load(root, cache)
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+    shards = _shards(root)
+    parquet_rows = {s: sum(x["rows"] for x in shards if x["split"] == s) for s in HUB_SPLITS}
+    splits = loaded["splits"]
+    embedded = any(part["image_columns"] for part in splits.values())
+    checks = {
+        "rows_equal_parquet": all(
+            splits.get(s, {}).get("rows", 0) == parquet_rows[s] for s in HUB_SPLITS
+        ),
+        "no_empty_split": all(part["rows"] > 0 for part in splits.values()),
+        "label_is_classlabel": all(
+            part["label_names"] == list(CLASS_NAMES) for part in splits.values()
+        ),
+        "images_decode": (not embedded)
+        or all(len(part["decoded_first_row"]) == 3 for part in splits.values()),
+    }
+    return {
+        "dataset": str(root),
+        "embedded_images": embedded,
+        "files": _files(root),
+        "shards": shards,
+        "parquet_rows": parquet_rows,
+        **loaded,
+        "checks": checks,
+    }
+
+
+def _mb(size: int) -> str:
+    return f"{size / 1e6:,.1f} MB"
+
+
+def _print(result: dict[str, Any]) -> None:
+    files = result["files"]
+    rows = ", ".join(f"{name} {part['rows']}" for name, part in result["splits"].items())
+    print(f"{result['dataset']} (images embedded: {result['embedded_images']})")
+    print(
+        f"  load_dataset: cold {result['cold_s']:.2f} s, warm {result['warm_s']:.2f} s "
+        f"(import datasets {result['import_s']:.2f} s; cache {_mb(result['cache_bytes'])})"
+    )
+    print(f"  rows: {rows}")
+    for name, config in result["configs"].items():
+        counts = ", ".join(f"{split} {n}" for split, n in config["rows"].items())
+        print(f"  config {name}: {counts} (cold {config['cold_s']:.2f} s)")
+    for kind in ("all", "parquet", "shards", "png"):
+        print(f"  {kind:>8} files: {files[kind]['files']:>8,}  {_mb(files[kind]['bytes']):>12}")
+    sizes = [shard["bytes"] for shard in result["shards"]]
+    print(
+        f"  {len(sizes)} shards, {_mb(min(sizes))} .. {_mb(max(sizes))}: "
+        + ", ".join(f"{s['name']} {_mb(s['bytes'])} ({s['rows']} rows)" for s in result["shards"])
+    )
+    failed = [name for name, ok in result["checks"].items() if not ok]
+    print(f"  checks: {'all pass' if not failed else 'FAILED ' + ', '.join(failed)}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("datasets", type=Path, nargs="+", help="Built dataset/ folders.")
+    parser.add_argument("--cache", type=Path, default=None, help="Where the HF caches go (tmp).")
+    parser.add_argument("--out", type=Path, default=OUT, help=f"JSON output (default {OUT}).")
+    args = parser.parse_args(argv)
+    cache_root = args.cache or Path(tempfile.gettempdir())
+    cache_root.mkdir(parents=True, exist_ok=True)
+    load_before = os.getloadavg()
+    results = [measure(path.resolve(), cache_root) for path in args.datasets]
+    for result in results:
+        _print(result)
+    report = {
+        "cpus": os.cpu_count(),
+        "load_average_before": load_before,
+        "load_average_after": os.getloadavg(),
+        "goal": f"demo cold load_dataset < {GOAL_COLD_S} s",
+        "datasets": results,
+    }
+    print(f"load average before {load_before}, after {report['load_average_after']}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return 0 if all(all(r["checks"].values()) for r in results) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
