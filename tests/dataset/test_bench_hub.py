@@ -35,9 +35,16 @@ def _run_bench(datasets: list[Path], tmp_path: Path) -> dict:
         **os.environ,
         "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]),
     }
+    argv = [
+        str(BENCH),
+        *map(str, datasets),
+        "--out",
+        str(report),
+        "--cache",
+        str(tmp_path / "cache"),
+    ]
     result = subprocess.run(
-        [sys.executable, str(BENCH), *map(str, datasets), "--out", str(report)]
-        + ["--cache", str(tmp_path / "cache")],
+        [sys.executable, *argv],
         env=env,
         capture_output=True,
         text=True,
