@@ -169,7 +169,7 @@ def measure(root: Path, cache_root: Path) -> dict[str, Any]:
 
 
 def _mb(size: int) -> str:
-    return f"{size / 1e6:,.1f} MB"
+    return f"{size / 1e6:,.1f} MB" if size >= 1e6 else f"{size / 1e3:,.1f} kB"
 
 
 def _print(result: dict[str, Any]) -> None:
