@@ -173,3 +173,29 @@ def test_transition_spans_merge_and_pick_frames_by_time():
     assert second == [*range(126, 151, 2), *range(153, 196, 2)]
     assert select.transition_spans(index, t, labels, seconds=0.0, fps=15.0) == []
     assert select.transition_spans(index, t, np.zeros(index.size), seconds=1.0, fps=15.0) == []
+
+
+def test_no_sequence_frame_falls_inside_a_transitions_interval():
+    meta = protocol_metas(1)[0]
+    trial = synthetic_trial(meta, seed=3)
+    plain = trial_candidates(trial.meta, trial.frames, trial.labels, OPTIONS)
+    t_of = dict(zip(trial.frames["frame_index"], trial.frames["t_ns"], strict=True))
+    walk = plain.candidates[int(Action.WALK)][0]
+    first_t = int(t_of[walk.frame_indices[0]])
+    # Narrow intervals well inside the margin change nothing.
+    narrow = [(first_t - 3 * NS_PER_S, first_t - 3 * NS_PER_S + NS_PER_S // 50)]
+    same = trial_candidates(trial.meta, trial.frames, trial.labels, OPTIONS, narrow)
+    assert same.candidates == plain.candidates
+    # A doubtful interval over the walk sequence's first 10 frames moves it past the interval.
+    doubtful = [(first_t - NS_PER_S // 10, int(t_of[walk.frame_indices[9]]))]
+    moved = trial_candidates(trial.meta, trial.frames, trial.labels, OPTIONS, doubtful)
+    walks = moved.candidates.get(int(Action.WALK), [])
+    lo, hi = doubtful[0]
+    for candidate in walks:
+        assert not any(lo <= int(t_of[i]) <= hi for i in candidate.frame_indices)
+    assert walks and walks[0].frame_indices != walk.frame_indices
+    # An interval over the whole trial leaves no sequence, and says why.
+    everything = [(int(trial.frames["t_ns"].min()), int(trial.frames["t_ns"].max()))]
+    none = trial_candidates(trial.meta, trial.frames, trial.labels, OPTIONS, everything)
+    assert not any(none.candidates.values())
+    assert any("95 % intervals" in note for note in none.notes)

@@ -42,6 +42,7 @@ from walkit_data.contracts import (
     SCHEMA_VERSION,
     SPLITS,
     SYNC_FILE,
+    TRANSITIONS_FILE,
     Action,
 )
 from walkit_data.dataset.errors import DatasetError, TrialsFailedError
@@ -86,7 +87,7 @@ from walkit_data.errors import (
     WalkitError,
     format_bytes,
 )
-from walkit_data.labelling.files import read_labels
+from walkit_data.labelling.files import read_labels, read_transitions
 from walkit_data.ownership import OutputClaim, Stage, own_output, recorded_inputs
 from walkit_data.parallel import run_all
 from walkit_data.review.corrections import read_review
@@ -230,7 +231,7 @@ def _prepare(item: tuple[TrialSource, BuildOptions]) -> Prepared:
         hashes["sync"] = sha256_file(sync_path)
     hashes["labels"] = sha256_file(trial_dir / LABELS_FILE)
     computed = False  # info.json's source.labels_computed stays [] (build never labels now)
-    candidates = trial_candidates(source.meta, frames, labels, options)
+    candidates = trial_candidates(source.meta, frames, labels, options, _doubtful_spans(trial_dir))
     slim = frames[["frame_index", "t_ns", "rgb_ref", "depth_ref"]].merge(
         labels[["frame_index", "label"]], on="frame_index", how="left"
     )
@@ -248,6 +249,18 @@ def _prepare(item: tuple[TrialSource, BuildOptions]) -> Prepared:
             fps=options.fps,
         )
     return Prepared(source, candidates, slim, hashes, computed, spans)
+
+
+def _doubtful_spans(trial_dir: Path) -> list[tuple[int, int]]:
+    """The final transitions' 95 % intervals (transitions.parquet `t_lo_ns`, `t_hi_ns`), which
+    no balanced frame may fall in; none from a label-qc that wrote no intervals."""
+    if not (trial_dir / TRANSITIONS_FILE).is_file():
+        return []
+    table = read_transitions(trial_dir, ("stream", "t_ns"))
+    if not {"t_lo_ns", "t_hi_ns"} <= set(table.columns):
+        return []
+    final = table[(table["stream"] == "final") & table["t_lo_ns"].notna()]
+    return [(int(lo), int(hi)) for lo, hi in zip(final["t_lo_ns"], final["t_hi_ns"], strict=True)]
 
 
 def _check_raw_files(trial_dir: Path, frames: pd.DataFrame, name: str) -> None:

@@ -106,6 +106,9 @@ def _how_built(info: dict[str, Any], summary: BuildSummary) -> str:
   press leaves JOY without a label, VEL and the final label decide). A sequence starts
   {options["margin_frames"]} frames after its class starts (reduced down to
   {options["min_margin_frames"]} when the class is short) and ends at least as far from its end.
+  No sequence frame lies inside a transition's 95 % interval (transitions.parquet `t_lo_ns`,
+  `t_hi_ns`): where a doubtful transition's interval reaches past that margin, the sequence moves
+  away from it within its class, or the class gives no sequence in that trial.
 - Every turn trial gives its TR or TL sequence; STOP and WALK are drawn to the same count per
   subject (seed {options["seed"]}), stratified by circuit and speed. When a trial cannot give
   its turn, the subject's other classes are reduced to keep every class at the same count.

@@ -158,7 +158,11 @@ def _order(labels: IntArray) -> tuple[int, ...]:
 
 
 def trial_candidates(
-    meta: TrialMeta, frames: pd.DataFrame, labels: pd.DataFrame, options: BuildOptions
+    meta: TrialMeta,
+    frames: pd.DataFrame,
+    labels: pd.DataFrame,
+    options: BuildOptions,
+    doubtful: Sequence[tuple[int, int]] = (),
 ) -> TrialCandidates:
     """Find the sequences one trial can give, per class.
 
@@ -167,7 +171,9 @@ def trial_candidates(
     starts at the later of JOY and VEL and ends at the earlier); where JOY has no label (-1, a
     missed press) VEL and the final label must agree alone. Each run of such frames gives one
     candidate starting `margin_frames` after the run's start (the margin reduced, down to
-    `min_margin_frames`, when the run is short).
+    `min_margin_frames`, when the run is short). No sequence frame lies inside a `doubtful`
+    span (the final transitions' 95 % intervals): where one reaches past the margin, the
+    sequence moves away from it inside its run, or the run gives none.
 
     Args:
         meta: the trial.
@@ -175,6 +181,7 @@ def trial_candidates(
             duplicate.
         labels: labels.parquet columns frame_index, label_joy, label_vel, label.
         options: the build options.
+        doubtful: (t_lo_ns, t_hi_ns) spans no sequence frame may fall in.
 
     Returns:
         The candidates, or a skip reason (labels out of order, no frames).
@@ -221,6 +228,7 @@ def trial_candidates(
     agree = present & joy_ok & (vel[safe] == final[safe])
     grid_label = np.where(agree, final[safe], NO_LABEL).astype(np.int64)
 
+    blocked = _in_spans(merged["t_ns"].to_numpy(np.int64)[safe], doubtful) & present
     length = options.sequence_length
     segments: dict[int, int] = {}
     for value, start, stop in _runs(grid_label):
@@ -236,7 +244,14 @@ def trial_candidates(
                 f"{options.fps:g} Hz, too short for {length} + 2×{options.min_margin_frames}"
             )
             continue
-        first = start + margin
+        first = _clear_start(blocked, start, stop, start + margin, length, options)
+        if first is None:
+            result.notes.append(
+                f"{Action(value).name} run {segment}: no {length} frames outside the "
+                "transitions' 95 % intervals"
+            )
+            continue
+        margin = min(first - start, stop - first - length)
         picked = frame_index[rows[first : first + length]]
         result.candidates.setdefault(value, []).append(
             Candidate(
@@ -244,6 +259,32 @@ def trial_candidates(
             )
         )
     return result
+
+
+def _in_spans(t_ns: IntArray, spans: Sequence[tuple[int, int]]) -> npt.NDArray[np.bool_]:
+    """Whether each time lies inside one of the closed spans."""
+    inside = np.zeros(len(t_ns), dtype=bool)
+    for lo, hi in spans:
+        inside |= (t_ns >= lo) & (t_ns <= hi)
+    return inside
+
+
+def _clear_start(
+    blocked: npt.NDArray[np.bool_],
+    start: int,
+    stop: int,
+    preferred: int,
+    length: int,
+    options: BuildOptions,
+) -> int | None:
+    """The window start nearest `preferred` whose `length` grid frames are all unblocked and
+    keep `min_margin_frames` from both ends of the run [start, stop); None when there is none."""
+    lowest, highest = start + options.min_margin_frames, stop - options.min_margin_frames - length
+    clear = ~blocked[start:stop]
+    for first in sorted(range(lowest, highest + 1), key=lambda f: (abs(f - preferred), f)):
+        if clear[first - start : first - start + length].all():
+            return first
+    return None
 
 
 def _pick(rng: np.random.Generator, items: Sequence[TrialCandidates]) -> TrialCandidates:
