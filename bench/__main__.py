@@ -66,6 +66,15 @@ BENCHES: dict[str, Bench] = {
     "postprocess": Bench(
         "postprocess.py", None, about="online post-processing variants (needs RESULTS)"
     ),
+    "build": Bench(
+        "build.py", None, about="build-balanced at 640x480 vs its read/decode/write floor (long)"
+    ),
+    "hub": Bench(
+        "hub.py", None, needs=("datasets",), about="load_dataset times, files, shards (DATASET)"
+    ),
+    "balanced_truth": Bench(
+        "balanced_truth.py", None, about="balanced frames against truth.json (DATASET RAW)"
+    ),
 }
 
 
