@@ -16,6 +16,7 @@ from walkit_data.dataset.inputs import REFERENCE_ROI_480
 from walkit_data.dataset.manifest import verify_dataset
 from walkit_data.dataset.masks import _roi_box
 from walkit_data.dataset.options import BuildOptions, MaskOptions
+from walkit_data.labelling.pipeline import label_qc
 from walkit_data.sync import sync_acquisition
 
 pytestmark = pytest.mark.slow
@@ -33,6 +34,7 @@ def non_square(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, BuildOpt
     simulate(root / "raw", subjects=1, seed=0, jobs=2, trials=2, protocol_path=protocol,
              show_progress=False)  # fmt: skip
     sync_acquisition(root / "raw", root / "synced", jobs=2, show_progress=False)
+    label_qc(root / "synced", root / "reports", jobs=2, thumbnails=False, show_progress=False)
     options = BuildOptions(
         test_subjects=(1,), val_subjects=(), masks=MaskOptions(roi=REFERENCE_ROI_480)
     )
