@@ -1,4 +1,4 @@
-"""Names, ids and schema versions shared by every stage (DESIGN.md section 3)."""
+"""Names, ids and schema versions shared by every stage (docs/contracts.md)."""
 
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ MVNX_CONTACT_NAMES: Final[tuple[str, str, str, str]] = (
     "RightFoot_Toe",
 )
 
-# raw/ layout (DESIGN.md 3.1)
+# raw/ layout (docs/contracts.md)
 ACQUISITION_FILE: Final = "acquisition.toml"
 SUBJECTS_FILE: Final = "subjects.csv"
 SCHEDULE_FILE: Final = "schedule.csv"
@@ -69,7 +69,7 @@ ROS2_BAG_DIR: Final = "walker"
 MVNX_FILE: Final = "xsens.mvnx"
 TRUTH_FILE: Final = "truth.json"
 
-# synced/ layout (DESIGN.md 3.2)
+# synced/ layout (docs/contracts.md)
 FRAMES_FILE: Final = "frames.parquet"
 EVENTS_FILE: Final = "events.parquet"
 XSENS_FILE: Final = "xsens.parquet"

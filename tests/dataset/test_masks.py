@@ -39,7 +39,7 @@ def test_masks_match_the_simulated_foreground(trial_index):
     results = [human_mask(f.depth, floor_depth) for f in frames]
     assert all(r.valid for r in results)
     scores = np.array([dice(r.mask, f.mask) for r, f in zip(results, frames, strict=True)])
-    assert scores[:, 0].mean() >= 0.9  # mean Dice over background and foreground (DESIGN 6)
+    assert scores[:, 0].mean() >= 0.9  # mean Dice over background and foreground (docs/design.md)
     assert scores[:, 1].mean() >= 0.8  # foreground alone
 
 

@@ -1,4 +1,4 @@
-"""A tiny dataset/ in the DESIGN.md 3.3 format, with class-dependent synthetic frames.
+"""A tiny dataset/ in the docs/contracts.md format, with class-dependent synthetic frames.
 
 Two "legs" (bars) sit in the middle of the frame. STOP: they stand still; WALK: they move
 vertically in antiphase; TR: they lean one way and drift right; TL: they lean the other way and

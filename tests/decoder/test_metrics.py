@@ -1,4 +1,4 @@
-"""Every metric against values computed by hand for small cases (DESIGN.md 6)."""
+"""Every metric against values computed by hand for small cases (docs/design.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Test-side builder of synced trials (DESIGN.md 3.2, docs/internals.md) with a known truth.
+"""Test-side builder of synced trials (docs/contracts.md, docs/internals.md) with a known truth.
 
 It writes frames.parquet, events.parquet, xsens.parquet and sync.json of one trial, from a small
 gait model: walker reference (v, w) with ramps, a person who starts, turns and stops some

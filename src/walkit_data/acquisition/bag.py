@@ -1,6 +1,6 @@
 """The walker's recording of a simulated trial: a ROS 1 bag or a ROS 2 bag with MCAP storage.
 
-Topics (DESIGN.md 3.1, docs/internals.md): the lower camera's RGB (JPEG CompressedImage by
+Topics (docs/contracts.md, docs/internals.md): the lower camera's RGB (JPEG CompressedImage by
 default, raw rgb8 Image with an option) and depth (16UC1 Image or compressedDepth), /joy,
 /walker/cmd_vel (Twist), /walker/wheel_cmd (Float64MultiArray [V_left, V_right]), /walker/odom
 and /walker/trigger (Header, frame_id "start"/"stop"). Messages are written in receive-time
@@ -8,7 +8,7 @@ order by merging lazily generated streams; camera frames are rendered as they ar
 
 Depth defaults to compressedDepth (12-byte ConfigHeader + lossless 16-bit PNG): at 160 x 160 a
 trial takes ~30 MB with it and ~74 MB with raw 16UC1 Images (bench/simulate.py), and the PNG
-decodes back to the identical array. `--depth 16UC1` writes the raw Images of DESIGN.md 3.1.
+decodes back to the identical array. `--depth 16UC1` writes the raw Images of docs/contracts.md.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Recording faults: what `--faults` injects into a trial (seeded, recorded in truth.json).
 
-Without `--faults` only the defaults of DESIGN.md 5 apply (camera stamp jitter, receive delays,
+Without `--faults` only the defaults of docs/design.md apply (camera stamp jitter, receive delays,
 the 10 % Xsens foot-contact dropouts). With it, each trial draws: dropped camera frames (0.5 %,
 some in bursts), duplicated frames, timestamp jitter bursts, extra Xsens contact dropouts, a
 missing stop trigger, and a truncated bag or MVNX (cut mid-record / mid-frame).

@@ -5,7 +5,7 @@ walker's wheel axle, on its centre line, and moves with the walker's actual pose
 (the arms stretch when the walker starts and the person catches up within about a second). The
 person's own heading (pelvis yaw, the feet's yaw) turns between two heel strikes: the turn starts
 at the first heel strike after the walker's actual turning onset plus the person's response time
-(0.2-0.8 s, DESIGN.md 5) and ends at the first heel strike after the walker straightens plus a
+(0.2-0.8 s, docs/design.md) and ends at the first heel strike after the walker straightens plus a
 response. Walking starts with the first heel-off, the response time after the walker's actual
 motion onset; it stops with the last heel strike, the first one after the pelvis has come to rest.
 

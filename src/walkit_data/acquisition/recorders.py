@@ -34,7 +34,7 @@ VEL_TURN_THRESHOLD_RAD_S = 0.05  # |w| below this is "straight" for the VEL labe
 
 @dataclass(frozen=True)
 class JoyModel:
-    """The joystick operator's behaviour (DESIGN.md 5 defaults)."""
+    """The joystick operator's behaviour (docs/design.md defaults)."""
 
     delay_mean_s: float = 0.300
     delay_sd_s: float = 0.100
@@ -88,7 +88,7 @@ def record_joy(
         circuit_marks_s: the walker's reference change of each transition (where an early press
             lands).
         rng: the trial's JOY stream.
-        model: operator behaviour; the DESIGN defaults when None.
+        model: operator behaviour; the docs/design.md defaults when None.
 
     Returns:
         Presses in time order (a missed transition has none, a double press has two).

@@ -62,7 +62,7 @@ class AcquisitionSetup:
     """What is constant over one acquisition (one session of the lab's equipment)."""
 
     seed: int
-    xsens_latency_ns: int  # Xsens start after the trigger edge (uniform 5-40 ms, DESIGN.md 5)
+    xsens_latency_ns: int  # Xsens start after the trigger edge (uniform 5-40 ms, docs/design.md)
     xsens_jitter_sd_ns: int = 1 * NS_PER_MS
     xsens_ppm_max: float = 50.0
     # The PC running MVN stamps recDateMSecsSinceEpoch on its own clock: offset from the walker
@@ -80,7 +80,7 @@ def draw_setup(seed: int) -> AcquisitionSetup:
         seed: the acquisition seed.
 
     Returns:
-        The setup (Xsens start latency uniform 5-40 ms; DESIGN.md 5 defaults for the rest).
+        The setup (Xsens start latency uniform 5-40 ms; docs/design.md defaults for the rest).
     """
     rng = np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(3,)))
     latency_ns = round(rng.uniform(5.0, 40.0) * 1e6)

@@ -1,4 +1,4 @@
-"""`walkit-data simulate`: a whole acquisition written as raw/ (DESIGN.md 3.1), trial by trial.
+"""`walkit-data simulate`: a whole acquisition written as raw/ (docs/contracts.md), trial by trial.
 
 Each trial is built in a temporary folder beside its final place and renamed when complete, so
 an interrupted run leaves no partial trial. truth.json is written last and carries the hash of
@@ -363,7 +363,7 @@ def simulate(
     trials: int | None = None,
     show_progress: bool = True,
 ) -> SimulationSummary:
-    """Simulate an acquisition and write raw/ (DESIGN.md 3.1).
+    """Simulate an acquisition and write raw/ (docs/contracts.md).
 
     Args:
         out: the raw/ folder to write (created; complete trials already there are kept).

@@ -1,4 +1,4 @@
-"""truth.json: what really happened in a simulated trial (DESIGN.md 3.1), to measure later stages.
+"""truth.json: what really happened in a simulated trial (docs/contracts.md), for measuring.
 
 Never read by sync or labelling logic; tests and QC compare their results against it.
 """
@@ -40,7 +40,7 @@ def build_truth(
 ) -> dict[str, Any]:
     """The truth.json payload of one trial.
 
-    DESIGN.md 3.1 fields first (`schema_version`, `xsens_start_ns`, `xsens_clock_ppm`,
+    docs/contracts.md fields first (`schema_version`, `xsens_start_ns`, `xsens_clock_ppm`,
     `intervals`, `gait_events`, `dropped_frames`, `faults`), then details: `dropped_frames` and
     `duplicated_frames` are nominal camera frame numbers (frame i was captured at
     `camera.first_capture_ns + i * camera.period_ns`); `faults` lists every injected fault with

@@ -1,4 +1,4 @@
-"""Reading dataset/ (DESIGN.md 3.3): the one reader of what build-balanced writes.
+"""Reading dataset/ (docs/contracts.md): the one reader of what build-balanced writes.
 
 The loaders, `dataset verify`, the hub upload and the decoder open a dataset's files here:
 meta/info.json and manifest.json (shapes checked), the split shards under data/, the
@@ -175,7 +175,7 @@ def read_info(root: Path) -> dict[str, Any]:
         root: the dataset folder.
 
     Returns:
-        The document; the fields of DESIGN.md 3.3 are there with the right types.
+        The document; the fields of docs/contracts.md are there with the right types.
 
     Raises:
         DatasetError: missing (the message names build-balanced), unreadable, not JSON or of the

@@ -1,4 +1,4 @@
-"""DIF and ADD decoder inputs over a window of frames, and their preprocessing (DESIGN.md 4).
+"""DIF and ADD decoder inputs over a window of frames, and their preprocessing (docs/design.md).
 
 The same code serves the dataset loaders and the decoder (offline training and online decoding),
 so an input computed while training is exactly the input seen on the walker.

@@ -260,7 +260,7 @@ def human_mask(
 def dice(predicted: BoolImage, truth: BoolImage) -> tuple[float, float]:
     """Dice of a mask against the truth: (mean over background and foreground, foreground only).
 
-    The mean follows DESIGN.md 6 (n = 2 classes); a class absent from both masks scores 1.
+    The mean follows docs/design.md (n = 2 classes); a class absent from both masks scores 1.
     """
 
     def one(p: BoolImage, t: BoolImage) -> float:

@@ -348,7 +348,7 @@ class WindowIndex:
 
 
 def window_index(frames: pd.DataFrame, window: int = WINDOW_LENGTH) -> WindowIndex:
-    """Sliding windows inside each sequence; none crosses two sequences (DESIGN.md 4).
+    """Sliding windows inside each sequence; none crosses two sequences (docs/design.md).
 
     Args:
         frames: rows of frames.parquet sorted by sequence_id then frame_index.

@@ -1,4 +1,4 @@
-"""Offline and online metrics of the decoder, as the reference study defines them (DESIGN.md 6).
+"""Offline and online metrics of the decoder, as the reference study defines them (docs/design.md).
 
 Pure numpy: label and prediction arrays in, numbers out. Conventions where a formula divides by
 zero are stated beside each function and repeated in metrics.json (`ONLINE_NOTES`).
@@ -19,7 +19,7 @@ IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 
 ONLINE_NOTES: Final = (
-    "IA and IP pool the one-vs-rest counts of all 4 classes (DESIGN.md 6). wIA and cIP are "
+    "IA and IP pool the one-vs-rest counts of all 4 classes (docs/design.md). wIA and cIP are "
     "computed per class with that class's w = negatives/positives seen so far, then averaged over "
     "the classes seen so far (at least one frame labelled with them); while a seen class has no "
     "negatives yet (w = 0, only at the start of a trial) its wIA falls back to TP/P and its cIP to "
@@ -71,7 +71,7 @@ def _ratio(num: float, den: float) -> float:
 def offline_metrics(
     y_true: npt.ArrayLike, y_pred: npt.ArrayLike, n_classes: int = N_CLASSES
 ) -> dict[str, Any]:
-    """Macro accuracy, precision, recall and F1 from one-vs-rest counts (DESIGN.md 6).
+    """Macro accuracy, precision, recall and F1 from one-vs-rest counts (docs/design.md).
 
     Macro F1 is the harmonic mean of macro precision and macro recall, as the study defines it
     (not the mean of per-class F1). A class never predicted has precision 0.
@@ -185,7 +185,7 @@ class OnlineSeries:
 def online_metrics(
     labels: npt.ArrayLike, predictions: npt.ArrayLike, n_classes: int = N_CLASSES
 ) -> OnlineSeries:
-    """IA, wIA, IP and cIP over the time steps seen so far (DESIGN.md 6; see ONLINE_NOTES).
+    """IA, wIA, IP and cIP over the time steps seen so far (docs/design.md; see ONLINE_NOTES).
 
     Args:
         labels: true class id per time step (-1 steps are dropped first).

@@ -231,7 +231,7 @@ def train(
     once early stopping has ended a training, a rerun returns at once.
 
     Args:
-        dataset: the dataset/ folder (DESIGN.md 3.3).
+        dataset: the dataset/ folder (docs/contracts.md).
         out: the results folder.
         options: how to train (defaults: fast model, cropped ADD, 64×64).
         restart: ignore an existing checkpoint and start again.

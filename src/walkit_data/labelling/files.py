@@ -23,7 +23,7 @@ LABEL_COMMAND: Final = "walkit-data label-qc synced/"
 
 
 def read_labels(trial_dir: Path, needed: tuple[str, ...] = LABELS_COLUMNS) -> pd.DataFrame:
-    """A trial's labels.parquet (DESIGN.md 3.2), rows as written.
+    """A trial's labels.parquet (docs/contracts.md), rows as written.
 
     Args:
         trial_dir: the synced trial folder.
@@ -41,7 +41,7 @@ def read_labels(trial_dir: Path, needed: tuple[str, ...] = LABELS_COLUMNS) -> pd
 def read_transitions(
     trial_dir: Path, needed: tuple[str, ...] = TRANSITIONS_COLUMNS
 ) -> pd.DataFrame:
-    """A trial's transitions.parquet (DESIGN.md 3.2), rows as written.
+    """A trial's transitions.parquet (docs/contracts.md), rows as written.
 
     Raises:
         SyncedFileError: missing (the message names `walkit-data label-qc synced/`), unreadable

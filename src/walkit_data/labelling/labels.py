@@ -1,6 +1,6 @@
 """JOY, VEL and Xsens labels of a synced trial, the final label and its transitions.
 
-The rules (DESIGN.md 4, dissertation 3.2.7):
+The rules (docs/design.md, dissertation 3.2.7):
 
 - VEL: the walker's reference: v = 0 STOP; v > 0 and |w| small WALK; w < 0 TR; w > 0 TL.
 - JOY: the operator's presses, debounced, aligned to the expected sequence
@@ -65,7 +65,7 @@ class LabelParameters:
         vel_v_eps: |v| at or below this is standing (m/s).
         vel_w_eps: |w| at or below this is straight (rad/s).
         joy_debounce_s: presses closer than this to the previous one are one press (double press).
-        joy_delay_s: typical operator delay after the motion (fallback fusion; DESIGN.md 5).
+        joy_delay_s: typical operator delay after the motion (fallback fusion; docs/design.md).
         joy_delay_sd_s: its spread (weights of the fusion).
         joy_expected_after_vel_s: where a press is expected after its VEL transition (matching).
         joy_match_scale_s: tolerance scale of the matching cost.

@@ -2,7 +2,7 @@
 
 Model. Xsens normal frame k (own time s = k / rate) is recorded at walker time
 `t(s) = xsens_start_ns + s / (1 + ppm 1e-6)`. The suit starts on the walker's hardware trigger
-after a latency that is a constant of the setup plus a per-trial jitter (DESIGN.md 5), and its
+after a latency that is a constant of the setup plus a per-trial jitter (docs/design.md), and its
 clock drifts by tens of ppm.
 
 Evidence, per trial:

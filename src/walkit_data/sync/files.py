@@ -1,4 +1,4 @@
-"""Reading synced/ (DESIGN.md 3.2): the one reader of sync's files, their checks in one place.
+"""Reading synced/ (docs/contracts.md): the one reader of sync's files, their checks in one place.
 
 label-qc, build-balanced, the exports and review list the trials with `read_synced_index`
 (sync/index.py) and open a trial's files here: a missing, unreadable or incomplete file is a

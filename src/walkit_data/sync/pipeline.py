@@ -860,8 +860,8 @@ def sync_acquisition(
     """Sync every trial of a raw acquisition into `out`.
 
     Args:
-        raw: the raw acquisition folder (DESIGN.md 3.1).
-        out: the synced folder to write (DESIGN.md 3.2).
+        raw: the raw acquisition folder (docs/contracts.md).
+        out: the synced folder to write (docs/contracts.md).
         jobs: worker processes.
         force: redo every trial even when its outputs are up to date.
         show_progress: draw progress bars.
