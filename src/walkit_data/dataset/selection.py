@@ -229,6 +229,20 @@ def trial_candidates(
     grid_label = np.where(agree, final[safe], NO_LABEL).astype(np.int64)
 
     blocked = _in_spans(merged["t_ns"].to_numpy(np.int64)[safe], doubtful) & present
+    _add_run_candidates(result, grid_label, blocked, frame_index[safe], options)
+    return result
+
+
+def _add_run_candidates(
+    result: TrialCandidates,
+    grid_label: IntArray,
+    blocked: npt.NDArray[np.bool_],
+    grid_frames: IntArray,
+    options: BuildOptions,
+) -> None:
+    """One candidate per run of a class on the grid, `margin_frames` in from its start and
+    clear of the doubtful spans (`blocked`); a run too short gives a note instead."""
+    meta = result.meta
     length = options.sequence_length
     segments: dict[int, int] = {}
     for value, start, stop in _runs(grid_label):
@@ -252,13 +266,12 @@ def trial_candidates(
             )
             continue
         margin = min(first - start, stop - first - length)
-        picked = frame_index[rows[first : first + length]]
+        picked = grid_frames[first : first + length]
         result.candidates.setdefault(value, []).append(
             Candidate(
                 meta.subject, meta.trial, value, segment, tuple(int(i) for i in picked), margin
             )
         )
-    return result
 
 
 def _in_spans(t_ns: IntArray, spans: Sequence[tuple[int, int]]) -> npt.NDArray[np.bool_]:
