@@ -226,3 +226,19 @@ def test_label_sources_are_the_strings_the_files_carry(pooled: dict[str, Any]) -
 def test_evidence_is_frozen() -> None:
     assert dataclasses.is_dataclass(TrialEvidence)
     assert TrialEvidence.__dataclass_params__.frozen  # type: ignore[attr-defined]
+
+
+def test_the_console_states_the_acquisition_finding_once(pooled: dict[str, Any]) -> None:
+    from typer.testing import CliRunner
+
+    from walkit_data.cli import app
+
+    root = pooled["root"]
+    done = CliRunner().invoke(
+        app, ["label-qc", str(root / "synced"), "--out", str(root / "report"), "-q"]
+    )
+    lines = done.output.splitlines()
+    acquisition = [line for line in lines if line.startswith("acquisition ")]
+    assert len(acquisition) == 1 and acquisition[0].startswith("acquisition WARN pooled_clock: ")
+    # The acquisition's WARN is not on the trials (the console wraps the counts line).
+    assert "PASS 2, WARN 1, FAIL 0" in " ".join(done.output.split())

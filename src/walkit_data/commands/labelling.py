@@ -72,6 +72,16 @@ def label_qc_command(
         f"{summary.skipped} not synced, in {summary.seconds:.1f} s: {counts}",
         highlight=False,
     )
+    colours = {"WARN": "yellow", "FAIL": "red"}
+    for finding in summary.acquisition:  # stated once for the acquisition, not on each trial
+        verdict = str(finding["verdict"])
+        if verdict in colours:
+            console.print(
+                f"[{colours[verdict]}]acquisition {verdict}[/] {finding['check']}: "
+                f"{escape(str(finding['message']))}",
+                highlight=False,
+                soft_wrap=True,
+            )
     for error in summary.errors:
         console.print(f"[red]failed:[/] {escape(error)}", highlight=False, soft_wrap=True)
     console.print(f"report: {summary.index_html}  (qc.json, summary.md beside it)")
