@@ -241,7 +241,8 @@ def test_a_failing_trial_costs_only_itself_and_a_full_disk_stops_the_run(
 def test_killed_run_leaves_no_partial_trial_and_resumes(tmp_path: Path) -> None:
     out = tmp_path / "raw"
     protocol = write_short_protocol(tmp_path)
-    args = ["--subjects", "1", "--trials", "2", "--seed", "2", "--out", str(out)]
+    # One worker: T02 starts only after T01 is complete (with two, both run at once).
+    args = ["--subjects", "1", "--trials", "2", "--seed", "2", "--jobs", "1", "--out", str(out)]
     command = [
         sys.executable,
         "-m",
