@@ -218,7 +218,8 @@ def test_rerun_is_skipped_and_a_killed_run_resumes_to_identical_outputs(
     out = synced.parent / "killed"  # beside synced/: the same relative raw_trial paths
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     process = subprocess.Popen(
-        [*CLI, "sync", str(raw), "--out", str(out), "-q"], env=env,
+        # One worker, so the kill after T01 lands before the last trial ends (jobs default 2).
+        [*CLI, "sync", str(raw), "--out", str(out), "-q", "-j", "1"], env=env,
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     first = out / ".cache" / "S01" / "T01" / "evidence.json"
