@@ -88,6 +88,7 @@ from walkit_data.errors import (
     format_bytes,
 )
 from walkit_data.labelling.files import read_labels, read_transitions
+from walkit_data.labelling.intervals import final_bounds
 from walkit_data.ownership import OutputClaim, Stage, own_output, recorded_inputs
 from walkit_data.parallel import run_all
 from walkit_data.review.corrections import read_review
@@ -256,11 +257,8 @@ def _doubtful_spans(trial_dir: Path) -> list[tuple[int, int]]:
     no balanced frame may fall in; none from a label-qc that wrote no intervals."""
     if not (trial_dir / TRANSITIONS_FILE).is_file():
         return []
-    table = read_transitions(trial_dir, ("stream", "t_ns"))
-    if not {"t_lo_ns", "t_hi_ns"} <= set(table.columns):
-        return []
-    final = table[(table["stream"] == "final") & table["t_lo_ns"].notna()]
-    return [(int(lo), int(hi)) for lo, hi in zip(final["t_lo_ns"], final["t_hi_ns"], strict=True)]
+    table = read_transitions(trial_dir, ("stream", "index", "t_ns"))
+    return [(lo, hi) for lo, hi, _ in filter(None, final_bounds(table))]
 
 
 def _check_raw_files(trial_dir: Path, frames: pd.DataFrame, name: str) -> None:
