@@ -56,6 +56,7 @@ def _options() -> Any:
 
 def _make_synced(work: Path, trials: int) -> Path:
     from walkit_data.acquisition.simulate import simulate
+    from walkit_data.labelling.pipeline import label_qc
     from walkit_data.sync import sync_acquisition
 
     raw, synced = work / "raw", work / "synced"
@@ -66,6 +67,7 @@ def _make_synced(work: Path, trials: int) -> Path:
         simulate(raw, subjects=1, seed=0, jobs=2, trials=trials, protocol_path=PROTOCOL,
                  show_progress=False)  # fmt: skip
         sync_acquisition(raw, synced, jobs=2, show_progress=False)
+        label_qc(synced, work / "reports", jobs=2, show_progress=False)  # build-balanced reads labels
         done.write_text("")
     return synced
 
