@@ -20,9 +20,10 @@ from __future__ import annotations
 
 import hashlib
 import json
-import re
 import shutil
 import time
+from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,6 +47,7 @@ from walkit_data.contracts import (
     Action,
 )
 from walkit_data.dataset.errors import DatasetError, TrialsFailedError
+from walkit_data.dataset.filelist import group_of, manifest_entries, remove_stale
 from walkit_data.dataset.hub import (
     HF_SPLITS,
     balanced_features,
@@ -55,13 +57,11 @@ from walkit_data.dataset.hub import (
     write_split_shards,
 )
 from walkit_data.dataset.images import (
-    PENDING_SUFFIX,
     RECORD_DIR,
     FrameJob,
     TrialJob,
-    TrialRecord,
     encode_png,
-    listed_files,
+    read_record,
     sha256_file,
     write_trial,
 )
@@ -69,7 +69,7 @@ from walkit_data.dataset.manifest import (
     INFO_FILE,
     MANIFEST_FILE,
     SEQUENCES_FILE,
-    write_manifest,
+    write_manifest_entries,
 )
 from walkit_data.dataset.options import BuildOptions
 from walkit_data.dataset.selection import (
@@ -174,6 +174,21 @@ class BuildSummary:
     @property
     def windows(self) -> dict[str, int]:
         return {split: int(entry["windows"]) for split, entry in self.splits.items()}
+
+
+@dataclass(frozen=True)
+class WrittenTrial:
+    """What the main process keeps of a trial whose images are written: its record stays on
+    disk (meta/trials/SXX_TYY.json) and is read back one trial at a time."""
+
+    key: str
+    reused: bool
+    record: Path
+
+
+def _write_trial(job: TrialJob) -> WrittenTrial:
+    record = write_trial(job)
+    return WrittenTrial(record.key, record.reused, job.record_path())
 
 
 def _number(text: Any) -> int:
@@ -451,7 +466,7 @@ def _build(
             prepared[key] = outcome.value
             candidates[key] = outcome.value.candidates
 
-    records: dict[tuple[int, int], TrialRecord] = {}
+    records: dict[tuple[int, int], WrittenTrial] = {}
     plan, written, reused = _write_rounds(
         synced, out, options, jobs, show_progress, plan_only, claim,
         candidates, prepared, failed, records,
@@ -501,7 +516,7 @@ def _write_rounds(
     candidates: dict[tuple[int, int], TrialCandidates],
     prepared: dict[tuple[int, int], Prepared],
     failed: dict[tuple[int, int], str],
-    records: dict[tuple[int, int], TrialRecord],
+    records: dict[tuple[int, int], WrittenTrial],
 ) -> tuple[Plan, int, int]:
     """Plan, then write the planned trials' images; a trial that fails is dropped and the plan
     redrawn. Fills `records` (and `failed`); returns the final plan, trials written, reused."""
@@ -532,7 +547,7 @@ def _write_rounds(
         (out / MANIFEST_FILE).unlink(missing_ok=True)  # incomplete until rewritten
         # A full or read-only disk in a worker is no trial's failure: run_all raises StorageError.
         results = run_all(
-            write_trial,
+            _write_trial,
             trial_jobs,
             jobs=jobs,
             description="writing images",
@@ -542,7 +557,7 @@ def _write_rounds(
         round_failed = False
         for result in results:
             key = (_number(result.item.subject), _number(result.item.trial))
-            if not isinstance(result.value, TrialRecord):
+            if not isinstance(result.value, WrittenTrial):
                 prep = prepared.pop(key)
                 candidates.pop(key)
                 failed[key] = _failure_line(prep.source, result.error or "images failed")
@@ -659,17 +674,18 @@ def check_free_space(out: Path, trial_jobs: list[TrialJob]) -> None:
 def _frame_rows(
     plan: Plan,
     prepared: dict[tuple[int, int], Prepared],
-    records: dict[tuple[int, int], TrialRecord],
+    verdicts: dict[tuple[int, int], dict[str, dict[str, Any]]],
 ) -> pd.DataFrame:
+    """The balanced frame table; `verdicts`: the records' verdicts of the planned frames."""
     rows: list[dict[str, Any]] = []
     for item in plan.sequences:
         c = item.candidate
         prep = prepared[c.subject, c.trial]
-        record = records[c.subject, c.trial]
+        trial_verdicts = verdicts[c.subject, c.trial]
         times = prep.frames.set_index("frame_index")["t_ns"]
         sid, tid = prep.source.subject_id, prep.source.trial_id
         for position, index in enumerate(c.frame_indices):
-            verdict = record.frames.get(str(index), {})
+            verdict = trial_verdicts.get(str(index), {})
             folder = f"images/{sid}/{tid}"
             rows.append(
                 {
@@ -718,14 +734,16 @@ def _typed(frame: pd.DataFrame) -> pd.DataFrame:
     )
 
 
-def _untrimmed_rows(prep: Prepared, record: TrialRecord, split: str) -> pd.DataFrame:
+def _untrimmed_rows(
+    prep: Prepared, verdicts: dict[str, dict[str, Any]], split: str
+) -> pd.DataFrame:
     sid, tid = prep.source.subject_id, prep.source.trial_id
     folder = f"untrimmed/{sid}/{tid}"
     rows = []
     times = prep.frames["t_ns"].to_numpy(np.int64)
     labels = prep.frames["label"].to_numpy(np.int64)
     for row, (index, rgb_ref, depth_ref) in enumerate(_frame_refs(prep.frames)):
-        verdict = record.frames.get(str(index))
+        verdict = verdicts.get(str(index))
         has = verdict is not None and rgb_ref is not None and depth_ref is not None
         rows.append(
             {
@@ -749,13 +767,13 @@ def _untrimmed_rows(prep: Prepared, record: TrialRecord, split: str) -> pd.DataF
 
 def _untrimmed_speeds(
     prepared: dict[tuple[int, int], Prepared],
-    records: dict[tuple[int, int], TrialRecord],
+    written: Iterable[tuple[int, int]],
     options: BuildOptions,
 ) -> dict[str, float | None]:
     """info.json's untrimmed.speed_mps: "SXX/TYY" -> the schedule's walking speed (m/s), null
     when unknown; online decoding reads it (the 1 m/s delay goal) instead of synced/."""
     speeds: dict[str, float | None] = {}
-    for key in sorted(records):
+    for key in sorted(written):
         if options.keeps_untrimmed(key[0]):
             source = prepared[key].source
             speed = source.meta.speed_mps  # 0.0 stands for "not in the schedule"
@@ -763,7 +781,9 @@ def _untrimmed_speeds(
     return speeds
 
 
-def _transition_rows(prep: Prepared, record: TrialRecord, split: str) -> pd.DataFrame:
+def _transition_rows(
+    prep: Prepared, verdicts: dict[str, dict[str, Any]], split: str
+) -> pd.DataFrame:
     """transitions/SXX/TYY/frames.parquet: one row per frame, sequence_id = span in the trial."""
     sid, tid = prep.source.subject_id, prep.source.trial_id
     folder = f"transitions/{sid}/{tid}"
@@ -773,7 +793,7 @@ def _transition_rows(prep: Prepared, record: TrialRecord, split: str) -> pd.Data
     rows = []
     for span_id, span in enumerate(prep.spans):
         for position, index in enumerate(span):
-            verdict = record.frames.get(str(index), {})
+            verdict = verdicts.get(str(index), {})
             rows.append(
                 {
                     "split": split,
@@ -851,13 +871,8 @@ def _summary(
     )
 
 
-def _image_specs(records: dict[tuple[int, int], TrialRecord]) -> dict[str, Any]:
-    shapes: dict[str, set[tuple[int, ...]]] = {"rgb": set(), "depth": set()}
-    for record in records.values():
-        for verdict in record.frames.values():
-            for kind in shapes:
-                if f"{kind}_shape" in verdict:
-                    shapes[kind].add(tuple(verdict[f"{kind}_shape"]))
+def _image_specs(shapes: dict[str, set[tuple[int, ...]]]) -> dict[str, Any]:
+    """info.json's images: the shape every written frame has (null when they differ)."""
     specs: dict[str, Any] = {}
     for kind, dtype, note in (
         ("rgb", "uint8", "8-bit RGB PNG"),
@@ -878,17 +893,33 @@ def _image_specs(records: dict[tuple[int, int], TrialRecord]) -> dict[str, Any]:
     return specs
 
 
+@dataclass
+class _MaskTally:
+    """info.json's mask counts of one set of frames, added up trial by trial."""
+
+    frames: int = 0
+    flagged: int = 0
+    reasons: Counter[str] = field(default_factory=Counter)
+
+    def add(self, frames: pd.DataFrame) -> None:
+        flagged = frames[~frames["mask_valid"]]
+        self.frames += len(frames)
+        self.flagged += len(flagged)
+        heads = (str(reason).split(":")[0] or "unknown" for reason in flagged["mask_reason"])
+        self.reasons.update(heads)
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "frames": self.frames,
+            "flagged": self.flagged,
+            "reasons": dict(sorted(self.reasons.items())),
+        }
+
+
 def _mask_stats(frames: pd.DataFrame) -> dict[str, Any]:
-    flagged = frames[~frames["mask_valid"]]
-    reasons: dict[str, int] = {}
-    for reason in flagged["mask_reason"]:
-        head = str(reason).split(":")[0] or "unknown"
-        reasons[head] = reasons.get(head, 0) + 1
-    return {
-        "frames": len(frames),
-        "flagged": len(flagged),
-        "reasons": dict(sorted(reasons.items())),
-    }
+    tally = _MaskTally()
+    tally.add(frames)
+    return tally.stats()
 
 
 def _sequence_rows(plan: Plan, prepared: dict[tuple[int, int], Prepared]) -> pd.DataFrame:
@@ -922,12 +953,11 @@ def _info_document(
     synced: Path,
     plan: Plan,
     prepared: dict[tuple[int, int], Prepared],
-    records: dict[tuple[int, int], TrialRecord],
+    trials: _TrialPass,
     options: BuildOptions,
     summary: BuildSummary,
     masks: dict[str, Any],
     untrimmed: dict[str, int],
-    transitions_all: pd.DataFrame,
 ) -> dict[str, Any]:
     """meta/info.json."""
     failures = summary.failed
@@ -942,7 +972,7 @@ def _info_document(
         "total_sequences": summary.sequences,
         "total_frames": summary.frames,
         "per_class_frames": summary.per_class,
-        "images": _image_specs(records),
+        "images": _image_specs(trials.shapes),
         "masks": masks,
         "untrimmed": {
             **untrimmed,
@@ -951,21 +981,19 @@ def _info_document(
             "labels": "final (Xsens-corrected) label; -1 = no label",
             "trials_list": sorted(
                 f"{prepared[k].source.subject_id}/{prepared[k].source.trial_id}"
-                for k in records
+                for k in trials.written
                 if options.keeps_untrimmed(k[0])
             ),
-            "speed_mps": _untrimmed_speeds(prepared, records, options),
+            "speed_mps": _untrimmed_speeds(prepared, trials.written, options),
         },
         "transitions": {
             "trials": summary.transition_trials,
-            "spans": int(
-                transitions_all[["subject", "trial", "sequence_id"]].drop_duplicates().shape[0]
-            ),
-            "frames": len(transitions_all),
+            "spans": trials.transition_spans,
+            "frames": summary.transition_frames,
             "fps": options.fps,
             "seconds_around_change": options.transitions_s,
             "frames_per_split": {
-                split: int((transitions_all["split"] == split).sum()) for split in ("train", "val")
+                split: trials.transitions_per_split[split] for split in ("train", "val")
             },
             "labels": "final (Xsens-corrected) label of every frame; sequence_id = span in trial",
         },
@@ -997,12 +1025,94 @@ def _info_document(
     }
 
 
+@dataclass
+class _TrialPass:
+    """What the metadata phase takes from each written trial, reading its record from disk one
+    trial at a time (a study's records hold every file name and frame verdict: too many to
+    keep): the trial's frame tables are written, their counts added up, the verdicts of the
+    planned frames and the shapes kept."""
+
+    out: Path
+    options: BuildOptions
+    planned: dict[tuple[int, int], set[int]]
+    written: list[tuple[int, int]] = field(default_factory=list)
+    verdicts: dict[tuple[int, int], dict[str, dict[str, Any]]] = field(default_factory=dict)
+    shapes: dict[str, set[tuple[int, ...]]] = field(
+        default_factory=lambda: {"rgb": set(), "depth": set()}
+    )
+    untrimmed_masks: _MaskTally = field(default_factory=_MaskTally)
+    transition_masks: _MaskTally = field(default_factory=_MaskTally)
+    untrimmed_trials: int = 0
+    untrimmed_frames: int = 0
+    transition_trials: int = 0
+    transition_frames: int = 0
+    transition_spans: int = 0
+    transitions_per_split: Counter[str] = field(default_factory=Counter)
+    tables: dict[str, dict[str, list[str]]] = field(
+        default_factory=lambda: {"transitions": {}, "untrimmed": {}}
+    )
+    groups: dict[str, Path] = field(default_factory=dict)  # manifest: folder -> its record
+    records: dict[str, Path] = field(default_factory=dict)  # SXX_TYY -> the record
+
+    def add(self, key: tuple[int, int], prep: Prepared, trial: WrittenTrial) -> None:
+        record = read_record(trial.record)
+        name = f"{prep.source.subject_id}/{prep.source.trial_id}"
+        if record.key != trial.key:
+            raise DatasetError("internal: the trial's record changed during the build", trial=name)
+        self.written.append(key)
+        self.records[f"{prep.source.subject_id}_{prep.source.trial_id}"] = trial.record
+        for verdict in record.frames.values():
+            for kind, shapes in self.shapes.items():
+                if f"{kind}_shape" in verdict:
+                    shapes.add(tuple(verdict[f"{kind}_shape"]))
+        self.verdicts[key] = {
+            str(index): record.frames.get(str(index), {}) for index in self.planned.get(key, ())
+        }
+        for file in record.files:
+            group = group_of(file)
+            if group is not None and self.groups.setdefault(group, trial.record) != trial.record:
+                raise DatasetError(f"internal: two trial records list {group}", trial=name)
+        split = self.options.split_of(key[0])
+        if self.options.keeps_untrimmed(key[0]):
+            table = _untrimmed_rows(prep, record.frames, split)
+            self._write_table("untrimmed", prep.source, table)
+            self.untrimmed_trials += 1
+            self.untrimmed_frames += len(table)
+            self.untrimmed_masks.add(table[table["rgb_path"].notna()])
+        if prep.spans:
+            table = _transition_rows(prep, record.frames, split)
+            self._write_table("transitions", prep.source, table)
+            self.transition_trials += 1
+            self.transition_frames += len(table)
+            self.transition_spans += int(table["sequence_id"].nunique())
+            self.transitions_per_split[split] += len(table)
+            self.transition_masks.add(table)
+
+    def _write_table(self, folder: str, source: TrialSource, table: pd.DataFrame) -> None:
+        target = _derived_file(folder, source)
+        write_frame_table(self.out / target, table)
+        if not table.empty:
+            hub = HF_SPLITS[str(table["split"].iloc[0])]
+            self.tables[folder].setdefault(hub, []).append(target)
+
+    def record_names(self) -> set[str]:
+        return {f"{RECORD_DIR}/{stem}.json" for stem in self.records}
+
+
+def _planned_frames(plan: Plan) -> dict[tuple[int, int], set[int]]:
+    planned: dict[tuple[int, int], set[int]] = {}
+    for item in plan.sequences:
+        c = item.candidate
+        planned.setdefault((c.subject, c.trial), set()).update(c.frame_indices)
+    return planned
+
+
 def _write_metadata(
     synced: Path,
     out: Path,
     plan: Plan,
     prepared: dict[tuple[int, int], Prepared],
-    records: dict[tuple[int, int], TrialRecord],
+    records: dict[tuple[int, int], WrittenTrial],
     options: BuildOptions,
     written: int,
     reused: int,
@@ -1010,59 +1120,31 @@ def _write_metadata(
     claim: OutputClaim,
     failures: list[str],
 ) -> BuildSummary:
-    frames = _frame_rows(plan, prepared, records)
     sequences = _sequence_rows(plan, prepared)
-
-    untrimmed_frames: list[pd.DataFrame] = []
-    transition_frames: list[pd.DataFrame] = []
-    expected: set[str] = set()
-    known: dict[str, str] = {}
-    shards = plan_split_shards(out, frames, embed_images=options.embed_images)
-    metadata = _metadata_files(prepared, records, options) | {name for name, _ in shards}
+    metadata = _metadata_files(prepared, records, options)
     claim.note_written(metadata)  # before writing them: a killed run's are known as the build's
-    for key, record in sorted(records.items()):
-        known.update(record.files)
-        expected.update(record.files)
-        prep = prepared[key]
-        expected.add(f"{RECORD_DIR}/{prep.source.subject_id}_{prep.source.trial_id}.json")
-        if options.keeps_untrimmed(key[0]):
-            table = _untrimmed_rows(prep, record, options.split_of(key[0]))
-            target = _derived_file("untrimmed", prep.source)
-            write_frame_table(out / target, table)
-            expected.add(target)
-            untrimmed_frames.append(table)
-        if prep.spans:
-            table = _transition_rows(prep, record, options.split_of(key[0]))
-            target = _derived_file("transitions", prep.source)
-            write_frame_table(out / target, table)
-            expected.add(target)
-            transition_frames.append(table)
-    untrimmed_all = (
-        pd.concat(untrimmed_frames, ignore_index=True)
-        if untrimmed_frames
-        else _typed(pd.DataFrame(columns=list(FRAME_COLUMNS)))
-    )
-    transitions_all = (
-        pd.concat(transition_frames, ignore_index=True)
-        if transition_frames
-        else _typed(pd.DataFrame(columns=list(FRAME_COLUMNS)))
-    )
+    trials = _TrialPass(out, options, _planned_frames(plan))
+    for key, trial in sorted(records.items()):
+        trials.add(key, prepared[key], trial)
+    frames = _frame_rows(plan, prepared, trials.verdicts)
+    trials.verdicts.clear()
+    shards = plan_split_shards(out, frames, embed_images=options.embed_images)
+    metadata |= {name for name, _ in shards}
+    claim.note_written(metadata)
     masks = {
         "balanced": _mask_stats(frames),
-        "untrimmed": _mask_stats(untrimmed_all[untrimmed_all["rgb_path"].notna()]),
-        "transitions": _mask_stats(transitions_all),
+        "untrimmed": trials.untrimmed_masks.stats(),
+        "transitions": trials.transition_masks.stats(),
     }
-    untrimmed = {"trials": len(untrimmed_frames), "frames": len(untrimmed_all)}
+    untrimmed = {"trials": trials.untrimmed_trials, "frames": trials.untrimmed_frames}
     summary = _summary(
         out, plan, options, masks, untrimmed, elapsed=elapsed, written=written, reused=reused
     )
-    summary.transition_trials = len(transition_frames)
-    summary.transition_frames = len(transitions_all)
+    summary.transition_trials = trials.transition_trials
+    summary.transition_frames = trials.transition_frames
     summary.failed = failures
 
-    info = _info_document(
-        synced, plan, prepared, records, options, summary, masks, untrimmed, transitions_all
-    )
+    info = _info_document(synced, plan, prepared, trials, options, summary, masks, untrimmed)
     write_split_shards(out, shards, embed_images=options.embed_images)
     write_parquet(out / SEQUENCES_FILE, sequences)
     write_json(out / INFO_FILE, info)
@@ -1072,47 +1154,28 @@ def _write_metadata(
     front = card_front_matter(
         balanced_features(frames, embed_images=options.embed_images),
         [name for name, _ in shards],
-        _tables_by_split(transition_frames, "transitions"),
-        _tables_by_split(untrimmed_frames, "untrimmed"),
+        {hub: sorted(paths) for hub, paths in trials.tables["transitions"].items()},
+        {hub: sorted(paths) for hub, paths in trials.tables["untrimmed"].items()},
     )
     write_card(out / "README.md", info, summary, front_matter=front)
-    expected.update(_FIXED_METADATA)
-    expected.update(name for name, _ in shards)
-    _remove_stale(out, expected, claim.files)
+    remove_stale(out, metadata, claim.files, trials.records)
     claim.settle(metadata)  # the images are listed by the trial records
-    write_manifest(out, known, files=expected)
+    write_manifest_entries(out, manifest_entries(metadata | trials.record_names(), trials.groups))
     return summary
 
 
 _FIXED_METADATA = (SEQUENCES_FILE, INFO_FILE, "meta/counts.png", "README.md")
-
-
-def _tables_by_split(tables: list[pd.DataFrame], folder: str) -> dict[str, list[str]]:
-    """Hub split -> the trial tables of `folder` in that split (for the card's configs)."""
-    files: dict[str, list[str]] = {}
-    for table in tables:
-        if table.empty:
-            continue
-        first = table.iloc[0]
-        hub = HF_SPLITS[str(first["split"])]
-        files.setdefault(hub, []).append(
-            f"{folder}/{first['subject']}/{first['trial']}/frames.parquet"
-        )
-    return {hub: sorted(paths) for hub, paths in files.items()}
-
-
 _OWN_FOLDERS = ("images", "untrimmed", "transitions", "data", "meta")
-_TEMP_NAME = re.compile(r"^\.(?P<name>.+)\.[^.]+\.tmp$")  # atomic.py's and images.py's
 
 
 def _metadata_files(
     prepared: dict[tuple[int, int], Prepared],
-    records: dict[tuple[int, int], TrialRecord],
+    written: Iterable[tuple[int, int]],
     options: BuildOptions,
 ) -> set[str]:
-    """The files `_write_metadata` writes besides the images and records."""
+    """The frame tables and fixed files `_write_metadata` writes (the shards are added later)."""
     names = set(_FIXED_METADATA)
-    for key in records:
+    for key in written:
         if options.keeps_untrimmed(key[0]):
             names.add(_derived_file("untrimmed", prepared[key].source))
         if prepared[key].spans:
@@ -1136,43 +1199,3 @@ def _earlier_manifest_files(out: Path) -> set[str]:
     except (OSError, ValueError, AttributeError):
         return set()
     return {str(name) for name in listed if str(name).split("/", 1)[0] in _OWN_FOLDERS}
-
-
-def _remove_stale(out: Path, expected: set[str], listed: set[str]) -> None:
-    """Delete the files an earlier (or interrupted) build wrote that this build does not make.
-
-    Only files the build itself listed are removed: the marker's list, the trial records and
-    the pending lists a trial writer stores before its first image; a file a person put into
-    the folder is never touched. Folders are removed only when that leaves them empty.
-    """
-    records = out / RECORD_DIR
-    owned = set(listed)
-    lists = sorted(records.glob("*.json")) + sorted(records.glob(f".*{PENDING_SUFFIX}"))
-    for path in lists:
-        owned.add(path.relative_to(out).as_posix())
-        owned |= listed_files(path)
-    emptied: set[Path] = set()
-    for relative in sorted(owned - expected):
-        path = out / relative
-        if path.is_file() or path.is_symlink():
-            path.unlink()
-            emptied.add(path.parent)
-    # Temporary files of a killed run, named after a file of ours in the same folder.
-    names_in: dict[Path, set[str]] = {}
-    for relative in owned | expected | {MANIFEST_FILE}:
-        path = out / relative
-        names_in.setdefault(path.parent, set()).add(path.name)
-    for folder, names in names_in.items():
-        for path in folder.glob(".*.tmp") if folder.is_dir() else ():
-            match = _TEMP_NAME.match(path.name)
-            if match is None or match["name"] not in names:
-                continue
-            if path.is_dir():
-                shutil.rmtree(path, ignore_errors=True)
-            else:
-                path.unlink(missing_ok=True)
-            emptied.add(folder)
-    for folder in sorted(emptied, key=lambda path: len(path.parts), reverse=True):
-        while folder != out and folder.is_dir() and not any(folder.iterdir()):
-            folder.rmdir()
-            folder = folder.parent

@@ -293,6 +293,19 @@ def _open_reader(synced_trial: Path) -> AbstractContextManager[_Reader]:
     return reader
 
 
+def read_record(path: Path) -> TrialRecord:
+    """A trial record as this build stored it (its files are not checked: `load_record` is).
+
+    Raises:
+        DatasetError: the record is missing or malformed.
+    """
+    try:
+        payload = json.loads(path.read_text(encoding="utf-8"))
+        return TrialRecord(payload["key"], payload["files"], payload["frames"], payload["floor"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise DatasetError(f"trial record unreadable: {exc}", path=path) from exc
+
+
 def load_record(job: TrialJob) -> TrialRecord | None:
     """The trial's record when it matches the job and every file it lists is intact.
 

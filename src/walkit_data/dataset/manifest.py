@@ -3,6 +3,7 @@ of info.json are `walkit_data.dataset.files`."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,7 +13,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from walkit_data.atomic import write_json
+from walkit_data.atomic import atomic_path
 from walkit_data.contracts import SCHEMA_VERSION
 from walkit_data.dataset.errors import DatasetError, VerifyError
 from walkit_data.dataset.files import (
@@ -36,6 +37,7 @@ __all__ = [
     "read_manifest",
     "verify_dataset",
     "write_manifest",
+    "write_manifest_entries",
 ]
 from walkit_data.dataset.images import sha256_file
 from walkit_data.dataset.integrity import CHANGED, HashCache, ManifestCheck
@@ -56,26 +58,53 @@ def dataset_files(root: Path) -> list[str]:
 
 def write_manifest(
     root: Path, known: dict[str, str] | None = None, *, files: Iterable[str] | None = None
-) -> dict[str, Any]:
+) -> None:
     """Write manifest.json listing the sha256 and size of every file under `root`.
 
     Args:
         root: the dataset folder.
         known: sha256 already computed while writing (relative path -> digest), to skip rereads.
         files: list only these (the build's own files; a file a person added stays unlisted).
-
-    Returns:
-        The manifest payload.
     """
     known = known or {}
-    listed = {}
-    for relative in dataset_files(root) if files is None else sorted(files):
-        path = root / relative
-        digest = known.get(relative) or sha256_file(path)
-        listed[relative] = {"sha256": digest, "bytes": path.stat().st_size}
-    payload = {"schema_version": SCHEMA_VERSION, "algorithm": "sha256", "files": listed}
-    write_json(root / MANIFEST_FILE, payload)
-    return payload
+    names = dataset_files(root) if files is None else sorted(files)
+    write_manifest_entries(root, ((name, known.get(name)) for name in names))
+
+
+def write_manifest_entries(root: Path, entries: Iterable[tuple[str, str | None]]) -> int:
+    """Write manifest.json from (relative path, sha256 or None: hash it) in sorted order.
+
+    The file is written as it goes (a study lists half a million files), byte for byte what
+    `json.dumps(payload, indent=2)` gives, atomically.
+
+    Returns:
+        The number of files listed.
+
+    Raises:
+        DatasetError: the names are not strictly increasing (no manifest is left).
+    """
+    count = 0
+    previous: str | None = None
+    with atomic_path(root / MANIFEST_FILE) as tmp, tmp.open("w", encoding="utf-8") as handle:
+        handle.write(
+            f'{{\n  "schema_version": {json.dumps(SCHEMA_VERSION)},\n'
+            f'  "algorithm": "sha256",\n  "files": {{'
+        )
+        for relative, digest in entries:
+            if previous is not None and relative <= previous:
+                raise DatasetError(
+                    f"internal: manifest names out of order ({previous!r}, then {relative!r})",
+                    path=root / MANIFEST_FILE,
+                )
+            path = root / relative
+            handle.write(
+                f"{',' if count else ''}\n    {json.dumps(relative)}: {{\n"
+                f'      "sha256": {json.dumps(digest or sha256_file(path))},\n'
+                f'      "bytes": {path.stat().st_size}\n    }}'
+            )
+            previous, count = relative, count + 1
+        handle.write("\n  }\n}\n" if count else "}\n}\n")
+    return count
 
 
 @dataclass
