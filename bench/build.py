@@ -67,7 +67,7 @@ def _make_synced(work: Path, trials: int) -> Path:
         simulate(raw, subjects=1, seed=0, jobs=2, trials=trials, protocol_path=PROTOCOL,
                  show_progress=False)  # fmt: skip
         sync_acquisition(raw, synced, jobs=2, show_progress=False)
-        label_qc(synced, work / "reports", jobs=2, show_progress=False)  # build-balanced reads labels
+        label_qc(synced, work / "reports", jobs=2, show_progress=False)  # build reads the labels
         done.write_text("")
     return synced
 
@@ -80,7 +80,7 @@ def _trial_jobs(synced: Path, out: Path) -> list[Any]:
     sources = [s for s in discover_trials(synced) if s.status == "ok"]
     prepared = {(s.meta.subject, s.meta.trial): _prepare((s, options)) for s in sources}
     plan = plan_balanced([p.candidates for _, p in sorted(prepared.items())], options)
-    return _jobs_for(plan, prepared, out, options)
+    return [order.job() for order in _jobs_for(plan, prepared, out, options)]
 
 
 # -- the floor ---------------------------------------------------------------------------------
@@ -207,7 +207,9 @@ _BUCKETS = {
     "  data shards (write_split_shards)": ("hub.py", "write_split_shards"),
     "  card + counts plot": ("card.py", "write_card"),
     "  counts plot": ("card.py", "write_counts_plot"),
-    "  manifest (write_manifest)": ("manifest.py", "write_manifest"),
+    "  manifest (write_manifest_entries)": ("manifest.py", "write_manifest_entries"),
+    "  stale files (remove_stale)": ("filelist.py", "remove_stale"),
+    "  job of each trial (TrialOrder.job)": ("build.py", "job"),
 }
 
 

@@ -53,7 +53,7 @@ def _jobs(synced: Path, out: Path, options):
     sources = [s for s in discover_trials(synced) if s.status == "ok"]
     prepared = {(s.meta.subject, s.meta.trial): _prepare((s, options)) for s in sources}
     plan = plan_balanced([p.candidates for _, p in sorted(prepared.items())], options)
-    return _jobs_for(plan, prepared, out, options)
+    return [order.job() for order in _jobs_for(plan, prepared, out, options)]
 
 
 def imwrite_loop(jobs) -> int:

@@ -71,7 +71,7 @@ from walkit_data.dataset.manifest import (
     SEQUENCES_FILE,
     write_manifest_entries,
 )
-from walkit_data.dataset.options import BuildOptions
+from walkit_data.dataset.options import BuildOptions, MaskOptions
 from walkit_data.dataset.selection import (
     Plan,
     Skipped,
@@ -142,7 +142,7 @@ class Prepared:
 
     source: TrialSource
     candidates: TrialCandidates
-    frames: pd.DataFrame  # frame_index, t_ns, rgb_ref, depth_ref, label
+    frames: pd.DataFrame  # frame_index, t_ns, has_images, label; in stream order
     hashes: dict[str, str]
     labels_computed: bool
     spans: list[list[int]] = field(default_factory=list)  # transitions/ frames, train/val only
@@ -184,11 +184,12 @@ class WrittenTrial:
     key: str
     reused: bool
     record: Path
+    order: TrialOrder
 
 
-def _write_trial(job: TrialJob) -> WrittenTrial:
-    record = write_trial(job)
-    return WrittenTrial(record.key, record.reused, job.record_path())
+def _write_trial(order: TrialOrder) -> WrittenTrial:
+    record = write_trial(order.job())
+    return WrittenTrial(record.key, record.reused, order.record_path(), order)
 
 
 def _number(text: Any) -> int:
@@ -248,15 +249,17 @@ def _prepare(item: tuple[TrialSource, BuildOptions]) -> Prepared:
     hashes["labels"] = sha256_file(trial_dir / LABELS_FILE)
     computed = False  # info.json's source.labels_computed stays [] (build never labels now)
     candidates = trial_candidates(source.meta, frames, labels, options, _doubtful_spans(trial_dir))
-    slim = frames[["frame_index", "t_ns", "rgb_ref", "depth_ref"]].merge(
-        labels[["frame_index", "label"]], on="frame_index", how="left"
+    # No references in what the main process keeps (a study's would be hundreds of MB): the
+    # worker reads them again (`TrialOrder.job`).
+    slim = frames[["frame_index", "t_ns"]].assign(
+        has_images=frames["rgb_ref"].notna() & frames["depth_ref"].notna()
     )
+    slim = slim.merge(labels[["frame_index", "label"]], on="frame_index", how="left")
     slim["label"] = slim["label"].fillna(NO_LABEL).astype(np.int64)
-    slim = slim.sort_values("t_ns", kind="stable")
+    slim = _in_stream_order(slim)
     spans: list[list[int]] = []
     if options.split_of(source.meta.subject) != "test":
-        has_images = (slim["rgb_ref"].notna() & slim["depth_ref"].notna()).to_numpy()
-        usable = slim[has_images]
+        usable = slim[slim["has_images"].to_numpy(bool)]
         spans = transition_spans(
             usable["frame_index"].to_numpy(np.int64),
             usable["t_ns"].to_numpy(np.int64),
@@ -293,6 +296,10 @@ def _check_raw_files(trial_dir: Path, frames: pd.DataFrame, name: str) -> None:
         raise DatasetError(f"raw file not found{more}", path=missing[0], trial=name)
 
 
+def _in_stream_order(frames: pd.DataFrame) -> pd.DataFrame:
+    return frames.sort_values("t_ns", kind="stable")
+
+
 def _frame_refs(frames: pd.DataFrame) -> list[tuple[int, str | None, str | None]]:
     """(frame_index, rgb_ref, depth_ref) per row; a missing reference is None."""
 
@@ -314,9 +321,70 @@ def _skip(source: TrialSource, reason: str) -> TrialCandidates:
     return TrialCandidates(source.meta, skip_reason=reason)
 
 
+@dataclass(frozen=True)
+class TrialOrder:
+    """One trial's images to write, as the main process keeps it: which frames go to which
+    folders. The worker reads the frame references itself (`job`)."""
+
+    synced_trial: str
+    out: str
+    subject: str
+    trial: str
+    balanced: tuple[int, ...]  # frame indices in images/
+    untrimmed: bool  # every frame with images in untrimmed/
+    around: tuple[int, ...]  # frame indices in transitions/
+    png_compression: int
+    masks: MaskOptions
+    frames_sha256: str  # of the frames.parquet planned from
+    source_key: str
+
+    @property
+    def name(self) -> str:
+        return f"{self.subject}/{self.trial}"
+
+    def record_path(self) -> Path:
+        return Path(self.out) / RECORD_DIR / f"{self.subject}_{self.trial}.json"
+
+    def job(self) -> TrialJob:
+        """The trial's job with every frame's references, read from synced/ again.
+
+        Raises:
+            DatasetError: frames.parquet changed since the build planned from it.
+        """
+        trial_dir = Path(self.synced_trial)
+        if sha256_file(trial_dir / FRAMES_FILE) != self.frames_sha256:
+            raise DatasetError(
+                "changed while the build ran: build again", path=trial_dir / FRAMES_FILE
+            )
+        frames = _in_stream_order(read_synced_frames(trial_dir, ("frame_index", "t_ns")))
+        balanced, around = set(self.balanced), set(self.around)
+        folder = f"{self.subject}/{self.trial}"
+        frame_jobs = []
+        for index, rgb_ref, depth_ref in _frame_refs(frames):
+            targets = []
+            if index in balanced:
+                targets.append(f"images/{folder}")
+            if self.untrimmed and rgb_ref is not None and depth_ref is not None:
+                targets.append(f"untrimmed/{folder}")
+            if index in around:
+                targets.append(f"transitions/{folder}")
+            if targets:
+                frame_jobs.append(FrameJob(index, str(rgb_ref), str(depth_ref), tuple(targets)))
+        return TrialJob(
+            self.synced_trial,
+            self.out,
+            self.subject,
+            self.trial,
+            tuple(frame_jobs),
+            self.png_compression,
+            self.masks,
+            self.source_key,
+        )
+
+
 def _jobs_for(
     plan: Plan, prepared: dict[tuple[int, int], Prepared], out: Path, options: BuildOptions
-) -> list[TrialJob]:
+) -> list[TrialOrder]:
     selected: dict[tuple[int, int], set[int]] = {}
     for item in plan.sequences:
         key = (item.candidate.subject, item.candidate.trial)
@@ -325,36 +393,27 @@ def _jobs_for(
     for key, prep in sorted(prepared.items()):
         if prep.candidates.skip_reason is not None:
             continue
-        sid, tid = prep.source.subject_id, prep.source.trial_id
         balanced = selected.get(key, set())
         untrimmed = options.keeps_untrimmed(key[0])
         around = {index for span in prep.spans for index in span}
         if not balanced and not untrimmed and not around:
             continue
-        frame_jobs = []
-        for index, rgb_ref, depth_ref in _frame_refs(prep.frames):
-            targets = []
-            if index in balanced:
-                targets.append(f"images/{sid}/{tid}")
-            if untrimmed and rgb_ref is not None and depth_ref is not None:
-                targets.append(f"untrimmed/{sid}/{tid}")
-            if index in around:
-                targets.append(f"transitions/{sid}/{tid}")
-            if targets:
-                frame_jobs.append(FrameJob(index, str(rgb_ref), str(depth_ref), tuple(targets)))
         # The labels decide which frames are written, and those are in the job: a change of
         # labels that leaves the trial's frames alone leaves its images alone.
         inputs = {name: digest for name, digest in prep.hashes.items() if name != "labels"}
         source_key = hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()
         jobs.append(
-            TrialJob(
+            TrialOrder(
                 prep.source.path,
                 str(out),
-                sid,
-                tid,
-                tuple(frame_jobs),
+                prep.source.subject_id,
+                prep.source.trial_id,
+                tuple(sorted(balanced)),
+                untrimmed,
+                tuple(sorted(around)),
                 options.png_compression,
                 options.masks,
+                prep.hashes["frames"],
                 source_key,
             )
         )
@@ -484,7 +543,7 @@ def _build(
     current = {}
     for job in _jobs_for(plan, prepared, out, options):
         key = (_number(job.subject), _number(job.trial))
-        if key not in records or records[key].key != job.key():
+        if key not in records or records[key].order != job:
             raise DatasetError("internal: a planned trial has no matching record", trial=job.name)
         current[key] = records[key]
     assert claim is not None
@@ -536,7 +595,7 @@ def _write_rounds(
             job
             for job in _jobs_for(plan, prepared, out, options)
             if (_number(job.subject), _number(job.trial)) not in records
-            or records[_number(job.subject), _number(job.trial)].key != job.key()
+            or records[_number(job.subject), _number(job.trial)].order != job
         ]
         if not checked_space:
             check_free_space(out, trial_jobs)
@@ -634,24 +693,30 @@ def _sample_frame_bytes(job: TrialJob) -> int | None:
     return sum(sizes.values()) if len(sizes) == 3 else None
 
 
-def image_bytes_needed(trial_jobs: list[TrialJob]) -> int:
-    """About how many bytes of PNGs the jobs will write: frames x one frame's PNGs.
+def image_bytes_needed(orders: list[TrialOrder]) -> int:
+    """About how many bytes of PNGs the trials will write: frames x one frame's PNGs.
 
     A frame's files in its other folders are hard links (copies only where links fail).
 
     Trials whose record already matches write nothing and count 0; the size of one frame is
-    measured on the first trial that writes (0 when none of its frames can be read).
+    measured on the first trial that writes (0 when none of its frames can be read). One
+    trial's job at a time.
     """
-    pending = [job for job in trial_jobs if job.frames and not _record_matches(job)]
-    files = sum(1 for job in pending for frame in job.frames)
-    for job in pending:
-        per_frame = _sample_frame_bytes(job)
-        if per_frame is not None:
-            return files * per_frame
-    return 0
+    frames, per_frame = 0, None
+    for order in orders:
+        try:
+            job = order.job()
+        except WalkitError:
+            continue  # the worker reports this trial
+        if not job.frames or _record_matches(job):
+            continue
+        frames += len(job.frames)
+        if per_frame is None:
+            per_frame = _sample_frame_bytes(job)
+    return frames * per_frame if per_frame is not None else 0
 
 
-def check_free_space(out: Path, trial_jobs: list[TrialJob]) -> None:
+def check_free_space(out: Path, trial_jobs: list[TrialOrder]) -> None:
     """Refuse, before writing images, a build that clearly will not fit on out's disk.
 
     Raises:
@@ -742,9 +807,11 @@ def _untrimmed_rows(
     rows = []
     times = prep.frames["t_ns"].to_numpy(np.int64)
     labels = prep.frames["label"].to_numpy(np.int64)
-    for row, (index, rgb_ref, depth_ref) in enumerate(_frame_refs(prep.frames)):
+    indices = prep.frames["frame_index"].to_numpy(np.int64).tolist()
+    with_images = prep.frames["has_images"].to_numpy(bool).tolist()
+    for row, (index, images) in enumerate(zip(indices, with_images, strict=True)):
         verdict = verdicts.get(str(index))
-        has = verdict is not None and rgb_ref is not None and depth_ref is not None
+        has = verdict is not None and images
         rows.append(
             {
                 "split": split,
