@@ -50,7 +50,9 @@ from walkit_data.dataset.hub import (
     HF_SPLITS,
     balanced_features,
     card_front_matter,
+    plan_config_shards,
     plan_split_shards,
+    write_config_shards,
     write_frame_table,
     write_split_shards,
 )
@@ -1064,6 +1066,17 @@ def _write_metadata(
         synced, plan, prepared, records, options, summary, masks, untrimmed, transitions_all
     )
     write_split_shards(out, shards, embed_images=options.embed_images)
+    configs = plan_config_shards(
+        out,
+        {
+            "transitions": _tables_by_split(transition_frames, "transitions"),
+            "untrimmed": _tables_by_split(untrimmed_frames, "untrimmed"),
+        },
+        embed_images=options.embed_images,
+    )
+    metadata |= configs.shard_names
+    claim.note_written(metadata)
+    write_config_shards(out, configs)
     write_parquet(out / SEQUENCES_FILE, sequences)
     write_json(out / INFO_FILE, info)
     from walkit_data.dataset.card import write_card, write_counts_plot
@@ -1072,12 +1085,12 @@ def _write_metadata(
     front = card_front_matter(
         balanced_features(frames, embed_images=options.embed_images),
         [name for name, _ in shards],
-        _tables_by_split(transition_frames, "transitions"),
-        _tables_by_split(untrimmed_frames, "untrimmed"),
+        configs,
     )
     write_card(out / "README.md", info, summary, front_matter=front)
     expected.update(_FIXED_METADATA)
     expected.update(name for name, _ in shards)
+    expected.update(configs.shard_names)
     _remove_stale(out, expected, claim.files)
     claim.settle(metadata)  # the images are listed by the trial records
     write_manifest(out, known, files=expected)

@@ -4,15 +4,20 @@
 split `val` is the hub's `validation`). Every frame table carries its `datasets` features in the
 Parquet schema's `huggingface` metadata, so `datasets.load_dataset` gives `label` as a
 ClassLabel without reading the card. With `embed_images` the shards also hold the PNG bytes as
-the hub's `Image` feature (struct {bytes, path}), cut into shards of at most `MAX_SHARD_BYTES`.
-`push_dataset` uploads a built folder with `huggingface_hub`.
+the hub's `Image` feature (struct {bytes, path}), cut into shards of at most `MAX_SHARD_BYTES`
+and streamed in bounded row groups; the transitions and untrimmed configs then get shards of
+their own, `transitions/<hub split>-NNNNN-of-NNNNN.parquet` and `untrimmed/...` (beside the
+per-trial `SXX/TYY/frames.parquet`, which stay for the tool's readers), so the card's three
+configs need no PNG file. `push_dataset` uploads a built folder with `huggingface_hub`: an
+embedded build only its shards, card and meta files.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
@@ -23,7 +28,7 @@ import pyarrow.parquet as pq  # type: ignore[import-untyped]
 from walkit_data.atomic import atomic_path
 from walkit_data.contracts import CLASS_NAMES, SPLITS
 from walkit_data.dataset.errors import DatasetError
-from walkit_data.dataset.files import DATA_DIR, IMAGE_KINDS
+from walkit_data.dataset.files import DATA_DIR, IMAGE_KINDS, INFO_FILE, SEQUENCES_FILE, read_info
 from walkit_data.extras import require
 
 HF_SPLITS: Final[dict[str, str]] = {"train": "train", "val": "validation", "test": "test"}
@@ -36,6 +41,21 @@ TASK_CATEGORIES: Final[tuple[str, ...]] = ("image-classification", "video-classi
 CONFIGS: Final[tuple[str, ...]] = ("balanced", "transitions", "untrimmed")
 # Files of the folder that are the tool's bookkeeping, not the dataset (never uploaded).
 PRIVATE_PATTERNS: Final[tuple[str, ...]] = (".walkit-data*", "**/.*.tmp", ".*.tmp")
+CARD_FILE: Final = "README.md"
+# Besides the shards, what an image-embedded build uploads (the rest is for local use).
+HUB_FILES: Final[tuple[str, ...]] = (
+    CARD_FILE,
+    INFO_FILE,
+    SEQUENCES_FILE,
+    "meta/counts.png",
+)
+
+# Row groups of embedded shards: bounded bytes, so a shard is written (and read) in pieces.
+ROW_GROUP_BYTES: Final = 64 * 1024 * 1024
+ROW_GROUP_ROWS: Final = 256
+# What a row adds to a shard besides its PNGs (paths twice, the other columns, page headers):
+# counted when planning, so a shard file stays under its bound, not only its PNG bytes.
+ROW_OVERHEAD_BYTES: Final = 1024
 
 _IMAGE_TYPE: Final = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
 
@@ -89,23 +109,24 @@ def write_frame_table(target: Path, frame: pd.DataFrame) -> None:
 
 
 def plan_split_shards(
-    out: Path, frames: pd.DataFrame, *, embed_images: bool, max_bytes: int = MAX_SHARD_BYTES
+    out: Path, frames: pd.DataFrame, *, embed_images: bool, max_bytes: int | None = None
 ) -> list[tuple[str, pd.DataFrame]]:
     """The data/<split>-*.parquet files of the balanced table and the rows of each.
 
     Every split with frames gets one file (an empty split none: `datasets` cannot read an
-    empty Parquet file); with `embed_images`, as many as keep each file's PNG bytes near or
-    under `max_bytes` (whole rows, in order).
+    empty Parquet file); with `embed_images`, as many as keep each file's PNG bytes under
+    `max_bytes` (`MAX_SHARD_BYTES` when None; whole rows, in order).
 
     Raises:
         DatasetError: a PNG to embed is missing.
     """
+    limit = MAX_SHARD_BYTES if max_bytes is None else max_bytes
     planned: list[tuple[str, pd.DataFrame]] = []
     for split in SPLITS:
         part = frames[frames["split"] == split].reset_index(drop=True)
         if part.empty:
             continue
-        groups = _shard_rows(out, part, max_bytes) if embed_images else [part]
+        groups = _shard_rows(out, part, limit) if embed_images else [part]
         planned.extend(
             (data_file_name(split, shard, len(groups)), rows) for shard, rows in enumerate(groups)
         )
@@ -117,37 +138,54 @@ def write_split_shards(
 ) -> None:
     """Write the files of `plan_split_shards` atomically, with their Hugging Face features.
 
+    With `embed_images` each file is streamed in row groups of bounded bytes
+    (`ROW_GROUP_BYTES`, `ROW_GROUP_ROWS`): a shard's image bytes are never all in memory.
+
     Raises:
         DatasetError: a PNG to embed is missing.
     """
     for name, rows in planned:
         table = pa.Table.from_pandas(rows, preserve_index=False)
         if embed_images:
-            for kind in IMAGE_KINDS:
-                table = table.append_column(kind, _image_column(out, rows[f"{kind}_path"]))
-        table = with_hf_metadata(table)
+            _write_embedded(out, name, [table], _embedded_schema(table.schema))
+            continue
         with atomic_path(out / name) as tmp:
-            pq.write_table(table, tmp)
+            pq.write_table(with_hf_metadata(table), tmp)
 
 
 def _shard_rows(out: Path, part: pd.DataFrame, max_bytes: int) -> list[pd.DataFrame]:
-    """`part` cut into consecutive row groups whose PNGs stay under `max_bytes` (one at least)."""
+    """`part` cut into consecutive row ranges whose PNGs (and row overhead) stay under
+    `max_bytes` (one range at least)."""
     sizes = [
-        sum(_size(out, part[f"{kind}_path"].iloc[row]) for kind in IMAGE_KINDS)
+        ROW_OVERHEAD_BYTES + sum(_size(out, part[f"{kind}_path"].iloc[row]) for kind in IMAGE_KINDS)
         for row in range(len(part))
     ]
+    return [part.iloc[start:stop].reset_index(drop=True) for start, stop in _cut(sizes, max_bytes)]
+
+
+def _cut(sizes: list[int], max_bytes: int) -> list[tuple[int, int]]:
+    """Consecutive [start, stop) row ranges of near-equal bytes, each at most `max_bytes`.
+
+    The fewest shards that `ceil(total / max_bytes)` allows, one more while a cut at the mean
+    leaves a shard above the bound (whole rows do not fill shards exactly); a single row above
+    the bound gets a shard of its own.
+    """
     total = sum(sizes)
     count = max(1, math.ceil(total / max_bytes))
-    target = total / count
-    groups: list[pd.DataFrame] = []
-    start, running = 0, 0
-    for row, size in enumerate(sizes):
-        if running and running + size > target and len(groups) < count - 1:
-            groups.append(part.iloc[start:row].reset_index(drop=True))
-            start, running = row, 0
-        running += size
-    groups.append(part.iloc[start:].reset_index(drop=True))
-    return groups
+    while True:
+        target = total / count
+        ranges: list[tuple[int, int]] = []
+        start, running = 0, 0
+        for row, size in enumerate(sizes):
+            if running and running + size > target and len(ranges) < count - 1:
+                ranges.append((start, row))
+                start, running = row, 0
+            running += size
+        ranges.append((start, len(sizes)))
+        last = sum(sizes[ranges[-1][0] :])
+        if last <= max_bytes or ranges[-1][1] - ranges[-1][0] <= 1 or count >= len(sizes):
+            return ranges
+        count += 1
 
 
 def _size(out: Path, relative: object) -> int:
@@ -159,36 +197,238 @@ def _size(out: Path, relative: object) -> int:
         raise DatasetError("image to embed is missing", path=out / relative) from exc
 
 
-def _image_column(out: Path, paths: pd.Series) -> pa.Array:
-    values: list[dict[str, Any] | None] = []
-    for relative in paths.tolist():
-        if not isinstance(relative, str) or not relative:
-            values.append(None)
-            continue
-        path = out / relative
-        try:
-            values.append({"bytes": path.read_bytes(), "path": relative})
-        except FileNotFoundError as exc:
-            raise DatasetError("image to embed is missing", path=path) from exc
-    return pa.array(values, type=_IMAGE_TYPE)
+def _image_value(out: Path, relative: object) -> dict[str, Any] | None:
+    """The hub's Image struct of one PNG (None for a frame without image)."""
+    if not isinstance(relative, str) or not relative:
+        return None
+    path = out / relative
+    try:
+        return {"bytes": path.read_bytes(), "path": relative}
+    except FileNotFoundError as exc:
+        raise DatasetError("image to embed is missing", path=path) from exc
+
+
+def _embedded_schema(plain: pa.Schema) -> pa.Schema:
+    """`plain` (a frame table's columns) plus the Image columns, with the HF features."""
+    schema = plain
+    for kind in IMAGE_KINDS:
+        schema = schema.append(pa.field(kind, _IMAGE_TYPE))
+    return with_hf_metadata(schema.empty_table()).schema
+
+
+class _RowGroups:
+    """Frame rows and their PNG bytes, written to a ParquetWriter a bounded row group at a time."""
+
+    def __init__(self, out: Path, writer: pq.ParquetWriter, schema: pa.Schema) -> None:
+        self.out, self.writer, self.schema = out, writer, schema
+        self.pending: list[pa.Table] = []
+        self.images: dict[str, list[dict[str, Any] | None]] = {kind: [] for kind in IMAGE_KINDS}
+        self.rows = self.bytes = 0
+
+    def add(self, part: pa.Table) -> None:
+        """Append `part`'s rows (flushing whenever the pending group reaches its bound)."""
+        paths = {kind: part.column(f"{kind}_path").to_pylist() for kind in IMAGE_KINDS}
+        start = 0
+        for row in range(part.num_rows):
+            for kind in IMAGE_KINDS:
+                value = _image_value(self.out, paths[kind][row])
+                self.images[kind].append(value)
+                self.bytes += len(value["bytes"]) if value is not None else 0
+            self.rows += 1
+            if self.rows >= ROW_GROUP_ROWS or self.bytes >= ROW_GROUP_BYTES:
+                self.pending.append(part.slice(start, row + 1 - start))
+                start = row + 1
+                self.flush()
+        if start < part.num_rows:
+            self.pending.append(part.slice(start))
+
+    def flush(self) -> None:
+        if not self.rows:
+            return
+        plain = pa.concat_tables(self.pending)
+        arrays = [
+            *plain.columns,
+            *(pa.array(self.images[kind], type=_IMAGE_TYPE) for kind in IMAGE_KINDS),
+        ]
+        self.writer.write_table(pa.Table.from_arrays(arrays, schema=self.schema))
+        self.pending = []
+        self.images = {kind: [] for kind in IMAGE_KINDS}
+        self.rows = self.bytes = 0
+
+
+def _write_embedded(out: Path, name: str, parts: Iterable[pa.Table], schema: pa.Schema) -> None:
+    """Stream `parts` (frame rows, no image bytes) into shard `name` with their PNG bytes.
+
+    Raises:
+        DatasetError: a PNG to embed is missing, or a part's columns differ from `schema`'s.
+    """
+    with atomic_path(out / name) as tmp, pq.ParquetWriter(tmp, schema) as writer:
+        groups = _RowGroups(out, writer, schema)
+        for part in parts:
+            groups.add(part)
+        groups.flush()
+
+
+@dataclass(frozen=True)
+class ConfigShard:
+    """One image-embedded shard of the transitions or untrimmed config: its name and rows.
+
+    `pieces` are (per-trial table, first row, end row) in the order the shard holds them.
+    """
+
+    config: str
+    split: str  # the hub's split name
+    name: str
+    pieces: tuple[tuple[str, int, int], ...]
+
+
+@dataclass(frozen=True)
+class ConfigFiles:
+    """What the card lists for the transitions and untrimmed configs.
+
+    `tables`: config -> hub split -> the per-trial tables (`SXX/TYY/frames.parquet`);
+    `shards`: the embedded shards written of them (none without `embed_images`).
+    """
+
+    tables: dict[str, dict[str, list[str]]]
+    shards: tuple[ConfigShard, ...] = ()
+
+    @property
+    def shard_names(self) -> set[str]:
+        return {shard.name for shard in self.shards}
+
+    def files(self, config: str) -> dict[str, list[str]]:
+        """Hub split -> the files the card's `config` lists: its shards, else its tables."""
+        if not self.shards:
+            return self.tables.get(config, {})
+        listed: dict[str, list[str]] = {}
+        for shard in self.shards:
+            if shard.config == config:
+                listed.setdefault(shard.split, []).append(shard.name)
+        return listed
+
+
+def config_shard_name(config: str, hub_split: str, shard: int, shards: int) -> str:
+    """`<config>/<hub split>-NNNNN-of-NNNNN.parquet`: beside the per-trial SXX/ folders."""
+    return f"{config}/{hub_split}-{shard:05d}-of-{shards:05d}.parquet"
+
+
+def plan_config_shards(
+    out: Path,
+    tables: dict[str, dict[str, list[str]]],
+    *,
+    embed_images: bool,
+    max_bytes: int | None = None,
+) -> ConfigFiles:
+    """Plan the image-embedded shards of the transitions and untrimmed configs.
+
+    Args:
+        out: the dataset folder.
+        tables: config -> hub split -> the per-trial tables already written (relative paths);
+            read back one at a time, only their path columns.
+        embed_images: plan shards; without it none (the card lists the tables).
+        max_bytes: the PNG bytes a shard may hold (`MAX_SHARD_BYTES` when None).
+
+    Returns:
+        The tables and, with `embed_images`, every split's shards (rows sorted by subject,
+        trial, then table order; shard count from the PNG sizes, as for data/).
+
+    Raises:
+        DatasetError: a table is unreadable or a PNG to embed is missing.
+    """
+    if not embed_images:
+        return ConfigFiles(tables)
+    limit = MAX_SHARD_BYTES if max_bytes is None else max_bytes
+    shards: list[ConfigShard] = []
+    for config, by_split in tables.items():
+        for hub in HF_SPLITS.values():
+            paths = sorted(by_split.get(hub, []))
+            if paths:
+                shards.extend(_plan_split(out, config, hub, paths, limit))
+    return ConfigFiles(tables, tuple(shards))
+
+
+def _plan_split(
+    out: Path, config: str, hub: str, paths: list[str], max_bytes: int
+) -> list[ConfigShard]:
+    """The shards of one config's split: PNG sizes by os.stat, cut as data/ is."""
+    sizes: list[int] = []
+    owner: list[tuple[str, int]] = []  # per row: its table and row in it
+    columns = [f"{kind}_path" for kind in IMAGE_KINDS]
+    for relative in paths:
+        table = _read_trial_table(out, relative, columns)
+        listed = [table.column(name).to_pylist() for name in columns]
+        for row in range(table.num_rows):
+            sizes.append(ROW_OVERHEAD_BYTES + sum(_size(out, values[row]) for values in listed))
+            owner.append((relative, row))
+    ranges = [item for item in _cut(sizes, max_bytes) if item[1] > item[0]]
+    planned = []
+    for shard, (start, stop) in enumerate(ranges):
+        pieces: list[tuple[str, int, int]] = []
+        for relative, row in owner[start:stop]:
+            if pieces and pieces[-1][0] == relative:
+                pieces[-1] = (relative, pieces[-1][1], row + 1)
+            else:
+                pieces.append((relative, row, row + 1))
+        name = config_shard_name(config, hub, shard, len(ranges))
+        planned.append(ConfigShard(config, hub, name, tuple(pieces)))
+    return planned
+
+
+def _read_trial_table(out: Path, relative: str, columns: list[str] | None = None) -> pa.Table:
+    try:
+        return pq.read_table(out / relative, columns=columns)
+    except (OSError, pa.ArrowException) as exc:
+        raise DatasetError(f"cannot read the frame table: {exc}", path=out / relative) from exc
+
+
+def write_config_shards(out: Path, configs: ConfigFiles) -> None:
+    """Write the shards of `plan_config_shards`, streamed like the data/ shards.
+
+    Every shard of a config has the columns of its first table plus `rgb`, `depth`, `mask`
+    (the hub's Image), with the Hugging Face features; each table is read once per shard.
+
+    Raises:
+        DatasetError: a table is unreadable, its columns differ from the config's first
+            table's, or a PNG to embed is missing.
+    """
+    schemas: dict[str, pa.Schema] = {}
+    for shard in configs.shards:
+        if shard.config not in schemas:
+            first = pq.read_schema(out / shard.pieces[0][0])
+            schemas[shard.config] = _embedded_schema(first.remove_metadata())
+        schema = schemas[shard.config]
+        plain = pa.schema([schema.field(name) for name in schema.names[: -len(IMAGE_KINDS)]])
+        _write_embedded(out, shard.name, _pieces(out, shard, plain), schema)
+
+
+def _pieces(out: Path, shard: ConfigShard, plain: pa.Schema) -> Iterator[pa.Table]:
+    """The rows of `shard`, one per-trial table at a time, in `plain`'s columns."""
+    for relative, start, stop in shard.pieces:
+        table = _read_trial_table(out, relative).replace_schema_metadata(None)
+        if not table.schema.equals(plain):
+            raise DatasetError(
+                f"columns differ from the other {shard.config} tables: {table.schema.names}",
+                path=out / relative,
+            )
+        yield table.slice(start, stop - start)
 
 
 def card_front_matter(
     features: dict[str, Any],
     balanced: Iterable[str],
-    transitions: dict[str, list[str]],
-    untrimmed: dict[str, list[str]],
+    configs: ConfigFiles,
     *,
     pretty_name: str = "WALKit smart-walker motion frames",
 ) -> str:
     """The YAML front matter of dataset/README.md: license, tags, configs, features.
 
     Args:
-        features: `hf_features` of the balanced table (the other configs share its columns but
-            not the image bytes).
+        features: `hf_features` of the balanced table (the other configs share its columns;
+            its Image columns only where their shards embed the images too).
         balanced: the data/ files written (`plan_split_shards`): the splits they hold.
-        transitions: hub split -> transitions/ frame tables of that split.
-        untrimmed: hub split -> untrimmed/ frame tables of that split.
+        configs: the transitions and untrimmed files (`plan_config_shards`): their embedded
+            shards, else their per-trial tables.
         pretty_name: the card's title on the hub.
     """
     plain = {name: value for name, value in features.items() if name not in IMAGE_KINDS}
@@ -198,21 +438,29 @@ def card_front_matter(
         for hub in HF_SPLITS.values()
         if hub in present
     ]
-    configs: list[dict[str, Any]] = [
+    listed_configs: list[dict[str, Any]] = [
         {"config_name": "balanced", "default": True, "data_files": balanced_files}
     ]
     infos = [{"config_name": "balanced", "features": _yaml_features(features)}]
-    for name, files in (("transitions", transitions), ("untrimmed", untrimmed)):
-        listed = [{"split": hub, "path": paths} for hub, paths in files.items() if paths]
+    for name in ("transitions", "untrimmed"):
+        files = configs.files(name)
+        if configs.shards:  # one pattern per split, as for data/
+            files = {hub: [f"{name}/{hub}-*.parquet"] for hub in files}
+        listed = [
+            {"split": hub, "path": paths[0] if configs.shards else paths}
+            for hub, paths in files.items()
+            if paths
+        ]
         if listed:
-            configs.append({"config_name": name, "data_files": listed})
-            infos.append({"config_name": name, "features": _yaml_features(plain)})
+            listed_configs.append({"config_name": name, "data_files": listed})
+            shown = features if configs.shards else plain
+            infos.append({"config_name": name, "features": _yaml_features(shown)})
     header = {
         "pretty_name": pretty_name,
         "license": LICENSE,
         "task_categories": list(TASK_CATEGORIES),
         "tags": list(TAGS),
-        "configs": configs,
+        "configs": listed_configs,
         "dataset_info": infos,
     }
     return "---\n" + _yaml(header, 0) + "---\n"
@@ -263,6 +511,35 @@ def _scalar(value: Any) -> str:
     return json.dumps(str(value))
 
 
+def upload_patterns(root: Path) -> tuple[list[str] | None, list[str]]:
+    """`upload_folder`'s allow_patterns and ignore_patterns for a built dataset folder.
+
+    An image-embedded build uploads what a hub user needs: every Parquet file the card's
+    configs reference (their `data_files` patterns), the card, and meta/info.json,
+    meta/sequences.parquet, meta/counts.png; not the PNG folders, per-trial tables, trial
+    records or manifest.json (it lists the local PNGs and tables, so `dataset verify` of the
+    hub copy could only fail; the hub keeps every file's sha256 itself). Any other build
+    uploads the whole folder. The tool's own files stay behind either way.
+
+    Raises:
+        DatasetError: the card of an embedded build has no configs.
+    """
+    ignore = list(PRIVATE_PATTERNS)
+    info = read_info(root)
+    if not info["source"]["options"].get("embed_images", False):
+        return None, ignore
+    hub = require("huggingface_hub", "hf", "pushing a dataset")
+    header = hub.metadata_load(root / CARD_FILE) or {}
+    patterns: list[str] = []
+    for config in header.get("configs", []):
+        for entry in config.get("data_files", []):
+            paths = entry["path"]
+            patterns.extend([paths] if isinstance(paths, str) else paths)
+    if not patterns:
+        raise DatasetError("the card declares no configs to upload", path=root / CARD_FILE)
+    return sorted(set(patterns)) + list(HUB_FILES), ignore
+
+
 def push_dataset(
     root: Path,
     repo: str,
@@ -276,6 +553,7 @@ def push_dataset(
 
     The folder is verified against its manifest first (no image decoding), so a changed or
     half-built folder is never published; the tool's own marker and lock files stay behind.
+    An image-embedded build uploads only its shards, card and meta files (`upload_patterns`).
 
     Args:
         root: the dataset folder.
@@ -299,6 +577,7 @@ def push_dataset(
         raise DatasetError(f"--repo must be ORG/NAME, got {repo!r}", path=root)
     hub = require("huggingface_hub", "hf", "pushing a dataset")
     verify_dataset(root, decode=False)
+    allow, ignore = upload_patterns(root)
     api = hub.HfApi(endpoint=endpoint, token=token)
     try:
         url = api.create_repo(repo, repo_type="dataset", private=private, exist_ok=True)
@@ -307,7 +586,8 @@ def push_dataset(
             repo_id=repo,
             repo_type="dataset",
             revision=revision,
-            ignore_patterns=list(PRIVATE_PATTERNS),
+            allow_patterns=allow,
+            ignore_patterns=ignore,
             commit_message=f"walkit-data dataset push of {Path(root).name}/",
         )
     except Exception as exc:  # requests, hub HTTP errors and OSError: all a failed upload
