@@ -195,6 +195,20 @@ def test_decoder_refuses_a_lost_shard(built, tmp_path):
         decoder_read_frames(copy, DatasetFiles(copy))
 
 
+def uploaded_files(root: Path, upload_args: dict[str, object]) -> list[str]:
+    """The files upload_folder takes: huggingface_hub's own filter over the folder's files."""
+    from huggingface_hub.utils import filter_repo_objects
+
+    files = sorted(p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file())
+    return sorted(
+        filter_repo_objects(
+            files,
+            allow_patterns=upload_args.get("allow_patterns"),  # type: ignore[arg-type]
+            ignore_patterns=upload_args.get("ignore_patterns"),  # type: ignore[arg-type]
+        )
+    )
+
+
 class _Recorder:
     def __init__(self) -> None:
         self.calls: list[tuple[str, dict[str, object]]] = []
@@ -227,6 +241,14 @@ def test_push_creates_the_repo_and_uploads_the_folder(built, monkeypatch, capsys
     assert upload == "upload_folder" and upload_args["folder_path"] == str(out)
     assert upload_args["repo_id"] == "lab/walkit" and upload_args["repo_type"] == "dataset"
     assert ".walkit-data*" in upload_args["ignore_patterns"]
+    # A build without --embed-images uploads every file but the tool's own (PNGs included).
+    everything = sorted(
+        p.relative_to(out).as_posix()
+        for p in out.rglob("*")
+        if p.is_file() and not p.name.startswith(".walkit-data")
+    )
+    assert upload_args["allow_patterns"] is None
+    assert uploaded_files(out, upload_args) == everything
 
 
 def _refusing_port() -> int:

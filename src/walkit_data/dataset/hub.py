@@ -14,6 +14,8 @@ embedded build only its shards, card and meta files.
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import json
 import math
 from collections.abc import Iterable, Iterator
@@ -166,26 +168,33 @@ def _shard_rows(out: Path, part: pd.DataFrame, max_bytes: int) -> list[pd.DataFr
 def _cut(sizes: list[int], max_bytes: int) -> list[tuple[int, int]]:
     """Consecutive [start, stop) row ranges of near-equal bytes, each at most `max_bytes`.
 
-    The fewest shards that `ceil(total / max_bytes)` allows, one more while a cut at the mean
-    leaves a shard above the bound (whole rows do not fill shards exactly); a single row above
-    the bound gets a shard of its own.
+    The fewest ranges cut where the running total crosses each multiple of the mean (no range
+    off by more than a row) that keep every range under the bound; where rows are too uneven
+    for that, ranges filled greedily up to the bound. A row above the bound is a range alone.
     """
-    total = sum(sizes)
-    count = max(1, math.ceil(total / max_bytes))
-    while True:
-        target = total / count
-        ranges: list[tuple[int, int]] = []
-        start, running = 0, 0
-        for row, size in enumerate(sizes):
-            if running and running + size > target and len(ranges) < count - 1:
-                ranges.append((start, row))
-                start, running = row, 0
-            running += size
-        ranges.append((start, len(sizes)))
-        last = sum(sizes[ranges[-1][0] :])
-        if last <= max_bytes or ranges[-1][1] - ranges[-1][0] <= 1 or count >= len(sizes):
+    greedy = _greedy_cut(sizes, max_bytes)
+    starts = list(itertools.accumulate(sizes, initial=0))  # bytes before each row
+    total = starts[-1]
+    for count in range(max(1, math.ceil(total / max_bytes)), len(greedy) + 1):
+        cuts = {bisect.bisect_right(starts, k * total / count) - 1 for k in range(count)}
+        edges = [0, *sorted(cut for cut in cuts if 0 < cut < len(sizes)), len(sizes)]
+        ranges = list(itertools.pairwise(edges))
+        if all(starts[stop] - starts[start] <= max_bytes for start, stop in ranges):
             return ranges
-        count += 1
+    return greedy
+
+
+def _greedy_cut(sizes: list[int], max_bytes: int) -> list[tuple[int, int]]:
+    """Ranges filled in order up to `max_bytes` (the fewest ranges that keep the bound)."""
+    ranges: list[tuple[int, int]] = []
+    start, running = 0, 0
+    for row, size in enumerate(sizes):
+        if row > start and running + size > max_bytes:
+            ranges.append((start, row))
+            start, running = row, 0
+        running += size
+    ranges.append((start, len(sizes)))
+    return ranges
 
 
 def _size(out: Path, relative: object) -> int:
@@ -262,7 +271,13 @@ def _write_embedded(out: Path, name: str, parts: Iterable[pa.Table], schema: pa.
     Raises:
         DatasetError: a PNG to embed is missing, or a part's columns differ from `schema`'s.
     """
-    with atomic_path(out / name) as tmp, pq.ParquetWriter(tmp, schema) as writer:
+    # No min/max statistics of the image columns: they would copy two PNGs per page and row
+    # group into the headers and footer.
+    plain = [field.name for field in schema if field.name not in IMAGE_KINDS]
+    with (
+        atomic_path(out / name) as tmp,
+        pq.ParquetWriter(tmp, schema, write_statistics=plain) as writer,
+    ):
         groups = _RowGroups(out, writer, schema)
         for part in parts:
             groups.add(part)
@@ -396,7 +411,7 @@ def write_config_shards(out: Path, configs: ConfigFiles) -> None:
     for shard in configs.shards:
         if shard.config not in schemas:
             first = pq.read_schema(out / shard.pieces[0][0])
-            schemas[shard.config] = _embedded_schema(first.remove_metadata())
+            schemas[shard.config] = _embedded_schema(first)
         schema = schemas[shard.config]
         plain = pa.schema([schema.field(name) for name in schema.names[: -len(IMAGE_KINDS)]])
         _write_embedded(out, shard.name, _pieces(out, shard, plain), schema)
