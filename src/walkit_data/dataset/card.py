@@ -158,6 +158,22 @@ def _files(info: dict[str, Any], summary: BuildSummary) -> str:
   around every label change, {info["fps"]:g} Hz, same columns (sequence_id = the span in the
   trial, position in the span, label per frame): what a decoder needs to place a transition.
 - `manifest.json`: sha256 of every file; `walkit-data dataset verify .` rechecks it.
+{_embedded_configs(embedded)}"""
+
+
+def _embedded_configs(embedded: bool) -> str:
+    """Where the transitions and untrimmed configs live in an image-embedded build."""
+    if not embedded:
+        return ""
+    return """- `transitions/{train,validation}-NNNNN-of-NNNNN.parquet` and
+  `untrimmed/{test,validation}-NNNNN-of-NNNNN.parquet` (beside the per-trial `SXX/` folders):
+  the same rows as the per-trial tables (sorted by subject, trial, then table order) with
+  `rgb`, `depth`, `mask` as the hub's `Image`, at most 500 MiB each; the card's `transitions`
+  and `untrimmed` configs read these, so no config needs a PNG file. Read either these shards
+  or the per-trial tables (`transitions/*/*/frames.parquet`), not the folder as a whole.
+- `walkit-data dataset push` of this build uploads only the shards of the three configs, this
+  card and meta/info.json, meta/sequences.parquet, meta/counts.png (no PNG folder, per-trial
+  table, trial record or manifest.json).
 """
 
 
