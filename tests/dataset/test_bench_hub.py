@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -18,6 +19,9 @@ from walkit_data.dataset.build import build_balanced
 from .conftest import SMALL
 
 ROOT = Path(__file__).resolve().parents[2]
+CONFIG_SHARD = re.compile(
+    r"^(transitions|untrimmed)/(train|validation|test)-\d{5}-of-\d{5}\.parquet$"
+)
 BENCH = ROOT / "bench" / "hub.py"
 
 
@@ -98,3 +102,17 @@ def test_bench_reports_the_rows_files_and_shards_of_each_dataset(built, embedded
     assert embedded_result["parquet_rows"] == plain_result["parquet_rows"]
     assert embedded_result["files"]["shards"]["bytes"] > plain_result["files"]["shards"]["bytes"]
     assert plain_result["configs"]["untrimmed"]["rows"]["test"] == summary.untrimmed_frames
+    # Per config its files; push: the whole folder without --embed-images, a few files with it.
+    assert set(plain_result["configs"]) == {"balanced", "transitions", "untrimmed"}
+    for name in ("transitions", "untrimmed"):
+        assert all(
+            f["name"].endswith("/frames.parquet") for f in plain_result["config_files"][name]
+        )
+        assert all(CONFIG_SHARD.match(f["name"]) for f in embedded_result["config_files"][name])
+        assert embedded_result["configs"][name]["rows"] == plain_result["configs"][name]["rows"]
+    files = [p for p in plain.rglob("*") if p.is_file() and not p.name.startswith(".walkit-data")]
+    assert plain_result["push"]["files"] == len(files)
+    pushed = embedded_result["push"]
+    assert pushed["png"] == 1  # meta/counts.png
+    shards = sum(len(embedded_result["config_files"][name]) for name in embedded_result["configs"])
+    assert pushed["files"] == shards + 4  # README.md, meta/info.json, sequences, counts.png
