@@ -52,7 +52,9 @@ from walkit_data.dataset.hub import (
     HF_SPLITS,
     balanced_features,
     card_front_matter,
+    plan_config_shards,
     plan_split_shards,
+    write_config_shards,
     write_frame_table,
     write_split_shards,
 )
@@ -1213,6 +1215,17 @@ def _write_metadata(
 
     info = _info_document(synced, plan, prepared, trials, options, summary, masks, untrimmed)
     write_split_shards(out, shards, embed_images=options.embed_images)
+    configs = plan_config_shards(
+        out,
+        {
+            folder: {hub: sorted(paths) for hub, paths in trials.tables[folder].items()}
+            for folder in ("transitions", "untrimmed")
+        },
+        embed_images=options.embed_images,
+    )
+    metadata |= configs.shard_names
+    claim.note_written(metadata)
+    write_config_shards(out, configs)
     write_parquet(out / SEQUENCES_FILE, sequences)
     write_json(out / INFO_FILE, info)
     from walkit_data.dataset.card import write_card, write_counts_plot
@@ -1221,8 +1234,7 @@ def _write_metadata(
     front = card_front_matter(
         balanced_features(frames, embed_images=options.embed_images),
         [name for name, _ in shards],
-        {hub: sorted(paths) for hub, paths in trials.tables["transitions"].items()},
-        {hub: sorted(paths) for hub, paths in trials.tables["untrimmed"].items()},
+        configs,
     )
     write_card(out / "README.md", info, summary, front_matter=front)
     remove_stale(out, metadata, claim.files, trials.records)
