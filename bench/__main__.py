@@ -69,6 +69,9 @@ BENCHES: dict[str, Bench] = {
     "build": Bench(
         "build.py", None, about="build-balanced at 640x480 vs its read/decode/write floor (long)"
     ),
+    "build_memory": Bench(
+        "build_memory.py", None, about="build-balanced peak RSS vs trials (SYNCED SYNCED...)"
+    ),
     "hub": Bench(
         "hub.py", None, needs=("datasets",), about="load_dataset times, files, shards (DATASET)"
     ),

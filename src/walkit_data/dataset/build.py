@@ -743,8 +743,10 @@ def _frame_rows(
     prepared: dict[tuple[int, int], Prepared],
     verdicts: dict[tuple[int, int], dict[str, dict[str, Any]]],
 ) -> pd.DataFrame:
-    """The balanced frame table; `verdicts`: the records' verdicts of the planned frames."""
-    rows: list[dict[str, Any]] = []
+    """The balanced frame table; `verdicts`: the records' verdicts of the planned frames.
+
+    Built column by column (a study's table has tens of thousands of rows)."""
+    columns: dict[str, list[Any]] = {name: [] for name in FRAME_COLUMNS}
     for item in plan.sequences:
         c = item.candidate
         prep = prepared[c.subject, c.trial]
@@ -752,22 +754,20 @@ def _frame_rows(
         times = prep.frames.set_index("frame_index")["t_ns"]
         sid, tid = prep.source.subject_id, prep.source.trial_id
         for position, index in enumerate(c.frame_indices):
-            verdict = trial_verdicts.get(str(index), {})
-            folder = f"images/{sid}/{tid}"
-            rows.append(
-                {
-                    "split": item.split,
-                    "subject": sid,
-                    "trial": tid,
-                    "sequence_id": item.sequence_id,
-                    "position": position,
-                    "frame_index": index,
-                    "t_ns": int(times.loc[index]),
-                    "label": c.label,
-                    **_image_columns(folder, index, verdict),
-                }
-            )
-    return _typed(pd.DataFrame(rows, columns=list(FRAME_COLUMNS)))
+            row = {
+                "split": item.split,
+                "subject": sid,
+                "trial": tid,
+                "sequence_id": item.sequence_id,
+                "position": position,
+                "frame_index": index,
+                "t_ns": int(times.loc[index]),
+                "label": c.label,
+                **_image_columns(f"images/{sid}/{tid}", index, trial_verdicts.get(str(index), {})),
+            }
+            for name, value in row.items():
+                columns[name].append(value)
+    return _typed(pd.DataFrame(columns, columns=list(FRAME_COLUMNS)))
 
 
 def _image_columns(folder: str, index: int, verdict: dict[str, Any]) -> dict[str, Any]:
@@ -1134,8 +1134,9 @@ class _TrialPass:
             for kind, shapes in self.shapes.items():
                 if f"{kind}_shape" in verdict:
                     shapes.add(tuple(verdict[f"{kind}_shape"]))
-        self.verdicts[key] = {
-            str(index): record.frames.get(str(index), {}) for index in self.planned.get(key, ())
+        self.verdicts[key] = {  # only what the balanced table takes: the record is let go
+            str(index): _mask_verdict(record.frames.get(str(index), {}))
+            for index in self.planned.get(key, ())
         }
         for file in record.files:
             group = group_of(file)
@@ -1166,6 +1167,10 @@ class _TrialPass:
 
     def record_names(self) -> set[str]:
         return {f"{RECORD_DIR}/{stem}.json" for stem in self.records}
+
+
+def _mask_verdict(verdict: dict[str, Any]) -> dict[str, Any]:
+    return {name: verdict[name] for name in ("mask_valid", "mask_reason") if name in verdict}
 
 
 def _planned_frames(plan: Plan) -> dict[tuple[int, int], set[int]]:
