@@ -175,3 +175,17 @@ def test_a_rebuild_after_one_trials_labels_changed_rewrites_that_trial_only(smal
         relative = parquet.relative_to(clean)
         assert (out / relative).read_bytes() == parquet.read_bytes(), relative
     verify_dataset(out)
+
+
+@pytest.mark.parametrize("damage", ["[]", '{"key": null}', "{"])
+def test_a_damaged_trial_record_is_rewritten_with_its_trial_only(small_synced, tmp_path, damage):
+    out = tmp_path / "dataset"
+    build_balanced(small_synced, out, options=SMALL, jobs=1, show_progress=False)
+    manifest = (out / "manifest.json").read_bytes()
+    record = out / "meta" / "trials" / "S01_T13.json"
+    kept = record.read_bytes()
+    record.write_text(damage)
+    again = build_balanced(small_synced, out, options=SMALL, jobs=1, show_progress=False)
+    assert again.trials_written == 1 and again.trials_reused == 3
+    assert record.read_bytes() == kept  # the same images, so the same record
+    assert (out / "manifest.json").read_bytes() == manifest

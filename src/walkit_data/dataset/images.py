@@ -316,10 +316,12 @@ def load_record(job: TrialJob) -> TrialRecord | None:
         payload = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    if payload.get("key") != job.key():
-        return None
+    if not isinstance(payload, dict) or payload.get("key") != job.key():
+        return None  # not a record of this job (a damaged one is rewritten with the trial)
     out = Path(job.out)
-    files: dict[str, str] = payload.get("files", {})
+    files = payload.get("files")
+    if not all(isinstance(payload.get(name), dict) for name in ("files", "frames", "floor")):
+        return None
     checked: dict[tuple[int, int], str] = {}
     for relative, digest in files.items():
         target = out / relative
