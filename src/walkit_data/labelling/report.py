@@ -364,7 +364,9 @@ synced folder <code>{_e(record.get("synced_dir"))}</code></p>
 {img}
 <p class="muted">Bands: final, Xsens, VEL, JOY labels (STOP blue, WALK green, TR orange, TL red,
 grey = no label). Raster: foot contacts lh lt rh rt at 60 Hz, dropouts shaded red. Vertical lines:
-final transitions, labelled with their origin; triangles: JOY presses.</p>
+final transitions, labelled with their origin, each in a grey band: its 95 % interval (the error
+of its origin, widened where JOY or the walker's motion contradicts it; no balanced frame is
+taken inside it); triangles: JOY presses.</p>
 <h2>Transitions</h2>
 <p class="muted">final_s: seconds from the first frame; other columns: ms relative to the final
 transition.</p>
