@@ -48,9 +48,10 @@ def _children(pid: int) -> list[int]:
 
 
 def _trials(synced: Path) -> int:
-    import pyarrow.parquet as pq  # type: ignore[import-untyped]
+    """The trials sync wrote (index.parquet also lists those it skipped or failed)."""
+    from walkit_data.sync.files import read_synced_index
 
-    return int(pq.read_table(synced / "index.parquet", columns=["trial"]).num_rows)
+    return sum(1 for entry in read_synced_index(synced) if entry.status == "ok")
 
 
 def _build(synced: Path, out: Path, src: Path) -> dict[str, Any]:
