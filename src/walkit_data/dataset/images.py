@@ -319,8 +319,8 @@ def load_record(job: TrialJob) -> TrialRecord | None:
     if not isinstance(payload, dict) or payload.get("key") != job.key():
         return None  # not a record of this job (a damaged one is rewritten with the trial)
     out = Path(job.out)
-    files = payload.get("files")
-    if not all(isinstance(payload.get(name), dict) for name in ("files", "frames", "floor")):
+    files, frames, floor = (payload.get(name) for name in ("files", "frames", "floor"))
+    if not (isinstance(files, dict) and isinstance(frames, dict) and isinstance(floor, dict)):
         return None
     checked: dict[tuple[int, int], str] = {}
     for relative, digest in files.items():
@@ -334,7 +334,7 @@ def load_record(job: TrialJob) -> TrialRecord | None:
             return None
         if checked[inode] != digest:
             return None
-    return TrialRecord(payload["key"], files, payload["frames"], payload["floor"], reused=True)
+    return TrialRecord(payload["key"], files, frames, floor, reused=True)
 
 
 class _Masker:
