@@ -59,11 +59,11 @@ from walkit_data.dataset.hub import (
     write_split_shards,
 )
 from walkit_data.dataset.images import (
-    RECORD_DIR,
     FrameJob,
     TrialJob,
     encode_png,
     read_record,
+    record_path,
     sha256_file,
     write_trial,
 )
@@ -185,13 +185,12 @@ class WrittenTrial:
 
     key: str
     reused: bool
-    record: Path
     order: TrialOrder
 
 
 def _write_trial(order: TrialOrder) -> WrittenTrial:
     record = write_trial(order.job())
-    return WrittenTrial(record.key, record.reused, order.record_path(), order)
+    return WrittenTrial(record.key, record.reused, order)
 
 
 def _number(text: Any) -> int:
@@ -345,7 +344,7 @@ class TrialOrder:
         return f"{self.subject}/{self.trial}"
 
     def record_path(self) -> Path:
-        return Path(self.out) / RECORD_DIR / f"{self.subject}_{self.trial}.json"
+        return record_path(Path(self.out), self.subject, self.trial)
 
     def job(self) -> TrialJob:
         """The trial's job with every frame's references, read from synced/ again.
@@ -387,10 +386,7 @@ class TrialOrder:
 def _jobs_for(
     plan: Plan, prepared: dict[tuple[int, int], Prepared], out: Path, options: BuildOptions
 ) -> list[TrialOrder]:
-    selected: dict[tuple[int, int], set[int]] = {}
-    for item in plan.sequences:
-        key = (item.candidate.subject, item.candidate.trial)
-        selected.setdefault(key, set()).update(item.candidate.frame_indices)
+    selected = _planned_frames(plan)
     jobs = []
     for key, prep in sorted(prepared.items()):
         if prep.candidates.skip_reason is not None:
@@ -1124,12 +1120,13 @@ class _TrialPass:
     records: dict[str, Path] = field(default_factory=dict)  # SXX_TYY -> the record
 
     def add(self, key: tuple[int, int], prep: Prepared, trial: WrittenTrial) -> None:
-        record = read_record(trial.record)
-        name = f"{prep.source.subject_id}/{prep.source.trial_id}"
+        path = trial.order.record_path()
+        record = read_record(path)
+        name = trial.order.name
         if record.key != trial.key:
             raise DatasetError("internal: the trial's record changed during the build", trial=name)
         self.written.append(key)
-        self.records[f"{prep.source.subject_id}_{prep.source.trial_id}"] = trial.record
+        self.records[path.stem] = path
         for verdict in record.frames.values():
             for kind, shapes in self.shapes.items():
                 if f"{kind}_shape" in verdict:
@@ -1140,7 +1137,7 @@ class _TrialPass:
         }
         for file in record.files:
             group = group_of(file)
-            if group is not None and self.groups.setdefault(group, trial.record) != trial.record:
+            if group is not None and self.groups.setdefault(group, path) != path:
                 raise DatasetError(f"internal: two trial records list {group}", trial=name)
         split = self.options.split_of(key[0])
         if self.options.keeps_untrimmed(key[0]):
@@ -1166,7 +1163,7 @@ class _TrialPass:
             self.tables[folder].setdefault(hub, []).append(target)
 
     def record_names(self) -> set[str]:
-        return {f"{RECORD_DIR}/{stem}.json" for stem in self.records}
+        return {path.relative_to(self.out).as_posix() for path in self.records.values()}
 
 
 def _mask_verdict(verdict: dict[str, Any]) -> dict[str, Any]:

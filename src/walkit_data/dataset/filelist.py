@@ -16,8 +16,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Final
 
-from walkit_data.dataset.errors import DatasetError
-from walkit_data.dataset.images import PENDING_SUFFIX, RECORD_DIR, listed_files
+from walkit_data.dataset.images import PENDING_SUFFIX, RECORD_DIR, listed_files, read_record
 
 TRIAL_FOLDERS: Final[tuple[str, ...]] = ("images", "untrimmed", "transitions")
 _LIST_NAME = re.compile(
@@ -83,24 +82,11 @@ def manifest_entries(
             continue
         record = groups[key]
         if cached is None or cached[0] != record:
-            cached = (record, _record_files(record))
+            cached = (record, read_record(record).files)
         files = cached[1]
         names = {name for name in files if name.startswith(key)} | under[key]
         for name in sorted(names):
             yield name, files.get(name)
-
-
-def _record_files(record: Path) -> dict[str, str]:
-    """The files and sha256 a trial record lists (it was written by this build)."""
-    import json
-
-    try:
-        files = json.loads(record.read_text(encoding="utf-8"))["files"]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise DatasetError(f"trial record unreadable: {exc}", path=record) from exc
-    if not isinstance(files, dict):
-        raise DatasetError("trial record lists no files", path=record)
-    return {str(name): str(digest) for name, digest in files.items()}
 
 
 def remove_stale(
@@ -128,33 +114,31 @@ def remove_stale(
     claimed_by_trial = split_by_trial(claimed)
     trials = {t for t in (*lists, *claimed_by_trial, *records) if t is not None}
     strays: set[str] = set()  # names a list holds of another trial (never, as this build writes)
+    current: dict[str, set[str]] = {}  # the current records' own names and files, read once
     for trial in sorted(trials):
         owned = set(claimed_by_trial.get(trial, set()))
         for path in lists.get(trial, []):
+            listed = listed_files(path)
+            if trial in records and path.name == records[trial].name:  # not by path spelling
+                current[trial] = listed | {path.relative_to(out).as_posix()}
             owned.add(path.relative_to(out).as_posix())
-            owned |= listed_files(path)
+            owned |= listed
+        if trial in records and trial not in current:  # never missing: the build just read it
+            record = records[trial]
+            current[trial] = listed_files(record) | {record.relative_to(out).as_posix()}
         strays |= {name for name in owned if trial_of(name) != trial}
         owned = {name for name in owned if trial_of(name) == trial}
-        _remove(out, owned, _expected_of(out, trial, expected_by_trial, records))
-    for stray_trial, names in split_by_trial(strays).items():
+        _remove(out, owned, expected_by_trial.get(trial, set()) | current.get(trial, set()))
+    strays_by_trial = split_by_trial(strays)
+    for stray_trial, names in strays_by_trial.items():
         if stray_trial is not None:
-            _remove(out, names, _expected_of(out, stray_trial, expected_by_trial, records))
+            expected = expected_by_trial.get(stray_trial, set()) | current.get(stray_trial, set())
+            _remove(out, names, expected)
     _remove(
         out,
-        set(claimed_by_trial.get(None, set())) | split_by_trial(strays).get(None, set()),
+        set(claimed_by_trial.get(None, set())) | strays_by_trial.get(None, set()),
         expected_by_trial.get(None, set()) | {"manifest.json"},
     )
-
-
-def _expected_of(
-    out: Path, trial: str, expected: dict[str | None, set[str]], records: dict[str, Path]
-) -> set[str]:
-    names = set(expected.get(trial, set()))
-    record = records.get(trial)
-    if record is not None:
-        names.add(record.relative_to(out).as_posix())
-        names |= set(_record_files(record))
-    return names
 
 
 def _remove(out: Path, owned: set[str], expected: set[str]) -> None:

@@ -106,7 +106,7 @@ class TrialJob:
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
     def record_path(self) -> Path:
-        return Path(self.out) / RECORD_DIR / f"{self.subject}_{self.trial}.json"
+        return record_path(Path(self.out), self.subject, self.trial)
 
     def pending_path(self) -> Path:
         """The list of files this trial may write, stored before the first one is written."""
@@ -291,6 +291,11 @@ def _open_reader(synced_trial: Path) -> AbstractContextManager[_Reader]:
 
     reader: AbstractContextManager[_Reader] = FrameReader(synced_trial)
     return reader
+
+
+def record_path(out: Path, subject: str, trial: str) -> Path:
+    """meta/trials/SXX_TYY.json of a dataset folder."""
+    return out / RECORD_DIR / f"{subject}_{trial}.json"
 
 
 def read_record(path: Path) -> TrialRecord:
