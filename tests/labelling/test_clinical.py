@@ -19,10 +19,9 @@ from walkit_data.labelling.intervals import (
     wide_intervals,
 )
 from walkit_data.labelling.pipeline import label_qc
-from walkit_data.protocols import default_protocol_path
 from walkit_data.sync import sync_acquisition
 
-from .truth_eval import read_truth
+from .truth_eval import read_truth, small_protocol
 
 PERIOD = 16_666_667  # 60 Hz
 
@@ -91,14 +90,6 @@ def test_interval_width_follows_the_origin_and_widens_on_contradiction() -> None
     assert doubtful.confidence < 0.5
 
 
-def _small_protocol(tmp: Path) -> Path:
-    text = default_protocol_path().read_text(encoding="utf-8")
-    text = text.replace("width = 160", "width = 48").replace("height = 160", "height = 48")
-    path = tmp / "small.toml"
-    path.write_text(text, encoding="utf-8")
-    return path
-
-
 @pytest.fixture(scope="module")
 def clinical(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("clinical")
@@ -107,7 +98,7 @@ def clinical(tmp_path_factory: pytest.TempPathFactory) -> Path:
         subjects=1,
         seed=3,
         jobs=2,
-        protocol_path=_small_protocol(root),
+        protocol_path=small_protocol(root),
         options=SimulateOptions(profile="clinical"),
         trials=3,
         show_progress=False,

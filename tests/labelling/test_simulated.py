@@ -18,11 +18,10 @@ from walkit_data.acquisition.faults import FaultRates
 from walkit_data.acquisition.simulate import SimulateOptions, simulate
 from walkit_data.labelling import label_trial
 from walkit_data.labelling.pipeline import QcSummary, label_qc
-from walkit_data.protocols import default_protocol_path
 from walkit_data.sync import sync_acquisition
 
 from .browser import console_errors, headless_chrome
-from .truth_eval import Scores, read_truth
+from .truth_eval import Scores, read_truth, small_protocol
 
 pytestmark = pytest.mark.slow
 
@@ -45,17 +44,8 @@ HEAVY_FAULTS = FaultRates(
 )
 
 
-def _small_protocol(tmp: Path) -> Path:
-    # A 48x48 camera: labelling reads no pixels but the thumbnails, and rendering is the cost.
-    text = default_protocol_path().read_text(encoding="utf-8")
-    text = text.replace("width = 160", "width = 48").replace("height = 160", "height = 48")
-    path = tmp / "small.toml"
-    path.write_text(text, encoding="utf-8")
-    return path
-
-
 def _acquire(root: Path, *, faults: bool, seed: int, trials: int) -> tuple[Path, QcSummary]:
-    protocol = _small_protocol(root)
+    protocol = small_protocol(root)
     options = SimulateOptions(faults=faults, fault_rates=HEAVY_FAULTS)
     simulate(
         root / "raw",

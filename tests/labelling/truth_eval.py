@@ -1,4 +1,5 @@
-"""Scoring labels against the simulator's truth.json (tests and bench only; never labelling)."""
+"""Scoring labels against the simulator's truth.json (tests and bench only; never labelling),
+and the small-camera protocol the simulated acquisitions behind it use."""
 
 from __future__ import annotations
 
@@ -11,8 +12,19 @@ import pandas as pd
 
 from walkit_data.labelling import TrialLabels, evaluate_events
 from walkit_data.labelling.gait import EventMatch
+from walkit_data.protocols import default_protocol_path
 
 FRAME_NS = 33_333_333
+
+
+def small_protocol(folder: Path) -> Path:
+    """The default protocol with a 48x48 camera, written into `folder`: labelling reads no
+    pixels but the thumbnails, and rendering is the simulator's cost."""
+    text = default_protocol_path().read_text(encoding="utf-8")
+    text = text.replace("width = 160", "width = 48").replace("height = 160", "height = 48")
+    path = folder / "small.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
 
 
 @dataclass
