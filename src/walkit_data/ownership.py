@@ -7,11 +7,18 @@ the folder's lock (`filelock`), so a second run into the same folder stops at on
 (`OutputBusyError`, exit 1) naming the first run's pid; and it writes the marker that names the
 stage, the tool version and the inputs. A stage may keep in the marker the list of the files it
 wrote (`OutputClaim.note_written`), so that it only ever deletes its own files.
+
+The marker, lock and pid files normally sit inside the output folder. A stage whose output is
+read by other tools as a whole (the LeRobot export, which the Hub uploads folder by folder)
+keeps them in a sibling bookkeeping folder instead (`own_output(..., state=...)`, see
+`sibling_state`): the output then holds only what the stage made for its users, and the
+refusals are the same, read from the sibling's marker.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import socket
@@ -32,6 +39,16 @@ LOCK_FILE = ".walkit-data.lock"
 HOLDER_FILE = ".walkit-data.pid"  # the lock holder's pid: filelock does not record it
 MARKER_SCHEMA_VERSION = 1
 OWN_NAMES = frozenset({MARKER_FILE, LOCK_FILE, HOLDER_FILE})
+STATE_SUFFIX = ".walkit-data"  # lerobot/ -> lerobot.walkit-data/ (see sibling_state)
+
+
+def sibling_state(out: Path) -> Path:
+    """The bookkeeping folder beside `out`: `<parent>/<name>.walkit-data` (absolute).
+
+    Resolved first, so that `--out .` and `--out ../x/` name the same sibling as `--out x`.
+    """
+    resolved = Path(out).resolve()
+    return resolved.parent / f"{resolved.name}{STATE_SUFFIX}"
 
 
 class Stage(StrEnum):
@@ -56,6 +73,12 @@ class OutputClaim:
     inputs: list[str]
     adopted: bool = False  # an earlier walkit-data's folder without marker, taken as the stage's
     files: set[str] = field(default_factory=set)
+    state: Path | None = None  # where the marker lives when not in `out` (a sibling folder)
+
+    @property
+    def state_dir(self) -> Path:
+        """The folder of the marker, lock and pid: `state`, else `out` itself."""
+        return self.out if self.state is None else self.state
 
     def note_written(self, names: Iterable[str]) -> None:
         """Record (before writing them) files the stage is about to write, relative to `out`."""
@@ -84,7 +107,7 @@ class OutputClaim:
         return payload
 
     def _write_marker(self) -> None:
-        marker = self.out / MARKER_FILE
+        marker = self.state_dir / MARKER_FILE
         if _read_marker(marker) != self.payload():
             write_json(marker, self.payload())
 
@@ -112,6 +135,7 @@ def own_output(
     reads: Sequence[Path] = (),
     force: bool = False,
     recognise: Callable[[Path], bool] | None = None,
+    state: Path | None = None,
 ) -> Iterator[OutputClaim]:
     """Claim `out` for `stage` for the duration of the block.
 
@@ -126,6 +150,9 @@ def own_output(
         recognise: tells whether a folder without marker is this stage's own output from an
             earlier walkit-data (e.g. it holds the stage's index or manifest); such a folder is
             adopted, any other non-empty folder refused.
+        state: keep the marker, lock and pid in this folder (created when missing; refused when
+            it holds anything without a marker of this stage) rather than inside `out`; the
+            `files` of the marker stay relative to `out`, the inputs relative to `state`.
 
     Yields:
         The claim (marker written, lock held).
@@ -135,41 +162,59 @@ def own_output(
         OutputBusyError: another run holds the folder's lock.
     """
     out = Path(out)
+    state_dir = out if state is None else Path(state)
     for source in [*inputs, *reads]:
         _refuse_overlap(out, Path(source))
-    if out.exists() and not out.is_dir():
-        raise OutputRefusedError("is a file, not a folder; choose another --out", path=out)
-    existed = out.exists()
-    relative_inputs = [_relative(Path(source), out) for source in inputs]
+        if state is not None:
+            _refuse_overlap(state_dir, Path(source))
+    for folder in {out, state_dir}:
+        if folder.exists() and not folder.is_dir():
+            raise OutputRefusedError("is a file, not a folder; choose another --out", path=folder)
+    existed = {folder: folder.exists() for folder in (out, state_dir)}
+    relative_inputs = [_relative(Path(source), state_dir) for source in inputs]
     # A missing input is the stage's to report (with the command that makes it), not a
     # change of input: the stage fails before it writes anything.
     inputs_missing = not all(Path(source).exists() for source in inputs)
     force = force or inputs_missing
-    _check(out, stage, relative_inputs, force=force, recognise=recognise)  # before any write
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputRefusedError(
-            f"cannot create the output folder: {exc.strerror}", path=out
-        ) from exc
-    with lock_folder(out, stage):
+    check = functools.partial(
+        _check, out, stage, relative_inputs, force=force, recognise=recognise, state=state
+    )
+    check()  # before any write
+    for folder in dict.fromkeys((out, state_dir)):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputRefusedError(
+                f"cannot create the output folder: {exc.strerror}", path=folder
+            ) from exc
+    with lock_folder(state_dir, stage):
         try:
             # Checked again under the lock: a run that finished meanwhile may have claimed it.
-            claim = _check(out, stage, relative_inputs, force=force, recognise=recognise)
+            claim = check()
             if not inputs_missing:  # else the marker keeps naming the inputs it was made from
                 claim._write_marker()
             yield claim
         except Exception:
-            if not existed:
-                _remove_if_unused(out)
+            _remove_created(out, state_dir, existed)
             raise
         except BaseException:
             # Ctrl-C: a task may still be running elsewhere (a Dask worker) and write into the
             # folder later; it keeps its marker so that the rerun takes it as its own.
             raise
         else:
-            if not existed:
-                _remove_if_unused(out)
+            _remove_created(out, state_dir, existed)
+
+
+def _remove_created(out: Path, state_dir: Path, existed: dict[Path, bool]) -> None:
+    """The folders this claim created that nothing was written to go away again (the output
+    first: its bookkeeping folder keeps the marker while the output holds anything)."""
+    if not existed[out]:
+        _remove_if_unused(out)
+    if state_dir != out and not existed[state_dir]:
+        with contextlib.suppress(OSError):
+            if out.exists() and any(out.iterdir()):
+                return
+            _remove_if_unused(state_dir)
 
 
 @contextlib.contextmanager
@@ -223,13 +268,21 @@ def _check(
     *,
     force: bool,
     recognise: Callable[[Path], bool] | None,
+    state: Path | None = None,
 ) -> OutputClaim:
-    marker = _read_marker(out / MARKER_FILE)
+    state_dir = out if state is None else state
+    marker = _read_marker(state_dir / MARKER_FILE)
     if marker is None:
+        if state is not None and _has_content(state):
+            raise OutputRefusedError(
+                f"not empty and not written by walkit-data {stage} (no {MARKER_FILE} marker); "
+                f"it keeps the bookkeeping of {out}: move it away or choose another --out",
+                path=state,
+            )
         if not _has_content(out):
-            return OutputClaim(out, stage, inputs)
+            return OutputClaim(out, stage, inputs, state=state)
         if recognise is not None and recognise(out):
-            return OutputClaim(out, stage, inputs, adopted=True)
+            return OutputClaim(out, stage, inputs, adopted=True, state=state)
         raise OutputRefusedError(
             f"not empty and not written by walkit-data {stage} (no {MARKER_FILE} marker); "
             "choose an empty or new folder",
@@ -238,13 +291,13 @@ def _check(
     if marker.get("stage") != str(stage):
         raise OutputRefusedError(
             f"written by walkit-data {marker.get('stage')}, not {stage}; choose another folder",
-            path=out,
+            path=state_dir,
         )
     version = marker.get("schema_version")
     if not isinstance(version, int) or version > MARKER_SCHEMA_VERSION:
         raise OutputRefusedError(
             f"{MARKER_FILE} has marker schema {version!r}, newer than this walkit-data knows",
-            path=out,
+            path=state_dir,
         )
     recorded = marker.get("inputs", [])
     if recorded != inputs and not force:
@@ -255,7 +308,7 @@ def _check(
             f"{stage} are replaced)",
             path=out,
         )
-    return OutputClaim(out, stage, inputs, files=_listed_files(marker))
+    return OutputClaim(out, stage, inputs, files=_listed_files(marker), state=state)
 
 
 def _listed_files(marker: dict[str, Any] | None) -> set[str]:

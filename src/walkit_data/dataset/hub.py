@@ -478,6 +478,11 @@ def card_front_matter(
         "configs": listed_configs,
         "dataset_info": infos,
     }
+    return front_matter(header)
+
+
+def front_matter(header: dict[str, Any]) -> str:
+    """A card's YAML front matter (between `---` lines) of dicts, lists and scalars."""
     return "---\n" + _yaml(header, 0) + "---\n"
 
 

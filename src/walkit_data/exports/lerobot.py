@@ -1,20 +1,37 @@
 """`export lerobot`: synced/ as a LeRobot v3.0 dataset, one episode per whole trial at 30 Hz.
 
-Layout (LeRobot's `LeRobotDataset` v3.0, `codebase_version "v3.0"`)::
+Layout (LeRobot's `LeRobotDataset` v3.0, `codebase_version "v3.0"`), ready for the Hub::
 
+    README.md                           the card: configs, features, tasks, licence
     meta/info.json                      fps, features, splits, path templates, totals
-    meta/stats.json                     min/max/mean/std/count (+ quantiles) of every feature
+    meta/stats.json                     min/max/mean/std/count/quantiles of every feature
     meta/tasks.parquet                  one row per task (circuit × speed), index = task text
     meta/episodes/chunk-000/file-000.parquet   one row per episode: length, tasks, data and
                                         video file and range, per-episode stats, subject, trial
     data/chunk-000/file-NNN.parquet     one file per episode (episode NNN): the frame rows
-    videos/observation.images.rgb/chunk-000/file-NNN.mp4   the episode's camera (H.264 yuv420p)
+    videos/observation.images.rgb/chunk-000/file-NNN.mp4     the camera (H.264 yuv420p)
+    videos/observation.images.depth/chunk-000/file-NNN.mp4   depth as grey video (see below)
+    depth_mm/chunk-000/file-NNN.parquet the exact depth: one 16-bit PNG (mm) per frame
 
-Depth is the v3 `image` feature: a 16-bit PNG (mm) per frame inside the data rows (the
-Hugging Face `Image` struct), because a yuv420p video cannot hold 16 bits. Each trial is first
-written (atomically) to `.episodes/S01_T01/` (its rows, video and summary), which a rerun reuses
-when the synced files did not change; the LeRobot files are then assembled from the trials that
-succeeded, in split order (train, validation, test), so episode indices stay contiguous.
+Depth: LeRobot treats every `observation.images.*` feature as a 3-channel 8-bit camera (its
+loaders give float32 in [0, 1], its stats check wants per-channel (3, 1, 1) shapes, its viewer
+asserts float32, its policies feed the images to RGB backbones), so the depth feature is a
+visualisation made for that path: grey level 0 where the sensor has no reading (0 mm or
+saturated), else 1 + 254 · min(depth, DEPTH_RANGE_MM) / DEPTH_RANGE_MM, the same on all three
+channels, encoded as video like the RGB camera. The exact depth, as the sensor gave it, is in
+`depth_mm/` (keyed by subject, trial and frame_index as well as the episode indices, so that it
+survives LeRobot's editors, which renumber episodes and do not copy it).
+
+`observation.state` holds v_odom, w_odom and the four foot contacts as 0/1; a value that is
+not known (no odometry, contact -1 in synced/) is 0 there and 0 in `observation.state_valid`
+(1 where known), so that LeRobot's normalisation never sees a -1 or NaN as data; the same for
+`action` (no reference before the first command) with `observation.action_valid`.
+
+Each trial is first written (atomically) to `<out>.walkit-data/episodes/S01_T01/` (its rows,
+videos, depth and summary), which a rerun reuses when the synced files did not change; that
+sibling folder also holds the `.walkit-data` marker and lock, so the dataset folder holds only
+LeRobot's files. The LeRobot files are assembled from the trials that succeeded, in split order
+(train, validation, test), so episode indices stay contiguous.
 """
 
 from __future__ import annotations
@@ -36,7 +53,7 @@ import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import __version__
-from walkit_data.atomic import atomic_dir, atomic_path, write_json
+from walkit_data.atomic import atomic_dir, atomic_path, write_json, write_text
 from walkit_data.contracts import (
     CAMERA_RATE_HZ,
     CLASS_NAMES,
@@ -47,6 +64,7 @@ from walkit_data.contracts import (
 from walkit_data.exports.common import (
     HF_SPLITS,
     ExportFailedError,
+    LabelledTrial,
     Splits,
     labelled_frames,
     named_error,
@@ -55,7 +73,17 @@ from walkit_data.exports.common import (
     source_digest,
     task_of,
 )
-from walkit_data.ownership import OutputClaim, Stage, own_output
+from walkit_data.ownership import (
+    HOLDER_FILE,
+    LOCK_FILE,
+    MARKER_FILE,
+    OutputClaim,
+    Stage,
+    lock_folder,
+    own_output,
+    recorded_inputs,
+    sibling_state,
+)
 from walkit_data.parallel import run_all
 from walkit_data.sync.files import ListedTrial, read_synced_index
 from walkit_data.sync.frames import FrameReader
@@ -65,22 +93,36 @@ FPS = int(CAMERA_RATE_HZ)
 CHUNKS_SIZE = 1000
 RGB_KEY = "observation.images.rgb"
 DEPTH_KEY = "observation.images.depth"
+VIDEO_KEYS = (RGB_KEY, DEPTH_KEY)
+STATE_KEY = "observation.state"
+STATE_VALID_KEY = "observation.state_valid"
+ACTION_VALID_KEY = "observation.action_valid"
 STATE_NAMES = ("v_odom", "w_odom", *CONTACT_COLUMNS)
 ACTION_NAMES = ("v_ref", "w_ref")
 LABEL_KEYS = ("label", "label_joy", "label_vel", "label_xsens")
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+DEPTH_MM_PATH = "depth_mm/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+DEPTH_MM_COLUMN = "depth_mm"
 EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
-STAGING_DIR = ".episodes"
+CARD_FILE = "README.md"
+STAGING_DIR = "episodes"  # inside the sibling bookkeeping folder
+LEGACY_STAGING_DIR = ".episodes"  # inside the dataset folder, before the sibling folder
 EPISODE_FILE = "episode.json"
 ROWS_FILE = "rows.parquet"
-VIDEO_FILE = "rgb.mp4"
+DEPTH_FILE = "depth_mm.parquet"
+VIDEO_FILES = {RGB_KEY: "rgb.mp4", DEPTH_KEY: "depth.mp4"}
 VIDEO_CODEC = "libx264"  # PyAV's wheel encodes H.264 here; LeRobot decodes it with PyAV too
 VIDEO_CRF = 18
 VIDEO_GOP = 10  # a key frame every 1/3 s: LeRobot seeks to each sample's timestamp
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
+# The depth visualisation's range: 1 + 254 · min(mm, range) / range; 0 = no reading. The
+# walker's camera looks down at the user's legs from 0.40 m: what it sees lies within 3 m.
+DEPTH_RANGE_MM = 3000
+DEPTH_SATURATION_MM = 65_000  # at or above: saturated (sunlight), as the masks take it
 
 Array = npt.NDArray[Any]
+Stats = dict[str, list[Any]]
 
 
 @dataclass(frozen=True)
@@ -88,7 +130,7 @@ class LerobotTask:
     """One trial to export (picklable for the worker processes)."""
 
     trial: ListedTrial
-    staging: Path  # out/.episodes/S01_T01
+    staging: Path  # out.walkit-data/episodes/S01_T01
     force: bool = False
 
 
@@ -102,7 +144,7 @@ class StagedEpisode:
     length: int
     task: str
     shape: tuple[int, int]  # image height, width
-    image_stats: dict[str, dict[str, list[Any]]]
+    image_stats: dict[str, Stats]
     reused: bool
 
 
@@ -142,7 +184,8 @@ def export_lerobot(
 
     Args:
         synced: the synced/ folder (labelled by `walkit-data label-qc`).
-        out: the dataset folder to write (claimed for `export-lerobot`).
+        out: the dataset folder to write (claimed for `export-lerobot`; its marker, lock and
+            episode cache live beside it, in `<out>.walkit-data/`).
         splits: the subject-wise splits (info.json `splits`).
         jobs: worker processes.
         force: re-encode every trial, and take over a folder exported from another synced/.
@@ -154,14 +197,24 @@ def export_lerobot(
     Raises:
         InputMissingError: synced/ does not exist.
         ExtraMissingError: PyAV is not installed.
-        OutputRefusedError: `out` may not be written.
+        OutputRefusedError: `out` (or its bookkeeping folder) may not be written.
+        OutputBusyError: another run is writing it.
     """
     require("av")
     started = time.monotonic()
     splits = splits or Splits()
     listed = read_synced_index(synced)
     summary = LerobotSummary(out=out)
-    with own_output(out, Stage.EXPORT_LEROBOT, inputs=[synced], force=force) as claim:
+    state = sibling_state(out)
+    move_legacy_bookkeeping(Path(out), state)
+    with own_output(
+        out,
+        Stage.EXPORT_LEROBOT,
+        inputs=[synced],
+        reads=recorded_inputs(Path(synced)),  # raw/: the images come from it
+        force=force,
+        state=state,
+    ) as claim:
         usable = []
         for trial in listed:
             problem = trial.problem()
@@ -172,8 +225,8 @@ def export_lerobot(
                 summary.errors.append(f"{trial.name}: {problem}")
             else:
                 usable.append(trial)
-        tasks = [LerobotTask(t, out / STAGING_DIR / _staging_name(t), force) for t in usable]
-        claim.note_written([f"{STAGING_DIR}/{_staging_name(t)}" for t in usable])
+        staging = state / STAGING_DIR
+        tasks = [LerobotTask(t, staging / _staging_name(t), force) for t in usable]
         outcomes = run_all(
             stage_episode,
             tasks,
@@ -192,20 +245,63 @@ def export_lerobot(
                 summary.failed += 1
                 summary.errors.append(named_error(outcome.item.trial, outcome.error))
         if staged:
-            summary.frames = assemble(out, staged, claim)
+            summary.frames = assemble(out, staged, claim, splits)
             summary.episodes = len(staged)
         else:  # no trial left: an earlier export's files would pass for this one's
             _remove_own(out, claim, claim.files)
             claim.settle(set())
+        # The cache of trials that are no longer exported (the sibling folder is the stage's).
+        kept = {episode.folder.name for _, episode in staged}
+        if staging.is_dir():
+            for folder in sorted(staging.iterdir()):
+                if folder.is_dir() and folder.name not in kept and not folder.name.startswith("."):
+                    shutil.rmtree(folder)
     summary.seconds = time.monotonic() - started
     return summary
+
+
+def move_legacy_bookkeeping(out: Path, state: Path) -> None:
+    """Move an earlier walkit-data's marker and episode cache out of the dataset folder.
+
+    Before the sibling bookkeeping folder, `export lerobot` kept `.walkit-data*` and
+    `.episodes/` inside `out`. When `out` holds such a marker of this stage and `state` has
+    none yet, the marker (without its `.episodes/...` entries) and the cache move to `state`,
+    under the old folder's lock; anything else is left for `own_output` to judge.
+
+    Raises:
+        OutputBusyError: an earlier walkit-data still holds the folder's lock.
+    """
+    legacy = out / MARKER_FILE
+    try:
+        payload = json.loads(legacy.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    if not isinstance(payload, dict) or payload.get("stage") != str(Stage.EXPORT_LEROBOT):
+        return
+    if (state / MARKER_FILE).exists():
+        return
+    with lock_folder(out, Stage.EXPORT_LEROBOT):
+        state.mkdir(parents=True, exist_ok=True)
+        files = payload.get("files")
+        if isinstance(files, list):
+            payload["files"] = [
+                str(name) for name in files if not str(name).startswith(LEGACY_STAGING_DIR)
+            ]
+        cache = out / LEGACY_STAGING_DIR
+        if cache.is_dir() and not (state / STAGING_DIR).exists():
+            os.replace(cache, state / STAGING_DIR)
+        write_json(state / MARKER_FILE, payload)
+        legacy.unlink()
+    for name in (LOCK_FILE, HOLDER_FILE):
+        (out / name).unlink(missing_ok=True)
 
 
 # --- one trial -----------------------------------------------------------------------------------
 
 
 def stage_episode(task: LerobotTask) -> StagedEpisode:
-    """Write one trial's rows, video and summary to its staging folder (reused when unchanged).
+    """Write one trial's rows, videos, exact depth and summary to its staging folder (reused
+    when unchanged).
 
     Raises:
         ExportFailedError: a synced file is missing or inconsistent, or a frame has no image.
@@ -229,13 +325,26 @@ def stage_episode(task: LerobotTask) -> StagedEpisode:
                 trial=trial.name,
             )
     with atomic_dir(task.staging) as folder:
+        depth_png: list[bytes] = []
         with FrameReader(task.trial.path) as reader:
             shape, rgb_stats = _encode_video(
-                reader, list(frames["rgb_ref"]), folder / VIDEO_FILE, trial.name
+                _checked_rgb(reader, list(frames["rgb_ref"]), trial.name),
+                folder / VIDEO_FILES[RGB_KEY],
+                trial.name,
             )
-            depth_png, depth_stats = _encode_depth(reader, list(frames["depth_ref"]), trial.name)
-        rows = _episode_rows(frames, depth_png)
-        pq.write_table(rows, folder / ROWS_FILE)
+            depth_shape, depth_stats = _encode_video(
+                _depth_frames(reader, list(frames["depth_ref"]), trial.name, depth_png),
+                folder / VIDEO_FILES[DEPTH_KEY],
+                trial.name,
+            )
+        if depth_shape != shape:
+            raise ExportFailedError(
+                f"depth frames are {depth_shape[1]}x{depth_shape[0]}, the RGB frames "
+                f"{shape[1]}x{shape[0]}: one LeRobot episode holds one image size",
+                trial=trial.name,
+            )
+        pq.write_table(_episode_rows(frames), folder / ROWS_FILE)
+        pq.write_table(_depth_rows(frames, trial, depth_png), folder / DEPTH_FILE)
         image_stats = {RGB_KEY: rgb_stats, DEPTH_KEY: depth_stats}
         write_json(
             folder / EPISODE_FILE,
@@ -265,7 +374,11 @@ def stage_episode(task: LerobotTask) -> StagedEpisode:
 def _read_staged(folder: Path) -> tuple[StagedEpisode, str] | None:
     try:
         payload = json.loads((folder / EPISODE_FILE).read_text(encoding="utf-8"))
-        if not ((folder / ROWS_FILE).is_file() and (folder / VIDEO_FILE).is_file()):
+        needed = [ROWS_FILE, DEPTH_FILE, *VIDEO_FILES.values()]
+        if not all((folder / name).is_file() for name in needed):
+            return None  # an earlier layout's cache: exported again
+        image_stats = dict(payload["image_stats"])
+        if set(image_stats) != set(VIDEO_KEYS):
             return None
         episode = StagedEpisode(
             str(payload["subject"]),
@@ -274,7 +387,7 @@ def _read_staged(folder: Path) -> tuple[StagedEpisode, str] | None:
             int(payload["length"]),
             str(payload["task"]),
             (int(payload["shape"][0]), int(payload["shape"][1])),
-            dict(payload["image_stats"]),
+            image_stats,
             reused=True,
         )
         return episode, str(payload["source_digest"])
@@ -301,63 +414,101 @@ def _in_row_order(
         raise ExportFailedError(f"frame {refs[next_row]} was not read", trial=trial)
 
 
-class _ChannelStats:
-    """Running min/max/mean/std per channel, of images scaled by `scale`."""
+def _checked_rgb(reader: FrameReader, refs: Sequence[str], trial: str) -> Iterator[Array]:
+    """The RGB frames in row order, each checked to be 8-bit RGB."""
+    for row, image in _in_row_order(reader, refs, trial):
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ExportFailedError(f"frame {refs[row]} is not an 8-bit RGB image", trial=trial)
+        yield image
 
-    def __init__(self, scale: float) -> None:
-        self.scale = scale
-        self.count = 0
-        self.total: Array | None = None
-        self.squares: Array | None = None
-        self.low: Array | None = None
-        self.high: Array | None = None
+
+def _depth_frames(
+    reader: FrameReader, refs: Sequence[str], trial: str, exact_png: list[bytes]
+) -> Iterator[Array]:
+    """The depth visualisation of each frame in row order; its exact 16-bit PNG goes to
+    `exact_png` (the same order)."""
+    for row, image in _in_row_order(reader, refs, trial):
+        depth = image if image.ndim == 2 else image[..., 0]
+        if depth.dtype != np.uint16:
+            raise ExportFailedError(f"frame {refs[row]} is not 16-bit depth", trial=trial)
+        ok, png = cv2.imencode(".png", depth, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        if not ok:
+            raise ExportFailedError(f"frame {refs[row]}: PNG encoding failed", trial=trial)
+        exact_png.append(png.tobytes())
+        yield depth_visual(depth)
+
+
+def depth_visual(depth_mm: Array) -> Array:
+    """The grey (H, W, 3) uint8 picture of a depth image: 0 where there is no reading (0 mm or
+    saturated), else 1 + 254 · min(depth, DEPTH_RANGE_MM) / DEPTH_RANGE_MM, rounded."""
+    depth = np.asarray(depth_mm)
+    valid = (depth > 0) & (depth < DEPTH_SATURATION_MM)
+    scaled = 1.0 + 254.0 * np.minimum(depth, DEPTH_RANGE_MM).astype(np.float64) / DEPTH_RANGE_MM
+    grey = np.where(valid, np.rint(scaled), 0.0).astype(np.uint8)
+    return np.repeat(grey[..., None], 3, axis=2)
+
+
+class ByteImageStats:
+    """Exact per-channel stats of 8-bit images from 256-bin histograms, scaled to [0, 1] as
+    LeRobot's are: min, max, mean, std and the quantiles, each shaped (C, 1, 1)."""
+
+    def __init__(self) -> None:
+        self.histogram: Array | None = None  # (channels, 256) pixel counts
+        self.frames = 0
 
     def add(self, image: Array) -> None:
-        pixels = image.reshape(-1, image.shape[-1] if image.ndim == 3 else 1).astype(np.float64)
-        pixels /= self.scale
-        if self.total is None:
-            self.total = pixels.sum(axis=0)
-            self.squares = (pixels**2).sum(axis=0)
-            self.low, self.high = pixels.min(axis=0), pixels.max(axis=0)
-        else:
-            assert self.squares is not None and self.low is not None and self.high is not None
-            self.total += pixels.sum(axis=0)
-            self.squares += (pixels**2).sum(axis=0)
-            self.low = np.minimum(self.low, pixels.min(axis=0))
-            self.high = np.maximum(self.high, pixels.max(axis=0))
-        self.count += len(pixels)
+        channels = image.reshape(-1, image.shape[-1] if image.ndim == 3 else 1)
+        counts = np.stack(
+            [np.bincount(channels[:, c], minlength=256) for c in range(channels.shape[1])]
+        ).astype(np.int64)
+        self.histogram = counts if self.histogram is None else self.histogram + counts
+        self.frames += 1
 
-    def as_dict(self, frames: int) -> dict[str, list[Any]]:
-        """LeRobot's image stats: per channel, shaped (C, 1, 1); count in frames."""
-        assert self.total is not None and self.squares is not None
-        assert self.low is not None and self.high is not None
-        mean = self.total / self.count
-        std = np.sqrt(np.maximum(self.squares / self.count - mean**2, 0.0))
-
-        def shaped(values: Array) -> list[Any]:
-            return [[[float(v)]] for v in values]
-
-        return {
-            "min": shaped(self.low),
-            "max": shaped(self.high),
-            "mean": shaped(mean),
-            "std": shaped(std),
-            "count": [frames],
-        }
+    def as_dict(self) -> Stats:
+        if self.histogram is None:
+            raise ValueError("no image was added")
+        values = np.arange(256, dtype=np.float64) / 255.0
+        stats: dict[str, list[float]] = {name: [] for name in ("min", "max", "mean", "std")}
+        quantiles: dict[str, list[float]] = {_quantile_key(q): [] for q in QUANTILES}
+        for counts in self.histogram:
+            present = np.flatnonzero(counts)
+            total = float(counts.sum())
+            mean = float((counts * values).sum() / total)
+            stats["min"].append(float(values[present[0]]))
+            stats["max"].append(float(values[present[-1]]))
+            stats["mean"].append(mean)
+            stats["std"].append(float(np.sqrt((counts * (values - mean) ** 2).sum() / total)))
+            for q in QUANTILES:
+                quantiles[_quantile_key(q)].append(_histogram_quantile(counts, values, q))
+        shaped: Stats = {key: [[[v]] for v in column] for key, column in stats.items()}
+        shaped.update({key: [[[v]] for v in column] for key, column in quantiles.items()})
+        shaped["count"] = [self.frames]
+        return shaped
 
 
-def _encode_video(
-    reader: FrameReader, refs: Sequence[str], path: Path, trial: str
-) -> tuple[tuple[int, int], dict[str, list[Any]]]:
+def _quantile_key(q: float) -> str:
+    return f"q{round(q * 100):02d}"
+
+
+def _histogram_quantile(counts: Array, values: Array, q: float) -> float:
+    """numpy's default (linear) quantile of the pixels a histogram counts."""
+    position = q * (float(counts.sum()) - 1.0)
+    below = int(np.floor(position))
+    cumulative = np.cumsum(counts)
+    low = values[int(np.searchsorted(cumulative, below, side="right"))]
+    high = values[int(np.searchsorted(cumulative, below + 1, side="right"))]
+    return float(low + (position - below) * (high - low))
+
+
+def _encode_video(images: Iterator[Array], path: Path, trial: str) -> tuple[tuple[int, int], Stats]:
+    """Encode 8-bit RGB frames as H.264 yuv420p at FPS; their size and exact stats."""
     av = require("av")
-    stats = _ChannelStats(255.0)
+    stats = ByteImageStats()
     shape: tuple[int, int] | None = None
     container = av.open(str(path), mode="w")
     try:
         stream = None
-        for row, image in _in_row_order(reader, refs, trial):
-            if image.ndim != 3 or image.shape[2] != 3:
-                raise ExportFailedError(f"frame {refs[row]} is not an RGB image", trial=trial)
+        for row, image in enumerate(images):
             if shape is None:
                 shape = (int(image.shape[0]), int(image.shape[1]))
                 if shape[0] % 2 or shape[1] % 2:
@@ -371,7 +522,7 @@ def _encode_video(
                 stream.options = {"crf": str(VIDEO_CRF), "g": str(VIDEO_GOP)}
             elif image.shape[:2] != shape:
                 raise ExportFailedError(
-                    f"frame {refs[row]} is {image.shape[1]}x{image.shape[0]}, "
+                    f"frame {row} is {image.shape[1]}x{image.shape[0]}, "
                     f"not {shape[1]}x{shape[0]} like the first frame",
                     trial=trial,
                 )
@@ -385,47 +536,65 @@ def _encode_video(
         container.mux(stream.encode(None))
     finally:
         container.close()
-    return shape, stats.as_dict(len(refs))
+    return shape, stats.as_dict()
 
 
-def _encode_depth(
-    reader: FrameReader, refs: Sequence[str], trial: str
-) -> tuple[list[bytes], dict[str, list[Any]]]:
-    stats = _ChannelStats(1.0)  # depth stats stay in mm
-    encoded: list[bytes] = []
-    for row, image in _in_row_order(reader, refs, trial):
-        depth = image if image.ndim == 2 else image[..., 0]
-        if depth.dtype != np.uint16:
-            raise ExportFailedError(f"frame {refs[row]} is not 16-bit depth", trial=trial)
-        ok, png = cv2.imencode(".png", depth, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-        if not ok:
-            raise ExportFailedError(f"frame {refs[row]}: PNG encoding failed", trial=trial)
-        encoded.append(png.tobytes())
-        stats.add(depth[..., None])
-    return encoded, stats.as_dict(len(refs))
+def _validity(values: pd.DataFrame, minus_one_unknown: Sequence[str] = ()) -> Array:
+    """(N, D) float32: 1.0 where a value is known, 0.0 where it is null (or -1 in one of the
+    `minus_one_unknown` columns)."""
+    numbers = values.astype("float64")
+    unknown = numbers.isna().to_numpy()
+    for column, name in enumerate(numbers.columns):
+        if name in minus_one_unknown:
+            unknown[:, column] |= numbers[name].to_numpy() == -1.0
+    return (~unknown).astype(np.float32)
 
 
-def _episode_rows(frames: pd.DataFrame, depth_png: list[bytes]) -> pa.Table:
-    """The frame rows of one episode, without the dataset-wide indices (set when assembled)."""
+def _episode_rows(frames: pd.DataFrame) -> pa.Table:
+    """The frame rows of one episode, without the dataset-wide indices (set when assembled).
+
+    Unknown values (null velocity or reference, contact -1) are 0 in `observation.state` and
+    `action`, and 0 in their validity masks (1 where known)."""
     n = len(frames)
-    # float64 first: nullable columns (a null contact or velocity) become NaN, not an error
-    state = frames[list(STATE_NAMES)].astype("float64").to_numpy(np.float32)
-    action = frames[list(ACTION_NAMES)].astype("float64").to_numpy(np.float32)
+    state_frame = frames[list(STATE_NAMES)].astype("float64")
+    state_valid = _validity(state_frame, CONTACT_COLUMNS)
+    action_frame = frames[list(ACTION_NAMES)].astype("float64")
+    action_valid = _validity(action_frame)
+    state = np.where(state_valid > 0, state_frame.to_numpy(np.float64), 0.0).astype(np.float32)
+    action = np.where(action_valid > 0, action_frame.to_numpy(np.float64), 0.0).astype(np.float32)
     columns: dict[str, pa.Array] = {
         "frame_index": pa.array(np.arange(n, dtype=np.int64)),
         "timestamp": pa.array(np.arange(n, dtype=np.float32) / np.float32(FPS)),
         "t_ns": pa.array(frames["t_ns"].to_numpy(np.int64)),
-        "observation.state": _fixed_list(state),
+        STATE_KEY: _fixed_list(state),
+        STATE_VALID_KEY: _fixed_list(state_valid),
         "action": _fixed_list(action),
-        DEPTH_KEY: pa.array(
-            [{"bytes": png, "path": None} for png in depth_png],
-            type=pa.struct([("bytes", pa.binary()), ("path", pa.string())]),
-        ),
+        ACTION_VALID_KEY: _fixed_list(action_valid),
     }
     for key in LABEL_KEYS:  # a null label is "no label", -1, as in the contracts
         values = frames[key].astype("float64").fillna(NO_LABEL)
         columns[key] = pa.array(values.to_numpy(np.int64))
     return pa.table(columns)
+
+
+def _depth_rows(frames: pd.DataFrame, trial: LabelledTrial, depth_png: list[bytes]) -> pa.Table:
+    """The exact depth of one episode: subject, trial, frame_index (the trial's), t_ns and the
+    16-bit PNG (mm) as the Hugging Face Image struct; the indices are added when assembled."""
+    n = len(frames)
+    if len(depth_png) != n:
+        raise ExportFailedError(f"{len(depth_png)} depth images for {n} frames", trial=trial.name)
+    return pa.table(
+        {
+            "subject": pa.array([trial.synced.subject] * n, type=pa.string()),
+            "trial": pa.array([trial.synced.trial] * n, type=pa.string()),
+            "trial_frame_index": pa.array(frames["frame_index"].to_numpy(np.int64)),
+            "t_ns": pa.array(frames["t_ns"].to_numpy(np.int64)),
+            DEPTH_MM_COLUMN: pa.array(
+                [{"bytes": png, "path": None} for png in depth_png],
+                type=pa.struct([("bytes", pa.binary()), ("path", pa.string())]),
+            ),
+        }
+    )
 
 
 def _fixed_list(values: Array) -> pa.FixedSizeListArray:
@@ -436,59 +605,104 @@ def _fixed_list(values: Array) -> pa.FixedSizeListArray:
 # --- the dataset ---------------------------------------------------------------------------------
 
 
-def _numeric_stats(values: Array) -> dict[str, list[Any]]:
-    """LeRobot's stats of an (N, D) array: per dimension, NaN ignored; count in frames."""
+def _numeric_stats(values: Array) -> Stats:
+    """LeRobot's stats of an (N, D) array: per dimension; count in frames."""
     values = values.reshape(len(values), -1).astype(np.float64)
-    stats: dict[str, list[Any]] = {
-        "min": np.nanmin(values, axis=0).tolist(),
-        "max": np.nanmax(values, axis=0).tolist(),
-        "mean": np.nanmean(values, axis=0).tolist(),
-        "std": np.nanstd(values, axis=0).tolist(),
+    stats: Stats = {
+        "min": values.min(axis=0).tolist(),
+        "max": values.max(axis=0).tolist(),
+        "mean": values.mean(axis=0).tolist(),
+        "std": values.std(axis=0).tolist(),
         "count": [len(values)],
     }
     for q in QUANTILES:
-        stats[f"q{round(q * 100):02d}"] = np.nanquantile(values, q, axis=0).tolist()
+        stats[_quantile_key(q)] = np.quantile(values, q, axis=0).tolist()
     return stats
 
 
-def _merge_image_stats(parts: list[dict[str, list[Any]]]) -> dict[str, list[Any]]:
+def _merge_image_stats(parts: list[Stats]) -> Stats:
+    """The dataset's image stats from the episodes', as LeRobot's `aggregate_stats` merges them
+    (exact min, max, mean and std; quantiles weighted by frames); shaped (C, 1, 1)."""
     counts = np.array([part["count"][0] for part in parts], dtype=np.float64)
-    means = np.array([part["mean"] for part in parts], dtype=np.float64)
-    stds = np.array([part["std"] for part in parts], dtype=np.float64)
     weights = (counts / counts.sum())[:, None, None, None]
-    mean = (means * weights).sum(axis=0)
-    variance = ((stds**2 + (means - mean) ** 2) * weights).sum(axis=0)
-    return {
-        "min": np.min([part["min"] for part in parts], axis=0).tolist(),
-        "max": np.max([part["max"] for part in parts], axis=0).tolist(),
+
+    def stacked(key: str) -> Array:
+        return np.array([part[key] for part in parts], dtype=np.float64)
+
+    mean = (stacked("mean") * weights).sum(axis=0)
+    variance = ((stacked("std") ** 2 + (stacked("mean") - mean) ** 2) * weights).sum(axis=0)
+    merged: Stats = {
+        "min": stacked("min").min(axis=0).tolist(),
+        "max": stacked("max").max(axis=0).tolist(),
         "mean": mean.tolist(),
         "std": np.sqrt(variance).tolist(),
         "count": [int(counts.sum())],
     }
+    for q in QUANTILES:
+        merged[_quantile_key(q)] = (stacked(_quantile_key(q)) * weights).sum(axis=0).tolist()
+    return merged
 
 
-def _hf_metadata(state_len: int, action_len: int) -> dict[bytes, bytes]:
-    """The `huggingface` schema metadata, so `datasets` reads depth as an Image feature."""
+def _value(dtype: str) -> dict[str, str]:
+    return {"dtype": dtype, "_type": "Value"}
 
-    def value(dtype: str) -> dict[str, str]:
-        return {"dtype": dtype, "_type": "Value"}
 
-    def sequence(length: int) -> dict[str, Any]:
-        return {"feature": value("float32"), "length": length, "_type": "Sequence"}
+def _sequence(length: int) -> dict[str, Any]:
+    return {"feature": _value("float32"), "length": length, "_type": "Sequence"}
 
-    features: dict[str, Any] = {
-        "index": value("int64"),
-        "episode_index": value("int64"),
-        "frame_index": value("int64"),
-        "timestamp": value("float32"),
-        "task_index": value("int64"),
-        "t_ns": value("int64"),
-        "observation.state": sequence(state_len),
-        "action": sequence(action_len),
-        DEPTH_KEY: {"_type": "Image"},
-        **{key: value("int64") for key in LABEL_KEYS},
+
+def hf_data_features() -> dict[str, Any]:
+    """The `datasets` features of the data/ rows (also the Parquet `huggingface` metadata)."""
+    return {
+        "index": _value("int64"),
+        "episode_index": _value("int64"),
+        "frame_index": _value("int64"),
+        "timestamp": _value("float32"),
+        "task_index": _value("int64"),
+        "t_ns": _value("int64"),
+        STATE_KEY: _sequence(len(STATE_NAMES)),
+        STATE_VALID_KEY: _sequence(len(STATE_NAMES)),
+        "action": _sequence(len(ACTION_NAMES)),
+        ACTION_VALID_KEY: _sequence(len(ACTION_NAMES)),
+        **{key: _value("int64") for key in LABEL_KEYS},
     }
+
+
+def hf_depth_features() -> dict[str, Any]:
+    """The `datasets` features of the depth_mm/ rows: the PNG is an Image (16-bit, mm)."""
+    return {
+        "index": _value("int64"),
+        "episode_index": _value("int64"),
+        "frame_index": _value("int64"),
+        "subject": _value("string"),
+        "trial": _value("string"),
+        "trial_frame_index": _value("int64"),
+        "t_ns": _value("int64"),
+        DEPTH_MM_COLUMN: {"_type": "Image"},
+    }
+
+
+def _hf_metadata(features: dict[str, Any]) -> dict[bytes, bytes]:
     return {b"huggingface": json.dumps({"info": {"features": features}}).encode()}
+
+
+def _video_feature(height: int, width: int, extra: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "dtype": "video",
+        "shape": [height, width, 3],
+        "names": ["height", "width", "channels"],
+        "info": {
+            "video.height": height,
+            "video.width": width,
+            "video.codec": "h264",
+            "video.pix_fmt": "yuv420p",
+            "video.is_depth_map": False,
+            "video.fps": FPS,
+            "video.channels": 3,
+            "has_audio": False,
+            **extra,
+        },
+    }
 
 
 def _features(shape: tuple[int, int]) -> dict[str, Any]:
@@ -498,34 +712,24 @@ def _features(shape: tuple[int, int]) -> dict[str, Any]:
     def scalar(dtype: str) -> dict[str, Any]:
         return {"dtype": dtype, "shape": [1], "names": None}
 
+    def vector(names: Sequence[str]) -> dict[str, Any]:
+        return {"dtype": "float32", "shape": [len(names)], "names": list(names)}
+
+    depth_info = {
+        "depth.encoding": (
+            f"grey 0 = no reading (0 mm or >= {DEPTH_SATURATION_MM} mm); else "
+            f"1 + 254 * min(depth_mm, {DEPTH_RANGE_MM}) / {DEPTH_RANGE_MM}, on all three channels"
+        ),
+        "depth.range_mm": DEPTH_RANGE_MM,
+        "depth.exact": f"{DEPTH_MM_PATH} ({DEPTH_MM_COLUMN}: 16-bit PNG, mm)",
+    }
     return {
-        RGB_KEY: {
-            "dtype": "video",
-            "shape": [height, width, 3],
-            "names": ["height", "width", "channels"],
-            "info": {
-                "video.height": height,
-                "video.width": width,
-                "video.codec": "h264",
-                "video.pix_fmt": "yuv420p",
-                "video.is_depth_map": False,
-                "video.fps": FPS,
-                "video.channels": 3,
-                "has_audio": False,
-            },
-        },
-        DEPTH_KEY: {
-            "dtype": "image",
-            "shape": [height, width, 1],
-            "names": ["height", "width", "channels"],
-            "info": {"encoding": "png 16-bit", "unit": "mm", "is_depth_map": True},
-        },
-        "observation.state": {
-            "dtype": "float32",
-            "shape": [len(STATE_NAMES)],
-            "names": list(STATE_NAMES),
-        },
-        "action": {"dtype": "float32", "shape": [len(ACTION_NAMES)], "names": list(ACTION_NAMES)},
+        RGB_KEY: _video_feature(height, width, {}),
+        DEPTH_KEY: _video_feature(height, width, depth_info),
+        STATE_KEY: vector(STATE_NAMES),
+        STATE_VALID_KEY: vector(STATE_NAMES),
+        "action": vector(ACTION_NAMES),
+        ACTION_VALID_KEY: vector(ACTION_NAMES),
         **{
             key: {**scalar("int64"), "info": {"classes": class_names, "no_label": -1}}
             for key in LABEL_KEYS
@@ -552,17 +756,21 @@ def _link_or_copy(source: Path, target: Path) -> None:
             shutil.copyfile(source, tmp)
 
 
-def assemble(out: Path, staged: list[tuple[str, StagedEpisode]], claim: OutputClaim) -> int:
+def assemble(
+    out: Path, staged: list[tuple[str, StagedEpisode]], claim: OutputClaim, splits: Splits
+) -> int:
     """Write the LeRobot files from the staged episodes; returns the number of frames.
 
     Episodes are ordered by split (train, validation, test), then subject and trial, so that
     info.json's `splits` are ranges of episode indices.
     """
+    from walkit_data.exports.lerobot_card import card_text
+
     staged, shape = _in_order(out, staged)
     tasks = sorted({episode.task for _, episode in staged})
     task_index = {task: i for i, task in enumerate(tasks)}
     written = _files_written(len(staged))
-    stale = claim.files - set(written) - {f"{STAGING_DIR}/{e.folder.name}" for _, e in staged}
+    stale = claim.files - set(written)
     claim.note_written(written)
     episodes: list[dict[str, Any]] = []
     numeric: dict[str, list[Array]] = {}
@@ -579,7 +787,7 @@ def assemble(out: Path, staged: list[tuple[str, StagedEpisode]], claim: OutputCl
     stats: dict[str, Any] = {
         key: _numeric_stats(np.concatenate(parts)) for key, parts in numeric.items()
     }
-    for key in (RGB_KEY, DEPTH_KEY):
+    for key in VIDEO_KEYS:
         stats[key] = _merge_image_stats([episode.image_stats[key] for _, episode in staged])
     with atomic_path(out / EPISODES_PATH) as tmp:
         pd.DataFrame(episodes).to_parquet(tmp, index=False)
@@ -592,8 +800,12 @@ def assemble(out: Path, staged: list[tuple[str, StagedEpisode]], claim: OutputCl
     info = _info(len(staged), first, len(tasks), split_ranges, shape)
     with atomic_path(out / "meta/info.json") as tmp:
         tmp.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+    subjects = {
+        split: sorted({e.subject for s, e in staged if s == split}) for split in split_ranges
+    }
+    write_text(out / CARD_FILE, card_text(info, tasks, subjects, splits))
     _remove_own(out, claim, stale)  # files of an earlier export that this one no longer has
-    claim.settle(set(written) | {f"{STAGING_DIR}/{e.folder.name}" for _, e in staged})
+    claim.settle(set(written))
     return first
 
 
@@ -615,20 +827,31 @@ def _in_order(
     return staged, shapes.pop()
 
 
-def _files_written(episodes: int) -> list[str]:
-    """Every file (and the staging folder) an export of this many episodes writes."""
-    written = [
-        STAGING_DIR,
-        "meta/info.json",
-        "meta/stats.json",
-        "meta/tasks.parquet",
-        EPISODES_PATH,
+def episode_files(number: int) -> list[str]:
+    """The files of episode `number`: its data rows, its two videos and its exact depth."""
+    chunk, file = divmod(number, CHUNKS_SIZE)
+    return [
+        DATA_PATH.format(chunk_index=chunk, file_index=file),
+        *(
+            VIDEO_PATH.format(video_key=key, chunk_index=chunk, file_index=file)
+            for key in VIDEO_KEYS
+        ),
+        DEPTH_MM_PATH.format(chunk_index=chunk, file_index=file),
     ]
+
+
+def _files_written(episodes: int) -> list[str]:
+    """Every file an export of this many episodes writes (relative to the dataset folder)."""
+    written = [CARD_FILE, "meta/info.json", "meta/stats.json", "meta/tasks.parquet", EPISODES_PATH]
     for number in range(episodes):
-        chunk, file = divmod(number, CHUNKS_SIZE)
-        written.append(DATA_PATH.format(chunk_index=chunk, file_index=file))
-        written.append(VIDEO_PATH.format(video_key=RGB_KEY, chunk_index=chunk, file_index=file))
+        written.extend(episode_files(number))
     return written
+
+
+def _with_indices(rows: pa.Table, number: int, first: int) -> pa.Table:
+    n = rows.num_rows
+    rows = rows.append_column("index", pa.array(np.arange(first, first + n, dtype=np.int64)))
+    return rows.append_column("episode_index", pa.array(np.full(n, number, dtype=np.int64)))
 
 
 def _write_episode(
@@ -639,27 +862,31 @@ def _write_episode(
     first: int,
     task_index: dict[str, int],
 ) -> tuple[dict[str, Any], dict[str, Array]]:
-    """Write one episode's data file and video; its episodes-table record and numeric columns."""
+    """Write one episode's files; its episodes-table record and numeric columns."""
     chunk, file = divmod(number, CHUNKS_SIZE)
+    data_name, rgb_name, depth_video_name, depth_name = episode_files(number)
     rows = pq.read_table(episode.folder / ROWS_FILE)
     n = rows.num_rows
     if n != episode.length:
         raise ExportFailedError(
             f"holds {n} rows, its summary {episode.length}", path=episode.folder / ROWS_FILE
         )
-    rows = rows.append_column("index", pa.array(np.arange(first, first + n, dtype=np.int64)))
-    rows = rows.append_column("episode_index", pa.array(np.full(n, number, dtype=np.int64)))
+    rows = _with_indices(rows, number, first)
     rows = rows.append_column(
         "task_index", pa.array(np.full(n, task_index[episode.task], dtype=np.int64))
     )
-    state_len = len(STATE_NAMES)
-    rows = rows.replace_schema_metadata(_hf_metadata(state_len, len(ACTION_NAMES)))
-    with atomic_path(out / DATA_PATH.format(chunk_index=chunk, file_index=file)) as tmp:
+    features = hf_data_features()
+    rows = rows.select(list(features)).replace_schema_metadata(_hf_metadata(features))
+    with atomic_path(out / data_name) as tmp:
         pq.write_table(rows, tmp)
-    _link_or_copy(
-        episode.folder / VIDEO_FILE,
-        out / VIDEO_PATH.format(video_key=RGB_KEY, chunk_index=chunk, file_index=file),
-    )
+    depth = _with_indices(pq.read_table(episode.folder / DEPTH_FILE), number, first)
+    depth = depth.append_column("frame_index", pa.array(np.arange(n, dtype=np.int64)))
+    depth_features = hf_depth_features()
+    depth = depth.select(list(depth_features)).replace_schema_metadata(_hf_metadata(depth_features))
+    with atomic_path(out / depth_name) as tmp:
+        pq.write_table(depth, tmp)
+    for key, name in ((RGB_KEY, rgb_name), (DEPTH_KEY, depth_video_name)):
+        _link_or_copy(episode.folder / VIDEO_FILES[key], out / name)
     record: dict[str, Any] = {
         "episode_index": number,
         "tasks": [episode.task],
@@ -668,23 +895,28 @@ def _write_episode(
         "data/file_index": file,
         "dataset_from_index": first,
         "dataset_to_index": first + n,
-        f"videos/{RGB_KEY}/chunk_index": chunk,
-        f"videos/{RGB_KEY}/file_index": file,
-        f"videos/{RGB_KEY}/from_timestamp": 0.0,
-        f"videos/{RGB_KEY}/to_timestamp": n / FPS,
-        "meta/episodes/chunk_index": 0,
-        "meta/episodes/file_index": 0,
-        "subject": episode.subject,
-        "trial": episode.trial,
-        "split": split,
     }
+    for key in VIDEO_KEYS:
+        record[f"videos/{key}/chunk_index"] = chunk
+        record[f"videos/{key}/file_index"] = file
+        record[f"videos/{key}/from_timestamp"] = 0.0
+        record[f"videos/{key}/to_timestamp"] = n / FPS
+    record.update(
+        {
+            "meta/episodes/chunk_index": 0,
+            "meta/episodes/file_index": 0,
+            "subject": episode.subject,
+            "trial": episode.trial,
+            "split": split,
+        }
+    )
     values = _numeric_columns(rows)
     for key, array in values.items():
         for stat, stat_value in _numeric_stats(array).items():
             record[f"stats/{key}/{stat}"] = stat_value
     for key, image_stat in episode.image_stats.items():
         for stat, stat_value in image_stat.items():
-            record[f"stats/{key}/{stat}"] = np.asarray(stat_value).reshape(-1).tolist()
+            record[f"stats/{key}/{stat}"] = stat_value  # (3, 1, 1) nested, as LeRobot's own
     return record, values
 
 
@@ -710,12 +942,16 @@ def _info(
         "data_path": DATA_PATH,
         "video_path": VIDEO_PATH,
         "features": _features(shape),
-        "walkit_data": {"version": __version__, "classes": list(CLASS_NAMES)},
+        "walkit_data": {
+            "version": __version__,
+            "classes": list(CLASS_NAMES),
+            "depth_mm_path": DEPTH_MM_PATH,
+        },
     }
 
 
 def _remove_own(out: Path, claim: OutputClaim, names: set[str]) -> None:
-    """Remove files and staging folders the marker lists as this stage's (never others)."""
+    """Remove files the marker lists as this stage's (never others)."""
     for name in sorted(names & claim.files):
         path = out / name
         if path.is_dir():
@@ -727,7 +963,7 @@ def _remove_own(out: Path, claim: OutputClaim, names: set[str]) -> None:
 def _numeric_columns(rows: pa.Table) -> dict[str, Array]:
     """The numeric features of an episode's rows as (N, D) arrays, for stats."""
     values: dict[str, Array] = {}
-    for key in ("observation.state", "action"):
+    for key in (STATE_KEY, STATE_VALID_KEY, "action", ACTION_VALID_KEY):
         column = rows.column(key).combine_chunks()
         width = column.type.list_size
         flat = column.flatten().to_numpy(zero_copy_only=False)
