@@ -272,6 +272,14 @@ def _check(
 ) -> OutputClaim:
     state_dir = out if state is None else state
     marker = _read_marker(state_dir / MARKER_FILE)
+    if marker is None and state is not None:
+        inside = _read_marker(out / MARKER_FILE)  # another stage's folder names its writer
+        if inside is not None and inside.get("stage") != str(stage):
+            raise OutputRefusedError(
+                f"written by walkit-data {inside.get('stage')}, not {stage}; "
+                "choose another folder",
+                path=out,
+            )
     if marker is None:
         if state is not None and _has_content(state):
             raise OutputRefusedError(

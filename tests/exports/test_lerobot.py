@@ -54,14 +54,17 @@ def test_layout_info_and_episode_count(exported: Path, labelled: Labelled) -> No
     assert info["data_path"] == "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
     assert info["features"][RGB]["dtype"] == "video"
     assert info["features"][RGB]["shape"] == [96, 96, 3]
-    assert info["features"][DEPTH]["dtype"] == "image"
+    assert info["features"][DEPTH]["dtype"] == "video"
+    assert info["features"][DEPTH]["shape"] == [96, 96, 3]
     assert info["features"]["observation.state"]["names"] == [
         "v_odom", "w_odom", "lh", "lt", "rh", "rt"
     ]  # fmt: skip
     assert info["features"]["action"]["names"] == ["v_ref", "w_ref"]
     for number in range(2):
         assert (exported / f"data/chunk-000/file-{number:03d}.parquet").is_file()
-        assert (exported / f"videos/{RGB}/chunk-000/file-{number:03d}.mp4").is_file()
+        assert (exported / f"depth_mm/chunk-000/file-{number:03d}.parquet").is_file()
+        for key in (RGB, DEPTH):
+            assert (exported / f"videos/{key}/chunk-000/file-{number:03d}.mp4").is_file()
     for name in (
         "meta/stats.json",
         "meta/tasks.parquet",
@@ -107,32 +110,69 @@ def test_data_rows_match_synced(exported: Path, labelled: Labelled) -> None:
         assert list(rows["t_ns"]) == list(frames["t_ns"])
         assert list(rows["label"]) == list(labels.loc[frames["frame_index"], "label"])
         assert list(rows["label_joy"]) == list(labels.loc[frames["frame_index"], "label_joy"])
-        action = np.stack(rows["action"].to_numpy())
-        assert np.allclose(action, frames[["v_ref", "w_ref"]].to_numpy(), equal_nan=True)
-        state = np.stack(rows["observation.state"].to_numpy())
-        source = frames[["v_odom", "w_odom", "lh", "lt", "rh", "rt"]].to_numpy(np.float64)
-        assert np.allclose(state, source, equal_nan=True)
+        # Unknown values (NaN, contact -1) are 0 with a 0 in the validity mask, else as synced.
+        for key, names in (("action", ["v_ref", "w_ref"]),
+                           ("observation.state", ["v_odom", "w_odom", "lh", "lt", "rh", "rt"])):  # fmt: skip
+            values = np.stack(rows[key].to_numpy()).astype(np.float64)
+            valid_key = "observation.action_valid" if key == "action" else f"{key}_valid"
+            valid = np.stack(rows[valid_key].to_numpy())
+            source = frames[names].astype("float64").to_numpy()
+            unknown = np.isnan(source)
+            if key != "action":
+                unknown[:, 2:] |= source[:, 2:] == -1
+            assert np.array_equal(valid, (~unknown).astype(np.float32))
+            assert np.array_equal(values[unknown], np.zeros(int(unknown.sum())))
+            assert np.allclose(values[~unknown], source[~unknown])
+            assert not np.isnan(values).any()
+            if key != "action":
+                assert set(np.unique(values[:, 2:])) <= {0.0, 1.0}  # contacts: no -1 as data
         task_name = json.loads((trial / "sync.json").read_text())["schedule"]["circuit"]
         assert tasks.index[rows["task_index"][0]].startswith(task_name)
         first += n
 
 
-def test_depth_is_lossless_through_datasets(exported: Path, labelled: Labelled) -> None:
-    """`datasets` reads the depth column as an Image feature: the 16-bit mm come back exact."""
+def test_depth_is_exact_in_depth_mm_through_datasets(exported: Path, labelled: Labelled) -> None:
+    """`datasets` reads depth_mm/'s PNG as an Image feature: the 16-bit mm come back exact."""
     datasets = pytest.importorskip("datasets")
     data = datasets.load_dataset(
-        "parquet", data_files=str(exported / "data/chunk-000/file-000.parquet"), split="train"
+        "parquet", data_files=str(exported / "depth_mm/chunk-000/file-000.parquet"), split="train"
     )
-    assert isinstance(data.features[DEPTH], datasets.Image)
+    assert isinstance(data.features["depth_mm"], datasets.Image)
     trial = _trials(labelled)[0]
     frames = pd.read_parquet(trial / "frames.parquet").sort_values("t_ns")
-    refs = list(frames["depth_ref"].iloc[[0, len(frames) // 2]])
+    rows = [0, len(frames) // 2, len(frames) - 1]
+    refs = list(frames["depth_ref"].iloc[rows])
     with FrameReader(trial) as reader:
         source = dict(reader.read(refs))
-    for position, ref in zip((0, len(frames) // 2), refs, strict=True):
-        decoded = np.asarray(data[position][DEPTH])
+    for row, ref in zip(rows, refs, strict=True):
+        decoded = np.asarray(data[row]["depth_mm"])
         assert decoded.shape == source[ref].shape
         assert np.array_equal(decoded.astype(np.uint16), source[ref])
+        assert data[row]["t_ns"] == frames["t_ns"].iloc[row]
+        assert data[row]["trial_frame_index"] == frames["frame_index"].iloc[row]
+        assert (data[row]["subject"], data[row]["trial"]) == (trial.parent.name, trial.name)
+        assert (data[row]["episode_index"], data[row]["frame_index"]) == (0, row)
+
+
+def test_depth_video_is_the_documented_grey_picture(exported: Path, labelled: Labelled) -> None:
+    import av
+
+    from walkit_data.exports.lerobot import DEPTH_RANGE_MM, depth_visual
+
+    picture = depth_visual(np.array([[0, 1, DEPTH_RANGE_MM // 2], [DEPTH_RANGE_MM, 9000, 65535]]))
+    assert picture.shape == (2, 3, 3) and picture.dtype == np.uint8
+    assert picture[..., 0].tolist() == [[0, 1, 128], [255, 255, 0]]  # 0 only where no reading
+    assert (picture[..., 0] == picture[..., 2]).all()
+    trial = _trials(labelled)[0]
+    frames = pd.read_parquet(trial / "frames.parquet").sort_values("t_ns")
+    with FrameReader(trial) as reader:
+        source = dict(reader.read(list(frames["depth_ref"])))
+    with av.open(str(exported / f"videos/{DEPTH}/chunk-000/file-000.mp4")) as container:
+        decoded = [frame.to_ndarray(format="rgb24") for frame in container.decode(video=0)]
+    assert len(decoded) == len(frames)
+    for row in range(0, len(frames), 60):
+        wanted = depth_visual(source[frames["depth_ref"].iloc[row]])
+        assert _psnr(decoded[row], wanted) > 30.0
 
 
 def test_video_has_every_frame_close_to_the_source(exported: Path, labelled: Labelled) -> None:
@@ -158,21 +198,40 @@ def test_stats_match_the_data(exported: Path) -> None:
         [pd.read_parquet(path) for path in sorted((exported / "data").glob("*/*.parquet"))]
     )
     state = np.stack(rows["observation.state"].to_numpy()).astype(np.float64)
-    assert np.allclose(stats["observation.state"]["mean"], np.nanmean(state, axis=0))
-    assert np.allclose(stats["observation.state"]["max"], np.nanmax(state, axis=0))
-    assert np.allclose(stats["observation.state"]["std"], np.nanstd(state, axis=0))
+    assert np.allclose(stats["observation.state"]["mean"], state.mean(axis=0))
+    assert np.allclose(stats["observation.state"]["max"], state.max(axis=0))
+    assert np.allclose(stats["observation.state"]["std"], state.std(axis=0))
+    assert np.allclose(stats["observation.state"]["q50"], np.quantile(state, 0.5, axis=0))
     assert stats["observation.state"]["count"] == [len(rows)]
     assert stats["label"]["min"] == [float(rows["label"].min())]
     assert stats["label"]["max"] == [float(rows["label"].max())]
-    # image stats: per channel, (3, 1, 1), in [0, 1]
+    # image stats: per channel, (3, 1, 1), in [0, 1], of the pictures the videos hold
+    for key in (RGB, DEPTH):
+        for name in ("min", "max", "mean", "std", "q01", "q50", "q99"):
+            assert np.asarray(stats[key][name]).shape == (3, 1, 1), (key, name)
+        assert stats[key]["count"] == [len(rows)]
     rgb = np.asarray(stats[RGB]["mean"])
-    assert rgb.shape == (3, 1, 1) and (rgb > 0).all() and (rgb < 1).all()
-    assert stats[RGB]["count"] == [len(rows)]
-    depth = np.stack(
-        [cv2.imdecode(np.frombuffer(value["bytes"], np.uint8), -1) for value in rows[DEPTH]]
-    ).astype(np.float64)
-    assert np.isclose(np.asarray(stats[DEPTH]["mean"]).item(), depth.mean())
-    assert np.isclose(np.asarray(stats[DEPTH]["max"]).item(), depth.max())
+    assert (rgb > 0).all() and (rgb < 1).all()
+    from walkit_data.exports.lerobot import depth_visual
+
+    depth = pd.concat(
+        [pd.read_parquet(path) for path in sorted((exported / "depth_mm").glob("*/*.parquet"))]
+    )
+    grey = np.stack(
+        [
+            depth_visual(cv2.imdecode(np.frombuffer(value["bytes"], np.uint8), -1))[..., 0]
+            for value in depth["depth_mm"]
+        ]
+    ).astype(np.float64) / 255.0
+    assert np.allclose(np.asarray(stats[DEPTH]["mean"]).ravel(), grey.mean())
+    assert np.allclose(np.asarray(stats[DEPTH]["std"]).ravel(), grey.std())
+    assert np.allclose(np.asarray(stats[DEPTH]["max"]).ravel(), grey.max())
+    # per episode, the quantiles are exact (the dataset's are LeRobot's frame-weighted mean)
+    episodes = pq.read_table(exported / "meta/episodes/chunk-000/file-000.parquet")
+    first = grey[depth["episode_index"].to_numpy() == 0]
+    q10 = np.array(episodes.column(f"stats/{DEPTH}/q10").to_pylist()[0])
+    assert q10.shape == (3, 1, 1)
+    assert np.allclose(q10, np.quantile(first, 0.10))
 
 
 def _as_second_subject(synced: Path) -> None:
@@ -292,7 +351,8 @@ def test_ctrl_c_leaves_nothing_half_written(labelled: Labelled, tmp_path: Path) 
     )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and process.poll() is None:
-        if (out / ".episodes").is_dir() and any((out / ".episodes").glob(".*.tmp")):
+        cache = tmp_path / "lerobot.walkit-data" / "episodes"
+        if cache.is_dir() and any(cache.glob(".*.tmp")):
             break
         time.sleep(0.05)
     assert process.poll() is None, "the export ended before it could be interrupted"
@@ -300,8 +360,75 @@ def test_ctrl_c_leaves_nothing_half_written(labelled: Labelled, tmp_path: Path) 
     _, stderr = process.communicate(timeout=60)
     assert process.returncode == 130, stderr
     assert "interrupted" in stderr
-    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
+    assert not [p for p in tmp_path.rglob("*") if p.name.endswith(".tmp")]
     assert not (out / "meta/info.json").exists()
     done = run_cli(*args)
     assert done.returncode == 0, done.stdout + done.stderr
     assert json.loads((out / "meta/info.json").read_text())["total_episodes"] == 2
+
+
+def test_the_folder_holds_only_the_dataset_and_its_card(exported: Path) -> None:
+    """The marker, lock and episode cache live beside the folder; `load_dataset` reads it."""
+    datasets = pytest.importorskip("datasets")
+    state = exported.parent / "lerobot.walkit-data"
+    assert sorted(p.name for p in exported.iterdir()) == [
+        "README.md", "data", "depth_mm", "meta", "videos"
+    ]  # fmt: skip
+    assert not [p for p in exported.rglob(".*")]
+    assert (state / ".walkit-data").is_file()
+    assert sorted(p.name for p in (state / "episodes").iterdir()) == ["S01_T01", "S01_T02"]
+    marker = json.loads((state / ".walkit-data").read_text())
+    assert marker["stage"] == "export-lerobot"
+    assert all(not name.startswith(".") for name in marker["files"])
+    card = (exported / "README.md").read_text()
+    header = card.split("---\n")[1]
+    assert '"license": "cc-by-4.0"' in header and '"LeRobot"' in header
+    assert '"path": "data/*/*.parquet"' in header
+    assert "License: CC-BY-4.0" in card
+    tasks = pd.read_parquet(exported / "meta/tasks.parquet")
+    assert all(f"- {task}\n" in card for task in tasks.index)
+    info = json.loads((exported / "meta/info.json").read_text())
+    assert all(f"| `{key}` |" in card for key in info["features"])
+    env_cache = exported.parent / "hf-cache"
+    frames = datasets.load_dataset(str(exported), cache_dir=str(env_cache))
+    assert list(frames) == ["train"] and len(frames["train"]) == info["total_frames"]
+    assert frames["train"].features["observation.state"].length == 6
+    by_split = datasets.load_dataset(str(exported), "subject_splits", cache_dir=str(env_cache))
+    assert {split: len(rows) for split, rows in by_split.items()} == {
+        "train": info["total_frames"]
+    }
+    depth = datasets.load_dataset(
+        str(exported), "depth_mm", split="train", cache_dir=str(env_cache)
+    )
+    assert np.asarray(depth[0]["depth_mm"]).dtype in (np.uint16, np.int32)
+
+
+def test_an_earlier_layout_moves_its_bookkeeping_beside(labelled: Labelled, tmp_path: Path) -> None:
+    """An export made when the marker and .episodes/ lived inside is taken over and tidied."""
+    out = tmp_path / "lerobot"
+    state = tmp_path / "lerobot.walkit-data"
+    args = ["export", "lerobot", str(labelled.synced), "--out", str(out), "--no-progress"]
+    assert run_cli(*args).returncode == 0
+    marker = json.loads((state / ".walkit-data").read_text())
+    marker["files"] = [*marker["files"], ".episodes", ".episodes/S01_T01"]
+    (out / ".walkit-data").write_text(json.dumps(marker))
+    (state / "episodes").rename(out / ".episodes")
+    shutil.rmtree(state)
+    again = run_cli(*args)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "(0 encoded, 2 unchanged)" in again.stdout  # the moved cache was reused
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]
+    moved = json.loads((state / ".walkit-data").read_text())
+    assert not [name for name in moved["files"] if name.startswith(".")]
+
+
+def test_a_foreign_bookkeeping_folder_is_refused(labelled: Labelled, tmp_path: Path) -> None:
+    out = tmp_path / "lerobot"
+    (tmp_path / "lerobot.walkit-data").mkdir()
+    (tmp_path / "lerobot.walkit-data" / "notes.txt").write_text("a person's file")
+    done = run_cli("export", "lerobot", str(labelled.synced), "--out", str(out))
+    assert done.returncode == 2
+    (line,) = done.stderr.strip().splitlines()
+    assert "lerobot.walkit-data" in line and "not written by walkit-data" in line
+    assert not out.exists()
+    assert (tmp_path / "lerobot.walkit-data" / "notes.txt").read_text() == "a person's file"
