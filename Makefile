@@ -3,8 +3,16 @@ PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# The real LeRobot (tests/exports/test_lerobot_real.py) in an environment of its own: it needs
+# torchvision, which does not import beside the CPU torch 2.13.0 above.
+LEROBOT_VENV := .venv-lerobot
+LEROBOT_BIN := $(LEROBOT_VENV)/bin
+LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
+LEROBOT_VERSION := 0.4.4
+# FFmpeg's shared libraries (Debian 12's FFmpeg 5.1), which torchcodec loads to decode videos.
+FFMPEG_LIBS := libavcodec59 libavformat59 libavutil57 libswscale6 libswresample4 libavdevice59 libavfilter8
 
-.PHONY: venv demo test lint typecheck pytest bench browser clean
+.PHONY: venv demo test lint typecheck pytest pytest-lerobot lerobot-venv ffmpeg-libs bench browser clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -15,6 +23,22 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 venv: $(STAMP)
+
+$(LEROBOT_STAMP): pyproject.toml
+	test -x $(LEROBOT_BIN)/python || $(PYTHON) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_BIN)/python -m pip install -q --upgrade pip
+	# The torch/torchvision pair that imports together (a CUDA build; it runs on the CPU).
+	$(LEROBOT_BIN)/python -m pip install -q 'torch==2.14.1' 'torchvision==0.29.1'
+	$(LEROBOT_BIN)/python -m pip install -q -e '.[dev,hf,export,lerobot-test]'
+	# Without its pins (torch<2.11, torchvision<0.26, datasets<5): over the pair above.
+	$(LEROBOT_BIN)/python -m pip install -q --no-deps 'lerobot==$(LEROBOT_VERSION)'
+	touch $(LEROBOT_STAMP)
+
+ffmpeg-libs:
+	@ldconfig -p | grep -q 'libavcodec\.so\.59' || \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(FFMPEG_LIBS) >/dev/null)
+
+lerobot-venv: $(LEROBOT_STAMP) ffmpeg-libs
 
 demo: $(STAMP)
 	$(BIN)/walkit-data demo
@@ -32,7 +56,10 @@ typecheck: $(STAMP)
 pytest: $(STAMP) browser
 	$(BIN)/pytest
 
-test: lint typecheck pytest
+pytest-lerobot: lerobot-venv
+	$(LEROBOT_BIN)/pytest tests/exports/test_lerobot_real.py
+
+test: lint typecheck pytest pytest-lerobot
 
 # `make bench` runs the quick set; `make bench BENCH="sync label_qc --full"` picks (python -m bench --list).
 BENCH ?=
@@ -40,4 +67,4 @@ bench: $(STAMP)
 	$(BIN)/python -m bench $(BENCH)
 
 clean:
-	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(LEROBOT_VENV) build dist src/*.egg-info .pytest_cache .mypy_cache .ruff_cache
