@@ -200,5 +200,128 @@ def test_nulls_in_synced_are_no_label_and_null(labelled: Labelled, tmp_path: Pat
     rows = pd.read_parquet(lerobot / "data/chunk-000/file-000.parquet")
     assert (rows["label_xsens"] == -1).sum() == int(unlabelled.sum())
     state = np.stack(rows["observation.state"].to_numpy())
-    assert np.isnan(state[0, 0])  # v_odom null -> NaN
-    assert np.isnan(state[:, 2]).sum() == int(frames["lh"].isna().sum())
+    valid = np.stack(rows["observation.state_valid"].to_numpy())
+    assert not np.isnan(state).any()  # unknown is 0 in the state and 0 in its mask
+    assert state[0, 0] == 0.0 and valid[0, 0] == 0.0  # v_odom null
+    assert (valid[:, 2] == 0).sum() == int(frames["lh"].isna().sum())
+    assert (state[valid[:, 2] == 0, 2] == 0).all()
+
+
+def _panels(node: Any) -> list[str]:
+    """The panel ids a Foxglove layout tree places."""
+    if isinstance(node, str):
+        return [node]
+    return [*_panels(node["first"]), *_panels(node["second"])]
+
+
+def test_the_layout_places_every_panel_it_configures(exported: Path) -> None:
+    layout = json.loads((exported / "foxglove-layout.json").read_text())
+    placed = _panels(layout["layout"])
+    assert sorted(placed) == sorted(layout["configById"])
+    assert "3D!scene" in placed
+
+
+@pytest.fixture(scope="module")
+def ros2_exported(labelled: Labelled, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("mcap-ros2") / "mcap"
+    done = run_cli(
+        "export", "mcap", str(labelled.synced), "--out", str(out), "--encoding", "ros2",
+        "--reports", str(labelled.reports), "--no-progress",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.stdout.startswith("export mcap: 2 written"), done.stdout
+    return out
+
+
+ROS2_TYPES = {
+    "/camera_lower/color/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
+    "/camera_lower/depth/image_raw/compressedDepth": "sensor_msgs/msg/CompressedImage",
+    "/camera_lower/color/camera_info": "sensor_msgs/msg/CameraInfo",
+    "/tf": "tf2_msgs/msg/TFMessage",
+    "/tf_static": "tf2_msgs/msg/TFMessage",
+    **{topic: "walkit_msgs/msg/Label" for topic in LABEL_TOPICS},
+    "/transitions": "walkit_msgs/msg/Transition",
+    "/events": "rcl_interfaces/msg/Log",
+    "/walker/velocity": "walkit_msgs/msg/Velocity",
+    "/xsens/contacts": "walkit_msgs/msg/FootContacts",
+    "/qc": "rcl_interfaces/msg/Log",
+}
+
+
+def test_ros2_mcap_reads_with_rosbags(ros2_exported: Path, labelled: Labelled) -> None:
+    """rosbags' reader with a plain ROS 2 type store: the walkit_msgs types come from the file."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    trial = next(t for t in read_synced_index(labelled.synced) if t.status == "ok")
+    frames = pd.read_parquet(trial.path / "frames.parquet").sort_values("t_ns")
+    labels = pd.read_parquet(trial.path / "labels.parquet").set_index("frame_index")
+    path = ros2_exported / f"{trial.subject}_{trial.trial}.mcap"
+    by_topic: dict[str, list[tuple[int, Any]]] = defaultdict(list)
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        assert {c.topic: c.msgtype for c in reader.connections} == ROS2_TYPES
+        for connection, t_ns, raw in reader.messages():
+            if connection.topic.startswith("/camera") and len(by_topic[connection.topic]) > 2:
+                continue  # three images are enough; the rest only counted below
+            by_topic[connection.topic].append((t_ns, reader.deserialize(raw, connection.msgtype)))
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    n = len(frames)
+    for topic in (*ROS2_TYPES.keys() - {"/tf_static", "/transitions", "/events", "/qc",
+                                         "/xsens/contacts"},):  # fmt: skip
+        assert counts[topic] == n, topic
+    assert counts["/tf_static"] == 1
+    final = [message.label for _, message in by_topic["/labels/final"]]
+    assert final == list(labels.loc[frames["frame_index"], "label"].fillna(-1).astype(int))
+    times = [t for t, _ in by_topic["/labels/final"]]
+    stamps = [
+        m.transforms[0].header.stamp.sec * 10**9 + m.transforms[0].header.stamp.nanosec
+        for _, m in by_topic["/tf"]
+    ]
+    assert times == list(frames["t_ns"]) == stamps
+    (_, static), = by_topic["/tf_static"]
+    assert static.transforms[0].child_frame_id == "camera_lower_optical_frame"
+    refs = list(frames["depth_ref"].iloc[:3])
+    with FrameReader(trial.path) as frames_reader:
+        source = dict(frames_reader.read(refs))
+    for (_, message), ref in zip(by_topic["/camera_lower/depth/image_raw/compressedDepth"], refs,
+                                 strict=True):  # fmt: skip
+        assert message.format == "16UC1; compressedDepth png"
+        depth = cv2.imdecode(np.frombuffer(bytes(message.data[12:]), np.uint8), -1)
+        assert depth.dtype == np.uint16 and np.array_equal(depth, source[ref])
+    (_, rgb), *_ = by_topic["/camera_lower/color/image_raw/compressed"]
+    assert rgb.format == "rgb8; jpeg compressed bgr8"
+    _, info = by_topic["/camera_lower/color/camera_info"][0]
+    assert (info.width, info.height, info.distortion_model) == (96, 96, "plumb_bob")
+    velocity = [m for _, m in by_topic["/walker/velocity"]]
+    v_ref = frames["v_ref"].to_numpy(np.float64)
+    assert np.allclose([m.v_ref for m in velocity], v_ref, equal_nan=True)
+    assert by_topic["/qc"] and all(m.name == "label-qc" for _, m in by_topic["/qc"])
+
+
+def test_ros2_mcap_reads_with_mcap_ros2_support(ros2_exported: Path, labelled: Labelled) -> None:
+    from mcap_ros2.decoder import DecoderFactory
+
+    trial = next(t for t in read_synced_index(labelled.synced) if t.status == "ok")
+    transitions = pd.read_parquet(trial.path / "transitions.parquet")
+    decoded: dict[str, list[Any]] = defaultdict(list)
+    with (ros2_exported / f"{trial.subject}_{trial.trial}.mcap").open("rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        for schema, channel, _, message in reader.iter_decoded_messages(log_time_order=True):
+            assert schema is not None and schema.encoding == "ros2msg"
+            assert channel.message_encoding == "cdr"
+            assert schema.name == ROS2_TYPES[channel.topic]
+            decoded[channel.topic].append(message)
+    assert len(decoded["/transitions"]) == len(transitions)
+    first = decoded["/transitions"][0]
+    assert first.stream in set(transitions["stream"]) and first.from_name in CLASS_NAMES_OR_NONE
+    contacts = decoded["/xsens/contacts"][0]
+    assert {contacts.lh, contacts.lt, contacts.rh, contacts.rt} <= {-1, 0, 1}
+    tf = decoded["/tf"][-1].transforms[0]
+    assert (tf.header.frame_id, tf.child_frame_id) == ("odom", "base_link")
+    layout = json.loads((ros2_exported / "foxglove-layout.json").read_text())
+    shown = json.dumps(layout["configById"])
+    assert "/camera_lower/color/image_raw/compressed" in shown
+
+
+CLASS_NAMES_OR_NONE = {"STOP", "WALK", "TR", "TL", "none"}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -22,6 +23,13 @@ from walkit_data.commands.options import (
 
 if TYPE_CHECKING:
     from walkit_data.exports.common import Splits
+
+class McapEncoding(StrEnum):
+    """How `export mcap` encodes its messages."""
+
+    json = "json"
+    ros2 = "ros2"
+
 
 export_app = typer.Typer(help="Exports to other tools.", no_args_is_help=True)
 
@@ -93,6 +101,11 @@ def export_mcap_command(
     hfov_deg: float = typer.Option(
         75.0, "--hfov-deg", min=1.0, max=179.0, help="The camera's horizontal field of view."
     ),
+    encoding: McapEncoding = typer.Option(  # noqa: B008
+        McapEncoding.json,
+        "--encoding",
+        help="json: Foxglove's schemas; ros2: ROS 2 messages (CDR) for rosbags and ros2 bag.",
+    ),
     jobs: Jobs = DEFAULT_JOBS,
     quiet: Quiet = False,
     progress: LegacyProgress = True,
@@ -100,7 +113,7 @@ def export_mcap_command(
         False, "--force", help="Rewrite every trial; take over a folder from another synced/."
     ),
 ) -> None:
-    """Export each synced trial as one MCAP file that Foxglove opens, with a layout beside."""
+    """Export each synced trial as one MCAP file (Foxglove, or ROS 2), with a layout beside."""
     from walkit_data.exports.mcap_export import export_mcap
 
     summary = export_mcap(
@@ -108,6 +121,7 @@ def export_mcap_command(
         out,
         reports=reports,
         hfov_deg=hfov_deg,
+        encoding=encoding.value,
         jobs=jobs,
         force=force,
         show_progress=show_progress(quiet, progress),

@@ -74,6 +74,7 @@ JPEG_QUALITY = 90
 LAYOUT_FILE = "foxglove-layout.json"
 METADATA_NAME = "walkit-data"
 LOG_LEVELS = {"PASS": 2, "WARN": 3, "FAIL": 4}  # foxglove.Log: 2 INFO, 3 WARNING, 4 ERROR
+ENCODINGS = ("json", "ros2")  # Foxglove's JSON schemas; ROS 2 messages in CDR (mcap_ros2.py)
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,7 @@ class McapTask:
     qc_digest: str
     hfov_deg: float
     force: bool
+    encoding: str = "json"  # ENCODINGS
 
 
 @dataclass
@@ -309,6 +311,7 @@ def export_mcap(
     *,
     reports: Path | None = None,
     hfov_deg: float = DEFAULT_HFOV_DEG,
+    encoding: str = "json",
     jobs: int = 1,
     force: bool = False,
     show_progress: bool = True,
@@ -320,6 +323,7 @@ def export_mcap(
         out: the folder to write (claimed for `export-mcap`).
         reports: label-qc's report folder; its findings become /qc log messages.
         hfov_deg: the camera's horizontal field of view (for camera_info).
+        encoding: "json" (Foxglove's schemas) or "ros2" (ROS 2 messages, CDR; mcap_ros2.py).
         jobs: worker processes.
         force: rewrite every trial, and take over a folder exported from another synced/.
         show_progress: draw the progress bar.
@@ -330,6 +334,8 @@ def export_mcap(
         OutputRefusedError: `out` may not be written.
     """
     require("mcap")
+    if encoding not in ENCODINGS:
+        raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}, not {encoding!r}")
     started = time.monotonic()
     listed = read_synced_index(synced)
     findings, qc_digest = read_findings(reports) if reports is not None else (None, "")
@@ -353,7 +359,9 @@ def export_mcap(
             else:
                 target = out / f"{trial.subject}_{trial.trial}.mcap"
                 trial_findings = findings[trial.name] if findings is not None else None
-                tasks.append(McapTask(trial, target, trial_findings, qc_digest, hfov_deg, force))
+                tasks.append(
+                    McapTask(trial, target, trial_findings, qc_digest, hfov_deg, force, encoding)
+                )
         claim.note_written([task.target.name for task in tasks] + [LAYOUT_FILE])
         outcomes = run_all(
             write_trial_mcap,
@@ -373,7 +381,7 @@ def export_mcap(
             else:
                 summary.failed += 1
                 summary.errors.append(named_error(outcome.item.trial, outcome.error))
-        write_json(out / LAYOUT_FILE, foxglove_layout())
+        write_json(out / LAYOUT_FILE, foxglove_layout(encoding))
         # MCAPs of an earlier run whose trial is no longer exportable (gone from synced/, or
         # failed before its worker ran) would pass for exports of the current synced/.
         current = {task.target.name for task in tasks}
@@ -386,7 +394,8 @@ def export_mcap(
 
 
 def _digest(task: McapTask) -> str:
-    return f"{source_digest(task.trial.path)}:{task.qc_digest}:{task.hfov_deg}"
+    encoding = "" if task.encoding == "json" else f":{task.encoding}"  # json: as before
+    return f"{source_digest(task.trial.path)}:{task.qc_digest}:{task.hfov_deg}{encoding}"
 
 
 def _recorded_digest(path: Path) -> str | None:
@@ -418,7 +427,12 @@ def write_trial_mcap(task: McapTask) -> bool:
     trial = read_labelled_trial(task.trial)
     frames = labelled_frames(trial)
     with atomic_path(task.target) as tmp, tmp.open("wb") as stream:
-        _write(stream, trial, frames, task, digest)
+        if task.encoding == "ros2":
+            from walkit_data.exports.mcap_ros2 import write_ros2
+
+            write_ros2(stream, trial, frames, task, digest)
+        else:
+            _write(stream, trial, frames, task, digest)
     return True
 
 
@@ -444,6 +458,23 @@ class _Channels:
         self.writer.add_message(self.channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
 
 
+def odometry_poses(frames: pd.DataFrame) -> list[tuple[float, float, float]]:
+    """base_link in odom at each frame, (x, y, yaw), integrated from v_odom and w_odom (a frame
+    without odometry adds no motion)."""
+    poses: list[tuple[float, float, float]] = []
+    x = y = yaw = 0.0
+    previous_ns = int(frames["t_ns"].iloc[0])
+    for t_ns, v, w in zip(frames["t_ns"], frames["v_odom"], frames["w_odom"], strict=True):
+        v_odom, w_odom = _number(v) or 0.0, _number(w) or 0.0
+        dt = (int(t_ns) - previous_ns) / 1e9
+        x += v_odom * math.cos(yaw) * dt
+        y += v_odom * math.sin(yaw) * dt
+        yaw += w_odom * dt
+        previous_ns = int(t_ns)
+        poses.append((x, y, yaw))
+    return poses
+
+
 def _write(
     stream: Any, trial: LabelledTrial, frames: pd.DataFrame, task: McapTask, digest: str
 ) -> None:
@@ -452,21 +483,11 @@ def _write(
     writer: Any = Writer(stream, compression=CompressionType.ZSTD)
     writer.start(profile="", library=f"walkit-data {__version__}")
     channels = _Channels(writer)
-    times = frames["t_ns"].to_numpy(np.int64)
-    start_ns = int(times[0])
+    start_ns = int(frames["t_ns"].iloc[0])
     rotation = camera_rotation(CAMERA_PITCH_DEG)
-    x = y = yaw = 0.0
-    previous_ns = start_ns
-    for row in frames.to_dict("records"):
+    for row, (x, y, yaw) in zip(frames.to_dict("records"), odometry_poses(frames), strict=True):
         t_ns = int(row["t_ns"])
         stamp = _stamp(t_ns)
-        v_odom = _number(row["v_odom"]) or 0.0
-        w_odom = _number(row["w_odom"]) or 0.0
-        dt = (t_ns - previous_ns) / 1e9
-        x += v_odom * math.cos(yaw) * dt
-        y += v_odom * math.sin(yaw) * dt
-        yaw += w_odom * dt
-        previous_ns = t_ns
         channels.publish(
             TOPIC_TF,
             t_ns,
@@ -659,9 +680,16 @@ def _write_transitions(channels: _Channels, trial: LabelledTrial) -> None:
             )
 
 
-def foxglove_layout() -> dict[str, Any]:
-    """A Foxglove layout: camera and depth, the label streams' state transitions, a plot of the
-    velocities and contacts, the transition events and the QC log."""
+def foxglove_layout(encoding: str = "json") -> dict[str, Any]:
+    """A Foxglove layout: camera and depth, the 3D scene (the walker's frames), the label
+    streams' state transitions, a plot of the velocities and contacts, the transition events
+    and the QC log; the image topics are those of `encoding`'s files."""
+    if encoding == "ros2":
+        from walkit_data.exports.mcap_ros2 import ROS2_CALIBRATION, ROS2_DEPTH, ROS2_RGB
+
+        rgb, depth, calibration = ROS2_RGB, ROS2_DEPTH, ROS2_CALIBRATION
+    else:
+        rgb, depth, calibration = TOPIC_RGB, TOPIC_DEPTH, TOPIC_CALIBRATION
     label_paths = [
         {"value": f"/labels/{stream}.name", "timestampMethod": "receiveTime", "label": stream}
         for stream in LABEL_STREAMS
@@ -669,12 +697,8 @@ def foxglove_layout() -> dict[str, Any]:
     return {
         "schema_version": SCHEMA_VERSION,
         "configById": {
-            "Image!rgb": {
-                "imageMode": {"imageTopic": TOPIC_RGB, "calibrationTopic": TOPIC_CALIBRATION}
-            },
-            "Image!depth": {
-                "imageMode": {"imageTopic": TOPIC_DEPTH, "calibrationTopic": TOPIC_CALIBRATION}
-            },
+            "Image!rgb": {"imageMode": {"imageTopic": rgb, "calibrationTopic": calibration}},
+            "Image!depth": {"imageMode": {"imageTopic": depth, "calibrationTopic": calibration}},
             "StateTransitions!labels": {"paths": label_paths, "isSynced": True},
             "Plot!walker": {
                 "paths": [
@@ -697,14 +721,22 @@ def foxglove_layout() -> dict[str, Any]:
             },
             "Log!events": {"topicToRender": TOPIC_EVENTS},
             "Log!qc": {"topicToRender": TOPIC_QC},
-            "3D!scene": {"followTf": BASE_FRAME},
+            "3D!scene": {
+                "followMode": "follow-pose",
+                "followTf": BASE_FRAME,
+                "layers": {"grid": {"layerId": "foxglove.Grid", "visible": True, "size": 10}},
+            },
         },
         "globalVariables": {},
         "userNodes": {},
         "playbackConfig": {"speed": 1},
         "layout": {
             "direction": "row",
-            "first": {"direction": "column", "first": "Image!rgb", "second": "Image!depth"},
+            "first": {
+                "direction": "column",
+                "first": "Image!rgb",
+                "second": {"direction": "row", "first": "Image!depth", "second": "3D!scene"},
+            },
             "second": {
                 "direction": "column",
                 "first": "StateTransitions!labels",
