@@ -276,8 +276,7 @@ def _check(
         inside = _read_marker(out / MARKER_FILE)  # another stage's folder names its writer
         if inside is not None and inside.get("stage") != str(stage):
             raise OutputRefusedError(
-                f"written by walkit-data {inside.get('stage')}, not {stage}; "
-                "choose another folder",
+                f"written by walkit-data {inside.get('stage')}, not {stage}; choose another folder",
                 path=out,
             )
     if marker is None:

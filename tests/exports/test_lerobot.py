@@ -111,8 +111,11 @@ def test_data_rows_match_synced(exported: Path, labelled: Labelled) -> None:
         assert list(rows["label"]) == list(labels.loc[frames["frame_index"], "label"])
         assert list(rows["label_joy"]) == list(labels.loc[frames["frame_index"], "label_joy"])
         # Unknown values (NaN, contact -1) are 0 with a 0 in the validity mask, else as synced.
-        for key, names in (("action", ["v_ref", "w_ref"]),
-                           ("observation.state", ["v_odom", "w_odom", "lh", "lt", "rh", "rt"])):  # fmt: skip
+        columns = {
+            "action": ["v_ref", "w_ref"],
+            "observation.state": ["v_odom", "w_odom", "lh", "lt", "rh", "rt"],
+        }
+        for key, names in columns.items():
             values = np.stack(rows[key].to_numpy()).astype(np.float64)
             valid_key = "observation.action_valid" if key == "action" else f"{key}_valid"
             valid = np.stack(rows[valid_key].to_numpy())
@@ -217,12 +220,15 @@ def test_stats_match_the_data(exported: Path) -> None:
     depth = pd.concat(
         [pd.read_parquet(path) for path in sorted((exported / "depth_mm").glob("*/*.parquet"))]
     )
-    grey = np.stack(
-        [
-            depth_visual(cv2.imdecode(np.frombuffer(value["bytes"], np.uint8), -1))[..., 0]
-            for value in depth["depth_mm"]
-        ]
-    ).astype(np.float64) / 255.0
+    grey = (
+        np.stack(
+            [
+                depth_visual(cv2.imdecode(np.frombuffer(value["bytes"], np.uint8), -1))[..., 0]
+                for value in depth["depth_mm"]
+            ]
+        ).astype(np.float64)
+        / 255.0
+    )
     assert np.allclose(np.asarray(stats[DEPTH]["mean"]).ravel(), grey.mean())
     assert np.allclose(np.asarray(stats[DEPTH]["std"]).ravel(), grey.std())
     assert np.allclose(np.asarray(stats[DEPTH]["max"]).ravel(), grey.max())
@@ -394,9 +400,7 @@ def test_the_folder_holds_only_the_dataset_and_its_card(exported: Path) -> None:
     assert list(frames) == ["train"] and len(frames["train"]) == info["total_frames"]
     assert frames["train"].features["observation.state"].length == 6
     by_split = datasets.load_dataset(str(exported), "subject_splits", cache_dir=str(env_cache))
-    assert {split: len(rows) for split, rows in by_split.items()} == {
-        "train": info["total_frames"]
-    }
+    assert {split: len(rows) for split, rows in by_split.items()} == {"train": info["total_frames"]}
     depth = datasets.load_dataset(
         str(exported), "depth_mm", split="train", cache_dir=str(env_cache)
     )

@@ -278,7 +278,7 @@ def test_ros2_mcap_reads_with_rosbags(ros2_exported: Path, labelled: Labelled) -
         for _, m in by_topic["/tf"]
     ]
     assert times == list(frames["t_ns"]) == stamps
-    (_, static), = by_topic["/tf_static"]
+    ((_, static),) = by_topic["/tf_static"]
     assert static.transforms[0].child_frame_id == "camera_lower_optical_frame"
     refs = list(frames["depth_ref"].iloc[:3])
     with FrameReader(trial.path) as frames_reader:

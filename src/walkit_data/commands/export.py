@@ -24,6 +24,7 @@ from walkit_data.commands.options import (
 if TYPE_CHECKING:
     from walkit_data.exports.common import Splits
 
+
 class McapEncoding(StrEnum):
     """How `export mcap` encodes its messages."""
 
