@@ -214,10 +214,10 @@ class _Recorder:
         self.calls: list[tuple[str, dict[str, object]]] = []
 
 
-def test_push_creates_the_repo_and_uploads_the_folder(built, monkeypatch, capsys):
+def _hub_recorder(monkeypatch, *, large_folder: bool = False) -> _Recorder:
+    """HfApi's create_repo and uploads recorded, not sent (the hub client is not a reader)."""
     import huggingface_hub
 
-    _, out, _ = built
     recorder = _Recorder()
 
     def create_repo(self, repo_id, **kwargs):
@@ -228,8 +228,53 @@ def test_push_creates_the_repo_and_uploads_the_folder(built, monkeypatch, capsys
         recorder.calls.append(("upload_folder", kwargs))
         return "commit"
 
+    def upload_large_folder(self, **kwargs):
+        recorder.calls.append(("upload_large_folder", kwargs))
+
     monkeypatch.setattr(huggingface_hub.HfApi, "create_repo", create_repo)
     monkeypatch.setattr(huggingface_hub.HfApi, "upload_folder", upload_folder)
+    if large_folder:  # the client of huggingface_hub 0.25 to 1.x (2.x resumes in upload_folder)
+        monkeypatch.setattr(
+            huggingface_hub.HfApi, "upload_large_folder", upload_large_folder, raising=False
+        )
+    else:
+        monkeypatch.delattr(huggingface_hub.HfApi, "upload_large_folder", raising=False)
+    return recorder
+
+
+def _copy(built, tmp_path: Path) -> Path:
+    _, out, _ = built
+    copy = tmp_path / "dataset"
+    shutil.copytree(out, copy)
+    return copy
+
+
+def test_dry_run_lists_the_embedded_upload_and_sends_nothing(built, tmp_path, monkeypatch, capsys):
+    out = _copy(built, tmp_path)
+    recorder = _hub_recorder(monkeypatch)
+    png_files = sum(1 for p in out.rglob("*.png"))
+    code, stdout, err = _cli(
+        ["dataset", "push", str(out), "--repo", "lab/walkit", "--dry-run"], monkeypatch, capsys
+    )
+    assert code == 0, err
+    assert recorder.calls == [] and not (out / ".walkit-data-push").exists()
+    *listed, last = stdout.strip().splitlines()
+    names = [line.split()[1] for line in listed]
+    assert len(names) <= 100 < png_files  # the build holds a PNG per image, the push none
+    assert "data/train-00000-of-00001.parquet" in names and "README.md" in names
+    assert not [name for name in names if name.endswith(".png") and name != "meta/counts.png"]
+    assert last.startswith(f"dry run: would push {len(names)} files, ")
+    assert "embedded shards built from the PNGs, one commit to lab/walkit" in last
+    sizes = [int(line.split()[0].replace(",", "")) for line in listed]
+    assert f"{sum(sizes):,} bytes" in last
+
+
+def test_push_of_a_build_without_images_uploads_embedded_shards(
+    built, tmp_path, monkeypatch, capsys
+):
+    datasets = pytest.importorskip("datasets")
+    out = _copy(built, tmp_path)
+    recorder = _hub_recorder(monkeypatch)
     code, stdout, err = _cli(
         ["dataset", "push", str(out), "--repo", "lab/walkit"], monkeypatch, capsys
     )
@@ -238,17 +283,58 @@ def test_push_creates_the_repo_and_uploads_the_folder(built, monkeypatch, capsys
     (create, create_args), (upload, upload_args) = recorder.calls
     assert create == "create_repo" and create_args["repo_type"] == "dataset"
     assert create_args["repo_id"] == "lab/walkit" and create_args["exist_ok"] is True
-    assert upload == "upload_folder" and upload_args["folder_path"] == str(out)
+    staging = out / ".walkit-data-push" / "lab--walkit"
+    assert upload == "upload_folder" and upload_args["folder_path"] == str(staging)
     assert upload_args["repo_id"] == "lab/walkit" and upload_args["repo_type"] == "dataset"
-    assert ".walkit-data*" in upload_args["ignore_patterns"]
-    # A build without --embed-images uploads every file but the tool's own (PNGs included).
-    everything = sorted(
-        p.relative_to(out).as_posix()
-        for p in out.rglob("*")
-        if p.is_file() and not p.name.startswith(".walkit-data")
+    sent = uploaded_files(staging, upload_args)
+    assert len(sent) <= 100 and "README.md" in sent and "meta/info.json" in sent
+    assert not [name for name in sent if name.endswith(".png") and name != "meta/counts.png"]
+    verify_dataset(out, decode=False)  # the dataset folder itself is as built
+    info = json.loads((staging / "meta/info.json").read_text())
+    assert info["source"]["options"]["embed_images"] is True
+    # The staged folder is what an embedded build holds: its configs load with the images.
+    cache = str(tmp_path / "hf-cache")
+    balanced = datasets.load_dataset(str(staging), cache_dir=cache)
+    first = balanced["train"][0]
+    png = (out / first["rgb_path"]).read_bytes()
+    assert np.array_equal(
+        np.asarray(first["rgb"]), cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), -1),
+                                               cv2.COLOR_BGR2RGB)
+    )  # fmt: skip
+    assert sum(len(split) for split in balanced.values()) == len(read_frame_tables(out))
+    for config in ("transitions", "untrimmed"):
+        header = (staging / "README.md").read_text().split("---\n")[1]
+        if f'"config_name": "{config}"' in header:
+            loaded = datasets.load_dataset(str(staging), config, cache_dir=cache)
+            assert "rgb" in next(iter(loaded.values())).features
+    # A rerun reuses the staging (same manifest): the shards are not rewritten.
+    shard = staging / "data/train-00000-of-00001.parquet"
+    before = shard.stat().st_mtime_ns
+    code, _, err = _cli(["dataset", "push", str(out), "--repo", "lab/walkit"], monkeypatch, capsys)
+    assert code == 0, err
+    assert shard.stat().st_mtime_ns == before
+
+
+@pytest.mark.parametrize("large_folder", [True, False])
+def test_a_large_push_goes_through_the_resumable_upload(
+    built, tmp_path, monkeypatch, capsys, large_folder
+):
+    from walkit_data.dataset import hub_push
+
+    out = _copy(built, tmp_path)
+    recorder = _hub_recorder(monkeypatch, large_folder=large_folder)
+    monkeypatch.setattr(hub_push, "LARGE_UPLOAD_FILES", 3)
+    code, stdout, err = _cli(
+        ["dataset", "push", str(out), "--repo", "lab/walkit", "--revision", "v1"],
+        monkeypatch,
+        capsys,
     )
-    assert upload_args["allow_patterns"] is None
-    assert uploaded_files(out, upload_args) == everything
+    assert code == 0, err
+    (_, _), (upload, args) = recorder.calls
+    assert upload == ("upload_large_folder" if large_folder else "upload_folder")
+    assert args["folder_path"] == str(out / ".walkit-data-push" / "lab--walkit--v1")
+    assert args["revision"] == "v1" and args["repo_type"] == "dataset"
+    assert "resumable large-folder upload" in stdout
 
 
 def _refusing_port() -> int:
@@ -258,7 +344,7 @@ def _refusing_port() -> int:
 
 
 def test_push_to_an_endpoint_that_refuses_fails_in_one_line(built, tmp_path):
-    _, out, _ = built
+    out = _copy(built, tmp_path)
     endpoint = f"http://127.0.0.1:{_refusing_port()}"
     push = ["--repo", "lab/walkit", "--endpoint", endpoint]
     result = subprocess.run(
@@ -295,9 +381,10 @@ def test_push_refuses_a_changed_dataset_before_uploading(built, tmp_path, monkey
 
 def test_push_rejects_a_repo_that_is_not_org_name(built, monkeypatch, capsys):
     _, out, _ = built
-    code, _, err = _cli(["dataset", "push", str(out), "--repo", "walkit"], monkeypatch, capsys)
-    assert code == 1
-    assert err.strip() == f"error: {out}: --repo must be ORG/NAME, got 'walkit'"
+    for bad in ("walkit", "lab/", "lab/wal kit", "a/b/c"):
+        code, _, err = _cli(["dataset", "push", str(out), "--repo", bad], monkeypatch, capsys)
+        assert code == 2, (bad, err)  # a usage error
+        assert "--repo" in err and "ORG/NAME" in err and repr(bad) in err
 
 
 def test_a_missing_extra_names_it(monkeypatch):

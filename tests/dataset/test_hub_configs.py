@@ -263,7 +263,12 @@ def _push(root: Path, monkeypatch, capsys) -> dict:
 
 def test_push_of_an_embedded_build_uploads_only_shards_card_and_meta(sharded, monkeypatch, capsys):
     out, _, _ = sharded
-    uploaded = uploaded_files(out, _push(out, monkeypatch, capsys))
+    upload_args = _push(out, monkeypatch, capsys)
+    # Many small shards: a large upload, from a staging folder of links (the client's resume
+    # state must not go into the dataset folder).
+    folder = Path(str(upload_args["folder_path"]))
+    assert folder == out / ".walkit-data-push" / "lab--walkit"
+    uploaded = uploaded_files(folder, upload_args)
     shards = sorted(
         p.relative_to(out).as_posix()
         for folder in ("data", TRANSITIONS_DIR, UNTRIMMED_DIR)

@@ -275,20 +275,63 @@ def verify_command(
     )
 
 
+def _repo_id(repo: str) -> str:
+    """A typer callback: `--repo` must be a hub repository id (else a usage error, exit 2)."""
+    from walkit_data.dataset.hub_push import repo_problem
+
+    problem = repo_problem(repo)
+    if problem is not None:
+        raise typer.BadParameter(problem.removeprefix("--repo "), param_hint="--repo")
+    return repo
+
+
 def push_command(
-    repo: Annotated[str, typer.Option("--repo", help="The hub dataset repository, ORG/NAME.")],
+    repo: Annotated[
+        str,
+        typer.Option("--repo", callback=_repo_id, help="The hub dataset repository, ORG/NAME."),
+    ],
     root: _DatasetRoot = DEFAULT_DATASET,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="List the files and bytes to upload; send nothing.")
+    ] = False,
     private: Annotated[bool, typer.Option(help="Create the repository private.")] = False,
     revision: Annotated[str | None, typer.Option(help="Branch to upload to.")] = None,
     endpoint: Annotated[
         str | None, typer.Option(help="Hub endpoint (default: huggingface_hub's, HF_ENDPOINT).")
     ] = None,
 ) -> None:
-    """Verify a built dataset against its manifest and upload it to the Hugging Face hub."""
-    from walkit_data.dataset.hub import push_dataset
+    """Verify a built dataset against its manifest and upload it to the Hugging Face hub.
 
-    url = push_dataset(root, repo, private=private, endpoint=endpoint, revision=revision)
-    _console.print(f"[bold green]pushed[/] {root} to {url}", highlight=False, soft_wrap=True)
+    A build without --embed-images is pushed as an embedded one: its shards are built at push
+    time (in DATASET/.walkit-data-push/), so the upload stays a few dozen files.
+    """
+    from walkit_data.dataset.hub_push import push_dataset
+
+    result = push_dataset(
+        root, repo, dry_run=dry_run, private=private, endpoint=endpoint, revision=revision
+    )
+    plan = result.plan
+    if dry_run:
+        for item in plan.files:
+            note = "  (built at push: size planned)" if item.built else ""
+            _console.print(
+                f"  {item.bytes:>14,}  {escape(item.name)}{note}", highlight=False, soft_wrap=True
+            )
+    how = "resumable large-folder upload" if result.large else "one commit"
+    what = (
+        f"{len(plan.files)} files, {plan.total_bytes:,} bytes"
+        f"{'' if plan.embedded else ', embedded shards built from the PNGs'}, {how}"
+    )
+    if result.url is None:
+        _console.print(
+            f"dry run: would push {what} to {escape(repo)}", highlight=False, soft_wrap=True
+        )
+        return
+    _console.print(
+        f"[bold green]pushed[/] {escape(str(root))} to {escape(result.url)}: {what}",
+        highlight=False,
+        soft_wrap=True,
+    )
 
 
 def register(app: typer.Typer) -> None:

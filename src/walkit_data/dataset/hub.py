@@ -8,8 +8,9 @@ the hub's `Image` feature (struct {bytes, path}), cut into shards of at most `MA
 and streamed in bounded row groups; the transitions and untrimmed configs then get shards of
 their own, `transitions/<hub split>-NNNNN-of-NNNNN.parquet` and `untrimmed/...` (beside the
 per-trial `SXX/TYY/frames.parquet`, which stay for the tool's readers), so the card's three
-configs need no PNG file. `push_dataset` uploads a built folder with `huggingface_hub`: an
-embedded build only its shards, card and meta files.
+configs need no PNG file. `hub_push.push_dataset` uploads a built folder with
+`huggingface_hub`: only the shards, card and meta files (built at push time for a build
+without embedded images).
 """
 
 from __future__ import annotations
@@ -136,12 +137,17 @@ def plan_split_shards(
 
 
 def write_split_shards(
-    out: Path, planned: list[tuple[str, pd.DataFrame]], *, embed_images: bool
+    out: Path,
+    planned: list[tuple[str, pd.DataFrame]],
+    *,
+    embed_images: bool,
+    target: Path | None = None,
 ) -> None:
     """Write the files of `plan_split_shards` atomically, with their Hugging Face features.
 
     With `embed_images` each file is streamed in row groups of bounded bytes
     (`ROW_GROUP_BYTES`, `ROW_GROUP_ROWS`): a shard's image bytes are never all in memory.
+    The PNGs are read from `out`; the shards go to `target` (`out` when None).
 
     Raises:
         DatasetError: a PNG to embed is missing.
@@ -149,19 +155,28 @@ def write_split_shards(
     for name, rows in planned:
         table = pa.Table.from_pandas(rows, preserve_index=False)
         if embed_images:
-            _write_embedded(out, name, [table], _embedded_schema(table.schema))
+            _write_embedded(out, name, [table], _embedded_schema(table.schema), target=target)
             continue
-        with atomic_path(out / name) as tmp:
+        with atomic_path((target or out) / name) as tmp:
             pq.write_table(with_hf_metadata(table), tmp)
+
+
+def planned_bytes(out: Path, rows: pd.DataFrame) -> int:
+    """What an embedded shard of `rows` holds as planned: their PNG bytes and row overheads."""
+    return sum(_row_sizes(out, rows))
+
+
+def _row_sizes(out: Path, part: pd.DataFrame) -> list[int]:
+    return [
+        ROW_OVERHEAD_BYTES + sum(_size(out, part[f"{kind}_path"].iloc[row]) for kind in IMAGE_KINDS)
+        for row in range(len(part))
+    ]
 
 
 def _shard_rows(out: Path, part: pd.DataFrame, max_bytes: int) -> list[pd.DataFrame]:
     """`part` cut into consecutive row ranges whose PNGs (and row overhead) stay under
     `max_bytes` (one range at least)."""
-    sizes = [
-        ROW_OVERHEAD_BYTES + sum(_size(out, part[f"{kind}_path"].iloc[row]) for kind in IMAGE_KINDS)
-        for row in range(len(part))
-    ]
+    sizes = _row_sizes(out, part)
     return [part.iloc[start:stop].reset_index(drop=True) for start, stop in _cut(sizes, max_bytes)]
 
 
@@ -265,8 +280,16 @@ class _RowGroups:
         self.rows = self.bytes = 0
 
 
-def _write_embedded(out: Path, name: str, parts: Iterable[pa.Table], schema: pa.Schema) -> None:
-    """Stream `parts` (frame rows, no image bytes) into shard `name` with their PNG bytes.
+def _write_embedded(
+    out: Path,
+    name: str,
+    parts: Iterable[pa.Table],
+    schema: pa.Schema,
+    *,
+    target: Path | None = None,
+) -> None:
+    """Stream `parts` (frame rows, no image bytes) into shard `name` (under `target`, else
+    `out`) with their PNG bytes (read from `out`).
 
     Raises:
         DatasetError: a PNG to embed is missing, or a part's columns differ from `schema`'s.
@@ -275,7 +298,7 @@ def _write_embedded(out: Path, name: str, parts: Iterable[pa.Table], schema: pa.
     # group into the headers and footer.
     plain = [field.name for field in schema if field.name not in IMAGE_KINDS]
     with (
-        atomic_path(out / name) as tmp,
+        atomic_path((target or out) / name) as tmp,
         pq.ParquetWriter(tmp, schema, write_statistics=plain) as writer,
     ):
         groups = _RowGroups(out, writer, schema)
@@ -295,6 +318,7 @@ class ConfigShard:
     split: str  # the hub's split name
     name: str
     pieces: tuple[tuple[str, int, int], ...]
+    planned_bytes: int = 0  # its PNG bytes and row overheads, as planned
 
 
 @dataclass(frozen=True)
@@ -386,7 +410,7 @@ def _plan_split(
             else:
                 pieces.append((relative, row, row + 1))
         name = config_shard_name(config, hub, shard, len(ranges))
-        planned.append(ConfigShard(config, hub, name, tuple(pieces)))
+        planned.append(ConfigShard(config, hub, name, tuple(pieces), sum(sizes[start:stop])))
     return planned
 
 
@@ -397,8 +421,9 @@ def _read_trial_table(out: Path, relative: str, columns: list[str] | None = None
         raise DatasetError(f"cannot read the frame table: {exc}", path=out / relative) from exc
 
 
-def write_config_shards(out: Path, configs: ConfigFiles) -> None:
-    """Write the shards of `plan_config_shards`, streamed like the data/ shards.
+def write_config_shards(out: Path, configs: ConfigFiles, *, target: Path | None = None) -> None:
+    """Write the shards of `plan_config_shards`, streamed like the data/ shards (under
+    `target`, else `out`; the tables and PNGs are read from `out`).
 
     Every shard of a config has the columns of its first table plus `rgb`, `depth`, `mask`
     (the hub's Image), with the Hugging Face features; each table is read once per shard.
@@ -414,7 +439,7 @@ def write_config_shards(out: Path, configs: ConfigFiles) -> None:
             schemas[shard.config] = _embedded_schema(first)
         schema = schemas[shard.config]
         plain = pa.schema([schema.field(name) for name in schema.names[: -len(IMAGE_KINDS)]])
-        _write_embedded(out, shard.name, _pieces(out, shard, plain), schema)
+        _write_embedded(out, shard.name, _pieces(out, shard, plain), schema, target=target)
 
 
 def _pieces(out: Path, shard: ConfigShard, plain: pa.Schema) -> Iterator[pa.Table]:
@@ -558,59 +583,3 @@ def upload_patterns(root: Path) -> tuple[list[str] | None, list[str]]:
     if not patterns:
         raise DatasetError("the card declares no configs to upload", path=root / CARD_FILE)
     return sorted(set(patterns)) + list(HUB_FILES), ignore
-
-
-def push_dataset(
-    root: Path,
-    repo: str,
-    *,
-    private: bool = False,
-    token: str | None = None,
-    endpoint: str | None = None,
-    revision: str | None = None,
-) -> str:
-    """Upload a built dataset folder to a hub dataset repository (created when missing).
-
-    The folder is verified against its manifest first (no image decoding), so a changed or
-    half-built folder is never published; the tool's own marker and lock files stay behind.
-    An image-embedded build uploads only its shards, card and meta files (`upload_patterns`).
-
-    Args:
-        root: the dataset folder.
-        repo: `ORG/NAME` of the dataset repository.
-        private: create the repository private.
-        token: the hub token (huggingface_hub's own lookup when None).
-        endpoint: another hub endpoint (huggingface_hub's default when None).
-        revision: the branch to upload to (the default branch when None).
-
-    Returns:
-        The URL of the repository (as the hub reports it).
-
-    Raises:
-        MissingExtraError: huggingface_hub is not installed.
-        DatasetError: `repo` is not ORG/NAME, or the upload failed (with the hub's reason).
-        VerifyError: the folder does not match its manifest.
-    """
-    from walkit_data.dataset.manifest import verify_dataset
-
-    if repo.count("/") != 1 or not all(repo.split("/")):
-        raise DatasetError(f"--repo must be ORG/NAME, got {repo!r}", path=root)
-    hub = require("huggingface_hub", "hf", "pushing a dataset")
-    verify_dataset(root, decode=False)
-    allow, ignore = upload_patterns(root)
-    api = hub.HfApi(endpoint=endpoint, token=token)
-    try:
-        url = api.create_repo(repo, repo_type="dataset", private=private, exist_ok=True)
-        api.upload_folder(
-            folder_path=str(root),
-            repo_id=repo,
-            repo_type="dataset",
-            revision=revision,
-            allow_patterns=allow,
-            ignore_patterns=ignore,
-            commit_message=f"walkit-data dataset push of {Path(root).name}/",
-        )
-    except Exception as exc:  # requests, hub HTTP errors and OSError: all a failed upload
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise DatasetError(f"upload to {repo} failed: {reason}", path=root) from exc
-    return str(url)
