@@ -203,9 +203,9 @@ def test_without_dask_the_scheduler_option_names_the_extra(raw: Path, tmp_path: 
     path = os.pathsep.join([str(blocker.parent), os.environ.get("PYTHONPATH", "")])
     result = _run(["sync", str(raw), "--out", "synced", *LOCAL_CLUSTER], tmp_path, PYTHONPATH=path)
     assert result.returncode == 1
-    assert result.stderr.strip().splitlines() == [
-        "error: --scheduler needs Dask: install the extra with pip install 'walkit-data[dask]'"
-    ]
+    (line,) = result.stderr.strip().splitlines()
+    assert line.startswith("error: --scheduler needs Dask: install the extra with pip install ")
+    assert line.endswith("[dask]'")  # the command for this clone (extras.install_command)
     assert not (tmp_path / "synced").exists()
 
 

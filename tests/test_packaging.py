@@ -69,3 +69,38 @@ def test_the_built_wheel_holds_every_data_file(tmp_path: Path) -> None:
     names = set(zipfile.ZipFile(wheel).namelist())
     missing = [name for name in _data_files() if f"walkit_data/{name}" not in names]
     assert missing == []
+
+
+def test_missing_extra_hints_name_the_way_walkit_data_is_installed(tmp_path):
+    """A clone's editable install, a path, git, a wheel, an index, or no install at all."""
+    from walkit_data.extras import install_command, install_command_for
+
+    clone = tmp_path / "walkit-data"
+    (clone / "src" / "walkit_data").mkdir(parents=True)
+    (clone / "pyproject.toml").write_text("[project]\nname = 'walkit-data'\n")
+    package = clone / "src" / "walkit_data"
+
+    def hint(direct_url, *, installed=True, cwd=tmp_path):
+        return install_command_for(
+            "hf", installed=installed, direct_url=direct_url, package_dir=package, cwd=cwd
+        )
+
+    editable = {"url": clone.as_uri(), "dir_info": {"editable": True}}
+    assert hint(editable) == f"pip install -e '{clone}[hf]'"
+    assert hint(editable, cwd=clone) == "pip install -e '.[hf]'"
+    assert hint({"url": clone.as_uri(), "dir_info": {}}) == f"pip install '{clone}[hf]'"
+    git = {"url": "https://example.org/lab/walkit-data.git",
+           "vcs_info": {"vcs": "git", "commit_id": "abc123"}}  # fmt: skip
+    assert hint(git) == (
+        "pip install 'walkit-data[hf] @ git+https://example.org/lab/walkit-data.git@abc123'"
+    )
+    wheel = {"url": "file:///wheels/walkit_data-0.1.0-py3-none-any.whl", "archive_info": {}}
+    assert hint(wheel) == (
+        "pip install 'walkit-data[hf] @ file:///wheels/walkit_data-0.1.0-py3-none-any.whl'"
+    )
+    assert hint(None) == "pip install 'walkit-data[hf]'"  # from a package index
+    assert hint(None, installed=False) == f"pip install -e '{clone}[hf]'"  # src/ on PYTHONPATH
+    # This test's own copy: a clone (editable or on PYTHONPATH), never the index form.
+    root = Path(__file__).resolve().parents[1]
+    here = install_command("hf")
+    assert here in (f"pip install -e '{root}[hf]'", "pip install -e '.[hf]'"), here

@@ -50,8 +50,10 @@ class DaskMissingError(ClusterError):
     """Dask is not installed; `--scheduler` needs the `[dask]` extra."""
 
     def __init__(self) -> None:
+        from walkit_data.extras import install_command
+
         super().__init__(
-            "--scheduler needs Dask: install the extra with pip install 'walkit-data[dask]'"
+            f"--scheduler needs Dask: install the extra with {install_command('dask')}"
         )
 
 

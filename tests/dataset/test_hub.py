@@ -24,7 +24,7 @@ from walkit_data.dataset.files import read_frame_tables
 from walkit_data.dataset.hub import plan_split_shards
 from walkit_data.dataset.manifest import verify_dataset
 from walkit_data.decoder.data import read_frames as decoder_read_frames
-from walkit_data.extras import MissingExtraError, require
+from walkit_data.extras import MissingExtraError, install_command, require
 
 from .conftest import SMALL
 
@@ -393,7 +393,7 @@ def test_a_missing_extra_names_it(monkeypatch):
         require("huggingface_hub", "hf", "pushing a dataset")
     assert str(caught.value) == (
         "pushing a dataset needs huggingface_hub: install the extra with "
-        "pip install 'walkit-data[hf]'"
+        + install_command("hf")
     )
 
 

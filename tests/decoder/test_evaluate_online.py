@@ -217,7 +217,7 @@ def test_cli_without_torch_names_the_extra(tmp_path):
         text=True,
         check=False,
     )
-    assert "walkit-data[decoder]" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert "[decoder]'" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
     assert proc.stderr.count("exit=1") == 1 and proc.stderr.count("exit=0") == 1, proc.stderr
     assert "online" in proc.stdout  # --help lists the commands without torch
 

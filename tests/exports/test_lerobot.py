@@ -296,7 +296,9 @@ def test_missing_extra_is_one_line(labelled: Labelled, tmp_path: Path) -> None:
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 1
-    assert "pip install 'walkit-data[export]'" in done.stderr
+    from walkit_data.extras import install_command
+
+    assert install_command("export") in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "out").exists()
 

@@ -13,8 +13,10 @@ class TorchMissingError(DecoderError):
     """PyTorch is not installed; the decoder needs the `[decoder]` extra."""
 
     def __init__(self) -> None:
+        from walkit_data.extras import install_command
+
         super().__init__(
-            "the decoder needs PyTorch: install the extra with pip install 'walkit-data[decoder]'"
+            f"the decoder needs PyTorch: install the extra with {install_command('decoder')}"
         )
 
 

@@ -43,8 +43,10 @@ def require(module: str, extra: str = EXPORT_EXTRA) -> ModuleType:
     try:
         return importlib.import_module(module)
     except ImportError as exc:
+        from walkit_data.extras import install_command
+
         raise ExtraMissingError(
-            f"the {module!r} package is missing: pip install 'walkit-data[{extra}]'"
+            f"the {module!r} package is missing: install the extra with {install_command(extra)}"
         ) from exc
 
 

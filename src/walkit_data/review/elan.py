@@ -61,7 +61,9 @@ class ElanError(WalkitError):
 
 
 def _missing_extra(exc: ImportError) -> ElanError:
-    return ElanError(f"ELAN needs the review extra: pip install 'walkit-data[review]' ({exc})")
+    from walkit_data.extras import install_command
+
+    return ElanError(f"ELAN needs the review extra: {install_command('review')} ({exc})")
 
 
 @dataclass(frozen=True)
