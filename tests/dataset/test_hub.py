@@ -392,8 +392,7 @@ def test_a_missing_extra_names_it(monkeypatch):
     with pytest.raises(MissingExtraError) as caught:
         require("huggingface_hub", "hf", "pushing a dataset")
     assert str(caught.value) == (
-        "pushing a dataset needs huggingface_hub: install the extra with "
-        + install_command("hf")
+        "pushing a dataset needs huggingface_hub: install the extra with " + install_command("hf")
     )
 
 
@@ -414,3 +413,45 @@ def test_rebuild_removes_the_single_frame_table_of_the_old_layout(small_synced, 
         "test-00000-of-00001.parquet",
         "train-00000-of-00001.parquet",
     ]
+
+
+def test_frame_tables_name_the_label_and_null_a_valid_masks_reason(built):
+    _, out, _ = built
+    frames = read_frame_tables(out)
+    names = frames["label"].map(dict(enumerate(CLASS_NAMES)))
+    assert list(frames["label_name"]) == list(names)
+    assert frames["mask_reason"][frames["mask_valid"]].isna().all()
+    assert frames["mask_reason"][~frames["mask_valid"]].notna().all()
+    untrimmed = pd.concat(
+        pd.read_parquet(p) for p in (out / "untrimmed").glob("*/*/frames.parquet")
+    )
+    unlabelled = untrimmed["label"] == -1
+    assert untrimmed.loc[unlabelled, "label_name"].isna().all()
+    assert list(untrimmed.loc[~unlabelled, "label_name"]) == list(
+        untrimmed.loc[~unlabelled, "label"].map(dict(enumerate(CLASS_NAMES)))
+    )
+    import duckdb  # the card's query, by name
+
+    shards = str(out / "data" / "*.parquet")
+    by_name = duckdb.sql(f"SELECT label_name, count(*) FROM '{shards}' GROUP BY ALL").fetchall()
+    assert dict(by_name) == frames["label_name"].value_counts().to_dict()
+
+
+def test_card_text_names_only_the_configs_its_front_matter_declares(built, tmp_path):
+    from walkit_data.dataset.card import write_card
+    from walkit_data.dataset.hub import ConfigFiles, balanced_features, card_front_matter
+
+    _, out, summary = built
+    info = json.loads((out / "meta/info.json").read_text())
+    frames = read_frame_tables(out)
+    names = [p.relative_to(out).as_posix() for p in sorted((out / "data").glob("*.parquet"))]
+    tables = {"transitions": {"train": ["transitions/S01/T01/frames.parquet"]}}  # no untrimmed
+    front = card_front_matter(balanced_features(frames, embed_images=False), names,
+                              ConfigFiles(tables))  # fmt: skip
+    write_card(tmp_path / "README.md", info, summary, front_matter=front)
+    text = (tmp_path / "README.md").read_text()
+    loading = text.split("## Loading")[1].split("## Skipped")[0]
+    assert "two configs: `balanced` (the default: `data/`) and `transitions`" in loading
+    assert "untrimmed" not in loading
+    full = (out / "README.md").read_text()
+    assert "declares three configs" in full and '"config_name": "untrimmed"' in full

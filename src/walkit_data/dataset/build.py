@@ -773,11 +773,17 @@ def _image_columns(folder: str, index: int, verdict: dict[str, Any]) -> dict[str
         "depth_path": f"{folder}/depth/{index:06d}.png",
         "mask_path": f"{folder}/mask/{index:06d}.png",
         "mask_valid": bool(verdict.get("mask_valid", False)),
-        "mask_reason": str(verdict.get("mask_reason", "")),
+        "mask_reason": str(verdict.get("mask_reason") or "") or None,  # null: a valid mask
     }
 
 
 def _typed(frame: pd.DataFrame) -> pd.DataFrame:
+    """The frame table's dtypes, and `label_name` beside `label` (null for -1, no label)."""
+    names = [
+        CLASS_NAMES[int(v)] if 0 <= int(v) < len(CLASS_NAMES) else None for v in frame["label"]
+    ]
+    frame = frame.copy()
+    frame.insert(list(frame.columns).index("label") + 1, "label_name", names)
     return frame.astype(
         {
             "split": "string",
@@ -788,6 +794,7 @@ def _typed(frame: pd.DataFrame) -> pd.DataFrame:
             "frame_index": "int64",
             "t_ns": "int64",
             "label": "int64",
+            "label_name": "string",
             "rgb_path": "string",
             "depth_path": "string",
             "mask_path": "string",
@@ -824,7 +831,9 @@ def _untrimmed_rows(
                 "depth_path": f"{folder}/depth/{index:06d}.png" if has else None,
                 "mask_path": f"{folder}/mask/{index:06d}.png" if has else None,
                 "mask_valid": bool(verdict.get("mask_valid", False)) if verdict else False,
-                "mask_reason": str(verdict.get("mask_reason", "")) if verdict else "no image",
+                "mask_reason": (str(verdict.get("mask_reason") or "") or None)
+                if verdict
+                else "no image",
             }
         )
     return _typed(pd.DataFrame(rows, columns=list(FRAME_COLUMNS)))
@@ -970,7 +979,10 @@ class _MaskTally:
         flagged = frames[~frames["mask_valid"]]
         self.frames += len(frames)
         self.flagged += len(flagged)
-        heads = (str(reason).split(":")[0] or "unknown" for reason in flagged["mask_reason"])
+        heads = (
+            (str(reason).split(":")[0] if isinstance(reason, str) else "") or "unknown"
+            for reason in flagged["mask_reason"]
+        )
         self.reasons.update(heads)
 
     def stats(self) -> dict[str, Any]:

@@ -145,8 +145,9 @@ def _files(info: dict[str, Any], summary: BuildSummary) -> str:
 - `data/{{train,validation,test}}-NNNNN-of-NNNNN.parquet`: one row per frame, one file (or
   shards) per split as the Hugging Face hub names them: split, subject, trial, sequence_id,
   position (0..{info["sequence_length"] - 1} in the sequence), frame_index (30 Hz index in the
-  trial), t_ns (walker clock), label (a ClassLabel STOP/WALK/TR/TL), rgb_path, depth_path,
-  mask_path (relative to this folder), mask_valid, mask_reason; {image_note}.
+  trial), t_ns (walker clock), label (a ClassLabel STOP/WALK/TR/TL), label_name (its name;
+  null for -1, no label), rgb_path, depth_path, mask_path (relative to this folder),
+  mask_valid, mask_reason (why a mask is flagged; null for a valid mask); {image_note}.
 - `meta/sequences.parquet`: one row per sequence (first/last frame_index, label, split,
   circuit, speed_mps).
 - `meta/info.json`: counts, options, skipped trials with reasons, sha256 of the synced inputs.
@@ -177,17 +178,44 @@ def _embedded_configs(embedded: bool) -> str:
 """
 
 
-def _loading(info: dict[str, Any], summary: BuildSummary) -> str:
-    """pandas, PyTorch, `datasets` and DuckDB examples (a test runs them)."""
+_CONFIG_TEXT = {
+    "balanced": "`balanced` (the default: `data/`)",
+    "transitions": "`transitions`",
+    "untrimmed": "`untrimmed`",
+}
+_THREE_CONFIGS = (
+    "The front matter declares three configs: `balanced` (the default: `data/`), `transitions` and"
+    "\n`untrimmed`, each with its splits (`validation` is the contract's `val`)."
+)
+
+
+def _configs_sentence(configs: list[str]) -> str:
+    """The configs the front matter declares, in words (the build's usual three as ever)."""
+    if configs == list(_CONFIG_TEXT):
+        return _THREE_CONFIGS
+    named = [_CONFIG_TEXT.get(name, f"`{name}`") for name in configs]
+    listed = named[0] if len(named) == 1 else ", ".join(named[:-1]) + " and " + named[-1]
+    count = {1: "one config", 2: "two configs"}.get(len(named), f"{len(named)} configs")
+    return (
+        f"The front matter declares {count}: {listed}, each with its splits\n"
+        "(`validation` is the contract's `val`)."
+    )
+
+
+def _loading(
+    info: dict[str, Any], summary: BuildSummary, configs: list[str] | None = None
+) -> str:
+    """pandas, PyTorch, `datasets` and DuckDB examples (a test runs them); the configs named
+    are those of the front matter (all three when None)."""
+    configs = list(_CONFIG_TEXT) if configs is None else configs
     untrimmed_example = (
         'untrimmed = load_dataset("dataset/", "untrimmed")  # whole test trials at 30 Hz\n'
-        if info["untrimmed"]["trials"]
+        if "untrimmed" in configs
         else ""
     )
     return f"""## Loading
 
-The front matter declares three configs: `balanced` (the default: `data/`), `transitions` and
-`untrimmed`, each with its splits (`validation` is the contract's `val`). Run from the folder
+{_configs_sentence(configs)} Run from the folder
 that holds `dataset/`:
 
 ```python
@@ -281,7 +309,14 @@ def write_card(
         target: dataset/README.md.
         info: the info.json content.
         summary: the build's summary.
-        front_matter: the hub's YAML header (`hub.card_front_matter`), first in the file.
+        front_matter: the hub's YAML header (`hub.card_front_matter`), first in the file; the
+            text names the configs it declares (all three when there is none).
     """
-    text = front_matter + "\n".join(section(info, summary) for section in _SECTIONS)
-    write_text(target, text)
+    from walkit_data.dataset.hub import config_names
+
+    configs = config_names(front_matter) if front_matter else list(_CONFIG_TEXT)
+    texts = [
+        _loading(info, summary, configs) if section is _loading else section(info, summary)
+        for section in _SECTIONS
+    ]
+    write_text(target, front_matter + "\n".join(texts))

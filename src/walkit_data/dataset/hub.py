@@ -19,6 +19,7 @@ import bisect
 import itertools
 import json
 import math
+import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -504,6 +505,19 @@ def card_front_matter(
         "dataset_info": infos,
     }
     return front_matter(header)
+
+
+def config_names(front: str) -> list[str]:
+    """The config names a front matter written by `front_matter` declares, in order (its
+    top-level `configs` list; `dataset_info` names them again)."""
+    names: list[str] = []
+    inside = False
+    for line in front.splitlines():
+        if not line.startswith(" "):  # a top-level key (or the --- fences)
+            inside = line.startswith('"configs":')
+        elif inside and (found := re.match(r'^\s*- "config_name": "([^"]+)"$', line)):
+            names.append(found.group(1))
+    return names
 
 
 def front_matter(header: dict[str, Any]) -> str:
