@@ -1,31 +1,41 @@
-"""The per-trial work on a Dask distributed cluster: connect, check the workers, clean up.
+"""The per-trial work on a Dask distributed cluster: connect, check the workers, stop, clean up.
 
-`connect(scheduler, inputs=..., outputs=...)` opens a `distributed.Client` (or starts a
-`LocalCluster` for `local:N`) for the length of one command; while it is open,
-`walkit_data.parallel.run_all` submits its tasks there instead of to its local process pool.
-Everything else a stage does (discovering trials, sync's pooled clock fit, the dataset's
-selection, manifest and card) stays in the client process.
+`connect(scheduler, inputs=..., outputs=...)` opens a `distributed.Client` (or, for `local:N`,
+a `LocalCluster` started when the first tasks come, with no more workers than tasks) for the
+length of one command; while it is open, `walkit_data.parallel.run_all` submits its tasks there
+instead of to its local process pool. Everything else a stage does (discovering trials, sync's
+pooled clock fit, the dataset's selection, manifest and card) stays in the client process.
+
+Reaching a scheduler is bounded: a scheduler file that does not appear, an address that does
+not connect or a port that accepts and never answers all fail within the connect timeout
+(Dask's `distributed.comm.timeouts.connect`, 30 s by default) with one line. Each worker must
+run the client's walkit-data and the versions of the packages that make the output bytes.
 
 Dask is the optional extra `walkit-data[dask]`; without it `connect` fails with one line naming it.
 """
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import contextlib
 import hashlib
+import json
 import logging
 import os
-import shutil
+import re
 import socket
 import stat
+import time
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from rich.console import Console
 
+from walkit_data import atomic
 from walkit_data.errors import WalkitError
 
 if TYPE_CHECKING:
@@ -33,13 +43,34 @@ if TYPE_CHECKING:
 
 SCHEDULER_ENV = "WALKIT_DASK_SCHEDULER"
 LOCAL_PREFIX = "local"
-# Seconds to wait for a scheduler address to answer, and for its first worker.
+# Seconds to wait for a scheduler to answer, and for its first worker, where Dask's own
+# `distributed.comm.timeouts.connect` is not set.
 CONNECT_TIMEOUT_S = 30.0
 # A killed task is rerun elsewhere by the scheduler (`distributed.scheduler.allowed-failures`
 # times); these retries cover a task whose error escaped the trial's own handling.
 TASK_RETRIES = 2
-# What `walkit_data.atomic` and the image writer name their temporaries: `.<name>.<random>.tmp`.
-TEMPORARY_GLOB = ".*.tmp"
+# The address schemes of Dask's comms that reach another process.
+_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+_ADDRESS = re.compile(
+    r"^(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?"
+    r"(?P<host>\[[0-9A-Fa-f:.]+\]|[^\s:/\[\]]+)(?::(?P<port>[^:/]*))?/?$"
+)
+# The packages whose versions change what a task writes (decoders, encoders, resampling,
+# Parquet, plots), by module and the distributions that may provide it. A worker must run the
+# client's versions of these and of walkit-data itself.
+OUTPUT_PACKAGES: dict[str, tuple[str, ...]] = {
+    "numpy": ("numpy",),
+    "pandas": ("pandas",),
+    "pyarrow": ("pyarrow",),
+    "scipy": ("scipy",),
+    "cv2": ("opencv-python-headless", "opencv-python", "opencv-contrib-python-headless",
+            "opencv-contrib-python"),
+    "deflate": ("deflate",),
+    "rosbags": ("rosbags",),
+    "lxml": ("lxml",),
+    "matplotlib": ("matplotlib",),
+}  # fmt: skip
+_SHOWN_AS = {"walkit_data": "walkit-data", "cv2": "opencv"}
 
 
 class ClusterError(WalkitError):
@@ -68,7 +99,7 @@ def require_dask() -> None:
 
 
 def local_workers(scheduler: str) -> int | None:
-    """N of `local:N` (the CPU count for a bare `local`), None for a scheduler address.
+    """N of `local:N` (the CPU count for a bare `local`), None for a scheduler address or file.
 
     Raises:
         ClusterError: `local:` is followed by something other than a positive integer.
@@ -83,47 +114,98 @@ def local_workers(scheduler: str) -> int | None:
     return int(count)
 
 
+def check_scheduler(scheduler: str) -> None:
+    """Refuse a `--scheduler` value that is no `local:N`, scheduler file or `host:port` address.
+
+    Light (no Dask import): the option's callback calls it, so a malformed value is a usage
+    error before anything starts.
+
+    Raises:
+        ClusterError: the value's one-line reason.
+    """
+    if local_workers(scheduler) is not None or scheduler.endswith(".json"):
+        return
+    kinds = "a scheduler address (tcp://host:8786), a scheduler file (.json) or local:N"
+    match = _ADDRESS.match(scheduler)
+    if match is None:
+        raise ClusterError(f"--scheduler {scheduler!r} is not {kinds}")
+    scheme = (match["scheme"] or "tcp").lower()
+    if scheme not in _SCHEMES:
+        raise ClusterError(
+            f"--scheduler {scheduler!r}: unknown protocol {scheme}:// (Dask's are "
+            f"{', '.join(_SCHEMES)})"
+        )
+    port = match["port"]
+    if port is None or port == "":
+        raise ClusterError(
+            f"--scheduler {scheduler!r} has no port number: give it as "
+            f"{scheme}://{match['host']}:8786 (Dask's default port)"
+        )
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise ClusterError(f"--scheduler {scheduler!r}: the port must be 1-65535, got {port!r}")
+
+
+def connect_timeout() -> float:
+    """Seconds to wait for a scheduler and its first worker: Dask's connect timeout."""
+    import dask
+    from dask.utils import parse_timedelta
+
+    configured = dask.config.get("distributed.comm.timeouts.connect", default=None)
+    if configured is None:
+        return CONNECT_TIMEOUT_S
+    return float(parse_timedelta(configured, default="seconds") or CONNECT_TIMEOUT_S)
+
+
 @dataclass
 class Cluster:
     """An open connection to a Dask cluster, and the folders this command writes."""
 
-    client: Client
+    scheduler: str  # as the user gave it, for messages
     outputs: tuple[Path, ...]
-    local: bool
+    # local:N: the N asked for; the LocalCluster starts with the first tasks (`start_local`).
+    local_workers: int | None
     # The client's working folder where a path was given relative to it: tasks run there.
     cwd: str | None
+    run: str  # walkit_data.atomic's run id: the tasks' temporaries carry it
+    stack: contextlib.ExitStack = field(repr=False)
     workers_seen: set[str] = field(default_factory=set)
+    _client: Client | None = field(default=None, repr=False)
+
+    @property
+    def local(self) -> bool:
+        return self.local_workers is not None
+
+    @property
+    def started(self) -> bool:
+        return self._client is not None
+
+    @property
+    def client(self) -> Client:
+        """The client; a `local:N` cluster not started yet starts with its N workers."""
+        if self._client is None:
+            self.start_local(self.local_workers or 1)
+        assert self._client is not None
+        return self._client
+
+    def start_local(self, workers: int) -> None:
+        """Start the LocalCluster of `local:N` with `workers` processes (once)."""
+        if self._client is None:
+            self._client = _start_local(self.stack, workers)
+            self.workers_seen = self.worker_addresses()
 
     def worker_addresses(self) -> set[str]:
         """The workers the scheduler knows now."""
         return set(self.client.scheduler_info(n_workers=-1)["workers"])
 
     def sweep_temporaries(self) -> int:
-        """Remove the temporaries a killed task left in the outputs; how many were removed.
+        """Remove this run's temporaries that killed tasks left in the outputs; how many.
 
-        A task that fails removes its own temporary files; one whose worker process was killed
-        cannot, and the scheduler reruns it under a new temporary name. The leftovers are only
-        ever named `.<name>.<random>.tmp` (walkit_data.atomic).
+        A task that fails or is stopped removes its own temporary files; one whose worker
+        process was killed cannot, and the scheduler reruns it under a new temporary name. Only
+        names carrying this run's id are removed (`atomic.remove_run_temporaries`): nothing a
+        person or another run wrote, even in folders a person writes in (synced/ for label-qc).
         """
-        removed = 0
-        for output in self.outputs:
-            if not output.is_dir():
-                continue
-            for folder, dirs, files in os.walk(output):
-                base = Path(folder)
-                for name in [d for d in dirs if _is_temporary(d)]:
-                    shutil.rmtree(base / name, ignore_errors=True)
-                    dirs.remove(name)
-                    removed += 1
-                for name in files:
-                    if _is_temporary(name):
-                        (base / name).unlink(missing_ok=True)
-                        removed += 1
-        return removed
-
-
-def _is_temporary(name: str) -> bool:
-    return name.startswith(".") and name.endswith(".tmp")
+        return atomic.remove_run_temporaries(self.outputs, self.run)
 
 
 _active: list[Cluster] = []
@@ -148,7 +230,9 @@ def connect(
 
     Args:
         scheduler: a scheduler address (`tcp://host:8786`, a scheduler file path ending in
-            `.json`), or `local:N` for a LocalCluster of N single-threaded worker processes.
+            `.json`), or `local:N` for a LocalCluster of up to N single-threaded worker
+            processes (no more than the first `run_all` has tasks, nor than
+            `walkit_data.parallel.worker_limit()`).
         inputs: files and folders the tasks read: every worker must see them.
         outputs: folders the tasks write (made or not yet): every worker must see them, or
             the nearest folder above them that exists, and be allowed to write there.
@@ -158,73 +242,104 @@ def connect(
 
     Raises:
         DaskMissingError: dask[distributed] is not installed.
-        ClusterError: the scheduler cannot be reached, has no worker, a worker runs more than
-            one thread, or a worker cannot see an input or output.
+        ClusterError: the scheduler cannot be reached within the connect timeout, has no
+            worker, a worker runs more than one thread, other versions of walkit-data or of a
+            package that makes the output bytes, or cannot see an input or output.
     """
+    check_scheduler(scheduler)
     require_dask()
-    import dask
-    from distributed import Client, LocalCluster
-
     count = local_workers(scheduler)
+    relative = any(not Path(p).is_absolute() for p in [*inputs, *outputs])
     with contextlib.ExitStack() as stack:
-        if count is not None:
-            # One task per worker at a time, none queued behind it: when a task kills its
-            # worker, Dask counts the death against every task that worker held.
-            stack.enter_context(dask.config.set({"distributed.scheduler.worker-saturation": 1.0}))
-            # The workers' environment as the local pool's, but for Dask's MALLOC_TRIM_THRESHOLD_:
-            # setting it turns off glibc's dynamic mmap threshold, so that every image-sized
-            # buffer is a fresh mmap (build-balanced of 4 trials under load: 100 s with it, 72 s
-            # without, local pool 70 s; noisy).
-            environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ"))
-            environ.pop("MALLOC_TRIM_THRESHOLD_", None)
-            stack.enter_context(dask.config.set({"distributed.nanny.pre-spawn-environ": environ}))
-            local = stack.enter_context(
-                LocalCluster(
-                    n_workers=count,
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=None,
-                    scheduler_port=0,
-                    silence_logs=logging.ERROR,  # its INFO lines would bury the progress bar
-                )
-            )
-            client = stack.enter_context(Client(local))
-        else:
-            client = stack.enter_context(_client(scheduler))
-        relative = any(not Path(p).is_absolute() for p in [*inputs, *outputs])
+        # Dask's own log lines (a lost connection, a worker's death) would come between the
+        # progress bar and the one line that says what happened.
+        stack.enter_context(_quiet_logs())
         cluster = Cluster(
-            client,
+            scheduler,
             tuple(Path(p).absolute() for p in outputs),
-            count is not None,
+            count,
             os.getcwd() if relative else None,
+            atomic.run_id(),
+            stack,
         )
-        _check_workers(cluster, scheduler, inputs, outputs)
-        cluster.workers_seen = cluster.worker_addresses()
+        if count is None:
+            cluster._client = stack.enter_context(_client(scheduler))
+            _check_workers(cluster, scheduler, inputs, outputs)
+            cluster.workers_seen = cluster.worker_addresses()
         _active.append(cluster)
         try:
             yield cluster
         finally:
             _active.remove(cluster)
             if cluster.local:
-                # The LocalCluster's worker processes end with it: whatever a stopped task had
-                # half-written is garbage now, even after Ctrl-C.
+                # The LocalCluster's worker processes end with it; a task killed on the way
+                # (a second Ctrl-C) leaves temporaries of this run only.
                 stack.close()
                 cluster.sweep_temporaries()
 
 
+@contextlib.contextmanager
+def _quiet_logs() -> Iterator[None]:
+    logger = logging.getLogger("distributed")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
+def _start_local(stack: contextlib.ExitStack, workers: int) -> Client:
+    import dask
+    from distributed import Client, LocalCluster
+
+    # One task per worker at a time, none queued behind it: when a task kills its worker, Dask
+    # counts the death against every task that worker held.
+    stack.enter_context(dask.config.set({"distributed.scheduler.worker-saturation": 1.0}))
+    # The workers' environment as the local pool's, but for Dask's MALLOC_TRIM_THRESHOLD_:
+    # setting it turns off glibc's dynamic mmap threshold, so that every image-sized buffer is
+    # a fresh mmap (build-balanced of 4 trials under load: 100 s with it, 72 s without, local
+    # pool 70 s; noisy).
+    environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ"))
+    environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+    stack.enter_context(dask.config.set({"distributed.nanny.pre-spawn-environ": environ}))
+    local = stack.enter_context(
+        LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            scheduler_port=0,
+            silence_logs=logging.CRITICAL,  # its lines would bury the progress bar
+        )
+    )
+    client: Client = stack.enter_context(Client(local))
+    from walkit_data.dask_worker import IgnoreInterrupts
+
+    # Ctrl-C reaches the whole process group: the client stops the tasks itself (and waits for
+    # them), so the workers ignore it rather than each printing a KeyboardInterrupt traceback.
+    client.register_plugin(IgnoreInterrupts(), name="walkit-data-ignore-sigint")
+    return client
+
+
 def _client(scheduler: str) -> Client:
-    """A client of the scheduler at `scheduler`; a mismatch of versions as one warning line."""
+    """A client of the scheduler at `scheduler`, reached within the connect timeout.
+
+    A mismatch of Dask's own versions is one warning line (walkit-data's packages are checked
+    apart, with the workers).
+    """
     from distributed import Client
     from distributed.versions import VersionMismatchWarning
 
+    timeout = connect_timeout()
+    deadline = time.monotonic() + timeout
+    address = _address_of(scheduler, deadline, timeout)
+    _handshake(address, scheduler, max(deadline - time.monotonic(), 1.0), timeout)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", VersionMismatchWarning)
         try:
-            if scheduler.endswith(".json"):
-                client = Client(scheduler_file=scheduler, timeout=CONNECT_TIMEOUT_S)
-            else:
-                client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
-        except OSError as exc:
+            client = Client(address, timeout=timeout)
+        except (OSError, TimeoutError) as exc:
             raise ClusterError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from exc
     mismatched = [w for w in caught if issubclass(w.category, VersionMismatchWarning)]
     for other in caught:
@@ -245,14 +360,74 @@ def _client(scheduler: str) -> Client:
     return client
 
 
+def _address_of(scheduler: str, deadline: float, timeout: float) -> str:
+    """The address itself, or the one a scheduler file holds (waiting for the file to appear,
+    as a scheduler started beside this command writes it, until `deadline`)."""
+    if not scheduler.endswith(".json"):
+        return scheduler
+    path = Path(scheduler)
+    problem = "no such file"
+    while True:
+        try:
+            address = json.loads(path.read_text(encoding="utf-8")).get("address")
+            if isinstance(address, str) and address:
+                return address
+            problem = 'it holds no "address"'
+        except FileNotFoundError:
+            problem = "no such file"
+        except (OSError, ValueError, AttributeError) as exc:
+            problem = f"not a Dask scheduler file ({getattr(exc, 'strerror', None) or exc})"
+        if time.monotonic() >= deadline:
+            raise ClusterError(
+                f"no Dask scheduler file at {scheduler} after {timeout:g} s: {problem} "
+                f"(start the scheduler with --scheduler-file {scheduler})"
+            )
+        time.sleep(0.1)
+
+
+def _handshake(address: str, scheduler: str, seconds: float, timeout: float) -> None:
+    """Open a comm to `address` and read the scheduler's handshake, within `seconds`.
+
+    Dask's own connect waits for the handshake without a timeout: a port that accepts the
+    connection and never answers would hang the command.
+    """
+    from distributed.comm.core import connect as open_comm
+
+    async def handshake() -> None:
+        # Dask's connect gives up first (refused, no such host): an outer timeout then means
+        # that the connection was made and the handshake never came.
+        comm = await asyncio.wait_for(open_comm(address, timeout=0.7 * seconds), seconds)
+        await comm.close()
+
+    # In a thread of its own: the caller may already run an event loop (a notebook).
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="walkit-connect") as pool:
+        try:
+            pool.submit(asyncio.run, handshake()).result()
+        except TimeoutError as exc:
+            raise ClusterError(
+                f"the Dask scheduler at {scheduler} does not answer: connected, but no Dask "
+                f"handshake within {timeout:g} s (is that port a Dask scheduler's?)"
+            ) from exc
+        except (OSError, ValueError) as exc:
+            reason = "no connection"  # what Dask's own message says, less its repeats
+            cause: BaseException | None = exc
+            while cause is not None:  # the deepest reason the system gave (refused, no host)
+                reason = getattr(cause, "strerror", None) or reason
+                cause = cause.__cause__
+            raise ClusterError(
+                f"cannot reach the Dask scheduler at {scheduler} within {timeout:g} s: {reason}"
+            ) from exc
+
+
 def _check_workers(
     cluster: Cluster, scheduler: str, inputs: Sequence[Path], outputs: Sequence[Path]
 ) -> None:
+    timeout = connect_timeout()
     try:
-        cluster.client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+        cluster.client.wait_for_workers(1, timeout=timeout)
     except TimeoutError as exc:
         raise ClusterError(
-            f"the Dask scheduler at {scheduler} has no worker after {CONNECT_TIMEOUT_S:g} s"
+            f"the Dask scheduler at {scheduler} has no worker after {timeout:g} s"
         ) from exc
     for address, threads in sorted(cluster.client.nthreads().items()):
         if threads != 1:
@@ -261,6 +436,7 @@ def _check_workers(
             raise ClusterError(
                 f"worker {address} runs {threads} threads: start Dask workers with --nthreads 1"
             )
+    _check_versions(cluster.client)
     # A missing input is the stage's to report (with the command that makes it).
     checks = [_expected(Path(p), writable=False) for p in inputs if Path(p).exists()]
     checks += [_expected(Path(p), writable=True) for p in outputs]
@@ -268,6 +444,68 @@ def _check_workers(
     for address, problem in sorted(answers.items()):
         if problem is not None:
             raise ClusterError(f"worker {address} {problem}")
+
+
+def _versions_probe() -> Callable[[Mapping[str, Sequence[str]]], dict[str, str]]:
+    """A function that reports its process's versions, shipped to the workers by value.
+
+    By value (a local function: cloudpickle sends its code), because a worker that runs another
+    walkit-data may not have this module's functions, or not the same ones.
+    """
+
+    def versions(packages: Mapping[str, Sequence[str]]) -> dict[str, str]:
+        import importlib
+        import importlib.metadata
+        import platform
+
+        found = {"python": ".".join(platform.python_version_tuple()[:2])}
+        try:
+            found["walkit_data"] = str(importlib.import_module("walkit_data").__version__)
+        except Exception:  # any failure to import it is a version that cannot match
+            found["walkit_data"] = "not importable"
+        for module, distributions in packages.items():
+            found[module] = "not installed"
+            for distribution in distributions:
+                try:
+                    found[module] = importlib.metadata.version(distribution)
+                    break
+                except importlib.metadata.PackageNotFoundError:
+                    continue
+        return found
+
+    return versions
+
+
+def environment_versions() -> dict[str, str]:
+    """This process's versions of Python, walkit-data and `OUTPUT_PACKAGES`."""
+    return _versions_probe()(OUTPUT_PACKAGES)
+
+
+def version_mismatch(client_versions: Mapping[str, str], worker: Mapping[str, str]) -> str | None:
+    """What a worker runs differently from the client (`walkit-data 0.0.9, not 0.1.0`), or None."""
+    different = [
+        f"{_SHOWN_AS.get(name, name)} {worker.get(name, 'not reported')}, not {version}"
+        for name, version in client_versions.items()
+        if worker.get(name) != version
+    ]
+    return "; ".join(different) or None
+
+
+def _check_versions(client: Client) -> None:
+    mine = environment_versions()
+    answers: dict[str, dict[str, str]] = client.run(_versions_probe(), OUTPUT_PACKAGES)
+    refused = {
+        address: problem
+        for address, versions in sorted(answers.items())
+        if (problem := version_mismatch(mine, versions)) is not None
+    }
+    if refused:
+        address, problem = next(iter(refused.items()))
+        others = f" (and {len(refused) - 1} other workers)" if len(refused) > 1 else ""
+        raise ClusterError(
+            f"worker {address}{others} runs {problem} as this client does: its files could "
+            f"differ; install the client's versions on every worker"
+        )
 
 
 @dataclass(frozen=True)

@@ -7,10 +7,15 @@ main process.
 
 Inside `walkit_data.cluster.connect(...)` the tasks go to a Dask cluster instead, with the same
 outcomes: see `_run_on_cluster`.
+
+No run starts more workers than it has tasks, nor more than `WORKERS_PER_CPU` per usable CPU
+(`worker_limit`): more processes than that only wait for a CPU and take memory (`-j 100000`
+once started 4 144 of them). The cap is said once on the console.
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import ctypes
 import os
@@ -22,8 +27,9 @@ import traceback
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
+from rich.console import Console
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -33,7 +39,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from walkit_data import cluster
+from walkit_data import atomic, cluster
 from walkit_data.errors import StorageError, WalkitError, storage_error
 
 if TYPE_CHECKING:
@@ -66,6 +72,50 @@ PARENT_POLL_S = 0.5
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 # Seconds a stopped worker has to remove its temporary files before it is killed.
 STOP_TIMEOUT_S = 5.0
+# The most worker processes per usable CPU: enough to cover tasks that wait on the disk, few
+# enough that a typo in --jobs does not start thousands.
+WORKERS_PER_CPU = 4
+# Seconds between two looks at a stopped cluster run's tasks.
+STOP_POLL_S = 0.2
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity, else the machine's count)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
+
+
+def worker_limit() -> int:
+    """The most worker processes a run starts: `WORKERS_PER_CPU` per usable CPU."""
+    return WORKERS_PER_CPU * usable_cpus()
+
+
+_said: set[str] = set()  # the cap lines already said by this process
+
+
+def capped_workers(requested: int, tasks: int, *, option: str) -> int:
+    """How many workers to start for `tasks` when `requested` were asked for (with `option`).
+
+    At most one per task and `worker_limit()`; when that is fewer than asked (and more than one
+    task is to do: one task runs in this process anyway), one line says so, once per command.
+    """
+    limit = worker_limit()
+    count = max(1, min(requested, tasks, limit))
+    if count < requested and (tasks > 1 or requested > limit):
+        if requested > limit and tasks > limit:
+            why = f"at most {WORKERS_PER_CPU} per CPU, {usable_cpus()} CPUs here"
+        else:
+            why = f"{tasks} trial{'s' if tasks != 1 else ''} to do"
+        processes = f"{count} worker process{'es' if count != 1 else ''}"
+        if option not in _said:
+            _said.add(option)
+            Console(stderr=True).print(
+                f"[yellow]workers:[/] {option}: {processes}, not {requested} ({why})",
+                highlight=False,
+                soft_wrap=True,
+            )
+    return count
 
 
 class _WorkerTracebackError(Exception):
@@ -108,14 +158,47 @@ def _call(func: Callable[[T], R], item: T) -> Outcome[T, R]:
         return Outcome(item, None, f"{type(exc).__name__}: {exc}", traceback.format_exc())
 
 
-def _call_in(cwd: str | None, func: Callable[[T], R], item: T) -> Outcome[T, R]:
-    """`_call` on a Dask worker, in the client's working folder (relative paths as given)."""
-    cluster.enter(cwd)
-    return _call(func, item)
+# On a Dask worker: the names of the tasks of each run that are running in this process.
+_running_here: dict[str, list[str]] = {}
 
 
-def _die_with_parent(parent_pid: int) -> None:
+def _call_in(
+    run: str, cwd: str | None, func: Callable[[T], R], item: T, name: str
+) -> Outcome[T, R]:
+    """`_call` on a Dask worker, in the client's working folder (relative paths as given).
+
+    The task writes its temporaries under the client's run id; once the client stops the run
+    (`_request_stop`), it does not start, or unwinds at its next write (`atomic.RunStopped`,
+    its temporaries removed on the way), and the client sees it end in `_running_tasks`.
+    """
+    atomic.adopt_run(run)
+    running = _running_here.setdefault(run, [])
+    running.append(name)
+    try:
+        if atomic.is_stopped(run):
+            return Outcome(item, None, "stopped before it started")
+        cluster.enter(cwd)
+        try:
+            return _call(func, item)
+        except atomic.RunStopped:
+            return Outcome(item, None, "stopped")
+    finally:
+        running.remove(name)
+
+
+def _request_stop(run: str) -> None:
+    """On a Dask worker (from the client): every later write of `run`'s tasks stops them."""
+    atomic.request_stop(run)
+
+
+def _running_tasks(run: str) -> list[str]:
+    """On a Dask worker (from the client): the names of `run`'s tasks running there."""
+    return list(_running_here.get(run, ()))
+
+
+def _die_with_parent(parent_pid: int, run: str) -> None:
     """Pool initializer: end this worker when the main process ends, however it ends."""
+    atomic.adopt_run(run)  # temporaries carry the run's id, whatever the start method
     # Ctrl-C reaches the whole process group; the main process stops its workers itself, with
     # SIGTERM, which unwinds the task so that its atomic writes remove their temporary files.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -153,7 +236,7 @@ def _alive(pid: int) -> bool:
 def _worker_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
     """A process pool whose workers die with this process; on any exception, stopped at once."""
     pool = ProcessPoolExecutor(
-        max_workers=jobs, initializer=_die_with_parent, initargs=(os.getpid(),)
+        max_workers=jobs, initializer=_die_with_parent, initargs=(os.getpid(), atomic.run_id())
     )
     try:
         yield pool
@@ -221,8 +304,9 @@ def run_all(
         func: a picklable top-level function; it raises to fail its item only (a storage
             error, though, stops the run: see the module's docstring).
         items: the work items (picklable).
-        jobs: worker processes; 1 runs in this process. Ignored inside
-            `walkit_data.cluster.connect`, where the cluster's workers run the tasks.
+        jobs: worker processes; 1 runs in this process; never more than the items nor
+            `worker_limit()` (said once). Ignored inside `walkit_data.cluster.connect`, where
+            the cluster's workers run the tasks.
         description: text beside the progress bar.
         label: how an item is named in the bar.
         show_progress: draw the bar.
@@ -233,18 +317,27 @@ def run_all(
     Raises:
         StorageError: a task met a full, read-only or forbidden file system; the tasks still
             running are stopped and the queued ones dropped.
+        ClusterError: the Dask scheduler was lost mid-run.
     """
     outcomes: dict[int, Outcome[T, R]] = {}
+    on_cluster = cluster.active() if items else None
+    if on_cluster is not None and not on_cluster.started:
+        # Before the bar: the cap's line, and the workers' start, come first.
+        requested = on_cluster.local_workers or 1
+        on_cluster.start_local(
+            capped_workers(requested, len(items), option=f"--scheduler {on_cluster.scheduler}")
+        )
+    elif on_cluster is None and jobs > 1 and len(items) > 1:
+        jobs = capped_workers(jobs, len(items), option="--jobs")
     with progress_bar(disable=not show_progress) as progress:
         task = progress.add_task(description, total=len(items))
-        on_cluster = cluster.active()
-        if on_cluster is not None and items:
+        if on_cluster is not None:
 
             def advance(index: int) -> None:
                 progress.update(task, description=f"{description} {label(items[index])}")
                 progress.advance(task)
 
-            outcomes = _run_on_cluster(on_cluster, func, items, advance)
+            outcomes = _run_on_cluster(on_cluster, func, items, label, advance)
         elif jobs <= 1 or len(items) <= 1:
             for index, item in enumerate(items):
                 progress.update(task, description=f"{description} {label(item)}")
@@ -272,31 +365,39 @@ def _run_on_cluster(
     on: cluster.Cluster,
     func: Callable[[T], R],
     items: Sequence[T],
+    label: Callable[[T], str],
     advance: Callable[[int], None],
 ) -> dict[int, Outcome[T, R]]:
     """Submit every item to the Dask cluster and collect the outcomes as they complete.
 
-    A task whose worker dies is rerun by the scheduler on another worker (its trial's
-    temporaries are swept once the run is over); one that kills every worker it meets fails its
-    trial only. Ctrl-C or a storage error cancels what was submitted.
+    A task whose worker dies is rerun by the scheduler on another worker (the temporaries the
+    killed one left, named with this run's id, are swept once the run is over); one that kills
+    every worker it meets fails its trial only. Ctrl-C or a storage error stops the run: the
+    queued tasks are cancelled and the running ones told to stop at their next write, and this
+    returns (raising) only once they have ended (`_stop_and_wait`), so that nothing writes
+    after the command's lock is released. A lost scheduler is one `ClusterError`.
     """
     from distributed import as_completed
 
+    client = on.client
     futures: dict[DaskFuture[Outcome[T, R]], int] = {
-        on.client.submit(
-            _call_in, on.cwd, func, item, pure=False, retries=cluster.TASK_RETRIES
+        client.submit(
+            _call_in, on.run, on.cwd, func, item, label(item), pure=False,
+            retries=cluster.TASK_RETRIES,
         ): index
         for index, item in enumerate(items)
-    }
+    }  # fmt: skip
     outcomes: dict[int, Outcome[T, R]] = {}
     try:
         for future in as_completed(futures):
             index = futures[future]
-            outcomes[index] = _collected(future, items[index])
+            outcomes[index] = _collected(on, future, items[index], len(items) - len(outcomes))
             _raise_if_stopping(outcomes[index])
             advance(index)
-    except BaseException:
-        on.client.cancel(list(futures), force=True)
+    except ClusterLostError:
+        raise
+    except BaseException as exc:
+        _stop_and_wait(on, list(futures), interrupted=isinstance(exc, KeyboardInterrupt))
         raise
     now = on.worker_addresses()
     if now != on.workers_seen:  # a worker died (or joined): a killed task may have left files
@@ -305,8 +406,85 @@ def _run_on_cluster(
     return outcomes
 
 
-def _collected(future: DaskFuture[Outcome[T, R]], item: T) -> Outcome[T, R]:
-    """The task's outcome; a task Dask itself gave up on fails its item with one line."""
+class ClusterLostError(cluster.ClusterError):
+    """The client lost its Dask scheduler mid-run: the run stops, with one line."""
+
+
+def _stop_and_wait(
+    on: cluster.Cluster, futures: Sequence[DaskFuture[Any]], *, interrupted: bool
+) -> None:
+    """Stop the run's tasks and wait until none is running; a second Ctrl-C stops waiting."""
+    say = Console(stderr=True)
+    client = on.client
+    outputs = ", ".join(str(path) for path in on.outputs) or "the outputs"
+    try:
+        client.run(_request_stop, on.run)  # first: a task that starts from now on does not
+        client.cancel(list(futures), force=True)
+        running = _running_on(client, on.run)
+    except Exception as exc:  # the scheduler is gone: nobody can tell the workers
+        say.print(
+            f"[bold yellow]warning:[/] cannot reach the Dask scheduler to stop the tasks "
+            f"({type(exc).__name__}): the running ones may still write into {outputs}",
+            highlight=False,
+            soft_wrap=True,
+        )
+        return
+    if not running:
+        return
+    what = "stopping" if interrupted else "stopping the run"
+    say.print(
+        f"[yellow]{what}:[/] waiting for {len(running)} running task"
+        f"{'s' if len(running) != 1 else ''} to end ({', '.join(sorted(running))})"
+        + ("; Ctrl-C again to stop waiting" if interrupted else ""),
+        highlight=False,
+        soft_wrap=True,
+    )
+    try:
+        while running:
+            time.sleep(STOP_POLL_S)
+            running = _running_on(client, on.run)
+    except KeyboardInterrupt:
+        tasks = ", ".join(sorted(running))
+        if on.local:
+            say.print(
+                f"[bold yellow]stopped waiting:[/] the local workers are stopped now; {tasks} "
+                "may be left half-done (their temporaries are removed)",
+                highlight=False,
+                soft_wrap=True,
+            )
+        else:
+            say.print(
+                f"[bold yellow]stopped waiting:[/] {tasks} may still write into {outputs} until "
+                "their tasks end, after this command has released the folder",
+                highlight=False,
+                soft_wrap=True,
+            )
+        raise
+    except Exception as exc:
+        say.print(
+            f"[bold yellow]warning:[/] lost the Dask scheduler while waiting "
+            f"({type(exc).__name__}): {', '.join(sorted(running))} may still write into "
+            f"{outputs}",
+            highlight=False,
+            soft_wrap=True,
+        )
+
+
+def _running_on(client: Any, run: str) -> list[str]:
+    """`trial on worker` for every task of `run` still running on the cluster."""
+    answers: dict[str, list[str]] = client.run(_running_tasks, run, on_error="ignore")
+    return [f"{name} on {address}" for address, names in answers.items()
+            if isinstance(names, list) for name in names]  # fmt: skip
+
+
+def _collected(
+    on: cluster.Cluster, future: DaskFuture[Outcome[T, R]], item: T, left: int
+) -> Outcome[T, R]:
+    """The task's outcome; a task Dask itself gave up on fails its item with one line.
+
+    Raises:
+        ClusterLostError: the scheduler is gone (the task was cancelled because of it).
+    """
     from distributed import KilledWorker
 
     try:
@@ -317,5 +495,15 @@ def _collected(future: DaskFuture[Outcome[T, R]], item: T) -> Outcome[T, R]:
             f"(the last on {exc.last_worker.address}): out of memory, or killed?"
         )
         return Outcome(item, None, reason, traceback.format_exc())
+    except (asyncio.CancelledError, OSError) as exc:
+        # Nothing of ours cancels a future that is still collected: the scheduler went away.
+        if isinstance(exc, asyncio.CancelledError) or on.client.status != "running":
+            outputs = ", ".join(str(path) for path in on.outputs) or "the outputs"
+            raise ClusterLostError(
+                f"lost the Dask scheduler at {on.scheduler} with {left} trial"
+                f"{'s' if left != 1 else ''} not done; tasks still running on its workers may "
+                f"write into {outputs} until they end: rerun to resume once it is back"
+            ) from exc
+        return Outcome(item, None, f"{type(exc).__name__}: {exc}", traceback.format_exc())
     except Exception as exc:
         return Outcome(item, None, f"{type(exc).__name__}: {exc}", traceback.format_exc())

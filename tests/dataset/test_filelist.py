@@ -124,8 +124,8 @@ def test_remove_stale_takes_only_the_builds_own_files_trial_by_trial(tmp_path: P
     pending = ["images/S01/T01/rgb/000001.png", "images/S01/T01/rgb/000009.png"]
     _write(root, pending[1])  # written by a killed run, not in the current record
     _write(root, f"{RECORD_DIR}/.S01_T01.pending", json.dumps({"files": pending}).encode())
-    _write(root, "images/S01/T01/rgb/.000002.png.123.tmp")  # no file of ours is named so
-    _write(root, "images/S01/T01/rgb/.000001.png.123.tmp")  # a killed run's temporary
+    _write(root, "images/S01/T01/rgb/.000002.png.walkit-0badcafe.123.tmp")  # no file of ours is named so
+    _write(root, "images/S01/T01/rgb/.000001.png.walkit-0badcafe.123.tmp")  # a killed run's temporary
     _write(root, "images/S01/T01/rgb/person.txt")  # a person's file
     _write(root, "data/train-00000-of-00003.parquet")  # an earlier build's shard
     _write(root, "data/train-00000-of-00001.parquet")
@@ -146,12 +146,12 @@ def test_remove_stale_takes_only_the_builds_own_files_trial_by_trial(tmp_path: P
         "data/train-00000-of-00003.parquet",
         f"{RECORD_DIR}/S01_T02.json",
         f"{RECORD_DIR}/.S01_T01.pending",
-        "images/S01/T01/rgb/.000001.png.123.tmp",
+        "images/S01/T01/rgb/.000001.png.walkit-0badcafe.123.tmp",
     ]
     for name in gone:
         assert not (root / name).exists(), name
     assert not (root / "images/S01/T02").exists()  # emptied folders go
     for person in ("images/S01/T01/rgb/person.txt", "notes.md",
-                   "images/S01/T01/rgb/.000002.png.123.tmp"):  # fmt: skip
+                   "images/S01/T01/rgb/.000002.png.walkit-0badcafe.123.tmp"):  # fmt: skip
         assert (root / person).is_file(), person
     assert (root / "data/train-00000-of-00001.parquet").is_file()

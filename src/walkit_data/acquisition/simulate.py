@@ -42,7 +42,7 @@ from walkit_data.acquisition.profiles import SimulationProfile, get_profile, pro
 from walkit_data.acquisition.scenario import SubjectProfile, TrialScenario
 from walkit_data.acquisition.scenario_builder import AcquisitionSetup, build_scenario, draw_setup
 from walkit_data.acquisition.truth import build_truth
-from walkit_data.atomic import atomic_dir, write_json, write_text
+from walkit_data.atomic import RUN_TAG, atomic_dir, run_id, temporary_parts, write_json, write_text
 from walkit_data.contracts import (
     ACQUISITION_FILE,
     BAG_FILE,
@@ -267,8 +267,9 @@ def simulate_trial(job: TrialJob) -> TrialResult:
         return TrialResult(job.label, True, 0, 0, 0, (), 0.0)
     if _is_foreign(folder):
         raise SimulationError("not a simulated trial (no truth.json); left as is", path=folder)
-    for stale in folder.parent.glob(f".{folder.name}.*.tmp"):
-        shutil.rmtree(stale, ignore_errors=True)  # left by a killed run
+    for stale in folder.parent.glob(f".{folder.name}.{RUN_TAG}*.tmp"):
+        if (parts := temporary_parts(stale.name)) is not None and parts[1] != run_id():
+            shutil.rmtree(stale, ignore_errors=True)  # left by a killed run
     protocol = job.protocol
     scenario, camera = trial_camera(job)
     _, bag_rng, xsens_rng, fault_rng, schedule_rng = _streams(

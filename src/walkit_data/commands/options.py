@@ -14,13 +14,21 @@ from typing import Annotated, Final
 
 import typer
 
-from walkit_data.cluster import SCHEDULER_ENV, ClusterError, local_workers
+from walkit_data.cluster import SCHEDULER_ENV, ClusterError, check_scheduler
 from walkit_data.contracts import DEFAULT_TEST_SUBJECTS, DEFAULT_VAL_SUBJECTS
 
 # One default for every stage: two workers are a gain on any machine and safe on a laptop.
 DEFAULT_JOBS: Final = 2
 
-Jobs = Annotated[int, typer.Option("--jobs", "-j", min=1, help="Worker processes.")]
+Jobs = Annotated[
+    int,
+    typer.Option(
+        "--jobs",
+        "-j",
+        min=1,
+        help="Worker processes (at most one per trial to do and 4 per CPU: more would wait).",
+    ),
+]
 
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
 
@@ -67,7 +75,7 @@ def _valid_scheduler(value: str | None) -> str | None:
     if not value:
         return None
     try:
-        local_workers(value)
+        check_scheduler(value)  # a malformed address is a usage error, before any connection
     except ClusterError as exc:
         raise typer.BadParameter(exc.reason) from exc
     return value
@@ -81,7 +89,8 @@ Scheduler = Annotated[
         show_envvar=True,
         callback=_valid_scheduler,
         help="Run the per-trial work on a Dask cluster: a scheduler address (tcp://host:8786), "
-        "a scheduler file (.json), or local:N for a LocalCluster of N worker processes. "
+        "a scheduler file (.json), or local:N for a LocalCluster of N worker processes (at most "
+        "one per trial to do and 4 per CPU). "
         "Needs the \\[dask] extra; inputs and outputs must be on a file system every worker sees.",
     ),
 ]

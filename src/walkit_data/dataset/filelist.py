@@ -16,6 +16,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Final
 
+from walkit_data.atomic import RUN_TAG, temporary_parts
 from walkit_data.dataset.images import PENDING_SUFFIX, RECORD_DIR, listed_files, read_record
 
 TRIAL_FOLDERS: Final[tuple[str, ...]] = ("images", "untrimmed", "transitions")
@@ -23,7 +24,6 @@ _LIST_NAME = re.compile(
     rf"^{re.escape(RECORD_DIR)}/(?:(?P<record>[^/.][^/]*)\.json"
     rf"|\.(?P<pending>[^/]+){re.escape(PENDING_SUFFIX)})$"
 )
-_TEMP_NAME = re.compile(r"^\.(?P<name>.+)\.[^.]+\.tmp$")  # atomic.py's and images.py's
 
 
 def trial_of(name: str) -> str | None:
@@ -155,9 +155,9 @@ def _remove(out: Path, owned: set[str], expected: set[str]) -> None:
         path = out / relative
         names_in.setdefault(path.parent, set()).add(path.name)
     for folder, names in names_in.items():
-        for path in folder.glob(".*.tmp") if folder.is_dir() else ():
-            match = _TEMP_NAME.match(path.name)
-            if match is None or match["name"] not in names:
+        for path in folder.glob(f".*.{RUN_TAG}*.tmp") if folder.is_dir() else ():
+            parts = temporary_parts(path.name)  # atomic.py's and images.py's names
+            if parts is None or parts[0] not in names:
                 continue
             if path.is_dir():
                 shutil.rmtree(path, ignore_errors=True)

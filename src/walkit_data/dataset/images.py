@@ -25,7 +25,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from walkit_data.atomic import write_json
+from walkit_data.atomic import process_temporary, raise_if_stopped, write_json
 from walkit_data.contracts import SCHEMA_VERSION
 from walkit_data.dataset.errors import DatasetError
 from walkit_data.dataset.masks import (
@@ -154,16 +154,17 @@ def sha256_file(path: Path) -> str:
 def _write_file(target: Path, data: bytes, made: set[Path]) -> None:
     """Write one image atomically: a temporary name beside it, then a rename.
 
-    The temporary name carries the process id, so two processes never share one (a run's
-    rename cannot take another's file); unlike `atomic.write_bytes` it neither makes the folder
-    again nor draws a random name per file (thousands of files per trial: that was a third of
-    the writing time).
+    The temporary name carries the run's id and the process id (`atomic.process_temporary`), so
+    two processes never share one (a run's rename cannot take another's file); unlike
+    `atomic.write_bytes` it neither makes the folder again nor draws a random name per file
+    (thousands of files per trial: that was a third of the writing time).
     """
+    raise_if_stopped()
     folder = target.parent
     if folder not in made:
         folder.mkdir(parents=True, exist_ok=True)
         made.add(folder)
-    tmp = folder / f".{target.name}.{os.getpid()}.tmp"
+    tmp = process_temporary(target)
     try:
         with open(tmp, "wb") as handle:
             handle.write(data)
@@ -203,9 +204,10 @@ class _ImageFiles:
         if folder not in self.made:
             folder.mkdir(parents=True, exist_ok=True)
             self.made.add(folder)
-        tmp = folder / f".{target.name}.{os.getpid()}.tmp"
+        raise_if_stopped()
+        tmp = process_temporary(target)
         try:
-            tmp.unlink(missing_ok=True)  # a killed run's
+            tmp.unlink(missing_ok=True)  # a killed task's, rerun in this process
             os.link(source, tmp)
             os.replace(tmp, target)
         except OSError as exc:

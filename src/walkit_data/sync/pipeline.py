@@ -31,7 +31,13 @@ import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import contracts
-from walkit_data.atomic import atomic_dir, atomic_path, remove_stale_temporaries, write_json
+from walkit_data.atomic import (
+    atomic_dir,
+    atomic_path,
+    is_temporary,
+    remove_stale_temporaries,
+    write_json,
+)
 from walkit_data.contracts import NS_PER_S, SCHEMA_VERSION
 from walkit_data.errors import InputMissingError, WalkitError
 from walkit_data.ownership import Stage, own_output
@@ -810,7 +816,7 @@ _DROPPED_ON_RESYNC = frozenset(
 
 
 def _kept_on_resync(name: str) -> bool:
-    return name not in _DROPPED_ON_RESYNC and not name.endswith(".tmp")  # not a killed write
+    return name not in _DROPPED_ON_RESYNC and not is_temporary(name)  # not a killed write
 
 
 def is_synced_trial(folder: Path) -> bool:
