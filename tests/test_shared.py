@@ -236,13 +236,79 @@ def test_a_refused_write_stops_but_an_unreadable_input_does_not() -> None:
 
 
 def test_stale_temporaries_are_removed_and_nothing_else(tmp_path: Path) -> None:
-    from walkit_data.atomic import remove_stale_temporaries
+    from walkit_data.atomic import remove_stale_temporaries, run_id
 
-    (tmp_path / ".T02.ab12.tmp").mkdir()
-    (tmp_path / ".T02.ab12.tmp" / "frames.arrow").write_text("half")
-    (tmp_path / ".index.parquet.x9.tmp").write_text("half")
+    (tmp_path / ".T02.walkit-0badcafe.ab12.tmp").mkdir()  # a killed run's, with its id
+    (tmp_path / ".T02.walkit-0badcafe.ab12.tmp" / "frames.arrow").write_text("half")
+    (tmp_path / ".index.parquet.walkit-0badcafe.x9.tmp").write_text("half")
+    (tmp_path / f".index.parquet.walkit-{run_id()}.x9.tmp").write_text("this run's: in use")
     (tmp_path / "T01").mkdir()
     (tmp_path / "notes.tmp").write_text("a person's file, not hidden")
+    (tmp_path / ".notes.tmp").write_text("a person's hidden file")  # issue 26
+    (tmp_path / ".user.tmp").mkdir()
+    (tmp_path / ".user.tmp" / "mine.txt").write_text("a person's folder")
+    (tmp_path / ".T03.ab12.tmp").write_text("no run id: not walkit-data's")
     (tmp_path / ".walkit-data").write_text("{}")
     assert remove_stale_temporaries([tmp_path]) == 2
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".walkit-data", "T01", "notes.tmp"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        ".T03.ab12.tmp", f".index.parquet.walkit-{run_id()}.x9.tmp", ".notes.tmp",
+        ".user.tmp", ".walkit-data", "T01", "notes.tmp",
+    ]  # fmt: skip
+    assert (tmp_path / ".user.tmp" / "mine.txt").is_file()
+
+
+def test_temporaries_carry_the_run_id_and_a_run_sweeps_only_its_own(tmp_path: Path) -> None:
+    from walkit_data.atomic import remove_run_temporaries, run_id, temporary_parts
+
+    target = tmp_path / "S01" / "T01" / "labels.parquet"
+    with atomic_path(target) as tmp:
+        assert temporary_parts(tmp.name) == ("labels.parquet", run_id())
+        tmp.write_bytes(b"new")
+    with atomic_dir(tmp_path / "S01" / "T02") as folder:
+        assert temporary_parts(folder.name) == ("T02", run_id())
+    # What a task killed mid-write leaves, beside what a person and another run keep there.
+    killed = tmp_path / "S01" / "T01" / f".frames.parquet.walkit-{run_id()}.k1.tmp"
+    killed.write_bytes(b"half")
+    (tmp_path / "S01" / f".T03.walkit-{run_id()}.k2.tmp").mkdir()
+    kept = [
+        tmp_path / "S01" / "T01" / ".my-corrections.tmp",
+        tmp_path / "S01" / ".notes.tmp",
+        tmp_path / "S01" / "T01" / ".frames.parquet.walkit-0badcafe.k1.tmp",
+    ]
+    for path in kept:
+        path.write_text("not this run's")
+    (tmp_path / ".user.tmp").mkdir()
+    (tmp_path / ".user.tmp" / f".x.walkit-{run_id()}.k3.tmp").write_text("this run's")
+    assert remove_run_temporaries([tmp_path]) == 3
+    assert not killed.exists()
+    assert not (tmp_path / "S01" / f".T03.walkit-{run_id()}.k2.tmp").exists()
+    assert all(path.is_file() for path in kept)
+    assert sorted(p.name for p in (tmp_path / ".user.tmp").iterdir()) == []
+    assert target.read_bytes() == b"new"
+
+
+def test_a_stopped_run_abandons_its_writes_and_their_temporaries(tmp_path: Path) -> None:
+    from walkit_data import atomic
+
+    target = tmp_path / "labels.parquet"
+    atomic.write_bytes(target, b"old")
+    run = atomic.run_id()
+    try:
+        with pytest.raises(atomic.RunStopped), atomic.atomic_path(target) as tmp:
+            tmp.write_bytes(b"new")
+            atomic.request_stop(run)  # Ctrl-C on the client, while this task writes
+        with pytest.raises(atomic.RunStopped):
+            atomic.write_bytes(tmp_path / "other.txt", b"x")  # nor does a later write start
+    finally:
+        atomic._stopped.discard(run)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["labels.parquet"]
+    assert target.read_bytes() == b"old"
+
+
+def test_a_resync_carries_a_persons_tmp_named_files() -> None:
+    from walkit_data.sync.pipeline import _kept_on_resync
+
+    assert _kept_on_resync(".my-corrections.tmp")
+    assert _kept_on_resync("notes.tmp")
+    assert not _kept_on_resync(".frames.parquet.walkit-0badcafe.k1.tmp")
+    assert not _kept_on_resync("frames.parquet")

@@ -280,13 +280,18 @@ def connect(
 
 @contextlib.contextmanager
 def _quiet_logs() -> Iterator[None]:
-    logger = logging.getLogger("distributed")
-    level = logger.level
-    logger.setLevel(logging.CRITICAL)
+    # Every distributed logger: their own levels (Dask's logging config) let a child's ERROR
+    # through to the parent's handler whatever the parent's level.
+    names = ["distributed", *(name for name in logging.root.manager.loggerDict
+                              if name.startswith("distributed."))]  # fmt: skip
+    levels = {name: logging.getLogger(name).level for name in names}
+    for name in names:
+        logging.getLogger(name).setLevel(logging.CRITICAL)
     try:
         yield
     finally:
-        logger.setLevel(level)
+        for name, level in levels.items():
+            logging.getLogger(name).setLevel(level)
 
 
 def _start_local(stack: contextlib.ExitStack, workers: int) -> Client:
@@ -308,7 +313,10 @@ def _start_local(stack: contextlib.ExitStack, workers: int) -> Client:
             n_workers=workers,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            # Its HTTP server (metrics, health) on a free port, without the dashboard: on
+            # the default 8787, taken by another cluster, it warns on the console.
+            dashboard_address=":0",
+            scheduler_kwargs={"dashboard": False},
             scheduler_port=0,
             silence_logs=logging.CRITICAL,  # its lines would bury the progress bar
         )
@@ -482,13 +490,13 @@ def environment_versions() -> dict[str, str]:
 
 
 def version_mismatch(client_versions: Mapping[str, str], worker: Mapping[str, str]) -> str | None:
-    """What a worker runs differently from the client (`walkit-data 0.0.9, not 0.1.0`), or None."""
+    """What a worker runs that the client does not (`walkit-data 0.0.9 (here 0.1.0)`), or None."""
     different = [
-        f"{_SHOWN_AS.get(name, name)} {worker.get(name, 'not reported')}, not {version}"
+        f"{_SHOWN_AS.get(name, name)} {worker.get(name, 'not reported')} (here {version})"
         for name, version in client_versions.items()
         if worker.get(name) != version
     ]
-    return "; ".join(different) or None
+    return ", ".join(different) or None
 
 
 def _check_versions(client: Client) -> None:
@@ -503,8 +511,8 @@ def _check_versions(client: Client) -> None:
         address, problem = next(iter(refused.items()))
         others = f" (and {len(refused) - 1} other workers)" if len(refused) > 1 else ""
         raise ClusterError(
-            f"worker {address}{others} runs {problem} as this client does: its files could "
-            f"differ; install the client's versions on every worker"
+            f"worker {address}{others} runs other versions than this client: {problem}; its "
+            "files could differ: install the client's versions on every worker"
         )
 
 

@@ -15,7 +15,6 @@ once started 4 144 of them). The cap is said once on the console.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import ctypes
 import os
@@ -25,7 +24,13 @@ import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import (
+    FIRST_COMPLETED,
+    CancelledError,
+    Future,
+    ProcessPoolExecutor,
+    wait,
+)
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
@@ -413,61 +418,76 @@ class ClusterLostError(cluster.ClusterError):
 def _stop_and_wait(
     on: cluster.Cluster, futures: Sequence[DaskFuture[Any]], *, interrupted: bool
 ) -> None:
-    """Stop the run's tasks and wait until none is running; a second Ctrl-C stops waiting."""
+    """Stop the run's tasks and wait until none is running; a second Ctrl-C stops waiting.
+
+    Raises:
+        KeyboardInterrupt: Ctrl-C was pressed (again) while waiting.
+    """
     say = Console(stderr=True)
     client = on.client
     outputs = ", ".join(str(path) for path in on.outputs) or "the outputs"
-    try:
-        client.run(_request_stop, on.run)  # first: a task that starts from now on does not
-        client.cancel(list(futures), force=True)
-        running = _running_on(client, on.run)
-    except Exception as exc:  # the scheduler is gone: nobody can tell the workers
-        say.print(
-            f"[bold yellow]warning:[/] cannot reach the Dask scheduler to stop the tasks "
-            f"({type(exc).__name__}): the running ones may still write into {outputs}",
-            highlight=False,
-            soft_wrap=True,
-        )
-        return
-    if not running:
-        return
-    what = "stopping" if interrupted else "stopping the run"
-    say.print(
-        f"[yellow]{what}:[/] waiting for {len(running)} running task"
-        f"{'s' if len(running) != 1 else ''} to end ({', '.join(sorted(running))})"
-        + ("; Ctrl-C again to stop waiting" if interrupted else ""),
-        highlight=False,
-        soft_wrap=True,
-    )
-    try:
-        while running:
-            time.sleep(STOP_POLL_S)
+    with _counting_interrupts() as pressed:
+        try:
+            client.run(_request_stop, on.run)  # first: a task that starts from now on does not
+            client.cancel(list(futures), force=True)
             running = _running_on(client, on.run)
-    except KeyboardInterrupt:
+        except Exception as exc:  # the scheduler is gone: nobody can tell the workers
+            say.print(
+                f"[bold yellow]warning:[/] cannot reach the Dask scheduler to stop the tasks "
+                f"({type(exc).__name__}): the running ones may still write into {outputs}",
+                highlight=False,
+                soft_wrap=True,
+            )
+            return
+        if running:
+            say.print(
+                f"[yellow]stopping:[/] waiting for {len(running)} running task"
+                f"{'s' if len(running) != 1 else ''} to end ({', '.join(sorted(running))})"
+                + ("; Ctrl-C again to stop waiting" if interrupted else ""),
+                highlight=False,
+                soft_wrap=True,
+            )
+        try:
+            while running and not pressed:
+                time.sleep(STOP_POLL_S)
+                running = _running_on(client, on.run)
+        except Exception as exc:
+            say.print(
+                f"[bold yellow]warning:[/] lost the Dask scheduler while waiting "
+                f"({type(exc).__name__}): {', '.join(sorted(running))} may still write into "
+                f"{outputs}",
+                highlight=False,
+                soft_wrap=True,
+            )
+            return
+    if running and pressed:
         tasks = ", ".join(sorted(running))
         if on.local:
-            say.print(
-                f"[bold yellow]stopped waiting:[/] the local workers are stopped now; {tasks} "
-                "may be left half-done (their temporaries are removed)",
-                highlight=False,
-                soft_wrap=True,
+            line = (
+                f"the local workers are stopped now: {tasks} may be left half-done "
+                "(their temporaries are removed)"
             )
         else:
-            say.print(
-                f"[bold yellow]stopped waiting:[/] {tasks} may still write into {outputs} until "
-                "their tasks end, after this command has released the folder",
-                highlight=False,
-                soft_wrap=True,
+            line = (
+                f"{tasks} may still write into {outputs} until their tasks end, after this "
+                "command has released the folder"
             )
-        raise
-    except Exception as exc:
-        say.print(
-            f"[bold yellow]warning:[/] lost the Dask scheduler while waiting "
-            f"({type(exc).__name__}): {', '.join(sorted(running))} may still write into "
-            f"{outputs}",
-            highlight=False,
-            soft_wrap=True,
-        )
+        say.print(f"[bold yellow]stopped waiting:[/] {line}", highlight=False, soft_wrap=True)
+        raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _counting_interrupts() -> Iterator[list[int]]:
+    """While the block runs, Ctrl-C is counted (the list grows) instead of raising."""
+    pressed: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield pressed  # signal handlers belong to the main thread: Ctrl-C raises there
+        return
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: pressed.append(signum))
+    try:
+        yield pressed
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _running_on(client: Any, run: str) -> list[str]:
@@ -495,9 +515,10 @@ def _collected(
             f"(the last on {exc.last_worker.address}): out of memory, or killed?"
         )
         return Outcome(item, None, reason, traceback.format_exc())
-    except (asyncio.CancelledError, OSError) as exc:
-        # Nothing of ours cancels a future that is still collected: the scheduler went away.
-        if isinstance(exc, asyncio.CancelledError) or on.client.status != "running":
+    except (CancelledError, OSError) as exc:
+        # Nothing of ours cancels a future that is still collected: the scheduler went away
+        # (distributed's FutureCancelledError, reason scheduler-connection-lost).
+        if isinstance(exc, CancelledError) or on.client.status != "running":
             outputs = ", ".join(str(path) for path in on.outputs) or "the outputs"
             raise ClusterLostError(
                 f"lost the Dask scheduler at {on.scheduler} with {left} trial"

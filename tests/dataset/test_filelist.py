@@ -124,8 +124,9 @@ def test_remove_stale_takes_only_the_builds_own_files_trial_by_trial(tmp_path: P
     pending = ["images/S01/T01/rgb/000001.png", "images/S01/T01/rgb/000009.png"]
     _write(root, pending[1])  # written by a killed run, not in the current record
     _write(root, f"{RECORD_DIR}/.S01_T01.pending", json.dumps({"files": pending}).encode())
-    _write(root, "images/S01/T01/rgb/.000002.png.walkit-0badcafe.123.tmp")  # no file of ours is named so
-    _write(root, "images/S01/T01/rgb/.000001.png.walkit-0badcafe.123.tmp")  # a killed run's temporary
+    # no file of ours is named so; a killed run's temporary
+    _write(root, "images/S01/T01/rgb/.000002.png.walkit-0badcafe.123.tmp")
+    _write(root, "images/S01/T01/rgb/.000001.png.walkit-0badcafe.123.tmp")
     _write(root, "images/S01/T01/rgb/person.txt")  # a person's file
     _write(root, "data/train-00000-of-00003.parquet")  # an earlier build's shard
     _write(root, "data/train-00000-of-00001.parquet")
