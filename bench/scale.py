@@ -1,13 +1,24 @@
-"""Benchmark: build-balanced of one simulated subject, local runner vs a Dask LocalCluster.
+"""Benchmark: `--scheduler local:2` against `--jobs 2` on the same input, start-up in and out.
 
-In one run, over the same synced/ (made first, not timed): the local process pool at 1 and 2 jobs
-and `walkit_data.cluster.connect("local:N")` at 1 and 2 workers, each into a fresh dataset/
-(labels computed inside the tasks, so nothing is reused). A cluster's start is timed apart from
-its build. Goal (issue 17): the 2-worker Dask build within 15 % of the local 2-job build. The
-per-task overhead Dask adds is timed with no-op tasks through `run_all`, on the cluster and in
-the local pool. The machine's load average is recorded: on a shared machine it moves the numbers.
+In one run, over the same simulated acquisition (`--subjects N`, made first, not timed):
 
-Run: .venv/bin/python bench/scale.py [--trials K] [--work DIR]
+- **start-up included**: the command as a user runs it (`walkit-data sync` and
+  `walkit-data build-balanced`, each in its own process, into a fresh folder), `--jobs 2` and
+  `--scheduler local:2`;
+- **start-up excluded**: the same stages in this process, `run_all`'s local pool at 2 jobs
+  against `walkit_data.cluster.connect("local:2")`, the cluster started (and its workers warmed
+  with one no-op task each) before the clock starts;
+- **per-task overhead**: no-op tasks through `run_all` on the cluster and in the local pool, the
+  LocalCluster's start, and the bytes each stage's tasks ship (the pickled function and item
+  sent, the pickled outcome returned; measured around `parallel._run_on_cluster`).
+
+From these it says at what study size a cluster of W workers on other machines would pay off
+against `--jobs 2` here: the cluster's start and per-task overhead against the per-trial work
+it spreads. Goal (issues 17, 31): local:2 within 15 % of --jobs 2 with start-up excluded, for a
+4-subject acquisition. The machine's load average is recorded: on a shared machine it moves
+the numbers.
+
+Run: .venv/bin/python bench/scale.py [--subjects N] [--trials K] [--work DIR]
 Writes bench/out/scale.json.
 """
 
@@ -16,15 +27,25 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pickle
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
+
+import cloudpickle
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out" / "scale.json"
 NOOP_TASKS = 200
-GOAL = 1.15  # Dask 2 workers / local 2 jobs
+GOAL = 1.15  # Dask 2 workers / local 2 jobs, start-up excluded
+CLI = [sys.executable, "-m", "walkit_data.cli"]
+BUILD = ["-q"]  # the default splits: subjects 1-4 all train
 
 
 def noop(item: int) -> int:
@@ -32,26 +53,82 @@ def noop(item: int) -> int:
     return item
 
 
-def _make_synced(work: Path, trials: int | None) -> Path:
+def _make_raw(work: Path, subjects: int, trials: int | None) -> Path:
     from walkit_data.acquisition.simulate import simulate
-    from walkit_data.labelling.pipeline import label_qc
-    from walkit_data.sync import sync_acquisition
 
-    raw, synced = work / "raw", work / "synced"
-    simulate(raw, subjects=1, seed=0, jobs=2, trials=trials, show_progress=False)
-    sync_acquisition(raw, synced, jobs=2, show_progress=False)
-    label_qc(synced, work / "reports", jobs=2, show_progress=False)  # build-balanced needs labels
-    return synced
+    raw = work / "raw"
+    simulate(raw, subjects=subjects, seed=0, jobs=2, trials=trials, show_progress=False)
+    return raw
 
 
-def _build(synced: Path, out: Path, jobs: int) -> tuple[float, int]:
+def _cli(args: list[str], cwd: Path) -> float:
+    started = time.perf_counter()
+    done = subprocess.run([*CLI, *args], cwd=cwd, capture_output=True, text=True, check=False)
+    seconds = time.perf_counter() - started
+    if done.returncode != 0:
+        raise SystemExit(f"{' '.join(args)} failed ({done.returncode}): {done.stderr[-2000:]}")
+    return seconds
+
+
+def _with_startup(work: Path, raw: Path) -> dict[str, dict[str, float]]:
+    """Each stage as its own command, into a fresh folder: start-up included."""
+    rows: dict[str, dict[str, float]] = {}
+    for name, extra in (("--jobs 2", ["--jobs", "2"]), ("local:2", ["--scheduler", "local:2"])):
+        root = work / f"cli-{name.strip('-').replace(' ', '').replace(':', '')}"
+        root.mkdir()
+        sync_s = _cli(["sync", str(raw), "--out", "synced", "-q", *extra], root)
+        build_s = _cli(["build-balanced", "synced", "--out", "dataset", *BUILD, *extra], root)
+        rows[name] = {"sync_s": sync_s, "build_s": build_s}
+    return rows
+
+
+class _Shipped:
+    """Bytes sent to and back from the cluster's tasks, per stage call of `run_all`."""
+
+    def __init__(self) -> None:
+        self.calls: list[dict[str, Any]] = []
+
+    @contextmanager
+    def measuring(self) -> Iterator[None]:
+        from walkit_data import parallel
+
+        original = parallel._run_on_cluster
+
+        def measured(on: Any, func: Callable[[Any], Any], items: Any, *args: Any) -> Any:
+            sent = [len(cloudpickle.dumps((func, item))) for item in items]
+            outcomes = original(on, func, items, *args)
+            back = [len(pickle.dumps(outcome)) for outcome in outcomes.values()]
+            self.calls.append(
+                {
+                    "task": getattr(func, "__qualname__", str(func)),
+                    "tasks": len(items),
+                    "sent_bytes_mean": sum(sent) / max(len(sent), 1),
+                    "returned_bytes_mean": sum(back) / max(len(back), 1),
+                }
+            )
+            return outcomes
+
+        parallel._run_on_cluster = measured  # type: ignore[assignment]
+        try:
+            yield
+        finally:
+            parallel._run_on_cluster = original
+
+
+def _stages(raw: Path, root: Path, jobs: int) -> dict[str, float]:
+    """sync then build-balanced in this process; each stage's seconds."""
     from walkit_data.dataset.build import build_balanced
     from walkit_data.dataset.options import BuildOptions
+    from walkit_data.sync import sync_acquisition
 
-    shutil.rmtree(out, ignore_errors=True)
+    synced, dataset = root / "synced", root / "dataset"
     started = time.perf_counter()
-    summary = build_balanced(synced, out, options=BuildOptions(), jobs=jobs, show_progress=False)
-    return time.perf_counter() - started, summary.frames
+    sync_acquisition(raw, synced, jobs=jobs, show_progress=False)
+    sync_s = time.perf_counter() - started
+    options = BuildOptions()
+    started = time.perf_counter()
+    build_balanced(synced, dataset, options=options, jobs=jobs, show_progress=False)
+    return {"sync_s": sync_s, "build_s": time.perf_counter() - started}
 
 
 def _noop_ms(jobs: int) -> float:
@@ -63,52 +140,91 @@ def _noop_ms(jobs: int) -> float:
     return (time.perf_counter() - started) / NOOP_TASKS * 1e3
 
 
+def _without_startup(work: Path, raw: Path) -> tuple[dict[str, dict[str, float]], Any, float]:
+    from walkit_data.cluster import connect
+    from walkit_data.parallel import run_all
+
+    rows = {"--jobs 2": _stages(raw, work / "inproc-jobs2", 2)}
+    rows["--jobs 2"]["noop_ms"] = _noop_ms(2)
+    shipped = _Shipped()
+    started = time.perf_counter()
+    with connect("local:2", inputs=[raw], outputs=[work]) as on:
+        on.start_local(2)
+        run_all(noop, [0, 1], show_progress=False)  # each worker imports walkit_data
+        start_s = time.perf_counter() - started
+        with shipped.measuring():
+            rows["local:2"] = _stages(raw, work / "inproc-local2", 1)
+        rows["local:2"]["noop_ms"] = _noop_ms(1)
+    return rows, shipped.calls, start_s
+
+
+def _pays_off(start_s: float, per_trial_s: float, overhead_s: float, workers: int) -> float | None:
+    """Trials from which W cluster workers beat the local 2 jobs (None: never)."""
+    gain = per_trial_s / 2 - (per_trial_s + overhead_s) / workers
+    return None if gain <= 0 else start_s / gain
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--trials", type=int, default=None, help="First K trials (default all).")
+    parser.add_argument("--subjects", type=int, default=1, help="Simulated subjects (default 1).")
+    parser.add_argument("--trials", type=int, default=None, help="First K trials each.")
     parser.add_argument("--work", type=Path, default=None, help="Scratch folder (default tmp).")
     args = parser.parse_args()
-    from walkit_data.cluster import connect
-
+    os.environ.setdefault("PYTHONPATH", str(ROOT / "src"))
     work = args.work or Path(tempfile.mkdtemp(prefix="walkit-scale-"))
     work.mkdir(parents=True, exist_ok=True)
     load_before = os.getloadavg()
-    synced = _make_synced(work, args.trials)
-    rows: dict[str, dict[str, float]] = {}
-    for jobs in (1, 2):
-        seconds, frames = _build(synced, work / f"local-{jobs}", jobs)
-        rows[f"local --jobs {jobs}"] = {"build_s": seconds, "frames": frames}
-    local_noop = _noop_ms(2)
-    dask_noop = 0.0
-    for workers in (1, 2):
-        started = time.perf_counter()
-        with connect(f"local:{workers}", inputs=[synced], outputs=[work]):
-            start_s = time.perf_counter() - started
-            seconds, frames = _build(synced, work / f"dask-{workers}", 1)
-            if workers == 1:
-                dask_noop = _noop_ms(1)
-        rows[f"dask local:{workers}"] = {"build_s": seconds, "frames": frames, "start_s": start_s}
-    ratio = rows["dask local:2"]["build_s"] / rows["local --jobs 2"]["build_s"]
+    raw = _make_raw(work, args.subjects, args.trials)
+    trials = sum(1 for _ in raw.glob("S*/T*/"))
+    with_startup = _with_startup(work, raw)
+    without_startup, shipped, start_s = _without_startup(work, raw)
+    ratios = {
+        f"{kind} {stage}": rows["local:2"][f"{stage}_s"] / rows["--jobs 2"][f"{stage}_s"]
+        for kind, rows in (("with start-up", with_startup), ("without start-up", without_startup))
+        for stage in ("sync", "build")
+    }
+    local = without_startup["--jobs 2"]
+    per_trial_s = 2 * (local["sync_s"] + local["build_s"]) / trials  # one worker's seconds
+    overhead_s = 2 * (without_startup["local:2"]["noop_ms"] / 1e3) * 2  # two stages, two calls
+    pays_off = {
+        f"{workers} workers": _pays_off(start_s, per_trial_s, overhead_s, workers)
+        for workers in (2, 4, 8, 32)
+    }
     result = {
-        "trials": args.trials or "all",
+        "subjects": args.subjects,
+        "trials": trials,
         "cpus": os.cpu_count(),
         "load_average_before": load_before,
         "load_average_after": os.getloadavg(),
-        "runs": rows,
-        "ratio_dask2_over_local2": ratio,
-        "goal": f"<= {GOAL}",
-        "noop_ms_per_task": {"dask local:1 (serial)": dask_noop, "local pool --jobs 2": local_noop},
-        "dask_overhead_ms_per_task": dask_noop,
+        "with_startup": with_startup,
+        "without_startup": without_startup,
+        "ratios_local2_over_jobs2": ratios,
+        "goal": f"<= {GOAL} without start-up",
+        "cluster_start_s": start_s,
+        "shipped_per_task": shipped,
+        "per_trial_work_s": per_trial_s,
+        "pays_off_from_trials": pays_off,
     }
-    for name, row in rows.items():
-        start = f", cluster start {row['start_s']:.1f} s" if "start_s" in row else ""
-        print(f"{name:>16}: build {row['build_s']:7.1f} s ({row['frames']:.0f} frames){start}")
-    print(f"Dask 2 workers / local 2 jobs: {ratio:.3f} (goal <= {GOAL})")
-    print(
-        f"no-op task: {dask_noop:.2f} ms on Dask (1 worker, serial), "
-        f"{local_noop:.2f} ms in the local pool (2 jobs)"
-    )
-    print(f"load average before {load_before}, after {result['load_average_after']}")
+    for kind, rows in (("start-up included", with_startup), ("start-up excluded", without_startup)):
+        for name, row in rows.items():
+            noop_ms = f", no-op task {row['noop_ms']:.2f} ms" if "noop_ms" in row else ""
+            print(
+                f"{kind:>18} {name:>9}: sync {row['sync_s']:6.1f} s, "
+                f"build {row['build_s']:6.1f} s{noop_ms}"
+            )
+    for name, ratio in ratios.items():
+        print(f"local:2 / --jobs 2, {name}: {ratio:.3f}")
+    print(f"LocalCluster start (2 workers, warmed): {start_s:.1f} s")
+    for call in shipped:
+        print(
+            f"  {call['task']}: {call['tasks']} tasks, {call['sent_bytes_mean']:.0f} B sent and "
+            f"{call['returned_bytes_mean']:.0f} B returned per task"
+        )
+    for name, trials_needed in pays_off.items():
+        verdict = "never (the same CPUs)" if trials_needed is None else f"{trials_needed:.0f}"
+        print(f"cluster of {name} on other machines pays off from trials: {verdict}")
+    after = result["load_average_after"]
+    print(f"{trials} trials; load average before {load_before}, after {after}")
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")
