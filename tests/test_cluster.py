@@ -690,11 +690,14 @@ def test_a_malformed_scheduler_address_is_a_usage_error(
 
 
 def _children_at_most(main: psutil.Process, until: Callable[[], bool]) -> int:
-    """The most child processes `main` had at once until `until()` (polled)."""
+    """The most child processes `main` had at once until `until()` (polled), leaving out those
+    it had already (an earlier test's resource tracker)."""
+    before = {child.pid for child in main.children(recursive=True)}
     most = 0
     while not until():
         with contextlib.suppress(psutil.NoSuchProcess):
-            most = max(most, len(main.children(recursive=True)))
+            now = [child for child in main.children(recursive=True) if child.pid not in before]
+            most = max(most, len(now))
         time.sleep(0.01)
     return most
 

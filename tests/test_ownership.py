@@ -157,7 +157,7 @@ def test_a_swap_killed_between_its_renames_is_put_back(tmp_path: Path) -> None:
     target.mkdir()
     (target / "sync.json").write_text("old")
     # What a kill between the two renames of atomic_dir leaves: the old folder moved aside.
-    os.replace(target, tmp_path / ".T01.k1ll3d.old")
+    os.replace(target, tmp_path / ".T01.walkit-0badcafe.k1ll3d.old")
     with atomic_dir(target) as tmp:
         assert (target / "sync.json").read_text() == "old"  # back before anything else
         (tmp / "sync.json").write_text("new")

@@ -312,3 +312,19 @@ def test_a_resync_carries_a_persons_tmp_named_files() -> None:
     assert _kept_on_resync("notes.tmp")
     assert not _kept_on_resync(".frames.parquet.walkit-0badcafe.k1.tmp")
     assert not _kept_on_resync("frames.parquet")
+
+
+def test_atomic_dir_puts_back_only_its_own_moved_aside_folder(tmp_path: Path) -> None:
+    target = tmp_path / "T01"
+    aside = tmp_path / ".T01.walkit-0badcafe.k1.old"  # a swap killed between its two renames
+    aside.mkdir()
+    (aside / "frames.parquet").write_text("the trial")
+    persons = [tmp_path / ".T01.backup.old", tmp_path / ".T01.2024.old"]  # a person's copies
+    for folder in persons:
+        folder.mkdir()
+        (folder / "mine.txt").write_text("keep")
+    with pytest.raises(ValueError), atomic_dir(target):
+        raise ValueError("the new trial fails")
+    assert (target / "frames.parquet").read_text() == "the trial"
+    assert not aside.exists()
+    assert all((folder / "mine.txt").is_file() for folder in persons)
