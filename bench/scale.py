@@ -2,12 +2,13 @@
 
 In one run, over the same simulated acquisition (`--subjects N`, made first, not timed):
 
-- **start-up included**: the command as a user runs it (`walkit-data sync` and
-  `walkit-data build-balanced`, each in its own process, into a fresh folder), `--jobs 2` and
+- **start-up included**: the commands as a user runs them (`walkit-data sync`, `label-qc` and
+  `build-balanced`, each in its own process, into fresh folders), `--jobs 2` and
   `--scheduler local:2`;
 - **start-up excluded**: the same stages in this process, `run_all`'s local pool at 2 jobs
-  against `walkit_data.cluster.connect("local:2")`, the cluster started (and its workers warmed
-  with one no-op task each) before the clock starts;
+  against `walkit_data.cluster.connect("local:2")`, the cluster started and its workers warmed
+  (the stages' modules imported, as in a cluster that ran a command before) before the clock
+  starts;
 - **per-task overhead**: no-op tasks through `run_all` on the cluster and in the local pool, the
   LocalCluster's start, and the bytes each stage's tasks ship (the pickled function and item
   sent, the pickled outcome returned; measured around `parallel._run_on_cluster`).
@@ -46,6 +47,9 @@ NOOP_TASKS = 200
 GOAL = 1.15  # Dask 2 workers / local 2 jobs, start-up excluded
 CLI = [sys.executable, "-m", "walkit_data.cli"]
 BUILD = ["-q"]  # the default splits: subjects 1-4 all train
+STAGES = ("sync", "label_qc", "build")
+STAGE_MODULES = ("walkit_data.sync.pipeline", "walkit_data.labelling.pipeline",
+                 "walkit_data.dataset.build")  # fmt: skip
 
 
 def noop(item: int) -> int:
@@ -76,9 +80,11 @@ def _with_startup(work: Path, raw: Path) -> dict[str, dict[str, float]]:
     for name, extra in (("--jobs 2", ["--jobs", "2"]), ("local:2", ["--scheduler", "local:2"])):
         root = work / f"cli-{name.strip('-').replace(' ', '').replace(':', '')}"
         root.mkdir()
-        sync_s = _cli(["sync", str(raw), "--out", "synced", "-q", *extra], root)
-        build_s = _cli(["build-balanced", "synced", "--out", "dataset", *BUILD, *extra], root)
-        rows[name] = {"sync_s": sync_s, "build_s": build_s}
+        rows[name] = {
+            "sync_s": _cli(["sync", str(raw), "--out", "synced", "-q", *extra], root),
+            "label_qc_s": _cli(["label-qc", "synced", "--out", "reports", "-q", *extra], root),
+            "build_s": _cli(["build-balanced", "synced", "--out", "dataset", *BUILD, *extra], root),
+        }
     return rows
 
 
@@ -116,19 +122,24 @@ class _Shipped:
 
 
 def _stages(raw: Path, root: Path, jobs: int) -> dict[str, float]:
-    """sync then build-balanced in this process; each stage's seconds."""
+    """sync, label-qc and build-balanced in this process; each stage's seconds."""
     from walkit_data.dataset.build import build_balanced
     from walkit_data.dataset.options import BuildOptions
+    from walkit_data.labelling.pipeline import label_qc
     from walkit_data.sync import sync_acquisition
 
-    synced, dataset = root / "synced", root / "dataset"
+    synced = root / "synced"
+    seconds: dict[str, float] = {}
     started = time.perf_counter()
     sync_acquisition(raw, synced, jobs=jobs, show_progress=False)
-    sync_s = time.perf_counter() - started
-    options = BuildOptions()
+    seconds["sync_s"] = time.perf_counter() - started
     started = time.perf_counter()
-    build_balanced(synced, dataset, options=options, jobs=jobs, show_progress=False)
-    return {"sync_s": sync_s, "build_s": time.perf_counter() - started}
+    label_qc(synced, root / "reports", jobs=jobs, show_progress=False)
+    seconds["label_qc_s"] = time.perf_counter() - started
+    started = time.perf_counter()
+    build_balanced(synced, root / "dataset", options=BuildOptions(), jobs=jobs, show_progress=False)
+    seconds["build_s"] = time.perf_counter() - started
+    return seconds
 
 
 def _noop_ms(jobs: int) -> float:
@@ -142,7 +153,6 @@ def _noop_ms(jobs: int) -> float:
 
 def _without_startup(work: Path, raw: Path) -> tuple[dict[str, dict[str, float]], Any, float]:
     from walkit_data.cluster import connect
-    from walkit_data.parallel import run_all
 
     rows = {"--jobs 2": _stages(raw, work / "inproc-jobs2", 2)}
     rows["--jobs 2"]["noop_ms"] = _noop_ms(2)
@@ -150,7 +160,8 @@ def _without_startup(work: Path, raw: Path) -> tuple[dict[str, dict[str, float]]
     started = time.perf_counter()
     with connect("local:2", inputs=[raw], outputs=[work]) as on:
         on.start_local(2)
-        run_all(noop, [0, 1], show_progress=False)  # each worker imports walkit_data
+        # What a cluster that ran a command before has done: import the stages' modules.
+        on.client.run(exec, f"import {', '.join(STAGE_MODULES)}")
         start_s = time.perf_counter() - started
         with shipped.measuring():
             rows["local:2"] = _stages(raw, work / "inproc-local2", 1)
@@ -159,7 +170,11 @@ def _without_startup(work: Path, raw: Path) -> tuple[dict[str, dict[str, float]]
 
 
 def _pays_off(start_s: float, per_trial_s: float, overhead_s: float, workers: int) -> float | None:
-    """Trials from which W cluster workers beat the local 2 jobs (None: never)."""
+    """Trials from which W cluster workers beat the local 2 jobs (None: never).
+
+    Local: trials x per-trial work / 2. Cluster: its start (the LocalCluster's here, an upper
+    bound for connecting to a running one) + trials x (work + overhead) / W.
+    """
     gain = per_trial_s / 2 - (per_trial_s + overhead_s) / workers
     return None if gain <= 0 else start_s / gain
 
@@ -181,11 +196,12 @@ def main() -> None:
     ratios = {
         f"{kind} {stage}": rows["local:2"][f"{stage}_s"] / rows["--jobs 2"][f"{stage}_s"]
         for kind, rows in (("with start-up", with_startup), ("without start-up", without_startup))
-        for stage in ("sync", "build")
+        for stage in STAGES
     }
     local = without_startup["--jobs 2"]
-    per_trial_s = 2 * (local["sync_s"] + local["build_s"]) / trials  # one worker's seconds
-    overhead_s = 2 * (without_startup["local:2"]["noop_ms"] / 1e3) * 2  # two stages, two calls
+    per_trial_s = 2 * sum(local[f"{stage}_s"] for stage in STAGES) / trials  # one worker's
+    # Each trial goes through every run_all call of the stages (sync and build have two each).
+    overhead_s = max(len(shipped), 1) * without_startup["local:2"]["noop_ms"] / 1e3
     pays_off = {
         f"{workers} workers": _pays_off(start_s, per_trial_s, overhead_s, workers)
         for workers in (2, 4, 8, 32)
@@ -209,8 +225,8 @@ def main() -> None:
         for name, row in rows.items():
             noop_ms = f", no-op task {row['noop_ms']:.2f} ms" if "noop_ms" in row else ""
             print(
-                f"{kind:>18} {name:>9}: sync {row['sync_s']:6.1f} s, "
-                f"build {row['build_s']:6.1f} s{noop_ms}"
+                f"{kind:>18} {name:>9}: sync {row['sync_s']:6.1f} s, label-qc "
+                f"{row['label_qc_s']:6.1f} s, build {row['build_s']:6.1f} s{noop_ms}"
             )
     for name, ratio in ratios.items():
         print(f"local:2 / --jobs 2, {name}: {ratio:.3f}")
