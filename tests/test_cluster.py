@@ -822,3 +822,20 @@ def test_a_killed_scheduler_is_one_line_not_one_per_trial(raw: Path, tmp_path: P
         + r" until they end: rerun to resume once it is back",
         lines[0],
     ), lines
+
+
+def test_a_task_on_a_worker_of_other_versions_refuses_to_run() -> None:
+    """A worker that joins after the check at connect is checked by each task it gets."""
+    from walkit_data.cluster import environment_versions
+    from walkit_data.parallel import _call_in
+
+    mine = environment_versions()
+    ran = _call_in("0badcafe", None, abs, -3, "S01/T01", mine)
+    assert ran.ok and ran.value == 3
+    client = {**mine, "numpy": "0.0.1"}  # what a client of another numpy sends
+    refused = _call_in("0badcafe", None, abs, -3, "S01/T01", client)
+    assert refused.refused and refused.value is None
+    assert refused.error == (
+        f"worker ? runs other versions than this client: numpy {mine['numpy']} (here 0.0.1); "
+        "its files could differ: install the client's versions on every worker"
+    )

@@ -510,10 +510,15 @@ def _check_versions(client: Client) -> None:
     if refused:
         address, problem = next(iter(refused.items()))
         others = f" (and {len(refused) - 1} other workers)" if len(refused) > 1 else ""
-        raise ClusterError(
-            f"worker {address}{others} runs other versions than this client: {problem}; its "
-            "files could differ: install the client's versions on every worker"
-        )
+        raise ClusterError(refusal(f"{address}{others}", problem))
+
+
+def refusal(worker: str, mismatch: str) -> str:
+    """The one line that refuses a worker of other versions than the client's."""
+    return (
+        f"worker {worker} runs other versions than this client: {mismatch}; its files could "
+        "differ: install the client's versions on every worker"
+    )
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import (
     FIRST_COMPLETED,
     CancelledError,
@@ -58,7 +58,8 @@ R = TypeVar("R")
 class Outcome(Generic[T, R]):
     """What one task gave: its value, or the one-line reason it failed (and the traceback).
 
-    `stops_run` marks a storage error: `run_all` raises it rather than returning outcomes.
+    `stops_run` marks a storage error: `run_all` raises it rather than returning outcomes;
+    `refused` a cluster worker that runs other versions than the client (a `ClusterError`).
     """
 
     item: T
@@ -66,6 +67,7 @@ class Outcome(Generic[T, R]):
     error: str | None = None
     traceback: str | None = None
     stops_run: bool = False
+    refused: bool = False
 
     @property
     def ok(self) -> bool:
@@ -167,14 +169,24 @@ def _call(func: Callable[[T], R], item: T) -> Outcome[T, R]:
 _running_here: dict[str, list[str]] = {}
 
 
+_versions_here: list[dict[str, str]] = []  # on a worker: its environment's, once
+
+
 def _call_in(
-    run: str, cwd: str | None, func: Callable[[T], R], item: T, name: str
+    run: str,
+    cwd: str | None,
+    func: Callable[[T], R],
+    item: T,
+    name: str,
+    versions: Mapping[str, str],
 ) -> Outcome[T, R]:
     """`_call` on a Dask worker, in the client's working folder (relative paths as given).
 
     The task writes its temporaries under the client's run id; once the client stops the run
     (`_request_stop`), it does not start, or unwinds at its next write (`atomic.RunStopped`,
-    its temporaries removed on the way), and the client sees it end in `_running_tasks`.
+    its temporaries removed on the way), and the client sees it end in `_running_tasks`. A
+    worker whose versions are not the client's `versions` (one that joined after the check at
+    connect) refuses the task.
     """
     atomic.adopt_run(run)
     running = _running_here.setdefault(run, [])
@@ -182,6 +194,11 @@ def _call_in(
     try:
         if atomic.is_stopped(run):
             return Outcome(item, None, "stopped before it started")
+        if not _versions_here:
+            _versions_here.append(cluster.environment_versions())
+        mismatch = cluster.version_mismatch(versions, _versions_here[0])
+        if mismatch is not None:
+            return Outcome(item, None, cluster.refusal(_this_worker(), mismatch), refused=True)
         cluster.enter(cwd)
         try:
             return _call(func, item)
@@ -189,6 +206,15 @@ def _call_in(
             return Outcome(item, None, "stopped")
     finally:
         running.remove(name)
+
+
+def _this_worker() -> str:
+    from distributed import get_worker
+
+    try:
+        return str(get_worker().address)
+    except ValueError:  # not in a worker's task
+        return "?"
 
 
 def _request_stop(run: str) -> None:
@@ -385,9 +411,10 @@ def _run_on_cluster(
     from distributed import as_completed
 
     client = on.client
+    versions = cluster.environment_versions()
     futures: dict[DaskFuture[Outcome[T, R]], int] = {
         client.submit(
-            _call_in, on.run, on.cwd, func, item, label(item), pure=False,
+            _call_in, on.run, on.cwd, func, item, label(item), versions, pure=False,
             retries=cluster.TASK_RETRIES,
         ): index
         for index, item in enumerate(items)
@@ -397,6 +424,8 @@ def _run_on_cluster(
         for future in as_completed(futures):
             index = futures[future]
             outcomes[index] = _collected(on, future, items[index], len(items) - len(outcomes))
+            if outcomes[index].refused:
+                raise cluster.ClusterError(outcomes[index].error or "worker refused")
             _raise_if_stopping(outcomes[index])
             advance(index)
     except ClusterLostError:
