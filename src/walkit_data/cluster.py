@@ -181,9 +181,12 @@ class Cluster:
 
     @property
     def client(self) -> Client:
-        """The client; a `local:N` cluster not started yet starts with its N workers."""
+        """The client; a `local:N` cluster not started yet starts with its N workers (at most
+        `walkit_data.parallel.worker_limit()`)."""
         if self._client is None:
-            self.start_local(self.local_workers or 1)
+            from walkit_data.parallel import worker_limit  # it imports this module
+
+            self.start_local(min(self.local_workers or 1, worker_limit()))
         assert self._client is not None
         return self._client
 
