@@ -24,9 +24,11 @@ from pathlib import Path
 
 import cloudpickle
 import dask
+import distributed  # noqa: F401 - its defaults in dask's config before any dask.config.set
 import psutil
 import pytest
 
+import walkit_data.atomic
 import walkit_data.cluster
 from walkit_data.cluster import PathCheck, _check_paths, _expected
 from walkit_data.parallel import run_all
@@ -830,10 +832,11 @@ def test_a_task_on_a_worker_of_other_versions_refuses_to_run() -> None:
     from walkit_data.parallel import _call_in
 
     mine = environment_versions()
-    ran = _call_in("0badcafe", None, abs, -3, "S01/T01", mine)
+    run = walkit_data.atomic.run_id()  # a task adopts its client's run id: this test's own
+    ran = _call_in(run, None, abs, -3, "S01/T01", mine)
     assert ran.ok and ran.value == 3
     client = {**mine, "numpy": "0.0.1"}  # what a client of another numpy sends
-    refused = _call_in("0badcafe", None, abs, -3, "S01/T01", client)
+    refused = _call_in(run, None, abs, -3, "S01/T01", client)
     assert refused.refused and refused.value is None
     assert refused.error == (
         f"worker ? runs other versions than this client: numpy {mine['numpy']} (here 0.0.1); "
