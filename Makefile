@@ -4,15 +4,33 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test lint typecheck pytest bench browser clean
+.PHONY: venv lock demo test lint typecheck pytest bench browser clean
 
-$(STAMP): pyproject.toml
+LOCK := requirements/lock.txt
+UV := $(BIN)/uv
+# The torch CPU wheel lies on this project's machines; elsewhere name an index that has it, e.g.
+# `make test TORCH_SOURCE='--extra-index-url https://download.pytorch.org/whl/cpu'`.
+TORCH_SOURCE ?= $(if $(wildcard /opt/wheels/torch-2.13.0+cpu-*.whl),--find-links /opt/wheels)
+# Exactly the lock: every package pinned and hash-checked, nothing resolved at install time.
+$(STAMP): $(LOCK) requirements/uv.txt pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	# torch first and pinned: the decoder extra only asks for a range, so pip keeps this build.
-	$(BIN)/python -m pip install -q 'torch==2.13.0'
-	$(BIN)/python -m pip install -q -e '.[dev,decoder,hf,review,export,dask]'
+	$(BIN)/python -m pip install -q --require-hashes --no-deps -r requirements/uv.txt
+	$(UV) pip sync -q --python $(BIN)/python --require-hashes $(TORCH_SOURCE) $(LOCK)
+	$(UV) pip install -q --python $(BIN)/python --no-deps --no-build-isolation -e .
 	touch $(STAMP)
+
+$(UV):
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --require-hashes --no-deps -r requirements/uv.txt
+
+# `make lock` re-resolves after a pyproject change, keeping every pin that still fits;
+# `make lock UPGRADE=1` moves every package to its newest release (then run make test).
+LOCK_TARGET := --python-version 3.11 --python-platform x86_64-manylinux_2_28 --generate-hashes \
+	--custom-compile-command 'make lock' $(if $(UPGRADE),--upgrade)
+lock: $(UV)
+	$(UV) pip compile -q pyproject.toml requirements/build.in requirements/uv.in --all-extras $(LOCK_TARGET) \
+	  $(TORCH_SOURCE) -c requirements/constraints.txt -o $(LOCK)
+	$(UV) pip compile -q requirements/uv.in $(LOCK_TARGET) -o requirements/uv.txt
 
 venv: $(STAMP)
 

@@ -530,7 +530,7 @@ def _tpose_positions(height_m: float) -> FloatArray:
         "LeftFoot": (0.0, 0.055, -0.491),
         "LeftToe": (0.09, 0.055, -0.52),
     }
-    positions = np.array([layout[name] for name in SEGMENTS]) * h
+    positions: FloatArray = np.array([layout[name] for name in SEGMENTS], dtype=np.float64) * h
     positions[:, 2] += pelvis_z
     return positions
 
