@@ -122,3 +122,35 @@ def test_a_checkpoint_from_before_transitions_resumes_without_them(tiny_dataset,
     assert resumed.resumed_from == 1 and resumed.epochs == 2
     with pytest.raises(DecoderError, match="other options"):
         train(tiny_dataset.root, tmp_path, tiny_options(max_epochs=3), show_progress=False)
+
+
+def _spin(seconds):
+    import time
+
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        pass
+
+
+def test_the_same_seeded_training_gives_the_same_figures_beside_a_cpu_hog(tiny_dataset, tmp_path):
+    # The demo trains a fixed number of epochs: its figures may not depend on the machine's load.
+    import multiprocessing
+
+    options = tiny_options(max_epochs=2, threads=2)
+    quiet = train(tiny_dataset.root, tmp_path / "quiet", options, show_progress=False)
+    hogs = [multiprocessing.Process(target=_spin, args=(120,)) for _ in range(3)]
+    for hog in hogs:
+        hog.start()
+    try:
+        busy = train(tiny_dataset.root, tmp_path / "busy", options, show_progress=False)
+    finally:
+        for hog in hogs:
+            hog.terminate()
+            hog.join()
+    figures = ("train_loss", "val_loss", "val_f1", "val_accuracy")
+    assert [{k: h[k] for k in figures} for h in quiet.history] == [
+        {k: h[k] for k in figures} for h in busy.history
+    ]
+    a, b = _weights(tmp_path / "quiet"), _weights(tmp_path / "busy")
+    for key in a:
+        assert torch.equal(a[key], b[key]), key

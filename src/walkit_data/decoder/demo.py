@@ -18,8 +18,7 @@ def run_demo(
     dataset: Path,
     out: Path,
     *,
-    max_minutes: float = 2.0,
-    max_epochs: int = 30,
+    epochs: int,
     size: int = 48,
     max_trials: int | None = 1,
     threads: int = 2,
@@ -30,8 +29,8 @@ def run_demo(
     Args:
         dataset: a dataset/ folder (the demo's small one).
         out: the results folder (metrics.json and plots).
-        max_minutes: training time budget of this run.
-        max_epochs: at most this many epochs.
+        epochs: at most this many epochs (early stopping may end sooner): a fixed amount of
+            seeded work, so the figures do not depend on what else the machine is doing.
         size: input side (small, for speed).
         max_trials: untrimmed trials decoded online (None: all).
         threads: torch CPU threads.
@@ -42,8 +41,7 @@ def run_demo(
     """
     options = TrainOptions(
         input=InputSpec(size=size),
-        max_minutes=max_minutes,
-        max_epochs=max_epochs,
+        max_epochs=epochs,
         threads=threads,
     )
     summary = train(dataset, out, options, show_progress=show_progress)
