@@ -9,7 +9,7 @@ import typer
 
 from walkit_data.commands import input_folder
 from walkit_data.commands.export import export_app
-from walkit_data.review.cli_serve import ReviewGroup, review_callback
+from walkit_data.review.cli_serve import ReviewGroup, review_callback, who
 
 review_app = typer.Typer(
     help="Review trials: `walkit-data review [synced/]` serves the review pages in the browser; "
@@ -35,7 +35,12 @@ _ELAN_IN = typer.Argument(
     help="The ELAN folder (from `walkit-data export elan`).",
     callback=input_folder("ELAN", "export elan"),
 )
-_AUTHOR = typer.Option(None, "--author", help="Who moved the boundaries (default: EAF AUTHOR).")
+_AUTHOR = typer.Option(
+    None,
+    "--author",
+    help="Who moved the boundaries (default: the EAF's AUTHOR where a person set one, else your "
+    "user name).",
+)
 _NOTE = typer.Option("", "--note", help="A note for every imported correction.")
 
 
@@ -53,7 +58,7 @@ def import_elan_command(
     """Turn moved boundaries of the EAFs' final tier into corrections in review.json."""
     from walkit_data.review.elan import import_elan
 
-    summary = import_elan(elan, synced, author=author, note=note)
+    summary = import_elan(elan, synced, author=author, fallback_author=who(author), note=note)
     typer.echo(
         f"import-elan: {len(summary.trials)} trials read, {summary.corrections} corrections "
         f"saved, {len(summary.errors)} failed"

@@ -329,11 +329,18 @@ def transition_sources(ev: TrialEvidence) -> list[Finding]:
     est = ev.labels.estimates
     origins = {TRANSITION_NAMES[e.index]: e.origin for e in est}
     fallback = [name for name, o in origins.items() if is_fallback(o)]
+    manual = [name for name, o in origins.items() if o == LabelSource.MANUAL]
+    if fallback:
+        message = f"fallback at {', '.join(fallback)}"
+    elif manual:  # a person placed these: no doubt left to flag
+        message = f"every transition from Xsens or a person (manual at {', '.join(manual)})"
+    else:
+        message = "every transition from Xsens"
     return [
         Finding(
             "transition_sources",
             FAIL if LabelSource.NONE in origins.values() else (WARN if fallback else PASS),
-            f"fallback at {', '.join(fallback)}" if fallback else "every transition from Xsens",
+            message,
             {
                 "origins": origins,
                 "flags": {TRANSITION_NAMES[e.index]: e.flags for e in est},
@@ -350,14 +357,22 @@ def transition_sources(ev: TrialEvidence) -> list[Finding]:
 
 def transition_intervals(ev: TrialEvidence) -> list[Finding]:
     """The widest 95 % interval of the final transitions: wider than a few frames, the label
-    there is a guess a person should look at."""
+    there is a guess a person should look at. A transition a person placed (`manual`, ±1 frame)
+    is no doubt: its band is recorded, not judged."""
     limits = ev.limits["interval_width_ms"]
     bounds = intervals.final_bounds(ev.labels.transitions)
     widths = [None if b is None else round((b[1] - b[0]) / NS_PER_MS, 1) for b in bounds]
-    measured = [w for w in widths if w is not None]
+    manual = {e.index for e in ev.labels.estimates if e.origin == LabelSource.MANUAL}
+    measured = [w for k, w in enumerate(widths) if w is not None and k not in manual]
     widest = max(measured) if measured else None
-    wide = intervals.wide_intervals(ev.labels.transitions, limits[0] / 1e3)
-    if widest is None:
+    wide = [
+        item
+        for item in intervals.wide_intervals(ev.labels.transitions, limits[0] / 1e3)
+        if item[2] != LabelSource.MANUAL
+    ]
+    if widest is None and manual and any(w is not None for w in widths):
+        message = "every transition with an interval placed by a person"
+    elif widest is None:
         message = "no transition interval recorded"
     elif wide:
         message = f"{len(wide)} transition(s) with a 95 % interval over {limits[0]:.0f} ms: " + (

@@ -171,6 +171,8 @@ def _process(task: _Task) -> dict[str, Any]:
     record = _record(trial, labels, findings, task)
     record["review"] = review_record(review, reviewed, int(trial.frames["t_ns"].iloc[0]))
     record["row"]["review"] = review.status if review is not None else None
+    if "state" in record["review"]:  # REVIEWED / REJECTED: a person looked
+        record["row"]["state"] = record["review"]["state"]
     record["timeline"] = png.name
     record["thumbnails"] = thumbs
     record["thumbnail_note"] = note

@@ -124,6 +124,29 @@ def _verdict(v: str) -> str:
     return f'<span class="v {_e(v)}">{_e(v)}</span>'
 
 
+# A person's decision beside the checks' verdict (inline: the style sheet of unreviewed
+# pages stays as it was).
+STATE_COLOURS = {"REVIEWED": "#1565c0", "REJECTED": "#5d4037"}
+STATE_TITLES = {
+    "REVIEWED": "a person looked at this trial and accepted it",
+    "REJECTED": "a person looked at this trial and left it out of the dataset",
+}
+
+
+def _state_badge(state: str) -> str:
+    return (
+        f'<span class="v {_e(state)}" style="background:{STATE_COLOURS[state]}" '
+        f'title="{_e(STATE_TITLES[state])}">{_e(state)}</span>'
+    )
+
+
+def _verdict_and_state(row: dict[str, Any]) -> str:
+    """The checks' verdict, then REVIEWED or REJECTED when a person decided on the trial."""
+    state = str(row.get("state"))
+    badge = _verdict(str(row.get("verdict")))
+    return f"{badge} {_state_badge(state)}" if state in STATE_COLOURS else badge
+
+
 def _cell(key: str, kind: str, row: dict[str, Any]) -> str:
     value = row.get(key)
     if key == "trial_id":
@@ -139,7 +162,7 @@ def _cell(key: str, kind: str, row: dict[str, Any]) -> str:
     if key == "review":
         return f'<td class="{_e(_review_class(value))}">{_e(value)}</td>'
     if kind == "verdict":
-        return f'<td data-sort="{_RANK.get(str(value), 3)}">{_verdict(str(value))}</td>'
+        return f'<td data-sort="{_RANK.get(str(value), 3)}">{_verdict_and_state(row)}</td>'
     if kind == "num":
         if value is None:
             text = ""
@@ -172,7 +195,8 @@ def _review_section(review: dict[str, Any] | None) -> str:
     def rows(items: list[dict[str, Any]], extra: bool) -> str:
         return "".join(
             f'<tr><td>{_e(c.get("name") or c["index"])}</td><td class="num">{c["t_s"]:.3f}</td>'
-            f'<td class="num">{c["shift_ms"]:+.0f}</td><td>{_e(c["author"])}</td>'
+            f'<td class="num">{c["shift_ms"]:+.0f}</td>'
+            f'<td class="num">{_fmt_ms(c.get("net_ms"))}</td><td>{_e(c["author"])}</td>'
             f"<td>{_e(c['at'])}</td><td>{_e(c['note'])}</td>"
             + (f"<td>{_e(c['reason'])}</td>" if extra else "")
             + "</tr>"
@@ -180,11 +204,15 @@ def _review_section(review: dict[str, Any] | None) -> str:
         )
 
     head = (
-        "<tr><th>transition</th><th>now at (s)</th><th>moved (ms)</th><th>author</th>"
-        "<th>when</th><th>note</th>"
+        "<tr><th>transition</th><th>to (s)</th><th>this step (ms)</th>"
+        "<th>from automatic (ms)</th><th>author</th><th>when</th><th>note</th>"
     )
     if review.get("changes"):
         lines.append(
+            '<p class="muted">Every correction in the order made (the page and ELAN alike); '
+            "the last one of a transition is where it is now. <i>this step</i>: the move from "
+            "the time before it; <i>from automatic</i>: the net move from the time the labelling "
+            "rules gave.</p>"
             f'<table id="review-changes"><thead>{head}</tr></thead>'
             f"<tbody>{rows(review['changes'], False)}</tbody></table>"
         )
@@ -238,6 +266,17 @@ def write_index(
         )
     )
     summary = ", ".join(f"{_verdict(v)} {counts.get(v, 0)}" for v in ("PASS", "WARN", "FAIL"))
+    states = Counter(str(r["row"]["state"]) for r in records if r["row"].get("state"))
+    if states:  # a person's decisions, beside the checks' verdicts
+        summary += "; decided by a person: " + ", ".join(
+            f"{_state_badge(state)} {n}"
+            for state, n in sorted(states.items())
+            if state in STATE_COLOURS
+        )
+        summary += (
+            " (REVIEWED: looked at and accepted; REJECTED: looked at and left out of the "
+            "dataset; the verdict beside it is still the checks')"
+        )
     doc = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
@@ -355,7 +394,7 @@ def trial_page(record: dict[str, Any]) -> str:
 <title>{_e(row["trial_id"])} — label QC</title><style>{_CSS}</style></head>
 <body>
 <p><a href="../index.html">&larr; all trials</a></p>
-<h1>{_e(row["trial_id"])} {_verdict(row["verdict"])}</h1>
+<h1>{_e(row["trial_id"])} {_verdict_and_state(row)}</h1>
 <p>circuit {_e(row.get("circuit"))}, {_e(row.get("direction"))}, {_e(row.get("speed_mps"))} m/s;
 synced folder <code>{_e(record.get("synced_dir"))}</code></p>
 <h2>Review</h2>
@@ -422,6 +461,7 @@ def write_qc_json(
                 "transitions": r.get("transitions", []),
                 "findings": r.get("findings", []),
                 "review": r.get("review", {"status": None}),
+                **({"state": r["row"]["state"]} if r["row"].get("state") else {}),
             }
             for r in records
         ],

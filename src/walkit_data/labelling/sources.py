@@ -24,9 +24,10 @@ class LabelSource(StrEnum):
 
 
 XSENS_SOURCES: frozenset[LabelSource] = frozenset({LabelSource.XSENS, LabelSource.XSENS_RULE})
-"""Final transitions from Xsens; any other origin is a fallback."""
+"""Final transitions from Xsens; any other origin but a person's (`manual`) is a fallback."""
 
 
 def is_fallback(origin: str) -> bool:
-    """True when a final transition did not come from Xsens (a fallback or a correction)."""
-    return origin not in XSENS_SOURCES
+    """True when a final transition came from a fallback rule: neither from Xsens nor placed
+    by a person (a correction is what a fallback lacks, not another fallback)."""
+    return origin not in XSENS_SOURCES and origin != LabelSource.MANUAL

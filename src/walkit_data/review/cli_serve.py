@@ -1,4 +1,5 @@
-"""`walkit-data review [synced/] [--reports reports/] [--port 8765] [--host 127.0.0.1]`: serve.
+"""`walkit-data review [synced/] [--reports reports/] [--port 8765] [--host 127.0.0.1]
+[--author NAME]`: serve.
 
 The `review` command group also has subcommands (`review import-elan`), so its optional synced
 folder cannot be a click argument of the group (it would swallow the subcommand's name):
@@ -18,7 +19,7 @@ from walkit_data.commands import input_folder
 
 DEFAULT_PORT: Final = 8765
 DEFAULT_HOST: Final = "127.0.0.1"
-_VALUE_OPTIONS: Final = frozenset({"--reports", "--port", "--host", "--synced"})
+_VALUE_OPTIONS: Final = frozenset({"--reports", "--port", "--host", "--synced", "--author"})
 
 SYNCED_OPTION = typer.Option(
     Path("synced"),
@@ -32,7 +33,16 @@ PORT_OPTION = typer.Option(DEFAULT_PORT, "--port", min=0, max=65535, help="TCP p
 HOST_OPTION = typer.Option(
     DEFAULT_HOST,
     "--host",
-    help="Address to bind; on any other than 127.0.0.1 writes need the token printed at start.",
+    help="Address to bind; on any other than 127.0.0.1 every request needs the token of the "
+    "address printed at start.",
+)
+AUTHOR_OPTION = typer.Option(
+    None,
+    "--author",
+    help="Who the corrections saved from the page are by (default: your user name).",
+)
+VERBOSE_OPTION = typer.Option(
+    False, "--verbose", "-v", help="Log every request; a failed request's traceback."
 )
 
 
@@ -54,29 +64,32 @@ class ReviewGroup(TyperGroup):
         return result
 
 
-def serve(synced: Path, reports: Path, *, port: int, host: str) -> None:
+def serve(
+    synced: Path, reports: Path, *, port: int, host: str, author: str, verbose: bool = False
+) -> None:
     """Serve the review pages until Ctrl-C or SIGTERM (both stop it cleanly, exit 0).
 
     Raises:
         OutputRefusedError: the port cannot be bound (in use, or not allowed).
     """
     from walkit_data.errors import OutputRefusedError
-    from walkit_data.review.server import make_server
+    from walkit_data.review.server import make_server, start_url
 
     reports_folder = reports if reports.is_dir() else None
     try:
-        server = make_server(synced, reports_folder, host=host, port=port)
+        server = make_server(
+            synced, reports_folder, host=host, port=port, author=author, verbose=verbose
+        )
     except OSError as exc:
         raise OutputRefusedError(
             f"cannot listen on {host}:{port}: {exc.strerror or exc} (choose another --port)"
         ) from exc
-    bound_host, bound_port = server.server_address[:2]
-    url = f"http://{bound_host!s}:{bound_port}/queue"
-    token = server.site.token
-    if token is not None:
-        _say(f"review: serving {synced} on {url}#token={token} (writes need the token {token})")
+    url = start_url(server)
+    if server.site.tokened_reads:
+        _say(f"review: serving {synced} on {url} (open this address: it carries the token)")
     else:
         _say(f"review: serving {synced} on {url} (Ctrl-C stops)")
+    _say(f"review: corrections saved from the page are by {author} (--author)")
     if reports_folder is None:
         _say(f"review: no QC report at {reports}: the queue shows no verdicts")
     previous = signal.signal(signal.SIGTERM, _interrupt)
@@ -105,6 +118,8 @@ def review_callback(
     reports: Path = REPORTS_OPTION,
     port: int = PORT_OPTION,
     host: str = HOST_OPTION,
+    author: str | None = AUTHOR_OPTION,
+    verbose: bool = VERBOSE_OPTION,
 ) -> None:
     """Serve the QC report and a review page per trial (`walkit-data review [synced/]`).
 
@@ -114,4 +129,34 @@ def review_callback(
         return
     # Checked here, not as the option's callback: a subcommand does not need synced/.
     input_folder("synced", "sync")(synced)
-    serve(synced, reports, port=port, host=host)
+    root_verbose = bool(ctx.find_root().params.get("verbose"))
+    serve(
+        synced,
+        reports,
+        port=port,
+        host=host,
+        author=who(author),
+        verbose=verbose or root_verbose,
+    )
+
+
+def who(author: str | None) -> str:
+    """The author of a person's corrections: `--author`, else the user's name from the
+    environment (`review.corrections.user_name`).
+
+    Raises:
+        typer.BadParameter: neither gives a name (a usage error: pass --author).
+    """
+    from walkit_data.review.corrections import user_name
+
+    if author is not None:
+        if not author.strip():
+            raise typer.BadParameter("must name a person", param_hint="--author")
+        return author.strip()
+    name = user_name()
+    if name is None:
+        raise typer.BadParameter(
+            "cannot tell who you are from the environment: pass --author NAME",
+            param_hint="--author",
+        )
+    return name

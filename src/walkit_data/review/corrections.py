@@ -1,8 +1,10 @@
 """The corrections contract: `synced/SXX/TYY/review.json`, read strictly and written atomically.
 
 A review holds the trial's status (accepted, rejected, pending), a note and the corrections a
-person made to the final stream of transitions.parquet. Every save states the version it was
-made from; a save from a stale version (two tabs, two people) is refused, never merged.
+person made to the final stream of transitions.parquet, in the order they were made. The
+corrections are a history: a save may append to them, never change or drop one (the page and
+import-elan both go through `save_review`). Every save states the version it was made from; a
+save from a stale version (two tabs, two people) is refused, never merged.
 """
 
 from __future__ import annotations
@@ -24,15 +26,19 @@ __all__ = [
     "REVIEW_FILE",
     "REVIEW_SCHEMA_VERSION",
     "Correction",
+    "HistoryRewriteError",
     "Review",
     "ReviewError",
     "ReviewStatus",
     "StaleReviewError",
+    "latest_times",
     "now_iso",
     "parse_review",
     "read_review",
     "review_payload",
     "save_review",
+    "unchained",
+    "user_name",
 ]
 
 REVIEW_SCHEMA_VERSION: Final = 1
@@ -54,6 +60,10 @@ class ReviewError(WalkitError):
 
 class StaleReviewError(ReviewError):
     """A save made from an older version of review.json than the one on disk."""
+
+
+class HistoryRewriteError(ReviewError):
+    """A save that changes or drops a correction review.json already holds."""
 
 
 @dataclass(frozen=True)
@@ -78,6 +88,46 @@ class Review:
     note: str
     corrections: tuple[Correction, ...]
     version: int
+
+
+def latest_times(corrections: tuple[Correction, ...] | list[Correction]) -> dict[int, int]:
+    """The time the last correction of each transition gives it, by transition index."""
+    return {c.index: c.t_ns for c in corrections}
+
+
+def unchained(
+    saved: tuple[Correction, ...], new: tuple[Correction, ...], current: dict[int, int]
+) -> str | None:
+    """Why the corrections `new`, appended to `saved`, do not form one chain, or None.
+
+    A correction's `previous_t_ns` is the time of its transition just before it: the `t_ns` of
+    the last earlier correction of that transition, or `current[index]` (the labels' time,
+    e.g. transitions.parquet's) for its first one. An index missing from `current` is not
+    checked for its first correction.
+    """
+    times = {**current, **latest_times(saved)}
+    for number, c in enumerate(new, start=len(saved)):
+        before = times.get(c.index)
+        if before is not None and c.previous_t_ns != before:
+            return (
+                f"corrections[{number}].previous_t_ns {c.previous_t_ns} is not the time of "
+                f"transition {c.index} before it ({before})"
+            )
+        times[c.index] = c.t_ns
+    return None
+
+
+def user_name() -> str | None:
+    """The user's name from the environment (`getpass.getuser`: LOGNAME, USER, LNAME,
+    USERNAME, then the account), None when it gives none: who a correction is by when no
+    `--author` says."""
+    import getpass
+
+    try:
+        name = getpass.getuser().strip()
+    except (OSError, KeyError, ImportError):
+        return None
+    return name or None
 
 
 def now_iso() -> str:
@@ -184,10 +234,13 @@ def save_review(trial_dir: Path, review: Review, *, expected_version: int) -> Re
     """Write `review` atomically as version `expected_version + 1` and return what was written.
 
     A trial without review.json is at version 0. The file's lock is held while the version on
-    disk is compared and the new file written, so two concurrent saves cannot both succeed.
+    disk and its corrections are compared and the new file written, so two concurrent saves
+    cannot both succeed. `review.corrections` must start with the corrections on disk,
+    unchanged: history is appended to, never rewritten.
 
     Raises:
         StaleReviewError: the file on disk is not at `expected_version`.
+        HistoryRewriteError: `review` changes or drops a correction the file holds.
         ReviewError: the file on disk is malformed, `review` itself is not valid, or the lock
             stays taken.
     """
@@ -206,6 +259,7 @@ def save_review(trial_dir: Path, review: Review, *, expected_version: int) -> Re
                     f"from version {expected_version}; reload and make it again",
                     path=path,
                 )
+            _check_appended(current.corrections if current else (), review.corrections, path)
             try:
                 write_json(path, review_payload(saved))
             except OSError as exc:
@@ -215,6 +269,24 @@ def save_review(trial_dir: Path, review: Review, *, expected_version: int) -> Re
             f"another save holds the lock {os.path.basename(lock.lock_file)}", path=path
         ) from exc
     return saved
+
+
+def _check_appended(
+    saved: tuple[Correction, ...], posted: tuple[Correction, ...], path: Path
+) -> None:
+    for number, old in enumerate(saved):
+        if number >= len(posted):
+            raise HistoryRewriteError(
+                f"the review holds {len(saved)} corrections, this save only {len(posted)}: "
+                "corrections are never removed (make a new one)",
+                path=path,
+            )
+        if posted[number] != old:
+            raise HistoryRewriteError(
+                f"corrections[{number}] differs from the one saved: a saved correction is never "
+                "changed (make a new one)",
+                path=path,
+            )
 
 
 def class_name(label: int) -> str:

@@ -5,7 +5,13 @@ ELAN time 0 is the trial's first camera frame: the MP4 starts there (presentatio
 frames' synced times) and the EAF links it with time origin 0. Beside each EAF the export keeps a
 record (`SXX_TYY.json`) of the final transitions it wrote; the import compares the boundaries
 with that record, so only what a person moved becomes a correction, and it refuses a trial whose
-labels changed since the export.
+labels changed since the export for another reason than review.json's own corrections.
+
+A boundary of the final tier is two edges in ELAN: the end of one annotation and the begin of
+the next. Moving either (a gap or an overlap, which ELAN allows) or both together moves the
+transition; moving both to different times, or an outer edge of the tier, is refused with the
+annotation and its times. Corrections are appended to review.json's history, each
+`previous_t_ns` the transition's time just before it (the last correction's, page or ELAN).
 """
 
 from __future__ import annotations
@@ -34,9 +40,11 @@ from walkit_data.labelling.files import read_labels, read_transitions
 from walkit_data.review.corrections import (
     Correction,
     Review,
+    latest_times,
     now_iso,
     read_review,
     save_review,
+    user_name,
 )
 from walkit_data.sync.files import SyncedFileError, read_frames
 
@@ -52,6 +60,8 @@ TIERS: Final[dict[str, str]] = {
     FINAL_TIER: "label",
 }
 RECORD_KIND: Final = "walkit-data elan export"
+EXPORT_AUTHOR: Final = ""  # the EAF's AUTHOR: a person may set theirs in ELAN
+TOOL_AUTHORS: Final = frozenset({"walkit-data", "pympi"})  # written by tools, not by a person
 VIDEO_TIME_BASE: Final = Fraction(1, 90_000)  # the MPEG clock: exact to 11 us
 VIDEO_CODECS: Final = ("libx264", "h264", "mpeg4")  # the first one PyAV's FFmpeg has
 
@@ -145,7 +155,7 @@ def export_trial(
     period_ms = round(float(np.median(np.diff(t))) / NS_PER_MS) if len(t) > 1 else 33
     end_ms = t_ms[-1] + period_ms
 
-    eaf = Eaf(author="walkit-data")
+    eaf = Eaf(author=EXPORT_AUTHOR)
     eaf.remove_tier("default")
     count = 0
     for tier, column in TIERS.items():
@@ -186,6 +196,7 @@ def export_trial(
             "subject": subject,
             "trial": trial,
             "t0_ns": t0,
+            "end_ms": end_ms,
             "final": [
                 {
                     "index": int(row["index"]),
@@ -210,10 +221,9 @@ def _refuse_unimported_edits(eaf_path: Path, trial_dir: Path) -> None:
     exported = record["final"]
     if not exported:
         return
-    classes = [int(exported[0]["from_label"]), *(int(e["to_label"]) for e in exported)]
     advice = "import it first (`walkit-data review import-elan`), or pass --force to overwrite it"
     try:
-        boundaries, _ = read_final_boundaries(eaf_path, classes)
+        boundaries, _ = read_final_boundaries(eaf_path, record)
     except ElanError as exc:
         raise ElanError(
             f"holds edits import cannot read ({exc.reason}): {advice}", path=eaf_path
@@ -320,31 +330,44 @@ def read_export_record(path: Path) -> dict[str, Any]:
     return record
 
 
-def read_final_boundaries(eaf_path: Path, expected: list[int]) -> tuple[list[int], str]:
-    """The begin (ms) of each annotation of the final tier after the first, and the EAF's author.
+def read_final_boundaries(eaf_path: Path, record: dict[str, Any]) -> tuple[list[int], str]:
+    """Where each exported final transition is in the EAF (ms), and the EAF's AUTHOR.
 
     The final tier must still hold one annotation per class run, in the exported order: a
-    person moves boundaries, the classes stay. A boundary is where the next class begins.
+    person moves boundaries, the classes stay. Transition k lies between annotation k (its end)
+    and annotation k + 1 (its begin): where both edges still meet, or only one of them moved
+    from the exported time (a gap or an overlap), that edge is the transition's time.
 
     Args:
         eaf_path: the EAF file.
-        expected: the class of each annotation, in order.
+        record: its export record (`read_export_record`).
 
     Raises:
-        ElanError: naming the file: unreadable, no final tier, or classes changed.
+        ElanError: naming the file: unreadable, no final tier, classes changed, the two edges of
+            a boundary moved to different times, an outer edge moved, or transitions out of
+            order; each names the annotations and their times.
     """
     try:
         from pympi.Elan import Eaf
     except ImportError as exc:
         raise _missing_extra(exc) from exc
+    exported = record["final"]
+    expected = (
+        [int(exported[0]["from_label"]), *(int(e["to_label"]) for e in exported)]
+        if exported
+        else []
+    )
     try:
         eaf: Eaf = Eaf(str(eaf_path))
     except Exception as exc:  # pympi raises whatever its XML parser does
         raise ElanError(f"cannot read the EAF: {exc}", path=eaf_path) from exc
     if FINAL_TIER not in eaf.get_tier_names():
         raise ElanError(f"no {FINAL_TIER!r} tier", path=eaf_path)
-    rows = sorted(eaf.get_annotation_data_for_tier(FINAL_TIER))
-    values = [str(row[2]).strip() for row in rows]
+    rows = sorted(
+        (int(row[0]), int(row[1]), str(row[2]).strip())
+        for row in eaf.get_annotation_data_for_tier(FINAL_TIER)
+    )
+    values = [row[2] for row in rows]
     wanted = [CLASS_NAMES[label] for label in expected]
     if values != wanted:
         raise ElanError(
@@ -352,23 +375,89 @@ def read_final_boundaries(eaf_path: Path, expected: list[int]) -> tuple[list[int
             f"{' '.join(wanted)}: move boundaries, do not add, remove or rename annotations",
             path=eaf_path,
         )
-    return [int(row[0]) for row in rows[1:]], str(eaf.adocument.get("AUTHOR") or "")
+    author = str(eaf.adocument.get("AUTHOR") or "")
+    return _boundaries(rows, [int(e["ms"]) for e in exported], record.get("end_ms"), eaf_path), (
+        author
+    )
+
+
+def _boundaries(
+    rows: list[tuple[int, int, str]], exported_ms: list[int], end_ms: object, eaf_path: Path
+) -> list[int]:
+    """The time (ms) of each transition from the final tier's annotations (see
+    `read_final_boundaries`)."""
+
+    def named(k: int) -> str:
+        begin, end, value = rows[k]
+        return f"annotation {k + 1} ({value}, {_s(begin)}–{_s(end)})"
+
+    if rows and rows[0][0] != 0:
+        raise ElanError(
+            f"{named(0)} begins after the trial's first frame (0.000 s): the tier's outer edges "
+            "are not transitions; put it back at 0",
+            path=eaf_path,
+        )
+    if rows and isinstance(end_ms, int) and rows[-1][1] != end_ms:
+        raise ElanError(
+            f"{named(len(rows) - 1)} no longer ends with the trial ({_s(end_ms)}): the tier's "
+            "outer edges are not transitions; put it back",
+            path=eaf_path,
+        )
+    boundaries: list[int] = []
+    for k, was in enumerate(exported_ms):
+        end, begin = rows[k][1], rows[k + 1][0]
+        if end == begin or begin == was:
+            now = end  # moved together, or only the end of annotation k
+        elif end == was:
+            now = begin  # only the begin of annotation k + 1
+        else:
+            raise ElanError(
+                f"transition {k}: {named(k)} ends at {_s(end)} but {named(k + 1)} begins at "
+                f"{_s(begin)} (exported at {_s(was)}): move both edges to one time, or only one",
+                path=eaf_path,
+            )
+        if boundaries and now <= boundaries[-1]:
+            raise ElanError(
+                f"transition {k} at {_s(now)} ({named(k)} | {named(k + 1)}) is not after "
+                f"transition {k - 1} at {_s(boundaries[-1])}",
+                path=eaf_path,
+            )
+        boundaries.append(now)
+    return boundaries
+
+
+def _s(ms: int) -> str:
+    return f"{ms / 1000:.3f} s"
 
 
 def import_trial(
-    eaf_path: Path, synced: Path, *, author: str | None = None, note: str = ""
+    eaf_path: Path,
+    synced: Path,
+    *,
+    author: str | None = None,
+    fallback_author: str | None = None,
+    note: str = "",
 ) -> ImportedTrial:
     """Turn the moved boundaries of one EAF's final tier into corrections in review.json.
+
+    Each moved boundary is appended to review.json's history, its `previous_t_ns` the
+    transition's time before it (its last correction's, from the page or an earlier import,
+    else the exported time). A boundary already at a time review.json holds for that transition
+    adds nothing: importing the same EAF again, after label-qc or after a page edit, is no
+    change, and never undoes a later edit.
 
     Args:
         eaf_path: SXX_TYY.eaf, its export record SXX_TYY.json beside it.
         synced: the synced/ folder holding the trial.
-        author: who made the changes (default: the EAF's AUTHOR).
+        author: who made the changes (`--author`).
+        fallback_author: without `author`, and without a person's AUTHOR in the EAF (not a tool
+            name): the user's name (default: `user_name()`).
         note: the note of every correction.
 
     Raises:
-        ElanError: the EAF or its record is unreadable, the classes changed, or the trial's
-            final transitions changed since the export (export again).
+        ElanError: the EAF or its record is unreadable, the classes or edges cannot be read as
+            boundaries, or the trial's final transitions changed since the export for another
+            reason than review.json's corrections (export again).
         ReviewError, StaleReviewError: review.json is malformed or changed meanwhile.
     """
     record = read_export_record(eaf_path.with_suffix(".json"))
@@ -379,53 +468,83 @@ def import_trial(
     t0 = int(record["t0_ns"])
     if not (trial_dir / TRANSITIONS_FILE).is_file():
         raise ElanError("transitions.parquet missing", path=trial_dir, trial=name)
-    current = _final_transitions(trial_dir)
-    now = [
-        (int(r["index"]), int(r["from_label"]), int(r["to_label"]), int(r["t_ns"]))
-        for _, r in current.iterrows()
-    ]
-    then = [
-        (int(e["index"]), int(e["from_label"]), int(e["to_label"]), int(e["t_ns"]))
-        for e in exported
-    ]
-    if now != then:
-        raise ElanError(
-            "the final transitions changed since this EAF was exported: export it again",
-            path=eaf_path,
-            trial=name,
-        )
-    classes = (
-        [int(exported[0]["from_label"]), *(int(e["to_label"]) for e in exported)]
-        if exported
-        else []
-    )
-    boundaries, eaf_author = read_final_boundaries(eaf_path, classes)
-    at = now_iso()
-    who = author or eaf_author or "unknown"
-    corrections = [
-        Correction(
-            index=int(e["index"]),
-            from_label=int(e["from_label"]),
-            to_label=int(e["to_label"]),
-            t_ns=t0 + ms * NS_PER_MS,
-            previous_t_ns=int(e["t_ns"]),
-            author=who,
-            at=at,
-            note=note or f"moved in ELAN ({eaf_path.name})",
-        )
-        for e, ms in zip(exported, boundaries, strict=True)
-        if ms != int(e["ms"])  # unmoved: the export's own rounding to ms
-    ]
     base = read_review(trial_dir) or Review("pending", "", (), 0)
-    # Importing the same EAF twice adds nothing: a boundary already where the review last put
-    # that transition is no new change.
-    latest = {c.index: c.t_ns for c in base.corrections}
-    corrections = [c for c in corrections if latest.get(c.index) != c.t_ns]
+    current = _final_transitions(trial_dir)
+    now = {
+        int(r["index"]): (int(r["from_label"]), int(r["to_label"]), int(r["t_ns"]))
+        for _, r in current.iterrows()
+    }
+    _check_unchanged_since_export(exported, now, base.corrections, t0, eaf_path, name)
+    boundaries, eaf_author = read_final_boundaries(eaf_path, record)
+    at = now_iso()
+    person = eaf_author.strip() if eaf_author.strip() not in TOOL_AUTHORS else ""
+    who = author or person or fallback_author or user_name() or "unknown"
+    held = {(c.index, c.t_ns) for c in base.corrections}
+    times = {index: row[2] for index, row in now.items()} | latest_times(base.corrections)
+    corrections: list[Correction] = []
+    for e, ms in zip(exported, boundaries, strict=True):
+        index, t_ns = int(e["index"]), t0 + ms * NS_PER_MS
+        # Unmoved (the export's own rounding to ms), or already a time the review holds.
+        if ms == int(e["ms"]) or (index, t_ns) in held or times[index] == t_ns:
+            continue
+        corrections.append(
+            Correction(
+                index=index,
+                from_label=int(e["from_label"]),
+                to_label=int(e["to_label"]),
+                t_ns=t_ns,
+                previous_t_ns=times[index],
+                author=who,
+                at=at,
+                note=note or f"moved in ELAN ({eaf_path.name})",
+            )
+        )
     if not corrections:
         return ImportedTrial(name, [], None)
     updated = Review(base.status, base.note, (*base.corrections, *corrections), base.version)
     saved = save_review(trial_dir, updated, expected_version=base.version)
     return ImportedTrial(name, corrections, saved.version)
+
+
+def _check_unchanged_since_export(
+    exported: list[dict[str, Any]],
+    now: dict[int, tuple[int, int, int]],
+    history: tuple[Correction, ...],
+    t0: int,
+    eaf_path: Path,
+    name: str,
+) -> None:
+    """The trial's final transitions are the exported ones, or differ only where review.json's
+    corrections moved them (label-qc applied them since, or the export showed them applied).
+
+    Raises:
+        ElanError: another transition, other classes, or a time no correction explains.
+    """
+    then = {
+        int(e["index"]): (int(e["from_label"]), int(e["to_label"]), int(e["t_ns"]))
+        for e in exported
+    }
+    advice = "export it again"
+    if {k: v[:2] for k, v in now.items()} != {k: v[:2] for k, v in then.items()}:
+        raise ElanError(
+            f"the final transitions changed since this EAF was exported: {advice}",
+            path=eaf_path,
+            trial=name,
+        )
+    explained: dict[int, set[int]] = {}
+    for c in history:
+        explained.setdefault(c.index, set()).update((c.t_ns, c.previous_t_ns))
+    for index, (_, _, t_then) in sorted(then.items()):
+        t_now = now[index][2]
+        known = explained.get(index, set())
+        if t_now != t_then and not {t_now, t_then} <= known:
+            raise ElanError(
+                f"final transition {index} moved from {_s(_ms(t_then, t0))} to "
+                f"{_s(_ms(t_now, t0))} since this EAF was exported, and no correction in "
+                f"review.json says so (labels redone): {advice}",
+                path=eaf_path,
+                trial=name,
+            )
 
 
 @dataclass(frozen=True)
@@ -489,7 +608,12 @@ def export_elan(synced: Path, out: Path, *, video: bool = True, force: bool = Fa
 
 
 def import_elan(
-    elan: Path, synced: Path, *, author: str | None = None, note: str = ""
+    elan: Path,
+    synced: Path,
+    *,
+    author: str | None = None,
+    fallback_author: str | None = None,
+    note: str = "",
 ) -> ElanSummary:
     """Import every EAF of an ELAN export folder: moved final boundaries become corrections.
 
@@ -514,7 +638,9 @@ def import_elan(
     count = 0
     for eaf_path in eafs:
         try:
-            result = import_trial(eaf_path, synced, author=author, note=note)
+            result = import_trial(
+                eaf_path, synced, author=author, fallback_author=fallback_author, note=note
+            )
         except (WalkitError, OSError, ValueError) as exc:
             name = eaf_path.stem.replace("_", "/", 1)
             errors.append(f"{name}: {str(exc).removeprefix(f'{name}: ')}")

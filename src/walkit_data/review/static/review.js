@@ -12,10 +12,9 @@ const metrics = { steps: [], depthSteps: [], openMs: null };
 window.walkitReview = { metrics };
 
 function token() {
-  const fromHash = new URLSearchParams(location.hash.slice(1)).get("token");
-  if (fromHash) sessionStorage.setItem("walkit-token", fromHash);
-  const field = document.getElementById("token");
-  return (field && field.value) || sessionStorage.getItem("walkit-token") || "";
+  // This run's token: the server writes it into its own pages (no other site can read them).
+  const config = document.getElementById("walkit-config");
+  return config ? JSON.parse(config.textContent).token : "";
 }
 
 function showMessage(text, isError) {
@@ -66,7 +65,11 @@ const state = {
   playing: null,
   selected: 0,
   final: [], // final transitions as shown: {index, from_label, to_label, t, original, band}
-  corrections: new Map(), // index -> correction (t_ns/previous_t_ns as BigInt)
+  // review.json's corrections: `saved` is the history as loaded or last saved, every one in
+  // order and never changed here; `corrections` holds the unsaved one per transition (index ->
+  // correction), appended to the history on save. t_ns/previous_t_ns are BigInt.
+  saved: [],
+  corrections: new Map(),
   status: "pending",
   version: 0,
   drag: null,
@@ -241,13 +244,22 @@ function showReviewState() {
   status.className = `status ${state.status}`;
   const list = document.getElementById("changes");
   list.replaceChildren();
+  const describe = (c) => {
+    const moved = Number(c.t_ns - c.previous_t_ns) / 1e6;
+    return `transition ${c.index} (${data().classes[c.from_label]}→` +
+      `${data().classes[c.to_label]}) moved ${moved.toFixed(0)} ms by ${c.author}`;
+  };
+  for (const correction of state.saved) { // the saved history, read-only
+    const entry = document.createElement("li");
+    entry.className = "saved";
+    entry.textContent = `${describe(correction)} (saved${correction.note ? `: ${correction.note}` : ""})`;
+    list.append(entry);
+  }
   for (const item of state.final) {
     const correction = state.corrections.get(item.index);
     if (!correction) continue;
     const entry = document.createElement("li");
-    const moved = Number(correction.t_ns - correction.previous_t_ns) / 1e6;
-    entry.textContent = `transition ${item.index} (${data().classes[item.from_label]}→` +
-      `${data().classes[item.to_label]}) moved ${moved.toFixed(0)} ms by ${correction.author}: `;
+    entry.textContent = `${describe(correction)}: `;
     const note = document.createElement("input");
     note.value = correction.note;
     note.size = 40;
@@ -270,16 +282,18 @@ function moveTransition(k, frame) {
   if ((before && t <= before.t) || (after && t >= after.t)) {
     return showMessage(`transition ${item.index} must stay between its neighbours`, true);
   }
-  item.t = t;
   const t0 = BigInt(state.data.t0_ns);
   const existing = state.corrections.get(item.index);
   const noteField = document.getElementById("change-note");
+  // The time before this correction: where the last save left the transition.
+  const previous = existing ? existing.previous_t_ns : t0 + BigInt(item.t);
+  item.t = t;
   state.corrections.set(item.index, {
     index: item.index,
     from_label: item.from_label,
     to_label: item.to_label,
     t_ns: t0 + BigInt(t),
-    previous_t_ns: existing ? existing.previous_t_ns : BigInt(item.t_abs_ns),
+    previous_t_ns: previous,
     author: state.data.author,
     at: new Date().toISOString(),
     note: noteField.value || (existing ? existing.note : ""),
@@ -291,8 +305,12 @@ function moveTransition(k, frame) {
 }
 
 function reviewJson() {
-  // review.json's schema with int64 times written as JSON integers, not JavaScript numbers.
-  const corrections = [...state.corrections.values()].sort((a, b) => a.index - b.index);
+  // review.json's schema with int64 times written as JSON integers, not JavaScript numbers:
+  // the saved history unchanged, then the new corrections (one moved back where it was is none).
+  const pending = [...state.corrections.values()]
+    .filter((c) => c.t_ns !== c.previous_t_ns)
+    .sort((a, b) => a.index - b.index);
+  const corrections = [...state.saved, ...pending];
   const text = JSON.stringify({
     schema_version: 1,
     status: state.status,
@@ -303,15 +321,20 @@ function reviewJson() {
   return text.replace(/"#(-?\d+)#"/g, "$1");
 }
 
+function parseCorrections(list) {
+  return list.map((c) => ({ ...c, t_ns: BigInt(c.t_ns), previous_t_ns: BigInt(c.previous_t_ns) }));
+}
+
 async function save() {
-  const headers = { "Content-Type": "application/json" };
-  if (state.data.token_required) headers["X-Walkit-Token"] = token();
+  const headers = { "Content-Type": "application/json", "X-Walkit-Token": token() };
   const response = await fetch(`/review/${state.data.trial}`, {
     method: "POST", headers, body: reviewJson(),
   });
   const body = await response.json();
   if (!response.ok) return showMessage(`not saved: ${body.error}`, true);
   state.version = body.version;
+  state.saved = parseCorrections(body.corrections);
+  state.corrections.clear();
   showMessage(`saved review.json (version ${body.version})`);
   showReviewState();
 }
@@ -404,12 +427,11 @@ async function showReview() {
   document.getElementById("trial-note").value = body.review.note;
   state.status = body.review.status;
   state.version = body.review.version;
-  for (const c of body.review.corrections) {
-    state.corrections.set(c.index, { ...c, t_ns: BigInt(c.t_ns), previous_t_ns: BigInt(c.previous_t_ns) });
-  }
+  state.saved = parseCorrections(body.review.corrections);
+  const latest = new Map(state.saved.map((c) => [c.index, c])); // the last one of each
   const t0 = BigInt(body.t0_ns);
   state.final = (body.transitions.final || []).map((item) => {
-    const correction = state.corrections.get(item.index);
+    const correction = latest.get(item.index);
     const t = correction ? Number(correction.t_ns - t0) : item.t_ns;
     const band = "t_lo_ns" in item && "t_hi_ns" in item ? [item.t_lo_ns, item.t_hi_ns] : null;
     return { ...item, t, original: item.t_ns, band };
@@ -426,6 +448,5 @@ async function showReview() {
   metrics.openMs = performance.now();
 }
 
-token(); // keeps a token handed over in the URL (#token=...) for this tab's saves
 if (document.body.dataset.page === "queue") showQueue();
 else showReview();
