@@ -16,6 +16,7 @@ from walkit_data.errors import WalkitError
 from walkit_data.review.corrections import (
     REVIEW_FILE,
     Correction,
+    HistoryRewriteError,
     Review,
     ReviewError,
     StaleReviewError,
@@ -23,6 +24,7 @@ from walkit_data.review.corrections import (
     read_review,
     review_payload,
     save_review,
+    unchained,
 )
 
 CORRECTION = Correction(
@@ -150,7 +152,7 @@ def _save_slowly(trial_dir: str) -> None:
         return written
 
     atomic.Path.write_bytes = slow_write  # type: ignore[method-assign]
-    save_review(Path(trial_dir), Review("rejected", "new", (), 0), expected_version=1)
+    save_review(Path(trial_dir), Review("rejected", "new", (CORRECTION,), 0), expected_version=1)
 
 
 def test_crash_mid_write_leaves_old_file(tmp_path: Path) -> None:
@@ -171,3 +173,38 @@ def test_crash_mid_write_leaves_old_file(tmp_path: Path) -> None:
     assert read_review(tmp_path) == old
     # The lock died with the process: the next save goes through.
     assert save_review(tmp_path, REVIEW, expected_version=1).version == 2
+
+
+def test_history_is_appended_never_rewritten(tmp_path: Path) -> None:
+    save_review(tmp_path, REVIEW, expected_version=0)
+    before = (tmp_path / REVIEW_FILE).read_bytes()
+    later = Correction(1, 1, 2, 5_100_000_000, 5_000_000_000, "ben", "2026-12-19T09:00:00", "")
+    changed = Correction(1, 1, 2, 5_000_000_000, 4_800_000_000, "ana", CORRECTION.at, "edited")
+    for corrections, reason in (
+        ((), "holds 1 corrections, this save only 0"),
+        ((later,), "corrections\\[0\\] differs from the one saved"),
+        ((changed, later), "corrections\\[0\\] differs from the one saved"),
+    ):
+        with pytest.raises(HistoryRewriteError, match=reason):
+            save_review(tmp_path, Review("accepted", "", corrections, 1), expected_version=1)
+        assert (tmp_path / REVIEW_FILE).read_bytes() == before
+    # Appending keeps both, in order: the later one is where the transition is now.
+    saved = save_review(
+        tmp_path, Review("accepted", "", (CORRECTION, later), 1), expected_version=1
+    )
+    assert read_review(tmp_path) == saved and saved.corrections == (CORRECTION, later)
+
+
+def test_a_chain_links_each_correction_to_the_time_before_it() -> None:
+    second = Correction(1, 1, 2, 5_100_000_000, 5_000_000_000, "ben", CORRECTION.at, "")
+    third = Correction(1, 1, 2, 5_050_000_000, 5_100_000_000, "ana", CORRECTION.at, "")
+    automatic = {1: CORRECTION.previous_t_ns}
+    assert unchained((), (CORRECTION, second, third), automatic) is None
+    assert unchained((CORRECTION,), (second, third), automatic) is None
+    # The page's old way: every correction from the automatic time.
+    from_automatic = Correction(1, 1, 2, 5_100_000_000, 4_800_000_000, "ben", CORRECTION.at, "")
+    broken = unchained((CORRECTION,), (from_automatic,), automatic)
+    assert broken is not None and "corrections[1].previous_t_ns 4800000000" in broken
+    assert "(5000000000)" in broken
+    first_elsewhere = Correction(1, 1, 2, 5_100_000_000, 4_700_000_000, "ben", CORRECTION.at, "")
+    assert unchained((), (first_elsewhere,), automatic) is not None

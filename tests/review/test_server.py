@@ -25,7 +25,7 @@ from .review_fixture import copy_labelled, shared_labelled
 
 @contextmanager
 def served(synced: Path, reports: Path | None, host: str = "127.0.0.1") -> Iterator[Any]:
-    server = make_server(synced, reports, host=host, port=0)
+    server = make_server(synced, reports, host=host, port=0, author="tester")
     with running(server) as url:
         yield url, server
 
@@ -79,13 +79,22 @@ def review_body(synced: Path, *, version: int = 0, shift_ns: int = 200_000_000) 
     }
 
 
+def page_headers(url: str, server: Any) -> dict[str, str]:
+    """What the page's save sends: JSON, its own Origin, the run's token."""
+    return {"Content-Type": "application/json", "Origin": url, TOKEN_HEADER: server.site.token}
+
+
 def post_review(
-    url: str, payload: object, headers: dict[str, str] | None = None
+    url: str,
+    server: Any,
+    payload: object,
+    headers: dict[str, str] | None = None,
+    trial: str = "S01/T01",
 ) -> tuple[int, bytes]:
     return request(
-        f"{url}/review/S01/T01",
+        f"{url}/review/{trial}",
         body=json.dumps(payload).encode(),
-        headers={"Content-Type": "application/json", **(headers or {})},
+        headers={**page_headers(url, server), **(headers or {})},
     )
 
 
@@ -166,20 +175,27 @@ def test_frames_are_jpegs_of_the_recording() -> None:
 
 def test_save_then_stale_version_is_refused(tmp_path: Path) -> None:
     synced, reports = copy_labelled(tmp_path)
-    with served(synced, reports) as (url, _):
-        status, body = post_review(url, review_body(synced))
+    with served(synced, reports) as (url, server):
+        status, body = post_review(url, server, review_body(synced))
         assert status == 200, body
         assert json.loads(body)["version"] == 1
         review = read_review(synced / "S01" / "T01")
         assert review is not None and review.version == 1
         assert review.corrections[0].note == "foot leaves later"
         before = (synced / "S01" / "T01" / "review.json").read_bytes()
-        status, body = post_review(url, review_body(synced, shift_ns=100_000_000))  # from v0 again
+        stale = review_body(synced, shift_ns=100_000_000)  # from version 0 again
+        status, body = post_review(url, server, stale)
         assert status == 409
         assert "stale" in json.loads(body)["error"]
         assert (synced / "S01" / "T01" / "review.json").read_bytes() == before
-        status, body = post_review(url, review_body(synced, version=1, shift_ns=100_000_000))
+        # From version 1: the saved correction kept, a second one of that transition appended.
+        saved = review_body(synced)["corrections"][0]
+        again = {**saved, "t_ns": saved["t_ns"] - 100_000_000, "previous_t_ns": saved["t_ns"]}
+        newer = {**review_body(synced, version=1), "corrections": [saved, again]}
+        status, body = post_review(url, server, newer)
         assert status == 200 and json.loads(body)["version"] == 2
+    review = read_review(synced / "S01" / "T01")
+    assert review is not None and len(review.corrections) == 2
 
 
 @pytest.mark.parametrize(
@@ -198,28 +214,38 @@ def test_other_shapes_are_refused(tmp_path: Path, change: Any) -> None:
     synced, reports = copy_labelled(tmp_path)
     payload = review_body(synced)
     change(payload)
-    with served(synced, reports) as (url, _):
-        status, body = post_review(url, payload)
+    with served(synced, reports) as (url, server):
+        status, body = post_review(url, server, payload)
         assert status == 400, body
         assert json.loads(body)["error"]
-        status, _ = request(f"{url}/review/S01/T01", body=b"not json", headers={})
+        status, _ = request(
+            f"{url}/review/S01/T01", body=b"not json", headers=page_headers(url, server)
+        )
         assert status == 400
     assert not (synced / "S01" / "T01" / "review.json").exists()
 
 
-def test_token_is_required_off_loopback(tmp_path: Path) -> None:
+def test_off_loopback_every_read_needs_the_token(tmp_path: Path) -> None:
     synced, reports = copy_labelled(tmp_path)
     with served(synced, reports, host="127.0.0.2") as (url, server):
         token = server.site.token
-        assert token
-        assert request(f"{url}/api/trial/S01/T01")[0] == 200  # reading needs no token
-        assert post_review(url, review_body(synced))[0] == 403
-        assert post_review(url, review_body(synced), {TOKEN_HEADER: "wrong"})[0] == 403
+        for path in ("/api/trial/S01/T01", "/frame/S01/T01/0.jpg?kind=rgb", "/reports/qc.json"):
+            assert request(f"{url}{path}")[0] == 403, path  # camera frames and qc.json too
+            assert request(f"{url}{path}", headers={TOKEN_HEADER: "wrong"})[0] == 403, path
+            assert request(f"{url}{path}", headers={TOKEN_HEADER: token})[0] == 200, path
+        # The printed address carries the token; its answer sets a cookie for <img> loads.
+        opener = urllib.request.build_opener(urllib.request.HTTPCookieProcessor())
+        with opener.open(f"{url}/queue?token={token}", timeout=30) as response:
+            page = response.read().decode()
+            cookie = response.headers["Set-Cookie"]
+        assert f'"token": "{token}"' in page  # the page's own config
+        assert "SameSite=Strict" in cookie and "HttpOnly" in cookie
+        with opener.open(f"{url}/frame/S01/T01/0.jpg?kind=rgb", timeout=30) as response:
+            assert response.status == 200 and response.read()[:2] == b"\xff\xd8"
+        assert post_review(url, server, review_body(synced), {TOKEN_HEADER: "wrong"})[0] == 403
         assert not (synced / "S01" / "T01" / "review.json").exists()
-        status, body = post_review(url, review_body(synced), {TOKEN_HEADER: token})
+        status, body = post_review(url, server, review_body(synced))
         assert status == 200, body
-    with served(synced, reports) as (_, server):
-        assert server.site.token is None
 
 
 def test_queue_orders_fail_warn_then_widest_uncertainty(tmp_path: Path) -> None:
@@ -243,10 +269,18 @@ def test_queue_orders_fail_warn_then_widest_uncertainty(tmp_path: Path) -> None:
     index.loc[index["trial"].isin(list(plan)), "status"] = "ok"
     index.to_parquet(synced / "index.parquet")
     (reports / "qc.json").write_text(json.dumps({**qc, "trials": records}), encoding="utf-8")
-    with served(synced, reports) as (url, _):
-        assert post_review(url, review_body(synced))[0] == 200
+    with served(synced, reports) as (url, server):
+        assert post_review(url, server, review_body(synced), trial="S01/T04")[0] == 200
         rows = json.loads(request(f"{url}/api/queue")[1])["trials"]
-    assert [row["trial"] for row in rows] == ["S01/T04", "S01/T02", "S01/T03", "S01/T01"]
-    assert rows[2]["widest_uncertainty_ms"] == 800.0
-    assert {row["trial"]: row["review_status"] for row in rows}["S01/T01"] == "accepted"
+    # T04 FAILed and was accepted: a person looked, it goes after every trial still to look at.
+    assert [row["trial"] for row in rows] == ["S01/T02", "S01/T03", "S01/T01", "S01/T04"]
+    assert rows[1]["widest_uncertainty_ms"] == 800.0
+    assert {row["trial"]: row["state"] for row in rows} == {
+        "S01/T04": "REVIEWED",
+        "S01/T02": "WARN",
+        "S01/T03": "PASS",
+        "S01/T01": "PASS",
+    }
+    assert {row["trial"]: row["review_status"] for row in rows}["S01/T04"] == "accepted"
+    assert {row["trial"]: row["verdict"] for row in rows}["S01/T04"] == "FAIL"
     assert {row["trial"]: row["review_status"] for row in rows}["S01/T03"] is None

@@ -16,6 +16,7 @@ annotation and its times. Corrections are appended to review.json's history, eac
 
 from __future__ import annotations
 
+import itertools
 import json
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -116,6 +117,32 @@ def _final_transitions(trial_dir: Path) -> pd.DataFrame:
     return final.reset_index(drop=True)
 
 
+def _as_reviewed(
+    final: pd.DataFrame, review: Review | None, span: tuple[int, int] | None
+) -> pd.DataFrame:
+    """The final transitions where review.json's last corrections put them, so an export after
+    a page edit shows it before label-qc applies it. Where they would not fit (other classes,
+    out of order, outside the frames: label-qc would not apply them either) the labels' own
+    times are kept, all of them."""
+    if review is None or not review.corrections or not len(final):
+        return final
+    latest = {c.index: c for c in review.corrections}
+    times: list[int] = []
+    for _, row in final.iterrows():
+        c = latest.get(int(row["index"]))
+        fits = c is not None and (c.from_label, c.to_label) == (
+            int(row["from_label"]),
+            int(row["to_label"]),
+        )
+        times.append(c.t_ns if c is not None and fits else int(row["t_ns"]))
+    inside = span is None or all(span[0] <= x <= span[1] for x in times)
+    if not inside or any(b <= a for a, b in itertools.pairwise(times)):
+        return final
+    out = final.copy()
+    out["t_ns"] = np.array(times, dtype=np.int64)
+    return out
+
+
 def export_trial(
     trial_dir: Path, out: Path, *, video: bool = True, overwrite_edits: bool = False
 ) -> ExportedTrial:
@@ -151,6 +178,9 @@ def export_trial(
         raise ElanError(exc.reason, path=exc.path, trial=name) from exc
     t0 = int(frames["t_ns"].min())
     t = labels["t_ns"].to_numpy(np.int64)
+    final = _as_reviewed(
+        final, read_review(trial_dir), (int(t.min()), int(t.max())) if len(t) else None
+    )
     t_ms = [round((int(x) - t0) / NS_PER_MS) for x in t]
     period_ms = round(float(np.median(np.diff(t))) / NS_PER_MS) if len(t) > 1 else 33
     end_ms = t_ms[-1] + period_ms

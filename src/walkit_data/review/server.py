@@ -71,6 +71,7 @@ from walkit_data.review.corrections import (
     review_payload,
     save_review,
     unchained,
+    user_name,
 )
 from walkit_data.review.frames import FrameError, FrameKind, FrameStore
 from walkit_data.sync.files import read_checked_parquet, read_synced_index
@@ -785,14 +786,21 @@ def make_server(
     *,
     host: str = "127.0.0.1",
     port: int = 8765,
-    author: str,
+    author: str | None = None,
     verbose: bool = False,
 ) -> ReviewHTTPServer:
     """A review server bound to host:port (port 0: a free one), not yet serving.
 
     Every run has a random token (`server.site.token`) that writes need; off loopback, reads
-    need it too. `author` is who the page's corrections are by.
+    need it too. `author` is who the page's corrections are by (default: the user's name from
+    the environment).
+
+    Raises:
+        WalkitError: no `author` and the environment names no user.
     """
+    author = author or user_name()
+    if author is None:
+        raise WalkitError("cannot tell who the reviewer is from the environment: pass an author")
     site = ReviewSite(
         synced=synced, reports=reports, author=author, tokened_reads=needs_token(host)
     )
