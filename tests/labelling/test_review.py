@@ -134,3 +134,42 @@ def test_a_malformed_review_fails_its_trial_only(tmp_path: Path) -> None:
     assert summary.failed == 1 and summary.trials == 2
     assert "review.json: missing field corrections" in summary.errors[0]
     assert (synced / "S01" / "T02" / "labels.parquet").is_file()
+
+
+def test_a_reviewed_trial_reads_as_reviewed_not_as_doubt(tmp_path: Path) -> None:
+    synced = _synced(tmp_path)
+    reports = tmp_path / "reports"
+    label_qc(synced, reports, thumbnails=False, show_progress=False)
+
+    def record(trial: str) -> dict[str, object]:
+        qc = json.loads((reports / "qc.json").read_text())
+        return next(t for t in qc["trials"] if t["trial"] == trial)
+
+    def finding(entry: dict[str, object], check: str) -> dict[str, object]:
+        return next(f for f in entry["findings"] if f["check"] == check)  # type: ignore[attr-defined]
+
+    before = record("T01")
+    assert finding(before, "transition_sources")["verdict"] == "PASS"  # every one from Xsens
+    assert "state" not in before
+    trial = synced / "S01" / "T01"
+    turn = _final(trial).iloc[1]
+    widths = finding(before, "transition_intervals")["measurements"]["widths_ms"]  # type: ignore[index]
+    review = Review("accepted", "", (_correction(turn, int(turn["t_ns"]) + SHIFT_NS),), 0)
+    save_review(trial, review, expected_version=0)
+
+    label_qc(synced, reports, thumbnails=False, show_progress=False)
+
+    after = record("T01")
+    sources = finding(after, "transition_sources")
+    assert sources["verdict"] == "PASS"  # a person's correction is no fallback
+    assert "manual at" in str(sources["message"])
+    assert after["verdict"] == before["verdict"]  # the checks' verdict, unchanged
+    assert after["state"] == "REVIEWED"
+    intervals = finding(after, "transition_intervals")["measurements"]
+    others = [w for k, w in enumerate(widths) if k != 1 and w is not None]  # type: ignore[arg-type]
+    assert intervals["widest_ms"] == max(others)  # type: ignore[index]  # the ±1 frame left out
+    index = (reports / "index.html").read_text()
+    page = (reports / "trials" / "S01_T01.html").read_text()
+    assert ">REVIEWED</span>" in index and ">REVIEWED</span>" in page
+    assert ">REVIEWED</span>" not in (reports / "trials" / "S01_T02.html").read_text()
+    assert "state" not in record("T02")

@@ -7,8 +7,11 @@ import os
 import signal
 import subprocess
 import sys
+import urllib.error
 import urllib.request
 from pathlib import Path
+
+from walkit_data.review.server import TOKEN_HEADER as TOKEN
 
 from .review_fixture import shared_labelled
 
@@ -56,3 +59,39 @@ def test_subcommands_are_not_taken_for_the_synced_folder(tmp_path: Path) -> None
     )
     assert result.returncode == 2
     assert "ELAN folder not found" in result.stderr
+
+
+def test_off_loopback_it_prints_an_address_with_the_token_and_the_author() -> None:
+    synced, reports = shared_labelled()
+    process = subprocess.Popen(
+        [
+            *(str(SCRIPT), "review", str(synced), "--reports", str(reports), "--port", "0"),
+            *("--host", "127.0.0.2", "--author", "ana"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=os.environ.copy(),
+    )
+    try:
+        assert process.stdout is not None
+        first = process.stdout.readline()
+        url = first.split(" on ")[1].split()[0]
+        assert url.startswith("http://127.0.0.2:") and "/queue?token=" in url, first
+        assert process.stdout.readline().strip().endswith("are by ana (--author)")
+        base, token = url.split("/queue?token=")
+        try:
+            urllib.request.urlopen(f"{base}/api/queue", timeout=30)
+            raise AssertionError("read without the token")
+        except urllib.error.HTTPError as error:
+            assert error.code == 403
+        request = urllib.request.Request(f"{base}/api/trial/S01/T01", headers={TOKEN: token})
+        with urllib.request.urlopen(request, timeout=30) as response:
+            assert json.load(response)["author"] == "ana"
+        process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=30) == 0
+        assert "Traceback" not in process.stdout.read()
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()

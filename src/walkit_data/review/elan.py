@@ -508,7 +508,13 @@ def import_trial(
     boundaries, eaf_author = read_final_boundaries(eaf_path, record)
     at = now_iso()
     person = eaf_author.strip() if eaf_author.strip() not in TOOL_AUTHORS else ""
-    who = author or person or fallback_author or user_name() or "unknown"
+    who = author or person or fallback_author or user_name()
+    if who is None:
+        raise ElanError(
+            "cannot tell who moved the boundaries (no --author, no AUTHOR in the EAF, no user "
+            "name in the environment): pass --author",
+            path=eaf_path,
+        )
     held = {(c.index, c.t_ns) for c in base.corrections}
     times = {index: row[2] for index, row in now.items()} | latest_times(base.corrections)
     corrections: list[Correction] = []
