@@ -362,15 +362,19 @@ def transition_intervals(ev: TrialEvidence) -> list[Finding]:
     limits = ev.limits["interval_width_ms"]
     bounds = intervals.final_bounds(ev.labels.transitions)
     widths = [None if b is None else round((b[1] - b[0]) / NS_PER_MS, 1) for b in bounds]
-    manual = {e.index for e in ev.labels.estimates if e.origin == LabelSource.MANUAL}
-    measured = [w for k, w in enumerate(widths) if w is not None and k not in manual]
+    table = ev.labels.transitions
+    final = table[table["stream"] == "final"].sort_values("index")
+    manual = (final["origin"] == LabelSource.MANUAL).tolist() if "origin" in final else []
+    measured = [
+        w for k, w in enumerate(widths) if w is not None and not (k < len(manual) and manual[k])
+    ]
     widest = max(measured) if measured else None
     wide = [
         item
         for item in intervals.wide_intervals(ev.labels.transitions, limits[0] / 1e3)
         if item[2] != LabelSource.MANUAL
     ]
-    if widest is None and manual and any(w is not None for w in widths):
+    if widest is None and any(manual) and any(w is not None for w in widths):
         message = "every transition with an interval placed by a person"
     elif widest is None:
         message = "no transition interval recorded"
