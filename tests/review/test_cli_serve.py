@@ -78,7 +78,7 @@ def test_off_loopback_it_prints_an_address_with_the_token_and_the_author() -> No
         first = process.stdout.readline()
         url = first.split(" on ")[1].split()[0]
         assert url.startswith("http://127.0.0.2:") and "/queue?token=" in url, first
-        assert process.stdout.readline().strip().endswith("are by ana (--author)")
+        assert "are signed ana (--author NAME to change)" in process.stdout.readline()
         base, token = url.split("/queue?token=")
         try:
             urllib.request.urlopen(f"{base}/api/queue", timeout=30)

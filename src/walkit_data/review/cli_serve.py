@@ -89,7 +89,7 @@ def serve(
         _say(f"review: serving {synced} on {url} (open this address: it carries the token)")
     else:
         _say(f"review: serving {synced} on {url} (Ctrl-C stops)")
-    _say(f"review: corrections saved from the page are by {author} (--author)")
+    _say(f"review: corrections saved from the page are signed {author} (--author NAME to change)")
     if reports_folder is None:
         _say(f"review: no QC report at {reports}: the queue shows no verdicts")
     previous = signal.signal(signal.SIGTERM, _interrupt)
