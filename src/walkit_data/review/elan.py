@@ -405,10 +405,8 @@ def read_final_boundaries(eaf_path: Path, record: dict[str, Any]) -> tuple[list[
             f"{' '.join(wanted)}: move boundaries, do not add, remove or rename annotations",
             path=eaf_path,
         )
-    author = str(eaf.adocument.get("AUTHOR") or "")
-    return _boundaries(rows, [int(e["ms"]) for e in exported], record.get("end_ms"), eaf_path), (
-        author
-    )
+    boundaries = _boundaries(rows, [int(e["ms"]) for e in exported], record.get("end_ms"), eaf_path)
+    return boundaries, str(eaf.adocument.get("AUTHOR") or "")
 
 
 def _boundaries(
