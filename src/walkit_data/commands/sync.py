@@ -17,6 +17,7 @@ if TYPE_CHECKING:
 
 def _print_summary(summary: SyncSummary) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     console = Console(stderr=True)
@@ -38,7 +39,7 @@ def _print_summary(summary: SyncSummary) -> None:
         )
     for note in summary.pooled.get("notes", []) if summary.pooled else []:
         # e.g. recDate anchors not trusted: every trial's sync.json warns, say it once here
-        console.print(f"[yellow]clock:[/] {note}", highlight=False, soft_wrap=True)
+        console.print(f"[yellow]clock:[/] {escape(note)}", highlight=False, soft_wrap=True)
     renamed = [r for r in summary.results if r.renamed and r.status != "skipped"]
     if renamed:
         # Once per run: the canonical names later stages see, and where each came from.
@@ -54,7 +55,8 @@ def _print_summary(summary: SyncSummary) -> None:
         table.add_column("trial", style="bold")
         table.add_column("reason", style="red", overflow="fold")
         for result in failed:
-            table.add_row(f"{result.subject}/{result.trial}", "; ".join(result.reasons))
+            # escaped: a reason may name a TOML table ([topics], [sync.waive])
+            table.add_row(f"{result.subject}/{result.trial}", escape("; ".join(result.reasons)))
         console.print(table)
 
 

@@ -37,7 +37,7 @@ from walkit_data.errors import InputMissingError, WalkitError
 from walkit_data.ownership import Stage, own_output
 from walkit_data.parallel import Outcome, run_all
 from walkit_data.protocols import TrialSpec, load_protocol
-from walkit_data.sync import columns, guards, resample
+from walkit_data.sync import columns, consistency, guards, resample
 from walkit_data.sync.camera import CameraTiming, analyse_camera, match_nearest
 from walkit_data.sync.clock import (
     DEFAULT_FOLLOW_LAG_S,
@@ -62,7 +62,7 @@ from walkit_data.sync.sources import (
 )
 from walkit_data.sync.trial import AcquisitionConfig, WalkerStreams, XsensStreams
 
-SYNC_VERSION = "sync-4"  # bump when outputs change for the same inputs
+SYNC_VERSION = "sync-5"  # bump when outputs change for the same inputs
 CACHE_DIR = ".cache"
 _EVIDENCE = "evidence.json"
 # The cache is private to sync: Arrow IPC (Feather), uncompressed, is quicker than Parquet.
@@ -427,6 +427,15 @@ def stage_trial(job: TrialJob) -> str:
     evidence = _trial_evidence(job, walker, xsens, frames, warnings)
     # Before the cache is written: a recording that is not the trial's must not be pooled.
     duration = _check_recording(evidence, guards.GuardOptions.from_options(job.options), warnings)
+    # Streams that contradict each other are not one trial's recording: refused before pooling.
+    checked = consistency.check_trial(
+        consistency.TrialStreams.of(
+            evidence, walker, xsens, job.spec, _pelvis_velocity(xsens),
+            turn_angle_deg=config.turn_angle_deg,
+        ),
+        config.waivers.for_trial(job.key, _source_key(job)),
+        where=Path(job.raw) / job.source.names.path,
+    )  # fmt: skip
     payload = {
         "schema_version": SCHEMA_VERSION,
         "inputs": stamp,
@@ -446,6 +455,7 @@ def stage_trial(job: TrialJob) -> str:
         },
         "xsens_contacts": xsens.contacts is not None,
         "duration_check": None if duration is None else duration.to_json(),
+        "consistency": checked,
         "warnings": warnings,
     }
     with atomic_dir(cache) as tmp:
@@ -568,6 +578,7 @@ class FinishJob:
     job: TrialJob
     pooled: dict[str, Any]
     pooled_digest: str
+    recording_date: dict[str, Any] | None = None  # the acquisition-wide check's verdict
 
 
 def _pooled_from_json(data: dict[str, Any]) -> PooledClock:
@@ -625,7 +636,8 @@ def finish_trial(item: FinishJob) -> str:
     if payload is None:
         raise SyncError("trial cache missing; rerun sync", path=cache, trial=job.key)
     final = job.final_dir
-    if _final_matches(item, payload):
+    checks = consistency.section(payload.get("consistency", []), item.recording_date)
+    if _final_matches(item, payload, checks):
         return "up-to-date"
     evidence = TrialEvidence.from_json(payload["evidence"])
     solution = solve_trial(evidence, _pooled_from_json(item.pooled))
@@ -638,8 +650,8 @@ def finish_trial(item: FinishJob) -> str:
         else None
     )
     events = resample.merge_events(on_clock.base_events, *([gait] if gait is not None else []))
-    warnings = _finish_warnings(payload, solution, on_clock)
-    sync = _sync_json(item, payload, solution, guard_options, warnings)
+    warnings = _finish_warnings(payload, solution, on_clock) + consistency.waiver_warnings(checks)
+    sync = _sync_json(item, payload, solution, guard_options, warnings, checks)
     frame_columns = [
         "frame_index", "t_ns", "rx_ns", "rgb_ref", "depth_ref", "gap_before", "duplicate",
         "v_ref", "w_ref", "v_odom", "w_odom", *contracts.CONTACT_COLUMNS,
@@ -658,8 +670,9 @@ def finish_trial(item: FinishJob) -> str:
     return "synced"
 
 
-def _final_matches(item: FinishJob, payload: dict[str, Any]) -> bool:
-    """Whether the final folder was written from these inputs and pooled constants (whole)."""
+def _final_matches(item: FinishJob, payload: dict[str, Any], checks: dict[str, Any]) -> bool:
+    """Whether the final folder was written from these inputs, pooled constants and consistency
+    verdicts (whole)."""
     job = item.job
     final = job.final_dir
     existing = _read_json(final / contracts.SYNC_FILE)
@@ -668,6 +681,7 @@ def _final_matches(item: FinishJob, payload: dict[str, Any]) -> bool:
         and existing is not None
         and existing.get("inputs") == payload["inputs"]
         and existing.get("pooled_digest") == item.pooled_digest
+        and existing.get("consistency") == checks
         and all(
             (final / name).exists()
             for name in (contracts.FRAMES_FILE, contracts.EVENTS_FILE, contracts.XSENS_FILE)
@@ -734,6 +748,7 @@ def _sync_json(
     solution: ClockSolution,
     guard_options: guards.GuardOptions,
     warnings: list[str],
+    checks: dict[str, Any],
 ) -> dict[str, Any]:
     """sync.json of one trial (internals.md)."""
     job = item.job
@@ -769,6 +784,7 @@ def _sync_json(
         "warnings": warnings,
         "guards": guards.report(guard_options, payload.get("duration_check"), solution),
         "schedule": job.spec,
+        "consistency": checks,
     }
 
 
@@ -925,7 +941,8 @@ def _sync(
     remove_stale_temporaries([out, *out.glob("S*/"), *(out / CACHE_DIR).glob("S*/")])
     layout = resolve_layout(raw, export_layout)
     found = discover(raw, layout)
-    AcquisitionConfig.load(raw)  # a bad key fails the run once, not every trial
+    config = AcquisitionConfig.load(raw)  # a bad key fails the run once, not every trial
+    config.waivers.check_trials(_trial_names(found), path=raw / contracts.ACQUISITION_FILE)
     options: dict[str, Any] = {"follow_lag_s": follow_lag_s, **asdict(guard_options)}
     results, todo = _plan(found, raw, out, force=force, options=options)
     staged = run_all(
@@ -947,11 +964,15 @@ def _sync(
             _fail(results[job.key], f"{job.key}: trial cache unreadable")
             continue
         evidences.append(TrialEvidence.from_json(payload["evidence"]))
+    dates = _check_recording_dates(evidences, good, results, config)
+    evidences = [e for e in evidences if results[e.key].status == "ok"]  # the refused not pooled
     pooled = pool_evidence(evidences, follow_lag_s=follow_lag_s)
     pooled_json = asdict(pooled)
     digest = _digest(pooled_json)
     finish_items = [
-        FinishJob(job, pooled_json, digest) for job in good if results[job.key].status == "ok"
+        FinishJob(job, pooled_json, digest, dates.get(job.key))
+        for job in good
+        if results[job.key].status == "ok"
     ]
     finished = run_all(
         finish_trial, finish_items, jobs=jobs, description="sync: write",
@@ -968,6 +989,50 @@ def _sync(
     write_index(out, ordered)
     write_readme(out)
     return SyncSummary(raw=raw, out=out, results=ordered, pooled=pooled.to_json())
+
+
+def _source_key(job: TrialJob) -> str:
+    """The trial as raw/ names it (`Participant_1/Trial_1`): a waiver may name it so."""
+    return f"{job.source.names.subject}/{job.source.names.trial}"
+
+
+def _trial_names(found: Sequence[FoundTrial]) -> dict[str, str]:
+    """Every name a waiver may give a trial (canonical, as raw/ names it) -> its canonical key."""
+    names: dict[str, str] = {}
+    for item in found:
+        key = f"{item.subject}/{item.trial}"
+        names[f"{item.names.subject}/{item.names.trial}"] = key
+        names[key] = key
+    return names
+
+
+def _check_recording_dates(
+    evidences: Sequence[TrialEvidence],
+    jobs: Sequence[TrialJob],
+    results: dict[str, TrialResult],
+    config: AcquisitionConfig,
+) -> dict[str, dict[str, Any]]:
+    """The recording date check over the acquisition: a refused trial fails (before pooling).
+
+    Returns:
+        Trial key -> the check's verdict as JSON, for the trials it did not refuse.
+    """
+    verdicts = consistency.check_recording_dates(evidences)
+    out: dict[str, dict[str, Any]] = {}
+    for job in jobs:
+        verdict = verdicts.get(job.key)
+        if verdict is None:
+            continue
+        verdict = consistency.settle(verdict, config.waivers.for_trial(job.key, _source_key(job)))
+        reason = consistency.refusal([verdict], job.key)
+        if reason is None:
+            out[job.key] = verdict.to_json()
+            continue
+        where = Path(job.raw) / job.source.names.path
+        _fail(results[job.key], consistency.ConsistencyError(reason, path=where, trial=job.key)
+              .one_line())  # fmt: skip
+        _remove_outputs(Path(job.out), job.subject, job.trial)
+    return out
 
 
 def _plan(

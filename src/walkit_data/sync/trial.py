@@ -16,6 +16,7 @@ from walkit_data import contracts
 from walkit_data.config_keys import check_keys
 from walkit_data.sync.bags import BagReader, RawMessage
 from walkit_data.sync.camera import CameraMessages
+from walkit_data.sync.consistency import Waivers
 from walkit_data.sync.errors import BagError, SyncError
 from walkit_data.sync.export import DEFAULT_LAYOUT, ExportLayout
 from walkit_data.sync.messages import (
@@ -55,6 +56,8 @@ class AcquisitionConfig:
     source: str = "defaults"
     export: ExportLayout = DEFAULT_LAYOUT  # the [export] table: WALKit folder export patterns
     circuits: tuple[str, ...] = ()  # [[protocol.circuits]] names; () when not stated
+    turn_angle_deg: float = 90.0  # [protocol.phases] turn_angle_deg (the WALKit quarter turn)
+    waivers: Waivers = field(default_factory=Waivers)  # [sync.waive]: consistency.py
 
     @classmethod
     def load(cls, raw: Path) -> AcquisitionConfig:
@@ -93,6 +96,12 @@ class AcquisitionConfig:
                     for c in dict(data.get("protocol", {})).get("circuits", [])
                     if "name" in dict(c)
                 ),
+                turn_angle_deg=float(
+                    dict(dict(data.get("protocol", {})).get("phases", {})).get(
+                        "turn_angle_deg", 90.0
+                    )
+                ),
+                waivers=Waivers.from_sync_table(dict(data.get("sync", {})), path=path),
             )
         except (TypeError, ValueError) as exc:
             raise SyncError(f"invalid acquisition file: {exc}", path=path) from exc
