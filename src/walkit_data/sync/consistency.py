@@ -271,7 +271,7 @@ def check_odometry(s: TrialStreams, limits: Limits = LIMITS) -> Verdict:
     if lo <= ratio <= hi and corr >= limits.min_correlation and lag_lo <= lag <= lag_hi:
         return Verdict(name, Status.PASS, evidence)
     message = (
-        f"the odometry in {s.walker_name} does not follow the walker's velocity commands in it: "
+        f"the odometry in {s.walker_name} does not follow its velocity commands: "
         f"mean speed {odom_mean:.2f} m/s against a commanded {cmd_mean:.2f} m/s (ratio "
         f"{ratio:.2f}), correlation {corr:.2f} at its best lag {lag:+.2f} s (a walker following "
         f"its commands: ratio {lo:g}-{hi:g}, correlation >= {limits.min_correlation:g}, lag "
@@ -562,9 +562,9 @@ def check_recording_dates(
     verdicts: dict[str, Verdict] = {}
     for e in evidences:
         if e.rec_date_ms is None or e.trigger_start_ns is None:
-            reason = (
-                "no recording date in the export" if e.rec_date_ms is None else ("no start trigger")
-            )
+            reason = "no start trigger"
+            if e.rec_date_ms is None:
+                reason = "no recording date (recDateMSecsSinceEpoch) in the export"
             verdicts[e.key] = _not_applicable(name, reason)
             continue
         offset_ns = e.rec_date_ms * NS_PER_MS + NS_PER_MS // 2 - e.trigger_start_ns
@@ -606,12 +606,10 @@ def check_recording_dates(
                 continue
             e = by_key[key]
             message = (
-                f"{_name(e.xsens_file)} was recorded {_duration(deviation)} "
-                f"{'after' if deviation > 0 else 'before'} what its session's clock puts at the "
-                f"start trigger in {_name(e.walker_file)}: its recording date is {value:+.3f} s "
-                f"from the trigger, the other {len(inliers)} trials of {subject} "
-                f"{session:+.3f} s (limit +-{limits.recording_date_s:g} s): another recording, "
-                "not jitter"
+                f"{_name(e.xsens_file)} starts {value:+.3f} s from the start trigger in "
+                f"{_name(e.walker_file)} by its recording date, the other {len(inliers)} trials "
+                f"of {subject} {session:+.3f} s: {_duration(deviation)} off the session's MVN "
+                f"clock (limit +-{limits.recording_date_s:g} s), another recording, not jitter"
             )
             verdicts[key] = Verdict(name, Status.CONTRADICTION, evidence, message)
     return verdicts
