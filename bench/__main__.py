@@ -44,6 +44,11 @@ BENCHES: dict[str, Bench] = {
         needs=("mvnx",),
         about="read_mvnx vs the PyPI mvnx package",
     ),
+    "consistency": Bench(
+        "consistency.py",
+        ("--trials", "2", "--repeat", "3"),
+        about="sync's consistency checks vs reading the trial",
+    ),
     "sync": Bench(
         "sync.py", None, about="sync vs the reading floor; RSS; clock error (one subject: long)"
     ),

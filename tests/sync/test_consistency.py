@@ -388,21 +388,38 @@ def test_odometry_following_its_commands_through_a_pid_lag_passes(tau_s: float) 
     assert 0.0 < verdict.evidence["lag_s"] <= tau_s + 0.1
 
 
+def test_odometry_held_by_its_user_and_resuming_late_passes() -> None:
+    # A patient holds the frame for 2 s at 12 s: the walker resumes its path late by the hold
+    # (acquisition.planner.hold_motion), 2 s behind its commands for the rest of the trial.
+    s = _streams()
+    t = s.odom_s
+    lagged = _first_order(t, s.cmd_v, 0.9)
+    retimed = np.where(t < 12.0, t, np.where(t < 14.0, 12.0, t - 2.0))
+    held = np.interp(retimed, t, lagged) * ((t < 12.0) | (t >= 14.0))
+    verdict = cons.check_odometry(_streams(odom_v=held))
+    assert verdict.status is cons.Status.PASS, verdict
+    assert verdict.evidence["lag_max_s"] > 2.0
+
+
 @pytest.mark.parametrize(
-    ("odom", "words"),
+    ("odom", "words", "lag_s"),
     [
-        (lambda t, cmd: 2.0 * cmd, "ratio 2.00"),  # another speed
-        (lambda t, cmd: np.roll(cmd, 150), "best lag +3.00 s"),  # 3 s late: no PID does that
-        (lambda t, cmd: _trapezoid(t, 0.7, 15.0, 28.0), "correlation"),  # another drive
+        (lambda t, cmd: 2.0 * cmd, "ratio 2.00", None),  # another speed
+        (lambda t, cmd: np.roll(cmd, 150), "it starts +", 3.0),  # no PID is 3 s late
+        (lambda t, cmd: np.roll(cmd, -50), "it starts -", -1.0),  # nor 1 s early
+        (lambda t, cmd: _trapezoid(t, 0.7, 15.0, 28.0), "it starts +", None),  # another drive
+        (lambda t, cmd: np.zeros_like(t), "(ratio 0.00), it does not move", None),
     ],
 )
 def test_odometry_that_does_not_follow_its_commands_is_a_contradiction(
-    odom: Any, words: str
+    odom: Any, words: str, lag_s: float | None
 ) -> None:
     s = _streams()
     verdict = cons.check_odometry(_streams(odom_v=odom(s.odom_s, s.cmd_v)))
     assert verdict.status is cons.Status.CONTRADICTION
-    assert words in verdict.message
+    assert words in verdict.message, verdict.message
+    if lag_s is not None:
+        assert abs(verdict.evidence["lag_s"] - lag_s) < 0.05
 
 
 TURN_S = np.pi / 2 * 1.5 / 0.7  # a quarter turn on R = 1.5 m at 0.7 m/s

@@ -70,8 +70,7 @@ class Limits:
     # -- odometry against the commands -----------------------------------------------------
     speed_ratio: tuple[float, float] = (0.5, 1.5)  # mean |v_odom| / mean |v_cmd|
     min_correlation: float = 0.5  # of v_odom with v_cmd at the best lag
-    lag_s: tuple[float, float] = (-0.25, 1.5)  # the best lag: causal, within 5 PID time constants
-    lag_search_s: tuple[float, float] = (-1.0, 3.0)  # lags searched
+    lag_s: tuple[float, float] = (-0.25, 1.5)  # the start's lag: causal, within 5 PID constants
     settle_s: float = 1.5  # 5 time constants of the wheels' PID (0.3 s): the odometry settles
     # -- turn --------------------------------------------------------------------------------
     pelvis_vs_odometry_deg: float = 60.0  # |pelvis yaw change - odometry heading change|
@@ -79,6 +78,7 @@ class Limits:
     pelvis_vs_circuit_deg: float = 60.0  # the same for the pelvis when there is no odometry
     turning_deg: float = 45.0  # a turn this large has a direction to compare
     radius_ratio: float = 1.4  # the odometry's radius v/w against the circuit's R, either way
+    turning_rate_fraction: float = 0.8  # the turn's steady part: |w| above this of its peak
     yaw_window_s: float = 1.0  # medians of the yaw at each end of the compared span
     min_span_s: float = 5.0  # the shortest common span worth comparing
     # -- walking and standing ----------------------------------------------------------------
@@ -234,50 +234,93 @@ def _pelvis_yaw(channels: Mapping[str, FloatArray]) -> FloatArray | None:
 
 
 def check_odometry(s: TrialStreams, limits: Limits = LIMITS) -> Verdict:
-    """The walker follows its velocity commands: speed ratio, correlation, lag (PID loop)."""
+    """The walker follows its velocity commands: speed ratio, correlation, lag (PID loop).
+
+    A user may hold the frame for a while (a patient's hesitation): the walker then resumes
+    late by the hold, so the odometry is compared with the commands along the path, at equal
+    fractions of the distance each covers, rather than at one lag. Over the span both cover:
+    the mean speeds' ratio; the lag at 5 % of the path (the start, before any hold: the PID's
+    lag alone); how far the odometry ever runs ahead of its commands (it cannot: causality);
+    the correlation of the odometry's speed with the speed commanded where the walker is on the
+    path at that time (a hold costs only its own seconds).
+    """
     name = "odometry"
     if s.odom_s.size < 10 or s.cmd_s.size == 0:
         return _not_applicable(name, f"no odometry or no velocity commands in {s.walker_name}")
     step = 0.05
     grid = np.arange(max(s.odom_s[0], s.cmd_s[0]), s.odom_s[-1], step)
-    commanded = np.abs(_hold(s.cmd_s, s.cmd_v, grid))
-    active = np.flatnonzero(commanded >= limits.walker_moving_mps)
-    if active.size * step < 2.0:
+    cmd = np.abs(_hold(s.cmd_s, s.cmd_v, grid))
+    odom = np.abs(np.interp(grid, s.odom_s, s.odom_v))
+    if np.sum(cmd >= limits.walker_moving_mps) * step < 2.0:
         return _not_applicable(name, f"the velocity commands in {s.walker_name} do not drive")
-    first = grid[active[0]] - 1.0
-    last = grid[active[-1]] + limits.settle_s + 1.0
-    grid = grid[(grid >= first) & (grid <= last)]
-    odom = np.interp(grid, s.odom_s, s.odom_v)
-    cmd = _hold(s.cmd_s, s.cmd_v, grid)
-    odom_mean = float(np.mean(np.abs(odom)))
-    cmd_mean = float(np.nanmean(np.abs(cmd)))
-    ratio = odom_mean / cmd_mean if cmd_mean > 0 else math.inf
-    lags = np.arange(limits.lag_search_s[0], limits.lag_search_s[1] + 1e-9, step)
-    shifted = _hold(s.cmd_s, s.cmd_v, (grid[None, :] - lags[:, None]).ravel())
-    correlation = _row_correlation(odom, shifted.reshape(lags.size, grid.size))
-    best = int(np.argmax(correlation))
-    corr, lag = float(correlation[best]), float(lags[best])
-    evidence = {
+    odom_mean, cmd_mean = float(np.mean(odom)), float(np.mean(cmd))
+    ratio = odom_mean / cmd_mean
+    evidence: dict[str, Any] = {
         "span_s": [float(grid[0]), float(grid[-1])],
         "odometry_mean_speed_mps": odom_mean,
         "commanded_mean_speed_mps": cmd_mean,
         "speed_ratio": ratio,
-        "correlation": corr,
-        "lag_s": lag,
+        "correlation": None,
+        "lag_s": None,
+        "lead_s": None,
+        "lag_max_s": None,
         "time_base": s.time_base,
     }
     lo, hi = limits.speed_ratio
     lag_lo, lag_hi = limits.lag_s
-    if lo <= ratio <= hi and corr >= limits.min_correlation and lag_lo <= lag <= lag_hi:
+    d_cmd, d_odom = _distance(grid, cmd), _distance(grid, odom)
+    if d_odom[-1] > 0:
+        fractions = np.linspace(0.05, 0.95, 91)
+        lags = _reach(grid, d_odom, fractions) - _reach(grid, d_cmd, fractions)
+        # the command's speed where the walker is on the path at each time, against its speed
+        where = _reach(grid, d_cmd, d_odom / d_odom[-1])
+        commanded_there = np.interp(where, grid, cmd)
+        evidence["correlation"] = float(_row_correlation(odom, commanded_there[None, :])[0])
+        evidence["lag_s"] = float(lags[0])
+        evidence["lead_s"] = float(max(0.0, -lags.min()))
+        evidence["lag_max_s"] = float(lags.max())
+    corr, lag, lead = evidence["correlation"], evidence["lag_s"], evidence["lead_s"]
+    if (
+        lo <= ratio <= hi
+        and corr is not None
+        and corr >= limits.min_correlation
+        and lag_lo <= lag <= lag_hi
+        and lead <= -lag_lo
+    ):
         return Verdict(name, Status.PASS, evidence)
+    along = (
+        "it does not move"
+        if corr is None
+        else (
+            f"correlation {corr:.2f} along the path, it starts {lag:+.2f} s after them and runs "
+            f"up to {lead:.2f} s ahead of them"
+        )
+    )
     message = (
-        f"the odometry in {s.walker_name} does not follow its velocity commands: "
-        f"mean speed {odom_mean:.2f} m/s against a commanded {cmd_mean:.2f} m/s (ratio "
-        f"{ratio:.2f}), correlation {corr:.2f} at its best lag {lag:+.2f} s (a walker following "
-        f"its commands: ratio {lo:g}-{hi:g}, correlation >= {limits.min_correlation:g}, lag "
-        f"{lag_lo:g} to {lag_hi:g} s): another robot's or another trial's odometry?"
+        f"the odometry in {s.walker_name} does not follow its velocity commands: mean speed "
+        f"{odom_mean:.2f} m/s against a commanded {cmd_mean:.2f} m/s (ratio {ratio:.2f}), "
+        f"{along} (a walker following its commands: ratio {lo:g}-{hi:g}, correlation >= "
+        f"{limits.min_correlation:g}, start {lag_lo:g} to {lag_hi:g} s after them, never more "
+        f"than {-lag_lo:g} s ahead): another robot's or another trial's odometry?"
     )
     return Verdict(name, Status.CONTRADICTION, evidence, message)
+
+
+def _distance(grid: FloatArray, speed: FloatArray) -> FloatArray:
+    """The distance covered from the grid's start (trapezoid rule)."""
+    return np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(grid))])
+
+
+def _reach(grid: FloatArray, distance: FloatArray, fractions: FloatArray) -> FloatArray:
+    """When a non-decreasing distance first reaches each fraction of its total (interpolated:
+    a pause adds no distance, so it drops out)."""
+    target = np.asarray(fractions, dtype=np.float64) * distance[-1]
+    index = np.clip(np.searchsorted(distance, target, side="left"), 1, grid.size - 1)
+    before, after = distance[index - 1], distance[index]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        weight = np.where(after > before, (target - before) / (after - before), 1.0)
+    span = grid[index] - grid[index - 1]
+    return np.asarray(grid[index - 1] + np.clip(weight, 0.0, 1.0) * span, dtype=np.float64)
 
 
 def _hold(times: FloatArray, values: FloatArray, at: FloatArray) -> FloatArray:
@@ -356,12 +399,12 @@ def _odometry_turn(s: TrialStreams, limits: Limits) -> tuple[float, bool, float 
     heading = _heading(s.odom_s, s.odom_w)
     rest = limits.walker_moving_mps
     complete = bool(abs(s.odom_v[0]) < rest and abs(s.odom_v[-1]) < rest)
-    turning = np.abs(s.odom_w) >= 0.5 * float(np.max(np.abs(s.odom_w)))
     radius = None
-    dt = np.diff(s.odom_s, prepend=s.odom_s[0])
-    w_sum = float(np.sum(np.abs(s.odom_w[turning]) * dt[turning]))
-    if w_sum > 0 and np.max(np.abs(s.odom_w)) > limits.walker_still_rad_s:
-        radius = float(np.sum(np.abs(s.odom_v[turning]) * dt[turning]) / w_sum)
+    peak = float(np.max(np.abs(s.odom_w)))
+    if peak > limits.walker_still_rad_s:
+        # The steady part of the turn (v = w R there): the PID's ramps in and out skew v / w.
+        turning = np.abs(s.odom_w) >= limits.turning_rate_fraction * peak
+        radius = float(np.median(np.abs(s.odom_v[turning]) / np.abs(s.odom_w[turning])))
     return float(np.degrees(heading[-1] - heading[0])), complete, radius
 
 
@@ -655,7 +698,7 @@ CHECKS: tuple[Check, ...] = (
     Check(
         "turn", Scope.TRIAL, "the pelvis turns as the odometry, the odometry as the circuit",
         ("pelvis_vs_odometry_deg", "odometry_vs_circuit_deg", "pelvis_vs_circuit_deg",
-         "turning_deg", "radius_ratio", "yaw_window_s", "min_span_s"),
+         "turning_deg", "radius_ratio", "turning_rate_fraction", "yaw_window_s", "min_span_s"),
         check_turn,
     ),
     Check(
