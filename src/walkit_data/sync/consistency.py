@@ -164,7 +164,7 @@ class TrialStreams:
         *,
         turn_angle_deg: float,
     ) -> TrialStreams:
-        """The checks' view of one trial read by sync (no copy of a stream is made).
+        """The checks' view of one trial read by sync (no stream is read again).
 
         The Xsens frames are placed on the walker clock by the start trigger (the suit starts
         on it, 5-250 ms later), else by the motion fit, else at the bag's start: close enough
@@ -174,6 +174,9 @@ class TrialStreams:
         speed = None
         if pelvis_velocity is not None:
             speed = np.hypot(pelvis_velocity[0], pelvis_velocity[1]).astype(np.float64)
+        # A sample the bag could not give a number for is no evidence either way.
+        odom = np.isfinite(walker.odom_v) & np.isfinite(walker.odom_w)
+        cmd = np.isfinite(walker.cmd_v)
         return cls(
             trial=evidence.key,
             walker_name=walker.bag_path.name,
@@ -181,11 +184,11 @@ class TrialStreams:
             schedule=schedule,
             turn_angle_deg=float(turn_angle_deg),
             time_base=time_base,
-            odom_s=(walker.odom_t - start).astype(np.float64) / NS_PER_S,
-            odom_v=walker.odom_v,
-            odom_w=walker.odom_w,
-            cmd_s=(walker.cmd_t - start).astype(np.float64) / NS_PER_S,
-            cmd_v=walker.cmd_v,
+            odom_s=(walker.odom_t[odom] - start).astype(np.float64) / NS_PER_S,
+            odom_v=walker.odom_v[odom],
+            odom_w=walker.odom_w[odom],
+            cmd_s=(walker.cmd_t[cmd] - start).astype(np.float64) / NS_PER_S,
+            cmd_v=walker.cmd_v[cmd],
             xsens_s=np.asarray(xsens.time_s, dtype=np.float64),
             pelvis_yaw=_pelvis_yaw(xsens.channels),
             pelvis_speed=speed,
@@ -437,6 +440,8 @@ def _pelvis_turn(
     if hi - lo < limits.min_span_s:
         return None
     first, last = _windows(xs, (lo, hi), limits.yaw_window_s)
+    if not (first.any() and last.any()):
+        return None
     values = yaw[finite]
     change = float(np.degrees(np.median(values[last]) - np.median(values[first])))
     return change, (lo, hi)
@@ -523,27 +528,25 @@ def check_walking(s: TrialStreams, limits: Limits = LIMITS) -> Verdict:
     }  # fmt: skip
     messages = []
     if stand_s > limits.standing_while_moving_s:
-        at = _at(stand_at, xs)
+        at = float(xs[stand_at])
         messages.append(
-            f"{s.xsens_name} stands still for {stand_s:.1f} s (from {at:.1f} s) while the "
+            f"{s.xsens_name} stands still for {stand_s:.1f} s (from {at:.1f} s after the "
+            f"{s.time_base}) while the "
             f"walker drives at {float(np.median(speed[standing])):.2f} m/s in the odometry in "
             f"{s.walker_name} (a person holding its handles walks with it: at most "
             f"{limits.standing_while_moving_s:g} s)"
         )
     if walk_s > limits.walking_while_standing_s:
-        at = _at(walk_at, xs)
+        at = float(xs[walk_at])
         messages.append(
             f"{s.xsens_name} walks at {float(np.median(suit[walking])):.2f} m/s for "
-            f"{walk_s:.1f} s (from {at:.1f} s) while the walker stands in the odometry in "
+            f"{walk_s:.1f} s (from {at:.1f} s after the {s.time_base}) while the walker stands "
+            "in the odometry in "
             f"{s.walker_name} (at most {limits.walking_while_standing_s:g} s)"
         )
     if messages:
         return Verdict(name, Status.CONTRADICTION, evidence, "; ".join(messages))
     return Verdict(name, Status.PASS, evidence)
-
-
-def _at(index: int, xs: FloatArray) -> float:
-    return float(xs[index])
 
 
 def _moving_mean(values: FloatArray, width: int) -> FloatArray:
