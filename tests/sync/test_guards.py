@@ -257,10 +257,14 @@ def _topics_key(raw: Path) -> None:
 
 
 def _no_trigger_no_motion(raw: Path) -> None:
-    """No trigger, an MVNX without pelvis kinematics and no trusted anchor: nothing aligns."""
+    """No trigger, an MVNX without pelvis kinematics and no trusted anchor: nothing aligns.
+
+    Without orientation either: the consistency checks then have nothing to compare (a random
+    orientation turns where the walker does not, and would refuse the trial first)."""
     n = _frames(raw)
     _rewrite(raw, "trigger", lambda rx, m: [])
-    channels = tuple(c for c in mf.ALL_CHANNELS if c not in ("position", "velocity"))
+    kept_out = ("position", "velocity", "orientation")
+    channels = tuple(c for c in mf.ALL_CHANNELS if c not in kept_out)
     # the bag's span runs from the first camera frame, a pre-roll before the suit started
     _foreign_mvnx(raw, n_frames=n + 20, channels=channels, start_ms=1_000)
 
