@@ -522,3 +522,15 @@ def test_recording_dates_pool_per_subject_and_judge_only_with_a_majority() -> No
     assert "too few" in verdicts["S03/T01"].message
     assert "scatter" in verdicts["S04/T01"].message
     assert "no recording date" in verdicts["S04/T04"].message
+
+
+def test_every_limit_is_in_the_docs_thresholds_table() -> None:
+    from dataclasses import fields
+
+    docs = Path(__file__).resolve().parents[2] / "docs" / "internals.md"
+    text = docs.read_text(encoding="utf-8")
+    table = text[text.index("The thresholds (`consistency.LIMITS`)") :]
+    table = table[: table.index("\nCost:")]
+    rows = [line.split("|")[1] for line in table.splitlines() if line.startswith("| `")]
+    named = set(re.findall(r"`(\w+)`", " ".join(rows)))
+    assert named == {f.name for f in fields(cons.Limits)}

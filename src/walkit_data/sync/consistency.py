@@ -71,7 +71,7 @@ class Limits:
     speed_ratio: tuple[float, float] = (0.5, 1.5)  # mean |v_odom| / mean |v_cmd|
     min_correlation: float = 0.5  # of v_odom with v_cmd at the best lag
     lag_s: tuple[float, float] = (-0.25, 1.5)  # the start's lag: causal, within 5 PID constants
-    settle_s: float = 1.5  # 5 time constants of the wheels' PID (0.3 s): the odometry settles
+    max_lead_s: float = 0.25  # the odometry is never further ahead of its commands (causal)
     # -- turn --------------------------------------------------------------------------------
     pelvis_vs_odometry_deg: float = 60.0  # |pelvis yaw change - odometry heading change|
     odometry_vs_circuit_deg: float = 45.0  # | |odometry turn| - the protocol's turn angle |
@@ -288,7 +288,7 @@ def check_odometry(s: TrialStreams, limits: Limits = LIMITS) -> Verdict:
         and corr is not None
         and corr >= limits.min_correlation
         and lag_lo <= lag <= lag_hi
-        and lead <= -lag_lo
+        and lead <= limits.max_lead_s
     ):
         return Verdict(name, Status.PASS, evidence)
     along = (
@@ -304,7 +304,7 @@ def check_odometry(s: TrialStreams, limits: Limits = LIMITS) -> Verdict:
         f"{odom_mean:.2f} m/s against a commanded {cmd_mean:.2f} m/s (ratio {ratio:.2f}), "
         f"{along} (a walker following its commands: ratio {lo:g}-{hi:g}, correlation >= "
         f"{limits.min_correlation:g}, start {lag_lo:g} to {lag_hi:g} s after them, never more "
-        f"than {-lag_lo:g} s ahead): another robot's or another trial's odometry?"
+        f"than {limits.max_lead_s:g} s ahead): another robot's or another trial's odometry?"
     )
     return Verdict(name, Status.CONTRADICTION, evidence, message)
 
@@ -696,7 +696,8 @@ class Check:
 CHECKS: tuple[Check, ...] = (
     Check(
         "odometry", Scope.TRIAL, "the odometry follows the velocity commands",
-        ("speed_ratio", "min_correlation", "lag_s", "settle_s"), check_odometry,
+        ("speed_ratio", "min_correlation", "lag_s", "max_lead_s", "walker_moving_mps"),
+        check_odometry,
     ),
     Check(
         "turn", Scope.TRIAL, "the pelvis turns as the odometry, the odometry as the circuit",
