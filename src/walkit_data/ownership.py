@@ -103,6 +103,16 @@ def recorded_inputs(folder: Path) -> list[Path]:
     return [Path(os.path.normpath(Path(folder) / str(item))) for item in inputs]
 
 
+def folder_stage(folder: Path) -> str | None:
+    """The stage the marker of `folder` names (None: no marker, or one that cannot be read)."""
+    try:
+        marker = _read_marker(Path(folder) / MARKER_FILE)
+    except WalkitError:
+        return None
+    stage = None if marker is None else marker.get("stage")
+    return stage if isinstance(stage, str) else None
+
+
 @contextlib.contextmanager
 def own_output(
     out: Path,

@@ -2,29 +2,10 @@
 
 from __future__ import annotations
 
-# Not under TYPE_CHECKING: typer reads the callback's annotations at run time.
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from collections.abc import Callable
-
     import typer
-
-
-def input_folder(what: str, made_by: str) -> Callable[[Path], Path]:
-    """A typer callback: the folder must exist, else a usage error naming the command making it."""
-
-    def check(path: Path) -> Path:
-        if not path.is_dir():
-            from walkit_data.errors import InputMissingError
-
-            raise InputMissingError(
-                f"{what} folder not found: run `walkit-data {made_by}` first", path=path
-            )
-        return path
-
-    return check
 
 
 def register_all(app: typer.Typer) -> None:

@@ -14,7 +14,6 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from walkit_data.commands import input_folder
 from walkit_data.commands.options import (
     DEFAULT_JOBS,
     DEFAULT_TEST,
@@ -31,6 +30,7 @@ from walkit_data.commands.options import (
     show_progress,
 )
 from walkit_data.dataset.options import BuildOptions, MaskOptions
+from walkit_data.stage_inputs import FolderKind, require_input
 
 if TYPE_CHECKING:
     from walkit_data.dataset.build import BuildSummary
@@ -41,7 +41,6 @@ _BUILD: BuildOptions = BuildOptions()
 _MASKS: MaskOptions = MaskOptions()
 
 _console = Console()
-_dataset_folder = input_folder("dataset", "build-balanced")
 
 
 class MaskRoi(StrEnum):
@@ -166,6 +165,7 @@ def build_balanced_command(
         mask_roi=mask_roi,
         max_foreground=max_foreground,
     )
+    require_input(synced, FolderKind.SYNCED, stage="build-balanced")
     with per_trial_work(scheduler, inputs=[synced], outputs=[out]):
         summary = _build(
             synced,
@@ -256,7 +256,7 @@ def _print_build(summary: BuildSummary, out: Path) -> None:
     _print_failures(summary.failed)
 
 
-_DatasetRoot = Annotated[Path, typer.Argument(callback=_dataset_folder, help="The dataset folder.")]
+_DatasetRoot = Annotated[Path, typer.Argument(help="The dataset folder.")]
 
 
 def verify_command(
@@ -266,6 +266,7 @@ def verify_command(
     ] = True,
 ) -> None:
     """Recheck a dataset against its manifest and its recorded counts."""
+    require_input(root, FolderKind.DATASET, stage="dataset verify")
     from walkit_data.dataset.manifest import verify_dataset
 
     report = verify_dataset(root, decode=decode)
@@ -285,6 +286,7 @@ def push_command(
     ] = None,
 ) -> None:
     """Verify a built dataset against its manifest and upload it to the Hugging Face hub."""
+    require_input(root, FolderKind.DATASET, stage="dataset push")
     from walkit_data.dataset.hub import push_dataset
 
     url = push_dataset(root, repo, private=private, endpoint=endpoint, revision=revision)

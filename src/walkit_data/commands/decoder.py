@@ -15,8 +15,8 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from walkit_data.commands import input_folder
 from walkit_data.commands.options import Quiet
+from walkit_data.stage_inputs import FolderKind, require_input
 
 
 # Choices as enums: typer refuses a bad value before torch is imported. tests/decoder checks
@@ -61,7 +61,6 @@ decoder_app = typer.Typer(
 
 _DATASET = typer.Argument(
     Path("dataset"),
-    callback=input_folder("dataset", "build-balanced"),
     help="The dataset folder (walkit-data build-balanced).",
 )
 _OUT = typer.Option(Path("results"), "--out", "-o", help="Results folder (metrics.json, plots).")
@@ -134,6 +133,7 @@ def train_command(
     quiet: Quiet = False,
 ) -> None:
     """Train on the train split; checkpoint and early-stop on validation macro-F1; resumable."""
+    require_input(dataset, FolderKind.DATASET, stage="decoder train")
     from walkit_data.decoder.errors import require_torch
 
     require_torch()
@@ -177,6 +177,7 @@ def evaluate_command(
     quiet: Quiet = False,
 ) -> None:
     """Macro accuracy/precision/recall/F1 and confusion matrices per split; grad-CAM focus."""
+    require_input(dataset, FolderKind.DATASET, stage="decoder evaluate")
     from walkit_data.decoder.errors import require_torch
 
     require_torch()
@@ -224,6 +225,9 @@ def online_command(
     quiet: Quiet = False,
 ) -> None:
     """Decode the untrimmed test trials as a 30 Hz stream; IA, wIA, IP, cIP and delays."""
+    require_input(dataset, FolderKind.DATASET, stage="decoder online")
+    if synced is not None:
+        require_input(synced, FolderKind.SYNCED, stage="decoder online --synced")
     from walkit_data.decoder.errors import require_torch
 
     require_torch()

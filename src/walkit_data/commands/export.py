@@ -19,6 +19,7 @@ from walkit_data.commands.options import (
     parse_subjects,
     show_progress,
 )
+from walkit_data.stage_inputs import FolderKind, require_input
 
 if TYPE_CHECKING:
     from walkit_data.exports.common import Splits
@@ -61,6 +62,7 @@ def export_lerobot_command(
     ),
 ) -> None:
     """Export synced/ as a LeRobot v3.0 dataset: one episode per trial at 30 Hz."""
+    require_input(synced, FolderKind.SYNCED, stage="export lerobot")
     from walkit_data.exports.lerobot import export_lerobot
 
     splits = _splits(test_subjects, val_subjects)
@@ -101,6 +103,9 @@ def export_mcap_command(
     ),
 ) -> None:
     """Export each synced trial as one MCAP file that Foxglove opens, with a layout beside."""
+    require_input(synced, FolderKind.SYNCED, stage="export mcap")
+    if reports is not None:
+        require_input(reports, FolderKind.REPORTS, stage="export mcap --reports")
     from walkit_data.exports.mcap_export import export_mcap
 
     summary = export_mcap(

@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from walkit_data.commands.options import DEFAULT_JOBS, Jobs, Quiet, Scheduler, per_trial_work
+from walkit_data.stage_inputs import FolderKind, require_input
 
 
 class FailOn(StrEnum):
@@ -45,6 +46,7 @@ def label_qc_command(
     scheduler: Scheduler = None,
 ) -> None:
     """Label every synced trial (JOY, VEL, Xsens, final) and write the QC report."""
+    require_input(synced, FolderKind.SYNCED, stage="label-qc")
     from rich.console import Console
     from rich.markup import escape
 

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import typer
 
-from walkit_data.commands import input_folder
 from walkit_data.commands.export import export_app
 from walkit_data.review.cli_serve import ReviewGroup, review_callback
+from walkit_data.stage_inputs import FolderKind, require_input
 
 review_app = typer.Typer(
     help="Review trials: `walkit-data review [synced/]` serves the review pages in the browser; "
@@ -21,7 +21,6 @@ review_app = typer.Typer(
 _SYNCED = typer.Argument(
     Path("synced"),
     help="Synced trials (from `walkit-data sync`, labelled by label-qc).",
-    callback=input_folder("synced", "sync"),
 )
 _ELAN_OUT = typer.Option(Path("elan"), "--out", "-o", help="The ELAN folder to write.")
 _VIDEO = typer.Option(True, "--video/--no-video", help="Write the camera as a linked MP4.")
@@ -33,7 +32,6 @@ _FORCE = typer.Option(
 _ELAN_IN = typer.Argument(
     Path("elan"),
     help="The ELAN folder (from `walkit-data export elan`).",
-    callback=input_folder("ELAN", "export elan"),
 )
 _AUTHOR = typer.Option(None, "--author", help="Who moved the boundaries (default: EAF AUTHOR).")
 _NOTE = typer.Option("", "--note", help="A note for every imported correction.")
@@ -51,6 +49,8 @@ def import_elan_command(
     note: str = _NOTE,
 ) -> None:
     """Turn moved boundaries of the EAFs' final tier into corrections in review.json."""
+    require_input(elan, FolderKind.ELAN, stage="review import-elan")
+    require_input(synced, FolderKind.SYNCED, stage="review import-elan")
     from walkit_data.review.elan import import_elan
 
     summary = import_elan(elan, synced, author=author, note=note)
@@ -73,6 +73,7 @@ def export_elan_command(
     force: bool = _FORCE,
 ) -> None:
     """Write an ELAN file (tiers JOY, VEL, Xsens, final) and the camera MP4 per trial."""
+    require_input(synced, FolderKind.SYNCED, stage="export elan")
     from walkit_data.review.elan import export_elan
 
     summary = export_elan(synced, out, video=video, force=force)

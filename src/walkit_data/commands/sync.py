@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from walkit_data.commands.options import DEFAULT_JOBS, Jobs, Quiet, Scheduler, per_trial_work
+from walkit_data.stage_inputs import FolderKind, require_input
 from walkit_data.sync.clock import DEFAULT_FOLLOW_LAG_S
 from walkit_data.sync.guards import MAX_DRIFT_PPM
 
@@ -114,6 +115,7 @@ def register(app: typer.Typer) -> None:
 
         Exit status: 0 when every trial synced, 1 when some failed, 2 on usage errors.
         """
+        require_input(raw, FolderKind.RAW, stage="sync")
         from walkit_data.sync.pipeline import sync_acquisition
 
         with per_trial_work(scheduler, inputs=[raw], outputs=[out]):

@@ -14,7 +14,7 @@ from typing import Any, Final
 import typer
 from typer.core import TyperGroup
 
-from walkit_data.commands import input_folder
+from walkit_data.stage_inputs import FolderKind, require_input
 
 DEFAULT_PORT: Final = 8765
 DEFAULT_HOST: Final = "127.0.0.1"
@@ -113,5 +113,5 @@ def review_callback(
     if ctx.invoked_subcommand is not None:
         return
     # Checked here, not as the option's callback: a subcommand does not need synced/.
-    input_folder("synced", "sync")(synced)
+    require_input(synced, FolderKind.SYNCED, stage="review")
     serve(synced, reports, port=port, host=host)
