@@ -49,8 +49,9 @@ def _build(synced: Path, out: Path, jobs: int) -> tuple[float, int]:
     from walkit_data.dataset.options import BuildOptions
 
     shutil.rmtree(out, ignore_errors=True)
+    everyone_trains = BuildOptions(test_subjects=(), val_subjects=())  # one subject: no test split
     started = time.perf_counter()
-    summary = build_balanced(synced, out, options=BuildOptions(), jobs=jobs, show_progress=False)
+    summary = build_balanced(synced, out, options=everyone_trains, jobs=jobs, show_progress=False)
     return time.perf_counter() - started, summary.frames
 
 

@@ -18,6 +18,7 @@ from walkit_data import commands
 from walkit_data.errors import (
     InputMissingError,
     OutputRefusedError,
+    UsageError,
     WalkitError,
     storage_error,
 )
@@ -109,7 +110,7 @@ def _report(exc: Exception) -> int:
         message = stored.one_line()
     elif isinstance(exc, WalkitError):
         message = exc.one_line()
-        if isinstance(exc, InputMissingError | OutputRefusedError):
+        if isinstance(exc, InputMissingError | OutputRefusedError | UsageError):
             code = EXIT_USAGE
     else:
         message = f"{type(exc).__name__}: {exc}"

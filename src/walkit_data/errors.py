@@ -29,6 +29,11 @@ class ProtocolError(WalkitError):
     """A protocol file is missing a field, mistypes one or holds an invalid value."""
 
 
+class UsageError(WalkitError):
+    """A choice on the command line that the input cannot satisfy (exit 2), e.g. split subjects
+    that the acquisition does not have; the message names what the input offers."""
+
+
 class InputMissingError(WalkitError):
     """A stage's input folder is missing; the message names the command that makes it."""
 

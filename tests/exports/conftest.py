@@ -16,6 +16,9 @@ from walkit_data.labelling.pipeline import label_qc
 from walkit_data.sync import sync_acquisition
 
 CLI = [sys.executable, "-m", "walkit_data.cli"]
+# One simulated subject: every episode train, asked for (the default test and validation
+# subjects are not in the acquisition, and absent split subjects are refused).
+TRAIN_ONLY = ("--test-subjects", "", "--val-subjects", "")
 
 
 @dataclass(frozen=True)

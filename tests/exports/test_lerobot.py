@@ -18,7 +18,7 @@ import pytest
 from walkit_data.sync.frames import FrameReader
 from walkit_data.sync.index import read_synced_index
 
-from .conftest import Labelled, copy_synced, run_cli
+from .conftest import TRAIN_ONLY, Labelled, copy_synced, run_cli
 
 RGB = "observation.images.rgb"
 DEPTH = "observation.images.depth"
@@ -27,9 +27,15 @@ DEPTH = "observation.images.depth"
 @pytest.fixture(scope="module")
 def exported(labelled: Labelled, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("lerobot") / "lerobot"
-    done = run_cli("export", "lerobot", str(labelled.synced), "--out", str(out), "--no-progress")
+    done = run_cli("export", "lerobot", str(labelled.synced), "--out", str(out), "--no-progress",
+                   *TRAIN_ONLY)  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
     assert done.stdout.startswith("export lerobot: 2 episodes"), done.stdout
+    notes = [line for line in done.stdout.splitlines() if line.startswith("note:")]
+    assert notes == [
+        "note: validation split empty: no validation subject asked (--val-subjects '')",
+        "note: test split empty: no test subject asked (--test-subjects '')",
+    ]
     return out
 
 
@@ -50,7 +56,7 @@ def test_layout_info_and_episode_count(exported: Path, labelled: Labelled) -> No
     assert info["fps"] == 30
     assert info["total_episodes"] == len(trials) == 2
     assert info["total_frames"] == sum(frames)
-    assert info["splits"] == {"train": "0:2"}  # S01 is a train subject by default
+    assert info["splits"] == {"train": "0:2"}  # no test or validation subject asked
     assert info["data_path"] == "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
     assert info["features"][RGB]["dtype"] == "video"
     assert info["features"][RGB]["shape"] == [96, 96, 3]
@@ -237,7 +243,8 @@ def test_missing_extra_is_one_line(labelled: Labelled, tmp_path: Path) -> None:
 
 
 def test_output_of_another_stage_is_refused(labelled: Labelled, tmp_path: Path) -> None:
-    done = run_cli("export", "lerobot", str(labelled.synced), "--out", str(labelled.reports))
+    done = run_cli("export", "lerobot", str(labelled.synced), "--out", str(labelled.reports),
+                   *TRAIN_ONLY)  # fmt: skip
     assert done.returncode == 2
     assert "label-qc" in done.stderr
     shutil.rmtree(tmp_path, ignore_errors=True)
@@ -281,7 +288,8 @@ def test_ctrl_c_leaves_nothing_half_written(labelled: Labelled, tmp_path: Path) 
     import time
 
     out = tmp_path / "lerobot"
-    args = ["export", "lerobot", str(labelled.synced), "--out", str(out), "--no-progress"]
+    args = ["export", "lerobot", str(labelled.synced), "--out", str(out), "--no-progress",
+            *TRAIN_ONLY]  # fmt: skip
     process = subprocess.Popen(
         # The console script, as a person runs it: under `python -m walkit_data.cli` the
         # interpreter itself sometimes ends by SIGINT after our exit 130 (seen here, unexplained).
@@ -305,3 +313,18 @@ def test_ctrl_c_leaves_nothing_half_written(labelled: Labelled, tmp_path: Path) 
     done = run_cli(*args)
     assert done.returncode == 0, done.stdout + done.stderr
     assert json.loads((out / "meta/info.json").read_text())["total_episodes"] == 2
+
+
+def test_split_subjects_not_in_synced_are_a_usage_error(labelled: Labelled, tmp_path: Path) -> None:
+    """Issue 25: the default test (8, 11, 15) and validation (5) subjects are not S01's export:
+    without the refusal every episode went to train, exit 0, no word."""
+    out = tmp_path / "lerobot"
+    for options, says in (
+        ((), "test subjects 8, 11, 15 and validation subject 5 are not in"),
+        (("--test-subjects", "1", "--val-subjects", "2"), "validation subject 2 is not in"),
+    ):
+        done = run_cli("export", "lerobot", str(labelled.synced), "--out", str(out), *options)
+        assert done.returncode == 2, done.stdout + done.stderr
+        (line,) = done.stderr.strip().splitlines()
+        assert line.startswith(f"error: {says} {labelled.synced} (its subjects: 1): "), line
+        assert not out.exists()

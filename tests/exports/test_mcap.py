@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 from walkit_data.sync.frames import FrameReader
 from walkit_data.sync.index import read_synced_index
 
-from .conftest import Labelled, copy_synced, run_cli
+from .conftest import TRAIN_ONLY, Labelled, copy_synced, run_cli
 
 IMAGE_TOPICS = (
     "/camera_lower/color/compressed",
@@ -170,7 +170,8 @@ def test_missing_reports_is_a_usage_error(labelled: Labelled, tmp_path: Path) ->
         "--reports", str(tmp_path / "nowhere"),
     )  # fmt: skip
     assert done.returncode == 2
-    assert "qc.json not found" in done.stderr
+    assert "report folder not found: run `walkit-data label-qc` first" in done.stderr
+    assert not (tmp_path / "mcap").exists()
 
 
 def test_nulls_in_synced_are_no_label_and_null(labelled: Labelled, tmp_path: Path) -> None:
@@ -195,7 +196,9 @@ def test_nulls_in_synced_are_no_label_and_null(labelled: Labelled, tmp_path: Pat
     assert xsens.count(-1) == int(unlabelled.sum())
     assert messages["/walker/velocity"][0][1]["v_odom"] is None
     lerobot = tmp_path / "lerobot"
-    done = run_cli("export", "lerobot", str(synced), "--out", str(lerobot), "--no-progress")
+    done = run_cli(
+        "export", "lerobot", str(synced), "--out", str(lerobot), "--no-progress", *TRAIN_ONLY
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     rows = pd.read_parquet(lerobot / "data/chunk-000/file-000.parquet")
     assert (rows["label_xsens"] == -1).sum() == int(unlabelled.sum())

@@ -19,6 +19,7 @@ from walkit_data.cli import app
 from walkit_data.dataset.build import build_balanced
 from walkit_data.dataset.errors import TrialsFailedError
 from walkit_data.dataset.loaders import read_frames
+from walkit_data.dataset.options import BuildOptions
 from walkit_data.labelling.pipeline import label_qc
 from walkit_data.review.corrections import read_review
 from walkit_data.sync import sync_acquisition
@@ -26,6 +27,7 @@ from walkit_data.sync import sync_acquisition
 pytestmark = pytest.mark.slow
 
 SHIFT_MS = 500
+ONE_SUBJECT = BuildOptions(test_subjects=(), val_subjects=())  # S01 trains; no other split
 GLOBAL_FILES = (
     "README.md",
     "meta/info.json",
@@ -65,7 +67,7 @@ def _final(trial_dir: Path) -> pd.DataFrame:
 def test_elan_edit_becomes_a_correction_that_changes_that_trial_only(labelled: Path) -> None:
     root = labelled
     synced, elan, dataset = root / "synced", root / "elan", root / "dataset"
-    build_balanced(synced, dataset, jobs=2, show_progress=False)
+    build_balanced(synced, dataset, options=ONE_SUBJECT, jobs=2, show_progress=False)
     before = _manifest(dataset)
 
     code, output = _cli("export", "elan", str(synced), "--out", str(elan))
@@ -130,7 +132,7 @@ def test_elan_edit_becomes_a_correction_that_changes_that_trial_only(labelled: P
     # Built before label-qc applies it: refused for that trial, with the command to run, and
     # the dataset left as it was.
     with pytest.raises(TrialsFailedError, match=r"review\.json: newer than labels\.parquet"):
-        build_balanced(synced, dataset, jobs=2, show_progress=False)
+        build_balanced(synced, dataset, options=ONE_SUBJECT, jobs=2, show_progress=False)
     assert _manifest(dataset) == before
     labels_before = pd.read_parquet(trial / "labels.parquet")
     summary = label_qc(synced, root / "reports", thumbnails=False, show_progress=False)
@@ -143,7 +145,7 @@ def test_elan_edit_becomes_a_correction_that_changes_that_trial_only(labelled: P
     assert (labels_before.loc[between, "label"] == 2).all()
     assert (labels_after.loc[between, "label"] == 1).all()
 
-    build = build_balanced(synced, dataset, jobs=2, show_progress=False)
+    build = build_balanced(synced, dataset, options=ONE_SUBJECT, jobs=2, show_progress=False)
     after = _manifest(dataset)
     assert build.trials_reused == 1 and build.trials_written == 1
     others = {

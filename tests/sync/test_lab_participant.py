@@ -114,7 +114,19 @@ def test_lab_participant_syncs_labels_and_builds(
     for trial in trials:
         assert (synced / "S01" / trial.sim_trial / contracts.LABELS_FILE).exists()
 
-    done = _cli("build-balanced", synced, "--out", dataset, "--jobs", "1", "--no-progress")
+    done = _cli(
+        "build-balanced",
+        synced,
+        "--out",
+        dataset,
+        "--jobs",
+        "1",
+        "--no-progress",
+        "--test-subjects",
+        "",
+        "--val-subjects",
+        "",
+    )  # one participant: train only
     assert done.returncode == 0, done.stdout + done.stderr
     info = json.loads((dataset / "meta" / "info.json").read_text())
     assert info["splits"]["train"]["per_class"] == {"STOP": 1, "WALK": 1, "TR": 1, "TL": 1}

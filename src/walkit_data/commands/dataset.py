@@ -29,7 +29,7 @@ from walkit_data.commands.options import (
     per_trial_work,
     show_progress,
 )
-from walkit_data.dataset.options import BuildOptions, MaskOptions
+from walkit_data.dataset.options import BuildOptions, MaskOptions, empty_split_notes
 from walkit_data.stage_inputs import FolderKind, require_input
 
 if TYPE_CHECKING:
@@ -177,6 +177,12 @@ def build_balanced_command(
             force=force,
         )
     _print_build(summary, out)
+    for note in empty_split_notes(
+        {split: entry["sequences"] for split, entry in summary.splits.items()},
+        options.test_subjects,
+        options.val_subjects,
+    ):
+        _console.print(f"  [yellow]note[/] {escape(note)}", highlight=False)
     if summary.failed:
         raise typer.Exit(1)
 

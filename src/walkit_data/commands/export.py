@@ -38,12 +38,16 @@ def _splits(test_subjects: str, val_subjects: str) -> Splits:
         raise typer.BadParameter(str(exc), param_hint="--val-subjects") from exc
 
 
-def _report(command: str, line: str, errors: list[str], out: Path) -> None:
+def _report(
+    command: str, line: str, errors: list[str], out: Path, notes: list[str] | None = None
+) -> None:
     from rich.console import Console
     from rich.markup import escape
 
     console = Console()
     console.print(f"{command}: {line} -> {escape(str(out))}", highlight=False)
+    for note in notes or []:
+        console.print(f"[yellow]note:[/] {escape(note)}", highlight=False, soft_wrap=True)
     for error in errors:
         console.print(f"[red]failed:[/] {escape(error)}", highlight=False, soft_wrap=True)
 
@@ -81,6 +85,7 @@ def export_lerobot_command(
         f"in {summary.seconds:.1f} s",
         summary.errors,
         out,
+        summary.notes,
     )
     raise typer.Exit(summary.exit_code)
 

@@ -73,7 +73,7 @@ from walkit_data.dataset.manifest import (
     SEQUENCES_FILE,
     write_manifest_entries,
 )
-from walkit_data.dataset.options import BuildOptions, MaskOptions
+from walkit_data.dataset.options import BuildOptions, MaskOptions, check_split_subjects
 from walkit_data.dataset.selection import (
     Plan,
     Skipped,
@@ -449,7 +449,12 @@ def build_balanced(
         StorageError: the disk filled up or is read-only (in a worker or here).
         OutputRefusedError: `out` is (inside) an input or holds files build-balanced did not write.
         OutputBusyError: another run is writing `out`.
+        SplitSubjectsError: a test or validation subject that synced/ does not list.
     """
+    chosen = options or BuildOptions()
+    present = {_number(entry.subject) for entry in read_synced_index(Path(synced))}
+    if present:  # an empty synced/ is refused below, naming the command that fills it
+        check_split_subjects(chosen.test_subjects, chosen.val_subjects, present, where=synced)
     if plan_only:
         return _build(synced, out, options, jobs, show_progress, plan_only, None)
     with own_output(

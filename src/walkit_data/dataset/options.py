@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 from walkit_data.contracts import (
@@ -13,6 +15,7 @@ from walkit_data.contracts import (
     SPLITS,
     WINDOW_LENGTH,
 )
+from walkit_data.errors import UsageError
 
 
 @dataclass(frozen=True)
@@ -124,3 +127,89 @@ class BuildOptions:
     def as_dict(self) -> dict[str, Any]:
         """Plain JSON-ready form, as recorded in info.json."""
         return asdict(self)
+
+
+class SplitSubjectsError(UsageError):
+    """A test or validation subject that the acquisition does not have (exit 2)."""
+
+
+def _numbers(subjects: Iterable[int]) -> str:
+    return ", ".join(str(n) for n in sorted(subjects))
+
+
+def check_split_subjects(
+    test_subjects: Iterable[int],
+    val_subjects: Iterable[int],
+    present: Iterable[int],
+    *,
+    where: Path | str,
+) -> None:
+    """Refuse split subjects that `where` does not hold: a split of them would be empty.
+
+    The reference study's default (test 8, 11, 15; validation 5) on an acquisition of subjects
+    1-4 would put every trial in train and leave validation and test empty; a dataset without a
+    test split must be asked for (`--test-subjects ''`), never built by accident.
+
+    Args:
+        test_subjects: the test split's subject numbers.
+        val_subjects: the validation split's subject numbers.
+        present: the subject numbers the input lists (synced/index.parquet).
+        where: the input, for the message.
+
+    Raises:
+        SplitSubjectsError: a named subject is not present (the message lists those present).
+    """
+    have = set(present)
+    absent = [
+        f"{what} {'subject' if len(missing) == 1 else 'subjects'} {_numbers(missing)}"
+        for what, missing in (
+            ("test", [n for n in test_subjects if n not in have]),
+            ("validation", [n for n in val_subjects if n not in have]),
+        )
+        if missing
+    ]
+    if not absent:
+        return
+    shown = _numbers(have) or "none"
+    raise SplitSubjectsError(
+        f"{' and '.join(absent)} {'are' if len(absent) > 1 or 'subjects' in absent[0] else 'is'} "
+        f"not in {where} (its subjects: {shown}): choose "
+        "--test-subjects and --val-subjects among them (--test-subjects '' or "
+        "--val-subjects '' for no such split)"
+    )
+
+
+def empty_split_notes(
+    sizes: Mapping[str, int], test_subjects: Iterable[int], val_subjects: Iterable[int]
+) -> list[str]:
+    """One line for each split that holds nothing, saying why (so that none is silent).
+
+    Args:
+        sizes: split ("train", "val"/"validation", "test") -> its sequences or episodes.
+        test_subjects: the test split's subject numbers.
+        val_subjects: the validation split's subject numbers.
+
+    Returns:
+        "test split empty: no test subject asked (--test-subjects '')" and the like.
+    """
+    asked = {"test": tuple(test_subjects), "val": tuple(val_subjects)}
+    option = {"test": "--test-subjects", "val": "--val-subjects"}
+    notes: list[str] = []
+    for split, size in sizes.items():
+        if size:
+            continue
+        key = "val" if split == "validation" else split
+        name = "validation" if key == "val" else key
+        if key in asked and not asked[key]:
+            notes.append(f"{name} split empty: no {name} subject asked ({option[key]} '')")
+        elif key in asked:
+            notes.append(
+                f"{name} split empty: its subjects {_numbers(asked[key])} gave nothing "
+                "(their trials failed or were skipped)"
+            )
+        else:
+            notes.append(
+                f"{name} split empty: every subject is a test or validation subject, or gave "
+                "nothing"
+            )
+    return notes

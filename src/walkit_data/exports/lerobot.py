@@ -44,6 +44,7 @@ from walkit_data.contracts import (
     NO_LABEL,
     SCHEMA_VERSION,
 )
+from walkit_data.dataset.options import check_split_subjects, empty_split_notes
 from walkit_data.exports.common import (
     HF_SPLITS,
     ExportFailedError,
@@ -119,6 +120,7 @@ class LerobotSummary:
     failed: int = 0
     errors: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    notes: list[str] = field(default_factory=list)  # a split left empty, and why
 
     @property
     def exit_code(self) -> int:
@@ -160,6 +162,9 @@ def export_lerobot(
     started = time.monotonic()
     splits = splits or Splits()
     listed = read_synced_index(synced)
+    present = {int(trial.subject.lstrip("S")) for trial in listed}
+    if present:  # before anything is written: a split of absent subjects would be empty
+        check_split_subjects(splits.test_subjects, splits.val_subjects, present, where=synced)
     summary = LerobotSummary(out=out)
     with own_output(out, Stage.EXPORT_LEROBOT, inputs=[synced], force=force) as claim:
         usable = []
@@ -194,6 +199,8 @@ def export_lerobot(
         if staged:
             summary.frames = assemble(out, staged, claim)
             summary.episodes = len(staged)
+            sizes = {split: sum(s == split for s, _ in staged) for split in HF_SPLITS}
+            summary.notes = empty_split_notes(sizes, splits.test_subjects, splits.val_subjects)
         else:  # no trial left: an earlier export's files would pass for this one's
             _remove_own(out, claim, claim.files)
             claim.settle(set())
