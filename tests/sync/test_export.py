@@ -226,7 +226,7 @@ def test_truncated_mvnx_in_a_zip_names_the_member(tmp_path: Path) -> None:
 def test_broken_inputs_name_the_file_and_trial(tmp_path: Path) -> None:
     folder, _ = ef.write_export(tmp_path / "a", xsens=None, n_frames=4)
     (folder / "T01" / "gait_rgb.avi").unlink()
-    missing = r"missing video: no file matches \*gait\*\.avi"
+    missing = r"missing video: no file matches \*\*/\*gait\*\.avi"
     with WalkitExport(folder) as export, pytest.raises(ExportError, match=missing):
         export.trial("T01").camera()
 

@@ -175,7 +175,9 @@ def case_two_videos(tmp: Path) -> None:
 def case_two_stamp_files_txt(tmp: Path) -> None:
     folder, _ = _export(tmp / "raw")
     shutil.copy(folder / "T01" / "gait_rgb_time_stamps.txt", folder / "T01" / "gait_old.txt")
-    _refused(_run(tmp / "raw"), r"video_stamps pattern '\*gait\*\.txt': gait_old\.txt, gait_rgb")
+    _refused(
+        _run(tmp / "raw"), r"video_stamps pattern '\*\*/\*gait\*\.txt': gait_old\.txt, gait_rgb"
+    )
 
 
 def case_depth_nsec_ten_digits(tmp: Path) -> None:
@@ -203,7 +205,9 @@ def case_depth_folder_without_gait(tmp: Path) -> None:
     outcome = _run(tmp / "raw")
     assert outcome.frames()["depth_ref"].isna().all()
     (warning,) = [w for w in outcome.sync_json()["warnings"] if "depth" in w]  # type: ignore[attr-defined]
-    assert re.match(r"no depth frame: no file matches \*gait\*/\*\*/\*\.png \(12 other", warning)
+    assert re.match(
+        r"no depth frame: no file matches \*\*/\*gait\*/\*\*/\*\.png \(12 other", warning
+    )
 
 
 def case_mvn_and_fc_workbooks(tmp: Path) -> None:

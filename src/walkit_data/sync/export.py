@@ -103,10 +103,12 @@ class ExportLayout:
 
     The defaults read both the WALKit recorder's names (`gait_rgb.avi`, `sync_<sec>_<nsec>.stamp`)
     and the lab's per-trial names (`gait_rgb_T1_P1.avi`): files are picked by substring and
-    extension as the lab's own scripts pick them. Patterns are case-sensitive; `*` is any
-    characters inside one path part, `?` one character, `**/` any folders (none included). A
-    role with several patterns takes the first pattern that matches anything; two files that
-    match it are refused with both named. `start_stamp_name` and `depth_name` are file-name
+    extension at any depth below the trial folder, as the lab's own scripts pick them. Patterns
+    match case-insensitively (`*gait*.avi` is `Gait RGB T1 P1.AVI` too); `*` is any characters
+    inside one path part, `?` one character, `[...]` one of the characters listed (`[Gg]`,
+    `[0-9]`, `[!._]` for any but), `**/` any folders (none included). A role with several
+    patterns takes the first pattern that matches anything; two files that match it are refused
+    with both named. `start_stamp_name` and `depth_name` are file-name
     patterns with `<sec>`, `<nsec>` (up to 9 digits, the nanosecond count: `_5_123` is 5 s +
     123 ns) and optionally `<index>`; they are set in the `[export]` table of
     raw/acquisition.toml or in a file given to `sync --export-layout`.
@@ -114,13 +116,13 @@ class ExportLayout:
 
     start_stamp: tuple[str, ...] = ("*.stamp",)
     start_stamp_name: str = "*_<sec>_<nsec>.stamp"
-    video: tuple[str, ...] = ("*gait*.avi",)
-    video_stamps: tuple[str, ...] = ("*gait*.txt",)
-    depth: tuple[str, ...] = ("*gait*/**/*.png",)
+    video: tuple[str, ...] = ("**/*gait*.avi",)
+    video_stamps: tuple[str, ...] = ("**/*gait*.txt",)
+    depth: tuple[str, ...] = ("**/*gait*/**/*.png",)
     depth_name: str = "*_<sec>_<nsec>.png"
-    xsens: tuple[str, ...] = ("*.mvnx", "*.xlsx")
-    contacts: tuple[str, ...] = ("*FC*.xlsx",)
-    walker: tuple[str, ...] = ("*.bag", "*.mcap")  # the walker's recording, when kept beside
+    xsens: tuple[str, ...] = ("**/*.mvnx", "**/*.xlsx")
+    contacts: tuple[str, ...] = ("**/*FC*.xlsx",)
+    walker: tuple[str, ...] = ("**/*.bag", "**/*.mcap")  # the walker's recording, when beside
 
     @classmethod
     def from_table(
@@ -178,9 +180,39 @@ class ExportLayout:
 _NAME_PATTERNS: Final = frozenset({"start_stamp_name", "depth_name"})
 
 
+def _part_regex(part: str, *, star: str = "[^/]*", one: str = "[^/]") -> str:
+    """One path part of a glob (`*`, `?`, `[...]`; anything else literal) as regex text."""
+    out: list[str] = []
+    position = 0
+    while position < len(part):
+        ch = part[position]
+        position += 1
+        if ch == "*":
+            out.append(star)
+        elif ch == "?":
+            out.append(one)
+        elif ch == "[":
+            # fnmatch's class: `[!...]` negates, `]` first is literal; unclosed `[` is literal
+            end = position + (1 if part[position : position + 1] in ("!", "^") else 0)
+            end = part.find("]", end + 1 if part[end : end + 1] == "]" else end)
+            if end < 0:
+                out.append(re.escape(ch))
+                continue
+            body = part[position:end]
+            position = end + 1
+            negate = body[:1] in ("!", "^")
+            body = body[1:] if negate else body
+            text = body.replace("\\", "\\\\").replace("^", "\\^")
+            out.append(f"[^/{text}]" if negate else f"[{text}]")
+        else:
+            out.append(re.escape(ch))
+    return "".join(out)
+
+
 @functools.lru_cache(maxsize=256)
 def _glob_regex(pattern: str) -> re.Pattern[str]:
-    """A relative-path glob (`*`, `?`, `**/`) as a compiled regex matching whole paths."""
+    """A relative-path glob (`*`, `?`, `[...]`, `**/`) as a compiled regex matching whole paths,
+    case-insensitively (exports made on Windows name the same file `Gait_RGB.AVI`)."""
     parts = pattern.strip("/").split("/")
     out: list[str] = []
     for number, part in enumerate(parts):
@@ -188,26 +220,20 @@ def _glob_regex(pattern: str) -> re.Pattern[str]:
         if part == "**":
             out.append(".*" if last else "(?:[^/]+/)*")
             continue
-        text = "".join(
-            "[^/]*" if ch == "*" else "[^/]" if ch == "?" else re.escape(ch) for ch in part
-        )
+        text = _part_regex(part)
         out.append(text if last else f"{text}/")
-    return re.compile("".join(out) + r"\Z")
+    return re.compile("".join(out) + r"\Z", re.IGNORECASE)
 
 
 @functools.lru_cache(maxsize=64)
 def _name_regex(pattern: str) -> re.Pattern[str]:
-    """A file-name pattern with `<sec>`, `<nsec>`, `<index>` and `*` as a compiled regex."""
+    """A file-name pattern with `<sec>`, `<nsec>`, `<index>`, `*`, `?` and `[...]` as a compiled
+    regex (case-insensitive)."""
     groups = {"<sec>": r"(?P<sec>\d+)", "<nsec>": r"(?P<nsec>\d+)", "<index>": r"(?P<index>\d+)"}
     out: list[str] = []
-    for token in re.split(r"(<sec>|<nsec>|<index>|\*)", pattern):
-        if token in groups:
-            out.append(groups[token])
-        elif token == "*":
-            out.append(".*")
-        else:
-            out.append(re.escape(token))
-    return re.compile("".join(out) + r"\Z")
+    for token in re.split(r"(<sec>|<nsec>|<index>)", pattern):
+        out.append(groups[token] if token in groups else _part_regex(token, star=".*", one="."))
+    return re.compile("".join(out) + r"\Z", re.IGNORECASE)
 
 
 def _matches(patterns: Sequence[str], rel: str) -> bool:
@@ -792,9 +818,10 @@ def find_exports(raw: Path, layout: ExportLayout | None = None) -> list[Path]:
     found: list[Path] = []
     for entry in sorted(raw.iterdir()):
         is_zip = entry.is_file() and entry.suffix.lower() == ".zip"
+        # matched as the trials' files are (case-insensitively): not Path.rglob's own matching
         if is_zip or (
             entry.is_dir()
-            and any(path.is_file() for pattern in patterns for path in entry.rglob(pattern))
+            and any(_matches(patterns, path.name) and path.is_file() for path in entry.rglob("*"))
         ):
             found.append(entry)
     return found
