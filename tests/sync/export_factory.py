@@ -210,8 +210,13 @@ def write_mvn_workbooks(
         "RightFoot_Toe",
     ),
     contacts_frames: slice | None = None,
+    title_rows: tuple[tuple[object, ...], ...] = (),
+    mvn_title_rows: tuple[tuple[object, ...], ...] = (),
 ) -> dict[str, np.ndarray]:
     """The lab's two workbooks from an MVNX: the MVN export and the "FC" one (contacts).
+
+    `title_rows` go above the FC sheet's header, `mvn_title_rows` above each MVN data sheet's
+    (a title, a blank row: `(("Participant 1 - Trial 1",), ())`).
 
     Returns the written arrays: "frames", "orientation" (quaternions, n x 12), "contacts" (n x 4).
     """
@@ -239,6 +244,8 @@ def write_mvn_workbooks(
         sheets = {"Segment Orientation - Euler": ("euler", ("x", "y", "z"))}
     for sheet_name, (channel, components) in sheets.items():
         sheet = book.create_sheet(sheet_name)
+        for title in mvn_title_rows:
+            sheet.append(list(title))
         sheet.append(
             ["Frame", *[f"{display_name(s)} {c}" for s in LAB_SEGMENTS for c in components]]
         )
@@ -260,6 +267,8 @@ def write_mvn_workbooks(
     if contacts_workbook is not None:
         fc = openpyxl.Workbook(write_only=True)
         sheet = fc.create_sheet("Foot Contacts")
+        for title in title_rows:
+            sheet.append(list(title))
         sheet.append(["Frame", *contact_headers])
         keep = contacts_frames or slice(None)
         for frame, row in zip(frames[keep].tolist(), states[keep].tolist(), strict=True):

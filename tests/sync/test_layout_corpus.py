@@ -416,13 +416,25 @@ def case_schedule_keyed_number(tmp: Path) -> None:
 
 
 def case_schedule_row_without_trial(tmp: Path) -> None:
+    # Issue 25: the reason and the index name the row as the lab wrote it (`Trial_2`) and the
+    # lab's folder, not a made-up `Participant_1/T02`.
     folder, _ = _export(tmp / "raw", participant="Participant_1", trials=("Trial_1",))
-    (folder / "schedule.csv").write_text(f"{SCHEDULE_HEADER}\n{_row('T01')}\n{_row('T02')}\n")
+    (folder / "schedule.csv").write_text(
+        f"{SCHEDULE_HEADER}\n{_row('Trial_1')}\n{_row('Trial_2')}\n"
+    )
     outcome = _run(tmp / "raw")
     index = outcome.index().set_index("trial")
     assert index.loc["T01", "status"] == "ok" and index.loc["T02", "status"] == "failed"
-    assert re.search(r"row T02 of .*schedule\.csv matches no trial \(trials: Trial_1\)",
-                     index.loc["T02", "reasons"])  # fmt: skip
+    reason = index.loc["T02", "reasons"]
+    assert re.fullmatch(
+        rf"row 'Trial_2' \(line 3\) of {re.escape(str(folder))}/schedule\.csv matches no trial "
+        rf"folder of {re.escape(str(folder))} \(trials: Trial_1\)",
+        reason,
+    ), reason
+    assert "T02" not in reason
+    assert index.loc["T02", ["source_subject", "source_trial", "source_path"]].tolist() == [
+        "Participant_1", "Trial_2", "Participant_1/Trial_2",
+    ]  # fmt: skip
     assert outcome.summary is not None and not outcome.summary.all_ok
 
 
@@ -432,7 +444,7 @@ def case_trial_without_schedule_row(tmp: Path) -> None:
     index = _run(tmp / "raw").index().set_index("trial")
     assert index.loc["T01", "status"] == "ok"
     assert index.loc["T02", "status"] == "failed"
-    assert re.search(r"no row of .*schedule\.csv matches trial 'Trial_2' \(T02; rows: T01\)",
+    assert re.search(r"no row of .*schedule\.csv matches trial 'Trial_2' \(T02; rows: Trial_1\)",
                      index.loc["T02", "reasons"])  # fmt: skip
     assert np.isnan(index.loc["T02", "speed_mps"])
 
@@ -463,6 +475,186 @@ def case_schedule_beside_a_zip(tmp: Path) -> None:
     assert index[["subject", "trial", "circuit", "status"]].values.tolist() == [
         ["S01", "T01", "right-wide", "ok"]
     ]
+
+
+# -- issue 25: lab files as labs keep them ----------------------------------------------------
+
+
+def case_files_in_subfolders(tmp: Path) -> None:
+    # The lab's scripts find a trial's files at any depth; so does the default layout.
+    folder, truth = _export(tmp / "raw")
+    trial = folder / "T01"
+    (trial / "Xsens" / "exports").mkdir(parents=True)
+    (trial / "rgb").mkdir()
+    _rename(trial, "S01-T01.mvnx", "Xsens/exports/S01-T01.mvnx")
+    _rename(trial, "gait_rgb.avi", "rgb/gait_rgb.avi")
+    _rename(trial, "gait_rgb_time_stamps.txt", "rgb/gait_rgb_time_stamps.txt")
+    outcome = _run(tmp / "raw")
+    frames = outcome.frames()
+    assert frames["t_ns"].tolist() == truth["T01"].rgb_stamps_ns.tolist()
+    assert frames["rgb_ref"].iloc[0] == "avi:rgb/gait_rgb.avi#0"
+    sync = outcome.sync_json()
+    assert sync["xsens"]["frames"] == truth["T01"].mvnx.n_frames  # type: ignore[index, union-attr]
+    assert sync["xsens"]["contacts"] == "Xsens/exports/S01-T01.mvnx"  # type: ignore[index]
+
+
+def case_two_files_for_one_role_at_different_depths(tmp: Path) -> None:
+    folder, _ = _export(tmp / "raw")
+    trial = folder / "T01"
+    (trial / "backup").mkdir()
+    shutil.copy(trial / "S01-T01.mvnx", trial / "backup" / "S01-T01.mvnx")
+    _refused(
+        _run(tmp / "raw"),
+        r"2 files match the xsens pattern '\*\*/\*\.mvnx': S01-T01\.mvnx, backup/S01-T01\.mvnx",
+    )
+
+
+def case_mixed_case_names(tmp: Path) -> None:
+    # Patterns match case-insensitively: `Gait RGB T1 P1.AVI` is `*gait*.avi`.
+    folder, truth = _export(tmp / "raw")
+    trial = folder / "T01"
+    _rename(trial, "gait_rgb.avi", "Gait RGB T1 P1.AVI")
+    _rename(trial, "gait_rgb_time_stamps.txt", "Gait_RGB_Time_Stamps.TXT")
+    _rename(trial, "S01-T01.mvnx", "S01-T01.MVNX")
+    _rename(trial, "gait_depth_registered", "Gait_Depth_Registered")
+    for png in (trial / "Gait_Depth_Registered").glob("*.png"):
+        png.rename(png.with_suffix(".PNG"))
+    (stamp,) = trial.glob("*.stamp")
+    stamp.rename(stamp.with_name(stamp.name.upper()))
+    outcome = _run(tmp / "raw")
+    frames = outcome.frames()
+    assert frames["t_ns"].tolist() == truth["T01"].rgb_stamps_ns.tolist()
+    assert frames["rgb_ref"].iloc[0] == "avi:Gait RGB T1 P1.AVI#0"
+    assert frames["depth_ref"].notna().all()
+    assert outcome.sync_json()["xsens"]["contacts"] == "S01-T01.MVNX"  # type: ignore[index]
+
+
+def case_character_classes(tmp: Path) -> None:
+    # `[...]` in a layout file: `[0-9]` picks the numbered take, not the `_x` copy beside it.
+    folder, truth = _export(tmp / "raw")
+    trial = folder / "T01"
+    _rename(trial, "gait_rgb.avi", "Gait_rgb_1.avi")
+    shutil.copy(trial / "Gait_rgb_1.avi", trial / "gait_rgb_x.avi")
+    _refused(_run(tmp / "raw"), r"2 files match the video pattern '\*\*/\*gait\*\.avi'")
+    layout = tmp / "layout.toml"
+    layout.write_text('video = "[Gg]ait_rgb_[0-9].avi"\n')
+    frames = _run(tmp / "raw", layout).frames()
+    assert frames["rgb_ref"].iloc[0] == "avi:Gait_rgb_1.avi#0"
+    assert frames["t_ns"].tolist() == truth["T01"].rgb_stamps_ns.tolist()
+    layout.write_text('video = "[!Gg]ait_rgb_?.avi"\n')  # a negated class excludes
+    shutil.rmtree(tmp / "synced")
+    _refused(_run(tmp / "raw", layout), r"missing video: no file matches \[!Gg\]ait_rgb_\?\.avi")
+
+
+def _schedule_format(outcome: Outcome) -> str:
+    formats = outcome.sync_json()["text_formats"]
+    assert isinstance(formats, dict)
+    return str(formats["schedule"]["format"])
+
+
+def case_schedule_excel_csv_utf8(tmp: Path) -> None:
+    # Excel's "CSV UTF-8": a byte order mark and CRLF line ends.
+    folder, _ = _export(tmp / "raw", participant="Participant_1", trials=("Trial_1",))
+    text = f"{SCHEDULE_HEADER}\r\n{_row('Trial_1', 'left-tight')}\r\n"
+    (folder / "schedule.csv").write_bytes(b"\xef\xbb\xbf" + text.encode())
+    outcome = _run(tmp / "raw")
+    index = outcome.index()
+    assert index[["trial", "circuit", "status"]].values.tolist() == [["T01", "left-tight", "ok"]]
+    assert _schedule_format(outcome) == "UTF-8 with BOM, CRLF, ','-separated, decimal point"
+    assert outcome.sync_json()["text_formats"]["schedule"]["file"] == "Participant_1/schedule.csv"  # type: ignore[index]
+
+
+def case_schedule_semicolons_and_decimal_commas(tmp: Path) -> None:
+    # Saved in a Portuguese locale: `;` between cells, decimal commas, in Windows-1252.
+    folder, _ = _export(tmp / "raw", participant="Participant_1", trials=("Trial_1",))
+    text = (
+        "Trial;Circuit;Direction;Radius_m;Speed_mps;Repetition;Lighting\r\n"
+        "Trial_1;left-wide;left;1,5;0,7;1;iluminação\r\n"
+    )
+    (folder / "schedule.csv").write_bytes(text.encode("cp1252"))
+    outcome = _run(tmp / "raw")
+    index = outcome.index()
+    assert index[["trial", "circuit", "speed_mps", "status"]].values.tolist() == [
+        ["T01", "left-wide", 0.7, "ok"]
+    ]
+    schedule = outcome.sync_json()["schedule"]
+    assert schedule["radius_m"] == 1.5 and schedule["lighting"] == "iluminação"  # type: ignore[index]
+    assert _schedule_format(outcome) == "Windows-1252, CRLF, ';'-separated, decimal comma"
+
+
+def case_schedule_tab_separated(tmp: Path) -> None:
+    folder, _ = _export(tmp / "raw", participant="Participant_1", trials=("Trial_1",))
+    rows = [SCHEDULE_HEADER, _row("1", "right-tight")]
+    (folder / "schedule.csv").write_text("\n".join(r.replace(",", "\t") for r in rows) + "\n")
+    outcome = _run(tmp / "raw")
+    assert outcome.index()["circuit"].tolist() == ["right-tight"]
+    assert _schedule_format(outcome) == "UTF-8, LF, tab-separated, decimal point"
+
+
+def case_schedule_header_missing_a_column(tmp: Path) -> None:
+    folder, _ = _export(tmp / "raw")
+    header = SCHEDULE_HEADER.replace("speed_mps", "speed")
+    (folder / "schedule.csv").write_text(f"{header}\n{_row('T01')}\n")
+    _refused(
+        _run(tmp / "raw"),
+        r"schedule\.csv: the header has no speed_mps column \(read as UTF-8, LF, ','-separated, "
+        r"decimal point; columns: trial, circuit, direction, radius_m, speed, repetition",
+    )
+
+
+def case_stamps_txt_with_bom(tmp: Path) -> None:
+    folder, truth = _export(tmp / "raw")
+    stamps = folder / "T01" / "gait_rgb_time_stamps.txt"
+    stamps.write_bytes(b"\xef\xbb\xbf" + stamps.read_text().replace("\n", "\r\n").encode())
+    outcome = _run(tmp / "raw")
+    assert outcome.frames()["t_ns"].tolist() == truth["T01"].rgb_stamps_ns.tolist()
+    assert outcome.sync_json()["text_formats"]["video_stamps"] == {  # type: ignore[index]
+        "file": "gait_rgb_time_stamps.txt",
+        "format": "UTF-8 with BOM, CRLF, white space-separated, decimal point",
+    }
+
+
+def case_stamps_txt_with_decimal_commas(tmp: Path) -> None:
+    folder, truth = _export(tmp / "raw")
+    stamps = folder / "T01" / "gait_rgb_time_stamps.txt"
+    stamps.write_text(stamps.read_text().replace(".", ","))
+    outcome = _run(tmp / "raw")
+    assert outcome.frames()["t_ns"].tolist() == truth["T01"].rgb_stamps_ns.tolist()
+    formats = outcome.sync_json()["text_formats"]
+    assert formats["video_stamps"]["format"] == "UTF-8, LF, white space-separated, decimal comma"  # type: ignore[index]
+
+
+def case_stamps_txt_semicolon_separated_ns(tmp: Path) -> None:
+    folder, truth = _export(tmp / "raw", stamp_style="ns")
+    stamps = folder / "T01" / "gait_rgb_time_stamps.txt"
+    stamps.write_text(";".join(stamps.read_text().split()) + "\n")
+    outcome = _run(tmp / "raw")
+    assert outcome.frames()["t_ns"].tolist() == truth["T01"].rgb_stamps_ns.tolist()
+    formats = outcome.sync_json()["text_formats"]
+    assert formats["video_stamps"]["format"] == "UTF-8, LF, ';'-separated, decimal point"  # type: ignore[index]
+
+
+def case_contacts_workbook_with_title_rows(tmp: Path) -> None:
+    # A title and a blank row above the FC workbook's header, and above each MVN sheet's.
+    folder, _ = _export(tmp / "raw", xsens=None)
+    titles = (("Participant 1 - Trial 1 - foot contacts",), (), ("exported 2021-02-24",))
+    books = _workbooks(folder / "T01", title_rows=titles, mvn_title_rows=titles[:2])
+    outcome = _run(tmp / "raw")
+    xsens = pd.read_parquet(outcome.out / "S01" / "T01" / contracts.XSENS_FILE)
+    np.testing.assert_array_equal(
+        xsens[list(contracts.CONTACT_COLUMNS)].to_numpy(), books["contacts"]
+    )
+    assert outcome.sync_json()["xsens"]["contacts"] == "Xsens_Trial_1_FC.xlsx"  # type: ignore[index]
+
+
+def case_contacts_header_too_far_down(tmp: Path) -> None:
+    folder, _ = _export(tmp / "raw", xsens=None)
+    _workbooks(folder / "T01", title_rows=tuple(("note",) for _ in range(25)))
+    _refused(
+        _run(tmp / "raw"),
+        r"Xsens_Trial_1_FC\.xlsx: no sheet with the four foot-contact columns .* in its first "
+        r"20 rows",
+    )
 
 
 CASES: dict[str, Callable[[Path], None]] = {

@@ -15,7 +15,9 @@ from walkit_data.protocols.loader import (
     shipped_protocol_path,
 )
 from walkit_data.protocols.schedule import (
+    ScheduleFile,
     TrialSpec,
+    load_schedule,
     read_schedule,
     schedule_for_subject,
     write_schedule,
@@ -26,11 +28,13 @@ __all__ = [
     "Circuit",
     "Phases",
     "Protocol",
+    "ScheduleFile",
     "TrialSpec",
     "WalkerSpec",
     "XsensSpec",
     "default_protocol_path",
     "load_protocol",
+    "load_schedule",
     "parse_protocol",
     "read_schedule",
     "schedule_for_subject",

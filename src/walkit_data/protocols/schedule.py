@@ -7,12 +7,14 @@ import io
 import itertools
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import Final
 
 import numpy as np
 
 from walkit_data.atomic import write_text
 from walkit_data.contracts import trial_id
 from walkit_data.errors import WalkitError
+from walkit_data.lab_text import TextFormat, read_table
 from walkit_data.protocols.loader import Protocol
 
 
@@ -30,6 +32,16 @@ class TrialSpec:
 
 
 SCHEDULE_COLUMNS = tuple(field.name for field in fields(TrialSpec))
+_NUMERIC: Final = ("radius_m", "speed_mps", "repetition")
+
+
+@dataclass(frozen=True)
+class ScheduleFile:
+    """A schedule.csv as read: its rows, the line of each, and how its text was read."""
+
+    specs: list[TrialSpec]
+    lines: list[int]  # the file's line number of each row
+    text_format: TextFormat
 
 
 def schedule_for_subject(protocol: Protocol, subject: int, seed: int = 0) -> list[TrialSpec]:
@@ -68,13 +80,31 @@ def write_schedule(path: Path, schedule: list[TrialSpec]) -> None:
 
 def read_schedule(path: Path) -> list[TrialSpec]:
     """Read schedule.csv; a missing column or bad value names the file and the row."""
+    return load_schedule(path).specs
+
+
+def load_schedule(path: Path) -> ScheduleFile:
+    """Read schedule.csv as a lab saves it: a BOM, CRLF, `;` or tab separators, decimal commas
+    (lab_text.read_table; header names in any case).
+
+    Raises:
+        WalkitError: unreadable file, a missing column or a bad value (naming file and line).
+    """
     try:
-        with path.open(newline="", encoding="utf-8") as handle:
-            rows = list(csv.DictReader(handle))
+        data = path.read_bytes()
     except OSError as exc:
         raise WalkitError(f"cannot read schedule: {exc.strerror}", path=path) from exc
+    rows, lines, text_format = read_table(data, numeric=_NUMERIC)
+    header = list(rows[0]) if rows else []
+    absent = [column for column in SCHEDULE_COLUMNS if column not in header]
+    if rows and absent:
+        raise WalkitError(
+            f"the header has no {', '.join(absent)} column (read as {text_format.describe()}; "
+            f"columns: {', '.join(header)})",
+            path=path,
+        )
     specs = []
-    for number, row in enumerate(rows, start=2):
+    for number, row in zip(lines, rows, strict=True):
         missing = [column for column in SCHEDULE_COLUMNS if not row.get(column)]
         if missing:
             raise WalkitError(f"line {number}: missing {', '.join(missing)}", path=path)
@@ -92,4 +122,4 @@ def read_schedule(path: Path) -> list[TrialSpec]:
             )
         except ValueError as exc:
             raise WalkitError(f"line {number}: {exc}", path=path) from exc
-    return specs
+    return ScheduleFile(specs, lines, text_format)

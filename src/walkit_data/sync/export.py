@@ -41,7 +41,7 @@ import shutil
 import struct
 import tempfile
 import zipfile
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 from pathlib import Path, PurePosixPath
@@ -51,6 +51,7 @@ from typing import IO, TYPE_CHECKING, Any, Final
 import numpy as np
 
 from walkit_data.contracts import MVNX_CONTACT_NAMES, NS_PER_S, XSENS_RATE_HZ
+from walkit_data.lab_text import TextFormat, decode, number_tokens
 from walkit_data.sync.errors import ExportError, MvnxError
 from walkit_data.sync.mvnx import SEGMENT_CHANNELS, MvnxRecording, read_mvnx
 
@@ -72,6 +73,7 @@ __all__ = [
     "parse_stamp_text",
     "read_export_frames",
     "read_mvn_xlsx",
+    "read_stamp_file",
     "sync_name_stamp",
 ]
 
@@ -94,6 +96,9 @@ XLSX_SHEETS: Final[dict[str, str]] = {
     "Center of Mass": "centerOfMass",
 }
 _NS_THRESHOLD: Final = Decimal(10) ** 14
+# A workbook's header may sit below title rows ("Participant 1 - Trial 2", a blank line):
+# it is looked for in this many first rows of a sheet.
+HEADER_ROWS_SEARCHED: Final = 20
 _AVI_HEADER_BYTES: Final = 1 << 16
 
 
@@ -251,6 +256,8 @@ class ExportVideo:
     refs: tuple[str, ...]
     video_frames: int | None  # from the AVI header; None when it could not be read
     warnings: tuple[str, ...] = ()
+    stamps_file: str | None = None  # the timestamp file, relative to the trial folder
+    stamps_format: TextFormat | None = None  # how its text was read
 
     def __len__(self) -> int:
         return int(self.stamps_ns.shape[0])
@@ -272,10 +279,13 @@ class DepthStream:
 def parse_stamp_text(
     text: str, *, source: str = "<text>", trial: str | None = None
 ) -> NDArray[np.int64]:
-    """Parse whitespace-separated timestamps (decimal seconds, or integer ns) into int64 ns.
+    """Parse timestamps (decimal seconds, or integer ns) into int64 ns.
+
+    Numbers are separated by white space, `;` or `,`; a file without `.` whose commas sit in
+    numbers of seconds has decimal commas (`1614163462,123456789`, lab_text.number_tokens).
 
     Args:
-        text: The file's content.
+        text: The file's content (a leading byte order mark is dropped).
         source: File name for messages.
         trial: Trial id for messages.
 
@@ -285,11 +295,27 @@ def parse_stamp_text(
     Raises:
         ExportError: A token is not a number.
     """
+    lines, _, _ = number_tokens(text.removeprefix("\ufeff"))
     values: list[int] = []
-    for line_number, line in enumerate(text.splitlines(), start=1):
-        for token in line.split():
+    for line_number, tokens in enumerate(lines, start=1):
+        for token in tokens:
             values.append(_stamp_ns(token, source=source, trial=trial, line=line_number))
     return np.asarray(values, dtype=np.int64)
+
+
+def read_stamp_file(
+    data: bytes, *, source: str = "<bytes>", trial: str | None = None
+) -> tuple[NDArray[np.int64], TextFormat]:
+    """A timestamp file's bytes as int64 ns, and how its text was read (encoding, BOM, line
+    ends, separator, decimal mark: lab_text).
+
+    Raises:
+        ExportError: A token is not a number.
+    """
+    text, encoding, line_ends = decode(data)
+    _, separator, decimal = number_tokens(text)
+    stamps = parse_stamp_text(text, source=source, trial=trial)
+    return stamps, TextFormat(encoding, line_ends, separator, decimal)
 
 
 def _stamp_ns(token: str, *, source: str, trial: str | None, line: int) -> int:
@@ -540,9 +566,10 @@ class ExportTrial:
                 wanted = " or ".join(getattr(self.layout, role))
                 raise self._error(f"missing {role}: no file matches {wanted}")
         assert video is not None and stamps_file is not None
-        text = self._storage.read_bytes(self._full(stamps_file)).decode("utf-8", "replace")
-        stamps = parse_stamp_text(
-            text, source=self._storage.display(self._full(stamps_file)), trial=self.id
+        stamps, stamps_format = read_stamp_file(
+            self._storage.read_bytes(self._full(stamps_file)),
+            source=self._storage.display(self._full(stamps_file)),
+            trial=self.id,
         )
         with self._storage.open(self._full(video)) as handle:
             frames = avi_frame_count(handle)
@@ -563,7 +590,7 @@ class ExportTrial:
                 f"the last {frames - stamps.size} frames have no time and are left out"
             )
         refs = tuple(f"avi:{video}#{n}" for n in range(stamps.size))
-        return ExportVideo(stamps, refs, frames, tuple(warnings))
+        return ExportVideo(stamps, refs, frames, tuple(warnings), stamps_file, stamps_format)
 
     def depth(self) -> DepthStream:
         """The depth frames (files matching `depth`): stamps from their names, sorted by stamp.
@@ -1095,9 +1122,13 @@ class _XlsxSheets:
         Raises:
             MvnxError: no Frame column, or other frames or segments than the sheets before.
         """
-        header = next(rows, None)
-        if not header or str(header[0]).strip().lower() != "frame":
-            raise self._error(f"sheet {sheet!r} does not start with a Frame column")
+        found = _header_row(rows, lambda row: bool(row) and _header_key(row[0]) == "frame")
+        header = None if found is None else found[1]
+        if header is None:
+            raise self._error(
+                f"sheet {sheet!r} has no header row starting with a Frame column in its first "
+                f"{HEADER_ROWS_SEARCHED} rows"
+            )
         columns = [str(h) for h in header[1:] if h is not None]
         body = np.array(
             [[np.nan if v is None else v for v in row[: len(columns) + 1]] for row in rows],
@@ -1200,7 +1231,8 @@ def read_contacts_workbook(
 
     The sheet read is the first whose name holds "contact" and then the first of the others
     with the four columns `LeftFoot_Heel`, `LeftFoot_Toe`, `RightFoot_Heel`, `RightFoot_Toe`
-    (MVNX's contact names; spaces, underscores, case and "Foot" optional: `Left Heel`). An
+    (MVNX's contact names; spaces, underscores, case and "Foot" optional: `Left Heel`), its
+    header row found below any title rows (within the first `HEADER_ROWS_SEARCHED`). An
     optional `Frame` column gives MVN frame numbers. Values are 0/1 (or TRUE/FALSE).
 
     Raises:
@@ -1217,19 +1249,16 @@ def read_contacts_workbook(
         order = sorted(workbook.sheetnames, key=lambda sheet: "contact" not in sheet.lower())
         for sheet in order:
             rows = workbook[sheet].iter_rows(values_only=True)
-            header = next(rows, None) or ()
-            keys = [_header_key(h) for h in header]
-            where = {
-                _CONTACT_HEADERS[key]: column
-                for column, key in enumerate(keys)
-                if key in _CONTACT_HEADERS
-            }
-            if len(where) < 4:
+            found = _header_row(rows, lambda row: len(_contact_columns(row)) == 4)
+            if found is None:
                 continue
+            header_line, header = found
+            keys = [_header_key(h) for h in header]
+            where = _contact_columns(header)
             frame_column = keys.index("frame") if "frame" in keys else None
             frames: list[int] = []
             states: list[list[bool]] = []
-            for number, row in enumerate(rows, start=2):
+            for number, row in enumerate(rows, start=header_line + 1):
                 if all(v is None for v in row):
                     continue
                 try:
@@ -1251,10 +1280,33 @@ def read_contacts_workbook(
         workbook.close()
     raise MvnxError(
         "no sheet with the four foot-contact columns LeftFoot_Heel, LeftFoot_Toe, "
-        f"RightFoot_Heel, RightFoot_Toe (sheets: {', '.join(workbook.sheetnames)})",
+        f"RightFoot_Heel, RightFoot_Toe in its first {HEADER_ROWS_SEARCHED} rows "
+        f"(sheets: {', '.join(workbook.sheetnames)})",
         path=label,
         trial=trial,
     )
+
+
+def _contact_columns(row: Sequence[object]) -> dict[int, int]:
+    """contact (0 lh, 1 lt, 2 rh, 3 rt) -> the column of a header row holding it."""
+    keys = [_header_key(h) for h in row]
+    return {
+        _CONTACT_HEADERS[key]: column for column, key in enumerate(keys) if key in _CONTACT_HEADERS
+    }
+
+
+def _header_row(
+    rows: Iterator[tuple[Any, ...]], is_header: Callable[[tuple[Any, ...]], bool]
+) -> tuple[int, tuple[Any, ...]] | None:
+    """(its row number, the row): the first of a sheet's first rows that `is_header` accepts
+    (title rows above it are skipped; `rows` then continues with the data); None if none does."""
+    for number in range(1, HEADER_ROWS_SEARCHED + 1):
+        row = next(rows, None)
+        if row is None:
+            return None
+        if is_header(row):
+            return number, row
+    return None
 
 
 def _contact_value(value: object) -> bool:

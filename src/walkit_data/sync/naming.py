@@ -9,15 +9,17 @@ from __future__ import annotations
 
 import re
 from collections.abc import Iterable, Mapping
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Final
 
 from walkit_data.contracts import subject_id, trial_id
 from walkit_data.errors import WalkitError
-from walkit_data.protocols import TrialSpec, read_schedule
+from walkit_data.lab_text import TextFormat
+from walkit_data.protocols import TrialSpec, load_schedule
 
 __all__ = [
+    "CanonicalSchedule",
     "NamingError",
     "ScheduleError",
     "canonical_subject",
@@ -74,7 +76,21 @@ def check_unique(sources: Iterable[tuple[str, str]], *, what: str, path: Path | 
         seen[canonical] = source
 
 
-def read_canonical_schedule(path: Path, circuits: Iterable[str]) -> dict[str, TrialSpec]:
+@dataclass(frozen=True)
+class CanonicalSchedule:
+    """A subject's schedule keyed by canonical trial, with the names and lines the lab wrote."""
+
+    rows: dict[str, TrialSpec]  # canonical trial -> its row (`trial` set to the canonical name)
+    written: dict[str, str]  # canonical trial -> the trial as its row names it (`Trial_2`)
+    lines: dict[str, int]  # canonical trial -> the row's line in the file
+    text_format: TextFormat  # how the file's text was read (BOM, separator, decimal mark)
+
+    def row_name(self, canonical: str) -> str:
+        """A row as messages name it: `'Trial_2' (line 3)`."""
+        return f"{self.written[canonical]!r} (line {self.lines[canonical]})"
+
+
+def read_canonical_schedule(path: Path, circuits: Iterable[str]) -> CanonicalSchedule:
     """A subject's schedule keyed by canonical trial (`T01`), rows checked.
 
     Args:
@@ -82,7 +98,7 @@ def read_canonical_schedule(path: Path, circuits: Iterable[str]) -> dict[str, Tr
         circuits: The circuit names the acquisition's protocol knows.
 
     Returns:
-        canonical trial -> its row (with `trial` set to the canonical name).
+        The rows by canonical trial, the names and lines they were written with, the format.
 
     Raises:
         ScheduleError: No rows, a row naming no trial number, two rows for one trial, or a
@@ -92,10 +108,11 @@ def read_canonical_schedule(path: Path, circuits: Iterable[str]) -> dict[str, Tr
     known = set(circuits)
     rows: dict[str, TrialSpec] = {}
     written: dict[str, str] = {}
-    specs = read_schedule(path)
-    if not specs:
+    lines: dict[str, int] = {}
+    read = load_schedule(path)
+    if not read.specs:
         raise ScheduleError("schedule has no rows", path=path)
-    for line, spec in enumerate(specs, start=2):
+    for line, spec in zip(read.lines, read.specs, strict=True):
         canonical = canonical_trial(spec.trial)
         if canonical is None:
             raise ScheduleError(
@@ -115,32 +132,37 @@ def read_canonical_schedule(path: Path, circuits: Iterable[str]) -> dict[str, Tr
             )
         rows[canonical] = replace(spec, trial=canonical)
         written[canonical] = spec.trial
-    return rows
+        lines[canonical] = line
+    return CanonicalSchedule(rows, written, lines, read.text_format)
 
 
 def unmatched_reasons(
-    rows: Mapping[str, TrialSpec], trials: Mapping[str, str], schedule: Path
+    schedule: CanonicalSchedule, trials: Mapping[str, str], path: Path, where: str
 ) -> tuple[dict[str, str], dict[str, str]]:
-    """What does not pair between a schedule and the trials found, each reason naming both.
+    """What does not pair between a schedule and the trials found, each reason naming both as
+    the lab wrote them (`row 'Trial_2' (line 3) of .../schedule.csv matches no trial folder of
+    raw/Participant_1.zip (trials: Trial_1)`).
 
     Args:
-        rows: canonical trial -> schedule row.
+        schedule: the subject's schedule.
         trials: canonical trial -> source name of the trials found.
-        schedule: The schedule file, for messages.
+        path: The schedule file, for messages.
+        where: The subject's folder or export as raw/ holds it, for messages.
 
     Returns:
         (trials no row matches, rows no trial matches), each canonical trial -> reason.
     """
-    listed = ", ".join(rows[c].trial for c in sorted(rows)) or "none"
+    listed = ", ".join(schedule.written[c] for c in sorted(schedule.rows)) or "none"
     found = ", ".join(trials[c] for c in sorted(trials)) or "none"
     lone_trials = {
-        canonical: f"no row of {schedule} matches trial {source!r} ({canonical}; rows: {listed})"
+        canonical: f"no row of {path} matches trial {source!r} ({canonical}; rows: {listed})"
         for canonical, source in trials.items()
-        if canonical not in rows
+        if canonical not in schedule.rows
     }
     lone_rows = {
-        canonical: f"row {canonical} of {schedule} matches no trial (trials: {found})"
-        for canonical in rows
+        canonical: f"row {schedule.row_name(canonical)} of {path} matches no trial folder of "
+        f"{where} (trials: {found})"
+        for canonical in schedule.rows
         if canonical not in trials
     }
     return lone_trials, lone_rows

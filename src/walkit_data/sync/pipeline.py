@@ -51,7 +51,12 @@ from walkit_data.sync.clock import (
 )
 from walkit_data.sync.errors import SyncError
 from walkit_data.sync.export import ExportLayout
-from walkit_data.sync.naming import check_unique, read_canonical_schedule, unmatched_reasons
+from walkit_data.sync.naming import (
+    CanonicalSchedule,
+    check_unique,
+    read_canonical_schedule,
+    unmatched_reasons,
+)
 from walkit_data.sync.readme import write_readme
 from walkit_data.sync.sources import (
     SOURCE_KINDS,
@@ -86,6 +91,7 @@ class TrialJob:
     force: bool
     options: dict[str, Any]
     source: RawTrialSource
+    text_formats: dict[str, dict[str, str]] = field(default_factory=dict)  # the schedule's
 
     @property
     def key(self) -> str:
@@ -184,11 +190,13 @@ class FoundTrial:
     names: SourceNames
     source: RawTrialSource | None  # None only with `error`: a schedule row with no trial
     error: str | None = None  # why it cannot be synced (its schedule did not match)
+    # role -> {"file", "format"}: how the lab's text files were read (the schedule's)
+    text_formats: dict[str, dict[str, str]] = field(default_factory=dict)
 
 
 def _schedule(
     raw: Path, names: Sequence[str], circuits: Sequence[str]
-) -> tuple[Path | None, dict[str, TrialSpec], str | None]:
+) -> tuple[Path | None, CanonicalSchedule | None, str | None]:
     """The subject's schedule (raw/<name>/schedule.csv, first found), its rows, or why not."""
     for name in names:
         path = raw / name / contracts.SCHEDULE_FILE
@@ -196,8 +204,8 @@ def _schedule(
             try:
                 return path, read_canonical_schedule(path, circuits), None
             except WalkitError as exc:
-                return path, {}, exc.one_line()
-    return None, {}, None
+                return path, None, exc.one_line()
+    return None, None, None
 
 
 def _subject_trials(raw: Path, subject: RawSubject, circuits: Sequence[str]) -> list[FoundTrial]:
@@ -208,35 +216,44 @@ def _subject_trials(raw: Path, subject: RawSubject, circuits: Sequence[str]) -> 
         for canonical, source in sources.items()
     }
     folders = list(dict.fromkeys((subject.canonical, subject.name)))
-    path, rows, error = _schedule(raw, folders, circuits)
+    path, schedule, error = _schedule(raw, folders, circuits)
     if error is not None:
         return [replace(found, error=error) for _, found in sorted(trials.items())]
-    if path is None:
+    if path is None or schedule is None:
         return [found for _, found in sorted(trials.items())]
     lone_trials, lone_rows = unmatched_reasons(
-        rows, {c: f.names.trial for c, f in trials.items()}, path
+        schedule, {c: f.names.trial for c, f in trials.items()}, path, str(raw / subject.entry)
     )
+    formats = {
+        "schedule": {
+            "file": os.path.relpath(path, raw),
+            "format": schedule.text_format.describe(),
+        }
+    }
     out: list[FoundTrial] = []
     for canonical, found in sorted(trials.items()):
-        spec = rows.get(canonical)
+        spec = schedule.rows.get(canonical)
         out.append(
             replace(
                 found,
                 spec=None if spec is None else asdict(spec),
                 error=lone_trials.get(canonical),
+                text_formats=formats,
             )
         )
     for canonical, reason in sorted(lone_rows.items()):
-        source = subject.unrecorded(canonical)
-        names = SourceNames(subject.name, canonical, f"{subject.name}/{canonical}")
+        written = schedule.written[canonical]  # the lab's name for it, never a made-up one
+        source = subject.unrecorded(written)
+        names = SourceNames(subject.name, written, f"{subject.name}/{written}")
         out.append(
             FoundTrial(
                 subject.canonical,
                 canonical,
-                asdict(rows[canonical]),
+                asdict(schedule.rows[canonical]),
                 names if source is None else source.names,
                 source,
                 error=reason if source is None else None,
+                text_formats=formats,
             )
         )
     return out
@@ -447,6 +464,7 @@ def stage_trial(job: TrialJob) -> str:
         "xsens_contacts": xsens.contacts is not None,
         "duration_check": None if duration is None else duration.to_json(),
         "warnings": warnings,
+        "text_formats": read.text_formats,
     }
     with atomic_dir(cache) as tmp:
         for table, name in ((frames, _BASE_FRAMES), (events.to_arrow(), _BASE_EVENTS)):
@@ -769,6 +787,8 @@ def _sync_json(
         "warnings": warnings,
         "guards": guards.report(guard_options, payload.get("duration_check"), solution),
         "schedule": job.spec,
+        # how each lab text file was read: its encoding, line ends, separator and decimal mark
+        "text_formats": {**payload.get("text_formats", {}), **job.text_formats},
     }
 
 
@@ -998,7 +1018,7 @@ def _plan(
         else:
             job_options = {**options, **source.stamp_options()}
             todo.append(TrialJob(str(raw), str(out), item.subject, item.trial, item.spec, force,
-                                 job_options, source))  # fmt: skip
+                                 job_options, source, item.text_formats))  # fmt: skip
             continue
         _remove_outputs(out, item.subject, item.trial)
     return results, todo

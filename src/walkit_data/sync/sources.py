@@ -69,6 +69,8 @@ class RawTrial:
     xsens: XsensStreams
     bag_ref: str  # the walker recording, relative to the raw trial ("" when there is none)
     contacts_source: str | None  # the file the foot contacts came from; None: none
+    # role -> {"file", "format"}: how each lab text file was read (sync.json `text_formats`)
+    text_formats: dict[str, dict[str, str]] = field(default_factory=dict)
 
 
 @dataclass
@@ -87,8 +89,9 @@ class RawSubject:
     name: str  # the subject as raw/ names it (`Participant_1`)
     canonical: str  # S01
     list_trials: Callable[[], dict[str, RawTrialSource]]  # canonical trial -> its source
-    # A schedule row without a trial: its (absent) source, skipped as not recorded; None when
-    # the kind lists every trial it holds, so that a row it lacks is an error.
+    # A schedule row without a trial, given as the row names it (`Trial_2`): its (absent)
+    # source, skipped as not recorded; None when the kind lists every trial it holds, so that a
+    # row it lacks is an error.
     unrecorded: Callable[[str], RawTrialSource | None]
 
 
@@ -252,9 +255,10 @@ def _bag_sources(
 
 
 def _unrecorded_bag(raw: str, subject: str) -> Callable[[str], RawTrialSource | None]:
-    # A planned trial with no folder was not recorded: skipped, as the index lists it.
-    def unrecorded(canonical: str) -> RawTrialSource | None:
-        return BagTrialSource(raw, subject, canonical)
+    # A planned trial with no folder was not recorded: skipped, as the index lists it, under
+    # the name its schedule row gives it.
+    def unrecorded(written: str) -> RawTrialSource | None:
+        return BagTrialSource(raw, subject, written)
 
     return unrecorded
 
@@ -307,14 +311,20 @@ class ExportTrialSource:
                 with found.local_path(bag_rel) as bag_path:
                     bag_walker = read_walker(bag_path, config, trial=trial)
         walker = _export_walker(found, camera, depth)
+        formats = {}
+        if camera.stamps_file is not None and camera.stamps_format is not None:
+            formats["video_stamps"] = {
+                "file": camera.stamps_file,
+                "format": camera.stamps_format.describe(),
+            }
         if bag_walker is None or bag_rel is None:
             walker.warnings.append(
                 "WALKit folder export: no walker topics (velocity, joystick, odometry)"
             )
-            return RawTrial(walker, xsens, "", contacts)
+            return RawTrial(walker, xsens, "", contacts, formats)
         # The walker's bag beside the vision export: its topics and triggers, the export's frames.
         return RawTrial(_with_walker_bag(walker, bag_walker, found.start_ns), xsens, bag_rel,
-                        contacts)  # fmt: skip
+                        contacts, formats)  # fmt: skip
 
     @classmethod
     def find_subjects(cls, raw: Path, layout: ExportLayout, claims: Claims) -> list[RawSubject]:
@@ -342,8 +352,8 @@ class ExportTrialSource:
         return subjects
 
 
-def _no_unrecorded(canonical: str) -> RawTrialSource | None:
-    del canonical  # an export names its trials itself: a schedule row it lacks is an error
+def _no_unrecorded(written: str) -> RawTrialSource | None:
+    del written  # an export names its trials itself: a schedule row it lacks is an error
     return None
 
 
