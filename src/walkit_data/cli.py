@@ -1,7 +1,8 @@
 """The `walkit-data` command line: a thin typer app; each stage registers its commands.
 
 Exit status: 0 all ok; 1 some trials failed, an input is invalid or the disk refused a write;
-2 usage (bad options, an input path that does not exist, an output folder refused); 130 Ctrl-C.
+2 usage (bad options, an input path that does not exist or is another stage's folder, split
+subjects the input lacks, an output folder refused); 130 Ctrl-C.
 """
 
 from __future__ import annotations

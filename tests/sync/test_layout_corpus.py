@@ -546,6 +546,15 @@ def case_character_classes(tmp: Path) -> None:
     _refused(_run(tmp / "raw", layout), r"missing video: no file matches \[!Gg\]ait_rgb_\?\.avi")
 
 
+def case_layout_file_with_bom(tmp: Path) -> None:
+    folder, truth = _export(tmp / "raw")
+    _rename(folder / "T01", "gait_rgb.avi", "lower.avi")
+    layout = tmp / "layout.toml"
+    layout.write_bytes(b"\xef\xbb\xbf" + b'video = "lower.avi"\r\n')  # Notepad's UTF-8
+    frames = _run(tmp / "raw", layout).frames()
+    assert frames["t_ns"].tolist() == truth["T01"].rgb_stamps_ns.tolist()
+
+
 def _schedule_format(outcome: Outcome) -> str:
     formats = outcome.sync_json()["text_formats"]
     assert isinstance(formats, dict)

@@ -46,6 +46,10 @@ def label_qc_command(
     scheduler: Scheduler = None,
 ) -> None:
     """Label every synced trial (JOY, VEL, Xsens, final) and write the QC report."""
+    if thresholds is not None:  # a bad option file is named before the input is judged
+        from walkit_data.labelling.qc import load_thresholds
+
+        load_thresholds(thresholds)
     require_input(synced, FolderKind.SYNCED, stage="label-qc")
     from rich.console import Console
     from rich.markup import escape

@@ -1042,7 +1042,8 @@ def resolve_layout(raw: Path, export_layout: Path | None) -> ExportLayout:
     if export_layout is None:
         return layout
     try:
-        document = tomllib.loads(Path(export_layout).read_text(encoding="utf-8"))
+        # utf-8-sig: a layout file saved by Notepad starts with a byte order mark
+        document = tomllib.loads(Path(export_layout).read_text(encoding="utf-8-sig"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise SyncError(f"cannot read the export layout: {exc}", path=export_layout) from exc
     table = document.get("export", document)

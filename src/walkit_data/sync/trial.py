@@ -68,7 +68,8 @@ class AcquisitionConfig:
         if not path.exists():
             return cls()
         try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
+            # utf-8-sig: a lab's acquisition.toml saved by Notepad starts with a byte order mark
+            data = tomllib.loads(path.read_text(encoding="utf-8-sig"))
         except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise SyncError(f"cannot read acquisition file: {exc}", path=path) from exc
         try:
