@@ -7,8 +7,8 @@ writes a BOM into a stamps .txt. Each is read as meant, and the choice made is k
 
 Detection, in order: the encoding (a UTF-8 or UTF-16 byte order mark, else UTF-8, else the
 Windows code page 1252 that Excel's plain "CSV" uses); the line ends; for a table, the separator
-that splits its header row into the most columns (`,`, `;`, tab); then decimal commas, accepted
-only where `,` is not the separator.
+that splits its header row into the most columns (`,`, `;`, tab); then decimal commas in the
+numeric columns.
 """
 
 from __future__ import annotations
@@ -56,7 +56,8 @@ def decode(data: bytes) -> tuple[str, str, str]:
     """
     for bom, codec, name in _BOMS:
         if data.startswith(bom):
-            text = data[len(bom) :].decode(codec, errors="replace")
+            # lstrip: a file a tool re-saved may carry the mark twice
+            text = data[len(bom) :].decode(codec, errors="replace").lstrip("\ufeff")
             return text, name, _line_ends(text)
     try:
         text, name = data.decode("utf-8"), "UTF-8"
@@ -80,7 +81,8 @@ def read_table(
     """The rows of a CSV-like table (header row first) and how it was read.
 
     Header names are stripped and lower-cased; cells are stripped; blank rows are dropped. In
-    the `numeric` columns a decimal comma (`1,5`) reads as `1.5` when `,` is not the separator.
+    the `numeric` columns a decimal comma (`1,5`; quoted where `,` is the separator) reads as
+    `1.5`.
 
     Args:
         data: the file's bytes.
@@ -102,13 +104,12 @@ def read_table(
     rows = [dict(zip(names, row, strict=False)) for _, row in table[1:]]
     lines = [number for number, _ in table[1:]]
     comma = False
-    if separator != ",":
-        for row in rows:
-            for column in numeric:
-                value = row.get(column, "")
-                if _DECIMAL_COMMA.fullmatch(value):
-                    row[column] = value.replace(",", ".")
-                    comma = True
+    for row in rows:  # a comma inside a cell of a ','-separated file was quoted: a decimal too
+        for column in numeric:
+            value = row.get(column, "")
+            if _DECIMAL_COMMA.fullmatch(value):
+                row[column] = value.replace(",", ".")
+                comma = True
     found = TextFormat(encoding, line_ends, _SEPARATORS[separator], "comma" if comma else "point")
     return rows, lines, found
 
