@@ -117,6 +117,10 @@ WRONG_STAGE = [
     (["review", "{root}/raw"],
      "{root}/raw/ is a raw acquisition (simulate); review reads a synced folder: "
      "run `walkit-data sync {root}/raw/ --out {root}/synced/` first"),
+    (["review", "{root}/synced", "--reports", "{root}/raw"],
+     "{root}/raw/ is a raw acquisition (simulate); review --reports reads a QC report folder: "
+     "run `walkit-data sync {root}/raw/ --out {root}/synced/`, then "
+     "`walkit-data label-qc {root}/synced/ --out {root}/reports/` first"),
     (["label-qc", "{root}/synced/S01/T01", "--out", "{out}"],
      "{root}/synced/S01/T01/ lies inside {root}/synced/, a synced folder (sync); label-qc "
      "reads the whole folder: pass {root}/synced/"),

@@ -114,4 +114,6 @@ def review_callback(
         return
     # Checked here, not as the option's callback: a subcommand does not need synced/.
     require_input(synced, FolderKind.SYNCED, stage="review")
+    if reports.exists():  # optional: without it the queue shows no verdicts
+        require_input(reports, FolderKind.REPORTS, stage="review --reports")
     serve(synced, reports, port=port, host=host)
