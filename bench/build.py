@@ -16,8 +16,9 @@ In one run, over one simulated subject (protocol walkit-640x480, made first, not
 - PNG encoders on a sample of the frames: speed, size, and whether cv2 and Pillow decode them
   to the same pixels (candidates not installed are skipped).
 
-Subject 1 is a train subject (build-balanced's defaults): its balanced frames and those around
-every label change (transitions/, some frames in both).
+Subject 1 is a train subject (no test or validation subject asked: the study's 5, 8, 11, 15 are
+not in a one-subject acquisition): its balanced frames and those around every label change
+(transitions/, some frames in both).
 Wall seconds on a shared machine move with its load (recorded); CPU seconds show the work.
 
 Run: .venv/bin/python bench/build.py [--trials K] [--work DIR] [--peer-src DIR]
@@ -44,14 +45,14 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out" / "build.json"
 PROTOCOL = ROOT / "src" / "walkit_data" / "protocols" / "walkit-640x480.toml"
-BUILD_ARGS = ["--no-progress"]
+BUILD_ARGS = ["--no-progress", "--test-subjects", "", "--val-subjects", ""]
 COMPRESSION = 1  # build-balanced's default --png-compression
 
 
 def _options() -> Any:
     from walkit_data.dataset.options import BuildOptions
 
-    return BuildOptions()
+    return BuildOptions(test_subjects=(), val_subjects=())
 
 
 def _make_synced(work: Path, trials: int) -> Path:

@@ -54,11 +54,24 @@ def _trials(synced: Path) -> int:
     return sum(1 for entry in read_synced_index(synced) if entry.status == "ok")
 
 
+def _split_args(synced: Path) -> list[str]:
+    """The study's split where synced/ has its subjects (15 of them), else every subject trains
+    (what build-balanced did, unasked, before absent split subjects were refused)."""
+    from walkit_data.contracts import DEFAULT_TEST_SUBJECTS, DEFAULT_VAL_SUBJECTS
+    from walkit_data.sync.files import read_synced_index
+
+    present = {int(entry.subject[1:]) for entry in read_synced_index(synced)}
+    if present >= {*DEFAULT_TEST_SUBJECTS, *DEFAULT_VAL_SUBJECTS}:
+        return []
+    return ["--test-subjects", "", "--val-subjects", ""]
+
+
 def _build(synced: Path, out: Path, src: Path) -> dict[str, Any]:
     shutil.rmtree(out, ignore_errors=True)
     env = {**os.environ, "PYTHONPATH": str(src)}
     command = [sys.executable, "-c", "from walkit_data.cli import main; main()", "build-balanced",
-               str(synced), "--out", str(out), "--jobs", "2", "--no-progress"]  # fmt: skip
+               str(synced), "--out", str(out), "--jobs", "2", "--no-progress",
+               *_split_args(synced)]  # fmt: skip
     started = time.perf_counter()
     process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     peaks = {"main": 0.0, "worker": 0.0}

@@ -27,15 +27,16 @@ from .frame_faults import corrupt_bag_frame
 
 pytestmark = pytest.mark.slow
 
-# Both subjects train, no untrimmed trials: 4 sequences per subject, a few seconds per build.
+# Both subjects train (no test or validation subject asked), no untrimmed trials: 4 sequences
+# per subject, a few seconds per build.
 BUILD = [
     "--no-untrimmed",
     "--transitions-s",
     "0",
     "--test-subjects",
-    "9",
+    "",
     "--val-subjects",
-    "8",
+    "",
     "-j",
     "2",
 ]
