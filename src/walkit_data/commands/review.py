@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 
 from walkit_data.commands.export import export_app
-from walkit_data.review.cli_serve import ReviewGroup, review_callback
+from walkit_data.review.cli_serve import ReviewGroup, review_callback, who
 from walkit_data.stage_inputs import FolderKind, require_input
 
 review_app = typer.Typer(
@@ -33,7 +33,12 @@ _ELAN_IN = typer.Argument(
     Path("elan"),
     help="The ELAN folder (from `walkit-data export elan`).",
 )
-_AUTHOR = typer.Option(None, "--author", help="Who moved the boundaries (default: EAF AUTHOR).")
+_AUTHOR = typer.Option(
+    None,
+    "--author",
+    help="Who moved the boundaries (default: the EAF's AUTHOR where a person set one, else your "
+    "user name).",
+)
 _NOTE = typer.Option("", "--note", help="A note for every imported correction.")
 
 
@@ -53,7 +58,7 @@ def import_elan_command(
     require_input(synced, FolderKind.SYNCED, stage="review import-elan")
     from walkit_data.review.elan import import_elan
 
-    summary = import_elan(elan, synced, author=author, note=note)
+    summary = import_elan(elan, synced, author=author, fallback_author=who(author), note=note)
     typer.echo(
         f"import-elan: {len(summary.trials)} trials read, {summary.corrections} corrections "
         f"saved, {len(summary.errors)} failed"
