@@ -138,7 +138,9 @@ def _stages(raw: Path, root: Path, jobs: int) -> dict[str, float]:
     seconds["label_qc_s"] = time.perf_counter() - started
     started = time.perf_counter()
     everyone_trains = BuildOptions(test_subjects=(), val_subjects=())
-    build_balanced(synced, root / "dataset", options=everyone_trains, jobs=jobs, show_progress=False)
+    build_balanced(
+        synced, root / "dataset", options=everyone_trains, jobs=jobs, show_progress=False
+    )
     seconds["build_s"] = time.perf_counter() - started
     return seconds
 
