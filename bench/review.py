@@ -26,8 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 PROTOCOL = """\
 extends = "walkit"
-name = "walkit-review-480"
-description = "demo circuits, 480x480 camera, 20 s standing (review benchmark)"
+name = "walkit-review-640x480"
+description = "demo circuits, 640x480 camera (the real one), 20 s standing (review benchmark)"
 repetitions = 1
 speeds_mps = [0.7]
 
@@ -36,7 +36,7 @@ standing_before_s = 20.0
 standing_after_s = 20.0
 
 [camera]
-width = 480
+width = 640
 height = 480
 """
 
@@ -47,7 +47,7 @@ def _prepare(out: Path) -> tuple[Path, Path]:
     from walkit_data.sync import sync_acquisition
 
     out.mkdir(parents=True, exist_ok=True)
-    protocol = out / "review480.toml"
+    protocol = out / "review640x480.toml"
     protocol.write_text(PROTOCOL, encoding="utf-8")
     simulate(out / "raw", subjects=1, seed=5, protocol_path=protocol, trials=1)
     sync_acquisition(out / "raw", out / "synced")

@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
+from walkit_data import palette
 from walkit_data.contracts import NS_PER_S
 
 if TYPE_CHECKING:
@@ -321,4 +322,4 @@ def shade_intervals(axes: Sequence[object], transitions: pd.DataFrame, t0_ns: in
             continue
         lo, hi = (bound[0] - t0_ns) / NS_PER_S, (bound[1] - t0_ns) / NS_PER_S
         for ax in axes:
-            ax.axvspan(lo, hi, color="#999999", alpha=0.25, lw=0)  # type: ignore[attr-defined]
+            ax.axvspan(lo, hi, color=palette.BAND.hex, alpha=0.25, lw=0)  # type: ignore[attr-defined]

@@ -84,6 +84,24 @@ def values_at(t_ns: IntArray, values: FloatArray, at_ns: IntArray) -> FloatArray
     )
 
 
+HEADING_RATE_SMOOTHING_S = 0.25  # moving average of the yaw rate the report and review page show
+
+
+def heading_rate(heading: FloatArray, t_s: FloatArray) -> FloatArray:
+    """The heading's rate of change (rad/s), smoothed by a 0.25 s moving average.
+
+    Args:
+        heading: (n,) unwrapped heading (rad), e.g. `pelvis_heading`.
+        t_s: (n,) its sample times in seconds (any origin).
+
+    Returns:
+        (n,) the smoothed rate: what the QC report's timeline and the review page plot.
+    """
+    rate = np.gradient(heading, t_s)
+    k = max(1, round(HEADING_RATE_SMOOTHING_S / max(float(np.median(np.diff(t_s))), 1e-3)))
+    return np.asarray(np.convolve(rate, np.ones(k) / k, mode="same"), np.float64)
+
+
 @dataclass(frozen=True)
 class StepTurn:
     """The turn as the heading at each heel strike shows it."""

@@ -13,19 +13,13 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from matplotlib.ticker import FixedLocator, MaxNLocator
 
-from walkit_data.contracts import CLASS_NAMES, CONTACT_COLUMNS, NS_PER_S
-from walkit_data.labelling import intervals
+from walkit_data import palette
+from walkit_data.contracts import CLASS_NAMES, CONTACT_COLUMNS, NO_LABEL, NS_PER_S
+from walkit_data.labelling import intervals, kinematics
 from walkit_data.labelling.labels import TrialLabels
 from walkit_data.labelling.sources import LabelSource
 from walkit_data.labelling.trial import SyncedTrial
 
-CLASS_COLOURS: dict[int, str] = {
-    -1: "#d0d0d0",
-    0: "#4c72b0",
-    1: "#55a868",
-    2: "#dd8452",
-    3: "#c44e52",
-}
 ORIGIN_COLOURS: dict[str, str] = {
     LabelSource.XSENS: "#222222",
     LabelSource.XSENS_RULE: "#555555",
@@ -73,15 +67,14 @@ def plot_timeline(trial: SyncedTrial, labels: TrialLabels, path: Path) -> None:
     axes = _layout(fig, ts, dt)
     _draw_label_bands(axes[0], labels, ts, dt)
     _draw_contacts(axes[1], trial, labels, sec)
-    _draw_speeds(axes[2], ts, trial, "v", "#4c72b0", "v (m/s)")
-    _draw_speeds(axes[3], ts, trial, "w", "#dd8452", "w (rad/s)")
+    _draw_speeds(axes[2], ts, trial, "v", palette.TRACES["v"].hex, "v (m/s)")
+    _draw_speeds(axes[3], ts, trial, "w", palette.TRACES["w"].hex, "w (rad/s)")
     xs = trial.xsens
     if labels.heading is not None and xs is not None and len(xs) > 2:
         tx = sec(xs["t_ns"].to_numpy(np.int64))
-        rate = np.gradient(labels.heading, tx)
-        k = max(1, round(0.25 / max(float(np.median(np.diff(tx))), 1e-3)))
-        rate = np.convolve(rate, np.ones(k) / k, mode="same")
-        axes[3].plot(tx, rate, color="#8172b2", lw=0.8, label="pelvis yaw rate")
+        rate = kinematics.heading_rate(labels.heading, tx)
+        yaw_colour = palette.TRACES["yaw_rate"].hex
+        axes[3].plot(tx, rate, color=yaw_colour, lw=0.8, label="pelvis yaw rate")
     axes[3].set_ylabel("w (rad/s)")
     axes[3].set_xlabel("time since the first frame (s)")
     axes[3].legend(fontsize=7, loc="upper right", frameon=False)
@@ -131,10 +124,11 @@ def _draw_label_bands(
             end = ts[e - 1] + dt
             bars.setdefault(v, []).append((float(ts[s]), float(end - ts[s])))
         for v, spans in bars.items():
-            ax.broken_barh(spans, (row + 0.1, 0.8), facecolors=CLASS_COLOURS.get(v, "#999999"))
+            ax.broken_barh(spans, (row + 0.1, 0.8), facecolors=palette.class_hex(v))
     ax.set_yticks([i + 0.5 for i in range(len(_STREAMS))], [n for _, n in _STREAMS])
     ax.set_ylim(0, len(_STREAMS))
-    handles = [Rectangle((0, 0), 1, 1, color=CLASS_COLOURS[c]) for c in (0, 1, 2, 3, -1)]
+    classes = [*range(len(CLASS_NAMES)), NO_LABEL]
+    handles = [Rectangle((0, 0), 1, 1, color=palette.class_hex(c)) for c in classes]
     ax.legend(
         handles,
         [*CLASS_NAMES, "none"],
@@ -157,10 +151,11 @@ def _draw_contacts(ax: Axes, trial: SyncedTrial, labels: TrialLabels, sec: _Seco
             spans = [
                 (float(tx[s]), float(tx[e - 1] + dx - tx[s])) for s, e, v in _runs(values) if v == 1
             ]
-            ax.broken_barh(spans, (3 - row + 0.15, 0.7), facecolors="#333333")
+            ax.broken_barh(spans, (3 - row + 0.15, 0.7), facecolors=palette.CONTACT.hex)
         d = labels.dropouts
         for a, b in zip(d.get("start_ns", []), d.get("end_ns", []), strict=True):
-            ax.axvspan(float(sec(int(a))), float(sec(int(b))), color="#ff4d4d", alpha=0.35, lw=0)
+            span = (float(sec(int(a))), float(sec(int(b))))
+            ax.axvspan(*span, color=palette.DROPOUT.hex, alpha=0.35, lw=0)
     else:
         ax.text(0.5, 0.5, "no Xsens recording", transform=ax.transAxes, ha="center")
     ax.set_yticks([3.5, 2.5, 1.5, 0.5], list(CONTACT_COLUMNS))

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from walkit_data import palette
 from walkit_data.atomic import write_json, write_text
 from walkit_data.contracts import SCHEMA_VERSION
 
@@ -362,8 +363,8 @@ synced folder <code>{_e(record.get("synced_dir"))}</code></p>
 {_review_section(record.get("review"))}
 <h2>Timeline</h2>
 {img}
-<p class="muted">Bands: final, Xsens, VEL, JOY labels (STOP blue, WALK green, TR orange, TL red,
-grey = no label). Raster: foot contacts lh lt rh rt at 60 Hz, dropouts shaded red. Vertical lines:
+<p class="muted">Bands: final, Xsens, VEL, JOY labels ({palette.class_caption()}).
+Raster: foot contacts lh lt rh rt at 60 Hz, dropouts shaded red. Vertical lines:
 final transitions, labelled with their origin, each in a grey band: its 95 % interval (the error
 of its origin, widened where JOY or the walker's motion contradicts it; no balanced frame is
 taken inside it); triangles: JOY presses.</p>

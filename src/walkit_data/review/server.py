@@ -45,6 +45,7 @@ from walkit_data.contracts import (
 )
 from walkit_data.errors import WalkitError
 from walkit_data.labelling.files import read_labels, read_transitions
+from walkit_data.palette import palette_json
 from walkit_data.review.corrections import (
     Review,
     ReviewError,
@@ -55,6 +56,7 @@ from walkit_data.review.corrections import (
     save_review,
 )
 from walkit_data.review.frames import FrameError, FrameKind, FrameStore
+from walkit_data.review.traces import pelvis_yaw_rate
 from walkit_data.sync.files import read_checked_parquet, read_synced_index
 
 TOKEN_HEADER: Final = "X-Walkit-Token"
@@ -250,6 +252,8 @@ class ReviewSite:
             "transitions": transitions,
             "contacts": {c: _ints(frames[c]) for c in CONTACT_COLUMNS if c in frames},
             "signals": {s: _floats(frames[s]) for s in _SIGNALS if s in frames},
+            "yaw_rate": pelvis_yaw_rate(trial_dir, name, _ints(frames["t_ns"])),
+            "palette": palette_json(),
             "review": big_ints(review_payload(review)),
             "author": self.author,
             "token_required": self.token is not None,
