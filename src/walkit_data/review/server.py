@@ -23,6 +23,7 @@ import json
 import mimetypes
 import re
 import secrets
+import sys
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -483,6 +484,13 @@ class ReviewHTTPServer(ThreadingHTTPServer):
     """The threading server with the site it serves."""
 
     daemon_threads = True
+
+    def handle_error(self, request: Any, client_address: Any) -> None:
+        # A browser that drops a keep-alive connection (a reload cancels the page's frame
+        # prefetches) is no error; anything else still prints its traceback.
+        if isinstance(sys.exc_info()[1], ConnectionError):
+            return
+        super().handle_error(request, client_address)
 
     def __init__(
         self, address: tuple[str, int], site: ReviewSite, *, verbose: bool = False
