@@ -23,6 +23,7 @@ import json
 import mimetypes
 import re
 import secrets
+import socket
 import sys
 import threading
 from collections.abc import Iterator
@@ -362,6 +363,12 @@ class ReviewHandler(BaseHTTPRequestHandler):
 
     server: ReviewHTTPServer
     protocol_version = "HTTP/1.1"
+
+    def setup(self) -> None:
+        super().setup()
+        # Headers and body leave in two writes: with Nagle's algorithm the body's last segment
+        # waits for the client's delayed ACK of the headers (~40 ms a frame on keep-alive).
+        self.connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
     def log_message(self, format: str, *args: Any) -> None:
         if self.server.verbose:
