@@ -133,6 +133,8 @@ const state = {
   saving: false,
   queue: { previous: null, next: null },
   labelsCache: null,
+  readoutKey: "",
+  revision: 0, // counts edits and loads: the timeline's static layer is redrawn on a change
   scales: {},
 };
 
@@ -387,10 +389,13 @@ function updateReadout() {
     chip(row, value ?? labels[state.frame]);
     if (value !== null && value !== labels[state.frame]) cell(row, "edited (not in labels.parquet yet)", "muted");
   }
-  const box = document.getElementById("selected");
-  box.replaceChildren();
   const item = state.final[state.selected];
   document.getElementById("restore").disabled = !item || item.t === item.original;
+  const key = `${state.selected}|${state.revision}`;
+  if (key === state.readoutKey) return; // the selected transition's table is as it was
+  state.readoutKey = key;
+  const box = document.getElementById("selected");
+  box.replaceChildren();
   if (!item) {
     box.textContent = "no final transition";
     return;
@@ -602,12 +607,16 @@ function drawContactsRow(ctx, geo, row, lo, hi) {
     const values = contacts[name];
     if (!values) return;
     const y = row.y + k * sub + 1;
-    for (let i = lo; i <= hi; i++) {
-      if (values[i] !== 1 && values[i] !== -1) continue;
-      const x0 = geo.x(times[i]);
-      // On the ground: the contact colour; unknown (-1): the dropout colour, light.
-      ctx.fillStyle = values[i] === 1 ? state.palette.contact : `${state.palette.dropout}59`;
-      ctx.fillRect(x0, y, Math.max(1, geo.x(frameEnd(i)) - x0), sub - 2);
+    let start = lo;
+    for (let i = lo + 1; i <= hi + 1; i++) {
+      if (i <= hi && values[i] === values[start]) continue;
+      if (values[start] === 1 || values[start] === -1) {
+        const x0 = geo.x(times[start]);
+        // On the ground: the contact colour; unknown (-1): the dropout colour, light.
+        ctx.fillStyle = values[start] === 1 ? state.palette.contact : `${state.palette.dropout}59`;
+        ctx.fillRect(x0, y, Math.max(1, geo.x(frameEnd(i - 1)) - x0), sub - 2);
+      }
+      start = i;
     }
   });
 }
@@ -766,13 +775,15 @@ function drawOverview(ctx, geo) {
   ctx.strokeStyle = "#000000";
   ctx.lineWidth = 1.5;
   ctx.strokeRect(x0, o.y - 1, Math.max(2, x1 - x0), o.h + 2);
-  const cursor = geo.fullX(state.data.t_ns[state.frame]);
-  ctx.fillStyle = CURSOR_COLOUR;
-  ctx.fillRect(cursor - 1, o.y - 2, 2, o.h + 4);
   ctx.lineWidth = 1;
 }
 
+const staticLayer = { canvas: null, key: "" };
+
 function draw() {
+  // The timeline is drawn in two layers: everything but the cursor into an offscreen canvas,
+  // redrawn only when the view, the edits, the selection or a drag change; on top, the cursor.
+  // Stepping through frames then costs a copy and two lines.
   if (!state.data) return;
   const canvas = document.getElementById("timeline");
   const geo = layout(canvas);
@@ -784,8 +795,41 @@ function draw() {
     canvas.width = width;
     canvas.height = height;
   }
+  if (!staticLayer.canvas) staticLayer.canvas = document.createElement("canvas");
+  const layer = staticLayer.canvas;
+  const press = state.pointer;
+  const dragKey = press && press.mode === "boundary" && press.moved ? `${press.k}@${press.t}` : "";
+  const key = [width, height, ratio, state.view.t0, state.view.t1, state.revision, state.selected, dragKey].join("|");
+  if (staticLayer.key !== key) {
+    layer.width = width;
+    layer.height = height;
+    const layerCtx = layer.getContext("2d");
+    layerCtx.setTransform(ratio, 0, 0, ratio, 0, 0);
+    drawStatic(layerCtx, geo);
+    staticLayer.key = key;
+  }
   const ctx = canvas.getContext("2d");
+  ctx.setTransform(1, 0, 0, 1, 0, 0);
+  ctx.clearRect(0, 0, width, height);
+  ctx.drawImage(layer, 0, 0);
   ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
+  const t = state.data.t_ns[state.frame];
+  ctx.fillStyle = CURSOR_COLOUR;
+  const overviewX = geo.fullX(t);
+  ctx.fillRect(overviewX - 1, geo.overview.y - 2, 2, geo.overview.h + 4);
+  const x = geo.x(t);
+  if (x >= geo.left && x <= geo.right + 1) {
+    ctx.strokeStyle = CURSOR_COLOUR;
+    ctx.lineWidth = 1.5;
+    ctx.beginPath();
+    ctx.moveTo(Math.round(x) + 0.5, geo.handles.y);
+    ctx.lineTo(Math.round(x) + 0.5, geo.axis.y + 6);
+    ctx.stroke();
+    ctx.lineWidth = 1;
+  }
+}
+
+function drawStatic(ctx, geo) {
   ctx.clearRect(0, 0, geo.width, geo.height);
   ctx.font = "11px system-ui, sans-serif";
   ctx.textAlign = "left";
@@ -807,14 +851,6 @@ function draw() {
   }
   drawFrameGrid(ctx, geo, lo, hi);
   drawTransitions(ctx, geo);
-  const cursor = Math.round(geo.x(state.data.t_ns[state.frame])) + 0.5;
-  ctx.strokeStyle = CURSOR_COLOUR;
-  ctx.lineWidth = 1.5;
-  ctx.beginPath();
-  ctx.moveTo(cursor, geo.handles.y);
-  ctx.lineTo(cursor, geo.axis.y + 6);
-  ctx.stroke();
-  ctx.lineWidth = 1;
   drawAxis(ctx, geo, lo, hi);
   ctx.restore();
   // Row names in the gutter, signal scales beside them.
@@ -850,12 +886,12 @@ function minSpan() {
   return (geo.plotWidth / MAX_PX_PER_FRAME) * state.period;
 }
 
-function setView(t0, span) {
+function setView(t0, span, redraw = true) {
   const full = fullView();
   const width = Math.max(minSpan(), Math.min(full.t1 - full.t0, span));
   const start = Math.max(full.t0, Math.min(full.t1 - width, t0));
   state.view = { t0: start, t1: start + width };
-  draw();
+  if (redraw) draw();
 }
 
 function zoomAround(factor, anchor) {
@@ -882,8 +918,8 @@ function pan(pixels) {
 function keepInView(t) {
   const view = state.view;
   const span = view.t1 - view.t0;
-  if (t < view.t0) setView(t - 0.9 * span, span);
-  else if (t >= view.t1) setView(t - 0.1 * span, span);
+  if (t < view.t0) setView(t - 0.9 * span, span, false);
+  else if (t >= view.t1) setView(t - 0.1 * span, span, false);
 }
 
 // ---- review page: edits, undo, the unsaved-changes guard ---------------------------------
@@ -935,6 +971,7 @@ function correctionNote(index) {
 function changed() {
   // After any edit: labels, the corrections list, buttons, the timeline.
   state.labelsCache = null;
+  state.revision++;
   showReviewState();
   updateHistoryButtons();
   updateDirty();
@@ -1177,7 +1214,7 @@ function togglePlay() {
   const now = performance.now();
   state.playing = {
     started: now, clock: now, last: now, t: state.data.t_ns[state.frame],
-    speed: state.speed, shown: 0, stalls: 0, request: 0,
+    speed: state.speed, shown: 0, stalls: 0, waiting: false, request: 0,
   };
   button.textContent = "❚❚ pause";
   schedulePrefetch(state.frame);
@@ -1200,9 +1237,11 @@ function playTick(now) {
     if (frameDecoded(target)) {
       showFrame(target);
       p.shown++;
+      p.waiting = false;
     } else {
       p.t = times[next]; // wait here
-      p.stalls++;
+      if (!p.waiting) p.stalls++;
+      p.waiting = true;
       frameEntry(next, "rgb");
       frameEntry(next, "depth");
     }
@@ -1444,6 +1483,7 @@ function applyTrial(body) {
   });
   state.selected = Math.min(state.selected, Math.max(0, state.final.length - 1));
   state.labelsCache = null;
+  state.revision++;
   state.scales = {};
   markSaved();
 }
