@@ -3,9 +3,12 @@
 // JavaScript number); absolute times for review.json are rebuilt with BigInt.
 "use strict";
 
-const PREFETCH_AHEAD = 45; // frames fetched and decoded ahead of the cursor (1.5 s at 30/s)
-const PREFETCH_BEHIND = 15;
-const PLAYBACK_AHEAD = 90;
+// The server reads each trial's camera in one pass, forwards: the page asks for frames in an
+// order that keeps it there (ahead within the server's 60 frames of read-on, the few behind
+// the cursor farthest first, so that they take one new pass, not one each).
+const PREFETCH_AHEAD = 40; // frames fetched and decoded ahead of the cursor (1.3 s at 30/s)
+const PREFETCH_BEHIND = 10;
+const PREFETCH_FIRST = 10; // the nearest frames ahead come before those behind
 const PREFETCH_INFLIGHT = 4; // requests at once (the browser opens 6 connections per server)
 const KEEP_DECODED = 160; // frames kept decoded (both images; about 2.4 MB a frame at 640x480)
 const DRAG_THRESHOLD_PX = 4; // a press that moves less is a click: it selects, never moves
@@ -269,13 +272,13 @@ function frameDecoded(index) {
 
 function schedulePrefetch(center) {
   const count = state.data.t_ns.length;
-  const ahead = state.playing ? PLAYBACK_AHEAD : PREFETCH_AHEAD;
   const wanted = [];
-  for (let d = 1; d <= ahead; d++) {
-    if (center + d < count) wanted.push(center + d);
-    if (d <= PREFETCH_BEHIND && center - d >= 0) wanted.push(center - d);
-  }
-  prefetch.wanted = wanted.filter((index) => !KINDS.every((kind) => frameCache.has(`${kind}:${index}`)));
+  for (let d = 1; d <= PREFETCH_FIRST; d++) wanted.push(center + d);
+  if (!state.playing) for (let d = PREFETCH_BEHIND; d >= 1; d--) wanted.push(center - d);
+  for (let d = PREFETCH_FIRST + 1; d <= PREFETCH_AHEAD; d++) wanted.push(center + d);
+  prefetch.wanted = wanted.filter(
+    (index) => index >= 0 && index < count && !KINDS.every((kind) => frameCache.has(`${kind}:${index}`)),
+  );
   pumpPrefetch();
 }
 
