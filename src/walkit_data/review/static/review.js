@@ -42,12 +42,8 @@ function configToken() {
 }
 
 function token() {
-  const fromConfig = configToken();
-  if (fromConfig) return fromConfig;
-  const fromHash = new URLSearchParams(location.hash.slice(1)).get("token");
-  if (fromHash) sessionStorage.setItem("walkit-token", fromHash);
-  const field = document.getElementById("token");
-  return (field && field.value) || sessionStorage.getItem("walkit-token") || "";
+  // This run's token: the server writes it into its own pages (no other site can read them).
+  return configToken();
 }
 
 function authHeaders(headers = {}) {
@@ -123,7 +119,11 @@ const state = {
   speed: 1,
   selected: 0,
   final: [], // final transitions as shown: {index, from_label, to_label, t, original, band}
-  corrections: new Map(), // index -> correction (t_ns/previous_t_ns as BigInt)
+  // review.json's corrections: `saved` is the history as loaded or last saved, every one in
+  // order and never changed here; `corrections` holds the unsaved one per transition (index ->
+  // correction), appended to the history on save. t_ns/previous_t_ns are BigInt.
+  saved: [],
+  corrections: new Map(),
   status: "pending",
   version: 0,
   undo: [], // moves since the last save: {before, after (snapshots), move: {index, t}}
@@ -941,13 +941,14 @@ function restoreSnapshot(snap) {
   state.corrections = structuredClone(snap.corrections);
 }
 
-function recordCorrection(item, t) {
-  // Keep the review's correction of `item` in step with its new time (relative ns). A move back
-  // to where the transition was before this correction leaves no correction.
+function recordCorrection(item, before, t) {
+  // Keep this transition's unsaved correction in step with its new time `t` (relative ns; it
+  // was at `before`). The correction starts where the last save left the transition; a move
+  // back there leaves no correction. The saved history (state.saved) is never changed here.
   const t0 = BigInt(state.data.t0_ns);
   const existing = state.corrections.get(item.index);
   const noteField = document.getElementById("change-note");
-  const previous = existing ? existing.previous_t_ns : BigInt(item.t_abs_ns);
+  const previous = existing ? existing.previous_t_ns : t0 + BigInt(before);
   const tNs = t0 + BigInt(t);
   if (tNs === previous) {
     state.corrections.delete(item.index);
@@ -994,8 +995,9 @@ function setTransitionTime(k, t, what) {
     return "refused";
   }
   const snap = snapshot();
+  const was = item.t;
   item.t = t;
-  recordCorrection(item, t);
+  recordCorrection(item, was, t);
   state.undo.push({ before: snap, after: snapshot(), move: { index: item.index, t } });
   state.redo = [];
   if (what) showMessage(`transition ${item.index} ${what} (not saved)`);
@@ -1094,13 +1096,22 @@ function showReviewState() {
   status.className = `status ${state.status}`;
   const list = document.getElementById("changes");
   list.replaceChildren();
+  const describe = (c) => {
+    const moved = Number(c.t_ns - c.previous_t_ns) / 1e6;
+    return `transition ${c.index} (${data().classes[c.from_label]}→` +
+      `${data().classes[c.to_label]}) moved ${moved.toFixed(0)} ms by ${c.author}`;
+  };
+  for (const correction of state.saved) { // the saved history, read-only
+    const entry = document.createElement("li");
+    entry.className = "saved";
+    entry.textContent = `${describe(correction)} (saved${correction.note ? `: ${correction.note}` : ""})`;
+    list.append(entry);
+  }
   for (const item of state.final) {
     const correction = state.corrections.get(item.index);
     if (!correction) continue;
     const entry = document.createElement("li");
-    const moved = Number(correction.t_ns - correction.previous_t_ns) / 1e6;
-    entry.textContent = `transition ${item.index} (${data().classes[item.from_label]}→` +
-      `${data().classes[item.to_label]}) moved ${moved.toFixed(0)} ms by ${correction.author}: `;
+    entry.textContent = `${describe(correction)}: `;
     const note = document.createElement("input");
     note.value = correction.note;
     note.size = 40;
@@ -1114,8 +1125,12 @@ function showReviewState() {
 }
 
 function reviewJson() {
-  // review.json's schema with int64 times written as JSON integers, not JavaScript numbers.
-  const corrections = [...state.corrections.values()].sort((a, b) => a.index - b.index);
+  // review.json's schema with int64 times written as JSON integers, not JavaScript numbers:
+  // the saved history unchanged, then the new corrections (one moved back where it was is none).
+  const pending = [...state.corrections.values()]
+    .filter((c) => c.t_ns !== c.previous_t_ns)
+    .sort((a, b) => a.index - b.index);
+  const corrections = [...state.saved, ...pending];
   const text = JSON.stringify({
     schema_version: 1,
     status: state.status,
@@ -1126,9 +1141,12 @@ function reviewJson() {
   return text.replace(/"#(-?\d+)#"/g, "$1");
 }
 
+function parseCorrections(list) {
+  return list.map((c) => ({ ...c, t_ns: BigInt(c.t_ns), previous_t_ns: BigInt(c.previous_t_ns) }));
+}
+
 async function save() {
-  const headers = { "Content-Type": "application/json" };
-  if (state.data.token_required) headers["X-Walkit-Token"] = token();
+  const headers = { "Content-Type": "application/json", "X-Walkit-Token": token() };
   let response;
   let body;
   try {
@@ -1141,6 +1159,8 @@ async function save() {
   }
   if (!response.ok) return saveFailed(`not saved: ${body.error}`, response.status);
   state.version = body.version;
+  state.saved = parseCorrections(body.corrections);
+  state.corrections.clear();
   showMessage(`saved review.json (version ${body.version})`);
   showReviewState();
 }
@@ -1457,11 +1477,13 @@ function onMouse(canvas) {
 // ---- review page: loading ----------------------------------------------------------------
 
 function automaticTime(item, t0) {
-  // transitions.parquet holds the automatic time until label-qc applies a correction (origin
-  // "manual"); from then on the automatic time is the one the first correction started from.
+  // The labelling rules' time: the server's automatic_t_ns; without it (an older server),
+  // transitions.parquet's time unless label-qc applied a correction (origin "manual"), then the
+  // time the first saved correction started from.
+  if (typeof item.automatic_t_ns === "number") return item.automatic_t_ns;
   if (item.origin !== "manual") return item.t_ns;
-  const correction = state.corrections.get(item.index);
-  return correction ? Number(correction.previous_t_ns - t0) : item.t_ns;
+  const first = state.saved.find((c) => c.index === item.index);
+  return first ? Number(first.previous_t_ns - t0) : item.t_ns;
 }
 
 function applyTrial(body) {
@@ -1471,15 +1493,14 @@ function applyTrial(body) {
   document.getElementById("trial-note").value = body.review.note;
   state.status = body.review.status;
   state.version = body.review.version;
+  state.saved = parseCorrections(body.review.corrections);
   state.corrections = new Map();
-  for (const c of body.review.corrections) {
-    state.corrections.set(c.index, { ...c, t_ns: BigInt(c.t_ns), previous_t_ns: BigInt(c.previous_t_ns) });
-  }
+  const latest = new Map(state.saved.map((c) => [c.index, c])); // the last one of each
   const t0 = BigInt(body.t0_ns);
   // t: the time on the page; applied: the time labels.parquet has (label-qc's, corrections
   // included once it ran); original: the automatic time, before any person moved it.
   state.final = (body.transitions.final || []).map((item) => {
-    const correction = state.corrections.get(item.index);
+    const correction = latest.get(item.index);
     const t = correction ? Number(correction.t_ns - t0) : item.t_ns;
     const band = "t_lo_ns" in item && "t_hi_ns" in item ? [item.t_lo_ns, item.t_hi_ns] : null;
     return { ...item, t, applied: item.t_ns, original: automaticTime(item, t0), band };
@@ -1597,7 +1618,6 @@ async function showReview() {
   const verdict = document.getElementById("verdict");
   verdict.textContent = body.verdict;
   verdict.classList.add(body.verdict);
-  document.getElementById("token-field").hidden = !body.token_required || configToken() !== "";
   buildLegend();
   wirePage();
   showReviewState();
@@ -1610,6 +1630,5 @@ async function showReview() {
   loadQueueNeighbours();
 }
 
-token(); // keeps a token handed over in the URL (#token=...) for this tab's saves
 if (document.body.dataset.page === "queue") showQueue();
 else showReview();
