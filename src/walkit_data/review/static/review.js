@@ -225,13 +225,25 @@ function frameEntry(index, kind) {
   return entry;
 }
 
-function drawBitmap(kind, bitmap) {
+function drawBitmap(kind, bitmap, index) {
   const canvas = document.getElementById(kind);
   if (canvas.width !== bitmap.width || canvas.height !== bitmap.height) {
     canvas.width = bitmap.width;
     canvas.height = bitmap.height;
   }
   canvas.getContext("2d").drawImage(bitmap, 0, 0);
+  showImageState(kind, index, false);
+}
+
+function showImageState(kind, index, loading) {
+  // While a frame is on its way the previous image stays, dimmed and said to be another frame:
+  // never a picture that looks like the current frame and is not.
+  const canvas = document.getElementById(kind);
+  const caption = canvas.nextElementSibling;
+  if (!caption.dataset.name) caption.dataset.name = caption.textContent;
+  canvas.classList.toggle("loading", loading);
+  const number = state.data.frame_index[index];
+  caption.textContent = loading ? `${caption.dataset.name} · loading frame ${number}…` : `${caption.dataset.name} · frame ${number}`;
 }
 
 function paintFrame(index, pressedAt) {
@@ -243,14 +255,15 @@ function paintFrame(index, pressedAt) {
       if (pressedAt !== null) list.push(performance.now() - pressedAt);
     };
     if (entry.bitmap) {
-      drawBitmap(kind, entry.bitmap);
+      drawBitmap(kind, entry.bitmap, index);
       Promise.resolve().then(shown); // after the key's handler has drawn the timeline too
       continue;
     }
+    showImageState(kind, index, true);
     entry.promise.then(
       (bitmap) => {
         if (seq !== paintSeq[kind]) return; // a newer frame was asked for meanwhile
-        drawBitmap(kind, bitmap);
+        drawBitmap(kind, bitmap, index);
         document.getElementById("frame-error").textContent = "";
         shown();
       },
@@ -829,6 +842,15 @@ function draw() {
     ctx.lineTo(Math.round(x) + 0.5, geo.axis.y + 6);
     ctx.stroke();
     ctx.lineWidth = 1;
+    // The current frame's number on the axis, over the frame numbers there.
+    ctx.font = "bold 11px system-ui, sans-serif";
+    const text = String(state.data.frame_index[state.frame]);
+    const width = ctx.measureText(text).width + 8;
+    const left = Math.max(geo.left, Math.min(geo.right - width, x - width / 2));
+    ctx.fillRect(left, geo.axis.y + 20, width, 13);
+    ctx.fillStyle = "#ffffff";
+    ctx.fillText(text, left + 4, geo.axis.y + 31);
+    ctx.font = "11px system-ui, sans-serif";
   }
 }
 
