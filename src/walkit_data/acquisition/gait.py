@@ -88,6 +88,7 @@ class TrialGait:
     hold_delay_s: float = 0.0  # how much a hold before the turn's end delays the walker's turn
     step_back_m: float = 0.0
     step_back_lead_s: float = 0.0  # the step back starts this long before the walker moves
+    double_support: float = DOUBLE_SUPPORT  # of a step; the subject's own in a clinical trial
 
 
 @dataclass(frozen=True)
@@ -270,6 +271,7 @@ def _clinical_draws(
     )
     asymmetry = float(subject_rng.uniform(*profile.step_asymmetry))
     slow_foot = "L" if subject_rng.random() < 0.5 else "R"
+    double_support = float(subject_rng.uniform(*profile.double_support))
     hesitation = None
     if rng.random() < profile.hesitation_probability:
         where = "before" if rng.random() < 0.5 else "inside"
@@ -290,6 +292,7 @@ def _clinical_draws(
         hesitation=hesitation,
         step_back_m=step_back,
         step_back_lead_s=float(rng.uniform(2.5, 5.0)),
+        double_support=double_support,
     )
 
 
@@ -449,7 +452,7 @@ def _foot_events(
     heel_offs = np.empty(count)
     toe_offs[0] = t_heel_off + FIRST_TOE_OFF * moving[0]
     heel_offs[0] = t_heel_off
-    toe_offs[1:] = heel_strikes[:-1] + pauses[1:] + DOUBLE_SUPPORT * moving[1:]
+    toe_offs[1:] = heel_strikes[:-1] + pauses[1:] + trial.double_support * moving[1:]
     heel_offs[1:] = heel_strikes[:-1] + pauses[1:] - HEEL_OFF_BEFORE_HS * moving[:-1]
     foot_flats = heel_strikes + FOOT_FLAT * np.concatenate([moving[1:], moving[-1:]])
     return _FootEvents(feet, toe_offs, heel_offs, foot_flats)

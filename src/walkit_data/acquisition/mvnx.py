@@ -15,6 +15,7 @@ clock, so normal frame k is recorded at walker time
 from __future__ import annotations
 
 import datetime as dt
+import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -156,20 +157,161 @@ class ContactDropout:
         }
 
 
+PATIENT_ARTEFACTS: tuple[str, ...] = (
+    "shuffle",  # heel-down shuffle: the heel stays "in contact" through the step's swing
+    "toe_only",  # the heel never lands; the toe contact starts at the strike
+    "drag",  # the toe stays "in contact" through part or all of the swing
+    "lean_hold",  # the heel stays "in contact" after it rises, the user leaning on the walker
+    "long_bounce",  # a 4-12 sample bounce after a contact change
+    "stance_loss",  # a 4-12 sample loss of contact in stance
+    "swing_contact",  # a 4-12 sample false contact in swing
+)
+
+
 @dataclass
 class ContactArtefacts:
-    """Counts of the profile's contact artefacts in one export (for truth.json)."""
+    """The profile's contact artefacts in one export (for truth.json): counts, and where the
+    artefacts that outlast the labeller's debounce are (`spans`: kind, channel, first and last
+    normal frame, inclusive)."""
 
     flickers: int = 0
     false_contacts: int = 0
     slides: int = 0
+    spans: list[tuple[str, str, int, int]] = field(default_factory=list)
+
+    def add(self, kind: str, column: int, first: int, last: int) -> None:
+        self.spans.append((kind, MVNX_CHANNELS[column], int(first), int(last)))
 
     def as_dict(self) -> dict[str, int]:
-        return {
+        counts = {
             "flickers": self.flickers,
             "false_contacts": self.false_contacts,
             "slides": self.slides,
         }
+        if self.spans:
+            for kind in PATIENT_ARTEFACTS:
+                counts[kind] = sum(1 for span in self.spans if span[0] == kind)
+        return counts
+
+    def span_records(self) -> list[dict[str, object]]:
+        return [
+            {"kind": kind, "channel": channel, "first_frame": first, "last_frame": last}
+            for kind, channel, first, last in self.spans
+        ]
+
+
+MVNX_CHANNELS: tuple[str, ...] = ("lh", "lt", "rh", "rt")
+
+
+def _on_runs(channel: npt.NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """(start, end exclusive) of every run of True."""
+    padded = np.concatenate([[False], channel, [False]]).astype(np.int8)
+    edges = np.diff(padded)
+    starts: list[int] = np.flatnonzero(edges == 1).tolist()
+    ends: list[int] = np.flatnonzero(edges == -1).tolist()
+    return list(zip(starts, ends, strict=True))
+
+
+def patient_gait_artefacts(
+    contacts: npt.NDArray[np.bool_],
+    rate_hz: float,
+    profile: SimulationProfile,
+    rng: np.random.Generator,
+    counts: ContactArtefacts,
+) -> npt.NDArray[np.bool_]:
+    """How a patient's steps fool the contact detection, on the true contacts (before jitter).
+
+    Per step of each foot (a heel's swing gap, from its heel-off to its next strike): a
+    heel-down shuffle keeps the heel on through the swing; else a toe-only step keeps the heel
+    off through the next stance and lets the toe contact start at the strike; else the heel
+    may read on for `lean_hold_s` after it rises (the user leans on the walker, the foot
+    unloads slowly), never past the toe off. Per toe off: the toe may drag through
+    `drag_share` of the swing. The true events (truth.json) stay where they were.
+    """
+    out = contacts.copy()
+    for heel_col, toe_col in ((0, 1), (2, 3)):
+        heel, toe = contacts[:, heel_col], contacts[:, toe_col]
+        heel_runs = _on_runs(heel)
+        toe_runs = _on_runs(toe)
+        for (_, off), (strike, next_off) in itertools.pairwise(heel_runs):
+            draw = rng.random()
+            p_shuffle = profile.shuffle_probability
+            p_toe = p_shuffle + profile.toe_only_probability
+            p_lean = p_toe + profile.lean_hold_probability
+            if draw < p_shuffle:
+                out[off:strike, heel_col] = True
+                counts.add("shuffle", heel_col, off, strike - 1)
+            elif draw < p_toe:
+                out[strike:next_off, heel_col] = False
+                flat = [a for a, _ in toe_runs if strike <= a < next_off]
+                if flat:
+                    out[strike : flat[0], toe_col] = True
+                counts.add("toe_only", heel_col, strike, next_off - 1)
+            elif draw < p_lean:
+                toe_off = next((b for a, b in toe_runs if a < off < b), off + 1)
+                frames = round(float(rng.uniform(*profile.lean_hold_s)) * rate_hz)
+                hold = min(frames, toe_off - off - 1)
+                if hold >= 1:
+                    out[off : off + hold, heel_col] = True
+                    counts.add("lean_hold", heel_col, off, off + hold - 1)
+        for (_, off), (landing, _) in itertools.pairwise(toe_runs):
+            if rng.random() >= profile.drag_probability:
+                continue
+            frames = round(float(rng.uniform(*profile.drag_share)) * (landing - off))
+            if frames >= 1:
+                out[off : off + frames, toe_col] = True
+                counts.add("drag", toe_col, off, off + frames - 1)
+    return out
+
+
+def long_contact_errors(
+    contacts: npt.NDArray[np.int8],
+    profile: SimulationProfile,
+    rng: np.random.Generator,
+    counts: ContactArtefacts,
+) -> npt.NDArray[np.int8]:
+    """Contact errors of 4-12 samples (`long_error_frames`), longer than the debounce.
+
+    Per channel: a bounce after a contact change (1-2 samples in), a loss inside a contact run,
+    a false contact inside a no-contact run; each at least two samples from the run's ends.
+    """
+    out = contacts.copy()
+    lo, hi = profile.long_error_frames
+    for column in range(4):
+        channel = out[:, column]
+        change = np.flatnonzero(np.diff(channel) != 0) + 1
+        bounces: list[tuple[int, int]] = []
+        for at in change:
+            if rng.random() >= profile.long_bounce_probability:
+                continue
+            gap = int(rng.integers(1, 3))
+            length = int(rng.integers(lo, hi + 1))
+            a, b = int(at) + gap, int(at) + gap + length
+            if b + 3 < len(channel) and np.all(channel[at : b + 3] == channel[at]):
+                bounces.append((a, b))
+        inside: list[tuple[int, int]] = []
+        state = channel.astype(bool)
+        for value, probability in ((True, profile.stance_loss_probability),
+                                   (False, profile.swing_contact_probability)):  # fmt: skip
+            runs_of = _on_runs(state if value else ~state)
+            for start, end in runs_of:
+                if rng.random() >= probability:
+                    continue
+                length = int(rng.integers(lo, hi + 1))
+                if end - start < length + 6:
+                    continue
+                first = int(rng.integers(start + 3, end - 3 - length + 1))
+                inside.append((first, first + length))
+        for a, b in bounces:
+            if np.all(channel[a:b] == channel[a]):
+                channel[a:b] = 1 - channel[a]
+                counts.add("long_bounce", column, a, b - 1)
+        for a, b in inside:
+            if np.all(channel[max(0, a - 2) : b + 2] == channel[a]):
+                kind = "stance_loss" if channel[a] == 1 else "swing_contact"
+                channel[a:b] = 1 - channel[a]
+                counts.add(kind, column, a, b - 1)
+    return out
 
 
 def slide_toes(
@@ -325,11 +467,15 @@ def plan_recording(
     artefacts = ContactArtefacts()
     if not profile.is_default and artefact_rng is not None:
         true_contacts = slide_toes(true_contacts, rate_hz, profile, artefact_rng, artefacts)
+        true_contacts = patient_gait_artefacts(
+            true_contacts, rate_hz, profile, artefact_rng, artefacts
+        )
     contacts = np.column_stack(
         [jitter_transitions(true_contacts[:, j], rng) for j in range(4)]
     ).astype(np.int8)
     if not profile.is_default and artefact_rng is not None:
         contacts = contact_artefacts(contacts, profile, artefact_rng, artefacts)
+        contacts = long_contact_errors(contacts, profile, artefact_rng, artefacts)
     recording = XsensRecording(
         start_ns=scenario.xsens_start_ns,
         clock_ppm=scenario.xsens_clock_ppm,
@@ -530,7 +676,7 @@ def _tpose_positions(height_m: float) -> FloatArray:
         "LeftFoot": (0.0, 0.055, -0.491),
         "LeftToe": (0.09, 0.055, -0.52),
     }
-    positions = np.array([layout[name] for name in SEGMENTS]) * h
+    positions: FloatArray = np.array([layout[name] for name in SEGMENTS]) * h
     positions[:, 2] += pelvis_z
     return positions
 

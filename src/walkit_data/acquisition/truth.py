@@ -124,6 +124,8 @@ def _profile_truth(scenario: TrialScenario, recording: XsensRecording) -> dict[s
     return {
         "name": scenario.profile,
         "contact_artefacts": recording.artefacts.as_dict(),
+        # where the artefacts that outlast the debounce are (normal MVNX frames, inclusive)
+        "contact_artefact_spans": recording.artefacts.span_records(),
         "heading_disturbance_deg": None
         if disturbance is None
         else {

@@ -360,6 +360,8 @@ class _Contacts:
     heel_offs: IntArray
     heel_strikes: IntArray
     motion: bool  # foot positions fill in the events inside dropouts
+    heel_off_sources: tuple[str, ...] = ()  # per heel-off: contacts | motion
+    motion_offsets_s: dict[str, float] = field(default_factory=dict)  # contact - motion, per kind
 
 
 def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Contacts | None:
@@ -391,8 +393,18 @@ def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Con
         bad_guarded[max(0, int(s) - guard) : int(e) + guard] = True
         spans.append((int(s) - guard, int(e) + guard))
     offs = gait.heel_offs(t, contacts, bad_guarded, p.gait)
-    # Inside contact dropouts, the feet's motion still shows the events (zero-velocity detection).
+    off_sources: tuple[str, ...] = ("contacts",) * len(offs)
     motion = gait.foot_channels(list(xs.columns))
+    offsets: dict[str, float] = {}
+    if motion:
+        # One event per step of the feet's motion: artefacts that outlast the debounce go.
+        rec = gait.reconcile_with_motion(
+            t, contacts, events, gait.foot_positions(xs), bad_guarded, p.gait
+        )
+        events, offs, off_sources, offsets = (
+            rec.events, rec.heel_offs, rec.heel_off_sources, rec.offsets_s
+        )  # fmt: skip
+    # Inside contact dropouts, the feet's motion still shows the events (zero-velocity detection).
     if motion and spans:
         positions = {
             foot: xs[[f"{seg}_position_{c}" for c in "xyz"]].to_numpy(np.float64)
@@ -406,11 +418,12 @@ def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Con
             .sort_values(["t_ns", "foot", "event"], kind="stable")
             .reset_index(drop=True)
         )
-        offs = np.sort(
-            np.concatenate([offs, found.loc[found["event"] == "HO", "t_ns"].to_numpy(np.int64)])
-        )
+        found_offs = found.loc[found["event"] == "HO", "t_ns"].to_numpy(np.int64)
+        order = np.argsort(np.concatenate([offs, found_offs]), kind="stable")
+        offs = np.concatenate([offs, found_offs])[order]
+        off_sources = tuple(np.array([*off_sources, *["motion"] * len(found_offs)])[order].tolist())
     hs = np.sort(events.loc[events["event"] == "HS", "t_ns"].to_numpy(np.int64))
-    return _Contacts(t, contacts, events, dropouts, bad, offs, hs, motion)
+    return _Contacts(t, contacts, events, dropouts, bad, offs, hs, motion, off_sources, offsets)
 
 
 def _window_clean(c: _Contacts, window: tuple[int, int], guard_s: float) -> bool:
