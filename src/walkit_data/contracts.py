@@ -53,6 +53,12 @@ DEFAULT_TOPICS: Final[dict[str, str]] = {
 
 # Foot-contact columns, in the order of the standard footContactDefinition.
 CONTACT_COLUMNS: Final[tuple[str, str, str, str]] = ("lh", "lt", "rh", "rt")
+# The label rule of a standstill inside a walk (a freeze): when the person stands on both feet,
+# all four contacts on, for at least this long between the first heel-off and the last heel
+# strike, it is STOP from the heel strike that ended the last step before it to the heel-off
+# that starts the next; a shorter one is a hesitation and keeps the action it interrupts. Both
+# the simulator's truth and the labels follow it.
+FREEZE_MIN_S: Final = 1.0
 MVNX_CONTACT_NAMES: Final[tuple[str, str, str, str]] = (
     "LeftFoot_Heel",
     "LeftFoot_Toe",

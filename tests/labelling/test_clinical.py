@@ -21,7 +21,7 @@ from walkit_data.labelling.intervals import (
 from walkit_data.labelling.pipeline import label_qc
 from walkit_data.sync import sync_acquisition
 
-from .truth_eval import read_truth, small_protocol
+from .truth_eval import main_transitions_ns, read_truth, small_protocol
 
 PERIOD = 16_666_667  # 60 Hz
 
@@ -115,8 +115,8 @@ def test_intervals_hold_the_true_transitions_of_clinical_trials(clinical: Path) 
     assert len(trials) == 3
     for trial in trials:
         truth = read_truth(clinical / "raw" / "S01" / trial.name)
-        true_t = [int(iv["start_ns"]) for iv in truth["intervals"][1:]]  # type: ignore[index]
-        final = label_trial(trial).transitions.query("stream == 'final'")
+        true_t = main_transitions_ns(truth)
+        final = label_trial(trial).transitions.query("stream == 'final' and index < 4")
         for (_, row), t in zip(final.iterrows(), true_t, strict=True):
             inside += int(row["t_lo_ns"] <= t <= row["t_hi_ns"])
             errors += int(abs(row["t_ns"] - t) > NS_PER_S / 10)

@@ -40,9 +40,7 @@ class Scores:
     intervals: list[tuple[str, bool, float]] = field(default_factory=list)
 
     def add(self, name: str, truth: dict[str, object], labels: TrialLabels) -> None:
-        intervals = truth["intervals"]
-        assert isinstance(intervals, list)
-        true_t = [int(iv["start_ns"]) for iv in intervals[1:]]
+        true_t = main_transitions_ns(truth)
         for e, t in zip(labels.estimates, true_t, strict=True):
             for key, value in (
                 ("final", e.final_ns),
@@ -55,6 +53,7 @@ class Scores:
                 {"trial": name, "k": e.index, "origin": e.origin, "err_ms": (e.final_ns - t) / 1e6}
             )
         final = labels.transitions[labels.transitions["stream"] == "final"]
+        final = final[final["index"] < len(true_t)].sort_values("index")  # freezes: their own
         if "t_lo_ns" in final.columns:
             for (_, row), t in zip(final.iterrows(), true_t, strict=True):
                 inside = bool(row["t_lo_ns"] <= t <= row["t_hi_ns"])
@@ -119,6 +118,22 @@ class Scores:
             f"tp {m.tp} fp {m.fp} fn {m.fn}) at ±1 camera frame"
         )
         return "\n".join(lines)
+
+
+def main_transitions_ns(truth: dict[str, object]) -> list[int]:
+    """The true times of the four expected transitions (walk, turn, turn end, stop), without
+    the freezes' (a STOP interval that is neither the first nor the last)."""
+    intervals = truth["intervals"]
+    assert isinstance(intervals, list)
+    stop = 0
+    out = []
+    for i in range(1, len(intervals)):
+        inner = (intervals[i - 1]["label"] == stop and i - 1 > 0) or (
+            intervals[i]["label"] == stop and i < len(intervals) - 1
+        )
+        if not inner:
+            out.append(int(intervals[i]["start_ns"]))
+    return out
 
 
 def read_truth(raw_trial: Path) -> dict[str, object]:

@@ -33,7 +33,7 @@ import numpy.typing as npt
 from walkit_data.acquisition.planner import TrajectoryPlan
 from walkit_data.acquisition.profiles import DEFAULT, SimulationProfile
 from walkit_data.acquisition.scenario import SubjectProfile
-from walkit_data.contracts import Action, subject_id
+from walkit_data.contracts import FREEZE_MIN_S, Action, subject_id
 from walkit_data.errors import WalkitError
 
 FloatArray = npt.NDArray[np.float64]
@@ -112,6 +112,8 @@ class GaitTrajectory:
     turn_start_s: float  # the heel strike that starts the turn
     turn_end_s: float  # the heel strike that ends it
     last_heel_strike_s: float
+    # STOPs inside the walk (contracts.FREEZE_MIN_S): (last heel strike before, heel-off after)
+    freezes: tuple[tuple[float, float], ...] = ()
 
     def transitions_s(self) -> tuple[float, float, float, float]:
         """The four true transition times: walk, turn, walk, stop."""
@@ -620,6 +622,7 @@ def simulate_gait(
         + [(foot, "TO", float(t)) for foot, s in steps.items() for t in s.toe_offs],
         key=lambda event: event[2],
     )
+    freezes = freeze_spans(times, contacts, path.t_heel_off, float(heel_strikes[-1]), heel_strikes)
     return GaitTrajectory(
         times=times,
         pelvis_xyz=pelvis_xyz,
@@ -634,7 +637,33 @@ def simulate_gait(
         turn_start_s=t_turn_start,
         turn_end_s=t_turn_end,
         last_heel_strike_s=float(heel_strikes[-1]),
+        freezes=freezes,
     )
+
+
+def freeze_spans(
+    times: FloatArray,
+    contacts: BoolArray,
+    first_heel_off_s: float,
+    last_heel_strike_s: float,
+    heel_strikes: FloatArray,
+    min_s: float = FREEZE_MIN_S,
+) -> tuple[tuple[float, float], ...]:
+    """The freezes of a walk by the label rule (contracts.FREEZE_MIN_S): standstills on both
+    feet (all four true contacts on) of at least `min_s` between the first heel-off and the last
+    heel strike, each as (the heel strike before it, the heel-off that ends it)."""
+    on = contacts.all(axis=1) & (times > first_heel_off_s) & (times < last_heel_strike_s)
+    padded = np.concatenate([[0], on.astype(np.int8), [0]])
+    starts = np.flatnonzero(np.diff(padded) == 1)
+    ends = np.flatnonzero(np.diff(padded) == -1)
+    out = []
+    for a, b in zip(starts, ends, strict=True):
+        if b >= len(times) or times[b] - times[a] < min_s:
+            continue
+        before = heel_strikes[heel_strikes <= times[a]]
+        if len(before):
+            out.append((float(before[-1]), float(times[b])))
+    return tuple(out)
 
 
 def _pelvis_pose(
@@ -762,16 +791,28 @@ def true_intervals_s(gait: GaitTrajectory, direction: str) -> list[tuple[int, fl
     """The true action intervals, defined by the person's motion (what Xsens labels aim at).
 
     STOP until the first heel-off; WALK until the heel strike that starts the turn; TR or TL
-    until the heel strike that ends it; WALK until the last heel strike; STOP to the end.
+    until the heel strike that ends it; WALK until the last heel strike; STOP to the end. A
+    freeze (`freeze_spans`) is a STOP inside the action it interrupts.
 
     Args:
         gait: the person's motion.
         direction: "right" or "left".
 
     Returns:
-        Five contiguous (label, start_s, end_s), covering the gait's sampled time span.
+        Contiguous (label, start_s, end_s), covering the gait's sampled time span: five, and two
+        more per freeze.
     """
     turn = Action.TR if direction == "right" else Action.TL
     bounds = [float(gait.times[0]), *gait.transitions_s(), float(gait.times[-1])]
     labels = (Action.STOP, Action.WALK, turn, Action.WALK, Action.STOP)
-    return [(int(label), bounds[i], bounds[i + 1]) for i, label in enumerate(labels)]
+    out = [(int(label), bounds[i], bounds[i + 1]) for i, label in enumerate(labels)]
+    for start, end in gait.freezes:  # a freeze cuts the action it falls in with a STOP
+        for i, (label, a, b) in enumerate(out):
+            if a < start and end < b:
+                out[i : i + 1] = [
+                    (label, a, start),
+                    (int(Action.STOP), start, end),
+                    (label, end, b),
+                ]
+                break
+    return out

@@ -153,8 +153,18 @@ def _runs(values: IntArray) -> Iterable[tuple[int, int, int]]:
 
 
 def _order(labels: IntArray) -> tuple[int, ...]:
+    """The order of the actions, a freeze (a STOP inside an action: X, STOP, X) counted as
+    the action it interrupts (labelling's freeze rule, contracts.FREEZE_MIN_S)."""
     known = labels[labels != NO_LABEL]
-    return tuple(value for value, _, _ in _runs(known.astype(np.int64)))
+    order = [value for value, _, _ in _runs(known.astype(np.int64))]
+    stop = int(Action.STOP)
+    i = 1
+    while i < len(order) - 1:
+        if order[i] == stop and order[i - 1] == order[i + 1] != stop:
+            order[i : i + 2] = []
+        else:
+            i += 1
+    return tuple(order)
 
 
 def trial_candidates(

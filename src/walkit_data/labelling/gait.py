@@ -660,7 +660,8 @@ class ReconciledEvents:
     `events` has the columns of `detect_events` plus `source`: "contacts" (the heel or toe
     contact change next to the foot's own motion event), "toe" (a heel strike taken from the
     toe contact: a toe-only step), "motion" (no contact change fits: the motion event, moved by
-    the trial's contact-vs-motion offset). `heel_offs` are the heel-offs, with the same
+    the trial's contact-vs-motion offset), and `residual_ns`, the contact's time minus the
+    offset-moved motion time (0 for "motion"). `heel_offs` are the heel-offs, with the same
     sources in `heel_off_sources`. `offsets_s` is the measured offset per kind.
     """
 
@@ -668,6 +669,7 @@ class ReconciledEvents:
     heel_offs: IntArray
     heel_off_sources: tuple[str, ...]
     offsets_s: dict[str, float]
+    heel_off_residuals_ns: IntArray  # contact minus the offset-moved motion time (0: motion)
 
 
 def _nearest_within(candidates: IntArray, t: int, tolerance_ns: int) -> int | None:
@@ -744,8 +746,8 @@ def reconcile_with_motion(
             float(np.median(diffs)) / NS_PER_S if len(diffs) >= r.min_matches
             else r.default_offset_s[j]
         )  # fmt: skip
-    rows: list[tuple[str, str, int, str]] = []
-    heel_offs: list[tuple[int, str]] = []
+    rows: list[tuple[str, str, int, str, int]] = []
+    heel_offs: list[tuple[int, str, int]] = []
     for _, row in motion.iterrows():
         foot, kind, t_motion = str(row["foot"]), str(row["event"]), int(row["t_ns"])
         expected = t_motion + round(offsets[kind] * NS_PER_S)
@@ -762,9 +764,9 @@ def reconcile_with_motion(
         if chosen is None:
             chosen, source = expected, "motion"
         if kind == "HO":
-            heel_offs.append((chosen, source))
+            heel_offs.append((chosen, source, chosen - expected))
         else:
-            rows.append((foot, kind, chosen, source))
+            rows.append((foot, kind, chosen, source, chosen - expected))
     # Events the motion path does not judge (inside the dropouts' guard) stay as detected.
     kept = events[bad[np.clip(events["sample"].to_numpy(np.int64), 0, max(0, n - 1))]]
     table = pd.DataFrame(
@@ -773,10 +775,11 @@ def reconcile_with_motion(
             "event": pd.Series([x[1] for x in rows] + kept["event"].tolist(), dtype="string"),
             "t_ns": np.array([x[2] for x in rows] + kept["t_ns"].tolist(), dtype=np.int64),
             "source": pd.Series([x[3] for x in rows] + ["contacts"] * len(kept), dtype="string"),
+            "residual_ns": np.array([x[4] for x in rows] + [0] * len(kept), dtype=np.int64),
         }
     )
     table["sample"] = np.clip(np.searchsorted(t_ns, table["t_ns"].to_numpy(np.int64)), 0, n - 1)
-    table = table[["foot", "event", "t_ns", "sample", "source"]]
+    table = table[["foot", "event", "t_ns", "sample", "source", "residual_ns"]]
     table = table.sort_values(["t_ns", "foot", "event"], kind="stable").reset_index(drop=True)
     heel_offs.sort()
     return ReconciledEvents(
@@ -784,4 +787,5 @@ def reconcile_with_motion(
         np.array([h[0] for h in heel_offs], dtype=np.int64),
         tuple(h[1] for h in heel_offs),
         offsets,
+        np.array([h[2] for h in heel_offs], dtype=np.int64),
     )

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -50,6 +50,33 @@ MOTION_HALF_S = 0.045
 RATE_HALF_S = 0.35
 MANUAL_HALF_S = CAMERA_FRAME_S
 Z95 = 1.96
+CHANGE_SPAN_S = 0.2  # contact changes are counted this close to the event
+CLEAN_CHANGES = 2  # a clean heel strike or heel-off changes two channels there
+
+# -- fitted on seed 1028 (4 subjects x 24 trials per profile; bench/calibration.py --seed 1028
+# --subjects 4 --dump): never on the benchmark's own seed. -----------------------------------
+# 95 % half-width of an event's own timing error, per event source (EventEvidence.source), in
+# suit samples; the residual between contact and motion adds RESIDUAL_GAIN times itself.
+EVENT_HALF_SAMPLES: dict[str, float] = {
+    "contacts": XSENS_HALF_SAMPLES,
+    "toe": 2.0,
+    "motion": 2.0,
+    "dropout": MOTION_HALF_S * 60.0,
+}
+RESIDUAL_GAIN = 1.0
+# The chance that a transition placed on a well-timed event is nonetheless more than a frame
+# off (a wrong step, a freeze that is not one): logistic in the evidence, per origin.
+SLIP_INTERCEPT: dict[str, float] = {"xsens": -5.0, "xsens-rule": -4.0, "kinematics": -3.5}
+SLIP_WEIGHTS: dict[str, float] = {
+    "joy_excess": 1.5,  # the press beyond its plausible delay, in its sd
+    "anchor_excess": 1.0,  # the change beyond its plausible lag after the walker, in its sd
+    "changes": 0.5,  # contact changes beyond a clean step's
+    "residual_frames": 1.0,  # contact vs motion residual, in camera frames
+    "not_contacts": 1.0,  # the event is not a contact change that agrees with the motion
+}
+FREEZE_MARGIN_SD_S = 0.08  # a standstill this much past the rule's minimum: 1 sd from doubt
+EXTEND_AT = 0.05  # slip probability from which the interval reaches the neighbouring step
+FALLBACK_SCALE: dict[str, float] = {"fusion": 1.0, "joy": 1.0, "vel": 1.0, "kinematics": 1.0}
 
 
 @dataclass(frozen=True)
@@ -82,11 +109,38 @@ class IntervalEvidence:
 
 @dataclass(frozen=True)
 class TransitionInterval:
-    """One final transition's interval (walker clock ns) and confidence."""
+    """One final transition's interval (walker clock ns) and confidence; `features` is the
+    evidence it was computed from (for the calibration benchmark; not written)."""
 
     t_lo_ns: int
     t_hi_ns: int
     confidence: float
+    features: dict[str, float] = field(default_factory=dict, compare=False)
+
+
+@dataclass(frozen=True)
+class EventEvidence:
+    """What the suit says around the gait event a transition was placed on.
+
+    Attributes:
+        source: how the event was found: "contacts" (a contact change next to the foot's own
+            motion event), "toe" (a toe-only step's toe contact), "motion" (no contact change
+            fits the foot's motion: the motion event, moved by the trial's offset), "dropout"
+            (a foot-motion event inside a contact dropout).
+        residual_s: |contact time - motion time - the trial's offset| (0 without motion).
+        changes: raw contact changes of the four channels within `CHANGE_SPAN_S` of the event,
+            beyond the two a clean step makes there (a contact that cannot settle).
+        step_s: the trial's typical step (half its median stride): how far a wrong heel strike
+            is from the right one.
+        freeze_margin_s: for a freeze's transitions, its standstill minus the rule's minimum
+            (a freeze near the threshold may be a hesitation); None otherwise.
+    """
+
+    source: str = "contacts"
+    residual_s: float = 0.0
+    changes: int = 0
+    step_s: float = 0.55
+    freeze_margin_s: float | None = None
 
 
 def joy_delay_spread(delays_s: Sequence[float], default_s: float) -> float:
@@ -140,6 +194,20 @@ def _agreement(t_ns: int, k: int, half_s: float, ev: IntervalEvidence) -> tuple[
     return agreement, contradicting
 
 
+def _excess(value: float | None, low: float, high: float, sd: float) -> float:
+    """How far `value` lies outside [low, high], in `sd` (0 inside, or without a value)."""
+    if value is None:
+        return 0.0
+    return max(low - value, value - high, 0.0) / sd
+
+
+def slip_probability(origin: str, features: dict[str, float]) -> float:
+    """The chance that a transition on a well-timed event is more than a frame off anyway."""
+    z = SLIP_INTERCEPT.get(origin, SLIP_INTERCEPT["xsens"])
+    z += sum(weight * features.get(name, 0.0) for name, weight in SLIP_WEIGHTS.items())
+    return 1.0 / (1.0 + math.exp(-z))
+
+
 def transition_interval(
     t_ns: int,
     origin: str,
@@ -148,32 +216,99 @@ def transition_interval(
     has_event: bool,
     window_ns: tuple[int, int],
     evidence: IntervalEvidence,
+    event: EventEvidence | None = None,
 ) -> TransitionInterval:
-    """The 95 % interval and confidence of one final transition.
+    """The 95 % interval and confidence of one final transition, from the trial's evidence.
+
+    A transition placed on a gait event (`event`, origins xsens, xsens-rule, kinematics from
+    foot motion) has two kinds of error: the event's own timing (its half-width by how it was
+    found, `EVENT_HALF_SAMPLES`, plus the contact-vs-motion residual) and a slip, the right
+    event's neighbour taken or a freeze that is none (`slip_probability`: the operator's and
+    the walker's disagreement, unsettled contacts, an event not confirmed by both contacts and
+    motion). The confidence is the chance of no slip times the chance that the event's own
+    error stays within a frame; where a slip is likely (`EXTEND_AT`), the interval reaches a
+    step further on the side the disagreement points to (both sides without one). Fallback
+    origins keep their error models (`base_half_width_s`), scaled by `FALLBACK_SCALE`.
 
     Args:
         t_ns: the final time.
         origin: where it came from (transitions.parquet `origin`).
-        k: the transition's index (0 walk, 1 turn, 2 turn end, 3 stop).
+        k: the transition's index (0 walk, 1 turn, 2 turn end, 3 stop; -1 a freeze's).
         has_event: a kinematics time that is a foot-motion event (not the heading rate).
         window_ns: the transition's search window.
         evidence: the trial's evidence.
+        event: the gait event's evidence, where the time is one.
 
     Returns:
         t_lo_ns <= t_ns <= t_hi_ns and 0 <= confidence <= 1.
     """
-    half = base_half_width_s(origin, has_event, window_ns, k, evidence)
+    period = evidence.xsens_period_s if evidence.xsens_period_s is not None else 1.0 / 60.0
+    on_event = (
+        event is not None
+        and origin in ("xsens", "xsens-rule", "kinematics")
+        and (origin != "kinematics" or has_event)
+    )
+    features: dict[str, float] = {}
+    if on_event and event is not None:
+        half = EVENT_HALF_SAMPLES.get(event.source, XSENS_HALF_SAMPLES) * period
+        half += RESIDUAL_GAIN * event.residual_s
+    else:
+        half = base_half_width_s(origin, has_event, window_ns, k, evidence)
+        half *= FALLBACK_SCALE.get(origin, 1.0)
     agreement = 1.0
     lo = t_ns - round(half * NS_PER_S)
     hi = t_ns + round(half * NS_PER_S)
-    if origin != "manual":  # a reviewer saw the motion; the recorders do not overrule it
+    joy_z = anchor_z = 0.0
+    if origin != "manual" and k >= 0:  # a reviewer saw the motion; the recorders do not overrule
         agreement, contradicting = _agreement(t_ns, k, half, evidence)
-        for other in contradicting:
-            lo, hi = min(lo, other), max(hi, other)
+        if not on_event:
+            for other in contradicting:
+                lo, hi = min(lo, other), max(hi, other)
+        joy = evidence.joy_ns[k] if k < len(evidence.joy_ns) else None
+        anchor = evidence.anchors_ns[k] if k < len(evidence.anchors_ns) else None
+        if joy is not None:
+            delay = (joy - t_ns) / NS_PER_S
+            joy_z = (delay - evidence.joy_delay_s) / evidence.joy_delay_sd_s
+            features["joy_excess"] = _excess(
+                delay, 0.0, evidence.max_joy_delay_s, evidence.joy_delay_sd_s
+            )
+        if anchor is not None:
+            lag = (t_ns - anchor) / NS_PER_S
+            anchor_z = (lag - evidence.vel_lag_s[k]) / evidence.vel_lag_sd_s
+            features["anchor_excess"] = _excess(
+                lag, -0.5, evidence.max_lag_s, evidence.vel_lag_sd_s
+            )
     sd = half / Z95
     within_frame = math.erf(CAMERA_FRAME_S / (sd * math.sqrt(2.0))) if sd > 0 else 1.0
-    confidence = float(np.clip(within_frame * agreement, 0.0, 1.0))
-    return TransitionInterval(int(lo), int(hi), round(confidence, 4))
+    if on_event and event is not None:
+        features["changes"] = float(event.changes)
+        features["residual_frames"] = event.residual_s / CAMERA_FRAME_S
+        features["not_contacts"] = float(event.source != "contacts")
+        slip = slip_probability(origin, features)
+        if event.freeze_margin_s is not None:  # a freeze near the rule's minimum may be none
+            doubt = 1.0 / (1.0 + math.exp(event.freeze_margin_s / FREEZE_MARGIN_SD_S))
+            slip = 1.0 - (1.0 - slip) * (1.0 - doubt)
+        if slip >= EXTEND_AT:
+            step = round(event.step_s * NS_PER_S)
+            direction = joy_z + anchor_z
+            if direction >= -1.0:
+                hi = max(hi, t_ns + step + round(half * NS_PER_S))
+            if direction <= 1.0:
+                lo = min(lo, t_ns - step - round(half * NS_PER_S))
+        confidence = (1.0 - slip) * within_frame
+    else:
+        slip = 1.0 - agreement
+        confidence = within_frame * agreement
+    features.update(
+        half_ms=half * 1e3, slip=slip, within_frame=within_frame, joy_z=joy_z, anchor_z=anchor_z,
+        on_event=float(on_event),
+    )  # fmt: skip
+    if event is not None:
+        features["source_" + event.source] = 1.0
+        if event.freeze_margin_s is not None:
+            features["freeze_margin_s"] = event.freeze_margin_s
+    confidence = float(np.clip(confidence, 0.0, 1.0))
+    return TransitionInterval(int(lo), int(hi), round(confidence, 4), features)
 
 
 def interval_columns(
@@ -219,8 +354,72 @@ def wide_intervals(transitions: pd.DataFrame, max_width_s: float) -> list[tuple[
     return out
 
 
+def _event_evidence(
+    contacts: Any, t_ns: int, k: int, origin: str, step_s: float
+) -> EventEvidence | None:
+    """The evidence of the gait event at `t_ns` (a heel-off for the walk's start, else a heel
+    strike), None where no event of the contacts' path lies there."""
+    if contacts is None:
+        return None
+    if origin == "kinematics":
+        source, residual = "dropout", 0.0
+    elif k == 0:
+        match = np.flatnonzero(contacts.heel_offs == t_ns)
+        if len(match) == 0:
+            return None
+        i = int(match[0])
+        sources = contacts.heel_off_sources
+        residuals = contacts.heel_off_residuals_ns
+        source = sources[i] if i < len(sources) else "contacts"
+        residual = abs(int(residuals[i])) / NS_PER_S if i < len(residuals) else 0.0
+    else:
+        ev = contacts.events
+        row = ev[(ev["event"] == "HS") & (ev["t_ns"] == t_ns)]
+        if len(row) == 0:
+            return None
+        source = str(row["source"].iloc[0]) if "source" in row else "contacts"
+        if source == "motion" and origin != "kinematics" and not _clean_at(contacts, t_ns):
+            source = "dropout"
+        residual = abs(int(row["residual_ns"].iloc[0])) / NS_PER_S if "residual_ns" in row else 0.0
+    return EventEvidence(source, residual, _extra_changes(contacts, t_ns), step_s)
+
+
+def _clean_at(contacts: Any, t_ns: int) -> bool:
+    i = int(np.clip(np.searchsorted(contacts.t_ns, t_ns), 0, len(contacts.t_ns) - 1))
+    return not bool(contacts.bad[i])
+
+
+def _extra_changes(contacts: Any, t_ns: int) -> int:
+    """Raw contact changes (all four channels) within CHANGE_SPAN_S of `t_ns`, beyond a clean
+    step's."""
+    span = round(CHANGE_SPAN_S * NS_PER_S)
+    lo = int(np.searchsorted(contacts.t_ns, t_ns - span))
+    hi = int(np.searchsorted(contacts.t_ns, t_ns + span))
+    raw = contacts.contacts[lo:hi]
+    if len(raw) < 2:
+        return 0
+    changes = int(np.count_nonzero(np.diff(raw.astype(np.int16), axis=0)))
+    return max(0, changes - CLEAN_CHANGES)
+
+
+def _step_s(contacts: Any) -> float:
+    if contacts is None:
+        return 0.55
+    ev = contacts.events
+    strides: list[float] = []
+    for foot in ("L", "R"):
+        hs = np.sort(ev.loc[(ev["foot"] == foot) & (ev["event"] == "HS"), "t_ns"].to_numpy())
+        d = np.diff(hs) / NS_PER_S
+        strides.extend(d[(d > 0.4) & (d < 4.0)].tolist())
+    return float(np.median(strides)) / 2 if strides else 0.55
+
+
 def final_intervals(
-    estimates: Sequence[TransitionEstimate], trial: SyncedTrial, params: LabelParameters
+    estimates: Sequence[TransitionEstimate],
+    trial: SyncedTrial,
+    params: LabelParameters,
+    contacts: Any = None,
+    freezes: Sequence[Any] = (),
 ) -> list[TransitionInterval]:
     """The interval of every final transition of a labelled trial.
 
@@ -228,9 +427,12 @@ def final_intervals(
         estimates: the trial's transition estimates (labels.label_synced).
         trial: the synced trial (the walker's odometry, the suit's rate).
         params: the labelling parameters (JOY delay and VEL lag models).
+        contacts: the labeller's contact evidence (labels._Contacts), None without Xsens.
+        freezes: the trial's freezes (labels.Freeze); their two transitions follow the
+            estimates' in the final stream.
 
     Returns:
-        One interval per estimate, in order.
+        One interval per estimate, in order, then two per freeze.
     """
     from walkit_data.labelling import walker_motion
 
@@ -252,7 +454,8 @@ def final_intervals(
         anchors_ns=walker_motion.anchors(trial.frames, [e.vel_ns for e in estimates]),
         joy_ns=usable,
     )
-    return [
+    step = _step_s(contacts)
+    out = [
         transition_interval(
             e.final_ns,
             e.origin,
@@ -260,9 +463,25 @@ def final_intervals(
             has_event=e.xsens_ns is not None,
             window_ns=e.window,
             evidence=evidence,
+            event=_event_evidence(contacts, e.final_ns, e.index, e.origin, step),
         )
         for e in estimates
     ]
+    for f in freezes:
+        margin = f.standstill_s - params.freeze_min_s
+        for k, t in ((1, f.start_ns), (0, f.end_ns)):  # a heel strike, then a heel-off
+            found = _event_evidence(contacts, t, k, "xsens", step)
+            event = replace(
+                found if found is not None else EventEvidence("motion", 0.0, 0, step),
+                freeze_margin_s=margin,
+            )
+            out.append(
+                transition_interval(
+                    t, "xsens", -1, has_event=True, window_ns=(t, t), evidence=evidence,
+                    event=event,
+                )
+            )  # fmt: skip
+    return out
 
 
 def manual_intervals(

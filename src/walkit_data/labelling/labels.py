@@ -38,6 +38,7 @@ from walkit_data.atomic import write_parquet
 from walkit_data.contracts import (
     CLASS_NAMES,
     CONTACT_COLUMNS,
+    FREEZE_MIN_S,
     LABELS_COLUMNS,
     LABELS_FILE,
     NO_LABEL,
@@ -83,6 +84,12 @@ class LabelParameters:
         min_action_s: shortest action between two transitions' windows.
         kinematics_lead_s: without contacts, the turn starts this long before the heading
             rate's half-height rise and ends this long after its fall (half a typical ramp).
+        freeze_min_s: a standstill on both feet inside the walk at least this long is a STOP
+            (the label rule, contracts.FREEZE_MIN_S).
+        freeze_bridge_s: gaps in the all-four-contacts run shorter than this are contact
+            errors, not steps (the longest contact error of a patient's export, 12 samples).
+        freeze_end_search_s: the heel-off that ends a freeze is searched this close to the end
+            of its all-four-contacts run.
     """
 
     vel_v_eps: float = 1e-3
@@ -103,6 +110,9 @@ class LabelParameters:
     turn_end_before_vel_s: float = 2.0
     min_action_s: float = 1.0
     kinematics_lead_s: float = 0.1
+    freeze_min_s: float = FREEZE_MIN_S
+    freeze_bridge_s: float = 0.21
+    freeze_end_search_s: float = 0.3
     gait: gait.GaitParameters = field(default_factory=gait.GaitParameters)
 
 
@@ -158,6 +168,88 @@ class TrialLabels:
     direction: str | None = None
     heading: FloatArray | None = None  # pelvis heading at the xsens.parquet samples
     turn: kinematics.StepTurn | None = None
+    freezes: list[Freeze] = field(default_factory=list)
+    interval_features: list[dict[str, float]] = field(default_factory=list)  # per final row
+
+
+@dataclass(frozen=True)
+class Freeze:
+    """A STOP inside the walk (the freeze rule, contracts.FREEZE_MIN_S).
+
+    Attributes:
+        start_ns: the heel strike that ended the last step before the standstill.
+        end_ns: the heel-off that starts the next step.
+        label: the action it interrupts (WALK, TR or TL).
+        standstill_s: how long all four contacts stayed on.
+        end_source: where the heel-off came from (contacts | motion | run-end).
+    """
+
+    start_ns: int
+    end_ns: int
+    label: int
+    standstill_s: float
+    end_source: str
+
+
+def find_freezes(
+    contacts: _Contacts | None, estimates: list[TransitionEstimate], p: LabelParameters
+) -> list[Freeze]:
+    """The freezes of a labelled trial: runs of all four (debounced) contacts on, gaps shorter
+    than `freeze_bridge_s` bridged, outside dropouts, between the walk's start and its stop,
+    lasting `freeze_min_s` up to the heel-off that ends them; each a STOP from the heel strike
+    before the run to that heel-off (the same rule as the simulator's truth)."""
+    if contacts is None or len(estimates) < 2:
+        return []
+    t = contacts.t_ns
+    rate = NS_PER_S / float(np.median(np.diff(t)))
+    debounce = max(1, round(p.gait.debounce_s * rate))
+    channels = [gait.debounce(contacts.contacts[:, j], debounce) for j in range(4)]
+    on = np.all(np.column_stack(channels) == 1, axis=1).astype(np.int8)
+    on = gait.merge_short_runs(on, max(1, round(p.freeze_bridge_s * rate)))
+    on[contacts.bad] = 0
+    starts, ends, values = gait.runs(on)
+    walk_start, walk_stop = estimates[0].final_ns, estimates[-1].final_ns
+    search = int(p.freeze_end_search_s * NS_PER_S)
+    out: list[Freeze] = []
+    for a, b, v in zip(starts, ends, values, strict=True):
+        if not v or b >= len(t) or t[a] <= walk_start or t[b] >= walk_stop:
+            continue
+        run_end = int(gait.change_time(t, np.array([b]))[0])
+        offs = contacts.heel_offs
+        near = np.flatnonzero(np.abs(offs - run_end) <= search)
+        if len(near):
+            i = int(near[np.argmin(np.abs(offs[near] - run_end))])
+            end_ns = int(offs[i])
+            source = (
+                contacts.heel_off_sources[i] if i < len(contacts.heel_off_sources) else "contacts"
+            )
+        else:
+            end_ns, source = run_end, "run-end"
+        standstill = (end_ns - int(t[a])) / NS_PER_S
+        before = contacts.heel_strikes[contacts.heel_strikes <= t[a]]
+        if standstill < p.freeze_min_s or not len(before):
+            continue
+        start_ns = int(before[-1])
+        change = np.array([e.final_ns for e in estimates], dtype=np.int64)
+        label = int(
+            labels_at(
+                np.array([start_ns]), change, np.array([e.to_label for e in estimates]),
+                estimates[0].from_label,
+            )[0]
+        )  # fmt: skip
+        inside = (change > start_ns) & (change < end_ns)
+        if label == int(Action.STOP) or inside.any():
+            continue  # it would cut a transition: the main rules decide there
+        out.append(Freeze(start_ns, end_ns, label, standstill, source))
+    return out
+
+
+def with_freezes(t_ns: IntArray, labels: IntArray, freezes: list[Freeze]) -> IntArray:
+    """Labels with every freeze's span set to STOP."""
+    out = labels.copy()
+    for f in freezes:
+        out[(t_ns >= f.start_ns) & (t_ns < f.end_ns)] = int(Action.STOP)
+    return out
 
 
 # ---------------------------------------------------------------------------------------- VEL
@@ -362,6 +454,7 @@ class _Contacts:
     motion: bool  # foot positions fill in the events inside dropouts
     heel_off_sources: tuple[str, ...] = ()  # per heel-off: contacts | motion
     motion_offsets_s: dict[str, float] = field(default_factory=dict)  # contact - motion, per kind
+    heel_off_residuals_ns: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Contacts | None:
@@ -378,10 +471,15 @@ def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Con
         vt = vel["t_ns"].to_numpy(np.int64)
         idx = np.clip(np.searchsorted(vt, t, side="right") - 1, 0, None)
         moving = (vel["v"].to_numpy(np.float64)[idx] > p.moving_speed) & (t >= vt[0])
+        odom = walker_motion.odometry_speed(trial.frames, t)
+        if odom is not None:
+            # A walker its user holds still (a freeze) does not move, whatever VEL says.
+            moving &= ~(odom <= p.moving_speed)
     dropouts = gait.find_dropouts(t, contacts, moving, p.gait)
     events = gait.detect_events(t, contacts, dropouts, p.gait)
     events = gait.correct_sliding_toe_offs(t, events, gait.foot_positions(xs))
     events["source"] = pd.Series(["contacts"] * len(events), dtype="string")
+    events["residual_ns"] = np.zeros(len(events), dtype=np.int64)
     bad = np.zeros(len(t), dtype=bool)
     for s, e in zip(dropouts["start_sample"], dropouts["end_sample"], strict=True):
         bad[int(s) : int(e)] = True
@@ -394,6 +492,7 @@ def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Con
         spans.append((int(s) - guard, int(e) + guard))
     offs = gait.heel_offs(t, contacts, bad_guarded, p.gait)
     off_sources: tuple[str, ...] = ("contacts",) * len(offs)
+    off_residuals = np.zeros(len(offs), dtype=np.int64)
     motion = gait.foot_channels(list(xs.columns))
     offsets: dict[str, float] = {}
     if motion:
@@ -404,6 +503,7 @@ def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Con
         events, offs, off_sources, offsets = (
             rec.events, rec.heel_offs, rec.heel_off_sources, rec.offsets_s
         )  # fmt: skip
+        off_residuals = rec.heel_off_residuals_ns
     # Inside contact dropouts, the feet's motion still shows the events (zero-velocity detection).
     if motion and spans:
         positions = {
@@ -412,6 +512,7 @@ def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Con
         }
         found = gait.motion_events(t, positions, spans)
         found["source"] = pd.Series(["motion"] * len(found), dtype="string")
+        found["residual_ns"] = np.zeros(len(found), dtype=np.int64)
         hs_to = found[found["event"].isin(["HS", "TO"])]
         events = (
             pd.concat([events, hs_to], ignore_index=True)
@@ -421,9 +522,12 @@ def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Con
         found_offs = found.loc[found["event"] == "HO", "t_ns"].to_numpy(np.int64)
         order = np.argsort(np.concatenate([offs, found_offs]), kind="stable")
         offs = np.concatenate([offs, found_offs])[order]
+        off_residuals = np.concatenate([off_residuals, np.zeros(len(found_offs), np.int64)])[order]
         off_sources = tuple(np.array([*off_sources, *["motion"] * len(found_offs)])[order].tolist())
     hs = np.sort(events.loc[events["event"] == "HS", "t_ns"].to_numpy(np.int64))
-    return _Contacts(t, contacts, events, dropouts, bad, offs, hs, motion, off_sources, offsets)
+    return _Contacts(
+        t, contacts, events, dropouts, bad, offs, hs, motion, off_sources, offsets, off_residuals
+    )
 
 
 def _window_clean(c: _Contacts, window: tuple[int, int], guard_s: float) -> bool:
@@ -493,11 +597,15 @@ def label_synced(trial: SyncedTrial, params: LabelParameters | None = None) -> T
     heading = kinematics.pelvis_heading(trial.xsens) if trial.xsens is not None else None
     estimates, fit = _estimate_transitions(expected, vel_at, match, contacts, heading, trial, p)
 
+    freezes = find_freezes(contacts, estimates, p)
     labels = _frame_labels(frames_t, trial, expected, estimates, match, vel, vel_classes, contacts)
-    transitions = _transition_table(estimates, match, expected, vel_changes)
-    transitions = intervals.interval_columns(  # the 95 % interval and confidence
-        transitions, intervals.final_intervals(estimates, trial, p)
-    )
+    for column in ("label", "label_xsens"):
+        known = labels[column].to_numpy(np.int64) != NO_LABEL
+        frozen = with_freezes(frames_t, labels[column].to_numpy(np.int64), freezes)
+        labels[column] = np.where(known, frozen, NO_LABEL).astype(np.int8)
+    transitions = _transition_table(estimates, match, expected, vel_changes, freezes)
+    spans = intervals.final_intervals(estimates, trial, p, contacts, freezes)
+    transitions = intervals.interval_columns(transitions, spans)  # 95 % interval, confidence
     strides = (
         gait.stride_anomalies(
             contacts.events,
@@ -519,6 +627,8 @@ def label_synced(trial: SyncedTrial, params: LabelParameters | None = None) -> T
         direction=direction,
         heading=heading,
         turn=fit,
+        freezes=freezes,
+        interval_features=[span.features for span in spans],
     )
 
 
@@ -908,6 +1018,7 @@ def _transition_table(
     match: PressMatch,
     expected: tuple[Action, ...],
     vel_changes: pd.DataFrame,
+    freezes: list[Freeze] | None = None,
 ) -> pd.DataFrame:
     rows: list[tuple[str, int, int, int, int, str]] = []
     index = 0
@@ -938,6 +1049,13 @@ def _transition_table(
             index += 1
     for e in estimates:
         rows.append(("final", e.index, e.from_label, e.to_label, e.final_ns, e.origin))
+    # A freeze's two transitions follow the expected ones (index 4, 5, ... in time order).
+    index = len(estimates)
+    for f in freezes or []:
+        stop = int(Action.STOP)
+        rows.append(("final", index, f.label, stop, f.start_ns, LabelSource.XSENS))
+        rows.append(("final", index + 1, stop, f.label, f.end_ns, LabelSource.XSENS))
+        index += 2
     frame = pd.DataFrame(rows, columns=list(TRANSITIONS_COLUMNS))
     return frame.astype(
         {

@@ -108,3 +108,19 @@ def anchors(
         slowed = seen - vel > p.usual_lag_s[k] * NS_PER_S
         out.append(int(seen - p.typical_lag_s[k] * NS_PER_S) if slowed else vel)
     return out
+
+
+def odometry_speed(frames: pd.DataFrame, t_ns: IntArray) -> FloatArray | None:
+    """The walker's measured speed (|v_odom|, m/s) at the given times, held from the last frame
+    before each; None where the frames carry no odometry."""
+    if "v_odom" not in frames.columns or len(frames) == 0:
+        return None
+    v = frames["v_odom"].to_numpy(np.float64)
+    ft = frames["t_ns"].to_numpy(np.int64)
+    known = np.isfinite(v)
+    if not known.any():
+        return None
+    ft, v = ft[known], np.abs(v[known])
+    idx = np.clip(np.searchsorted(ft, t_ns, side="right") - 1, 0, len(ft) - 1)
+    out: FloatArray = v[idx]
+    return out
