@@ -89,7 +89,8 @@ class LabelParameters:
         freeze_bridge_s: gaps in the all-four-contacts run shorter than this are contact
             errors, not steps (the longest contact error of a patient's export, 12 samples).
         freeze_end_search_s: the heel-off that ends a freeze is searched this close to the end
-            of its all-four-contacts run.
+            of its standstill.
+        freeze_flat_speed: vertical foot speed (m/s) below which a planted foot is flat.
     """
 
     vel_v_eps: float = 1e-3
@@ -113,6 +114,7 @@ class LabelParameters:
     freeze_min_s: float = FREEZE_MIN_S
     freeze_bridge_s: float = 0.21
     freeze_end_search_s: float = 0.3
+    freeze_flat_speed: float = 0.01
     gait: gait.GaitParameters = field(default_factory=gait.GaitParameters)
 
 
@@ -194,42 +196,65 @@ class Freeze:
 def find_freezes(
     contacts: _Contacts | None, estimates: list[TransitionEstimate], p: LabelParameters
 ) -> list[Freeze]:
-    """The freezes of a labelled trial: runs of all four (debounced) contacts on, gaps shorter
-    than `freeze_bridge_s` bridged, outside dropouts, between the walk's start and its stop,
-    lasting `freeze_min_s` up to the heel-off that ends them; each a STOP from the heel strike
-    before the run to that heel-off (the same rule as the simulator's truth)."""
+    """The freezes of a labelled trial (the rule of contracts.FREEZE_MIN_S), between the walk's
+    start and its stop, outside dropouts.
+
+    The person stands on both feet where both feet are flat and still (horizontal foot speed
+    below its still speed, vertical below `freeze_flat_speed`: a landing forefoot or a rising
+    heel moves) and each has a contact on (heel or toe: a toe-only step's heel never reads on),
+    gaps shorter than `freeze_bridge_s` bridged; without foot positions, where all four
+    contacts are on. The standstill runs from the leading foot coming flat to the heel-off
+    that ends it (the heel-off nearest the run's end, else the run's end); lasting
+    `freeze_min_s`, it is a STOP from the heel strike before it to that heel-off.
+    """
     if contacts is None or len(estimates) < 2:
         return []
     t = contacts.t_ns
     rate = NS_PER_S / float(np.median(np.diff(t)))
     debounce = max(1, round(p.gait.debounce_s * rate))
-    channels = [gait.debounce(contacts.contacts[:, j], debounce) for j in range(4)]
-    on = np.all(np.column_stack(channels) == 1, axis=1).astype(np.int8)
-    on = gait.merge_short_runs(on, max(1, round(p.freeze_bridge_s * rate)))
+    channels = np.column_stack(
+        [gait.debounce(contacts.contacts[:, j], debounce) for j in range(4)]
+    ) == 1
+    if contacts.positions:
+        ts = t.astype(np.float64) / NS_PER_S
+        still_speed = gait.FootMotionParameters().still_speed
+        planted = [
+            (np.hypot(np.gradient(xyz[:, 0], ts), np.gradient(xyz[:, 1], ts)) < still_speed)
+            & (np.abs(np.gradient(xyz[:, 2], ts)) < p.freeze_flat_speed)
+            for xyz in (contacts.positions["L"], contacts.positions["R"])
+        ]
+        standing = (
+            planted[0] & planted[1] & (channels[:, 0] | channels[:, 1])
+            & (channels[:, 2] | channels[:, 3])
+        )  # fmt: skip
+    else:
+        standing = channels.all(axis=1)
+    on = gait.merge_short_runs(standing.astype(np.int8), max(1, round(p.freeze_bridge_s * rate)))
     on[contacts.bad] = 0
     starts, ends, values = gait.runs(on)
     walk_start, walk_stop = estimates[0].final_ns, estimates[-1].final_ns
     search = int(p.freeze_end_search_s * NS_PER_S)
+    offs = contacts.heel_offs
     out: list[Freeze] = []
     for a, b, v in zip(starts, ends, values, strict=True):
         if not v or b >= len(t) or t[a] <= walk_start or t[b] >= walk_stop:
             continue
         run_end = int(gait.change_time(t, np.array([b]))[0])
-        offs = contacts.heel_offs
         near = np.flatnonzero(np.abs(offs - run_end) <= search)
         if len(near):
             i = int(near[np.argmin(np.abs(offs[near] - run_end))])
             end_ns = int(offs[i])
-            source = (
-                contacts.heel_off_sources[i] if i < len(contacts.heel_off_sources) else "contacts"
-            )
+            sources = contacts.heel_off_sources
+            source = sources[i] if i < len(sources) else "contacts"
         else:
             end_ns, source = run_end, "run-end"
-        standstill = (end_ns - int(t[a])) / NS_PER_S
         before = contacts.heel_strikes[contacts.heel_strikes <= t[a]]
-        if standstill < p.freeze_min_s or not len(before):
+        if not len(before):
             continue
         start_ns = int(before[-1])
+        standstill = (end_ns - int(t[a])) / NS_PER_S
+        if standstill < p.freeze_min_s:
+            continue
         change = np.array([e.final_ns for e in estimates], dtype=np.int64)
         label = int(
             labels_at(
@@ -237,7 +262,7 @@ def find_freezes(
                 estimates[0].from_label,
             )[0]
         )  # fmt: skip
-        inside = (change > start_ns) & (change < end_ns)
+        inside = (change >= start_ns) & (change <= end_ns)
         if label == int(Action.STOP) or inside.any():
             continue  # it would cut a transition: the main rules decide there
         out.append(Freeze(start_ns, end_ns, label, standstill, source))
@@ -455,6 +480,7 @@ class _Contacts:
     heel_off_sources: tuple[str, ...] = ()  # per heel-off: contacts | motion
     motion_offsets_s: dict[str, float] = field(default_factory=dict)  # contact - motion, per kind
     heel_off_residuals_ns: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
+    positions: dict[str, FloatArray] = field(default_factory=dict)  # per foot (n, 3), or none
 
 
 def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Contacts | None:
@@ -526,8 +552,9 @@ def _contacts(trial: SyncedTrial, vel: pd.DataFrame, p: LabelParameters) -> _Con
         off_sources = tuple(np.array([*off_sources, *["motion"] * len(found_offs)])[order].tolist())
     hs = np.sort(events.loc[events["event"] == "HS", "t_ns"].to_numpy(np.int64))
     return _Contacts(
-        t, contacts, events, dropouts, bad, offs, hs, motion, off_sources, offsets, off_residuals
-    )
+        t, contacts, events, dropouts, bad, offs, hs, motion, off_sources, offsets, off_residuals,
+        gait.foot_positions(xs),
+    )  # fmt: skip
 
 
 def _window_clean(c: _Contacts, window: tuple[int, int], guard_s: float) -> bool:
