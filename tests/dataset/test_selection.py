@@ -199,3 +199,12 @@ def test_no_sequence_frame_falls_inside_a_transitions_interval():
     none = trial_candidates(trial.meta, trial.frames, trial.labels, OPTIONS, everything)
     assert not any(none.candidates.values())
     assert any("95 % intervals" in note for note in none.notes)
+
+
+def test_a_freeze_inside_the_walk_keeps_the_order():
+    stop, walk, turn = int(Action.STOP), int(Action.WALK), int(Action.TR)
+    freeze = np.array([stop, walk, stop, walk, turn, stop, turn, walk, stop])
+    assert select._order(freeze) == (stop, walk, turn, walk, stop)
+    # a STOP between two different actions is no freeze: the order is wrong
+    wrong = np.array([stop, walk, stop, turn, walk, stop])
+    assert select._order(wrong) == (stop, walk, stop, turn, walk, stop)

@@ -125,7 +125,9 @@ ARTEFACTS = _profile(
 )
 
 
-def _acquire(root: Path, profile: profiles.SimulationProfile, monkeypatch: pytest.MonkeyPatch) -> Path:
+def _acquire(
+    root: Path, profile: profiles.SimulationProfile, monkeypatch: pytest.MonkeyPatch
+) -> Path:
     monkeypatch.setitem(profiles.PROFILES, profile.name, profile)
     simulate(
         root / "raw",
@@ -188,7 +190,9 @@ def test_a_standstill_is_stop_by_the_freeze_rule_and_not_a_dropout(
     for trial in sorted((root / "synced" / "S01").glob("T*")):
         truth = read_truth(root / "raw" / "S01" / trial.name)
         inner_stops = [
-            iv for iv in truth["intervals"][1:-1] if iv["label"] == int(Action.STOP)  # type: ignore[index]
+            iv
+            for iv in truth["intervals"][1:-1]
+            if iv["label"] == int(Action.STOP)  # type: ignore[index]
         ]
         frozen += len(inner_stops)
         labels = label_trial(trial)
@@ -204,11 +208,45 @@ def test_a_standstill_is_stop_by_the_freeze_rule_and_not_a_dropout(
         else:
             assert freeze_records == []
         assert all(abs(r["err_ms"]) <= 3 * FRAME_NS / 1e6 for r in records if r["kind"] == "main")
-        findings = next(
-            t for t in qc["trials"] if t["trial"] == trial.name
-        )["findings"]
+        findings = next(t for t in qc["trials"] if t["trial"] == trial.name)["findings"]
         dropouts = next(f for f in findings if f["check"] == "xsens_dropouts")
         assert "frozen" not in json.dumps(dropouts["measurements"]), dropouts
     # long holds make freezes (not every one: the standstill depends on the steps around it),
     # short ones never
     assert (frozen > 0) == freezes
+
+
+def test_intervals_widen_and_confidence_falls_with_the_evidence() -> None:
+    from walkit_data.labelling.intervals import EventEvidence, IntervalEvidence, transition_interval
+
+    t = 20 * NS_PER_S
+    window = (t - NS_PER_S, t + NS_PER_S)
+
+    def interval(event: EventEvidence, joy_s: float | None = None, lag_s: float | None = None):  # type: ignore[no-untyped-def]
+        evidence = IntervalEvidence(
+            xsens_period_s=1 / 60,
+            joy_delay_s=0.3,
+            joy_delay_sd_s=0.1,
+            vel_lag_s=(0.5, 0.8, 0.8, 0.6),
+            vel_lag_sd_s=0.25,
+            anchors_ns=[None, None if lag_s is None else t - round(lag_s * NS_PER_S), None, None],
+            joy_ns=[None, None if joy_s is None else t + round(joy_s * NS_PER_S), None, None],
+        )
+        return transition_interval(
+            t, "xsens", 1, has_event=True, window_ns=window, evidence=evidence, event=event
+        )
+
+    clean = interval(EventEvidence("contacts"), joy_s=0.3, lag_s=0.8)
+    assert clean.t_hi_ns - clean.t_lo_ns < 2 * FRAME_NS and clean.confidence > 0.95
+    # the heel strike was not seen by the contacts: the feet's motion gave it
+    motion = interval(EventEvidence("motion", changes=3), joy_s=0.3, lag_s=0.8)
+    assert motion.confidence < clean.confidence
+    # the press comes late and the walker's change early: both say "a step later"
+    doubtful = interval(EventEvidence("contacts", step_s=0.8), joy_s=1.0, lag_s=-0.2)
+    assert doubtful.confidence < 0.5
+    assert doubtful.t_hi_ns >= t + round(0.8 * NS_PER_S)  # reaches the next step
+    assert doubtful.t_lo_ns > t - round(0.1 * NS_PER_S)  # and not the one before
+    # a freeze just past the rule's minimum may be a hesitation
+    near = interval(EventEvidence("contacts", freeze_margin_s=0.02))
+    far = interval(EventEvidence("contacts", freeze_margin_s=0.6))
+    assert near.confidence < 0.5 < far.confidence

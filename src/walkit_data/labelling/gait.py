@@ -642,6 +642,12 @@ class ReconcileParameters:
             after the trial's own offset between the two is removed (the contacts' jitter is
             ±1 sample and the motion events' spread ~10 ms; a heel held on while the user
             leans, a bounce or a false contact lie farther).
+        landing_tolerance_s: a clean landing (heel off for `landing_settled_s` before its
+            onset, not one sample on there, and on for as long after, once debounced) counts
+            within this, wider
+            tolerance: no artefact makes one, and the motion's estimate of a slow closing step
+            can be 80 ms late.
+        landing_settled_s: see above (longer than the longest contact error, 12 samples).
         min_matches: matched events of a kind needed to measure the trial's offset; fewer use
             `default_offset_s`.
         default_offset_s: contact minus motion time per event kind (HS, TO, HO) where the trial
@@ -649,6 +655,8 @@ class ReconcileParameters:
     """
 
     tolerance_s: float = 0.05
+    landing_tolerance_s: float = 0.15
+    landing_settled_s: float = 0.21
     min_matches: int = 3
     default_offset_s: tuple[float, float, float] = (-0.010, 0.010, -0.015)
 
@@ -721,6 +729,9 @@ def reconcile_with_motion(
     tolerance = round(r.tolerance_s * NS_PER_S)
     candidates: dict[tuple[str, str], IntArray] = {}
     heel_state: dict[str, Int8Array] = {}
+    landings: dict[str, IntArray] = {}
+    settled = max(1, round(r.landing_settled_s * _rate_hz(t_ns)))
+    wide = round(r.landing_tolerance_s * NS_PER_S)
     for foot, heel_col, toe_col in (("L", 0, 1), ("R", 2, 3)):
         heel = debounce(contacts[:, heel_col], min_samples)
         toe = debounce(contacts[:, toe_col], min_samples)
@@ -733,6 +744,20 @@ def reconcile_with_motion(
         candidates[(foot, "toe")] = change_time(t_ns, on[~bad[on]])
         off = _offsets(heel)
         candidates[(foot, "HO")] = change_time(t_ns, off[~bad[off]])
+        starts, ends, values = runs(heel)
+        long_runs = ends - starts >= settled
+        raw = contacts[:, heel_col]
+        clean = [
+            int(starts[i])
+            for i in range(1, len(starts))
+            if values[i] == 1
+            and values[i - 1] == 0
+            and long_runs[i]
+            and long_runs[i - 1]
+            and not raw[max(0, int(starts[i]) - settled) : int(starts[i])].any()
+        ]
+        landing = np.array([i for i in clean if not bad[i]], dtype=np.int64)
+        landings[foot] = change_time(t_ns, landing) if len(landing) else landing
     # The trial's own offset of each kind (contact minus motion), from unambiguous pairs.
     offsets: dict[str, float] = {}
     for j, kind in enumerate(("HS", "TO", "HO")):
@@ -752,6 +777,10 @@ def reconcile_with_motion(
         foot, kind, t_motion = str(row["foot"]), str(row["event"]), int(row["t_ns"])
         expected = t_motion + round(offsets[kind] * NS_PER_S)
         chosen = _nearest_within(candidates[(foot, kind)], expected, tolerance)
+        if chosen is None and kind == "HS":
+            # A clean landing (a long swing before, a settled stance after) is the heel
+            # strike even where the motion's estimate strays (a slow closing step).
+            chosen = _nearest_within(landings[foot], expected, wide)
         source = "contacts"
         if chosen is None and kind == "HS":
             sample = int(np.clip(np.searchsorted(t_ns, expected), 0, n - 1))

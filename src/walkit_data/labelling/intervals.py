@@ -56,23 +56,25 @@ CLEAN_CHANGES = 2  # a clean heel strike or heel-off changes two channels there
 # -- fitted on seed 1028 (4 subjects x 24 trials per profile; bench/calibration.py --seed 1028
 # --subjects 4 --dump): never on the benchmark's own seed. -----------------------------------
 # 95 % half-width of an event's own timing error, per event source (EventEvidence.source), in
-# suit samples; the residual between contact and motion adds RESIDUAL_GAIN times itself.
+# suit samples: the 95th percentile of |error| of the transitions on such events within three
+# frames; the contact-vs-motion residual adds RESIDUAL_GAIN times itself.
 EVENT_HALF_SAMPLES: dict[str, float] = {
-    "contacts": XSENS_HALF_SAMPLES,
-    "toe": 2.0,
-    "motion": 2.0,
-    "dropout": MOTION_HALF_S * 60.0,
+    "contacts": 1.45,
+    "toe": 1.52,
+    "motion": 1.40,
+    "dropout": 1.39,
 }
-RESIDUAL_GAIN = 1.0
-# The chance that a transition placed on a well-timed event is nonetheless more than a frame
-# off (a wrong step, a freeze that is not one): logistic in the evidence, per origin.
-SLIP_INTERCEPT: dict[str, float] = {"xsens": -5.0, "xsens-rule": -4.0, "kinematics": -3.5}
+RESIDUAL_GAIN = 0.0  # measured: the residual does not add to the error of the chosen event
+# The chance that a transition on a well-timed event is nonetheless more than a frame off (the
+# neighbouring step taken, a freeze that is none): logistic in the evidence, the intercept per
+# kind of transition ("turn": the turn's start and end, chosen by the heading; "walk": the walk's
+# start and stop and a freeze's transitions, chosen by the contacts).
+SLIP_INTERCEPT: dict[str, float] = {"turn": -5.68, "walk": -5.89}
 SLIP_WEIGHTS: dict[str, float] = {
-    "joy_excess": 1.5,  # the press beyond its plausible delay, in its sd
-    "anchor_excess": 1.0,  # the change beyond its plausible lag after the walker, in its sd
-    "changes": 0.5,  # contact changes beyond a clean step's
-    "residual_frames": 1.0,  # contact vs motion residual, in camera frames
-    "not_contacts": 1.0,  # the event is not a contact change that agrees with the motion
+    "agree": 1.72,  # how far the press and the walker agree that the estimate is a step off
+    "changes": 0.056,  # contact changes beyond a clean step's
+    "residual_frames": 0.30,  # contact vs motion residual, in camera frames
+    "not_contacts": 0.56,  # the event is not a contact change that agrees with the motion
 }
 FREEZE_MARGIN_SD_S = 0.08  # a standstill this much past the rule's minimum: 1 sd from doubt
 EXTEND_AT = 0.05  # slip probability from which the interval reaches the neighbouring step
@@ -194,16 +196,9 @@ def _agreement(t_ns: int, k: int, half_s: float, ev: IntervalEvidence) -> tuple[
     return agreement, contradicting
 
 
-def _excess(value: float | None, low: float, high: float, sd: float) -> float:
-    """How far `value` lies outside [low, high], in `sd` (0 inside, or without a value)."""
-    if value is None:
-        return 0.0
-    return max(low - value, value - high, 0.0) / sd
-
-
-def slip_probability(origin: str, features: dict[str, float]) -> float:
+def slip_probability(k: int, features: dict[str, float]) -> float:
     """The chance that a transition on a well-timed event is more than a frame off anyway."""
-    z = SLIP_INTERCEPT.get(origin, SLIP_INTERCEPT["xsens"])
+    z = SLIP_INTERCEPT["turn" if k in (1, 2) else "walk"]
     z += sum(weight * features.get(name, 0.0) for name, weight in SLIP_WEIGHTS.items())
     return 1.0 / (1.0 + math.exp(-z))
 
@@ -266,31 +261,27 @@ def transition_interval(
                 lo, hi = min(lo, other), max(hi, other)
         joy = evidence.joy_ns[k] if k < len(evidence.joy_ns) else None
         anchor = evidence.anchors_ns[k] if k < len(evidence.anchors_ns) else None
-        if joy is not None:
-            delay = (joy - t_ns) / NS_PER_S
-            joy_z = (delay - evidence.joy_delay_s) / evidence.joy_delay_sd_s
-            features["joy_excess"] = _excess(
-                delay, 0.0, evidence.max_joy_delay_s, evidence.joy_delay_sd_s
-            )
-        if anchor is not None:
+        if joy is not None:  # > 0: pressed later than usual after t_ns (t_ns may be early)
+            joy_z = ((joy - t_ns) / NS_PER_S - evidence.joy_delay_s) / evidence.joy_delay_sd_s
+        if anchor is not None:  # > 0: t_ns later than usual after the walker (may be late)
             lag = (t_ns - anchor) / NS_PER_S
             anchor_z = (lag - evidence.vel_lag_s[k]) / evidence.vel_lag_sd_s
-            features["anchor_excess"] = _excess(
-                lag, -0.5, evidence.max_lag_s, evidence.vel_lag_sd_s
-            )
+        if joy is not None and anchor is not None:
+            # both say "early" (joy_z > 0, anchor_z < 0) or both "late": by the weaker of them
+            features["agree"] = max(0.0, min(joy_z, -anchor_z), min(-joy_z, anchor_z))
     sd = half / Z95
     within_frame = math.erf(CAMERA_FRAME_S / (sd * math.sqrt(2.0))) if sd > 0 else 1.0
     if on_event and event is not None:
         features["changes"] = float(event.changes)
         features["residual_frames"] = event.residual_s / CAMERA_FRAME_S
         features["not_contacts"] = float(event.source != "contacts")
-        slip = slip_probability(origin, features)
+        slip = slip_probability(k, features)
         if event.freeze_margin_s is not None:  # a freeze near the rule's minimum may be none
             doubt = 1.0 / (1.0 + math.exp(event.freeze_margin_s / FREEZE_MARGIN_SD_S))
             slip = 1.0 - (1.0 - slip) * (1.0 - doubt)
         if slip >= EXTEND_AT:
             step = round(event.step_s * NS_PER_S)
-            direction = joy_z + anchor_z
+            direction = joy_z - anchor_z  # > 0: the press and the walker say "later"
             if direction >= -1.0:
                 hi = max(hi, t_ns + step + round(half * NS_PER_S))
             if direction <= 1.0:

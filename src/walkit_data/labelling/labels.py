@@ -212,9 +212,9 @@ def find_freezes(
     t = contacts.t_ns
     rate = NS_PER_S / float(np.median(np.diff(t)))
     debounce = max(1, round(p.gait.debounce_s * rate))
-    channels = np.column_stack(
-        [gait.debounce(contacts.contacts[:, j], debounce) for j in range(4)]
-    ) == 1
+    channels = (
+        np.column_stack([gait.debounce(contacts.contacts[:, j], debounce) for j in range(4)]) == 1
+    )
     if contacts.positions:
         ts = t.astype(np.float64) / NS_PER_S
         still_speed = gait.FootMotionParameters().still_speed
@@ -229,8 +229,11 @@ def find_freezes(
         )  # fmt: skip
     else:
         standing = channels.all(axis=1)
+    if contacts.positions:  # inside a contact dropout the feet's motion alone tells
+        standing |= contacts.bad & planted[0] & planted[1]
+    else:
+        standing &= ~contacts.bad
     on = gait.merge_short_runs(standing.astype(np.int8), max(1, round(p.freeze_bridge_s * rate)))
-    on[contacts.bad] = 0
     starts, ends, values = gait.runs(on)
     walk_start, walk_stop = estimates[0].final_ns, estimates[-1].final_ns
     search = int(p.freeze_end_search_s * NS_PER_S)
