@@ -18,6 +18,7 @@ bench/calibration.py (same seed and subjects: simulated there once and kept).
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from pathlib import Path
 
@@ -57,7 +58,7 @@ def trial_phases(contacts: np.ndarray, pelvis_xy: np.ndarray, rate_hz: float) ->
         if len(cycles) == 0:
             continue
         typical = np.median(cycles)
-        for a, b in zip(hs[:-1], hs[1:], strict=True):
+        for a, b in itertools.pairwise(hs):
             if b - a > 2 * typical:
                 continue  # a freeze or a long hesitation: not a gait cycle
             stance.append(foot[f][a:b].mean())
@@ -67,7 +68,7 @@ def trial_phases(contacts: np.ndarray, pelvis_xy: np.ndarray, rate_hz: float) ->
     owner = {int(s): f for f, hs in strikes.items() for s in hs}
     step_by_foot: dict[str, list[float]] = {"L": [], "R": []}
     walk = all_strikes[(all_strikes >= first) & (all_strikes <= last)]
-    for a, b in zip(walk[:-1], walk[1:], strict=True):
+    for a, b in itertools.pairwise(walk):
         if (b - a) / rate_hz <= 2 * np.median(steps):
             step_by_foot[owner[int(b)]].append((b - a) / rate_hz)
     medians = [np.median(v) for v in step_by_foot.values() if v]

@@ -60,7 +60,7 @@ def test_each_step_artefact_changes_its_channel_as_documented(kind: str) -> None
     )
     assert counts.spans and {s[0] for s in counts.spans} == {kind}
     for _, channel, first, last in counts.spans:
-        col = "lh lt rh rt".split().index(channel)
+        col = ["lh", "lt", "rh", "rt"].index(channel)
         before, after = contacts[first : last + 1, col], out[first : last + 1, col]
         if kind == "toe_only":
             assert before.any() and not after.any()  # the heel never lands
@@ -205,6 +205,7 @@ def test_a_standstill_is_stop_by_the_freeze_rule_and_not_a_dropout(
             t = labels.labels["t_ns"].to_numpy()
             a, b = inner_stops[0]["start_ns"], inner_stops[0]["end_ns"]
             assert stop[(t >= a + FRAME_NS) & (t < b - FRAME_NS)].all()
+            _review_keeps_the_freeze(labels, a, b)
         else:
             assert freeze_records == []
         assert all(abs(r["err_ms"]) <= 3 * FRAME_NS / 1e6 for r in records if r["kind"] == "main")
@@ -247,6 +248,26 @@ def test_intervals_widen_and_confidence_falls_with_the_evidence() -> None:
     assert doubtful.t_hi_ns >= t + round(0.8 * NS_PER_S)  # reaches the next step
     assert doubtful.t_lo_ns > t - round(0.1 * NS_PER_S)  # and not the one before
     # a freeze just past the rule's minimum may be a hesitation
-    near = interval(EventEvidence("contacts", freeze_margin_s=0.02))
+    near = interval(EventEvidence("contacts", freeze_margin_s=0.0))
     far = interval(EventEvidence("contacts", freeze_margin_s=0.6))
-    assert near.confidence < 0.5 < far.confidence
+    assert near.confidence <= 0.5 < far.confidence
+
+
+def _review_keeps_the_freeze(labels: object, start_ns: int, end_ns: int) -> None:
+    """A reviewer moving the walk's start keeps the freeze's STOP and its two transitions."""
+    from walkit_data.labelling.corrections import apply_review
+    from walkit_data.review.corrections import Correction, Review
+
+    first = labels.estimates[0]  # type: ignore[attr-defined]
+    moved = first.final_ns + FRAME_NS
+    correction = Correction(0, first.from_label, first.to_label, moved, first.final_ns, "t", "", "")
+    review = Review("accepted", "", (correction,), 1)  # type: ignore[arg-type]
+    result = apply_review(labels, review)  # type: ignore[arg-type]
+    assert result.applied == [correction]
+    frame = result.labels.labels
+    t = frame["t_ns"].to_numpy()
+    stop = frame["label"].to_numpy() == int(Action.STOP)
+    assert stop[(t >= start_ns + FRAME_NS) & (t < end_ns - FRAME_NS)].all()
+    final = result.labels.transitions.query("stream == 'final'")
+    assert len(final) == 4 + 2 * len(labels.freezes)  # type: ignore[attr-defined]
+    assert int(final.loc[final["index"] == 0, "t_ns"].iloc[0]) == moved

@@ -15,7 +15,7 @@ import pandas as pd
 
 from walkit_data.contracts import NS_PER_MS, NS_PER_S
 from walkit_data.labelling import intervals
-from walkit_data.labelling.labels import TransitionEstimate, TrialLabels, labels_at
+from walkit_data.labelling.labels import TransitionEstimate, TrialLabels, labels_at, with_freezes
 from walkit_data.labelling.qc import TRANSITION_NAMES, WARN, Finding
 from walkit_data.labelling.sources import LabelSource
 from walkit_data.review.corrections import Correction, Review, class_name
@@ -114,9 +114,13 @@ def _relabel(labels: TrialLabels, estimates: list[TransitionEstimate]) -> TrialL
         np.array([e.to_label for e in estimates], dtype=np.int64),
         estimates[0].from_label,
     )
+    # A freeze (a STOP inside the walk) stays where the labels found it.
+    final = with_freezes(t, final, labels.freezes)
     frame["label"] = final.astype(np.int8)
     transitions = labels.transitions.copy()
-    final_rows = (transitions["stream"] == "final").to_numpy()
+    final_rows = (
+        (transitions["stream"] == "final") & (transitions["index"] < len(estimates))
+    ).to_numpy()
     times = transitions["t_ns"].to_numpy(np.int64).copy()
     origins = transitions["origin"].astype(object).to_numpy().copy()
     times[final_rows] = [e.final_ns for e in estimates]

@@ -1,30 +1,40 @@
-"""A 95 % interval and a confidence for every final transition (transitions.parquet).
+"""A 95 % interval and a confidence for every final transition (transitions.parquet), from the
+trial's own evidence.
 
-Each final transition's time comes from one origin, and each origin has its own error model:
+A transition placed on a gait event (origins `xsens`, `xsens-rule`, and `kinematics` from
+foot-motion events inside a contact dropout) can be wrong in two ways:
 
-- `xsens` / `xsens-rule`: a contact change at the suit's rate. The change happened between two
-  samples and the suit's detection moves it by up to one sample, so the error is within about
-  ±1.5 samples; the 95 % half-width is `XSENS_HALF_SAMPLES` samples (23.8 ms at 60 Hz; measured: the
-  95th percentile of |error| is 22.7 ms on the default profile, 24.3 ms on the clinical).
-- `kinematics` with an event time (zero-velocity detection on the feet inside a contact
-  dropout): `MOTION_HALF_S`; from the heading rate alone (no event): `RATE_HALF_S`.
-- `fusion`, `joy`, `vel`: the JOY delay's spread (this trial's own, from its transitions with an
-  Xsens time, where it has three; else the parameter) and the VEL lag's, combined as the
-  fusion combines them; 1.96 standard deviations.
-- `manual`: a reviewer places the transition on a camera frame: ±1 frame.
-- `none`: the search window.
+- the event's own timing: its half-width depends on how the event was found
+  (`EventEvidence.source`, `EVENT_HALF_SAMPLES`): a contact change that agrees with the foot's
+  motion, a toe-only step's toe contact, the foot's motion alone (no contact change fits it), a
+  foot-motion event inside a dropout;
+- a slip: the neighbouring heel strike taken, or a freeze that is a hesitation. Its chance
+  (`slip_probability`, logistic) grows where the operator's press and the walker's motion agree
+  that the estimate is a step off (`agree`: both late, or both early, by the weaker one's
+  z-score against this trial's JOY delay and the usual lag behind the walker), where the
+  contacts did not settle around the event (raw changes beyond a clean step's), where contact
+  and motion disagree (residual) and where the event is not a contact change confirmed by the
+  motion; for a freeze's transitions, where its standstill is close to the rule's minimum.
+  From `EXTEND_AT` on, the interval reaches one step (the trial's own) further, on the side the
+  press and the walker point to (both sides when they do not say).
 
-The independent sources then say whether they agree: the operator's press (unless early or
-missing) must come a plausible reaction delay after the transition, and the person's change a
-plausible lag after the walker's (its odometry, else VEL). Where one of them contradicts the
-estimate by more than it can err, the transition may be off by a whole step: the interval
-is widened to reach the source's own estimate, and the confidence falls.
+`confidence` = (1 - slip) x P(the event's own error stays within one camera frame), the latter
+from a normal error of sd = half-width / 1.96: the probability that the transition lies within
+one camera frame of `t_ns`.
 
-`confidence` is the probability, under the interval's error model (normal, sd = half-width /
-1.96), that the transition lies within one camera frame of `t_ns`, times the sources'
-agreement (1 when they agree, falling as they contradict it).
+Fallback origins keep their error models (`base_half_width_s`): `kinematics` from the heading
+rate `RATE_HALF_S`; `fusion`, `joy`, `vel` the JOY delay's spread (this trial's own, from its
+transitions with an Xsens time, where it has three; else the parameter) and the VEL lag's,
+combined as the fusion combines them, 1.96 sd; `none` the search window. Where the press or the
+walker contradicts such an estimate by more than it can err, the interval is widened to reach
+that source's own estimate and the confidence falls (`_agreement`). `manual`: ±1 camera frame.
 
-Pure functions; `labels.label_synced` calls `interval_columns` where it finalises the table.
+The constants marked "fitted" were fitted with bench/calibration_fit.py on seed 1028 (4
+clinical and 2 default subjects, 24 trials each), never on the benchmark's seed (2028):
+bench/calibration.py measures them there (docs/calibration.md).
+
+Pure functions; `labels.label_synced` calls `final_intervals` and `interval_columns` where it
+finalises the table.
 """
 
 from __future__ import annotations
@@ -53,8 +63,8 @@ Z95 = 1.96
 CHANGE_SPAN_S = 0.2  # contact changes are counted this close to the event
 CLEAN_CHANGES = 2  # a clean heel strike or heel-off changes two channels there
 
-# -- fitted on seed 1028 (4 subjects x 24 trials per profile; bench/calibration.py --seed 1028
-# --subjects 4 --dump): never on the benchmark's own seed. -----------------------------------
+# -- fitted (bench/calibration_fit.py) on seed 1028: 4 clinical, 2 default subjects x 24 trials
+# (bench/calibration.py --seed 1028 --subjects 4|2 --dump); never on the benchmark's seed. -----
 # 95 % half-width of an event's own timing error, per event source (EventEvidence.source), in
 # suit samples: the 95th percentile of |error| of the transitions on such events within three
 # frames; the contact-vs-motion residual adds RESIDUAL_GAIN times itself.
@@ -76,7 +86,7 @@ SLIP_WEIGHTS: dict[str, float] = {
     "residual_frames": 0.30,  # contact vs motion residual, in camera frames
     "not_contacts": 0.56,  # the event is not a contact change that agrees with the motion
 }
-FREEZE_MARGIN_SD_S = 0.08  # a standstill this much past the rule's minimum: 1 sd from doubt
+FREEZE_MARGIN_SD_S = 0.03  # the standstill's own timing error (its two ends, ±1.5 samples each)
 EXTEND_AT = 0.05  # slip probability from which the interval reaches the neighbouring step
 FALLBACK_SCALE: dict[str, float] = {"fusion": 1.0, "joy": 1.0, "vel": 1.0, "kinematics": 1.0}
 
@@ -482,7 +492,8 @@ def manual_intervals(
     if "t_lo_ns" not in transitions.columns:
         return transitions
     out = transitions.copy()
-    rows = np.flatnonzero((out["stream"] == "final").to_numpy()).tolist()
+    final = (out["stream"] == "final") & (out["index"] < len(estimates))
+    rows = np.flatnonzero(final.to_numpy()).tolist()
     half = round(MANUAL_HALF_S * NS_PER_S)
     sd = MANUAL_HALF_S / Z95
     confidence = round(math.erf(CAMERA_FRAME_S / (sd * math.sqrt(2.0))), 4)
