@@ -6,7 +6,8 @@ Run: .venv/bin/python bench/calibration.py --seed 1028 --subjects 4 --dump fit.c
 Prints, from the fit seed's transitions (never the benchmark's): per event source the 95th
 percentile of |error| of the transitions placed on a well-timed event (within 3 frames), in suit
 samples (`EVENT_HALF_SAMPLES`); the logistic slip model (`SLIP_INTERCEPT`, `SLIP_WEIGHTS`:
-P(|error| > 1 frame) from the evidence, L2-regularised); per fallback origin the factor that
+P(|error| > 1 frame) from the contacts' evidence, L2-regularised, with the neighbouring steps'
+log likelihood ratio as a fixed offset); per fallback origin the factor that
 makes its half-width hold 95 % of its errors (`FALLBACK_SCALE`). The constants are then copied
 into intervals.py by hand, so that the labeller has no fitted state to load.
 """
@@ -21,16 +22,17 @@ import pandas as pd
 
 FRAME_MS = 1000.0 / 30.0
 SAMPLE_MS = 1000.0 / 60.0
-FEATURES = ("agree", "changes", "residual_frames", "not_contacts")
+FEATURES = ("weak_edge", "near_out", "changes", "residual_frames", "not_contacts")
 
 
-def logistic_fit(x: np.ndarray, y: np.ndarray, l2: float = 1.0) -> np.ndarray:
-    """Newton-Raphson for P(y) = sigmoid(x @ w), an L2 penalty on all but the first column."""
+def logistic_fit(x: np.ndarray, y: np.ndarray, offset: np.ndarray, l2: float = 1.0) -> np.ndarray:
+    """Newton-Raphson for P(y) = sigmoid(x @ w + offset), an L2 penalty on all but the first
+    column (the offset: the neighbouring steps' log likelihood ratio, weight 1 by Bayes)."""
     w = np.zeros(x.shape[1])
     penalty = np.full(x.shape[1], l2)
     penalty[0] = 1e-6
     for _ in range(50):
-        p = 1 / (1 + np.exp(-(x @ w)))
+        p = 1 / (1 + np.exp(-np.clip(x @ w + offset, -50, 50)))
         gradient = x.T @ (p - y) + penalty * w
         hessian = (x * (p * (1 - p))[:, None]).T @ x + np.diag(penalty)
         step = np.linalg.solve(hessian, gradient)
@@ -67,7 +69,8 @@ def main() -> None:
         values = data.get(f"f_{name}", pd.Series(0.0, index=data.index))
         columns.append(values.fillna(0.0).to_numpy(np.float64))
         names.append(name)
-    w = logistic_fit(np.column_stack(columns), y)
+    offset = data.get("f_log_lr", pd.Series(0.0, index=data.index)).fillna(0.0).to_numpy()
+    w = logistic_fit(np.column_stack(columns), y, offset.astype(np.float64))
     print(f"  n {len(data)}, slips {int(y.sum())}")
     for name, value in zip(names, w, strict=True):
         print(f"  {name:20s} {value:+.3f}")

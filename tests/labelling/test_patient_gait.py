@@ -243,7 +243,9 @@ def test_intervals_widen_and_confidence_falls_with_the_evidence() -> None:
     motion = interval(EventEvidence("motion", changes=3), joy_s=0.3, lag_s=0.8)
     assert motion.confidence < clean.confidence
     # the press comes late and the walker's change early: both say "a step later"
-    doubtful = interval(EventEvidence("contacts", step_s=0.8), joy_s=1.0, lag_s=-0.2)
+    doubtful = interval(
+        EventEvidence("contacts", step_s=0.8, earlier_s=0.8, later_s=0.8), joy_s=1.0, lag_s=-0.2
+    )
     assert doubtful.confidence < 0.5
     assert doubtful.t_hi_ns >= t + round(0.8 * NS_PER_S)  # reaches the next step
     assert doubtful.t_lo_ns > t - round(0.1 * NS_PER_S)  # and not the one before

@@ -71,7 +71,7 @@ CLEAN_CHANGES = 2  # a clean heel strike or heel-off changes two channels there
 EVENT_HALF_SAMPLES: dict[str, float] = {
     "contacts": 1.45,
     "toe": 1.52,
-    "motion": 1.40,
+    "motion": 1.41,
     "dropout": 1.39,
 }
 RESIDUAL_GAIN = 0.0  # measured: the residual does not add to the error of the chosen event
@@ -79,13 +79,19 @@ RESIDUAL_GAIN = 0.0  # measured: the residual does not add to the error of the c
 # neighbouring step taken, a freeze that is none): logistic in the evidence, the intercept per
 # kind of transition ("turn": the turn's start and end, chosen by the heading; "walk": the walk's
 # start and stop and a freeze's transitions, chosen by the contacts).
-SLIP_INTERCEPT: dict[str, float] = {"turn": -5.68, "walk": -5.89}
+SLIP_INTERCEPT: dict[str, float] = {"turn": -7.48, "walk": -7.27}
 SLIP_WEIGHTS: dict[str, float] = {
-    "agree": 1.72,  # how far the press and the walker agree that the estimate is a step off
-    "changes": 0.056,  # contact changes beyond a clean step's
-    "residual_frames": 0.30,  # contact vs motion residual, in camera frames
-    "not_contacts": 0.56,  # the event is not a contact change that agrees with the motion
+    # the turn's first (last) step turned little (a heading jump?), the step outside it came
+    # close to turning: fitted 0 since step_turn's threshold is 35 % of the typical step (the
+    # slips they showed at 15 % are gone); kept as diagnostics in the benchmark's features
+    "weak_edge": 0.0,
+    "near_out": 0.0,
+    "changes": 0.73,  # contact changes beyond a clean step's
+    "residual_frames": 0.84,  # contact vs motion residual, in camera frames
+    "not_contacts": 0.95,  # the event is not a contact change that agrees with the motion
 }
+LOG_LR_CAP = 30.0
+EXTEND_BOTH_LOG_LR = 2.0  # the two neighbours this close in likelihood: widen towards both
 FREEZE_MARGIN_SD_S = 0.03  # the standstill's own timing error (its two ends, ±1.5 samples each)
 EXTEND_AT = 0.05  # slip probability from which the interval reaches the neighbouring step
 FALLBACK_SCALE: dict[str, float] = {"fusion": 1.0, "joy": 1.0, "vel": 1.0, "kinematics": 1.0}
@@ -146,6 +152,14 @@ class EventEvidence:
             is from the right one.
         freeze_margin_s: for a freeze's transitions, its standstill minus the rule's minimum
             (a freeze near the threshold may be a hesitation); None otherwise.
+        earlier_s: how far before the event the previous event of its kind (heel strike or
+            heel-off, either foot) lies: the alternative the rule would pick one step early.
+        later_s: how far after it the next one lies.
+        weak_edge: for the turn's start (end), how far its first (last) turning step's heading
+            change falls short of half the turn's typical step (0 at or above it, 1 at zero): a
+            heading jump of the suit may have made it look like turning.
+        near_out: how far the step just outside the turn comes to the turning threshold (its
+            change over the threshold, minus 0.5; 0 below half): it may have been turning.
     """
 
     source: str = "contacts"
@@ -153,6 +167,10 @@ class EventEvidence:
     changes: int = 0
     step_s: float = 0.55
     freeze_margin_s: float | None = None
+    weak_edge: float = 0.0
+    near_out: float = 0.0
+    earlier_s: float | None = None
+    later_s: float | None = None
 
 
 def joy_delay_spread(delays_s: Sequence[float], default_s: float) -> float:
@@ -207,10 +225,51 @@ def _agreement(t_ns: int, k: int, half_s: float, ev: IntervalEvidence) -> tuple[
 
 
 def slip_probability(k: int, features: dict[str, float]) -> float:
-    """The chance that a transition on a well-timed event is more than a frame off anyway."""
+    """The chance that a transition on a well-timed event is more than a frame off anyway: the
+    prior log-odds of a slip (fitted), the fitted weights of the contacts' evidence, and the log
+    likelihood ratio of the neighbouring steps against this one under the JOY-delay and
+    walker-lag models (weight 1: Bayes' rule, nothing fitted)."""
     z = SLIP_INTERCEPT["turn" if k in (1, 2) else "walk"]
     z += sum(weight * features.get(name, 0.0) for name, weight in SLIP_WEIGHTS.items())
+    z += features.get("log_lr", 0.0)
+    z = float(np.clip(z, -50.0, 50.0))
     return 1.0 / (1.0 + math.exp(-z))
+
+
+def _neighbour_log_lr(
+    event: EventEvidence, joy_z: float | None, anchor_z: float | None, ev: IntervalEvidence
+) -> dict[str, float]:
+    """Per neighbouring step ("earlier", "later"), the log likelihood ratio of it against the
+    chosen one, under the JOY-delay and the walker-lag models."""
+    out: dict[str, float] = {}
+    for name, alt_s in (("earlier", event.earlier_s), ("later", event.later_s)):
+        if alt_s is None or (joy_z is None and anchor_z is None):
+            continue
+        shift = alt_s if name == "later" else -alt_s
+        log_lr = 0.0
+        if joy_z is not None:
+            log_lr += 0.5 * (joy_z**2 - (joy_z - shift / ev.joy_delay_sd_s) ** 2)
+        if anchor_z is not None:
+            log_lr += 0.5 * (anchor_z**2 - (anchor_z + shift / ev.vel_lag_sd_s) ** 2)
+        out[name] = float(np.clip(log_lr, -LOG_LR_CAP, LOG_LR_CAP))
+    return out
+
+
+def _reach_neighbours(
+    lo: int, hi: int, t_ns: int, half_s: float, event: EventEvidence, alternatives: dict[str, float]
+) -> tuple[int, int]:
+    """The interval widened to the neighbouring step the evidence prefers (both when close)."""
+    margin = round(half_s * NS_PER_S)
+    later = round((event.later_s or event.step_s) * NS_PER_S)
+    earlier = round((event.earlier_s or event.step_s) * NS_PER_S)
+    gap = 0.0
+    if alternatives:
+        gap = alternatives.get("later", -LOG_LR_CAP) - alternatives.get("earlier", -LOG_LR_CAP)
+    if gap >= -EXTEND_BOTH_LOG_LR:
+        hi = max(hi, t_ns + later + margin)
+    if gap <= EXTEND_BOTH_LOG_LR:
+        lo = min(lo, t_ns - earlier - margin)
+    return lo, hi
 
 
 def transition_interval(
@@ -264,6 +323,7 @@ def transition_interval(
     lo = t_ns - round(half * NS_PER_S)
     hi = t_ns + round(half * NS_PER_S)
     joy_z = anchor_z = 0.0
+    alternatives: dict[str, float] = {}  # log likelihood ratio of the step before / after
     if origin != "manual" and k >= 0:  # a reviewer saw the motion; the recorders do not overrule
         agreement, contradicting = _agreement(t_ns, k, half, evidence)
         if not on_event:
@@ -279,23 +339,29 @@ def transition_interval(
         if joy is not None and anchor is not None:
             # both say "early" (joy_z > 0, anchor_z < 0) or both "late": by the weaker of them
             features["agree"] = max(0.0, min(joy_z, -anchor_z), min(-joy_z, anchor_z))
+        if event is not None and on_event:
+            alternatives = _neighbour_log_lr(
+                event, joy_z if joy is not None else None,
+                anchor_z if anchor is not None else None, evidence,
+            )  # fmt: skip
+            if alternatives:
+                top = max(alternatives.values())
+                total = sum(math.exp(v - top) for v in alternatives.values())
+                features["log_lr"] = top + math.log(total / len(alternatives))
     sd = half / Z95
     within_frame = math.erf(CAMERA_FRAME_S / (sd * math.sqrt(2.0))) if sd > 0 else 1.0
     if on_event and event is not None:
         features["changes"] = float(event.changes)
         features["residual_frames"] = event.residual_s / CAMERA_FRAME_S
         features["not_contacts"] = float(event.source != "contacts")
+        features["weak_edge"] = event.weak_edge
+        features["near_out"] = event.near_out
         slip = slip_probability(k, features)
         if event.freeze_margin_s is not None:  # a freeze near the rule's minimum may be none
             doubt = 1.0 / (1.0 + math.exp(event.freeze_margin_s / FREEZE_MARGIN_SD_S))
             slip = 1.0 - (1.0 - slip) * (1.0 - doubt)
         if slip >= EXTEND_AT:
-            step = round(event.step_s * NS_PER_S)
-            direction = joy_z - anchor_z  # > 0: the press and the walker say "later"
-            if direction >= -1.0:
-                hi = max(hi, t_ns + step + round(half * NS_PER_S))
-            if direction <= 1.0:
-                lo = min(lo, t_ns - step - round(half * NS_PER_S))
+            lo, hi = _reach_neighbours(lo, hi, t_ns, half, event, alternatives)
         confidence = (1.0 - slip) * within_frame
     else:
         slip = 1.0 - agreement
@@ -382,7 +448,42 @@ def _event_evidence(
         if source == "motion" and origin != "kinematics" and not _clean_at(contacts, t_ns):
             source = "dropout"
         residual = abs(int(row["residual_ns"].iloc[0])) / NS_PER_S if "residual_ns" in row else 0.0
-    return EventEvidence(source, residual, _extra_changes(contacts, t_ns), step_s)
+    events = contacts.heel_offs if k == 0 else contacts.heel_strikes
+    i = int(np.searchsorted(events, t_ns))
+    same = i < len(events) and int(events[i]) == t_ns
+    before = events[i - 1] if i >= 1 else None
+    after_i = i + 1 if same else i
+    after = events[after_i] if after_i < len(events) else None
+    return EventEvidence(
+        source,
+        residual,
+        _extra_changes(contacts, t_ns),
+        step_s,
+        earlier_s=None if before is None else (t_ns - int(before)) / NS_PER_S,
+        later_s=None if after is None else (int(after) - t_ns) / NS_PER_S,
+    )
+
+
+def _with_turn_edges(event: EventEvidence | None, e: Any, turn: Any) -> EventEvidence | None:
+    """The turn's edge evidence (`weak_edge`, `near_out`) for its start and end."""
+    if event is None or turn is None or e.index not in (1, 2) or e.origin != "xsens":
+        return event
+    change = np.asarray(turn.step_change_rad, dtype=np.float64)
+    hs = np.asarray(getattr(turn, "hs_ns", np.zeros(0)), dtype=np.int64)
+    if len(change) < 3 or len(hs) != len(change) + 1 or turn.threshold_rad <= 0:
+        return event
+    i = int(np.searchsorted(hs, e.final_ns))
+    if i >= len(hs) or int(hs[i]) != e.final_ns:
+        return event
+    inside, outside = (i, i - 1) if e.index == 1 else (i - 1, i)
+    if not (0 <= inside < len(change)):
+        return event
+    typical = float(np.median(np.sort(change)[-3:]))
+    weak = float(np.clip(1.0 - change[inside] / (0.5 * typical), 0.0, 1.0)) if typical > 0 else 0.0
+    near = 0.0
+    if 0 <= outside < len(change):
+        near = max(0.0, float(change[outside]) / turn.threshold_rad - 0.5)
+    return replace(event, weak_edge=weak, near_out=near)
 
 
 def _clean_at(contacts: Any, t_ns: int) -> bool:
@@ -421,6 +522,7 @@ def final_intervals(
     params: LabelParameters,
     contacts: Any = None,
     freezes: Sequence[Any] = (),
+    turn: Any = None,
 ) -> list[TransitionInterval]:
     """The interval of every final transition of a labelled trial.
 
@@ -431,6 +533,7 @@ def final_intervals(
         contacts: the labeller's contact evidence (labels._Contacts), None without Xsens.
         freezes: the trial's freezes (labels.Freeze); their two transitions follow the
             estimates' in the final stream.
+        turn: the turn's steps as the heading showed them (kinematics.StepTurn), or None.
 
     Returns:
         One interval per estimate, in order, then two per freeze.
@@ -464,7 +567,9 @@ def final_intervals(
             has_event=e.xsens_ns is not None,
             window_ns=e.window,
             evidence=evidence,
-            event=_event_evidence(contacts, e.final_ns, e.index, e.origin, step),
+            event=_with_turn_edges(
+                _event_evidence(contacts, e.final_ns, e.index, e.origin, step), e, turn
+            ),
         )
         for e in estimates
     ]

@@ -93,6 +93,7 @@ class StepTurn:
     angle_rad: float  # heading after minus heading before
     threshold_rad: float  # per-step change that counts as turning
     step_change_rad: FloatArray  # per-step heading change (sign-corrected), one per HS pair
+    hs_ns: IntArray | None = None  # the heel strikes the steps run between
 
 
 def step_turn(
@@ -105,7 +106,7 @@ def step_turn(
     start_window: tuple[int, int],
     end_window: tuple[int, int],
     *,
-    threshold_share: float = 0.15,
+    threshold_share: float = 0.35,
     min_threshold_rad: float = 0.03,
     min_angle_rad: float = 0.5,
 ) -> StepTurn | None:
@@ -127,7 +128,10 @@ def step_turn(
         after_ns: heel strikes after this are on the straight walk after it.
         start_window: where the turn's first heel strike may be.
         end_window: where its last may be.
-        threshold_share: share of the typical turning step's change that counts as turning.
+        threshold_share: share of the typical turning step's change that counts as turning
+            (0.35: a heading jump of the suit beside the turn, 2-6 degrees, stays below it; a
+            turn's first and last steps, ramping in and out, turn ~3/4 of a full step; at 0.15
+            such jumps took the step before the turn in 3 % of clinical turns, fit seed 1028).
         min_threshold_rad: smallest per-step change that counts as turning.
         min_angle_rad: a smaller heading change is no turn.
 
@@ -164,7 +168,7 @@ def step_turn(
     in_end = closes[(hs_ns[closes] >= end_window[0]) & (hs_ns[closes] <= end_window[1])]
     if len(in_end):
         end_ns = int(hs_ns[in_end[-1]])
-    return StepTurn(start_ns, end_ns, angle, threshold, change)
+    return StepTurn(start_ns, end_ns, angle, threshold, change, np.asarray(hs_ns, np.int64))
 
 
 def _main_run(turning: IntArray, change: FloatArray) -> IntArray:

@@ -634,7 +634,7 @@ def label_synced(trial: SyncedTrial, params: LabelParameters | None = None) -> T
         frozen = with_freezes(frames_t, labels[column].to_numpy(np.int64), freezes)
         labels[column] = np.where(known, frozen, NO_LABEL).astype(np.int8)
     transitions = _transition_table(estimates, match, expected, vel_changes, freezes)
-    spans = intervals.final_intervals(estimates, trial, p, contacts, freezes)
+    spans = intervals.final_intervals(estimates, trial, p, contacts, freezes, fit)
     transitions = intervals.interval_columns(transitions, spans)  # 95 % interval, confidence
     strides = (
         gait.stride_anomalies(
