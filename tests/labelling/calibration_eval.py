@@ -176,7 +176,7 @@ def goals(frame: pd.DataFrame) -> str:
             c = sub["covered"].mean()
             goal(f"coverage {name} (n {len(sub)}) {100 * c:.1f} % in 93-97 %", 0.93 <= c <= 0.97)
         big = part[~_within(part, 3)]
-        flagged = big["covered"] | (big["confidence"].fillna(0.0) < 0.5)
+        flagged = big["covered"] | (big["confidence"].fillna(1.0) < 0.5)  # a missed freeze: no
         missed = big[~flagged.to_numpy(bool)]
         goal(
             f"{profile}: off > 3 frames covered or confidence < 0.5: {int(flagged.sum())} of "

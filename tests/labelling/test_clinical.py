@@ -131,7 +131,7 @@ def test_transitions_parquet_has_intervals_and_confidence(clinical: Path) -> Non
         table = pd.read_parquet(trial / TRANSITIONS_FILE)
         assert set(INTERVAL_COLUMNS) <= set(table.columns)
         final = table[table["stream"] == "final"]
-        assert len(final) == 4
+        assert len(final) >= 4 and len(final) % 2 == 0  # 4, and two per freeze
         assert (final["t_lo_ns"] <= final["t_ns"]).all()
         assert (final["t_ns"] <= final["t_hi_ns"]).all()
         assert final["confidence"].between(0.0, 1.0).all()

@@ -96,6 +96,9 @@ class StepTurn:
     hs_ns: IntArray | None = None  # the heel strikes the steps run between
 
 
+FALLBACK_SHARE = 0.15
+
+
 def step_turn(
     hs_ns: IntArray,
     hs_feet: list[str],
@@ -156,18 +159,24 @@ def step_turn(
     if sign * angle < min_angle_rad:
         return None
     change = sign * np.diff(theta)
-    top = np.sort(change)[-3:]
-    threshold = max(min_threshold_rad, threshold_share * float(np.median(top)))
-    turning = _main_run(np.flatnonzero(change >= threshold), change)
+    top = float(np.median(np.sort(change)[-3:]))
     start_ns: int | None = None
     end_ns: int | None = None
-    in_start = turning[(hs_ns[turning] >= start_window[0]) & (hs_ns[turning] <= start_window[1])]
-    if len(in_start):
-        start_ns = int(hs_ns[in_start[0]])
-    closes = turning + 1
-    in_end = closes[(hs_ns[closes] >= end_window[0]) & (hs_ns[closes] <= end_window[1])]
-    if len(in_end):
-        end_ns = int(hs_ns[in_end[-1]])
+    threshold = max(min_threshold_rad, threshold_share * top)
+    # Where the strict share finds no edge in its window (a turn that ramps in or out over
+    # more than a step), the looser one of the study's first rule (15 %) gives it.
+    for share in (threshold_share, min(threshold_share, FALLBACK_SHARE)):
+        limit = max(min_threshold_rad, share * top)
+        turning = _main_run(np.flatnonzero(change >= limit), change)
+        in_start = turning[
+            (hs_ns[turning] >= start_window[0]) & (hs_ns[turning] <= start_window[1])
+        ]
+        if start_ns is None and len(in_start):
+            start_ns = int(hs_ns[in_start[0]])
+        closes = turning + 1
+        in_end = closes[(hs_ns[closes] >= end_window[0]) & (hs_ns[closes] <= end_window[1])]
+        if end_ns is None and len(in_end):
+            end_ns = int(hs_ns[in_end[-1]])
     return StepTurn(start_ns, end_ns, angle, threshold, change, np.asarray(hs_ns, np.int64))
 
 
