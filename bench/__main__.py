@@ -78,6 +78,15 @@ BENCHES: dict[str, Bench] = {
     "balanced_truth": Bench(
         "balanced_truth.py", None, about="balanced frames against truth.json (DATASET RAW)"
     ),
+    "calibration": Bench(
+        "calibration.py", None, about="intervals' coverage, widths, ECE on seed 2028 (long)"
+    ),
+    "calibration_fit": Bench(
+        "calibration_fit.py", None, about="the interval model's constants (FIT.csv)"
+    ),
+    "gait_phases": Bench(
+        "gait_phases.py", None, about="gait phases from the MVNX files vs published ranges"
+    ),
 }
 
 
