@@ -19,6 +19,7 @@ from walkit_data.commands.options import (
     parse_subjects,
     show_progress,
 )
+from walkit_data.stage_inputs import FolderKind, require_input
 
 if TYPE_CHECKING:
     from walkit_data.exports.common import Splits
@@ -37,12 +38,16 @@ def _splits(test_subjects: str, val_subjects: str) -> Splits:
         raise typer.BadParameter(str(exc), param_hint="--val-subjects") from exc
 
 
-def _report(command: str, line: str, errors: list[str], out: Path) -> None:
+def _report(
+    command: str, line: str, errors: list[str], out: Path, notes: list[str] | None = None
+) -> None:
     from rich.console import Console
     from rich.markup import escape
 
     console = Console()
     console.print(f"{command}: {line} -> {escape(str(out))}", highlight=False)
+    for note in notes or []:
+        console.print(f"[yellow]note:[/] {escape(note)}", highlight=False, soft_wrap=True)
     for error in errors:
         console.print(f"[red]failed:[/] {escape(error)}", highlight=False, soft_wrap=True)
 
@@ -61,6 +66,7 @@ def export_lerobot_command(
     ),
 ) -> None:
     """Export synced/ as a LeRobot v3.0 dataset: one episode per trial at 30 Hz."""
+    require_input(synced, FolderKind.SYNCED, stage="export lerobot")
     from walkit_data.exports.lerobot import export_lerobot
 
     splits = _splits(test_subjects, val_subjects)
@@ -79,6 +85,7 @@ def export_lerobot_command(
         f"in {summary.seconds:.1f} s",
         summary.errors,
         out,
+        summary.notes,
     )
     raise typer.Exit(summary.exit_code)
 
@@ -101,6 +108,9 @@ def export_mcap_command(
     ),
 ) -> None:
     """Export each synced trial as one MCAP file that Foxglove opens, with a layout beside."""
+    require_input(synced, FolderKind.SYNCED, stage="export mcap")
+    if reports is not None:
+        require_input(reports, FolderKind.REPORTS, stage="export mcap --reports")
     from walkit_data.exports.mcap_export import export_mcap
 
     summary = export_mcap(

@@ -31,13 +31,19 @@ import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import contracts
-from walkit_data.atomic import atomic_dir, atomic_path, remove_stale_temporaries, write_json
+from walkit_data.atomic import (
+    atomic_dir,
+    atomic_path,
+    is_temporary,
+    remove_stale_temporaries,
+    write_json,
+)
 from walkit_data.contracts import NS_PER_S, SCHEMA_VERSION
 from walkit_data.errors import InputMissingError, WalkitError
 from walkit_data.ownership import Stage, own_output
 from walkit_data.parallel import Outcome, run_all
 from walkit_data.protocols import TrialSpec, load_protocol
-from walkit_data.sync import columns, guards, resample
+from walkit_data.sync import columns, consistency, guards, resample
 from walkit_data.sync.camera import CameraTiming, analyse_camera, match_nearest
 from walkit_data.sync.clock import (
     DEFAULT_FOLLOW_LAG_S,
@@ -51,7 +57,12 @@ from walkit_data.sync.clock import (
 )
 from walkit_data.sync.errors import SyncError
 from walkit_data.sync.export import ExportLayout
-from walkit_data.sync.naming import check_unique, read_canonical_schedule, unmatched_reasons
+from walkit_data.sync.naming import (
+    CanonicalSchedule,
+    check_unique,
+    read_canonical_schedule,
+    unmatched_reasons,
+)
 from walkit_data.sync.readme import write_readme
 from walkit_data.sync.sources import (
     SOURCE_KINDS,
@@ -62,7 +73,7 @@ from walkit_data.sync.sources import (
 )
 from walkit_data.sync.trial import AcquisitionConfig, WalkerStreams, XsensStreams
 
-SYNC_VERSION = "sync-4"  # bump when outputs change for the same inputs
+SYNC_VERSION = "sync-5"  # bump when outputs change for the same inputs
 CACHE_DIR = ".cache"
 _EVIDENCE = "evidence.json"
 # The cache is private to sync: Arrow IPC (Feather), uncompressed, is quicker than Parquet.
@@ -86,6 +97,7 @@ class TrialJob:
     force: bool
     options: dict[str, Any]
     source: RawTrialSource
+    text_formats: dict[str, dict[str, str]] = field(default_factory=dict)  # the schedule's
 
     @property
     def key(self) -> str:
@@ -184,11 +196,13 @@ class FoundTrial:
     names: SourceNames
     source: RawTrialSource | None  # None only with `error`: a schedule row with no trial
     error: str | None = None  # why it cannot be synced (its schedule did not match)
+    # role -> {"file", "format"}: how the lab's text files were read (the schedule's)
+    text_formats: dict[str, dict[str, str]] = field(default_factory=dict)
 
 
 def _schedule(
     raw: Path, names: Sequence[str], circuits: Sequence[str]
-) -> tuple[Path | None, dict[str, TrialSpec], str | None]:
+) -> tuple[Path | None, CanonicalSchedule | None, str | None]:
     """The subject's schedule (raw/<name>/schedule.csv, first found), its rows, or why not."""
     for name in names:
         path = raw / name / contracts.SCHEDULE_FILE
@@ -196,8 +210,8 @@ def _schedule(
             try:
                 return path, read_canonical_schedule(path, circuits), None
             except WalkitError as exc:
-                return path, {}, exc.one_line()
-    return None, {}, None
+                return path, None, exc.one_line()
+    return None, None, None
 
 
 def _subject_trials(raw: Path, subject: RawSubject, circuits: Sequence[str]) -> list[FoundTrial]:
@@ -208,35 +222,44 @@ def _subject_trials(raw: Path, subject: RawSubject, circuits: Sequence[str]) -> 
         for canonical, source in sources.items()
     }
     folders = list(dict.fromkeys((subject.canonical, subject.name)))
-    path, rows, error = _schedule(raw, folders, circuits)
+    path, schedule, error = _schedule(raw, folders, circuits)
     if error is not None:
         return [replace(found, error=error) for _, found in sorted(trials.items())]
-    if path is None:
+    if path is None or schedule is None:
         return [found for _, found in sorted(trials.items())]
     lone_trials, lone_rows = unmatched_reasons(
-        rows, {c: f.names.trial for c, f in trials.items()}, path
+        schedule, {c: f.names.trial for c, f in trials.items()}, path, str(raw / subject.entry)
     )
+    formats = {
+        "schedule": {
+            "file": os.path.relpath(path, raw),
+            "format": schedule.text_format.describe(),
+        }
+    }
     out: list[FoundTrial] = []
     for canonical, found in sorted(trials.items()):
-        spec = rows.get(canonical)
+        spec = schedule.rows.get(canonical)
         out.append(
             replace(
                 found,
                 spec=None if spec is None else asdict(spec),
                 error=lone_trials.get(canonical),
+                text_formats=formats,
             )
         )
     for canonical, reason in sorted(lone_rows.items()):
-        source = subject.unrecorded(canonical)
-        names = SourceNames(subject.name, canonical, f"{subject.name}/{canonical}")
+        written = schedule.written[canonical]  # the lab's name for it, never a made-up one
+        source = subject.unrecorded(written)
+        names = SourceNames(subject.name, written, f"{subject.name}/{written}")
         out.append(
             FoundTrial(
                 subject.canonical,
                 canonical,
-                asdict(rows[canonical]),
+                asdict(schedule.rows[canonical]),
                 names if source is None else source.names,
                 source,
                 error=reason if source is None else None,
+                text_formats=formats,
             )
         )
     return out
@@ -427,6 +450,15 @@ def stage_trial(job: TrialJob) -> str:
     evidence = _trial_evidence(job, walker, xsens, frames, warnings)
     # Before the cache is written: a recording that is not the trial's must not be pooled.
     duration = _check_recording(evidence, guards.GuardOptions.from_options(job.options), warnings)
+    # Streams that contradict each other are not one trial's recording: refused before pooling.
+    checked = consistency.check_trial(
+        consistency.TrialStreams.of(
+            evidence, walker, xsens, job.spec, _pelvis_velocity(xsens),
+            turn_angle_deg=config.turn_angle_deg,
+        ),
+        config.waivers.for_trial(job.key, _source_key(job)),
+        where=Path(job.raw) / job.source.names.path,
+    )  # fmt: skip
     payload = {
         "schema_version": SCHEMA_VERSION,
         "inputs": stamp,
@@ -446,7 +478,9 @@ def stage_trial(job: TrialJob) -> str:
         },
         "xsens_contacts": xsens.contacts is not None,
         "duration_check": None if duration is None else duration.to_json(),
+        "consistency": checked,
         "warnings": warnings,
+        "text_formats": read.text_formats,
     }
     with atomic_dir(cache) as tmp:
         for table, name in ((frames, _BASE_FRAMES), (events.to_arrow(), _BASE_EVENTS)):
@@ -568,6 +602,7 @@ class FinishJob:
     job: TrialJob
     pooled: dict[str, Any]
     pooled_digest: str
+    recording_date: dict[str, Any] | None = None  # the acquisition-wide check's verdict
 
 
 def _pooled_from_json(data: dict[str, Any]) -> PooledClock:
@@ -625,7 +660,8 @@ def finish_trial(item: FinishJob) -> str:
     if payload is None:
         raise SyncError("trial cache missing; rerun sync", path=cache, trial=job.key)
     final = job.final_dir
-    if _final_matches(item, payload):
+    checks = consistency.section(payload.get("consistency", []), item.recording_date)
+    if _final_matches(item, payload, checks):
         return "up-to-date"
     evidence = TrialEvidence.from_json(payload["evidence"])
     solution = solve_trial(evidence, _pooled_from_json(item.pooled))
@@ -638,8 +674,8 @@ def finish_trial(item: FinishJob) -> str:
         else None
     )
     events = resample.merge_events(on_clock.base_events, *([gait] if gait is not None else []))
-    warnings = _finish_warnings(payload, solution, on_clock)
-    sync = _sync_json(item, payload, solution, guard_options, warnings)
+    warnings = _finish_warnings(payload, solution, on_clock) + consistency.waiver_warnings(checks)
+    sync = _sync_json(item, payload, solution, guard_options, warnings, checks)
     frame_columns = [
         "frame_index", "t_ns", "rx_ns", "rgb_ref", "depth_ref", "gap_before", "duplicate",
         "v_ref", "w_ref", "v_odom", "w_odom", *contracts.CONTACT_COLUMNS,
@@ -658,8 +694,9 @@ def finish_trial(item: FinishJob) -> str:
     return "synced"
 
 
-def _final_matches(item: FinishJob, payload: dict[str, Any]) -> bool:
-    """Whether the final folder was written from these inputs and pooled constants (whole)."""
+def _final_matches(item: FinishJob, payload: dict[str, Any], checks: dict[str, Any]) -> bool:
+    """Whether the final folder was written from these inputs, pooled constants and consistency
+    verdicts (whole)."""
     job = item.job
     final = job.final_dir
     existing = _read_json(final / contracts.SYNC_FILE)
@@ -668,6 +705,7 @@ def _final_matches(item: FinishJob, payload: dict[str, Any]) -> bool:
         and existing is not None
         and existing.get("inputs") == payload["inputs"]
         and existing.get("pooled_digest") == item.pooled_digest
+        and existing.get("consistency") == checks
         and all(
             (final / name).exists()
             for name in (contracts.FRAMES_FILE, contracts.EVENTS_FILE, contracts.XSENS_FILE)
@@ -734,6 +772,7 @@ def _sync_json(
     solution: ClockSolution,
     guard_options: guards.GuardOptions,
     warnings: list[str],
+    checks: dict[str, Any],
 ) -> dict[str, Any]:
     """sync.json of one trial (internals.md)."""
     job = item.job
@@ -769,6 +808,9 @@ def _sync_json(
         "warnings": warnings,
         "guards": guards.report(guard_options, payload.get("duration_check"), solution),
         "schedule": job.spec,
+        "consistency": checks,
+        # how each lab text file was read: its encoding, line ends, separator and decimal mark
+        "text_formats": {**payload.get("text_formats", {}), **job.text_formats},
     }
 
 
@@ -810,7 +852,7 @@ _DROPPED_ON_RESYNC = frozenset(
 
 
 def _kept_on_resync(name: str) -> bool:
-    return name not in _DROPPED_ON_RESYNC and not name.endswith(".tmp")  # not a killed write
+    return name not in _DROPPED_ON_RESYNC and not is_temporary(name)  # not a killed write
 
 
 def is_synced_trial(folder: Path) -> bool:
@@ -925,7 +967,8 @@ def _sync(
     remove_stale_temporaries([out, *out.glob("S*/"), *(out / CACHE_DIR).glob("S*/")])
     layout = resolve_layout(raw, export_layout)
     found = discover(raw, layout)
-    AcquisitionConfig.load(raw)  # a bad key fails the run once, not every trial
+    config = AcquisitionConfig.load(raw)  # a bad key fails the run once, not every trial
+    config.waivers.check_trials(_trial_names(found), path=raw / contracts.ACQUISITION_FILE)
     options: dict[str, Any] = {"follow_lag_s": follow_lag_s, **asdict(guard_options)}
     results, todo = _plan(found, raw, out, force=force, options=options)
     staged = run_all(
@@ -947,11 +990,15 @@ def _sync(
             _fail(results[job.key], f"{job.key}: trial cache unreadable")
             continue
         evidences.append(TrialEvidence.from_json(payload["evidence"]))
+    dates = _check_recording_dates(evidences, good, results, config)
+    evidences = [e for e in evidences if results[e.key].status == "ok"]  # the refused not pooled
     pooled = pool_evidence(evidences, follow_lag_s=follow_lag_s)
     pooled_json = asdict(pooled)
     digest = _digest(pooled_json)
     finish_items = [
-        FinishJob(job, pooled_json, digest) for job in good if results[job.key].status == "ok"
+        FinishJob(job, pooled_json, digest, dates.get(job.key))
+        for job in good
+        if results[job.key].status == "ok"
     ]
     finished = run_all(
         finish_trial, finish_items, jobs=jobs, description="sync: write",
@@ -968,6 +1015,50 @@ def _sync(
     write_index(out, ordered)
     write_readme(out)
     return SyncSummary(raw=raw, out=out, results=ordered, pooled=pooled.to_json())
+
+
+def _source_key(job: TrialJob) -> str:
+    """The trial as raw/ names it (`Participant_1/Trial_1`): a waiver may name it so."""
+    return f"{job.source.names.subject}/{job.source.names.trial}"
+
+
+def _trial_names(found: Sequence[FoundTrial]) -> dict[str, str]:
+    """Every name a waiver may give a trial (canonical, as raw/ names it) -> its canonical key."""
+    names: dict[str, str] = {}
+    for item in found:
+        key = f"{item.subject}/{item.trial}"
+        names[f"{item.names.subject}/{item.names.trial}"] = key
+        names[key] = key
+    return names
+
+
+def _check_recording_dates(
+    evidences: Sequence[TrialEvidence],
+    jobs: Sequence[TrialJob],
+    results: dict[str, TrialResult],
+    config: AcquisitionConfig,
+) -> dict[str, dict[str, Any]]:
+    """The recording date check over the acquisition: a refused trial fails (before pooling).
+
+    Returns:
+        Trial key -> the check's verdict as JSON, for the trials it did not refuse.
+    """
+    verdicts = consistency.check_recording_dates(evidences)
+    out: dict[str, dict[str, Any]] = {}
+    for job in jobs:
+        verdict = verdicts.get(job.key)
+        if verdict is None:
+            continue
+        verdict = consistency.settle(verdict, config.waivers.for_trial(job.key, _source_key(job)))
+        reason = consistency.refusal([verdict], job.key)
+        if reason is None:
+            out[job.key] = verdict.to_json()
+            continue
+        where = Path(job.raw) / job.source.names.path
+        _fail(results[job.key], consistency.ConsistencyError(reason, path=where, trial=job.key)
+              .one_line())  # fmt: skip
+        _remove_outputs(Path(job.out), job.subject, job.trial)
+    return out
 
 
 def _plan(
@@ -998,7 +1089,7 @@ def _plan(
         else:
             job_options = {**options, **source.stamp_options()}
             todo.append(TrialJob(str(raw), str(out), item.subject, item.trial, item.spec, force,
-                                 job_options, source))  # fmt: skip
+                                 job_options, source, item.text_formats))  # fmt: skip
             continue
         _remove_outputs(out, item.subject, item.trial)
     return results, todo
@@ -1022,7 +1113,8 @@ def resolve_layout(raw: Path, export_layout: Path | None) -> ExportLayout:
     if export_layout is None:
         return layout
     try:
-        document = tomllib.loads(Path(export_layout).read_text(encoding="utf-8"))
+        # utf-8-sig: a layout file saved by Notepad starts with a byte order mark
+        document = tomllib.loads(Path(export_layout).read_text(encoding="utf-8-sig"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise SyncError(f"cannot read the export layout: {exc}", path=export_layout) from exc
     table = document.get("export", document)
