@@ -33,7 +33,7 @@ import numpy.typing as npt
 from walkit_data.acquisition.planner import TrajectoryPlan
 from walkit_data.acquisition.profiles import DEFAULT, SimulationProfile
 from walkit_data.acquisition.scenario import SubjectProfile
-from walkit_data.contracts import Action, subject_id
+from walkit_data.contracts import FREEZE_MIN_S, Action, subject_id
 from walkit_data.errors import WalkitError
 
 FloatArray = npt.NDArray[np.float64]
@@ -88,6 +88,7 @@ class TrialGait:
     hold_delay_s: float = 0.0  # how much a hold before the turn's end delays the walker's turn
     step_back_m: float = 0.0
     step_back_lead_s: float = 0.0  # the step back starts this long before the walker moves
+    double_support: float = DOUBLE_SUPPORT  # of a step; the subject's own in a clinical trial
 
 
 @dataclass(frozen=True)
@@ -111,6 +112,8 @@ class GaitTrajectory:
     turn_start_s: float  # the heel strike that starts the turn
     turn_end_s: float  # the heel strike that ends it
     last_heel_strike_s: float
+    # STOPs inside the walk (contracts.FREEZE_MIN_S): (last heel strike before, heel-off after)
+    freezes: tuple[tuple[float, float], ...] = ()
 
     def transitions_s(self) -> tuple[float, float, float, float]:
         """The four true transition times: walk, turn, walk, stop."""
@@ -270,6 +273,7 @@ def _clinical_draws(
     )
     asymmetry = float(subject_rng.uniform(*profile.step_asymmetry))
     slow_foot = "L" if subject_rng.random() < 0.5 else "R"
+    double_support = float(subject_rng.uniform(*profile.double_support))
     hesitation = None
     if rng.random() < profile.hesitation_probability:
         where = "before" if rng.random() < 0.5 else "inside"
@@ -290,6 +294,7 @@ def _clinical_draws(
         hesitation=hesitation,
         step_back_m=step_back,
         step_back_lead_s=float(rng.uniform(2.5, 5.0)),
+        double_support=double_support,
     )
 
 
@@ -449,7 +454,7 @@ def _foot_events(
     heel_offs = np.empty(count)
     toe_offs[0] = t_heel_off + FIRST_TOE_OFF * moving[0]
     heel_offs[0] = t_heel_off
-    toe_offs[1:] = heel_strikes[:-1] + pauses[1:] + DOUBLE_SUPPORT * moving[1:]
+    toe_offs[1:] = heel_strikes[:-1] + pauses[1:] + trial.double_support * moving[1:]
     heel_offs[1:] = heel_strikes[:-1] + pauses[1:] - HEEL_OFF_BEFORE_HS * moving[:-1]
     foot_flats = heel_strikes + FOOT_FLAT * np.concatenate([moving[1:], moving[-1:]])
     return _FootEvents(feet, toe_offs, heel_offs, foot_flats)
@@ -617,6 +622,7 @@ def simulate_gait(
         + [(foot, "TO", float(t)) for foot, s in steps.items() for t in s.toe_offs],
         key=lambda event: event[2],
     )
+    freezes = freeze_spans(times, contacts, path.t_heel_off, float(heel_strikes[-1]), heel_strikes)
     return GaitTrajectory(
         times=times,
         pelvis_xyz=pelvis_xyz,
@@ -631,7 +637,33 @@ def simulate_gait(
         turn_start_s=t_turn_start,
         turn_end_s=t_turn_end,
         last_heel_strike_s=float(heel_strikes[-1]),
+        freezes=freezes,
     )
+
+
+def freeze_spans(
+    times: FloatArray,
+    contacts: BoolArray,
+    first_heel_off_s: float,
+    last_heel_strike_s: float,
+    heel_strikes: FloatArray,
+    min_s: float = FREEZE_MIN_S,
+) -> tuple[tuple[float, float], ...]:
+    """The freezes of a walk by the label rule (contracts.FREEZE_MIN_S): standstills on both
+    feet (all four true contacts on) of at least `min_s` between the first heel-off and the last
+    heel strike, each as (the heel strike before it, the heel-off that ends it)."""
+    on = contacts.all(axis=1) & (times > first_heel_off_s) & (times < last_heel_strike_s)
+    padded = np.concatenate([[0], on.astype(np.int8), [0]])
+    starts = np.flatnonzero(np.diff(padded) == 1)
+    ends = np.flatnonzero(np.diff(padded) == -1)
+    out = []
+    for a, b in zip(starts, ends, strict=True):
+        if b >= len(times) or times[b] - times[a] < min_s:
+            continue
+        before = heel_strikes[heel_strikes <= times[a]]
+        if len(before):
+            out.append((float(before[-1]), float(times[b])))
+    return tuple(out)
 
 
 def _pelvis_pose(
@@ -759,16 +791,28 @@ def true_intervals_s(gait: GaitTrajectory, direction: str) -> list[tuple[int, fl
     """The true action intervals, defined by the person's motion (what Xsens labels aim at).
 
     STOP until the first heel-off; WALK until the heel strike that starts the turn; TR or TL
-    until the heel strike that ends it; WALK until the last heel strike; STOP to the end.
+    until the heel strike that ends it; WALK until the last heel strike; STOP to the end. A
+    freeze (`freeze_spans`) is a STOP inside the action it interrupts.
 
     Args:
         gait: the person's motion.
         direction: "right" or "left".
 
     Returns:
-        Five contiguous (label, start_s, end_s), covering the gait's sampled time span.
+        Contiguous (label, start_s, end_s), covering the gait's sampled time span: five, and two
+        more per freeze.
     """
     turn = Action.TR if direction == "right" else Action.TL
     bounds = [float(gait.times[0]), *gait.transitions_s(), float(gait.times[-1])]
     labels = (Action.STOP, Action.WALK, turn, Action.WALK, Action.STOP)
-    return [(int(label), bounds[i], bounds[i + 1]) for i, label in enumerate(labels)]
+    out = [(int(label), bounds[i], bounds[i + 1]) for i, label in enumerate(labels)]
+    for start, end in gait.freezes:  # a freeze cuts the action it falls in with a STOP
+        for i, (label, a, b) in enumerate(out):
+            if a < start and end < b:
+                out[i : i + 1] = [
+                    (label, a, start),
+                    (int(Action.STOP), start, end),
+                    (label, end, b),
+                ]
+                break
+    return out
