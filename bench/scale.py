@@ -46,7 +46,7 @@ OUT = ROOT / "bench" / "out" / "scale.json"
 NOOP_TASKS = 200
 GOAL = 1.15  # Dask 2 workers / local 2 jobs, start-up excluded
 CLI = [sys.executable, "-m", "walkit_data.cli"]
-BUILD = ["-q"]  # the default splits: subjects 1-4 all train
+BUILD = ["-q", "--test-subjects", "", "--val-subjects", ""]  # every subject trains
 STAGES = ("sync", "label_qc", "build")
 STAGE_MODULES = ("walkit_data.sync.pipeline", "walkit_data.labelling.pipeline",
                  "walkit_data.dataset.build")  # fmt: skip
@@ -137,7 +137,10 @@ def _stages(raw: Path, root: Path, jobs: int) -> dict[str, float]:
     label_qc(synced, root / "reports", jobs=jobs, show_progress=False)
     seconds["label_qc_s"] = time.perf_counter() - started
     started = time.perf_counter()
-    build_balanced(synced, root / "dataset", options=BuildOptions(), jobs=jobs, show_progress=False)
+    everyone_trains = BuildOptions(test_subjects=(), val_subjects=())
+    build_balanced(
+        synced, root / "dataset", options=everyone_trains, jobs=jobs, show_progress=False
+    )
     seconds["build_s"] = time.perf_counter() - started
     return seconds
 
