@@ -153,8 +153,15 @@ def test_reference_mask_roi_is_the_shared_reference_crop() -> None:
 
 def test_decoder_choices_and_defaults_are_the_decoders() -> None:
     pytest.importorskip("torch")
-    from walkit_data.commands.decoder import InputName, ModelName, OptimizerName, SplitName
+    from walkit_data.commands.decoder import (
+        FocusName,
+        InputName,
+        ModelName,
+        OptimizerName,
+        SplitName,
+    )
     from walkit_data.dataset.inputs import InputKind
+    from walkit_data.decoder.focus import FOCUS_NAMES
     from walkit_data.decoder.models import MODEL_NAMES
     from walkit_data.decoder.train import TrainOptions
 
@@ -162,12 +169,13 @@ def test_decoder_choices_and_defaults_are_the_decoders() -> None:
     assert set(InputName) == set(get_args(InputKind))
     assert {o.value for o in OptimizerName} == {"adamw", "sgd"}
     assert tuple(SplitName) == SPLITS
+    assert tuple(FocusName) == FOCUS_NAMES
     values = _parsed("decoder train", [])
     defaults = TrainOptions()
     assert values["model"] == defaults.model and values["optimizer"] == defaults.optimizer
     assert values["input_kind"] == defaults.input.kind
     assert (values["crop"], values["size"]) == (defaults.input.crop, defaults.input.size)
     for name in ("width", "max_epochs", "max_minutes", "batch_size", "lr", "patience", "seed",
-                 "colour_jitter", "threads", "transitions"):  # fmt: skip
+                 "colour_jitter", "threads", "transitions", "focus", "focus_weight"):  # fmt: skip
         assert values[name] == getattr(defaults, name), name
     assert values["no_augment"] is not defaults.augment

@@ -43,6 +43,19 @@ class OptimizerName(StrEnum):
     sgd = "sgd"
 
 
+class ExportFormat(StrEnum):
+    """Formats `decoder export` writes."""
+
+    onnx = "onnx"
+
+
+class FocusName(StrEnum):
+    """Mask-guided training objectives (decoder/focus.py FOCUS_NAMES)."""
+
+    none = "none"
+    cam = "cam"
+
+
 class SplitName(StrEnum):
     """The subject-wise splits (contracts.SPLITS)."""
 
@@ -128,6 +141,15 @@ def train_command(
         "--transitions/--no-transitions",
         help="Also train on dataset/transitions/ (the frames around label changes).",
     ),
+    focus: FocusName = typer.Option(
+        FocusName.none,
+        "--focus",
+        help="Mask-guided objective: 'cam' supervises the class activation map with the human "
+        "masks (soft Dice); 'none' trains on the labels alone.",
+    ),
+    focus_weight: float = typer.Option(
+        1.0, "--focus-weight", min=0.0, help="Weight of the focus term beside cross-entropy."
+    ),
     threads: int = _THREADS,
     restart: bool = typer.Option(False, "--restart", help="Ignore an existing checkpoint."),
     verify: bool = _VERIFY,
@@ -155,6 +177,8 @@ def train_command(
         seed=seed,
         threads=threads,
         transitions=transitions,
+        focus=focus.value,
+        focus_weight=focus_weight,
     )
     summary = train(dataset, out, options, restart=restart, verify=verify, show_progress=not quiet)
     _console.print(
@@ -221,6 +245,11 @@ def online_command(
     synced: Path | None = _SYNCED,
     threads: int = _ONLINE_THREADS,
     verify: bool = _VERIFY,
+    onnx: Path | None = typer.Option(
+        None,
+        "--onnx",
+        help="Run this ONNX export (decoder export) with onnxruntime instead of the checkpoint.",
+    ),
     quiet: Quiet = False,
 ) -> None:
     """Decode the untrimmed test trials as a 30 Hz stream; IA, wIA, IP, cIP and delays."""
@@ -244,6 +273,7 @@ def online_command(
         threads=threads,
         verify=verify,
         show_progress=not quiet,
+        onnx=onnx,
     )
     _show("online average over trials", section["average"])
     _show("transition delays (s)", section["delay_summary"])
@@ -267,6 +297,9 @@ def bench_command(
     resnet_iterations: int = typer.Option(30, "--resnet-iterations"),
     frame_side: int = typer.Option(480, "--frame-side", help="Camera frame side in pixels."),
     threads: int = _THREADS,
+    onnx: Path | None = typer.Option(
+        None, "--onnx", help="Also time the path with this ONNX export run by onnxruntime."
+    ),
 ) -> None:
     """Latency p50/p95 of the whole per-prediction path beside a ResNet-50 forward at 224²."""
     from walkit_data.decoder.errors import require_torch
@@ -283,6 +316,7 @@ def bench_command(
         resnet_iterations=resnet_iterations,
         threads=threads,
         out=out,
+        onnx=onnx,
     )
     path, resnet = result["path"], result["resnet50_forward"]
     _console.print(
@@ -292,6 +326,39 @@ def bench_command(
         f"; ResNet-50 forward 224²: p50 {resnet['p50_ms']:.1f} ms;"
         f" ratio {result['speedup_p50']:.1f}×"
     )
+    if "onnx_path" in result:
+        onnx_path = result["onnx_path"]
+        _console.print(
+            f"whole path with onnxruntime: p50 {onnx_path['p50_ms']:.2f} ms,"
+            f" p95 {onnx_path['p95_ms']:.2f} ms ({result['onnx_vs_torch_p95']:.2f}× torch's p95)"
+        )
+
+
+@decoder_app.command("export")
+def export_command(
+    out: Path = _OUT,
+    checkpoint: Path | None = _CHECKPOINT,
+    export_format: ExportFormat = typer.Option(ExportFormat.onnx, "--format", help="File format."),
+    output: Path | None = typer.Option(
+        None, "--output", help="The file to write (default: OUT/decoder.onnx)."
+    ),
+    opset: int = typer.Option(17, "--opset", min=9, help="ONNX opset."),
+) -> None:
+    """Write the trained model as ONNX, its input preprocessing in the file's metadata."""
+    from walkit_data.decoder.errors import require_torch
+
+    require_torch()
+    from walkit_data.decoder.export import ONNX_FILE, export_onnx
+
+    target = output or out / ONNX_FILE
+    result = export_onnx(checkpoint or out / "checkpoints" / "best.pt", target, opset=opset)
+    diff = result["check_max_abs_diff"]
+    checked = (
+        f"onnxruntime matches torch (max |diff| {diff:.1e})"
+        if diff is not None
+        else "not checked with onnxruntime (not installed)"
+    )
+    _console.print(f"written {target} ({export_format.value}, opset {opset}); {checked}")
 
 
 def register(app: typer.Typer) -> None:

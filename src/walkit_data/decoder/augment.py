@@ -67,9 +67,37 @@ def augment(x: Tensor, aug: Augmentation, gen: torch.Generator) -> Tensor:
     Returns:
         The altered batch, N×C×H×W in [0, 1].
     """
+    return _augment(x, aug, gen, None)[0]
+
+
+def augment_with_guides(
+    x: Tensor, guides: Tensor, aug: Augmentation, gen: torch.Generator
+) -> tuple[Tensor, Tensor]:
+    """`augment`, with per-pixel guides (human mask, content region) moved like the inputs.
+
+    The guides follow the same shift and zoom (nearest, so a mask stays binary) and nothing
+    else; the random draws are exactly those of `augment`, so the inputs are the same.
+
+    Args:
+        x: N×C×H×W float in [0, 1].
+        guides: N×G×H×W float in {0, 1}.
+        aug: the ranges.
+        gen: the random generator (CPU).
+
+    Returns:
+        (altered inputs, moved guides).
+    """
+    out, moved = _augment(x, aug, gen, guides)
+    assert moved is not None
+    return out, moved
+
+
+def _augment(
+    x: Tensor, aug: Augmentation, gen: torch.Generator, guides: Tensor | None
+) -> tuple[Tensor, Tensor | None]:
     n, c = x.shape[0], x.shape[1]
     if n == 0:
-        return x
+        return x, guides
     zx = _uniform(n, 1 - aug.zoom, 1 + aug.zoom, gen)
     zy = _uniform(n, 1 - aug.zoom, 1 + aug.zoom, gen)
     tx = _uniform(n, -2 * aug.shift, 2 * aug.shift, gen)  # normalised coords span 2
@@ -81,6 +109,11 @@ def augment(x: Tensor, aug: Augmentation, gen: torch.Generator) -> Tensor:
     theta[:, 1, 2] = ty
     grid = F.affine_grid(theta, list(x.shape), align_corners=False)
     out = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    moved = (
+        None
+        if guides is None
+        else F.grid_sample(guides, grid, mode="nearest", padding_mode="zeros", align_corners=False)
+    )
 
     if aug.channel_shuffle_p > 0 and c > 1:
         shuffle = torch.rand(n, generator=gen) < aug.channel_shuffle_p
@@ -108,4 +141,4 @@ def augment(x: Tensor, aug: Augmentation, gen: torch.Generator) -> Tensor:
                 F.pad(out[chosen], [size // 2] * 4, mode="replicate"), kernel, groups=c
             )
             out[chosen] = blurred
-    return out.clamp_(0.0, 1.0)
+    return out.clamp_(0.0, 1.0), moved

@@ -13,6 +13,7 @@ import torch
 
 from walkit_data.dataset.inputs import RunningAdd
 from walkit_data.decoder.data import InputSpec, finish_input, quantise
+from walkit_data.decoder.errors import DecoderError
 from walkit_data.decoder.models import build_model, count_parameters
 from walkit_data.decoder.online import OnlineDecoder
 from walkit_data.decoder.plots import plot_latency
@@ -57,6 +58,7 @@ def bench_latency(
     threads: int = 2,
     out: Path | None = None,
     seed: int = 0,
+    onnx: Path | None = None,
 ) -> dict[str, Any]:
     """Time the per-prediction path and a ResNet-50 forward pass side by side.
 
@@ -77,6 +79,8 @@ def bench_latency(
         threads: torch CPU threads (2 on the walker's computer).
         out: when given, write the "latency" section of out/metrics.json and latency.png.
         seed: seeds the random frames and weights.
+        onnx: also time the same path with this ONNX export run by onnxruntime (same frames,
+            same threads), reported as "onnx_path" beside the torch "path".
 
     Returns:
         Percentiles of the path and of its stages, of the ResNet-50 forward, and their ratio.
@@ -92,6 +96,9 @@ def bench_latency(
     frames = rng.integers(0, 256, size=(8, *frame_shape), dtype=np.uint8)
     path = _path_ms(OnlineDecoder(model, spec), frames, iterations, warmup)
     stages = _stages_p50_ms(model, spec, frames, iterations, warmup)
+    onnx_section: dict[str, Any] | None = None
+    if onnx is not None:
+        onnx_section = _onnx_path(onnx, spec, frames, iterations, warmup, threads)
     resnet = build_model("resnet50").eval()
     xr = torch.rand(1, 3, resnet_size, resnet_size)
     with torch.no_grad():
@@ -118,6 +125,9 @@ def bench_latency(
         "meets_goal": path_stats["p95_ms"] <= 15.0,
         "machine": machine(),
     }
+    if onnx_section is not None:
+        result["onnx_path"] = onnx_section
+        result["onnx_vs_torch_p95"] = onnx_section["p95_ms"] / path_stats["p95_ms"]
     if out is not None:
         update_metrics(out, "latency", result)
         plot_latency(
@@ -125,6 +135,36 @@ def bench_latency(
             out / "latency.png",
         )
     return result
+
+
+def _onnx_path(
+    onnx: Path,
+    spec: InputSpec,
+    frames: npt.NDArray[np.uint8],
+    iterations: int,
+    warmup: int,
+    threads: int,
+) -> dict[str, Any]:
+    """The whole path with onnxruntime instead of torch, and its model stage alone."""
+    import onnxruntime
+
+    from walkit_data.decoder.export import OnnxClassifier
+
+    classifier = OnnxClassifier(onnx, threads=threads)
+    if classifier.spec != spec:
+        raise DecoderError(
+            f"the ONNX model's input {classifier.spec} is not the checkpoint's {spec}", path=onnx
+        )
+    samples = _path_ms(OnlineDecoder(classifier, spec), frames, iterations, warmup)
+    x = np.random.default_rng(1).random((1, 3, spec.size, spec.size), dtype=np.float32)
+    model_ms = _time(lambda: classifier.logits(x), iterations, warmup)
+    return {
+        "engine": "onnxruntime",
+        "onnxruntime": onnxruntime.__version__,
+        "model": str(onnx),
+        **percentiles(samples),
+        "model_stage_p50_ms": float(np.median(model_ms)),
+    }
 
 
 def _path_ms(

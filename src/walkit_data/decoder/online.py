@@ -32,6 +32,7 @@ from walkit_data.decoder.data import (
     untrimmed_trials,
 )
 from walkit_data.decoder.errors import DecoderError
+from walkit_data.decoder.export import OnnxClassifier
 from walkit_data.decoder.metrics import ONLINE_NOTES, online_metrics, transition_delays
 from walkit_data.decoder.models import AttentionClassifier
 from walkit_data.decoder.plots import plot_online
@@ -63,7 +64,7 @@ class OnlineDecoder:
     """The per-frame online path: stride by time, running ADD/DIF, preprocessing, model, filter.
 
     Args:
-        model: a trained decoder (put in eval mode).
+        model: a trained decoder (put in eval mode), or its ONNX export run by onnxruntime.
         spec: its input recipe.
         stride: use every `stride`-th camera frame (2: 15 Hz windows from a 30 Hz stream).
         camera_hz: the stream's nominal rate.
@@ -74,7 +75,7 @@ class OnlineDecoder:
 
     def __init__(
         self,
-        model: AttentionClassifier,
+        model: AttentionClassifier | OnnxClassifier,
         spec: InputSpec,
         *,
         stride: int = 2,
@@ -85,7 +86,7 @@ class OnlineDecoder:
     ) -> None:
         if stride < 1:
             raise DecoderError(f"stride must be at least 1, got {stride}")
-        self.model = model.eval()
+        self.model = model if isinstance(model, OnnxClassifier) else model.eval()
         self.spec = spec
         self.stride = stride
         # A frame is due once a stride period has passed, with half a camera period of slack for
@@ -135,7 +136,10 @@ class OnlineDecoder:
         if image is None:
             return None
         x = torch.from_numpy(quantise(finish_input(image, self.spec))[np.newaxis]).float()
-        probs = torch.softmax(self.model(x.div_(255.0)), dim=1)[0].numpy()
+        if isinstance(self.model, OnnxClassifier):
+            probs = self.model.probabilities(x.div_(255.0).numpy())[0]
+        else:
+            probs = torch.softmax(self.model(x.div_(255.0)), dim=1)[0].numpy()
         raw = int(probs.argmax())
         return Step(t_s, raw, self.filter.update(raw, t_s), probs)
 
@@ -233,6 +237,7 @@ def online(
     plots: bool = True,
     verify: bool = True,
     show_progress: bool = True,
+    onnx: Path | None = None,
 ) -> dict[str, Any]:
     """Decode every untrimmed test trial online and score it against its labels.
 
@@ -259,6 +264,8 @@ def online(
         verify: check every file read against the dataset's manifest.json first (False:
             `--no-verify`); a trial whose images changed fails, naming the file.
         show_progress: draw a progress bar.
+        onnx: run this ONNX export (`decoder export`) with onnxruntime instead of the
+            checkpoint; its input recipe comes from its metadata.
 
     Returns:
         The "online" section as written.
@@ -268,7 +275,12 @@ def online(
             info.json without the trials' speeds, or an unreadable synced/index.parquet.
     """
     configure(threads)
-    model, spec, _ = model_from_checkpoint(checkpoint or out / CHECKPOINT_DIR / BEST_FILE)
+    model: AttentionClassifier | OnnxClassifier
+    if onnx is not None:
+        model = OnnxClassifier(onnx, threads=threads)
+        spec = model.spec
+    else:
+        model, spec, _ = model_from_checkpoint(checkpoint or out / CHECKPOINT_DIR / BEST_FILE)
     files = DatasetFiles(dataset, verify=verify, cache_dir=out / "cache")
     speeds = speeds_from_index(synced) if synced is not None else None
     trials = untrimmed_trials(dataset, speeds, split=split, files=files)[:max_trials]
@@ -299,6 +311,8 @@ def online(
             "notes": ONLINE_NOTES,
         }
     )
+    if onnx is not None:
+        section["runtime"] = {"engine": "onnxruntime", "model": str(onnx)}
     update_metrics(out, name, section)
     return section
 

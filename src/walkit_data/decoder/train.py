@@ -20,17 +20,21 @@ import numpy.typing as npt
 import torch
 import torch.nn.functional as F  # noqa: N812
 
-from walkit_data.decoder.augment import Augmentation, augment
+from walkit_data.decoder.augment import Augmentation, augment, augment_with_guides
 from walkit_data.decoder.data import (
     DatasetFiles,
     InputSpec,
     WindowIndex,
+    content_region,
     load_inputs,
+    load_masks,
     read_frames,
+    read_rgb,
     read_transitions,
     window_index,
 )
 from walkit_data.decoder.errors import DecoderError
+from walkit_data.decoder.focus import FOCUS_NAMES, logits_and_cam, soft_dice_loss
 from walkit_data.decoder.metrics import offline_metrics
 from walkit_data.decoder.models import MODEL_NAMES, build_model, count_parameters
 from walkit_data.decoder.plots import plot_training
@@ -65,6 +69,8 @@ _IDENTITY = (
     "lr_patience",
     "transitions",
     "min_lr",
+    "focus",
+    "focus_weight",
 )
 
 
@@ -94,6 +100,10 @@ class TrainOptions:
         transitions: also train (and select) on the windows of dataset/transitions/, labelled
             by their last frame, where the dataset has them: the balanced set keeps away from
             class boundaries, so without them the model never learns where a transition is.
+        focus: "none" (default) or "cam": add a mask-guided term to the loss, one minus the
+            soft Mean Dice of the labelled class's activation map against the window's human
+            mask (decoder/focus.py); windows without valid masks get none.
+        focus_weight: the weight of that term beside the cross-entropy.
     """
 
     model: str = "fast"
@@ -114,8 +124,14 @@ class TrainOptions:
     seed: int = 0
     threads: int = 2
     transitions: bool = True
+    focus: str = "none"
+    focus_weight: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.focus not in FOCUS_NAMES:
+            raise DecoderError(f"focus must be one of {', '.join(FOCUS_NAMES)}, got {self.focus!r}")
+        if not self.focus_weight >= 0:
+            raise DecoderError(f"focus_weight must be 0 or more, got {self.focus_weight}")
         if self.model not in MODEL_NAMES:
             raise DecoderError(f"unknown model {self.model!r}; choose {', '.join(MODEL_NAMES)}")
         if self.optimizer not in ("adamw", "sgd"):
@@ -127,6 +143,10 @@ class TrainOptions:
         """JSON-ready fields."""
         data = asdict(self)
         data["input"] = self.input.as_dict()
+        if self.focus == "none":
+            # Left out at their defaults so a plain training's checkpoints and metrics.json stay
+            # as they were before the option existed (_ADDED_LATER reads them back).
+            del data["focus"], data["focus_weight"]
         return data
 
 
@@ -151,7 +171,7 @@ class TrainSummary:
 
 
 # Options added later, with the value a checkpoint written before them was trained with.
-_ADDED_LATER: Final[dict[str, Any]] = {"transitions": False}
+_ADDED_LATER: Final[dict[str, Any]] = {"transitions": False, "focus": "none", "focus_weight": 1.0}
 
 
 def _identity(options: dict[str, Any]) -> dict[str, Any]:
@@ -180,6 +200,10 @@ class _Data:
     y_val: npt.NDArray[np.int64]
     n_balanced_val: int  # the first val windows are the balanced ones
     transition_windows: dict[str, int]
+    # With a focus objective: per train window, the human mask and the content region
+    # (N×2×S×S float) and whether its masks are valid (N bool).
+    guides: torch.Tensor | None = None
+    guide_valid: torch.Tensor | None = None
 
 
 @dataclass
@@ -320,6 +344,7 @@ def _training_data(
     y_train, y_val = train_idx.labels, val_idx.labels
     n_balanced_val = len(y_val)
     transition_windows = {"train": 0, "val": 0}
+    guided = [train_idx]  # the train windows, in the order of x_train
     if options.transitions:
         every_span = window_index(read_transitions(dataset, files=files), options.input.window)
         extra = {}
@@ -327,11 +352,13 @@ def _training_data(
             spans = every_span.split(split)
             extra[split] = (inputs(spans, f"{split} transition inputs"), spans.labels)
             transition_windows[split] = len(spans.labels)
+            if split == "train":
+                guided.append(spans)
         x_train = np.concatenate([x_train, extra["train"][0]])
         y_train = np.concatenate([y_train, extra["train"][1]])
         x_val = np.concatenate([x_val, extra["val"][0]])
         y_val = np.concatenate([y_val, extra["val"][1]])
-    return _Data(
+    data = _Data(
         x_train,
         torch.from_numpy(y_train.copy()),
         x_val,
@@ -339,6 +366,36 @@ def _training_data(
         n_balanced_val,
         transition_windows,
     )
+    if options.focus != "none":
+        data.guides, data.guide_valid = _guides(dataset, files, guided, options, show_progress)
+    return data
+
+
+def _guides(
+    dataset: Path,
+    files: DatasetFiles,
+    parts: list[WindowIndex],
+    options: TrainOptions,
+    show_progress: bool,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The human mask and content region of every train window, at the input geometry."""
+    masks, valid = [], []
+    content: npt.NDArray[np.bool_] | None = None
+    for part in parts:
+        if len(part.rows) == 0:
+            continue
+        m, v = load_masks(dataset, part, options.input, files=files, show_progress=show_progress)
+        masks.append(m)
+        valid.append(v)
+        if content is None:
+            first = part.frames.iloc[int(part.rows[0, 0])]
+            shape = read_rgb(dataset / str(first["rgb_path"])).shape[:2]
+            content = content_region((int(shape[0]), int(shape[1])), options.input)
+    assert content is not None  # train windows exist (checked above)
+    all_masks = torch.from_numpy(np.concatenate(masks)).float()
+    region = torch.from_numpy(content).float().expand_as(all_masks)
+    guides = torch.stack([all_masks, region], dim=1).contiguous()
+    return guides, torch.from_numpy(np.concatenate(valid))
 
 
 def _new_fit(options: TrainOptions, state: dict[str, Any] | None) -> _Fit:
@@ -424,11 +481,19 @@ def _train_epoch(
     for b in range(n_batches):
         idx = order[b * options.batch_size : (b + 1) * options.batch_size]
         x = as_batch(data.x_train[idx.numpy()])
-        if options.augment:
-            x = augment(x, aug, gen)
         y = data.y_train[idx]
-        logits = fit.model(x)
-        loss = F.cross_entropy(logits, y)
+        if data.guides is not None and data.guide_valid is not None:
+            guides = data.guides[idx]
+            if options.augment:
+                x, guides = augment_with_guides(x, guides, aug, gen)
+            logits, cam = logits_and_cam(fit.model, x, y)  # type: ignore[arg-type]
+            focus_loss = soft_dice_loss(cam, guides[:, 0], guides[:, 1], data.guide_valid[idx])
+            loss = F.cross_entropy(logits, y) + options.focus_weight * focus_loss
+        else:
+            if options.augment:
+                x = augment(x, aug, gen)
+            logits = fit.model(x)
+            loss = F.cross_entropy(logits, y)
         fit.optimizer.zero_grad(set_to_none=True)
         loss.backward()  # type: ignore[no-untyped-call]
         fit.optimizer.step()
