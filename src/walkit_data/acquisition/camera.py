@@ -98,6 +98,20 @@ def floor_texture(seed: int = 7) -> U8Array:
     return np.clip(texture, 0, 255).astype(np.uint8)
 
 
+@functools.lru_cache(maxsize=1)
+def padded_replacement_floor() -> U8Array:
+    """Another floor for the counterfactual renders: 0.3 m checkerboard tiles, no stripes."""
+    n = TEXTURE_PIXELS
+    rng = np.random.default_rng(11)
+    tile = (np.arange(n) * TEXTURE_METRES / n // 0.25).astype(np.int64)  # 16 tiles: periodic
+    board = ((tile[:, None] + tile[None, :]) % 2).astype(np.float32)
+    value = 150.0 + 45.0 * board + rng.normal(0.0, 6.0, (n, n)).astype(np.float32)
+    texture = np.stack([value * 0.92, value * 0.97, value * 1.02], axis=-1)
+    texture = np.clip(_blur_periodic(texture.astype(np.float32), 0.6), 0, 255).astype(np.uint8)
+    pad = _TEXTURE_PAD
+    return np.ascontiguousarray(np.pad(texture, ((pad, pad), (pad, pad), (0, 0)), mode="wrap"))
+
+
 @functools.lru_cache(maxsize=2)
 def padded_floor_texture(seed: int = 7) -> U8Array:
     """floor_texture() tiled by _TEXTURE_PAD texels on every side (see _TEXTURE_PAD)."""
@@ -144,6 +158,9 @@ class _Geometry:
     heading: FloatArray
 
 
+FLOOR_MODES = ("world", "still", "replaced")
+
+
 class CameraModel:
     """Renders the lower camera for one trial; `render(t_ns)` gives RGB, depth and the true mask.
 
@@ -152,12 +169,34 @@ class CameraModel:
         width: image width (protocol [camera].width).
         height: image height.
         seed: seeds the trial's appearance (floor placement, clothes, noise, depth corruption).
+        floor: counterfactual switch for what a decoder may read off the floor. "world" (the
+            recording): the pattern is fixed in the world and moves in the image with the walker;
+            "still": the floor is drawn as at the walker's first pose, in every frame;
+            "replaced": another floor (checkerboard tiles of another size and tone, no stripes),
+            fixed in the world.
+        person: False renders the floor alone (no legs, an empty mask): the person removed.
 
     Raises:
-        CameraError: the scenario's lighting name is unknown.
+        CameraError: the scenario's lighting name or the floor mode is unknown.
     """
 
-    def __init__(self, scenario: TrialScenario, *, width: int, height: int, seed: int) -> None:
+    def __init__(
+        self,
+        scenario: TrialScenario,
+        *,
+        width: int,
+        height: int,
+        seed: int,
+        floor: str = "world",
+        person: bool = True,
+    ) -> None:
+        if floor not in FLOOR_MODES:
+            raise CameraError(
+                f"unknown floor mode {floor!r} (known: {', '.join(FLOOR_MODES)})",
+                trial=scenario.spec.trial,
+            )
+        self.floor_mode = floor
+        self.person = person
         if scenario.lighting not in LIGHTING:
             known = ", ".join(sorted(LIGHTING))
             raise CameraError(
@@ -207,7 +246,9 @@ class CameraModel:
         # The walker is put down at a slightly different place on the floor for every trial.
         self._floor_offset = rng.uniform(0.0, TEXTURE_METRES, 2)
         self._floor_angle = math.radians(rng.normal(0.0, 2.0))
-        self._texture = padded_floor_texture()
+        self._texture = (
+            padded_replacement_floor() if self.floor_mode == "replaced" else padded_floor_texture()
+        )
 
     def _precompute_appearance(self) -> None:
         # Clothes are the subject's: the same in every trial of that subject.
@@ -345,16 +386,24 @@ class CameraModel:
         )
 
     def _render_one(self, geometry: _Geometry, index: int, t_ns: int) -> CameraFrame:
-        rgb = self._floor(
-            float(geometry.walker_x[index]),
-            float(geometry.walker_y[index]),
-            float(geometry.heading[index]),
-        )
+        if self.floor_mode == "still":
+            # The walker's pose at the trial's start, whatever frames this batch holds.
+            walker = (
+                float(self.scenario.walker_xy[0, 0]),
+                float(self.scenario.walker_xy[0, 1]),
+                float(self.scenario.walker_heading[0]),
+            )
+        else:
+            walker = (
+                float(geometry.walker_x[index]),
+                float(geometry.walker_y[index]),
+                float(geometry.heading[index]),
+            )
+        rgb = self._floor(*walker)
         depth = self._floor_depth_mm.copy()
         mask = np.zeros((self.height, self.width), dtype=np.uint8)
-        for polygon, depth_mm, colour, plane in sorted(
-            self._parts(geometry, index), key=lambda part: -part[1]
-        ):
+        parts = self._parts(geometry, index) if self.person else []
+        for polygon, depth_mm, colour, plane in sorted(parts, key=lambda part: -part[1]):
             cv2.fillConvexPoly(rgb, polygon, colour, cv2.LINE_8, _SUBPIXEL_SHIFT)
             cv2.fillConvexPoly(mask, polygon, 255, cv2.LINE_8, _SUBPIXEL_SHIFT)
             if plane is None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -125,16 +126,19 @@ def export_onnx(
     max_diff: float | None = None
     with atomic_path(target) as tmp:
         try:
-            torch.onnx.export(
-                model,
-                (torch.zeros(1, 3, spec.size, spec.size),),
-                str(tmp),
-                input_names=[INPUT_NAME],
-                output_names=[OUTPUT_NAME],
-                dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
-                opset_version=opset,
-                dynamo=False,
-            )
+            with warnings.catch_warnings():
+                # The TorchScript exporter is chosen on purpose (module docstring).
+                warnings.simplefilter("ignore", DeprecationWarning)
+                torch.onnx.export(
+                    model,
+                    (torch.zeros(1, 3, spec.size, spec.size),),
+                    str(tmp),
+                    input_names=[INPUT_NAME],
+                    output_names=[OUTPUT_NAME],
+                    dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+                    opset_version=opset,
+                    dynamo=False,
+                )
             proto = onnx.load(str(tmp))
             del proto.metadata_props[:]
             for key, value in metadata.items():
