@@ -1,7 +1,8 @@
 """Latency of the decoder's whole per-prediction path against a ResNet-50 forward, in one run.
 
 Run: `.venv/bin/python bench/decoder.py [--checkpoint results/checkpoints/best.pt]
-[--iterations 1000] [--resnet-iterations 40] [--size 64] [--frame-side 480] [--threads 2]`
+[--iterations 1000] [--resnet-iterations 40] [--size 64] [--frame-side 480] [--threads 2]
+[--onnx results/decoder.onnx]` (`--onnx`: the same path with onnxruntime, timed in the same run)
 
 Path (what the walker runs for each prediction, every 66.7 ms): a new 480×480 RGB camera frame →
 running ADD update (one add, one subtract) → crop to the reference ROI, aspect-preserving resize
@@ -30,6 +31,9 @@ def main() -> None:
     parser.add_argument("--frame-side", type=int, default=480)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out")
+    parser.add_argument(
+        "--onnx", type=Path, default=None, help="also time this ONNX export with onnxruntime"
+    )
     args = parser.parse_args()
 
     from walkit_data.decoder.data import InputSpec
@@ -43,6 +47,7 @@ def main() -> None:
         warmup=args.warmup,
         resnet_iterations=args.resnet_iterations,
         threads=args.threads,
+        onnx=args.onnx,
     )
     path, resnet, stages = result["path"], result["resnet50_forward"], result["stages_p50_ms"]
     print(f"machine: {result['machine']}")
@@ -52,6 +57,13 @@ def main() -> None:
         f"p50 {path['p50_ms']:6.2f} ms  p95 {path['p95_ms']:6.2f} ms  p99 {path['p99_ms']:6.2f} ms"
     )
     print("  stages p50: " + ", ".join(f"{name} {value:.3f} ms" for name, value in stages.items()))
+    if "onnx_path" in result:
+        onnx = result["onnx_path"]
+        print(
+            f"whole path  onnxruntime {onnx['onnxruntime']}, same frames and threads:      "
+            f"p50 {onnx['p50_ms']:6.2f} ms  p95 {onnx['p95_ms']:6.2f} ms  "
+            f"p99 {onnx['p99_ms']:6.2f} ms  (p95 {result['onnx_vs_torch_p95']:.2f}x torch's)"
+        )
     print(
         f"ResNet-50+SE forward 224², {resnet['parameters']:,} params:        "
         f"p50 {resnet['p50_ms']:6.2f} ms  p95 {resnet['p95_ms']:6.2f} ms"

@@ -130,3 +130,25 @@ def test_unknown_lighting_names_the_trial() -> None:
     scenario = synthetic_scenario(lighting="candlelight")
     with pytest.raises(CameraError, match=r"T01.*unknown lighting 'candlelight'"):
         CameraModel(scenario, width=160, height=160, seed=0)
+
+
+def test_counterfactual_switches(scenario) -> None:  # type: ignore[no-untyped-def]
+    walk = _interval(scenario, Action.WALK)
+    times = np.array([walk.start_ns + 500 * NS_PER_MS, walk.end_ns - 500 * NS_PER_MS])
+    kwargs = {"width": 96, "height": 96, "seed": 8}
+    world = list(CameraModel(scenario, **kwargs).frames(times))
+    named = list(CameraModel(scenario, floor="world", person=True, **kwargs).frames(times))
+    assert all(np.array_equal(a.rgb, b.rgb) for a, b in zip(world, named, strict=True))
+    alone = list(CameraModel(scenario, person=False, **kwargs).frames(times))
+    assert not any(frame.mask.any() for frame in alone)
+    legs = world[0].mask
+    assert np.array_equal(alone[0].rgb[~legs], world[0].rgb[~legs])  # the same floor, no legs
+    still = list(CameraModel(scenario, floor="still", person=False, **kwargs).frames(times))
+    moved = np.abs(alone[0].rgb.astype(int) - alone[1].rgb.astype(int)).mean()
+    held = np.abs(still[0].rgb.astype(int) - still[1].rgb.astype(int)).mean()
+    assert held < 0.5 * moved  # only sensor noise and flicker change a still floor
+    replaced = CameraModel(scenario, floor="replaced", **kwargs).render(int(times[0]))
+    assert np.array_equal(replaced.mask, world[0].mask)
+    assert np.abs(replaced.rgb.astype(int) - world[0].rgb.astype(int))[~legs].mean() > 10
+    with pytest.raises(CameraError, match="floor mode"):
+        CameraModel(scenario, floor="carpet", **kwargs)

@@ -105,8 +105,22 @@ def test_cli_export_then_online_and_bench_with_onnx(tiny_dataset, trained, tmp_p
     assert doc["online"]["trials_ok"] >= 1
     res = runner.invoke(
         app,
-        ["decoder", "bench", "--out", str(out), "--onnx", onnx_file, "--iterations", "10",
-         "--resnet-iterations", "1", "--frame-side", "96", "--threads", "1"],  # fmt: skip
+        [
+            "decoder",
+            "bench",
+            "--out",
+            str(out),
+            "--onnx",
+            onnx_file,
+            "--iterations",
+            "10",
+            "--resnet-iterations",
+            "1",
+            "--frame-side",
+            "96",
+            "--threads",
+            "1",
+        ],
     )
     assert res.exit_code == 0, res.output
     latency = json.loads((out / "metrics.json").read_text())["latency"]

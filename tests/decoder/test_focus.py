@@ -81,7 +81,10 @@ def test_resume_refuses_a_changed_focus(tiny_dataset, tmp_path):
     train(tiny_dataset.root, tmp_path, tiny_options(max_epochs=1), show_progress=False)
     with pytest.raises(DecoderError, match="other options"):
         train(
-            tiny_dataset.root, tmp_path, tiny_options(max_epochs=2, focus="cam"), show_progress=False
+            tiny_dataset.root,
+            tmp_path,
+            tiny_options(max_epochs=2, focus="cam"),
+            show_progress=False,
         )
 
 

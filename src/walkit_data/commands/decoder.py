@@ -108,6 +108,25 @@ _BENCH_CHECKPOINT = typer.Option(
     help="Trained decoder to time (default: OUT/checkpoints/best.pt, else a fresh fast model).",
 )
 
+_FOCUS = typer.Option(
+    FocusName.none,
+    "--focus",
+    help="Mask-guided objective: 'cam' supervises the class activation map with the human "
+    "masks (soft Dice); 'none' trains on the labels alone.",
+)
+_ONLINE_ONNX = typer.Option(
+    None,
+    "--onnx",
+    help="Run this ONNX export (decoder export) with onnxruntime instead of the checkpoint.",
+)
+_BENCH_ONNX = typer.Option(
+    None, "--onnx", help="Also time the path with this ONNX export run by onnxruntime."
+)
+_EXPORT_FORMAT = typer.Option(ExportFormat.onnx, "--format", help="File format.")
+_EXPORT_OUTPUT = typer.Option(
+    None, "--output", help="The file to write (default: OUT/decoder.onnx)."
+)
+
 
 def _show(title: str, payload: Any) -> None:
     _console.print(f"[bold]{title}[/]")
@@ -141,12 +160,7 @@ def train_command(
         "--transitions/--no-transitions",
         help="Also train on dataset/transitions/ (the frames around label changes).",
     ),
-    focus: FocusName = typer.Option(
-        FocusName.none,
-        "--focus",
-        help="Mask-guided objective: 'cam' supervises the class activation map with the human "
-        "masks (soft Dice); 'none' trains on the labels alone.",
-    ),
+    focus: FocusName = _FOCUS,
     focus_weight: float = typer.Option(
         1.0, "--focus-weight", min=0.0, help="Weight of the focus term beside cross-entropy."
     ),
@@ -245,11 +259,7 @@ def online_command(
     synced: Path | None = _SYNCED,
     threads: int = _ONLINE_THREADS,
     verify: bool = _VERIFY,
-    onnx: Path | None = typer.Option(
-        None,
-        "--onnx",
-        help="Run this ONNX export (decoder export) with onnxruntime instead of the checkpoint.",
-    ),
+    onnx: Path | None = _ONLINE_ONNX,
     quiet: Quiet = False,
 ) -> None:
     """Decode the untrimmed test trials as a 30 Hz stream; IA, wIA, IP, cIP and delays."""
@@ -297,9 +307,7 @@ def bench_command(
     resnet_iterations: int = typer.Option(30, "--resnet-iterations"),
     frame_side: int = typer.Option(480, "--frame-side", help="Camera frame side in pixels."),
     threads: int = _THREADS,
-    onnx: Path | None = typer.Option(
-        None, "--onnx", help="Also time the path with this ONNX export run by onnxruntime."
-    ),
+    onnx: Path | None = _BENCH_ONNX,
 ) -> None:
     """Latency p50/p95 of the whole per-prediction path beside a ResNet-50 forward at 224²."""
     from walkit_data.decoder.errors import require_torch
@@ -338,10 +346,8 @@ def bench_command(
 def export_command(
     out: Path = _OUT,
     checkpoint: Path | None = _CHECKPOINT,
-    export_format: ExportFormat = typer.Option(ExportFormat.onnx, "--format", help="File format."),
-    output: Path | None = typer.Option(
-        None, "--output", help="The file to write (default: OUT/decoder.onnx)."
-    ),
+    export_format: ExportFormat = _EXPORT_FORMAT,
+    output: Path | None = _EXPORT_OUTPUT,
     opset: int = typer.Option(17, "--opset", min=9, help="ONNX opset."),
 ) -> None:
     """Write the trained model as ONNX, its input preprocessing in the file's metadata."""

@@ -34,9 +34,7 @@ from walkit_data.decoder.models import AttentionClassifier
 FOCUS_NAMES: Final = ("none", "cam")
 
 
-def logits_and_cam(
-    model: AttentionClassifier, x: Tensor, target: Tensor
-) -> tuple[Tensor, Tensor]:
+def logits_and_cam(model: AttentionClassifier, x: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
     """The logits (exactly `model(x)`) and the class activation map of each input's target class.
 
     Args:

@@ -133,3 +133,31 @@ def plot_gradcam(
         ax.set_axis_off()
     fig.suptitle(title, fontsize=9)
     return _save(fig, target)
+
+
+def plot_gradcam_compare(
+    inputs: npt.NDArray[np.uint8],
+    masks: npt.NDArray[np.bool_],
+    heatmaps: Mapping[str, npt.NDArray[np.float32]],
+    title: str,
+    target: Path,
+) -> Path:
+    """The same inputs (mask outlined) with each model's grad-CAM overlaid, one row per model."""
+    n = max(len(inputs), 1)
+    rows = 1 + len(heatmaps)
+    fig, axes = plt.subplots(rows, n, figsize=(1.8 * n, 1.9 * rows + 0.4), squeeze=False)
+    for i in range(len(inputs)):
+        image = inputs[i].transpose(1, 2, 0)
+        axes[0, i].imshow(image)
+        axes[0, i].contour(masks[i], levels=[0.5], colors="lime", linewidths=0.8)
+        for row, heat in enumerate(heatmaps.values(), start=1):
+            axes[row, i].imshow(image)
+            axes[row, i].imshow(heat[i], cmap="jet", alpha=0.45, vmin=0, vmax=1)
+            axes[row, i].contour(masks[i], levels=[0.5], colors="white", linewidths=0.5)
+    for ax in axes.ravel():
+        ax.set_axis_off()
+    axes[0, 0].set_title("input, human mask", fontsize=8, loc="left")
+    for row, name in enumerate(heatmaps, start=1):
+        axes[row, 0].set_title(name, fontsize=8, loc="left")
+    fig.suptitle(title, fontsize=9)
+    return _save(fig, target)
