@@ -66,7 +66,10 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=8)
     parser.add_argument("--size", type=int, default=48)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads of the latency")
+    parser.add_argument(
+        "--train-threads", type=int, default=2, help="torch threads of training (1 on a busy CPU)"
+    )
     parser.add_argument("--focus-weight", type=float, default=1.0)
     parser.add_argument("--speed-factor", type=float, default=0.7)
     parser.add_argument("--latency-iterations", type=int, default=300)
@@ -99,14 +102,18 @@ def main() -> None:
         options = TrainOptions(
             input=spec,
             max_epochs=args.epochs,
-            threads=args.threads,
+            threads=args.train_threads,
             seed=args.seed,
             focus=focus,
             focus_weight=args.focus_weight,
         )
         summary = train(dataset, out, options, show_progress=False)
         evaluated = evaluate(
-            dataset, out, gradcam_max=args.gradcam_max, threads=args.threads, show_progress=False
+            dataset,
+            out,
+            gradcam_max=args.gradcam_max,
+            threads=args.train_threads,
+            show_progress=False,
         )
         section = online(dataset, out, threads=1, plots=False, show_progress=False)
         results[name] = out
