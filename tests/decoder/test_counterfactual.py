@@ -51,5 +51,5 @@ def test_windows_carry_the_true_interval_labels_and_the_variants_change_only_one
     assert np.abs(alone.astype(int) - inputs.astype(int)).mean() > 1.0
     floor, _ = render_trial_windows(job, SPEC, floor="replaced")
     assert floor.shape == inputs.shape and not np.array_equal(floor, inputs)
-    slower, slower_labels = render_trial_windows(job, SPEC, speed_factor=0.7)
+    _, slower_labels = render_trial_windows(job, SPEC, speed_factor=0.7)
     assert len(slower_labels) > len(labels)  # the same circuit walked slower takes longer

@@ -102,3 +102,21 @@ def test_the_guided_model_looks_at_the_person_more_than_the_plain_one(
         scores[name] = result["focus"]["test"]["mean_dice"]
         assert result["offline"]["test"]["f1"] > 0.6, name
     assert scores["guided"] > scores["plain"] + 0.05, scores
+
+
+def test_cli_train_with_focus(tiny_dataset, tmp_path):
+    from typer.testing import CliRunner
+
+    from walkit_data.cli import app
+
+    out = tmp_path / "results"
+    args = f"--out {out} --size 32 --width 8 --max-epochs 1 --batch-size 16 --threads 1"
+    focus = ["--focus", "cam", "--focus-weight", "0.5"]
+    res = CliRunner().invoke(
+        app, ["decoder", "train", str(tiny_dataset.root), *args.split(), *focus]
+    )
+    assert res.exit_code == 0, res.output
+    options = json.loads((out / "metrics.json").read_text())["training"]["options"]
+    assert (options["focus"], options["focus_weight"]) == ("cam", 0.5)
+    res = CliRunner().invoke(app, ["decoder", "train", str(tiny_dataset.root), "--focus", "gain"])
+    assert res.exit_code == 2
