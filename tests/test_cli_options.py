@@ -176,6 +176,7 @@ def test_decoder_choices_and_defaults_are_the_decoders() -> None:
     assert values["input_kind"] == defaults.input.kind
     assert (values["crop"], values["size"]) == (defaults.input.crop, defaults.input.size)
     for name in ("width", "max_epochs", "max_minutes", "batch_size", "lr", "patience", "seed",
-                 "colour_jitter", "threads", "transitions", "focus", "focus_weight"):  # fmt: skip
+                 "colour_jitter", "threads", "transitions", "focus", "focus_weight",
+                 "channels_last"):  # fmt: skip
         assert values[name] == getattr(defaults, name), name
     assert values["no_augment"] is not defaults.augment

@@ -161,6 +161,9 @@ def train_command(
         help="Also train on dataset/transitions/ (the frames around label changes).",
     ),
     focus: FocusName = _FOCUS,
+    channels_last: bool = typer.Option(
+        False, "--channels-last", help="NHWC memory format: faster on a CPU, other last bits."
+    ),
     focus_weight: float = typer.Option(
         1.0, "--focus-weight", min=0.0, help="Weight of the focus term beside cross-entropy."
     ),
@@ -193,6 +196,7 @@ def train_command(
         transitions=transitions,
         focus=focus.value,
         focus_weight=focus_weight,
+        channels_last=channels_last,
     )
     summary = train(dataset, out, options, restart=restart, verify=verify, show_progress=not quiet)
     _console.print(

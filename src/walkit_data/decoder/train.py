@@ -104,6 +104,9 @@ class TrainOptions:
             soft Mean Dice of the labelled class's activation map against the window's human
             mask (decoder/focus.py); windows without valid masks get none.
         focus_weight: the weight of that term beside the cross-entropy.
+        channels_last: train in torch's channels-last memory format (NHWC), about a fifth
+            faster per forward and backward on a CPU; the results differ from the default's in
+            the last bits of the floats, so it is off by default (the demo's figures stay).
     """
 
     model: str = "fast"
@@ -126,6 +129,7 @@ class TrainOptions:
     transitions: bool = True
     focus: str = "none"
     focus_weight: float = 1.0
+    channels_last: bool = False
 
     def __post_init__(self) -> None:
         if self.focus not in FOCUS_NAMES:
@@ -147,6 +151,8 @@ class TrainOptions:
             # Left out at their defaults so a plain training's checkpoints and metrics.json stay
             # as they were before the option existed (_ADDED_LATER reads them back).
             del data["focus"], data["focus_weight"]
+        if not self.channels_last:
+            del data["channels_last"]
         return data
 
 
@@ -401,6 +407,8 @@ def _guides(
 def _new_fit(options: TrainOptions, state: dict[str, Any] | None) -> _Fit:
     """A fresh model, optimiser and scheduler, restored from a checkpoint when resuming."""
     model = build_model(options.model, width=options.width)
+    if options.channels_last:
+        model = model.to(memory_format=torch.channels_last)
     optimizer = _make_optimizer(model, options)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimizer,
@@ -486,13 +494,14 @@ def _train_epoch(
             guides = data.guides[idx]
             if options.augment:
                 x, guides = augment_with_guides(x, guides, aug, gen)
+            x = _memory_format(x, options)
             logits, cam = logits_and_cam(fit.model, x, y)  # type: ignore[arg-type]
             focus_loss = soft_dice_loss(cam, guides[:, 0], guides[:, 1], data.guide_valid[idx])
             loss = F.cross_entropy(logits, y) + options.focus_weight * focus_loss
         else:
             if options.augment:
                 x = augment(x, aug, gen)
-            logits = fit.model(x)
+            logits = fit.model(_memory_format(x, options))
             loss = F.cross_entropy(logits, y)
         fit.optimizer.zero_grad(set_to_none=True)
         loss.backward()  # type: ignore[no-untyped-call]
@@ -504,6 +513,10 @@ def _train_epoch(
         advance(loss_sum / seen)
     train_m = offline_metrics(torch.cat(targets).numpy(), torch.cat(preds).numpy())
     return loss_sum / max(seen, 1), train_m
+
+
+def _memory_format(x: torch.Tensor, options: TrainOptions) -> torch.Tensor:
+    return x.contiguous(memory_format=torch.channels_last) if options.channels_last else x
 
 
 def _end_epoch(
