@@ -120,3 +120,17 @@ def test_cli_train_with_focus(tiny_dataset, tmp_path):
     assert (options["focus"], options["focus_weight"]) == ("cam", 0.5)
     res = CliRunner().invoke(app, ["decoder", "train", str(tiny_dataset.root), "--focus", "gain"])
     assert res.exit_code == 2
+
+
+def test_channels_last_trains_and_is_recorded_only_when_on(tiny_dataset, tmp_path):
+    assert "channels_last" not in TrainOptions().as_dict()
+    summary = train(
+        tiny_dataset.root,
+        tmp_path,
+        tiny_options(max_epochs=2, channels_last=True),
+        show_progress=False,
+    )
+    assert summary.epochs == 2
+    doc = json.loads((tmp_path / "metrics.json").read_text())["training"]
+    assert doc["options"]["channels_last"] is True
+    assert doc["history"][-1]["train_loss"] < doc["history"][0]["train_loss"]

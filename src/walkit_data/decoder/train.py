@@ -408,7 +408,8 @@ def _new_fit(options: TrainOptions, state: dict[str, Any] | None) -> _Fit:
     """A fresh model, optimiser and scheduler, restored from a checkpoint when resuming."""
     model = build_model(options.model, width=options.width)
     if options.channels_last:
-        model = model.to(memory_format=torch.channels_last)
+        # In place; torch's stubs lack the keyword of this overload.
+        model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     optimizer = _make_optimizer(model, options)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimizer,
