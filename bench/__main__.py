@@ -44,6 +44,11 @@ BENCHES: dict[str, Bench] = {
         needs=("mvnx",),
         about="read_mvnx vs the PyPI mvnx package",
     ),
+    "consistency": Bench(
+        "consistency.py",
+        ("--trials", "2", "--repeat", "3"),
+        about="sync's consistency checks vs reading the trial",
+    ),
     "sync": Bench(
         "sync.py", None, about="sync vs the reading floor; RSS; clock error (one subject: long)"
     ),
@@ -77,6 +82,15 @@ BENCHES: dict[str, Bench] = {
     ),
     "balanced_truth": Bench(
         "balanced_truth.py", None, about="balanced frames against truth.json (DATASET RAW)"
+    ),
+    "calibration": Bench(
+        "calibration.py", None, about="intervals' coverage, widths, ECE on seed 2028 (long)"
+    ),
+    "calibration_fit": Bench(
+        "calibration_fit.py", None, about="the interval model's constants (FIT.csv)"
+    ),
+    "gait_phases": Bench(
+        "gait_phases.py", None, about="gait phases from the MVNX files vs published ranges"
     ),
 }
 

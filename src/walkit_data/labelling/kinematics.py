@@ -84,6 +84,24 @@ def values_at(t_ns: IntArray, values: FloatArray, at_ns: IntArray) -> FloatArray
     )
 
 
+HEADING_RATE_SMOOTHING_S = 0.25  # moving average of the yaw rate the report and review page show
+
+
+def heading_rate(heading: FloatArray, t_s: FloatArray) -> FloatArray:
+    """The heading's rate of change (rad/s), smoothed by a 0.25 s moving average.
+
+    Args:
+        heading: (n,) unwrapped heading (rad), e.g. `pelvis_heading`.
+        t_s: (n,) its sample times in seconds (any origin).
+
+    Returns:
+        (n,) the smoothed rate: what the QC report's timeline and the review page plot.
+    """
+    rate = np.gradient(heading, t_s)
+    k = max(1, round(HEADING_RATE_SMOOTHING_S / max(float(np.median(np.diff(t_s))), 1e-3)))
+    return np.asarray(np.convolve(rate, np.ones(k) / k, mode="same"), np.float64)
+
+
 @dataclass(frozen=True)
 class StepTurn:
     """The turn as the heading at each heel strike shows it."""
@@ -93,6 +111,10 @@ class StepTurn:
     angle_rad: float  # heading after minus heading before
     threshold_rad: float  # per-step change that counts as turning
     step_change_rad: FloatArray  # per-step heading change (sign-corrected), one per HS pair
+    hs_ns: IntArray | None = None  # the heel strikes the steps run between
+
+
+FALLBACK_SHARE = 0.15
 
 
 def step_turn(
@@ -105,7 +127,7 @@ def step_turn(
     start_window: tuple[int, int],
     end_window: tuple[int, int],
     *,
-    threshold_share: float = 0.15,
+    threshold_share: float = 0.35,
     min_threshold_rad: float = 0.03,
     min_angle_rad: float = 0.5,
 ) -> StepTurn | None:
@@ -127,7 +149,10 @@ def step_turn(
         after_ns: heel strikes after this are on the straight walk after it.
         start_window: where the turn's first heel strike may be.
         end_window: where its last may be.
-        threshold_share: share of the typical turning step's change that counts as turning.
+        threshold_share: share of the typical turning step's change that counts as turning
+            (0.35: a heading jump of the suit beside the turn, 2-6 degrees, stays below it; a
+            turn's first and last steps, ramping in and out, turn ~3/4 of a full step; at 0.15
+            such jumps took the step before the turn in 3 % of clinical turns, fit seed 1028).
         min_threshold_rad: smallest per-step change that counts as turning.
         min_angle_rad: a smaller heading change is no turn.
 
@@ -152,19 +177,25 @@ def step_turn(
     if sign * angle < min_angle_rad:
         return None
     change = sign * np.diff(theta)
-    top = np.sort(change)[-3:]
-    threshold = max(min_threshold_rad, threshold_share * float(np.median(top)))
-    turning = _main_run(np.flatnonzero(change >= threshold), change)
+    top = float(np.median(np.sort(change)[-3:]))
     start_ns: int | None = None
     end_ns: int | None = None
-    in_start = turning[(hs_ns[turning] >= start_window[0]) & (hs_ns[turning] <= start_window[1])]
-    if len(in_start):
-        start_ns = int(hs_ns[in_start[0]])
-    closes = turning + 1
-    in_end = closes[(hs_ns[closes] >= end_window[0]) & (hs_ns[closes] <= end_window[1])]
-    if len(in_end):
-        end_ns = int(hs_ns[in_end[-1]])
-    return StepTurn(start_ns, end_ns, angle, threshold, change)
+    threshold = max(min_threshold_rad, threshold_share * top)
+    # Where the strict share finds no edge in its window (a turn that ramps in or out over
+    # more than a step), the looser one of the study's first rule (15 %) gives it.
+    for share in (threshold_share, min(threshold_share, FALLBACK_SHARE)):
+        limit = max(min_threshold_rad, share * top)
+        turning = _main_run(np.flatnonzero(change >= limit), change)
+        in_start = turning[
+            (hs_ns[turning] >= start_window[0]) & (hs_ns[turning] <= start_window[1])
+        ]
+        if start_ns is None and len(in_start):
+            start_ns = int(hs_ns[in_start[0]])
+        closes = turning + 1
+        in_end = closes[(hs_ns[closes] >= end_window[0]) & (hs_ns[closes] <= end_window[1])]
+        if end_ns is None and len(in_end):
+            end_ns = int(hs_ns[in_end[-1]])
+    return StepTurn(start_ns, end_ns, angle, threshold, change, np.asarray(hs_ns, np.int64))
 
 
 def _main_run(turning: IntArray, change: FloatArray) -> IntArray:
