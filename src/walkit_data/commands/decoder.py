@@ -172,10 +172,10 @@ def train_command(
     quiet: Quiet = False,
 ) -> None:
     """Train on the train split; checkpoint and early-stop on validation macro-F1; resumable."""
-    require_input(dataset, FolderKind.DATASET, stage="decoder train")
     from walkit_data.decoder.errors import require_torch
 
     require_torch()
+    require_input(dataset, FolderKind.DATASET, stage="decoder train")
     from walkit_data.decoder.data import InputSpec
     from walkit_data.decoder.train import TrainOptions, train
 
@@ -219,10 +219,10 @@ def evaluate_command(
     quiet: Quiet = False,
 ) -> None:
     """Macro accuracy/precision/recall/F1 and confusion matrices per split; grad-CAM focus."""
-    require_input(dataset, FolderKind.DATASET, stage="decoder evaluate")
     from walkit_data.decoder.errors import require_torch
 
     require_torch()
+    require_input(dataset, FolderKind.DATASET, stage="decoder evaluate")
     from walkit_data.decoder.evaluate import evaluate
 
     result = evaluate(
@@ -268,12 +268,12 @@ def online_command(
     quiet: Quiet = False,
 ) -> None:
     """Decode the untrimmed test trials as a 30 Hz stream; IA, wIA, IP, cIP and delays."""
-    require_input(dataset, FolderKind.DATASET, stage="decoder online")
-    if synced is not None:
-        require_input(synced, FolderKind.SYNCED, stage="decoder online --synced")
     from walkit_data.decoder.errors import require_torch
 
     require_torch()
+    require_input(dataset, FolderKind.DATASET, stage="decoder online")
+    if synced is not None:
+        require_input(synced, FolderKind.SYNCED, stage="decoder online --synced")
     from walkit_data.decoder.online import online, results_name
     from walkit_data.decoder.postprocess import INTERRUPTING
 
