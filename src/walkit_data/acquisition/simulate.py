@@ -55,11 +55,11 @@ from walkit_data.contracts import (
     TRUTH_FILE,
     subject_id,
 )
-from walkit_data.errors import WalkitError
-from walkit_data.ownership import Stage, own_output
+from walkit_data.errors import OutputRefusedError, WalkitError
+from walkit_data.ownership import OutputClaim, Stage, own_output
 from walkit_data.parallel import run_all
 from walkit_data.protocols import Protocol, TrialSpec, load_protocol, schedule_for_subject
-from walkit_data.protocols.schedule import write_schedule
+from walkit_data.protocols.schedule import schedule_text
 
 SIMULATOR_VERSION = "a2-3"  # bump when the output of the same inputs changes
 BASE_START_NS = 1_700_000_000 * NS_PER_S  # walker clock of the first trial (Nov 2023)
@@ -396,9 +396,9 @@ def simulate(
     except WalkitError as exc:
         raise SimulationError(exc.reason) from exc
     protocol = load_protocol(protocol_path)
-    with own_output(Path(out), Stage.SIMULATE, recognise=_earlier_simulation):
+    with own_output(Path(out), Stage.SIMULATE, recognise=_earlier_simulation) as claim:
         return _simulate(
-            Path(out), protocol, subjects, seed, jobs, options, trials, show_progress, started
+            claim, protocol, subjects, seed, jobs, options, trials, show_progress, started
         )
 
 
@@ -411,7 +411,7 @@ def _earlier_simulation(folder: Path) -> bool:
 
 
 def _simulate(
-    out: Path,
+    claim: OutputClaim,
     protocol: Protocol,
     subjects: int,
     seed: int,
@@ -421,32 +421,38 @@ def _simulate(
     show_progress: bool,
     started: float,
 ) -> SimulationSummary:
+    out = claim.out
     profiles = draw_subjects(subjects, seed, options.simulation_profile())
     setup = draw_setup(seed)
     if options.mvn_clock == "shared":
         setup = replace(setup, mvn_pc_offset_ns=0, mvn_pc_jitter_max_ns=0)
+    top = {
+        ACQUISITION_FILE: acquisition_toml(protocol, options, seed),
+        SUBJECTS_FILE: subjects_csv(profiles),
+    }
+    for name, text in top.items():  # checked before any write: a refusal leaves raw/ as it was
+        if not _may_write(claim, name, text, legacy=_legacy_top_file(claim)):
+            raise OutputRefusedError(
+                "not written by walkit-data simulate; left as is (choose another --out)",
+                path=out / name,
+            )
     try:
         out.mkdir(parents=True, exist_ok=True)
-        write_text(out / ACQUISITION_FILE, acquisition_toml(protocol, options, seed))
-        write_text(out / SUBJECTS_FILE, subjects_csv(profiles))
+        for name, text in top.items():
+            _write_own(claim, name, text)
     except OSError as exc:
         raise SimulationError(f"cannot write the output folder: {exc.strerror}", path=out) from exc
     work: list[TrialJob] = []
     rest: list[TrialJob] = []  # beyond --trials: not run, but checked for stale leftovers
     failed: list[tuple[str, str]] = []
     for number, profile in enumerate(profiles, start=1):
-        foreign = _foreign_trials(out / subject_id(number))
-        if foreign:  # a recording is never overwritten, nor its subject's schedule
-            failed.append(
-                (
-                    subject_id(number),
-                    f"{out / subject_id(number)}: holds trial folders simulate did not write "
-                    f"({', '.join(foreign)}); left as is",
-                )
-            )
-            continue
+        subject_dir = out / subject_id(number)
         schedule = schedule_for_subject(protocol, number, seed)
-        write_schedule(out / subject_id(number) / SCHEDULE_FILE, schedule)
+        refusal = _foreign_subject(claim, subject_dir, schedule_text(schedule))
+        if refusal is not None:  # a recording is never overwritten, nor its subject's schedule
+            failed.append((subject_id(number), f"{subject_dir}: {refusal}; left as is"))
+            continue
+        _write_own(claim, f"{subject_dir.name}/{SCHEDULE_FILE}", schedule_text(schedule))
         for position, spec in enumerate(schedule):
             (work if trials is None or position < trials else rest).append(
                 TrialJob(
@@ -488,15 +494,63 @@ def _simulate(
     )
 
 
-def _foreign_trials(subject_dir: Path) -> list[str]:
-    """Trial folders of a subject that are not a simulation (no simulator's truth.json)."""
+def _may_write(claim: OutputClaim, name: str, text: str, *, legacy: bool) -> bool:
+    """Whether simulate may write `text` to `name` (relative to raw/): the file is absent,
+    already holds exactly that, or is simulate's own (its marker lists it; `legacy`: a raw/ of
+    an earlier simulate, whose marker lists no file, shows by other means that it is)."""
+    path = claim.out / name
+    if not path.exists() or name in claim.files:
+        return True
+    try:
+        if path.is_file() and path.read_bytes() == text.encode("utf-8"):
+            return True
+    except OSError:
+        return False
+    return legacy and not claim.files and path.is_file()
+
+
+def _write_own(claim: OutputClaim, name: str, text: str) -> None:
+    """Write one of simulate's own files, noted in the marker first (a kill leaves it owned)."""
+    path = claim.out / name
+    if path.is_file() and path.read_bytes() == text.encode("utf-8") and name in claim.files:
+        return  # as written: nothing to replace
+    claim.note_written([name])
+    write_text(path, text)
+
+
+def _legacy_top_file(claim: OutputClaim) -> bool:
+    """raw/ of an earlier simulate (marker without a file list): its acquisition.toml names
+    the simulator, so it and subjects.csv beside it are simulate's."""
+    return _earlier_simulation(claim.out)
+
+
+def _foreign_subject(claim: OutputClaim, subject_dir: Path, schedule: str) -> str | None:
+    """Why simulate may not write into a subject folder (None: it may).
+
+    It may when every entry is simulate's: simulated trial folders (or empty ones), its
+    temporaries, and a schedule.csv it wrote (listed in the marker, identical, or, in an
+    earlier simulate's raw/, beside simulated trials only). A participant's zip, a recorded
+    trial or a schedule of their own make the folder a recording's: left alone, whole.
+    """
     if not subject_dir.is_dir():
-        return []
-    return [
-        trial.name
-        for trial in sorted(subject_dir.iterdir())
-        if trial.is_dir() and not trial.name.startswith(".") and _is_foreign(trial)
+        return None
+    entries = [e for e in sorted(subject_dir.iterdir()) if not e.name.startswith(".")]
+    trials = [e for e in entries if e.is_dir() and _is_foreign(e)]
+    if trials:
+        return f"holds trial folders simulate did not write ({', '.join(e.name for e in trials)})"
+    simulated = any(e.is_dir() and _is_simulated(e) for e in entries)
+    others = [
+        e.name
+        for e in entries
+        if not e.is_dir()
+        and not (
+            e.name == SCHEDULE_FILE
+            and _may_write(claim, f"{subject_dir.name}/{SCHEDULE_FILE}", schedule, legacy=simulated)
+        )
     ]
+    if others:
+        return f"holds files simulate did not write ({', '.join(others)})"
+    return None
 
 
 def _is_foreign(trial: Path) -> bool:

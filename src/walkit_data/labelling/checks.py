@@ -299,10 +299,13 @@ def xsens_dropouts(ev: TrialEvidence) -> list[Finding]:
         ]
     )
     no_contacts = bool((ev.trial.xsens[["lh", "lt", "rh", "rt"]].to_numpy() < 0).all())
+    # "missing": a contact that was not a number in the export, unknown (sync/missing.py)
+    unknown_s = sum(s["duration_s"] for s in spans if s["kind"] == "missing")
     msg = (
         "the Xsens export has no foot contacts"
         if no_contacts
         else f"{len(spans)} dropout(s), {total:.2f} s"
+        + (f" ({unknown_s:.2f} s of unknown contacts)" if unknown_s else "")
         + (f"; contacts unusable at {', '.join(unusable)}" if unusable else "")
         if spans or unusable
         else "contacts usable throughout"
@@ -527,15 +530,52 @@ def truncated_inputs(ev: TrialEvidence) -> list[Finding]:
     if isinstance(bag_info, dict) and bag_info.get("truncated"):
         truncated.append("bag")
     truncated += [w for w in warnings if "truncat" in w.lower() and not w.startswith("xsens:")]
+    missing = _missing_records(ev)
+    whole = (
+        f"not cut short, but values are missing in {len(missing)} channel(s) (missing_values)"
+        if missing
+        else "inputs complete"
+    )
     return [
         Finding(
             "truncated_inputs",
             judge(len(truncated), ev.limits["truncated_inputs"]),
-            "; ".join(truncated) or "inputs complete",
+            "; ".join(truncated) or whole,
             {
                 "truncated": truncated,
                 "xsens_frames": xs_info.get("frames") if isinstance(xs_info, dict) else None,
             },
+        )
+    ]
+
+
+def _missing_records(ev: TrialEvidence) -> list[dict[str, Any]]:
+    records = ev.trial.sync.get("missing_values") or []
+    return [r for r in records if isinstance(r, dict)] if isinstance(records, list) else []
+
+
+def missing_values(ev: TrialEvidence) -> list[Finding]:
+    """Raw values that were not numbers (sync.json `missing_values`, sync/missing.py): Xsens
+    vectors kept as nulls, foot contacts unknown (-1), walker messages dropped."""
+    records = _missing_records(ev)
+    shares = [float(r["pct"]) for r in records if _num(r.get("pct"))]
+    worst_pct = max(shares, default=0.0)
+    parts = []
+    for r in records:
+        extent = f"{float(r.get('pct', 0.0)):.1f} %"
+        if _num(r.get("seconds")):
+            extent += f", {float(r['seconds']):.2f} s"
+        source = "Xsens" if r.get("stream") == "xsens" else "walker"
+        parts.append(
+            f"{r.get('channel')} missing in {r.get('count')} of {r.get('of')} {source} "
+            f"{r.get('unit')} ({extent})"
+        )
+    return [
+        Finding(
+            "missing_values",
+            judge(worst_pct, ev.limits["missing_values_pct"]) if records else PASS,
+            "; ".join(parts) or "no value missing",
+            {"channels": records, "worst_pct": round(worst_pct, 3)},
         )
     ]
 
@@ -742,6 +782,7 @@ CHECKS: tuple[Check, ...] = (
     Check("clock_fit", TRIAL, clock_fit, ("clock_start_sd_ms", "clock_fallbacks")),
     Check("sync_warnings", TRIAL, sync_warnings, ("sync_warnings",)),
     Check("truncated_inputs", TRIAL, truncated_inputs, ("truncated_inputs",)),
+    Check("missing_values", TRIAL, missing_values, ("missing_values_pct",)),
     Check("triggers", TRIAL, triggers, ("missing_triggers",)),
     Check("dropped_frames", TRIAL, dropped_frames, ("dropped_frames_pct",)),
     Check("duplicated_frames", TRIAL, duplicated_frames, ("duplicated_frames",)),

@@ -114,8 +114,8 @@ def _parse(path: Path, base: Thresholds | None) -> Thresholds:
         elif key == "balance":
             check_keys(value, tuple(balance), "[balance]", path=path, error=ThresholdsError)
             for name, x in value.items():
-                if not _num(x):
-                    raise ThresholdsError(f"[balance] {name} must be a number", path=path)
+                if not (_num(x) and math.isfinite(x)):
+                    raise ThresholdsError(f"[balance] {name} must be a finite number", path=path)
                 balance[name] = x
         else:
             check_keys(value, _LIMIT_KEYS, f"[{key}]", path=path, error=ThresholdsError)
@@ -160,7 +160,9 @@ def _require_tables(limits: dict[str, tuple[float, float]], path: Path) -> None:
 
 
 def _num(x: object) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool)
+    # NaN compares false with everything: a limit of nan would pass every trial in silence
+    # (inf is a number here: "never warn").
+    return isinstance(x, int | float) and not isinstance(x, bool) and not math.isnan(x)
 
 
 def check_trial(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -201,6 +202,11 @@ class _Fields:
             raise ProtocolError(
                 f"field '{self.name(key)}' must be a number, got {value!r}", path=self.source
             )
+        if not math.isfinite(value):  # TOML's nan and inf are floats; no duration or size is
+            raise ProtocolError(
+                f"field '{self.name(key)}' must be a finite number, got {value!r}",
+                path=self.source,
+            )
         if positive and (value < 0 or (value == 0 and not allow_zero)):
             bound = "non-negative" if allow_zero else "positive"
             raise ProtocolError(
@@ -243,7 +249,12 @@ def parse_protocol(document: dict[str, Any], *, source: str = "<protocol>") -> P
 
     speeds = []
     for index, value in enumerate(root.list_of("speeds_mps")):
-        if isinstance(value, bool) or not isinstance(value, int | float) or value <= 0:
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not math.isfinite(value)
+            or value <= 0
+        ):
             raise ProtocolError(
                 f"field 'speeds_mps[{index}]' must be a positive speed in m/s, got {value!r}",
                 path=source,

@@ -56,14 +56,19 @@ def schedule_for_subject(protocol: Protocol, subject: int, seed: int = 0) -> lis
     ]
 
 
-def write_schedule(path: Path, schedule: list[TrialSpec]) -> None:
-    """Write schedule.csv atomically."""
+def schedule_text(schedule: list[TrialSpec]) -> str:
+    """schedule.csv's text for `schedule`."""
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=SCHEDULE_COLUMNS, lineterminator="\n")
     writer.writeheader()
     for spec in schedule:
         writer.writerow(asdict(spec))
-    write_text(path, buffer.getvalue())
+    return buffer.getvalue()
+
+
+def write_schedule(path: Path, schedule: list[TrialSpec]) -> None:
+    """Write schedule.csv atomically."""
+    write_text(path, schedule_text(schedule))
 
 
 def read_schedule(path: Path) -> list[TrialSpec]:

@@ -107,7 +107,11 @@ class MvnxRecording:
 
     Rows are the normal frames in file order; `time_s[k]` is `(index[k] - index[0]) / frame_rate`.
     Foot contacts are `contact_states` (n, 4) booleans in MVNX_CONTACT_NAMES order, or None;
-    `foot_contacts` gives them as a pandas DataFrame with those four labelled columns.
+    `contact_unknown` marks, in the same shape, the values that were not a number (`nan`,
+    `inf`): their state is unknown, never "no contact" (None when every value was a number).
+    `foot_contacts` gives them as a pandas DataFrame with those four labelled columns (nullable
+    booleans, NA where unknown, when some are unknown). Other channels are as written: a value
+    that is not a number stays NaN or infinite for the caller to judge.
     """
 
     source: str
@@ -136,10 +140,18 @@ class MvnxRecording:
     warnings: tuple[str, ...]
     _data: Mapping[str, NDArray[np.float64]] = field(repr=False)
     trial: str | None = None
+    contact_unknown: NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
         # Frozen means frozen: the arrays are shared with every caller, so make them read-only.
-        arrays = (self.index, self.time_s, self.ms, self.time_ms, self.contact_states)
+        arrays = (
+            self.index,
+            self.time_s,
+            self.ms,
+            self.time_ms,
+            self.contact_states,
+            self.contact_unknown,
+        )
         for array in (*arrays, *self._data.values()):
             if array is not None:
                 array.flags.writeable = False
@@ -151,15 +163,22 @@ class MvnxRecording:
     def foot_contacts(self) -> pd.DataFrame | None:
         """The four labelled boolean contact columns (MVNX_CONTACT_NAMES), or None when absent.
 
-        Built on demand: reading a file does not need pandas.
+        Where a value was not a number the columns are pandas' nullable booleans with NA there
+        (unknown is never False). Built on demand: reading a file does not need pandas.
         """
         if self.contact_states is None:
             return None
         import pandas as pd
 
-        return pd.DataFrame(
+        frame = pd.DataFrame(
             {name: self.contact_states[:, j] for j, name in enumerate(MVNX_CONTACT_NAMES)}
         )
+        if self.contact_unknown is None or not self.contact_unknown.any():
+            return frame
+        frame = frame.astype("boolean")
+        for j, name in enumerate(MVNX_CONTACT_NAMES):
+            frame.loc[self.contact_unknown[:, j], name] = pd.NA
+        return frame
 
     def __len__(self) -> int:
         return int(self.index.shape[0])
@@ -933,7 +952,9 @@ def _assemble(
                 path=label,
                 trial=trial,
             )
-    contact_states, contact_labels = _contacts(header, data, available, label, trial, warnings)
+    contact_states, contact_labels, contact_unknown = _contacts(
+        header, data, available, label, trial, warnings
+    )
     if contact_states is None and contacts_required:
         raise ContactsMissingError(_why_no_contacts(header, available), path=label, trial=trial)
     tc = tuple(text or "" for text in tc_texts)
@@ -964,6 +985,7 @@ def _assemble(
         warnings=tuple(warnings),
         _data=data,
         trial=trial,
+        contact_unknown=contact_unknown,
     )
 
 
@@ -994,15 +1016,16 @@ def _contacts(
     label: str,
     trial: str | None,
     warnings: list[str],
-) -> tuple[NDArray[np.bool_] | None, tuple[str, ...] | None]:
+) -> tuple[NDArray[np.bool_] | None, tuple[str, ...] | None, NDArray[np.bool_] | None]:
+    """The contact states, the definition, and where a value was not a number (or None)."""
     raw = data.get(CONTACTS_CHANNEL)
     if raw is None:
         if header.contact_definition is not None:
             warnings.append("footContactDefinition declared but no footContacts channel")
-        return None, header.contact_definition
+        return None, header.contact_definition, None
     if header.configuration == "UpperBody":
         warnings.append("UpperBody configuration: footContacts ignored (no feet are tracked)")
-        return None, header.contact_definition
+        return None, header.contact_definition, None
     definition = header.contact_definition
     if definition is None:
         if raw.shape[1] != len(MVNX_CONTACT_NAMES):
@@ -1030,5 +1053,8 @@ def _contacts(
             path=label,
             trial=trial,
         )
-    states = np.column_stack([raw[:, definition.index(name)] > 0.5 for name in MVNX_CONTACT_NAMES])
-    return states, definition
+    columns = [definition.index(name) for name in MVNX_CONTACT_NAMES]
+    states = np.column_stack([raw[:, j] > 0.5 for j in columns])
+    # `nan > 0.5` is False: a contact that is not a number would read as "no contact".
+    unknown = np.column_stack([~np.isfinite(raw[:, j]) for j in columns])
+    return states & ~unknown, definition, unknown if unknown.any() else None

@@ -448,6 +448,9 @@ def stage_trial(job: TrialJob) -> str:
         "duration_check": None if duration is None else duration.to_json(),
         "warnings": warnings,
     }
+    missing = [record.to_json() for record in (*walker.missing, *xsens.missing)]
+    if missing:  # only then: the trial cache and sync.json of clean inputs are as before
+        payload["missing_values"] = missing
     with atomic_dir(cache) as tmp:
         for table, name in ((frames, _BASE_FRAMES), (events.to_arrow(), _BASE_EVENTS)):
             columns.write_ipc(table, tmp / name)
@@ -769,6 +772,7 @@ def _sync_json(
         "warnings": warnings,
         "guards": guards.report(guard_options, payload.get("duration_check"), solution),
         "schedule": job.spec,
+        **({"missing_values": payload["missing_values"]} if "missing_values" in payload else {}),
     }
 
 

@@ -16,7 +16,7 @@ from walkit_data import contracts
 from walkit_data.config_keys import check_keys
 from walkit_data.sync.bags import BagReader, RawMessage
 from walkit_data.sync.camera import CameraMessages
-from walkit_data.sync.errors import BagError, SyncError
+from walkit_data.sync.errors import BagError, MvnxError, SyncError
 from walkit_data.sync.export import DEFAULT_LAYOUT, ExportLayout
 from walkit_data.sync.messages import (
     BOOL_TYPES,
@@ -31,6 +31,7 @@ from walkit_data.sync.messages import (
     odometry_arrays,
     twist_arrays,
 )
+from walkit_data.sync.missing import MissingValues, rows_not_finite
 from walkit_data.sync.roles import CAMERA_ROLES, TOPIC_ROLES, candidates, missing_role_message
 
 IntArray = npt.NDArray[np.int64]
@@ -119,6 +120,7 @@ class WalkerStreams:
     counts: dict[str, int]
     warnings: list[str]
     camera_refs: dict[str, list[str]]  # camera role -> each message's frame reference
+    missing: list[MissingValues] = field(default_factory=list)  # topics with values not numbers
 
     @classmethod
     def camera_only(
@@ -370,8 +372,15 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
         key: [f"bag:{bag_path.name}:{stream.topic}#{int(n)}" for n in stream.index]
         for key, stream in cameras.items()
     }
-    odom_t, odom_v, odom_w = _sorted(walker_pass.odom)
-    cmd_t, cmd_v, cmd_w = _sorted(walker_pass.cmd)
+    missing: list[MissingValues] = []
+    odom_t, odom_v, odom_w = _finite_messages(
+        _sorted(walker_pass.odom), walker_pass.odom.topic, "odometry interpolated across them",
+        missing, warnings, bag_path, trial,
+    )  # fmt: skip
+    cmd_t, cmd_v, cmd_w = _finite_messages(
+        _sorted(walker_pass.cmd), walker_pass.cmd.topic, "the reference before each stays in force",
+        missing, warnings, bag_path, trial,
+    )  # fmt: skip
     return WalkerStreams(
         bag_path=bag_path,
         bag_format=fmt,
@@ -390,7 +399,36 @@ def read_walker(bag_path: Path, config: AcquisitionConfig, *, trial: str) -> Wal
         counts=counts,
         warnings=warnings,
         camera_refs=refs,
+        missing=missing,
     )
+
+
+def _finite_messages(
+    arrays: tuple[IntArray, FloatArray, FloatArray],
+    topic: str,
+    consequence: str,
+    missing: list[MissingValues],
+    warnings: list[str],
+    bag_path: Path,
+    trial: str,
+) -> tuple[IntArray, FloatArray, FloatArray]:
+    """A velocity topic's (t, v, w) without the messages whose v or w is not a number.
+
+    Raises:
+        BagError: more than `missing.REFUSED_SHARE` of the topic's messages are not numbers.
+    """
+    t, v, w = arrays
+    bad = rows_not_finite(np.column_stack([v, w]))
+    if not bad.any():
+        return t, v, w
+    record = MissingValues("walker", topic, int(bad.sum()), bad.size, "messages",
+                           int(np.argmax(bad)))  # fmt: skip
+    if record.refused:
+        raise BagError(record.refusal(), path=bag_path, trial=trial)
+    missing.append(record)
+    warnings.append(f"{record.describe()}: dropped ({consequence})")
+    keep = ~bad
+    return t[keep], v[keep], w[keep]
 
 
 class _WalkerPass:
@@ -584,6 +622,7 @@ class XsensStreams:
     rec_date_ms: int | None
     truncated: bool
     warnings: list[str]
+    missing: list[MissingValues] = field(default_factory=list)  # channels with values not numbers
 
     @property
     def n_frames(self) -> int:
@@ -618,9 +657,20 @@ def read_xsens(path: Path, *, trial: str) -> XsensStreams:
 
 
 def xsens_from_recording(recording: Any, path: Path) -> XsensStreams:
-    """Select and name the channels of a read MVNX recording (internals.md xsens.parquet)."""
+    """Select and name the channels of a read MVNX recording (internals.md xsens.parquet).
+
+    A value that is not a number nulls its segment's vector at that frame, and a foot contact
+    that is not a number is unknown (-1); each such channel is recorded in `missing` and named
+    in a warning (sync/missing.py).
+
+    Raises:
+        MvnxError: more than `missing.REFUSED_SHARE` of a kept channel's frames are not numbers.
+    """
     warnings = list(recording.warnings)
     channels: dict[str, FloatArray] = {}
+    frame_index = np.asarray(recording.index, dtype=np.int64)
+    rate = float(recording.frame_rate)
+    not_numbers: dict[str, npt.NDArray[np.bool_]] = {}  # channel -> its frames without a number
     for segment in XSENS_SEGMENTS:
         if segment not in recording.segments:
             if segment in getattr(recording, "available_segments", ()):
@@ -628,33 +678,66 @@ def xsens_from_recording(recording: Any, path: Path) -> XsensStreams:
             warnings.append(f"Xsens export has no {segment} segment")
             continue
         for name in (*XSENS_CHANNELS, *XSENS_OPTIONAL):
-            if not recording.has_channel(name):
-                continue
-            values = recording.segment_channel(segment, name)
-            if name == "orientation":
-                for j, comp in enumerate(_QUATERNION):
-                    channels[f"{segment}_{name}_{comp}"] = values[:, j].astype(np.float64)
-            elif name == "angularVelocity":
-                channels[f"{segment}_{name}_z"] = values[:, 2].astype(np.float64)
-            else:
-                for j, comp in enumerate(_COMPONENTS[name]):
-                    channels[f"{segment}_{name}_{comp}"] = values[:, j].astype(np.float64)
+            if recording.has_channel(name):
+                values = recording.segment_channel(segment, name)
+                bad = rows_not_finite(values[:, 2] if name == "angularVelocity" else values)
+                if bad.any():  # the whole vector at that frame: one unknown axis makes it unknown
+                    not_numbers[f"{segment} {name}"] = bad
+                    values = np.where(bad[:, np.newaxis], np.nan, values)
+                channels.update(_named_components(segment, name, values))
     contacts: dict[str, npt.NDArray[np.int8]] | None = None
     if recording.contact_states is not None:
         states = recording.contact_states
+        unknown = getattr(recording, "contact_unknown", None)
         # contact_states columns are in MVNX_CONTACT_NAMES order: lh lt rh rt
-        contacts = {
-            column: states[:, j].astype(np.int8)
-            for j, column in enumerate(contracts.CONTACT_COLUMNS)
-        }
+        contacts = {}
+        for j, column in enumerate(contracts.CONTACT_COLUMNS):
+            contacts[column] = states[:, j].astype(np.int8)
+            if unknown is not None:
+                contacts[column][unknown[:, j]] = -1  # unknown, never "no contact"
+        if unknown is not None:
+            not_numbers["foot contacts"] = unknown.any(axis=1)
+    missing = [
+        MissingValues(
+            "xsens",
+            channel,
+            int(bad.sum()),
+            bad.size,
+            "frames",
+            int(frame_index[int(np.argmax(bad))]),
+            rate,
+        )
+        for channel, bad in not_numbers.items()
+    ]
+    for record in missing:
+        if record.refused:
+            raise MvnxError(record.refusal(), path=path, trial=getattr(recording, "trial", None))
+        kept = "unknown (-1)" if record.channel == "foot contacts" else "kept as nulls"
+        warnings.append(f"{record.describe()}: {kept}")
     return XsensStreams(
         path=path,
         frame_rate=float(recording.frame_rate),
-        frame=np.asarray(recording.index, dtype=np.int64),
+        frame=frame_index,
         time_s=np.asarray(recording.time_s, dtype=np.float64),
         contacts=contacts,
         channels=channels,
         rec_date_ms=recording.rec_date_ms,
         truncated=bool(recording.truncated),
         warnings=warnings,
+        missing=missing,
     )
+
+
+def _named_components(segment: str, name: str, values: FloatArray) -> dict[str, FloatArray]:
+    """A segment channel's columns as xsens.parquet names them (internals.md)."""
+    if name == "orientation":
+        return {
+            f"{segment}_{name}_{comp}": values[:, j].astype(np.float64)
+            for j, comp in enumerate(_QUATERNION)
+        }
+    if name == "angularVelocity":
+        return {f"{segment}_{name}_z": values[:, 2].astype(np.float64)}
+    return {
+        f"{segment}_{name}_{comp}": values[:, j].astype(np.float64)
+        for j, comp in enumerate(_COMPONENTS[name])
+    }
