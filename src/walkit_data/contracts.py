@@ -76,6 +76,7 @@ XSENS_FILE: Final = "xsens.parquet"
 SYNC_FILE: Final = "sync.json"
 LABELS_FILE: Final = "labels.parquet"
 TRANSITIONS_FILE: Final = "transitions.parquet"
+LABELS_STAMP_FILE: Final = "labels.json"  # label-qc's stamp of what it wrote and checked
 INDEX_FILE: Final = "index.parquet"
 REVIEW_FILE: Final = "review.json"  # a person's corrections (walkit_data.review.corrections)
 

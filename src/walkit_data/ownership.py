@@ -1,8 +1,9 @@
 """Who wrote an output folder: the `.walkit-data` marker, refusals, and one writer at a time.
 
-Every stage that writes a folder (simulate, plan, sync, label-qc, build-balanced) claims it with
-`own_output` first. The claim refuses (`OutputRefusedError`, exit 2) an output that is the input,
-lies inside it or contains it, and a non-empty folder that the same stage did not write; it takes
+Every stage that writes a folder (simulate, plan, sync, label-qc, build-balanced, the exports)
+claims it with `own_output` first. The claim refuses (`OutputRefusedError`, exit 2) an output
+that is an input or a folder an input was made from (its marker's inputs, up the chain), lies
+inside one or contains one, and a non-empty folder that the same stage did not write; it takes
 the folder's lock (`filelock`), so a second run into the same folder stops at once
 (`OutputBusyError`, exit 1) naming the first run's pid; and it writes the marker that names the
 stage, the tool version and the inputs. A stage may keep in the marker the list of the files it
@@ -103,6 +104,20 @@ def recorded_inputs(folder: Path) -> list[Path]:
     return [Path(os.path.normpath(Path(folder) / str(item))) for item in inputs]
 
 
+def upstream_inputs(folders: Sequence[Path]) -> list[Path]:
+    """The folders `folders` were made from, and theirs in turn, as their markers record."""
+    seen = {Path(folder).resolve() for folder in folders}
+    found: list[Path] = []
+    pending = [Path(folder) for folder in folders]
+    while pending:
+        for source in recorded_inputs(pending.pop()):
+            if source.resolve() not in seen:
+                seen.add(source.resolve())
+                found.append(source)
+                pending.append(source)
+    return found
+
+
 @contextlib.contextmanager
 def own_output(
     out: Path,
@@ -120,8 +135,9 @@ def own_output(
         stage: the stage that writes it.
         inputs: the folders the stage reads, recorded in the marker; `out` may not be one of
             them, lie inside one or contain one.
-        reads: folders the stage also reads through its inputs (raw/ behind synced/): checked
-            like `inputs`, not recorded.
+        reads: folders the stage also reads through its inputs: checked like `inputs`, not
+            recorded. The folders the inputs' markers name (raw/ behind synced/, and so on up
+            the chain) are checked in any case.
         force: take over a folder that the same stage wrote from other inputs.
         recognise: tells whether a folder without marker is this stage's own output from an
             earlier walkit-data (e.g. it holds the stage's index or manifest); such a folder is
@@ -135,7 +151,9 @@ def own_output(
         OutputBusyError: another run holds the folder's lock.
     """
     out = Path(out)
-    for source in [*inputs, *reads]:
+    # Every stage and export alike: not into an input, nor into a folder an input was made from
+    # (raw/ behind synced/, synced/ behind reports/), as their markers record.
+    for source in [*inputs, *reads, *upstream_inputs(inputs)]:
         _refuse_overlap(out, Path(source))
     if out.exists() and not out.is_dir():
         raise OutputRefusedError("is a file, not a folder; choose another --out", path=out)

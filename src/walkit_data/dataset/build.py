@@ -1,7 +1,9 @@
 """`build-balanced`: synced/ trials to the balanced frame dataset and the untrimmed test trials.
 
 Phases: prepare (read each trial's frames and labels, find its candidate sequences; a trial
-without labels.parquet fails, naming `walkit-data label-qc synced/`), plan (the pure
+without labels.parquet, or whose labels are not those label-qc wrote and checked for these
+frames and this review (labelling/stamp.py), fails, naming `walkit-data label-qc synced/`),
+plan (the pure
 selection of `selection.plan_balanced`), images (one worker per trial, `images.write_trial`),
 metadata (data/{train,validation,test}-*.parquet, sequences.parquet, info.json, the dataset card
 with its Hugging Face front matter, manifest.json last).
@@ -39,7 +41,6 @@ from walkit_data.contracts import (
     INDEX_FILE,
     LABELS_FILE,
     NO_LABEL,
-    REVIEW_FILE,
     SCHEMA_VERSION,
     SPLITS,
     SYNC_FILE,
@@ -91,6 +92,7 @@ from walkit_data.errors import (
 )
 from walkit_data.labelling.files import read_labels, read_transitions
 from walkit_data.labelling.intervals import final_bounds
+from walkit_data.labelling.stamp import check_labels
 from walkit_data.ownership import OutputClaim, Stage, own_output, recorded_inputs
 from walkit_data.parallel import run_all
 from walkit_data.review.corrections import read_review
@@ -242,6 +244,9 @@ def _prepare(item: tuple[TrialSource, BuildOptions]) -> Prepared:
         raise DatasetError(
             f"unknown direction {source.meta.direction!r} in the schedule", trial=name
         )
+    # Labels belong to their QC: the tables label-qc wrote and checked, for these frames and
+    # this review (labelling/stamp.py), or this trial's failure saying to rerun label-qc.
+    check_labels(trial_dir)
     labels = read_labels(trial_dir, LABELS_NEEDED)
     hashes = {"frames": sha256_file(trial_dir / FRAMES_FILE)}
     sync_path = trial_dir / SYNC_FILE
@@ -634,28 +639,16 @@ def _write_rounds(
 def _rejection(source: TrialSource) -> str | None:
     """The skip reason of a trial its review rejected, else None.
 
+    Whether label-qc applied the review's corrections is decided by content, when the trial is
+    read (`check_labels` in `_prepare`): never by modification times.
+
     Raises:
         ReviewError: review.json is malformed.
-        DatasetError: review.json holds corrections newer than labels.parquet (label-qc has
-            not applied them: building would use the labels the person corrected).
     """
-    trial_dir = Path(source.path)
-    review = read_review(trial_dir)
-    if review is None:
+    review = read_review(Path(source.path))
+    if review is None or review.status != "rejected":
         return None
-    if review.status == "rejected":
-        return REJECTED_REASON + (f": {review.note}" if review.note else "")
-    labels = trial_dir / LABELS_FILE
-    if (
-        review.corrections
-        and labels.is_file()
-        and (trial_dir / REVIEW_FILE).stat().st_mtime_ns > labels.stat().st_mtime_ns
-    ):
-        raise DatasetError(
-            "newer than labels.parquet: run `walkit-data label-qc` to apply its corrections first",
-            path=trial_dir / REVIEW_FILE,
-        )
-    return None
+    return REJECTED_REASON + (f": {review.note}" if review.note else "")
 
 
 def _failure_line(source: TrialSource, reason: str) -> str:

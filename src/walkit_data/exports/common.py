@@ -24,6 +24,8 @@ from walkit_data.contracts import (
 )
 from walkit_data.errors import WalkitError
 from walkit_data.labelling.files import read_labels, read_transitions
+from walkit_data.labelling.stamp import check_labels
+from walkit_data.review.corrections import ReviewError
 from walkit_data.sync.files import ListedTrial, SyncedFileError, SyncedTrial, read_synced_trial
 
 EXPORT_EXTRA = "export"
@@ -90,14 +92,16 @@ def read_labelled_trial(trial: ListedTrial) -> LabelledTrial:
     """Read one synced trial, its labels.parquet and transitions.parquet (the stages' readers).
 
     Raises:
-        ExportFailedError: a file is missing, unreadable, lacks a column, or the labels do not
-            cover the camera frames.
+        ExportFailedError: a file is missing, unreadable, lacks a column, the labels are not
+            those label-qc wrote and checked (edited since, or review.json changed since), or
+            they do not cover the camera frames.
     """
     try:
+        check_labels(trial.path)  # the labels label-qc wrote and checked (labelling/stamp.py)
         synced = read_synced_trial(trial.path)
         labels = read_labels(trial.path)
         transitions = read_transitions(trial.path)
-    except SyncedFileError as exc:
+    except (SyncedFileError, ReviewError) as exc:
         raise ExportFailedError(exc.reason, path=exc.path, trial=trial.name) from exc
     unlabelled = ~synced.frames["frame_index"].isin(labels["frame_index"])
     if unlabelled.any():

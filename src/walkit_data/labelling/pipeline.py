@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import time
 from collections import Counter
 from collections.abc import Iterator
@@ -20,6 +21,7 @@ from walkit_data.contracts import (
     EVENTS_FILE,
     FRAMES_FILE,
     LABELS_FILE,
+    LABELS_STAMP_FILE,
     NS_PER_MS,
     NS_PER_S,
     REVIEW_FILE,
@@ -35,6 +37,7 @@ from walkit_data.labelling.errors import LabellingError
 from walkit_data.labelling.labels import LabelParameters, TrialLabels, label_synced, write_labels
 from walkit_data.labelling.qc import TRANSITION_NAMES, Finding, Thresholds, load_thresholds
 from walkit_data.labelling.sources import is_fallback
+from walkit_data.labelling.stamp import check_labels, remove_stamp, write_stamp
 from walkit_data.labelling.trial import SyncedTrial, read_sync_json, read_synced_trial
 from walkit_data.ownership import Stage, lock_folder, own_output, recorded_inputs
 from walkit_data.parallel import run_all
@@ -132,23 +135,24 @@ def _process(task: _Task) -> dict[str, Any]:
     subject, trial_name = task.trial_dir.parent.name, task.trial_dir.name
     name = _page_name(subject, trial_name)
     cache = trials_dir / f"{name}.json"
+    _remove_own_temporaries(task.trial_dir, trials_dir, name)
     stamp = _stamp(task)
     if not task.force and cache.is_file():
         try:
             cached = json.loads(cache.read_text(encoding="utf-8"))
         except ValueError:
             cached = {}
-        outputs = [
-            task.trial_dir / LABELS_FILE,
-            task.trial_dir / TRANSITIONS_FILE,
-            trials_dir / f"{name}.html",
-            trials_dir / f"{name}.png",
-        ]
-        if cached.get("stamp") == stamp and all(p.is_file() for p in outputs):
+        outputs = [trials_dir / f"{name}.html", trials_dir / f"{name}.png"]
+        if (
+            cached.get("stamp") == stamp
+            and all(p.is_file() for p in outputs)
+            and _labels_as_stamped(task.trial_dir)
+        ):
             record: dict[str, Any] = cached["record"]
             record["reused"] = True
             return record
 
+    remove_stamp(task.trial_dir)  # until checked again, nothing vouches for the old labels
     trial = read_synced_trial(task.trial_dir)
     review = read_review(task.trial_dir)  # a malformed review.json fails this trial only
     reviewed = apply_review(label_synced(trial, task.params), review)
@@ -162,6 +166,7 @@ def _process(task: _Task) -> dict[str, Any]:
         thumbs, depth_pct, note = _camera(trial, labels, trials_dir, name)
     findings = qc.check_trial(trial, labels, task.thresholds, depth_pct)
     findings += misfit_findings(reviewed)
+    write_stamp(task.trial_dir, review, qc.trial_verdict(findings))  # these labels, checked
 
     from walkit_data.labelling.plots import plot_timeline  # matplotlib only when drawing
 
@@ -178,6 +183,40 @@ def _process(task: _Task) -> dict[str, Any]:
     write_json(cache, {"schema_version": SCHEMA_VERSION, "stamp": stamp, "record": record})
     record["reused"] = False
     return record
+
+
+def _labels_as_stamped(trial_dir: Path) -> bool:
+    """Whether the trial's labels are the ones label-qc wrote and checked (stamp.py)."""
+    try:
+        check_labels(trial_dir)
+    except WalkitError:
+        return False
+    return True
+
+
+def _remove_own_temporaries(trial_dir: Path, trials_dir: Path, name: str) -> None:
+    """Remove what a killed label-qc left of this trial's own writes, by their exact names.
+
+    Only the temporaries `atomic.atomic_path` makes for files this stage writes for this trial
+    (`.<file>.<token>.tmp`): its page, plot, record and thumbnails in reports/trials/, and its
+    labels, transitions and stamp in the synced trial folder, where a person's files are never
+    touched. Called by the task that rewrites the trial, under the report folder's and synced/'s
+    locks, so no other writer of these names can be running.
+    """
+    own = re.compile(rf"\.{re.escape(name)}(?:_t\d+\.png|\.png|\.html|\.json)\.[^/]+\.tmp")
+    targets = [(trials_dir, own)]
+    synced_own = "|".join(re.escape(f) for f in (LABELS_FILE, TRANSITIONS_FILE, LABELS_STAMP_FILE))
+    targets.append((trial_dir, re.compile(rf"\.(?:{synced_own})\.[^/]+\.tmp")))
+    for folder, pattern in targets:
+        if not folder.is_dir():
+            continue
+        for leftover in folder.glob(".*.tmp"):
+            if (
+                pattern.fullmatch(leftover.name)
+                and leftover.is_file()
+                and not leftover.is_symlink()
+            ):
+                leftover.unlink(missing_ok=True)
 
 
 def _camera(

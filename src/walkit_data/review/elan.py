@@ -31,6 +31,7 @@ from walkit_data.contracts import (
 )
 from walkit_data.errors import WalkitError
 from walkit_data.labelling.files import read_labels, read_transitions
+from walkit_data.labelling.stamp import check_labels
 from walkit_data.review.corrections import (
     Correction,
     Review,
@@ -134,6 +135,9 @@ def export_trial(
                 f"{file} missing: run `walkit-data label-qc` first", path=trial_dir, trial=name
             )
     try:
+        # The labels label-qc wrote and checked; the review's own corrections are carried by
+        # review.json and the export record, so a review since label-qc does not block.
+        check_labels(trial_dir, review=False)
         frames = read_frames(trial_dir, ("frame_index", "t_ns"))
         labels = read_labels(trial_dir, ("t_ns", "label")).sort_values("t_ns", kind="stable")
         final = _final_transitions(trial_dir)

@@ -809,7 +809,8 @@ def _remove_outputs(out: Path, subject: str, trial: str) -> None:
 # notes, a review) is carried into the new folder.
 _DROPPED_ON_RESYNC = frozenset(
     {contracts.FRAMES_FILE, contracts.EVENTS_FILE, contracts.XSENS_FILE, contracts.SYNC_FILE}
-    | {contracts.LABELS_FILE, contracts.TRANSITIONS_FILE, TRIAL_MARKER}
+    | {contracts.LABELS_FILE, contracts.TRANSITIONS_FILE, contracts.LABELS_STAMP_FILE}
+    | {TRIAL_MARKER}
 )
 
 
