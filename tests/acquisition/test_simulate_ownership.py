@@ -107,3 +107,82 @@ def test_plan_into_a_persons_folder_is_refused_and_into_its_own_rewritten(tmp_pa
         "plan.csv",
         "plan.png",
     ]
+
+
+def test_a_subject_folder_holding_a_participants_zip_and_schedule_is_left_whole(
+    tmp_path: Path,
+) -> None:
+    protocol = tmp_path / "small.toml"
+    protocol.write_text(SMALL)
+    raw = tmp_path / "raw"
+    simulate(raw, subjects=1, seed=3, trials=1, protocol_path=protocol, show_progress=False)
+    (raw / "S02").mkdir()
+    (raw / "S02" / "Participant_2.zip").write_bytes(b"PK\x05\x06" + bytes(18))  # a real export
+    (raw / "S02" / "schedule.csv").write_text("trial,circuit\nT01,left-tight\n")  # theirs
+    (raw / "S03").mkdir()
+    (raw / "S03" / "schedule.csv").write_text("trial,circuit\nT01,right-wide\n")  # planned
+    before = _tree(raw)
+    arguments = ["--subjects", "3", "--trials", "1", "--seed", "3", "--protocol", str(protocol)]
+    result = subprocess.run(
+        [*CLI, "simulate", *arguments, "--out", str(raw), "-q"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode == 1, result.stderr
+    failed = [line for line in result.stderr.splitlines() if line.startswith("failed:")]
+    assert failed == [
+        f"failed: S02: {raw / 'S02'}: holds files simulate did not write "
+        "(Participant_2.zip, schedule.csv); left as is",
+        f"failed: S03: {raw / 'S03'}: holds files simulate did not write (schedule.csv); "
+        "left as is",
+    ]
+    after = _tree(raw)
+    for name, data in before.items():
+        if name not in (".walkit-data", "subjects.csv"):  # simulate's own: the marker lists them
+            assert after[name] == data, name
+    assert not [name for name in after if name.startswith(("S02/T", "S03/T"))]
+    assert sorted(json.loads((raw / ".walkit-data").read_text())["files"]) == [
+        "S01/schedule.csv",
+        "acquisition.toml",
+        "subjects.csv",
+    ]
+
+
+def test_a_raw_folder_of_an_earlier_simulate_is_still_simulates(tmp_path: Path) -> None:
+    protocol = tmp_path / "small.toml"
+    protocol.write_text(SMALL)
+    raw = tmp_path / "raw"
+    simulate(raw, subjects=1, seed=3, trials=1, protocol_path=protocol, show_progress=False)
+    marker = json.loads((raw / ".walkit-data").read_text())
+    del marker["files"]  # as an earlier walkit-data wrote it: no list of files
+    (raw / ".walkit-data").write_text(json.dumps(marker))
+    schedule = (raw / "S01" / "schedule.csv").read_text()
+    other = simulate(raw, subjects=1, seed=4, trials=1, protocol_path=protocol, show_progress=False)
+    assert other.ok and [r.label for r in other.written] == ["S01/T01"]
+    assert (raw / "S01" / "schedule.csv").read_text() != schedule  # its own, rewritten
+
+
+def test_a_persons_acquisition_file_in_a_simulated_folder_is_refused(tmp_path: Path) -> None:
+    protocol = tmp_path / "small.toml"
+    protocol.write_text(SMALL)
+    raw = tmp_path / "raw"
+    simulate(raw, subjects=1, seed=3, trials=1, protocol_path=protocol, show_progress=False)
+    marker = json.loads((raw / ".walkit-data").read_text())
+    del marker["files"]  # an earlier simulate's folder, and then a lab's own acquisition.toml
+    (raw / ".walkit-data").write_text(json.dumps(marker))
+    (raw / "acquisition.toml").write_text('[topics]\nodom = "/odom"\n')
+    before = _tree(raw)
+    result = subprocess.run(
+        [*CLI, "simulate", "--subjects", "1", "--trials", "1", "--protocol", str(protocol),
+         "--out", str(raw), "-q"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip() == (
+        f"error: {raw / 'acquisition.toml'}: not written by walkit-data simulate; left as is "
+        "(choose another --out)"
+    )
+    assert _tree(raw) == before

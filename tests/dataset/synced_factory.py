@@ -18,6 +18,7 @@ import pandas as pd
 
 from walkit_data.contracts import NS_PER_S, Action, expected_actions
 from walkit_data.dataset.selection import TrialMeta
+from walkit_data.labelling.stamp import write_stamp
 
 CIRCUITS = (
     ("right-wide", "right", 1.5),
@@ -216,6 +217,8 @@ def write_synced_trial(
     frames.to_parquet(out / "frames.parquet", index=False)
     if with_labels:
         trial.labels.to_parquet(out / "labels.parquet", index=False)
+        final_transitions(trial.labels).to_parquet(out / "transitions.parquet", index=False)
+        write_stamp(out, None, "PASS")  # as label-qc leaves a trial it labelled and checked
     rel_raw = Path("..") / ".." / ".." / "raw" / sid / tid
     sync = {
         "schema_version": 1,
@@ -243,6 +246,30 @@ def write_synced_trial(
     (raw_trial / "truth.json").write_text(json.dumps(truth))
     np.savez_compressed(raw_trial / "true_masks.npz", **{str(k): v for k, v in masks.items()})
     return out
+
+
+def final_transitions(labels: pd.DataFrame) -> pd.DataFrame:
+    """transitions.parquet's final stream for a label table (no uncertainty band)."""
+    ordered = labels.sort_values("t_ns", kind="stable")
+    values = ordered["label"].to_numpy(np.int64)
+    at = np.flatnonzero(values[1:] != values[:-1]) + 1
+    return pd.DataFrame(
+        {
+            "stream": "final",
+            "index": np.arange(at.size, dtype=np.int64),
+            "from_label": values[at - 1],
+            "to_label": values[at],
+            "t_ns": ordered["t_ns"].to_numpy(np.int64)[at],
+            "origin": "xsens",
+        }
+    )
+
+
+def restamp(trial_dir: Path) -> None:
+    """Stamp a trial's labels again after a test changed them, as a label-qc rerun would."""
+    from walkit_data.review.corrections import read_review
+
+    write_stamp(trial_dir, read_review(trial_dir), "PASS")
 
 
 def write_index(

@@ -23,6 +23,7 @@ from walkit_data.dataset.manifest import verify_dataset
 from walkit_data.sync.frames import FrameReader
 
 from .conftest import SMALL
+from .synced_factory import restamp
 
 
 def _decoded(data: bytes) -> tuple[npt.NDArray[np.generic], npt.NDArray[np.generic]]:
@@ -153,6 +154,7 @@ def _delay_turn(labels_path: Path, frames: int) -> None:
     for column in ("label_joy", "label_vel", "label"):
         labels.loc[first : first + frames - 1, column] = walk
     labels.to_parquet(labels_path, index=False)
+    restamp(labels_path.parent)  # label-qc relabelled it: build-balanced trusts only that
 
 
 def test_a_rebuild_after_one_trials_labels_changed_rewrites_that_trial_only(small_synced, tmp_path):

@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 from mcap.reader import make_reader
 
+from walkit_data.labelling.stamp import write_stamp
 from walkit_data.sync.frames import FrameReader
 from walkit_data.sync.index import read_synced_index
 
@@ -187,6 +188,7 @@ def test_nulls_in_synced_are_no_label_and_null(labelled: Labelled, tmp_path: Pat
     frames["v_odom"] = frames["v_odom"].astype("Float64")
     frames.loc[0, "v_odom"] = pd.NA
     frames.to_parquet(trial / "frames.parquet", index=False)
+    write_stamp(trial, None, "PASS")  # as a label-qc that wrote nullable columns would
     out = tmp_path / "mcap"
     done = run_cli("export", "mcap", str(synced), "--out", str(out), "--no-progress")
     assert done.returncode == 0, done.stdout + done.stderr

@@ -44,6 +44,11 @@ def test_shipped_thresholds_and_partial_override(tmp_path: Path) -> None:
         ("[joy_xsens_ms]\nwarn = 9\nfail = 1\n", "fail must not be below warn"),
         ("[durations]\nturn = [1]\n", "must be \\[min, max\\]"),
         ("[joy_xsens_ms\n", "invalid TOML"),
+        # nan compares false with everything: such a limit would pass every trial in silence
+        ("[joy_xsens_ms]\nwarn = nan\n", "must be numbers"),
+        ("[missing_values_pct]\nfail = nan\n", "must be numbers"),
+        ("[durations]\nturn = [1, nan]\n", "must be \\[min, max\\]"),
+        ("[balance]\nmargin_frames = inf\n", "margin_frames must be a finite number"),
     ],
 )
 def test_bad_thresholds_name_the_file_and_entry(tmp_path: Path, text: str, message: str) -> None:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -51,3 +53,32 @@ def test_a_report_into_its_synced_folder_or_a_persons_folder_is_refused(tmp_path
         label_qc(synced, mine, show_progress=False)
     assert (mine / "index.html").read_text() == "<p>my page</p>\n"
     assert not (synced / "S01" / "T01" / "labels.parquet").exists()
+
+
+def test_a_killed_label_qc_leaves_no_temporary_of_its_own_after_the_rerun(tmp_path: Path) -> None:
+    synced, reports = tmp_path / "synced", tmp_path / "reports"
+    for k, trial in enumerate(("T01", "T02", "T03")):
+        build_synced_trial(synced, "S01", trial, FactorySpec(seed=5 + k))
+    person = synced / "S01" / "T01" / ".my-corrections.tmp"  # a person's, in synced/
+    person.write_text("draft\n")
+    command = [sys.executable, "-m", "walkit_data.cli", "label-qc", str(synced)]
+    process = subprocess.Popen(
+        [*command, "--out", str(reports), "-j", "1", "--no-thumbnails", "-q"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    plots: list[Path] = []
+    try:
+        deadline = time.monotonic() + 120
+        while not plots:  # a timeline PNG being drawn: its temporary is there meanwhile
+            assert process.poll() is None and time.monotonic() < deadline
+            plots = list((reports / "trials").glob(".S01_T0*.png.*.tmp"))
+            time.sleep(0.005)
+    finally:
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+    assert any(p.exists() for p in plots)  # what the SIGKILL left
+    summary = label_qc(synced, reports, jobs=1, thumbnails=False, show_progress=False)
+    assert summary.failed == 0 and summary.trials == 3
+    left = sorted(p.name for p in tmp_path.rglob("*.tmp"))
+    assert left == [".my-corrections.tmp"] and person.read_text() == "draft\n"

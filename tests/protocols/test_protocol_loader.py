@@ -156,3 +156,56 @@ def test_camera_size_must_be_a_positive_integer(tmp_path: Path, key: str, value:
     )
     with pytest.raises(ProtocolError, match=f"camera.{key}"):
         load_protocol(tmp_path / "cam.toml")
+
+
+@pytest.mark.parametrize(
+    ("dotted", "value", "field"),
+    [
+        ("phases.standing_before_s", float("nan"), "phases.standing_before_s"),
+        ("phases.standing_before_s", float("inf"), "phases.standing_before_s"),
+        ("phases.standing_before_s", -1.0, "phases.standing_before_s"),
+        ("walker.velocity_time_constant_s", float("nan"), "walker.velocity_time_constant_s"),
+        ("circuits.0.radius_m", float("inf"), "circuits[0].radius_m"),
+        ("camera.rate_hz", float("-inf"), "camera.rate_hz"),
+    ],
+)
+def test_a_number_that_is_not_finite_or_negative_is_named(
+    dotted: str, value: float, field: str
+) -> None:
+    document = _break(_document(), dotted, value)
+    with pytest.raises(ProtocolError, match=f"'{re.escape(field)}' must be") as raised:
+        parse_protocol(document, source="bad.toml")
+    assert str(raised.value).startswith("bad.toml: ")
+
+
+@pytest.mark.parametrize("speed", [float("nan"), float("inf")])
+def test_a_speed_that_is_not_finite_is_named(speed: float) -> None:
+    document = _document()
+    document["speeds_mps"][1] = speed
+    with pytest.raises(ProtocolError, match=r"'speeds_mps\[1\]'"):
+        parse_protocol(document)
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_simulate_with_a_nan_standing_phase_is_one_line_naming_file_and_key(
+    tmp_path: Path, value: str
+) -> None:
+    # TOML's nan and inf are floats: before, they passed validation and every trial failed
+    # with "ValueError: cannot convert float NaN to integer".
+    text = default_protocol_path().read_text(encoding="utf-8")
+    path = tmp_path / "mine.toml"
+    path.write_text(text.replace("standing_before_s = 10.0", f"standing_before_s = {value}"))
+    out = tmp_path / "raw"
+    command = [sys.executable, "-m", "walkit_data.cli", "simulate", "--subjects", "1"]
+    result = subprocess.run(
+        [*command, "--trials", "1", "--protocol", str(path), "--out", str(out), "-q"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode == 1, result.stdout + result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert lines == [
+        f"error: {path}: field 'phases.standing_before_s' must be a finite number, got {value}"
+    ]
+    assert not out.exists()  # refused before anything was written

@@ -129,7 +129,9 @@ def test_elan_edit_becomes_a_correction_that_changes_that_trial_only(labelled: P
 
     # Built before label-qc applies it: refused for that trial, with the command to run, and
     # the dataset left as it was.
-    with pytest.raises(TrialsFailedError, match=r"review\.json: newer than labels\.parquet"):
+    with pytest.raises(
+        TrialsFailedError, match=r"review\.json: status or corrections changed since label-qc"
+    ):
         build_balanced(synced, dataset, jobs=2, show_progress=False)
     assert _manifest(dataset) == before
     labels_before = pd.read_parquet(trial / "labels.parquet")

@@ -1,0 +1,29 @@
+"""Every export refuses an --out inside an input tree (synced/, and the raw/ it was made from),
+with the same one line, and writes nothing there."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from .conftest import Labelled, copy_synced, run_cli
+
+
+@pytest.mark.parametrize("export", ["mcap", "lerobot", "elan"])
+@pytest.mark.parametrize("tree", ["raw", "synced"])
+def test_an_export_into_an_input_tree_is_refused(
+    labelled: Labelled, tmp_path: Path, export: str, tree: str
+) -> None:
+    synced = copy_synced(labelled, tmp_path)
+    inside = tmp_path / tree / export
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    done = run_cli("export", export, str(synced), "--out", str(inside))
+    assert done.returncode == 2, done.stdout + done.stderr
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert lines == [
+        f"error: {inside}: the output folder lies inside the input folder "
+        f"{tmp_path / tree}; choose a folder outside it"
+    ]
+    assert not inside.exists()
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
