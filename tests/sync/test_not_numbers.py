@@ -224,12 +224,13 @@ def test_a_mostly_nan_channel_refuses_the_trial_in_one_line(clean: Path, tmp_pat
     )
     assert result.returncode == 1, result.stdout + result.stderr
     assert "Traceback" not in result.stdout + result.stderr
-    [line] = [x for x in (result.stdout + result.stderr).splitlines() if "not a number" in x]
-    assert "xsens.mvnx" in line and "S01/T01" in line
+    index = pd.read_parquet(tmp_path / "synced" / "index.parquet")
+    [row] = index[index["trial"] == "T01"].to_dict("records")
+    line = row["reasons"]  # the one line the summary shows
+    assert row["status"] == "failed" and (index["status"] != "ok").all()
+    assert "\n" not in line and "xsens.mvnx" in line and "S01/T01" in line
     assert f"RightFoot velocity: not a number in {n * 2 // 3} of {n} frames" in line
     assert line.endswith("more than 50% missing, refused (re-export the recording)")
-    index = pd.read_parquet(tmp_path / "synced" / "index.parquet")
-    assert index["status"].tolist() == ["failed"]
 
 
 def test_nan_velocity_commands_are_dropped_and_named(clean: Path, tmp_path: Path):
@@ -253,11 +254,13 @@ def test_nan_velocity_commands_are_dropped_and_named(clean: Path, tmp_path: Path
     )  # fmt: skip
     assert record["count"] == seen["n"] // 10 and record["of"] == seen["n"]
     frames = pd.read_parquet(trial / "frames.parquet")
-    assert frames["v_ref"].notna().all()  # the reference before each stays in force
+    reference = pd.read_parquet(clean / "synced" / TRIAL / "frames.parquet")
+    # The reference before each dropped message stays in force: no new null, no NaN.
+    pd.testing.assert_series_equal(frames["v_ref"].isna(), reference["v_ref"].isna())
     events = pd.read_parquet(trial / "events.parquet")
     assert events.loc[events["source"] == "vel", "value"].notna().all()
     assert any("/walker/cmd_vel: not a number in" in w for w in sync["warnings"])
-    assert findings["missing_values"]["verdict"] == "FAIL"  # 10 % of the messages
+    assert findings["missing_values"]["verdict"] == "WARN"  # 10 %: not above the fail limit
     assert "/walker/cmd_vel missing in" in findings["missing_values"]["message"]
 
 

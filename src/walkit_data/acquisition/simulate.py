@@ -430,8 +430,10 @@ def _simulate(
         ACQUISITION_FILE: acquisition_toml(protocol, options, seed),
         SUBJECTS_FILE: subjects_csv(profiles),
     }
+    # A marker listing no file: an earlier simulate's raw/ (or a new one), judged by its files.
+    legacy = not claim.files
     for name, text in top.items():  # checked before any write: a refusal leaves raw/ as it was
-        if not _may_write(claim, name, text, legacy=_legacy_top_file(claim)):
+        if not _may_write(claim, name, text, legacy=legacy and _legacy_top_file(claim)):
             raise OutputRefusedError(
                 "not written by walkit-data simulate; left as is (choose another --out)",
                 path=out / name,
@@ -448,7 +450,7 @@ def _simulate(
     for number, profile in enumerate(profiles, start=1):
         subject_dir = out / subject_id(number)
         schedule = schedule_for_subject(protocol, number, seed)
-        refusal = _foreign_subject(claim, subject_dir, schedule_text(schedule))
+        refusal = _foreign_subject(claim, subject_dir, schedule_text(schedule), legacy=legacy)
         if refusal is not None:  # a recording is never overwritten, nor its subject's schedule
             failed.append((subject_id(number), f"{subject_dir}: {refusal}; left as is"))
             continue
@@ -506,7 +508,7 @@ def _may_write(claim: OutputClaim, name: str, text: str, *, legacy: bool) -> boo
             return True
     except OSError:
         return False
-    return legacy and not claim.files and path.is_file()
+    return legacy and path.is_file()
 
 
 def _write_own(claim: OutputClaim, name: str, text: str) -> None:
@@ -524,7 +526,9 @@ def _legacy_top_file(claim: OutputClaim) -> bool:
     return _earlier_simulation(claim.out)
 
 
-def _foreign_subject(claim: OutputClaim, subject_dir: Path, schedule: str) -> str | None:
+def _foreign_subject(
+    claim: OutputClaim, subject_dir: Path, schedule: str, *, legacy: bool
+) -> str | None:
     """Why simulate may not write into a subject folder (None: it may).
 
     It may when every entry is simulate's: simulated trial folders (or empty ones), its
@@ -545,7 +549,9 @@ def _foreign_subject(claim: OutputClaim, subject_dir: Path, schedule: str) -> st
         if not e.is_dir()
         and not (
             e.name == SCHEDULE_FILE
-            and _may_write(claim, f"{subject_dir.name}/{SCHEDULE_FILE}", schedule, legacy=simulated)
+            and _may_write(
+                claim, f"{subject_dir.name}/{SCHEDULE_FILE}", schedule, legacy=legacy and simulated
+            )
         )
     ]
     if others:
