@@ -307,3 +307,38 @@ def test_read_mvnx_marks_nan_contacts_unknown(tmp_path: Path):
     again = read_mvnx(clean)
     assert again.contact_unknown is None and again.foot_contacts is not None
     assert all(str(t) == "bool" for t in again.foot_contacts.dtypes)
+
+
+def test_empty_and_nan_cells_of_an_mvn_workbook_become_nulls(tmp_path: Path):
+    import export_factory as ef
+    import openpyxl
+
+    from walkit_data.sync.export import read_mvn_xlsx
+    from walkit_data.sync.trial import xsens_from_recording
+
+    path = tmp_path / "S01-T01.xlsx"
+    ef.write_xlsx(path, 40)
+    book = openpyxl.load_workbook(path)
+    sheet = book["Segment Position"]
+    header = [cell.value for cell in sheet[1]]
+    column = header.index(f"{ef.display_name('Pelvis')} y") + 1
+    for row in (5, 6, 7):  # frames 3, 4, 5 (row 1 is the header)
+        sheet.cell(row=row, column=column).value = None  # an empty cell
+    sheet.cell(row=20, column=column).value = "nan"  # MVN writes nan as text
+    book.save(path)
+    recording = read_mvn_xlsx(path, segments=("Pelvis", "LeftFoot", "RightFoot"))
+    streams = xsens_from_recording(recording, path)
+    bad = np.isnan(streams.channels["Pelvis_position_x"])
+    assert np.flatnonzero(bad).tolist() == [3, 4, 5, 18]  # the whole vector at those frames
+    assert np.isnan(streams.channels["Pelvis_position_z"])[bad].all()
+    assert not np.isnan(streams.channels["Pelvis_velocity_x"]).any()
+    [record] = streams.missing
+    assert (record.channel, record.count, record.total, record.first) == (
+        "Pelvis position",
+        4,
+        40,
+        3,
+    )
+    assert any(
+        w.startswith("Pelvis position: not a number in 4 of 40 frames") for w in streams.warnings
+    )
