@@ -118,6 +118,16 @@ def upstream_inputs(folders: Sequence[Path]) -> list[Path]:
     return found
 
 
+def folder_stage(folder: Path) -> str | None:
+    """The stage the marker of `folder` names (None: no marker, or one that cannot be read)."""
+    try:
+        marker = _read_marker(Path(folder) / MARKER_FILE)
+    except WalkitError:
+        return None
+    stage = None if marker is None else marker.get("stage")
+    return stage if isinstance(stage, str) else None
+
+
 @contextlib.contextmanager
 def own_output(
     out: Path,

@@ -7,7 +7,7 @@ import json
 import re
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -16,7 +16,14 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from walkit_data.atomic import atomic_path, write_bytes, write_json, write_text
+from walkit_data.atomic import (
+    atomic_path,
+    run_id,
+    temporary_parts,
+    write_bytes,
+    write_json,
+    write_text,
+)
 from walkit_data.contracts import (
     EVENTS_FILE,
     FRAMES_FILE,
@@ -176,6 +183,8 @@ def _process(task: _Task) -> dict[str, Any]:
     record = _record(trial, labels, findings, task)
     record["review"] = review_record(review, reviewed, int(trial.frames["t_ns"].iloc[0]))
     record["row"]["review"] = review.status if review is not None else None
+    if "state" in record["review"]:  # REVIEWED / REJECTED: a person looked
+        record["row"]["state"] = record["review"]["state"]
     record["timeline"] = png.name
     record["thumbnails"] = thumbs
     record["thumbnail_note"] = note
@@ -195,24 +204,32 @@ def _labels_as_stamped(trial_dir: Path) -> bool:
 
 
 def _remove_own_temporaries(trial_dir: Path, trials_dir: Path, name: str) -> None:
-    """Remove what a killed label-qc left of this trial's own writes, by their exact names.
+    """Remove what a killed label-qc left of this trial's own writes, by their exact targets.
 
-    Only the temporaries `atomic.atomic_path` makes for files this stage writes for this trial
-    (`.<file>.<token>.tmp`): its page, plot, record and thumbnails in reports/trials/, and its
-    labels, transitions and stamp in the synced trial folder, where a person's files are never
-    touched. Called by the task that rewrites the trial, under the report folder's and synced/'s
-    locks, so no other writer of these names can be running.
+    Only walkit-data temporaries (`atomic.temporary_parts`: `.<file>.walkit-<run>.<token>.tmp`)
+    of other runs whose target is a file this stage writes for this trial: its page, plot,
+    record and thumbnails in reports/trials/ (`SXX_TYY.png`, `.html`, `.json`, `SXX_TYY_t<k>.png`)
+    and its labels, transitions and stamp in the synced trial folder, where a person's files
+    are never touched. Called by the task that rewrites the trial, under the report folder's and
+    synced/'s locks, so no other run can be writing them; this run's own are the cluster's
+    (`atomic.remove_run_temporaries`).
     """
-    own = re.compile(rf"\.{re.escape(name)}(?:_t\d+\.png|\.png|\.html|\.json)\.[^/]+\.tmp")
-    targets = [(trials_dir, own)]
-    synced_own = "|".join(re.escape(f) for f in (LABELS_FILE, TRANSITIONS_FILE, LABELS_STAMP_FILE))
-    targets.append((trial_dir, re.compile(rf"\.(?:{synced_own})\.[^/]+\.tmp")))
-    for folder, pattern in targets:
+    page = re.compile(rf"{re.escape(name)}(?:_t\d+\.png|\.png|\.html|\.json)")
+    labels = {LABELS_FILE, TRANSITIONS_FILE, LABELS_STAMP_FILE}
+    current = run_id()
+    owners: list[tuple[Path, Callable[[str], bool]]] = [
+        (trials_dir, lambda target: page.fullmatch(target) is not None),
+        (trial_dir, lambda target: target in labels),
+    ]
+    for folder, owned in owners:
         if not folder.is_dir():
             continue
         for leftover in folder.glob(".*.tmp"):
+            parts = temporary_parts(leftover.name)
             if (
-                pattern.fullmatch(leftover.name)
+                parts is not None
+                and parts[1] != current
+                and owned(parts[0])
                 and leftover.is_file()
                 and not leftover.is_symlink()
             ):
