@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-import re
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -18,6 +17,7 @@ import pandas as pd
 
 from walkit_data.atomic import (
     atomic_path,
+    remove_stale_temporaries,
     run_id,
     temporary_parts,
     write_bytes,
@@ -142,7 +142,7 @@ def _process(task: _Task) -> dict[str, Any]:
     subject, trial_name = task.trial_dir.parent.name, task.trial_dir.name
     name = _page_name(subject, trial_name)
     cache = trials_dir / f"{name}.json"
-    _remove_own_temporaries(task.trial_dir, trials_dir, name)
+    _remove_own_temporaries(task.trial_dir)
     stamp = _stamp(task)
     if not task.force and cache.is_file():
         try:
@@ -203,37 +203,27 @@ def _labels_as_stamped(trial_dir: Path) -> bool:
     return True
 
 
-def _remove_own_temporaries(trial_dir: Path, trials_dir: Path, name: str) -> None:
-    """Remove what a killed label-qc left of this trial's own writes, by their exact targets.
+def _remove_own_temporaries(trial_dir: Path) -> None:
+    """Remove what a killed label-qc left of this trial's own files in its synced folder.
 
     Only walkit-data temporaries (`atomic.temporary_parts`: `.<file>.walkit-<run>.<token>.tmp`)
-    of other runs whose target is a file this stage writes for this trial: its page, plot,
-    record and thumbnails in reports/trials/ (`SXX_TYY.png`, `.html`, `.json`, `SXX_TYY_t<k>.png`)
-    and its labels, transitions and stamp in the synced trial folder, where a person's files
-    are never touched. Called by the task that rewrites the trial, under the report folder's and
-    synced/'s locks, so no other run can be writing them; this run's own are the cluster's
-    (`atomic.remove_run_temporaries`).
+    of other runs whose target is labels.parquet, transitions.parquet or labels.json: the
+    folder is sync's and a person's too, and nothing else in it is touched. Called by the task
+    that rewrites the trial, under synced/'s lock, so no other run can be writing them; this
+    run's own are the cluster's (`atomic.remove_run_temporaries`). The report folder's are
+    removed once per run (`remove_stale_temporaries`).
     """
-    page = re.compile(rf"{re.escape(name)}(?:_t\d+\.png|\.png|\.html|\.json)")
-    labels = {LABELS_FILE, TRANSITIONS_FILE, LABELS_STAMP_FILE}
     current = run_id()
-    owners: list[tuple[Path, Callable[[str], bool]]] = [
-        (trials_dir, lambda target: page.fullmatch(target) is not None),
-        (trial_dir, lambda target: target in labels),
-    ]
-    for folder, owned in owners:
-        if not folder.is_dir():
-            continue
-        for leftover in folder.glob(".*.tmp"):
-            parts = temporary_parts(leftover.name)
-            if (
-                parts is not None
-                and parts[1] != current
-                and owned(parts[0])
-                and leftover.is_file()
-                and not leftover.is_symlink()
-            ):
-                leftover.unlink(missing_ok=True)
+    for leftover in trial_dir.glob(".*.tmp"):
+        parts = temporary_parts(leftover.name)
+        if (
+            parts is not None
+            and parts[1] != current
+            and parts[0] in (LABELS_FILE, TRANSITIONS_FILE, LABELS_STAMP_FILE)
+            and leftover.is_file()
+            and not leftover.is_symlink()
+        ):
+            leftover.unlink(missing_ok=True)
 
 
 def _camera(
@@ -469,6 +459,8 @@ def label_qc(
         ),
         lock_folder(synced, Stage.LABEL_QC),
     ):
+        # Under the report folder's lock: killed runs' temporaries there are this stage's.
+        remove_stale_temporaries([out, out / "trials"])
         return _label_trials(
             synced, out, trial_dirs, failures, errors,
             sum(1 for entry in listed if entry.status == "skipped"),
