@@ -18,7 +18,9 @@ def test_an_export_into_an_input_tree_is_refused(
     synced = copy_synced(labelled, tmp_path)
     inside = tmp_path / tree / export
     before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
-    done = run_cli("export", export, str(synced), "--out", str(inside))
+    # lerobot checks its split subjects first: the simulated subject is S01
+    splits = ("--test-subjects", "1", "--val-subjects", "") if export == "lerobot" else ()
+    done = run_cli("export", export, str(synced), "--out", str(inside), *splits)
     assert done.returncode == 2, done.stdout + done.stderr
     lines = [line for line in done.stderr.splitlines() if line.strip()]
     assert lines == [
