@@ -482,6 +482,9 @@ def stage_trial(job: TrialJob) -> str:
         "warnings": warnings,
         "text_formats": read.text_formats,
     }
+    missing = [record.to_json() for record in (*walker.missing, *xsens.missing)]
+    if missing:  # only then: the trial cache and sync.json of clean inputs are as before
+        payload["missing_values"] = missing
     with atomic_dir(cache) as tmp:
         for table, name in ((frames, _BASE_FRAMES), (events.to_arrow(), _BASE_EVENTS)):
             columns.write_ipc(table, tmp / name)
@@ -811,6 +814,7 @@ def _sync_json(
         "consistency": checks,
         # how each lab text file was read: its encoding, line ends, separator and decimal mark
         "text_formats": {**payload.get("text_formats", {}), **job.text_formats},
+        **({"missing_values": payload["missing_values"]} if "missing_values" in payload else {}),
     }
 
 
@@ -847,7 +851,8 @@ def _remove_outputs(out: Path, subject: str, trial: str) -> None:
 # notes, a review) is carried into the new folder.
 _DROPPED_ON_RESYNC = frozenset(
     {contracts.FRAMES_FILE, contracts.EVENTS_FILE, contracts.XSENS_FILE, contracts.SYNC_FILE}
-    | {contracts.LABELS_FILE, contracts.TRANSITIONS_FILE, TRIAL_MARKER}
+    | {contracts.LABELS_FILE, contracts.TRANSITIONS_FILE, contracts.LABELS_STAMP_FILE}
+    | {TRIAL_MARKER}
 )
 
 
