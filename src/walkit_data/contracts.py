@@ -53,6 +53,12 @@ DEFAULT_TOPICS: Final[dict[str, str]] = {
 
 # Foot-contact columns, in the order of the standard footContactDefinition.
 CONTACT_COLUMNS: Final[tuple[str, str, str, str]] = ("lh", "lt", "rh", "rt")
+# The label rule of a standstill inside a walk (a freeze): when the person stands on both feet,
+# all four contacts on, for at least this long between the first heel-off and the last heel
+# strike, it is STOP from the heel strike that ended the last step before it to the heel-off
+# that starts the next; a shorter one is a hesitation and keeps the action it interrupts. Both
+# the simulator's truth and the labels follow it.
+FREEZE_MIN_S: Final = 1.0
 MVNX_CONTACT_NAMES: Final[tuple[str, str, str, str]] = (
     "LeftFoot_Heel",
     "LeftFoot_Toe",
@@ -76,6 +82,7 @@ XSENS_FILE: Final = "xsens.parquet"
 SYNC_FILE: Final = "sync.json"
 LABELS_FILE: Final = "labels.parquet"
 TRANSITIONS_FILE: Final = "transitions.parquet"
+LABELS_STAMP_FILE: Final = "labels.json"  # label-qc's stamp of what it wrote and checked
 INDEX_FILE: Final = "index.parquet"
 REVIEW_FILE: Final = "review.json"  # a person's corrections (walkit_data.review.corrections)
 

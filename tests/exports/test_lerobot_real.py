@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from walkit_data.exports.common import Splits
 from walkit_data.exports.lerobot import DEPTH_KEY, RGB_KEY, depth_visual, export_lerobot
 
 from .conftest import Labelled
@@ -37,7 +38,8 @@ REPO = "walkit/demo"
 def lerobot_home(labelled: Labelled, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An export at HF_LEROBOT_HOME/walkit/demo (where LeRobot's tools find a repo id)."""
     home = tmp_path_factory.mktemp("lerobot-home")
-    summary = export_lerobot(labelled.synced, home / REPO, show_progress=False)
+    train_only = Splits(test_subjects=(), val_subjects=())  # S01 alone: every episode train
+    summary = export_lerobot(labelled.synced, home / REPO, splits=train_only, show_progress=False)
     assert summary.exit_code == 0 and summary.episodes == 2, summary.errors
     return home
 

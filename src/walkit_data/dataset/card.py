@@ -202,9 +202,7 @@ def _configs_sentence(configs: list[str]) -> str:
     )
 
 
-def _loading(
-    info: dict[str, Any], summary: BuildSummary, configs: list[str] | None = None
-) -> str:
+def _loading(info: dict[str, Any], summary: BuildSummary, configs: list[str] | None = None) -> str:
     """pandas, PyTorch, `datasets` and DuckDB examples (a test runs them); the configs named
     are those of the front matter (all three when None)."""
     configs = list(_CONFIG_TEXT) if configs is None else configs

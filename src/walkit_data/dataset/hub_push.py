@@ -345,4 +345,3 @@ def push_dataset(
         reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise DatasetError(f"upload to {repo} failed: {reason}", path=root) from exc
     return PushResult(plan, str(url), plan.large)
-

@@ -299,10 +299,13 @@ def xsens_dropouts(ev: TrialEvidence) -> list[Finding]:
         ]
     )
     no_contacts = bool((ev.trial.xsens[["lh", "lt", "rh", "rt"]].to_numpy() < 0).all())
+    # "missing": a contact that was not a number in the export, unknown (sync/missing.py)
+    unknown_s = sum(s["duration_s"] for s in spans if s["kind"] == "missing")
     msg = (
         "the Xsens export has no foot contacts"
         if no_contacts
         else f"{len(spans)} dropout(s), {total:.2f} s"
+        + (f" ({unknown_s:.2f} s of unknown contacts)" if unknown_s else "")
         + (f"; contacts unusable at {', '.join(unusable)}" if unusable else "")
         if spans or unusable
         else "contacts usable throughout"
@@ -329,11 +332,18 @@ def transition_sources(ev: TrialEvidence) -> list[Finding]:
     est = ev.labels.estimates
     origins = {TRANSITION_NAMES[e.index]: e.origin for e in est}
     fallback = [name for name, o in origins.items() if is_fallback(o)]
+    manual = [name for name, o in origins.items() if o == LabelSource.MANUAL]
+    if fallback:
+        message = f"fallback at {', '.join(fallback)}"
+    elif manual:  # a person placed these: no doubt left to flag
+        message = f"every transition from Xsens or a person (manual at {', '.join(manual)})"
+    else:
+        message = "every transition from Xsens"
     return [
         Finding(
             "transition_sources",
             FAIL if LabelSource.NONE in origins.values() else (WARN if fallback else PASS),
-            f"fallback at {', '.join(fallback)}" if fallback else "every transition from Xsens",
+            message,
             {
                 "origins": origins,
                 "flags": {TRANSITION_NAMES[e.index]: e.flags for e in est},
@@ -350,14 +360,26 @@ def transition_sources(ev: TrialEvidence) -> list[Finding]:
 
 def transition_intervals(ev: TrialEvidence) -> list[Finding]:
     """The widest 95 % interval of the final transitions: wider than a few frames, the label
-    there is a guess a person should look at."""
+    there is a guess a person should look at. A transition a person placed (`manual`, ±1 frame)
+    is no doubt: its band is recorded, not judged."""
     limits = ev.limits["interval_width_ms"]
     bounds = intervals.final_bounds(ev.labels.transitions)
     widths = [None if b is None else round((b[1] - b[0]) / NS_PER_MS, 1) for b in bounds]
-    measured = [w for w in widths if w is not None]
+    table = ev.labels.transitions
+    final = table[table["stream"] == "final"].sort_values("index")
+    manual = (final["origin"] == LabelSource.MANUAL).tolist() if "origin" in final else []
+    measured = [
+        w for k, w in enumerate(widths) if w is not None and not (k < len(manual) and manual[k])
+    ]
     widest = max(measured) if measured else None
-    wide = intervals.wide_intervals(ev.labels.transitions, limits[0] / 1e3)
-    if widest is None:
+    wide = [
+        item
+        for item in intervals.wide_intervals(ev.labels.transitions, limits[0] / 1e3)
+        if item[2] != LabelSource.MANUAL
+    ]
+    if widest is None and any(manual) and any(w is not None for w in widths):
+        message = "every transition with an interval placed by a person"
+    elif widest is None:
         message = "no transition interval recorded"
     elif wide:
         message = f"{len(wide)} transition(s) with a 95 % interval over {limits[0]:.0f} ms: " + (
@@ -527,15 +549,52 @@ def truncated_inputs(ev: TrialEvidence) -> list[Finding]:
     if isinstance(bag_info, dict) and bag_info.get("truncated"):
         truncated.append("bag")
     truncated += [w for w in warnings if "truncat" in w.lower() and not w.startswith("xsens:")]
+    missing = _missing_records(ev)
+    whole = (
+        f"not cut short, but values are missing in {len(missing)} channel(s) (missing_values)"
+        if missing
+        else "inputs complete"
+    )
     return [
         Finding(
             "truncated_inputs",
             judge(len(truncated), ev.limits["truncated_inputs"]),
-            "; ".join(truncated) or "inputs complete",
+            "; ".join(truncated) or whole,
             {
                 "truncated": truncated,
                 "xsens_frames": xs_info.get("frames") if isinstance(xs_info, dict) else None,
             },
+        )
+    ]
+
+
+def _missing_records(ev: TrialEvidence) -> list[dict[str, Any]]:
+    records = ev.trial.sync.get("missing_values") or []
+    return [r for r in records if isinstance(r, dict)] if isinstance(records, list) else []
+
+
+def missing_values(ev: TrialEvidence) -> list[Finding]:
+    """Raw values that were not numbers (sync.json `missing_values`, sync/missing.py): Xsens
+    vectors kept as nulls, foot contacts unknown (-1), walker messages dropped."""
+    records = _missing_records(ev)
+    shares = [float(r["pct"]) for r in records if _num(r.get("pct"))]
+    worst_pct = max(shares, default=0.0)
+    parts = []
+    for r in records:
+        extent = f"{float(r.get('pct', 0.0)):.1f} %"
+        if _num(r.get("seconds")):
+            extent += f", {float(r['seconds']):.2f} s"
+        source = "Xsens" if r.get("stream") == "xsens" else "walker"
+        parts.append(
+            f"{r.get('channel')} missing in {r.get('count')} of {r.get('of')} {source} "
+            f"{r.get('unit')} ({extent})"
+        )
+    return [
+        Finding(
+            "missing_values",
+            judge(worst_pct, ev.limits["missing_values_pct"]) if records else PASS,
+            "; ".join(parts) or "no value missing",
+            {"channels": records, "worst_pct": round(worst_pct, 3)},
         )
     ]
 
@@ -742,6 +801,7 @@ CHECKS: tuple[Check, ...] = (
     Check("clock_fit", TRIAL, clock_fit, ("clock_start_sd_ms", "clock_fallbacks")),
     Check("sync_warnings", TRIAL, sync_warnings, ("sync_warnings",)),
     Check("truncated_inputs", TRIAL, truncated_inputs, ("truncated_inputs",)),
+    Check("missing_values", TRIAL, missing_values, ("missing_values_pct",)),
     Check("triggers", TRIAL, triggers, ("missing_triggers",)),
     Check("dropped_frames", TRIAL, dropped_frames, ("dropped_frames_pct",)),
     Check("duplicated_frames", TRIAL, duplicated_frames, ("duplicated_frames",)),

@@ -15,11 +15,20 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from walkit_data.atomic import atomic_path, write_bytes, write_json, write_text
+from walkit_data.atomic import (
+    atomic_path,
+    remove_stale_temporaries,
+    run_id,
+    temporary_parts,
+    write_bytes,
+    write_json,
+    write_text,
+)
 from walkit_data.contracts import (
     EVENTS_FILE,
     FRAMES_FILE,
     LABELS_FILE,
+    LABELS_STAMP_FILE,
     NS_PER_MS,
     NS_PER_S,
     REVIEW_FILE,
@@ -35,6 +44,7 @@ from walkit_data.labelling.errors import LabellingError
 from walkit_data.labelling.labels import LabelParameters, TrialLabels, label_synced, write_labels
 from walkit_data.labelling.qc import TRANSITION_NAMES, Finding, Thresholds, load_thresholds
 from walkit_data.labelling.sources import is_fallback
+from walkit_data.labelling.stamp import check_labels, remove_stamp, write_stamp
 from walkit_data.labelling.trial import SyncedTrial, read_sync_json, read_synced_trial
 from walkit_data.ownership import Stage, lock_folder, own_output, recorded_inputs
 from walkit_data.parallel import run_all
@@ -132,23 +142,24 @@ def _process(task: _Task) -> dict[str, Any]:
     subject, trial_name = task.trial_dir.parent.name, task.trial_dir.name
     name = _page_name(subject, trial_name)
     cache = trials_dir / f"{name}.json"
+    _remove_own_temporaries(task.trial_dir)
     stamp = _stamp(task)
     if not task.force and cache.is_file():
         try:
             cached = json.loads(cache.read_text(encoding="utf-8"))
         except ValueError:
             cached = {}
-        outputs = [
-            task.trial_dir / LABELS_FILE,
-            task.trial_dir / TRANSITIONS_FILE,
-            trials_dir / f"{name}.html",
-            trials_dir / f"{name}.png",
-        ]
-        if cached.get("stamp") == stamp and all(p.is_file() for p in outputs):
+        outputs = [trials_dir / f"{name}.html", trials_dir / f"{name}.png"]
+        if (
+            cached.get("stamp") == stamp
+            and all(p.is_file() for p in outputs)
+            and _labels_as_stamped(task.trial_dir)
+        ):
             record: dict[str, Any] = cached["record"]
             record["reused"] = True
             return record
 
+    remove_stamp(task.trial_dir)  # until checked again, nothing vouches for the old labels
     trial = read_synced_trial(task.trial_dir)
     review = read_review(task.trial_dir)  # a malformed review.json fails this trial only
     reviewed = apply_review(label_synced(trial, task.params), review)
@@ -162,6 +173,7 @@ def _process(task: _Task) -> dict[str, Any]:
         thumbs, depth_pct, note = _camera(trial, labels, trials_dir, name)
     findings = qc.check_trial(trial, labels, task.thresholds, depth_pct)
     findings += misfit_findings(reviewed)
+    write_stamp(task.trial_dir, review, qc.trial_verdict(findings))  # these labels, checked
 
     from walkit_data.labelling.plots import plot_timeline  # matplotlib only when drawing
 
@@ -171,6 +183,8 @@ def _process(task: _Task) -> dict[str, Any]:
     record = _record(trial, labels, findings, task)
     record["review"] = review_record(review, reviewed, int(trial.frames["t_ns"].iloc[0]))
     record["row"]["review"] = review.status if review is not None else None
+    if "state" in record["review"]:  # REVIEWED / REJECTED: a person looked
+        record["row"]["state"] = record["review"]["state"]
     record["timeline"] = png.name
     record["thumbnails"] = thumbs
     record["thumbnail_note"] = note
@@ -178,6 +192,38 @@ def _process(task: _Task) -> dict[str, Any]:
     write_json(cache, {"schema_version": SCHEMA_VERSION, "stamp": stamp, "record": record})
     record["reused"] = False
     return record
+
+
+def _labels_as_stamped(trial_dir: Path) -> bool:
+    """Whether the trial's labels are the ones label-qc wrote and checked (stamp.py)."""
+    try:
+        check_labels(trial_dir)
+    except WalkitError:
+        return False
+    return True
+
+
+def _remove_own_temporaries(trial_dir: Path) -> None:
+    """Remove what a killed label-qc left of this trial's own files in its synced folder.
+
+    Only walkit-data temporaries (`atomic.temporary_parts`: `.<file>.walkit-<run>.<token>.tmp`)
+    of other runs whose target is labels.parquet, transitions.parquet or labels.json: the
+    folder is sync's and a person's too, and nothing else in it is touched. Called by the task
+    that rewrites the trial, under synced/'s lock, so no other run can be writing them; this
+    run's own are the cluster's (`atomic.remove_run_temporaries`). The report folder's are
+    removed once per run (`remove_stale_temporaries`).
+    """
+    current = run_id()
+    for leftover in trial_dir.glob(".*.tmp"):
+        parts = temporary_parts(leftover.name)
+        if (
+            parts is not None
+            and parts[1] != current
+            and parts[0] in (LABELS_FILE, TRANSITIONS_FILE, LABELS_STAMP_FILE)
+            and leftover.is_file()
+            and not leftover.is_symlink()
+        ):
+            leftover.unlink(missing_ok=True)
 
 
 def _camera(
@@ -413,6 +459,8 @@ def label_qc(
         ),
         lock_folder(synced, Stage.LABEL_QC),
     ):
+        # Under the report folder's lock: killed runs' temporaries there are this stage's.
+        remove_stale_temporaries([out, out / "trials"])
         return _label_trials(
             synced, out, trial_dirs, failures, errors,
             sum(1 for entry in listed if entry.status == "skipped"),
