@@ -12,7 +12,7 @@ LEROBOT_VERSION := 0.4.4
 # FFmpeg's shared libraries (Debian 12's FFmpeg 5.1), which torchcodec loads to decode videos.
 FFMPEG_LIBS := libavcodec59 libavformat59 libavutil57 libswscale6 libswresample4 libavdevice59 libavfilter8
 
-.PHONY: venv lock demo test lint typecheck pytest pytest-lerobot lerobot-venv ffmpeg-libs bench browser clean
+.PHONY: venv lock demo test lint typecheck pytest test-lerobot lerobot-venv ffmpeg-libs bench browser clean
 
 LOCK := requirements/lock.txt
 UV := $(BIN)/uv
@@ -42,12 +42,11 @@ lock: $(UV)
 
 venv: $(STAMP)
 
-$(LEROBOT_STAMP): pyproject.toml
+$(LEROBOT_STAMP): pyproject.toml requirements/lerobot.txt
 	test -x $(LEROBOT_BIN)/python || $(PYTHON) -m venv $(LEROBOT_VENV)
-	$(LEROBOT_BIN)/python -m pip install -q --upgrade pip
 	# The torch/torchvision pair that imports together (a CUDA build; it runs on the CPU).
-	$(LEROBOT_BIN)/python -m pip install -q 'torch==2.14.1' 'torchvision==0.29.1'
-	$(LEROBOT_BIN)/python -m pip install -q -e '.[dev,hf,export,lerobot-test]'
+	$(LEROBOT_BIN)/python -m pip install -q -r requirements/lerobot.txt
+	$(LEROBOT_BIN)/python -m pip install -q -e '.[dev,hf,export]'
 	# Without its pins (torch<2.11, torchvision<0.26, datasets<5): over the pair above.
 	$(LEROBOT_BIN)/python -m pip install -q --no-deps 'lerobot==$(LEROBOT_VERSION)'
 	touch $(LEROBOT_STAMP)
@@ -74,10 +73,12 @@ typecheck: $(STAMP)
 pytest: $(STAMP) browser
 	$(BIN)/pytest
 
-pytest-lerobot: lerobot-venv
+test-lerobot: lerobot-venv
 	$(LEROBOT_BIN)/pytest tests/exports/test_lerobot_real.py
 
-test: lint typecheck pytest pytest-lerobot
+# The real LeRobot's tests (about 5.5 GB of torch 2.14.1 + torchvision, resolved by pip, not
+# locked): run by hand, not yet by make test or CI.
+test: lint typecheck pytest
 
 # `make bench` runs the quick set; `make bench BENCH="sync label_qc --full"` picks (python -m bench --list).
 BENCH ?=
