@@ -92,6 +92,12 @@ BENCHES: dict[str, Bench] = {
     "gait_phases": Bench(
         "gait_phases.py", None, about="gait phases from the MVNX files vs published ranges"
     ),
+    "focus": Bench(
+        "focus.py", None, about="plain vs mask-guided decoder: focus, F1, counterfactuals (long)"
+    ),
+    "train_profile": Bench(
+        "train_profile.py", None, about="where a training epoch's time goes (DATASET)"
+    ),
 }
 
 

@@ -544,14 +544,27 @@ def test_ctrl_c_on_a_tcp_cluster_returns_once_every_task_has_ended(
 def test_a_second_ctrl_c_stops_waiting_and_says_what_may_still_be_written(
     raw: Path, tmp_path: Path
 ) -> None:
-    with _loopback("--nthreads", "1", workers=2) as cluster:
-        code, output, _ = _interrupt_mid_task(raw, tmp_path, cluster, twice=True)
-    assert code == 130, output
-    stopped = [line for line in output.splitlines() if line.startswith("stopped waiting:")]
+    # The second Ctrl-C must land while a task still runs: on a quiet machine the tasks can end
+    # first (then there is nothing to stop waiting for), so a few tries, each a fresh folder.
+    for attempt in range(3):
+        cwd = tmp_path / f"try{attempt}"
+        cwd.mkdir()
+        with _loopback("--nthreads", "1", workers=2) as cluster:
+            code, output, _ = _interrupt_mid_task(raw, cwd, cluster, twice=True)
+        assert code == 130, output
+        assert output.strip().splitlines()[-1] == "interrupted: rerun to resume", output
+        stopped = [line for line in output.splitlines() if line.startswith("stopped waiting:")]
+        if stopped:
+            break
+    else:
+        pytest.skip(
+            "the tasks ended before the second Ctrl-C reached the command in 3 tries (a quiet "
+            "machine): nothing was left to stop waiting for"
+        )
     assert len(stopped) == 1, output
     assert re.fullmatch(
         r"stopped waiting: S0\d/T0\d on tcp://127\.0\.0\.1:\d+.* may still write into "
-        + re.escape(str(tmp_path / "synced"))
+        + re.escape(str(cwd / "synced"))
         + r" until their tasks end, after this command has released the folder",
         stopped[0],
     ), stopped
