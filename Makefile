@@ -3,12 +3,16 @@ PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# The real LeRobot (tests/exports/test_lerobot_real.py) in an environment of its own: it needs
-# torchvision, which does not import beside the CPU torch 2.13.0 above.
+# The real LeRobot (tests/exports/test_lerobot_real.py) in an environment of its own, locked like
+# the main one (requirements/lerobot.in): it needs torchvision, which does not import beside the CPU
+# torch 2.13.0 above.
 LEROBOT_VENV := .venv-lerobot
 LEROBOT_BIN := $(LEROBOT_VENV)/bin
 LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
-LEROBOT_VERSION := 0.4.4
+LEROBOT_LOCK := requirements/lerobot-lock.txt
+# torch 2.14.1, torchvision 0.29.1 and their CUDA libraries lie on this project's machines (the same
+# files as PyPI's, so the lock's hashes hold); elsewhere uv downloads them (about 3 GB).
+LEROBOT_TORCH_SOURCE ?= $(if $(wildcard /opt/pypi-more/files/torch-2.14.1-*.whl),--find-links /opt/pypi-more/files)
 # FFmpeg's shared libraries (Debian 12's FFmpeg 5.1), which torchcodec loads to decode videos.
 FFMPEG_LIBS := libavcodec59 libavformat59 libavutil57 libswscale6 libswresample4 libavdevice59 libavfilter8
 
@@ -39,16 +43,20 @@ lock: $(UV)
 	$(UV) pip compile -q pyproject.toml requirements/build.in requirements/uv.in --all-extras $(LOCK_TARGET) \
 	  $(TORCH_SOURCE) -c requirements/constraints.txt -o $(LOCK)
 	$(UV) pip compile -q requirements/uv.in $(LOCK_TARGET) -o requirements/uv.txt
+	# The lerobot environment: every package it shares with the main lock at the main lock's version.
+	mkdir -p build && grep -E '^[A-Za-z0-9][^ ]*==' $(LOCK) | sed 's/ .*//' | grep -v '^torch==' > build/lerobot-shared-pins.txt
+	$(UV) pip compile -q pyproject.toml requirements/build.in requirements/lerobot.in --extra dev --extra hf \
+	  --extra export $(LOCK_TARGET) $(LEROBOT_TORCH_SOURCE) -c build/lerobot-shared-pins.txt -o $(LEROBOT_LOCK)
+	$(UV) pip compile -q requirements/lerobot-nodeps.in --no-deps $(LOCK_TARGET) -o requirements/lerobot-nodeps.txt
 
 venv: $(STAMP)
 
-$(LEROBOT_STAMP): pyproject.toml requirements/lerobot.txt
+# Exactly its lock, like the main venv, then lerobot itself from its hashed no-deps file.
+$(LEROBOT_STAMP): $(LEROBOT_LOCK) requirements/lerobot-nodeps.txt requirements/uv.txt pyproject.toml | $(UV)
 	test -x $(LEROBOT_BIN)/python || $(PYTHON) -m venv $(LEROBOT_VENV)
-	# The torch/torchvision pair that imports together (a CUDA build; it runs on the CPU).
-	$(LEROBOT_BIN)/python -m pip install -q -r requirements/lerobot.txt
-	$(LEROBOT_BIN)/python -m pip install -q -e '.[dev,hf,export]'
-	# Without its pins (torch<2.11, torchvision<0.26, datasets<5): over the pair above.
-	$(LEROBOT_BIN)/python -m pip install -q --no-deps 'lerobot==$(LEROBOT_VERSION)'
+	$(UV) pip sync -q --python $(LEROBOT_BIN)/python --require-hashes $(LEROBOT_TORCH_SOURCE) $(LEROBOT_LOCK)
+	$(UV) pip install -q --python $(LEROBOT_BIN)/python --no-deps --no-build-isolation -e .
+	$(UV) pip install -q --python $(LEROBOT_BIN)/python --no-deps --require-hashes -r requirements/lerobot-nodeps.txt
 	touch $(LEROBOT_STAMP)
 
 ffmpeg-libs:
@@ -76,9 +84,10 @@ pytest: $(STAMP) browser
 test-lerobot: lerobot-venv
 	$(LEROBOT_BIN)/pytest tests/exports/test_lerobot_real.py
 
-# The real LeRobot's tests (about 5.5 GB of torch 2.14.1 + torchvision, resolved by pip, not
-# locked): run by hand, not yet by make test or CI.
-test: lint typecheck pytest
+# make test runs the real LeRobot's tests too, in their own locked environment (6.7 GB, from
+# this machine's disk or about 3 GB of downloads elsewhere); `make test LEROBOT=0` leaves them out.
+LEROBOT ?= 1
+test: lint typecheck pytest $(if $(filter 1,$(LEROBOT)),test-lerobot)
 
 # `make bench` runs the quick set; `make bench BENCH="sync label_qc --full"` picks (python -m bench --list).
 BENCH ?=

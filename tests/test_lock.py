@@ -59,33 +59,47 @@ def parse_lock(text: str) -> tuple[dict[str, Version], dict[str, list[str]], set
     return pins, via, set(pins) - hashed
 
 
-def requirements_of(pyproject: dict[str, object]) -> list[tuple[Requirement, str]]:
-    """Every requirement of the project, its extras (all of them) and its build system."""
+def requirements_of(
+    pyproject: dict[str, object], extras: set[str] | None = None
+) -> list[tuple[Requirement, str]]:
+    """Every requirement of the project, its extras (all, or those named) and its build system."""
     project = pyproject["project"]
     assert isinstance(project, dict)
     found: list[tuple[Requirement, str]] = [
         (Requirement(text), "") for text in project["dependencies"]
     ]
     for extra, texts in project["optional-dependencies"].items():
-        found += [(Requirement(text), extra) for text in texts]
+        if extras is None or extra in extras:
+            found += [(Requirement(text), extra) for text in texts]
     build = pyproject["build-system"]
     assert isinstance(build, dict)
     found += [(Requirement(text), "build") for text in build["requires"]]
     return found
 
 
-def mismatches(pyproject: dict[str, object], lock_text: str) -> list[str]:
-    """What keeps the lock from being exactly pyproject's resolution, one line each."""
+def input_requirements(text: str, source: str) -> list[tuple[Requirement, str]]:
+    """The requirements of a `.in` file, each with the file it comes from."""
+    lines = (line.split("#", 1)[0].strip() for line in text.splitlines())
+    return [(Requirement(line), source) for line in lines if line]
+
+
+def mismatches(
+    pyproject: dict[str, object],
+    lock_text: str,
+    extras: set[str] | None = None,
+    inputs: list[tuple[Requirement, str]] | None = None,
+) -> list[str]:
+    """What keeps the lock from being exactly pyproject's (and inputs') resolution, one per line."""
     pins, via, unhashed = parse_lock(lock_text)
     problems = [f"{name} is pinned without a hash" for name in sorted(unhashed)]
     wanted: set[str] = set()
-    for requirement, extra in requirements_of(pyproject):
+    for requirement, extra in requirements_of(pyproject, extras) + (inputs or []):
         environment = {**LOCK_ENVIRONMENT, "extra": extra}
         if requirement.marker is not None and not requirement.marker.evaluate(environment):
             continue
         name = canonicalize_name(requirement.name)
         wanted.add(name)
-        where = f"[{extra}]" if extra else "dependencies"
+        where = extra if extra.endswith(".in") else f"[{extra}]" if extra else "dependencies"
         if name not in pins:
             problems.append(f"{requirement} ({where}) is not in the lock: run make lock")
         elif not requirement.specifier.contains(pins[name], prereleases=True):
@@ -108,6 +122,44 @@ def test_uv_bootstrap_pins_the_locked_uv() -> None:
     locked, _, _ = parse_lock(LOCK.read_text(encoding="utf-8"))
     bootstrap, _, unhashed = parse_lock((ROOT / "requirements" / "uv.txt").read_text("utf-8"))
     assert bootstrap == {"uv": locked["uv"]}
+    assert not unhashed
+
+
+LEROBOT_LOCK = ROOT / "requirements" / "lerobot-lock.txt"
+LEROBOT_EXTRAS = {"dev", "hf", "export"}
+
+
+def test_lerobot_lock_is_its_inputs_resolution() -> None:
+    pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    inputs = input_requirements(
+        (ROOT / "requirements" / "lerobot.in").read_text(encoding="utf-8"), "lerobot.in"
+    )
+    problems = mismatches(
+        pyproject, LEROBOT_LOCK.read_text(encoding="utf-8"), LEROBOT_EXTRAS, inputs
+    )
+    assert problems == []
+
+
+def test_lerobot_lock_keeps_the_main_locks_versions() -> None:
+    """Both environments test the same packages but for torch and what only lerobot needs."""
+    main, _, _ = parse_lock(LOCK.read_text(encoding="utf-8"))
+    lerobot, _, _ = parse_lock(LEROBOT_LOCK.read_text(encoding="utf-8"))
+    differ = {
+        name: (main[name], lerobot[name])
+        for name in main.keys() & lerobot.keys()
+        if main[name] != lerobot[name]
+    }
+    assert differ == {"torch": (Version("2.13.0+cpu"), Version("2.14.1"))}
+
+
+def test_lerobot_itself_is_pinned_with_hashes() -> None:
+    nodeps = (ROOT / "requirements" / "lerobot-nodeps.txt").read_text(encoding="utf-8")
+    pins, _, unhashed = parse_lock(nodeps)
+    wanted = input_requirements(
+        (ROOT / "requirements" / "lerobot-nodeps.in").read_text(encoding="utf-8"), "in"
+    )
+    assert {canonicalize_name(r.name) for r, _ in wanted} == set(pins)
+    assert all(r.specifier.contains(pins[canonicalize_name(r.name)]) for r, _ in wanted)
     assert not unhashed
 
 
@@ -158,3 +210,21 @@ def test_a_lock_that_fits_passes() -> None:
 def test_a_lock_that_disagrees_is_named(lock: str, expected: str) -> None:
     problems = mismatches(SMALL_PYPROJECT, lock)
     assert any(expected in problem for problem in problems), problems
+
+
+def test_an_input_file_pin_the_lock_lacks_is_named() -> None:
+    inputs = input_requirements("torch==2.14.1  # the pair\n# a comment\n", "lerobot.in")
+    problems = mismatches(SMALL_PYPROJECT, SMALL_LOCK, {"dev"}, inputs)
+    assert problems == ["torch==2.14.1 (lerobot.in) is not in the lock: run make lock"]
+
+
+def test_only_the_named_extras_are_asked_for() -> None:
+    with_docs = {
+        "project": {
+            **SMALL_PYPROJECT["project"],
+            "optional-dependencies": {"dev": ["pytest>=8"], "docs": ["sphinx>=7"]},
+        },
+        "build-system": SMALL_PYPROJECT["build-system"],
+    }
+    assert mismatches(with_docs, SMALL_LOCK, {"dev"}) == []
+    assert any("sphinx" in problem for problem in mismatches(with_docs, SMALL_LOCK))

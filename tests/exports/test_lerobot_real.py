@@ -2,8 +2,8 @@
 stats check, its episode editor and its viewer's `--save`.
 
 LeRobot 0.4.x needs torchvision, which does not import beside the project's CPU torch 2.13.0
-file: these tests run in the environment that `make lerobot-venv` makes (docs/internals.md),
-and skip, saying so, where lerobot is not installed.
+file: these tests run in the locked environment that `make lerobot-venv` makes (README, "export
+lerobot"; `make test` runs them there), and skip, saying so, where lerobot is not installed.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ from .conftest import Labelled
 
 pytest.importorskip(
     "lerobot",
-    reason="lerobot is not installed: `make lerobot-venv` (docs/internals.md) makes the "
-    "environment these tests need",
+    reason="lerobot is not installed: `make lerobot-venv` makes the environment these "
+    "tests need (`make test-lerobot` runs them there)",
 )
 
 REPO = "walkit/demo"
