@@ -78,8 +78,10 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy --strict src
 
+# The suite in 2 processes (pytest-xdist): 12 min instead of 17 on a 2-core machine.
+PYTEST_WORKERS ?= 2
 pytest: $(STAMP) browser
-	$(BIN)/pytest
+	$(BIN)/pytest -n $(PYTEST_WORKERS)
 
 test-lerobot: lerobot-venv
 	$(LEROBOT_BIN)/pytest tests/exports/test_lerobot_real.py
