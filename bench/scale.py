@@ -65,11 +65,11 @@ def _make_raw(work: Path, subjects: int, trials: int | None) -> Path:
     return raw
 
 
-def _cli(args: list[str], cwd: Path) -> float:
+def _cli(args: list[str], cwd: Path, accepted: tuple[int, ...] = (0,)) -> float:
     started = time.perf_counter()
     done = subprocess.run([*CLI, *args], cwd=cwd, capture_output=True, text=True, check=False)
     seconds = time.perf_counter() - started
-    if done.returncode != 0:
+    if done.returncode not in accepted:
         raise SystemExit(f"{' '.join(args)} failed ({done.returncode}): {done.stderr[-2000:]}")
     return seconds
 
@@ -82,7 +82,11 @@ def _with_startup(work: Path, raw: Path) -> dict[str, dict[str, float]]:
         root.mkdir()
         rows[name] = {
             "sync_s": _cli(["sync", str(raw), "--out", "synced", "-q", *extra], root),
-            "label_qc_s": _cli(["label-qc", "synced", "--out", "reports", "-q", *extra], root),
+            # Exit 1 is also a trial whose labels FAIL QC (a few in a 4-subject simulation):
+            # the run is complete; the build after it checks every trial's labels.
+            "label_qc_s": _cli(
+                ["label-qc", "synced", "--out", "reports", "-q", *extra], root, accepted=(0, 1)
+            ),
             "build_s": _cli(["build-balanced", "synced", "--out", "dataset", *BUILD, *extra], root),
         }
     return rows
