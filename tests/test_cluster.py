@@ -855,3 +855,22 @@ def test_a_task_on_a_worker_of_other_versions_refuses_to_run() -> None:
         f"worker ? runs other versions than this client: numpy {mine['numpy']} (here 0.0.1); "
         "its files could differ: install the client's versions on every worker"
     )
+
+
+def _profiler_enabled() -> bool:
+    return bool(dask.config.get("distributed.worker.profile.enabled"))
+
+
+def test_a_local_clusters_workers_run_without_dasks_profiler() -> None:
+    """local:N's workers take no stack samples (a cost on Python-heavy tasks); the caller's
+    config is left as it was."""
+    before = dask.config.get("distributed.worker.profile.enabled")
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    try:
+        with walkit_data.cluster.connect("local:2") as on:
+            on.start_local(2)
+            answers = on.client.run(_profiler_enabled)
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert len(answers) == 2 and not any(answers.values())
+    assert dask.config.get("distributed.worker.profile.enabled") == before

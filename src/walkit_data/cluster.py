@@ -306,6 +306,9 @@ def _start_local(stack: contextlib.ExitStack, workers: int) -> Client:
     # One task per worker at a time, none queued behind it: when a task kills its worker, Dask
     # counts the death against every task that worker held.
     stack.enter_context(dask.config.set({"distributed.scheduler.worker-saturation": 1.0}))
+    # Dask's statistical profiler samples every thread's stack each 10 ms: on sync's Python-heavy
+    # tasks that is 4-7 % of the run (96 trials, 2 workers). The nanny passes this to its worker.
+    stack.enter_context(dask.config.set({"distributed.worker.profile.enabled": False}))
     # The workers' environment as the local pool's, but for Dask's MALLOC_TRIM_THRESHOLD_:
     # setting it turns off glibc's dynamic mmap threshold, so that every image-sized buffer is
     # a fresh mmap (build-balanced of 4 trials under load: 100 s with it, 72 s without, local
