@@ -874,3 +874,16 @@ def test_a_local_clusters_workers_run_without_dasks_profiler() -> None:
         cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
     assert len(answers) == 2 and not any(answers.values())
     assert dask.config.get("distributed.worker.profile.enabled") == before
+
+
+def test_the_systems_reason_names_a_refused_port_and_none_for_a_listening_one() -> None:
+    """When Dask's last connect try times out (a loaded machine), the refusal is asked of the
+    system once, so the line still says why."""
+    from walkit_data.cluster import _system_reason
+
+    assert _system_reason(f"tcp://127.0.0.1:{_free_port()}") == "Connection refused"
+    with socket.socket() as listening:
+        listening.bind(("127.0.0.1", 0))
+        listening.listen()
+        assert _system_reason(f"tcp://127.0.0.1:{listening.getsockname()[1]}") is None
+    assert _system_reason("inproc://somewhere") is None

@@ -430,9 +430,28 @@ def _handshake(address: str, scheduler: str, seconds: float, timeout: float) -> 
             while cause is not None:  # the deepest reason the system gave (refused, no host)
                 reason = getattr(cause, "strerror", None) or reason
                 cause = cause.__cause__
+            if reason == "no connection":  # Dask's last try timed out (a loaded machine)
+                reason = _system_reason(address) or reason
             raise ClusterError(
                 f"cannot reach the Dask scheduler at {scheduler} within {timeout:g} s: {reason}"
             ) from exc
+
+
+def _system_reason(address: str) -> str | None:
+    """Why the system refuses a TCP connection to `address` (one plain try), or None."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    try:
+        scheme, location = parse_address(address)
+        if scheme != "tcp":
+            return None
+        host, port = parse_host_port(location)
+        with socket.create_connection((host, port), timeout=1.0):
+            return None
+    except OSError as exc:
+        return exc.strerror or None
+    except ValueError:
+        return None
 
 
 def _check_workers(
