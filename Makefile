@@ -78,10 +78,12 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy --strict src
 
-# The suite in 2 processes (pytest-xdist): 12 min instead of 17 on a 2-core machine.
+# The suite in 2 processes (pytest-xdist): 12 min instead of 17 on a 2-core machine; then the
+# timing-sensitive tests (marked serial: connect timeouts, Ctrl-C mid-task) alone.
 PYTEST_WORKERS ?= 2
 pytest: $(STAMP) browser
-	$(BIN)/pytest -n $(PYTEST_WORKERS)
+	$(BIN)/pytest -n $(PYTEST_WORKERS) -m "not serial"
+	$(BIN)/pytest -m serial
 
 test-lerobot: lerobot-venv
 	$(LEROBOT_BIN)/pytest tests/exports/test_lerobot_real.py

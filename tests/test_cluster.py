@@ -33,6 +33,10 @@ import walkit_data.cluster
 from walkit_data.cluster import PathCheck, _check_paths, _expected
 from walkit_data.parallel import run_all
 
+# Connect timeouts of 2 s and Ctrl-C landed while a task runs: these run after the 2-process
+# pass, alone on the machine (Makefile `pytest`), not beside another test process.
+pytestmark = pytest.mark.serial
+
 CLI = [sys.executable, "-m", "walkit_data.cli"]
 LOCAL_CLUSTER = ["--scheduler", "local:2"]
 # Untrimmed trials and transition frames go through the same tasks; without them the build
