@@ -117,6 +117,20 @@ def atomic_path(target: Path) -> Iterator[Path]:
         raise
 
 
+def link_or_copy(source: Path, target: Path) -> None:
+    """`target` as a hard link of `source` (a copy across file systems), written atomically."""
+    # Already that file (a rerun): rename(2) onto a hard link of the same file does nothing and
+    # would leave the temporary name behind.
+    if target.exists() and os.path.samefile(source, target):
+        return
+    with atomic_path(target) as tmp:
+        tmp.unlink()
+        try:
+            os.link(source, tmp)
+        except OSError:
+            shutil.copyfile(source, tmp)
+
+
 @contextlib.contextmanager
 def atomic_dir(target: Path, *, keep: Callable[[str], bool] | None = None) -> Iterator[Path]:
     """Yield a temporary folder beside `target`; it replaces `target` only on success.

@@ -21,7 +21,6 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
-import os
 import re
 import shutil
 from dataclasses import dataclass, field
@@ -30,7 +29,7 @@ from typing import Any, Final
 
 import pandas as pd
 
-from walkit_data.atomic import atomic_path, write_json
+from walkit_data.atomic import link_or_copy, write_json
 from walkit_data.contracts import SCHEMA_VERSION
 from walkit_data.dataset.errors import DatasetError
 from walkit_data.dataset.files import (
@@ -208,7 +207,7 @@ def stage(plan: PushPlan, staging: Path) -> None:
         _build_embedded(plan, staging)
     for name in wanted:
         if (root / name).is_file() and (plan.embedded or name in _LINKED):
-            _link(root / name, staging / name)
+            link_or_copy(root / name, staging / name)
     for path in sorted(staging.rglob("*"), reverse=True):
         relative = path.relative_to(staging)
         if relative.parts[0] == _HUB_CACHE:
@@ -251,18 +250,6 @@ def _build_embedded(plan: PushPlan, staging: Path) -> None:
     )
     write_card(staging / CARD_FILE, info, summary, front_matter=front)
     write_json(staging / INFO_FILE, info)
-
-
-def _link(source: Path, target: Path) -> None:
-    """`target` as a hard link of `source` (a copy across file systems); kept when it is one."""
-    if target.exists() and os.path.samefile(source, target):
-        return
-    with atomic_path(target) as tmp:
-        tmp.unlink()
-        try:
-            os.link(source, tmp)
-        except OSError:
-            shutil.copyfile(source, tmp)
 
 
 @dataclass(frozen=True)

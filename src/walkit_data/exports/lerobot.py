@@ -53,7 +53,7 @@ import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data import __version__
-from walkit_data.atomic import atomic_dir, atomic_path, write_json, write_text
+from walkit_data.atomic import atomic_dir, atomic_path, link_or_copy, write_json, write_text
 from walkit_data.contracts import (
     CAMERA_RATE_HZ,
     CLASS_NAMES,
@@ -750,19 +750,6 @@ def _features(shape: tuple[int, int]) -> dict[str, Any]:
     }
 
 
-def _link_or_copy(source: Path, target: Path) -> None:
-    # Already that file (a rerun): rename(2) onto a hard link of the same file does nothing and
-    # would leave the temporary name behind.
-    if target.exists() and os.path.samefile(source, target):
-        return
-    with atomic_path(target) as tmp:
-        tmp.unlink()
-        try:
-            os.link(source, tmp)
-        except OSError:
-            shutil.copyfile(source, tmp)
-
-
 def assemble(
     out: Path, staged: list[tuple[str, StagedEpisode]], claim: OutputClaim, splits: Splits
 ) -> int:
@@ -893,7 +880,7 @@ def _write_episode(
     with atomic_path(out / depth_name) as tmp:
         pq.write_table(depth, tmp)
     for key, name in ((RGB_KEY, rgb_name), (DEPTH_KEY, depth_video_name)):
-        _link_or_copy(episode.folder / VIDEO_FILES[key], out / name)
+        link_or_copy(episode.folder / VIDEO_FILES[key], out / name)
     record: dict[str, Any] = {
         "episode_index": number,
         "tasks": [episode.task],
