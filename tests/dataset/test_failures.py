@@ -228,6 +228,7 @@ def test_a_disk_too_small_for_the_images_is_refused_before_writing(acquisition: 
     )
 
 
+@pytest.mark.serial  # workers stopped at ENOSPC: their teardown raced beside another test process
 @needs_tmpfs
 def test_a_disk_filling_up_in_a_worker_surfaces_as_no_space(acquisition: Path, tmp_path):
     # Plenty of bytes (the free-space check passes) but few inodes: the workers' PNGs hit ENOSPC.
