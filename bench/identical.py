@@ -6,9 +6,11 @@ adults) and the faults one (recording faults injected), and writes the sha256 of
 made to a manifest. `compare` says which files differ, appeared or went missing between two
 manifests (exit 1 when any did).
 
-Fields that are not content (wall-clock times, the run's date, absolute paths) are not masked:
-a file that carries one is listed once under "volatile" by `snapshot --twice`, which runs
-everything twice into two folders and keeps in the manifest only what both runs agree on.
+The stages run with relative paths and, after each stage, every file gets one fixed modification
+time (the input stamps record both; an ELAN file's date and absolute video URL are left out of its
+digest), so two runs of the same code give the same bytes. `snapshot
+--twice` runs everything twice and lists under "volatile" any file that still differs (left out
+of comparisons, and a finding in itself).
 
 Run, before and after a change:
     .venv/bin/python bench/identical.py snapshot --out /tmp/before.json
@@ -22,6 +24,8 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
+import re
 import shutil
 import subprocess
 import sys
@@ -30,6 +34,11 @@ import time
 from pathlib import Path
 
 CLI = [sys.executable, "-m", "walkit_data.cli"]
+LOG = "stages.log"
+FIXED_TIME_NS = 1_767_225_600 * 10**9  # 2026-01-01 00:00 UTC
+# An ELAN file records when it was written and its video's absolute URL (ELAN wants one): both
+# left out of its digest.
+_ELAN_VOLATILE = re.compile(rb'( DATE=| MEDIA_URL=)"[^"]*"')
 DEMO_PROTOCOL = "demo"
 
 # name: (simulate options, build options)
@@ -55,13 +64,22 @@ def _protocol_path(name: str) -> str:
     return str(shipped_protocol_path(name))
 
 
-def _run(args: list[str], log: Path) -> int:
-    with log.open("a") as out:
+def _run(args: list[str], root: Path) -> int:
+    # Relative paths from the acquisition's folder: outputs that record their inputs' paths are
+    # then the same wherever the snapshot runs.
+    with (root / LOG).open("a") as out:
         out.write(f"$ {' '.join(args)}\n")
         out.flush()
         return subprocess.run(
-            [*CLI, *args], stdout=out, stderr=subprocess.STDOUT, check=False
+            [*CLI, *args], stdout=out, stderr=subprocess.STDOUT, check=False, cwd=root
         ).returncode
+
+
+def _fix_times(folder: Path) -> None:
+    """Every file's modification time set to one instant: the stages' input stamps record them,
+    and a fresh simulation would otherwise make every stamp, and what digests it, differ."""
+    for path in folder.rglob("*"):
+        os.utime(path, ns=(FIXED_TIME_NS, FIXED_TIME_NS))
 
 
 def run_stages(work: Path, name: str, jobs: int) -> dict[str, int]:
@@ -72,28 +90,22 @@ def run_stages(work: Path, name: str, jobs: int) -> dict[str, int]:
     ]
     root = work / name
     root.mkdir(parents=True, exist_ok=True)
-    log = root / "stages.log"
     jobs_option = ["--jobs", str(jobs), "--quiet"]
-    raw, synced, reports, dataset = (
-        root / part for part in ("raw", "synced", "reports", "dataset")
-    )
-    codes = {
-        "simulate": _run(["simulate", "--out", str(raw), *simulate_options, *jobs_option], log),
-        "sync": _run(["sync", str(raw), "--out", str(synced), *jobs_option], log),
-        "label-qc": _run(["label-qc", str(synced), "--out", str(reports), *jobs_option], log),
-        "build-balanced": _run(
-            ["build-balanced", str(synced), "--out", str(dataset), *build_options, *jobs_option],
-            log,
-        ),
-        "export mcap": _run(
-            ["export", "mcap", str(synced), "--out", str(root / "mcap"), "--reports", str(reports)],
-            log,
-        ),
-        "export lerobot": _run(
-            ["export", "lerobot", str(synced), "--out", str(root / "lerobot"), *build_options], log
-        ),
-        "export elan": _run(["export", "elan", str(synced), "--out", str(root / "elan")], log),
-    }
+    stages = {
+        "simulate": ["simulate", "--out", "raw", *simulate_options, *jobs_option],
+        "sync": ["sync", "raw", "--out", "synced", *jobs_option],
+        "label-qc": ["label-qc", "synced", "--out", "reports", *jobs_option],
+        "build-balanced": [
+            "build-balanced", "synced", "--out", "dataset", *build_options, *jobs_option
+        ],
+        "export mcap": ["export", "mcap", "synced", "--out", "mcap", "--reports", "reports"],
+        "export lerobot": ["export", "lerobot", "synced", "--out", "lerobot", *build_options],
+        "export elan": ["export", "elan", "synced", "--out", "elan"],
+    }  # fmt: skip
+    codes = {}
+    for stage, args in stages.items():
+        codes[stage] = _run(args, root)
+        _fix_times(root)  # what the next stage stamps as its inputs
     return codes
 
 
@@ -101,8 +113,11 @@ def digests(root: Path) -> dict[str, str]:
     """sha256 of every file under root, by path relative to root (the stage logs left out)."""
     found: dict[str, str] = {}
     for path in sorted(root.rglob("*")):
-        if path.is_file() and path.name != "stages.log":
-            found[path.relative_to(root).as_posix()] = hashlib.sha256(path.read_bytes()).hexdigest()
+        if path.is_file() and path.name != LOG:
+            content = path.read_bytes()
+            if path.suffix == ".eaf":
+                content = _ELAN_VOLATILE.sub(rb"\1", content)
+            found[path.relative_to(root).as_posix()] = hashlib.sha256(content).hexdigest()
     return found
 
 
