@@ -729,10 +729,10 @@ def _sleep_a_little(item: int) -> int:
 def test_jobs_far_above_the_tasks_and_cpus_start_no_more_workers_than_the_cap(
     capfd: pytest.CaptureFixture[str],
 ) -> None:
-    from walkit_data import parallel
+    from walkit_data import cpus, parallel
 
     parallel._said.clear()
-    items = list(range(3 * parallel.worker_limit()))  # more tasks than the machine's cap
+    items = list(range(3 * cpus.worker_limit()))  # more tasks than the machine's cap
     done = threading.Event()
     most: list[int] = []
     watcher = threading.Thread(
@@ -747,20 +747,20 @@ def test_jobs_far_above_the_tasks_and_cpus_start_no_more_workers_than_the_cap(
         done.set()
         watcher.join()
     assert [o.value for o in outcomes] == items
-    assert 0 < most[0] <= parallel.worker_limit()
+    assert 0 < most[0] <= cpus.worker_limit()
     said = [line for line in capfd.readouterr().err.splitlines() if line.startswith("workers:")]
     assert said == [
-        f"workers: --jobs: {parallel.worker_limit()} worker processes, not 100000 (at most "
-        f"{parallel.WORKERS_PER_CPU} per CPU, {parallel.usable_cpus()} CPUs here)"
+        f"workers: --jobs: {cpus.worker_limit()} worker processes, not 100000 (at most "
+        f"{cpus.WORKERS_PER_CPU} per CPU, {cpus.usable_cpus()} CPUs here)"
     ]
 
 
 def test_capped_workers_takes_the_least_of_the_request_the_tasks_and_the_machine(
     monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
 ) -> None:
-    from walkit_data import parallel
+    from walkit_data import cpus, parallel
 
-    monkeypatch.setattr(parallel, "usable_cpus", lambda: 2)
+    monkeypatch.setattr(cpus, "usable_cpus", lambda: 2)
     parallel._said.clear()
     assert parallel.capped_workers(2, 1, option="--jobs") == 1  # the default on one trial
     assert parallel.capped_workers(2, 24, option="--jobs") == 2

@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING
 
 from rich.console import Console
 
-from walkit_data import atomic
+from walkit_data import atomic, cpus
 from walkit_data.errors import WalkitError
 
 if TYPE_CHECKING:
@@ -184,11 +184,9 @@ class Cluster:
     @property
     def client(self) -> Client:
         """The client; a `local:N` cluster not started yet starts with its N workers (at most
-        `walkit_data.parallel.worker_limit()`)."""
+        `walkit_data.cpus.worker_limit()`)."""
         if self._client is None:
-            from walkit_data.parallel import worker_limit  # it imports this module
-
-            self.start_local(min(self.local_workers or 1, worker_limit()))
+            self.start_local(min(self.local_workers or 1, cpus.worker_limit()))
         assert self._client is not None
         return self._client
 
@@ -237,7 +235,7 @@ def connect(
         scheduler: a scheduler address (`tcp://host:8786`, a scheduler file path ending in
             `.json`), or `local:N` for a LocalCluster of up to N single-threaded worker
             processes (no more than the first `run_all` has tasks, nor than
-            `walkit_data.parallel.worker_limit()`).
+            `walkit_data.cpus.worker_limit()`).
         inputs: files and folders the tasks read: every worker must see them.
         outputs: folders the tasks write (made or not yet): every worker must see them, or
             the nearest folder above them that exists, and be allowed to write there.

@@ -84,7 +84,7 @@ LABELS_FILE: Final = "labels.parquet"
 TRANSITIONS_FILE: Final = "transitions.parquet"
 LABELS_STAMP_FILE: Final = "labels.json"  # label-qc's stamp of what it wrote and checked
 INDEX_FILE: Final = "index.parquet"
-REVIEW_FILE: Final = "review.json"  # a person's corrections (walkit_data.review.corrections)
+REVIEW_FILE: Final = "review.json"  # a person's corrections (walkit_data.formats.review)
 
 FRAMES_COLUMNS: Final[tuple[str, ...]] = (
     "frame_index",

@@ -8,9 +8,9 @@ main process.
 Inside `walkit_data.cluster.connect(...)` the tasks go to a Dask cluster instead, with the same
 outcomes: see `_run_on_cluster`.
 
-No run starts more workers than it has tasks, nor more than `WORKERS_PER_CPU` per usable CPU
-(`worker_limit`): more processes than that only wait for a CPU and take memory (`-j 100000`
-once started 4 144 of them). The cap is said once on the console.
+No run starts more workers than it has tasks, nor more than `cpus.WORKERS_PER_CPU` per usable
+CPU (`cpus.worker_limit`): more processes than that only wait for a CPU and take memory
+(`-j 100000` once started 4 144 of them). The cap is said once on the console.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from walkit_data import atomic, cluster
+from walkit_data import atomic, cluster, cpus
 from walkit_data.errors import StorageError, WalkitError, storage_error
 
 if TYPE_CHECKING:
@@ -79,23 +79,8 @@ PARENT_POLL_S = 0.5
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 # Seconds a stopped worker has to remove its temporary files before it is killed.
 STOP_TIMEOUT_S = 5.0
-# The most worker processes per usable CPU: enough to cover tasks that wait on the disk, few
-# enough that a typo in --jobs does not start thousands.
-WORKERS_PER_CPU = 4
 # Seconds between two looks at a stopped cluster run's tasks.
 STOP_POLL_S = 0.2
-
-
-def usable_cpus() -> int:
-    """The CPUs this process may run on (its affinity, else the machine's count)."""
-    if hasattr(os, "sched_getaffinity"):
-        return max(1, len(os.sched_getaffinity(0)))
-    return os.cpu_count() or 1
-
-
-def worker_limit() -> int:
-    """The most worker processes a run starts: `WORKERS_PER_CPU` per usable CPU."""
-    return WORKERS_PER_CPU * usable_cpus()
 
 
 _said: set[str] = set()  # the cap lines already said by this process
@@ -104,14 +89,14 @@ _said: set[str] = set()  # the cap lines already said by this process
 def capped_workers(requested: int, tasks: int, *, option: str) -> int:
     """How many workers to start for `tasks` when `requested` were asked for (with `option`).
 
-    At most one per task and `worker_limit()`; when that is fewer than asked (and more than one
+    At most one per task and `cpus.worker_limit()`; when that is fewer than asked (and more than one
     task is to do: one task runs in this process anyway), one line says so, once per command.
     """
-    limit = worker_limit()
+    limit = cpus.worker_limit()
     count = max(1, min(requested, tasks, limit))
     if count < requested and (tasks > 1 or requested > limit):
         if requested > limit and tasks > limit:
-            why = f"at most {WORKERS_PER_CPU} per CPU, {usable_cpus()} CPUs here"
+            why = f"at most {cpus.WORKERS_PER_CPU} per CPU, {cpus.usable_cpus()} CPUs here"
         else:
             why = f"{tasks} trial{'s' if tasks != 1 else ''} to do"
         processes = f"{count} worker process{'es' if count != 1 else ''}"
@@ -336,7 +321,7 @@ def run_all(
             error, though, stops the run: see the module's docstring).
         items: the work items (picklable).
         jobs: worker processes; 1 runs in this process; never more than the items nor
-            `worker_limit()` (said once). Ignored inside `walkit_data.cluster.connect`, where
+            `cpus.worker_limit()` (said once). Ignored inside `walkit_data.cluster.connect`, where
             the cluster's workers run the tasks.
         description: text beside the progress bar.
         label: how an item is named in the bar.

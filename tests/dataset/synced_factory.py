@@ -267,7 +267,7 @@ def final_transitions(labels: pd.DataFrame) -> pd.DataFrame:
 
 def restamp(trial_dir: Path) -> None:
     """Stamp a trial's labels again after a test changed them, as a label-qc rerun would."""
-    from walkit_data.review.corrections import read_review
+    from walkit_data.formats.review import read_review
 
     write_stamp(trial_dir, read_review(trial_dir), "PASS")
 

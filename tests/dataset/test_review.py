@@ -14,7 +14,7 @@ from walkit_data.dataset.build import build_balanced
 from walkit_data.dataset.loaders import read_frames
 from walkit_data.dataset.options import BuildOptions
 from walkit_data.dataset.selection import Plan, plan_balanced, trial_candidates
-from walkit_data.review.corrections import Review, save_review
+from walkit_data.formats.review import Review, save_review
 
 from .conftest import SMALL
 from .synced_factory import protocol_metas, synthetic_trial

@@ -257,8 +257,8 @@ def test_intervals_widen_and_confidence_falls_with_the_evidence() -> None:
 
 def _review_keeps_the_freeze(labels: object, start_ns: int, end_ns: int) -> None:
     """A reviewer moving the walk's start keeps the freeze's STOP and its two transitions."""
+    from walkit_data.formats.review import Correction, Review
     from walkit_data.labelling.corrections import apply_review
-    from walkit_data.review.corrections import Correction, Review
 
     first = labels.estimates[0]  # type: ignore[attr-defined]
     moved = first.final_ns + FRAME_NS

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from walkit_data.formats.review import Correction, Review, read_review, save_review
 from walkit_data.labelling.pipeline import label_qc
-from walkit_data.review.corrections import Correction, Review, read_review, save_review
 
 from .synced_factory import FactorySpec, build_synced_trial
 

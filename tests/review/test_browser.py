@@ -11,8 +11,8 @@ import numpy as np
 import pandas as pd
 
 from labelling.browser import console_errors, headless_chrome
+from walkit_data.formats.review import read_review
 from walkit_data.labelling.pipeline import label_qc
-from walkit_data.review.corrections import read_review
 from walkit_data.review.server import make_server, running
 
 from .review_fixture import copy_labelled

@@ -11,8 +11,8 @@ from typing import Any
 
 import pandas as pd
 
+from walkit_data.formats.review import read_review
 from walkit_data.labelling.pipeline import label_qc
-from walkit_data.review.corrections import read_review
 from walkit_data.review.elan import export_elan, import_elan
 from walkit_data.review.server import CONFIG_ID, TOKEN_HEADER, make_server, running
 

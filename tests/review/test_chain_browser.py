@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 
 from labelling.browser import console_errors, headless_chrome
-from walkit_data.review.corrections import read_review
+from walkit_data.formats.review import read_review
 from walkit_data.review.elan import export_elan, import_elan
 from walkit_data.review.server import make_server, running
 

@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 from walkit_data.errors import WalkitError
-from walkit_data.review.corrections import (
+from walkit_data.formats.review import (
     REVIEW_FILE,
     Correction,
     HistoryRewriteError,

@@ -14,8 +14,8 @@ from pympi.Elan import Eaf
 from typer.testing import CliRunner
 
 from walkit_data.cli import app
+from walkit_data.formats.review import Correction, Review, read_review, save_review
 from walkit_data.labelling.pipeline import label_qc
-from walkit_data.review.corrections import Correction, Review, read_review, save_review
 from walkit_data.review.elan import export_elan
 
 from .review_fixture import copy_labelled

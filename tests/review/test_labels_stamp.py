@@ -16,9 +16,9 @@ import pytest
 from walkit_data.dataset.build import build_balanced
 from walkit_data.dataset.options import BuildOptions
 from walkit_data.exports.common import ExportFailedError, read_labelled_trial
+from walkit_data.formats.review import Correction, Review, read_review, save_review
 from walkit_data.labelling.pipeline import label_qc
 from walkit_data.labelling.stamp import StaleLabelsError, check_labels, review_digest
-from walkit_data.review.corrections import Correction, Review, read_review, save_review
 from walkit_data.sync.index import read_synced_index
 
 from .review_fixture import copy_labelled

@@ -20,8 +20,8 @@ from walkit_data.dataset.build import build_balanced
 from walkit_data.dataset.errors import TrialsFailedError
 from walkit_data.dataset.loaders import read_frames
 from walkit_data.dataset.options import BuildOptions
+from walkit_data.formats.review import read_review
 from walkit_data.labelling.pipeline import label_qc
-from walkit_data.review.corrections import read_review
 from walkit_data.sync import sync_acquisition
 
 pytestmark = pytest.mark.slow

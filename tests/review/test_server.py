@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from walkit_data.review.corrections import read_review
+from walkit_data.formats.review import read_review
 from walkit_data.review.server import TOKEN_HEADER, decode_path, make_server, running
 
 from .review_fixture import copy_labelled, shared_labelled

@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 
 from walkit_data.commands.export import export_app
-from walkit_data.review.cli_serve import ReviewGroup, review_callback, who
+from walkit_data.commands.review_serve import ReviewGroup, review_callback, who
 from walkit_data.stage_inputs import FolderKind, require_input
 
 review_app = typer.Typer(

@@ -90,12 +90,12 @@ from walkit_data.errors import (
     WalkitError,
     format_bytes,
 )
+from walkit_data.formats.review import read_review
 from walkit_data.labelling.files import read_labels, read_transitions
 from walkit_data.labelling.intervals import final_bounds
 from walkit_data.labelling.stamp import check_labels
 from walkit_data.ownership import OutputClaim, Stage, own_output, recorded_inputs
 from walkit_data.parallel import run_all
-from walkit_data.review.corrections import read_review
 from walkit_data.sync.files import read_frames as read_synced_frames
 from walkit_data.sync.files import read_synced_index
 

@@ -23,9 +23,9 @@ from walkit_data.contracts import (
     XSENS_FILE,
 )
 from walkit_data.errors import WalkitError
+from walkit_data.formats.review import ReviewError
 from walkit_data.labelling.files import read_labels, read_transitions
 from walkit_data.labelling.stamp import check_labels
-from walkit_data.review.corrections import ReviewError
 from walkit_data.sync.files import ListedTrial, SyncedFileError, SyncedTrial, read_synced_trial
 
 EXPORT_EXTRA = "export"

@@ -1,1 +1,2 @@
-"""The folder contracts as code: one module per file kind, its typed records and their one load/dump."""
+"""The folder contracts as code: one module per file kind, its typed records and their one
+load/dump."""

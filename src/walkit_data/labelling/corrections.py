@@ -17,11 +17,11 @@ import numpy as np
 import pandas as pd
 
 from walkit_data.contracts import NS_PER_MS, NS_PER_S
+from walkit_data.formats.review import Correction, Review, class_name
 from walkit_data.labelling import intervals
 from walkit_data.labelling.labels import TransitionEstimate, TrialLabels, labels_at, with_freezes
 from walkit_data.labelling.qc import TRANSITION_NAMES, WARN, Finding
 from walkit_data.labelling.sources import LabelSource
-from walkit_data.review.corrections import Correction, Review, class_name
 
 MANUAL_ORIGIN = LabelSource.MANUAL
 MISFIT_CHECK = "review_correction"

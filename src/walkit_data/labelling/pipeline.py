@@ -38,6 +38,7 @@ from walkit_data.contracts import (
     XSENS_FILE,
 )
 from walkit_data.errors import InputMissingError, WalkitError, storage_error
+from walkit_data.formats.review import read_review
 from walkit_data.labelling import checks, intervals, qc, report
 from walkit_data.labelling.corrections import apply_review, misfit_findings, review_record
 from walkit_data.labelling.errors import LabellingError
@@ -48,7 +49,6 @@ from walkit_data.labelling.stamp import check_labels, remove_stamp, write_stamp
 from walkit_data.labelling.trial import SyncedTrial, read_sync_json, read_synced_trial
 from walkit_data.ownership import Stage, lock_folder, own_output, recorded_inputs
 from walkit_data.parallel import run_all
-from walkit_data.review.corrections import read_review
 from walkit_data.sync.errors import FrameDecodeError
 from walkit_data.sync.index import ListedTrial, read_synced_index
 

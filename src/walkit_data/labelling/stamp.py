@@ -38,8 +38,8 @@ from walkit_data.contracts import (
     SCHEMA_VERSION,
     TRANSITIONS_FILE,
 )
+from walkit_data.formats.review import Review, read_review
 from walkit_data.labelling.files import LABEL_COMMAND
-from walkit_data.review.corrections import Review, read_review
 from walkit_data.sync.files import SyncedFileError, trial_name
 
 RERUN: Final = f"rerun `{LABEL_COMMAND}`"

@@ -37,9 +37,7 @@ from walkit_data.contracts import (
     TRANSITIONS_FILE,
 )
 from walkit_data.errors import WalkitError
-from walkit_data.labelling.files import read_labels, read_transitions
-from walkit_data.labelling.stamp import check_labels
-from walkit_data.review.corrections import (
+from walkit_data.formats.review import (
     Correction,
     Review,
     latest_times,
@@ -48,6 +46,8 @@ from walkit_data.review.corrections import (
     save_review,
     user_name,
 )
+from walkit_data.labelling.files import read_labels, read_transitions
+from walkit_data.labelling.stamp import check_labels
 from walkit_data.sync.files import SyncedFileError, read_frames
 
 if TYPE_CHECKING:

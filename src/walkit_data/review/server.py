@@ -58,10 +58,7 @@ from walkit_data.contracts import (
     TRANSITIONS_FILE,
 )
 from walkit_data.errors import WalkitError
-from walkit_data.labelling.files import read_labels, read_transitions
-from walkit_data.labelling.sources import LabelSource
-from walkit_data.palette import palette_json
-from walkit_data.review.corrections import (
+from walkit_data.formats.review import (
     Correction,
     HistoryRewriteError,
     Review,
@@ -74,6 +71,9 @@ from walkit_data.review.corrections import (
     unchained,
     user_name,
 )
+from walkit_data.labelling.files import read_labels, read_transitions
+from walkit_data.labelling.sources import LabelSource
+from walkit_data.palette import palette_json
 from walkit_data.review.frames import FrameError, FrameKind, FrameStore
 from walkit_data.review.traces import pelvis_yaw_rate
 from walkit_data.sync.files import read_checked_parquet, read_synced_index

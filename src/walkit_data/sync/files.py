@@ -4,7 +4,7 @@ label-qc, build-balanced, the exports and review list the trials with `read_sync
 (sync/index.py) and open a trial's files here: a missing, unreadable or incomplete file is a
 `SyncedFileError` naming the file, the trial and the command that writes it. The camera frames a
 row refers to are read with `sync.frames.FrameReader`; review.json with
-`review.corrections.read_review` (review writes it); labels.parquet and transitions.parquet with
+`formats.review.read_review` (review writes it); labels.parquet and transitions.parquet with
 `labelling.files` (label-qc writes them).
 """
 

@@ -144,12 +144,12 @@ def review_callback(
 
 def who(author: str | None) -> str:
     """The author of a person's corrections: `--author`, else the user's name from the
-    environment (`review.corrections.user_name`).
+    environment (`formats.review.user_name`).
 
     Raises:
         typer.BadParameter: neither gives a name (a usage error: pass --author).
     """
-    from walkit_data.review.corrections import user_name
+    from walkit_data.formats.review import user_name
 
     if author is not None:
         if not author.strip():
