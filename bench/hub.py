@@ -32,10 +32,11 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from walkit_data.contracts import HUB_SPLITS
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out" / "hub.json"
 GOAL_COLD_S = 2.0  # the demo's load_dataset (issue 16)
-HUB_SPLITS = ("train", "validation", "test")
 
 # Run in a fresh interpreter: argv[1] the dataset; prints one JSON object. Every config of the
 # card is loaded twice (cold: converted into the new cache; warm: the Arrow cache reused).

@@ -37,6 +37,7 @@ from rich.console import Console
 
 from walkit_data import atomic, cpus
 from walkit_data.errors import WalkitError
+from walkit_data.extras import require
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -77,27 +78,13 @@ class ClusterError(WalkitError):
     """The Dask cluster cannot run this command: unreachable, no workers, or a folder unseen."""
 
 
-class DaskMissingError(ClusterError):
-    """Dask is not installed; `--scheduler` needs the `[dask]` extra."""
-
-    def __init__(self) -> None:
-        from walkit_data.extras import install_command
-
-        super().__init__(
-            f"--scheduler needs Dask: install the extra with {install_command('dask')}"
-        )
-
-
 def require_dask() -> None:
     """Fail with one line naming the extra when `distributed` cannot be imported.
 
     Raises:
-        DaskMissingError: dask[distributed] is not installed.
+        MissingExtraError: dask[distributed] is not installed.
     """
-    try:
-        import distributed  # noqa: F401
-    except ImportError as exc:
-        raise DaskMissingError() from exc
+    require("distributed", "dask", "--scheduler", shown="Dask")
 
 
 def local_workers(scheduler: str) -> int | None:
@@ -244,7 +231,7 @@ def connect(
         The open cluster; `walkit_data.parallel.run_all` uses it until the block ends.
 
     Raises:
-        DaskMissingError: dask[distributed] is not installed.
+        MissingExtraError: dask[distributed] is not installed.
         ClusterError: the scheduler cannot be reached within the connect timeout, has no
             worker, a worker runs more than one thread, other versions of walkit-data or of a
             package that makes the output bytes, or cannot see an input or output.

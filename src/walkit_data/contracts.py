@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from enum import IntEnum
 from typing import Final
 
@@ -29,6 +30,10 @@ DATASET_RATE_HZ: Final = 15.0
 SEQUENCE_LENGTH: Final = 40
 WINDOW_LENGTH: Final = 4
 SPLITS: Final[tuple[str, ...]] = ("train", "val", "test")  # subject-wise
+# What the Hugging Face hub (and LeRobot) call each split: the pushed dataset's shards and the
+# LeRobot export say "validation" where the dataset, the decoder and the CLI say "val".
+HUB_SPLIT_NAMES: Final[dict[str, str]] = {"train": "train", "val": "validation", "test": "test"}
+HUB_SPLITS: Final[tuple[str, ...]] = tuple(HUB_SPLIT_NAMES[split] for split in SPLITS)
 
 # Default ROS topic names; acquisition.toml may override them.
 TOPIC_RGB_COMPRESSED: Final = "/camera_lower/color/image_raw/compressed"
@@ -118,6 +123,15 @@ TRANSITIONS_COLUMNS: Final[tuple[str, ...]] = (
 # Default subject-wise split of the reference study.
 DEFAULT_TEST_SUBJECTS: Final[tuple[int, ...]] = (8, 11, 15)
 DEFAULT_VAL_SUBJECTS: Final[tuple[int, ...]] = (5,)
+
+
+def split_of(subject: int, test_subjects: Collection[int], val_subjects: Collection[int]) -> str:
+    """The split of a subject number, one of `SPLITS`: test, else val, else train."""
+    if subject in test_subjects:
+        return "test"
+    if subject in val_subjects:
+        return "val"
+    return "train"
 
 
 def subject_id(number: int) -> str:

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from walkit_data.extras import installed
 from walkit_data.protocols import shipped_protocol_path
 
 DEMO_SUBJECTS = 4  # 4 circuits each (protocols/demo.toml): 16 trials
@@ -148,7 +148,7 @@ def run_demo(
         stage_problem("build-balanced", len(built.failed), built.trials_ok + len(built.failed)),
     )
 
-    if importlib.util.find_spec("torch") is None:
+    if not installed("torch"):
         skipped = "skipped: install the decoder extra (pip install -e '.[decoder]')"
         done("decoder", time.perf_counter(), skipped)
         return result

@@ -1,5 +1,8 @@
 """Optional dependencies: import one, or fail with one line naming the command that installs it.
 
+Every optional import goes through `require` (or `installed`, where a missing package only
+skips a step), and every missing extra is a `MissingExtraError`.
+
 walkit-data is installed from a clone (`pip install -e .`), from a path, from git or from a
 wheel, not only from a package index, so the hint is the pip command for the way this copy was
 installed (`install_command`): the distribution's `direct_url.json` (PEP 610) tells it, and a
@@ -9,16 +12,21 @@ copy that is not installed at all (run from `src/` on PYTHONPATH) names its own 
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import json
 import shlex
 from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import Any, Final
 from urllib.parse import unquote, urlparse
 
 from walkit_data.errors import WalkitError
 
 DISTRIBUTION = "walkit-data"
+# The one line of a missing extra. Its fields: `purpose` (what needs the package), `shown` (the
+# package's name for people), `module` (its import name), `install` (the pip command) and
+# `error` (the ImportError's message).
+NEEDS_LINE: Final = "{purpose} needs {shown}: install the extra with {install}"
 
 
 class MissingExtraError(WalkitError):
@@ -101,18 +109,23 @@ def install_command(extra: str) -> str:
     )
 
 
-def missing(what: str, module: str, extra: str) -> str:
-    """The one line naming what is missing and the command that installs it."""
-    return f"{what} needs {module}: install the extra with {install_command(extra)}"
-
-
-def require(module: str, extra: str, purpose: str) -> ModuleType:
+def require(
+    module: str,
+    extra: str,
+    purpose: str = "",
+    *,
+    shown: str | None = None,
+    line: str = NEEDS_LINE,
+) -> ModuleType:
     """Import `module`, or raise naming the pip command that installs `extra`.
 
     Args:
-        module: the import name (e.g. "huggingface_hub").
+        module: the import name (e.g. "huggingface_hub", "pympi.Elan").
         extra: the walkit-data extra that installs it (e.g. "hf").
         purpose: what needs it, for the message (e.g. "pushing a dataset").
+        shown: the package's name in the message when not its import name (e.g. "PyTorch").
+        line: the message, with `NEEDS_LINE`'s fields; the exports and ELAN keep their own
+            wording.
 
     Raises:
         MissingExtraError: the module cannot be imported.
@@ -120,4 +133,16 @@ def require(module: str, extra: str, purpose: str) -> ModuleType:
     try:
         return importlib.import_module(module)
     except ImportError as exc:
-        raise MissingExtraError(missing(purpose, module, extra)) from exc
+        reason = line.format(
+            purpose=purpose,
+            shown=shown or module,
+            module=module,
+            install=install_command(extra),
+            error=exc,
+        )
+        raise MissingExtraError(reason) from exc
+
+
+def installed(module: str) -> bool:
+    """Whether `module` can be found, without importing it: for a step a missing extra skips."""
+    return importlib.util.find_spec(module) is not None

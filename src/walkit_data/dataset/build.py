@@ -38,6 +38,7 @@ from walkit_data.atomic import write_json, write_parquet
 from walkit_data.contracts import (
     CLASS_NAMES,
     FRAMES_FILE,
+    HUB_SPLIT_NAMES,
     INDEX_FILE,
     LABELS_FILE,
     NO_LABEL,
@@ -50,7 +51,6 @@ from walkit_data.contracts import (
 from walkit_data.dataset.errors import DatasetError, TrialsFailedError
 from walkit_data.dataset.filelist import group_of, manifest_entries, remove_stale
 from walkit_data.dataset.hub import (
-    HF_SPLITS,
     balanced_features,
     card_front_matter,
     plan_config_shards,
@@ -1169,7 +1169,7 @@ class _TrialPass:
         target = _derived_file(folder, source)
         write_frame_table(self.out / target, table)
         if not table.empty:
-            hub = HF_SPLITS[str(table["split"].iloc[0])]
+            hub = HUB_SPLIT_NAMES[str(table["split"].iloc[0])]
             self.tables[folder].setdefault(hub, []).append(target)
 
     def record_names(self) -> set[str]:

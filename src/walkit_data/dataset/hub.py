@@ -30,12 +30,11 @@ import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data.atomic import atomic_path
-from walkit_data.contracts import CLASS_NAMES, SPLITS
+from walkit_data.contracts import CLASS_NAMES, HUB_SPLIT_NAMES, HUB_SPLITS, SPLITS
 from walkit_data.dataset.errors import DatasetError
 from walkit_data.dataset.files import DATA_DIR, IMAGE_KINDS, INFO_FILE, SEQUENCES_FILE, read_info
 from walkit_data.extras import require
 
-HF_SPLITS: Final[dict[str, str]] = {"train": "train", "val": "validation", "test": "test"}
 # The hub's guidance keeps Parquet shards of image data under about 500 MB.
 MAX_SHARD_BYTES: Final = 500 * 1024 * 1024
 HF_METADATA_KEY: Final = b"huggingface"
@@ -66,7 +65,7 @@ _IMAGE_TYPE: Final = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
 
 def data_file_name(split: str, shard: int, shards: int) -> str:
     """`data/<hub split>-NNNNN-of-NNNNN.parquet` for contract split `split` (train|val|test)."""
-    return f"{DATA_DIR}/{HF_SPLITS[split]}-{shard:05d}-of-{shards:05d}.parquet"
+    return f"{DATA_DIR}/{HUB_SPLIT_NAMES[split]}-{shard:05d}-of-{shards:05d}.parquet"
 
 
 def hf_features(schema: pa.Schema) -> dict[str, Any]:
@@ -381,7 +380,7 @@ def plan_config_shards(
     limit = MAX_SHARD_BYTES if max_bytes is None else max_bytes
     shards: list[ConfigShard] = []
     for config, by_split in tables.items():
-        for hub in HF_SPLITS.values():
+        for hub in HUB_SPLITS:
             paths = sorted(by_split.get(hub, []))
             if paths:
                 shards.extend(_plan_split(out, config, hub, paths, limit))
@@ -476,7 +475,7 @@ def card_front_matter(
     present = {Path(name).name.split("-", 1)[0] for name in balanced}
     balanced_files = [
         {"split": hub, "path": f"{DATA_DIR}/{hub}-*.parquet"}
-        for hub in HF_SPLITS.values()
+        for hub in HUB_SPLITS
         if hub in present
     ]
     listed_configs: list[dict[str, Any]] = [

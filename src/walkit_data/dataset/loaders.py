@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import pandas as pd
 
+from walkit_data.contracts import HUB_SPLIT_NAMES
 from walkit_data.dataset.errors import DatasetError
 from walkit_data.dataset.files import (
     DATA_DIR,
@@ -23,7 +24,6 @@ from walkit_data.dataset.files import (
     read_info,
     read_rgb,
 )
-from walkit_data.dataset.hub import HF_SPLITS
 from walkit_data.dataset.inputs import (
     INPUT_SIZE,
     REFERENCE_ROI_480,
@@ -175,7 +175,7 @@ def load_hf(
     root = Path(root).resolve()
     files = [str(root / name) for name in data_files(root)]
     if split is not None:
-        hub = HF_SPLITS.get(split, split)
+        hub = HUB_SPLIT_NAMES.get(split, split)
         files = [name for name in files if Path(name).name.startswith(f"{hub}-")]
         if not files:
             raise DatasetError(f"no split {split!r}", path=root / DATA_DIR)

@@ -11,9 +11,11 @@ from walkit_data.contracts import (
     DATASET_RATE_HZ,
     DEFAULT_TEST_SUBJECTS,
     DEFAULT_VAL_SUBJECTS,
+    HUB_SPLIT_NAMES,
     SEQUENCE_LENGTH,
     SPLITS,
     WINDOW_LENGTH,
+    split_of,
 )
 from walkit_data.errors import UsageError
 
@@ -114,11 +116,7 @@ class BuildOptions:
 
     def split_of(self, subject: int) -> str:
         """The split ("train", "val" or "test") of a subject number."""
-        if subject in self.test_subjects:
-            return "test"
-        if subject in self.val_subjects:
-            return "val"
-        return "train"
+        return split_of(subject, self.test_subjects, self.val_subjects)
 
     def keeps_untrimmed(self, subject: int) -> bool:
         """Whether the subject's whole trials are written under untrimmed/."""
@@ -127,6 +125,9 @@ class BuildOptions:
     def as_dict(self) -> dict[str, Any]:
         """Plain JSON-ready form, as recorded in info.json."""
         return asdict(self)
+
+
+_OURS_OF_HUB_SPLIT = {hub: ours for ours, hub in HUB_SPLIT_NAMES.items()}
 
 
 class SplitSubjectsError(UsageError):
@@ -185,7 +186,8 @@ def empty_split_notes(
     """One line for each split that holds nothing, saying why (so that none is silent).
 
     Args:
-        sizes: split ("train", "val"/"validation", "test") -> its sequences or episodes.
+        sizes: split, ours or the hub's ("train", "val"/"validation", "test") -> its sequences
+            or episodes.
         test_subjects: the test split's subject numbers.
         val_subjects: the validation split's subject numbers.
 
@@ -198,8 +200,8 @@ def empty_split_notes(
     for split, size in sizes.items():
         if size:
             continue
-        key = "val" if split == "validation" else split
-        name = "validation" if key == "val" else key
+        key = _OURS_OF_HUB_SPLIT.get(split, split)
+        name = HUB_SPLIT_NAMES.get(key, key)  # the hub's name is the word: "validation"
         if key in asked and not asked[key]:
             notes.append(f"{name} split empty: no {name} subject asked ({option[key]} '')")
         elif key in asked:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from walkit_data.decoder.errors import DecoderError, TorchMissingError
+from walkit_data.decoder.errors import DecoderError
 
 if TYPE_CHECKING:
     from walkit_data.decoder.demo import run_demo
@@ -19,7 +19,6 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DecoderError",
-    "TorchMissingError",
     "bench_latency",
     "evaluate",
     "online",

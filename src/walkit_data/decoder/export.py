@@ -28,7 +28,7 @@ from walkit_data.atomic import atomic_path
 from walkit_data.contracts import CLASS_NAMES
 from walkit_data.decoder.data import InputSpec
 from walkit_data.decoder.errors import DecoderError
-from walkit_data.extras import require
+from walkit_data.extras import installed, require
 
 ONNX_FILE: Final = "decoder.onnx"
 INPUT_NAME: Final = "input"
@@ -151,11 +151,7 @@ def export_onnx(
             raise
         except Exception as exc:  # the exporter raises many types; one line names the cause
             raise DecoderError(f"ONNX export failed: {exc}", path=checkpoint) from exc
-        try:
-            import onnxruntime  # noqa: F401
-        except ImportError:
-            pass
-        else:
+        if installed("onnxruntime"):  # checked against torch where it can be
             got = OnnxClassifier(tmp, threads=1).logits(check)
             max_diff = float(np.max(np.abs(got - expected)))
             if not max_diff <= TOLERANCE:

@@ -1,12 +1,10 @@
-"""What both exports share: the trial list, one labelled trial read whole, splits, extras."""
+"""What both exports share: the trial list, one labelled trial read whole, splits, the extra."""
 
 from __future__ import annotations
 
 import hashlib
-import importlib
 from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import pandas as pd
@@ -16,11 +14,13 @@ from walkit_data.contracts import (
     DEFAULT_VAL_SUBJECTS,
     EVENTS_FILE,
     FRAMES_FILE,
+    HUB_SPLIT_NAMES,
     LABELS_COLUMNS,
     LABELS_FILE,
     SYNC_FILE,
     TRANSITIONS_FILE,
     XSENS_FILE,
+    split_of,
 )
 from walkit_data.errors import WalkitError
 from walkit_data.formats.review import ReviewError
@@ -29,27 +29,12 @@ from walkit_data.labelling.stamp import check_labels
 from walkit_data.sync.files import ListedTrial, SyncedFileError, SyncedTrial, read_synced_trial
 
 EXPORT_EXTRA = "export"
-HF_SPLITS = ("train", "validation", "test")  # the split names LeRobot and the hub use
+# How the exports say a package of their extra is missing (`extras.require(..., line=...)`).
+EXPORT_MISSING_LINE = "the {module!r} package is missing: install the extra with {install}"
 
 
 class ExportFailedError(WalkitError):
     """A trial cannot be exported: a synced file is missing, unreadable or inconsistent."""
-
-
-class ExtraMissingError(WalkitError):
-    """An optional package of an extra is not installed; the message names the extra."""
-
-
-def require(module: str, extra: str = EXPORT_EXTRA) -> ModuleType:
-    """Import an optional package, or fail with one line naming the extra that installs it."""
-    try:
-        return importlib.import_module(module)
-    except ImportError as exc:
-        from walkit_data.extras import install_command
-
-        raise ExtraMissingError(
-            f"the {module!r} package is missing: install the extra with {install_command(extra)}"
-        ) from exc
 
 
 @dataclass(frozen=True)
@@ -63,14 +48,11 @@ class Splits:
         if set(self.test_subjects) & set(self.val_subjects):
             raise ValueError("a subject cannot be in both the test and validation splits")
 
-    def split_of(self, subject: str) -> str:
-        """ "train", "validation" or "test" for a subject name ("S08")."""
-        number = int(subject.lstrip("S"))
-        if number in self.test_subjects:
-            return "test"
-        if number in self.val_subjects:
-            return "validation"
-        return "train"
+    def hub_split_of(self, subject: str) -> str:
+        """The hub's split name ("train", "validation" or "test") of a subject name ("S08")."""
+        return HUB_SPLIT_NAMES[
+            split_of(int(subject.lstrip("S")), self.test_subjects, self.val_subjects)
+        ]
 
 
 @dataclass(frozen=True)

@@ -58,22 +58,24 @@ from walkit_data.contracts import (
     CAMERA_RATE_HZ,
     CLASS_NAMES,
     CONTACT_COLUMNS,
+    HUB_SPLITS,
     NO_LABEL,
     SCHEMA_VERSION,
 )
 from walkit_data.dataset.options import check_split_subjects, empty_split_notes
 from walkit_data.exports.common import (
-    HF_SPLITS,
+    EXPORT_EXTRA,
+    EXPORT_MISSING_LINE,
     ExportFailedError,
     LabelledTrial,
     Splits,
     labelled_frames,
     named_error,
     read_labelled_trial,
-    require,
     source_digest,
     task_of,
 )
+from walkit_data.extras import require
 from walkit_data.ownership import (
     HOLDER_FILE,
     LOCK_FILE,
@@ -198,11 +200,11 @@ def export_lerobot(
 
     Raises:
         InputMissingError: synced/ does not exist.
-        ExtraMissingError: PyAV is not installed.
+        MissingExtraError: PyAV is not installed.
         OutputRefusedError: `out` (or its bookkeeping folder) may not be written.
         OutputBusyError: another run is writing it.
     """
-    require("av")
+    require("av", EXPORT_EXTRA, line=EXPORT_MISSING_LINE)
     started = time.monotonic()
     splits = splits or Splits()
     listed = read_synced_index(synced)
@@ -243,7 +245,7 @@ def export_lerobot(
         staged: list[tuple[str, StagedEpisode]] = []
         for outcome in outcomes:
             if outcome.ok and outcome.value is not None:
-                staged.append((splits.split_of(outcome.item.trial.subject), outcome.value))
+                staged.append((splits.hub_split_of(outcome.item.trial.subject), outcome.value))
                 summary.reused += outcome.value.reused
                 summary.exported += not outcome.value.reused
             else:
@@ -252,7 +254,7 @@ def export_lerobot(
         if staged:
             summary.frames = assemble(out, staged, claim, splits)
             summary.episodes = len(staged)
-            sizes = {split: sum(s == split for s, _ in staged) for split in HF_SPLITS}
+            sizes = {split: sum(s == split for s, _ in staged) for split in HUB_SPLITS}
             summary.notes = empty_split_notes(sizes, splits.test_subjects, splits.val_subjects)
         else:  # no trial left: an earlier export's files would pass for this one's
             _remove_own(out, claim, claim.files)
@@ -509,7 +511,7 @@ def _histogram_quantile(counts: Array, values: Array, q: float) -> float:
 
 def _encode_video(images: Iterator[Array], path: Path, trial: str) -> tuple[tuple[int, int], Stats]:
     """Encode 8-bit RGB frames as H.264 yuv420p at FPS; their size and exact stats."""
-    av = require("av")
+    av = require("av", EXPORT_EXTRA, line=EXPORT_MISSING_LINE)
     stats = ByteImageStats()
     shape: tuple[int, int] | None = None
     container = av.open(str(path), mode="w")
@@ -807,7 +809,7 @@ def _in_order(
     out: Path, staged: list[tuple[str, StagedEpisode]]
 ) -> tuple[list[tuple[str, StagedEpisode]], tuple[int, int]]:
     """The episodes by split, subject and trial, and their one image shape (else an error)."""
-    order = {split: rank for rank, split in enumerate(HF_SPLITS)}
+    order = {split: rank for rank, split in enumerate(HUB_SPLITS)}
     staged = sorted(
         staged,
         key=lambda item: (order[item[0]], int(item[1].subject[1:]), int(item[1].trial[1:])),

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 from typing import Any
 
+from walkit_data.contracts import HUB_SPLITS
 from walkit_data.dataset.hub import LICENSE, front_matter
-from walkit_data.exports.common import HF_SPLITS, Splits
+from walkit_data.exports.common import Splits
 
 TAGS = ("LeRobot", "smart-walker", "rgb-d", "gait", "human-motion")
 
@@ -22,7 +23,7 @@ def _split_files(info: dict[str, Any], pattern_key: str) -> dict[str, list[str]]
 
     pattern = info["walkit_data"]["depth_mm_path"] if pattern_key == "depth" else info["data_path"]
     files: dict[str, list[str]] = {}
-    for split in HF_SPLITS:
+    for split in HUB_SPLITS:
         if split not in info["splits"]:
             continue
         low, high = (int(part) for part in info["splits"][split].split(":"))
@@ -85,7 +86,7 @@ def card_text(
 
     split_lines = "\n".join(
         f"| {split} | {info['splits'][split]} | {', '.join(subjects.get(split, [])) or '-'} |"
-        for split in HF_SPLITS
+        for split in HUB_SPLITS
         if split in info["splits"]
     )
     task_lines = "\n".join(f"- {task}" for task in tasks)

@@ -39,14 +39,16 @@ from walkit_data.atomic import atomic_path, write_json
 from walkit_data.contracts import CLASS_NAMES, CONTACT_COLUMNS, NO_LABEL, SCHEMA_VERSION
 from walkit_data.errors import InputMissingError
 from walkit_data.exports.common import (
+    EXPORT_EXTRA,
+    EXPORT_MISSING_LINE,
     ExportFailedError,
     LabelledTrial,
     labelled_frames,
     named_error,
     read_labelled_trial,
-    require,
     source_digest,
 )
+from walkit_data.extras import require
 from walkit_data.ownership import Stage, own_output
 from walkit_data.parallel import run_all
 from walkit_data.sync.files import ListedTrial, read_synced_index
@@ -330,10 +332,10 @@ def export_mcap(
 
     Raises:
         InputMissingError: synced/ (or reports/qc.json) does not exist.
-        ExtraMissingError: the mcap package is not installed.
+        MissingExtraError: the mcap package is not installed.
         OutputRefusedError: `out` may not be written.
     """
-    require("mcap")
+    require("mcap", EXPORT_EXTRA, line=EXPORT_MISSING_LINE)
     if encoding not in ENCODINGS:
         raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}, not {encoding!r}")
     started = time.monotonic()

@@ -37,6 +37,7 @@ from walkit_data.contracts import (
     TRANSITIONS_FILE,
 )
 from walkit_data.errors import WalkitError
+from walkit_data.extras import require
 from walkit_data.formats.review import (
     Correction,
     Review,
@@ -72,10 +73,9 @@ class ElanError(WalkitError):
     """An ELAN file that cannot be written or read back as corrections."""
 
 
-def _missing_extra(exc: ImportError) -> ElanError:
-    from walkit_data.extras import install_command
-
-    return ElanError(f"ELAN needs the review extra: {install_command('review')} ({exc})")
+# How ELAN's commands say a package of the review extra is missing (`extras.require`).
+ELAN_MISSING_LINE: Final = "ELAN needs the review extra: {install} ({error})"
+REVIEW_EXTRA: Final = "review"
 
 
 @dataclass(frozen=True)
@@ -158,14 +158,12 @@ def export_trial(
         overwrite_edits: replace an EAF whose edits review.json does not hold yet.
 
     Raises:
-        ElanError: the trial has no labels (run label-qc), the review extra is missing, or the
-            EAF there holds edits not yet imported (a person's work: never overwritten silently).
+        ElanError: the trial has no labels (run label-qc), or the EAF there holds edits not
+            yet imported (a person's work: never overwritten silently).
+        MissingExtraError: the review extra is missing.
         SyncError, FrameDecodeError: a camera frame cannot be read.
     """
-    try:
-        from pympi.Elan import Eaf
-    except ImportError as exc:
-        raise _missing_extra(exc) from exc
+    pympi_elan = require("pympi.Elan", REVIEW_EXTRA, line=ELAN_MISSING_LINE)
     subject, trial = trial_dir.parent.name, trial_dir.name
     name = f"{subject}/{trial}"
     for file in (LABELS_FILE, TRANSITIONS_FILE):
@@ -191,7 +189,7 @@ def export_trial(
     period_ms = round(float(np.median(np.diff(t))) / NS_PER_MS) if len(t) > 1 else 33
     end_ms = t_ms[-1] + period_ms
 
-    eaf = Eaf(author=EXPORT_AUTHOR)
+    eaf = pympi_elan.Eaf(author=EXPORT_AUTHOR)
     eaf.remove_tier("default")
     count = 0
     for tier, column in TIERS.items():
@@ -305,10 +303,7 @@ def write_video(trial_dir: Path, frames: pd.DataFrame, t0: int, target: Path) ->
     Returns:
         The number of frames written.
     """
-    try:
-        import av
-    except ImportError as exc:
-        raise _missing_extra(exc) from exc
+    av = require("av", REVIEW_EXTRA, line=ELAN_MISSING_LINE)
     from walkit_data.sync.frames import FrameReader
 
     rows = frames.dropna(subset=["rgb_ref"]).sort_values("t_ns", kind="stable")
@@ -383,10 +378,7 @@ def read_final_boundaries(eaf_path: Path, record: dict[str, Any]) -> tuple[list[
             a boundary moved to different times, an outer edge moved, or transitions out of
             order; each names the annotations and their times.
     """
-    try:
-        from pympi.Elan import Eaf
-    except ImportError as exc:
-        raise _missing_extra(exc) from exc
+    pympi_elan = require("pympi.Elan", REVIEW_EXTRA, line=ELAN_MISSING_LINE)
     exported = record["final"]
     expected = (
         [int(exported[0]["from_label"]), *(int(e["to_label"]) for e in exported)]
@@ -394,7 +386,7 @@ def read_final_boundaries(eaf_path: Path, record: dict[str, Any]) -> tuple[list[
         else []
     )
     try:
-        eaf: Eaf = Eaf(str(eaf_path))
+        eaf: Eaf = pympi_elan.Eaf(str(eaf_path))
     except Exception as exc:  # pympi raises whatever its XML parser does
         raise ElanError(f"cannot read the EAF: {exc}", path=eaf_path) from exc
     if FINAL_TIER not in eaf.get_tier_names():
