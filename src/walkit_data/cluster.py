@@ -35,8 +35,9 @@ from typing import TYPE_CHECKING
 
 from rich.console import Console
 
-from walkit_data import atomic
+from walkit_data import atomic, cpus
 from walkit_data.errors import WalkitError
+from walkit_data.extras import require
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -77,27 +78,13 @@ class ClusterError(WalkitError):
     """The Dask cluster cannot run this command: unreachable, no workers, or a folder unseen."""
 
 
-class DaskMissingError(ClusterError):
-    """Dask is not installed; `--scheduler` needs the `[dask]` extra."""
-
-    def __init__(self) -> None:
-        from walkit_data.extras import install_command
-
-        super().__init__(
-            f"--scheduler needs Dask: install the extra with {install_command('dask')}"
-        )
-
-
 def require_dask() -> None:
     """Fail with one line naming the extra when `distributed` cannot be imported.
 
     Raises:
-        DaskMissingError: dask[distributed] is not installed.
+        MissingExtraError: dask[distributed] is not installed.
     """
-    try:
-        import distributed  # noqa: F401
-    except ImportError as exc:
-        raise DaskMissingError() from exc
+    require("distributed", "dask", "--scheduler", shown="Dask")
 
 
 def local_workers(scheduler: str) -> int | None:
@@ -184,11 +171,9 @@ class Cluster:
     @property
     def client(self) -> Client:
         """The client; a `local:N` cluster not started yet starts with its N workers (at most
-        `walkit_data.parallel.worker_limit()`)."""
+        `walkit_data.cpus.worker_limit()`)."""
         if self._client is None:
-            from walkit_data.parallel import worker_limit  # it imports this module
-
-            self.start_local(min(self.local_workers or 1, worker_limit()))
+            self.start_local(min(self.local_workers or 1, cpus.worker_limit()))
         assert self._client is not None
         return self._client
 
@@ -237,7 +222,7 @@ def connect(
         scheduler: a scheduler address (`tcp://host:8786`, a scheduler file path ending in
             `.json`), or `local:N` for a LocalCluster of up to N single-threaded worker
             processes (no more than the first `run_all` has tasks, nor than
-            `walkit_data.parallel.worker_limit()`).
+            `walkit_data.cpus.worker_limit()`).
         inputs: files and folders the tasks read: every worker must see them.
         outputs: folders the tasks write (made or not yet): every worker must see them, or
             the nearest folder above them that exists, and be allowed to write there.
@@ -246,7 +231,7 @@ def connect(
         The open cluster; `walkit_data.parallel.run_all` uses it until the block ends.
 
     Raises:
-        DaskMissingError: dask[distributed] is not installed.
+        MissingExtraError: dask[distributed] is not installed.
         ClusterError: the scheduler cannot be reached within the connect timeout, has no
             worker, a worker runs more than one thread, other versions of walkit-data or of a
             package that makes the output bytes, or cannot see an input or output.
