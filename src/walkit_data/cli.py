@@ -12,7 +12,6 @@ import sys
 import typer
 from rich.console import Console
 from rich.markup import escape
-from typer import rich_utils
 from typer._click.exceptions import ClickException
 
 from walkit_data import commands
@@ -87,6 +86,9 @@ def _run() -> int:
     try:
         code = app(standalone_mode=False)
     except ClickException as exc:  # usage errors, in typer's own format
+        # Imported here: its Markdown renderer costs every command a tenth of a second.
+        from typer import rich_utils
+
         rich_utils.rich_format_error(exc)
         return exc.exit_code
     except (KeyboardInterrupt, typer.Abort):

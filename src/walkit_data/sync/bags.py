@@ -397,7 +397,7 @@ class BagReader:
         if not connections:
             return
         counters: Counter[str] = Counter()
-        stream = reader.messages(connections=connections)
+        stream = _in_bag_order(reader, connections)
         with self._reading(stream):
             for connection, timestamp, data in stream:
                 topic = connection.topic
@@ -418,7 +418,7 @@ class BagReader:
         if not connections:
             return
         counts = dict.fromkeys((c.topic for c in connections), 0)
-        stream = reader.messages(connections=connections)
+        stream = _in_bag_order(reader, connections)
         with self._reading(stream):
             for connection, timestamp, data in stream:
                 topic = connection.topic
@@ -477,3 +477,13 @@ def count_messages(path: Path) -> dict[str, int]:
     with BagReader(path) as bag:
         counts = Counter(message.topic for message in bag.messages())
     return dict(counts)
+
+
+def _in_bag_order(reader: AnyReader, connections: list[Any]) -> Generator[Any, None, None]:
+    """`reader.messages(connections=...)`: straight from the one bag file that holds them all
+    (the usual case), without AnyReader's merge across files, a step per message."""
+    owners = {id(connection.owner) for connection in connections}
+    if len(owners) == 1:
+        owner: Any = connections[0].owner
+        return owner.messages(connections=connections)  # type: ignore[no-any-return]
+    return reader.messages(connections=connections)

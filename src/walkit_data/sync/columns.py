@@ -33,20 +33,33 @@ def from_numpy(values: npt.ArrayLike, dtype: npt.DTypeLike | None = None) -> Any
 
 def from_strings(values: Sequence[str | None]) -> Any:
     """Strings (None for null) as an Arrow large_string array."""
-    nulls = np.fromiter((value is None for value in values), dtype=np.bool_, count=len(values))
-    texts: Sequence[str] = [value or "" for value in values]
+    has_nulls = None in values  # one C-level scan: the usual case needs no mask
+    texts: Sequence[str] = [value or "" for value in values] if has_nulls else values  # type: ignore[assignment]
     data = "".join(texts).encode()
     lengths = np.fromiter(map(len, texts), dtype=np.int64, count=len(texts))
     if int(lengths.sum()) != len(data):  # not ASCII: characters are not bytes
-        lengths = np.fromiter((len(t.encode()) for t in texts), dtype=np.int64, count=len(texts))
+        lengths = np.fromiter(map(len, map(str.encode, texts)), dtype=np.int64, count=len(texts))
     offsets = np.zeros(len(texts) + 1, dtype=np.int64)
     np.cumsum(lengths, out=offsets[1:])
-    validity = pa.py_buffer(np.packbits(~nulls, bitorder="little")) if nulls.any() else None
+    validity, null_count = None, 0
+    if has_nulls:
+        nulls = np.fromiter((value is None for value in values), dtype=np.bool_, count=len(values))
+        validity = pa.py_buffer(np.packbits(~nulls, bitorder="little"))
+        null_count = int(nulls.sum())
     return pa.Array.from_buffers(
         pa.large_string(),
         len(texts),
         [validity, pa.py_buffer(offsets), pa.py_buffer(data)],
-        null_count=int(nulls.sum()),
+        null_count=null_count,
+    )
+
+
+def repeated_string(value: str, count: int) -> Any:
+    """One string `count` times as an Arrow large_string array (a constant key column)."""
+    encoded = value.encode()
+    offsets = np.arange(count + 1, dtype=np.int64) * len(encoded)
+    return pa.Array.from_buffers(
+        pa.large_string(), count, [None, pa.py_buffer(offsets), pa.py_buffer(encoded * count)]
     )
 
 
@@ -131,7 +144,7 @@ def for_queries(table: Any, subject: str, trial: str) -> Any:
     filename parsing.
     """
     keys = {"subject": subject, "trial": trial}
-    data = {name: from_strings([value] * table.num_rows) for name, value in keys.items()}
+    data = {name: repeated_string(value, table.num_rows) for name, value in keys.items()}
     for name in table.column_names:
         if name not in keys:
             data[name] = nan_as_null(table.column(name))
