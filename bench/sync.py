@@ -14,6 +14,10 @@ Measures, on simulated acquisitions (made here unless given):
    without --faults (goal: p95 <= 2 ms, max <= 5 ms), and detection of dropped and duplicated
    frames; optionally the same without recDate anchors (MVN 2019 exports) to show the fallback.
 
+Also, on the same subject: the CPU seconds of every sync phase (the real functions wrapped in
+place, in one in-process run) beside the floor's two parts and the CLI's imports, each as a share
+of the floor: where sync's time goes beyond reading.
+
 Run: `.venv/bin/python bench/sync.py [--work DIR] [--clock-subjects N] [--no-long]`.
 """
 
@@ -204,6 +208,81 @@ def cli_rss_mb() -> float:
     return round(int(result.stdout.split()[-1]) / 1024, 1)
 
 
+# Where sync's CPU time goes, phase by phase: (label, module, function), each wrapped in place.
+# Nested phases are listed under their parent and are part of its time.
+PHASES = (
+    ("read the walker bag (rosbags)", "walkit_data.sync.sources", "read_walker"),
+    ("read the MVNX (lxml + numbers)", "walkit_data.sync.sources", "read_xsens"),
+    ("  of which: text to numbers (Arrow CSV)", "walkit_data.sync.mvnx", "_parse_block"),
+    ("camera frames and drops", "walkit_data.sync.pipeline", "build_frames"),
+    ("clock evidence (motion fit)", "walkit_data.sync.pipeline", "_trial_evidence"),
+    ("consistency checks", "walkit_data.sync.consistency", "check_trial"),
+    ("trial cache writes (Arrow IPC)", "walkit_data.sync.columns", "write_ipc"),
+    ("pass 2: clock, resampling, writes", "walkit_data.sync.pipeline", "finish_trial"),
+    ("  of which: Parquet writes", "walkit_data.sync.pipeline", "_write_parquet"),
+)
+
+
+def phase_breakdown(raw: Path, out: Path) -> dict[str, float]:
+    """CPU seconds of each sync phase (PHASES) in one in-process `sync --jobs 1`, the floor's two
+    parts beside, and the CLI's imports in a fresh interpreter (what the in-process floor never
+    pays)."""
+    import importlib
+
+    from lxml import etree
+    from rosbags.highlevel import AnyReader
+
+    spent: dict[str, float] = {}
+    originals = []
+    for label, module_name, name in PHASES:
+        module = importlib.import_module(module_name)
+        function = getattr(module, name)
+        originals.append((module, name, function))
+
+        def timed(*args: object, _f=function, _label=label, **kwargs: object) -> object:
+            started = time.process_time()
+            try:
+                return _f(*args, **kwargs)
+            finally:
+                spent[_label] = spent.get(_label, 0.0) + time.process_time() - started
+
+        setattr(module, name, timed)
+    from walkit_data.sync.pipeline import sync_acquisition
+
+    shutil.rmtree(out, ignore_errors=True)
+    started = time.process_time()
+    try:
+        sync_acquisition(raw, out, jobs=1, show_progress=False)
+    finally:
+        for module, name, function in originals:
+            setattr(module, name, function)
+    total = time.process_time() - started
+    top = sum(value for label, value in spent.items() if not label.startswith(" "))
+    result = {label: spent.get(label, 0.0) for label, _, _ in PHASES}
+    result["everything else in sync (index, session fit, stamps)"] = total - top
+    result["sync in process, total"] = total
+    started = time.process_time()
+    for trial in sorted(raw.glob("S*/T*")):
+        with AnyReader([trial / "walker.bag"]) as reader:
+            for _ in reader.messages():
+                pass
+    result["floor: rosbags iteration"] = time.process_time() - started
+    started = time.process_time()
+    for trial in sorted(raw.glob("S*/T*")):
+        for _, element in etree.iterparse(str(trial / "xsens.mvnx"), events=("end",)):
+            element.clear()
+    result["floor: lxml iterparse"] = time.process_time() - started
+    imports = (
+        "import resource, subprocess, sys;"
+        "subprocess.run([sys.executable, '-c', sys.argv[1]]);"
+        "u = resource.getrusage(resource.RUSAGE_CHILDREN); print(u.ru_utime + u.ru_stime)"
+    )
+    modules = "import walkit_data.cli, walkit_data.sync.pipeline"
+    done = subprocess.run([sys.executable, "-c", imports, modules], capture_output=True, text=True)
+    result["CLI start-up: interpreter and imports"] = float(done.stdout.split()[-1])
+    return result
+
+
 def machine_load() -> str:
     try:
         one, five, _ = os.getloadavg()
@@ -289,6 +368,13 @@ def main() -> None:
     rounds = report["speed"]["all_s"]  # type: ignore[index]
     print(f"  every round (s): floor {rounds['floor']}, --jobs 1 {rounds['sync_jobs1']}, "
           f"--jobs 2 {rounds['sync_jobs2']}")  # fmt: skip
+
+    phases = phase_breakdown(raw, work / "synced-phases")
+    report["speed"]["cpu_phases_s"] = {k: round(v, 3) for k, v in phases.items()}  # type: ignore[index]
+    floor_parts = phases["floor: rosbags iteration"] + phases["floor: lxml iterparse"]
+    print("  CPU seconds by phase (one in-process sync --jobs 1; share of the floor's CPU):")
+    for label, seconds in phases.items():
+        print(f"    {label:<55} {seconds:6.2f} s  {seconds / floor_parts:6.1%}")
 
     # 2. memory: a 1-minute and a 5-minute trial
     if not args.no_long:
