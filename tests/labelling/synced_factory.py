@@ -259,7 +259,7 @@ def build_synced_trial(root: Path, subject: str, trial: str, spec: FactorySpec) 
     ev["kind"] = ev["kind"].astype("string")
     ev.to_parquet(out / "events.parquet", index=False)
 
-    dropped = [{"frame_index": int(i), "count": int(g)} for i, g in enumerate(gap) if g > 0]
+    dropped = [{"frame_index": int(i), "missing": int(g)} for i, g in enumerate(gap) if g > 0]
     sync = {
         "schema_version": 1,
         "subject": subject,
@@ -274,8 +274,8 @@ def build_synced_trial(root: Path, subject: str, trial: str, spec: FactorySpec) 
             "nominal_rate_hz": 30.0,
             "effective_rate_hz": 30.0 * len(tf) / (len(tf) + int(gap.sum())),
             "dropped_frames": dropped,
-            "duplicated_frames": [],
-            "non_monotonic": 0,
+            "duplicated_frames": {"exact_removed": [], "kept_flagged": []},
+            "non_monotonic": [],
         },
         "warnings": [],
         "schedule": {

@@ -212,7 +212,9 @@ def test_a_few_anchors_on_an_offset_clock_are_not_trusted(trials: int) -> None:
         assert abs(solution.model.xsens_start_ns - truth[e.key]) < 5 * MS
         assert any("recDate anchors not trusted" in w for w in solution.warnings)
         assert any("assumed follow lag" in w for w in solution.warnings)
-        assert solution.evidence["residuals_ms"]["anchor_minus_motion_based"] > 45.0
+        residuals = solution.evidence.residuals_ms
+        assert residuals is not None and residuals.anchor_minus_motion_based is not None
+        assert residuals.anchor_minus_motion_based > 45.0
 
 
 @pytest.mark.parametrize("trials", [1, 2, 4])
@@ -258,7 +260,8 @@ def test_stop_trigger_bounds_the_drift(latency_ms: float, ppm: float) -> None:
     n = int(np.floor((stop + latency_ms * MS - start) * 60 * (1 + ppm * 1e-6) / NS)) + 1
     e = _evidence("S01/T01", "S01", trigger, start, stop=stop, n=n)
     solution = solve_trial(e, pool_evidence([e]))
-    lo, hi = solution.evidence["ppm_stop_bounds"]
+    assert solution.evidence.ppm_stop_bounds is not None
+    lo, hi = solution.evidence.ppm_stop_bounds
     assert lo <= ppm <= hi
     assert hi - lo < 600  # one 60 Hz period over 40 s, plus the jitter slack
     assert lo <= solution.model.xsens_clock_ppm <= hi

@@ -7,7 +7,6 @@ import importlib
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
-from typing import Any
 
 import pandas as pd
 
@@ -23,6 +22,7 @@ from walkit_data.contracts import (
     XSENS_FILE,
 )
 from walkit_data.errors import WalkitError
+from walkit_data.formats.synced import ScheduleRow
 from walkit_data.labelling.files import read_labels, read_transitions
 from walkit_data.labelling.stamp import check_labels
 from walkit_data.review.corrections import ReviewError
@@ -86,8 +86,9 @@ class LabelledTrial:
         return self.synced.name
 
     @property
-    def schedule(self) -> dict[str, Any]:
-        return dict(self.synced.sync.get("schedule") or {})
+    def schedule(self) -> ScheduleRow | None:
+        """The trial's schedule row as sync.json records it."""
+        return self.synced.sync.schedule
 
 
 def read_labelled_trial(trial: ListedTrial) -> LabelledTrial:
@@ -140,7 +141,9 @@ def source_digest(trial_dir: Path, extra: tuple[Path, ...] = ()) -> str:
 def task_of(trial: ListedTrial | LabelledTrial) -> str:
     """The trial's task, circuit × speed: "right-wide at 0.7 m/s"."""
     if isinstance(trial, LabelledTrial):
-        circuit, speed = trial.schedule.get("circuit"), trial.schedule.get("speed_mps")
+        schedule = trial.schedule
+        circuit = None if schedule is None else schedule.circuit
+        speed = None if schedule is None else schedule.speed_mps
     else:
         circuit, speed = trial.circuit, trial.speed_mps
     circuit_text = str(circuit) if circuit else "unknown circuit"

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from walkit_data.contracts import CLASS_NAMES, NS_PER_MS, NS_PER_S, Action
+from walkit_data.formats.synced import CameraHealth, MissingValuesRecord, SyncRecord
 from walkit_data.labelling import intervals
 from walkit_data.labelling.findings import (
     DURATION_KEYS,
@@ -76,7 +77,7 @@ class TrialEvidence:
 class AcquisitionEvidence:
     """What an acquisition check may look at: every trial's sync.json, by trial id (S01/T01)."""
 
-    syncs: dict[str, dict[str, Any]]
+    syncs: dict[str, SyncRecord]
     thresholds: Thresholds
 
 
@@ -93,45 +94,19 @@ class Check:
 # ------------------------------------------------------------------------------ helpers
 
 
-def _num(x: object) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool)
-
-
-def _dict(x: object) -> dict[str, Any]:
-    return x if isinstance(x, dict) else {}
-
-
-def _find_numbers(obj: Any, words: tuple[str, ...], path: str = "") -> dict[str, float]:
-    """Numbers anywhere in a JSON tree whose key mentions one of `words` (sync.json evidence)."""
-    found: dict[str, float] = {}
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            sub = f"{path}.{k}" if path else str(k)
-            if _num(v) and any(w in str(k).lower() for w in words):
-                found[sub] = float(v)
-            elif isinstance(v, dict | list):
-                found.update(_find_numbers(v, words, sub))
-    elif isinstance(obj, list):
-        for i, v in enumerate(obj[:50]):
-            found.update(_find_numbers(v, words, f"{path}[{i}]"))
-    return found
-
-
-def acquisition_notes(sync: dict[str, Any]) -> list[str]:
+def acquisition_notes(sync: SyncRecord) -> list[str]:
     """The notes sync made about the whole acquisition (its clock pooled over every trial).
 
     Sync copies them into each trial's `warnings`; they are true of the acquisition, not of
     the trial, so the trial checks leave them to the acquisition check `pooled_clock`.
     """
-    pooled = _dict(_dict(sync.get("evidence")).get("pooled"))
-    notes = pooled.get("notes") or []
-    return [str(n) for n in notes] if isinstance(notes, list) else []
+    return list(sync.pooled_notes)
 
 
-def trial_warnings(sync: dict[str, Any]) -> list[str]:
+def trial_warnings(sync: SyncRecord) -> list[str]:
     """sync.json's warnings of the trial itself: without the acquisition's notes."""
     shared = set(acquisition_notes(sync))
-    return [str(w) for w in (sync.get("warnings") or []) if str(w) not in shared]
+    return [w for w in sync.warnings if w not in shared]
 
 
 def _vel_direction(labels: TrialLabels) -> str | None:
@@ -489,11 +464,31 @@ def clock_fit(ev: TrialEvidence) -> list[Finding]:
     Residuals between the independent estimates are shown beside it.
     """
     sync = ev.trial.sync
-    evidence = _dict(sync.get("evidence"))
-    sd = _find_numbers({"u": sync.get("uncertainty") or {}, "e": evidence}, ("start_sd_ms",))
-    start_sd = max(sd.values()) if sd else None
-    fallbacks = evidence.get("fallbacks") or []
-    fallbacks = fallbacks if isinstance(fallbacks, list) else [fallbacks]
+    evidence, uncertainty = sync.evidence, sync.uncertainty
+    sds = [
+        float(sd)
+        for sd in (
+            None if uncertainty is None else uncertainty.start_sd_ms,
+            None if evidence is None else evidence.start_sd_ms,
+        )
+        if sd is not None
+    ]
+    start_sd = max(sds) if sds else None
+    motion = None if evidence is None else evidence.motion
+    # sync.json lists no fallbacks (its `method` names the way the clock was found), and its
+    # residuals are under `evidence.residuals_ms`, which qc.json has never shown here (the key
+    # search these replaced matched only keys that themselves said "residual"): both stay empty
+    # so that qc.json stays the same; showing the residuals is a change of the report.
+    fallbacks: list[str] = []
+    residuals: dict[str, float] = {}
+    fit_quality = (
+        {}
+        if motion is None
+        else {
+            "motion.fit_quality": float(motion.fit_quality),
+            "motion.coarse_correlation": float(motion.coarse_correlation),
+        }
+    )
     return [
         Finding(
             "clock_fit",
@@ -503,18 +498,18 @@ def clock_fit(ev: TrialEvidence) -> list[Finding]:
                     judge(len(fallbacks), ev.limits["clock_fallbacks"]),
                 ]
             ),
-            f"method {sync.get('method', '?')}"
+            f"method {'?' if sync.method is None else sync.method}"
             + (f", Xsens start ±{start_sd:.2f} ms" if start_sd is not None else "")
-            + (f", fallbacks: {'; '.join(map(str, fallbacks))}" if fallbacks else ""),
+            + (f", fallbacks: {'; '.join(fallbacks)}" if fallbacks else ""),
             {
-                "method": sync.get("method"),
-                "xsens_start_ns": sync.get("xsens_start_ns"),
-                "xsens_clock_ppm": sync.get("xsens_clock_ppm"),
+                "method": sync.method,
+                "xsens_start_ns": sync.xsens_start_ns,
+                "xsens_clock_ppm": sync.xsens_clock_ppm,
                 "start_sd_ms": start_sd,
-                "residuals": _find_numbers(evidence, ("residual",)),
-                "fit_quality": _find_numbers(evidence, ("fit_quality", "correlation")),
-                "fallbacks": [str(f) for f in fallbacks],
-                "notes": [str(n) for n in (evidence.get("notes") or [])],
+                "residuals": residuals,
+                "fit_quality": fit_quality,
+                "fallbacks": fallbacks,
+                "notes": [] if evidence is None else list(evidence.notes),
             },
         )
     ]
@@ -540,15 +535,11 @@ def sync_warnings(ev: TrialEvidence) -> list[Finding]:
 def truncated_inputs(ev: TrialEvidence) -> list[Finding]:
     """Truncated inputs: the recorder died; sync kept what was complete."""
     sync = ev.trial.sync
-    warnings = [str(w) for w in (sync.get("warnings") or [])]
     truncated = []
-    xs_info = sync.get("xsens") or {}
-    if isinstance(xs_info, dict) and xs_info.get("truncated"):
+    if sync.xsens is not None and sync.xsens.truncated:
         truncated.append("xsens")
-    bag_info = sync.get("bag") or {}
-    if isinstance(bag_info, dict) and bag_info.get("truncated"):
-        truncated.append("bag")
-    truncated += [w for w in warnings if "truncat" in w.lower() and not w.startswith("xsens:")]
+    # a walker bag cut short is told by sync's warnings (sync.json `bag` records no flag)
+    truncated += [w for w in sync.warnings if "truncat" in w.lower() and not w.startswith("xsens:")]
     missing = _missing_records(ev)
     whole = (
         f"not cut short, but values are missing in {len(missing)} channel(s) (missing_values)"
@@ -562,39 +553,35 @@ def truncated_inputs(ev: TrialEvidence) -> list[Finding]:
             "; ".join(truncated) or whole,
             {
                 "truncated": truncated,
-                "xsens_frames": xs_info.get("frames") if isinstance(xs_info, dict) else None,
+                "xsens_frames": None if sync.xsens is None else sync.xsens.frames,
             },
         )
     ]
 
 
-def _missing_records(ev: TrialEvidence) -> list[dict[str, Any]]:
-    records = ev.trial.sync.get("missing_values") or []
-    return [r for r in records if isinstance(r, dict)] if isinstance(records, list) else []
+def _missing_records(ev: TrialEvidence) -> tuple[MissingValuesRecord, ...]:
+    return ev.trial.sync.missing_values or ()
 
 
 def missing_values(ev: TrialEvidence) -> list[Finding]:
     """Raw values that were not numbers (sync.json `missing_values`, sync/missing.py): Xsens
     vectors kept as nulls, foot contacts unknown (-1), walker messages dropped."""
     records = _missing_records(ev)
-    shares = [float(r["pct"]) for r in records if _num(r.get("pct"))]
+    shares = [float(r.pct) for r in records if r.pct is not None]
     worst_pct = max(shares, default=0.0)
     parts = []
     for r in records:
-        extent = f"{float(r.get('pct', 0.0)):.1f} %"
-        if _num(r.get("seconds")):
-            extent += f", {float(r['seconds']):.2f} s"
-        source = "Xsens" if r.get("stream") == "xsens" else "walker"
-        parts.append(
-            f"{r.get('channel')} missing in {r.get('count')} of {r.get('of')} {source} "
-            f"{r.get('unit')} ({extent})"
-        )
+        extent = f"{float(0.0 if r.pct is None else r.pct):.1f} %"
+        if r.seconds is not None:
+            extent += f", {float(r.seconds):.2f} s"
+        source = "Xsens" if r.stream == "xsens" else "walker"
+        parts.append(f"{r.channel} missing in {r.count} of {r.of} {source} {r.unit} ({extent})")
     return [
         Finding(
             "missing_values",
             judge(worst_pct, ev.limits["missing_values_pct"]) if records else PASS,
             "; ".join(parts) or "no value missing",
-            {"channels": records, "worst_pct": round(worst_pct, 3)},
+            {"channels": [r.to_json() for r in records], "worst_pct": round(worst_pct, 3)},
         )
     ]
 
@@ -616,8 +603,8 @@ def triggers(ev: TrialEvidence) -> list[Finding]:
     ]
 
 
-def _camera(ev: TrialEvidence) -> dict[str, Any]:
-    return ev.trial.sync.get("camera") or {}
+def _camera(ev: TrialEvidence) -> CameraHealth | None:
+    return ev.trial.sync.camera
 
 
 def dropped_frames(ev: TrialEvidence) -> list[Finding]:
@@ -628,8 +615,8 @@ def dropped_frames(ev: TrialEvidence) -> list[Finding]:
         dropped = int(gaps[gaps > 0].sum())
         bursts = [int(g) for g in gaps[gaps > 0]]
     else:
-        listed = [d for d in camera.get("dropped_frames") or [] if isinstance(d, dict)]
-        bursts = [int(d.get("missing") or d.get("count") or 1) for d in listed]
+        listed = () if camera is None else camera.dropped_frames
+        bursts = [int(d.missing or 1) for d in listed]
         dropped = sum(bursts)
     n = len(frames)
     pct = 100.0 * dropped / max(1, n + dropped)
@@ -646,7 +633,7 @@ def dropped_frames(ev: TrialEvidence) -> list[Finding]:
                 "dropped_pct": round(pct, 3),
                 "gaps": len(bursts),
                 "longest_gap": max(bursts, default=0),
-                "effective_rate_hz": camera.get("effective_rate_hz"),
+                "effective_rate_hz": None if camera is None else camera.effective_rate_hz,
             },
         )
     ]
@@ -656,12 +643,10 @@ def duplicated_frames(ev: TrialEvidence) -> list[Finding]:
     """Camera frames duplicated: exact ones sync removed, near ones it flagged."""
     frames = ev.trial.frames
     flagged = int(frames["duplicate"].sum()) if "duplicate" in frames else 0
-    dup_info = _camera(ev).get("duplicated_frames")
-    removed = 0
-    if isinstance(dup_info, dict):  # exact duplicates are removed from frames.parquet
-        removed = len(dup_info.get("exact_removed") or [])
-    elif isinstance(dup_info, list):
-        removed = len(dup_info)
+    camera = _camera(ev)
+    duplicated = None if camera is None else camera.duplicated_frames
+    # exact duplicates are removed from frames.parquet
+    removed = 0 if duplicated is None else len(duplicated.exact_removed)
     return [
         Finding(
             "duplicated_frames",
@@ -677,7 +662,7 @@ def duplicated_frames(ev: TrialEvidence) -> list[Finding]:
 def stamp_jitter(ev: TrialEvidence) -> list[Finding]:
     """Worst |stamp interval - camera period| apart from dropped frames."""
     camera = _camera(ev)
-    rate = float(camera.get("nominal_rate_hz") or 30.0)
+    rate = float((None if camera is None else camera.nominal_rate_hz) or 30.0)
     t = ev.trial.frames["t_ns"].to_numpy(np.int64)
     period = NS_PER_S / rate
     dt = np.diff(t).astype(np.float64)
@@ -686,7 +671,6 @@ def stamp_jitter(ev: TrialEvidence) -> list[Finding]:
     worst_jit = float(jitter.max()) if len(jitter) else 0.0
     where = int(np.argmax(jitter)) + 1 if len(jitter) else 0
     lim = ev.limits["frame_jitter_ms"]
-    non_monotonic = camera.get("non_monotonic")
     return [
         Finding(
             "stamp_jitter",
@@ -697,19 +681,14 @@ def stamp_jitter(ev: TrialEvidence) -> list[Finding]:
                 "worst_frame_index": where,
                 "p95_ms": round(float(np.percentile(jitter, 95)), 2) if len(jitter) else 0.0,
                 "over_threshold": int((jitter > lim[0]).sum()),
-                "non_monotonic": len(non_monotonic or [])
-                if isinstance(non_monotonic, list)
-                else non_monotonic,
+                "non_monotonic": None if camera is None else len(camera.non_monotonic),
             },
         )
     ]
 
 
 def _depth_fraction(trial: SyncedTrial) -> float | None:
-    for key in ("depth_corrupt_fraction", "depth_invalid_fraction"):
-        value = (trial.sync.get("camera") or {}).get(key, trial.sync.get(key))
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            return 100.0 * float(value)
+    # sync.json holds no depth statistics: only a frames.parquet column may carry them
     for column in ("depth_invalid_frac", "depth_corrupt_frac", "depth_invalid_fraction"):
         if column in trial.frames.columns:
             return 100.0 * float(np.nanmean(trial.frames[column].to_numpy(np.float64)))
@@ -745,16 +724,15 @@ def pooled_clock(ev: AcquisitionEvidence) -> list[Finding]:
     for trial_id, sync in ev.syncs.items():
         for note in acquisition_notes(sync):
             carriers.setdefault(note, []).append(trial_id)
-        pooled = _dict(_dict(sync.get("evidence")).get("pooled"))
-        if pooled:
-            digest = str(sync.get("pooled_digest"))
+        pooled = None if sync.evidence is None else sync.evidence.pooled
+        if pooled is not None:
             pool = pools.setdefault(
-                digest,
+                str(sync.pooled_digest),
                 {
-                    "pooled_digest": sync.get("pooled_digest"),
-                    "latency_ms": pooled.get("latency_ms"),
-                    "latency_source": pooled.get("latency_source"),
-                    "anchors_trusted": pooled.get("anchors_trusted"),
+                    "pooled_digest": sync.pooled_digest,
+                    "latency_ms": pooled.latency_ms,
+                    "latency_source": pooled.latency_source,
+                    "anchors_trusted": pooled.anchors_trusted,
                     "trials": 0,
                 },
             )

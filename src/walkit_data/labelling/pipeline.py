@@ -38,6 +38,7 @@ from walkit_data.contracts import (
     XSENS_FILE,
 )
 from walkit_data.errors import InputMissingError, WalkitError, storage_error
+from walkit_data.formats.synced import SyncRecord
 from walkit_data.labelling import checks, intervals, qc, report
 from walkit_data.labelling.corrections import apply_review, misfit_findings, review_record
 from walkit_data.labelling.errors import LabellingError
@@ -299,7 +300,7 @@ def _record(
     trial: SyncedTrial, labels: TrialLabels, findings: list[Finding], task: _Task
 ) -> dict[str, Any]:
     by = {f.check: f for f in findings}
-    schedule = trial.sync.get("schedule") or {}
+    schedule = trial.sync.schedule
     t0 = int(trial.frames["t_ns"].iloc[0])
 
     def rel(x: int | None, ref: int) -> float | None:
@@ -330,9 +331,9 @@ def _record(
         "trial_id": f"{trial.subject}/{trial.trial}",
         "subject": trial.subject,
         "trial": trial.trial,
-        "circuit": schedule.get("circuit"),
-        "direction": schedule.get("direction") or labels.direction,
-        "speed_mps": schedule.get("speed_mps"),
+        "circuit": None if schedule is None else schedule.circuit,
+        "direction": (None if schedule is None else schedule.direction) or labels.direction,
+        "speed_mps": None if schedule is None else schedule.speed_mps,
         "verdict": qc.trial_verdict(findings),
         "flags": ", ".join(f.check for f in findings if f.verdict != qc.PASS),
         "flag_items": [(f.check, f.verdict) for f in findings if f.verdict != qc.PASS],
@@ -541,12 +542,12 @@ def _label_trials(
     )
 
 
-def _syncs(trial_dirs: list[Path]) -> dict[str, dict[str, Any]]:
+def _syncs(trial_dirs: list[Path]) -> dict[str, SyncRecord]:
     """Each listed trial's sync.json, by trial id: the acquisition checks' evidence.
 
     One that cannot be read is left out: its trial already failed with the reason.
     """
-    syncs: dict[str, dict[str, Any]] = {}
+    syncs: dict[str, SyncRecord] = {}
     for d in trial_dirs:
         try:
             syncs[f"{d.parent.name}/{d.name}"] = read_sync_json(d)

@@ -12,6 +12,7 @@ from typing import Any
 import pandas as pd
 
 from walkit_data.config_keys import check_keys
+from walkit_data.formats.synced import SyncRecord
 from walkit_data.labelling import checks
 from walkit_data.labelling.errors import ThresholdsError
 from walkit_data.labelling.findings import (
@@ -183,7 +184,7 @@ def check_trial(
     return checks.run_trial_checks(checks.TrialEvidence(trial, labels, th, depth_pct))
 
 
-def check_acquisition(syncs: dict[str, dict[str, Any]], th: Thresholds) -> list[Finding]:
+def check_acquisition(syncs: dict[str, SyncRecord], th: Thresholds) -> list[Finding]:
     """Run every ACQUISITION check of the registry over the trials' sync.json.
 
     Args:

@@ -4,8 +4,8 @@ given as labelling's."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
+from walkit_data.formats.synced import SyncRecord
 from walkit_data.labelling.errors import LabellingError
 from walkit_data.sync.files import SyncedFileError, SyncedTrial
 from walkit_data.sync.files import read_sync_json as _read_sync_json
@@ -14,11 +14,12 @@ from walkit_data.sync.files import read_synced_trial as _read_synced_trial
 __all__ = ["SyncedTrial", "read_sync_json", "read_synced_trial"]
 
 
-def read_sync_json(trial_dir: Path) -> dict[str, Any]:
+def read_sync_json(trial_dir: Path) -> SyncRecord:
     """sync.json of one synced trial folder.
 
     Raises:
-        LabellingError: it is missing, unreadable or not a JSON object.
+        LabellingError: it is missing, unreadable, not a JSON object or holds a key of the
+            wrong type.
     """
     try:
         return _read_sync_json(Path(trial_dir))

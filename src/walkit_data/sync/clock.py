@@ -41,6 +41,13 @@ import numpy as np
 import numpy.typing as npt
 
 from walkit_data.contracts import NS_PER_MS, NS_PER_S
+from walkit_data.formats.json_fields import JsonObject
+from walkit_data.formats.synced import (
+    ClockEvidence,
+    MotionFit,
+    PooledClockRecord,
+    StartResiduals,
+)
 from walkit_data.sync.errors import ClockError
 
 FloatArray = npt.NDArray[np.float64]
@@ -90,20 +97,7 @@ class ClockModel:
         return np.int64(self.xsens_start_ns) + offsets  # int64 sum: float64 loses ~256 ns here
 
 
-@dataclass(frozen=True)
-class MotionFit:
-    """The motion evidence of one trial: walker time `t_ref_ns` matches Xsens time `s_ref`.
-
-    With follow lag f and drift ppm: `start + s_ref / (1 + ppm 1e-6) - f = t_ref_ns`.
-    """
-
-    t_ref_ns: float
-    s_ref: float
-    sigma_ns: float
-    fit_quality: float  # 1 - residual / signal energy in the fine window
-    coarse_correlation: float  # speed correlation at the coarse peak
-    window_s: tuple[float, float]  # Xsens own-time window of the fine fit
-    samples: int
+# MotionFit is sync.json's `evidence.motion` record (walkit_data.formats.synced).
 
 
 @dataclass
@@ -157,7 +151,7 @@ class ClockSolution:
     method: str
     start_sd_ms: float
     ppm_sd: float
-    evidence: dict[str, Any]
+    evidence: ClockEvidence  # sync.json `evidence`
     warnings: list[str]
 
 
@@ -432,17 +426,21 @@ class PooledClock:
     follow_lag_default_s: float
     notes: list[str]
 
-    def to_json(self) -> dict[str, Any]:
-        """For sync.json."""
-        return {
-            "latency_ms": None if self.latency_ns is None else self.latency_ns / NS_PER_MS,
-            "latency_source": self.latency_source,
-            "latency_sd_ms": self.latency_sd_ns / NS_PER_MS,
-            "anchors_trusted": self.anchors_trusted,
-            "follow_lag_ms": {k: v * 1e3 for k, v in sorted(self.follow_lag_s.items())},
-            "follow_lag_default_ms": self.follow_lag_default_s * 1e3,
-            "notes": self.notes,
-        }
+    def record(self) -> PooledClockRecord:
+        """For sync.json `evidence.pooled` (in ms)."""
+        return PooledClockRecord(
+            latency_ms=None if self.latency_ns is None else self.latency_ns / NS_PER_MS,
+            latency_source=self.latency_source,
+            latency_sd_ms=self.latency_sd_ns / NS_PER_MS,
+            anchors_trusted=self.anchors_trusted,
+            follow_lag_ms={k: v * 1e3 for k, v in sorted(self.follow_lag_s.items())},
+            follow_lag_default_ms=self.follow_lag_default_s * 1e3,
+            notes=tuple(self.notes),
+        )
+
+    def to_json(self) -> JsonObject:
+        """`record` as JSON (the sync summary's)."""
+        return self.record().to_json()
 
 
 def _anchor_ns(evidence: TrialEvidence) -> float | None:
@@ -660,29 +658,29 @@ def solve_trial(evidence: TrialEvidence, pooled: PooledClock) -> ClockSolution:
         xsens_start_ns=exact if exact is not None else round(start), xsens_clock_ppm=float(ppm)
     )
     anchor, trigger_start, motion_start = starts.anchor, starts.trigger, starts.motion
-    evidence_json: dict[str, Any] = {
-        "trigger_start_ns": evidence.trigger_start_ns,
-        "trigger_stop_ns": evidence.trigger_stop_ns,
-        "rec_date_ms": evidence.rec_date_ms,
-        "anchor_used": bool(starts.anchor_ok),
-        "trigger_based_start_ns": None if trigger_start is None else round(trigger_start),
-        "motion_based_start_ns": None if motion_start is None else round(motion_start),
-        "motion": None if motion is None else asdict(motion),
-        "follow_lag_ms": follow * 1e3,
-        "residuals_ms": _residuals_ms(anchor, trigger_start, motion_start, start),
-        "ppm_from_motion": ppm_motion,
-        "ppm_stop_bounds": stop_bounds,
-        "start_sd_ms": start_sd / NS_PER_MS,
-        "ppm_sd": ppm_sd,
-        "pooled": pooled.to_json(),
-        "notes": list(evidence.notes),
-    }
+    clock_evidence = ClockEvidence(
+        trigger_start_ns=evidence.trigger_start_ns,
+        trigger_stop_ns=evidence.trigger_stop_ns,
+        rec_date_ms=evidence.rec_date_ms,
+        anchor_used=bool(starts.anchor_ok),
+        trigger_based_start_ns=None if trigger_start is None else round(trigger_start),
+        motion_based_start_ns=None if motion_start is None else round(motion_start),
+        motion=motion,
+        follow_lag_ms=follow * 1e3,
+        residuals_ms=_residuals_ms(anchor, trigger_start, motion_start, start),
+        ppm_from_motion=ppm_motion,
+        ppm_stop_bounds=stop_bounds,
+        start_sd_ms=start_sd / NS_PER_MS,
+        ppm_sd=ppm_sd,
+        pooled=pooled.record(),
+        notes=tuple(evidence.notes),
+    )
     return ClockSolution(
         model=model,
         method=method,
         start_sd_ms=start_sd / NS_PER_MS,
         ppm_sd=ppm_sd,
-        evidence=evidence_json,
+        evidence=clock_evidence,
         warnings=warnings + list(pooled.notes),
     )
 
@@ -776,18 +774,16 @@ def _choose_start(
 
 def _residuals_ms(
     anchor: float | None, trigger_start: float | None, motion_start: float | None, start: float
-) -> dict[str, float | None]:
+) -> StartResiduals:
     """How far apart the sources of the start are (sync.json evidence.residuals_ms)."""
-    return {
-        "anchor_minus_trigger_based": (
+    return StartResiduals(
+        anchor_minus_trigger_based=(
             None
             if anchor is None or trigger_start is None
             else (anchor - trigger_start) / NS_PER_MS
         ),
-        "motion_minus_start": (
-            None if motion_start is None else (motion_start - start) / NS_PER_MS
-        ),
-        "anchor_minus_motion_based": (
+        motion_minus_start=(None if motion_start is None else (motion_start - start) / NS_PER_MS),
+        anchor_minus_motion_based=(
             None if anchor is None or motion_start is None else (anchor - motion_start) / NS_PER_MS
         ),
-    }
+    )

@@ -48,6 +48,8 @@ import numpy.typing as npt
 
 from walkit_data.config_keys import check_keys, nearest_key
 from walkit_data.contracts import NS_PER_MS, NS_PER_S
+from walkit_data.formats.json_fields import Fields
+from walkit_data.formats.synced import ConsistencyCheck
 from walkit_data.sync.clock import DEFAULT_FOLLOW_LAG_S, TrialEvidence
 from walkit_data.sync.errors import SyncError
 
@@ -776,7 +778,7 @@ def check_trial(
 
 def section(
     trial_verdicts: Sequence[Mapping[str, Any]], recording_date: Mapping[str, Any] | None
-) -> dict[str, Any]:
+) -> dict[str, ConsistencyCheck]:
     """sync.json `consistency`: check name -> status, message, waiver, evidence, limits.
 
     Args:
@@ -787,20 +789,21 @@ def section(
                for v in trial_verdicts}  # fmt: skip
     if recording_date is not None:
         records["recording_date"] = dict(recording_date)
-    out: dict[str, Any] = {}
+    out: dict[str, ConsistencyCheck] = {}
     for name in CHECK_NAMES:
         if name in records:
-            out[name] = {**records[name], "limits": LIMITS.of(_BY_NAME[name].limits)}
+            found = {**records[name], "limits": LIMITS.of(_BY_NAME[name].limits)}
+            out[name] = ConsistencyCheck.read(Fields(found, where=f"consistency.{name}."))
     return out
 
 
-def waiver_warnings(consistency: Mapping[str, Mapping[str, Any]]) -> list[str]:
+def waiver_warnings(consistency: Mapping[str, ConsistencyCheck]) -> list[str]:
     """A warning per waived contradiction (the QC report shows sync's warnings)."""
     return [
-        f"consistency check {name} waived by acquisition.toml [sync.waive]: {record['waiver']} "
-        f"(it found: {record['message']})"
+        f"consistency check {name} waived by acquisition.toml [sync.waive]: {record.waiver} "
+        f"(it found: {record.message})"
         for name, record in consistency.items()
-        if record.get("status") == Status.WAIVED
+        if record.status == Status.WAIVED
     ]
 
 

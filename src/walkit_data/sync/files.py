@@ -10,10 +10,9 @@ row refers to are read with `sync.frames.FrameReader`; review.json with
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final
+from typing import Final
 
 import pandas as pd
 
@@ -21,10 +20,11 @@ from walkit_data.contracts import (
     CONTACT_COLUMNS,
     EVENTS_FILE,
     FRAMES_FILE,
-    SYNC_FILE,
     XSENS_FILE,
 )
 from walkit_data.errors import WalkitError
+from walkit_data.formats import synced
+from walkit_data.formats.synced import SyncRecord
 from walkit_data.sync.index import ListedTrial, read_synced_index
 
 __all__ = [
@@ -43,7 +43,7 @@ __all__ = [
     "trial_name",
 ]
 
-SYNC_COMMAND: Final = "walkit-data sync"
+SYNC_COMMAND: Final = synced.WRITTEN_BY
 FRAMES_NEEDED: Final[tuple[str, ...]] = ("frame_index", "t_ns", "v_ref", "w_ref")
 EVENTS_NEEDED: Final[tuple[str, ...]] = ("source", "kind", "t_ns", "value")
 XSENS_NEEDED: Final[tuple[str, ...]] = ("t_ns", *CONTACT_COLUMNS)
@@ -90,23 +90,16 @@ def read_checked_parquet(
     return frame
 
 
-def read_sync_json(trial_dir: Path) -> dict[str, Any]:
-    """A trial's sync.json as a JSON object.
+def read_sync_json(trial_dir: Path) -> SyncRecord:
+    """A trial's sync.json (`walkit_data.formats.synced`).
 
     Raises:
-        SyncedFileError: missing, unreadable, not JSON or not an object.
+        SyncedFileError: missing, unreadable, not a JSON object, or a key of the wrong type.
     """
-    path = trial_dir / SYNC_FILE
-    name = trial_name(trial_dir)
-    if not path.is_file():
-        raise SyncedFileError(f"missing (run `{SYNC_COMMAND}`)", path=path, trial=name)
     try:
-        sync = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise SyncedFileError(f"unreadable JSON: {exc}", path=path, trial=name) from exc
-    if not isinstance(sync, dict):
-        raise SyncedFileError("not a JSON object", path=path, trial=name)
-    return sync
+        return synced.load(trial_dir)
+    except synced.FormatError as exc:
+        raise SyncedFileError(exc.reason, path=exc.path, trial=exc.trial) from exc
 
 
 def read_frames(trial_dir: Path, needed: tuple[str, ...] = FRAMES_NEEDED) -> pd.DataFrame:
@@ -133,7 +126,7 @@ class SyncedTrial:
     frames: pd.DataFrame
     events: pd.DataFrame
     xsens: pd.DataFrame | None  # None when the trial has no Xsens recording
-    sync: dict[str, Any]
+    sync: SyncRecord
 
     @property
     def name(self) -> str:
@@ -141,9 +134,8 @@ class SyncedTrial:
 
     @property
     def direction(self) -> str | None:
-        schedule = self.sync.get("schedule") or {}
-        direction = schedule.get("direction")
-        return str(direction) if direction in ("right", "left") else None
+        direction = None if self.sync.schedule is None else self.sync.schedule.direction
+        return direction if direction in ("right", "left") else None
 
 
 def _by_time(table: pd.DataFrame) -> pd.DataFrame:
@@ -173,14 +165,14 @@ def read_synced_trial(trial_dir: Path) -> SyncedTrial:
     # sync.json holds an Xsens clock model when sync aligned one: its samples are then required,
     # not silently replaced by the JOY/VEL fallback labels.
     xsens: pd.DataFrame | None = None
-    if sync.get("xsens_start_ns") is not None or xsens_path.is_file():
+    if sync.xsens_start_ns is not None or xsens_path.is_file():
         xsens = _by_time(read_checked_parquet(xsens_path, XSENS_NEEDED, name))
     if len(frames) == 0:
         raise SyncedFileError("holds no camera frame", path=trial_dir / FRAMES_FILE, trial=name)
     return SyncedTrial(
         path=trial_dir,
-        subject=str(sync.get("subject") or trial_dir.parent.name),
-        trial=str(sync.get("trial") or trial_dir.name),
+        subject=sync.subject or trial_dir.parent.name,
+        trial=sync.trial or trial_dir.name,
         frames=_by_time(frames),
         events=_by_time(events),
         xsens=xsens,

@@ -8,7 +8,6 @@ as uint8 H x W x 3 in RGB order, depth as uint16 H x W (mm).
 
 from __future__ import annotations
 
-import json
 import os
 from collections import defaultdict
 from collections.abc import Iterator, Sequence
@@ -21,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from walkit_data.contracts import SYNC_FILE
+from walkit_data.formats import synced
 from walkit_data.sync.bags import BagReader
 from walkit_data.sync.errors import ExportError, FrameDecodeError, SyncError
 from walkit_data.sync.export import ZIP_SEPARATOR, read_export_frames
@@ -98,16 +98,7 @@ class FrameReader:
         self.synced_trial = Path(synced_trial)
         self.trial = f"{self.synced_trial.parent.name}/{self.synced_trial.name}"
         if raw_trial is None:
-            sync_path = self.synced_trial / SYNC_FILE
-            try:
-                sync = json.loads(sync_path.read_text(encoding="utf-8"))
-                raw_trial = str(sync["raw_trial"])
-            except (OSError, ValueError, KeyError) as exc:
-                raise SyncError(
-                    "cannot find the raw trial: sync.json missing or without raw_trial",
-                    path=sync_path,
-                    trial=self.trial,
-                ) from exc
+            raw_trial = self._raw_trial_of_sync_json()
         text = str(raw_trial)
         archive, sep, inner = text.partition(ZIP_SEPARATOR)
         base = Path(archive)
@@ -117,6 +108,25 @@ class FrameReader:
         self.location = f"{base}{sep}{inner}" if sep else str(base)
         self.raw_trial = base
         self._open = False
+
+    def _raw_trial_of_sync_json(self) -> str:
+        """sync.json's `raw_trial`.
+
+        Raises:
+            SyncError: sync.json is missing, unreadable or without raw_trial.
+        """
+        unknown = SyncError(
+            "cannot find the raw trial: sync.json missing or without raw_trial",
+            path=self.synced_trial / SYNC_FILE,
+            trial=self.trial,
+        )
+        try:
+            raw_trial = synced.load(self.synced_trial).raw_trial
+        except synced.FormatError as exc:
+            raise unknown from exc
+        if raw_trial is None:
+            raise unknown
+        return raw_trial
 
     def __enter__(self) -> FrameReader:
         if not self.raw_trial.exists():

@@ -22,10 +22,11 @@ Both are recorded in sync.json `guards`.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 from walkit_data.contracts import NS_PER_S
+from walkit_data.formats.synced import DurationCheck, GuardsRecord
 from walkit_data.sync.clock import ClockSolution, TrialEvidence, stop_bounds_ppm
 from walkit_data.sync.errors import GuardError
 
@@ -52,22 +53,7 @@ class GuardOptions:
         )
 
 
-@dataclass(frozen=True)
-class DurationCheck:
-    """The recording's length against the trial's, and what the guard made of it."""
-
-    xsens_s: float
-    reference: str  # which span it was compared with
-    reference_s: float
-    mismatch_s: float  # xsens - reference
-    allowance_s: float
-    one_sided: bool  # truncated recording: only a too long one counts
-    within: bool
-    accepted_by_option: bool
-
-    def to_json(self) -> dict[str, Any]:
-        """For sync.json `guards.duration`."""
-        return asdict(self)
+# DurationCheck is sync.json's `guards.duration` record (walkit_data.formats.synced).
 
 
 def _seconds(value: float) -> str:
@@ -185,19 +171,19 @@ def check_drift(evidence: TrialEvidence, solution: ClockSolution, options: Guard
 
 
 def report(
-    options: GuardOptions, duration: dict[str, Any] | None, solution: ClockSolution
-) -> dict[str, Any]:
+    options: GuardOptions, duration: DurationCheck | None, solution: ClockSolution
+) -> GuardsRecord:
     """sync.json `guards`: the limits in force and what each guard measured.
 
     Args:
         options: the limits.
-        duration: `DurationCheck.to_json()` from the read pass, None when nothing compared.
+        duration: the read pass's length check, None when nothing compared.
         solution: the trial's clock.
     """
-    return {
-        "max_drift_ppm": options.max_drift_ppm,
-        "allow_duration_mismatch": options.allow_duration_mismatch,
-        "drift_ppm": solution.model.xsens_clock_ppm,
-        "drift_accepted_by_option": abs(solution.model.xsens_clock_ppm) > MAX_DRIFT_PPM,
-        "duration": duration,
-    }
+    return GuardsRecord(
+        max_drift_ppm=options.max_drift_ppm,
+        allow_duration_mismatch=options.allow_duration_mismatch,
+        drift_ppm=solution.model.xsens_clock_ppm,
+        drift_accepted_by_option=abs(solution.model.xsens_clock_ppm) > MAX_DRIFT_PPM,
+        duration=duration,
+    )

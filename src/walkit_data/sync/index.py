@@ -8,7 +8,6 @@ by hand or by an older sync) falls back to the folders named exactly `S<digits>/
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from dataclasses import dataclass
@@ -19,6 +18,8 @@ import pandas as pd
 
 from walkit_data.contracts import INDEX_FILE, SYNC_FILE
 from walkit_data.errors import InputMissingError
+from walkit_data.formats import synced as sync_json
+from walkit_data.formats.synced import FormatError, ScheduleRow
 from walkit_data.sync.errors import SyncError
 
 SUBJECT_NAME = re.compile(r"S\d+")
@@ -129,24 +130,28 @@ def _from_folders(synced: Path) -> list[ListedTrial]:
         for trial in subject.iterdir():
             if not (trial.is_dir() and TRIAL_NAME.fullmatch(trial.name)):
                 continue
-            schedule: dict[str, Any] = {}
-            try:
-                sync = json.loads((trial / SYNC_FILE).read_text(encoding="utf-8"))
-                schedule = dict(sync.get("schedule") or {}) if isinstance(sync, dict) else {}
-            except (OSError, ValueError, TypeError):
-                pass  # the stage reading the trial reports its sync.json
+            schedule = _schedule_of(trial)
             found.append(
                 ListedTrial(
                     subject.name,
                     trial.name,
                     trial,
                     "ok",
-                    circuit=_text(schedule.get("circuit")),
-                    direction=_text(schedule.get("direction")),
-                    speed_mps=_speed(schedule.get("speed_mps")),
+                    circuit=None if schedule is None else schedule.circuit,
+                    direction=None if schedule is None else schedule.direction,
+                    speed_mps=None if schedule is None else _speed(schedule.speed_mps),
                 )
             )
     return _sorted(found)
+
+
+def _schedule_of(trial: Path) -> ScheduleRow | None:
+    """The schedule row sync.json records; None where it cannot be read (the stage reading the
+    trial reports its sync.json)."""
+    try:
+        return sync_json.load(trial).schedule
+    except FormatError:
+        return None
 
 
 def _sorted(trials: Any) -> list[ListedTrial]:

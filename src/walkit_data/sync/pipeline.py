@@ -40,6 +40,8 @@ from walkit_data.atomic import (
 )
 from walkit_data.contracts import NS_PER_S, SCHEMA_VERSION
 from walkit_data.errors import InputMissingError, WalkitError
+from walkit_data.formats import synced
+from walkit_data.formats.json_fields import Fields, FormatError
 from walkit_data.ownership import Stage, own_output
 from walkit_data.parallel import Outcome, run_all
 from walkit_data.protocols import TrialSpec, load_protocol
@@ -552,7 +554,7 @@ def _trial_evidence(
 
 def _check_recording(
     evidence: TrialEvidence, guard_options: guards.GuardOptions, warnings: list[str]
-) -> guards.DurationCheck | None:
+) -> synced.DurationCheck | None:
     """Refuse a recording that is not the trial's (its length, its stop edge); the length check.
 
     Raises:
@@ -692,23 +694,26 @@ def finish_trial(item: FinishJob) -> str:
         _write_parquet(columns.for_queries(frames, *keys), tmp / contracts.FRAMES_FILE)
         _write_parquet(columns.for_queries(events.to_arrow(), *keys), tmp / contracts.EVENTS_FILE)
         _write_parquet(columns.for_queries(on_clock.xsens, *keys), tmp / contracts.XSENS_FILE)
-        text = json.dumps(sync, indent=2, default=_json_default) + "\n"
-        (tmp / contracts.SYNC_FILE).write_text(text, encoding="utf-8")
+        synced.dump(sync, tmp)
     return "synced"
 
 
-def _final_matches(item: FinishJob, payload: dict[str, Any], checks: dict[str, Any]) -> bool:
+def _final_matches(
+    item: FinishJob, payload: dict[str, Any], checks: dict[str, synced.ConsistencyCheck]
+) -> bool:
     """Whether the final folder was written from these inputs, pooled constants and consistency
     verdicts (whole)."""
     job = item.job
     final = job.final_dir
-    existing = _read_json(final / contracts.SYNC_FILE)
+    try:
+        existing = synced.load(final)
+    except FormatError:  # none yet, or not one this sync can read: written again
+        return False
     return (
         not job.force
-        and existing is not None
-        and existing.get("inputs") == payload["inputs"]
-        and existing.get("pooled_digest") == item.pooled_digest
-        and existing.get("consistency") == checks
+        and existing.inputs == payload["inputs"]
+        and existing.pooled_digest == item.pooled_digest
+        and existing.consistency == checks
         and all(
             (final / name).exists()
             for name in (contracts.FRAMES_FILE, contracts.EVENTS_FILE, contracts.XSENS_FILE)
@@ -775,47 +780,53 @@ def _sync_json(
     solution: ClockSolution,
     guard_options: guards.GuardOptions,
     warnings: list[str],
-    checks: dict[str, Any],
-) -> dict[str, Any]:
-    """sync.json of one trial (internals.md)."""
+    checks: dict[str, synced.ConsistencyCheck],
+) -> synced.SyncRecord:
+    """sync.json of one trial (internals.md), from the trial cache and the solved clock."""
     job = item.job
     model = solution.model
-    camera = payload["camera"]
-    primary = camera.get("rgb") or camera.get("depth") or {}
-    return {
-        "schema_version": SCHEMA_VERSION,
-        "subject": job.subject,
-        "trial": job.trial,
-        "raw_trial": payload.get("raw_trial", job.raw_trial_ref()),
-        "source": {"subject": job.source.names.subject, "trial": job.source.names.trial},
-        "inputs": payload["inputs"],
-        "pooled_digest": item.pooled_digest,
-        "xsens_start_ns": model.xsens_start_ns,
-        "xsens_clock_ppm": model.xsens_clock_ppm,
-        "method": solution.method,
-        "uncertainty": {"start_sd_ms": solution.start_sd_ms, "ppm_sd": solution.ppm_sd},
-        "evidence": solution.evidence,
-        "camera": {
-            "nominal_rate_hz": primary.get("nominal_rate_hz"),
-            "effective_rate_hz": primary.get("effective_rate_hz"),
-            "dropped_frames": primary.get("dropped_frames", []),
-            "duplicated_frames": primary.get("duplicated_frames", {}),
-            "non_monotonic": primary.get("non_monotonic", []),
-            "streams": camera,
-            "topics": payload["camera_topics"],
-            "msgtypes": payload["camera_msgtypes"],
-        },
-        "xsens": payload["xsens"],
-        "bag": payload["bag"],
-        "message_counts": payload["message_counts"],
-        "warnings": warnings,
-        "guards": guards.report(guard_options, payload.get("duration_check"), solution),
-        "schedule": job.spec,
-        "consistency": checks,
-        # how each lab text file was read: its encoding, line ends, separator and decimal mark
-        "text_formats": {**payload.get("text_formats", {}), **job.text_formats},
-        **({"missing_values": payload["missing_values"]} if "missing_values" in payload else {}),
+    cache = Fields(payload, path=job.cache_dir / _EVIDENCE, trial=job.key)
+    text_formats = {
+        **cache.by_name("text_formats", synced.TextFileFormat.read),
+        **Fields({"text_formats": job.text_formats}).by_name(
+            "text_formats", synced.TextFileFormat.read
+        ),
     }
+    return synced.SyncRecord(
+        schema_version=SCHEMA_VERSION,
+        subject=job.subject,
+        trial=job.trial,
+        raw_trial=payload.get("raw_trial", job.raw_trial_ref()),
+        source=synced.RawNames(job.source.names.subject, job.source.names.trial),
+        inputs=payload["inputs"],
+        pooled_digest=item.pooled_digest,
+        xsens_start_ns=model.xsens_start_ns,
+        xsens_clock_ppm=model.xsens_clock_ppm,
+        method=solution.method,
+        uncertainty=synced.ClockUncertainty(solution.start_sd_ms, solution.ppm_sd),
+        evidence=solution.evidence,
+        camera=synced.CameraHealth.of_streams(
+            cache.by_name("camera", synced.CameraStreamHealth.read),
+            topics=cache.string_map("camera_topics"),
+            msgtypes=cache.string_map("camera_msgtypes"),
+        ),
+        xsens=cache.record("xsens", synced.XsensRecording.read),
+        bag=cache.record("bag", synced.WalkerBag.read),
+        message_counts=cache.integer_map("message_counts"),
+        warnings=tuple(warnings),
+        guards=guards.report(
+            guard_options, cache.record("duration_check", synced.DurationCheck.read), solution
+        ),
+        schedule=None if job.spec is None else synced.ScheduleRow.read(Fields(job.spec)),
+        consistency=checks,
+        # how each lab text file was read: its encoding, line ends, separator and decimal mark
+        text_formats=text_formats,
+        missing_values=(
+            cache.records("missing_values", synced.MissingValuesRecord.read)
+            if cache.has("missing_values")
+            else None
+        ),
+    )
 
 
 def _write_parquet(table: pa.Table, path: Path) -> None:
