@@ -47,6 +47,8 @@ from walkit_data.exports.common import (
     require,
     source_digest,
 )
+from walkit_data.formats import reports as qc_report
+from walkit_data.formats.reports import QcFinding
 from walkit_data.ownership import Stage, own_output
 from walkit_data.parallel import run_all
 from walkit_data.sync.files import ListedTrial, read_synced_index
@@ -83,7 +85,7 @@ class McapTask:
 
     trial: ListedTrial
     target: Path
-    findings: tuple[dict[str, Any], ...] | None  # label-qc's findings, when --reports is given
+    findings: tuple[QcFinding, ...] | None  # label-qc's findings, when --reports is given
     qc_digest: str
     hfov_deg: float
     force: bool
@@ -274,35 +276,21 @@ def intrinsics(width: int, height: int, hfov_deg: float) -> list[float]:
 # --- the command ---------------------------------------------------------------------------------
 
 
-def read_findings(reports: Path) -> tuple[dict[str, tuple[dict[str, Any], ...]], str]:
+def read_findings(reports: Path) -> tuple[dict[str, tuple[QcFinding, ...]], str]:
     """label-qc's findings per trial ("S01/T01") from reports/qc.json, and the file's digest.
 
     Raises:
         InputMissingError: reports/qc.json does not exist.
         ExportFailedError: it is unreadable or not label-qc's shape.
     """
-    import hashlib
-
-    path = Path(reports) / "qc.json"
+    path = Path(reports) / qc_report.QC_FILE
     if not path.is_file():
         raise InputMissingError("qc.json not found: run `walkit-data label-qc` first", path=path)
     try:
-        raw = path.read_bytes()
-        payload = json.loads(raw)
-        findings = {
-            f"{entry['subject']}/{entry['trial']}": tuple(
-                {
-                    "check": str(item["check"]),
-                    "verdict": str(item["verdict"]),
-                    "message": str(item.get("message", "")),
-                }
-                for item in entry.get("findings", [])
-            )
-            for entry in payload["trials"]
-        }
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ExportFailedError(f"not label-qc's report ({exc})", path=path) from exc
-    return findings, hashlib.sha256(raw).hexdigest()
+        report, digest = qc_report.load_with_digest(Path(reports))
+    except qc_report.FormatError as exc:
+        raise ExportFailedError(f"not label-qc's report ({exc.reason})", path=path) from exc
+    return {trial.name: trial.findings for trial in report.trials}, digest
 
 
 def export_mcap(
@@ -531,8 +519,8 @@ def _write(
                 start_ns,
                 {
                     "timestamp": _stamp(start_ns),
-                    "level": LOG_LEVELS.get(finding["verdict"], 0),
-                    "message": f"{finding['verdict']} {finding['check']}: {finding['message']}",
+                    "level": LOG_LEVELS.get(finding.verdict, 0),
+                    "message": f"{finding.verdict} {finding.check}: {finding.message}",
                     "name": "label-qc",
                     "file": "qc.json",
                     "line": 0,

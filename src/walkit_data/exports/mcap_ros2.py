@@ -247,8 +247,8 @@ def write_ros2(
     _write_contacts(channels, trial, frames)
     _write_transitions(channels, trial)
     for finding in task.findings or ():
-        text = f"{finding['verdict']} {finding['check']}: {finding['message']}"
-        level = LOG_LEVELS.get(finding["verdict"], LOG_INFO)
+        text = f"{finding.verdict} {finding.check}: {finding.message}"
+        level = LOG_LEVELS.get(finding.verdict, LOG_INFO)
         channels.publish(
             TOPIC_QC, start_ns, channels.log(start_ns, level, "label-qc", text, "qc.json", 0)
         )

@@ -219,6 +219,11 @@ class Fields:
             for i, item in enumerate(items)
         )
 
+    def json_objects(self, key: str) -> tuple[JsonObject, ...]:
+        """An array of objects kept as JSON (not read field by field); () when absent or null."""
+        items = self._items(key, "objects", _is_object) or ()
+        return tuple(cast(JsonObject, dict(item)) for item in items)
+
     def records(self, key: str, read: Callable[[Fields], T]) -> tuple[T, ...]:
         """An array of objects, each read by `read`; () when absent or null."""
         return tuple(read(item) for item in self.objects(key))

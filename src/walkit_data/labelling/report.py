@@ -13,8 +13,18 @@ from pathlib import Path
 from typing import Any
 
 from walkit_data import palette
-from walkit_data.atomic import write_json, write_text
+from walkit_data.atomic import write_text
 from walkit_data.contracts import SCHEMA_VERSION
+from walkit_data.formats import reports
+from walkit_data.formats.json_fields import Fields
+from walkit_data.formats.reports import (
+    AcquisitionFindings,
+    QcCheck,
+    QcFinding,
+    QcOptions,
+    QcReport,
+    QcTrial,
+)
 
 VERDICT_COLOURS = {"PASS": "#2e7d32", "WARN": "#ef8f00", "FAIL": "#c62828"}
 
@@ -442,34 +452,40 @@ def write_qc_json(
     Returns:
         The path written.
     """
-    payload = {
-        "schema_version": SCHEMA_VERSION,
-        **meta,
-        "verdicts": dict(Counter(r["row"]["verdict"] for r in records)),
-        "acquisition": {
-            "verdict": _worst([str(f["verdict"]) for f in acquisition]),
-            "findings": list(acquisition),
-        },
-        "trials": [
-            {
-                "subject": r["row"]["subject"],
-                "trial": r["row"]["trial"],
-                "circuit": r["row"].get("circuit"),
-                "direction": r["row"].get("direction"),
-                "speed_mps": r["row"].get("speed_mps"),
-                "verdict": r["row"]["verdict"],
-                "page": r["row"].get("page"),
-                "transitions": r.get("transitions", []),
-                "findings": r.get("findings", []),
-                "review": r.get("review", {"status": None}),
-                **({"state": r["row"]["state"]} if r["row"].get("state") else {}),
-            }
-            for r in records
-        ],
-    }
-    path = out / "qc.json"
-    write_json(path, payload)
-    return path
+    report = QcReport(
+        schema_version=SCHEMA_VERSION,
+        synced=meta["synced"],
+        thresholds=meta["thresholds"],
+        threshold_values=meta["threshold_values"],
+        parameters=meta["parameters"],
+        options=QcOptions(**meta["options"]),
+        checks=tuple(QcCheck.read(Fields(check)) for check in meta["checks"]),
+        verdicts=dict(Counter(r["row"]["verdict"] for r in records)),
+        acquisition=AcquisitionFindings(
+            verdict=_worst([str(f["verdict"]) for f in acquisition]),
+            findings=tuple(QcFinding.read(Fields(f)) for f in acquisition),
+        ),
+        trials=tuple(_qc_trial(r) for r in records),
+    )
+    return reports.dump(report, out)
+
+
+def _qc_trial(record: dict[str, Any]) -> QcTrial:
+    """qc.json's record of a trial, from label-qc's (row, transitions, findings, review)."""
+    row = record["row"]
+    return QcTrial(
+        subject=row["subject"],
+        trial=row["trial"],
+        circuit=row.get("circuit"),
+        direction=row.get("direction"),
+        speed_mps=row.get("speed_mps"),
+        verdict=row["verdict"],
+        page=row.get("page"),
+        transitions=tuple(record.get("transitions", [])),
+        findings=tuple(QcFinding.read(Fields(f)) for f in record.get("findings", [])),
+        review=record.get("review", {"status": None}),
+        state=row["state"] if row.get("state") else None,
+    )
 
 
 def summary_markdown(

@@ -58,6 +58,8 @@ from walkit_data.contracts import (
     TRANSITIONS_FILE,
 )
 from walkit_data.errors import WalkitError
+from walkit_data.formats import reports as qc_report
+from walkit_data.formats.reports import QcTrial
 from walkit_data.labelling.files import read_labels, read_transitions
 from walkit_data.labelling.sources import LabelSource
 from walkit_data.palette import palette_json
@@ -88,7 +90,7 @@ REQUEST_TIMEOUT_S: Final = 60.0  # a client silent this long mid-request is drop
 LINGER_S: Final = 2.0  # after refusing a body: how long its bytes are drained (never parsed)
 LINGER_BYTES: Final = 16 * 1024 * 1024
 STATIC_FILES: Final = frozenset({"review.html", "queue.html", "review.js", "review.css"})
-QC_FILE: Final = "qc.json"
+QC_FILE: Final = qc_report.QC_FILE
 # The queue's order: what a person should look at first; trials a person decided on last.
 STATE_ORDER: Final = {"FAIL": 0, "WARN": 1, "PASS": 2, "-": 3, "REVIEWED": 4, "REJECTED": 5}
 REVIEW_STATES: Final = {"accepted": "REVIEWED", "rejected": "REJECTED"}
@@ -235,19 +237,14 @@ class ReviewSite:
             raise RequestError(HTTPStatus.NOT_FOUND, f"{subject}/{trial} is not a synced trial")
         return path
 
-    def qc_trials(self) -> dict[str, dict[str, Any]]:
+    def qc_trials(self) -> dict[str, QcTrial]:
         """The QC report's per-trial records by "SXX/TYY" (empty without a report)."""
-        if self.reports is None:
+        if self.reports is None or not (self.reports / QC_FILE).is_file():
             return {}
-        path = self.reports / QC_FILE
         try:
-            payload = json.loads(path.read_text(encoding="utf-8"))
-            records = payload["trials"]
-            return {f"{r['subject']}/{r['trial']}": r for r in records if isinstance(r, dict)}
-        except FileNotFoundError:
-            return {}
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise WalkitError(f"not a QC report: {exc}", path=path) from exc
+            return qc_report.load(self.reports).by_trial()
+        except qc_report.FormatError as exc:
+            raise WalkitError(f"not a QC report: {exc.reason}", path=exc.path) from exc
 
     def queue(self) -> list[dict[str, Any]]:
         """Labelled trials in review order: FAIL, WARN, PASS, each with the widest
@@ -264,8 +261,8 @@ class ReviewSite:
                 review = read_review(listed.path)
             except ReviewError as exc:
                 problem = exc.one_line()
-            record = qc.get(listed.name, {})
-            verdict = str(record.get("verdict", "")) or "-"
+            record = qc.get(listed.name)
+            verdict = (None if record is None else record.verdict) or "-"
             rows.append(
                 {
                     "trial": listed.name,
@@ -276,7 +273,7 @@ class ReviewSite:
                     "review_status": review.status if review else None,
                     "corrections": len(review.corrections) if review else 0,
                     "review_problem": problem,
-                    "report_page": f"/reports/{record['page']}" if record.get("page") else None,
+                    "report_page": f"/reports/{record.page}" if record and record.page else None,
                 }
             )
         rows.sort(
@@ -316,7 +313,8 @@ class ReviewSite:
         except ReviewError as exc:
             raise RequestError(HTTPStatus.CONFLICT, exc.one_line()) from exc
         review = review or Review(status="pending", note="", corrections=(), version=0)
-        verdict = str(self.qc_trials().get(name, {}).get("verdict", "-"))
+        record = self.qc_trials().get(name)
+        verdict = "-" if record is None or record.verdict is None else record.verdict
         # The labelling rules' time of each final transition: before its first correction
         # (transitions.parquet holds the corrected time once label-qc applied it).
         first_previous: dict[int, int] = {}
