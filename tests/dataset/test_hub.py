@@ -20,7 +20,7 @@ import pytest
 
 from walkit_data.contracts import CLASS_NAMES
 from walkit_data.dataset.build import build_balanced
-from walkit_data.dataset.files import read_frame_tables
+from walkit_data.dataset.files import read_frame_tables, read_info
 from walkit_data.dataset.hub import plan_split_shards
 from walkit_data.dataset.manifest import verify_dataset
 from walkit_data.decoder.data import read_frames as decoder_read_frames
@@ -442,7 +442,7 @@ def test_card_text_names_only_the_configs_its_front_matter_declares(built, tmp_p
     from walkit_data.dataset.hub import ConfigFiles, balanced_features, card_front_matter
 
     _, out, summary = built
-    info = json.loads((out / "meta/info.json").read_text())
+    info = read_info(out)
     frames = read_frame_tables(out)
     names = [p.relative_to(out).as_posix() for p in sorted((out / "data").glob("*.parquet"))]
     tables = {"transitions": {"train": ["transitions/S01/T01/frames.parquet"]}}  # no untrimmed

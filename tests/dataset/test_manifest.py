@@ -93,7 +93,7 @@ def test_info_of_the_wrong_shape_is_one_line(tmp_path, monkeypatch, capsys, chan
 def test_good_info_reads_back(tmp_path):
     (tmp_path / "meta").mkdir()
     (tmp_path / "meta" / "info.json").write_text(json.dumps(GOOD_INFO))
-    assert read_info(tmp_path) == GOOD_INFO
+    assert read_info(tmp_path).to_json() == GOOD_INFO
 
 
 def test_info_that_is_not_json_names_the_file(tmp_path):

@@ -3,8 +3,8 @@ incomplete file is one error naming the file, the trial and the command that wri
 
 from __future__ import annotations
 
-import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
@@ -101,9 +101,10 @@ def test_the_dataset_reader_names_the_file_and_build_balanced(built, tmp_path):
 
 def test_recorded_speeds_are_checked(built, tmp_path):
     _, out, _ = built
-    info = json.loads((out / "meta/info.json").read_text())
+    info = dataset_files.read_info(out)
     speeds = dataset_files.untrimmed_speeds(out, info)
     assert set(speeds) == {("S02", "T01"), ("S02", "T13")}
-    info["untrimmed"]["speed_mps"] = ["S02/T01"]
+    assert info.untrimmed is not None
+    info = replace(info, untrimmed=replace(info.untrimmed, speed_mps=["S02/T01"]))
     with pytest.raises(DatasetError, match=r"untrimmed\.speed_mps' is a list, expected an object"):
         dataset_files.untrimmed_speeds(out, info)

@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 
 from walkit_data import __version__
-from walkit_data.atomic import write_json, write_parquet
+from walkit_data.atomic import write_parquet
 from walkit_data.contracts import (
     CLASS_NAMES,
     FRAMES_FILE,
@@ -89,6 +89,16 @@ from walkit_data.errors import (
     StorageError,
     WalkitError,
     format_bytes,
+)
+from walkit_data.formats.dataset import (
+    DatasetInfo,
+    DatasetSource,
+    ImageSpec,
+    MaskCounts,
+    SplitCounts,
+    TransitionsInfo,
+    UntrimmedInfo,
+    dump_info,
 )
 from walkit_data.labelling.files import read_labels, read_transitions
 from walkit_data.labelling.intervals import final_bounds
@@ -943,25 +953,18 @@ def _summary(
     )
 
 
-def _image_specs(shapes: dict[str, set[tuple[int, ...]]]) -> dict[str, Any]:
+def _image_specs(shapes: dict[str, set[tuple[int, ...]]]) -> dict[str, ImageSpec]:
     """info.json's images: the shape every written frame has (null when they differ)."""
-    specs: dict[str, Any] = {}
+    specs: dict[str, ImageSpec] = {}
     for kind, dtype, note in (
         ("rgb", "uint8", "8-bit RGB PNG"),
         ("depth", "uint16", "16-bit PNG, millimetres, 0 = no return"),
     ):
         found = sorted(shapes[kind])
-        specs[kind] = {
-            "shape": list(found[0]) if len(found) == 1 else None,
-            "dtype": dtype,
-            "format": note,
-        }
-    depth_shape = specs["depth"]["shape"]
-    specs["mask"] = {
-        "shape": depth_shape,
-        "dtype": "uint8",
-        "format": "8-bit PNG, 255 = person, 0 = background",
-    }
+        specs[kind] = ImageSpec(found[0] if len(found) == 1 else None, dtype, note)
+    specs["mask"] = ImageSpec(
+        specs["depth"].shape, "uint8", "8-bit PNG, 255 = person, 0 = background"
+    )
     return specs
 
 
@@ -1033,71 +1036,90 @@ def _info_document(
     summary: BuildSummary,
     masks: dict[str, Any],
     untrimmed: dict[str, int],
-) -> dict[str, Any]:
+) -> DatasetInfo:
     """meta/info.json."""
-    failures = summary.failed
-    return {
-        "schema_version": SCHEMA_VERSION,
-        "name": "walkit-data balanced frame dataset",
-        "fps": options.fps,
-        "classes": {str(int(action)): action.name for action in Action},
-        "sequence_length": options.sequence_length,
-        "window": options.window,
-        "splits": summary.splits,
-        "total_sequences": summary.sequences,
-        "total_frames": summary.frames,
-        "per_class_frames": summary.per_class,
-        "images": _image_specs(trials.shapes),
-        "masks": masks,
-        "untrimmed": {
-            **untrimmed,
-            "fps": 30.0,
-            "splits": list(options.untrimmed_splits) if options.untrimmed else [],
-            "labels": "final (Xsens-corrected) label; -1 = no label",
-            "trials_list": sorted(
-                f"{prepared[k].source.subject_id}/{prepared[k].source.trial_id}"
-                for k in trials.written
-                if options.keeps_untrimmed(k[0])
-            ),
-            "speed_mps": _untrimmed_speeds(prepared, trials.written, options),
+    return DatasetInfo(
+        schema_version=SCHEMA_VERSION,
+        name="walkit-data balanced frame dataset",
+        fps=options.fps,
+        classes={str(int(action)): action.name for action in Action},
+        sequence_length=options.sequence_length,
+        window=options.window,
+        splits={split: _split_counts(entry) for split, entry in summary.splits.items()},
+        total_sequences=summary.sequences,
+        total_frames=summary.frames,
+        per_class_frames=summary.per_class,
+        images=_image_specs(trials.shapes),
+        masks={
+            name: MaskCounts(tally["frames"], tally["flagged"], tally["reasons"])
+            for name, tally in masks.items()
         },
-        "transitions": {
-            "trials": summary.transition_trials,
-            "spans": trials.transition_spans,
-            "frames": summary.transition_frames,
-            "fps": options.fps,
-            "seconds_around_change": options.transitions_s,
-            "frames_per_split": {
+        untrimmed=UntrimmedInfo(
+            trials=untrimmed["trials"],
+            frames=untrimmed["frames"],
+            fps=30.0,
+            splits=tuple(options.untrimmed_splits) if options.untrimmed else (),
+            labels="final (Xsens-corrected) label; -1 = no label",
+            trials_list=tuple(
+                sorted(
+                    f"{prepared[k].source.subject_id}/{prepared[k].source.trial_id}"
+                    for k in trials.written
+                    if options.keeps_untrimmed(k[0])
+                )
+            ),
+            speed_mps=_untrimmed_speeds(prepared, trials.written, options),
+        ),
+        transitions=TransitionsInfo(
+            trials=summary.transition_trials,
+            spans=trials.transition_spans,
+            frames=summary.transition_frames,
+            fps=options.fps,
+            seconds_around_change=options.transitions_s,
+            frames_per_split={
                 split: trials.transitions_per_split[split] for split in ("train", "val")
             },
-            "labels": "final (Xsens-corrected) label of every frame; sequence_id = span in trial",
-        },
-        "skipped": summary.skipped,
-        "rejected": [
+            labels="final (Xsens-corrected) label of every frame; sequence_id = span in trial",
+        ),
+        skipped=tuple(summary.skipped),
+        rejected=tuple(
             {"trial": f"S{s.subject:02d}/T{s.trial:02d}", "reason": s.reason}
             for s in plan.skipped
             if s.reason.startswith(REJECTED_REASON)
-        ],
-        "failed": failures,
-        "dropped_for_balance": summary.dropped_for_balance,
-        "source": {
-            "synced": synced.name,
-            "index_sha256": sha256_file(synced / INDEX_FILE)
+        ),
+        failed=tuple(summary.failed),
+        dropped_for_balance=tuple(summary.dropped_for_balance),
+        source=DatasetSource(
+            synced=synced.name,
+            index_sha256=sha256_file(synced / INDEX_FILE)
             if (synced / INDEX_FILE).is_file()
             else None,
-            "trials": {
-                f"{p.source.subject_id}/{p.source.trial_id}": p.hashes
+            trials={
+                f"{p.source.subject_id}/{p.source.trial_id}": dict(p.hashes)
                 for _, p in sorted(prepared.items())
             },
-            "labels_computed": sorted(
-                f"{p.source.subject_id}/{p.source.trial_id}"
-                for p in prepared.values()
-                if p.labels_computed
+            labels_computed=tuple(
+                sorted(
+                    f"{p.source.subject_id}/{p.source.trial_id}"
+                    for p in prepared.values()
+                    if p.labels_computed
+                )
             ),
-            "tool": f"walkit-data {__version__}",
-            "options": options.as_dict(),
-        },
-    }
+            tool=f"walkit-data {__version__}",
+            options=options.as_dict(),
+            embedded_by=None,
+        ),
+    )
+
+
+def _split_counts(entry: dict[str, Any]) -> SplitCounts:
+    """info.json's record of a split, from the build summary's."""
+    return SplitCounts(
+        subjects=tuple(entry["subjects"]),
+        sequences=entry["sequences"],
+        frames=entry["frames"],
+        windows=entry["windows"],
+        per_class=entry["per_class"],
+    )
 
 
 @dataclass
@@ -1239,7 +1261,7 @@ def _write_metadata(
     claim.note_written(metadata)
     write_config_shards(out, configs)
     write_parquet(out / SEQUENCES_FILE, sequences)
-    write_json(out / INFO_FILE, info)
+    dump_info(info, out)
     from walkit_data.dataset.card import write_card, write_counts_plot
 
     write_counts_plot(out / "meta/counts.png", summary)

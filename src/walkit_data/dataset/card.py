@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, TypeVar
 
 from walkit_data.atomic import write_bytes, write_text
 from walkit_data.contracts import CLASS_NAMES
+from walkit_data.dataset.errors import DatasetError
+from walkit_data.formats.dataset import INFO_FILE, DatasetInfo, DatasetSource
+from walkit_data.formats.json_fields import JsonObject, JsonValue
+
+T = TypeVar("T")
 
 if TYPE_CHECKING:
     from walkit_data.dataset.build import BuildSummary
@@ -58,48 +63,80 @@ def _table(summary: BuildSummary) -> str:
 # their texts, a blank line between them.
 
 
-def _header(info: dict[str, Any], summary: BuildSummary) -> str:
+def _part(value: T | None, name: str) -> T:
+    """A part of info.json every build writes (the card is written from the build's own)."""
+    if value is None:
+        raise DatasetError(f"info.json lacks {name}: not a build-balanced dataset", path=INFO_FILE)
+    return value
+
+
+def _source(info: DatasetInfo) -> DatasetSource:
+    return _part(info.source, "source")
+
+
+def _options(info: DatasetInfo, *keys: str) -> JsonObject:
+    """The build's options (source.options), or one of their tables."""
+    options: JsonValue = _part(_source(info).options, "source.options")
+    for key in keys:
+        options = options.get(key) if isinstance(options, dict) else None
+    return _part(options if isinstance(options, dict) else None, ".".join(("options", *keys)))
+
+
+def _number(options: JsonObject, key: str) -> float:
+    value = options.get(key)
+    if not isinstance(value, int | float):
+        raise DatasetError(f"info.json source.options: {key} is not a number", path=INFO_FILE)
+    return value
+
+
+def _header(info: DatasetInfo, summary: BuildSummary) -> str:
     """Title, what the frames show, the counts plot."""
     return f"""# WALKit balanced frame dataset
 
 Frames of the smart walker's lower RGB-D camera (the user's legs and feet), labelled with the
 user's motion: STOP (0), WALK (1), turn right TR (2), turn left TL (3). Built by
-`{info["source"]["tool"]}` (`walkit-data build-balanced`) from `{info["source"]["synced"]}/`.
+`{_source(info).tool}` (`walkit-data build-balanced`) from `{_source(info).synced}/`.
 
 ![sequences per split and class](meta/counts.png)
 """
 
 
-def _counts(info: dict[str, Any], summary: BuildSummary) -> str:
+def _counts(info: DatasetInfo, summary: BuildSummary) -> str:
     """Sequences, frames and windows per split; untrimmed and transition frames."""
-    transitions = info.get("transitions", {})
+    untrimmed = _part(info.untrimmed, "untrimmed")
+    splits = ("test",) if untrimmed.splits is None else untrimmed.splits
+    spans = info.transitions
+    frames, trials, seconds = (
+        (0, 0, 0.0) if spans is None else (spans.frames, spans.trials, spans.seconds_around_change)
+    )
     return f"""## Counts
 
-{summary.sequences} sequences of {info["sequence_length"]} consecutive frames at {info["fps"]:g} Hz,
-{summary.frames} frames; decoder inputs are sliding windows of {info["window"]} frames, stride 1,
-inside a sequence ({info["sequence_length"] - info["window"] + 1} per sequence).
+{summary.sequences} sequences of {info.sequence_length} consecutive frames at {info.fps:g} Hz,
+{summary.frames} frames; decoder inputs are sliding windows of {info.window} frames, stride 1,
+inside a sequence ({info.sequence_length - info.window + 1} per sequence).
 
 {_table(summary)}
 
-Untrimmed trials ({", ".join(info["untrimmed"].get("splits", ["test"])) or "none"}):
-{info["untrimmed"]["trials"]} whole trials at 30 Hz, {info["untrimmed"]["frames"]} frames, under
+Untrimmed trials ({", ".join(splits) or "none"}):
+{untrimmed.trials} whole trials at 30 Hz, {untrimmed.frames} frames, under
 `untrimmed/SXX/TYY/`.
 
-Transition frames: {transitions.get("frames", 0)} frames of {transitions.get("trials", 0)} train
-and validation trials, within {transitions.get("seconds_around_change", 0):g} s of every label
-change, at {info["fps"]:g} Hz, under `transitions/SXX/TYY/`.
+Transition frames: {frames} frames of {trials} train
+and validation trials, within {seconds:g} s of every label
+change, at {info.fps:g} Hz, under `transitions/SXX/TYY/`.
 """
 
 
-def _how_built(info: dict[str, Any], summary: BuildSummary) -> str:
+def _how_built(info: DatasetInfo, summary: BuildSummary) -> str:
     """Frame picking, class bounds, the draw, splits, images and masks."""
-    options = info["source"]["options"]
-    masks = info["masks"]
-    images = info["images"]
+    options = _options(info)
+    mask_options = _options(info, "masks")
+    masks = _part(info.masks, "masks")
+    images = _part(info.images, "images")
     return f"""## How it was built
 
-- Every trial's 30 Hz frames are picked by time onto a {info["fps"]:g} Hz grid (nearest frame
-  within {options["time_tolerance_ms"]:.1f} ms; a dropped, duplicated or unreadable frame
+- Every trial's 30 Hz frames are picked by time onto a {info.fps:g} Hz grid (nearest frame
+  within {_number(options, "time_tolerance_ms"):.1f} ms; a dropped, duplicated or unreadable frame
   leaves a hole no sequence may span).
 - A frame counts for a class only where the JOY, VEL and final (Xsens-corrected) labels all give
   it: the class starts at the later of JOY and VEL and ends at the earlier (where a missed
@@ -116,25 +153,25 @@ def _how_built(info: dict[str, Any], summary: BuildSummary) -> str:
   validation {", ".join(summary.splits["val"]["subjects"]) or "-"}, train the rest.
 - Images are decoded from the recordings through `walkit_data.sync.FrameReader`, only for the
   selected frames, and written as PNG (compression level {options["png_compression"]}):
-  RGB {images["rgb"]["dtype"]} {images["rgb"]["shape"]}, depth {images["depth"]["dtype"]}
-  {images["depth"]["shape"]} in mm, masks {images["mask"]["dtype"]} (255 = person).
+  RGB {images["rgb"].dtype} {images["rgb"].shape_text}, depth {images["depth"].dtype}
+  {images["depth"].shape_text} in mm, masks {images["mask"].dtype} (255 = person).
 - Human masks follow the reference study: a floor plane fitted to each trial's background depth
   image; foreground nearer than the floor by more than the floor depth tolerance
-  ({options["masks"]["floor_tolerance"]}, raised in steps of
-  {options["masks"]["tolerance_step"]} while the foreground exceeds
-  {100 * options["masks"]["max_foreground"]:.0f} % of the image); corrected by ROI
-  ({options["masks"]["roi"] or "the whole frame"}), opening, closing, hole filling and opening.
+  ({mask_options["floor_tolerance"]}, raised in steps of
+  {mask_options["tolerance_step"]} while the foreground exceeds
+  {100 * _number(mask_options, "max_foreground"):.0f} % of the image); corrected by ROI
+  ({mask_options["roi"] or "the whole frame"}), opening, closing, hole filling and opening.
   A mask of depth with more than
-  {100 * options["masks"]["sun_invalid_fraction"]:.1f} % zero/saturated pixels (sunlight) is
+  {100 * _number(mask_options, "sun_invalid_fraction"):.1f} % zero/saturated pixels (sunlight) is
   flagged: `mask_valid` is false and `mask_reason` says why. Balanced set:
-  {masks["balanced"]["flagged"]} of {masks["balanced"]["frames"]} masks flagged; untrimmed:
-  {masks["untrimmed"]["flagged"]} of {masks["untrimmed"]["frames"]}.
+  {masks["balanced"].flagged} of {masks["balanced"].frames} masks flagged; untrimmed:
+  {masks["untrimmed"].flagged} of {masks["untrimmed"].frames}.
 """
 
 
-def _files(info: dict[str, Any], summary: BuildSummary) -> str:
+def _files(info: DatasetInfo, summary: BuildSummary) -> str:
     """Every file of the dataset and its columns."""
-    embedded = bool(info["source"]["options"].get("embed_images", False))
+    embedded = info.embed_images
     image_note = (
         "`rgb`, `depth` and `mask` (the PNG bytes, the hub's `Image` feature) besides the paths"
         if embedded
@@ -144,7 +181,7 @@ def _files(info: dict[str, Any], summary: BuildSummary) -> str:
 
 - `data/{{train,validation,test}}-NNNNN-of-NNNNN.parquet`: one row per frame, one file (or
   shards) per split as the Hugging Face hub names them: split, subject, trial, sequence_id,
-  position (0..{info["sequence_length"] - 1} in the sequence), frame_index (30 Hz index in the
+  position (0..{info.sequence_length - 1} in the sequence), frame_index (30 Hz index in the
   trial), t_ns (walker clock), label (a ClassLabel STOP/WALK/TR/TL), label_name (its name;
   null for -1, no label), rgb_path, depth_path, mask_path (relative to this folder),
   mask_valid, mask_reason (why a mask is flagged; null for a valid mask); {image_note}.
@@ -156,7 +193,7 @@ def _files(info: dict[str, Any], summary: BuildSummary) -> str:
   of the validation subjects with `--untrimmed-splits test,val`), 30 Hz, same columns (split
   says which, sequence_id -1).
 - `transitions/SXX/TYY/frames.parquet` and its images: the train and validation trials' frames
-  around every label change, {info["fps"]:g} Hz, same columns (sequence_id = the span in the
+  around every label change, {info.fps:g} Hz, same columns (sequence_id = the span in the
   trial, position in the span, label per frame): what a decoder needs to place a transition.
 - `manifest.json`: sha256 of every file; `walkit-data dataset verify .` rechecks it.
 {_embedded_configs(embedded)}"""
@@ -202,7 +239,7 @@ def _configs_sentence(configs: list[str]) -> str:
     )
 
 
-def _loading(info: dict[str, Any], summary: BuildSummary, configs: list[str] | None = None) -> str:
+def _loading(info: DatasetInfo, summary: BuildSummary, configs: list[str] | None = None) -> str:
     """pandas, PyTorch, `datasets` and DuckDB examples (a test runs them); the configs named
     are those of the front matter (all three when None)."""
     configs = list(_CONFIG_TEXT) if configs is None else configs
@@ -253,19 +290,20 @@ print(duckdb.sql(query))
 """
 
 
-def _skipped(info: dict[str, Any], summary: BuildSummary) -> str:
+def _skipped(info: DatasetInfo, summary: BuildSummary) -> str:
     """The trials left out, and the sequences dropped for balance, with reasons."""
     skipped_lines = (
         "\n".join(
-            f"- {s['subject']}/{s['trial']}{' ' + s['class'] if s['class'] else ''}: {s['reason']}"
-            for s in info["skipped"]
+            f"- {s['subject']}/{s['trial']}{' ' + str(s['class']) if s['class'] else ''}: "
+            f"{s['reason']}"
+            for s in _part(info.skipped, "skipped")
         )
         or "- none"
     )
     dropped_lines = (
         "\n".join(
             f"- {s['subject']}/{s['trial']} {s['class']}: {s['reason']}"
-            for s in info["dropped_for_balance"]
+            for s in _part(info.dropped_for_balance, "dropped_for_balance")
         )
         or "- none"
     )
@@ -290,7 +328,7 @@ _LIMITS = """## Limits
 """
 
 
-def _limits(info: dict[str, Any], summary: BuildSummary) -> str:
+def _limits(info: DatasetInfo, summary: BuildSummary) -> str:
     """What the labels and masks cannot do."""
     return _LIMITS
 
@@ -299,13 +337,13 @@ _SECTIONS = (_header, _counts, _how_built, _files, _loading, _skipped, _limits)
 
 
 def write_card(
-    target: Path, info: dict[str, Any], summary: BuildSummary, *, front_matter: str = ""
+    target: Path, info: DatasetInfo, summary: BuildSummary, *, front_matter: str = ""
 ) -> None:
     """Write the dataset card: what the dataset is, how it was built, counts, options, limits.
 
     Args:
         target: dataset/README.md.
-        info: the info.json content.
+        info: the dataset's info.json.
         summary: the build's summary.
         front_matter: the hub's YAML header (`hub.card_front_matter`), first in the file; the
             text names the configs it declares (all three when there is none).

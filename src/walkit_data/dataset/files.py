@@ -10,12 +10,9 @@ it); a consumer may give it as its own error, never as an empty result.
 
 from __future__ import annotations
 
-import json
-import re
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final
+from typing import Final, cast
 
 import cv2
 import numpy as np
@@ -25,10 +22,12 @@ import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
 from walkit_data.dataset.errors import DatasetError, VerifyError
+from walkit_data.formats import dataset as dataset_format
+from walkit_data.formats.dataset import DatasetInfo, is_number, json_kind
 
-BUILD_COMMAND: Final = "walkit-data build-balanced"
-MANIFEST_FILE: Final = "manifest.json"
-INFO_FILE: Final = "meta/info.json"
+BUILD_COMMAND: Final = dataset_format.WRITTEN_BY
+MANIFEST_FILE: Final = dataset_format.MANIFEST_FILE
+INFO_FILE: Final = dataset_format.INFO_FILE
 SEQUENCES_FILE: Final = "meta/sequences.parquet"
 DATA_DIR: Final = "data"
 UNTRIMMED_DIR: Final = "untrimmed"
@@ -36,74 +35,10 @@ TRANSITIONS_DIR: Final = "transitions"
 TRIAL_TABLE: Final = "frames.parquet"  # untrimmed/SXX/TYY/ and transitions/SXX/TYY/
 IMAGE_KINDS: Final[tuple[str, ...]] = ("rgb", "depth", "mask")
 
-_SHA256: Final = re.compile(r"[0-9a-f]{64}")
-
-
-@dataclass(frozen=True)
-class ManifestEntry:
-    """What manifest.json records of one file."""
-
-    sha256: str
-    bytes: int
-
-
-@dataclass(frozen=True)
-class Manifest:
-    """A dataset's manifest.json: relative posix path -> sha256 and size."""
-
-    path: Path
-    files: dict[str, ManifestEntry]
-
-
-def _kind(value: Any) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, int | float):
-        return "a number"
-    if isinstance(value, str):
-        return "a string"
-    if isinstance(value, list):
-        return "a list"
-    return "an object" if isinstance(value, dict) else type(value).__name__
-
-
-_EXPECTED: Final = {
-    "non-negative integer": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
-    "positive integer": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1,
-    "number": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
-    "string": lambda v: isinstance(v, str),
-    "list": lambda v: isinstance(v, list),
-    "object": lambda v: isinstance(v, dict),
-}
-
-
-def _field(document: dict[str, Any], name: str, expected: str, where: str, path: Path) -> Any:
-    """`document[name]`, which must be of the `expected` kind (a key of _EXPECTED)."""
-    label = f"{where}.{name}" if where else name
-    if name not in document:
-        raise DatasetError(f"field {label!r} is missing", path=path)
-    value = document[name]
-    if not _EXPECTED[expected](value):
-        shown = f"{_kind(value)} ({value!r})" if isinstance(value, int | float) else _kind(value)
-        article = "an" if expected[0] in "aeiou" else "a"
-        raise DatasetError(f"field {label!r} is {shown}, expected {article} {expected}", path=path)
-    return value
-
-
-def _json_object(path: Path, what: str, error: type[DatasetError]) -> dict[str, Any]:
-    try:
-        payload = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise
-    except OSError as exc:
-        raise error(f"cannot read {what}: {exc.strerror or exc}", path=path) from exc
-    except ValueError as exc:
-        raise error(f"{what} is not JSON: {exc}", path=path) from exc
-    if not isinstance(payload, dict):
-        raise error(f"{what} is {_kind(payload)}, expected a JSON object", path=path)
-    return payload
+# The metadata records are walkit_data.formats.dataset's; here they are read with this stage's
+# errors (DatasetError, VerifyError for the manifest).
+Manifest = dataset_format.Manifest
+ManifestEntry = dataset_format.ManifestEntry
 
 
 def read_manifest(root: Path) -> Manifest:
@@ -118,97 +53,29 @@ def read_manifest(root: Path) -> Manifest:
     Raises:
         VerifyError: missing, not JSON, or of the wrong shape (the message names the field).
     """
-    path = root / MANIFEST_FILE
     try:
-        payload = _json_object(path, "the manifest", VerifyError)
-    except FileNotFoundError as exc:
-        raise VerifyError(
-            "no manifest.json: `walkit-data build-balanced` did not finish", path=path
-        ) from exc
-    try:
-        listed = _field(payload, "files", "object", "", path)
-        files = {relative: _entry(relative, entry, path) for relative, entry in listed.items()}
-    except VerifyError:
-        raise
-    except DatasetError as exc:
-        raise VerifyError(exc.reason, path=path) from exc
-    return Manifest(path, files)
+        return dataset_format.load_manifest(root)
+    except dataset_format.FormatError as exc:
+        raise VerifyError(exc.reason, path=exc.path) from exc
 
 
-def _entry(relative: str, entry: Any, path: Path) -> ManifestEntry:
-    # One call per file of the dataset (tens of thousands): plain string and type tests.
-    parts = relative.split("/")
-    if not relative or relative.startswith("/") or ".." in parts or "" in parts or "\\" in relative:
-        raise DatasetError(f"files[{relative!r}] is not a path inside the dataset", path=path)
-    if type(entry) is dict:
-        digest, size = entry.get("sha256"), entry.get("bytes")
-        if type(digest) is str and _SHA256.fullmatch(digest) and type(size) is int and size >= 0:
-            return ManifestEntry(digest, size)
-    where = f"files[{relative!r}]"
-    if not isinstance(entry, dict):
-        raise DatasetError(f"{where} is {_kind(entry)}, expected an object", path=path)
-    _field(entry, "sha256", "string", where, path)
-    _field(entry, "bytes", "non-negative integer", where, path)
-    raise DatasetError(f"{where}.sha256 is not a sha256 hex digest", path=path)
-
-
-_INFO_FIELDS: Final = (
-    ("schema_version", "non-negative integer"),
-    ("fps", "number"),
-    ("sequence_length", "positive integer"),
-    ("window", "positive integer"),
-    ("total_frames", "non-negative integer"),
-    ("splits", "object"),
-)
-_SPLIT_FIELDS: Final = (
-    ("subjects", "list"),
-    ("sequences", "non-negative integer"),
-    ("frames", "non-negative integer"),
-    ("windows", "non-negative integer"),
-)
-
-
-def read_info(root: Path) -> dict[str, Any]:
+def read_info(root: Path) -> DatasetInfo:
     """Read meta/info.json and check the shape of the fields the contract defines.
 
     Args:
         root: the dataset folder.
 
     Returns:
-        The document; the fields of docs/contracts.md are there with the right types.
+        The record; the fields of docs/contracts.md are there with the right types.
 
     Raises:
         DatasetError: missing (the message names build-balanced), unreadable, not JSON or of the
             wrong shape (the message names the field).
     """
-    path = root / INFO_FILE
     try:
-        info = _json_object(path, "dataset metadata", DatasetError)
-    except FileNotFoundError as exc:
-        raise DatasetError(
-            "dataset metadata is missing: build the dataset with `walkit-data build-balanced`",
-            path=path,
-        ) from exc
-    for name, expected in _INFO_FIELDS:
-        _field(info, name, expected, "", path)
-    for split, entry in info["splits"].items():
-        where = f"splits.{split}"
-        if not isinstance(entry, dict):
-            raise DatasetError(f"field {where!r} is {_kind(entry)}, expected an object", path=path)
-        for name, expected in _SPLIT_FIELDS:
-            _field(entry, name, expected, where, path)
-    images = info.get("images", {})
-    if not isinstance(images, dict):
-        raise DatasetError(f"field 'images' is {_kind(images)}, expected an object", path=path)
-    for kind, spec in images.items():
-        where = f"images.{kind}"
-        if not isinstance(spec, dict):
-            raise DatasetError(f"field {where!r} is {_kind(spec)}, expected an object", path=path)
-        shape = _field(spec, "shape", "list", where, path)
-        if not all(_EXPECTED["positive integer"](side) for side in shape):
-            raise DatasetError(f"field '{where}.shape' is not a list of sizes", path=path)
-        _field(spec, "dtype", "string", where, path)
-    return info
+        return dataset_format.load_info(root)
+    except dataset_format.FormatError as exc:
+        raise DatasetError(exc.reason, path=exc.path) from exc
 
 
 def data_files(root: Path) -> list[str]:
@@ -321,7 +188,7 @@ def trial_tables(root: Path, folder: str) -> list[Path]:
     return sorted(base.glob(f"*/*/{TRIAL_TABLE}")) if base.is_dir() else []
 
 
-def untrimmed_speeds(root: Path, info: dict[str, Any]) -> dict[tuple[str, str], float | None]:
+def untrimmed_speeds(root: Path, info: DatasetInfo) -> dict[tuple[str, str], float | None]:
     """info.json's `untrimmed.speed_mps`: (subject, trial) -> the walking speed in m/s (None when
     the schedule did not give one), for every untrimmed trial.
 
@@ -329,8 +196,7 @@ def untrimmed_speeds(root: Path, info: dict[str, Any]) -> dict[tuple[str, str], 
         DatasetError: the field is absent (a dataset of an older build-balanced) or malformed.
     """
     path = Path(root) / INFO_FILE
-    untrimmed = info.get("untrimmed")
-    speeds = untrimmed.get("speed_mps") if isinstance(untrimmed, dict) else None
+    speeds = None if info.untrimmed is None else info.untrimmed.speed_mps
     if speeds is None:
         raise DatasetError(
             "field 'untrimmed.speed_mps' is missing: rebuild the dataset with "
@@ -339,18 +205,18 @@ def untrimmed_speeds(root: Path, info: dict[str, Any]) -> dict[tuple[str, str], 
         )
     if not isinstance(speeds, dict):
         raise DatasetError(
-            f"field 'untrimmed.speed_mps' is {_kind(speeds)}, expected an object", path=path
+            f"field 'untrimmed.speed_mps' is {json_kind(speeds)}, expected an object", path=path
         )
     found: dict[tuple[str, str], float | None] = {}
     for name, speed in speeds.items():
         subject, _, trial = str(name).partition("/")
-        if not trial or not (speed is None or _EXPECTED["number"](speed)):
+        if not trial or not (speed is None or is_number(speed)):
             raise DatasetError(
                 f"field 'untrimmed.speed_mps' holds {name!r}: {speed!r}, expected "
                 '"SXX/TYY": a number or null',
                 path=path,
             )
-        found[subject, trial] = None if speed is None else float(speed)
+        found[subject, trial] = None if speed is None else float(cast(float, speed))
     return found
 
 

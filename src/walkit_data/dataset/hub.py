@@ -585,7 +585,7 @@ def upload_patterns(root: Path) -> tuple[list[str] | None, list[str]]:
     """
     ignore = list(PRIVATE_PATTERNS)
     info = read_info(root)
-    if not info["source"]["options"].get("embed_images", False):
+    if not info.embed_images:
         return None, ignore
     hub = require("huggingface_hub", "hf", "pushing a dataset")
     header = hub.metadata_load(root / CARD_FILE) or {}

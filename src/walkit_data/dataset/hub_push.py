@@ -18,12 +18,11 @@ hf_xet, which it installs by default). `plan_push` is what `--dry-run` lists.
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 import re
 import shutil
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Final
 
@@ -52,6 +51,7 @@ from walkit_data.dataset.hub import (
     write_split_shards,
 )
 from walkit_data.extras import require
+from walkit_data.formats.dataset import dump_info
 
 PUSH_DIR: Final = ".walkit-data-push"
 LARGE_UPLOAD_FILES: Final = 100
@@ -114,7 +114,7 @@ def plan_push(root: Path) -> PushPlan:
     """
     hub = require("huggingface_hub", "hf", "pushing a dataset")
     info = read_info(root)
-    if info["source"]["options"].get("embed_images", False):
+    if info.embed_images:
         allow, ignore = upload_patterns(root)
         names = hub.utils.filter_repo_objects(
             _all_files(root), allow_patterns=allow, ignore_patterns=ignore
@@ -231,17 +231,30 @@ def _build_embedded(plan: PushPlan, staging: Path) -> None:
     root = plan.root
     write_split_shards(root, plan.shards, embed_images=True, target=staging)
     write_config_shards(root, plan.configs, target=staging)
-    info = copy.deepcopy(read_info(root))
-    info["source"]["options"]["embed_images"] = True
-    info["source"]["embedded_by"] = "walkit-data dataset push (from the PNGs of this build)"
+    built = read_info(root)
+    source, sequences = built.source, built.total_sequences
+    if source is None or source.options is None or sequences is None:
+        raise DatasetError(
+            "info.json lacks source.options or total_sequences: rebuild the dataset with "
+            "`walkit-data build-balanced`",
+            path=root / INFO_FILE,
+        )
+    info = replace(
+        built,
+        source=replace(
+            source,
+            options={**source.options, "embed_images": True},
+            embedded_by="walkit-data dataset push (from the PNGs of this build)",
+        ),
+    )
     summary = BuildSummary(
         out=root,
-        sequences=int(info["total_sequences"]),
-        frames=int(info["total_frames"]),
-        per_class=dict(info["per_class_frames"]),
-        splits=dict(info["splits"]),
-        skipped=list(info["skipped"]),
-        dropped_for_balance=list(info.get("dropped_for_balance", [])),
+        sequences=sequences,
+        frames=info.total_frames,
+        per_class=dict(info.per_class_frames or {}),
+        splits={name: split.to_json() for name, split in info.splits.items()},
+        skipped=[dict(s) for s in info.skipped or ()],
+        dropped_for_balance=[dict(s) for s in info.dropped_for_balance or ()],
     )
     front = card_front_matter(
         balanced_features(plan.frames, embed_images=True),
@@ -249,7 +262,7 @@ def _build_embedded(plan: PushPlan, staging: Path) -> None:
         plan.configs,
     )
     write_card(staging / CARD_FILE, info, summary, front_matter=front)
-    write_json(staging / INFO_FILE, info)
+    dump_info(info, staging)
 
 
 @dataclass(frozen=True)

@@ -73,7 +73,7 @@ class WalkitFrames:
     ) -> None:
         self.root = Path(root)
         info = read_info(self.root)
-        self.window = int(window or info["window"])
+        self.window = int(window or info.window)
         if unit not in ("frame", "window"):
             raise ValueError(f"unit must be 'frame' or 'window', got {unit!r}")
         if unit == "window" and kind not in ("add", "dif"):

@@ -3,18 +3,14 @@ of info.json are `walkit_data.dataset.files`."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
 import pandas as pd
 
-from walkit_data.atomic import atomic_path
-from walkit_data.contracts import SCHEMA_VERSION
 from walkit_data.dataset.errors import DatasetError, VerifyError
 from walkit_data.dataset.files import (
     DATA_DIR,
@@ -41,6 +37,8 @@ __all__ = [
 ]
 from walkit_data.dataset.images import sha256_file
 from walkit_data.dataset.integrity import CHANGED, HashCache, ManifestCheck
+from walkit_data.formats import dataset as dataset_format
+from walkit_data.formats.dataset import DatasetInfo
 
 
 def dataset_files(root: Path) -> list[str]:
@@ -83,28 +81,14 @@ def write_manifest_entries(root: Path, entries: Iterable[tuple[str, str | None]]
     Raises:
         DatasetError: the names are not strictly increasing (no manifest is left).
     """
-    count = 0
-    previous: str | None = None
-    with atomic_path(root / MANIFEST_FILE) as tmp, tmp.open("w", encoding="utf-8") as handle:
-        handle.write(
-            f'{{\n  "schema_version": {json.dumps(SCHEMA_VERSION)},\n'
-            f'  "algorithm": "sha256",\n  "files": {{'
-        )
-        for relative, digest in entries:
-            if previous is not None and relative <= previous:
-                raise DatasetError(
-                    f"internal: manifest names out of order ({previous!r}, then {relative!r})",
-                    path=root / MANIFEST_FILE,
-                )
-            path = root / relative
-            handle.write(
-                f"{',' if count else ''}\n    {json.dumps(relative)}: {{\n"
-                f'      "sha256": {json.dumps(digest or sha256_file(path))},\n'
-                f'      "bytes": {path.stat().st_size}\n    }}'
-            )
-            previous, count = relative, count + 1
-        handle.write("\n  }\n}\n" if count else "}\n}\n")
-    return count
+    listed = (
+        (relative, digest or sha256_file(root / relative), (root / relative).stat().st_size)
+        for relative, digest in entries
+    )
+    try:
+        return dataset_format.dump_manifest(root, listed)
+    except dataset_format.FormatError as exc:
+        raise DatasetError(exc.reason, path=exc.path) from exc
 
 
 @dataclass
@@ -116,11 +100,11 @@ class VerifyReport:
     problems: list[str] = field(default_factory=list)
 
 
-def _png_spec(kind: str, info: dict[str, Any]) -> tuple[tuple[int, ...], str] | None:
-    spec = info.get("images", {}).get(kind)
-    if not spec:
+def _png_spec(kind: str, info: DatasetInfo) -> tuple[tuple[int, ...], str] | None:
+    spec = None if info.images is None else info.images.get(kind)
+    if spec is None or spec.shape is None:
         return None
-    return tuple(spec["shape"]), str(spec["dtype"])
+    return spec.shape, spec.dtype
 
 
 def verify_dataset(root: Path, *, decode: bool = True) -> VerifyReport:
@@ -191,30 +175,30 @@ def _read_table(path: Path, columns: tuple[str, ...]) -> pd.DataFrame:
 
 
 def _check_counts(
-    info: dict[str, Any], frames: pd.DataFrame, sequences: pd.DataFrame, info_path: Path
+    info: DatasetInfo, frames: pd.DataFrame, sequences: pd.DataFrame, info_path: Path
 ) -> None:
-    window = int(info["window"])
-    length = int(info["sequence_length"])
-    if int(info["total_frames"]) != len(frames):
+    window = info.window
+    length = info.sequence_length
+    if info.total_frames != len(frames):
         raise VerifyError(
-            f"total_frames {info['total_frames']} but data/*.parquet hold {len(frames)} rows",
+            f"total_frames {info.total_frames} but data/*.parquet hold {len(frames)} rows",
             path=info_path,
         )
     sizes = frames.groupby("sequence_id").size()
     if len(sizes) and (sizes != length).any():
         bad = int(sizes[sizes != length].index[0])
         raise VerifyError(f"sequence {bad} does not have {length} frames", path=info_path)
-    for split, entry in info["splits"].items():
+    for split, entry in info.splits.items():
         part = sequences[sequences["split"] == split]
         counts = {
-            "sequences": len(part),
-            "frames": int((frames["split"] == split).sum()),
-            "windows": len(part) * (length - window + 1),
+            "sequences": (entry.sequences, len(part)),
+            "frames": (entry.frames, int((frames["split"] == split).sum())),
+            "windows": (entry.windows, len(part) * (length - window + 1)),
         }
-        for name, value in counts.items():
-            if int(entry[name]) != value:
+        for name, (recorded, value) in counts.items():
+            if recorded != value:
                 raise VerifyError(
-                    f"splits.{split}.{name} is {entry[name]}, the data give {value}",
+                    f"splits.{split}.{name} is {recorded}, the data give {value}",
                     path=info_path,
                 )
     per_class = frames.groupby("label").size()

@@ -38,6 +38,7 @@ from walkit_data.dataset.inputs import (
 from walkit_data.dataset.integrity import HashCache, ManifestCheck
 from walkit_data.decoder.errors import DecoderError
 from walkit_data.errors import WalkitError
+from walkit_data.formats.dataset import DatasetInfo
 from walkit_data.parallel import progress_bar
 
 INFO_FILE: Final = Path(INFO_NAME)
@@ -153,7 +154,7 @@ def read_mask(path: Path) -> npt.NDArray[np.bool_]:
         raise _decoder_error(exc) from exc
 
 
-def read_info(dataset: Path) -> dict[str, Any]:
+def read_info(dataset: Path) -> DatasetInfo:
     """Load dataset/meta/info.json (its contract fields checked by the dataset stage's reader).
 
     Raises:

@@ -14,7 +14,7 @@ import json
 import numbers
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, TypeAlias, TypeGuard, TypeVar, cast
+from typing import TYPE_CHECKING, ClassVar, TypeAlias, TypeGuard, TypeVar, cast
 
 from walkit_data.errors import WalkitError
 
@@ -52,14 +52,20 @@ T = TypeVar("T")
 class JsonRecord:
     """A frozen dataclass whose fields are its JSON object's keys, in the file's order.
 
-    `to_json` writes every field (None as null); a record with another rule says so in its own.
+    `to_json` writes every field, None as null, except the fields named in `OMIT_WHEN_NONE`:
+    keys the file holds only sometimes, left out when None (so a file without them reads and
+    writes back without them).
     """
+
+    OMIT_WHEN_NONE: ClassVar[frozenset[str]] = frozenset()
 
     def to_json(self) -> JsonObject:
         """The record as its JSON object."""
         return {
-            field.name: json_of(getattr(self, field.name))
+            field.name: json_of(value)
             for field in dataclasses.fields(cast("DataclassInstance", self))
+            if (value := getattr(self, field.name)) is not None
+            or field.name not in self.OMIT_WHEN_NONE
         }
 
 
@@ -145,6 +151,10 @@ class Fields:
         if value is None:
             raise self.error(key, "missing")
         return value
+
+    def as_json(self) -> JsonObject:
+        """This object kept as JSON."""
+        return cast(JsonObject, dict(self.data))
 
     def has(self, key: str) -> bool:
         """Whether the object holds `key` (null included)."""

@@ -18,7 +18,7 @@ import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Final
+from typing import ClassVar, Final
 
 from walkit_data.atomic import write_json
 from walkit_data.formats.json_fields import (
@@ -144,11 +144,7 @@ class QcTrial(JsonRecord):
             state=fields.string("state"),
         )
 
-    def to_json(self) -> JsonObject:
-        record = super().to_json()
-        if self.state is None:
-            del record["state"]
-        return record
+    OMIT_WHEN_NONE: ClassVar[frozenset[str]] = frozenset({"state"})
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Final
+from typing import ClassVar, Final
 
 from walkit_data.atomic import write_json
 from walkit_data.contracts import SYNC_FILE
@@ -504,11 +504,7 @@ class MissingValuesRecord(JsonRecord):
             seconds=fields.number("seconds"),
         )
 
-    def to_json(self) -> JsonObject:
-        record = super().to_json()
-        if self.seconds is None:
-            del record["seconds"]
-        return record
+    OMIT_WHEN_NONE: ClassVar[frozenset[str]] = frozenset({"seconds"})
 
 
 @dataclass(frozen=True)
@@ -578,12 +574,7 @@ class SyncRecord(JsonRecord):
             ),
         )
 
-    def to_json(self) -> JsonObject:
-        """The JSON object sync writes."""
-        record = super().to_json()
-        if self.missing_values is None:
-            del record["missing_values"]
-        return record
+    OMIT_WHEN_NONE: ClassVar[frozenset[str]] = frozenset({"missing_values"})
 
     @property
     def pooled_notes(self) -> tuple[str, ...]:
