@@ -78,7 +78,7 @@ from walkit_data.review.corrections import (
 )
 from walkit_data.review.frames import FrameError, FrameKind, FrameStore
 from walkit_data.review.traces import pelvis_yaw_rate
-from walkit_data.sync.files import read_checked_parquet, read_synced_index
+from walkit_data.sync.files import SyncedFileError, read_checked_parquet, read_synced_index
 
 TOKEN_HEADER: Final = "X-Walkit-Token"
 TOKEN_QUERY: Final = "token"
@@ -255,7 +255,7 @@ class ReviewSite:
             transitions_path = listed.path / TRANSITIONS_FILE
             if listed.status != "ok" or not transitions_path.is_file():
                 continue
-            width_ms = _widest_band_ms(transitions_path)
+            width_ms = _widest_band_ms(listed.path)
             review, problem = None, ""
             try:
                 review = read_review(listed.path)
@@ -424,12 +424,13 @@ def _transition(row: dict[Any, Any], t0: int) -> dict[str, Any]:
     return item
 
 
-def _widest_band_ms(path: Path) -> float | None:
+def _widest_band_ms(trial_dir: Path) -> float | None:
     """The widest uncertainty band of the final transitions; a person's (`manual`, ±1 frame)
-    is no doubt and does not count."""
+    is no doubt and does not count. None when transitions.parquet cannot be read (the trial's
+    page says why)."""
     try:
-        table = pd.read_parquet(path)
-    except (OSError, ValueError):
+        table = read_transitions(trial_dir, ("stream",))
+    except SyncedFileError:
         return None
     if not {"t_lo_ns", "t_hi_ns"} <= set(table.columns):
         return None
