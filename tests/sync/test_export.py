@@ -14,7 +14,7 @@ import pytest
 
 from walkit_data.contracts import NS_PER_S
 from walkit_data.sync.errors import ContactsMissingError, ExportError, MvnxTruncatedError
-from walkit_data.sync.export import (
+from walkit_data.sync.folder_export import (
     WalkitExport,
     avi_frame_count,
     depth_name_stamp,

@@ -149,7 +149,7 @@ def case_unpadded_depth_nsec(tmp: Path) -> None:
     folder, _ = _export(tmp / "raw")
     meant = _unpad_depth(folder / "T01")
     assert any(len(p.stem.rsplit("_", 1)[1]) < 9 for p in folder.rglob("*.png"))
-    from walkit_data.sync.export import WalkitExport
+    from walkit_data.sync.folder_export import WalkitExport
 
     with WalkitExport(folder) as export:
         assert export.trial("T01").depth().stamps_ns.tolist() == meant

@@ -313,7 +313,7 @@ def test_empty_and_nan_cells_of_an_mvn_workbook_become_nulls(tmp_path: Path):
     import export_factory as ef
     import openpyxl
 
-    from walkit_data.sync.export import read_mvn_xlsx
+    from walkit_data.sync.folder_export import read_mvn_xlsx
     from walkit_data.sync.trial import xsens_from_recording
 
     path = tmp_path / "S01-T01.xlsx"

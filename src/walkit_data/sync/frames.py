@@ -23,7 +23,7 @@ import numpy.typing as npt
 from walkit_data.contracts import SYNC_FILE
 from walkit_data.sync.bags import BagReader
 from walkit_data.sync.errors import ExportError, FrameDecodeError, SyncError
-from walkit_data.sync.export import ZIP_SEPARATOR, read_export_frames
+from walkit_data.sync.folder_export import ZIP_SEPARATOR, read_export_frames
 from walkit_data.sync.images import ImageDecodeError, as_rgb, decode_message
 
 Image = npt.NDArray[Any]

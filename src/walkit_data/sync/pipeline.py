@@ -56,7 +56,7 @@ from walkit_data.sync.clock import (
     solve_trial,
 )
 from walkit_data.sync.errors import SyncError
-from walkit_data.sync.export import ExportLayout
+from walkit_data.sync.folder_export import ExportLayout
 from walkit_data.sync.naming import (
     CanonicalSchedule,
     check_unique,

@@ -6,7 +6,7 @@ names them in synced/index.parquet and sync.json. Two kinds exist:
 
 - `BagTrialSource`: raw/S01/T01/ holding the walker's bag (ROS 1 .bag, ROS 2 folder, .mcap or
   .db3, read with rosbags' AnyReader) and xsens.mvnx;
-- `ExportTrialSource`: a trial of a WALKit folder export (a folder or zip, sync/export.py):
+- `ExportTrialSource`: a trial of a WALKit folder export (a folder or zip, sync/folder_export/):
   the gait camera's video and depth frames, a start stamp, the MVNX or MVN Excel export, and
   the walker's bag when it is kept beside them.
 
@@ -29,7 +29,7 @@ from walkit_data.contracts import BAG_FILE, NS_PER_S, ROS2_BAG_DIR
 from walkit_data.sync.bags import find_bag
 from walkit_data.sync.camera import CameraMessages
 from walkit_data.sync.errors import SyncError
-from walkit_data.sync.export import (
+from walkit_data.sync.folder_export import (
     ZIP_SEPARATOR,
     DepthStream,
     ExportLayout,

@@ -18,7 +18,7 @@ from walkit_data.sync.bags import BagReader, RawMessage
 from walkit_data.sync.camera import CameraMessages
 from walkit_data.sync.consistency import Waivers
 from walkit_data.sync.errors import BagError, MvnxError, SyncError
-from walkit_data.sync.export import DEFAULT_LAYOUT, ExportLayout
+from walkit_data.sync.folder_export import DEFAULT_LAYOUT, ExportLayout
 from walkit_data.sync.messages import (
     BOOL_TYPES,
     HEADER_TYPES,
