@@ -20,7 +20,6 @@ import hashlib
 import json
 import os
 import shutil
-import tomllib
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -56,7 +55,6 @@ from walkit_data.sync.clock import (
     solve_trial,
 )
 from walkit_data.sync.errors import SyncError
-from walkit_data.sync.folder_export import ExportLayout
 from walkit_data.sync.naming import (
     CanonicalSchedule,
     check_unique,
@@ -65,11 +63,12 @@ from walkit_data.sync.naming import (
 )
 from walkit_data.sync.readme import write_readme
 from walkit_data.sync.sources import (
-    SOURCE_KINDS,
-    Claims,
     RawSubject,
     RawTrialSource,
     SourceNames,
+    SourceOptions,
+    find_raw_subjects,
+    read_source_options,
 )
 from walkit_data.sync.trial import AcquisitionConfig, WalkerStreams, XsensStreams
 
@@ -271,7 +270,7 @@ def _circuits(config: AcquisitionConfig) -> tuple[str, ...]:
     return tuple(circuit.name for circuit in load_protocol().circuits)
 
 
-def discover(raw: Path, layout: ExportLayout | None = None) -> list[FoundTrial]:
+def discover(raw: Path, options: SourceOptions | None = None) -> list[FoundTrial]:
     """The trials of an acquisition under canonical names, in subject and trial order.
 
     Each kind of raw source (sources.py `SOURCE_KINDS`) lists its subjects: bag subject
@@ -282,7 +281,8 @@ def discover(raw: Path, layout: ExportLayout | None = None) -> list[FoundTrial]:
 
     Args:
         raw: The acquisition folder.
-        layout: The export layout; None reads it from raw/acquisition.toml `[export]`.
+        options: Each kind's options (sources.read_source_options); None reads them from
+            raw/acquisition.toml (`[export]`: the export layout).
 
     Raises:
         InputMissingError: raw/ is missing or has no subject.
@@ -293,14 +293,7 @@ def discover(raw: Path, layout: ExportLayout | None = None) -> list[FoundTrial]:
     if not raw.is_dir():
         raise InputMissingError(f"raw acquisition folder not found: {hint}", path=raw)
     config = AcquisitionConfig.load(raw)
-    layout = layout or config.export
-    claims = Claims()
-    subjects: list[RawSubject] = []
-    for kind in SOURCE_KINDS:
-        found_here = kind.find_subjects(raw, layout, claims)
-        claims.entries.update(subject.entry for subject in found_here)
-        claims.subjects.update(subject.canonical for subject in found_here)
-        subjects += found_here
+    subjects = find_raw_subjects(raw, read_source_options(raw) if options is None else options)
     check_unique([(s.name, s.canonical) for s in subjects], what="subjects", path=raw)
     if not subjects:
         raise InputMissingError(
@@ -970,8 +963,7 @@ def _sync(
     out = Path(out)
     # Under the output's lock: a stopped or killed run's temporaries are this stage's and stale.
     remove_stale_temporaries([out, *out.glob("S*/"), *(out / CACHE_DIR).glob("S*/")])
-    layout = resolve_layout(raw, export_layout)
-    found = discover(raw, layout)
+    found = discover(raw, read_source_options(raw, {"export": export_layout}))
     config = AcquisitionConfig.load(raw)  # a bad key fails the run once, not every trial
     config.waivers.check_trials(_trial_names(found), path=raw / contracts.ACQUISITION_FILE)
     options: dict[str, Any] = {"follow_lag_s": follow_lag_s, **asdict(guard_options)}
@@ -1104,31 +1096,6 @@ def _fail(result: TrialResult, reason: str) -> None:
     result.status = "failed"
     result.action = "failed"
     result.reasons.append(reason)
-
-
-def resolve_layout(raw: Path, export_layout: Path | None) -> ExportLayout:
-    """The export layout: defaults, then raw/acquisition.toml `[export]`, then the given file.
-
-    Raises:
-        SyncError: The layout file cannot be read.
-        ConfigKeyError: A key that is not a layout field.
-        ExportError: A value that is not a pattern.
-    """
-    layout = AcquisitionConfig.load(raw).export
-    if export_layout is None:
-        return layout
-    try:
-        # utf-8-sig: a layout file saved by Notepad starts with a byte order mark
-        document = tomllib.loads(Path(export_layout).read_text(encoding="utf-8-sig"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise SyncError(f"cannot read the export layout: {exc}", path=export_layout) from exc
-    table = document.get("export", document)
-    if not isinstance(table, dict) or ("export" in document and len(document) > 1):
-        raise SyncError(
-            "an export layout file holds the [export] keys, at top level or in one [export] table",
-            path=export_layout,
-        )
-    return ExportLayout.from_table(table, where=str(export_layout), base=layout)
 
 
 def write_index(out: Path, results: Sequence[TrialResult]) -> None:

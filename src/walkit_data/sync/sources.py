@@ -10,17 +10,21 @@ names them in synced/index.parquet and sync.json. Two kinds exist:
   the gait camera's video and depth frames, a start stamp, the MVNX or MVN Excel export, and
   the walker's bag when it is kept beside them.
 
-Adding a kind of raw source is one class with these methods, listed in `SOURCE_KINDS`. Its
-walker topics, if it has any, are read by role through sync/roles.py.
+Adding a kind of raw source is one class with these methods, listed in `SOURCE_KINDS`, and
+the module of the files it reads. A kind with a table of its own in raw/acquisition.toml names
+it (`TABLE`) and reads it (`read_table`: its keys, types and defaults); `read_source_options`
+gives each kind its options, which reach its `find_subjects` (docs/internals.md, "Adding a raw
+source"). Its walker topics, if it has any, are read by role through sync/roles.py.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+import tomllib
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Final, Protocol
+from typing import Any, ClassVar, Final, Protocol
 
 import numpy as np
 
@@ -98,6 +102,9 @@ class RawSubject:
 class RawTrialSource(Protocol):
     """One raw trial, whatever holds it (picklable: it travels to worker processes)."""
 
+    # The raw/acquisition.toml table holding this kind's options ("": it has none).
+    TABLE: ClassVar[str]
+
     @property
     def names(self) -> SourceNames:
         """The trial as raw/ names it."""
@@ -132,8 +139,28 @@ class RawTrialSource(Protocol):
         ...
 
     @classmethod
-    def find_subjects(cls, raw: Path, layout: ExportLayout, claims: Claims) -> list[RawSubject]:
+    def read_table(cls, table: Mapping[str, Any], *, where: str, base: Any = None) -> Any:
+        """This kind's options from its table: an unknown key refused (config_keys.check_keys
+        names the nearest), values checked, the defaults (or `base`'s) for keys it lacks.
+
+        Args:
+            table: the table as parsed ({} when the file or the table is absent).
+            where: the file, for messages.
+            base: options whose values the table's keys replace (None: the defaults).
+
+        Raises:
+            WalkitError: a key nothing reads, or a value of the wrong type or form.
+        """
+        ...
+
+    @classmethod
+    def find_subjects(cls, raw: Path, options: Any, claims: Claims) -> list[RawSubject]:
         """The participants of this kind in `raw`, skipping what earlier kinds claimed.
+
+        Args:
+            raw: the acquisition folder.
+            options: this kind's options (`read_table`'s).
+            claims: what the kinds listed before took.
 
         Raises:
             NamingError: a name that maps to no or to a shared canonical name.
@@ -174,6 +201,12 @@ class BagTrialSource:
     raw: str
     subject_folder: str
     trial_folder: str
+
+    TABLE: ClassVar[str] = ""  # no table of its own ([topics] is every walker recording's)
+
+    @classmethod
+    def read_table(cls, table: Mapping[str, Any], *, where: str, base: Any = None) -> None:
+        del table, where, base  # no options
 
     @property
     def names(self) -> SourceNames:
@@ -217,10 +250,10 @@ class BagTrialSource:
         return RawTrial(walker, xsens, os.path.relpath(bag_path, raw_trial), contacts)
 
     @classmethod
-    def find_subjects(cls, raw: Path, layout: ExportLayout, claims: Claims) -> list[RawSubject]:
+    def find_subjects(cls, raw: Path, options: None, claims: Claims) -> list[RawSubject]:
         """Subject folders (`S01`, or any numbered folder holding numbered trial folders with a
         bag) that no earlier kind claimed."""
-        del layout
+        del options
         subjects: list[RawSubject] = []
         for folder in sorted(
             p for p in raw.iterdir() if p.is_dir() and p.name not in claims.entries
@@ -276,6 +309,14 @@ class ExportTrialSource:
     location: str  # its folder, or `archive.zip!/folder`
     names: SourceNames
     layout: dict[str, Any]  # ExportLayout.to_json()
+
+    TABLE: ClassVar[str] = "export"  # ExportLayout's patterns (docs/internals.md)
+
+    @classmethod
+    def read_table(
+        cls, table: Mapping[str, Any], *, where: str, base: ExportLayout | None = None
+    ) -> ExportLayout:
+        return ExportLayout.from_table(table, where=where, base=base)
 
     def missing(self) -> str | None:
         return None  # an export lists only the trials it holds
@@ -459,6 +500,68 @@ def _with_walker_bag(walker: WalkerStreams, bag: WalkerStreams, start_ns: int) -
 # not a bag subject; raw/S01/ holding only the schedule of Participant_1.zip is the export's).
 SOURCE_KINDS: Final[tuple[type[RawTrialSource], ...]] = (ExportTrialSource, BagTrialSource)
 
+# Each kind of raw source -> its options (`read_table` of its table).
+SourceOptions = dict[type[RawTrialSource], Any]
+
+
+def read_source_options(raw: Path, files: Mapping[str, Path | None] | None = None) -> SourceOptions:
+    """Each kind's options: its defaults, then its table of raw/acquisition.toml, then the table
+    of a file given for it (`files`: table name -> file, as `sync --export-layout` gives one).
+
+    Raises:
+        SyncError: raw/acquisition.toml or a given file is unreadable, or a table is no table.
+        WalkitError: a kind's table holds a key nothing reads or a bad value (`read_table`).
+    """
+    config = AcquisitionConfig.load(raw)
+    path = raw / contracts.ACQUISITION_FILE
+    options: SourceOptions = {}
+    for kind in SOURCE_KINDS:
+        try:
+            table = dict(config.tables.get(kind.TABLE, {})) if kind.TABLE else {}
+            options[kind] = kind.read_table(table, where=str(path))
+        except (TypeError, ValueError) as exc:
+            raise SyncError(f"invalid acquisition file: {exc}", path=path) from exc
+        file = (files or {}).get(kind.TABLE) if kind.TABLE else None
+        if file is not None:
+            given = _table_file(Path(file), kind.TABLE)
+            options[kind] = kind.read_table(given, where=str(file), base=options[kind])
+    return options
+
+
+def _table_file(path: Path, table: str) -> dict[str, Any]:
+    """The keys of a kind's table given in a file of their own: at top level or in [table]."""
+    try:
+        # utf-8-sig: a layout file saved by Notepad starts with a byte order mark
+        document = tomllib.loads(path.read_text(encoding="utf-8-sig"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise SyncError(f"cannot read the {table} layout: {exc}", path=path) from exc
+    found = document.get(table, document)
+    if not isinstance(found, dict) or (table in document and len(document) > 1):
+        raise SyncError(
+            f"an {table} layout file holds the [{table}] keys, at top level or in one "
+            f"[{table}] table",
+            path=path,
+        )
+    return found
+
+
+def find_raw_subjects(raw: Path, options: SourceOptions) -> list[RawSubject]:
+    """The participants of every kind in `raw`, kind by kind in `SOURCE_KINDS` order (each
+    skipping what the kinds before it claimed).
+
+    Raises:
+        NamingError: a name that maps to no or to a shared canonical name.
+        ExportError: an export that cannot be listed.
+    """
+    claims = Claims()
+    subjects: list[RawSubject] = []
+    for kind in SOURCE_KINDS:
+        found_here = kind.find_subjects(raw, options[kind], claims)
+        claims.entries.update(subject.entry for subject in found_here)
+        claims.subjects.update(subject.canonical for subject in found_here)
+        subjects += found_here
+    return subjects
+
 
 __all__ = [
     "SOURCE_KINDS",
@@ -469,4 +572,7 @@ __all__ = [
     "RawTrial",
     "RawTrialSource",
     "SourceNames",
+    "SourceOptions",
+    "find_raw_subjects",
+    "read_source_options",
 ]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from itertools import pairwise
 from pathlib import Path
@@ -18,7 +18,6 @@ from walkit_data.sync.bags import BagReader, RawMessage
 from walkit_data.sync.camera import CameraMessages
 from walkit_data.sync.consistency import Waivers
 from walkit_data.sync.errors import BagError, MvnxError, SyncError
-from walkit_data.sync.folder_export import DEFAULT_LAYOUT, ExportLayout
 from walkit_data.sync.messages import (
     BOOL_TYPES,
     HEADER_TYPES,
@@ -55,7 +54,9 @@ class AcquisitionConfig:
     topics: dict[str, str] = field(default_factory=lambda: dict(contracts.DEFAULT_TOPICS))
     storage: str = "rosbag1"
     source: str = "defaults"
-    export: ExportLayout = DEFAULT_LAYOUT  # the [export] table: WALKit folder export patterns
+    # The file's tables as parsed: each kind of raw source reads and checks its own ([export]:
+    # sources.py `TABLE`, `read_table`, read by `read_source_options`).
+    tables: Mapping[str, Any] = field(default_factory=dict)
     circuits: tuple[str, ...] = ()  # [[protocol.circuits]] names; () when not stated
     turn_angle_deg: float = 90.0  # [protocol.phases] turn_angle_deg (the WALKit quarter turn)
     waivers: Waivers = field(default_factory=Waivers)  # [sync.waive]: consistency.py
@@ -92,7 +93,7 @@ class AcquisitionConfig:
                 topics=topics,
                 storage=str(dict(data.get("storage", {})).get("format", "rosbag1")),
                 source=str(path),
-                export=ExportLayout.from_table(dict(data.get("export", {})), where=str(path)),
+                tables=data,
                 circuits=tuple(
                     str(dict(c)["name"])
                     for c in dict(data.get("protocol", {})).get("circuits", [])
