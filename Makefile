@@ -16,7 +16,7 @@ LEROBOT_TORCH_SOURCE ?= $(if $(wildcard /opt/pypi-more/files/torch-2.14.1-*.whl)
 # FFmpeg's shared libraries (Debian 12's FFmpeg 5.1), which torchcodec loads to decode videos.
 FFMPEG_LIBS := libavcodec59 libavformat59 libavutil57 libswscale6 libswresample4 libavdevice59 libavfilter8
 
-.PHONY: venv lock demo test lint typecheck pytest test-lerobot lerobot-venv ffmpeg-libs bench browser clean
+.PHONY: venv lock demo test test-fast lint typecheck pytest test-lerobot lerobot-venv ffmpeg-libs bench browser clean
 
 LOCK := requirements/lock.txt
 UV := $(BIN)/uv
@@ -84,6 +84,12 @@ PYTEST_WORKERS ?= 2
 pytest: $(STAMP) browser
 	$(BIN)/pytest -n $(PYTEST_WORKERS) -m "not serial"
 	$(BIN)/pytest -m serial
+
+# The fast lane while working: the same two passes without the tests marked slow (the long
+# end-to-end runs). `make test` still runs everything.
+test-fast: $(STAMP) browser
+	$(BIN)/pytest -n $(PYTEST_WORKERS) -m "not serial and not slow"
+	$(BIN)/pytest -m "serial and not slow"
 
 test-lerobot: lerobot-venv
 	$(LEROBOT_BIN)/pytest tests/exports/test_lerobot_real.py

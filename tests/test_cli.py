@@ -22,27 +22,12 @@ from pathlib import Path
 
 import pytest
 
-from walkit_data.acquisition.simulate import simulate
+from shared_acquisition import Acquisition as Tiny
 from walkit_data.cli import main
 from walkit_data.labelling.pipeline import label_qc
 from walkit_data.sync import sync_acquisition
 
 CLI = [sys.executable, "-m", "walkit_data.cli"]
-PROTOCOL = """
-extends = "walkit"
-name = "walkit-cli-test"
-description = "short standing phases for fast tests"
-repetitions = 1
-speeds_mps = [1.0]
-
-[phases]
-standing_before_s = 3.0
-standing_after_s = 3.0
-
-[camera]
-width = 64
-height = 48
-"""
 FULL_SIZE = "100k"  # smaller than any stage's output of two 64x48 trials
 ROOMY_SIZE = "64m"
 NOBODY = 65534
@@ -95,19 +80,18 @@ STAGES = ("simulate", "sync", "label-qc", "build-balanced")
 
 
 @pytest.fixture(scope="module")
-def acquisition(tmp_path_factory: pytest.TempPathFactory) -> Acquisition:
-    """One simulated subject, two trials, through every stage: the undisturbed outputs."""
+def acquisition(
+    tiny_raw: Tiny, small_protocol: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Acquisition:
+    """One simulated subject, two trials (the shared tiny raw/, which `simulate` with
+    small_protocol writes), through every stage: the undisturbed outputs."""
     root = tmp_path_factory.mktemp("acquisition")
-    protocol = root / "protocol.toml"
-    protocol.write_text(PROTOCOL)
-    simulate(
-        root / "raw", subjects=1, seed=0, trials=2, protocol_path=protocol, show_progress=False
-    )
+    tiny_raw.copy(root)
     sync_acquisition(root / "raw", root / "synced", show_progress=False)
     references = {"simulate": _hashes(root / "raw"), "sync": _hashes(root / "synced")}
     label_qc(root / "synced", root / "reports", show_progress=False)
     references["label-qc"] = _hashes(root / "reports")
-    acquisition = Acquisition(root, protocol, references)
+    acquisition = Acquisition(root, small_protocol, references)
     built = _cli(*acquisition.command("build-balanced", root / "dataset"))
     assert built.returncode == 0, built.stderr
     references["build-balanced"] = _hashes(root / "dataset")
@@ -177,13 +161,13 @@ def test_verbose_shows_the_traceback_before_the_line(acquisition: Acquisition) -
     assert _lines(result.stderr)[-1] == f"error: read-only file system: {out / 'out'}"
 
 
-def test_permission_denied_is_one_line_naming_the_path() -> None:
+def test_permission_denied_is_one_line_naming_the_path(small_protocol: Path) -> None:
     # Root writes anywhere: run the stage as nobody, in a folder nobody may not write into.
     scratch = Path(tempfile.mkdtemp(prefix="walkit-denied-"))
     try:
         scratch.chmod(0o755)
         protocol = scratch / "protocol.toml"
-        protocol.write_text(PROTOCOL)
+        protocol.write_text(small_protocol.read_text())
         protocol.chmod(0o644)
         denied = scratch / "denied"
         denied.mkdir(mode=0o555)

@@ -1,7 +1,7 @@
 """Issue 25: a folder of the wrong stage is told apart up front (stage_inputs.require_input).
 
-Each stage given another stage's folder (built here from one simulated trial: raw/ by simulate,
-synced/ by sync, reports/ by label-qc, elan/ by export elan, dataset/ claimed by build-balanced)
+Each stage given another stage's folder (the shared tiny acquisition: raw/ by simulate, synced/
+by sync, reports/ by label-qc; here elan/ by export elan, dataset/ claimed by build-balanced)
 exits 2 with one line naming what the folder is and the command that makes the right one, and
 writes nothing: its output folder is not created.
 """
@@ -14,42 +14,20 @@ from pathlib import Path
 
 import pytest
 
-from walkit_data.acquisition.simulate import simulate
+from shared_acquisition import Acquisition
 from walkit_data.cli import main
-from walkit_data.labelling.pipeline import label_qc
 from walkit_data.ownership import MARKER_FILE, Stage, own_output
 from walkit_data.review.elan import export_elan
 from walkit_data.stage_inputs import FolderKind, identify
-from walkit_data.sync import sync_acquisition
-
-PROTOCOL = """
-extends = "walkit"
-name = "walkit-stage-inputs-test"
-description = "one short trial"
-repetitions = 1
-speeds_mps = [1.0]
-
-[phases]
-standing_before_s = 3.0
-standing_after_s = 3.0
-
-[camera]
-width = 48
-height = 36
-"""
 
 
 @pytest.fixture(scope="module")
-def stages(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """raw/, synced/, reports/, elan/ and dataset/ of one simulated trial, each by its stage."""
-    root = tmp_path_factory.mktemp("stage_inputs")
-    (root / "protocol.toml").write_text(PROTOCOL)
-    simulate(root / "raw", subjects=1, seed=0, trials=1, protocol_path=root / "protocol.toml",
-             show_progress=False)  # fmt: skip
-    sync_acquisition(root / "raw", root / "synced", show_progress=False)
-    label_qc(root / "synced", root / "reports", thumbnails=False, show_progress=False)
+def stages(tiny_labelled: Acquisition, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """raw/, synced/, reports/, elan/ and dataset/ of the tiny acquisition, each by its stage
+    (raw/, synced/ and reports/ copied from the shared tiny_labelled)."""
+    root = tiny_labelled.copy(tmp_path_factory.mktemp("stage_inputs")).root
     export_elan(root / "synced", root / "elan", video=False)
-    # build-balanced's claim writes the marker the check reads (one trial gives no sequence).
+    # build-balanced's claim writes the marker the check reads (no need to build the dataset).
     with own_output(root / "dataset", Stage.BUILD_BALANCED, inputs=[root / "synced"]) as claim:
         (claim.out / "meta").mkdir()
         (claim.out / "meta" / "info.json").write_text("{}")

@@ -7,25 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+from shared_acquisition import TINY_SEED, Acquisition
 from walkit_data.acquisition.simulate import simulate
 
 CLI = [sys.executable, "-m", "walkit_data.cli"]
-SMALL = """\
-extends = "walkit"
-name = "walkit-ownership-test"
-repetitions = 1
-speeds_mps = [1.0]
-
-[phases]
-standing_before_s = 2.0
-walk_before_m = 1.5
-walk_after_m = 1.5
-standing_after_s = 2.0
-
-[camera]
-width = 64
-height = 48
-"""
 
 
 def _tree(root: Path) -> dict[str, bytes]:
@@ -57,16 +42,17 @@ def test_simulate_into_a_folder_of_real_recordings_is_refused(tmp_path: Path) ->
     assert _tree(lab) == before
 
 
-def test_a_recorded_trial_in_a_simulated_folder_is_left_alone(tmp_path: Path) -> None:
-    protocol = tmp_path / "small.toml"
-    protocol.write_text(SMALL)
-    raw = tmp_path / "raw"
-    simulate(raw, subjects=1, seed=3, trials=1, protocol_path=protocol, show_progress=False)
+def test_a_recorded_trial_in_a_simulated_folder_is_left_alone(
+    one_trial_raw: Acquisition, small_protocol: Path, tmp_path: Path
+) -> None:
+    protocol = small_protocol
+    raw = one_trial_raw.copy(tmp_path).raw  # as `simulate --trials 1 --seed 0` writes it
     reference = _tree(raw)
     _recording(raw / "S02" / "T01")  # a person copied a real subject in
     (raw / "S02" / "schedule.csv").write_text("trial,circuit\nT01,right-wide\n")
     recorded = _tree(raw / "S02")
-    arguments = ["--subjects", "2", "--trials", "1", "--seed", "3", "--protocol", str(protocol)]
+    seed = str(TINY_SEED)  # one_trial_raw's: its S01 is complete, and stays as it is
+    arguments = ["--subjects", "2", "--trials", "1", "--seed", seed, "--protocol", str(protocol)]
     result = subprocess.run(
         [*CLI, "simulate", *arguments, "--out", str(raw)],
         capture_output=True,
@@ -110,19 +96,18 @@ def test_plan_into_a_persons_folder_is_refused_and_into_its_own_rewritten(tmp_pa
 
 
 def test_a_subject_folder_holding_a_participants_zip_and_schedule_is_left_whole(
-    tmp_path: Path,
+    one_trial_raw: Acquisition, small_protocol: Path, tmp_path: Path
 ) -> None:
-    protocol = tmp_path / "small.toml"
-    protocol.write_text(SMALL)
-    raw = tmp_path / "raw"
-    simulate(raw, subjects=1, seed=3, trials=1, protocol_path=protocol, show_progress=False)
+    protocol = small_protocol
+    raw = one_trial_raw.copy(tmp_path).raw  # as `simulate --trials 1 --seed 0` writes it
     (raw / "S02").mkdir()
     (raw / "S02" / "Participant_2.zip").write_bytes(b"PK\x05\x06" + bytes(18))  # a real export
     (raw / "S02" / "schedule.csv").write_text("trial,circuit\nT01,left-tight\n")  # theirs
     (raw / "S03").mkdir()
     (raw / "S03" / "schedule.csv").write_text("trial,circuit\nT01,right-wide\n")  # planned
     before = _tree(raw)
-    arguments = ["--subjects", "3", "--trials", "1", "--seed", "3", "--protocol", str(protocol)]
+    seed = str(TINY_SEED)  # one_trial_raw's: its S01 is complete, and stays as it is
+    arguments = ["--subjects", "3", "--trials", "1", "--seed", seed, "--protocol", str(protocol)]
     result = subprocess.run(
         [*CLI, "simulate", *arguments, "--out", str(raw), "-q"],
         capture_output=True,
@@ -149,11 +134,11 @@ def test_a_subject_folder_holding_a_participants_zip_and_schedule_is_left_whole(
     ]
 
 
-def test_a_raw_folder_of_an_earlier_simulate_is_still_simulates(tmp_path: Path) -> None:
-    protocol = tmp_path / "small.toml"
-    protocol.write_text(SMALL)
-    raw = tmp_path / "raw"
-    simulate(raw, subjects=1, seed=3, trials=1, protocol_path=protocol, show_progress=False)
+def test_a_raw_folder_of_an_earlier_simulate_is_still_simulates(
+    one_trial_raw: Acquisition, small_protocol: Path, tmp_path: Path
+) -> None:
+    protocol = small_protocol
+    raw = one_trial_raw.copy(tmp_path).raw  # as `simulate --trials 1 --seed 0` writes it
     marker = json.loads((raw / ".walkit-data").read_text())
     del marker["files"]  # as an earlier walkit-data wrote it: no list of files
     (raw / ".walkit-data").write_text(json.dumps(marker))
@@ -163,11 +148,11 @@ def test_a_raw_folder_of_an_earlier_simulate_is_still_simulates(tmp_path: Path) 
     assert (raw / "S01" / "schedule.csv").read_text() != schedule  # its own, rewritten
 
 
-def test_a_persons_acquisition_file_in_a_simulated_folder_is_refused(tmp_path: Path) -> None:
-    protocol = tmp_path / "small.toml"
-    protocol.write_text(SMALL)
-    raw = tmp_path / "raw"
-    simulate(raw, subjects=1, seed=3, trials=1, protocol_path=protocol, show_progress=False)
+def test_a_persons_acquisition_file_in_a_simulated_folder_is_refused(
+    one_trial_raw: Acquisition, small_protocol: Path, tmp_path: Path
+) -> None:
+    protocol = small_protocol
+    raw = one_trial_raw.copy(tmp_path).raw  # as `simulate --trials 1 --seed 0` writes it
     marker = json.loads((raw / ".walkit-data").read_text())
     del marker["files"]  # an earlier simulate's folder, and then a lab's own acquisition.toml
     (raw / ".walkit-data").write_text(json.dumps(marker))

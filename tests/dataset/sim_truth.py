@@ -16,9 +16,12 @@ from walkit_data.acquisition.scenario_builder import build_scenario, draw_setup
 from walkit_data.protocols import load_protocol, schedule_for_subject
 
 
-def true_camera(subjects: int, subject: int, trial: str, *, seed: int = 0) -> CameraModel:
-    """The CameraModel of trial `trial` ("T05") of subject number `subject` of a simulation."""
-    protocol = load_protocol()
+def true_camera(
+    subjects: int, subject: int, trial: str, *, seed: int = 0, protocol_path: Path | None = None
+) -> CameraModel:
+    """The CameraModel of trial `trial` ("T05") of subject number `subject` of a simulation
+    (of the protocol at `protocol_path`, the shipped WALKit protocol when None)."""
+    protocol = load_protocol(protocol_path)
     profile = draw_subjects(subjects, seed)[subject - 1]
     schedule = schedule_for_subject(protocol, subject, seed)
     position = next(i for i, spec in enumerate(schedule) if spec.trial == trial)

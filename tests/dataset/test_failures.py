@@ -1,9 +1,9 @@
 """Every failure counted: build-balanced on a real simulate → sync run with one trial broken.
 
-One simulated subject (two trials, a 48×48 camera) is copied as a second subject, so the broken
-subject's loss leaves the other's sequences whole. Each case breaks one thing in a copy, checks
-the exit code, the reason line and the other subject's files, then repairs it and checks that a
-rerun gives files identical to an undisturbed build.
+One simulated subject (a copy of the shared tiny raw/: two trials, a 64×48 camera) is copied as
+a second subject, so the broken subject's loss leaves the other's sequences whole. Each case
+breaks one thing in a copy, checks the exit code, the reason line and the other subject's files,
+then repairs it and checks that a rerun gives files identical to an undisturbed build.
 """
 
 from __future__ import annotations
@@ -18,9 +18,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from walkit_data.acquisition.simulate import simulate
+from shared_acquisition import Acquisition
 from walkit_data.labelling.pipeline import label_qc
-from walkit_data.protocols import default_protocol_path
 from walkit_data.sync import sync_acquisition
 
 from .frame_faults import corrupt_bag_frame
@@ -63,22 +62,8 @@ def _files(folder: Path) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def acquisition(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("failures")
-    text = default_protocol_path().read_text(encoding="utf-8")
-    protocol = root / "small.toml"
-    protocol.write_text(
-        text.replace("width = 160", "width = 48").replace("height = 160", "height = 48")
-    )
-    simulate(
-        root / "raw",
-        subjects=1,
-        seed=0,
-        jobs=2,
-        trials=2,
-        protocol_path=protocol,
-        show_progress=False,
-    )
+def acquisition(tiny_raw: Acquisition, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tiny_raw.copy(tmp_path_factory.mktemp("failures")).root
     shutil.copytree(root / "raw/S01", root / "raw/S02")
     subjects = (root / "raw/subjects.csv").read_text().splitlines()
     (root / "raw/subjects.csv").write_text(

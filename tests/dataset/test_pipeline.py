@@ -9,13 +9,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from walkit_data.acquisition.simulate import simulate
+from shared_acquisition import Acquisition
 from walkit_data.dataset.build import build_balanced
 from walkit_data.dataset.manifest import verify_dataset
 from walkit_data.dataset.masks import dice
 from walkit_data.dataset.options import BuildOptions
-from walkit_data.labelling.pipeline import label_qc
-from walkit_data.sync import sync_acquisition
 
 from .sim_truth import true_camera
 from .synced_factory import truth_labels
@@ -24,11 +22,9 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def pipeline(tmp_path_factory: pytest.TempPathFactory):
-    root = tmp_path_factory.mktemp("pipeline")
-    simulate(root / "raw", subjects=1, seed=0, jobs=2, trials=2, show_progress=False)
-    sync_acquisition(root / "raw", root / "synced", jobs=2, show_progress=False)
-    label_qc(root / "synced", root / "reports", jobs=2, thumbnails=False, show_progress=False)
+def pipeline(tiny_labelled: Acquisition, tmp_path_factory: pytest.TempPathFactory):
+    # A copy of the shared tiny acquisition (simulate, sync, label-qc), built here.
+    root = tiny_labelled.copy(tmp_path_factory.mktemp("pipeline")).root
     options = BuildOptions(test_subjects=(1,), val_subjects=(), untrimmed=False)
     summary = build_balanced(
         root / "synced", root / "dataset", options=options, jobs=2, show_progress=False
@@ -54,12 +50,12 @@ def test_no_frame_disagrees_with_truth_json(pipeline):
         assert np.array_equal(truth_labels(intervals, group["t_ns"].to_numpy()), group["label"])
 
 
-def test_masks_match_the_simulator_true_foreground(pipeline):
+def test_masks_match_the_simulator_true_foreground(pipeline, small_protocol):
     root, _ = pipeline
     frames = pd.read_parquet(root / "dataset/data")
     scores = []
     for (subject, trial), group in frames.groupby(["subject", "trial"]):
-        camera = true_camera(1, int(subject[1:]), trial)
+        camera = true_camera(1, int(subject[1:]), trial, protocol_path=small_protocol)
         truth = json.loads((root / "raw" / subject / trial / "truth.json").read_text())
         valid = group[group["mask_valid"]]
         assert len(valid) == (0 if truth["depth_corrupted"] else len(group))

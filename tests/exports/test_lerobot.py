@@ -15,17 +15,18 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from shared_acquisition import Acquisition
 from walkit_data.sync.frames import FrameReader
 from walkit_data.sync.index import read_synced_index
 
-from .conftest import TRAIN_ONLY, Labelled, copy_synced, run_cli
+from .conftest import TRAIN_ONLY, copy_synced, run_cli
 
 RGB = "observation.images.rgb"
 DEPTH = "observation.images.depth"
 
 
 @pytest.fixture(scope="module")
-def exported(labelled: Labelled, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def exported(labelled: Acquisition, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("lerobot") / "lerobot"
     done = run_cli("export", "lerobot", str(labelled.synced), "--out", str(out), "--no-progress",
                    *TRAIN_ONLY)  # fmt: skip
@@ -39,7 +40,7 @@ def exported(labelled: Labelled, tmp_path_factory: pytest.TempPathFactory) -> Pa
     return out
 
 
-def _trials(labelled: Labelled) -> list[Path]:
+def _trials(labelled: Acquisition) -> list[Path]:
     return [t.path for t in read_synced_index(labelled.synced) if t.status == "ok"]
 
 
@@ -48,7 +49,7 @@ def _psnr(a: np.ndarray, b: np.ndarray) -> float:
     return 99.0 if mse == 0 else 10 * np.log10(255.0**2 / mse)
 
 
-def test_layout_info_and_episode_count(exported: Path, labelled: Labelled) -> None:
+def test_layout_info_and_episode_count(exported: Path, labelled: Acquisition) -> None:
     trials = _trials(labelled)
     info = json.loads((exported / "meta/info.json").read_text())
     frames = [len(pd.read_parquet(t / "frames.parquet")) for t in trials]
@@ -59,9 +60,10 @@ def test_layout_info_and_episode_count(exported: Path, labelled: Labelled) -> No
     assert info["splits"] == {"train": "0:2"}  # no test or validation subject asked
     assert info["data_path"] == "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
     assert info["features"][RGB]["dtype"] == "video"
-    assert info["features"][RGB]["shape"] == [96, 96, 3]
+    width, height = labelled.camera  # as simulate wrote it into raw/acquisition.toml
+    assert info["features"][RGB]["shape"] == [height, width, 3]
     assert info["features"][DEPTH]["dtype"] == "video"
-    assert info["features"][DEPTH]["shape"] == [96, 96, 3]
+    assert info["features"][DEPTH]["shape"] == [height, width, 3]
     assert info["features"]["observation.state"]["names"] == [
         "v_odom", "w_odom", "lh", "lt", "rh", "rt"
     ]  # fmt: skip
@@ -79,7 +81,7 @@ def test_layout_info_and_episode_count(exported: Path, labelled: Labelled) -> No
         assert (exported / name).is_file()
 
 
-def test_episodes_and_tasks(exported: Path, labelled: Labelled) -> None:
+def test_episodes_and_tasks(exported: Path, labelled: Acquisition) -> None:
     episodes = pd.read_parquet(exported / "meta/episodes/chunk-000/file-000.parquet")
     tasks = pd.read_parquet(exported / "meta/tasks.parquet")
     listed = [t for t in read_synced_index(labelled.synced) if t.status == "ok"]
@@ -94,7 +96,7 @@ def test_episodes_and_tasks(exported: Path, labelled: Labelled) -> None:
     assert list(tasks["task_index"]) == list(range(len(tasks)))
 
 
-def test_data_rows_match_synced(exported: Path, labelled: Labelled) -> None:
+def test_data_rows_match_synced(exported: Path, labelled: Acquisition) -> None:
     tasks = pd.read_parquet(exported / "meta/tasks.parquet")
     first = 0
     for number, trial in enumerate(_trials(labelled)):
@@ -140,7 +142,7 @@ def test_data_rows_match_synced(exported: Path, labelled: Labelled) -> None:
         first += n
 
 
-def test_depth_is_exact_in_depth_mm_through_datasets(exported: Path, labelled: Labelled) -> None:
+def test_depth_is_exact_in_depth_mm_through_datasets(exported: Path, labelled: Acquisition) -> None:
     """`datasets` reads depth_mm/'s PNG as an Image feature: the 16-bit mm come back exact."""
     datasets = pytest.importorskip("datasets")
     data = datasets.load_dataset(
@@ -163,7 +165,7 @@ def test_depth_is_exact_in_depth_mm_through_datasets(exported: Path, labelled: L
         assert (data[row]["episode_index"], data[row]["frame_index"]) == (0, row)
 
 
-def test_depth_video_is_the_documented_grey_picture(exported: Path, labelled: Labelled) -> None:
+def test_depth_video_is_the_documented_grey_picture(exported: Path, labelled: Acquisition) -> None:
     import av
 
     from walkit_data.exports.lerobot import DEPTH_RANGE_MM, depth_visual
@@ -184,7 +186,7 @@ def test_depth_video_is_the_documented_grey_picture(exported: Path, labelled: La
         assert _psnr(decoded[row], wanted) > 30.0
 
 
-def test_video_has_every_frame_close_to_the_source(exported: Path, labelled: Labelled) -> None:
+def test_video_has_every_frame_close_to_the_source(exported: Path, labelled: Acquisition) -> None:
     import av
 
     trial = _trials(labelled)[0]
@@ -259,7 +261,7 @@ def _as_second_subject(synced: Path) -> None:
     index.to_parquet(synced / "index.parquet", index=False)
 
 
-def test_splits_by_subject_rerun_and_a_broken_trial(labelled: Labelled, tmp_path: Path) -> None:
+def test_splits_by_subject_rerun_and_a_broken_trial(labelled: Acquisition, tmp_path: Path) -> None:
     synced = copy_synced(labelled, tmp_path)
     _as_second_subject(synced)
     out = tmp_path / "lerobot"
@@ -294,7 +296,7 @@ def test_splits_by_subject_rerun_and_a_broken_trial(labelled: Labelled, tmp_path
     assert not list((out / "data").rglob("*.parquet"))
 
 
-def test_missing_extra_is_one_line(labelled: Labelled, tmp_path: Path) -> None:
+def test_missing_extra_is_one_line(labelled: Acquisition, tmp_path: Path) -> None:
     code = (
         "import sys; sys.modules['av'] = None; sys.argv = ['walkit-data', 'export', 'lerobot', "
         f"{str(labelled.synced)!r}, '--out', {str(tmp_path / 'out')!r}]; "
@@ -309,7 +311,7 @@ def test_missing_extra_is_one_line(labelled: Labelled, tmp_path: Path) -> None:
     assert not (tmp_path / "out").exists()
 
 
-def test_output_of_another_stage_is_refused(labelled: Labelled, tmp_path: Path) -> None:
+def test_output_of_another_stage_is_refused(labelled: Acquisition, tmp_path: Path) -> None:
     done = run_cli("export", "lerobot", str(labelled.synced), "--out", str(labelled.reports),
                    *TRAIN_ONLY)  # fmt: skip
     assert done.returncode == 2
@@ -317,7 +319,7 @@ def test_output_of_another_stage_is_refused(labelled: Labelled, tmp_path: Path) 
     shutil.rmtree(tmp_path, ignore_errors=True)
 
 
-def test_frames_found_by_timestamp_as_lerobot_seeks(exported: Path, labelled: Labelled) -> None:
+def test_frames_found_by_timestamp_as_lerobot_seeks(exported: Path, labelled: Acquisition) -> None:
     """LeRobot decodes `from_timestamp + timestamp` of a row: seeking lands on that row's frame."""
     import av
 
@@ -349,7 +351,7 @@ def test_frames_found_by_timestamp_as_lerobot_seeks(exported: Path, labelled: La
             assert _psnr(found.to_ndarray(format="rgb24"), source[ref]) > 30.0
 
 
-def test_ctrl_c_leaves_nothing_half_written(labelled: Labelled, tmp_path: Path) -> None:
+def test_ctrl_c_leaves_nothing_half_written(labelled: Acquisition, tmp_path: Path) -> None:
     """SIGINT while a trial is being encoded: exit 130, no temporary file, a rerun completes."""
     import signal
     import time
@@ -417,7 +419,9 @@ def test_the_folder_holds_only_the_dataset_and_its_card(exported: Path) -> None:
     assert np.asarray(depth[0]["depth_mm"]).dtype in (np.uint16, np.int32)
 
 
-def test_an_earlier_layout_moves_its_bookkeeping_beside(labelled: Labelled, tmp_path: Path) -> None:
+def test_an_earlier_layout_moves_its_bookkeeping_beside(
+    labelled: Acquisition, tmp_path: Path
+) -> None:
     """An export made when the marker and .episodes/ lived inside is taken over and tidied."""
     out = tmp_path / "lerobot"
     state = tmp_path / "lerobot.walkit-data"
@@ -437,7 +441,7 @@ def test_an_earlier_layout_moves_its_bookkeeping_beside(labelled: Labelled, tmp_
     assert not [name for name in moved["files"] if name.startswith(".")]
 
 
-def test_a_foreign_bookkeeping_folder_is_refused(labelled: Labelled, tmp_path: Path) -> None:
+def test_a_foreign_bookkeeping_folder_is_refused(labelled: Acquisition, tmp_path: Path) -> None:
     out = tmp_path / "lerobot"
     (tmp_path / "lerobot.walkit-data").mkdir()
     (tmp_path / "lerobot.walkit-data" / "notes.txt").write_text("a person's file")
@@ -449,7 +453,9 @@ def test_a_foreign_bookkeeping_folder_is_refused(labelled: Labelled, tmp_path: P
     assert (tmp_path / "lerobot.walkit-data" / "notes.txt").read_text() == "a person's file"
 
 
-def test_split_subjects_not_in_synced_are_a_usage_error(labelled: Labelled, tmp_path: Path) -> None:
+def test_split_subjects_not_in_synced_are_a_usage_error(
+    labelled: Acquisition, tmp_path: Path
+) -> None:
     """Issue 25: the default test (8, 11, 15) and validation (5) subjects are not S01's export:
     without the refusal every episode went to train, exit 0, no word."""
     out = tmp_path / "lerobot"

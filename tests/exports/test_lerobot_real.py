@@ -20,10 +20,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from shared_acquisition import Acquisition
 from walkit_data.exports.common import Splits
 from walkit_data.exports.lerobot import DEPTH_KEY, RGB_KEY, depth_visual, export_lerobot
-
-from .conftest import Labelled
 
 pytest.importorskip(
     "lerobot",
@@ -35,7 +34,7 @@ REPO = "walkit/demo"
 
 
 @pytest.fixture(scope="module")
-def lerobot_home(labelled: Labelled, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def lerobot_home(labelled: Acquisition, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An export at HF_LEROBOT_HOME/walkit/demo (where LeRobot's tools find a repo id)."""
     home = tmp_path_factory.mktemp("lerobot-home")
     train_only = Splits(test_subjects=(), val_subjects=())  # S01 alone: every episode train
@@ -63,9 +62,12 @@ def _dataset(root: Path):  # type: ignore[no-untyped-def]
     return LeRobotDataset(REPO, root=root)
 
 
-def test_dataset_and_dataloader_give_float_images_without_wrapped_depth(lerobot_home, offline):
+def test_dataset_and_dataloader_give_float_images_without_wrapped_depth(
+    lerobot_home, offline, labelled
+):
     import torch
 
+    width, height = labelled.camera  # as simulate wrote it into raw/acquisition.toml
     root = lerobot_home / REPO
     dataset = _dataset(root)
     assert dataset.meta.camera_keys == [RGB_KEY, DEPTH_KEY]
@@ -77,7 +79,7 @@ def test_dataset_and_dataloader_give_float_images_without_wrapped_depth(lerobot_
     for row in (0, len(exact) // 2, len(exact) - 1):
         item = dataset[first + row]
         depth = item[DEPTH_KEY]
-        assert depth.dtype == torch.float32 and tuple(depth.shape) == (3, 96, 96)
+        assert depth.dtype == torch.float32 and tuple(depth.shape) == (3, height, width)
         assert float(depth.min()) >= 0.0 and float(depth.max()) <= 1.0
         mm = cv2.imdecode(np.frombuffer(exact["depth_mm"].iloc[row]["bytes"], np.uint8), -1)
         wanted = depth_visual(mm).transpose(2, 0, 1).astype(np.float32) / 255.0
@@ -87,7 +89,10 @@ def test_dataset_and_dataloader_give_float_images_without_wrapped_depth(lerobot_
     loader = torch.utils.data.DataLoader(dataset, batch_size=64, shuffle=True, num_workers=1)
     batches = 0
     for batch in loader:
-        assert batch[RGB_KEY].shape[1:] == (3, 96, 96) and batch[DEPTH_KEY].dtype == torch.float32
+        assert (
+            batch[RGB_KEY].shape[1:] == (3, height, width)
+            and batch[DEPTH_KEY].dtype == torch.float32
+        )
         state = batch["observation.state"]
         assert not torch.isnan(state).any() and not torch.isnan(batch["action"]).any()
         assert set(torch.unique(state[:, 2:]).tolist()) <= {0.0, 1.0}  # contacts: no -1

@@ -15,11 +15,12 @@ import pandas as pd
 import pytest
 from mcap.reader import make_reader
 
+from shared_acquisition import Acquisition
 from walkit_data.labelling.stamp import write_stamp
 from walkit_data.sync.frames import FrameReader
 from walkit_data.sync.index import read_synced_index
 
-from .conftest import TRAIN_ONLY, Labelled, copy_synced, run_cli
+from .conftest import TRAIN_ONLY, copy_synced, run_cli
 
 IMAGE_TOPICS = (
     "/camera_lower/color/compressed",
@@ -31,7 +32,7 @@ LABEL_TOPICS = {"/labels/final": "label", "/labels/joy": "label_joy", "/labels/v
 
 
 @pytest.fixture(scope="module")
-def exported(labelled: Labelled, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def exported(labelled: Acquisition, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("mcap") / "mcap"
     done = run_cli(
         "export", "mcap", str(labelled.synced), "--out", str(out),
@@ -62,7 +63,7 @@ def _psnr(a: np.ndarray, b: np.ndarray) -> float:
     return 99.0 if mse == 0 else 10 * np.log10(255.0**2 / mse)
 
 
-def test_one_file_per_trial_and_a_layout(exported: Path, labelled: Labelled) -> None:
+def test_one_file_per_trial_and_a_layout(exported: Path, labelled: Acquisition) -> None:
     trials = [t for t in read_synced_index(labelled.synced) if t.status == "ok"]
     assert sorted(p.name for p in exported.glob("*.mcap")) == [
         f"{t.subject}_{t.trial}.mcap" for t in trials
@@ -74,7 +75,7 @@ def test_one_file_per_trial_and_a_layout(exported: Path, labelled: Labelled) -> 
         assert topic in shown and topic in messages
 
 
-def test_every_topic_with_its_counts_and_times(exported: Path, labelled: Labelled) -> None:
+def test_every_topic_with_its_counts_and_times(exported: Path, labelled: Acquisition) -> None:
     trial = labelled.synced / "S01" / "T01"
     frames = pd.read_parquet(trial / "frames.parquet").sort_values("t_ns")
     labels = pd.read_parquet(trial / "labels.parquet").set_index("frame_index")
@@ -118,7 +119,7 @@ def test_every_topic_with_its_counts_and_times(exported: Path, labelled: Labelle
     assert np.allclose(v_ref, frames["v_ref"])
 
 
-def test_images_decode_as_foxglove_documents(exported: Path, labelled: Labelled) -> None:
+def test_images_decode_as_foxglove_documents(exported: Path, labelled: Acquisition) -> None:
     trial = labelled.synced / "S01" / "T01"
     frames = pd.read_parquet(trial / "frames.parquet").sort_values("t_ns")
     messages, _, _ = _read(exported / "S01_T01.mcap")
@@ -141,7 +142,7 @@ def test_images_decode_as_foxglove_documents(exported: Path, labelled: Labelled)
     assert len(calibration["K"]) == 9 and len(calibration["P"]) == 12
 
 
-def test_rerun_skips_and_a_broken_trial_costs_itself(labelled: Labelled, tmp_path: Path) -> None:
+def test_rerun_skips_and_a_broken_trial_costs_itself(labelled: Acquisition, tmp_path: Path) -> None:
     synced = copy_synced(labelled, tmp_path)
     out = tmp_path / "mcap"
     args = ("export", "mcap", str(synced), "--out", str(out), "--no-progress")
@@ -165,7 +166,7 @@ def test_rerun_skips_and_a_broken_trial_costs_itself(labelled: Labelled, tmp_pat
     assert not (out / "S01_T02.mcap").exists()
 
 
-def test_missing_reports_is_a_usage_error(labelled: Labelled, tmp_path: Path) -> None:
+def test_missing_reports_is_a_usage_error(labelled: Acquisition, tmp_path: Path) -> None:
     done = run_cli(
         "export", "mcap", str(labelled.synced), "--out", str(tmp_path / "mcap"),
         "--reports", str(tmp_path / "nowhere"),
@@ -175,7 +176,7 @@ def test_missing_reports_is_a_usage_error(labelled: Labelled, tmp_path: Path) ->
     assert not (tmp_path / "mcap").exists()
 
 
-def test_nulls_in_synced_are_no_label_and_null(labelled: Labelled, tmp_path: Path) -> None:
+def test_nulls_in_synced_are_no_label_and_null(labelled: Acquisition, tmp_path: Path) -> None:
     """synced/ with nullable columns (null labels, contacts, velocities) exports as -1 and null."""
     synced = copy_synced(labelled, tmp_path)
     trial = synced / "S01/T01"
@@ -227,7 +228,7 @@ def test_the_layout_places_every_panel_it_configures(exported: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def ros2_exported(labelled: Labelled, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def ros2_exported(labelled: Acquisition, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("mcap-ros2") / "mcap"
     done = run_cli(
         "export", "mcap", str(labelled.synced), "--out", str(out), "--encoding", "ros2",
@@ -253,7 +254,7 @@ ROS2_TYPES = {
 }
 
 
-def test_ros2_mcap_reads_with_rosbags(ros2_exported: Path, labelled: Labelled) -> None:
+def test_ros2_mcap_reads_with_rosbags(ros2_exported: Path, labelled: Acquisition) -> None:
     """rosbags' reader with a plain ROS 2 type store: the walkit_msgs types come from the file."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
@@ -296,14 +297,14 @@ def test_ros2_mcap_reads_with_rosbags(ros2_exported: Path, labelled: Labelled) -
     (_, rgb), *_ = by_topic["/camera_lower/color/image_raw/compressed"]
     assert rgb.format == "rgb8; jpeg compressed bgr8"
     _, info = by_topic["/camera_lower/color/camera_info"][0]
-    assert (info.width, info.height, info.distortion_model) == (96, 96, "plumb_bob")
+    assert (info.width, info.height, info.distortion_model) == (*labelled.camera, "plumb_bob")
     velocity = [m for _, m in by_topic["/walker/velocity"]]
     v_ref = frames["v_ref"].to_numpy(np.float64)
     assert np.allclose([m.v_ref for m in velocity], v_ref, equal_nan=True)
     assert by_topic["/qc"] and all(m.name == "label-qc" for _, m in by_topic["/qc"])
 
 
-def test_ros2_mcap_reads_with_mcap_ros2_support(ros2_exported: Path, labelled: Labelled) -> None:
+def test_ros2_mcap_reads_with_mcap_ros2_support(ros2_exported: Path, labelled: Acquisition) -> None:
     from mcap_ros2.decoder import DecoderFactory
 
     trial = next(t for t in read_synced_index(labelled.synced) if t.status == "ok")

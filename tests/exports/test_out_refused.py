@@ -7,13 +7,15 @@ from pathlib import Path
 
 import pytest
 
-from .conftest import Labelled, copy_synced, run_cli
+from shared_acquisition import Acquisition
+
+from .conftest import copy_synced, run_cli
 
 
 @pytest.mark.parametrize("export", ["mcap", "lerobot", "elan"])
 @pytest.mark.parametrize("tree", ["raw", "synced"])
 def test_an_export_into_an_input_tree_is_refused(
-    labelled: Labelled, tmp_path: Path, export: str, tree: str
+    labelled: Acquisition, tmp_path: Path, export: str, tree: str
 ) -> None:
     synced = copy_synced(labelled, tmp_path)
     inside = tmp_path / tree / export

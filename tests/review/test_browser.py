@@ -4,18 +4,16 @@ label-qc then applies the saved correction."""
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from labelling.browser import console_errors, headless_chrome
+from shared_acquisition import Acquisition
 from walkit_data.labelling.pipeline import label_qc
 from walkit_data.review.corrections import read_review
 from walkit_data.review.server import make_server, running
-
-from .review_fixture import copy_labelled
 
 
 def wait_for(driver: Any, script: str, timeout_s: float = 60.0) -> Any:
@@ -42,11 +40,11 @@ def press(driver: Any, *keys: str, shift: bool = False) -> None:
     chain.perform()
 
 
-def test_step_move_with_m_and_save(tmp_path: Path) -> None:
+def test_step_move_with_m_and_save(one_trial_copy: Acquisition) -> None:
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
 
-    synced, reports = copy_labelled(tmp_path)
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     trial_dir = synced / "S01" / "T01"
     frames = pd.read_parquet(trial_dir / "frames.parquet")
     transitions = pd.read_parquet(trial_dir / "transitions.parquet")
@@ -103,11 +101,11 @@ def test_step_move_with_m_and_save(tmp_path: Path) -> None:
     assert (between["label"] == correction.from_label).all()
 
 
-def test_drag_a_boundary_with_the_mouse(tmp_path: Path) -> None:
+def test_drag_a_boundary_with_the_mouse(one_trial_copy: Acquisition) -> None:
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
 
-    synced, reports = copy_labelled(tmp_path)
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     trial_dir = synced / "S01" / "T01"
     transitions = pd.read_parquet(trial_dir / "transitions.parquet")
     second = transitions[(transitions["stream"] == "final") & (transitions["index"] == 1)].iloc[0]

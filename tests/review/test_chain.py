@@ -11,12 +11,12 @@ from typing import Any
 
 import pandas as pd
 
+from shared_acquisition import Acquisition
 from walkit_data.labelling.pipeline import label_qc
 from walkit_data.review.corrections import read_review
 from walkit_data.review.elan import export_elan, import_elan
 from walkit_data.review.server import CONFIG_ID, TOKEN_HEADER, make_server, running
 
-from .review_fixture import copy_labelled
 from .test_elan import edit, final_rows, set_edge
 
 
@@ -67,8 +67,10 @@ def page_save(url: str, trial: str, moves: dict[int, int], status: str = "pendin
         return json.loads(response.read())
 
 
-def test_page_then_elan_then_page_keeps_all_three(tmp_path: Path) -> None:
-    synced, reports = copy_labelled(tmp_path)
+def test_page_then_elan_then_page_keeps_all_three(
+    one_trial_copy: Acquisition, tmp_path: Path
+) -> None:
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     trial = synced / "S01" / "T01"
     table = pd.read_parquet(trial / "transitions.parquet")
     auto_ns = int(table[(table["stream"] == "final") & (table["index"] == 1)]["t_ns"].iloc[0])
@@ -119,8 +121,10 @@ def test_page_then_elan_then_page_keeps_all_three(tmp_path: Path) -> None:
     assert ">REVIEWED</span>" in page
 
 
-def test_a_page_save_that_rewrites_or_breaks_the_chain_is_refused(tmp_path: Path) -> None:
-    synced, reports = copy_labelled(tmp_path)
+def test_a_page_save_that_rewrites_or_breaks_the_chain_is_refused(
+    one_trial_copy: Acquisition,
+) -> None:
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     trial = synced / "S01" / "T01"
     server = make_server(synced, reports, port=0, author="dana")
     with running(server) as url:

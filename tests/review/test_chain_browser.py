@@ -8,11 +8,11 @@ from pathlib import Path
 import pandas as pd
 
 from labelling.browser import console_errors, headless_chrome
+from shared_acquisition import Acquisition
 from walkit_data.review.corrections import read_review
 from walkit_data.review.elan import export_elan, import_elan
 from walkit_data.review.server import make_server, running
 
-from .review_fixture import copy_labelled
 from .test_browser import press, wait_for
 from .test_elan import edit, final_rows, set_edge
 
@@ -27,10 +27,12 @@ def move_with_m(driver: object, index: int, frames: int) -> None:
     press(driver, "m")
 
 
-def test_page_then_elan_then_page_in_the_browser(tmp_path: Path) -> None:
+def test_page_then_elan_then_page_in_the_browser(
+    one_trial_copy: Acquisition, tmp_path: Path
+) -> None:
     from selenium.webdriver.common.by import By
 
-    synced, reports = copy_labelled(tmp_path)
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     trial = synced / "S01" / "T01"
     frames = pd.read_parquet(trial / "frames.parquet")["t_ns"].to_numpy()
     server = make_server(synced, reports, port=0, author="dana")

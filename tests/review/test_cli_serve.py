@@ -11,15 +11,14 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
+from shared_acquisition import Acquisition
 from walkit_data.review.server import TOKEN_HEADER as TOKEN
-
-from .review_fixture import shared_labelled
 
 SCRIPT = Path(sys.executable).with_name("walkit-data")
 
 
-def test_serves_until_ctrl_c() -> None:
-    synced, reports = shared_labelled()
+def test_serves_until_ctrl_c(one_trial_labelled: Acquisition) -> None:
+    synced, reports = one_trial_labelled.synced, one_trial_labelled.reports
     process = subprocess.Popen(
         [str(SCRIPT), "review", str(synced), "--reports", str(reports), "--port", "0"],
         stdout=subprocess.PIPE,
@@ -61,8 +60,10 @@ def test_subcommands_are_not_taken_for_the_synced_folder(tmp_path: Path) -> None
     assert "ELAN folder not found" in result.stderr
 
 
-def test_off_loopback_it_prints_an_address_with_the_token_and_the_author() -> None:
-    synced, reports = shared_labelled()
+def test_off_loopback_it_prints_an_address_with_the_token_and_the_author(
+    one_trial_labelled: Acquisition,
+) -> None:
+    synced, reports = one_trial_labelled.synced, one_trial_labelled.reports
     process = subprocess.Popen(
         [
             *(str(SCRIPT), "review", str(synced), "--reports", str(reports), "--port", "0"),

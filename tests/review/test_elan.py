@@ -13,12 +13,11 @@ import pytest
 from pympi.Elan import Eaf
 from typer.testing import CliRunner
 
+from shared_acquisition import Acquisition
 from walkit_data.cli import app
 from walkit_data.labelling.pipeline import label_qc
 from walkit_data.review.corrections import Correction, Review, read_review, save_review
 from walkit_data.review.elan import export_elan
-
-from .review_fixture import copy_labelled
 
 Rows = list[tuple[int, int, str]]
 
@@ -59,8 +58,8 @@ def automatic(trial_dir: Path) -> pd.DataFrame:
 
 
 @pytest.fixture
-def exported(tmp_path: Path) -> tuple[Path, Path, int]:
-    synced, _ = copy_labelled(tmp_path)
+def exported(one_trial_copy: Acquisition, tmp_path: Path) -> tuple[Path, Path, int]:
+    synced = one_trial_copy.synced
     elan = tmp_path / "elan"
     assert export_elan(synced, elan, video=False).errors == []
     t0 = int(pd.read_parquet(synced / "S01" / "T01" / "frames.parquet")["t_ns"].min())

@@ -6,6 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from shared_acquisition import Acquisition
 from walkit_data.review.frames import (
     DEPTH_RANGE_MM,
     REOPEN_AHEAD_FRAMES,
@@ -14,8 +15,6 @@ from walkit_data.review.frames import (
     TrialFrames,
     depth_colour,
 )
-
-from .review_fixture import shared_labelled
 
 
 def test_depth_colour_lookup_equals_the_colour_map_arithmetic() -> None:
@@ -30,8 +29,8 @@ def test_depth_colour_lookup_equals_the_colour_map_arithmetic() -> None:
     assert np.array_equal(depth_colour(depth, None), expected)
 
 
-def test_any_order_of_requests_gives_the_same_frames() -> None:
-    synced, _ = shared_labelled()
+def test_any_order_of_requests_gives_the_same_frames(one_trial_labelled: Acquisition) -> None:
+    synced = one_trial_labelled.synced
     trial_dir = synced / "S01" / "T01"
     fresh = TrialFrames(trial_dir, "S01/T01")
     count = fresh.count

@@ -13,6 +13,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from shared_acquisition import Acquisition
 from walkit_data.dataset.build import build_balanced
 from walkit_data.dataset.options import BuildOptions
 from walkit_data.exports.common import ExportFailedError, read_labelled_trial
@@ -21,16 +22,14 @@ from walkit_data.labelling.stamp import StaleLabelsError, check_labels, review_d
 from walkit_data.review.corrections import Correction, Review, read_review, save_review
 from walkit_data.sync.index import read_synced_index
 
-from .review_fixture import copy_labelled
-
 OPTIONS = BuildOptions(test_subjects=(1,), val_subjects=())
 RERUN = "rerun `walkit-data label-qc synced/`"
 
 
 @pytest.fixture
-def labelled(tmp_path: Path) -> tuple[Path, Path, Path]:
+def labelled(one_trial_copy: Acquisition) -> tuple[Path, Path, Path]:
     """A private copy of one labelled trial: (synced, reports, its trial folder)."""
-    synced, reports = copy_labelled(tmp_path)
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     return synced, reports, synced / "S01" / "T01"
 
 

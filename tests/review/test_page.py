@@ -16,11 +16,11 @@ from typing import Any
 import pandas as pd
 
 from labelling.browser import console_errors, headless_chrome
+from shared_acquisition import Acquisition
 from walkit_data.labelling.pipeline import label_qc
 from walkit_data.review.corrections import Correction, Review, read_review, save_review
 from walkit_data.review.server import make_server, running
 
-from .review_fixture import copy_labelled
 from .test_browser import press, wait_for
 
 SCRIPT = Path(sys.executable).with_name("walkit-data")
@@ -57,11 +57,11 @@ def canvas_offset(driver: Any, t_script: str, row: str = "final") -> tuple[int, 
     return round(x), round(y)
 
 
-def test_a_click_selects_and_never_moves_a_boundary(tmp_path: Path) -> None:
+def test_a_click_selects_and_never_moves_a_boundary(one_trial_copy: Acquisition) -> None:
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
 
-    synced, reports = copy_labelled(tmp_path)
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     server = make_server(synced, reports, port=0)
     with running(server) as url, headless_chrome() as driver:
         open_page(driver, url)
@@ -91,8 +91,8 @@ def test_a_click_selects_and_never_moves_a_boundary(tmp_path: Path) -> None:
         assert console_errors(driver) == []
 
 
-def test_brackets_walk_every_transition_in_order(tmp_path: Path) -> None:
-    synced, reports = copy_labelled(tmp_path)
+def test_brackets_walk_every_transition_in_order(one_trial_copy: Acquisition) -> None:
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     server = make_server(synced, reports, port=0)
     with running(server) as url, headless_chrome() as driver:
         open_page(driver, url)
@@ -121,11 +121,11 @@ def test_brackets_walk_every_transition_in_order(tmp_path: Path) -> None:
         assert [k for k in range(count) if after[k] != before[k]] == [2]
 
 
-def test_undo_and_restore_give_back_the_automatic_time_exactly(tmp_path: Path) -> None:
+def test_undo_and_restore_give_back_the_automatic_time_exactly(one_trial_copy: Acquisition) -> None:
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.keys import Keys
 
-    synced, reports = copy_labelled(tmp_path)
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     trial_dir = synced / "S01" / "T01"
     server = make_server(synced, reports, port=0)
     with running(server) as url, headless_chrome() as driver:
@@ -196,13 +196,13 @@ BEFORE_UNLOAD = (
 )
 
 
-def test_reload_with_unsaved_moves_warns(tmp_path: Path) -> None:
+def test_reload_with_unsaved_moves_warns(one_trial_copy: Acquisition) -> None:
     """Headless Chromium never shows the browser's own leave-page dialog, so the test asks the
     page's beforeunload handler directly whether it would (a cancelled event is that dialog)."""
     from selenium.webdriver.support import expected_conditions
     from selenium.webdriver.support.ui import WebDriverWait
 
-    synced, reports = copy_labelled(tmp_path)
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     server = make_server(synced, reports, port=0)
     with running(server) as url, headless_chrome() as driver:
         open_page(driver, url)
@@ -253,8 +253,10 @@ def review_process(synced: Path, reports: Path) -> Iterator[tuple[subprocess.Pop
         process.wait()
 
 
-def test_a_save_with_the_server_gone_says_so_and_keeps_the_edits(tmp_path: Path) -> None:
-    synced, reports = copy_labelled(tmp_path)
+def test_a_save_with_the_server_gone_says_so_and_keeps_the_edits(
+    one_trial_copy: Acquisition,
+) -> None:
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     with review_process(synced, reports) as (process, url), headless_chrome() as driver:
         open_page(driver, url)
         press(driver, "]", "\ue014", "\ue014", "\ue014", "m", "a")
@@ -272,8 +274,8 @@ def test_a_save_with_the_server_gone_says_so_and_keeps_the_edits(tmp_path: Path)
     assert read_review(synced / "S01" / "T01") is None
 
 
-def test_a_refused_save_says_why(tmp_path: Path) -> None:
-    synced, reports = copy_labelled(tmp_path)
+def test_a_refused_save_says_why(one_trial_copy: Acquisition) -> None:
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     server = make_server(synced, reports, port=0)
     with running(server) as url, headless_chrome() as driver:
         open_page(driver, url)
@@ -287,8 +289,8 @@ def test_a_refused_save_says_why(tmp_path: Path) -> None:
         assert pending_corrections(driver) == 1
 
 
-def test_a_stale_save_reloads_and_keeps_this_tabs_edits(tmp_path: Path) -> None:
-    synced, reports = copy_labelled(tmp_path)
+def test_a_stale_save_reloads_and_keeps_this_tabs_edits(one_trial_copy: Acquisition) -> None:
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     trial_dir = synced / "S01" / "T01"
     server = make_server(synced, reports, port=0)
     with running(server) as url, headless_chrome() as driver:
@@ -323,11 +325,11 @@ def test_a_stale_save_reloads_and_keeps_this_tabs_edits(tmp_path: Path) -> None:
     assert sorted({c.index for c in review.corrections}) == [0, 1]
 
 
-def test_timeline_zooms_to_frames_and_back(tmp_path: Path) -> None:
+def test_timeline_zooms_to_frames_and_back(one_trial_copy: Acquisition) -> None:
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
 
-    synced, reports = copy_labelled(tmp_path)
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     server = make_server(synced, reports, port=0)
     with running(server) as url, headless_chrome() as driver:
         open_page(driver, url)

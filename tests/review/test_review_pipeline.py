@@ -14,7 +14,7 @@ import pytest
 from pympi.Elan import Eaf
 from typer.testing import CliRunner
 
-from walkit_data.acquisition.simulate import simulate
+from shared_acquisition import Acquisition
 from walkit_data.cli import app
 from walkit_data.dataset.build import build_balanced
 from walkit_data.dataset.errors import TrialsFailedError
@@ -22,7 +22,6 @@ from walkit_data.dataset.loaders import read_frames
 from walkit_data.dataset.options import BuildOptions
 from walkit_data.labelling.pipeline import label_qc
 from walkit_data.review.corrections import read_review
-from walkit_data.sync import sync_acquisition
 
 pytestmark = pytest.mark.slow
 
@@ -42,12 +41,9 @@ def _global(name: str) -> bool:
 
 
 @pytest.fixture(scope="module")
-def labelled(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("review")
-    simulate(root / "raw", subjects=1, seed=0, jobs=2, trials=2, show_progress=False)
-    sync_acquisition(root / "raw", root / "synced", jobs=2, show_progress=False)
-    label_qc(root / "synced", root / "reports", jobs=2, thumbnails=False, show_progress=False)
-    return root
+def labelled(tiny_labelled: Acquisition, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A writable copy of the shared tiny acquisition: raw/, synced/ labelled, reports/."""
+    return tiny_labelled.copy(tmp_path_factory.mktemp("review")).root
 
 
 def _cli(*args: str) -> tuple[int, str]:
@@ -75,16 +71,16 @@ def test_elan_edit_becomes_a_correction_that_changes_that_trial_only(labelled: P
     assert output.splitlines()[0] == f"export elan: 2 trials written to {elan}, 0 failed"
 
     # The video starts at the first camera frame, every frame at its synced time.
-    trial = synced / "S01" / "T01"
+    trial = synced / "S01" / "T02"  # the right turn (T01 turns left): its boundaries are edited
     frames = pd.read_parquet(trial / "frames.parquet")
     t = (frames["t_ns"] - frames["t_ns"].min()).to_numpy() / 1e9
-    with av.open(str(elan / "S01_T01.mp4")) as container:
+    with av.open(str(elan / "S01_T02.mp4")) as container:
         shown = np.array([f.time for f in container.decode(container.streams.video[0])])
     assert len(shown) == len(frames) and np.abs(shown - t).max() < 1e-4
-    eaf = Eaf(str(elan / "S01_T01.eaf"))
+    eaf = Eaf(str(elan / "S01_T02.eaf"))
     assert set(eaf.get_tier_names()) == {"JOY", "VEL", "Xsens", "final"}
     (media,) = eaf.get_linked_files()
-    assert media["RELATIVE_MEDIA_URL"] == "./S01_T01.mp4" and media["TIME_ORIGIN"] == "0"
+    assert media["RELATIVE_MEDIA_URL"] == "./S01_T02.mp4" and media["TIME_ORIGIN"] == "0"
     final_tier = sorted(eaf.get_annotation_data_for_tier("final"))
     assert [v for _, _, v in final_tier] == ["STOP", "WALK", "TR", "WALK", "STOP"]
 
@@ -92,25 +88,25 @@ def test_elan_edit_becomes_a_correction_that_changes_that_trial_only(labelled: P
     t0 = int(frames["t_ns"].min())
     old_ms = final_tier[2][0]
     new_ms = old_ms + SHIFT_MS
-    moved = Eaf(str(elan / "S01_T01.eaf"))
+    moved = Eaf(str(elan / "S01_T02.eaf"))
     moved.remove_all_annotations_from_tier("final")
     for k, (begin, end, value) in enumerate(final_tier):
         begin = new_ms if k == 2 else begin
         end = new_ms if k == 1 else end
         moved.add_annotation("final", begin, end, value)
     moved.adocument["AUTHOR"] = "ana"
-    (elan / "S01_T01.eaf").unlink()
-    moved.to_file(str(elan / "S01_T01.eaf"))
+    (elan / "S01_T02.eaf").unlink()
+    moved.to_file(str(elan / "S01_T02.eaf"))
 
     # Exporting again before the import would lose the person's edit: refused for that trial.
-    edited = (elan / "S01_T01.eaf").read_bytes()
+    edited = (elan / "S01_T02.eaf").read_bytes()
     code, output = _cli("export", "elan", str(synced), "--out", str(elan), "--no-video")
     assert code == 1
     assert (
-        f"failed: S01/T01: {elan / 'S01_T01.eaf'}: transition(s) 1 moved in this file and not "
+        f"failed: S01/T02: {elan / 'S01_T02.eaf'}: transition(s) 1 moved in this file and not "
         "imported: import it first"
     ) in output
-    assert (elan / "S01_T01.eaf").read_bytes() == edited
+    assert (elan / "S01_T02.eaf").read_bytes() == edited
 
     code, output = _cli("review", "import-elan", str(elan), str(synced))
     assert code == 0, output
@@ -123,7 +119,7 @@ def test_elan_edit_becomes_a_correction_that_changes_that_trial_only(labelled: P
     assert correction.t_ns == t0 + new_ms * 1_000_000
     assert correction.previous_t_ns == int(old_final.loc[1, "t_ns"])
     assert correction.author == "ana"
-    assert read_review(synced / "S01" / "T02") is None
+    assert read_review(synced / "S01" / "T01") is None
     # Importing the same files again adds nothing.
     code, output = _cli("review", "import-elan", str(elan), str(synced))
     assert code == 0 and "0 corrections saved" in output.splitlines()[0]
@@ -153,14 +149,14 @@ def test_elan_edit_becomes_a_correction_that_changes_that_trial_only(labelled: P
     others = {
         name: entry
         for name, entry in before.items()
-        if not _global(name) and "S01/T01" not in name and "S01_T01" not in name
+        if not _global(name) and "S01/T02" not in name and "S01_T02" not in name
     }
-    assert others, "T02 contributes files"
-    assert {name: after.get(name) for name in others} == others  # T02 untouched
+    assert others, "T01 contributes files"
+    assert {name: after.get(name) for name in others} == others  # T01 untouched
     changed = {name for name in set(before) | set(after) if before.get(name) != after.get(name)}
     changed = {name for name in changed if not _global(name)}
-    assert changed and all("S01/T01" in name or "S01_T01" in name for name in changed)
+    assert changed and all("S01/T02" in name or "S01_T02" in name for name in changed)
     frames_out = read_frames(dataset)
-    t01 = frames_out[(frames_out["trial"] == "T01")]
+    t02 = frames_out[(frames_out["trial"] == "T02")]
     truth_label = labels_after.set_index("frame_index")["label"]
-    assert (t01["label"].to_numpy() == truth_label.loc[t01["frame_index"]].to_numpy()).all()
+    assert (t02["label"].to_numpy() == truth_label.loc[t02["frame_index"]].to_numpy()).all()

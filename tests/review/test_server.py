@@ -17,10 +17,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from shared_acquisition import Acquisition
 from walkit_data.review.corrections import read_review
 from walkit_data.review.server import TOKEN_HEADER, decode_path, make_server, running
-
-from .review_fixture import copy_labelled, shared_labelled
 
 
 @contextmanager
@@ -110,8 +109,8 @@ def post_review(
         "/api/trial/S01/%2e%2e",
     ],
 )
-def test_traversal_is_refused(path: str) -> None:
-    synced, reports = shared_labelled()
+def test_traversal_is_refused(one_trial_labelled: Acquisition, path: str) -> None:
+    synced, reports = one_trial_labelled.synced, one_trial_labelled.reports
     with served(synced, reports) as (url, _):
         assert raw_get(url, path) in (400, 403)
 
@@ -122,8 +121,8 @@ def test_decode_path_catches_double_encoding() -> None:
     assert decode_path("/reports/trials/S01_T01.html") == ["reports", "trials", "S01_T01.html"]
 
 
-def test_symlink_out_of_reports_is_refused(tmp_path: Path) -> None:
-    synced, reports = copy_labelled(tmp_path)
+def test_symlink_out_of_reports_is_refused(one_trial_copy: Acquisition, tmp_path: Path) -> None:
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     secret = tmp_path / "secret.txt"
     secret.write_text("not for the browser", encoding="utf-8")
     (reports / "leak.txt").symlink_to(secret)
@@ -135,8 +134,8 @@ def test_symlink_out_of_reports_is_refused(tmp_path: Path) -> None:
         assert status == 200 and b"<html" in body.lower()
 
 
-def test_trial_data_and_queue() -> None:
-    synced, reports = shared_labelled()
+def test_trial_data_and_queue(one_trial_labelled: Acquisition) -> None:
+    synced, reports = one_trial_labelled.synced, one_trial_labelled.reports
     with served(synced, reports) as (url, _):
         status, body = request(f"{url}/api/trial/S01/T01")
         assert status == 200
@@ -155,13 +154,14 @@ def test_trial_data_and_queue() -> None:
         assert queue[0]["verdict"] in ("PASS", "WARN", "FAIL")
 
 
-def test_frames_are_jpegs_of_the_recording() -> None:
-    synced, reports = shared_labelled()
+def test_frames_are_jpegs_of_the_recording(one_trial_labelled: Acquisition) -> None:
+    synced, reports = one_trial_labelled.synced, one_trial_labelled.reports
     with served(synced, reports) as (url, server):
         status, rgb = request(f"{url}/frame/S01/T01/5.jpg?kind=rgb")
         assert status == 200
         image = cv2.imdecode(np.frombuffer(rgb, np.uint8), cv2.IMREAD_COLOR)
-        assert image.shape[:2] == (64, 64)
+        width, height = one_trial_labelled.camera  # as simulate wrote it into acquisition.toml
+        assert image.shape[:2] == (height, width)
         status, depth = request(f"{url}/frame/S01/T01/5.jpg?kind=depth")
         assert status == 200 and depth[:2] == b"\xff\xd8"
         assert request(f"{url}/frame/S01/T01/999999.jpg?kind=rgb")[0] == 404
@@ -173,8 +173,8 @@ def test_frames_are_jpegs_of_the_recording() -> None:
         assert server.site.frames.cache.hits - hits == 6
 
 
-def test_save_then_stale_version_is_refused(tmp_path: Path) -> None:
-    synced, reports = copy_labelled(tmp_path)
+def test_save_then_stale_version_is_refused(one_trial_copy: Acquisition) -> None:
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     with served(synced, reports) as (url, server):
         status, body = post_review(url, server, review_body(synced))
         assert status == 200, body
@@ -210,8 +210,8 @@ def test_save_then_stale_version_is_refused(tmp_path: Path) -> None:
         lambda p: p.update(schema_version=2),
     ],
 )
-def test_other_shapes_are_refused(tmp_path: Path, change: Any) -> None:
-    synced, reports = copy_labelled(tmp_path)
+def test_other_shapes_are_refused(one_trial_copy: Acquisition, change: Any) -> None:
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     payload = review_body(synced)
     change(payload)
     with served(synced, reports) as (url, server):
@@ -225,8 +225,8 @@ def test_other_shapes_are_refused(tmp_path: Path, change: Any) -> None:
     assert not (synced / "S01" / "T01" / "review.json").exists()
 
 
-def test_off_loopback_every_read_needs_the_token(tmp_path: Path) -> None:
-    synced, reports = copy_labelled(tmp_path)
+def test_off_loopback_every_read_needs_the_token(one_trial_copy: Acquisition) -> None:
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     with served(synced, reports, host="127.0.0.2") as (url, server):
         token = server.site.token
         for path in ("/api/trial/S01/T01", "/frame/S01/T01/0.jpg?kind=rgb", "/reports/qc.json"):
@@ -248,8 +248,8 @@ def test_off_loopback_every_read_needs_the_token(tmp_path: Path) -> None:
         assert status == 200, body
 
 
-def test_queue_orders_fail_warn_then_widest_uncertainty(tmp_path: Path) -> None:
-    synced, reports = copy_labelled(tmp_path)
+def test_queue_orders_fail_warn_then_widest_uncertainty(one_trial_copy: Acquisition) -> None:
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     source = synced / "S01" / "T01"
     # Four trials from one: verdicts and uncertainty bands written as label-qc would write them.
     plan = {"T01": ("PASS", 50), "T02": ("WARN", 100), "T03": ("PASS", 400), "T04": ("FAIL", 10)}

@@ -14,6 +14,7 @@ from typing import Any
 
 import pytest
 
+from shared_acquisition import Acquisition
 from walkit_data.review.server import (
     CONFIG_ID,
     MAX_BODY_BYTES,
@@ -22,7 +23,6 @@ from walkit_data.review.server import (
     running,
 )
 
-from .review_fixture import copy_labelled, shared_labelled
 from .test_server import review_body
 
 REVIEW = Path("S01") / "T01" / "review.json"
@@ -92,9 +92,9 @@ def exchange(host: str, port: int, data: bytes) -> bytes:
     ],
 )
 def test_forged_writes_are_refused(
-    tmp_path: Path, change: dict[str, str | None], status: int, reason: str
+    one_trial_copy: Acquisition, change: dict[str, str | None], status: int, reason: str
 ) -> None:
-    synced, reports = copy_labelled(tmp_path)
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     with served(synced, reports) as (host, port, server):
         headers = page_headers(host, port, server)
         for key, value in change.items():
@@ -112,8 +112,8 @@ def test_forged_writes_are_refused(
     assert (synced / REVIEW).is_file()
 
 
-def test_reads_under_a_rebound_name_are_refused() -> None:
-    synced, reports = shared_labelled()
+def test_reads_under_a_rebound_name_are_refused(one_trial_labelled: Acquisition) -> None:
+    synced, reports = one_trial_labelled.synced, one_trial_labelled.reports
     with served(synced, reports) as (host, port, _):
         for name, status in ((f"evil.example:{port}", 403), (f"localhost:{port}", 200)):
             connection = http.client.HTTPConnection(host, port, timeout=30)
@@ -124,8 +124,8 @@ def test_reads_under_a_rebound_name_are_refused() -> None:
             connection.close()
 
 
-def test_the_pages_carry_the_token_and_refuse_frames(tmp_path: Path) -> None:
-    synced, reports = shared_labelled()
+def test_the_pages_carry_the_token_and_refuse_frames(one_trial_labelled: Acquisition) -> None:
+    synced, reports = one_trial_labelled.synced, one_trial_labelled.reports
     with served(synced, reports) as (host, port, server):
         for path in ("/queue", "/review/S01/T01"):
             connection = http.client.HTTPConnection(host, port, timeout=30)
@@ -139,8 +139,10 @@ def test_the_pages_carry_the_token_and_refuse_frames(tmp_path: Path) -> None:
             assert json.loads(config.split("</script>")[0]) == {"token": server.site.token}
 
 
-def test_an_oversized_body_is_refused_and_what_it_hides_never_answered(tmp_path: Path) -> None:
-    synced, reports = copy_labelled(tmp_path)
+def test_an_oversized_body_is_refused_and_what_it_hides_never_answered(
+    one_trial_copy: Acquisition,
+) -> None:
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     with served(synced, reports) as (host, port, server):
         smuggled = f"GET /api/queue HTTP/1.1\r\nHost: {host}:{port}\r\n\r\n".encode()
         head = "".join(
@@ -159,8 +161,10 @@ def test_an_oversized_body_is_refused_and_what_it_hides_never_answered(tmp_path:
         assert b'"trials"' not in answer
 
 
-def test_a_refused_write_does_not_answer_the_request_in_its_body(tmp_path: Path) -> None:
-    synced, reports = copy_labelled(tmp_path)
+def test_a_refused_write_does_not_answer_the_request_in_its_body(
+    one_trial_copy: Acquisition,
+) -> None:
+    synced, reports = one_trial_copy.synced, one_trial_copy.reports
     with served(synced, reports) as (host, port, server):
         smuggled = f"GET /api/queue HTTP/1.1\r\nHost: {host}:{port}\r\n\r\n".encode()
         headers = {**page_headers(host, port, server), TOKEN_HEADER: "wrong"}
@@ -183,9 +187,12 @@ def test_a_refused_write_does_not_answer_the_request_in_its_body(tmp_path: Path)
     ],
 )
 def test_malformed_framing_is_a_400_without_traceback(
-    lines: list[str], reason: str, capfd: pytest.CaptureFixture[str]
+    one_trial_labelled: Acquisition,
+    lines: list[str],
+    reason: str,
+    capfd: pytest.CaptureFixture[str],
 ) -> None:
-    synced, reports = shared_labelled()
+    synced, reports = one_trial_labelled.synced, one_trial_labelled.reports
     with served(synced, reports) as (host, port, _):
         for method in ("GET /api/queue", "POST /review/S01/T01"):
             head = "".join(f"{line}\r\n" for line in [f"Host: {host}:{port}", *lines])
@@ -196,8 +203,8 @@ def test_malformed_framing_is_a_400_without_traceback(
     assert "Traceback" not in capfd.readouterr().err
 
 
-def test_a_get_with_a_body_is_refused() -> None:
-    synced, reports = shared_labelled()
+def test_a_get_with_a_body_is_refused(one_trial_labelled: Acquisition) -> None:
+    synced, reports = one_trial_labelled.synced, one_trial_labelled.reports
     with served(synced, reports) as (host, port, _):
         smuggled = b"GET /api/queue HTTP/1.1\r\nHost: x\r\n\r\n"
         head = f"Host: {host}:{port}\r\nContent-Length: {len(smuggled)}\r\n"
@@ -206,9 +213,11 @@ def test_a_get_with_a_body_is_refused() -> None:
 
 
 def test_an_unexpected_error_is_one_line_without_traceback(
-    capfd: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+    one_trial_labelled: Acquisition,
+    capfd: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    synced, reports = shared_labelled()
+    synced, reports = one_trial_labelled.synced, one_trial_labelled.reports
     with served(synced, reports) as (host, port, server):
 
         def broken() -> list[dict[str, Any]]:

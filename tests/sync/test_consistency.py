@@ -31,35 +31,19 @@ from walkit_data.sync.clock import TrialEvidence
 from walkit_data.sync.errors import SyncError
 from walkit_data.sync.trial import AcquisitionConfig, read_xsens
 
-PROTOCOL = """
-extends = "walkit"
-name = "walkit-consistency-test"
-description = "four circuits at one speed, short standing phases"
-repetitions = 1
-speeds_mps = [1.0]
-
-[phases]
-standing_before_s = 3.0
-standing_after_s = 3.0
-
-[camera]
-width = 48
-height = 48
-"""
 CLI = [sys.executable, "-m", "walkit_data.cli"]
 QUARTER = r"(8[5-9]|9[0-5])°"  # a quarter turn as measured
 
 
 @pytest.fixture(scope="module")
-def raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def raw(small_protocol: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """All four circuits of the small protocol (tests/conftest.py) at its one speed."""
     folder = tmp_path_factory.mktemp("consistency")
-    protocol = folder / "protocol.toml"
-    protocol.write_text(PROTOCOL)
     simulate(
         folder / "raw",
         subjects=1,
         seed=3,
-        protocol_path=protocol,
+        protocol_path=small_protocol,
         options=SimulateOptions(),
         show_progress=False,
     )

@@ -37,21 +37,6 @@ from walkit_data.sync.clock import ClockModel, ClockSolution, TrialEvidence
 from walkit_data.sync.errors import BagError, GuardError
 from walkit_data.sync.trial import bool_trigger_edges
 
-PROTOCOL = """
-extends = "walkit"
-name = "walkit-guards-test"
-description = "one short trial"
-repetitions = 1
-speeds_mps = [1.0]
-
-[phases]
-standing_before_s = 3.0
-standing_after_s = 3.0
-
-[camera]
-width = 64
-height = 48
-"""
 S = 1_000_000_000
 TRIAL = "S01/T01"
 
@@ -60,17 +45,14 @@ TRIAL = "S01/T01"
 
 
 @pytest.fixture(scope="module")
-def base(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    folder = tmp_path_factory.mktemp("guards")
-    protocol = folder / "protocol.toml"
-    protocol.write_text(PROTOCOL)
-    raw = folder / "raw"
+def base(small_protocol: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    raw = tmp_path_factory.mktemp("guards") / "raw"
     simulate(
         raw,
         subjects=1,
         seed=21,
         trials=1,
-        protocol_path=protocol,
+        protocol_path=small_protocol,
         options=SimulateOptions(mvn_clock="shared"),
         show_progress=False,
     )

@@ -18,35 +18,20 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from shared_acquisition import Acquisition
 from walkit_data import contracts
-from walkit_data.acquisition.simulate import simulate
 from walkit_data.labelling import label_trial, read_synced_trial
 from walkit_data.sync import sync_acquisition
 
 CLI = [sys.executable, "-m", "walkit_data.cli"]
-PROTOCOL = """
-extends = "walkit"
-name = "walkit-lab-layout-test"
-description = "one speed, small frames"
-repetitions = 1
-speeds_mps = [1.0]
-
-[camera]
-width = 64
-height = 48
-"""
 CLOCK_LIMIT_MS = 5.0  # trigger + motion, no recDate anchor in a workbook
 
 
 @pytest.fixture(scope="module")
-def sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    folder = tmp_path_factory.mktemp("lab_sim")
-    (folder / "protocol.toml").write_text(PROTOCOL)
-    raw = folder / "raw"
-    # seed 0: a right and a left turn, so that the balanced set has every class
-    simulate(raw, subjects=1, seed=0, trials=2, protocol_path=folder / "protocol.toml",
-             show_progress=False)  # fmt: skip
-    return raw
+def sim(tiny_raw: Acquisition) -> Path:
+    # The shared tiny raw/ (read-only): seed 0 is a right and a left turn, so that the balanced
+    # set has every class.
+    return tiny_raw.raw
 
 
 @pytest.fixture(scope="module")

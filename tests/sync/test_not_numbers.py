@@ -19,7 +19,7 @@ import pandas as pd
 import pytest
 from lxml import etree
 
-from walkit_data.acquisition.simulate import simulate
+from shared_acquisition import Acquisition, writable_copy
 from walkit_data.labelling.pipeline import label_qc
 from walkit_data.sync import sync_acquisition
 from walkit_data.sync.errors import BagError
@@ -27,39 +27,18 @@ from walkit_data.sync.mvnx import read_mvnx
 from walkit_data.sync.trial import AcquisitionConfig, read_walker
 
 CLI = [sys.executable, "-m", "walkit_data.cli"]
-SMALL = """\
-extends = "walkit"
-name = "walkit-not-numbers-test"
-repetitions = 1
-speeds_mps = [1.0]
-
-[phases]
-standing_before_s = 3.0
-standing_after_s = 3.0
-
-[camera]
-width = 48
-height = 48
-"""
 TRIAL = Path("S01/T01")
 
 
 @pytest.fixture(scope="module")
-def clean(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """raw/ of one simulated trial, synced and labelled as it is (the reference)."""
-    root = tmp_path_factory.mktemp("not-numbers")
-    protocol = root / "small.toml"
-    protocol.write_text(SMALL)
-    simulate(root / "raw", subjects=1, seed=5, trials=1, protocol_path=protocol,
-             show_progress=False)  # fmt: skip
-    sync_acquisition(root / "raw", root / "synced", show_progress=False)
-    label_qc(root / "synced", root / "reports", thumbnails=False, show_progress=False)
-    return root
+def clean(one_trial_labelled: Acquisition) -> Path:
+    """raw/ of one simulated trial, synced and labelled as it is (the reference): the shared
+    one_trial_labelled (read-only)."""
+    return one_trial_labelled.root
 
 
 def _copy_raw(clean: Path, into: Path) -> Path:
-    shutil.copytree(clean / "raw", into / "raw", symlinks=True)
-    return into / "raw"
+    return writable_copy(clean / "raw", into / "raw")
 
 
 def _frames(root: Any) -> list[Any]:

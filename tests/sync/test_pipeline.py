@@ -16,25 +16,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from shared_acquisition import Acquisition
 from walkit_data import contracts
 from walkit_data.acquisition.simulate import SimulateOptions, simulate
 from walkit_data.sync import FrameReader, sync_acquisition
 
-PROTOCOL = """
-extends = "walkit"
-name = "walkit-sync-test"
-description = "short standing phases for fast tests"
-repetitions = 1
-speeds_mps = [1.0]
-
-[phases]
-standing_before_s = 3.0
-standing_after_s = 3.0
-
-[camera]
-width = 64
-height = 48
-"""
 CLI = [sys.executable, "-m", "walkit_data.cli"]
 CLOCK_LIMIT_MS = 2.0
 # Without a trusted recDate anchor a 2-3 trial acquisition pools little motion evidence: the
@@ -42,9 +28,8 @@ CLOCK_LIMIT_MS = 2.0
 CLOCK_LIMIT_NO_ANCHOR_MS = 5.0
 
 
-def _simulate(folder: Path, *, seed: int, trials: int, **options: object) -> Path:
-    protocol = folder.parent / "protocol.toml"
-    protocol.write_text(PROTOCOL)
+def _simulate(folder: Path, protocol: Path, *, seed: int, trials: int, **options: object) -> Path:
+    """raw/ of one subject of `protocol` (tests/conftest.py's small_protocol), with options."""
     simulate(
         folder,
         subjects=1,
@@ -58,16 +43,21 @@ def _simulate(folder: Path, *, seed: int, trials: int, **options: object) -> Pat
 
 
 @pytest.fixture(scope="module")
-def raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def raw(small_protocol: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _simulate(
-        tmp_path_factory.mktemp("plain") / "raw", seed=11, trials=2, mvn_clock="shared"
+        tmp_path_factory.mktemp("plain") / "raw",
+        small_protocol,
+        seed=11,
+        trials=2,
+        mvn_clock="shared",
     )
 
 
 @pytest.fixture(scope="module")
-def raw_faults(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def raw_faults(small_protocol: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _simulate(
         tmp_path_factory.mktemp("faults") / "raw",
+        small_protocol,
         seed=12,
         trials=3,
         faults=True,
@@ -75,8 +65,10 @@ def raw_faults(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
 
 
-def test_independent_mvn_clock_is_not_trusted_and_motion_fixes_the_start(tmp_path: Path) -> None:
-    raw_dir = _simulate(tmp_path / "raw", seed=14, trials=3)  # the MVN PC's own clock
+def test_independent_mvn_clock_is_not_trusted_and_motion_fixes_the_start(
+    small_protocol: Path, tmp_path: Path
+) -> None:
+    raw_dir = _simulate(tmp_path / "raw", small_protocol, seed=14, trials=3)  # MVN PC's own clock
     out = tmp_path / "synced"
     summary = sync_acquisition(raw_dir, out, show_progress=False)
     assert summary.ok == 3, [r.reasons for r in summary.results]
@@ -87,10 +79,13 @@ def test_independent_mvn_clock_is_not_trusted_and_motion_fixes_the_start(tmp_pat
         assert error_ms <= CLOCK_LIMIT_NO_ANCHOR_MS, (subject, trial, error_ms)
 
 
-def test_two_trials_do_not_trust_anchors_on_a_clock_60_ms_off(tmp_path: Path) -> None:
+def test_two_trials_do_not_trust_anchors_on_a_clock_60_ms_off(
+    tiny_raw: Acquisition, tmp_path: Path
+) -> None:
     # Seed 0's MVN PC clock falls ~60 ms after the walker's, within the plausible latencies: two
-    # anchors passed the spread test and sync chose them, 58-60 ms wrong, with exit 0.
-    raw_dir = _simulate(tmp_path / "raw", seed=0, trials=2)
+    # anchors passed the spread test and sync chose them, 58-60 ms wrong, with exit 0. The
+    # shared tiny raw/ is that acquisition (seed 0, two trials, the MVN PC's own clock).
+    raw_dir = tiny_raw.raw
     out = tmp_path / "synced"
     run = subprocess.run(
         [*CLI, "sync", str(raw_dir), "--out", str(out), "-q"], capture_output=True, text=True
@@ -287,9 +282,10 @@ def test_frame_reader_resolves_references_in_one_pass(raw: Path, synced: Path) -
     assert depth.max() > 255  # millimetres, not an 8-bit rendering
 
 
-def test_ros2_mcap_acquisition(tmp_path: Path) -> None:
+def test_ros2_mcap_acquisition(small_protocol: Path, tmp_path: Path) -> None:
     raw_dir = _simulate(
         tmp_path / "raw",
+        small_protocol,
         seed=13,
         trials=1,
         format="mcap",

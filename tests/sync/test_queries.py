@@ -12,27 +12,10 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
+from shared_acquisition import Acquisition
 from walkit_data import contracts
-from walkit_data.acquisition.simulate import SimulateOptions, simulate
-from walkit_data.labelling.pipeline import label_qc
-from walkit_data.sync import sync_acquisition
 from walkit_data.sync.readme import README_FILE, TITLE
 
-PROTOCOL = """
-extends = "walkit"
-name = "walkit-queries-test"
-description = "short standing phases for fast tests"
-repetitions = 1
-speeds_mps = [1.0]
-
-[phases]
-standing_before_s = 3.0
-standing_after_s = 3.0
-
-[camera]
-width = 48
-height = 48
-"""
 PER_TRIAL = (
     contracts.FRAMES_FILE,
     contracts.EVENTS_FILE,
@@ -43,22 +26,9 @@ PER_TRIAL = (
 
 
 @pytest.fixture(scope="module")
-def labelled(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("queries")
-    protocol = root / "protocol.toml"
-    protocol.write_text(PROTOCOL)
-    simulate(
-        root / "raw",
-        subjects=1,
-        seed=31,
-        trials=2,
-        protocol_path=protocol,
-        options=SimulateOptions(),
-        show_progress=False,
-    )
-    sync_acquisition(root / "raw", root / "synced", jobs=1, show_progress=False)
-    label_qc(root / "synced", root / "reports", jobs=1, show_progress=False)
-    return root
+def labelled(tiny_labelled: Acquisition) -> Path:
+    """The shared tiny acquisition (read-only): raw/, synced/ labelled, reports/."""
+    return tiny_labelled.root
 
 
 def _trials(synced: Path) -> list[Path]:

@@ -12,8 +12,8 @@ import export_factory as ef
 import numpy as np
 import pytest
 
+from shared_acquisition import Acquisition, writable_copy
 from walkit_data import contracts
-from walkit_data.acquisition.simulate import simulate
 from walkit_data.sync import sync_acquisition
 from walkit_data.sync.pipeline import discover
 from walkit_data.sync.roles import TOPIC_ROLES, candidates
@@ -26,27 +26,11 @@ from walkit_data.sync.sources import (
 )
 from walkit_data.sync.trial import AcquisitionConfig
 
-PROTOCOL = """
-extends = "walkit"
-name = "walkit-sources-test"
-description = "one speed, small frames"
-repetitions = 1
-speeds_mps = [1.0]
-
-[camera]
-width = 64
-height = 48
-"""
-
 
 @pytest.fixture(scope="module")
-def sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    folder = tmp_path_factory.mktemp("sources_sim")
-    (folder / "protocol.toml").write_text(PROTOCOL)
-    raw = folder / "raw"
-    simulate(raw, subjects=1, seed=0, trials=1, protocol_path=folder / "protocol.toml",
-             show_progress=False)  # fmt: skip
-    return raw
+def sim(one_trial_raw: Acquisition) -> Path:
+    """One simulated trial: the shared one_trial_raw (read-only)."""
+    return one_trial_raw.raw
 
 
 @pytest.fixture(scope="module")
@@ -130,8 +114,7 @@ def _drop_topics(bag: Path, topics: list[str]) -> None:
 def test_a_missing_required_role_is_one_line_naming_file_trial_role_and_candidates(
     sim: Path, tmp_path: Path, roles: tuple[str, ...]
 ) -> None:
-    raw = tmp_path / "raw"
-    shutil.copytree(sim, raw)
+    raw = writable_copy(sim, tmp_path / "raw")
     bag = raw / "S01" / "T01" / contracts.BAG_FILE
     configured = AcquisitionConfig.load(raw).topics
     tried = {role: candidates(role, configured) for role in roles}

@@ -10,23 +10,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from walkit_data.acquisition.simulate import SimulateOptions, simulate
+from shared_acquisition import Acquisition
 
 CLI = [sys.executable, "-m", "walkit_data.cli"]
-PROTOCOL = """\
-extends = "walkit"
-name = "walkit-ownership-test"
-repetitions = 1
-speeds_mps = [1.0]
-
-[phases]
-standing_before_s = 3.0
-standing_after_s = 3.0
-
-[camera]
-width = 64
-height = 48
-"""
 
 
 def _tree(root: Path) -> dict[str, bytes]:
@@ -48,20 +34,13 @@ def _sync(raw: Path, out: Path) -> subprocess.CompletedProcess[str]:
 
 
 @pytest.fixture(scope="module")
-def acquisition(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """One simulated subject with two trials, and its undisturbed sync."""
-    root = tmp_path_factory.mktemp("own")
-    protocol = root / "protocol.toml"
-    protocol.write_text(PROTOCOL)
-    raw = root / "raw"
-    options = SimulateOptions(mvn_clock="shared")
-    simulate(
-        raw, subjects=1, seed=21, trials=2, protocol_path=protocol, options=options,
-        show_progress=False,
-    )  # fmt: skip
-    reference = root / "reference"
-    assert _sync(raw, reference).returncode == 0
-    return raw, reference
+def acquisition(
+    tiny_synced: Acquisition, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, Path]:
+    """A copy of the shared tiny raw/ (one subject, two trials), and its undisturbed sync: the
+    shared synced/, which lies beside its raw/ as the syncs here lie beside the copy."""
+    raw = tiny_synced.copy(tmp_path_factory.mktemp("own"), parts=("raw",)).raw
+    return raw, tiny_synced.synced
 
 
 @pytest.mark.parametrize(
