@@ -352,7 +352,10 @@ def test_timeline_zooms_to_frames_and_back(one_trial_copy: Acquisition) -> None:
         t, automatic = final_times(driver)[0]
         frames = driver.execute_script("return state.data.t_ns")
         assert t in frames and t > automatic
-        assert sum(1 for f in frames if automatic < f <= t) == 3
+        # 3 frames on from the frame nearest the automatic time (an Xsens time, at 60 Hz, need
+        # not be a camera frame's)
+        start = min(frames, key=lambda f: abs(f - automatic))
+        assert sum(1 for f in frames if start < f <= t) == 3
         press(driver, "0")
         assert driver.execute_script("return state.view.t1 - state.view.t0") == full
         # the band stays visible: never narrower than MIN_BAND_PX

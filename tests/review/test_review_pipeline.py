@@ -133,7 +133,8 @@ def test_elan_edit_becomes_a_correction_that_changes_that_trial_only(labelled: P
         build_balanced(synced, dataset, options=ONE_SUBJECT, jobs=2, show_progress=False)
     assert _manifest(dataset) == before
     labels_before = pd.read_parquet(trial / "labels.parquet")
-    summary = label_qc(synced, root / "reports", thumbnails=False, show_progress=False)
+    # With the options the acquisition was labelled with (label-qc's defaults): T01 is reused.
+    summary = label_qc(synced, root / "reports", show_progress=False)
     assert summary.reused == 1
     assert _final(trial).loc[1, "origin"] == "manual"
     labels_after = pd.read_parquet(trial / "labels.parquet")
