@@ -41,7 +41,7 @@ def test_bracketed_words_survive_in_help() -> None:
     sync = runner.invoke(app, ["sync", "--help"], terminal_width=200).output
     assert "TOML file of [export] patterns" in " ".join(sync.split())
     export = runner.invoke(app, ["export", "lerobot", "--help"], terminal_width=200).output
-    assert re.search(r"^\s+--force\s+Re-encode every trial", export, re.M)  # the flag alone
+    assert re.search(r"^\s+--force\s+Take over a LeRobot folder", export, re.M)  # the flag alone
 
 
 def test_the_console_script_prints_the_same_help() -> None:

@@ -1,5 +1,6 @@
 """The command line's shared options (issue 12): one --jobs default, one --quiet, choices checked
-before any heavy import, defaults from the stages' options, --version."""
+before any heavy import, defaults from the stages' options, --version; --out, --force and --quiet
+declared in commands/options.py only, every command's parameters in one style (issue 27)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import subprocess
 import sys
 import tomllib
 from pathlib import Path
-from typing import Any, get_args
+from typing import Annotated, Any, get_args, get_origin, get_type_hints
 
 import pytest
 import typer
@@ -17,7 +18,13 @@ import typer
 from walkit_data import __version__
 from walkit_data.cli import app
 from walkit_data.commands.dataset import _build_options
-from walkit_data.commands.options import DEFAULT_JOBS
+from walkit_data.commands.options import (
+    DEFAULT_JOBS,
+    Quiet,
+    declared_here,
+    force_option,
+    out_option,
+)
 from walkit_data.contracts import SPLITS
 from walkit_data.dataset.options import BuildOptions
 
@@ -180,3 +187,97 @@ def test_decoder_choices_and_defaults_are_the_decoders() -> None:
                  "channels_last"):  # fmt: skip
         assert values[name] == getattr(defaults, name), name
     assert values["no_augment"] is not defaults.augment
+
+
+# The flags whose declaration lives in commands/options.py only.
+SHARED_FLAGS = {"--out", "-o", "--force", "--quiet", "-q"}
+
+
+def _commands(command: Any, path: str = "") -> list[tuple[str, Any]]:
+    """Every command and group under `command` (itself included), with its path."""
+    found = [(path or "app", command)]
+    for name, child in sorted(getattr(command, "commands", {}).items()):
+        found += _commands(child, f"{path} {name}".strip())
+    return found
+
+
+def _stray_declarations(root: Any) -> tuple[list[str], set[str]]:
+    """The parameters under `root` that take a shared flag but are not declared by
+    commands/options.py, and the shared flags seen.
+
+    From the click commands typer built, so a flag typer derives from a parameter's name (`out`
+    becomes `--out`) counts as well as a spelled one; the declaration is the parameter's
+    `Annotated` metadata, read from the function as typer read it.
+    """
+    stray: list[str] = []
+    seen: set[str] = set()
+    for path, command in _commands(root):
+        if command.callback is None:
+            continue
+        hints = get_type_hints(inspect.unwrap(command.callback), include_extras=True)
+        for param in command.params:
+            flags = SHARED_FLAGS & {*param.opts, *param.secondary_opts}
+            if not flags:
+                continue
+            seen |= flags
+            hint = hints.get(param.name)
+            metadata = get_args(hint)[1:] if get_origin(hint) is Annotated else ()
+            if not any(declared_here(item) for item in metadata):
+                stray.append(f"{path}: {param.name} ({', '.join(sorted(flags))})")
+    return stray, seen
+
+
+def _old_style_parameters(root: Any) -> list[str]:
+    """Parameters of walkit_data.commands given as `= typer.Option(...)` or `= typer.Argument(...)`
+    defaults rather than `Annotated[T, ...] = default`."""
+    old: list[str] = []
+    for path, command in _commands(root):
+        if command.callback is None:
+            continue
+        function = inspect.unwrap(command.callback)
+        if not function.__module__.startswith("walkit_data.commands"):
+            continue  # the app's own --verbose and --version live in cli.py
+        for name, parameter in inspect.signature(function).parameters.items():
+            if isinstance(parameter.default, typer.models.ParameterInfo):
+                old.append(f"{path}: {name}")
+    return old
+
+
+def test_out_force_and_quiet_are_declared_in_options_only() -> None:
+    stray, seen = _stray_declarations(ROOT_COMMAND)
+    assert stray == []
+    assert seen == SHARED_FLAGS  # the walk found every one of them
+
+
+def test_every_command_declares_its_parameters_in_one_style() -> None:
+    assert _old_style_parameters(ROOT_COMMAND) == []
+
+
+def test_a_flag_declared_elsewhere_is_found() -> None:
+    stray_app = typer.Typer()
+
+    @stray_app.command("spelled")
+    def spelled(
+        out: Annotated[Path, typer.Option("--out", "-o", help="Own --out.")] = Path("x"),
+        quiet: Quiet = False,
+    ) -> None: ...
+
+    @stray_app.command("derived")
+    def derived(
+        out: Annotated[Path, typer.Option(help="--out from the name.")] = Path("x"),
+        force: Annotated[bool, force_option("a folder", "input/")] = False,
+    ) -> None: ...
+
+    @stray_app.command("old-style")
+    def old_style(
+        force: bool = typer.Option(False, "--force", help="Own --force."),
+        out: Annotated[Path, out_option("Shared.")] = Path("x"),
+    ) -> None: ...
+
+    stray, seen = _stray_declarations(typer.main.get_command(stray_app))
+    assert stray == [
+        "derived: out (--out)",
+        "old-style: force (--force)",
+        "spelled: out (--out, -o)",
+    ]
+    assert seen == SHARED_FLAGS

@@ -4,30 +4,26 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Annotated
 
 import typer
 from rich.console import Console
+
+from walkit_data.commands.options import ProtocolFile, out_option
 
 _console = Console()
 
 PLAN_RATE_HZ = 50.0  # the rate the walker node publishes its reference at
 
 
-_CircuitOption = typer.Option(..., "--circuit", "-c", help="Circuit name, e.g. right-tight.")
-_SpeedOption = typer.Option(..., "--speed", help="Gait speed in m/s (> 0).")
-_ProtocolOption = typer.Option(
-    None, "--protocol", "-p", exists=True, dir_okay=False, help="Protocol TOML (default: WALKit)."
-)
-_OutOption = typer.Option(Path("plan"), "--out", "-o", help="Output folder.")
-_SeedOption = typer.Option(0, "--seed", min=0, help="Seed of the encoder noise.")
-
-
 def plan(
-    circuit: str = _CircuitOption,
-    speed: float = _SpeedOption,
-    protocol_file: Path | None = _ProtocolOption,
-    out: Path = _OutOption,
-    seed: int = _SeedOption,
+    circuit: Annotated[
+        str, typer.Option("--circuit", "-c", help="Circuit name, e.g. right-tight.")
+    ],
+    speed: Annotated[float, typer.Option("--speed", help="Gait speed in m/s (> 0).")],
+    protocol_file: ProtocolFile = None,
+    out: Annotated[Path, out_option("Output folder.")] = Path("plan"),
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the encoder noise.")] = 0,
 ) -> None:
     """Plan the automatic trajectory mode for one circuit and speed: plan.csv and plan.png."""
     # Imported here: the planner pulls in scipy, which would slow every `walkit-data` start.

@@ -15,15 +15,20 @@ from rich.console import Console
 from rich.markup import escape
 
 from walkit_data.commands.options import (
+    DATASET,
     DEFAULT_JOBS,
     DEFAULT_TEST,
     DEFAULT_VAL,
+    SYNCED,
     Jobs,
     LegacyProgress,
     Quiet,
     Scheduler,
     TestSubjects,
     ValSubjects,
+    folder_argument,
+    force_option,
+    out_option,
     parse_names,
     parse_subjects,
     per_trial_work,
@@ -35,8 +40,6 @@ from walkit_data.stage_inputs import FolderKind, require_input
 if TYPE_CHECKING:
     from walkit_data.dataset.build import BuildSummary
 
-DEFAULT_SYNCED = Path("synced")
-DEFAULT_DATASET = Path("dataset")
 _BUILD: BuildOptions = BuildOptions()
 _MASKS: MaskOptions = MaskOptions()
 
@@ -95,8 +98,8 @@ def _build_options(
 
 
 def build_balanced_command(
-    synced: Annotated[Path, typer.Argument(help="synced/ folder.")] = DEFAULT_SYNCED,
-    out: Annotated[Path, typer.Option("--out", "-o", help="Dataset.")] = DEFAULT_DATASET,
+    synced: Annotated[Path, folder_argument("synced/ folder.")] = SYNCED,
+    out: Annotated[Path, out_option("Dataset.")] = DATASET,
     jobs: Jobs = DEFAULT_JOBS,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the STOP/WALK draw.")] = _BUILD.seed,
     margin: Annotated[
@@ -138,9 +141,7 @@ def build_balanced_command(
     plan_only: Annotated[bool, typer.Option(help="Only select and count; write nothing.")] = False,
     quiet: Quiet = False,
     progress: LegacyProgress = True,
-    force: Annotated[
-        bool, typer.Option("--force", help="Take over a dataset folder built from another synced/.")
-    ] = False,
+    force: Annotated[bool, force_option("a dataset/ folder", "synced/")] = False,
     embed_images: Annotated[
         bool,
         typer.Option(
@@ -262,11 +263,11 @@ def _print_build(summary: BuildSummary, out: Path) -> None:
     _print_failures(summary.failed)
 
 
-_DatasetRoot = Annotated[Path, typer.Argument(help="The dataset folder.")]
+_DatasetRoot = Annotated[Path, folder_argument("The dataset folder.")]
 
 
 def verify_command(
-    root: _DatasetRoot = DEFAULT_DATASET,
+    root: _DatasetRoot = DATASET,
     decode: Annotated[
         bool, typer.Option(help="Also decode every PNG and check shape/dtype.")
     ] = True,
@@ -297,7 +298,7 @@ def push_command(
         str,
         typer.Option("--repo", callback=_repo_id, help="The hub dataset repository, ORG/NAME."),
     ],
-    root: _DatasetRoot = DEFAULT_DATASET,
+    root: _DatasetRoot = DATASET,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="List the files and bytes to upload; send nothing.")
     ] = False,

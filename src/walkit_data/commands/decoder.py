@@ -9,13 +9,13 @@ from __future__ import annotations
 import json
 from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Final
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 
-from walkit_data.commands.options import Quiet
+from walkit_data.commands.options import DATASET, Quiet, folder_argument, out_option
 from walkit_data.stage_inputs import FolderKind, require_input
 
 
@@ -72,59 +72,24 @@ decoder_app = typer.Typer(
     no_args_is_help=True,
 )
 
-_DATASET = typer.Argument(
-    Path("dataset"),
-    help="The dataset folder (walkit-data build-balanced).",
-)
-_OUT = typer.Option(Path("results"), "--out", "-o", help="Results folder (metrics.json, plots).")
-_CHECKPOINT = typer.Option(
-    None, "--checkpoint", help="Checkpoint to use (default: OUT/checkpoints/best.pt)."
-)
-_THREADS = typer.Option(2, "--threads", help="torch CPU threads.")
-# A batch of one gains little from a second thread, and on a busy CPU two OpenMP threads spin
-# (a 64x64 forward measured 129 ms with 2 threads beside another job, 4.4 ms with 1).
-_ONLINE_THREADS = typer.Option(1, "--threads", help="torch CPU threads (1: steady when busy).")
-_SYNCED = typer.Option(
-    None,
-    "--synced",
-    help="synced/ folder whose index.parquet overrides trial speeds (default: info.json's).",
-)
-_VERIFY = typer.Option(
-    True,
-    "--verify/--no-verify",
-    help="Check every dataset file read against manifest.json first (sizes, then sha256; "
-    "hashes cached in OUT/cache) and refuse a changed dataset.",
-)
-_MODEL = typer.Option(ModelName.fast, "--model", help="The architecture.")
-_INPUT = typer.Option(InputName.add, "--input", help="Window sum (add) or last minus first (dif).")
-_OPTIMIZER = typer.Option(OptimizerName.adamw, "--optimizer", help="AdamW or SGD (Nesterov).")
-_SPLIT = typer.Option(
-    SplitName.test, "--split", help="'test', or 'val' to tune on untrimmed validation trials."
-)
-_BENCH_CHECKPOINT = typer.Option(
-    None,
-    "--checkpoint",
-    help="Trained decoder to time (default: OUT/checkpoints/best.pt, else a fresh fast model).",
-)
+RESULTS: Final = Path("results")
 
-_FOCUS = typer.Option(
-    FocusName.none,
-    "--focus",
-    help="Mask-guided objective: 'cam' supervises the class activation map with the human "
-    "masks (soft Dice); 'none' trains on the labels alone.",
-)
-_ONLINE_ONNX = typer.Option(
-    None,
-    "--onnx",
-    help="Run this ONNX export (decoder export) with onnxruntime instead of the checkpoint.",
-)
-_BENCH_ONNX = typer.Option(
-    None, "--onnx", help="Also time the path with this ONNX export run by onnxruntime."
-)
-_EXPORT_FORMAT = typer.Option(ExportFormat.onnx, "--format", help="File format.")
-_EXPORT_OUTPUT = typer.Option(
-    None, "--output", help="The file to write (default: OUT/decoder.onnx)."
-)
+# The parameters several decoder commands take, declared once here.
+_Dataset = Annotated[Path, folder_argument("The dataset folder (walkit-data build-balanced).")]
+_Results = Annotated[Path, out_option("Results folder (metrics.json, plots).")]
+_Checkpoint = Annotated[
+    Path | None,
+    typer.Option("--checkpoint", help="Checkpoint to use (default: OUT/checkpoints/best.pt)."),
+]
+_Threads = Annotated[int, typer.Option("--threads", help="torch CPU threads.")]
+_Verify = Annotated[
+    bool,
+    typer.Option(
+        "--verify/--no-verify",
+        help="Check every dataset file read against manifest.json first (sizes, then sha256; "
+        "hashes cached in OUT/cache) and refuse a changed dataset.",
+    ),
+]
 
 
 def _show(title: str, payload: Any) -> None:
@@ -134,41 +99,80 @@ def _show(title: str, payload: Any) -> None:
 
 @decoder_app.command("train")
 def train_command(
-    dataset: Path = _DATASET,
-    out: Path = _OUT,
-    model: ModelName = _MODEL,
-    input_kind: InputName = _INPUT,
-    crop: bool = typer.Option(True, "--crop/--no-crop", help="Crop to the reference ROI."),
-    size: int = typer.Option(64, "--size", help="Input side in pixels (224 in the study)."),
-    width: int = typer.Option(32, "--width", help="Channels of the fast model's first stage."),
-    max_epochs: int = typer.Option(60, "--max-epochs", help="Stop after this many epochs."),
-    max_minutes: float | None = typer.Option(
-        None, "--max-minutes", help="Stop this run after about this many minutes."
+    dataset: _Dataset = DATASET,
+    out: _Results = RESULTS,
+    model: Annotated[ModelName, typer.Option("--model", help="The architecture.")] = (
+        ModelName.fast
     ),
-    batch_size: int = typer.Option(64, "--batch-size"),
-    lr: float = typer.Option(2e-3, "--lr", help="Initial learning rate."),
-    optimizer: OptimizerName = _OPTIMIZER,
-    patience: int = typer.Option(12, "--patience", help="Early stopping patience (epochs)."),
-    no_augment: bool = typer.Option(False, "--no-augment", help="Train without augmentation."),
-    colour_jitter: bool = typer.Option(
-        True, "--colour-jitter/--no-colour-jitter", help="Random channel order and saturation."
-    ),
-    seed: int = typer.Option(0, "--seed", min=0),
-    transitions: bool = typer.Option(
-        True,
-        "--transitions/--no-transitions",
-        help="Also train on dataset/transitions/ (the frames around label changes).",
-    ),
-    focus: FocusName = _FOCUS,
-    channels_last: bool = typer.Option(
-        False, "--channels-last", help="NHWC memory format: faster on a CPU, other last bits."
-    ),
-    focus_weight: float = typer.Option(
-        1.0, "--focus-weight", min=0.0, help="Weight of the focus term beside cross-entropy."
-    ),
-    threads: int = _THREADS,
-    restart: bool = typer.Option(False, "--restart", help="Ignore an existing checkpoint."),
-    verify: bool = _VERIFY,
+    input_kind: Annotated[
+        InputName, typer.Option("--input", help="Window sum (add) or last minus first (dif).")
+    ] = InputName.add,
+    crop: Annotated[
+        bool, typer.Option("--crop/--no-crop", help="Crop to the reference ROI.")
+    ] = True,
+    size: Annotated[
+        int, typer.Option("--size", help="Input side in pixels (224 in the study).")
+    ] = 64,
+    width: Annotated[
+        int, typer.Option("--width", help="Channels of the fast model's first stage.")
+    ] = 32,
+    max_epochs: Annotated[
+        int, typer.Option("--max-epochs", help="Stop after this many epochs.")
+    ] = 60,
+    max_minutes: Annotated[
+        float | None,
+        typer.Option("--max-minutes", help="Stop this run after about this many minutes."),
+    ] = None,
+    batch_size: Annotated[int, typer.Option("--batch-size")] = 64,
+    lr: Annotated[float, typer.Option("--lr", help="Initial learning rate.")] = 2e-3,
+    optimizer: Annotated[
+        OptimizerName, typer.Option("--optimizer", help="AdamW or SGD (Nesterov).")
+    ] = OptimizerName.adamw,
+    patience: Annotated[
+        int, typer.Option("--patience", help="Early stopping patience (epochs).")
+    ] = 12,
+    no_augment: Annotated[
+        bool, typer.Option("--no-augment", help="Train without augmentation.")
+    ] = False,
+    colour_jitter: Annotated[
+        bool,
+        typer.Option(
+            "--colour-jitter/--no-colour-jitter", help="Random channel order and saturation."
+        ),
+    ] = True,
+    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    transitions: Annotated[
+        bool,
+        typer.Option(
+            "--transitions/--no-transitions",
+            help="Also train on dataset/transitions/ (the frames around label changes).",
+        ),
+    ] = True,
+    focus: Annotated[
+        FocusName,
+        typer.Option(
+            "--focus",
+            help="Mask-guided objective: 'cam' supervises the class activation map with the "
+            "human masks (soft Dice); 'none' trains on the labels alone.",
+        ),
+    ] = FocusName.none,
+    channels_last: Annotated[
+        bool,
+        typer.Option(
+            "--channels-last", help="NHWC memory format: faster on a CPU, other last bits."
+        ),
+    ] = False,
+    focus_weight: Annotated[
+        float,
+        typer.Option(
+            "--focus-weight", min=0.0, help="Weight of the focus term beside cross-entropy."
+        ),
+    ] = 1.0,
+    threads: _Threads = 2,
+    restart: Annotated[
+        bool, typer.Option("--restart", help="Ignore an existing checkpoint.")
+    ] = False,
+    verify: _Verify = True,
     quiet: Quiet = False,
 ) -> None:
     """Train on the train split; checkpoint and early-stop on validation macro-F1; resumable."""
@@ -208,14 +212,17 @@ def train_command(
 
 @decoder_app.command("evaluate")
 def evaluate_command(
-    dataset: Path = _DATASET,
-    out: Path = _OUT,
-    checkpoint: Path | None = _CHECKPOINT,
-    gradcam_max: int = typer.Option(
-        2000, "--gradcam-max", help="At most this many windows per split for grad-CAM (0: all)."
-    ),
-    threads: int = _THREADS,
-    verify: bool = _VERIFY,
+    dataset: _Dataset = DATASET,
+    out: _Results = RESULTS,
+    checkpoint: _Checkpoint = None,
+    gradcam_max: Annotated[
+        int,
+        typer.Option(
+            "--gradcam-max", help="At most this many windows per split for grad-CAM (0: all)."
+        ),
+    ] = 2000,
+    threads: _Threads = 2,
+    verify: _Verify = True,
     quiet: Quiet = False,
 ) -> None:
     """Macro accuracy/precision/recall/F1 and confusion matrices per split; grad-CAM focus."""
@@ -246,25 +253,57 @@ def evaluate_command(
 
 @decoder_app.command("online")
 def online_command(
-    dataset: Path = _DATASET,
-    out: Path = _OUT,
-    checkpoint: Path | None = _CHECKPOINT,
-    stride: int = typer.Option(2, "--stride", help="Camera frames per prediction."),
-    min_action: float = typer.Option(2.0, "--min-action", help="Minimum action duration (s)."),
-    confirm: int = typer.Option(
-        1, "--confirm", min=1, help="Raw predictions in a row a new class needs (1: the study's)."
-    ),
-    stop_interrupts: bool = typer.Option(
-        True,
-        "--stop-interrupts/--no-stop-interrupts",
-        help="STOP may cut the minimum action short (--no-stop-interrupts: the study's rule).",
-    ),
-    split: SplitName = _SPLIT,
-    max_trials: int | None = typer.Option(None, "--max-trials", help="Only the first trials."),
-    synced: Path | None = _SYNCED,
-    threads: int = _ONLINE_THREADS,
-    verify: bool = _VERIFY,
-    onnx: Path | None = _ONLINE_ONNX,
+    dataset: _Dataset = DATASET,
+    out: _Results = RESULTS,
+    checkpoint: _Checkpoint = None,
+    stride: Annotated[int, typer.Option("--stride", help="Camera frames per prediction.")] = 2,
+    min_action: Annotated[
+        float, typer.Option("--min-action", help="Minimum action duration (s).")
+    ] = 2.0,
+    confirm: Annotated[
+        int,
+        typer.Option(
+            "--confirm",
+            min=1,
+            help="Raw predictions in a row a new class needs (1: the study's).",
+        ),
+    ] = 1,
+    stop_interrupts: Annotated[
+        bool,
+        typer.Option(
+            "--stop-interrupts/--no-stop-interrupts",
+            help="STOP may cut the minimum action short (--no-stop-interrupts: the study's rule).",
+        ),
+    ] = True,
+    split: Annotated[
+        SplitName,
+        typer.Option("--split", help="'test', or 'val' to tune on untrimmed validation trials."),
+    ] = SplitName.test,
+    max_trials: Annotated[
+        int | None, typer.Option("--max-trials", help="Only the first trials.")
+    ] = None,
+    synced: Annotated[
+        Path | None,
+        typer.Option(
+            "--synced",
+            help="synced/ folder whose index.parquet overrides trial speeds (default: "
+            "info.json's).",
+        ),
+    ] = None,
+    # A batch of one gains little from a second thread, and on a busy CPU two OpenMP threads
+    # spin (a 64x64 forward measured 129 ms with 2 threads beside another job, 4.4 ms with 1).
+    threads: Annotated[
+        int, typer.Option("--threads", help="torch CPU threads (1: steady when busy).")
+    ] = 1,
+    verify: _Verify = True,
+    onnx: Annotated[
+        Path | None,
+        typer.Option(
+            "--onnx",
+            help="Run this ONNX export (decoder export) with onnxruntime instead of the "
+            "checkpoint.",
+        ),
+    ] = None,
     quiet: Quiet = False,
 ) -> None:
     """Decode the untrimmed test trials as a 30 Hz stream; IA, wIA, IP, cIP and delays."""
@@ -309,13 +348,25 @@ def online_command(
 
 @decoder_app.command("bench")
 def bench_command(
-    out: Path = _OUT,
-    checkpoint: Path | None = _BENCH_CHECKPOINT,
-    iterations: int = typer.Option(500, "--iterations", help="Timed predictions."),
-    resnet_iterations: int = typer.Option(30, "--resnet-iterations"),
-    frame_side: int = typer.Option(480, "--frame-side", help="Camera frame side in pixels."),
-    threads: int = _THREADS,
-    onnx: Path | None = _BENCH_ONNX,
+    out: _Results = RESULTS,
+    checkpoint: Annotated[
+        Path | None,
+        typer.Option(
+            "--checkpoint",
+            help="Trained decoder to time (default: OUT/checkpoints/best.pt, else a fresh fast "
+            "model).",
+        ),
+    ] = None,
+    iterations: Annotated[int, typer.Option("--iterations", help="Timed predictions.")] = 500,
+    resnet_iterations: Annotated[int, typer.Option("--resnet-iterations")] = 30,
+    frame_side: Annotated[
+        int, typer.Option("--frame-side", help="Camera frame side in pixels.")
+    ] = 480,
+    threads: _Threads = 2,
+    onnx: Annotated[
+        Path | None,
+        typer.Option("--onnx", help="Also time the path with this ONNX export run by onnxruntime."),
+    ] = None,
 ) -> None:
     """Latency p50/p95 of the whole per-prediction path beside a ResNet-50 forward at 224²."""
     from walkit_data.decoder.errors import require_torch
@@ -352,11 +403,16 @@ def bench_command(
 
 @decoder_app.command("export")
 def export_command(
-    out: Path = _OUT,
-    checkpoint: Path | None = _CHECKPOINT,
-    export_format: ExportFormat = _EXPORT_FORMAT,
-    output: Path | None = _EXPORT_OUTPUT,
-    opset: int = typer.Option(17, "--opset", min=9, help="ONNX opset."),
+    out: _Results = RESULTS,
+    checkpoint: _Checkpoint = None,
+    export_format: Annotated[
+        ExportFormat, typer.Option("--format", help="File format.")
+    ] = ExportFormat.onnx,
+    output: Annotated[
+        Path | None,
+        typer.Option("--output", help="The file to write (default: OUT/decoder.onnx)."),
+    ] = None,
+    opset: Annotated[int, typer.Option("--opset", min=9, help="ONNX opset.")] = 17,
 ) -> None:
     """Write the trained model as ONNX, its input preprocessing in the file's metadata."""
     from walkit_data.decoder.errors import require_torch

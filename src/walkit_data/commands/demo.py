@@ -9,14 +9,14 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from walkit_data.commands.options import DEFAULT_JOBS, Jobs, Quiet
+from walkit_data.commands.options import DEFAULT_JOBS, Jobs, Quiet, out_option
 from walkit_data.demo import DEMO_DECODER_EPOCHS, run_demo
 
 _console = Console()
 
 
 def demo(
-    out: Annotated[Path, typer.Option("--out", "-o", help="Demo folder.")] = Path("walkit-demo"),
+    out: Annotated[Path, out_option("Demo folder.")] = Path("walkit-demo"),
     seed: Annotated[int, typer.Option("--seed", min=0, help="Acquisition seed.")] = 0,
     jobs: Jobs = DEFAULT_JOBS,
     decoder_epochs: Annotated[

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
@@ -12,11 +12,15 @@ from walkit_data.commands.options import (
     DEFAULT_JOBS,
     DEFAULT_TEST,
     DEFAULT_VAL,
+    SYNCED,
     Jobs,
     LegacyProgress,
     Quiet,
     TestSubjects,
     ValSubjects,
+    folder_argument,
+    force_option,
+    out_option,
     parse_subjects,
     show_progress,
 )
@@ -35,7 +39,7 @@ class McapEncoding(StrEnum):
 
 export_app = typer.Typer(help="Exports to other tools.", no_args_is_help=True)
 
-_SYNCED = typer.Argument(Path("synced"), help="Synced and labelled trials (sync, label-qc).")
+_Synced = Annotated[Path, folder_argument("Synced and labelled trials (sync, label-qc).")]
 
 
 def _splits(test_subjects: str, val_subjects: str) -> Splits:
@@ -63,16 +67,19 @@ def _report(
 
 @export_app.command("lerobot")
 def export_lerobot_command(
-    synced: Path = _SYNCED,
-    out: Path = typer.Option(Path("lerobot"), "--out", "-o", help="LeRobot dataset folder."),  # noqa: B008
+    synced: _Synced = SYNCED,
+    out: Annotated[Path, out_option("LeRobot dataset folder.")] = Path("lerobot"),
     jobs: Jobs = DEFAULT_JOBS,
     test_subjects: TestSubjects = DEFAULT_TEST,
     val_subjects: ValSubjects = DEFAULT_VAL,
     quiet: Quiet = False,
     progress: LegacyProgress = True,
-    force: bool = typer.Option(
-        False, "--force", help="Re-encode every trial; take over a folder from another synced/."
-    ),
+    force: Annotated[
+        bool,
+        force_option(
+            "a LeRobot folder", "synced/", also="re-encode the trials that are up to date"
+        ),
+    ] = False,
 ) -> None:
     """Export synced/ as a LeRobot v3.0 dataset: one episode per trial at 30 Hz."""
     require_input(synced, FolderKind.SYNCED, stage="export lerobot")
@@ -101,25 +108,34 @@ def export_lerobot_command(
 
 @export_app.command("mcap")
 def export_mcap_command(
-    synced: Path = _SYNCED,
-    out: Path = typer.Option(Path("mcap"), "--out", "-o", help="Folder of MCAP files."),  # noqa: B008
-    reports: Path | None = typer.Option(  # noqa: B008
-        None, "--reports", help="label-qc's report folder: its findings become log messages."
-    ),
-    hfov_deg: float = typer.Option(
-        75.0, "--hfov-deg", min=1.0, max=179.0, help="The camera's horizontal field of view."
-    ),
-    encoding: McapEncoding = typer.Option(  # noqa: B008
-        McapEncoding.json,
-        "--encoding",
-        help="json: Foxglove's schemas; ros2: ROS 2 messages (CDR) for rosbags and ros2 bag.",
-    ),
+    synced: _Synced = SYNCED,
+    out: Annotated[Path, out_option("Folder of MCAP files.")] = Path("mcap"),
+    reports: Annotated[
+        Path | None,
+        typer.Option(
+            "--reports", help="label-qc's report folder: its findings become log messages."
+        ),
+    ] = None,
+    hfov_deg: Annotated[
+        float,
+        typer.Option(
+            "--hfov-deg", min=1.0, max=179.0, help="The camera's horizontal field of view."
+        ),
+    ] = 75.0,
+    encoding: Annotated[
+        McapEncoding,
+        typer.Option(
+            "--encoding",
+            help="json: Foxglove's schemas; ros2: ROS 2 messages (CDR) for rosbags and ros2 bag.",
+        ),
+    ] = McapEncoding.json,
     jobs: Jobs = DEFAULT_JOBS,
     quiet: Quiet = False,
     progress: LegacyProgress = True,
-    force: bool = typer.Option(
-        False, "--force", help="Rewrite every trial; take over a folder from another synced/."
-    ),
+    force: Annotated[
+        bool,
+        force_option("an MCAP folder", "synced/", also="rewrite the trials that are up to date"),
+    ] = False,
 ) -> None:
     """Export each synced trial as one MCAP file (Foxglove, or ROS 2), with a layout beside."""
     require_input(synced, FolderKind.SYNCED, stage="export mcap")

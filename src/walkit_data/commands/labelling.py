@@ -4,10 +4,22 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
-from walkit_data.commands.options import DEFAULT_JOBS, Jobs, Quiet, Scheduler, per_trial_work
+from walkit_data.commands.options import (
+    DEFAULT_JOBS,
+    REPORTS,
+    SYNCED,
+    Jobs,
+    Quiet,
+    Scheduler,
+    folder_argument,
+    force_option,
+    out_option,
+    per_trial_work,
+)
 from walkit_data.stage_inputs import FolderKind, require_input
 
 
@@ -18,30 +30,32 @@ class FailOn(StrEnum):
     fail = "fail"
 
 
-_SYNCED = typer.Argument(Path("synced"), help="Synced trials (from `walkit-data sync`).")
-_OUT = typer.Option(Path("reports"), "--out", "-o", help="Report folder.")
-_FAIL_ON = typer.Option(FailOn.fail, "--fail-on", help="Exit 1 when a trial is at least this.")
-_THRESHOLDS = typer.Option(
-    None,
-    "--thresholds",
-    exists=True,
-    dir_okay=False,
-    help="TOML file overriding the shipped QC thresholds.",
-)
-_THUMBNAILS = typer.Option(
-    True, "--thumbnails/--no-thumbnails", help="Decode camera frames at the transitions."
-)
-_FORCE = typer.Option(False, "--force", help="Redo trials whose inputs did not change.")
-
-
 def label_qc_command(
-    synced: Path = _SYNCED,
-    out: Path = _OUT,
+    synced: Annotated[Path, folder_argument("Synced trials (from `walkit-data sync`).")] = SYNCED,
+    out: Annotated[Path, out_option("Report folder.")] = REPORTS,
     jobs: Jobs = DEFAULT_JOBS,
-    fail_on: FailOn = _FAIL_ON,
-    thresholds: Path | None = _THRESHOLDS,
-    thumbnails: bool = _THUMBNAILS,
-    force: bool = _FORCE,
+    fail_on: Annotated[
+        FailOn, typer.Option("--fail-on", help="Exit 1 when a trial is at least this.")
+    ] = FailOn.fail,
+    thresholds: Annotated[
+        Path | None,
+        typer.Option(
+            "--thresholds",
+            exists=True,
+            dir_okay=False,
+            help="TOML file overriding the shipped QC thresholds.",
+        ),
+    ] = None,
+    thumbnails: Annotated[
+        bool,
+        typer.Option(
+            "--thumbnails/--no-thumbnails", help="Decode camera frames at the transitions."
+        ),
+    ] = True,
+    force: Annotated[
+        bool,
+        force_option("a reports/ folder", "synced/", also="redo the trials that are up to date"),
+    ] = False,
     quiet: Quiet = False,
     scheduler: Scheduler = None,
 ) -> None:

@@ -1,18 +1,26 @@
 """Options shared by several stage commands, defined once.
 
 A command declares `jobs: Jobs = DEFAULT_JOBS`, `quiet: Quiet = False` and so on; the spelling,
-help and bounds live here only. Keep this module light (no numpy, no stage imports): typer
-builds every command's options at start-up, and a bad value must fail before a heavy import.
+help and bounds live here only. Where the help must name the command's own folder, a factory
+gives the declaration: `out: Annotated[Path, out_option("The synced/ folder.")] = SYNCED`,
+`force: Annotated[bool, force_option("a synced/ folder", "raw/")] = False`. Every command
+declares its parameters one way, `name: Annotated[T, ...] = default`; tests/test_cli_options.py
+fails on a `--out`, `--force` or `--quiet` declared anywhere else.
+
+Keep this module light (no numpy, no stage imports): typer builds every command's options at
+start-up, and a bad value must fail before a heavy import.
 """
 
 from __future__ import annotations
 
 import contextlib
+import weakref
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Final
 
 import typer
+from typer.models import ArgumentInfo, OptionInfo
 
 from walkit_data.cluster import SCHEDULER_ENV, ClusterError, check_scheduler
 from walkit_data.contracts import DEFAULT_TEST_SUBJECTS, DEFAULT_VAL_SUBJECTS
@@ -30,7 +38,65 @@ Jobs = Annotated[
     ),
 ]
 
-Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
+# The declarations made here, for declared_here(); weak: typer keeps copies, and a factory's
+# declaration lives only while the annotation that called it is being read.
+_DECLARED: Final[weakref.WeakSet[OptionInfo]] = weakref.WeakSet()
+
+
+def _declare(*decls: str, help: str) -> OptionInfo:
+    info: OptionInfo = typer.Option(*decls, help=help)
+    _DECLARED.add(info)
+    return info
+
+
+def declared_here(info: object) -> bool:
+    """Whether `info` (an `Annotated` parameter's typer metadata) was declared by this module."""
+    return isinstance(info, OptionInfo) and info in _DECLARED
+
+
+# The folders the stages read and write, where a command takes them by default.
+RAW: Final = Path("raw")
+SYNCED: Final = Path("synced")
+REPORTS: Final = Path("reports")
+DATASET: Final = Path("dataset")
+ELAN: Final = Path("elan")
+
+
+def folder_argument(help: str) -> ArgumentInfo:
+    """The positional folder a command reads: `synced: Annotated[Path, folder_argument(...)] =
+    SYNCED`, its default one of the folders above."""
+    info: ArgumentInfo = typer.Argument(help=help)
+    return info
+
+
+def out_option(help: str, *, short: bool = True) -> OptionInfo:
+    """`--out`/`-o`, the folder (or, for the decoder, results) a command writes.
+
+    `short=False`: `--out` alone (simulate's, which never had `-o`).
+    """
+    return _declare("--out", *(("-o",) if short else ()), help=help)
+
+
+def force_option(folder: str, source: str, *, also: str = "") -> OptionInfo:
+    """`--force`: take over an output folder that the same stage wrote from another input.
+
+    That is what every `--force` does (`ownership.own_output`); `also` says what else it does in
+    this command, e.g. "redo the trials that are up to date":
+    "Take over a synced/ folder written from another raw/; also redo the trials that are up to
+    date."
+    """
+    extra = f"; also {also}" if also else ""
+    return _declare("--force", help=f"Take over {folder} written from another {source}{extra}.")
+
+
+Quiet = Annotated[bool, _declare("--quiet", "-q", help="No progress bars.")]
+
+ProtocolFile = Annotated[
+    Path | None,
+    typer.Option(
+        "--protocol", "-p", exists=True, dir_okay=False, help="Protocol TOML (default: WALKit)."
+    ),
+]
 
 # The spelling build-balanced and the exports had before `--quiet`: kept, hidden, so scripts
 # that pass it still run.

@@ -2,22 +2,19 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+from typing import Annotated
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
+from walkit_data.commands.options import ProtocolFile
 from walkit_data.protocols import load_protocol, schedule_for_subject
 
 _console = Console()
 
-ProtocolOption = typer.Option(
-    None, "--protocol", "-p", exists=True, dir_okay=False, help="Protocol TOML (default: WALKit)."
-)
 
-
-def show(protocol_file: Path | None = ProtocolOption) -> None:
+def show(protocol_file: ProtocolFile = None) -> None:
     """Print the protocol: circuits, speeds, phases, walker limits, sensors."""
     protocol = load_protocol(protocol_file)
     _console.print(f"[bold]{protocol.name}[/]: {protocol.description}  ({protocol.source})")
@@ -51,9 +48,9 @@ def show(protocol_file: Path | None = ProtocolOption) -> None:
 
 
 def schedule(
-    subject: int = typer.Option(..., "--subject", "-s", min=1, help="Subject number."),
-    seed: int = typer.Option(0, "--seed", min=0, help="Acquisition seed."),
-    protocol_file: Path | None = ProtocolOption,
+    subject: Annotated[int, typer.Option("--subject", "-s", min=1, help="Subject number.")],
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Acquisition seed.")] = 0,
+    protocol_file: ProtocolFile = None,
 ) -> None:
     """Print a subject's randomised trial order."""
     protocol = load_protocol(protocol_file)

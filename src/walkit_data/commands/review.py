@@ -4,10 +4,18 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
 from walkit_data.commands.export import export_app
+from walkit_data.commands.options import (
+    ELAN,
+    SYNCED,
+    folder_argument,
+    force_option,
+    out_option,
+)
 from walkit_data.commands.review_serve import ReviewGroup, review_callback, who
 from walkit_data.stage_inputs import FolderKind, require_input
 
@@ -18,28 +26,9 @@ review_app = typer.Typer(
     cls=ReviewGroup,  # `review [synced/]` serves; `review import-elan ...` runs the subcommand
 )
 
-_SYNCED = typer.Argument(
-    Path("synced"),
-    help="Synced trials (from `walkit-data sync`, labelled by label-qc).",
-)
-_ELAN_OUT = typer.Option(Path("elan"), "--out", "-o", help="The ELAN folder to write.")
-_VIDEO = typer.Option(True, "--video/--no-video", help="Write the camera as a linked MP4.")
-_FORCE = typer.Option(
-    False,
-    "--force",
-    help="Take over an ELAN folder of another synced/; overwrite EAFs with unimported edits.",
-)
-_ELAN_IN = typer.Argument(
-    Path("elan"),
-    help="The ELAN folder (from `walkit-data export elan`).",
-)
-_AUTHOR = typer.Option(
-    None,
-    "--author",
-    help="Who moved the boundaries (default: the EAF's AUTHOR where a person set one, else your "
-    "user name).",
-)
-_NOTE = typer.Option("", "--note", help="A note for every imported correction.")
+_Synced = Annotated[
+    Path, folder_argument("Synced trials (from `walkit-data sync`, labelled by label-qc).")
+]
 
 
 # `walkit-data review [synced/] [--reports] [--port] [--host]`: the review server.
@@ -48,10 +37,19 @@ review_app.callback()(review_callback)
 
 @review_app.command("import-elan")
 def import_elan_command(
-    elan: Path = _ELAN_IN,
-    synced: Path = _SYNCED,
-    author: str | None = _AUTHOR,
-    note: str = _NOTE,
+    elan: Annotated[
+        Path, folder_argument("The ELAN folder (from `walkit-data export elan`).")
+    ] = ELAN,
+    synced: _Synced = SYNCED,
+    author: Annotated[
+        str | None,
+        typer.Option(
+            "--author",
+            help="Who moved the boundaries (default: the EAF's AUTHOR where a person set one, "
+            "else your user name).",
+        ),
+    ] = None,
+    note: Annotated[str, typer.Option("--note", help="A note for every imported correction.")] = "",
 ) -> None:
     """Turn moved boundaries of the EAFs' final tier into corrections in review.json."""
     require_input(elan, FolderKind.ELAN, stage="review import-elan")
@@ -72,10 +70,17 @@ def import_elan_command(
 
 @export_app.command("elan")
 def export_elan_command(
-    synced: Path = _SYNCED,
-    out: Path = _ELAN_OUT,
-    video: bool = _VIDEO,
-    force: bool = _FORCE,
+    synced: _Synced = SYNCED,
+    out: Annotated[Path, out_option("The ELAN folder to write.")] = ELAN,
+    video: Annotated[
+        bool, typer.Option("--video/--no-video", help="Write the camera as a linked MP4.")
+    ] = True,
+    force: Annotated[
+        bool,
+        force_option(
+            "an ELAN folder", "synced/", also="overwrite EAFs holding edits not yet imported"
+        ),
+    ] = False,
 ) -> None:
     """Write an ELAN file (tiers JOY, VEL, Xsens, final) and the camera MP4 per trial."""
     require_input(synced, FolderKind.SYNCED, stage="export elan")

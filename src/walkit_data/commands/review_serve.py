@@ -10,40 +10,17 @@ from __future__ import annotations
 
 import signal
 from pathlib import Path
-from typing import Any, Final
+from typing import Annotated, Any, Final
 
 import typer
 from typer.core import TyperGroup
 
+from walkit_data.commands.options import REPORTS, SYNCED
 from walkit_data.stage_inputs import FolderKind, require_input
 
 DEFAULT_PORT: Final = 8765
 DEFAULT_HOST: Final = "127.0.0.1"
 _VALUE_OPTIONS: Final = frozenset({"--reports", "--port", "--host", "--synced", "--author"})
-
-SYNCED_OPTION = typer.Option(
-    Path("synced"),
-    "--synced",
-    hidden=True,  # given as the first argument: `walkit-data review synced/`
-)
-REPORTS_OPTION = typer.Option(
-    Path("reports"), "--reports", help="The QC report folder (from `walkit-data label-qc`)."
-)
-PORT_OPTION = typer.Option(DEFAULT_PORT, "--port", min=0, max=65535, help="TCP port (0: any free).")
-HOST_OPTION = typer.Option(
-    DEFAULT_HOST,
-    "--host",
-    help="Address to bind; on any other than 127.0.0.1 every request needs the token of the "
-    "address printed at start.",
-)
-AUTHOR_OPTION = typer.Option(
-    None,
-    "--author",
-    help="Who the corrections saved from the page are by (default: your user name).",
-)
-VERBOSE_OPTION = typer.Option(
-    False, "--verbose", "-v", help="Log every request; a failed request's traceback."
-)
 
 
 class ReviewGroup(TyperGroup):
@@ -114,12 +91,33 @@ def _say(line: str) -> None:
 
 def review_callback(
     ctx: typer.Context,
-    synced: Path = SYNCED_OPTION,
-    reports: Path = REPORTS_OPTION,
-    port: int = PORT_OPTION,
-    host: str = HOST_OPTION,
-    author: str | None = AUTHOR_OPTION,
-    verbose: bool = VERBOSE_OPTION,
+    # Given as the first argument, `walkit-data review synced/`: ReviewGroup makes it --synced.
+    synced: Annotated[Path, typer.Option("--synced", hidden=True)] = SYNCED,
+    reports: Annotated[
+        Path, typer.Option("--reports", help="The QC report folder (from `walkit-data label-qc`).")
+    ] = REPORTS,
+    port: Annotated[
+        int, typer.Option("--port", min=0, max=65535, help="TCP port (0: any free).")
+    ] = DEFAULT_PORT,
+    host: Annotated[
+        str,
+        typer.Option(
+            "--host",
+            help="Address to bind; on any other than 127.0.0.1 every request needs the token of "
+            "the address printed at start.",
+        ),
+    ] = DEFAULT_HOST,
+    author: Annotated[
+        str | None,
+        typer.Option(
+            "--author",
+            help="Who the corrections saved from the page are by (default: your user name).",
+        ),
+    ] = None,
+    verbose: Annotated[
+        bool,
+        typer.Option("--verbose", "-v", help="Log every request; a failed request's traceback."),
+    ] = False,
 ) -> None:
     """Serve the QC report and a review page per trial (`walkit-data review [synced/]`).
 

@@ -8,7 +8,15 @@ from typing import Annotated
 
 import typer
 
-from walkit_data.commands.options import DEFAULT_JOBS, Jobs, Quiet, Scheduler, per_trial_work
+from walkit_data.commands.options import (
+    DEFAULT_JOBS,
+    RAW,
+    Jobs,
+    Quiet,
+    Scheduler,
+    out_option,
+    per_trial_work,
+)
 
 
 class _Format(StrEnum):
@@ -42,7 +50,7 @@ def register(app: typer.Typer) -> None:
     @app.command("simulate")
     def simulate_command(
         subjects: Annotated[int, typer.Option(min=1, help="Number of participants (S01..).")] = 15,
-        out: Annotated[Path, typer.Option(help="The raw/ folder to write.")] = Path("raw"),
+        out: Annotated[Path, out_option("The raw/ folder to write.", short=False)] = RAW,
         seed: Annotated[int, typer.Option(min=0, help="Acquisition seed.")] = 0,
         jobs: Jobs = DEFAULT_JOBS,
         fmt: Annotated[

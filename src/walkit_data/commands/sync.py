@@ -7,7 +7,18 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from walkit_data.commands.options import DEFAULT_JOBS, Jobs, Quiet, Scheduler, per_trial_work
+from walkit_data.commands.options import (
+    DEFAULT_JOBS,
+    RAW,
+    SYNCED,
+    Jobs,
+    Quiet,
+    Scheduler,
+    folder_argument,
+    force_option,
+    out_option,
+    per_trial_work,
+)
 from walkit_data.stage_inputs import FolderKind, require_input
 from walkit_data.sync.clock import DEFAULT_FOLLOW_LAG_S
 from walkit_data.sync.guards import MAX_DRIFT_PPM
@@ -67,13 +78,14 @@ def register(app: typer.Typer) -> None:
     @app.command("sync")
     def sync(
         raw: Annotated[
-            Path, typer.Argument(help="The raw acquisition folder (bag layout or WALKit export).")
-        ] = Path("raw"),
-        out: Annotated[Path, typer.Option("--out", "-o", help="The synced/ folder.")] = Path(
-            "synced"
-        ),
+            Path, folder_argument("The raw acquisition folder (bag layout or WALKit export).")
+        ] = RAW,
+        out: Annotated[Path, out_option("The synced/ folder.")] = SYNCED,
         jobs: Jobs = DEFAULT_JOBS,
-        force: Annotated[bool, typer.Option("--force", help="Redo up-to-date trials.")] = False,
+        force: Annotated[
+            bool,
+            force_option("a synced/ folder", "raw/", also="redo the trials that are up to date"),
+        ] = False,
         follow_lag_ms: Annotated[
             float,
             typer.Option(
