@@ -461,7 +461,7 @@ def class_balance(ev: TrialEvidence) -> list[Finding]:
 def clock_fit(ev: TrialEvidence) -> list[Finding]:
     """The clock fit's own uncertainty of the Xsens start, and the fallbacks it took.
 
-    Residuals between the independent estimates are shown beside it.
+    Its fit quality (the motion fit's) is shown beside it; `residuals` stays empty (below).
     """
     sync = ev.trial.sync
     evidence, uncertainty = sync.evidence, sync.uncertainty
