@@ -1,4 +1,4 @@
-"""Cost of sync's consistency checks (sync/consistency.py) against reading the trial they judge.
+"""Cost of sync's consistency checks (sync/consistency/) against reading the trial they judge.
 
 For each trial of an acquisition (simulated here unless RAW is given): the time of reading its
 raw files as sync's read pass does (`RawTrialSource.read`: bag and MVNX, the floor the checks

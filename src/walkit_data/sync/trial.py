@@ -58,7 +58,7 @@ class AcquisitionConfig:
     export: ExportLayout = DEFAULT_LAYOUT  # the [export] table: WALKit folder export patterns
     circuits: tuple[str, ...] = ()  # [[protocol.circuits]] names; () when not stated
     turn_angle_deg: float = 90.0  # [protocol.phases] turn_angle_deg (the WALKit quarter turn)
-    waivers: Waivers = field(default_factory=Waivers)  # [sync.waive]: consistency.py
+    waivers: Waivers = field(default_factory=Waivers)  # [sync.waive]: consistency/waivers.py
 
     @classmethod
     def load(cls, raw: Path) -> AcquisitionConfig:
