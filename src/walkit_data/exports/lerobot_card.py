@@ -19,7 +19,7 @@ TAGS = ("LeRobot", "smart-walker", "rgb-d", "gait", "human-motion")
 
 def _split_files(info: dict[str, Any], pattern_key: str) -> dict[str, list[str]]:
     """The files of each split's episodes (one file per episode), by info.json's ranges."""
-    from walkit_data.exports.lerobot import CHUNKS_SIZE
+    from walkit_data.exports.lerobot.layout import CHUNKS_SIZE
 
     pattern = info["walkit_data"]["depth_mm_path"] if pattern_key == "depth" else info["data_path"]
     files: dict[str, list[str]] = {}
@@ -82,7 +82,7 @@ def card_text(
     info: dict[str, Any], tasks: list[str], subjects: dict[str, list[str]], splits: Splits
 ) -> str:
     """The whole card: front matter, then what the dataset holds and how to load it."""
-    from walkit_data.exports.lerobot import DEPTH_RANGE_MM, DEPTH_SATURATION_MM
+    from walkit_data.exports.lerobot.layout import DEPTH_RANGE_MM, DEPTH_SATURATION_MM
 
     split_lines = "\n".join(
         f"| {split} | {info['splits'][split]} | {', '.join(subjects.get(split, [])) or '-'} |"

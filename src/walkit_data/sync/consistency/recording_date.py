@@ -9,13 +9,7 @@ import numpy as np
 
 from walkit_data.contracts import NS_PER_MS, NS_PER_S
 from walkit_data.sync.clock import TrialEvidence
-from walkit_data.sync.consistency.model import (
-    LIMITS,
-    Limits,
-    Status,
-    Verdict,
-    _not_applicable,
-)
+from walkit_data.sync.consistency.model import LIMITS, Limits, Status, Verdict, _not_applicable
 
 
 def check_recording_dates(
