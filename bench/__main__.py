@@ -53,6 +53,9 @@ BENCHES: dict[str, Bench] = {
         "sync.py", None, about="sync vs the reading floor; RSS; clock error (one subject: long)"
     ),
     "label_qc": Bench("label_qc.py", None, about="label-qc of 48 trials; transition errors"),
+    "identical": Bench(
+        "identical.py", None, about="every stage's output hashed file by file (a refactor's check)"
+    ),
     "dataset": Bench(
         "dataset.py", ("--trials", "2"), about="PNG writing, 2 workers vs a cv2.imwrite loop"
     ),
