@@ -67,14 +67,10 @@ def simulate(
     return out
 
 
-def reading_floor(raw: Path) -> tuple[float, float]:
-    """Wall and CPU seconds to iterate every bag message (no deserialisation) and iterparse
-    every MVNX."""
-    from lxml import etree
+def _iterate_bags(raw: Path) -> None:
+    """Every bag message, raw (no deserialisation): the floor's first part."""
     from rosbags.highlevel import AnyReader
 
-    start = time.perf_counter()
-    cpu = time.process_time()
     for trial in sorted(raw.glob("S*/T*")):
         bag = trial / "walker.bag"
         if not bag.exists():
@@ -82,8 +78,24 @@ def reading_floor(raw: Path) -> tuple[float, float]:
         with AnyReader([bag]) as reader:
             for _ in reader.messages():
                 pass
+
+
+def _iterparse_mvnx(raw: Path) -> None:
+    """One bare lxml pass over every MVNX (no number conversion): the floor's second part."""
+    from lxml import etree
+
+    for trial in sorted(raw.glob("S*/T*")):
         for _, element in etree.iterparse(str(trial / "xsens.mvnx"), events=("end",)):
             element.clear()
+
+
+def reading_floor(raw: Path) -> tuple[float, float]:
+    """Wall and CPU seconds to iterate every bag message (no deserialisation) and iterparse
+    every MVNX."""
+    start = time.perf_counter()
+    cpu = time.process_time()
+    _iterate_bags(raw)
+    _iterparse_mvnx(raw)
     return time.perf_counter() - start, time.process_time() - cpu
 
 
@@ -229,9 +241,6 @@ def phase_breakdown(raw: Path, out: Path) -> dict[str, float]:
     pays)."""
     import importlib
 
-    from lxml import etree
-    from rosbags.highlevel import AnyReader
-
     spent: dict[str, float] = {}
     originals = []
     for label, module_name, name in PHASES:
@@ -261,17 +270,13 @@ def phase_breakdown(raw: Path, out: Path) -> dict[str, float]:
     result = {label: spent.get(label, 0.0) for label, _, _ in PHASES}
     result["everything else in sync (index, session fit, stamps)"] = total - top
     result["sync in process, total"] = total
-    started = time.process_time()
-    for trial in sorted(raw.glob("S*/T*")):
-        with AnyReader([trial / "walker.bag"]) as reader:
-            for _ in reader.messages():
-                pass
-    result["floor: rosbags iteration"] = time.process_time() - started
-    started = time.process_time()
-    for trial in sorted(raw.glob("S*/T*")):
-        for _, element in etree.iterparse(str(trial / "xsens.mvnx"), events=("end",)):
-            element.clear()
-    result["floor: lxml iterparse"] = time.process_time() - started
+    for label, part in (
+        ("floor: rosbags iteration", _iterate_bags),
+        ("floor: lxml iterparse", _iterparse_mvnx),
+    ):
+        started = time.process_time()
+        part(raw)
+        result[label] = time.process_time() - started
     imports = (
         "import resource, subprocess, sys;"
         "subprocess.run([sys.executable, '-c', sys.argv[1]]);"
